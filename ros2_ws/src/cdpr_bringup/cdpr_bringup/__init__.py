@@ -1,0 +1,1 @@
+"""Scenario configs, process orchestration, rosbag record/replay, topic tools, report and the cdpr CLI."""

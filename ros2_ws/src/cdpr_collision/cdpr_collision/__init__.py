@@ -1,0 +1,1 @@
+"""Collision detection, cable identification and time-varying tension-bound management for CDPRs."""

@@ -1,0 +1,1 @@
+"""RES-ISS-CLF-QP, CLF-QP and PID-QP controllers and the QP tension allocator for CDPRs."""

@@ -1,0 +1,167 @@
+"""Robot description: load and validate a CDPR description YAML once.
+
+The description is the single source of truth for the robot's parameters (exit points A_i,
+platform anchors b_i, mass, inertia, tension limits, optional pulley radius). Every node loads it
+through :func:`load_description`, which stops with a :class:`DescriptionError` naming the field
+and the fix when the file is invalid.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import yaml
+
+GRAVITY = 9.81  # m/s^2, DESIGN section 2
+
+
+class DescriptionError(ValueError):
+    """An invalid robot description or scenario; the message names the field and the fix."""
+
+
+@dataclass(frozen=True)
+class RobotDescription:
+    """Validated parameters of a suspended CDPR (SI units).
+
+    exit_points: (m, 3) pulley exit points A_i in the world frame [m].
+    anchors: (m, 3) platform anchor points b_i in the platform frame [m].
+    mass: platform mass [kg]. inertia: (3, 3) body-frame inertia about the reference point [kg m^2].
+    tension_min / tension_max: (m,) tension limits [N]. pulley_radius: swivel pulley radius [m]
+    (0 = fixed exit points). gravity: [m/s^2].
+    """
+
+    name: str
+    exit_points: np.ndarray
+    anchors: np.ndarray
+    mass: float
+    inertia: np.ndarray
+    tension_min: np.ndarray
+    tension_max: np.ndarray
+    pulley_radius: float = 0.0
+    gravity: float = GRAVITY
+    platform_box: np.ndarray = field(default_factory=lambda: np.array([0.28, 0.28, 0.20]))
+    home_position: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    frame_bounds: np.ndarray = field(default_factory=lambda: np.zeros((3, 2)))
+    source: str = ""
+
+    @property
+    def cable_count(self) -> int:
+        """Number of cables m."""
+        return int(self.exit_points.shape[0])
+
+    @property
+    def gravity_wrench(self) -> np.ndarray:
+        """w_g = [0, 0, -m g, 0, 0, 0] [N, N m] (reference point = centre of mass)."""
+        return np.array([0.0, 0.0, -self.mass * self.gravity, 0.0, 0.0, 0.0])
+
+    def with_mass(self, mass: float) -> "RobotDescription":
+        """Copy with another platform mass (e.g. the plant's payload differs from the model)."""
+        _require(mass > 0.0 and np.isfinite(mass), "mass", "must be a positive number of kg")
+        from dataclasses import replace
+
+        return replace(self, mass=float(mass))
+
+
+def _require(condition: bool, field_name: str, why: str) -> None:
+    if not condition:
+        raise DescriptionError(f"robot description field '{field_name}': {why}")
+
+
+def _points(raw: Any, field_name: str) -> np.ndarray:
+    try:
+        arr = np.asarray(raw, dtype=float)
+    except (TypeError, ValueError):
+        raise DescriptionError(f"robot description field '{field_name}': must be a list of [x, y, z] triples in metres") from None
+    _require(arr.ndim == 2 and arr.shape[1] == 3, field_name, f"must be a list of [x, y, z] triples, got shape {arr.shape}")
+    _require(bool(np.all(np.isfinite(arr))), field_name, "contains a non-finite value")
+    return arr
+
+
+def _per_cable(raw: Any, m: int, field_name: str) -> np.ndarray:
+    try:
+        arr = np.asarray(raw, dtype=float)
+    except (TypeError, ValueError):
+        raise DescriptionError(f"robot description field '{field_name}': must be a number or a list of {m} numbers (N)") from None
+    if arr.ndim == 0:
+        arr = np.full(m, float(arr))
+    _require(arr.shape == (m,), field_name, f"must be a number or a list of {m} numbers, got {arr.shape}")
+    _require(bool(np.all(np.isfinite(arr))), field_name, "contains a non-finite value")
+    return arr
+
+
+def description_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> RobotDescription:
+    """Validate a parsed description mapping (fields as in config/craft.yaml)."""
+    _require(isinstance(data, Mapping), "<root>", "the file must contain a mapping of fields")
+    merged: dict[str, Any] = dict(data.get("assumed", {}) or {})
+    merged.update({k: v for k, v in data.items() if k != "assumed"})
+    for key in ("exit_points", "anchors", "mass", "tension_min", "tension_max"):
+        _require(key in merged, key, "is missing")
+    exit_points = _points(merged["exit_points"], "exit_points")
+    anchors = _points(merged["anchors"], "anchors")
+    m = exit_points.shape[0]
+    _require(anchors.shape[0] == m, "anchors", f"has {anchors.shape[0]} anchors but exit_points has {m}; give one anchor per cable")
+    _require(m >= 6, "exit_points", f"a 6-DoF CDPR needs at least 6 cables, got {m}")
+    mass = merged["mass"]
+    _require(isinstance(mass, (int, float)) and np.isfinite(mass) and mass > 0, "mass", f"must be a positive number of kg, got {mass!r}")
+    if "inertia" in merged:
+        inertia = np.asarray(merged["inertia"], dtype=float)
+        _require(inertia.shape == (3, 3), "inertia", f"must be a 3x3 matrix in kg m^2, got shape {inertia.shape}")
+    elif "inertia_diag" in merged:
+        diag = np.asarray(merged["inertia_diag"], dtype=float)
+        _require(diag.shape == (3,), "inertia_diag", "must be three numbers in kg m^2")
+        inertia = np.diag(diag)
+    else:
+        raise DescriptionError("robot description field 'inertia': is missing (give 'inertia' 3x3 or 'inertia_diag')")
+    _require(bool(np.all(np.isfinite(inertia))), "inertia", "contains a non-finite value")
+    _require(bool(np.allclose(inertia, inertia.T, atol=1e-12)), "inertia", "must be symmetric")
+    _require(bool(np.all(np.linalg.eigvalsh(inertia) > 0)), "inertia", "must be positive definite")
+    t_min = _per_cable(merged["tension_min"], m, "tension_min")
+    t_max = _per_cable(merged["tension_max"], m, "tension_max")
+    _require(bool(np.all(t_min >= 0)), "tension_min", "must be >= 0 N (cables can only pull)")
+    _require(bool(np.all(t_min < t_max)), "tension_min", "must be below tension_max for every cable")
+    pulley = float(merged.get("pulley_radius", 0.0))
+    _require(np.isfinite(pulley) and pulley >= 0, "pulley_radius", "must be >= 0 m (0 = fixed exit points)")
+    gravity = float(merged.get("gravity", GRAVITY))
+    _require(np.isfinite(gravity) and gravity >= 0, "gravity", "must be >= 0 m/s^2")
+    frame = merged.get("frame") or {}
+    bounds = np.array([frame.get(k, [0.0, 0.0]) for k in ("x", "y", "z")], dtype=float)
+    return RobotDescription(
+        name=str(merged.get("name", "cdpr")),
+        exit_points=exit_points,
+        anchors=anchors,
+        mass=float(mass),
+        inertia=inertia,
+        tension_min=t_min,
+        tension_max=t_max,
+        pulley_radius=pulley,
+        gravity=gravity,
+        platform_box=np.asarray(merged.get("platform_box", [0.28, 0.28, 0.20]), dtype=float),
+        home_position=np.asarray(merged.get("home_position", [0.0, 0.0, 0.0]), dtype=float),
+        frame_bounds=bounds,
+        source=source,
+    )
+
+
+def read_yaml(path: str | Path, what: str = "file") -> Any:
+    """Parse a YAML file; a syntax error becomes a DescriptionError naming the file and line."""
+    path = Path(path)
+    if not path.is_file():
+        raise DescriptionError(f"{what} '{path}': no such file")
+    try:
+        return yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise DescriptionError(f"{what} '{path}': invalid YAML: {exc}") from None
+
+
+def bundled_config(name: str) -> Path:
+    """Path of a YAML file shipped in cdpr_model/config (e.g. 'craft.yaml', 'scenarios/reference.yaml')."""
+    return Path(str(resources.files("cdpr_model") / "config" / name))
+
+
+def load_description(path: str | Path | None = None) -> RobotDescription:
+    """Load and validate a robot description YAML; None loads the bundled CRAFT description."""
+    path = bundled_config("craft.yaml") if path in (None, "") else Path(path)
+    return description_from_dict(read_yaml(path, "robot description"), source=str(path))

@@ -1,0 +1,110 @@
+"""Kinematics of a CDPR platform with ZYX Euler angles and world-frame angular velocity.
+
+Conventions (DESIGN section 2): theta = (roll phi, pitch vartheta, yaw psi),
+R = Rz(psi) Ry(vartheta) Rx(phi); omega = E(theta) theta_dot with
+E = [[c_psi c_th, -s_psi, 0], [s_psi c_th, c_psi, 0], [-s_th, 0, 1]] and T = E^-1.
+Anchor of cable i in the world: B_i = p + R b_i.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def rotation_zyx(theta: np.ndarray) -> np.ndarray:
+    """Rotation matrix R = Rz(yaw) Ry(pitch) Rx(roll) for theta = (roll, pitch, yaw) [rad]."""
+    cr, sr = math.cos(theta[0]), math.sin(theta[0])
+    cp, sp = math.cos(theta[1]), math.sin(theta[1])
+    cy, sy = math.cos(theta[2]), math.sin(theta[2])
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def euler_rate_to_omega(theta: np.ndarray) -> np.ndarray:
+    """E(theta) with omega = E theta_dot (world-frame angular velocity) [-]."""
+    cp, sp = math.cos(theta[1]), math.sin(theta[1])
+    cy, sy = math.cos(theta[2]), math.sin(theta[2])
+    return np.array([[cy * cp, -sy, 0.0], [sy * cp, cy, 0.0], [-sp, 0.0, 1.0]])
+
+
+def omega_to_euler_rate(theta: np.ndarray) -> np.ndarray:
+    """T(theta) = E(theta)^-1 with theta_dot = T omega; singular at pitch = +-pi/2."""
+    cp, sp = math.cos(theta[1]), math.sin(theta[1])
+    cy, sy = math.cos(theta[2]), math.sin(theta[2])
+    if abs(cp) < 1e-9:
+        raise ValueError("Euler-angle singularity: pitch = +-90 deg")
+    return np.array(
+        [[cy / cp, sy / cp, 0.0], [-sy, cy, 0.0], [cy * sp / cp, sy * sp / cp, 1.0]]
+    )
+
+
+def omega_to_euler_rate_derivative(theta: np.ndarray, theta_dot: np.ndarray) -> np.ndarray:
+    """T_dot = dT/dt = -T E_dot T for the Euler rates theta_dot [rad/s]."""
+    cp, sp = math.cos(theta[1]), math.sin(theta[1])
+    cy, sy = math.cos(theta[2]), math.sin(theta[2])
+    dp, dy = theta_dot[1], theta_dot[2]
+    e_dot = np.array(
+        [
+            [-sy * cp * dy - cy * sp * dp, -cy * dy, 0.0],
+            [cy * cp * dy - sy * sp * dp, -sy * dy, 0.0],
+            [-cp * dp, 0.0, 0.0],
+        ]
+    )
+    t = omega_to_euler_rate(theta)
+    return -t @ e_dot @ t
+
+
+def anchors_world(position: np.ndarray, rotation: np.ndarray, anchors: np.ndarray) -> np.ndarray:
+    """B_i = p + R b_i for all cables, (m, 3) [m]."""
+    return position + anchors @ rotation.T
+
+
+def straight_cables(exit_points: np.ndarray, anchor_points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Straight cable lengths ||A_i - B_i|| [m] (m,) and unit vectors from B_i towards A_i (m, 3)."""
+    vectors = exit_points - anchor_points
+    lengths = np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
+    return lengths, vectors / lengths[:, None]
+
+
+def wrench_matrix(units: np.ndarray, lever_arms: np.ndarray) -> np.ndarray:
+    """W (6, m), column i = [u_i; (R b_i) x u_i] (equation (3)); lever_arms = R b_i (m, 3)."""
+    return np.vstack((units.T, np.cross(lever_arms, units).T))
+
+
+def straight_wrench_matrix(
+    exit_points: np.ndarray, anchors: np.ndarray, position: np.ndarray, theta: np.ndarray
+) -> np.ndarray:
+    """W(p, theta) of the straight-cable model (what controllers and the allocator use)."""
+    rotation = rotation_zyx(theta)
+    lever = anchors @ rotation.T
+    _, units = straight_cables(exit_points, position + lever)
+    return wrench_matrix(units, lever)
+
+
+def euler_to_quaternion(theta: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    hr, hp, hy = 0.5 * theta[0], 0.5 * theta[1], 0.5 * theta[2]
+    cr, sr, cp, sp, cy, sy = math.cos(hr), math.sin(hr), math.cos(hp), math.sin(hp), math.cos(hy), math.sin(hy)
+    return np.array(
+        [
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy,
+        ]
+    )
+
+
+def quaternion_to_euler(quaternion: np.ndarray) -> np.ndarray:
+    """ZYX Euler angles (roll, pitch, yaw) [rad] of a quaternion (x, y, z, w)."""
+    x, y, z, w = (float(q) for q in quaternion)
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return np.array([roll, pitch, yaw])

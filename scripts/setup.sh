@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# Idempotent set-up: virtual environment in .venv, pinned requirements, colcon build of ros2_ws.
+# A second run with nothing changed takes seconds; a change under ros2_ws/src triggers a rebuild.
+set -euo pipefail
+root="$(cd "$(dirname "$0")/.." && pwd)"
+venv="${CDPR_VENV:-$root/.venv}"
+py="${PYTHON:-python3}"
+
+need() { command -v "$1" >/dev/null 2>&1 || { echo "setup: '$1' not found; install $2 (e.g. apt-get install $2)" >&2; exit 1; }; }
+need "$py" python3
+need cmake cmake
+need cc "gcc (build-essential)"
+need c++ "g++ (build-essential)"
+"$py" -c 'import sys; assert sys.version_info[:2] == (3, 11)' 2>/dev/null || {
+  echo "setup: Python 3.11 is required (the ROS 2 Jazzy wheels are cp311); found $("$py" --version 2>&1)" >&2; exit 1; }
+"$py" -c 'import venv, ensurepip' 2>/dev/null || { echo "setup: the python3 venv module is missing; install python3-venv" >&2; exit 1; }
+
+stamp_dir="$venv/.cdpr"
+req_hash="$(sha256sum "$root/requirements.txt" | cut -d' ' -f1)"
+if [ ! -x "$venv/bin/python" ]; then
+  echo "setup: creating virtual environment $venv"
+  "$py" -m venv "$venv"
+fi
+mkdir -p "$stamp_dir"
+if [ "$(cat "$stamp_dir/requirements.sha256" 2>/dev/null)" != "$req_hash" ]; then
+  echo "setup: installing pinned requirements (about 30 s)"
+  "$venv/bin/python" -m pip install --disable-pip-version-check -q -r "$root/requirements.txt"
+  echo "$req_hash" > "$stamp_dir/requirements.sha256"
+  rm -f "$stamp_dir/build.sha256"
+fi
+
+# shellcheck disable=SC1091
+. "$root/scripts/env.sh"
+src_hash="$(cd "$root/ros2_ws/src" && find . -type f -not -path '*/__pycache__/*' -not -name '*.pyc' -print0 \
+  | sort -z | xargs -0 sha256sum | sha256sum | cut -d' ' -f1)"
+if [ "$(cat "$stamp_dir/build.sha256" 2>/dev/null)" != "$src_hash" ] || [ ! -f "$root/ros2_ws/install/setup.bash" ]; then
+  echo "setup: colcon build"
+  (cd "$root/ros2_ws" && colcon --log-base log build --symlink-install \
+      --event-handlers console_cohesion- status- summary+ \
+      --cmake-args -DPython3_EXECUTABLE="$venv/bin/python" -DBUILD_TESTING=OFF >build.log 2>&1) || {
+    echo "setup: colcon build failed; last lines of ros2_ws/build.log:" >&2; tail -40 "$root/ros2_ws/build.log" >&2; exit 1; }
+  echo "$src_hash" > "$stamp_dir/build.sha256"
+fi
+echo "setup: ready (source scripts/env.sh to use the stack in your shell)"

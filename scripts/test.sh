@@ -1,0 +1,10 @@
+#!/usr/bin/env bash
+# Runs the whole test suite: sets up on first use (scripts/setup.sh), then pytest.
+# Extra arguments go to pytest (e.g. scripts/test.sh -k wrapping -x).
+set -euo pipefail
+root="$(cd "$(dirname "$0")/.." && pwd)"
+"$root/scripts/setup.sh"
+# shellcheck disable=SC1091
+. "$root/scripts/env.sh"
+cd "$root"
+exec python -m pytest tests "$@"
