@@ -8,6 +8,7 @@
   <license>Apache-2.0</license>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>cdpr_model</exec_depend>
+  <exec_depend>cdpr_common</exec_depend>
   <exec_depend>cdpr_sim</exec_depend>
   <exec_depend>cdpr_collision</exec_depend>
   <exec_depend>cdpr_control</exec_depend>

@@ -47,6 +47,9 @@ class RobotDescription:
     frame_bounds: np.ndarray = field(default_factory=lambda: np.zeros((3, 2)))
     source: str = ""
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "inverse_inertia", np.linalg.inv(self.inertia))
+
     @property
     def cable_count(self) -> int:
         """Number of cables m."""

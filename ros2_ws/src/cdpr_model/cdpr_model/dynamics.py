@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .description import RobotDescription
-from .kinematics import omega_to_euler_rate, omega_to_euler_rate_derivative, rotation_zyx
+from .kinematics import cross3, omega_to_euler_rate, omega_to_euler_rate_derivative, rotation_zyx
 
 
 def world_inertia(inertia_body: np.ndarray, rotation: np.ndarray) -> np.ndarray:
@@ -28,7 +28,7 @@ def spatial_inertia(mass: float, inertia_world: np.ndarray) -> np.ndarray:
 
 def coriolis_wrench(inertia_world: np.ndarray, omega: np.ndarray) -> np.ndarray:
     """C = [0; omega x I_w omega] (6,) [N, N m]."""
-    return np.concatenate((np.zeros(3), np.cross(omega, inertia_world @ omega)))
+    return np.concatenate((np.zeros(3), cross3(omega, inertia_world @ omega)))
 
 
 def platform_acceleration(
@@ -38,15 +38,19 @@ def platform_acceleration(
     cable_wrench: np.ndarray,
     external_wrench: np.ndarray | None = None,
 ) -> np.ndarray:
-    """[v_dot; omega_dot] (6,) from (3) given the cable wrench W tau (6,) [N, N m]."""
+    """[v_dot; omega_dot] (6,) from (3) given the cable wrench W tau (6,) [N, N m].
+
+    Uses I_w^-1 = R I_b^-1 R^T (no linear solve)."""
     inertia_w = world_inertia(description.inertia, rotation)
-    total = cable_wrench - coriolis_wrench(inertia_w, omega)
-    total[2] -= description.mass * description.gravity
+    total = np.array(cable_wrench, dtype=float)
     if external_wrench is not None:
-        total = total + external_wrench
-    linear = total[:3] / description.mass
-    angular = np.linalg.solve(inertia_w, total[3:])
-    return np.concatenate((linear, angular))
+        total += external_wrench
+    accel = np.empty(6)
+    accel[:3] = total[:3] / description.mass
+    accel[2] -= description.gravity
+    inv_inertia_w = rotation @ description.inverse_inertia @ rotation.T
+    accel[3:] = inv_inertia_w @ (total[3:] - cross3(omega, inertia_w @ omega))
+    return accel
 
 
 def state_derivative(
@@ -54,12 +58,17 @@ def state_derivative(
     state: np.ndarray,
     cable_wrench: np.ndarray,
     external_wrench: np.ndarray | None = None,
+    rotation: np.ndarray | None = None,
 ) -> np.ndarray:
-    """x_dot = [v, T(theta) omega, v_dot, omega_dot] (12,)."""
+    """x_dot = [v, T(theta) omega, v_dot, omega_dot] (12,); rotation = R(theta) if already known."""
     theta, omega = state[3:6], state[9:12]
-    rotation = rotation_zyx(theta)
-    accel = platform_acceleration(description, rotation, omega, cable_wrench, external_wrench)
-    return np.concatenate((state[6:9], omega_to_euler_rate(theta) @ omega, accel))
+    if rotation is None:
+        rotation = rotation_zyx(theta)
+    out = np.empty(12)
+    out[0:3] = state[6:9]
+    out[3:6] = omega_to_euler_rate(theta) @ omega
+    out[6:12] = platform_acceleration(description, rotation, omega, cable_wrench, external_wrench)
+    return out
 
 
 def output_dynamics(
@@ -73,7 +82,7 @@ def output_dynamics(
     theta, omega = state[3:6], state[9:12]
     rotation = rotation_zyx(theta)
     inertia_w = world_inertia(description.inertia, rotation)
-    inv_inertia_w = np.linalg.inv(inertia_w)
+    inv_inertia_w = rotation @ description.inverse_inertia @ rotation.T
     t = omega_to_euler_rate(theta)
     theta_dot = t @ omega
     t_dot = omega_to_euler_rate_derivative(theta, theta_dot)
@@ -82,7 +91,7 @@ def output_dynamics(
     f_p = np.concatenate(
         (
             [0.0, 0.0, -description.gravity],
-            t_dot @ omega - t_inv_i @ np.cross(omega, inertia_w @ omega),
+            t_dot @ omega - t_inv_i @ cross3(omega, inertia_w @ omega),
         )
     )
     return f_p, g_p, np.concatenate((state[6:9], theta_dot))

@@ -72,9 +72,23 @@ def straight_cables(exit_points: np.ndarray, anchor_points: np.ndarray) -> tuple
     return lengths, vectors / lengths[:, None]
 
 
+def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross products of (m, 3) arrays, transposed: (3, m) (faster than np.cross)."""
+    at, bt = a.T, b.T
+    return np.array((at[1] * bt[2] - at[2] * bt[1], at[2] * bt[0] - at[0] * bt[2], at[0] * bt[1] - at[1] * bt[0]))
+
+
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors (scalar arithmetic; faster than np.cross for one pair)."""
+    return np.array((a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]))
+
+
 def wrench_matrix(units: np.ndarray, lever_arms: np.ndarray) -> np.ndarray:
     """W (6, m), column i = [u_i; (R b_i) x u_i] (equation (3)); lever_arms = R b_i (m, 3)."""
-    return np.vstack((units.T, np.cross(lever_arms, units).T))
+    out = np.empty((6, units.shape[0]))
+    out[:3] = units.T
+    out[3:] = cross_rows(lever_arms, units)
+    return out
 
 
 def straight_wrench_matrix(

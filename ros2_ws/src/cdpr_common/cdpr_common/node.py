@@ -1,0 +1,159 @@
+"""Node lifecycle shared by every CDPR node: parameters with descriptions, QoS, diagnostics,
+rejection counters and a main() wrapper with clean SIGINT/SIGTERM shutdown.
+
+Invalid parameters or YAML stop a node at start-up: the constructor raises ConfigError (or
+cdpr_model's DescriptionError), run_node() logs the message, which names the field and the fix,
+and exits with status 2.
+"""
+from __future__ import annotations
+
+import signal
+import sys
+from collections import Counter
+from typing import Any, Callable, Sequence
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from cdpr_model.description import DescriptionError
+from cdpr_model.scenario import Scenario, load_scenario
+
+MODES = ("lockstep", "realtime")
+EXIT_CONFIG_ERROR = 2
+
+
+class ConfigError(ValueError):
+    """Invalid node parameter; the message names the parameter and the fix."""
+
+
+def publisher_qos(depth: int = 1000) -> QoSProfile:
+    """Reliable, transient-local, keep-last(depth): late-matched lockstep subscribers get history."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def subscriber_qos(mode: str, depth: int = 1000) -> QoSProfile:
+    """Reliable; transient-local in lockstep (no message lost to discovery), volatile in realtime
+    (compatible with drivers that publish volatile)."""
+    durability = DurabilityPolicy.TRANSIENT_LOCAL if mode == "lockstep" else DurabilityPolicy.VOLATILE
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=durability)
+
+
+class CdprNode(Node):
+    """Base node: declared parameters, scenario loading, diagnostics at 1 Hz, rejection counters."""
+
+    def __init__(self, name: str, **kwargs: Any) -> None:
+        super().__init__(name, **kwargs)
+        self.rejected: Counter[str] = Counter()
+        self.counters: Counter[str] = Counter()
+        self._diag_values: dict[str, str] = {}
+        self._diag_level = DiagnosticStatus.OK
+        self._diag_message = "ok"
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._diag_timer = None
+
+    # ---- parameters -------------------------------------------------------------------
+    def declare(self, name: str, default: Any, description: str, read_only: bool = True) -> Any:
+        """Declare a parameter with a description and return its value."""
+        descriptor = ParameterDescriptor(description=description, read_only=read_only)
+        return self.declare_parameter(name, default, descriptor).value
+
+    def declare_mode(self) -> str:
+        mode = self.declare("mode", "lockstep", "Timing mode: lockstep (sim time, exact-stamp inputs) or realtime (wall-clock timers).")
+        if mode not in MODES:
+            raise ConfigError(f"parameter 'mode': must be one of {', '.join(MODES)}, got '{mode}'")
+        return mode
+
+    def declare_scenario(self) -> Scenario:
+        """Parameters 'scenario' (bundled name or YAML path) and 'robot_description' (override)."""
+        ref = self.declare("scenario", "reference", "Scenario: bundled name (reference, withdraw, push, free) or YAML path.")
+        robot = self.declare("robot_description", "", "Robot description YAML path; empty = the scenario's robot.")
+        scenario = load_scenario(ref)
+        if robot:
+            from dataclasses import replace
+
+            from cdpr_model.description import load_description
+
+            scenario = replace(scenario, robot=load_description(robot))
+        return scenario
+
+    def positive(self, name: str, default: float, description: str) -> float:
+        value = self.declare(name, float(default), description)
+        if not (isinstance(value, (int, float)) and value > 0):
+            raise ConfigError(f"parameter '{name}': must be a positive number, got {value!r}")
+        return float(value)
+
+    # ---- diagnostics ------------------------------------------------------------------
+    def start_diagnostics(self, period_s: float = 1.0) -> None:
+        self._diag_timer = self.create_timer(period_s, self.publish_diagnostics)
+
+    def reject(self, reason: str, detail: str = "") -> None:
+        """Count a rejected input; logged (throttled) and reported in diagnostics."""
+        self.rejected[reason] += 1
+        self.get_logger().warning(f"rejected {reason}: {detail}", throttle_duration_sec=1.0)
+
+    def set_status(self, level: int, message: str) -> None:
+        self._diag_level, self._diag_message = level, message
+
+    def set_value(self, key: str, value: Any) -> None:
+        self._diag_values[key] = str(value)
+
+    def diagnostic_status(self) -> DiagnosticStatus:
+        status = DiagnosticStatus(name=self.get_fully_qualified_name(), hardware_id="cdpr")
+        level, message = self._diag_level, self._diag_message
+        if self.rejected and level == DiagnosticStatus.OK:
+            level, message = DiagnosticStatus.WARN, f"rejected {sum(self.rejected.values())} inputs"
+        status.level, status.message = level, message
+        values = {f"rejected.{k}": str(v) for k, v in sorted(self.rejected.items())}
+        values.update({f"count.{k}": str(v) for k, v in sorted(self.counters.items())})
+        values.update(self._diag_values)
+        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        return status
+
+    def publish_diagnostics(self) -> None:
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [self.diagnostic_status()]
+        self._diag_pub.publish(msg)
+
+
+def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
+    """rclpy.init, build the node, spin until SIGINT/SIGTERM; exit status 2 on a config error."""
+    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    executor = SingleThreadedExecutor()
+    stop = {"requested": False}
+
+    def _on_signal(signum, _frame):
+        stop["requested"] = True
+        executor.wake() if hasattr(executor, "wake") else None
+
+    signal.signal(signal.SIGINT, _on_signal)
+    signal.signal(signal.SIGTERM, _on_signal)
+    node = None
+    code = 0
+    try:
+        try:
+            node = factory()
+        except (ConfigError, DescriptionError, ValueError) as exc:
+            print(f"[ERROR] {exc}", file=sys.stderr, flush=True)
+            return EXIT_CONFIG_ERROR
+        executor.add_node(node)
+        while rclpy.ok() and not stop["requested"] and not getattr(node, "finished", False):
+            executor.spin_once(timeout_sec=0.1)
+        code = int(getattr(node, "exit_code", 0))
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if callable(close):
+                close()
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code

@@ -1,0 +1,18 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>cdpr_common</name>
+  <version>0.1.0</version>
+  <description>ROS 2 glue shared by the CDPR nodes: message conversions, validation, QoS, parameters, diagnostics and node lifecycle.</description>
+  <maintainer email="maintainers@cdpr-stack.org">CDPR stack maintainers</maintainer>
+  <license>Apache-2.0</license>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>cdpr_model</exec_depend>
+  <exec_depend>cdpr_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <test_depend>python3-pytest</test_depend>
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,266 @@
+"""Plant simulator core (no rclpy): rigid platform (3) driven by cables that may wrap on a
+cylinder (DESIGN sections 4, 5), integrated with classic RK4 at the plant rate.
+
+Per plant step of length dt (10 ms at 100 Hz), split into `substeps` RK4 steps:
+- the commanded tensions are made physical: a negative command slackens the cable (applied 0,
+  counted); with a winch time constant T > 0 the applied tension follows
+  tau(s) = tau_cmd + (tau_0 - tau_cmd) exp(-s / T) (exact first-order lag);
+- each RK4 stage builds the cable geometry with the wrap memory of the step start (the set of
+  wrapped cables changes only between steps: onset and unwrap are detected at step ends) and
+  the obstacle pose at the stage time, forms W from the first free segment at each anchor and
+  evaluates x_dot from cdpr_model.dynamics.state_derivative with the injected external wrench;
+- at the step end the wrap memory is updated (onset, side, unwrap).
+Measurements (as sensors would give them): pose/twist, true wrapped cable lengths and rates
+(encoders), applied tensions; optional seeded Gaussian noise, quantisation and latency.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field, replace
+from typing import Any, Mapping
+
+import numpy as np
+
+from cdpr_model.description import DescriptionError, RobotDescription
+from cdpr_model.dynamics import state_derivative
+from cdpr_model.feasibility import hold_wrench, wrench_feasibility
+from cdpr_model.kinematics import rotation_zyx, straight_wrench_matrix, wrench_matrix
+from cdpr_model.scenario import Scenario
+
+from .wrapping import CableGeometry, Cylinder, WrapMemory, cable_geometry, obstacle_force, update_memory
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """Sensor imperfections, all off by default. Standard deviations: position [m], angle [rad],
+    linear velocity [m/s], angular velocity [rad/s], cable length [m], length rate [m/s],
+    tension [N]; quanta (0 = none): length [m], tension [N]; latency in plant steps; RNG seed."""
+
+    position_std: float = 0.0
+    angle_std: float = 0.0
+    velocity_std: float = 0.0
+    angular_velocity_std: float = 0.0
+    length_std: float = 0.0
+    length_rate_std: float = 0.0
+    tension_std: float = 0.0
+    length_quantum: float = 0.0
+    tension_quantum: float = 0.0
+    latency_steps: int = 0
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """substeps: RK4 steps per plant step; winch_time_constant [s] (0 = ideal tension source)."""
+
+    substeps: int = 1
+    winch_time_constant: float = 0.0
+    sensors: SensorModel = field(default_factory=SensorModel)
+
+
+def plant_config_from_dict(data: Mapping[str, Any] | None) -> PlantConfig:
+    """Validate the `plant` section of a params/scenario mapping; errors name the field."""
+    data = dict(data or {})
+    sensors = dict(data.pop("sensors", {}) or {})
+    substeps = data.pop("substeps", 1)
+    lag = data.pop("winch_time_constant", 0.0)
+    if data:
+        raise DescriptionError(f"plant config: unknown field(s) {sorted(data)}; known: substeps, winch_time_constant, sensors")
+    if not isinstance(substeps, int) or substeps < 1:
+        raise DescriptionError(f"plant config field 'substeps': must be an integer >= 1, got {substeps!r}")
+    if not isinstance(lag, (int, float)) or not math.isfinite(lag) or lag < 0:
+        raise DescriptionError(f"plant config field 'winch_time_constant': must be >= 0 s, got {lag!r}")
+    known = SensorModel.__dataclass_fields__
+    for key, value in sensors.items():
+        if key not in known:
+            raise DescriptionError(f"plant config field 'sensors.{key}': unknown; known: {', '.join(known)}")
+        if key in ("latency_steps", "seed"):
+            if not isinstance(value, int) or value < 0:
+                raise DescriptionError(f"plant config field 'sensors.{key}': must be an integer >= 0, got {value!r}")
+        elif not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+            raise DescriptionError(f"plant config field 'sensors.{key}': must be a number >= 0, got {value!r}")
+    return PlantConfig(substeps=substeps, winch_time_constant=float(lag), sensors=SensorModel(**sensors))
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the sensors report at time t [s]: state x (12,), cable lengths [m], rates [m/s],
+    tensions [N] (applied, as load cells read them)."""
+
+    time: float
+    state: np.ndarray
+    lengths: np.ndarray
+    length_rates: np.ndarray
+    tensions: np.ndarray
+
+
+@dataclass(frozen=True)
+class WrapSnapshot:
+    """Ground truth of the wrapping at time t (for sim/wrap)."""
+
+    time: float
+    geometry: CableGeometry
+    obstacle: Cylinder | None
+    obstacle_force: np.ndarray
+
+
+def initial_state(scenario: Scenario) -> np.ndarray:
+    """x_0: the scenario's start pose at rest."""
+    return np.concatenate((scenario.start_position, scenario.start_orientation, np.zeros(6)))
+
+
+class PlantSimulator:
+    """Fixed-step simulator of the platform with wrapping cables; deterministic for a seed."""
+
+    def __init__(self, scenario: Scenario, config: PlantConfig = PlantConfig(), state: np.ndarray | None = None) -> None:
+        self.scenario = scenario
+        self.config = config
+        robot = scenario.robot
+        self.model: RobotDescription = robot if scenario.payload_mass is None else robot.with_mass(scenario.payload_mass)
+        self.dt = scenario.plant_period
+        self.step_index = 0
+        self.state = initial_state(scenario) if state is None else np.array(state, dtype=float)
+        m = robot.cable_count
+        self.applied_tensions = np.zeros(m)
+        self.slack_count = 0
+        self.memory = WrapMemory.unwrapped(m)
+        self._rng = np.random.default_rng(config.sensors.seed)
+        self._delay: deque[Measurement] = deque()
+        self._static_obstacle: Cylinder | None = None
+        self._geometry = self._geometry_at(self.state, 0.0, self.memory)
+
+    # ---- geometry ---------------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        """Simulation time [s] (exact multiple of dt)."""
+        return self.step_index * self.dt
+
+    def obstacle_at(self, t: float) -> Cylinder | None:
+        """The obstacle at time t (the static cylinder is built once)."""
+        spec = self.scenario.obstacle
+        if spec is None:
+            return None
+        if spec.motion is None or t <= spec.motion.start_time:
+            if self._static_obstacle is None:
+                self._static_obstacle = Cylinder(center=spec.center, axis=spec.axis, radius=spec.radius, length=spec.length)
+            return self._static_obstacle
+        return Cylinder(center=spec.center_at(t), axis=spec.axis, radius=spec.radius, length=spec.length)
+
+    def _geometry_at(self, state: np.ndarray, t: float, memory: WrapMemory, rotation: np.ndarray | None = None) -> CableGeometry:
+        rotation = rotation_zyx(state[3:6]) if rotation is None else rotation
+        anchors = state[0:3] + self.model.anchors @ rotation.T
+        return cable_geometry(self.model.exit_points, anchors, self.obstacle_at(t), memory)
+
+    def external_wrench(self, t: float) -> np.ndarray:
+        """Injected wrench on the platform [N, N m] (the "push" variant), world frame."""
+        push = self.scenario.push
+        return np.zeros(6) if push is None else push.wrench(t)
+
+    # ---- dynamics ---------------------------------------------------------------------
+    def _derivative(self, state: np.ndarray, t: float, tensions: np.ndarray) -> np.ndarray:
+        rotation = rotation_zyx(state[3:6])
+        lever = self.model.anchors @ rotation.T
+        geometry = cable_geometry(self.model.exit_points, state[0:3] + lever, self.obstacle_at(t), self.memory)
+        wrench = wrench_matrix(geometry.unit_at_anchor, lever) @ tensions
+        return state_derivative(self.model, state, wrench, self.external_wrench(t), rotation)
+
+    def _tension_at(self, start: np.ndarray, command: np.ndarray, elapsed: float) -> np.ndarray:
+        lag = self.config.winch_time_constant
+        if lag <= 0.0:
+            return command
+        return command + (start - command) * math.exp(-elapsed / lag)
+
+    def step(self, tension_command: np.ndarray) -> None:
+        """Advance one plant period with the commanded tensions [N] held (zero-order hold)."""
+        command = np.asarray(tension_command, dtype=float)
+        if command.shape != self.applied_tensions.shape or not np.all(np.isfinite(command)):
+            raise ValueError(f"tension command must be {self.applied_tensions.size} finite values")
+        slack = command < 0.0
+        self.slack_count += int(np.count_nonzero(slack))
+        command = np.where(slack, 0.0, command)
+        h = self.dt / self.config.substeps
+        t0 = self.time
+        tau0 = self.applied_tensions
+        x = self.state
+        for i in range(self.config.substeps):
+            ts = t0 + i * h
+            e0 = i * h
+            tau_a = self._tension_at(tau0, command, e0)
+            tau_m = self._tension_at(tau0, command, e0 + 0.5 * h)
+            tau_b = self._tension_at(tau0, command, e0 + h)
+            k1 = self._derivative(x, ts, tau_a)
+            k2 = self._derivative(x + 0.5 * h * k1, ts + 0.5 * h, tau_m)
+            k3 = self._derivative(x + 0.5 * h * k2, ts + 0.5 * h, tau_m)
+            k4 = self._derivative(x + h * k3, ts + h, tau_b)
+            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        self.state = x
+        self.applied_tensions = self._tension_at(tau0, command, self.dt)
+        self.step_index += 1
+        t1 = self.time
+        rotation = rotation_zyx(x[3:6])
+        anchors = x[0:3] + self.model.anchors @ rotation.T
+        self.memory = update_memory(self.model.exit_points, anchors, self.obstacle_at(t1), self.memory)
+        self._geometry = self._geometry_at(x, t1, self.memory, rotation)
+
+    # ---- outputs ----------------------------------------------------------------------
+    def length_rates(self) -> np.ndarray:
+        """Cable length rates [m/s]: -u_B.(B_dot - V) + u_A.V with V the obstacle velocity."""
+        x = self.state
+        lever = self.model.anchors @ rotation_zyx(x[3:6]).T
+        anchor_velocity = x[6:9] + np.cross(x[9:12], lever)
+        geometry = self._geometry
+        rates = -np.einsum("ij,ij->i", geometry.unit_at_anchor, anchor_velocity)
+        spec = self.scenario.obstacle
+        if spec is not None and spec.motion is not None and self.time > spec.motion.start_time and np.any(geometry.wrapped):
+            velocity = spec.motion.direction * spec.motion.speed
+            wrapped = geometry.wrapped
+            rates[wrapped] += (geometry.unit_at_anchor[wrapped] + geometry.unit_at_exit[wrapped]) @ velocity
+        return rates
+
+    def true_measurement(self) -> Measurement:
+        """Noise-free measurement at the current time."""
+        return Measurement(self.time, self.state.copy(), self._geometry.length.copy(), self.length_rates(), self.applied_tensions.copy())
+
+    def measure(self) -> Measurement:
+        """Measurement with the configured sensor model (noise, quantisation, latency)."""
+        s = self.config.sensors
+        meas = self.true_measurement()
+        if s.position_std or s.angle_std or s.velocity_std or s.angular_velocity_std:
+            std = np.repeat([s.position_std, s.angle_std, s.velocity_std, s.angular_velocity_std], 3)
+            meas = replace(meas, state=meas.state + self._rng.normal(0.0, 1.0, 12) * std)
+        m = meas.lengths.size
+        lengths = meas.lengths + (self._rng.normal(0.0, s.length_std, m) if s.length_std else 0.0)
+        rates = meas.length_rates + (self._rng.normal(0.0, s.length_rate_std, m) if s.length_rate_std else 0.0)
+        tensions = meas.tensions + (self._rng.normal(0.0, s.tension_std, m) if s.tension_std else 0.0)
+        if s.length_quantum:
+            lengths = np.round(lengths / s.length_quantum) * s.length_quantum
+        if s.tension_quantum:
+            tensions = np.round(tensions / s.tension_quantum) * s.tension_quantum
+        meas = replace(meas, lengths=lengths, length_rates=rates, tensions=tensions)
+        if s.latency_steps == 0:
+            return meas
+        self._delay.append(meas)
+        delayed = self._delay[0] if len(self._delay) > s.latency_steps else self._delay[-1]
+        if len(self._delay) > s.latency_steps:
+            self._delay.popleft()
+        return replace(delayed, time=meas.time)
+
+    def wrap_snapshot(self) -> WrapSnapshot:
+        """Ground truth of the wrap and the cables' force on the obstacle at the current time."""
+        x = self.state
+        anchors = x[0:3] + self.model.anchors @ rotation_zyx(x[3:6]).T
+        force = obstacle_force(self._geometry, self.model.exit_points, anchors, self.applied_tensions)
+        return WrapSnapshot(self.time, self._geometry, self.obstacle_at(self.time), force)
+
+    def hold_tensions(self) -> np.ndarray:
+        """Minimum-norm tensions holding the current pose statically (straight-cable model) [N]."""
+        robot = self.model
+        w = straight_wrench_matrix(robot.exit_points, robot.anchors, self.state[0:3], self.state[3:6])
+        hold = wrench_feasibility(w, hold_wrench(robot.gravity_wrench), robot.tension_min, robot.tension_max)
+        return np.clip(hold.tensions, robot.tension_min, robot.tension_max)
+
+    def anchors_world(self) -> np.ndarray:
+        """B_i in the world [m] at the current state."""
+        x = self.state
+        return x[0:3] + self.model.anchors @ rotation_zyx(x[3:6]).T
