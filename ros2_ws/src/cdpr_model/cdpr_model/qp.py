@@ -2,9 +2,14 @@
 
 minimise 1/2 x^T H x + g^T x  s.t.  A x = b,  l <= C x <= u,  lb <= x <= ub.
 
-Each solve builds a fresh proxsuite problem (cold start): results then depend only on the
-problem data, which keeps lockstep runs and replays bit-identical. Warm starting was measured
-to move x by up to 6.5e-4 at eps_abs 1e-6, so it is not used.
+Each solve builds a fresh proxsuite problem (cold start). Warm starting was measured to move x
+by up to 6.5e-4 at eps_abs 1e-6, so it is not used. proxsuite itself was measured here to return
+results that differ by ~1e-14 between identical calls in one process (memory-alignment dependent
+vectorisation), which would break bit-identical lockstep runs and replays. The solution is
+therefore *polished*: the active set is read off proxsuite's primal/dual solution and the
+equality-constrained KKT system of that active set is solved with numpy (a pure function of the
+problem data). The polished point is accepted only if it is primal feasible and its multipliers
+have the right signs; otherwise proxsuite's solution is returned (flag `polished` False).
 """
 from __future__ import annotations
 
@@ -39,6 +44,8 @@ class QPResult:
     iterations: int
     solve_time: float
 
+    polished: bool = False
+
     @property
     def solved(self) -> bool:
         return self.status == STATUS_SOLVED and bool(np.all(np.isfinite(self.x)))
@@ -51,6 +58,8 @@ class QPSettings:
     eps_abs: float = 1e-9
     eps_rel: float = 0.0
     max_iter: int = 1000
+    polish: bool = True
+    active_tolerance: float = 1e-7
 
 
 def solve_box_qp(
@@ -82,7 +91,7 @@ def solve_box_qp(
     res = qp.results
     status = _STATUS.get(res.info.status, STATUS_INFEASIBLE)
     z_all = np.array(res.z, copy=True)
-    return QPResult(
+    result = QPResult(
         x=np.array(res.x, copy=True),
         y=np.array(res.y, copy=True),
         z=z_all[:n_in],
@@ -91,3 +100,76 @@ def solve_box_qp(
         iterations=int(res.info.iter),
         solve_time=elapsed,
     )
+    if settings.polish and status == STATUS_SOLVED:
+        polished = _polish(result, hessian, gradient, lower_box, upper_box, eq_matrix, eq_vector,
+                           in_matrix, in_lower, in_upper, settings.active_tolerance)
+        if polished is not None:
+            return polished
+    return result
+
+
+def _polish(result: QPResult, hessian, gradient, lower_box, upper_box, eq_matrix, eq_vector,
+            in_matrix, in_lower, in_upper, tol: float) -> QPResult | None:
+    """Solve the KKT system of the active set read off `result`; None if it does not verify."""
+    x = result.x
+    n = x.size
+    scale = max(1.0, float(np.max(np.abs(x))))
+    at_lower = (x - lower_box <= tol * scale) | (result.z_box < -tol)
+    at_upper = ((upper_box - x <= tol * scale) | (result.z_box > tol)) & ~at_lower
+    fixed = at_lower | at_upper
+    x_fixed = np.where(at_lower, lower_box, upper_box)
+    rows, rhs = [], []
+    if eq_matrix is not None and eq_matrix.shape[0]:
+        rows.append(eq_matrix)
+        rhs.append(eq_vector)
+    in_active_lower = in_active_upper = np.zeros(0, dtype=bool)
+    if in_matrix is not None and in_matrix.shape[0]:
+        cx = in_matrix @ x
+        in_active_lower = (cx - in_lower <= tol * max(1.0, float(np.max(np.abs(cx))))) | (result.z < -tol)
+        in_active_upper = ((in_upper - cx <= tol * max(1.0, float(np.max(np.abs(cx))))) | (result.z > tol)) & ~in_active_lower
+        active = in_active_lower | in_active_upper
+        if np.any(active):
+            rows.append(in_matrix[active])
+            rhs.append(np.where(in_active_lower, in_lower, in_upper)[active])
+    free = ~fixed
+    nf = int(np.count_nonzero(free))
+    e_mat = np.vstack(rows) if rows else np.zeros((0, n))
+    e_vec = np.concatenate(rhs) if rhs else np.zeros(0)
+    ne = e_mat.shape[0]
+    if ne > nf:
+        return None
+    kkt = np.zeros((nf + ne, nf + ne))
+    kkt[:nf, :nf] = hessian[np.ix_(free, free)]
+    kkt[:nf, nf:] = e_mat[:, free].T
+    kkt[nf:, :nf] = e_mat[:, free]
+    xf_fixed = x_fixed[fixed]
+    top = -gradient[free] - hessian[np.ix_(free, fixed)] @ xf_fixed
+    bottom = e_vec - e_mat[:, fixed] @ xf_fixed
+    try:
+        sol = np.linalg.solve(kkt, np.concatenate((top, bottom)))
+    except np.linalg.LinAlgError:
+        return None
+    xp = x_fixed.copy()
+    xp[free] = sol[:nf]
+    mult = sol[nf:]
+    # multipliers: H x + g + E^T mult + z_box = 0 (proxsuite's sign convention)
+    z_box = np.zeros(n)
+    stationarity = hessian @ xp + gradient + e_mat.T @ mult
+    z_box[fixed] = -stationarity[fixed]
+    n_eq = 0 if eq_matrix is None else eq_matrix.shape[0]
+    y = mult[:n_eq]
+    z = np.zeros(0 if in_matrix is None else in_matrix.shape[0])
+    if z.size:
+        z[in_active_lower | in_active_upper] = mult[n_eq:]
+    feas_tol = 1e-9 * max(1.0, float(np.max(np.abs(xp))))
+    ok = bool(np.all(np.isfinite(xp))) and np.all(xp >= lower_box - feas_tol) and np.all(xp <= upper_box + feas_tol)
+    ok = ok and np.all(z_box[at_lower] <= tol) and np.all(z_box[at_upper] >= -tol)
+    if z.size:
+        cx = in_matrix @ xp
+        ok = ok and np.all(cx >= in_lower - feas_tol * max(1.0, float(np.max(np.abs(cx))))) and np.all(
+            cx <= in_upper + feas_tol * max(1.0, float(np.max(np.abs(cx)))))
+        ok = ok and np.all(z[in_active_lower] <= tol) and np.all(z[in_active_upper] >= -tol)
+    if not ok:
+        return None
+    return QPResult(x=np.clip(xp, lower_box, upper_box), y=y, z=z, z_box=z_box, status=result.status,
+                    iterations=result.iterations, solve_time=result.solve_time, polished=True)

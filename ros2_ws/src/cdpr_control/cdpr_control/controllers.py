@@ -1,0 +1,466 @@
+"""Output-tracking controllers of the platform (DESIGN section 6) and the shared control tick.
+
+Output y = [p; theta] (6,), y_dot = [v; T omega]; output dynamics (12): y_ddot = F_p + G_p u + d_y,
+with u (m,) the cable tensions [N]. Error eta = [y - y_d; y_dot - yd_dot] (12,),
+b = F_p + G_p u - yd_ddot (6,) the output-acceleration error along the chain eta_dot = F eta + G b.
+
+Controllers (common interface ``compute(t, state, bounds, y_d, yd_dot, yd_ddot, W, F_p, G_p)``):
+
+- :class:`ClfQpController` with an ISS gain: RES-ISS-CLF-QP (17)/(18); decision z = (u, delta)
+      minimise ||G_p u + F_p - yd_ddot||^2 + lambda ||u||^2 + p_delta delta^2
+      s.t.     L_FV + L_GV b + (c3/eps) V_eps + (1/eps_bar) ||L_GV||^2 <= delta,
+               tau_min <= u <= (I - S(t)) tau_max,  delta >= 0.
+  Sign of the ISS term: the paper's printed (17) shows (1/eps_bar)||L_GV||^2 on the right-hand
+  side, which would *weaken* the decrease condition. Here it is on the left, as in the ISS-CLF of
+  Kolathaya et al. (RA-L 2018): it adds damping along L_GV and gives
+  V_dot <= -(c3/eps) V_eps + (eps_bar/4) ||d||^2 for a disturbance d on the output acceleration.
+- :class:`ClfQpController` without an ISS gain, eps = 1: the nominal CLF-QP.
+- :class:`PidController`: Cartesian PID on y with acceleration feed-forward and inverse output
+  dynamics (gravity and inertia compensation); its tensions come from the allocator only.
+
+:func:`controller_step` evaluates the model terms (W, F_p, G_p from cdpr_model, straight cables at
+the measured pose) and runs a controller; :func:`control_tick` adds the allocator (1). The
+controller node, the allocator node and in-process closed loops all go through these functions.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping, Protocol
+
+import numpy as np
+
+from cdpr_model.description import DescriptionError, RobotDescription, read_yaml
+from cdpr_model.dynamics import output_dynamics, world_inertia
+from cdpr_model.kinematics import euler_rate_to_omega, omega_to_euler_rate, rotation_zyx, straight_wrench_matrix
+from cdpr_model.qp import STATUS_MAX_ITER, STATUS_SOLVED, QPSettings, solve_box_qp
+
+from .allocator import AllocationResult, AllocatorSettings, TensionAllocator
+from .clf import OUTPUT_DIM, ResClf
+from .trajectory import Trajectory
+
+CONTROLLER_NAMES = ("res_iss_clf_qp", "clf_qp", "pid")
+
+# Same values as the cdpr_msgs/ControllerStatus constants (the core does not import messages).
+QP_SOLVED = 0
+QP_MAX_ITER = 1
+QP_INFEASIBLE = 2
+QP_NOT_RUN = 3
+QP_STALE_INPUT = 4
+
+
+class ControlConfigError(ValueError):
+    """Invalid control configuration; the message names the field and the fix."""
+
+
+# ---------------------------------------------------------------------------------------------
+# configuration
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ClfQpGains:
+    """epsilon (0, 1] RES rate parameter; epsilon_bar [s^2-ish] ISS gain (None = no ISS term);
+    regularization lambda [(m/s^2)^2 / N^2] on ||u||^2; slack_weight p_delta on delta^2."""
+
+    epsilon: float
+    epsilon_bar: float | None
+    regularization: float
+    slack_weight: float
+
+
+@dataclass(frozen=True)
+class PidGains:
+    """Per output axis (x, y, z, roll, pitch, yaw): kp [1/s^2], ki [1/s^3], kd [1/s];
+    integral_limit: bound on |integral of e| [m s, rad s] (anti-windup)."""
+
+    kp: np.ndarray
+    ki: np.ndarray
+    kd: np.ndarray
+    integral_limit: np.ndarray
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """Everything read from control.yaml (see the bundled file for the meaning of each field)."""
+
+    care_q: float
+    care_r: float
+    res_iss_clf_qp: ClfQpGains
+    clf_qp: ClfQpGains
+    pid: PidGains
+    lyapunov_epsilon: float
+    qp: QPSettings
+    allocator: AllocatorSettings
+    source: str = ""
+
+
+def _section(data: Mapping[str, Any], key: str) -> Mapping[str, Any]:
+    value = data.get(key)
+    if not isinstance(value, Mapping):
+        raise ControlConfigError(f"control config field '{key}': is missing or not a mapping; copy it from the bundled control.yaml")
+    return value
+
+
+def _number(section: Mapping[str, Any], path: str, key: str, low: float = 0.0, high: float = np.inf,
+            include_low: bool = False) -> float:
+    value = section.get(key)
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value)
+    ok = ok and (value >= low if include_low else value > low) and value <= high
+    if not ok:
+        bound = f"{'>=' if include_low else '>'} {low}" + (f" and <= {high}" if np.isfinite(high) else "")
+        raise ControlConfigError(f"control config field '{path}.{key}': must be a number {bound}, got {value!r}")
+    return float(value)
+
+
+def _axis_vector(section: Mapping[str, Any], path: str, key: str, allow_zero: bool) -> np.ndarray:
+    raw = section.get(key)
+    try:
+        arr = np.asarray(raw, dtype=float)
+    except (TypeError, ValueError):
+        arr = np.full(1, np.nan)
+    if arr.ndim == 0:
+        arr = np.full(OUTPUT_DIM, float(arr))
+    ok = arr.shape == (OUTPUT_DIM,) and bool(np.all(np.isfinite(arr))) and bool(np.all(arr >= 0 if allow_zero else arr > 0))
+    if not ok:
+        sign = "non-negative" if allow_zero else "positive"
+        raise ControlConfigError(
+            f"control config field '{path}.{key}': must be a {sign} number or a list of 6 {sign} numbers "
+            f"(x, y, z, roll, pitch, yaw), got {raw!r}"
+        )
+    return arr
+
+
+def _clf_gains(section: Mapping[str, Any], path: str, iss: bool) -> ClfQpGains:
+    epsilon_bar = _number(section, path, "epsilon_bar") if iss else None
+    if not iss and section.get("epsilon_bar") is not None:
+        raise ControlConfigError(f"control config field '{path}.epsilon_bar': the nominal CLF-QP has no ISS term; remove it")
+    return ClfQpGains(
+        epsilon=_number(section, path, "epsilon", high=1.0),
+        epsilon_bar=epsilon_bar,
+        regularization=_number(section, path, "regularization"),
+        slack_weight=_number(section, path, "slack_weight"),
+    )
+
+
+def control_config_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> ControlConfig:
+    """Validate a parsed control configuration (fields as in config/control.yaml)."""
+    if not isinstance(data, Mapping):
+        raise ControlConfigError("control config: the file must contain a mapping of sections (clf, res_iss_clf_qp, ...)")
+    clf = _section(data, "clf")
+    pid = _section(data, "pid")
+    qp = _section(data, "qp")
+    alloc = _section(data, "allocator")
+    max_iter = qp.get("max_iter")
+    if not isinstance(max_iter, int) or isinstance(max_iter, bool) or max_iter < 1:
+        raise ControlConfigError(f"control config field 'qp.max_iter': must be a positive integer, got {max_iter!r}")
+    qp_settings = QPSettings(eps_abs=_number(qp, "qp", "eps_abs"), eps_rel=_number(qp, "qp", "eps_rel", include_low=True),
+                             max_iter=max_iter)
+    return ControlConfig(
+        care_q=_number(clf, "clf", "q"),
+        care_r=_number(clf, "clf", "r"),
+        res_iss_clf_qp=_clf_gains(_section(data, "res_iss_clf_qp"), "res_iss_clf_qp", iss=True),
+        clf_qp=_clf_gains(_section(data, "clf_qp"), "clf_qp", iss=False),
+        pid=PidGains(
+            kp=_axis_vector(pid, "pid", "kp", False),
+            ki=_axis_vector(pid, "pid", "ki", True),
+            kd=_axis_vector(pid, "pid", "kd", False),
+            integral_limit=_axis_vector(pid, "pid", "integral_limit", False),
+        ),
+        lyapunov_epsilon=_number(pid, "pid", "lyapunov_epsilon", high=1.0),
+        qp=qp_settings,
+        allocator=AllocatorSettings(
+            wrench_tolerance=_number(alloc, "allocator", "wrench_tolerance"),
+            least_squares_regularization=_number(alloc, "allocator", "least_squares_regularization"),
+            qp=qp_settings,
+        ),
+        source=source,
+    )
+
+
+def bundled_control_config() -> Path:
+    """Path of the bundled cdpr_control/config/control.yaml."""
+    return Path(str(resources.files("cdpr_control") / "config" / "control.yaml"))
+
+
+def load_control_config(path: str | Path | None = None) -> ControlConfig:
+    """Load and validate control.yaml; None or '' loads the bundled file."""
+    path = bundled_control_config() if path in (None, "") else Path(path)
+    try:
+        data = read_yaml(path, "control config")
+    except DescriptionError as exc:
+        raise ControlConfigError(str(exc)) from None
+    return control_config_from_dict(data, source=str(path))
+
+
+# ---------------------------------------------------------------------------------------------
+# controller output and helpers
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ControlOutput:
+    """One control tick (fields of cdpr_msgs/ControllerStatus).
+
+    tensions_proposal (m,) [N] (empty for PID); wrench (6,) commanded W u (or the PID wrench)
+    [N, N m]; lyapunov V_eps [-]; lyapunov_rate L_FV + L_GV b [1/s]; lyapunov_bound
+    -(c3/eps) V_eps - (1/eps_bar)||L_GV||^2 [1/s]; slack delta [1/s]; error eta (12,);
+    qp_status QP_*; solve_time [s]; iterations; fallback: name of the fallback used ('' = none).
+    """
+
+    tensions_proposal: np.ndarray
+    wrench: np.ndarray
+    lyapunov: float
+    lyapunov_rate: float
+    lyapunov_bound: float
+    slack: float
+    error: np.ndarray
+    qp_status: int
+    solve_time: float
+    iterations: int
+    fallback: str = ""
+
+
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    """Angles wrapped to [-pi, pi) [rad]."""
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def output_error(state: np.ndarray, y_dot: np.ndarray, y_d: np.ndarray, yd_dot: np.ndarray) -> np.ndarray:
+    """eta = [y - y_d; y_dot - yd_dot] (12,), orientation error wrapped to [-pi, pi)."""
+    position_error = np.concatenate((state[0:3] - y_d[0:3], wrap_angle(state[3:6] - y_d[3:6])))
+    return np.concatenate((position_error, y_dot - yd_dot))
+
+
+def euler_rates(state: np.ndarray) -> np.ndarray:
+    """y_dot = [v; T(theta) omega] (6,)."""
+    return np.concatenate((state[6:9], omega_to_euler_rate(state[3:6]) @ state[9:12]))
+
+
+def qp_status_code(solver_status: int, finite: bool) -> int:
+    """cdpr_model.qp status -> ControllerStatus.QP_* (non-finite solution = infeasible)."""
+    if solver_status == STATUS_SOLVED and finite:
+        return QP_SOLVED
+    return QP_MAX_ITER if solver_status == STATUS_MAX_ITER else QP_INFEASIBLE
+
+
+class Controller(Protocol):
+    name: str
+
+    def compute(self, t: float, state: np.ndarray, bounds: tuple[np.ndarray, np.ndarray], y_d: np.ndarray,
+                yd_dot: np.ndarray, yd_ddot: np.ndarray, W: np.ndarray, F_p: np.ndarray, G_p: np.ndarray,
+                y_dot: np.ndarray | None = None) -> ControlOutput: ...
+
+    def reset(self) -> None: ...
+
+
+# ---------------------------------------------------------------------------------------------
+# CLF-QP controllers (17)/(18)
+# ---------------------------------------------------------------------------------------------
+class ClfQpController:
+    """RES-ISS-CLF-QP (gains.epsilon_bar set) or nominal CLF-QP (epsilon_bar None).
+
+    QP in z = (u, delta_s) with delta = delta_s / sqrt(p_delta) (a change of variable that keeps
+    the Hessian well conditioned; the optimisation problem is unchanged), proxsuite through
+    cdpr_model.qp.solve_box_qp:  H = 2 blockdiag(G_p^T G_p + lambda I, 1),
+    g = [2 G_p^T (F_p - yd_ddot); 0], one inequality row [L_GV G_p, -1/sqrt(p_delta)] z <=
+    -L_FV - L_GV (F_p - yd_ddot) - (c3/eps) V_eps - (1/eps_bar)||L_GV||^2 (row normalised), box
+    [tau_min, 0] <= z <= [upper, inf].
+
+    Fallback when the QP is not solved (status, non-finite x): (1) bounded least squares of the
+    RES-LQR nominal acceleration a = yd_ddot - L_GV^T/(2 eps) without the CLF row
+    (min ||G_p u + F_p - a||^2 + lambda ||u||^2 in the box); (2) if that fails too, the previous
+    tensions clipped to the current bounds, or before any tick the min-norm gravity-holding
+    tensions clipped to the bounds. qp_status keeps the failing status (QP_MAX_ITER /
+    QP_INFEASIBLE) and ControlOutput.fallback names the fallback.
+    """
+
+    def __init__(self, name: str, description: RobotDescription, gains: ClfQpGains, care_q: float = 25.0,
+                 care_r: float = 1.0, qp_settings: QPSettings = QPSettings()) -> None:
+        self.name = name
+        self.description = description
+        self.gains = gains
+        self.clf = ResClf(gains.epsilon, care_q, care_r)
+        self.qp_settings = qp_settings
+        self._iss_gain = 0.0 if gains.epsilon_bar is None else 1.0 / gains.epsilon_bar
+        self._slack_scale = 1.0 / np.sqrt(gains.slack_weight)
+        self._previous: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self._previous = None
+
+    def constraint_terms(self, eta: np.ndarray) -> tuple[float, float, np.ndarray, float]:
+        """(V_eps, L_FV, L_GV, decay) with decay = (c3/eps) V_eps + (1/eps_bar)||L_GV||^2, the
+        terms of the CLF row: L_FV + L_GV b + decay <= delta."""
+        terms = self.clf.terms(eta)
+        decay = self.clf.decay_rate * terms.value + self._iss_gain * float(terms.lg @ terms.lg)
+        return terms.value, terms.lf, terms.lg, decay
+
+    def compute(self, t: float, state: np.ndarray, bounds: tuple[np.ndarray, np.ndarray], y_d: np.ndarray,
+                yd_dot: np.ndarray, yd_ddot: np.ndarray, W: np.ndarray, F_p: np.ndarray, G_p: np.ndarray,
+                y_dot: np.ndarray | None = None) -> ControlOutput:
+        lower, upper = bounds
+        m = G_p.shape[1]
+        eta = output_error(state, euler_rates(state) if y_dot is None else y_dot, y_d, yd_dot)
+        value, lf, lg, decay = self.constraint_terms(eta)
+        drift = F_p - yd_ddot
+        lam = self.gains.regularization
+        hessian = np.zeros((m + 1, m + 1))
+        hessian[:m, :m] = 2.0 * (G_p.T @ G_p + lam * np.eye(m))
+        hessian[m, m] = 2.0
+        gradient = np.concatenate((2.0 * (G_p.T @ drift), [0.0]))
+        row = np.concatenate((lg @ G_p, [-self._slack_scale]))
+        rhs = -lf - float(lg @ drift) - decay
+        norm = float(np.linalg.norm(row))
+        box_low = np.concatenate((lower, [0.0]))
+        box_up = np.concatenate((upper, [np.inf]))
+        result = solve_box_qp(hessian, gradient, box_low, box_up, in_matrix=(row / norm)[None, :],
+                              in_lower=np.array([-np.inf]), in_upper=np.array([rhs / norm]), settings=self.qp_settings)
+        status = qp_status_code(result.status, bool(np.all(np.isfinite(result.x))))
+        solve_time, iterations, fallback = result.solve_time, result.iterations, ""
+        if status == QP_SOLVED:
+            u = np.clip(result.x[:m], lower, upper)
+            slack = max(float(result.x[m]) * self._slack_scale, 0.0)
+        else:
+            u, extra_time, extra_iter, fallback = self._fallback(eta, W, G_p, drift, lower, upper)
+            solve_time, iterations, slack = solve_time + extra_time, iterations + extra_iter, np.nan
+        b = drift + G_p @ u
+        rate = lf + float(lg @ b)
+        if status != QP_SOLVED:
+            slack = max(rate + decay, 0.0)  # the relaxation the fallback tensions actually need
+        self._previous = u
+        return ControlOutput(u, W @ u, value, rate, -decay, slack, eta, status, solve_time, iterations, fallback)
+
+    def _fallback(self, eta: np.ndarray, W: np.ndarray, G_p: np.ndarray, drift: np.ndarray, lower: np.ndarray,
+                  upper: np.ndarray) -> tuple[np.ndarray, float, int, str]:
+        m = G_p.shape[1]
+        target = self.clf.nominal_feedback(eta) - drift  # G_p u = a - F_p
+        result = solve_box_qp(2.0 * (G_p.T @ G_p + self.gains.regularization * np.eye(m)), -2.0 * (G_p.T @ target),
+                              lower, upper, settings=self.qp_settings)
+        if result.solved:
+            return np.clip(result.x, lower, upper), result.solve_time, result.iterations, "nominal_least_squares"
+        if self._previous is not None:
+            return np.clip(self._previous, lower, upper), result.solve_time, result.iterations, "previous_tensions"
+        hold = np.linalg.pinv(W) @ (-self.description.gravity_wrench)
+        return np.clip(hold, lower, upper), result.solve_time, result.iterations, "gravity_hold"
+
+
+# ---------------------------------------------------------------------------------------------
+# PID-QP baseline
+# ---------------------------------------------------------------------------------------------
+def inverse_output_dynamics(description: RobotDescription, state: np.ndarray, acceleration: np.ndarray,
+                            F_p: np.ndarray) -> np.ndarray:
+    """Wrench w (6,) [N, N m] that gives the output acceleration `acceleration` (6,) under (12).
+
+    With G_p u = D W u, D = blockdiag(I3/m, T I_w^-1): w = D^-1 (a - F_p), i.e.
+    force  F = m (a_p + g e_z)                          (F_p,p = -g e_z),
+    torque tau = I_w E (a_theta - T_dot omega) + omega x I_w omega
+               = I_w omega_dot + omega x I_w omega with omega_dot = E theta_ddot + E_dot theta_dot
+    (E T = I and E_dot theta_dot = -E T_dot omega).
+    """
+    theta = state[3:6]
+    inertia_w = world_inertia(description.inertia, rotation_zyx(theta))
+    force = description.mass * (acceleration[:3] - F_p[:3])
+    torque = inertia_w @ (euler_rate_to_omega(theta) @ (acceleration[3:] - F_p[3:]))
+    return np.concatenate((force, torque))
+
+
+class PidController:
+    """Cartesian PID on y with acceleration feed-forward and inverse output dynamics.
+
+    a = yd_ddot - Kd e_dot - Kp e - Ki integral(e), wrench = inverse_output_dynamics(a). The
+    integral is advanced by e * dt between calls (dt = t - t_previous, at most
+    max_step [s]) and clamped to +-integral_limit (anti-windup). No QP: tensions come from the
+    allocator (tensions_proposal empty, qp_status QP_NOT_RUN). For comparison in the logs,
+    lyapunov / lyapunov_rate are V_eps and L_FV + L_GV b of the RES-CLF with
+    eps = lyapunov_epsilon, and lyapunov_bound = -(c3/eps) V_eps (slack 0).
+    """
+
+    def __init__(self, description: RobotDescription, gains: PidGains, lyapunov: ResClf, max_step: float = 0.1) -> None:
+        self.name = "pid"
+        self.description = description
+        self.gains = gains
+        self.clf = lyapunov
+        self.max_step = float(max_step)
+        self.reset()
+
+    def reset(self) -> None:
+        self.integral = np.zeros(OUTPUT_DIM)
+        self._last_time: float | None = None
+
+    def compute(self, t: float, state: np.ndarray, bounds: tuple[np.ndarray, np.ndarray], y_d: np.ndarray,
+                yd_dot: np.ndarray, yd_ddot: np.ndarray, W: np.ndarray, F_p: np.ndarray, G_p: np.ndarray,
+                y_dot: np.ndarray | None = None) -> ControlOutput:
+        eta = output_error(state, euler_rates(state) if y_dot is None else y_dot, y_d, yd_dot)
+        error, error_rate = eta[:OUTPUT_DIM], eta[OUTPUT_DIM:]
+        dt = 0.0 if self._last_time is None else min(max(t - self._last_time, 0.0), self.max_step)
+        self._last_time = t
+        limit = self.gains.integral_limit
+        self.integral = np.clip(self.integral + error * dt, -limit, limit)
+        g = self.gains
+        acceleration = yd_ddot - g.kd * error_rate - g.kp * error - g.ki * self.integral
+        wrench = inverse_output_dynamics(self.description, state, acceleration, F_p)
+        terms = self.clf.terms(eta)
+        rate = terms.lf + float(terms.lg @ (acceleration - yd_ddot))
+        return ControlOutput(np.zeros(0), wrench, terms.value, rate, -self.clf.decay_rate * terms.value, 0.0, eta,
+                             QP_NOT_RUN, 0.0, 0)
+
+
+def make_controller(name: str, description: RobotDescription, config: ControlConfig) -> ClfQpController | PidController:
+    """Controller by name: res_iss_clf_qp | clf_qp | pid (ControlConfigError otherwise)."""
+    if name == "res_iss_clf_qp":
+        return ClfQpController(name, description, config.res_iss_clf_qp, config.care_q, config.care_r, config.qp)
+    if name == "clf_qp":
+        return ClfQpController(name, description, config.clf_qp, config.care_q, config.care_r, config.qp)
+    if name == "pid":
+        return PidController(description, config.pid, ResClf(config.lyapunov_epsilon, config.care_q, config.care_r))
+    raise ControlConfigError(f"controller '{name}': must be one of {', '.join(CONTROLLER_NAMES)}")
+
+
+# ---------------------------------------------------------------------------------------------
+# the control tick shared by the nodes and in-process loops
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ControllerStep:
+    """Reference (y_d, yd_dot, yd_ddot) at t, the straight-cable W at the measured pose, output."""
+
+    time: float
+    y_d: np.ndarray
+    yd_dot: np.ndarray
+    yd_ddot: np.ndarray
+    wrench_matrix: np.ndarray
+    output: ControlOutput
+
+
+@dataclass(frozen=True)
+class TickResult:
+    """A full control tick: controller step and tension allocation."""
+
+    step: ControllerStep
+    allocation: AllocationResult
+
+    @property
+    def tensions(self) -> np.ndarray:
+        return self.allocation.tensions
+
+
+def controller_step(controller: Controller, description: RobotDescription, trajectory: Trajectory, t: float,
+                    state: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> ControllerStep:
+    """Reference at t [s], model terms (W, F_p, G_p, y_dot) at the measured state, controller."""
+    y_d, yd_dot, yd_ddot = trajectory.sample(t)
+    W = straight_wrench_matrix(description.exit_points, description.anchors, state[0:3], state[3:6])
+    F_p, G_p, y_dot = output_dynamics(description, state, W)
+    output = controller.compute(t, state, (lower, upper), y_d, yd_dot, yd_ddot, W, F_p, G_p, y_dot=y_dot)
+    return ControllerStep(t, y_d, yd_dot, yd_ddot, W, output)
+
+
+def control_tick(controller: Controller, allocator: TensionAllocator, description: RobotDescription,
+                 trajectory: Trajectory, t: float, state: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> TickResult:
+    """controller_step then the allocator (1) on its wrench with the same W and bounds."""
+    step = controller_step(controller, description, trajectory, t, state, lower, upper)
+    allocation = allocator.allocate(step.wrench_matrix, step.output.wrench, lower, upper)
+    return TickResult(step, allocation)
+
+
+__all__ = [
+    "CONTROLLER_NAMES", "ClfQpController", "ClfQpGains", "ControlConfig", "ControlConfigError", "ControlOutput",
+    "ControllerStep", "PidController", "PidGains", "TickResult", "control_config_from_dict", "control_tick",
+    "controller_step", "inverse_output_dynamics", "load_control_config", "make_controller", "output_error",
+]
