@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import time
 from collections import Counter
 from typing import Any, Callable, Sequence
 
@@ -146,6 +147,11 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
         while rclpy.ok() and not stop["requested"] and not getattr(node, "finished", False):
             executor.spin_once(timeout_sec=0.1)
         code = int(getattr(node, "exit_code", 0))
+        if isinstance(node, CdprNode):
+            node.publish_diagnostics()  # final report (counts of the whole run)
+            flush_until = time.monotonic() + 0.3
+            while rclpy.ok() and time.monotonic() < flush_until:
+                executor.spin_once(timeout_sec=0.05)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
