@@ -1,0 +1,109 @@
+"""The `cdpr` command: run the stack, inspect topics, record/replay bags, build the report.
+
+  cdpr run SCENARIO [--controller C] [--management on|off] [--mode M] [--out DIR]
+  cdpr topic list|info|echo|hz ...
+  cdpr bag info|play ...
+  cdpr report RUN_DIR... [--out DIR]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from datetime import datetime, timezone
+from pathlib import Path
+
+from cdpr_model.description import DescriptionError
+
+
+def _parse_param(text: str) -> tuple[str, str, object]:
+    """NODE:NAME=VALUE (VALUE parsed as YAML)."""
+    import yaml
+
+    try:
+        node_name, value = text.split("=", 1)
+        node, name = node_name.split(":", 1)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--param '{text}': expected NODE:NAME=VALUE, e.g. plant:substeps=2") from None
+    return node, name, yaml.safe_load(value)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .orchestrate import RunError, RunOptions, run
+
+    out = Path(args.out) if args.out else Path("runs") / datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ") / (
+        f"{Path(args.scenario).stem}_{args.controller}_{'managed' if args.management == 'on' else 'unmanaged'}")
+    node_params: dict[str, dict] = {}
+    for node, name, value in args.param or []:
+        node_params.setdefault(node, {})[name] = value
+    options = RunOptions(scenario=args.scenario, controller=args.controller, management=args.management == "on",
+                         mode=args.mode, out=out, duration=args.duration, node_params=node_params,
+                         progress=not args.quiet, metrics=not args.no_metrics)
+    try:
+        code = run(options)
+    except (RunError, DescriptionError) as exc:
+        print(f"cdpr run: {exc}", file=sys.stderr)
+        return 2
+    if code == 0:
+        print(f"run complete: {out}")
+    return code
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from .report import ReportError, build_report
+
+    try:
+        html = build_report([Path(d) for d in args.run_dirs], Path(args.out) if args.out else None)
+    except ReportError as exc:
+        print(f"cdpr report: {exc}", file=sys.stderr)
+        return 2
+    print(f"report: {html}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cdpr", description="CDPR human-cable interaction control stack (ROS 2 Jazzy).")
+    sub = parser.add_subparsers(dest="verb", required=True)
+    run = sub.add_parser("run", help="run the stack on a scenario (all nodes as processes, bag recorded)")
+    run.add_argument("scenario", help="bundled scenario (reference, withdraw, push, free) or YAML path")
+    run.add_argument("--controller", default="res_iss_clf_qp", choices=["res_iss_clf_qp", "clf_qp", "pid"])
+    run.add_argument("--management", default="on", choices=["on", "off"], help="tension-bound management of the hit cable")
+    run.add_argument("--mode", default="lockstep", choices=["lockstep", "realtime"])
+    run.add_argument("--out", help="run directory (default runs/<UTC time>/<scenario>_<controller>_<management>)")
+    run.add_argument("--duration", type=float, help="override the scenario duration [s]")
+    run.add_argument("--param", type=_parse_param, action="append", metavar="NODE:NAME=VALUE",
+                     help="extra node parameter, e.g. plant:sensors.length_std=1e-4 (repeatable)")
+    run.add_argument("--quiet", action="store_true", help="no progress line")
+    run.add_argument("--no-metrics", action="store_true", help="skip metrics.json")
+    run.set_defaults(func=_cmd_run)
+    try:
+        from .topic_tools import add_topic_parser
+
+        add_topic_parser(sub)
+    except ImportError:  # pragma: no cover - tools missing from a partial install
+        pass
+    try:
+        from .bag_tools import add_bag_parser
+
+        add_bag_parser(sub)
+    except ImportError:  # pragma: no cover
+        pass
+    rep = sub.add_parser("report", help="figures, metrics table and HTML page from run directories")
+    rep.add_argument("run_dirs", nargs="+", help="run directories (each with bag/)")
+    rep.add_argument("--out", help="report directory (default: <parent of the first run>/report)")
+    rep.set_defaults(func=_cmd_report)
+    try:
+        from .check_plant import add_check_plant_parser
+
+        add_check_plant_parser(sub)
+    except ImportError:
+        pass
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,127 @@
+"""In-process closed loop (no ROS): plant + collision detector + tension manager + controller +
+allocator, stepped exactly like the lockstep ROS run, for tests and benchmarks.
+
+Per plant step k (t_k = k * period, computed from integer nanoseconds as the nodes do):
+measurement -> detector -> manager (bounds of t_k) -> on control ticks: controller + allocator
+(tension command of t_k) -> plant step with the held command. The ROS lockstep run computes the
+same functions on the same (float64-exact) message contents, so both give the same numbers.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cdpr_collision.bounds import BoundsOutput, ManagerConfig, TensionBoundManager
+from cdpr_collision.detector import CollisionDetector, DetectorConfig
+from cdpr_control.allocator import TensionAllocator
+from cdpr_control.controllers import control_tick, load_control_config, make_controller
+from cdpr_control.trajectory import Trajectory
+from cdpr_model.scenario import Scenario
+from cdpr_sim.simulator import PlantConfig, PlantSimulator
+
+NS_PER_S = 1_000_000_000
+
+
+@dataclass
+class LoopRecord:
+    """Time series of one closed-loop run (rows = plant steps k = 0..N, or control ticks)."""
+
+    time: list = field(default_factory=list)            # t_k [s]
+    state: list = field(default_factory=list)           # measured x (12,)
+    true_state: list = field(default_factory=list)      # plant state (12,)
+    lengths: list = field(default_factory=list)         # measured cable lengths [m]
+    applied: list = field(default_factory=list)         # applied tensions [N]
+    wrapped: list = field(default_factory=list)         # ground-truth wrap flags
+    upper: list = field(default_factory=list)           # managed upper bounds [N]
+    in_collision: list = field(default_factory=list)
+    collision_cable: list = field(default_factory=list)
+    collision_kind: list = field(default_factory=list)
+    tick_time: list = field(default_factory=list)        # control tick times [s]
+    command: list = field(default_factory=list)         # tension commands [N]
+    wrench: list = field(default_factory=list)          # commanded wrench [N, N m]
+    reference: list = field(default_factory=list)       # y_d (6,)
+    error: list = field(default_factory=list)           # eta (12,)
+    lyapunov: list = field(default_factory=list)
+    lyapunov_rate: list = field(default_factory=list)
+    lyapunov_bound: list = field(default_factory=list)
+    slack: list = field(default_factory=list)
+    proposal: list = field(default_factory=list)        # controller QP tensions (CLF) [N]
+    qp_status: list = field(default_factory=list)
+    tick_seconds: list = field(default_factory=list)    # wall time of each control tick [s]
+    step_seconds: list = field(default_factory=list)    # wall time of each plant step [s]
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: np.asarray(v) for k, v in self.__dict__.items()}
+
+
+class ClosedLoop:
+    """The stack in one process; `run()` returns a LoopRecord."""
+
+    def __init__(self, scenario: Scenario, controller: str = "res_iss_clf_qp", management: bool = True,
+                 plant_config: PlantConfig = PlantConfig(), control_config=None,
+                 detector_config: DetectorConfig | None = None, manager_config: ManagerConfig | None = None) -> None:
+        self.scenario = scenario
+        robot = scenario.robot
+        self.plant = PlantSimulator(scenario, plant_config)
+        config = control_config if control_config is not None else load_control_config(None)
+        self.controller = make_controller(controller, robot, config)
+        self.allocator = TensionAllocator(config.allocator)
+        self.trajectory = Trajectory.from_scenario(scenario)
+        self.detector = CollisionDetector(robot, detector_config or DetectorConfig.load(None))
+        self.manager = TensionBoundManager(robot, manager_config or ManagerConfig.load(None))
+        self.management = management
+        self.period_ns = int(round(scenario.plant_period * NS_PER_S))
+        self.command = self.plant.hold_tensions()
+
+    def bounds(self, t: float, detection, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        out: BoundsOutput = self.manager.update(t, detection, state)
+        if not self.management:
+            robot = self.scenario.robot
+            return robot.tension_min.copy(), robot.tension_max.copy()
+        return out.lower, out.upper
+
+    def run(self, steps: int | None = None) -> LoopRecord:
+        rec = LoopRecord()
+        steps = self.scenario.step_count if steps is None else steps
+        dec = self.scenario.control_decimation
+        for k in range(steps + 1):
+            t = (k * self.period_ns) / NS_PER_S
+            meas = self.plant.measure()
+            detection = self.detector.update(t, meas.state, meas.lengths, meas.length_rates, meas.tensions)
+            lower, upper = self.bounds(t, detection, meas.state)
+            rec.time.append(t)
+            rec.state.append(meas.state)
+            rec.true_state.append(self.plant.state.copy())
+            rec.lengths.append(meas.lengths)
+            rec.applied.append(self.plant.applied_tensions.copy())
+            rec.wrapped.append(self.plant.memory.side != 0)
+            rec.upper.append(upper)
+            rec.in_collision.append(detection.in_collision)
+            rec.collision_cable.append(detection.cable)
+            rec.collision_kind.append(detection.kind)
+            if k % dec == 0:
+                start = time.perf_counter()
+                tick = control_tick(self.controller, self.allocator, self.scenario.robot, self.trajectory, t,
+                                    meas.state, lower, upper)
+                rec.tick_seconds.append(time.perf_counter() - start)
+                self.command = tick.tensions
+                out = tick.step.output
+                rec.tick_time.append(t)
+                rec.command.append(tick.tensions)
+                rec.wrench.append(out.wrench)
+                rec.reference.append(tick.step.y_d)
+                rec.error.append(out.error)
+                rec.lyapunov.append(out.lyapunov)
+                rec.lyapunov_rate.append(out.lyapunov_rate)
+                rec.lyapunov_bound.append(out.lyapunov_bound)
+                rec.slack.append(out.slack)
+                rec.proposal.append(out.tensions_proposal)
+                rec.qp_status.append(out.qp_status)
+            if k == steps:
+                break
+            start = time.perf_counter()
+            self.plant.step(self.command)
+            rec.step_seconds.append(time.perf_counter() - start)
+        return rec

@@ -1,0 +1,255 @@
+"""`cdpr run`: start the stack's nodes as separate OS processes, show progress, stop cleanly.
+
+Each node gets a params file (DIR/params/<node>.yaml), a log (DIR/logs/<node>.log) and its own
+process group. The run ends when the plant finishes its scenario (lockstep) or its duration
+(realtime); then the other nodes are stopped with SIGINT, the recorder last so that it drains.
+A node that dies early fails the run, naming it. Ctrl-C / SIGTERM stops every process and the run
+exits with status 130 (the bag is closed by the recorder).
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from cdpr_model.description import read_yaml
+from cdpr_model.scenario import load_scenario, scenario_path
+
+CONTROLLERS = ("res_iss_clf_qp", "clf_qp", "pid")
+# (node name, module); started in this order, the plant last
+NODES = (
+    ("recorder", "cdpr_bringup.recorder_node"),
+    ("collision_detector", "cdpr_collision.detector_node"),
+    ("tension_manager", "cdpr_collision.manager_node"),
+    ("controller", "cdpr_control.controller_node"),
+    ("allocator", "cdpr_control.allocator_node"),
+    ("plant", "cdpr_sim.plant_node"),
+)
+STATE_SUBSCRIBERS = ("recorder", "collision_detector", "tension_manager", "controller", "allocator")
+EXIT_INTERRUPTED = 130
+
+
+class RunError(RuntimeError):
+    """A run that could not complete; the message names the node or option."""
+
+
+@dataclass
+class RunOptions:
+    """Options of one run (see `cdpr run --help`)."""
+
+    scenario: str = "reference"
+    controller: str = "res_iss_clf_qp"
+    management: bool = True
+    mode: str = "lockstep"
+    out: Path = Path("runs/latest")
+    duration: float | None = None
+    node_params: dict[str, dict[str, Any]] = field(default_factory=dict)
+    progress: bool = True
+    start_timeout: float = 60.0
+    metrics: bool = True
+
+
+def _params_file(path: Path, params: dict[str, Any]) -> Path:
+    path.write_text(yaml.safe_dump({"/**": {"ros__parameters": params}}, sort_keys=True))
+    return path
+
+
+def node_parameters(options: RunOptions, scenario_file: str) -> dict[str, dict[str, Any]]:
+    """Parameters of every node for this run."""
+    lockstep = options.mode == "lockstep"
+    common = {"scenario": scenario_file, "mode": options.mode, "use_sim_time": lockstep}
+    params = {name: dict(common) for name, _ in NODES}
+    params["plant"]["use_sim_time"] = False
+    params["plant"].update({
+        "expected_state_subscribers": len(STATE_SUBSCRIBERS),
+        "expected_nodes": [n for n, _ in NODES if n != "plant"],
+        "start_timeout": options.start_timeout,
+    })
+    if options.duration is not None:
+        params["plant"]["duration"] = float(options.duration)
+    params["controller"]["controller"] = options.controller
+    params["tension_manager"]["management"] = bool(options.management)
+    params["recorder"]["output"] = str((options.out / "bag").resolve())
+    for node, extra in options.node_params.items():
+        if node not in params:
+            raise RunError(f"--param: unknown node '{node}'; nodes: {', '.join(params)}")
+        params[node].update(extra)
+    return params
+
+
+class _Progress:
+    """Prints sim time and real-time factor from /clock (lockstep) or state stamps (realtime)."""
+
+    def __init__(self, mode: str, duration: float, enabled: bool) -> None:
+        self.enabled = enabled
+        self.duration = duration
+        self.sim_time = 0.0
+        self.start = time.monotonic()
+        self.last_print = 0.0
+        self.node = None
+        if not enabled:
+            return
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, args=[])
+        self.node = rclpy.create_node("cdpr_run_progress", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.t0: float | None = None
+        if mode == "lockstep":
+            from rosgraph_msgs.msg import Clock
+
+            self.node.create_subscription(Clock, "/clock", lambda m: self._on_time(m.clock.sec + 1e-9 * m.clock.nanosec), 10)
+        else:
+            from cdpr_msgs.msg import PlatformState
+
+            self.node.create_subscription(PlatformState, "/cdpr/state", lambda m: self._on_time(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec), 10)
+
+    def _on_time(self, t: float) -> None:
+        if self.t0 is None:
+            self.t0 = t
+            self.start = time.monotonic()
+        self.sim_time = t - self.t0
+
+    def poll(self, wait: float) -> None:
+        if self.node is None:
+            time.sleep(wait)
+            return
+        end = time.monotonic() + wait
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=max(0.0, end - time.monotonic()))
+        now = time.monotonic()
+        if now - self.last_print >= 0.5 and self.sim_time > 0:
+            rtf = self.sim_time / max(now - self.start, 1e-9)
+            print(f"\r  sim {self.sim_time:6.2f} / {self.duration:.2f} s   real-time factor {rtf:5.2f}", end="", file=sys.stderr, flush=True)
+            self.last_print = now
+
+    def close(self) -> None:
+        if self.node is not None:
+            import rclpy
+
+            print("", file=sys.stderr)
+            self.executor.shutdown()
+            self.node.destroy_node()
+            rclpy.shutdown(context=self.context)
+            self.node = None
+
+
+def _stop(procs: dict[str, subprocess.Popen], names: list[str], timeout: float = 10.0) -> None:
+    for name in names:
+        p = procs.get(name)
+        if p is not None and p.poll() is None:
+            os.killpg(p.pid, signal.SIGINT)
+    deadline = time.monotonic() + timeout
+    for name in names:
+        p = procs.get(name)
+        if p is None:
+            continue
+        try:
+            p.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+
+
+def _log_tail(path: Path, lines: int = 15) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+    except OSError:
+        return ""
+
+
+def run(options: RunOptions) -> int:
+    """Run the stack once; returns the exit status (0 = complete)."""
+    if options.controller not in CONTROLLERS:
+        raise RunError(f"--controller: must be one of {', '.join(CONTROLLERS)}, got '{options.controller}'")
+    if options.mode not in ("lockstep", "realtime"):
+        raise RunError(f"--mode: must be lockstep or realtime, got '{options.mode}'")
+    scenario_file = str(scenario_path(options.scenario).resolve())
+    scenario = load_scenario(scenario_file)  # validates before anything starts
+    out = options.out
+    if (out / "bag").exists():
+        raise RunError(f"--out: {out} already holds a run (bag/ exists); choose a new directory")
+    (out / "params").mkdir(parents=True, exist_ok=True)
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    params = node_parameters(options, scenario_file)
+    resolved = {
+        "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()},
+        "scenario": read_yaml(scenario_file, "scenario"),
+        "scenario_file": scenario_file,
+        "robot": read_yaml(scenario.robot.source, "robot description") if scenario.robot.source else None,
+        "nodes": params,
+    }
+    (out / "config.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False))
+    duration = options.duration or scenario.duration
+    procs: dict[str, subprocess.Popen] = {}
+    interrupted = {"signal": None}
+
+    def _on_signal(signum, _frame):
+        interrupted["signal"] = signum
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    progress = _Progress(options.mode, duration, options.progress)
+    failure: str | None = None
+    try:
+        for name, module in NODES:
+            pfile = _params_file(out / "params" / f"{name}.yaml", params[name])
+            log = open(out / "logs" / f"{name}.log", "w")
+            procs[name] = subprocess.Popen(
+                [sys.executable, "-m", module, "--ros-args", "--params-file", str(pfile)],
+                stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+            )
+        started = time.monotonic()
+        while True:
+            if interrupted["signal"] is not None:
+                failure = "interrupted"
+                break
+            plant = procs["plant"]
+            if plant.poll() is not None:
+                if plant.returncode != 0:
+                    failure = f"node 'plant' exited with status {plant.returncode}:\n{_log_tail(out / 'logs' / 'plant.log')}"
+                break
+            dead = [n for n, p in procs.items() if n != "plant" and p.poll() is not None]
+            if dead:
+                name = dead[0]
+                failure = f"node '{name}' died (exit status {procs[name].returncode}); log {out / 'logs' / (name + '.log')}:\n{_log_tail(out / 'logs' / (name + '.log'))}"
+                break
+            if options.mode == "realtime" and time.monotonic() - started > duration + options.start_timeout + 30:
+                failure = "realtime run did not end in time"
+                break
+            progress.poll(0.1)
+        # drain: the last commands and diagnostics reach the recorder, then stop it last
+        if failure is None:
+            progress.poll(0.5)
+        _stop(procs, [n for n, _ in NODES if n not in ("recorder",)])
+        _stop(procs, ["recorder"], timeout=20.0)
+        bad = [n for n, p in procs.items() if n != "plant" and p.returncode not in (0, -signal.SIGINT)]
+        if failure is None and bad:
+            failure = f"node '{bad[0]}' exited with status {procs[bad[0]].returncode} at shutdown:\n{_log_tail(out / 'logs' / (bad[0] + '.log'))}"
+    finally:
+        progress.close()
+        _stop(procs, list(procs), timeout=5.0)
+        for s, handler in old.items():
+            signal.signal(s, handler)
+    if failure == "interrupted":
+        print(f"cdpr run: interrupted; partial bag in {out / 'bag'}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if failure is not None:
+        print(f"cdpr run: FAILED: {failure}", file=sys.stderr)
+        return 1
+    if options.metrics:
+        from .metrics import compute_run_metrics
+
+        metrics = compute_run_metrics(out)
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True))
+    return 0
