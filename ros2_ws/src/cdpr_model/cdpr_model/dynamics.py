@@ -7,10 +7,23 @@ C = [0; omega x (R I_b R^T) omega].
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .description import RobotDescription
 from .kinematics import cross3, omega_to_euler_rate, omega_to_euler_rate_derivative, rotation_zyx
+
+
+def euler_rates(theta: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """theta_dot = T(theta) omega [rad/s] (scalar form of kinematics.omega_to_euler_rate)."""
+    cp, sp = math.cos(theta[1]), math.sin(theta[1])
+    cy, sy = math.cos(theta[2]), math.sin(theta[2])
+    if abs(cp) < 1e-9:
+        raise ValueError("Euler-angle singularity: pitch = +-90 deg")
+    wx, wy, wz = omega
+    yaw_part = (cy * wx + sy * wy) / cp
+    return np.array((yaw_part, cy * wy - sy * wx, yaw_part * sp + wz))
 
 
 def world_inertia(inertia_body: np.ndarray, rotation: np.ndarray) -> np.ndarray:
@@ -40,16 +53,23 @@ def platform_acceleration(
 ) -> np.ndarray:
     """[v_dot; omega_dot] (6,) from (3) given the cable wrench W tau (6,) [N, N m].
 
-    Uses I_w^-1 = R I_b^-1 R^T (no linear solve)."""
-    inertia_w = world_inertia(description.inertia, rotation)
+    Evaluated in the body frame: with omega_b = R^T omega,
+    omega_dot = R I_b^-1 (R^T tau - omega_b x I_b omega_b), equal to I_w^-1 (tau - omega x I_w omega).
+    """
     total = np.array(cable_wrench, dtype=float)
     if external_wrench is not None:
         total += external_wrench
     accel = np.empty(6)
     accel[:3] = total[:3] / description.mass
     accel[2] -= description.gravity
-    inv_inertia_w = rotation @ description.inverse_inertia @ rotation.T
-    accel[3:] = inv_inertia_w @ (total[3:] - cross3(omega, inertia_w @ omega))
+    omega_body = omega @ rotation
+    h = description.inertia @ omega_body
+    wb0, wb1, wb2 = omega_body
+    torque_body = total[3:] @ rotation
+    torque_body[0] -= wb1 * h[2] - wb2 * h[1]
+    torque_body[1] -= wb2 * h[0] - wb0 * h[2]
+    torque_body[2] -= wb0 * h[1] - wb1 * h[0]
+    accel[3:] = rotation @ (description.inverse_inertia @ torque_body)
     return accel
 
 
@@ -66,7 +86,7 @@ def state_derivative(
         rotation = rotation_zyx(theta)
     out = np.empty(12)
     out[0:3] = state[6:9]
-    out[3:6] = omega_to_euler_rate(theta) @ omega
+    out[3:6] = euler_rates(theta, omega)
     out[6:12] = platform_acceleration(description, rotation, omega, cable_wrench, external_wrench)
     return out
 

@@ -78,6 +78,12 @@ def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array((at[1] * bt[2] - at[2] * bt[1], at[2] * bt[0] - at[0] * bt[2], at[0] * bt[1] - at[1] * bt[0]))
 
 
+def summed_moment(lever_arms: np.ndarray, forces: np.ndarray) -> np.ndarray:
+    """sum_i r_i x f_i (3,) for (m, 3) lever arms and forces, via one 3x3 product."""
+    m = lever_arms.T @ forces
+    return np.array((m[1, 2] - m[2, 1], m[2, 0] - m[0, 2], m[0, 1] - m[1, 0]))
+
+
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product of two 3-vectors (scalar arithmetic; faster than np.cross for one pair)."""
     return np.array((a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]))

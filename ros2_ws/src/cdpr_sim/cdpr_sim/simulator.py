@@ -25,10 +25,10 @@ import numpy as np
 from cdpr_model.description import DescriptionError, RobotDescription
 from cdpr_model.dynamics import state_derivative
 from cdpr_model.feasibility import hold_wrench, wrench_feasibility
-from cdpr_model.kinematics import rotation_zyx, straight_wrench_matrix, wrench_matrix
+from cdpr_model.kinematics import rotation_zyx, summed_moment, straight_wrench_matrix
 from cdpr_model.scenario import Scenario
 
-from .wrapping import CableGeometry, Cylinder, WrapMemory, cable_geometry, obstacle_force, update_memory
+from .wrapping import CableGeometry, Cylinder, WrapMemory, anchor_units, cable_geometry, obstacle_force, update_memory
 
 
 @dataclass(frozen=True)
@@ -128,6 +128,8 @@ class PlantSimulator:
         self._rng = np.random.default_rng(config.sensors.seed)
         self._delay: deque[Measurement] = deque()
         self._static_obstacle: Cylinder | None = None
+        self._has_push = scenario.push is not None
+        self._sides = [0] * m
         self._geometry = self._geometry_at(self.state, 0.0, self.memory)
 
     # ---- geometry ---------------------------------------------------------------------
@@ -159,11 +161,19 @@ class PlantSimulator:
 
     # ---- dynamics ---------------------------------------------------------------------
     def _derivative(self, state: np.ndarray, t: float, tensions: np.ndarray) -> np.ndarray:
+        """x_dot of (3) with the wrapped cable directions (same equations as
+        cdpr_model.dynamics.state_derivative, fused for speed; the tests check both agree)."""
+        model = self.model
         rotation = rotation_zyx(state[3:6])
-        lever = self.model.anchors @ rotation.T
-        geometry = cable_geometry(self.model.exit_points, state[0:3] + lever, self.obstacle_at(t), self.memory)
-        wrench = wrench_matrix(geometry.unit_at_anchor, lever) @ tensions
-        return state_derivative(self.model, state, wrench, self.external_wrench(t), rotation)
+        lever = model.anchors @ rotation.T
+        units = anchor_units(model.exit_points, state[0:3] + lever, self.obstacle_at(t), self.memory, self._sides)
+        forces = units * tensions[:, None]
+        wrench = np.empty(6)
+        wrench[:3] = forces.sum(axis=0)
+        wrench[3:] = summed_moment(lever, forces)
+        if self._has_push:
+            wrench += self.external_wrench(t)
+        return state_derivative(model, state, wrench, None, rotation)
 
     def _tension_at(self, start: np.ndarray, command: np.ndarray, elapsed: float) -> np.ndarray:
         lag = self.config.winch_time_constant
@@ -179,6 +189,7 @@ class PlantSimulator:
         slack = command < 0.0
         self.slack_count += int(np.count_nonzero(slack))
         command = np.where(slack, 0.0, command)
+        self._sides = self.memory.side.tolist()
         h = self.dt / self.config.substeps
         t0 = self.time
         tau0 = self.applied_tensions

@@ -404,6 +404,24 @@ def cable_geometry(A: np.ndarray, B: np.ndarray, cylinder: Optional[Cylinder],
                          point_d=point_d, arc=arc)
 
 
+def anchor_units(A: np.ndarray, B: np.ndarray, cylinder: Optional[Cylinder], memory: WrapMemory,
+                 side_list: Sequence[int]) -> np.ndarray:
+    """Only ``unit_at_anchor`` of :func:`cable_geometry` (same rules), for Runge-Kutta stages.
+
+    ``side_list`` is ``memory.side.tolist()`` computed once per plant step by the caller;
+    inputs are not re-validated (the caller passes (m, 3) float arrays).
+    """
+    diff = A - B
+    units = diff / np.sqrt(np.einsum("ij,ij->i", diff, diff))[:, None]
+    if cylinder is not None:
+        for i, s in enumerate(side_list):
+            if s:
+                res = _closed_form(A[i].tolist(), B[i].tolist(), cylinder, s, float(memory.arc[i]))
+                if res is not None:
+                    units[i] = res[5]
+    return units
+
+
 def update_memory(A: np.ndarray, B: np.ndarray, cylinder: Optional[Cylinder],
                   memory: WrapMemory) -> WrapMemory:
     """Update the wrap-side memory at the end of a plant step.
