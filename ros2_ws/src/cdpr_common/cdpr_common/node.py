@@ -116,9 +116,15 @@ class CdprNode(Node):
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         return status
 
+    def diagnostics_stamp_ns(self) -> int:
+        """Stamp of /diagnostics messages: the node clock (sim time when use_sim_time)."""
+        return self.get_clock().now().nanoseconds
+
     def publish_diagnostics(self) -> None:
+        from .messages import ns_to_stamp
+
         msg = DiagnosticArray()
-        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.stamp = ns_to_stamp(self.diagnostics_stamp_ns())
         msg.status = [self.diagnostic_status()]
         self._diag_pub.publish(msg)
 

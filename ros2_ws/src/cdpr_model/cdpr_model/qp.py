@@ -108,25 +108,48 @@ def solve_box_qp(
     return result
 
 
+def _near(values: np.ndarray, bounds: np.ndarray, tol: float) -> np.ndarray:
+    """|value - bound| <= tol * max(1, |bound|) for finite bounds (infinite bounds never active)."""
+    finite = np.isfinite(bounds)
+    safe = np.where(finite, bounds, 0.0)
+    return finite & (np.abs(values - safe) <= tol * np.maximum(1.0, np.abs(safe)))
+
+
 def _polish(result: QPResult, hessian, gradient, lower_box, upper_box, eq_matrix, eq_vector,
             in_matrix, in_lower, in_upper, tol: float) -> QPResult | None:
-    """Solve the KKT system of the active set read off `result`; None if it does not verify."""
+    """Polished result for the active set read off `result` by the primal gaps (each gap scaled
+    by its bound), or else by the multipliers' signs; None if neither verifies."""
     x = result.x
-    n = x.size
-    scale = max(1.0, float(np.max(np.abs(x))))
-    at_lower = (x - lower_box <= tol * scale) | (result.z_box < -tol)
-    at_upper = ((upper_box - x <= tol * scale) | (result.z_box > tol)) & ~at_lower
+    gap_lower = _near(x, lower_box, tol)
+    gap_upper = _near(x, upper_box, tol)
+    cx = in_matrix @ x if in_matrix is not None and in_matrix.shape[0] else np.zeros(0)
+    in_gap_lower = _near(cx, in_lower, tol) if cx.size else np.zeros(0, bool)
+    in_gap_upper = _near(cx, in_upper, tol) if cx.size else np.zeros(0, bool)
+    guesses = (
+        (gap_lower, gap_upper & ~gap_lower, in_gap_lower, in_gap_upper & ~in_gap_lower),
+        (result.z_box < -tol, result.z_box > tol, result.z < -tol, result.z > tol),
+    )
+    for at_lower, at_upper, in_lower_active, in_upper_active in guesses:
+        polished = _solve_active_set(result, hessian, gradient, lower_box, upper_box, eq_matrix, eq_vector,
+                                     in_matrix, in_lower, in_upper, tol, at_lower, at_upper,
+                                     in_lower_active, in_upper_active)
+        if polished is not None:
+            return polished
+    return None
+
+
+def _solve_active_set(result: QPResult, hessian, gradient, lower_box, upper_box, eq_matrix, eq_vector,
+                      in_matrix, in_lower, in_upper, tol: float, at_lower, at_upper,
+                      in_active_lower, in_active_upper) -> QPResult | None:
+    """Solve the KKT system with the given active set; None unless primal/dual feasible."""
+    n = result.x.size
     fixed = at_lower | at_upper
     x_fixed = np.where(at_lower, lower_box, upper_box)
     rows, rhs = [], []
     if eq_matrix is not None and eq_matrix.shape[0]:
         rows.append(eq_matrix)
         rhs.append(eq_vector)
-    in_active_lower = in_active_upper = np.zeros(0, dtype=bool)
     if in_matrix is not None and in_matrix.shape[0]:
-        cx = in_matrix @ x
-        in_active_lower = (cx - in_lower <= tol * max(1.0, float(np.max(np.abs(cx))))) | (result.z < -tol)
-        in_active_upper = ((in_upper - cx <= tol * max(1.0, float(np.max(np.abs(cx))))) | (result.z > tol)) & ~in_active_lower
         active = in_active_lower | in_active_upper
         if np.any(active):
             rows.append(in_matrix[active])
@@ -163,7 +186,8 @@ def _polish(result: QPResult, hessian, gradient, lower_box, upper_box, eq_matrix
         z[in_active_lower | in_active_upper] = mult[n_eq:]
     feas_tol = 1e-9 * max(1.0, float(np.max(np.abs(xp))))
     ok = bool(np.all(np.isfinite(xp))) and np.all(xp >= lower_box - feas_tol) and np.all(xp <= upper_box + feas_tol)
-    ok = ok and np.all(z_box[at_lower] <= tol) and np.all(z_box[at_upper] >= -tol)
+    pinned = _near(lower_box, upper_box, tol)  # lb == ub: the multiplier may take either sign
+    ok = ok and np.all(z_box[at_lower & ~pinned] <= tol) and np.all(z_box[at_upper & ~pinned] >= -tol)
     if z.size:
         cx = in_matrix @ xp
         ok = ok and np.all(cx >= in_lower - feas_tol * max(1.0, float(np.max(np.abs(cx))))) and np.all(

@@ -187,6 +187,9 @@ class PlantNode(CdprNode):
             return self.sim.step_index * self.period_ns
         return self.get_clock().now().nanoseconds
 
+    def diagnostics_stamp_ns(self) -> int:
+        return self.stamp_now() if self.mode == "lockstep" else super().diagnostics_stamp_ns()
+
     def publish_step(self) -> None:
         stamp = self.stamp_now()
         if self.pub_clock is not None:
