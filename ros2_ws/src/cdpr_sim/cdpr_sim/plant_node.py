@@ -71,7 +71,7 @@ class PlantNode(CdprNode):
         self.pub_cables = self.create_publisher(JointState, "cable_states", qos)
         self.pub_wrap = self.create_publisher(WrapState, "sim/wrap", qos)
         self.pub_ext = self.create_publisher(type(wrench_stamped_to_msg(np.zeros(6), 0)), "sim/external_wrench", qos)
-        self.pub_markers = self.create_publisher(MarkerArray, "markers", 10)
+        self.pub_markers = self.create_publisher(MarkerArray, "markers", publisher_qos(100))
         self.pub_clock = self.create_publisher(Clock, "/clock", qos) if self.mode == "lockstep" else None
         self.sub_cmd = self.create_subscription(CableTensions, "tension_cmd", self.on_command, subscriber_qos(self.mode))
         self.cable_names = [f"cable_{i + 1}" for i in range(self.m)]

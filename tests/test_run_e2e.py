@@ -1,0 +1,130 @@
+"""`cdpr run` end to end (issues 4, 6): every node a separate process over DDS, MCAP bag.
+
+One module-scoped pair of lockstep runs of the reference scenario serves several checks:
+message counts and stamps, determinism, equality with the in-process closed loop, replay of the
+recorded states into a fresh controller node.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cdpr_bringup.bagio import read_bag, read_messages
+from cdpr_bringup.closed_loop import ClosedLoop
+from cdpr_model.scenario import load_scenario
+
+PLANT_TOPICS = ["/cdpr/state", "/cdpr/cable_states", "/cdpr/tension_bounds", "/cdpr/collision",
+                "/cdpr/sim/wrap", "/cdpr/sim/external_wrench", "/clock"]
+CONTROL_TOPICS = ["/cdpr/reference", "/cdpr/wrench_cmd", "/cdpr/controller_status", "/cdpr/tension_cmd"]
+STEPS = 912
+
+
+def cdpr(*args: str, **kwargs) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "cdpr_bringup", *args], capture_output=True, text=True, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("runs")
+    out = []
+    for name in ("a", "b"):
+        res = cdpr("run", "reference", "--out", str(base / name), "--quiet", timeout=240)
+        assert res.returncode == 0, res.stderr[-3000:]
+        out.append(base / name)
+    return out
+
+
+def stamps_by_topic(bag: Path) -> dict[str, list[int]]:
+    out = defaultdict(list)
+    for topic, _type, _t, msg in read_messages(bag, PLANT_TOPICS[:-1] + CONTROL_TOPICS):
+        out[topic].append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+    return out
+
+
+def test_bag_has_every_topic_with_the_expected_counts_and_stamps(runs):
+    bag = runs[0] / "bag"
+    topics = {t for t, *_ in read_bag(bag)}
+    assert set(PLANT_TOPICS + CONTROL_TOPICS + ["/diagnostics", "/cdpr/markers"]) <= topics
+    stamps = stamps_by_topic(bag)
+    plant = [k * 10_000_000 for k in range(STEPS + 1)]
+    control = plant[::2]
+    for topic in PLANT_TOPICS[:-1]:
+        assert stamps[topic] == plant, topic  # one per 10 ms, monotonic, nothing lost
+    for topic in CONTROL_TOPICS:
+        assert stamps[topic] == control, topic  # one per 20 ms, stamped with the state's stamp
+    assert (runs[0] / "metrics.json").is_file() and (runs[0] / "config.yaml").is_file()
+
+
+def test_two_lockstep_runs_are_identical(runs):
+    def raw(bag, topic):
+        return [(t, bytes(r)) for tp, _y, t, r in read_bag(bag, [topic])]
+
+    for topic in ("/cdpr/state", "/cdpr/tension_cmd", "/cdpr/wrench_cmd", "/cdpr/tension_bounds", "/cdpr/collision"):
+        assert raw(runs[0] / "bag", topic) == raw(runs[1] / "bag", topic), topic
+
+
+def test_in_process_closed_loop_gives_the_same_numbers(runs):
+    rec = ClosedLoop(load_scenario("reference"), "res_iss_clf_qp").run().arrays()
+    cmds, states = {}, {}
+    for topic, _y, _t, msg in read_messages(runs[0] / "bag", ["/cdpr/tension_cmd", "/cdpr/state"]):
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if topic == "/cdpr/tension_cmd":
+            cmds[stamp] = np.asarray(msg.tension)
+        else:
+            p, e = msg.pose.position, msg.euler_zyx
+            states[stamp] = np.array([p.x, p.y, p.z, e.x, e.y, e.z])
+    np.testing.assert_allclose(np.array([cmds[k] for k in sorted(cmds)]), rec["command"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.array([states[k] for k in sorted(states)]), rec["state"][:, :6], rtol=0, atol=1e-9)
+
+
+def test_recorded_states_replayed_into_a_fresh_controller_reproduce_wrench_cmd(runs, tmp_path):
+    """Play state + tension_bounds (+ /clock) from the bag into a new controller process; its
+    wrench_cmd must equal the recorded one bit for bit."""
+    from ros_harness import node_command, processes, ros_peer, spin_until
+    from cdpr_common.node import subscriber_qos
+    from geometry_msgs.msg import WrenchStamped
+
+    recorded = {}
+    for _tp, _y, _t, raw in read_bag(runs[0] / "bag", ["/cdpr/wrench_cmd"]):
+        recorded[_t] = bytes(raw)
+    got = {}
+    with ros_peer("replay_listener") as (node, ex):
+        node.create_subscription(WrenchStamped, "/cdpr/wrench_cmd",
+                                           lambda raw: got.__setitem__(len(got), bytes(raw)),
+                                           subscriber_qos("lockstep"), raw=True)
+        ctrl = node_command("cdpr_control.controller_node", {"scenario": "reference", "mode": "lockstep",
+                                                             "use_sim_time": True, "controller": "res_iss_clf_qp"})
+        play = [sys.executable, "-m", "cdpr_bringup", "bag", "play", str(runs[0] / "bag"), "--rate", "20", "--wait-for-subscribers", "10",
+                "--topics", "/cdpr/state", "/cdpr/tension_bounds", "/clock"]
+        with processes(ctrl) as procs:
+            time.sleep(3.0)  # controller up and discovered
+            player = subprocess.run(play, capture_output=True, text=True, timeout=120)
+            assert player.returncode == 0, player.stderr[-2000:]
+            assert spin_until(ex, lambda: len(got) >= len(recorded), 30.0, procs), f"{len(got)} of {len(recorded)}"
+    assert [got[i] for i in range(len(got))] == [recorded[k] for k in sorted(recorded)]
+
+
+def test_sigint_mid_run_leaves_a_readable_bag_and_no_stray_processes(tmp_path):
+    out = tmp_path / "interrupted"
+    proc = subprocess.Popen([sys.executable, "-m", "cdpr_bringup", "run", "reference", "--out", str(out), "--quiet",
+                             "--mode", "realtime"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    deadline = time.monotonic() + 60
+    bag = out / "bag"
+    while time.monotonic() < deadline and not any(bag.glob("*.mcap")):
+        time.sleep(0.2)
+    time.sleep(4.0)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode != 0
+    states = [1 for topic, *_ in read_bag(bag, ["/cdpr/state"])]
+    assert len(states) > 50, err.decode()[-2000:]
+    leftover = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
+    assert leftover.stdout.strip() == "", "stray processes: " + leftover.stdout
