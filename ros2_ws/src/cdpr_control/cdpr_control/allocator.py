@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cdpr_model.description import RobotDescription
 from cdpr_model.kinematics import straight_wrench_matrix
 from cdpr_model.qp import STATUS_INFEASIBLE, STATUS_SOLVED, QPSettings, solve_box_qp
 
@@ -81,9 +82,11 @@ class TensionAllocator:
             tensions = np.clip(guess if np.all(np.isfinite(guess)) else lower, lower, upper)
             status, qp_status = ALLOCATION_CLIPPED, STATUS_INFEASIBLE if lsq.status == STATUS_SOLVED else lsq.status
         error = float(np.linalg.norm(wrench_matrix @ tensions - wrench))
-        return AllocationResult(tensions, error <= self.settings.wrench_tolerance, status, qp_status, error, solve_time, iterations)
+        feasible = error <= self.settings.wrench_tolerance
+        return AllocationResult(tensions, feasible, status, qp_status, error, solve_time, iterations)
 
-    def allocate_at(self, description, state: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> AllocationResult:
+    def allocate_at(self, description: RobotDescription, state: np.ndarray, wrench: np.ndarray, lower: np.ndarray,
+                    upper: np.ndarray) -> AllocationResult:
         """allocate() with W = straight_wrench_matrix at the measured pose of `state` (12,)."""
         wrench_matrix = straight_wrench_matrix(description.exit_points, description.anchors, state[0:3], state[3:6])
         return self.allocate(wrench_matrix, wrench, lower, upper)

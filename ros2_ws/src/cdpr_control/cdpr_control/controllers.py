@@ -15,6 +15,11 @@ Controllers (common interface ``compute(t, state, bounds, y_d, yd_dot, yd_ddot, 
   Kolathaya et al. (RA-L 2018): it adds damping along L_GV and gives
   V_dot <= -(c3/eps) V_eps + (eps_bar/4) ||d||^2 for a disturbance d on the output acceleration.
 - :class:`ClfQpController` without an ISS gain, eps = 1: the nominal CLF-QP.
+  Weights (config/control.yaml): lambda = 1e-5 (G_p has rank 6 < m; the bias it puts on the
+  output acceleration is 3.4e-3 m/s^2 at hover, 7 solver iterations; 1e-6 needs 33), p_delta =
+  1e8 (the slack is ~ z / (2 p_delta) ~ 1e-8 1/s, i.e. zero in practice, when the row is
+  feasible). The slack is solved for in delta_s = sqrt(p_delta) delta to keep the Hessian well
+  conditioned.
 - :class:`PidController`: Cartesian PID on y with acceleration feed-forward and inverse output
   dynamics (gravity and inertia compensation); its tensions come from the allocator only.
 
@@ -24,7 +29,8 @@ controller node, the allocator node and in-process closed loops all go through t
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+import math
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping, Protocol
@@ -49,6 +55,9 @@ QP_INFEASIBLE = 2
 QP_NOT_RUN = 3
 QP_STALE_INPUT = 4
 
+_ROW_NORM_MIN = 1e-12  # |L_GV G_p| below which the CLF row is independent of u
+_MINUS_INF = np.array([-np.inf])
+
 
 class ControlConfigError(ValueError):
     """Invalid control configuration; the message names the field and the fix."""
@@ -59,8 +68,9 @@ class ControlConfigError(ValueError):
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ClfQpGains:
-    """epsilon (0, 1] RES rate parameter; epsilon_bar [s^2-ish] ISS gain (None = no ISS term);
-    regularization lambda [(m/s^2)^2 / N^2] on ||u||^2; slack_weight p_delta on delta^2."""
+    """epsilon in (0, 1]: RES rate parameter; epsilon_bar > 0: ISS gain (None = no ISS term, the
+    nominal CLF-QP); regularization: lambda [(m/s^2)^2 / N^2] on ||u||^2; slack_weight: p_delta on
+    delta^2 [s^2]. The bundled values and their justification are in config/control.yaml."""
 
     epsilon: float
     epsilon_bar: float | None
@@ -97,7 +107,8 @@ class ControlConfig:
 def _section(data: Mapping[str, Any], key: str) -> Mapping[str, Any]:
     value = data.get(key)
     if not isinstance(value, Mapping):
-        raise ControlConfigError(f"control config field '{key}': is missing or not a mapping; copy it from the bundled control.yaml")
+        raise ControlConfigError(
+            f"control config field '{key}': is missing or not a mapping; copy it from the bundled control.yaml")
     return value
 
 
@@ -262,14 +273,17 @@ class ClfQpController:
     cdpr_model.qp.solve_box_qp:  H = 2 blockdiag(G_p^T G_p + lambda I, 1),
     g = [2 G_p^T (F_p - yd_ddot); 0], one inequality row [L_GV G_p, -1/sqrt(p_delta)] z <=
     -L_FV - L_GV (F_p - yd_ddot) - (c3/eps) V_eps - (1/eps_bar)||L_GV||^2 (row normalised), box
-    [tau_min, 0] <= z <= [upper, inf].
+    [tau_min, 0] <= z <= [upper, inf]. When L_GV G_p = 0 (e.g. eta = 0) the row does not depend
+    on u: the QP is solved in u alone and delta = max(0, LHS) (the same optimum, without the
+    degenerate row).
 
     Fallback when the QP is not solved (status, non-finite x): (1) bounded least squares of the
     RES-LQR nominal acceleration a = yd_ddot - L_GV^T/(2 eps) without the CLF row
     (min ||G_p u + F_p - a||^2 + lambda ||u||^2 in the box); (2) if that fails too, the previous
     tensions clipped to the current bounds, or before any tick the min-norm gravity-holding
     tensions clipped to the bounds. qp_status keeps the failing status (QP_MAX_ITER /
-    QP_INFEASIBLE) and ControlOutput.fallback names the fallback.
+    QP_INFEASIBLE), ControlOutput.fallback names the fallback and slack reports the relaxation
+    the fallback tensions need (max(0, LHS)), so that rate <= bound + slack always holds.
     """
 
     def __init__(self, name: str, description: RobotDescription, gains: ClfQpGains, care_q: float = 25.0,
@@ -301,32 +315,58 @@ class ClfQpController:
         eta = output_error(state, euler_rates(state) if y_dot is None else y_dot, y_d, yd_dot)
         value, lf, lg, decay = self.constraint_terms(eta)
         drift = F_p - yd_ddot
-        lam = self.gains.regularization
-        hessian = np.zeros((m + 1, m + 1))
-        hessian[:m, :m] = 2.0 * (G_p.T @ G_p + lam * np.eye(m))
-        hessian[m, m] = 2.0
-        gradient = np.concatenate((2.0 * (G_p.T @ drift), [0.0]))
-        row = np.concatenate((lg @ G_p, [-self._slack_scale]))
-        rhs = -lf - float(lg @ drift) - decay
-        norm = float(np.linalg.norm(row))
-        box_low = np.concatenate((lower, [0.0]))
-        box_up = np.concatenate((upper, [np.inf]))
-        result = solve_box_qp(hessian, gradient, box_low, box_up, in_matrix=(row / norm)[None, :],
-                              in_lower=np.array([-np.inf]), in_upper=np.array([rhs / norm]), settings=self.qp_settings)
+        row_u = lg @ G_p  # d(L_GV b)/du
+        rhs = -lf - float(lg @ drift) - decay  # CLF row: row_u u - delta <= rhs
+        hessian_u = G_p.T @ G_p
+        hessian_u.flat[:: m + 1] += self.gains.regularization
+        hessian_u *= 2.0
+        gradient_u = 2.0 * (G_p.T @ drift)
+        row_norm = math.sqrt(float(row_u @ row_u))
+        if row_norm > _ROW_NORM_MIN:
+            result, u, slack_scaled = self._solve_with_row(hessian_u, gradient_u, row_u, rhs, lower, upper)
+        else:
+            # L_GV G_p = 0: the CLF row does not depend on u, delta = max(0, -rhs) is optimal and the
+            # (degenerate) row is left out.
+            result = solve_box_qp(hessian_u, gradient_u, lower, upper, settings=self.qp_settings)
+            u, slack_scaled = result.x, None
         status = qp_status_code(result.status, bool(np.all(np.isfinite(result.x))))
         solve_time, iterations, fallback = result.solve_time, result.iterations, ""
         if status == QP_SOLVED:
-            u = np.clip(result.x[:m], lower, upper)
-            slack = max(float(result.x[m]) * self._slack_scale, 0.0)
+            u = np.clip(u, lower, upper)
         else:
             u, extra_time, extra_iter, fallback = self._fallback(eta, W, G_p, drift, lower, upper)
-            solve_time, iterations, slack = solve_time + extra_time, iterations + extra_iter, np.nan
-        b = drift + G_p @ u
-        rate = lf + float(lg @ b)
-        if status != QP_SOLVED:
-            slack = max(rate + decay, 0.0)  # the relaxation the fallback tensions actually need
+            solve_time, iterations = solve_time + extra_time, iterations + extra_iter
+        rate = lf + float(lg @ (drift + G_p @ u))
+        if status == QP_SOLVED and slack_scaled is not None:
+            slack = max(slack_scaled * self._slack_scale, 0.0)
+        else:  # the relaxation these tensions actually need (row left out, or fallback tensions)
+            slack = max(rate + decay, 0.0)
         self._previous = u
         return ControlOutput(u, W @ u, value, rate, -decay, slack, eta, status, solve_time, iterations, fallback)
+
+    def _solve_with_row(self, hessian_u: np.ndarray, gradient_u: np.ndarray, row_u: np.ndarray, rhs: float,
+                        lower: np.ndarray, upper: np.ndarray):
+        """The QP in z = (u, delta_s): returns (QPResult, u, delta_s)."""
+        m = row_u.size
+        hessian = np.zeros((m + 1, m + 1))
+        hessian[:m, :m] = hessian_u
+        hessian[m, m] = 2.0
+        gradient = np.zeros(m + 1)
+        gradient[:m] = gradient_u
+        row = np.empty((1, m + 1))
+        row[0, :m] = row_u
+        row[0, m] = -self._slack_scale
+        norm = math.sqrt(float(row[0] @ row[0]))
+        row /= norm
+        box_low = np.empty(m + 1)
+        box_low[:m] = lower
+        box_low[m] = 0.0
+        box_up = np.empty(m + 1)
+        box_up[:m] = upper
+        box_up[m] = np.inf
+        result = solve_box_qp(hessian, gradient, box_low, box_up, in_matrix=row, in_lower=_MINUS_INF,
+                              in_upper=np.array([rhs / norm]), settings=self.qp_settings)
+        return result, result.x[:m], float(result.x[m])
 
     def _fallback(self, eta: np.ndarray, W: np.ndarray, G_p: np.ndarray, drift: np.ndarray, lower: np.ndarray,
                   upper: np.ndarray) -> tuple[np.ndarray, float, int, str]:

@@ -1,0 +1,213 @@
+"""Node `controller`: output-tracking controller behind the topic contract (DESIGN sections 3, 9).
+
+Subscribes `state` (PlatformState) and `tension_bounds` (TensionBounds); publishes `wrench_cmd`
+(WrenchStamped, header.stamp = stamp of the state it was computed from), `controller_status`
+(ControllerStatus) and `reference` (PlatformReference), all at the control rate, and /diagnostics.
+All math is in cdpr_control.controllers.controller_step.
+
+Parameters: controller (res_iss_clf_qp | clf_qp | pid), mode (lockstep | realtime), scenario,
+robot_description, config (control YAML; '' = bundled), max_state_age [s] (realtime).
+- lockstep: a tick is computed for stamp t_k (k a multiple of the control decimation) once both
+  state@t_k and tension_bounds@t_k have arrived (exact integer-ns match); reference time
+  t = t_k = stamp_ns / 1e9 (sim time starts at 0).
+- realtime: a wall-clock timer at the control rate computes on the latest state and bounds;
+  reference time = state stamp - stamp of the first valid state. Inputs older than
+  max_state_age (against the node clock) are stale: ControllerStatus with QP_STALE_INPUT, no
+  wrench command.
+Malformed or non-finite inputs are rejected (counted in /diagnostics) and never used.
+"""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+
+from cdpr_common.messages import (
+    NS_PER_S, InvalidMessage, bounds_from_msg, ns_to_stamp, seconds_to_ns, stamp_to_ns, state_from_msg,
+    wrench_stamped_to_msg, wrench_to_msg,
+)
+from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
+from cdpr_msgs.msg import ControllerStatus, PlatformReference, PlatformState, TensionBounds
+from geometry_msgs.msg import WrenchStamped
+
+from .controllers import (
+    CONTROLLER_NAMES, QP_STALE_INPUT, ControlConfigError, ControllerStep, load_control_config, make_controller,
+    controller_step,
+)
+from .trajectory import Trajectory
+
+BUFFER_LIMIT = 256  # lockstep: inputs kept while waiting for their partner
+
+
+class ControllerNode(CdprNode):
+    """Thin ROS wrapper around controller_step()."""
+
+    def __init__(self) -> None:
+        super().__init__("controller", namespace="/cdpr")
+        name = self.declare("controller", "res_iss_clf_qp", f"Controller: {' | '.join(CONTROLLER_NAMES)}.")
+        if name not in CONTROLLER_NAMES:
+            raise ConfigError(f"parameter 'controller': must be one of {', '.join(CONTROLLER_NAMES)}, got '{name}'")
+        self.mode = self.declare_mode()
+        self.scenario = self.declare_scenario()
+        config_path = self.declare("config", "", "Control gains YAML (cdpr_control/config/control.yaml layout); empty = bundled.")
+        try:
+            self.config = load_control_config(config_path)
+        except ControlConfigError as exc:
+            raise ConfigError(f"parameter 'config': {exc}") from None
+        self.max_state_age = self.positive("max_state_age", 0.05, "Realtime: inputs older than this [s] are stale (no command).")
+        self.robot = self.scenario.robot
+        self.m = self.robot.cable_count
+        self.controller = make_controller(name, self.robot, self.config)
+        self.trajectory = Trajectory.from_scenario(self.scenario)
+        self.control_period_ns = self.scenario.control_decimation * seconds_to_ns(self.scenario.plant_period)
+        self._warn_sampling_limit(name)
+
+        qos = publisher_qos()
+        self.pub_wrench = self.create_publisher(WrenchStamped, "wrench_cmd", qos)
+        self.pub_status = self.create_publisher(ControllerStatus, "controller_status", qos)
+        self.pub_reference = self.create_publisher(PlatformReference, "reference", qos)
+        sub_qos = subscriber_qos(self.mode)
+        self.create_subscription(PlatformState, "state", self.on_state, sub_qos)
+        self.create_subscription(TensionBounds, "tension_bounds", self.on_bounds, sub_qos)
+        self.states: dict[int, np.ndarray] = {}
+        self.bounds: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.last_tick_ns = -1
+        self.first_state_ns: int | None = None
+        self.solve_times: list[float] = []
+        if self.mode == "realtime":
+            from rclpy.clock import Clock, ClockType
+
+            self.create_timer(self.scenario.plant_period * self.scenario.control_decimation, self.realtime_tick,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.start_diagnostics()
+        self.get_logger().info(f"controller '{name}' ready: scenario '{self.scenario.name}', mode {self.mode}, "
+                               f"config {self.config.source}")
+
+    def _warn_sampling_limit(self, name: str) -> None:
+        gains = self.config.res_iss_clf_qp if name == "res_iss_clf_qp" else None
+        if gains is None or gains.epsilon_bar is None:
+            return
+        period = self.control_period_ns * 1e-9
+        limit = float(self.controller.clf.p[6, 6]) * period  # ISS damping 2 p22 / eps_bar < 2 / T_c
+        if gains.epsilon_bar <= limit:
+            self.get_logger().warning(f"epsilon_bar {gains.epsilon_bar} <= p22 T_c = {limit:.3f}: the ISS damping "
+                                      f"exceeds the sampled-data stability limit at {1 / period:.0f} Hz")
+
+    # ---- inputs -----------------------------------------------------------------------
+    def on_state(self, msg: PlatformState) -> None:
+        try:
+            state = state_from_msg(msg)
+        except InvalidMessage as exc:
+            self.reject("state", str(exc))
+            return
+        stamp = stamp_to_ns(msg.header.stamp)
+        if self.first_state_ns is None:
+            self.first_state_ns = stamp
+        if self.mode == "realtime":
+            self.states = {stamp: state}
+            return
+        if stamp % self.control_period_ns or stamp <= self.last_tick_ns:
+            return  # not a control tick, or already processed
+        self._buffer(self.states, stamp, state)
+        self.try_tick(stamp)
+
+    def on_bounds(self, msg: TensionBounds) -> None:
+        try:
+            bounds = bounds_from_msg(msg, self.m)
+        except InvalidMessage as exc:
+            self.reject("tension_bounds", str(exc))
+            return
+        stamp = stamp_to_ns(msg.header.stamp)
+        if self.mode == "realtime":
+            self.bounds = {stamp: bounds}
+            return
+        if stamp % self.control_period_ns or stamp <= self.last_tick_ns:
+            return
+        self._buffer(self.bounds, stamp, bounds)
+        self.try_tick(stamp)
+
+    @staticmethod
+    def _buffer(store: dict, stamp: int, value) -> None:
+        store[stamp] = value
+        if len(store) > BUFFER_LIMIT:
+            del store[min(store)]
+
+    # ---- ticks --------------------------------------------------------------------------
+    def try_tick(self, stamp: int) -> None:
+        if stamp not in self.states or stamp not in self.bounds:
+            return
+        state, (lower, upper) = self.states[stamp], self.bounds[stamp]
+        self.states = {s: v for s, v in self.states.items() if s > stamp}
+        self.bounds = {s: v for s, v in self.bounds.items() if s > stamp}
+        self.last_tick_ns = stamp
+        self.run_tick(stamp, stamp / NS_PER_S, state, lower, upper)
+
+    def realtime_tick(self) -> None:
+        if not self.states or not self.bounds:
+            return
+        (stamp, state), = self.states.items()
+        (bounds_stamp, (lower, upper)), = self.bounds.items()
+        if stamp == self.last_tick_ns:
+            return  # no new state since the last tick
+        now = self.get_clock().now().nanoseconds
+        age = max(now - stamp, now - bounds_stamp) * 1e-9
+        if age > self.max_state_age:
+            self.counters["stale_inputs"] += 1
+            self.set_status(DiagnosticStatus.WARN, f"stale inputs ({age:.3f} s > max_state_age); no command")
+            status = ControllerStatus(controller=self.controller.name, qp_status=QP_STALE_INPUT)
+            status.header.stamp = ns_to_stamp(stamp)
+            status.header.frame_id = "world"
+            self.pub_status.publish(status)
+            return
+        self.set_status(DiagnosticStatus.OK, "ok")
+        self.last_tick_ns = stamp
+        self.run_tick(stamp, (stamp - self.first_state_ns) / NS_PER_S, state, lower, upper)
+
+    def run_tick(self, stamp: int, t: float, state: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
+        step = controller_step(self.controller, self.robot, self.trajectory, t, state, lower, upper)
+        out = step.output
+        self.pub_wrench.publish(wrench_stamped_to_msg(out.wrench, stamp))
+        self.pub_status.publish(self.status_msg(step, stamp))
+        self.pub_reference.publish(self.reference_msg(step, stamp))
+        self.counters["ticks"] += 1
+        if out.fallback:
+            self.counters[f"fallback.{out.fallback}"] += 1
+        self.solve_times.append(out.solve_time)
+        if len(self.solve_times) >= 500:
+            self.set_value("solve_time_median_s", f"{float(np.median(self.solve_times)):.6f}")
+            self.solve_times.clear()
+
+    def status_msg(self, step: ControllerStep, stamp: int) -> ControllerStatus:
+        out = step.output
+        msg = ControllerStatus()
+        msg.header.stamp = ns_to_stamp(stamp)
+        msg.header.frame_id = "world"
+        msg.controller = self.controller.name
+        msg.lyapunov, msg.lyapunov_rate = float(out.lyapunov), float(out.lyapunov_rate)
+        msg.lyapunov_bound, msg.slack = float(out.lyapunov_bound), float(out.slack)
+        msg.error = [float(v) for v in out.error]
+        msg.qp_status = int(out.qp_status)
+        msg.solve_time = float(out.solve_time)
+        msg.tension_proposal = [float(v) for v in out.tensions_proposal]
+        msg.wrench = wrench_to_msg(out.wrench)
+        msg.iterations = int(out.iterations)
+        return msg
+
+    @staticmethod
+    def reference_msg(step: ControllerStep, stamp: int) -> PlatformReference:
+        msg = PlatformReference()
+        msg.header.stamp = ns_to_stamp(stamp)
+        msg.header.frame_id = "world"
+        msg.pose = [float(v) for v in step.y_d]
+        msg.velocity = [float(v) for v in step.yd_dot]
+        msg.acceleration = [float(v) for v in step.yd_ddot]
+        return msg
+
+
+def main(args=None) -> None:
+    sys.exit(run_node(ControllerNode, args))
+
+
+if __name__ == "__main__":
+    main()

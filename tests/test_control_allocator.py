@@ -1,0 +1,133 @@
+"""Tension distribution (1): exactness, bounds, KKT optimality (independent numpy and scipy
+checks), infeasible wrenches and solver failures."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.optimize import lsq_linear, minimize
+
+import cdpr_control.allocator as allocator_module
+from cdpr_control.allocator import (
+    ALLOCATION_CLIPPED, ALLOCATION_EXACT, ALLOCATION_LEAST_SQUARES, TensionAllocator,
+)
+from cdpr_model.feasibility import hold_wrench
+from cdpr_model.kinematics import straight_wrench_matrix
+from cdpr_model.qp import STATUS_MAX_ITER
+from cdpr_model.scenario import load_scenario
+
+ROBOT = load_scenario("free").robot
+M = ROBOT.cable_count
+
+
+def random_pose(rng: np.random.Generator) -> np.ndarray:
+    x = np.zeros(12)
+    x[0:3] = [rng.uniform(1.2, 2.5), rng.uniform(1.8, 3.0), rng.uniform(0.5, 1.3)]
+    x[3:6] = rng.normal(scale=0.03, size=3)
+    return x
+
+
+def kkt_certificate(W, w, tau, lower, upper, tol=1e-7):
+    """Solve tau + W^T nu - mu_l + mu_u = 0 for the multipliers with numpy (least squares over the
+    active set read off tau); returns (stationarity residual, mu_l, mu_u)."""
+    at_lower = tau - lower <= tol
+    at_upper = (upper - tau <= tol) & ~at_lower
+    columns = [W.T, -np.eye(M)[:, at_lower], np.eye(M)[:, at_upper]]
+    a = np.hstack(columns)
+    mult, *_ = np.linalg.lstsq(a, -tau, rcond=None)
+    residual = float(np.linalg.norm(a @ mult + tau))
+    n_l = int(at_lower.sum())
+    return residual, mult[6:6 + n_l], mult[6 + n_l:]
+
+
+def feasible_cases(count: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    for k in range(count):
+        x = random_pose(rng)
+        W = straight_wrench_matrix(ROBOT.exit_points, ROBOT.anchors, x[:3], x[3:6])
+        lower = ROBOT.tension_min.copy()
+        upper = ROBOT.tension_max.copy()
+        if k % 3 == 1:
+            upper[rng.integers(M)] = rng.uniform(1.0, 20.0)  # a managed (reduced) bound
+        # a wrench produced by tensions inside the bounds, some at the bounds
+        tau0 = rng.uniform(lower, upper)
+        tau0[rng.integers(M)] = lower[0]
+        yield x, W, W @ tau0, lower, upper
+
+
+def test_feasible_wrench_is_reproduced_with_minimum_norm_and_kkt_holds():
+    alloc = TensionAllocator()
+    active = 0
+    for x, W, w, lower, upper in feasible_cases(60):
+        res = alloc.allocate(W, w, lower, upper)
+        tau = res.tensions
+        assert res.feasible and res.status == ALLOCATION_EXACT
+        assert np.linalg.norm(W @ tau - w) <= 1e-6 and res.wrench_error <= 1e-6
+        assert np.all(tau >= lower) and np.all(tau <= upper)
+        residual, mu_l, mu_u = kkt_certificate(W, w, tau, lower, upper)
+        assert residual < 1e-6
+        assert np.all(mu_l >= -1e-6) and np.all(mu_u >= -1e-6)
+        active += mu_l.size + mu_u.size
+        # independent solver: SLSQP on the same problem, its optimum cannot be lower
+        scale = 1e-3  # objective in kN^2 keeps SLSQP's line search well scaled
+        ref = minimize(lambda t: scale * (t @ t), np.clip(np.linalg.pinv(W) @ w, lower, upper), jac=lambda t: 2 * scale * t,
+                       constraints=[{"type": "eq", "fun": lambda t: W @ t - w, "jac": lambda t: W}],
+                       bounds=list(zip(lower, upper)), method="SLSQP", options={"ftol": 1e-12, "maxiter": 500})
+        assert ref.success, ref.message
+        assert np.linalg.norm(W @ ref.x - w) < 1e-6
+        assert tau @ tau <= ref.x @ ref.x + 1e-6 * (1.0 + ref.x @ ref.x)
+        np.testing.assert_allclose(tau, ref.x, atol=1e-3)
+    assert active > 20  # bounds were active in many cases: the sign checks mattered
+
+
+def test_kkt_certificate_rejects_a_non_optimal_point():
+    """The certificate used above can fail: a feasible but non-minimal tension vector."""
+    x, W, w, lower, upper = next(feasible_cases(1, seed=3))
+    tau = TensionAllocator().allocate(W, w, lower, upper).tensions
+    null = np.linalg.svd(W)[2][-1]
+    step = 0.5 * null / np.max(np.abs(null))
+    worse = tau + step if np.all(tau + step >= lower) else tau - step
+    residual, mu_l, mu_u = kkt_certificate(W, w, worse, lower, upper)
+    assert residual > 1e-3 or np.any(mu_l < -1e-6) or np.any(mu_u < -1e-6)
+
+
+def test_gravity_hold_on_the_path_is_feasible():
+    alloc = TensionAllocator()
+    rng = np.random.default_rng(8)
+    for _ in range(10):
+        x = random_pose(rng)
+        res = alloc.allocate_at(ROBOT, x, hold_wrench(ROBOT.gravity_wrench), ROBOT.tension_min, ROBOT.tension_max)
+        assert res.feasible and np.all(res.tensions >= ROBOT.tension_min)
+
+
+@pytest.mark.parametrize("wrench", [
+    np.array([0.0, 0.0, 2000.0, 0.0, 0.0, 0.0]),  # far above what 8 x 100 N can lift
+    np.array([0.0, 0.0, -50.0, 0.0, 0.0, 0.0]),  # pushing down: cables cannot push
+    np.array([300.0, -200.0, 98.1, 20.0, 0.0, -15.0]),
+])
+def test_infeasible_wrench_is_flagged_and_stays_within_bounds(wrench):
+    x = np.zeros(12)
+    x[:3] = [1.784, 2.230, 0.869]
+    W = straight_wrench_matrix(ROBOT.exit_points, ROBOT.anchors, x[:3], x[3:6])
+    lower, upper = ROBOT.tension_min, ROBOT.tension_max.copy()
+    upper[1] = lower[1]  # cable 2 fully released
+    res = TensionAllocator().allocate(W, wrench, lower, upper)
+    assert not res.feasible and res.status == ALLOCATION_LEAST_SQUARES
+    assert np.all(res.tensions >= lower) and np.all(res.tensions <= upper) and np.all(np.isfinite(res.tensions))
+    # the closest wrench within the bounds (independent bounded least squares, scipy)
+    ref = lsq_linear(W, wrench, bounds=(lower, upper + 1e-12), tol=1e-12)
+    assert res.wrench_error == pytest.approx(np.linalg.norm(W @ res.tensions - wrench))
+    assert res.wrench_error <= np.linalg.norm(W @ ref.x - wrench) + 1e-6
+    assert res.wrench_error > 1e-3
+
+
+def test_solver_failure_still_returns_finite_tensions_within_bounds(monkeypatch):
+    real = allocator_module.solve_box_qp
+    monkeypatch.setattr(allocator_module, "solve_box_qp",
+                        lambda *a, **k: replace(real(*a, **k), status=STATUS_MAX_ITER, x=np.full(a[1].shape[0], np.nan)))
+    x, W, w, lower, upper = next(feasible_cases(1, seed=5))
+    res = TensionAllocator().allocate(W, w, lower, upper)
+    assert res.status == ALLOCATION_CLIPPED and np.all(np.isfinite(res.tensions))
+    assert np.all(res.tensions >= lower) and np.all(res.tensions <= upper)
+    assert res.feasible == (res.wrench_error <= 1e-6)
