@@ -72,6 +72,7 @@ def node_parameters(options: RunOptions, scenario_file: str) -> dict[str, dict[s
         "expected_state_subscribers": len(STATE_SUBSCRIBERS),
         "expected_nodes": [n for n, _ in NODES if n != "plant"],
         "start_timeout": options.start_timeout,
+        "command_timeout": 30.0,
     })
     if options.duration is not None:
         params["plant"]["duration"] = float(options.duration)
@@ -248,8 +249,12 @@ def run(options: RunOptions) -> int:
         print(f"cdpr run: FAILED: {failure}", file=sys.stderr)
         return 1
     if options.metrics:
-        from .metrics import compute_run_metrics
+        from .metrics import RunDataError, compute_run_metrics
 
-        metrics = compute_run_metrics(out)
+        try:
+            metrics = compute_run_metrics(out)
+        except RunDataError as exc:
+            print(f"cdpr run: the run completed but its bag could not be evaluated: {exc}", file=sys.stderr)
+            return 1
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True))
     return 0
