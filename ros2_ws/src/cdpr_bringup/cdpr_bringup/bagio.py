@@ -26,7 +26,6 @@ write order; identical for the indexed and the recovery path.
 """
 from __future__ import annotations
 
-import heapq
 import itertools
 import os
 import shutil
@@ -308,6 +307,9 @@ def _open_indexed(path: Path, topics: set[str] | None) -> _OpenBag:
                                  "ros2idl" if c.msgdef.format.name == "IDL" else "ros2msg")
                    for c in reader.connections]
     selected = [c for c in reader.connections if topics is None or c.topic in topics]
+    storages = getattr(reader.storage, "storages", [])
+    files = [Path(s.path) for s in storages if getattr(s, "path", None) is not None]
+    distro = str(reader.ros_distro or "")
 
     def generate() -> Iterator[BagMessage]:
         try:
@@ -317,9 +319,12 @@ def _open_indexed(path: Path, topics: set[str] | None) -> _OpenBag:
         finally:
             reader.close()
 
-    storage = "sqlite3" if any(p.suffix == ".db3" for p in reader.paths) else "mcap"
-    return _OpenBag(storage, list(reader.paths), True, connections, _canonical_order(generate()),
-                    str(getattr(reader.metadata, "ros_distro", "") or ""))
+    storage = "sqlite3" if any(p.suffix == ".db3" for p in files) else "mcap"
+    # rosbags reads split bags file by file: merge them in memory (our recorder writes one file)
+    stream: Iterable[BagMessage] = generate()
+    if len(files) > 1:
+        stream = sorted(stream, key=lambda m: m.t_ns)
+    return _OpenBag(storage, files, True, connections, _canonical_order(stream), distro)
 
 
 def _scan_mcap(file: Path, topics: set[str] | None) -> tuple[list[BagConnection], list[BagMessage], bool]:
@@ -541,7 +546,7 @@ def reindex_bag(path: Path | str, typestore: Typestore | None = None) -> BagInfo
         with BagWriter(staged, store, flush_period=-1) as writer:
             for conn in opened.connections:
                 writer.add_topic(conn.topic, conn.msgtype)
-            for msg in heapq.merge(opened.messages, key=lambda m: (m.t_ns, m.topic)):
+            for msg in opened.messages:
                 writer.write(*msg)
         for old in opened.files:
             old.unlink()

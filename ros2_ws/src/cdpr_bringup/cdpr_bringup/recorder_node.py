@@ -1,0 +1,173 @@
+"""Node ``recorder`` (namespace /cdpr): records topics into an MCAP rosbag2 without deserialising.
+
+Parameters
+- ``topics`` (string[]): topics to record, resolved relative to the node namespace (remappings
+  apply). Default: every topic of DESIGN section 3, including /clock and /diagnostics.
+- ``record_all`` (bool, false): also record every other topic that appears in the graph.
+- ``output`` (string): bag directory to create; empty = ``cdpr_bag_<UTC date-time>`` in the
+  working directory. An existing path is a configuration error (exit status 2).
+- ``mode`` (lockstep | realtime): QoS (transient-local subscriptions in lockstep) and time base.
+- ``flush_period`` (float, s, 0.5): the pending MCAP chunk is written to disk at least this
+  often, so a SIGKILL loses at most about this much data (see cdpr_bringup.bagio).
+- ``discovery_period`` (float, s, 0.5): how often the graph is polled for topics whose type is
+  only known at runtime.
+
+Subscriptions are raw (``raw=True``): the callback gets CDR bytes and writes them as they are.
+Topics of the contract whose type is fixed (state, cable_states, ... tension_cmd, sim/*, /clock)
+are subscribed at start-up with ``subscriber_qos(mode)``, so the lockstep plant sees the recorder
+matched before it publishes step 0. Other topics (markers, /diagnostics, user topics) are
+subscribed when they appear, with reliability/durability matching their publishers.
+
+Timestamps (the bag's log time):
+- realtime: receive time from the node clock (wall clock unless use_sim_time), like
+  ``ros2 bag record``.
+- lockstep: the stamp carried by the message (std_msgs/Header or builtin_interfaces/Time as the
+  first field, read from the CDR bytes), i.e. sim time t_k; a message without a leading stamp
+  gets the latest stamp recorded so far (current sim time). Two lockstep runs of one
+  configuration then give bags with the same timestamps for every stamped message.
+The bag is closed (summary, footer, metadata.yaml) on SIGINT/SIGTERM via ``close()``.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+from rclpy.clock import Clock, ClockType
+from rclpy.qos import QoSProfile
+
+from cdpr_bringup.bagio import BagError, BagWriter, cdr_leading_stamp_ns, ensure_type, leading_stamp, make_typestore
+from cdpr_bringup.topic_tools import adapted_qos, message_class
+from cdpr_common.node import CdprNode, ConfigError, run_node, subscriber_qos
+
+# DESIGN section 3: relative name -> type. None = type decided at runtime (subscribed when seen).
+CONTRACT_TOPICS: dict[str, str | None] = {
+    "state": "cdpr_msgs/msg/PlatformState",
+    "cable_states": "sensor_msgs/msg/JointState",
+    "reference": "cdpr_msgs/msg/PlatformReference",
+    "wrench_cmd": "geometry_msgs/msg/WrenchStamped",
+    "controller_status": "cdpr_msgs/msg/ControllerStatus",
+    "tension_bounds": "cdpr_msgs/msg/TensionBounds",
+    "collision": "cdpr_msgs/msg/CollisionEvent",
+    "tension_cmd": "cdpr_msgs/msg/CableTensions",
+    "sim/wrap": "cdpr_msgs/msg/WrapState",
+    "sim/external_wrench": "geometry_msgs/msg/WrenchStamped",
+    "markers": None,
+    "/clock": "rosgraph_msgs/msg/Clock",
+    "/diagnostics": None,
+}
+DEFAULT_TOPICS = list(CONTRACT_TOPICS)
+QOS_DEPTH = 1000
+
+
+class RecorderNode(CdprNode):
+    def __init__(self, **kwargs: Any) -> None:
+        kwargs.setdefault("namespace", "/cdpr")
+        super().__init__("recorder", **kwargs)
+        self.mode = self.declare_mode()
+        topics = self.declare("topics", DEFAULT_TOPICS, "Topics to record (relative names resolve in the node namespace).")
+        self.record_all = bool(self.declare("record_all", False, "Also record every other topic of the graph."))
+        output = self.declare("output", "", "Bag directory to create (must not exist); empty = cdpr_bag_<date-time>.")
+        flush_period = self.positive("flush_period", 0.5, "Longest time [s] recorded data stays in memory (SIGKILL loss bound).")
+        discovery_period = self.positive("discovery_period", 0.5, "Period [s] of the graph poll for topics with runtime types.")
+        if not output:
+            output = time.strftime("cdpr_bag_%Y%m%d-%H%M%S", time.gmtime())
+        if Path(output).exists():
+            raise ConfigError(f"parameter 'output': {output} exists already; choose a new bag directory")
+        if not isinstance(topics, list) or not all(isinstance(t, str) and t for t in topics):
+            raise ConfigError("parameter 'topics': must be a non-empty list of topic names")
+
+        self.typestore = make_typestore()
+        # topic -> fixed type or None (runtime); fully resolved names
+        self.wanted: dict[str, str | None] = {}
+        contract = {self.resolve_topic_name(name): msgtype for name, msgtype in CONTRACT_TOPICS.items()}
+        for name in topics:
+            resolved = self.resolve_topic_name(name)
+            self.wanted[resolved] = contract.get(resolved)
+        try:
+            self.writer = BagWriter(output, self.typestore, flush_period=flush_period,
+                                    custom_data={"cdpr.mode": self.mode, "cdpr.recorder": "cdpr_bringup.recorder_node"})
+        except BagError as exc:
+            raise ConfigError(f"parameter 'output': {exc}") from exc
+        self.last_stamp_ns = 0
+        self._recorded: dict[str, Any] = {}
+        self._unsupported: set[tuple[str, str]] = set()
+        for topic, msgtype in self.wanted.items():
+            if msgtype is not None:
+                self._subscribe(topic, msgtype, subscriber_qos(self.mode, QOS_DEPTH))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(flush_period, self.writer.flush, clock=steady)
+        self.create_timer(discovery_period, self.discover, clock=steady)
+        self.start_diagnostics()
+        self.set_value("output", str(self.writer.path))
+        self.discover()
+        self.get_logger().info(f"recording {len(self.wanted)} topics ({self.mode}) to {self.writer.path}")
+
+    # ---- subscriptions ------------------------------------------------------------------
+    def _subscribe(self, topic: str, msgtype: str, qos: QoSProfile) -> bool:
+        if not ensure_type(self.typestore, msgtype):
+            if (topic, msgtype) not in self._unsupported:
+                self._unsupported.add((topic, msgtype))
+                self.get_logger().warning(f"not recording {topic}: no message definition for {msgtype}")
+            return False
+        try:
+            cls = message_class(msgtype)
+        except ValueError as exc:
+            if (topic, msgtype) not in self._unsupported:
+                self._unsupported.add((topic, msgtype))
+                self.get_logger().warning(f"not recording {topic}: {exc}")
+            return False
+        self._recorded[topic] = self.create_subscription(cls, topic, self._callback(topic, msgtype), qos, raw=True)
+        self.counters["subscribed"] = len(self._recorded)
+        return True
+
+    def discover(self) -> None:
+        """Subscribe to wanted (or, with record_all, any) topics that appeared with a type."""
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._recorded or not types:
+                continue
+            if topic not in self.wanted and not self.record_all:
+                continue
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue
+            msgtype = self.wanted.get(topic) or types[0]
+            self._subscribe(topic, msgtype, adapted_qos(publishers))
+
+    def _callback(self, topic: str, msgtype: str) -> Callable[[bytes], None]:
+        stamped = self.mode == "lockstep" and leading_stamp(self.typestore, msgtype)
+        lockstep = self.mode == "lockstep"
+
+        def on_message(raw: bytes) -> None:
+            if stamped:
+                try:
+                    t_ns = cdr_leading_stamp_ns(raw)
+                except ValueError:
+                    self.reject("short_message", topic)
+                    return
+                self.last_stamp_ns = max(self.last_stamp_ns, t_ns)
+            elif lockstep:
+                t_ns = self.last_stamp_ns
+            else:
+                t_ns = self.get_clock().now().nanoseconds
+            self.writer.write(topic, msgtype, t_ns, raw)
+            self.counters["messages"] += 1
+
+        return on_message
+
+    def close(self) -> None:
+        """Write the bag's summary and metadata.yaml (called by run_node at shutdown)."""
+        if not self.writer.closed:
+            self.writer.close()
+            counts = ", ".join(f"{t}: {n}" for (t, _), n in sorted(self.writer.counts.items()))
+            print(f"[recorder] wrote {self.writer.message_count} messages to {self.writer.path} ({counts})",
+                  file=sys.stderr, flush=True)
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(lambda: RecorderNode(), args))
+
+
+if __name__ == "__main__":
+    main()

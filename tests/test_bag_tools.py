@@ -1,0 +1,346 @@
+"""Recorder, bag play and topic tools as real processes over DDS, with real MCAP bags.
+
+- crash recovery of the bag reader on files truncated anywhere (pure, no DDS);
+- recorder process (lockstep stamps) stopped with SIGINT: complete bag, exact counts, stamps;
+- recorder process (realtime) killed with SIGKILL: readable, at most the last ~second lost,
+  repairable with `bag reindex`;
+- `python -m cdpr_bringup.bag_tools play` into a listener: same bytes in the same order per
+  topic, recorded timing scaled by --rate, /clock from the bag time;
+- `python -m cdpr_bringup.topic_tools list/info/echo/hz` against a talker.
+"""
+from __future__ import annotations
+
+import select
+import shutil
+import signal
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+HERE = Path(__file__).resolve().parent
+TALKER = str(HERE / "helpers" / "bag_talker.py")
+PY = sys.executable
+
+rclpy = pytest.importorskip("rclpy")
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+from rosbags.rosbag2 import Reader  # noqa: E402
+
+from cdpr_bringup.bagio import BagWriter, bag_info, read_bag, reindex_bag  # noqa: E402
+from cdpr_bringup.topic_tools import rate_statistics  # noqa: E402
+from cdpr_msgs.msg import CableTensions, PlatformState  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
+
+STATE, TENSION, CHATTER = "/cdpr/state", "/cdpr/tension_cmd", "/talker/chatter"
+TYPES = {STATE: "cdpr_msgs/msg/PlatformState", TENSION: "cdpr_msgs/msg/CableTensions", CHATTER: "std_msgs/msg/String"}
+PERIOD_NS = 10_000_000  # talker at 100 Hz
+
+
+class Procs:
+    """Started child processes; every one is terminated in teardown."""
+
+    def __init__(self) -> None:
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, *args: str, cwd: Path | None = None) -> subprocess.Popen:
+        proc = subprocess.Popen([PY, *args], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, cwd=cwd)
+        self.procs.append(proc)
+        return proc
+
+    def close(self) -> None:
+        for proc in self.procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        for proc in self.procs:
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+@pytest.fixture
+def procs():
+    group = Procs()
+    try:
+        yield group
+    finally:
+        group.close()
+
+
+def wait_line(proc: subprocess.Popen, prefix: str, timeout: float) -> str:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([proc.stdout], [], [], 0.1)
+        if ready:
+            line = proc.stdout.readline()
+            if line.startswith(prefix):
+                return line.strip()
+            if not line and proc.poll() is not None:
+                break
+    raise AssertionError(f"no '{prefix}' line within {timeout} s (rc={proc.poll()}): {proc.stderr.read() if proc.poll() is not None else ''}")
+
+
+def finish(proc: subprocess.Popen, timeout: float = 15.0) -> tuple[int, str, str]:
+    out, err = proc.communicate(timeout=timeout)
+    return proc.returncode, out, err
+
+
+def recorder_args(output: Path, mode: str) -> list[str]:
+    return ["-m", "cdpr_bringup.recorder_node", "--ros-args", "-p", f"output:={output}", "-p", f"mode:={mode}",
+            "-p", f"topics:=[state, tension_cmd, {CHATTER}]", "-p", "flush_period:=0.5"]
+
+
+def stamp_ns(header) -> int:
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+
+# ---- pure: recovery of truncated files --------------------------------------------------------
+def test_reader_recovers_every_flushed_message_from_a_file_cut_anywhere(tmp_path):
+    path = tmp_path / "cut"
+    writer = BagWriter(path, flush_period=-1)
+    flushed: list[tuple[int, int]] = []  # (file size after flush, messages written so far)
+    for k in range(60):
+        msg = PlatformState()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k * PERIOD_NS, 1_000_000_000)
+        msg.pose.position.x = float(k)
+        writer.write(STATE, TYPES[STATE], k * PERIOD_NS, serialize_message(msg))
+        if k % 10 == 9:
+            writer.flush()
+            flushed.append((writer.mcap_path.stat().st_size, k + 1))
+    snapshot = writer.mcap_path.read_bytes()  # what a SIGKILL now would leave
+    writer.close()
+    full = writer.mcap_path.read_bytes()
+    assert full.startswith(snapshot) and len(snapshot) == flushed[-1][0]  # close only appends
+    cuts = sorted({*range(0, 200), *range(0, len(full), 97), len(full) - 1,
+                   *(s + d for s, _ in flushed for d in (-1, 0, 1))})
+    for cut in cuts:
+        if cut > len(full):
+            continue
+        bag = tmp_path / f"c{cut}"
+        bag.mkdir()
+        (bag / "c.mcap").write_bytes(full[:cut])
+        # everything flushed before the cut survives; a chunk whose record is complete but whose
+        # trailing message indexes were cut may survive too
+        at_least = max([n for size, n in flushed if size <= cut], default=0)
+        at_most = min([n for size, n in flushed if size > cut], default=60)
+        try:
+            got = list(read_bag(bag))
+        except Exception as exc:  # noqa: BLE001
+            pytest.fail(f"cut at {cut} of {len(full)} bytes raised {exc!r}")
+        assert at_least <= len(got) <= at_most and len(got) % 10 == 0, f"cut at {cut}: {len(got)}"
+        xs = [deserialize_message(m.raw, PlatformState).pose.position.x for m in got]
+        assert xs == [float(k) for k in range(len(got))]
+        shutil.rmtree(bag)
+
+
+# ---- recorder -----------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def lockstep_bag(tmp_path_factory):
+    """Recorder (lockstep) + talker 200 steps at 100 Hz, recorder stopped with SIGINT."""
+    group = Procs()
+    output = tmp_path_factory.mktemp("record") / "lockstep"
+    try:
+        recorder = group.start(*recorder_args(output, "lockstep"))
+        talker = group.start(TALKER, "--count", "200", "--wait-subscribers")
+        wait_line(talker, "READY", 20)
+        assert wait_line(talker, "DONE", 10) == "DONE 200"
+        time.sleep(0.5)
+        stopped = time.monotonic()
+        recorder.send_signal(signal.SIGINT)
+        rc, _out, err = finish(recorder)
+        assert rc == 0, err
+        assert time.monotonic() - stopped < 5.0  # clean, prompt shutdown
+        return output, err
+    finally:
+        group.close()
+
+
+def test_recorder_sigint_writes_complete_bag_with_exact_counts_and_stamps(lockstep_bag):
+    output, err = lockstep_bag
+    assert (output / "metadata.yaml").exists()
+    assert "wrote 320 messages" in err
+    with Reader(output) as reader:  # rosbags' own reader: summary and metadata are valid
+        assert reader.message_count == 320
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    assert counts == {STATE: 200, TENSION: 100, CHATTER: 20}
+    messages = list(read_bag(output))
+    by_topic = {t: [m for m in messages if m.topic == t] for t in TYPES}
+    assert {t: m[0].msgtype for t, m in by_topic.items()} == TYPES
+    # lockstep: log time = header stamp, k * 10 ms exactly; payload is the published one
+    states = [deserialize_message(m.raw, PlatformState) for m in by_topic[STATE]]
+    assert [m.t_ns for m in by_topic[STATE]] == [k * PERIOD_NS for k in range(200)]
+    assert [s.pose.position.x for s in states] == [float(k) for k in range(200)]
+    assert [stamp_ns(s.header) for s in states] == [k * PERIOD_NS for k in range(200)]
+    tensions = [deserialize_message(m.raw, CableTensions) for m in by_topic[TENSION]]
+    assert [m.t_ns for m in by_topic[TENSION]] == [k * PERIOD_NS for k in range(0, 200, 2)]
+    assert [list(t.tension) for t in tensions] == [[float(k), k + 0.5] for k in range(0, 200, 2)]
+    # a stampless topic gets the latest stamp seen (sim time), never wall-clock time
+    chatter = [(m.t_ns, deserialize_message(m.raw, String).data) for m in by_topic[CHATTER]]
+    assert [d for _, d in chatter] == [f"chatter {k}" for k in range(0, 200, 10)]
+    assert all(0 <= t <= 199 * PERIOD_NS for t, _ in chatter)
+    assert [t for t, _ in chatter] == sorted(t for t, _ in chatter)
+    # flushed every 0.5 s: several chunks; the independent mcap_ros2 reader decodes them all
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with (output / "lockstep.mcap").open("rb") as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        assert len(reader.get_summary().chunk_indexes) >= 3
+        xs = [obj.pose.position.x for _s, channel, _m, obj in reader.iter_decoded_messages(topics=[STATE])]
+    assert xs == [float(k) for k in range(200)]
+    info = bag_info(output)
+    assert info.complete and info.duration_ns == 199 * PERIOD_NS
+    assert info.topic(STATE).frequency == pytest.approx(100.0, rel=1e-9)
+    assert info.topic(TENSION).frequency == pytest.approx(50.0, rel=1e-2)
+    text = subprocess.run([PY, "-m", "cdpr_bringup.bag_tools", "info", str(output)], capture_output=True,
+                          text=True, timeout=20)
+    assert text.returncode == 0, text.stderr
+    assert "Messages:          320" in text.stdout and "Complete:          yes" in text.stdout
+    assert f"Topic: {STATE}" in text.stdout and "Count: 200 | Frequency: 100.00 Hz" in text.stdout
+
+
+def test_recorder_sigkill_loses_at_most_the_last_second(procs, tmp_path):
+    output = tmp_path / "killed"
+    recorder = procs.start(*recorder_args(output, "realtime"))
+    talker = procs.start(TALKER, "--stamps", "wall", "--wait-subscribers")
+    wait_line(talker, "READY", 20)
+    time.sleep(2.5)
+    killed_at = time.time_ns()
+    recorder.send_signal(signal.SIGKILL)
+    recorder.wait(timeout=5)
+    talker.send_signal(signal.SIGINT)
+    talker.wait(timeout=10)
+    assert not (output / "metadata.yaml").exists()
+    info = bag_info(output)
+    assert not info.complete
+    states = [deserialize_message(m.raw, PlatformState) for m in read_bag(output, [STATE])]
+    # a gap-free prefix of what was published, ending less than ~1 s before the kill
+    assert [s.pose.position.x for s in states] == [float(k) for k in range(len(states))]
+    assert len(states) >= 100
+    lost_s = (killed_at - stamp_ns(states[-1].header)) * 1e-9
+    assert lost_s < 1.0, f"lost the last {lost_s:.3f} s"
+    # realtime: log time = receive time (after the publisher's stamp)
+    times = [m.t_ns for m in read_bag(output, [STATE])]
+    assert all(t >= stamp_ns(s.header) for t, s in zip(times, states))
+    before = list(read_bag(output))
+    repaired = reindex_bag(output)
+    assert repaired.complete and (output / "metadata.yaml").exists()
+    assert list(read_bag(output)) == before
+    with Reader(output) as reader:
+        assert reader.message_count == len(before)
+
+
+# ---- bag play -----------------------------------------------------------------------------
+def test_play_reproduces_bytes_order_and_scaled_timing(lockstep_bag):
+    bag, _ = lockstep_bag
+    recorded = {t: [m for m in read_bag(bag) if m.topic == t] for t in TYPES}
+    rate, clock_hz = 2.0, 50.0
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("play_listener", context=context)
+    executor = rclpy.executors.SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    received: dict[str, list[tuple[float, bytes]]] = {t: [] for t in [*TYPES, "/clock"]}
+    classes = {STATE: PlatformState, TENSION: CableTensions, CHATTER: String}
+    from rosgraph_msgs.msg import Clock
+
+    classes["/clock"] = Clock
+    for topic, cls in classes.items():
+        node.create_subscription(cls, topic, lambda raw, t=topic: received[t].append((time.monotonic(), raw)),
+                                 qos, raw=True)
+    player = subprocess.Popen([PY, "-m", "cdpr_bringup.bag_tools", "play", str(bag), "--rate", str(rate),
+                               "--clock", str(clock_hz), "--wait-for-subscribers", "10"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 25
+        while time.monotonic() < deadline and not (
+                player.poll() is not None and all(len(received[t]) >= len(recorded[t]) for t in TYPES)):
+            executor.spin_once(timeout_sec=0.01)
+        rc, _out, err = finish(player, 10)
+        assert rc == 0, err
+        assert "published 320 messages" in err
+    finally:
+        if player.poll() is None:
+            player.kill()
+            player.wait()
+        node.destroy_node()
+        context.shutdown()
+    for topic in TYPES:
+        assert [raw for _, raw in received[topic]] == [m.raw for m in recorded[topic]], topic
+    # timing: arrival offsets follow the bag offsets divided by the rate
+    arrivals = [t for t, _ in received[STATE]]
+    stamps = [m.t_ns for m in recorded[STATE]]
+    errors = [abs((a - arrivals[0]) - (s - stamps[0]) * 1e-9 / rate) for a, s in zip(arrivals, stamps)]
+    assert statistics.median(errors) < 0.010, statistics.median(errors)
+    assert max(errors) < 0.100, max(errors)
+    assert arrivals[-1] - arrivals[0] == pytest.approx(199 * PERIOD_NS * 1e-9 / rate, abs=0.05)
+    # /clock: bag time, non-decreasing, ~clock_hz per wall second
+    clocks = [deserialize_message(raw, Clock).clock for _, raw in received["/clock"]]
+    values = [c.sec * 1_000_000_000 + c.nanosec for c in clocks]
+    assert values == sorted(values)
+    assert values[0] == stamps[0] and values[-1] <= stamps[-1]
+    expected_ticks = (stamps[-1] - stamps[0]) * 1e-9 / rate * clock_hz
+    assert expected_ticks * 0.9 <= len(values) <= expected_ticks + 2
+
+
+# ---- topic tools --------------------------------------------------------------------------
+def test_topic_list_info_echo_hz_against_a_talker(procs):
+    talker = procs.start(TALKER, "--rate", "50")
+    wait_line(talker, "READY", 20)
+    tool = ["-m", "cdpr_bringup.topic_tools"]
+    runs = {
+        "list": procs.start(*tool, "list", "-t", "--spin-time", "4"),
+        "info": procs.start(*tool, "info", CHATTER),
+        "info_v": procs.start(*tool, "info", CHATTER, "--verbose"),  # nobody else subscribes it
+        "echo": procs.start(*tool, "echo", STATE, "--once", "--timeout", "10"),
+        "echo_rel": procs.start(*tool, "echo", "tension_cmd", "--count", "2", "--field", "tension", "--timeout", "10",
+                                "--ros-args", "-r", "__ns:=/cdpr"),
+        "hz": procs.start(*tool, "hz", STATE, "--window", "100", "--duration", "4"),
+        "missing": procs.start(*tool, "echo", "/no/such/topic", "--spin-time", "0.5"),
+    }
+    results = {name: finish(proc, 25) for name, proc in runs.items()}
+    for name, (rc, _out, err) in results.items():
+        assert rc == (1 if name == "missing" else 0), f"{name}: {err}"
+    listed = results["list"][1].splitlines()
+    assert f"{STATE} [cdpr_msgs/msg/PlatformState]" in listed
+    assert f"{TENSION} [cdpr_msgs/msg/CableTensions]" in listed
+    assert f"{CHATTER} [std_msgs/msg/String]" in listed
+    info = results["info"][1].splitlines()
+    assert info == ["Type: std_msgs/msg/String", "Publisher count: 1", "Subscription count: 0"]
+    verbose = results["info_v"][1]
+    assert verbose.startswith("Type: std_msgs/msg/String\nPublisher count: 1\n")
+    assert verbose.rstrip().endswith("Subscription count: 0")
+    assert "Node name: bag_talker" in verbose and "Endpoint type: PUBLISHER" in verbose
+    assert "Reliability: RELIABLE" in verbose and "Durability: TRANSIENT_LOCAL" in verbose
+    echo = results["echo"][1]
+    assert echo.rstrip().endswith("---") and echo.count("---") == 1
+    doc = yaml.safe_load(echo.split("---")[0])
+    assert list(doc) == ["header", "pose", "euler_zyx", "twist"]
+    assert doc["header"]["frame_id"] == "world" and doc["pose"]["orientation"]["w"] == 1.0
+    k = doc["pose"]["position"]["x"]
+    assert float(k).is_integer() and doc["header"]["stamp"] == {"sec": int(k // 50), "nanosec": int(k % 50) * 20_000_000}
+    fields = [yaml.safe_load(part) for part in results["echo_rel"][1].split("---")[:2]]
+    assert all(len(f) == 2 and f[1] == f[0] + 0.5 for f in fields)
+    assert fields[1][0] == fields[0][0] + 2  # consecutive commands (every second step)
+    rates = [line for line in results["hz"][1].splitlines() if line.startswith("average rate:")]
+    assert len(rates) >= 2, results["hz"][1]
+    assert all(float(r.split(":")[1]) == pytest.approx(50.0, rel=0.1) for r in rates)  # no latched burst
+    assert "std dev:" in results["hz"][1] and "window: 100" in results["hz"][1]
+    assert "Could not determine the type" in results["missing"][2]
+
+
+def test_rate_statistics_matches_ros2_topic_hz_definition():
+    stamps = [0, 10, 30, 40, 60]  # periods 10, 20, 10, 20 ns
+    rate, low, high, std, window = rate_statistics([s * 1_000_000 for s in stamps])
+    assert (window, low, high) == (4, pytest.approx(0.010), pytest.approx(0.020))
+    assert rate == pytest.approx(1 / 0.015) and std == pytest.approx(0.005)
+    assert rate_statistics([5]) is None
