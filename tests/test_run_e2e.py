@@ -64,11 +64,18 @@ def test_bag_has_every_topic_with_the_expected_counts_and_stamps(runs):
 
 
 def test_two_lockstep_runs_are_identical(runs):
-    def raw(bag, topic):
-        return [(t, bytes(r)) for tp, _y, t, r in read_bag(bag, [topic])]
+    """Decoded messages and log times are equal (rclpy does not zero CDR padding bytes, so the
+    raw bytes are not compared)."""
+    from rclpy.serialization import deserialize_message
+    from cdpr_bringup.topic_tools import message_class
 
-    for topic in ("/cdpr/state", "/cdpr/tension_cmd", "/cdpr/wrench_cmd", "/cdpr/tension_bounds", "/cdpr/collision"):
-        assert raw(runs[0] / "bag", topic) == raw(runs[1] / "bag", topic), topic
+    def decoded(bag, topic):
+        return [(t, deserialize_message(bytes(r), message_class(y))) for _tp, y, t, r in read_bag(bag, [topic])]
+
+    for topic in ("/cdpr/state", "/cdpr/tension_cmd", "/cdpr/wrench_cmd", "/cdpr/tension_bounds", "/cdpr/collision",
+                  "/cdpr/cable_states", "/cdpr/sim/wrap", "/cdpr/reference"):
+        first, second = decoded(runs[0] / "bag", topic), decoded(runs[1] / "bag", topic)
+        assert len(first) > 400 and first == second, topic
 
 
 def test_in_process_closed_loop_gives_the_same_numbers(runs):
@@ -109,7 +116,10 @@ def test_recorded_states_replayed_into_a_fresh_controller_reproduce_wrench_cmd(r
             player = subprocess.run(play, capture_output=True, text=True, timeout=120)
             assert player.returncode == 0, player.stderr[-2000:]
             assert spin_until(ex, lambda: len(got) >= len(recorded), 30.0, procs), f"{len(got)} of {len(recorded)}"
-    assert [got[i] for i in range(len(got))] == [recorded[k] for k in sorted(recorded)]
+    from rclpy.serialization import deserialize_message
+
+    decode = lambda raw: deserialize_message(raw, WrenchStamped)  # noqa: E731 (padding bytes may differ)
+    assert [decode(got[i]) for i in range(len(got))] == [decode(recorded[k]) for k in sorted(recorded)]
 
 
 def test_sigint_mid_run_leaves_a_readable_bag_and_no_stray_processes(tmp_path):

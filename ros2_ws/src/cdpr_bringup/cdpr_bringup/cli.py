@@ -101,7 +101,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    from .topic_tools import split_ros_args
+
+    tool_args, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(tool_args)
+    args.ros_args = ros_args
     return int(args.func(args) or 0)
 
 
