@@ -129,10 +129,25 @@ class CdprNode(Node):
         self._diag_pub.publish(msg)
 
 
+def make_executor():
+    """rclpy's EventsExecutor (experimental in Jazzy; several times less overhead per callback
+    than the wait-set based executors) unless CDPR_EXECUTOR=single."""
+    import os
+
+    if os.environ.get("CDPR_EXECUTOR", "events") == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+
+            return EventsExecutor()
+        except ImportError:  # older rclpy
+            pass
+    return SingleThreadedExecutor()
+
+
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
     """rclpy.init, build the node, spin until SIGINT/SIGTERM; exit status 2 on a config error."""
     rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    executor = SingleThreadedExecutor()
+    executor = make_executor()
     stop = {"requested": False}
 
     def _on_signal(signum, _frame):

@@ -108,92 +108,89 @@ def solve_box_qp(
     return result
 
 
-def _near(values: np.ndarray, bounds: np.ndarray, tol: float) -> np.ndarray:
-    """|value - bound| <= tol * max(1, |bound|) for finite bounds (infinite bounds never active)."""
-    finite = np.isfinite(bounds)
-    safe = np.where(finite, bounds, 0.0)
-    return finite & (np.abs(values - safe) <= tol * np.maximum(1.0, np.abs(safe)))
-
-
 def _polish(result: QPResult, hessian, gradient, lower_box, upper_box, eq_matrix, eq_vector,
             in_matrix, in_lower, in_upper, tol: float) -> QPResult | None:
-    """Polished result for the active set read off `result` by the primal gaps (each gap scaled
-    by its bound), or else by the multipliers' signs; None if neither verifies."""
+    """Polished result for the active set read off `result` by the primal gaps
+    (|x - bound| <= tol (1 + |x|)), or else by the multipliers' signs; None if neither verifies."""
     x = result.x
-    gap_lower = _near(x, lower_box, tol)
-    gap_upper = _near(x, upper_box, tol)
-    cx = in_matrix @ x if in_matrix is not None and in_matrix.shape[0] else np.zeros(0)
-    in_gap_lower = _near(cx, in_lower, tol) if cx.size else np.zeros(0, bool)
-    in_gap_upper = _near(cx, in_upper, tol) if cx.size else np.zeros(0, bool)
-    guesses = (
-        (gap_lower, gap_upper & ~gap_lower, in_gap_lower, in_gap_upper & ~in_gap_lower),
-        (result.z_box < -tol, result.z_box > tol, result.z < -tol, result.z > tol),
-    )
-    for at_lower, at_upper, in_lower_active, in_upper_active in guesses:
+    band = tol * (1.0 + np.abs(x))
+    at_lower = (x - lower_box) <= band  # infinite bounds give +inf gaps: never active
+    at_upper = ((upper_box - x) <= band) & ~at_lower
+    has_in = in_matrix is not None and in_matrix.shape[0] > 0
+    if has_in:
+        cx = in_matrix @ x
+        in_band = tol * (1.0 + np.abs(cx))
+        in_lo = (cx - in_lower) <= in_band
+        in_up = ((in_upper - cx) <= in_band) & ~in_lo
+    else:
+        in_lo = in_up = None
+    polished = _solve_active_set(result, hessian, gradient, lower_box, upper_box, eq_matrix, eq_vector,
+                                 in_matrix, in_lower, in_upper, tol, at_lower, at_upper, in_lo, in_up)
+    if polished is None:
         polished = _solve_active_set(result, hessian, gradient, lower_box, upper_box, eq_matrix, eq_vector,
-                                     in_matrix, in_lower, in_upper, tol, at_lower, at_upper,
-                                     in_lower_active, in_upper_active)
-        if polished is not None:
-            return polished
-    return None
+                                     in_matrix, in_lower, in_upper, tol, result.z_box < -tol, result.z_box > tol,
+                                     result.z < -tol if has_in else None, result.z > tol if has_in else None)
+    return polished
 
 
 def _solve_active_set(result: QPResult, hessian, gradient, lower_box, upper_box, eq_matrix, eq_vector,
                       in_matrix, in_lower, in_upper, tol: float, at_lower, at_upper,
-                      in_active_lower, in_active_upper) -> QPResult | None:
-    """Solve the KKT system with the given active set; None unless primal/dual feasible."""
+                      in_lo, in_up) -> QPResult | None:
+    """Solve the KKT system with the given active set; None unless primal/dual feasible.
+
+    Multipliers follow proxsuite's convention H x + g + A^T y + C^T z + z_box = 0."""
     n = result.x.size
     fixed = at_lower | at_upper
-    x_fixed = np.where(at_lower, lower_box, upper_box)
-    rows, rhs = [], []
-    if eq_matrix is not None and eq_matrix.shape[0]:
-        rows.append(eq_matrix)
-        rhs.append(eq_vector)
-    if in_matrix is not None and in_matrix.shape[0]:
-        active = in_active_lower | in_active_upper
-        if np.any(active):
-            rows.append(in_matrix[active])
-            rhs.append(np.where(in_active_lower, in_lower, in_upper)[active])
     free = ~fixed
-    nf = int(np.count_nonzero(free))
-    e_mat = np.vstack(rows) if rows else np.zeros((0, n))
-    e_vec = np.concatenate(rhs) if rhs else np.zeros(0)
-    ne = e_mat.shape[0]
+    x_new = np.where(at_lower, lower_box, upper_box)
+    x_new[free] = 0.0
+    n_eq = 0 if eq_matrix is None else eq_matrix.shape[0]
+    blocks, rhs = [], []
+    if n_eq:
+        blocks.append(eq_matrix)
+        rhs.append(eq_vector)
+    in_active = None
+    if in_lo is not None:
+        in_active = in_lo | in_up
+        if in_active.any():
+            blocks.append(in_matrix[in_active])
+            rhs.append(np.where(in_lo, in_lower, in_upper)[in_active])
+    e_mat = np.vstack(blocks) if len(blocks) > 1 else (blocks[0] if blocks else np.zeros((0, n)))
+    e_vec = np.concatenate(rhs) if len(rhs) > 1 else (rhs[0] if rhs else np.zeros(0))
+    nf, ne = n - int(fixed.sum()), e_mat.shape[0]
     if ne > nf:
         return None
+    e_free = e_mat[:, free]
     kkt = np.zeros((nf + ne, nf + ne))
-    kkt[:nf, :nf] = hessian[np.ix_(free, free)]
-    kkt[:nf, nf:] = e_mat[:, free].T
-    kkt[nf:, :nf] = e_mat[:, free]
-    xf_fixed = x_fixed[fixed]
-    top = -gradient[free] - hessian[np.ix_(free, fixed)] @ xf_fixed
-    bottom = e_vec - e_mat[:, fixed] @ xf_fixed
+    kkt[:nf, :nf] = hessian[free][:, free]
+    kkt[:nf, nf:] = e_free.T
+    kkt[nf:, :nf] = e_free
+    rhs_vec = np.empty(nf + ne)
+    rhs_vec[:nf] = -gradient[free] - hessian[free] @ x_new
+    rhs_vec[nf:] = e_vec - e_mat @ x_new
     try:
-        sol = np.linalg.solve(kkt, np.concatenate((top, bottom)))
+        sol = np.linalg.solve(kkt, rhs_vec)
     except np.linalg.LinAlgError:
         return None
-    xp = x_fixed.copy()
-    xp[free] = sol[:nf]
+    x_new[free] = sol[:nf]
     mult = sol[nf:]
-    # multipliers: H x + g + E^T mult + z_box = 0 (proxsuite's sign convention)
-    z_box = np.zeros(n)
-    stationarity = hessian @ xp + gradient + e_mat.T @ mult
-    z_box[fixed] = -stationarity[fixed]
-    n_eq = 0 if eq_matrix is None else eq_matrix.shape[0]
-    y = mult[:n_eq]
-    z = np.zeros(0 if in_matrix is None else in_matrix.shape[0])
-    if z.size:
-        z[in_active_lower | in_active_upper] = mult[n_eq:]
-    feas_tol = 1e-9 * max(1.0, float(np.max(np.abs(xp))))
-    ok = bool(np.all(np.isfinite(xp))) and np.all(xp >= lower_box - feas_tol) and np.all(xp <= upper_box + feas_tol)
-    pinned = _near(lower_box, upper_box, tol)  # lb == ub: the multiplier may take either sign
-    ok = ok and np.all(z_box[at_lower & ~pinned] <= tol) and np.all(z_box[at_upper & ~pinned] >= -tol)
-    if z.size:
-        cx = in_matrix @ xp
-        ok = ok and np.all(cx >= in_lower - feas_tol * max(1.0, float(np.max(np.abs(cx))))) and np.all(
-            cx <= in_upper + feas_tol * max(1.0, float(np.max(np.abs(cx)))))
-        ok = ok and np.all(z[in_active_lower] <= tol) and np.all(z[in_active_upper] >= -tol)
-    if not ok:
+    stationarity = hessian @ x_new + gradient + e_mat.T @ mult
+    z_box = np.where(fixed, -stationarity, 0.0)
+    feas = 1e-9 * (1.0 + np.abs(x_new))
+    pinned = (upper_box - lower_box) <= tol * (1.0 + np.abs(upper_box))  # lb == ub: either sign
+    # (ndarray methods: np.any/np.all cost more than the checks on 9-vectors)
+    bad = (x_new < lower_box - feas) | (x_new > upper_box + feas)
+    bad |= ~pinned & ((at_lower & (z_box > tol)) | (at_upper & (z_box < -tol)))
+    if bad.any() or not np.isfinite(x_new).all():
         return None
-    return QPResult(x=np.clip(xp, lower_box, upper_box), y=y, z=z, z_box=z_box, status=result.status,
+    z = np.zeros(0)
+    if in_matrix is not None and in_matrix.shape[0]:
+        z = np.zeros(in_matrix.shape[0])
+        z[in_active] = mult[n_eq:]
+        cx = in_matrix @ x_new
+        cfeas = 1e-9 * (1.0 + np.abs(cx))
+        bad_in = (cx < in_lower - cfeas) | (cx > in_upper + cfeas) | (in_lo & (z > tol)) | (in_up & (z < -tol))
+        if bad_in.any():
+            return None
+    return QPResult(x=np.clip(x_new, lower_box, upper_box), y=mult[:n_eq], z=z, z_box=z_box, status=result.status,
                     iterations=result.iterations, solve_time=result.solve_time, polished=True)
