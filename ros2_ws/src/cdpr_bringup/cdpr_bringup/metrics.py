@@ -128,6 +128,9 @@ METRICS: tuple[MetricDef, ...] = (
        "on /cdpr/tension_bounds."),
     _m("peak_obstacle_force_n", "N", "tensions", "Max over the run of |obstacle_force| (/cdpr/sim/wrap: "
        "total force of the cables on the obstacle)."),
+    _m("mean_obstacle_force_after_contact_n", "N", "tensions", "Mean of |obstacle_force| over t >= t_c + 1.5 s "
+       "while a cable is wrapped: the force on the person once the bound manager has released the cable "
+       "(detection + 1 s ramp); compare managed and unmanaged runs."),
     _m("reduction_time_s", "s", "tensions", "Time from the cable detection to the first bounds message "
        "with phase REDUCED for the collided cable (bound fully lowered)."),
     _m("restoration_time_s", "s", "tensions", "Time from the detected end of collision to the first bounds "
@@ -630,10 +633,15 @@ def _tracking_metrics(run: RunData, contact: Contact) -> dict[str, Any]:
 # ---- tensions, bounds ---------------------------------------------------------------------------
 def _tension_metrics(run: RunData, contact: Contact, cable: int | None) -> dict[str, Any]:
     out: dict[str, Any] = dict.fromkeys(("peak_applied_tension_collided_n", "peak_commanded_tension_collided_n",
-                                         "min_upper_bound_collided_n", "peak_obstacle_force_n"))
+                                         "min_upper_bound_collided_n", "peak_obstacle_force_n",
+                                         "mean_obstacle_force_after_contact_n"))
     wrap = run.wrap
     if not wrap.empty:
-        out["peak_obstacle_force_n"] = _max(np.linalg.norm(wrap["obstacle_force"], axis=1))
+        force = np.linalg.norm(wrap["obstacle_force"], axis=1)
+        out["peak_obstacle_force_n"] = _max(force)
+        if contact.onset is not None:
+            late = (wrap.t >= contact.onset + 1.5) & wrap["wrapped"].any(axis=1)
+            out["mean_obstacle_force_after_contact_n"] = float(np.mean(force[late])) if late.any() else None
     if cable is None:
         return out
     j = cable - 1

@@ -1,0 +1,135 @@
+"""Node `tension_manager` (namespace /cdpr): collision + state -> tension_bounds (DESIGN sections 3, 7, 9).
+
+Subscribes `collision` (cdpr_msgs/CollisionEvent) and `state` (cdpr_msgs/PlatformState);
+publishes `tension_bounds` (cdpr_msgs/TensionBounds) for every plant step, stamped with the
+state's stamp, and /diagnostics. All math is in cdpr_collision.bounds.
+
+Lockstep: step t_k uses collision@t_k and state@t_k only (exact integer-ns stamps). A malformed
+input is rejected (counted, never applied): a bad collision message is replaced by the last
+valid detection, a bad state by the last valid state (the start pose before any), so that
+tension_bounds@t_k is still published and the lockstep chain keeps going. Realtime: computed on
+every collision message with the latest state.
+
+Parameters: scenario / robot_description, mode, config_file and every field of the `manager`
+section of the collision YAML (e.g. -p feasibility_margin:=3.0).
+"""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+
+from cdpr_common.messages import InvalidMessage, bounds_to_msg, stamp_to_ns, state_from_msg
+from cdpr_common.node import CdprNode, publisher_qos, run_node, subscriber_qos
+from cdpr_msgs.msg import CollisionEvent, PlatformState, TensionBounds
+
+from .bounds import PHASE_NAMES, ManagerConfig, TensionBoundManager
+from .detector import DetectionOutput, InvalidInput
+from .detector_node import NS_PER_S, declare_config, detection_from_msg
+
+
+class TensionManagerNode(CdprNode):
+    """Thin wrapper around TensionBoundManager."""
+
+    def __init__(self) -> None:
+        super().__init__("tension_manager", namespace="/cdpr")
+        self.scenario = self.declare_scenario()
+        self.mode = self.declare_mode()
+        self.robot = self.scenario.robot
+        self.m = self.robot.cable_count
+        self.config = declare_config(self, ManagerConfig, "manager")
+        self.manager = TensionBoundManager(self.robot, self.config)
+        self.pub = self.create_publisher(TensionBounds, "tension_bounds", publisher_qos())
+        qos = subscriber_qos(self.mode)
+        self.create_subscription(CollisionEvent, "collision", self.on_collision, qos)
+        self.create_subscription(PlatformState, "state", self.on_state, qos)
+        self.detections: dict[int, DetectionOutput | None] = {}
+        self.states: dict[int, np.ndarray | None] = {}
+        self.last_ns = -1
+        self.last_detection = DetectionOutput.none(self.m)
+        self.last_state = np.concatenate((self.scenario.start_position, self.scenario.start_orientation, np.zeros(6)))
+        self.start_diagnostics()
+        self.get_logger().info(f"tension manager ready: ramp {self.config.ramp_time} s, hold {self.config.hold_time} s, "
+                               f"margin {self.config.feasibility_margin} N, mode {self.mode}")
+
+    # ---- inputs ---------------------------------------------------------------------------------
+    def on_collision(self, msg: CollisionEvent) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        try:
+            detection = detection_from_msg(msg, self.m)
+        except InvalidMessage as exc:
+            self.reject("collision", str(exc))
+            detection = None
+        if self.mode == "realtime":
+            if stamp > self.last_ns:
+                self.step(stamp, detection, None)
+            return
+        if stamp <= self.last_ns:
+            self.reject("stale_collision", f"stamp {stamp} ns already processed")
+            return
+        self.detections[stamp] = detection
+        self.process()
+
+    def on_state(self, msg: PlatformState) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        try:
+            state = state_from_msg(msg)
+        except InvalidMessage as exc:
+            self.reject("state", str(exc))
+            state = None
+        if self.mode == "realtime":
+            if state is not None:
+                self.last_state = state
+            return
+        if stamp <= self.last_ns:
+            self.reject("stale_state", f"stamp {stamp} ns already processed")
+            return
+        self.states[stamp] = state
+        self.process()
+
+    # ---- steps ----------------------------------------------------------------------------------
+    def process(self) -> None:
+        for stamp in sorted(set(self.detections) & set(self.states)):
+            self.step(stamp, self.detections.pop(stamp), self.states.pop(stamp))
+        for buffer in (self.detections, self.states):
+            for old in [s for s in buffer if s <= self.last_ns]:
+                del buffer[old]
+
+    def step(self, stamp: int, detection: DetectionOutput | None, state: np.ndarray | None) -> None:
+        if detection is None:
+            detection = self.last_detection
+            self.counters["held_detection"] += 1
+        if state is None:
+            state = self.last_state
+            if self.mode == "lockstep":
+                self.counters["held_state"] += 1
+        try:
+            out = self.manager.update(stamp / NS_PER_S, detection, state)
+        except InvalidInput as exc:
+            self.reject("input", str(exc))
+            return
+        self.last_detection, self.last_state, self.last_ns = detection, state, stamp
+        self.pub.publish(bounds_to_msg(out.lower, out.upper, stamp, out.cable, out.phase, out.schedule,
+                                       out.limited_by_feasibility, out.feasible_limit))
+        self.counters["steps"] += 1
+        self.set_value("cable", out.cable)
+        self.set_value("phase", PHASE_NAMES[out.phase])
+        self.set_value("schedule", f"{out.schedule:.4f}")
+        self.set_value("upper_min", f"{float(np.min(out.upper)):.3f}")
+        self.set_value("limited_by_feasibility", out.limited_by_feasibility)
+        if out.hold_infeasible:
+            self.counters["hold_infeasible"] += 1
+            self.set_status(DiagnosticStatus.WARN, "static hold infeasible even at tau_max for a managed cable")
+        elif out.limited_by_feasibility:
+            self.set_status(DiagnosticStatus.OK, f"release of cable {out.cable} limited to {out.feasible_limit:.2f} N (feasibility)")
+        else:
+            self.set_status(DiagnosticStatus.OK, "ok")
+
+
+def main(args=None) -> None:
+    sys.exit(run_node(lambda: TensionManagerNode(), args))
+
+
+if __name__ == "__main__":
+    main()
