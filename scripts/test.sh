@@ -4,6 +4,7 @@
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 "$root/scripts/setup.sh"
+"$root/scripts/install-test-deps.sh"
 # shellcheck disable=SC1091
 . "$root/scripts/env.sh"
 cd "$root"
