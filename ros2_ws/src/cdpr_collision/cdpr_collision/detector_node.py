@@ -27,6 +27,7 @@ from rclpy.exceptions import ParameterException
 from sensor_msgs.msg import JointState
 
 from cdpr_common.messages import InvalidMessage, finite_array, ns_to_stamp, seconds_to_ns, stamp_to_ns, state_from_msg
+from cdpr_common.lockstep import StampJoin
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
 from cdpr_msgs.msg import CollisionEvent, PlatformState
 
@@ -114,8 +115,7 @@ class CollisionDetectorNode(CdprNode):
         qos = subscriber_qos(self.mode)
         self.create_subscription(PlatformState, "state", self.on_state, qos)
         self.create_subscription(JointState, "cable_states", self.on_cables, qos)
-        self.states: dict[int, np.ndarray | None] = {}
-        self.cables: dict[int, tuple | None] = {}
+        self.join = StampJoin(("state", "cable_states"))
         self.last_ns = -1
         self.latest_state: tuple[int, np.ndarray] | None = None
         self.start_diagnostics()
@@ -134,11 +134,7 @@ class CollisionDetectorNode(CdprNode):
             if state is not None:
                 self.latest_state = (stamp, state)
             return
-        if stamp <= self.last_ns:
-            self.reject("stale_state", f"stamp {stamp} ns already processed")
-            return
-        self.states[stamp] = state
-        self.process()
+        self.lockstep_input("state", stamp, state)
 
     def on_cables(self, msg: JointState) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
@@ -150,20 +146,16 @@ class CollisionDetectorNode(CdprNode):
         if self.mode == "realtime":
             self.process_realtime(stamp, cables)
             return
-        if stamp <= self.last_ns:
-            self.reject("stale_cable_states", f"stamp {stamp} ns already processed")
-            return
-        self.cables[stamp] = cables
-        self.process()
+        self.lockstep_input("cable_states", stamp, cables)
 
     # ---- steps ----------------------------------------------------------------------------------
-    def process(self) -> None:
+    def lockstep_input(self, name: str, stamp: int, value) -> None:
         """Lockstep: compute every complete step (state and cable_states of one stamp) in order."""
-        for stamp in sorted(set(self.states) & set(self.cables)):
-            self.step(stamp, self.states.pop(stamp), self.cables.pop(stamp))
-        for buffer in (self.states, self.cables):
-            for old in [s for s in buffer if s <= self.last_ns]:
-                del buffer[old]
+        if self.join.is_stale(stamp):
+            self.reject(f"stale_{name}", f"stamp {stamp} ns already processed")
+            return
+        for done, inputs in self.join.add(name, stamp, value):
+            self.step(done, inputs["state"], inputs["cable_states"])
 
     def process_realtime(self, stamp: int, cables: tuple | None) -> None:
         if stamp <= self.last_ns:

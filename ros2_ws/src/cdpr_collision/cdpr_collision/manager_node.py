@@ -21,6 +21,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 
 from cdpr_common.messages import InvalidMessage, bounds_to_msg, stamp_to_ns, state_from_msg
+from cdpr_common.lockstep import StampJoin
 from cdpr_common.node import CdprNode, publisher_qos, run_node, subscriber_qos
 from cdpr_msgs.msg import CollisionEvent, PlatformState, TensionBounds
 
@@ -44,8 +45,7 @@ class TensionManagerNode(CdprNode):
         qos = subscriber_qos(self.mode)
         self.create_subscription(CollisionEvent, "collision", self.on_collision, qos)
         self.create_subscription(PlatformState, "state", self.on_state, qos)
-        self.detections: dict[int, DetectionOutput | None] = {}
-        self.states: dict[int, np.ndarray | None] = {}
+        self.join = StampJoin(("collision", "state"))
         self.last_ns = -1
         self.last_detection = DetectionOutput.none(self.m)
         self.last_state = np.concatenate((self.scenario.start_position, self.scenario.start_orientation, np.zeros(6)))
@@ -65,11 +65,7 @@ class TensionManagerNode(CdprNode):
             if stamp > self.last_ns:
                 self.step(stamp, detection, None)
             return
-        if stamp <= self.last_ns:
-            self.reject("stale_collision", f"stamp {stamp} ns already processed")
-            return
-        self.detections[stamp] = detection
-        self.process()
+        self.lockstep_input("collision", stamp, detection)
 
     def on_state(self, msg: PlatformState) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
@@ -82,19 +78,16 @@ class TensionManagerNode(CdprNode):
             if state is not None:
                 self.last_state = state
             return
-        if stamp <= self.last_ns:
-            self.reject("stale_state", f"stamp {stamp} ns already processed")
-            return
-        self.states[stamp] = state
-        self.process()
+        self.lockstep_input("state", stamp, state)
 
     # ---- steps ----------------------------------------------------------------------------------
-    def process(self) -> None:
-        for stamp in sorted(set(self.detections) & set(self.states)):
-            self.step(stamp, self.detections.pop(stamp), self.states.pop(stamp))
-        for buffer in (self.detections, self.states):
-            for old in [s for s in buffer if s <= self.last_ns]:
-                del buffer[old]
+    def lockstep_input(self, name: str, stamp: int, value) -> None:
+        """Lockstep: compute every complete step (collision and state of one stamp) in order."""
+        if self.join.is_stale(stamp):
+            self.reject(f"stale_{name}", f"stamp {stamp} ns already processed")
+            return
+        for done, inputs in self.join.add(name, stamp, value):
+            self.step(done, inputs["collision"], inputs["state"])
 
     def step(self, stamp: int, detection: DetectionOutput | None, state: np.ndarray | None) -> None:
         if detection is None:
