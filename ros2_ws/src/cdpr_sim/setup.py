@@ -20,6 +20,7 @@ setup(
     entry_points={
         'console_scripts': [
             'plant = cdpr_sim.plant_node:main',
+            'drive_emulator = cdpr_sim.drive_emulator:main',
         ],
     },
 )

@@ -11,7 +11,14 @@ robot_description, config (control YAML; '' = bundled), max_state_age [s] (realt
   state@t_k and tension_bounds@t_k have arrived (exact integer-ns match); reference time
   t = t_k = stamp_ns / 1e9 (sim time starts at 0).
 - realtime: a wall-clock timer at the control rate computes on the latest state and bounds;
-  reference time = state stamp - stamp of the first valid state. Inputs older than
+  reference time = state stamp - stamp of the state of the first tick with fresh inputs and a
+  matched wrench_cmd subscriber (not of the first state received: a transient-local publisher
+  replays old history to a late subscriber, and commands sent before the allocator is matched
+  are lost while the reference would run on). With start_from_first_state (default)
+  the trajectory starts at rest at the position of that first state instead of the scenario's
+  start (same way-points and segment durations): a controller (re)started while the platform
+  rests elsewhere, e.g. held by the plant's SAFE_HOLD after a controller crash, begins with zero
+  reference error and velocity instead of jumping back to the scenario start. Inputs older than
   max_state_age (against the node clock) are stale: ControllerStatus with QP_STALE_INPUT, no
   wrench command.
 Malformed or non-finite inputs are rejected (counted in /diagnostics) and never used.
@@ -56,6 +63,9 @@ class ControllerNode(CdprNode):
         except ControlConfigError as exc:
             raise ConfigError(f"parameter 'config': {exc}") from None
         self.max_state_age = self.positive("max_state_age", 0.05, "Realtime: inputs older than this [s] are stale (no command).")
+        self.start_from_first_state = bool(self.declare(
+            "start_from_first_state", True, "Realtime: the trajectory starts at the position of the state of the first control tick "
+            "(a restarted controller does not jump back to the scenario start); false = the scenario's start position."))
         self.robot = self.scenario.robot
         self.m = self.robot.cable_count
         self.controller = make_controller(name, self.robot, self.config)
@@ -84,6 +94,13 @@ class ControllerNode(CdprNode):
         self.get_logger().info(f"controller '{name}' ready: scenario '{self.scenario.name}', mode {self.mode}, "
                                f"config {self.config.source}")
 
+    def _trajectory_from(self, position: np.ndarray) -> Trajectory:
+        """The scenario's trajectory re-started at rest at `position` [m]."""
+        points = self.trajectory.points.copy()
+        points[0] = position
+        self.get_logger().info(f"trajectory starts at the first state's position {np.round(position, 4).tolist()} m")
+        return Trajectory(points, self.trajectory.durations, self.trajectory.orientation)
+
     def _warn_sampling_limit(self, name: str) -> None:
         gains = self.config.res_iss_clf_qp if name == "res_iss_clf_qp" else None
         if gains is None or gains.epsilon_bar is None:
@@ -102,11 +119,11 @@ class ControllerNode(CdprNode):
             self.reject("state", str(exc))
             return
         stamp = stamp_to_ns(msg.header.stamp)
+        if self.mode == "realtime":
+            self.states = {stamp: state}  # the reference clock starts at the first fresh tick
+            return
         if self.first_state_ns is None:
             self.first_state_ns = stamp
-        if self.mode == "realtime":
-            self.states = {stamp: state}
-            return
         if stamp % self.control_period_ns or stamp <= self.last_tick_ns:
             return  # not a control tick, or already processed
         self._buffer(self.states, stamp, state)
@@ -160,7 +177,14 @@ class ControllerNode(CdprNode):
             status.header.frame_id = "world"
             self.pub_status.publish(status)
             return
+        if self.first_state_ns is None and self.pub_wrench.get_subscription_count() == 0:
+            self.set_status(DiagnosticStatus.WARN, "waiting for a wrench_cmd subscriber (allocator) before starting the trajectory")
+            return
         self.set_status(DiagnosticStatus.OK, "ok")
+        if self.first_state_ns is None:
+            self.first_state_ns = stamp
+            if self.start_from_first_state:
+                self.trajectory = self._trajectory_from(state[0:3])
         self.last_tick_ns = stamp
         self.run_tick(stamp, (stamp - self.first_state_ns) / NS_PER_S, state, lower, upper)
 

@@ -1,44 +1,65 @@
-"""Node `plant`: the simulated CDPR behind the topic contract (DESIGN sections 3 and 9).
+"""Node `plant`: the CDPR behind the topic contract (DESIGN sections 3 and 9), simulated or real.
 
-Publishes state, cable_states, sim/wrap, sim/external_wrench, markers, /clock (lockstep) and
-/diagnostics; consumes tension_cmd. All physics lives in cdpr_sim.simulator.
-Modes: lockstep (publishes /clock; on control ticks waits for the tension_cmd stamped with the
-current state; waits before step 0 until its peers are matched) and realtime (100 Hz wall timer,
-zero-order hold of the latest valid command).
+Publishes state, cable_states, markers, /clock (lockstep) and /diagnostics, plus the ground truth
+sim/wrap and sim/external_wrench when the backend has it; consumes tension_cmd and
+emergency_stop (std_msgs/Bool topic and std_srvs/SetBool service, true = stop, false = release).
+The plant talks to a backend (cdpr_sim.backends: `backend:=sim` PlantSimulator in-process, or
+`backend:=socket` a drive gateway over TCP, e.g. drive_emulator) through the safety layer
+(cdpr_sim.safety: clamp, rate limit, watchdog, SAFE_HOLD, e-stop); all math lives there.
+Modes: lockstep (sim backend only; publishes /clock; on control ticks waits for the tension_cmd
+stamped with the current state; waits before step 0 until its peers are matched; no watchdog)
+and realtime (sim: 100 Hz wall timer; socket: one cycle per measurement frame of the drives;
+zero-order hold of the latest valid command, watchdog on wall-clock time).
+Safety state changes are logged and published on /diagnostics at once (besides the 1 Hz report).
 """
 from __future__ import annotations
 
+import math
 import sys
+import threading
 import time
+from functools import wraps
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Point
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+from std_srvs.srv import SetBool
 from visualization_msgs.msg import Marker, MarkerArray
 
-from cdpr_common.messages import (
-    InvalidMessage, ns_to_stamp, seconds_to_ns, stamp_to_ns, state_to_msg, tensions_from_msg,
-    wrench_stamped_to_msg,
-)
+from cdpr_common.messages import ns_to_stamp, seconds_to_ns, stamp_to_ns, state_to_msg, wrench_stamped_to_msg
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
-from cdpr_model.kinematics import euler_to_quaternion
+from cdpr_model.kinematics import anchors_world, euler_to_quaternion, rotation_zyx
 from cdpr_msgs.msg import CableTensions, WrapState
 
+from .backends import BACKENDS, BackendError, PlantBackend, SimBackend, SocketBackend
 from .markers import frame_edges, quaternion_z_to, tension_colour
-from .simulator import PlantSimulator, plant_config_from_dict
-from .wrapping import wrapped_path
+from .safety import ESTOP, NORMAL, SAFE_HOLD, SafetyConfig, SafetyLayer
+from .simulator import Measurement, plant_config_from_dict
 
 SENSOR_FIELDS = ("position_std", "angle_std", "velocity_std", "angular_velocity_std", "length_std",
                  "length_rate_std", "tension_std", "length_quantum", "tension_quantum")
 
 
+def locked(method):
+    """Run a node callback under self.lock (executor thread vs. drive receiver thread)."""
+    @wraps(method)
+    def wrapper(self, *args, **kwargs):
+        with self.lock:
+            return method(self, *args, **kwargs)
+    return wrapper
+
+
 class PlantNode(CdprNode):
-    """Thin ROS wrapper around PlantSimulator."""
+    """Thin ROS wrapper: backend + safety layer behind the topic contract."""
 
     def __init__(self) -> None:
         super().__init__("plant", namespace="/cdpr")
+        # the socket backend runs its cycle in the receiver thread: callbacks share this lock
+        self.lock = threading.RLock()
         self.scenario = self.declare_scenario()
         self.mode = self.declare_mode()
         sensors = {k: self.declare(f"sensors.{k}", 0.0, f"Sensor model: {k.replace('_', ' ')} (SI units; 0 = off).") for k in SENSOR_FIELDS}
@@ -57,23 +78,14 @@ class PlantNode(CdprNode):
         self.start_timeout = self.positive("start_timeout", 30.0, "Lockstep: wall-clock seconds to wait for peers before failing.")
         self.command_timeout = self.positive("command_timeout", 10.0, "Lockstep: wall-clock seconds to wait for a tension_cmd before failing.")
         self.marker_decimation = int(self.declare("marker_decimation", 10, "Publish markers every N plant steps (10 = 10 Hz)."))
-        self.sim = PlantSimulator(self.scenario, config)
         self.m = self.scenario.robot.cable_count
         self.period_ns = seconds_to_ns(self.scenario.plant_period)
+        self.dt = self.scenario.plant_period
         self.decimation = self.scenario.control_decimation
         self.last_step = int(round(self.duration * self.scenario.plant_rate))
         self.stop_at_end = bool(self.declare("stop_at_end", True, "Realtime: exit after `duration` (false = run until stopped, like a driver)."))
-        self.command = self.sim.hold_tensions()  # static hold until the first command arrives
-        self.last_command_wall = time.monotonic()
-
-        qos = publisher_qos()
-        self.pub_state = self.create_publisher(type(state_to_msg(self.sim.state, 0)), "state", qos)
-        self.pub_cables = self.create_publisher(JointState, "cable_states", qos)
-        self.pub_wrap = self.create_publisher(WrapState, "sim/wrap", qos)
-        self.pub_ext = self.create_publisher(type(wrench_stamped_to_msg(np.zeros(6), 0)), "sim/external_wrench", qos)
-        self.pub_markers = self.create_publisher(MarkerArray, "markers", publisher_qos(100))
-        self.pub_clock = self.create_publisher(Clock, "/clock", qos) if self.mode == "lockstep" else None
-        self.sub_cmd = self.create_subscription(CableTensions, "tension_cmd", self.on_command, subscriber_qos(self.mode))
+        self.safety = SafetyLayer(self.scenario.robot, self._safety_config(), np.zeros(self.m))
+        self.backend = self._make_backend(config)
         self.cable_names = [f"cable_{i + 1}" for i in range(self.m)]
         self.pending: dict[int, np.ndarray] = {}
         self.waiting_stamp: int | None = None
@@ -82,30 +94,98 @@ class PlantNode(CdprNode):
         self.exit_code = 0
         self.wait_since = time.monotonic()
         self.step_wall: list[float] = []
+        self.published = 0          # measurements published (plant steps in realtime)
+        self.measurement: Measurement | None = None
+        self.backend_ok = True
+        self.ready = False          # set at the end of __init__ (the drive thread may call earlier)
+
+        qos = publisher_qos()
+        self.pub_state = self.create_publisher(type(state_to_msg(np.zeros(12), 0)), "state", qos)
+        self.pub_cables = self.create_publisher(JointState, "cable_states", qos)
+        has_truth = isinstance(self.backend, SimBackend)
+        self.pub_wrap = self.create_publisher(WrapState, "sim/wrap", qos) if has_truth else None
+        self.pub_ext = self.create_publisher(type(wrench_stamped_to_msg(np.zeros(6), 0)), "sim/external_wrench", qos) if has_truth else None
+        self.pub_markers = self.create_publisher(MarkerArray, "markers", publisher_qos(100))
+        self.pub_clock = self.create_publisher(Clock, "/clock", qos) if self.mode == "lockstep" else None
+        self.sub_cmd = self.create_subscription(CableTensions, "tension_cmd", self.on_command, subscriber_qos(self.mode))
+        estop_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.create_subscription(Bool, "emergency_stop", self.on_emergency_topic, estop_qos)
+        self.create_service(SetBool, "emergency_stop", self.on_emergency_service)
+        wall = self._wall_clock()
+        try:
+            self.backend.start()
+        except BackendError as exc:
+            raise ConfigError(f"parameter 'backend' ({self.backend_name}): {exc}") from None
+        self.safety.output = self.backend.initial_tensions()  # tensions the drives apply before the first write
         if self.mode == "lockstep":
-            self.create_timer(0.02, self.lockstep_supervisor, clock=self._wall_clock())
+            self.create_timer(0.02, self.lockstep_supervisor, clock=wall)
+        elif isinstance(self.backend, SimBackend):
+            self.create_timer(self.scenario.plant_period, self.realtime_tick, clock=wall)
         else:
-            self.create_timer(self.scenario.plant_period, self.realtime_tick, clock=self._wall_clock())
-        self.create_timer(1.0, self.publish_diagnostics, clock=self._wall_clock())
-        self.get_logger().info(f"plant ready: scenario '{self.scenario.name}', mode {self.mode}, {self.m} cables, {self.duration:.2f} s")
+            self.create_timer(0.05, self.check_backend, clock=wall)
+        self.create_timer(1.0, self.publish_diagnostics, clock=wall)
+        self.ready = True
+        self.get_logger().info(f"plant ready: scenario '{self.scenario.name}', mode {self.mode}, backend {self.backend_name}, "
+                               f"{self.m} cables, {self.duration:.2f} s, watchdog "
+                               f"{'off' if math.isinf(self.safety.config.watchdog_timeout) else f'{self.safety.config.watchdog_timeout:.3f} s'}")
+
+    def _safety_config(self) -> SafetyConfig:
+        rate = self.declare("max_tension_rate", 500.0, "Safety: largest tension change written to the drives [N/s] per cable; 0 = no limit.")
+        watchdog = self.declare("watchdog_timeout", 0.1, "Safety (realtime only): SAFE_HOLD when no valid tension_cmd arrived for this long [s] (wall clock); 0 = off.")
+        frequency = self.positive("safe_hold.frequency", 2.5, "Safety: natural frequency of the SAFE_HOLD pose PD [Hz] (stiffness I_s (2 pi f)^2).")
+        damping = self.positive("safe_hold.damping_ratio", 1.0, "Safety: damping ratio of the SAFE_HOLD pose PD [-].")
+        for name, value in (("max_tension_rate", rate), ("watchdog_timeout", watchdog)):
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+                raise ConfigError(f"parameter '{name}': must be a number >= 0 (0 = off), got {value!r}")
+        return SafetyConfig(
+            max_tension_rate=float(rate) if rate > 0 else math.inf,
+            watchdog_timeout=float(watchdog) if watchdog > 0 and self.mode == "realtime" else math.inf,
+            hold_frequency=frequency, hold_damping_ratio=damping)
+
+    def _make_backend(self, config) -> PlantBackend:
+        self.backend_name = self.declare("backend", "sim", "Plant backend: sim (PlantSimulator in this process) | socket (drive gateway over TCP, realtime only).")
+        if self.backend_name not in BACKENDS:
+            raise ConfigError(f"parameter 'backend': must be one of {', '.join(BACKENDS)}, got '{self.backend_name}'")
+        host = self.declare("socket.host", "127.0.0.1", "Socket backend: drive gateway host.")
+        port = self.declare("socket.port", 47100, "Socket backend: drive gateway TCP port.")
+        connect_timeout = self.positive("socket.connect_timeout", 10.0, "Socket backend: seconds to wait for the gateway and its first measurement at start.")
+        rx_timeout = self.positive("socket.measurement_timeout", 0.1, "Socket backend: connection reported lost when no measurement arrived for this long [s].")
+        reconnect = self.positive("socket.reconnect_period", 1.0, "Socket backend: seconds between reconnection attempts after a loss.")
+        if self.backend_name == "sim":
+            return SimBackend(self.scenario, config)
+        if self.mode == "lockstep":
+            raise ConfigError("parameter 'backend': socket drives run on their own clock and cannot do lockstep; "
+                              "use mode:=realtime with backend:=socket (or backend:=sim for lockstep)")
+        if not isinstance(port, int) or not 0 < port < 65536:
+            raise ConfigError(f"parameter 'socket.port': must be an integer in 1..65535, got {port!r}")
+        return SocketBackend(self.m, host, port, connect_timeout, rx_timeout, reconnect, on_measurement=self.on_drive_measurement)
 
     def _wall_clock(self):
         from rclpy.clock import Clock as RclClock, ClockType
 
         return RclClock(clock_type=ClockType.STEADY_TIME)
 
+    def close(self) -> None:
+        self.backend.stop()
+
+    def safety_time(self) -> float:
+        """Clock of the safety layer [s]: wall (monotonic) in realtime, sim time in lockstep."""
+        if self.mode == "lockstep":
+            return self.backend.step_index * self.dt
+        return time.monotonic()
+
     # ---- inputs -----------------------------------------------------------------------
+    @locked
     def on_command(self, msg: CableTensions) -> None:
-        try:
-            tensions = tensions_from_msg(msg, self.m)
-        except InvalidMessage as exc:
-            self.reject("tension_cmd", str(exc))
+        tensions, reason = self.safety.validate(msg.tension)
+        if tensions is None:
+            self.reject("tension_cmd", reason)
             return
         stamp = stamp_to_ns(msg.header.stamp)
         if self.mode == "realtime":
-            self.command = tensions
-            self.last_command_wall = time.monotonic()
+            self.safety.submit(tensions, self.safety_time())
             self.counters["commands"] += 1
+            self.report_transitions()
             return
         if self.waiting_stamp is not None and stamp < self.waiting_stamp:
             self.reject("tension_cmd_stamp", f"stamp {stamp} ns older than the pending step")
@@ -113,6 +193,19 @@ class PlantNode(CdprNode):
         self.pending[stamp] = tensions
         self.counters["commands"] += 1
         self.advance()
+
+    @locked
+    def on_emergency_topic(self, msg: Bool) -> None:
+        self.safety.emergency_stop(bool(msg.data), self.safety_time())
+        self.report_transitions()
+
+    @locked
+    def on_emergency_service(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
+        changed = self.safety.emergency_stop(bool(request.data), self.safety_time())
+        self.report_transitions()
+        response.success = True
+        response.message = f"{self.safety.state}{'' if changed else ' (unchanged)'}"
+        return response
 
     # ---- lockstep ---------------------------------------------------------------------
     def peers_ready(self) -> tuple[bool, str]:
@@ -148,43 +241,90 @@ class PlantNode(CdprNode):
     def advance(self) -> None:
         """Step while inputs allow: non-control steps run on; control ticks need their command."""
         while self.started and not self.finished:
-            k = self.sim.step_index
+            k = self.backend.step_index
             stamp = k * self.period_ns
             if k % self.decimation == 0:
                 if stamp not in self.pending:
                     if self.waiting_stamp != stamp:
                         self.waiting_stamp, self.wait_since = stamp, time.monotonic()
                     return
-                self.command = self.pending.pop(stamp)
+                self.safety.submit(self.pending.pop(stamp), self.safety_time())
                 self.pending = {s: c for s, c in self.pending.items() if s > stamp}
                 self.waiting_stamp = None
             if k >= self.last_step:
-                self.get_logger().info(f"run complete at t = {self.sim.time:.2f} s")
+                self.get_logger().info(f"run complete at t = {self.backend.time:.2f} s")
                 self.finished = True
                 return
             self.step_and_publish()
 
     def step_and_publish(self) -> None:
+        """One plant step of a simulated backend: safety -> write -> step -> publish."""
         start = time.perf_counter()
-        self.sim.step(self.command)
+        self.backend.write_tensions(self.safety.update(self.safety_time(), self.measurement.state, self.dt))
+        self.backend.step(self.dt)
         self.step_wall.append(time.perf_counter() - start)
+        self.report_transitions()
         self.publish_step()
 
     # ---- realtime ---------------------------------------------------------------------
     def realtime_tick(self) -> None:
+        """Sim backend, 100 Hz wall timer."""
         if not self.started:
             self.started = True
             self.publish_step()
             return
         self.step_and_publish()
-        if self.stop_at_end and self.sim.step_index >= self.last_step:
-            self.get_logger().info(f"run complete at t = {self.sim.time:.2f} s")
+        if self.stop_at_end and self.backend.step_index >= self.last_step:
+            self.get_logger().info(f"run complete at t = {self.backend.time:.2f} s")
             self.finished = True
+
+    @locked
+    def on_drive_measurement(self) -> None:
+        """Socket backend, called by the receiver thread: one cycle per new measurement frame
+        (publish, safety, write)."""
+        if not self.ready or self.finished or self.backend.measurement_count == self.published:
+            return
+        skipped = self.backend.measurement_count - self.published - 1
+        if skipped > 0 and self.started:
+            self.counters["measurements_skipped"] += skipped
+        self.started = True
+        self.published = self.backend.measurement_count - 1
+        start = time.perf_counter()
+        self.publish_step()
+        self.backend.write_tensions(self.safety.update(self.safety_time(), self.measurement.state, self.dt))
+        self.step_wall.append(time.perf_counter() - start)
+        self.report_transitions()
+        if self.stop_at_end and self.published >= self.last_step + 1:
+            self.get_logger().info(f"run complete after {self.published} measurements")
+            self.finished = True
+
+    @locked
+    def check_backend(self) -> None:
+        ok, message = self.backend.health()
+        if ok != self.backend_ok:
+            self.backend_ok = ok
+            if ok:
+                self.get_logger().info(f"backend {self.backend_name}: connection restored")
+            else:
+                self.counters["backend_losses"] += 1
+                self.get_logger().error(f"backend {self.backend_name}: {message}")
+            self.publish_diagnostics()
+
+    def report_transitions(self) -> None:
+        events = self.safety.take_events()
+        for event in events:
+            text = f"safety {event.previous} -> {event.state}: {event.reason}"
+            if event.state == NORMAL:  # (rclpy: one severity per call site)
+                self.get_logger().info(text)
+            else:
+                self.get_logger().warning(text)
+        if events:
+            self.publish_diagnostics()
 
     # ---- outputs ----------------------------------------------------------------------
     def stamp_now(self) -> int:
         if self.mode == "lockstep":
-            return self.sim.step_index * self.period_ns
+            return self.backend.step_index * self.period_ns
         return self.get_clock().now().nanoseconds
 
     def diagnostics_stamp_ns(self) -> int:
@@ -194,7 +334,7 @@ class PlantNode(CdprNode):
         stamp = self.stamp_now()
         if self.pub_clock is not None:
             self.pub_clock.publish(Clock(clock=ns_to_stamp(stamp)))
-        meas = self.sim.measure()
+        meas = self.measurement = self.backend.read()
         self.pub_state.publish(state_to_msg(meas.state, stamp))
         js = JointState()
         js.header.stamp = ns_to_stamp(stamp)
@@ -204,12 +344,14 @@ class PlantNode(CdprNode):
         js.velocity = meas.length_rates.tolist()
         js.effort = meas.tensions.tolist()
         self.pub_cables.publish(js)
-        snap = self.sim.wrap_snapshot()
-        self.pub_wrap.publish(self.wrap_msg(snap, stamp))
-        self.pub_ext.publish(wrench_stamped_to_msg(self.sim.external_wrench(self.sim.time), stamp))
-        if self.sim.step_index % self.marker_decimation == 0:
-            self.pub_markers.publish(self.marker_msg(snap, stamp))
-        self.counters["steps"] = self.sim.step_index
+        snap = self.backend.wrap_snapshot()
+        if snap is not None and self.pub_wrap is not None:
+            self.pub_wrap.publish(self.wrap_msg(snap, stamp))
+            self.pub_ext.publish(wrench_stamped_to_msg(self.backend.external_wrench(snap.time), stamp))
+        if self.published % self.marker_decimation == 0:
+            self.pub_markers.publish(self.marker_msg(meas, snap, stamp))
+        self.published += 1
+        self.counters["steps"] = self.published - 1
 
     def wrap_msg(self, snap, stamp: int) -> WrapState:
         g = snap.geometry
@@ -231,7 +373,9 @@ class PlantNode(CdprNode):
             o.x, o.y, o.z, o.w = (float(v) for v in q)
         return msg
 
-    def marker_msg(self, snap, stamp: int) -> MarkerArray:
+    def marker_msg(self, meas: Measurement, snap, stamp: int) -> MarkerArray:
+        """Frame, cables (wrapped paths when the backend knows them, else straight) coloured by
+        the measured tensions, platform at the measured pose, obstacle (ground truth)."""
         robot = self.scenario.robot
         out = MarkerArray()
 
@@ -248,23 +392,25 @@ class PlantNode(CdprNode):
         frame.color.r = frame.color.g = frame.color.b = 0.6
         frame.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in frame_edges(robot.frame_bounds)]
         out.markers.append(frame)
-        anchors = self.sim.anchors_world()
+        x = meas.state
+        paths = self.backend.cable_paths()
+        if paths is None:
+            anchors = anchors_world(x[0:3], rotation_zyx(x[3:6]), robot.anchors)
+            paths = [np.vstack((robot.exit_points[i], anchors[i])) for i in range(self.m)]
         for i in range(self.m):
             cable = base("cables", i + 1, Marker.LINE_STRIP)
             cable.scale.x = 0.005
-            cable.color.r, cable.color.g, cable.color.b = tension_colour(self.sim.applied_tensions[i], robot.tension_min[i], robot.tension_max[i])
-            path = wrapped_path(robot.exit_points[i], anchors[i], snap.obstacle, int(self.sim.memory.side[i]), float(self.sim.memory.arc[i]))
-            cable.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in path]
+            cable.color.r, cable.color.g, cable.color.b = tension_colour(meas.tensions[i], robot.tension_min[i], robot.tension_max[i])
+            cable.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in paths[i]]
             out.markers.append(cable)
         box = base("platform", 0, Marker.CUBE)
-        x = self.sim.state
         box.pose.position.x, box.pose.position.y, box.pose.position.z = (float(v) for v in x[0:3])
         q = euler_to_quaternion(x[3:6])
         box.pose.orientation.x, box.pose.orientation.y, box.pose.orientation.z, box.pose.orientation.w = (float(v) for v in q)
         box.scale.x, box.scale.y, box.scale.z = (float(v) for v in robot.platform_box)
         box.color.r, box.color.g, box.color.b = 0.2, 0.4, 0.9
         out.markers.append(box)
-        if snap.obstacle is not None:
+        if snap is not None and snap.obstacle is not None:
             cyl = base("obstacle", 0, Marker.CYLINDER)
             c, q = snap.obstacle.center, quaternion_z_to(snap.obstacle.axis)
             cyl.pose.position.x, cyl.pose.position.y, cyl.pose.position.z = (float(v) for v in c)
@@ -275,15 +421,37 @@ class PlantNode(CdprNode):
             out.markers.append(cyl)
         return out
 
+    @locked
     def publish_diagnostics(self) -> None:
-        self.set_value("sim_time", f"{self.sim.time:.3f}")
-        self.set_value("slack_events", self.sim.slack_count)
-        self.set_value("wrapped_cables", ",".join(str(i + 1) for i in np.flatnonzero(self.sim.memory.side)) or "none")
+        for key, value in self.backend.diagnostics().items():
+            self.set_value(key, value)
         if self.step_wall:
             self.set_value("step_time_median_s", f"{float(np.median(self.step_wall[-1000:])):.6f}")
-        if self.mode == "realtime" and time.monotonic() - self.last_command_wall > 0.5:
-            self.set_status(DiagnosticStatus.WARN, "no valid tension_cmd for > 0.5 s (holding last command)")
+        self.set_safety_diagnostics()
         super().publish_diagnostics()
+
+    def set_safety_diagnostics(self) -> None:
+        """safety.* values and the node's level: ERROR for ESTOP or lost drives, WARN in SAFE_HOLD."""
+        safety, now = self.safety, self.safety_time()
+        self.set_value("safety.state", safety.state)
+        self.set_value("safety.reason", safety.reason)
+        for key in ("commands", "clamped_commands", "rate_limited_steps", "rejected_commands", "watchdog_trips", "estops", "hold_steps"):
+            self.set_value(f"safety.{key}", safety.counts[key])
+        age = safety.command_age(now)
+        self.set_value("safety.command_age_s", "none" if age is None else f"{age:.4f}")
+        if safety.command_age_at_engage is not None:
+            self.set_value("safety.command_age_at_engage_s", f"{safety.command_age_at_engage:.4f}")
+        pose = safety.hold_pose if safety.state != NORMAL else None
+        self.set_value("safety.hold_pose", "none" if pose is None else " ".join(f"{v:.6f}" for v in pose))
+        ok, message = self.backend.health()
+        if not ok:
+            self.set_status(DiagnosticStatus.ERROR, message)
+        elif safety.state == ESTOP:
+            self.set_status(DiagnosticStatus.ERROR, "emergency stop: SAFE_HOLD latched until released")
+        elif safety.state == SAFE_HOLD:
+            self.set_status(DiagnosticStatus.WARN, f"SAFE_HOLD: {safety.reason}")
+        else:
+            self.set_status(DiagnosticStatus.OK, "ok")
 
 
 def main(args=None) -> None:

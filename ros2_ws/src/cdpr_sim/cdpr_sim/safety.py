@@ -1,0 +1,257 @@
+"""Safety layer between the tension commands and every plant backend (pure core, no rclpy).
+
+Every plant step the layer turns the latest valid tension command into the tensions that are
+written to the backend (simulator or drives):
+
+- validation: a command of the wrong size or with a non-finite value is rejected and counted,
+  never applied;
+- clamp: an accepted command is clipped to [tau_min, tau_max] of the robot description (counted
+  when it had to be clipped);
+- rate limit: the written tensions move by at most ``max_tension_rate * dt`` [N] per plant step
+  (counted per limited step). When the limit is not active the command passes through bit for bit
+  (lockstep runs stay identical to the unguarded simulator);
+- watchdog (realtime only): no valid command for ``watchdog_timeout`` [s] -> SAFE_HOLD;
+- SAFE_HOLD: a local hold of the pose measured when the last valid command was accepted. The
+  cables produce w = -w_g - M(theta) (omega_n^2 e + 2 zeta omega_n nu) (static hold of eq. (3)
+  at rest plus a spatial-inertia-scaled PD on the pose error e and the twist nu), allocated
+  within [tau_min, tau_max] with the straight-cable W(p, theta) at the measured pose: one box QP
+  per step (cdpr_model.qp), regularised towards the static hold tensions of the held pose
+  (cdpr_model.feasibility.wrench_feasibility, computed once per hold); the closest feasible
+  wrench if w is not feasible. A valid command leaves SAFE_HOLD (the rate limit smooths the
+  transition);
+- ESTOP: latched SAFE_HOLD of the pose at engagement; commands are validated but not applied;
+  `release` returns to SAFE_HOLD until the next valid command arrives.
+
+States: NORMAL, SAFE_HOLD, ESTOP. Times are seconds of any monotonic clock chosen by the caller
+(wall clock in realtime, sim time in lockstep where the watchdog is off).
+"""
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from cdpr_model.description import RobotDescription
+from cdpr_model.dynamics import spatial_inertia, world_inertia
+from cdpr_model.feasibility import hold_wrench, wrench_feasibility
+from cdpr_model.kinematics import rotation_zyx, straight_wrench_matrix
+from cdpr_model.qp import solve_box_qp
+
+NORMAL = "NORMAL"
+SAFE_HOLD = "SAFE_HOLD"
+ESTOP = "ESTOP"
+STATES = (NORMAL, SAFE_HOLD, ESTOP)
+HOLD_REGULARISATION = 1e-6  # weight of ||tau - tau_static||^2 in the hold allocation [1]
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """max_tension_rate [N/s] (inf = no limit); watchdog_timeout [s] (inf = off, lockstep);
+    hold_frequency [Hz] and hold_damping_ratio [-] of the SAFE_HOLD PD."""
+
+    max_tension_rate: float = 500.0
+    watchdog_timeout: float = 0.1
+    hold_frequency: float = 2.5
+    hold_damping_ratio: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("max_tension_rate", "watchdog_timeout", "hold_frequency", "hold_damping_ratio"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and value > 0 and not math.isnan(value)):
+                raise ValueError(f"safety config '{name}': must be a positive number (inf = off where allowed), got {value!r}")
+        if math.isinf(self.hold_frequency) or math.isinf(self.hold_damping_ratio):
+            raise ValueError("safety config: hold_frequency and hold_damping_ratio must be finite")
+
+
+@dataclass(frozen=True)
+class Transition:
+    """A change of safety state at `time` [s] with its reason."""
+
+    time: float
+    previous: str
+    state: str
+    reason: str
+
+
+def orientation_error(theta: np.ndarray, theta_ref: np.ndarray) -> np.ndarray:
+    """World-frame rotation error of R(theta) relative to R(theta_ref): vee(Q - Q^T)/2 with
+    Q = R R_ref^T, i.e. sin(angle) * axis [rad] (the rotation vector for small angles)."""
+    q = rotation_zyx(theta) @ rotation_zyx(theta_ref).T
+    return 0.5 * np.array([q[2, 1] - q[1, 2], q[0, 2] - q[2, 0], q[1, 0] - q[0, 1]])
+
+
+def pose_error(state: np.ndarray, hold_pose: np.ndarray) -> np.ndarray:
+    """e (6,) = [p - p_hold [m], rotation error [rad]] of state x (12,) from hold_pose (6,)."""
+    return np.concatenate((state[0:3] - hold_pose[0:3], orientation_error(state[3:6], hold_pose[3:6])))
+
+
+def safe_hold_wrench(robot: RobotDescription, state: np.ndarray, hold_pose: np.ndarray, config: SafetyConfig) -> np.ndarray:
+    """w = -w_g - I_s(theta) (omega_n^2 e + 2 zeta omega_n nu) [N, N m] (world frame, about the
+    platform reference point); nu = [v, omega] world frame; I_s as in eq. (3)."""
+    omega_n = 2.0 * math.pi * config.hold_frequency
+    inertia = spatial_inertia(robot.mass, world_inertia(robot.inertia, rotation_zyx(state[3:6])))
+    correction = omega_n**2 * pose_error(state, hold_pose) + 2.0 * config.hold_damping_ratio * omega_n * state[6:12]
+    return hold_wrench(robot.gravity_wrench) - inertia @ correction
+
+
+def static_hold_tensions(robot: RobotDescription, pose: np.ndarray) -> np.ndarray:
+    """Minimum-norm tensions [N] within the bounds holding the platform at rest at pose (6,):
+    wrench_feasibility of hold_wrench(w_g) with the straight-cable W(p, theta)."""
+    w_matrix = straight_wrench_matrix(robot.exit_points, robot.anchors, pose[0:3], pose[3:6])
+    result = wrench_feasibility(w_matrix, hold_wrench(robot.gravity_wrench), robot.tension_min, robot.tension_max)
+    return np.clip(result.tensions, robot.tension_min, robot.tension_max)
+
+
+def allocate_wrench(w_matrix: np.ndarray, wrench: np.ndarray, preferred: np.ndarray, lower: np.ndarray,
+                    upper: np.ndarray, weight: float = HOLD_REGULARISATION) -> np.ndarray:
+    """Tensions in [lower, upper] minimising ||W tau - w||^2 + weight ||tau - preferred||^2 (one
+    box QP through cdpr_model.qp): the wrench exactly when feasible, else the closest one."""
+    hessian = w_matrix.T @ w_matrix + weight * np.eye(w_matrix.shape[1])
+    gradient = -(w_matrix.T @ wrench + weight * preferred)
+    result = solve_box_qp(hessian, gradient, lower, upper)
+    tensions = result.x if np.all(np.isfinite(result.x)) else preferred
+    return np.clip(tensions, lower, upper)
+
+
+def safe_hold_tensions(robot: RobotDescription, state: np.ndarray, hold_pose: np.ndarray, config: SafetyConfig,
+                       static: np.ndarray | None = None) -> np.ndarray:
+    """Tensions [N] within [tau_min, tau_max] producing safe_hold_wrench (or the closest wrench
+    the bounds allow) with the straight-cable W at the measured pose, kept near the static hold
+    tensions of the held pose (computed when not given)."""
+    static = static_hold_tensions(robot, hold_pose) if static is None else static
+    w_matrix = straight_wrench_matrix(robot.exit_points, robot.anchors, state[0:3], state[3:6])
+    wrench = safe_hold_wrench(robot, state, hold_pose, config)
+    return allocate_wrench(w_matrix, wrench, static, robot.tension_min, robot.tension_max)
+
+
+def rate_limit(previous: np.ndarray, target: np.ndarray, max_step: float) -> tuple[np.ndarray, bool]:
+    """Move from `previous` towards `target` by at most max_step [N] per cable. Entries within
+    reach take the target value exactly (no rounding); returns (tensions, limited)."""
+    delta = target - previous
+    over = np.abs(delta) > max_step
+    if not np.any(over):
+        return target.copy(), False
+    return np.where(over, previous + np.clip(delta, -max_step, max_step), target), True
+
+
+class SafetyLayer:
+    """State machine NORMAL / SAFE_HOLD / ESTOP in front of a plant backend.
+
+    Call validate() on arrival of a command, submit() when a validated command becomes current,
+    update() once per plant step (returns the tensions to write), emergency_stop() for the e-stop.
+    The layer starts in SAFE_HOLD (holding the first measured pose) until the first command.
+    """
+
+    def __init__(self, robot: RobotDescription, config: SafetyConfig, initial_tensions: np.ndarray) -> None:
+        self.robot = robot
+        self.config = config
+        self.m = robot.cable_count
+        self.state = SAFE_HOLD
+        self.reason = "waiting for the first command"
+        self.command: np.ndarray | None = None
+        self.output = np.clip(np.asarray(initial_tensions, dtype=float), robot.tension_min, robot.tension_max)
+        self.last_command_time: float | None = None
+        self.command_pose: np.ndarray | None = None   # measured pose when the last valid command arrived
+        self.hold_pose: np.ndarray | None = None      # pose held in SAFE_HOLD / ESTOP
+        self.measured_pose: np.ndarray | None = None  # latest measured pose
+        self.engaged_at: float | None = None
+        self._static_pose: np.ndarray | None = None   # pose of the cached static hold tensions
+        self._static: np.ndarray | None = None
+        self.command_age_at_engage: float | None = None
+        self.counts: Counter[str] = Counter()
+        self.events: list[Transition] = []
+
+    # ---- commands -----------------------------------------------------------------------
+    def validate(self, values: Sequence[float]) -> tuple[np.ndarray | None, str]:
+        """(tensions, "") for a well-formed command, else (None, reason); rejections are counted."""
+        try:
+            tensions = np.asarray(values, dtype=float)
+        except (TypeError, ValueError):
+            tensions = None
+        reason = ""
+        if tensions is None or tensions.shape != (self.m,):
+            reason = f"tension command: expected {self.m} values, got {np.size(values) if tensions is not None else 'non-numeric'}"
+        elif not np.all(np.isfinite(tensions)):
+            reason = "tension command: non-finite value"
+        if reason:
+            self.counts["rejected_commands"] += 1
+            return None, reason
+        return tensions, ""
+
+    def submit(self, tensions: np.ndarray, now: float) -> None:
+        """Make a validated command current: clamp it to the bounds (counted), record the time and
+        the measured pose, leave SAFE_HOLD (not ESTOP)."""
+        clamped = np.clip(tensions, self.robot.tension_min, self.robot.tension_max)
+        if not np.array_equal(clamped, tensions):
+            self.counts["clamped_commands"] += 1
+        self.command = clamped
+        self.counts["commands"] += 1
+        self.last_command_time = now
+        self.command_pose = None if self.measured_pose is None else self.measured_pose.copy()
+        if self.state == SAFE_HOLD:
+            self._transition(now, NORMAL, "valid command received")
+
+    # ---- e-stop -------------------------------------------------------------------------
+    def emergency_stop(self, engage: bool, now: float) -> bool:
+        """Engage (latched) or release the e-stop; returns True if the state changed."""
+        if engage:
+            if self.state == ESTOP:
+                return False
+            if self.state == NORMAL or self.hold_pose is None:
+                self.hold_pose = None if self.measured_pose is None else self.measured_pose.copy()
+            self.counts["estops"] += 1
+            self._transition(now, ESTOP, "emergency stop engaged")
+            return True
+        if self.state != ESTOP:
+            return False
+        self._transition(now, SAFE_HOLD, "emergency stop released; holding until the next valid command")
+        return True
+
+    # ---- per plant step -----------------------------------------------------------------
+    def update(self, now: float, state: np.ndarray, dt: float) -> np.ndarray:
+        """Tensions [N] to write for the next plant step of dt [s], given the measured state x."""
+        self.measured_pose = np.asarray(state[0:6], dtype=float).copy()
+        if self.state == NORMAL and self.last_command_time is not None:
+            age = now - self.last_command_time
+            if age > self.config.watchdog_timeout:
+                self.counts["watchdog_trips"] += 1
+                self.hold_pose = self.command_pose if self.command_pose is not None else self.measured_pose.copy()
+                self.command_age_at_engage = age
+                self._transition(now, SAFE_HOLD, f"watchdog: no valid command for {age:.3f} s")
+        if self.state == NORMAL and self.command is not None:
+            target = self.command
+        else:
+            if self.hold_pose is None:
+                self.hold_pose = self.measured_pose.copy()
+            if self._static_pose is None or not np.array_equal(self._static_pose, self.hold_pose):
+                self._static_pose = self.hold_pose.copy()
+                self._static = static_hold_tensions(self.robot, self.hold_pose)
+            target = safe_hold_tensions(self.robot, np.asarray(state, dtype=float), self.hold_pose, self.config, self._static)
+            self.counts["hold_steps"] += 1
+        out, limited = rate_limit(self.output, target, self.config.max_tension_rate * dt)
+        if limited:
+            self.counts["rate_limited_steps"] += 1
+        out = np.clip(out, self.robot.tension_min, self.robot.tension_max)
+        self.output = out
+        return out
+
+    # ---- reporting ----------------------------------------------------------------------
+    def _transition(self, now: float, state: str, reason: str) -> None:
+        self.events.append(Transition(now, self.state, state, reason))
+        if state in (SAFE_HOLD, ESTOP) and self.state == NORMAL:
+            self.engaged_at = now
+        if state == NORMAL:
+            self.hold_pose = None
+        self.state, self.reason = state, reason
+
+    def take_events(self) -> list[Transition]:
+        """Transitions since the last call (oldest first)."""
+        events, self.events = self.events, []
+        return events
+
+    def command_age(self, now: float) -> float | None:
+        """Seconds since the last valid command (None before the first)."""
+        return None if self.last_command_time is None else now - self.last_command_time

@@ -1,0 +1,155 @@
+"""Controller crash during a REALTIME run of the whole stack (issue 7).
+
+Every node is a separate process (plant with the sim backend, collision detector, tension
+manager, controller, allocator; scenario `free`, mode realtime). While the platform moves towards
+way-point W1 (reference speed below 0.12 m/s after its 0.35 m/s peak: the watchdog drift is about
+speed x watchdog_timeout + the braking distance), the controller is killed with SIGKILL. Then:
+- the plant engages SAFE_HOLD within the watchdog time of the last valid command;
+- the platform comes to rest (speed < 1 mm/s) within 1 s of the engagement and stays within
+  20 mm of the pose held (the pose measured at the last valid command);
+- a restarted controller resumes tracking: tension_cmd flows again, the plant returns to NORMAL,
+  and the controller tracks its trajectory re-planned from the current pose (controller
+  parameter start_from_first_state, default true in realtime: the path starts at rest where the
+  platform is and runs through the same way-points with the same timing; no jump back to the
+  scenario start). Because the re-planned reference starts where the platform rests, the tracking
+  error starts near zero instead of at the 0.5 m jump back to the scenario start: "resumes
+  tracking" is asserted as commands flowing, NORMAL again, the reference of the first command that
+  reaches the plant within 10 mm of the held platform (the reference clock starts at the
+  controller's first tick; commands of the first ticks can be lost to discovery or refused as
+  stale by the allocator, and the minimum-jerk start moves ~t^3 meanwhile), a tracking error
+  below 5 mm for 4 s and the platform travelling along the path (> 0.1 m).
+The figures (engagement time, settling time, drift, tracking error) are printed (pytest -s).
+"""
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+
+from cdpr_common.messages import stamp_to_ns, state_from_msg
+from cdpr_common.node import subscriber_qos
+from cdpr_msgs.msg import CableTensions, PlatformReference, PlatformState
+from diagnostic_msgs.msg import DiagnosticArray
+
+from ros_harness import node_command, processes, ros_peer, spin_until
+
+WATCHDOG = 0.1  # s, the plant's default watchdog_timeout
+COMMON = {"scenario": "free", "mode": "realtime", "use_sim_time": False}
+STACK = [
+    ("cdpr_sim.plant_node", {**COMMON, "stop_at_end": False}),
+    ("cdpr_collision.detector_node", COMMON),
+    ("cdpr_collision.manager_node", COMMON),
+    ("cdpr_control.allocator_node", COMMON),
+]
+CONTROLLER = ("cdpr_control.controller_node", {**COMMON, "controller": "res_iss_clf_qp"})
+
+
+class Recorder:
+    """Everything the test observes, with the receive (wall) time."""
+
+    def __init__(self, node) -> None:
+        qos = subscriber_qos("realtime")
+        self.states: list[tuple[int, np.ndarray]] = []
+        self.commands: list[float] = []
+        self.references: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.diags: list[tuple[int, dict[str, str]]] = []
+        node.create_subscription(PlatformState, "/cdpr/state", self.on_state, qos)
+        node.create_subscription(CableTensions, "/cdpr/tension_cmd", lambda m: self.commands.append(time.monotonic()), qos)
+        node.create_subscription(PlatformReference, "/cdpr/reference", self.on_reference, qos)
+        node.create_subscription(DiagnosticArray, "/diagnostics", self.on_diag, 50)
+
+    def on_state(self, msg) -> None:
+        self.states.append((stamp_to_ns(msg.header.stamp), state_from_msg(msg)))
+
+    def on_reference(self, msg) -> None:
+        self.references[stamp_to_ns(msg.header.stamp)] = (np.array(msg.pose), np.array(msg.velocity))
+
+    def on_diag(self, msg) -> None:
+        for status in msg.status:
+            if status.name == "/cdpr/plant":
+                self.diags.append((stamp_to_ns(msg.header.stamp), {kv.key: kv.value for kv in status.values}))
+
+    def latest_reference_speed(self) -> float:
+        if not self.references:
+            return 0.0
+        return float(np.linalg.norm(self.references[max(self.references)][1][0:3]))
+
+    def state_between(self, start_ns: int, end_ns: int | None = None) -> list[tuple[int, np.ndarray]]:
+        return [(s, x) for s, x in self.states if s >= start_ns and (end_ns is None or s < end_ns)]
+
+
+def test_killed_controller_triggers_safe_hold_and_a_restarted_controller_resumes(tmp_path):
+    stack = [node_command(module, params) for module, params in STACK]
+    with ros_peer("watchdog_kill_test") as (node, ex), processes(*stack, log_dir=tmp_path) as procs:
+        rec = Recorder(node)
+        assert spin_until(ex, lambda: len(rec.states) > 50, 30.0, procs), "plant not publishing"
+        for name in ("controller1", "controller2"):
+            (tmp_path / name).mkdir()
+        with processes(node_command(*CONTROLLER), log_dir=tmp_path / "controller1") as ctrl:
+            assert spin_until(ex, lambda: len(rec.commands) > 10, 40.0, list(procs) + list(ctrl)), "no tension_cmd"
+            peak = spin_until(ex, lambda: rec.latest_reference_speed() > 0.3, 10.0)
+            assert peak, "reference never reached its segment-1 peak speed"
+            assert spin_until(ex, lambda: rec.latest_reference_speed() < 0.12, 10.0)
+            trips_before = max((int(d.get("safety.watchdog_trips", 0)) for _, d in rec.diags), default=0)
+            speed_at_kill = float(np.linalg.norm(rec.states[-1][1][6:9]))
+            t_kill_traj = (max(rec.references) - min(rec.references)) * 1e-9
+            os.killpg(ctrl[0].pid, signal.SIGKILL)
+            kill_ns = time.time_ns()
+            ctrl[0].wait()
+        spin_until(ex, lambda: False, 2.0, procs)  # the plant holds on its own
+        held = [(s, d) for s, d in rec.diags if s >= kill_ns - 50_000_000 and d.get("safety.state") == "SAFE_HOLD"]
+        assert held, "no SAFE_HOLD reported after the controller was killed"
+        engage_ns, engage = held[0]
+        command_age = float(engage["safety.command_age_at_engage_s"])
+        hold_pose = np.array([float(v) for v in engage["safety.hold_pose"].split()])
+        hold_states = rec.state_between(engage_ns)
+        assert command_age <= WATCHDOG + 0.05, f"SAFE_HOLD {command_age:.3f} s after the last valid command"
+        speeds = np.array([np.linalg.norm(x[6:9]) for _, x in hold_states])
+        distances = np.array([np.linalg.norm(x[0:3] - hold_pose[0:3]) for _, x in hold_states])
+        moving = np.flatnonzero(speeds >= 1e-3)
+        settle = 0.0 if moving.size == 0 else (hold_states[moving[-1] + 1][0] - engage_ns) * 1e-9
+        assert moving.size < len(speeds) - 20, "platform never came to rest"
+        assert settle <= 1.0, f"speed below 1 mm/s only {settle:.3f} s after SAFE_HOLD"
+        # the pose held is the measured pose of the last valid command: cross-check with the
+        # state the test saw just before SAFE_HOLD minus the watchdog interval
+        before = [x for s, x in rec.states if s <= engage_ns - int(command_age * 1e9)]
+        assert np.linalg.norm(before[-1][0:3] - hold_pose[0:3]) < 0.01
+        pre_engage = [x for s, x in rec.states if engage_ns - int(command_age * 1e9) <= s < engage_ns]
+        drift_wait = max((np.linalg.norm(x[0:3] - hold_pose[0:3]) for x in pre_engage), default=0.0)
+        assert distances.max() < 0.02 and drift_wait < 0.02, \
+            f"drift {distances.max() * 1e3:.1f} / {drift_wait * 1e3:.1f} mm; speed at kill {speed_at_kill:.3f} m/s, t {t_kill_traj:.2f} s"
+        rest_pose = hold_states[-1][1]
+        restart_from = rec.states[-1][0]
+        n_commands = len(rec.commands)
+
+        with processes(node_command(*CONTROLLER), log_dir=tmp_path / "controller2") as ctrl:
+            assert spin_until(ex, lambda: len(rec.commands) > n_commands + 20, 40.0, list(procs) + list(ctrl)), \
+                "no tension_cmd from the restarted controller"
+            normal = lambda: [s for s, d in rec.diags if s > restart_from and d.get("safety.state") == "NORMAL"]  # noqa: E731
+            assert spin_until(ex, lambda: bool(normal()), 3.0), "plant did not leave SAFE_HOLD"
+            resumed_ns = normal()[0]  # first command applied again
+            tracked = lambda: sum(1 for s, _ in rec.states if s >= resumed_ns and s in rec.references)  # noqa: E731
+            spin_until(ex, lambda: tracked() >= 200, 12.0, procs)  # 4 s of control ticks
+            assert ctrl[0].poll() is None
+        # tracking from the first state whose command reached the plant (the last one computed in SAFE_HOLD)
+        after = [(s, x) for s, x in rec.states if s >= resumed_ns - 40_000_000 and s in rec.references]
+        errors = np.array([np.linalg.norm(x[0:3] - rec.references[s][0][0:3]) for s, x in after])
+        first_ref = rec.references[after[0][0]][0]
+        travelled = np.linalg.norm(after[-1][1][0:3] - rest_pose[0:3])
+        jump = np.linalg.norm(first_ref[0:3] - rest_pose[0:3])
+        assert len(errors) >= 200, f"only {len(errors)} tracked states after the restart"
+        assert jump < 0.01, f"the restarted reference starts {jump * 1e3:.1f} mm from the held platform"
+        assert errors.max() < 0.005, f"tracking error up to {errors.max() * 1e3:.1f} mm after the restart"
+        assert travelled > 0.1, "the platform did not follow the restarted trajectory"
+        diag_final = rec.diags[-1][1]
+        print(f"\nkilled {t_kill_traj:.2f} s into the trajectory at {np.round(hold_pose[0:3], 3).tolist()} m; "
+              f"speed at kill {speed_at_kill * 1e3:.0f} mm/s; SAFE_HOLD {command_age * 1e3:.0f} ms after the last "
+              f"valid command ({(engage_ns - kill_ns) * 1e-6:.0f} ms after kill -9); tension_cmd again "
+              f"{(resumed_ns - restart_from) * 1e-9:.2f} s after the restart; settled (< 1 mm/s) "
+              f"{settle:.3f} s after engagement; drift from the held pose: max {distances.max() * 1e3:.1f} mm, "
+              f"at rest {distances[-1] * 1e3:.2f} mm; restart: reference starts {jump * 1e3:.2f} mm from the "
+              f"platform, tracking error max {errors.max() * 1e3:.1f} mm, first 0.25 s {errors[:25].mean() * 1e3:.2f} mm, "
+              f"last 0.25 s {errors[-25:].mean() * 1e3:.2f} mm, travelled {travelled * 1e3:.0f} mm; watchdog trips "
+              f"before the kill {trips_before}, total {diag_final.get('safety.watchdog_trips')}")
