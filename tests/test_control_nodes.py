@@ -158,7 +158,7 @@ def test_realtime_stale_inputs_never_produce_commands():
     wrenches, statuses, tensions, diags = {}, {}, {}, []
     with ros_peer("control_rt_peer") as (node, ex), processes(
             node_command("cdpr_control.controller_node", {**params, "controller": "res_iss_clf_qp", "max_state_age": 0.5}),
-            node_command("cdpr_control.allocator_node", {**params, "max_command_age": 0.03},
+            node_command("cdpr_control.allocator_node", {**params, "max_command_age": 0.03, "max_state_age": 0.5},
                          extra=["-r", "wrench_cmd:=test_wrench_cmd"])) as procs:
         qos = subscriber_qos("realtime")
         node.create_subscription(WrenchStamped, "/cdpr/wrench_cmd",
@@ -186,6 +186,7 @@ def test_realtime_stale_inputs_never_produce_commands():
         assert spin_until(ex, lambda: old in statuses, 5.0, procs)
         assert statuses[old].qp_status == ControllerStatus.QP_STALE_INPUT and old not in wrenches
         # allocator: a wrench 0.2 s older than the bounds is refused, a current one is allocated
+        # (the state must be fresh too: a newest state older than max_state_age is "missing")
         fresh = node.get_clock().now().nanoseconds
         pub_bounds.publish(bounds_to_msg(lower, upper, fresh, 0, TensionBounds.NOMINAL, 0.0))
         pub_state.publish(state_to_msg(plant_state(0), fresh))

@@ -10,7 +10,10 @@ robot_description, config (control YAML; '' = bundled), max_state_age [s] (realt
 - lockstep: a tick is computed for stamp t_k (k a multiple of the control decimation) once both
   state@t_k and tension_bounds@t_k have arrived (exact integer-ns match); reference time
   t = t_k = stamp_ns / 1e9 (sim time starts at 0).
-- realtime: a wall-clock timer at the control rate computes on the latest state and bounds;
+- realtime: a tick is computed when a state arrives at least one control period (less half a
+  plant period) after the state of the last tick, on that state and the latest bounds (so the
+  state-to-command latency is the transport and compute time, not a timer phase); a wall-clock
+  timer at the control rate flags a missing state (no tick for 1.5 periods) as stale;
   reference time = state stamp - stamp of the state of the first tick with fresh inputs and a
   matched wrench_cmd subscriber (not of the first state received: a transient-local publisher
   replays old history to a late subscriber, and commands sent before the allocator is matched
@@ -83,12 +86,14 @@ class ControllerNode(CdprNode):
         self.states: dict[int, np.ndarray] = {}
         self.bounds: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.last_tick_ns = -1
+        self.last_tick_wall_ns = 0
+        self.plant_period_ns = seconds_to_ns(self.scenario.plant_period)
         self.first_state_ns: int | None = None
         self.solve_times: list[float] = []
         if self.mode == "realtime":
             from rclpy.clock import Clock, ClockType
 
-            self.create_timer(self.scenario.plant_period * self.scenario.control_decimation, self.realtime_tick,
+            self.create_timer(self.scenario.plant_period * self.scenario.control_decimation, self.supervise,
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.start_diagnostics()
         self.get_logger().info(f"controller '{name}' ready: scenario '{self.scenario.name}', mode {self.mode}, "
@@ -121,6 +126,10 @@ class ControllerNode(CdprNode):
         stamp = stamp_to_ns(msg.header.stamp)
         if self.mode == "realtime":
             self.states = {stamp: state}  # the reference clock starts at the first fresh tick
+            since_tick = stamp - self.last_tick_ns
+            if self.last_tick_ns < 0 or not 0 < since_tick < self.control_period_ns - self.plant_period_ns // 2:
+                self.realtime_tick()  # event-driven: one tick per control period, when its state arrives
+                # (an old or out-of-order state goes through too, and is flagged stale there)
             return
         if self.first_state_ns is None:
             self.first_state_ns = stamp
@@ -160,22 +169,33 @@ class ControllerNode(CdprNode):
         self.last_tick_ns = stamp
         self.run_tick(stamp, stamp / NS_PER_S, state, lower, upper)
 
+    def report_stale(self, stamp: int, why: str) -> None:
+        """Realtime: inputs missing or too old: no command, a QP_STALE_INPUT status, counted."""
+        self.counters["stale_inputs"] += 1
+        self.set_status(DiagnosticStatus.WARN, f"{why}; no command")
+        status = ControllerStatus(controller=self.controller.name, qp_status=QP_STALE_INPUT)
+        status.header.stamp = ns_to_stamp(stamp)
+        status.header.frame_id = "world"
+        self.pub_status.publish(status)
+
+    def supervise(self) -> None:
+        """Realtime watchdog at the control rate: flags a missing state (no tick for 1.5 periods)."""
+        if self.first_state_ns is None:
+            return
+        now = self.get_clock().now().nanoseconds
+        silent = now - self.last_tick_wall_ns
+        if silent > 1.5 * self.control_period_ns:
+            self.report_stale(now, f"missing state: none fresh for {silent / NS_PER_S:.3f} s")
+
     def realtime_tick(self) -> None:
         if not self.states or not self.bounds:
             return
         (stamp, state), = self.states.items()
         (bounds_stamp, (lower, upper)), = self.bounds.items()
-        if stamp == self.last_tick_ns:
-            return  # no new state since the last tick
         now = self.get_clock().now().nanoseconds
         age = max(now - stamp, now - bounds_stamp) * 1e-9
         if age > self.max_state_age:
-            self.counters["stale_inputs"] += 1
-            self.set_status(DiagnosticStatus.WARN, f"stale inputs ({age:.3f} s > max_state_age); no command")
-            status = ControllerStatus(controller=self.controller.name, qp_status=QP_STALE_INPUT)
-            status.header.stamp = ns_to_stamp(stamp)
-            status.header.frame_id = "world"
-            self.pub_status.publish(status)
+            self.report_stale(stamp, f"stale inputs ({age:.3f} s > max_state_age)")
             return
         if self.first_state_ns is None and self.pub_wrench.get_subscription_count() == 0:
             self.set_status(DiagnosticStatus.WARN, "waiting for a wrench_cmd subscriber (allocator) before starting the trajectory")
@@ -186,6 +206,7 @@ class ControllerNode(CdprNode):
             if self.start_from_first_state:
                 self.trajectory = self._trajectory_from(state[0:3])
         self.last_tick_ns = stamp
+        self.last_tick_wall_ns = now
         self.run_tick(stamp, (stamp - self.first_state_ns) / NS_PER_S, state, lower, upper)
 
     def run_tick(self, stamp: int, t: float, state: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
