@@ -137,3 +137,10 @@ def test_feasibility_against_linear_programming():
     heavy = hold_wrench(replace(robot, mass=400.0).gravity_wrench)
     bad = wrench_feasibility(w, heavy, robot.tension_min, robot.tension_max)
     assert not bad.feasible and np.all(bad.tensions <= robot.tension_max) and np.all(bad.tensions >= robot.tension_min)
+
+
+def test_anchor_velocities_are_v_plus_omega_cross_r():
+    from cdpr_model.kinematics import anchor_velocities
+
+    v, w, r = RNG.normal(size=3), RNG.normal(size=3), RNG.normal(size=(8, 3))
+    np.testing.assert_allclose(anchor_velocities(v, w, r), v + np.cross(w, r), atol=1e-14)

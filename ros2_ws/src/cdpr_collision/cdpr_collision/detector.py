@@ -74,7 +74,7 @@ import numpy as np
 
 from cdpr_model.description import DescriptionError, RobotDescription, read_yaml
 from cdpr_model.dynamics import coriolis_wrench, world_inertia
-from cdpr_model.kinematics import rotation_zyx, straight_cables, wrench_matrix
+from cdpr_model.kinematics import anchor_velocities, rotation_zyx, straight_cables, wrench_matrix
 
 # CollisionEvent kind constants (equal to cdpr_msgs/CollisionEvent; the core does not import ROS).
 KIND_NONE = 0
@@ -307,7 +307,7 @@ class CollisionDetector:
         rotation = rotation_zyx(state[3:6])
         lever = self.robot.anchors @ rotation.T
         straight, units = straight_cables(self.robot.exit_points, state[0:3] + lever)
-        anchor_velocity = state[6:9] + np.cross(state[9:12], lever)
+        anchor_velocity = anchor_velocities(state[6:9], state[9:12], lever)
         straight_rate = -np.einsum("ij,ij->i", units, anchor_velocity)
         return lengths - straight, length_rates - straight_rate
 

@@ -56,6 +56,25 @@ def wrench_feasibility(
     return FeasibilityResult(residual <= tolerance, tensions, residual)
 
 
+def can_produce(
+    wrench_matrix: np.ndarray,
+    wrench: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    tolerance: float = 1e-6,
+) -> bool:
+    """Fast yes/no: is there tau in the box with ||W tau - w|| <= tolerance? One minimum-norm QP
+    with W tau = w as equality (well conditioned, a few iterations; not polished: only the
+    residual's comparison with the tolerance is used). A solver failure counts as no."""
+    m = wrench_matrix.shape[1]
+    exact = solve_box_qp(np.eye(m), np.zeros(m), lower, upper, wrench_matrix, wrench,
+                         settings=QPSettings(eps_abs=1e-9, max_iter=200, polish=False))
+    if not exact.solved:
+        return False
+    tensions = np.clip(exact.x, lower, upper)
+    return bool(np.linalg.norm(wrench_matrix @ tensions - wrench) <= tolerance)
+
+
 def lowest_feasible_upper_bound(
     wrench_matrix: np.ndarray,
     wrench: np.ndarray,
@@ -66,8 +85,13 @@ def lowest_feasible_upper_bound(
     """Smallest tension of cable `cable_index` (0-based) with which W tau = w stays feasible.
 
     Linear programme min tau_j s.t. W tau = w, lower <= tau <= upper (HiGHS). Returns None when
-    the wrench is infeasible even with the current bounds.
+    the wrench is infeasible even with the current bounds. When the cable can be released to its
+    lower bound (one fast least-squares check) the linear programme is skipped.
     """
+    at_lower = upper.copy()
+    at_lower[cable_index] = lower[cable_index]
+    if can_produce(wrench_matrix, wrench, lower, at_lower):
+        return float(lower[cable_index])
     cost = np.zeros(wrench_matrix.shape[1])
     cost[cable_index] = 1.0
     res = linprog(cost, A_eq=wrench_matrix, b_eq=wrench, bounds=list(zip(lower, upper)), method="highs")

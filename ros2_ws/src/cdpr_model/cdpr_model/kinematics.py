@@ -84,6 +84,13 @@ def summed_moment(lever_arms: np.ndarray, forces: np.ndarray) -> np.ndarray:
     return np.array((m[1, 2] - m[2, 1], m[2, 0] - m[0, 2], m[0, 1] - m[1, 0]))
 
 
+def anchor_velocities(velocity: np.ndarray, omega: np.ndarray, lever_arms: np.ndarray) -> np.ndarray:
+    """B_i_dot = v + omega x (R b_i) for all anchors (m, 3) [m/s] (one 3x3 product)."""
+    wx, wy, wz = omega
+    skew_t = np.array(((0.0, wz, -wy), (-wz, 0.0, wx), (wy, -wx, 0.0)))  # [omega]x^T
+    return velocity + lever_arms @ skew_t
+
+
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product of two 3-vectors (scalar arithmetic; faster than np.cross for one pair)."""
     return np.array((a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]))

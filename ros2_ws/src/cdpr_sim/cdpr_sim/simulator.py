@@ -25,7 +25,7 @@ import numpy as np
 from cdpr_model.description import DescriptionError, RobotDescription
 from cdpr_model.dynamics import state_derivative
 from cdpr_model.feasibility import hold_wrench, wrench_feasibility
-from cdpr_model.kinematics import rotation_zyx, summed_moment, straight_wrench_matrix
+from cdpr_model.kinematics import anchor_velocities, rotation_zyx, straight_wrench_matrix, summed_moment
 from cdpr_model.scenario import Scenario
 
 from .wrapping import CableGeometry, Cylinder, WrapMemory, anchor_units, cable_geometry, obstacle_force, update_memory
@@ -219,7 +219,7 @@ class PlantSimulator:
         """Cable length rates [m/s]: -u_B.(B_dot - V) + u_A.V with V the obstacle velocity."""
         x = self.state
         lever = self.model.anchors @ rotation_zyx(x[3:6]).T
-        anchor_velocity = x[6:9] + np.cross(x[9:12], lever)
+        anchor_velocity = anchor_velocities(x[6:9], x[9:12], lever)
         geometry = self._geometry
         rates = -np.einsum("ij,ij->i", geometry.unit_at_anchor, anchor_velocity)
         spec = self.scenario.obstacle
