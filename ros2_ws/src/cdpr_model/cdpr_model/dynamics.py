@@ -51,26 +51,41 @@ def platform_acceleration(
     cable_wrench: np.ndarray,
     external_wrench: np.ndarray | None = None,
 ) -> np.ndarray:
-    """[v_dot; omega_dot] (6,) from (3) given the cable wrench W tau (6,) [N, N m].
-
-    Evaluated in the body frame: with omega_b = R^T omega,
-    omega_dot = R I_b^-1 (R^T tau - omega_b x I_b omega_b), equal to I_w^-1 (tau - omega x I_w omega).
-    """
+    """[v_dot; omega_dot] (6,) from (3) given the cable wrench W tau (6,) [N, N m]."""
     total = np.array(cable_wrench, dtype=float)
     if external_wrench is not None:
         total += external_wrench
-    accel = np.empty(6)
-    accel[:3] = total[:3] / description.mass
-    accel[2] -= description.gravity
+    out = np.empty(6)
+    _accelerations(description, rotation, omega, total[:3], total[3:], out)
+    return out
+
+
+def _accelerations(description: RobotDescription, rotation: np.ndarray, omega: np.ndarray,
+                   force: np.ndarray, torque: np.ndarray, out: np.ndarray) -> None:
+    """Write [v_dot; omega_dot] of (3) into out (6,). Evaluated in the body frame: with
+    omega_b = R^T omega, omega_dot = R I_b^-1 (R^T tau - omega_b x I_b omega_b), which equals
+    I_w^-1 (tau - omega x I_w omega) with I_w = R I_b R^T."""
+    out[0:3] = force / description.mass
+    out[2] -= description.gravity
     omega_body = omega @ rotation
     h = description.inertia @ omega_body
     wb0, wb1, wb2 = omega_body
-    torque_body = total[3:] @ rotation
+    torque_body = torque @ rotation
     torque_body[0] -= wb1 * h[2] - wb2 * h[1]
     torque_body[1] -= wb2 * h[0] - wb0 * h[2]
     torque_body[2] -= wb0 * h[1] - wb1 * h[0]
-    accel[3:] = rotation @ (description.inverse_inertia @ torque_body)
-    return accel
+    out[3:6] = rotation @ (description.inverse_inertia @ torque_body)
+
+
+def rigid_body_derivative(description: RobotDescription, state: np.ndarray, rotation: np.ndarray,
+                          force: np.ndarray, torque: np.ndarray) -> np.ndarray:
+    """x_dot = [v, T(theta) omega, v_dot, omega_dot] (12,) of (3) for the total applied force (3,)
+    [N] and torque (3,) [N m] about the reference point, gravity added here; R = R(theta)."""
+    out = np.empty(12)
+    out[0:3] = state[6:9]
+    out[3:6] = euler_rates(state[3:6], state[9:12])
+    _accelerations(description, rotation, state[9:12], force, torque, out[6:12])
+    return out
 
 
 def state_derivative(
@@ -81,14 +96,12 @@ def state_derivative(
     rotation: np.ndarray | None = None,
 ) -> np.ndarray:
     """x_dot = [v, T(theta) omega, v_dot, omega_dot] (12,); rotation = R(theta) if already known."""
-    theta, omega = state[3:6], state[9:12]
     if rotation is None:
-        rotation = rotation_zyx(theta)
-    out = np.empty(12)
-    out[0:3] = state[6:9]
-    out[3:6] = euler_rates(theta, omega)
-    out[6:12] = platform_acceleration(description, rotation, omega, cable_wrench, external_wrench)
-    return out
+        rotation = rotation_zyx(state[3:6])
+    total = np.array(cable_wrench, dtype=float)
+    if external_wrench is not None:
+        total += external_wrench
+    return rigid_body_derivative(description, state, rotation, total[:3], total[3:])
 
 
 def output_dynamics(

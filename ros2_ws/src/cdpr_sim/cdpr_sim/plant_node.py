@@ -269,6 +269,8 @@ class PlantNode(CdprNode):
     # ---- realtime ---------------------------------------------------------------------
     def realtime_tick(self) -> None:
         """Sim backend, 100 Hz wall timer."""
+        if self.finished:
+            return  # the spin loop ends at its next turn; no step after the end
         if not self.started:
             self.started = True
             self.publish_step()

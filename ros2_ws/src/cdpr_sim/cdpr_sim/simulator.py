@@ -8,7 +8,7 @@ Per plant step of length dt (10 ms at 100 Hz), split into `substeps` RK4 steps:
 - each RK4 stage builds the cable geometry with the wrap memory of the step start (the set of
   wrapped cables changes only between steps: onset and unwrap are detected at step ends) and
   the obstacle pose at the stage time, forms W from the first free segment at each anchor and
-  evaluates x_dot from cdpr_model.dynamics.state_derivative with the injected external wrench;
+  evaluates x_dot with cdpr_model.dynamics.rigid_body_derivative and the injected external wrench;
 - at the step end the wrap memory is updated (onset, side, unwrap).
 Measurements (as sensors would give them): pose/twist, true wrapped cable lengths and rates
 (encoders), applied tensions; optional seeded Gaussian noise, quantisation and latency.
@@ -23,7 +23,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from cdpr_model.description import DescriptionError, RobotDescription
-from cdpr_model.dynamics import state_derivative
+from cdpr_model.dynamics import rigid_body_derivative
 from cdpr_model.feasibility import hold_wrench, wrench_feasibility
 from cdpr_model.kinematics import anchor_velocities, rotation_zyx, straight_wrench_matrix, summed_moment
 from cdpr_model.scenario import Scenario
@@ -130,6 +130,7 @@ class PlantSimulator:
         self._static_obstacle: Cylinder | None = None
         self._has_push = scenario.push is not None
         self._sides = [0] * m
+        self._any_wrapped = False
         self._geometry = self._geometry_at(self.state, 0.0, self.memory)
 
     # ---- geometry ---------------------------------------------------------------------
@@ -162,18 +163,22 @@ class PlantSimulator:
     # ---- dynamics ---------------------------------------------------------------------
     def _derivative(self, state: np.ndarray, t: float, tensions: np.ndarray) -> np.ndarray:
         """x_dot of (3) with the wrapped cable directions (same equations as
-        cdpr_model.dynamics.state_derivative, fused for speed; the tests check both agree)."""
+        cdpr_model.dynamics.state_derivative: rigid_body_derivative on the summed cable forces)."""
         model = self.model
         rotation = rotation_zyx(state[3:6])
         lever = model.anchors @ rotation.T
-        units = anchor_units(model.exit_points, state[0:3] + lever, self.obstacle_at(t), self.memory, self._sides)
-        forces = units * tensions[:, None]
-        wrench = np.empty(6)
-        wrench[:3] = forces.sum(axis=0)
-        wrench[3:] = summed_moment(lever, forces)
+        if self._any_wrapped:
+            units = anchor_units(model.exit_points, state[0:3] + lever, self.obstacle_at(t), self.memory, self._sides)
+            forces = units * tensions[:, None]
+        else:  # straight cables: tau_i (A_i - B_i) / |A_i - B_i| without forming the unit vectors
+            diff = model.exit_points - state[0:3] - lever
+            forces = diff * (tensions / np.sqrt(np.einsum("ij,ij->i", diff, diff)))[:, None]
+        force = forces.sum(axis=0)
+        torque = summed_moment(lever, forces)
         if self._has_push:
-            wrench += self.external_wrench(t)
-        return state_derivative(model, state, wrench, None, rotation)
+            push = self.external_wrench(t)
+            force, torque = force + push[:3], torque + push[3:]
+        return rigid_body_derivative(model, state, rotation, force, torque)
 
     def _tension_at(self, start: np.ndarray, command: np.ndarray, elapsed: float) -> np.ndarray:
         lag = self.config.winch_time_constant
@@ -190,6 +195,7 @@ class PlantSimulator:
         self.slack_count += int(np.count_nonzero(slack))
         command = np.where(slack, 0.0, command)
         self._sides = self.memory.side.tolist()
+        self._any_wrapped = self.scenario.obstacle is not None and any(self._sides)
         h = self.dt / self.config.substeps
         t0 = self.time
         tau0 = self.applied_tensions
