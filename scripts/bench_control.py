@@ -1,105 +1,130 @@
 #!/usr/bin/env python3
-"""Timing of one control tick in-process (model terms + controller QP + allocator QP), per controller.
+"""control_tick_s: one control tick in-process (model terms + controller QP + allocator QP), per controller.
 
-Runs the obstacle-free reference in a local closed loop (RK4 plant at 100 Hz, straight cables,
-controller + allocator at 50 Hz through cdpr_control.controllers.control_tick) and times every
-tick with time.perf_counter. Prints median / p99 of the whole tick and of its parts; the bar is
-median <= 0.3 ms and p99 <= 0.5 ms. Usage: scripts/bench_control.py [--repeat N] [--scenario free]
+States, bounds (with cable 2's reduced upper bound after the arm is detected) and tick times come
+from a cdpr_bringup.closed_loop.ClosedLoop run of the scenario with that controller (management
+on). The ticks are then replayed in order through cdpr_control.controllers.control_tick with a
+fresh controller and allocator per pass (the controllers keep state between ticks), timed with
+time.perf_counter (wall) and time.thread_time (CPU of this thread: a wall outlier without a CPU
+outlier is preemption by another process, not our code). The first pass is checked to reproduce
+the run's tensions exactly. A second, separate pass times the parts: model terms
+(trajectory.sample + straight_wrench_matrix + output_dynamics), controller.compute, allocator.allocate,
+and the proxsuite init+solve times both report (the rest of compute/allocate is Python set-up and
+cdpr_model.qp's polish).
+
+Target: p99 <= 0.5 ms (wall). Usage:
+  scripts/bench_control.py [--repeat N] [--scenario reference] [--no-polish] [--json PATH]
 """
 from __future__ import annotations
 
 import argparse
-import gc
-import os
+import sys
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
-from cdpr_control.allocator import TensionAllocator
-from cdpr_control.controllers import CONTROLLER_NAMES, control_tick, load_control_config, make_controller
-from cdpr_control.trajectory import Trajectory
-from cdpr_model.dynamics import output_dynamics, state_derivative
-from cdpr_model.kinematics import straight_wrench_matrix
-from cdpr_model.scenario import load_scenario
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_common import figure, load_average, print_table, reference_ticks, stats, this_command, write_raw  # noqa: E402
 
-BAR_MEDIAN_MS, BAR_P99_MS = 0.3, 0.5
+from cdpr_control.allocator import TensionAllocator  # noqa: E402
+from cdpr_control.controllers import CONTROLLER_NAMES, control_tick, load_control_config, make_controller  # noqa: E402
+from cdpr_control.trajectory import Trajectory  # noqa: E402
+from cdpr_model.dynamics import output_dynamics  # noqa: E402
+from cdpr_model.kinematics import straight_wrench_matrix  # noqa: E402
+
+TARGET_P99_S = 0.5e-3
 
 
-def closed_loop_ticks(name: str, scenario_name: str, polish: bool = True):
-    """States seen by the controller at every tick of a closed-loop run (and the config used)."""
-    scenario = load_scenario(scenario_name)
-    robot = scenario.robot
+def control_config(polish: bool):
     config = load_control_config()
     if not polish:
         qp = replace(config.qp, polish=False)
         config = replace(config, qp=qp, allocator=replace(config.allocator, qp=qp))
-    controller, allocator = make_controller(name, robot, config), TensionAllocator(config.allocator)
-    traj = Trajectory.from_scenario(scenario)
-    x = np.concatenate((scenario.start_position, scenario.start_orientation, np.zeros(6)))
-    h = scenario.plant_period
-    lower, upper = robot.tension_min, robot.tension_max
-    inputs, tensions = [], None
-
-    def f(state, tau):
-        W = straight_wrench_matrix(robot.exit_points, robot.anchors, state[0:3], state[3:6])
-        return state_derivative(robot, state, W @ tau)
-
-    for k in range(scenario.step_count):
-        if k % scenario.control_decimation == 0:
-            inputs.append((k * h, x.copy()))
-            tensions = control_tick(controller, allocator, robot, traj, k * h, x, lower, upper).tensions
-        k1 = f(x, tensions)
-        k2 = f(x + 0.5 * h * k1, tensions)
-        k3 = f(x + 0.5 * h * k2, tensions)
-        k4 = f(x + h * k3, tensions)
-        x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return scenario, config, inputs
+    return config
 
 
-def bench(name: str, scenario_name: str, repeat: int, polish: bool = True) -> dict[str, np.ndarray]:
-    scenario, config, inputs = closed_loop_ticks(name, scenario_name, polish)
+def bench_controller(name: str, scenario_name: str, repeat: int, polish: bool) -> dict:
+    scenario, rec, ticks = reference_ticks(name, scenario_name)
     robot = scenario.robot
     traj = Trajectory.from_scenario(scenario)
-    lower, upper = robot.tension_min, robot.tension_max
-    times: dict[str, list[float]] = {"tick": [], "model": [], "controller_qp": [], "allocator_qp": []}
-    gc.disable()
-    try:
-        for _ in range(repeat):
-            controller, allocator = make_controller(name, robot, config), TensionAllocator(config.allocator)
-            for t, x in inputs:
-                start = time.perf_counter()
-                tick = control_tick(controller, allocator, robot, traj, t, x, lower, upper)
-                times["tick"].append(time.perf_counter() - start)
-                start = time.perf_counter()
-                W = straight_wrench_matrix(robot.exit_points, robot.anchors, x[0:3], x[3:6])
-                output_dynamics(robot, x, W)
-                traj.sample(t)
-                times["model"].append(time.perf_counter() - start)
-                times["controller_qp"].append(tick.step.output.solve_time)
-                times["allocator_qp"].append(tick.allocation.solve_time)
-    finally:
-        gc.enable()
-    return {k: np.asarray(v) for k, v in times.items()}
+    config = control_config(polish)
+    wall, cpu = [], []
+    replay_equal = None
+    for p in range(repeat):
+        controller, allocator = make_controller(name, robot, config), TensionAllocator(config.allocator)
+        out = []
+        for t, x, lo, up in zip(ticks.times, ticks.states, ticks.lower, ticks.upper):
+            c0 = time.thread_time()
+            t0 = time.perf_counter()
+            tick = control_tick(controller, allocator, robot, traj, float(t), x, lo, up)
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.thread_time() - c0)
+            if p == 0:
+                out.append(tick.tensions)
+        if p == 0:
+            replay_equal = bool(np.array_equal(np.stack(out), ticks.tensions))
+    # parts (separate pass so that the tick timing above carries no extra timer calls)
+    parts = {k: [] for k in ("model_terms", "controller_compute", "allocator_allocate", "controller_qp_solver",
+                             "allocator_qp_solver")}
+    controller, allocator = make_controller(name, robot, config), TensionAllocator(config.allocator)
+    for t, x, lo, up in zip(ticks.times, ticks.states, ticks.lower, ticks.upper):
+        t0 = time.perf_counter()
+        y_d, yd_dot, yd_ddot = traj.sample(float(t))
+        W = straight_wrench_matrix(robot.exit_points, robot.anchors, x[0:3], x[3:6])
+        F_p, G_p, y_dot = output_dynamics(robot, x, W)
+        t1 = time.perf_counter()
+        output = controller.compute(float(t), x, (lo, up), y_d, yd_dot, yd_ddot, W, F_p, G_p, y_dot=y_dot)
+        t2 = time.perf_counter()
+        alloc = allocator.allocate(W, output.wrench, lo, up)
+        t3 = time.perf_counter()
+        parts["model_terms"].append(t1 - t0)
+        parts["controller_compute"].append(t2 - t1)
+        parts["allocator_allocate"].append(t3 - t2)
+        parts["controller_qp_solver"].append(output.solve_time)
+        parts["allocator_qp_solver"].append(alloc.solve_time)
+    reduced = int(np.count_nonzero(ticks.upper[:, 1] < robot.tension_max[1] - 1e-9))
+    return {
+        "wall": np.asarray(wall), "cpu": np.asarray(cpu), "parts": {k: stats(v) for k, v in parts.items()},
+        "inline": np.asarray(rec.tick_seconds), "replay_equal": replay_equal, "ticks": len(ticks.times),
+        "reduced_ticks": reduced,
+    }
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=3, help="passes over the recorded ticks")
-    parser.add_argument("--scenario", default="free")
+    parser.add_argument("--repeat", type=int, default=5, help="passes over the recorded ticks")
+    parser.add_argument("--scenario", default="reference")
     parser.add_argument("--no-polish", action="store_true",
-                        help="disable cdpr_model.qp's deterministic polish (shows its cost; not for runs)")
-    args = parser.parse_args()
-    print(f"control tick timing, scenario '{args.scenario}', {args.repeat} passes, polish {'off' if args.no_polish else 'on'} "
-          f"(bar: median <= {BAR_MEDIAN_MS} ms, p99 <= {BAR_P99_MS} ms); load average {os.getloadavg()[0]:.2f}")
-    print(f"{'controller':>15} {'ticks':>6} {'median ms':>10} {'p99 ms':>8}  {'model':>7} {'ctl QP':>7} {'alloc QP':>8}  bar")
+                        help="disable cdpr_model.qp's deterministic polish in the replay (shows its cost; not for runs)")
+    parser.add_argument("--json", default=None, help="raw output file (default bench/raw/control.json)")
+    args = parser.parse_args(argv)
+    command = this_command([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
+    print(f"control tick, scenario '{args.scenario}', {args.repeat} passes, polish {'off' if args.no_polish else 'on'}; "
+          f"load average {load_average()}")
+    rows = []
     for name in CONTROLLER_NAMES:
-        t = bench(name, args.scenario, args.repeat, polish=not args.no_polish)
-        med, p99 = (float(np.percentile(t["tick"], q)) * 1e3 for q in (50, 99))
-        parts = [float(np.median(t[k])) * 1e3 for k in ("model", "controller_qp", "allocator_qp")]
-        ok = "ok" if med <= BAR_MEDIAN_MS and p99 <= BAR_P99_MS else "MISSED"
-        print(f"{name:>15} {t['tick'].size:6d} {med:10.3f} {p99:8.3f}  {parts[0]:7.3f} {parts[1]:7.3f} {parts[2]:8.3f}  {ok}")
-    print("(parts are medians in ms; QP times are proxsuite init+solve as reported by cdpr_model.qp, polish excluded)")
+        load = load_average()
+        r = bench_controller(name, args.scenario, args.repeat, not args.no_polish)
+        per_pass = r["wall"].reshape(args.repeat, -1)
+        pass_p99 = [float(np.percentile(x, 99)) for x in per_pass]
+        rows.append(figure(
+            "control_tick_s", name + ("" if not args.no_polish else " (polish off)"), "s", r["wall"],
+            target="p99 <= 0.5 ms", check=("p99", "<=", TARGET_P99_S), command=command, load=load,
+            notes=(f"{r['ticks']} ticks x {args.repeat} passes along the ClosedLoop run ({r['reduced_ticks']} ticks with "
+                   f"cable 2's upper bound reduced); replay reproduces the run's tensions: {r['replay_equal']}; "
+                   f"wall p99 per pass {', '.join(f'{v * 1e3:.2f}' for v in pass_p99)} ms"),
+            extra={"cpu_time": stats(r["cpu"]), "parts": r["parts"], "inline_closed_loop": stats(r["inline"]),
+                   "wall_p99_per_pass": pass_p99,
+                   "replay_equal": r["replay_equal"]}))
+    print_table(rows)
+    for row in rows:
+        p = row["extra"]["parts"]
+        print(f"    {row['variant']:<16} cpu p99 {row['extra']['cpu_time']['p99'] * 1e3:.3f} ms | parts (median ms): "
+              + ", ".join(f"{k} {v['median'] * 1e3:.3f}" for k, v in p.items()))
+    write_raw("control", {"figures": rows}, args.json)
+    return rows
 
 
 if __name__ == "__main__":

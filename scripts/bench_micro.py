@@ -1,0 +1,140 @@
+#!/usr/bin/env python3
+"""Micro-benchmarks behind the suggestions in bench/README.md (measured evidence for each).
+
+- lowest_feasible_upper_bound: cdpr_model.feasibility's LP (scipy linprog, HiGHS) per call, on the
+  reference run's states and managed bounds - the tension manager calls it for every managed
+  cable on every 100 Hz step.
+- np.cross vs the row-wise formula (cdpr_model.kinematics.cross_rows style) for omega x lever
+  (3,) x (8, 3), as in PlantSimulator.length_rates and CollisionDetector.length_residual.
+- platform_acceleration as is vs the same arithmetic on Python floats for the 3-vector cross
+  product (checked equal to 1e-12).
+- solve_box_qp on the allocator problems: polish on / polish off.
+- raw proxsuite on the allocator problems split into QP construction, settings, init, solve.
+All back-to-back (warm caches), so the absolute numbers are lower than inside a tick.
+Usage: scripts/bench_micro.py [--repeat N] [--json PATH]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_common import load_average, reference_ticks, stats, write_raw  # noqa: E402
+
+from cdpr_control.controllers import load_control_config  # noqa: E402
+from cdpr_model.dynamics import platform_acceleration  # noqa: E402
+from cdpr_model.feasibility import hold_wrench, lowest_feasible_upper_bound  # noqa: E402
+from cdpr_model.kinematics import rotation_zyx, straight_wrench_matrix  # noqa: E402
+from cdpr_model.qp import solve_box_qp  # noqa: E402
+
+
+def timed(fn, args_list, repeat: int) -> np.ndarray:
+    out = []
+    for _ in range(repeat):
+        for args in args_list:
+            t0 = time.perf_counter()
+            fn(*args)
+            out.append(time.perf_counter() - t0)
+    return np.asarray(out)
+
+
+def platform_acceleration_floats(description, rotation, omega, cable_wrench, external_wrench=None):
+    """platform_acceleration with the body-frame cross product on Python floats (comparison only)."""
+    total = np.array(cable_wrench, dtype=float)
+    if external_wrench is not None:
+        total += external_wrench
+    accel = np.empty(6)
+    accel[:3] = total[:3] / description.mass
+    accel[2] -= description.gravity
+    omega_body = omega @ rotation
+    h = (description.inertia @ omega_body).tolist()
+    wb0, wb1, wb2 = omega_body.tolist()
+    t0, t1, t2 = (total[3:] @ rotation).tolist()
+    torque_body = np.array((t0 - (wb1 * h[2] - wb2 * h[1]), t1 - (wb2 * h[0] - wb0 * h[2]), t2 - (wb0 * h[1] - wb1 * h[0])))
+    accel[3:] = rotation @ (description.inverse_inertia @ torque_body)
+    return accel
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args(argv)
+    load = load_average()
+    scenario, _rec, ticks = reference_ticks("res_iss_clf_qp")
+    robot = scenario.robot
+    out: dict = {"load_average_before": load}
+    # 1. the tension manager's LP
+    managed = np.flatnonzero(ticks.upper[:, 1] < robot.tension_max[1] - 1e-9)
+    lp_args = []
+    for i in managed:
+        x = ticks.states[i]
+        W = straight_wrench_matrix(robot.exit_points, robot.anchors, x[0:3], x[3:6])
+        trial = ticks.upper[i].copy()
+        trial[1] = robot.tension_max[1]
+        lp_args.append((W, hold_wrench(robot.gravity_wrench), robot.tension_min, trial, 1))
+    out["lowest_feasible_upper_bound_s"] = stats(timed(lowest_feasible_upper_bound, lp_args, args.repeat))
+    # 2. np.cross vs row-wise formula
+    omega = ticks.states[len(ticks.states) // 2, 9:12]
+    lever = robot.anchors @ rotation_zyx(ticks.states[len(ticks.states) // 2, 3:6]).T
+
+    def rowwise(a, b):
+        return np.stack((a[1] * b[:, 2] - a[2] * b[:, 1], a[2] * b[:, 0] - a[0] * b[:, 2], a[0] * b[:, 1] - a[1] * b[:, 0]), axis=1)
+
+    assert np.allclose(rowwise(omega, lever), np.cross(omega, lever), atol=1e-15)
+    out["np_cross_s"] = stats(timed(np.cross, [(omega, lever)] * 2000, args.repeat))
+    out["rowwise_cross_s"] = stats(timed(rowwise, [(omega, lever)] * 2000, args.repeat))
+    # 3. platform_acceleration
+    pa_args = []
+    for x, W, tau in zip(ticks.states, ticks.wrench_matrices, ticks.tensions):
+        pa_args.append((robot, rotation_zyx(x[3:6]), x[9:12], W @ tau))
+    for a in pa_args[:50]:
+        assert np.allclose(platform_acceleration(*a), platform_acceleration_floats(*a), rtol=1e-12, atol=1e-12)
+    out["platform_acceleration_s"] = stats(timed(platform_acceleration, pa_args, args.repeat))
+    out["platform_acceleration_floats_s"] = stats(timed(platform_acceleration_floats, pa_args, args.repeat))
+    # 4. polish cost on the allocator problems
+    qp = load_control_config().allocator.qp
+    m = robot.cable_count
+    eye, zero = np.eye(m), np.zeros(m)
+    problems = [(eye, zero, lo, up, W, w) for W, w, lo, up in zip(ticks.wrench_matrices, ticks.wrenches, ticks.lower, ticks.upper)]
+    out["solve_box_qp_polish_on_s"] = stats(timed(lambda *a: solve_box_qp(*a, settings=qp), problems, args.repeat))
+    nopolish = replace(qp, polish=False)
+    out["solve_box_qp_polish_off_s"] = stats(timed(lambda *a: solve_box_qp(*a, settings=nopolish), problems, args.repeat))
+    # 5. where raw proxsuite's time goes (allocator problems): QP object, settings, init, solve
+    from proxsuite import proxqp
+
+    parts = {"construct": [], "settings": [], "init": [], "solve": []}
+    for _ in range(args.repeat):
+        for H, g, lo, up, W, w in problems:
+            t0 = time.perf_counter()
+            q = proxqp.dense.QP(m, 6, 0, True)
+            t1 = time.perf_counter()
+            q.settings.eps_abs = qp.eps_abs
+            q.settings.eps_rel = qp.eps_rel
+            q.settings.max_iter = qp.max_iter
+            q.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+            q.settings.verbose = False
+            t2 = time.perf_counter()
+            q.init(H, g, W, w, None, None, None, lo, up)
+            t3 = time.perf_counter()
+            q.solve()
+            t4 = time.perf_counter()
+            for k, v in zip(("construct", "settings", "init", "solve"), (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+                parts[k].append(v)
+    for k, v in parts.items():
+        out[f"proxsuite_raw_{k}_s"] = stats(v)
+    out["load_average_after"] = load_average()
+    for k, v in out.items():
+        if isinstance(v, dict):
+            print(f"  {k:<34} median {v['median'] * 1e6:8.1f} µs  p99 {v['p99'] * 1e6:8.1f} µs  (n={v['n']})")
+    write_raw("micro", {"micro": out}, args.json)
+    return out
+
+
+if __name__ == "__main__":
+    main()

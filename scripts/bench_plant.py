@@ -1,0 +1,124 @@
+#!/usr/bin/env python3
+"""plant_step_s and rtf_inprocess: one 10 ms plant step with and without wrapping, and the real-time
+factor of the in-process closed loop on the reference scenario.
+
+plant_step_s (cdpr_sim.simulator.PlantSimulator.step, default PlantConfig: 1 RK4 substep):
+- wrapped: the reference ClosedLoop run to t = 4.70 s (cable 2 wrapped on the arm since 4.57 s,
+  checked), then the plant is deep-copied (untimed) and one step with the held command is timed,
+  repeated --steps times from the same state.
+- not_wrapped: the same at t = 2.00 s of the reference run (obstacle present, no cable touching).
+- no_obstacle: the same at t = 4.70 s of the 'free' scenario (no wrap test at all).
+- along_run_wrapped / along_run_not_wrapped: every step of a full reference ClosedLoop run (as
+  timed by ClosedLoop itself), split by the ground-truth wrap flag of the step's start.
+rtf_inprocess: 9.12 s / wall time of ClosedLoop(reference).run() (construction excluded, reported
+separately), --runs runs (min/median/max); breakdown of one run's wall time into plant steps,
+control ticks and the rest (measurement, detector, manager, records).
+
+Targets: plant step median <= 100 µs; rtf_inprocess >= 20.
+Usage: scripts/bench_plant.py [--steps N] [--runs N] [--json PATH]
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_common import figure, load_average, print_table, stats, this_command, write_raw  # noqa: E402
+
+from cdpr_bringup.closed_loop import ClosedLoop  # noqa: E402
+from cdpr_model.scenario import load_scenario  # noqa: E402
+
+TARGET_STEP_MEDIAN_S = 100e-6
+TARGET_RTF = 20.0
+
+
+def plant_at(scenario_name: str, t: float):
+    """(plant, held command) of the scenario's ClosedLoop run at time t."""
+    scenario = load_scenario(scenario_name)
+    loop = ClosedLoop(scenario)
+    loop.run(steps=int(round(t / scenario.plant_period)))
+    return loop.plant, loop.command.copy()
+
+
+def time_steps(plant, command, repeat: int) -> tuple[np.ndarray, np.ndarray]:
+    wall, cpu = np.empty(repeat), np.empty(repeat)
+    for i in range(repeat):
+        sim = copy.deepcopy(plant)
+        c0 = time.thread_time()
+        t0 = time.perf_counter()
+        sim.step(command)
+        wall[i] = time.perf_counter() - t0
+        cpu[i] = time.thread_time() - c0
+    return wall, cpu
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=1000, help="timed steps per snapshot")
+    parser.add_argument("--runs", type=int, default=5, help="closed-loop runs for rtf_inprocess")
+    parser.add_argument("--json", default=None, help="raw output file (default bench/raw/plant.json)")
+    args = parser.parse_args(argv)
+    command = this_command([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
+    rows = []
+    print(f"plant step and in-process RTF; load average {load_average()}")
+    snapshots = {"wrapped (reference, t=4.70 s, cable 2 wrapped)": ("reference", 4.70, True),
+                 "not_wrapped (reference, t=2.00 s)": ("reference", 2.00, False),
+                 "no_obstacle (free, t=4.70 s)": ("free", 4.70, False)}
+    for label, (scen, t, expect_wrap) in snapshots.items():
+        load = load_average()
+        plant, cmd = plant_at(scen, t)
+        wrapped = [int(i) + 1 for i in np.flatnonzero(plant.memory.side)]
+        if expect_wrap and 2 not in wrapped:
+            raise RuntimeError(f"{label}: cable 2 is not wrapped at t = {t} s (wrapped: {wrapped})")
+        wall, cpu = time_steps(plant, cmd, args.steps)
+        rows.append(figure("plant_step_s", label, "s", wall, target="median <= 100 µs",
+                           check=("median", "<=", TARGET_STEP_MEDIAN_S), command=command, load=load,
+                           notes=f"wrapped cables at the snapshot: {wrapped or 'none'}",
+                           extra={"cpu_time": stats(cpu)}))
+    # along a full run, and rtf
+    scenario = load_scenario("reference")
+    walls, builds, breakdown, along = [], [], None, None
+    load = load_average()
+    for r in range(args.runs):
+        t0 = time.perf_counter()
+        loop = ClosedLoop(scenario)
+        t1 = time.perf_counter()
+        rec = loop.run()
+        t2 = time.perf_counter()
+        builds.append(t1 - t0)
+        walls.append(t2 - t1)
+        if r == 0:
+            step_s = np.asarray(rec.step_seconds)
+            wrapped = np.asarray(rec.wrapped)[: step_s.size].any(axis=1)
+            along = (step_s[wrapped], step_s[~wrapped])
+            breakdown = {"wall_s": t2 - t1, "plant_steps_s": float(step_s.sum()),
+                         "control_ticks_s": float(np.sum(rec.tick_seconds)),
+                         "rest_s": float((t2 - t1) - step_s.sum() - np.sum(rec.tick_seconds))}
+    for label, x in (("along_run_wrapped (reference ClosedLoop)", along[0]),
+                     ("along_run_not_wrapped (reference ClosedLoop)", along[1])):
+        rows.append(figure("plant_step_s", label, "s", x, target="median <= 100 µs",
+                           check=("median", "<=", TARGET_STEP_MEDIAN_S), command=command, load=load,
+                           notes="steps timed by ClosedLoop.run itself (first run)"))
+    rtf = scenario.duration / np.asarray(walls)
+    b = breakdown
+    rows.append(figure("rtf_inprocess", "reference, res_iss_clf_qp", "x", rtf, target=">= 20",
+                       check=("median", ">=", TARGET_RTF), command=command, load=load,
+                       notes=(f"{args.runs} runs of ClosedLoop(reference).run(); construction "
+                              f"{np.median(builds) * 1e3:.0f} ms (not counted); first run {b['wall_s']:.3f} s = plant steps "
+                              f"{b['plant_steps_s']:.3f} s + control ticks {b['control_ticks_s']:.3f} s + rest (measure, "
+                              f"detector, tension manager, records) {b['rest_s']:.3f} s"),
+                       extra={"wall_s": stats(walls), "breakdown_first_run": breakdown}))
+    print_table(rows)
+    print(f"    in-process run breakdown: wall {b['wall_s']:.3f} s = plant steps {b['plant_steps_s']:.3f} s "
+          f"+ control ticks {b['control_ticks_s']:.3f} s + rest (measure, detector, manager, records) {b['rest_s']:.3f} s")
+    write_raw("plant", {"figures": rows}, args.json)
+    return rows
+
+
+if __name__ == "__main__":
+    main()

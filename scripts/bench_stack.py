@@ -1,0 +1,393 @@
+#!/usr/bin/env python3
+"""Whole-stack figures with every node as its own process (`python -m cdpr_bringup run reference`):
+rtf_lockstep, loop_latency_s, timer_jitter_s, rss_bytes and cpu_fraction per node.
+
+All runs use a private ROS domain (bench_common.reserve_domain: an id in 120..200 held with a lock
+file, localhost discovery), checked to hold no other nodes before the first run; every process
+started here ends with its run (the orchestrator stops its nodes; leftovers are killed by pid).
+
+rtf_lockstep: `python -m cdpr_bringup run reference --mode lockstep --out DIR --quiet`, --lockstep
+runs. Stepping phase = from the plant's log line "all peers matched" to "run complete" (ROS log
+stamps, wall clock): rtf = 9.12 s of sim time / that wall time. The whole command's wall time
+(start-up, discovery, shutdown, metrics) is reported too.
+
+Realtime (`--mode realtime`, --realtime runs), from the bag (the recorder logs receive time in
+realtime; the plant stamps state with the wall clock when it publishes; every command carries the
+stamp of the state it was computed from):
+- loop_latency_s: receive time of tension_cmd with stamp s - s, i.e. from the plant publishing
+  state s to tension_cmd(s) reaching a subscriber (the recorder stands in for the plant: both
+  subscribe the same topic on the same host, so the recorder's receive time approximates the
+  plant's). Split into state transport (recv(state s) - s), controller (recv(wrench_cmd s) -
+  recv(state s): waiting for the controller's own 50 Hz timer + compute + publish) and allocator
+  (recv(tension_cmd s) - recv(wrench_cmd s)).
+- timer_jitter_s: period error of the plant's 100 Hz timer, diff(state stamps) - 10 ms (the
+  stamp is taken right after the step, so step-time variation is included); p99 of |error|.
+- rss_bytes / cpu_fraction: psutil on the node processes started by that run (found by the
+  params-file path inside the run directory on their command lines), sampled every 0.1 s; RSS is
+  the peak over the run, cpu_fraction = CPU seconds (user + system) / wall seconds over the
+  plant's active period (first to last state stamp), as a fraction of one core.
+
+Targets: rtf_lockstep >= 3; loop_latency_s p99 <= 2 ms; timer_jitter_s p99 <= 1 ms; RSS <= 150 MB.
+Usage: scripts/bench_stack.py [--lockstep N] [--realtime N] [--out DIR] [--json PATH]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_common import (  # noqa: E402
+    NS_PER_S, ROOT, figure, load_average, print_table, reserve_domain, stats, this_command, write_raw,
+)
+
+NODES = ("recorder", "collision_detector", "tension_manager", "controller", "allocator", "plant")
+SCENARIO_DURATION = 9.12
+PERIOD_NS = 10_000_000
+STEADY_AFTER_NS = 1_000_000_000
+TARGET_RTF_LOCKSTEP = 3.0
+TARGET_LATENCY_P99 = 2e-3
+TARGET_JITTER_P99 = 1e-3
+TARGET_RSS = 150e6
+_LOG_STAMP = re.compile(r"^\[\w+\] \[(\d+)\.(\d+)\]")
+
+
+# ---- domain ----------------------------------------------------------------------------------
+def foreign_nodes(wait: float = 1.5) -> list[str]:
+    """Node names visible in the current ROS domain (there should be none)."""
+    import rclpy
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, args=[])
+    node = rclpy.create_node(f"cdpr_bench_probe_{os.getpid()}", context=ctx)
+    try:
+        end = time.monotonic() + wait
+        while time.monotonic() < end:
+            time.sleep(0.1)
+        return sorted(n for n in node.get_node_names() if not n.startswith("cdpr_bench_probe"))
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+
+
+def private_domain() -> int:
+    for _ in range(5):
+        domain = reserve_domain()
+        others = foreign_nodes()
+        if not others:
+            return domain
+        print(f"  domain {domain} holds foreign nodes {others}; trying another", file=sys.stderr)
+        import bench_common
+
+        bench_common._DOMAIN_LOCK.close()
+        bench_common._DOMAIN_LOCK = None
+    raise RuntimeError("no quiet private ROS domain found")
+
+
+# ---- process sampling ----------------------------------------------------------------------------
+class NodeSampler(threading.Thread):
+    """Samples (wall time, cpu seconds, rss) of the run's node processes every `period` s."""
+
+    def __init__(self, run_dir: Path, orchestrator_pid: int, period: float = 0.1) -> None:
+        super().__init__(daemon=True)
+        self.run_dir = str(run_dir.resolve())
+        self.orchestrator_pid = orchestrator_pid
+        self.period = period
+        self.samples: dict[str, list[tuple[float, float, int]]] = defaultdict(list)
+        self.pids: dict[str, int] = {}
+        self.stop_event = threading.Event()
+
+    def _discover(self) -> dict[str, "object"]:
+        import psutil
+
+        procs = {}
+        try:
+            procs["orchestrator"] = psutil.Process(self.orchestrator_pid)
+        except psutil.Error:
+            pass
+        for p in psutil.process_iter(["cmdline"]):
+            cmd = p.info.get("cmdline") or []
+            for arg in cmd:
+                if arg.startswith(self.run_dir + "/params/") and arg.endswith(".yaml"):
+                    procs[Path(arg).stem] = p
+        return procs
+
+    def run(self) -> None:
+        import psutil
+
+        procs: dict[str, psutil.Process] = {}
+        while not self.stop_event.is_set():
+            if len(procs) < len(NODES) + 1:
+                procs.update({k: v for k, v in self._discover().items() if k not in procs})
+            now = time.time()
+            for name, p in list(procs.items()):
+                try:
+                    with p.oneshot():
+                        c = p.cpu_times()
+                        rss = p.memory_info().rss
+                    self.samples[name].append((now, c.user + c.system, rss))
+                    self.pids[name] = p.pid
+                except psutil.Error:
+                    pass
+            self.stop_event.wait(self.period)
+
+    def stop(self) -> None:
+        self.stop_event.set()
+        self.join(timeout=5)
+
+    def usage(self, start: float, end: float) -> dict[str, dict]:
+        """Per process: peak RSS over the run, CPU fraction between wall times start and end."""
+        out = {}
+        for name, rows in self.samples.items():
+            a = np.asarray(rows, dtype=float)
+            inside = a[(a[:, 0] >= start) & (a[:, 0] <= end)]
+            frac = None
+            if inside.shape[0] >= 2 and inside[-1, 0] > inside[0, 0]:
+                frac = float((inside[-1, 1] - inside[0, 1]) / (inside[-1, 0] - inside[0, 0]))
+            out[name] = {"rss_peak_bytes": int(a[:, 2].max()), "rss_median_bytes": int(np.median(a[:, 2])),
+                         "cpu_fraction": frac, "samples": int(a.shape[0])}
+        return out
+
+
+# ---- runs ------------------------------------------------------------------------------------
+def cdpr_run_command(mode: str, out: Path) -> list[str]:
+    return [sys.executable, "-m", "cdpr_bringup", "run", "reference", "--mode", mode, "--out", str(out), "--quiet"]
+
+
+def run_stack(mode: str, out: Path, profiler=None) -> dict:
+    """One `cdpr run`; returns wall time, exit status and the sampler's data."""
+    cmd = cdpr_run_command(mode, out)
+    t0 = time.time()
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+    sampler = NodeSampler(out, proc.pid)
+    sampler.start()
+    if profiler is not None:
+        profiler.attach(out)
+    try:
+        output, _ = proc.communicate(timeout=180)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGINT)
+        output, _ = proc.communicate(timeout=30)
+    wall = time.time() - t0
+    sampler.stop()
+    _kill_leftovers(sampler)
+    if profiler is not None:
+        profiler.finish()
+    return {"wall_s": wall, "start_wall": t0, "returncode": proc.returncode, "output": output.decode(errors="replace")[-2000:],
+            "sampler": sampler}
+
+
+def _kill_leftovers(sampler: NodeSampler) -> None:
+    """Processes of this run that outlived the orchestrator (none expected), killed by pid."""
+    import psutil
+
+    for name, pid in sampler.pids.items():
+        try:
+            p = psutil.Process(pid)
+            if any(a.startswith(sampler.run_dir) for a in p.cmdline()):
+                print(f"  warning: {name} (pid {pid}) outlived its run; killing it", file=sys.stderr)
+                p.kill()
+        except psutil.Error:
+            pass
+
+
+def log_times(log: Path, needle: str) -> list[float]:
+    """Wall-clock stamps [s] of the ROS log lines of `log` containing needle."""
+    out = []
+    for line in log.read_text(errors="replace").splitlines():
+        m = _LOG_STAMP.match(line)
+        if m and needle in line:
+            out.append(int(m.group(1)) + int(m.group(2)) / 10 ** len(m.group(2)))
+    return out
+
+
+# ---- realtime bag analysis ---------------------------------------------------------------------
+def realtime_bag(bag: Path) -> dict:
+    from cdpr_bringup.bagio import cdr_leading_stamp_ns, read_bag
+
+    recv: dict[str, dict[int, int]] = defaultdict(dict)
+    topics = ["/cdpr/state", "/cdpr/wrench_cmd", "/cdpr/tension_cmd", "/cdpr/tension_bounds", "/cdpr/controller_status"]
+    for topic, _type, t_ns, raw in read_bag(bag, topics):
+        recv[topic][cdr_leading_stamp_ns(raw)] = t_ns
+    states = recv["/cdpr/state"]
+    stamps = np.array(sorted(states))
+    cmds = recv["/cdpr/tension_cmd"]
+    wrenches = recv["/cdpr/wrench_cmd"]
+    matched = [s for s in sorted(cmds) if s in states]
+    first_state = stamps[0] if stamps.size else 0
+    # commands from states published before the recorder's subscription matched the plant (start-up)
+    early = [s for s in cmds if s not in states and s < first_state]
+    last_state = stamps[-1] if stamps.size else 0
+    # commands from states the recorder did not get at shutdown (the plant is stopped first)
+    late = [s for s in cmds if s not in states and s > last_state]
+    lat_all = np.array([cmds[s] - s for s in matched]) / NS_PER_S
+    # steady state: from 1 s after the first command on (at start-up the recorder works off a backlog
+    # of messages queued while it initialised, so its receive times lag arrival by up to seconds)
+    steady = [s for s in matched if s >= matched[0] + STEADY_AFTER_NS and s in wrenches] if matched else []
+    lat = np.array([cmds[s] - s for s in steady]) / NS_PER_S
+    transport = np.array([states[s] - s for s in steady]) / NS_PER_S
+    ctl = np.array([wrenches[s] - states[s] for s in steady]) / NS_PER_S
+    alloc = np.array([cmds[s] - wrenches[s] for s in steady]) / NS_PER_S
+    period_error = np.diff(stamps) / NS_PER_S - PERIOD_NS / NS_PER_S
+    # offset of each stamp from the nominal 10 ms grid through the first one: bounded if the timer
+    # re-schedules from nominal times (late callbacks, no drift)
+    k = np.round((stamps - stamps[0]) / PERIOD_NS) if stamps.size else stamps
+    grid_offset = ((stamps - stamps[0]) - k * PERIOD_NS) / NS_PER_S if stamps.size else stamps
+    closed = stamps[stamps >= min(cmds)] if cmds else stamps[:0]
+    period_error_closed = np.diff(closed) / NS_PER_S - PERIOD_NS / NS_PER_S
+    active = (stamps[-1] - stamps[0]) / NS_PER_S if stamps.size > 1 else 0.0
+    cmd_span = (max(cmds) - min(cmds)) / NS_PER_S if len(cmds) > 1 else 0.0
+    return {
+        "latency": lat, "latency_all": lat_all, "transport": transport, "controller": ctl, "allocator": alloc,
+        "grid_offset": grid_offset, "period_error": period_error, "period_error_closed_loop": period_error_closed, "states": int(stamps.size), "commands": len(cmds),
+        # after the first recorded state every command must match a recorded state: > 0 means cross-talk
+        "unmatched_commands": len(cmds) - len(matched) - len(early) - len(late),
+        "commands_after_last_recorded_state": len(late),
+        "commands_before_recorder_matched": len(early),
+        "first_command_recv_wall": min(recv["/cdpr/tension_cmd"].values()) / NS_PER_S if cmds else None,
+        "active_wall_s": active, "first_state_wall": stamps[0] / NS_PER_S if stamps.size else None,
+        "last_state_wall": stamps[-1] / NS_PER_S if stamps.size else None,
+        "command_rate_hz": (len(cmds) - 1) / cmd_span if cmd_span > 0 else None,
+        "first_bounds_after_s": ((min(recv["/cdpr/tension_bounds"]) - stamps[0]) / NS_PER_S
+                                 if recv["/cdpr/tension_bounds"] and stamps.size else None),
+    }
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--lockstep", type=int, default=3, help="lockstep runs")
+    parser.add_argument("--realtime", type=int, default=2, help="realtime runs")
+    parser.add_argument("--out", default=None, help="directory for the run directories (default: a temporary one, removed)")
+    parser.add_argument("--json", default=None, help="raw output file (default bench/raw/stack.json)")
+    args = parser.parse_args(argv)
+    command = this_command([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
+    domain = private_domain()
+    base = Path(args.out).resolve() if args.out else Path(tempfile.mkdtemp(prefix="cdpr_bench_"))
+    base.mkdir(parents=True, exist_ok=True)
+    print(f"stack benchmarks in ROS domain {domain}, runs under {base}; load average {load_average()}")
+    rows: list[dict] = []
+    raw: dict = {"domain": domain, "lockstep": [], "realtime": []}
+    try:
+        # ---- lockstep --------------------------------------------------------------------
+        if args.lockstep > 0:
+            load = load_average()
+            rtf_step, rtf_cmd, lock_usage = [], [], []
+            for i in range(args.lockstep):
+                out = base / f"lockstep_{i}"
+                r = run_stack("lockstep", out)
+                if r["returncode"] != 0:
+                    raise RuntimeError(f"lockstep run {i} failed ({r['returncode']}):\n{r['output']}")
+                matched = log_times(out / "logs" / "plant.log", "all peers matched")
+                done = log_times(out / "logs" / "plant.log", "run complete")
+                stepping = done[0] - matched[0]
+                rtf_step.append(SCENARIO_DURATION / stepping)
+                rtf_cmd.append(SCENARIO_DURATION / r["wall_s"])
+                usage = r["sampler"].usage(matched[0], done[0])
+                lock_usage.append(usage)
+                raw["lockstep"].append({"stepping_wall_s": stepping, "command_wall_s": r["wall_s"],
+                                        "startup_s": matched[0] - r["start_wall"],
+                                        "after_stepping_s": r["start_wall"] + r["wall_s"] - done[0],
+                                        "usage": usage})
+                print(f"  lockstep run {i}: stepping {stepping:.2f} s (rtf {rtf_step[-1]:.2f}), whole command {r['wall_s']:.2f} s")
+            cmd_text = "cd /work/main && . scripts/env.sh && export ROS_DOMAIN_ID=<private> && python -m cdpr_bringup run reference --mode lockstep --out DIR --quiet"
+            rows.append(figure("rtf_lockstep", "stepping phase (plant log: peers matched -> run complete)", "x", rtf_step,
+                               target=">= 3", check=("median", ">=", TARGET_RTF_LOCKSTEP), command=cmd_text, load=load,
+                               notes=(f"{args.lockstep} runs; stepping wall "
+                                      + ", ".join(f"{r_['stepping_wall_s']:.2f}" for r_ in raw["lockstep"]) + " s; start-up "
+                                      f"(command start -> peers matched) "
+                                      + ", ".join(f"{r_['startup_s']:.2f}" for r_ in raw["lockstep"]) + f" s; bench: {command}"),
+                               extra={"cpu_fraction_per_node_during_stepping": {
+                                   k: [u[k]["cpu_fraction"] for u in lock_usage if k in u] for k in lock_usage[0]}}))
+            rows.append(figure("rtf_lockstep", "whole command (start-up, stepping, shutdown, metrics)", "x", rtf_cmd,
+                               target=None, met=None, command=cmd_text, load=load, notes=f"{args.lockstep} runs"))
+        # ---- realtime --------------------------------------------------------------------
+        if args.realtime > 0:
+            load = load_average()
+            lat, lat_all, trans, ctl, alloc, perr, perr_closed, usages, infos = [], [], [], [], [], [], [], [], []
+            for i in range(args.realtime):
+                out = base / f"realtime_{i}"
+                r = run_stack("realtime", out)
+                if r["returncode"] != 0:
+                    raise RuntimeError(f"realtime run {i} failed ({r['returncode']}):\n{r['output']}")
+                b = realtime_bag(out / "bag")
+                usage = r["sampler"].usage(b["first_state_wall"], b["last_state_wall"])
+                lat.append(b["latency"]); lat_all.append(b["latency_all"]); trans.append(b["transport"]); ctl.append(b["controller"]); alloc.append(b["allocator"])
+                perr.append(b["period_error"]); perr_closed.append(b["period_error_closed_loop"]); usages.append(usage)
+                info = {k: v for k, v in b.items() if not isinstance(v, np.ndarray)}
+                ready = log_times(out / "logs" / "plant.log", "plant ready")
+                info["plant_ready_to_first_command_s"] = (b["first_command_recv_wall"] - ready[0]
+                                                          if ready and b["first_command_recv_wall"] else None)
+                info.update({"latency": stats(b["latency"]), "usage": usage, "command_wall_s": r["wall_s"],
+                             "grid_offset": stats(b["grid_offset"]),
+                             "late_over_5ms": int(np.count_nonzero(b["period_error"] > 5e-3))})
+                infos.append(info)
+                print(f"  realtime run {i}: {b['commands']} commands ({b['command_rate_hz'] or 0:.1f} Hz, first "
+                      f"{info['plant_ready_to_first_command_s'] or 0:.2f} s after 'plant ready'), latency median {np.median(b['latency']) * 1e3:.2f} ms, "
+                      f"unmatched {b['unmatched_commands']}")
+            raw["realtime"] = infos
+            cmd_text = "cd /work/main && . scripts/env.sh && export ROS_DOMAIN_ID=<private> && python -m cdpr_bringup run reference --mode realtime --out DIR --quiet"
+            unmatched = sum(i["unmatched_commands"] for i in infos)
+            L = np.concatenate(lat)
+            rows.append(figure("loop_latency_s", "state published -> tension_cmd received (steady: from 1 s after the first command)", "s", L,
+                               target="p99 <= 2 ms", check=("p99", "<=", TARGET_LATENCY_P99),
+                               command=cmd_text, load=load,
+                               notes=(f"{args.realtime} realtime runs; per-run medians "
+                                      f"{', '.join(f'{np.median(x) * 1e3:.2f} ms' for x in lat)} (the controller's 50 Hz timer "
+                                      f"phase against the plant's 100 Hz timer is fixed within a run and differs between runs); "
+                                      f"commands not matching a recorded state after the recorder matched (cross-talk check): "
+                                      f"{unmatched}; first tension_cmd "
+                                      + ", ".join(f"{i['plant_ready_to_first_command_s']:.2f}" for i in infos
+                                                  if i['plant_ready_to_first_command_s'] is not None)
+                                      + " s after the plant's 'plant ready' log line (the plant steps with its hold "
+                                        "tensions until then)"),
+                               extra={"per_run": [stats(x) for x in lat]}))
+            LA = np.concatenate(lat_all)
+            rows.append(figure("loop_latency_s", "state published -> tension_cmd received (every command, incl. start-up)", "s", LA,
+                               target="p99 <= 2 ms", check=("p99", "<=", TARGET_LATENCY_P99), command=cmd_text, load=load,
+                               notes="includes the recorder's start-up backlog (receive times late by up to seconds)"))
+            for label, parts in (("stage: state transport (plant -> subscriber)", trans),
+                                 ("stage: controller (timer wait + compute + publish)", ctl),
+                                 ("stage: allocator (compute + publish)", alloc)):
+                rows.append(figure("loop_latency_s", label, "s", np.concatenate(parts), command=cmd_text, load=load,
+                                   notes="stage boundaries are the recorder's callback times, which lag arrival when the "
+                                         "recorder is busy, so a stage can come out negative; the total is unaffected "
+                                         "(both ends are the plant's stamp and one receive time)"))
+            for label, parts in (("plant 100 Hz |period error|, closed loop (after the first tension_cmd)", perr_closed),
+                                 ("plant 100 Hz |period error|, every recorded state (incl. start-up)", perr)):
+                P = np.concatenate(parts)
+                rows.append(figure("timer_jitter_s", label, "s", np.abs(P), target="p99 <= 1 ms",
+                                   check=("p99", "<=", TARGET_JITTER_P99), command=cmd_text, load=load,
+                                   notes="signed period error (s): " + ", ".join(f"{k} {v:.2e}" for k, v in stats(P).items()
+                                                                                 if k != "n"),
+                                   extra={"signed": stats(P), "grid_offset_per_run": [i["grid_offset"] for i in infos]}))
+            names = [n for n in ("plant", "collision_detector", "tension_manager", "controller", "allocator", "recorder",
+                                 "orchestrator") if n in usages[0]]
+            for n in names:
+                rss = [u[n]["rss_peak_bytes"] for u in usages if n in u]
+                cpu = [u[n]["cpu_fraction"] for u in usages if n in u and u[n]["cpu_fraction"] is not None]
+                rows.append(figure("rss_bytes", n, "bytes", rss, target="<= 150 MB" if n != "orchestrator" else None,
+                                   check=("max", "<=", TARGET_RSS) if n != "orchestrator" else None, command=cmd_text, load=load,
+                                   notes="peak RSS per realtime run"))
+                rows.append(figure("cpu_fraction", n, "fraction of one core", cpu, command=cmd_text, load=load,
+                                   notes="CPU s / wall s over the plant's active period, per realtime run"))
+    finally:
+        if not args.out:
+            shutil.rmtree(base, ignore_errors=True)
+    print_table(rows)
+    write_raw("stack", {"figures": rows, "runs": raw}, args.json)
+    return rows
+
+
+if __name__ == "__main__":
+    main()
