@@ -37,6 +37,7 @@ from cdpr_common.messages import (
     NS_PER_S, InvalidMessage, bounds_from_msg, ns_to_stamp, seconds_to_ns, stamp_to_ns, state_from_msg,
     wrench_stamped_to_msg, wrench_to_msg,
 )
+from cdpr_common.lockstep import StampJoin
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
 from cdpr_msgs.msg import ControllerStatus, PlatformReference, PlatformState, TensionBounds
 from geometry_msgs.msg import WrenchStamped
@@ -83,8 +84,9 @@ class ControllerNode(CdprNode):
         sub_qos = subscriber_qos(self.mode)
         self.create_subscription(PlatformState, "state", self.on_state, sub_qos)
         self.create_subscription(TensionBounds, "tension_bounds", self.on_bounds, sub_qos)
-        self.states: dict[int, np.ndarray] = {}
-        self.bounds: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.states: dict[int, np.ndarray] = {}  # realtime: the latest state
+        self.bounds: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # realtime: the latest bounds
+        self.join = StampJoin(("state", "tension_bounds"), BUFFER_LIMIT)  # lockstep
         self.last_tick_ns = -1
         self.last_tick_wall_ns = 0
         self.plant_period_ns = seconds_to_ns(self.scenario.plant_period)
@@ -133,10 +135,7 @@ class ControllerNode(CdprNode):
             return
         if self.first_state_ns is None:
             self.first_state_ns = stamp
-        if stamp % self.control_period_ns or stamp <= self.last_tick_ns:
-            return  # not a control tick, or already processed
-        self._buffer(self.states, stamp, state)
-        self.try_tick(stamp)
+        self.lockstep_input("state", stamp, state)
 
     def on_bounds(self, msg: TensionBounds) -> None:
         try:
@@ -148,26 +147,18 @@ class ControllerNode(CdprNode):
         if self.mode == "realtime":
             self.bounds = {stamp: bounds}
             return
-        if stamp % self.control_period_ns or stamp <= self.last_tick_ns:
-            return
-        self._buffer(self.bounds, stamp, bounds)
-        self.try_tick(stamp)
+        self.lockstep_input("tension_bounds", stamp, bounds)
 
-    @staticmethod
-    def _buffer(store: dict, stamp: int, value) -> None:
-        store[stamp] = value
-        if len(store) > BUFFER_LIMIT:
-            del store[min(store)]
+    def lockstep_input(self, name: str, stamp: int, value) -> None:
+        """Lockstep: buffer control-tick inputs by stamp; tick when state and bounds are both in."""
+        if stamp % self.control_period_ns or self.join.is_stale(stamp):
+            return  # not a control tick, or already processed
+        for done, inputs in self.join.add(name, stamp, value):
+            lower, upper = inputs["tension_bounds"]
+            self.last_tick_ns = done
+            self.run_tick(done, done / NS_PER_S, inputs["state"], lower, upper)
 
     # ---- ticks --------------------------------------------------------------------------
-    def try_tick(self, stamp: int) -> None:
-        if stamp not in self.states or stamp not in self.bounds:
-            return
-        state, (lower, upper) = self.states[stamp], self.bounds[stamp]
-        self.states = {s: v for s, v in self.states.items() if s > stamp}
-        self.bounds = {s: v for s, v in self.bounds.items() if s > stamp}
-        self.last_tick_ns = stamp
-        self.run_tick(stamp, stamp / NS_PER_S, state, lower, upper)
 
     def report_stale(self, stamp: int, why: str) -> None:
         """Realtime: inputs missing or too old: no command, a QP_STALE_INPUT status, counted."""
