@@ -24,7 +24,6 @@ from typing import Any
 import yaml
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Point
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -32,10 +31,11 @@ from visualization_msgs.msg import MarkerArray
 
 from cdpr_bringup.bagio import BagWriter
 from cdpr_bringup.closed_loop import ClosedLoop, LoopRecord
-from cdpr_common.messages import (bounds_to_msg, ns_to_stamp, state_to_msg, tensions_to_msg, wrench_stamped_to_msg,
-                                  wrench_to_msg)
+from cdpr_collision.detector_node import detection_to_msg
+from cdpr_control.controller_node import controller_status_msg, reference_msg
+from cdpr_sim.plant_node import wrap_state_msg
+from cdpr_common.messages import bounds_to_msg, ns_to_stamp, state_to_msg, tensions_to_msg, wrench_stamped_to_msg
 from cdpr_model.scenario import load_scenario
-from cdpr_msgs.msg import CollisionEvent, ControllerStatus, PlatformReference, WrapState
 
 NS_PER_S = 1_000_000_000
 
@@ -94,64 +94,6 @@ def _time(seconds: float) -> Time:
     return ns_to_stamp(int(round(seconds * NS_PER_S)))
 
 
-def _wrap_msg(snap, stamp: int) -> WrapState:
-    g = snap.geometry
-    msg = WrapState()
-    msg.header.stamp = ns_to_stamp(stamp)
-    msg.header.frame_id = "world"
-    msg.wrapped = [bool(w) for w in g.wrapped]
-    msg.wrapped_length = [float(v) for v in g.length]
-    msg.straight_length = [float(v) for v in g.straight_length]
-    msg.point_c = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in g.point_c]
-    msg.point_d = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in g.point_d]
-    f = snap.obstacle_force
-    msg.obstacle_force.x, msg.obstacle_force.y, msg.obstacle_force.z = (float(c) for c in f)
-    msg.obstacle_present = snap.obstacle is not None
-    if snap.obstacle is not None:
-        c = snap.obstacle.center
-        msg.obstacle_pose.position.x, msg.obstacle_pose.position.y, msg.obstacle_pose.position.z = (float(v) for v in c)
-    return msg
-
-
-def _collision_msg(det, stamp: int) -> CollisionEvent:
-    msg = CollisionEvent()
-    msg.header.stamp = ns_to_stamp(stamp)
-    msg.header.frame_id = "world"
-    msg.in_collision = bool(det.in_collision)
-    msg.cable, msg.kind = int(det.cable), int(det.kind)
-    msg.onset, msg.end = _time(det.onset), _time(det.end)
-    msg.residual = [float(v) for v in det.residual]
-    msg.wrench_residual = [float(v) for v in det.wrench_residual]
-    return msg
-
-
-def _status_msg(name: str, out, stamp: int) -> ControllerStatus:
-    msg = ControllerStatus()
-    msg.header.stamp = ns_to_stamp(stamp)
-    msg.header.frame_id = "world"
-    msg.controller = name
-    msg.lyapunov, msg.lyapunov_rate = float(out.lyapunov), float(out.lyapunov_rate)
-    msg.lyapunov_bound, msg.slack = float(out.lyapunov_bound), float(out.slack)
-    msg.error = [float(v) for v in out.error]
-    msg.qp_status = int(out.qp_status)
-    msg.solve_time = float(out.solve_time)
-    msg.tension_proposal = [float(v) for v in out.tensions_proposal]
-    msg.wrench = wrench_to_msg(out.wrench)
-    msg.iterations = int(out.iterations)
-    return msg
-
-
-def _reference_msg(sample, stamp: int) -> PlatformReference:
-    y_d, yd_dot, yd_ddot = sample
-    msg = PlatformReference()
-    msg.header.stamp = ns_to_stamp(stamp)
-    msg.header.frame_id = "world"
-    msg.pose = [float(v) for v in y_d]
-    msg.velocity = [float(v) for v in yd_dot]
-    msg.acceleration = [float(v) for v in yd_ddot]
-    return msg
-
-
 def make_run(run_dir: Path | str, scenario: str = "reference", controller: str = "res_iss_clf_qp",
              management: bool = True, steps: int | None = None, write_config: bool = True) -> GeneratedRun:
     """Run the closed loop and write run_dir/bag (+ config.yaml); returns the data used."""
@@ -180,10 +122,10 @@ def make_run(run_dir: Path | str, scenario: str = "reference", controller: str =
             js.velocity = [float(v) for v in meas.length_rates]
             js.effort = [float(v) for v in meas.tensions]
             put("/cdpr/cable_states", "sensor_msgs/msg/JointState", stamp, js)
-            put("/cdpr/sim/wrap", "cdpr_msgs/msg/WrapState", stamp, _wrap_msg(cap.snapshots[k], stamp))
+            put("/cdpr/sim/wrap", "cdpr_msgs/msg/WrapState", stamp, wrap_state_msg(cap.snapshots[k], stamp))
             put("/cdpr/sim/external_wrench", "geometry_msgs/msg/WrenchStamped", stamp,
                 wrench_stamped_to_msg(cap.external[k], stamp))
-            put("/cdpr/collision", "cdpr_msgs/msg/CollisionEvent", stamp, _collision_msg(det, stamp))
+            put("/cdpr/collision", "cdpr_msgs/msg/CollisionEvent", stamp, detection_to_msg(det, stamp))
             cable, phase, sched = (bnd.cable, bnd.phase, bnd.schedule) if management else (0, 0, 0.0)
             put("/cdpr/tension_bounds", "cdpr_msgs/msg/TensionBounds", stamp,
                 bounds_to_msg(robot.tension_min if not management else bnd.lower, rec.upper[k], stamp, cable, phase,
@@ -192,9 +134,9 @@ def make_run(run_dir: Path | str, scenario: str = "reference", controller: str =
             if k % dec == 0:
                 out = cap.outputs[tick]
                 put("/cdpr/controller_status", "cdpr_msgs/msg/ControllerStatus", stamp,
-                    _status_msg(loop.controller.name, out, stamp))
+                    controller_status_msg(loop.controller.name, out, stamp))
                 put("/cdpr/reference", "cdpr_msgs/msg/PlatformReference", stamp,
-                    _reference_msg(loop.trajectory.sample(t), stamp))
+                    reference_msg(*loop.trajectory.sample(t), stamp))
                 put("/cdpr/wrench_cmd", "geometry_msgs/msg/WrenchStamped", stamp, wrench_stamped_to_msg(out.wrench, stamp))
                 put("/cdpr/tension_cmd", "cdpr_msgs/msg/CableTensions", stamp, tensions_to_msg(rec.command[tick], stamp))
                 tick += 1

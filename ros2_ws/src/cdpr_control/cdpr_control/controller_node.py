@@ -43,12 +43,40 @@ from cdpr_msgs.msg import ControllerStatus, PlatformReference, PlatformState, Te
 from geometry_msgs.msg import WrenchStamped
 
 from .controllers import (
-    CONTROLLER_NAMES, QP_STALE_INPUT, ControlConfigError, ControllerStep, load_control_config, make_controller,
+    CONTROLLER_NAMES, QP_STALE_INPUT, ControlConfigError, load_control_config, make_controller,
     controller_step,
 )
 from .trajectory import Trajectory
 
 BUFFER_LIMIT = 256  # lockstep: inputs kept while waiting for their partner
+
+
+def controller_status_msg(name: str, out, stamp: int) -> ControllerStatus:
+    """ControlOutput -> cdpr_msgs/ControllerStatus stamped `stamp` [ns]."""
+    msg = ControllerStatus()
+    msg.header.stamp = ns_to_stamp(stamp)
+    msg.header.frame_id = "world"
+    msg.controller = name
+    msg.lyapunov, msg.lyapunov_rate = float(out.lyapunov), float(out.lyapunov_rate)
+    msg.lyapunov_bound, msg.slack = float(out.lyapunov_bound), float(out.slack)
+    msg.error = [float(v) for v in out.error]
+    msg.qp_status = int(out.qp_status)
+    msg.solve_time = float(out.solve_time)
+    msg.tension_proposal = [float(v) for v in out.tensions_proposal]
+    msg.wrench = wrench_to_msg(out.wrench)
+    msg.iterations = int(out.iterations)
+    return msg
+
+
+def reference_msg(y_d, yd_dot, yd_ddot, stamp: int) -> PlatformReference:
+    """Reference sample (6,) x 3 -> cdpr_msgs/PlatformReference stamped `stamp` [ns]."""
+    msg = PlatformReference()
+    msg.header.stamp = ns_to_stamp(stamp)
+    msg.header.frame_id = "world"
+    msg.pose = [float(v) for v in y_d]
+    msg.velocity = [float(v) for v in yd_dot]
+    msg.acceleration = [float(v) for v in yd_ddot]
+    return msg
 
 
 class ControllerNode(CdprNode):
@@ -204,8 +232,8 @@ class ControllerNode(CdprNode):
         step = controller_step(self.controller, self.robot, self.trajectory, t, state, lower, upper)
         out = step.output
         self.pub_wrench.publish(wrench_stamped_to_msg(out.wrench, stamp))
-        self.pub_status.publish(self.status_msg(step, stamp))
-        self.pub_reference.publish(self.reference_msg(step, stamp))
+        self.pub_status.publish(controller_status_msg(self.controller.name, out, stamp))
+        self.pub_reference.publish(reference_msg(step.y_d, step.yd_dot, step.yd_ddot, stamp))
         self.counters["ticks"] += 1
         if out.fallback:
             self.counters[f"fallback.{out.fallback}"] += 1
@@ -213,33 +241,6 @@ class ControllerNode(CdprNode):
         if len(self.solve_times) >= 500:
             self.set_value("solve_time_median_s", f"{float(np.median(self.solve_times)):.6f}")
             self.solve_times.clear()
-
-    def status_msg(self, step: ControllerStep, stamp: int) -> ControllerStatus:
-        out = step.output
-        msg = ControllerStatus()
-        msg.header.stamp = ns_to_stamp(stamp)
-        msg.header.frame_id = "world"
-        msg.controller = self.controller.name
-        msg.lyapunov, msg.lyapunov_rate = float(out.lyapunov), float(out.lyapunov_rate)
-        msg.lyapunov_bound, msg.slack = float(out.lyapunov_bound), float(out.slack)
-        msg.error = [float(v) for v in out.error]
-        msg.qp_status = int(out.qp_status)
-        msg.solve_time = float(out.solve_time)
-        msg.tension_proposal = [float(v) for v in out.tensions_proposal]
-        msg.wrench = wrench_to_msg(out.wrench)
-        msg.iterations = int(out.iterations)
-        return msg
-
-    @staticmethod
-    def reference_msg(step: ControllerStep, stamp: int) -> PlatformReference:
-        msg = PlatformReference()
-        msg.header.stamp = ns_to_stamp(stamp)
-        msg.header.frame_id = "world"
-        msg.pose = [float(v) for v in step.y_d]
-        msg.velocity = [float(v) for v in step.yd_dot]
-        msg.acceleration = [float(v) for v in step.yd_ddot]
-        return msg
-
 
 def main(args=None) -> None:
     sys.exit(run_node(ControllerNode, args))

@@ -53,6 +53,28 @@ def locked(method):
     return wrapper
 
 
+def wrap_state_msg(snap, stamp: int) -> WrapState:
+    """WrapSnapshot (cdpr_sim.simulator) -> cdpr_msgs/WrapState stamped `stamp` [ns]."""
+    g = snap.geometry
+    msg = WrapState()
+    msg.header.stamp = ns_to_stamp(stamp)
+    msg.header.frame_id = "world"
+    msg.wrapped = [bool(w) for w in g.wrapped]
+    msg.wrapped_length = g.length.tolist()
+    msg.straight_length = g.straight_length.tolist()
+    msg.point_c = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in g.point_c]
+    msg.point_d = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in g.point_d]
+    f = snap.obstacle_force
+    msg.obstacle_force.x, msg.obstacle_force.y, msg.obstacle_force.z = (float(c) for c in f)
+    msg.obstacle_present = snap.obstacle is not None
+    if snap.obstacle is not None:
+        c, q = snap.obstacle.center, quaternion_z_to(snap.obstacle.axis)
+        msg.obstacle_pose.position.x, msg.obstacle_pose.position.y, msg.obstacle_pose.position.z = (float(v) for v in c)
+        o = msg.obstacle_pose.orientation
+        o.x, o.y, o.z, o.w = (float(v) for v in q)
+    return msg
+
+
 class PlantNode(CdprNode):
     """Thin ROS wrapper: backend + safety layer behind the topic contract."""
 
@@ -348,32 +370,12 @@ class PlantNode(CdprNode):
         self.pub_cables.publish(js)
         snap = self.backend.wrap_snapshot()
         if snap is not None and self.pub_wrap is not None:
-            self.pub_wrap.publish(self.wrap_msg(snap, stamp))
+            self.pub_wrap.publish(wrap_state_msg(snap, stamp))
             self.pub_ext.publish(wrench_stamped_to_msg(self.backend.external_wrench(snap.time), stamp))
         if self.published % self.marker_decimation == 0:
             self.pub_markers.publish(self.marker_msg(meas, snap, stamp))
         self.published += 1
         self.counters["steps"] = self.published - 1
-
-    def wrap_msg(self, snap, stamp: int) -> WrapState:
-        g = snap.geometry
-        msg = WrapState()
-        msg.header.stamp = ns_to_stamp(stamp)
-        msg.header.frame_id = "world"
-        msg.wrapped = [bool(w) for w in g.wrapped]
-        msg.wrapped_length = g.length.tolist()
-        msg.straight_length = g.straight_length.tolist()
-        msg.point_c = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in g.point_c]
-        msg.point_d = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in g.point_d]
-        f = snap.obstacle_force
-        msg.obstacle_force.x, msg.obstacle_force.y, msg.obstacle_force.z = (float(c) for c in f)
-        msg.obstacle_present = snap.obstacle is not None
-        if snap.obstacle is not None:
-            c, q = snap.obstacle.center, quaternion_z_to(snap.obstacle.axis)
-            msg.obstacle_pose.position.x, msg.obstacle_pose.position.y, msg.obstacle_pose.position.z = (float(v) for v in c)
-            o = msg.obstacle_pose.orientation
-            o.x, o.y, o.z, o.w = (float(v) for v in q)
-        return msg
 
     def marker_msg(self, meas: Measurement, snap, stamp: int) -> MarkerArray:
         """Frame, cables (wrapped paths when the backend knows them, else straight) coloured by
