@@ -334,11 +334,14 @@ class PlantChecker:
                 self.report(Check(f"topics.{key}", None, "not published (optional)" if args.sim == "auto" else "--sim off"))
                 continue
             self.report(self.endpoint_check(f"topics.{key}", self.topic[key], msgtype))
+        if self.plant_fqn is None:
+            self.report(Check("topics.mode", None, "no plant found"))
+            return False
         clock_nodes = {f"{p.node_namespace.rstrip('/')}/{p.node_name}" for p in node.get_publishers_info_by_topic("/clock")}
         lockstep = self.plant_fqn in clock_nodes
         self.report(Check("topics.mode", not lockstep, "plant publishes /clock (lockstep mode); run it with mode:=realtime"
                           if lockstep else "realtime (no /clock from the plant)"))
-        return ok
+        return ok and not lockstep
 
     def endpoint_check(self, name: str, topic: str, msgtype: str) -> Check:
         from rclpy.qos import ReliabilityPolicy
@@ -358,6 +361,8 @@ class PlantChecker:
 
     def command_input_check(self) -> Check:
         topic = self.topic["tension_cmd"]
+        if self.plant_fqn is None:
+            return Check("topics.tension_cmd", False, f"{topic}: no plant found (no publisher of state)")
         subs = self.node.get_subscriptions_info_by_topic(topic)
         mine = self.node.get_name()
         others = [p for p in self.node.get_publishers_info_by_topic(topic) if p.node_name != mine]
