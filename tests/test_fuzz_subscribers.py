@@ -23,7 +23,10 @@ from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 from builtin_interfaces.msg import Time
-from cdpr_common.messages import bounds_to_msg, ns_to_stamp, state_to_msg, tensions_to_msg, wrench_stamped_to_msg
+from cdpr_common.messages import (
+    MAX_RESIDUAL_ABS, MAX_STATE_ABS, MAX_TENSION_ABS, MAX_WRENCH_ABS, bounds_to_msg, ns_to_stamp, state_to_msg, tensions_to_msg,
+    wrench_stamped_to_msg,
+)
 from cdpr_common.node import publisher_qos
 from cdpr_model.feasibility import hold_wrench
 from cdpr_model.scenario import load_scenario
@@ -77,8 +80,10 @@ weird_float = st.one_of(st.sampled_from(WEIRD), st.floats(allow_nan=True, allow_
 plausible = st.floats(-0.05, 0.05)
 
 
-def finite(values) -> bool:
-    return all(math.isfinite(v) for v in values)
+def finite(values, limit: float = MAX_WRENCH_ABS) -> bool:
+    """Well-formed values: finite and within the contract's plausibility limit
+    (cdpr_common.messages: a finite 1e308 is rejected like a NaN)."""
+    return all(math.isfinite(v) and abs(v) <= limit for v in values)
 
 
 @st.composite
@@ -119,7 +124,7 @@ def state_msgs(draw):
     p, e, lin, ang = msg.pose.position, msg.euler_zyx, msg.twist.linear, msg.twist.angular
     p.x, p.y, p.z, e.x, e.y, e.z, lin.x, lin.y, lin.z, ang.x, ang.y, ang.z = (float(v) for v in values)
     msg.pose.orientation.w = draw(weird_float)
-    return msg, finite(values)
+    return msg, finite(values, MAX_STATE_ABS)
 
 
 @st.composite
@@ -139,7 +144,8 @@ def cable_msgs(draw):
     msg.name = name_list
     msg.position, msg.velocity, msg.effort = ([float(v) for v in a] for a in arrays)
     ok_names = names in ("ok", "empty", "reversed")
-    return msg, ok_names and all(len(a) == M and finite(a) for a in arrays)
+    limits = (MAX_STATE_ABS, MAX_STATE_ABS, MAX_TENSION_ABS)
+    return msg, ok_names and all(len(a) == M and finite(a, lim) for a, lim in zip(arrays, limits))
 
 
 @st.composite
@@ -148,7 +154,7 @@ def tension_msgs(draw):
     msg = CableTensions()
     msg.header.stamp = draw(stamps())
     msg.tension = [float(v) for v in values]
-    return msg, len(values) == M and finite(values)
+    return msg, len(values) == M and finite(values, MAX_TENSION_ABS)
 
 
 @st.composite
@@ -162,7 +168,7 @@ def bounds_msgs(draw):
     msg.lower, msg.upper = [float(v) for v in lower], [float(v) for v in upper]
     msg.cable, msg.phase = draw(st.integers(0, 255)), draw(st.integers(0, 255))
     msg.schedule = draw(weird_float)
-    ok = len(lower) == M and len(upper) == M and finite(lower) and finite(upper) and all(
+    ok = len(lower) == M and len(upper) == M and finite(lower, MAX_TENSION_ABS) and finite(upper, MAX_TENSION_ABS) and all(
         lo <= up for lo, up in zip(lower, upper))
     return msg, ok
 
@@ -179,7 +185,7 @@ def collision_msgs(draw):
     msg.onset, msg.end = draw(stamps()), draw(stamps())
     msg.residual = [float(v) for v in residual]
     msg.wrench_residual = [float(v) for v in wrench]
-    ok = msg.cable <= M and msg.kind <= 3 and len(residual) == M and finite(residual) and finite(wrench)
+    ok = msg.cable <= M and msg.kind <= 3 and len(residual) == M and finite(residual, MAX_RESIDUAL_ABS) and finite(wrench)
     return msg, ok
 
 

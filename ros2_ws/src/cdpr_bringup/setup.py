@@ -21,6 +21,7 @@ setup(
         'console_scripts': [
             'cdpr = cdpr_bringup.cli:main',
             'recorder = cdpr_bringup.recorder_node:main',
+            'fault_relay = cdpr_bringup.fault_relay:main',
         ],
     },
 )

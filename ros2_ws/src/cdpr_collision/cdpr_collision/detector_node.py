@@ -8,8 +8,9 @@ stamp, and /diagnostics. All math is in cdpr_collision.detector.
 Lockstep: step t_k is computed only from state@t_k and cable_states@t_k (exact integer-ns stamp
 match, buffered in dicts, older entries dropped). A malformed/non-finite input is rejected
 (counted, never applied); the step is still published with the previous decision re-stamped
-(`held` counter) so that the lockstep chain keeps going. Realtime: computed on every
-cable_states message with the latest state; a state older than `stale_tolerance` is flagged.
+(`held` counter) so that the lockstep chain keeps going. Realtime: also paired by exact stamp
+(state and cable_states of one measurement carry one stamp, DESIGN section 3); a pair whose
+partner is rejected or never arrives is skipped.
 
 Parameters: scenario / robot_description (robot model), mode, config_file (collision YAML, empty
 = bundled) and every field of its `detector` section (override, e.g. -p onset_samples:=3).
@@ -26,7 +27,10 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import ParameterException
 from sensor_msgs.msg import JointState
 
-from cdpr_common.messages import InvalidMessage, finite_array, ns_to_stamp, seconds_to_ns, stamp_to_ns, state_from_msg
+from cdpr_common.messages import (
+    MAX_RESIDUAL_ABS, MAX_STATE_ABS, MAX_TENSION_ABS, InvalidMessage, finite_array, ns_to_stamp, seconds_to_ns,
+    stamp_to_ns, state_from_msg,
+)
 from cdpr_common.lockstep import StampJoin
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
 from cdpr_msgs.msg import CollisionEvent, PlatformState
@@ -64,9 +68,9 @@ def cables_from_msg(msg: JointState, cable_count: int) -> tuple[np.ndarray, np.n
         if sorted(names) != sorted(expected):
             raise InvalidMessage(f"cable_states.name: expected {cable_count} names cable_1..cable_{cable_count}, got {names}")
         order = np.array([names.index(n) for n in expected])
-    lengths = finite_array(msg.position, "cable_states.position", cable_count)[order]
-    rates = finite_array(msg.velocity, "cable_states.velocity", cable_count)[order]
-    tensions = finite_array(msg.effort, "cable_states.effort", cable_count)[order]
+    lengths = finite_array(msg.position, "cable_states.position", cable_count, MAX_STATE_ABS)[order]
+    rates = finite_array(msg.velocity, "cable_states.velocity", cable_count, MAX_STATE_ABS)[order]
+    tensions = finite_array(msg.effort, "cable_states.effort", cable_count, MAX_TENSION_ABS)[order]
     return lengths, rates, tensions
 
 
@@ -90,7 +94,7 @@ def detection_from_msg(msg: CollisionEvent, cable_count: int) -> DetectionOutput
         raise InvalidMessage(f"collision.cable: must be 0..{cable_count}, got {msg.cable}")
     if msg.kind not in KIND_NAMES:
         raise InvalidMessage(f"collision.kind: unknown kind {msg.kind}")
-    residual = finite_array(msg.residual, "collision.residual", cable_count)
+    residual = finite_array(msg.residual, "collision.residual", cable_count, MAX_RESIDUAL_ABS)
     wrench = finite_array(msg.wrench_residual, "collision.wrench_residual", 6)
     return DetectionOutput(
         stamp=stamp_to_ns(msg.header.stamp) / NS_PER_S, in_collision=bool(msg.in_collision), cable=int(msg.cable),
@@ -109,7 +113,6 @@ class CollisionDetectorNode(CdprNode):
         self.robot = self.scenario.robot
         self.m = self.robot.cable_count
         self.config = declare_config(self, DetectorConfig, "detector")
-        self.stale_tolerance = self.positive("stale_tolerance", 0.03, "Realtime: largest age [s] of the state paired with cable_states.")
         self.detector = CollisionDetector(self.robot, self.config)
         self.pub = self.create_publisher(CollisionEvent, "collision", publisher_qos())
         qos = subscriber_qos(self.mode)
@@ -117,7 +120,6 @@ class CollisionDetectorNode(CdprNode):
         self.create_subscription(JointState, "cable_states", self.on_cables, qos)
         self.join = StampJoin(("state", "cable_states"))
         self.last_ns = -1
-        self.latest_state: tuple[int, np.ndarray] | None = None
         self.start_diagnostics()
         self.get_logger().info(f"collision detector ready: {self.m} cables, mode {self.mode}, onset "
                                f"{self.config.length_onset_threshold * 1e3:.2f} mm x {self.config.onset_samples}")
@@ -130,10 +132,8 @@ class CollisionDetectorNode(CdprNode):
         except InvalidMessage as exc:
             self.reject("state", str(exc))
             state = None
-        if self.mode == "realtime":
-            if state is not None:
-                self.latest_state = (stamp, state)
-            return
+        if self.mode == "realtime" and state is None:
+            return  # realtime: a rejected state completes no step (the pair of that stamp is skipped)
         self.lockstep_input("state", stamp, state)
 
     def on_cables(self, msg: JointState) -> None:
@@ -143,32 +143,20 @@ class CollisionDetectorNode(CdprNode):
         except InvalidMessage as exc:
             self.reject("cable_states", str(exc))
             cables = None
-        if self.mode == "realtime":
-            self.process_realtime(stamp, cables)
+        if self.mode == "realtime" and cables is None:
             return
         self.lockstep_input("cable_states", stamp, cables)
 
     # ---- steps ----------------------------------------------------------------------------------
     def lockstep_input(self, name: str, stamp: int, value) -> None:
-        """Lockstep: compute every complete step (state and cable_states of one stamp) in order."""
+        """Compute every complete step (state and cable_states of one stamp) in stamp order. Both
+        modes pair by exact stamp (a pose paired with lengths of another instant would read
+        speed x lag as a length residual); realtime skips pairs whose partner never comes."""
         if self.join.is_stale(stamp):
             self.reject(f"stale_{name}", f"stamp {stamp} ns already processed")
             return
         for done, inputs in self.join.add(name, stamp, value):
             self.step(done, inputs["state"], inputs["cable_states"])
-
-    def process_realtime(self, stamp: int, cables: tuple | None) -> None:
-        if stamp <= self.last_ns:
-            self.reject("stale_cable_states", f"stamp {stamp} ns not after the last processed")
-            return
-        state = None
-        if self.latest_state is not None:
-            age = abs(stamp - self.latest_state[0]) / NS_PER_S
-            if age > self.stale_tolerance:
-                self.counters["stale_state"] += 1
-                self.set_status(DiagnosticStatus.WARN, f"state {age * 1e3:.0f} ms away from cable_states")
-            state = self.latest_state[1]
-        self.step(stamp, state, cables)
 
     def step(self, stamp: int, state: np.ndarray | None, cables: tuple | None) -> None:
         out = None

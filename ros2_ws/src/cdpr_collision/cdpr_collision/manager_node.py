@@ -64,6 +64,8 @@ class TensionManagerNode(CdprNode):
         if self.mode == "realtime":
             if stamp > self.last_ns:
                 self.step(stamp, detection, None)
+            else:
+                self.reject("stale_collision", f"stamp {stamp} ns not after the last processed")
             return
         self.lockstep_input("collision", stamp, detection)
 

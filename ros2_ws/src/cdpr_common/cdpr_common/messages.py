@@ -38,13 +38,19 @@ def seconds_to_ns(seconds: float) -> int:
     return int(round(seconds * NS_PER_S))
 
 
-def finite_array(values: Sequence[float], field: str, expected_len: int | None = None) -> np.ndarray:
-    """Validate a float sequence: length (when given) and finiteness."""
+from cdpr_model.limits import MAX_RESIDUAL_ABS, MAX_STATE_ABS, MAX_TENSION_ABS, MAX_WRENCH_ABS  # noqa: F401 (re-exported)
+
+
+def finite_array(values: Sequence[float], field: str, expected_len: int | None = None,
+                 max_abs: float = MAX_WRENCH_ABS) -> np.ndarray:
+    """Validate a float sequence: length (when given), finiteness and |value| <= max_abs."""
     arr = np.asarray(values, dtype=float)
     if expected_len is not None and arr.shape != (expected_len,):
         raise InvalidMessage(f"{field}: expected {expected_len} values, got {arr.size}")
     if not np.all(np.isfinite(arr)):
         raise InvalidMessage(f"{field}: non-finite value")
+    if arr.size and float(np.max(np.abs(arr))) > max_abs:
+        raise InvalidMessage(f"{field}: implausible magnitude {float(np.max(np.abs(arr))):.3g} (limit {max_abs:g})")
     return arr
 
 
@@ -68,7 +74,7 @@ def state_from_msg(msg: PlatformState) -> np.ndarray:
     """PlatformState -> x (12,) using euler_zyx (exact) for the orientation."""
     p, e, lin, ang = msg.pose.position, msg.euler_zyx, msg.twist.linear, msg.twist.angular
     return finite_array(
-        [p.x, p.y, p.z, e.x, e.y, e.z, lin.x, lin.y, lin.z, ang.x, ang.y, ang.z], "state"
+        [p.x, p.y, p.z, e.x, e.y, e.z, lin.x, lin.y, lin.z, ang.x, ang.y, ang.z], "state", max_abs=MAX_STATE_ABS
     )
 
 
@@ -81,7 +87,7 @@ def tensions_to_msg(tensions: Iterable[float], stamp_ns: int) -> CableTensions:
 
 
 def tensions_from_msg(msg: CableTensions, cable_count: int) -> np.ndarray:
-    return finite_array(msg.tension, "tension_cmd.tension", cable_count)
+    return finite_array(msg.tension, "tension_cmd.tension", cable_count, MAX_TENSION_ABS)
 
 
 def bounds_to_msg(lower, upper, stamp_ns: int, cable: int, phase: int, schedule: float,
@@ -97,8 +103,8 @@ def bounds_to_msg(lower, upper, stamp_ns: int, cable: int, phase: int, schedule:
 
 
 def bounds_from_msg(msg: TensionBounds, cable_count: int) -> tuple[np.ndarray, np.ndarray]:
-    lower = finite_array(msg.lower, "tension_bounds.lower", cable_count)
-    upper = finite_array(msg.upper, "tension_bounds.upper", cable_count)
+    lower = finite_array(msg.lower, "tension_bounds.lower", cable_count, MAX_TENSION_ABS)
+    upper = finite_array(msg.upper, "tension_bounds.upper", cable_count, MAX_TENSION_ABS)
     if np.any(lower > upper):
         raise InvalidMessage("tension_bounds: lower above upper")
     return lower, upper

@@ -212,7 +212,7 @@ class ControllerNode(CdprNode):
         (stamp, state), = self.states.items()
         (bounds_stamp, (lower, upper)), = self.bounds.items()
         now = self.get_clock().now().nanoseconds
-        age = max(now - stamp, now - bounds_stamp) * 1e-9
+        age = max(abs(now - stamp), abs(now - bounds_stamp)) * 1e-9  # a future stamp is no fresher
         if age > self.max_state_age:
             self.report_stale(stamp, f"stale inputs ({age:.3f} s > max_state_age)")
             return

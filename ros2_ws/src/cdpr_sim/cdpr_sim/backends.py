@@ -41,6 +41,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from cdpr_model.limits import MAX_STATE_ABS, MAX_TENSION_ABS
+
 from cdpr_model.scenario import Scenario
 
 from .simulator import Measurement, PlantConfig, PlantSimulator, WrapSnapshot
@@ -78,13 +80,15 @@ def decode_frame(line: bytes) -> dict[str, Any]:
     return frame
 
 
-def _vector(frame: dict[str, Any], key: str, size: int) -> np.ndarray:
+def _vector(frame: dict[str, Any], key: str, size: int, limit: float = MAX_STATE_ABS) -> np.ndarray:
     values = frame.get(key)
     if not isinstance(values, list) or len(values) != size or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
         raise ProtocolError(f"field '{key}': expected {size} numbers")
     out = np.asarray(values, dtype=float)
     if not np.all(np.isfinite(out)):
         raise ProtocolError(f"field '{key}': non-finite value")
+    if size and float(np.max(np.abs(out))) > limit:
+        raise ProtocolError(f"field '{key}': implausible magnitude (limit {limit:g})")
     return out
 
 
@@ -115,7 +119,7 @@ def command_frame(seq: int, tensions: np.ndarray) -> dict[str, Any]:
 
 def command_from_frame(frame: dict[str, Any], cables: int) -> tuple[int, np.ndarray]:
     """(seq, tensions [N]) of a command frame."""
-    return _counter(frame, "seq"), _vector(frame, "tensions", cables)
+    return _counter(frame, "seq"), _vector(frame, "tensions", cables, MAX_TENSION_ABS)
 
 
 def measurement_frame(seq: int, ack: int, meas: Measurement) -> dict[str, Any]:
@@ -130,7 +134,7 @@ def measurement_from_frame(frame: dict[str, Any], cables: int) -> tuple[int, int
     if not isinstance(t, (int, float)) or isinstance(t, bool) or not math.isfinite(t):
         raise ProtocolError("field 'time': expected a finite number [s]")
     meas = Measurement(float(t), _vector(frame, "state", 12), _vector(frame, "lengths", cables),
-                       _vector(frame, "length_rates", cables), _vector(frame, "tensions", cables))
+                       _vector(frame, "length_rates", cables), _vector(frame, "tensions", cables, MAX_TENSION_ABS))
     return _counter(frame, "seq"), _counter(frame, "ack"), meas
 
 

@@ -38,6 +38,7 @@ from cdpr_model.description import RobotDescription
 from cdpr_model.dynamics import spatial_inertia, world_inertia
 from cdpr_model.feasibility import hold_wrench, wrench_feasibility
 from cdpr_model.kinematics import rotation_zyx, straight_wrench_matrix
+from cdpr_model.limits import MAX_TENSION_ABS
 from cdpr_model.qp import solve_box_qp
 
 NORMAL = "NORMAL"
@@ -176,6 +177,8 @@ class SafetyLayer:
             reason = f"tension command: expected {self.m} values, got {np.size(values) if tensions is not None else 'non-numeric'}"
         elif not np.all(np.isfinite(tensions)):
             reason = "tension command: non-finite value"
+        elif float(np.max(np.abs(tensions))) > MAX_TENSION_ABS:
+            reason = f"tension command: implausible magnitude {float(np.max(np.abs(tensions))):.3g} N (limit {MAX_TENSION_ABS:g})"
         if reason:
             self.counts["rejected_commands"] += 1
             return None, reason
