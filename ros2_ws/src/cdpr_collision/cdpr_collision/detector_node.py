@@ -22,7 +22,6 @@ from dataclasses import fields
 from typing import Any
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticStatus
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import ParameterException
 from sensor_msgs.msg import JointState
@@ -127,22 +126,14 @@ class CollisionDetectorNode(CdprNode):
     # ---- inputs ---------------------------------------------------------------------------------
     def on_state(self, msg: PlatformState) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
-        try:
-            state = state_from_msg(msg)
-        except InvalidMessage as exc:
-            self.reject("state", str(exc))
-            state = None
+        state = self.accept("state", state_from_msg, msg)
         if self.mode == "realtime" and state is None:
             return  # realtime: a rejected state completes no step (the pair of that stamp is skipped)
         self.lockstep_input("state", stamp, state)
 
     def on_cables(self, msg: JointState) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
-        try:
-            cables = cables_from_msg(msg, self.m)
-        except InvalidMessage as exc:
-            self.reject("cable_states", str(exc))
-            cables = None
+        cables = self.accept("cable_states", cables_from_msg, msg, self.m)
         if self.mode == "realtime" and cables is None:
             return
         self.lockstep_input("cable_states", stamp, cables)

@@ -20,7 +20,7 @@ import sys
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 
-from cdpr_common.messages import InvalidMessage, bounds_to_msg, stamp_to_ns, state_from_msg
+from cdpr_common.messages import bounds_to_msg, stamp_to_ns, state_from_msg
 from cdpr_common.lockstep import StampJoin
 from cdpr_common.node import CdprNode, publisher_qos, run_node, subscriber_qos
 from cdpr_msgs.msg import CollisionEvent, PlatformState, TensionBounds
@@ -56,11 +56,7 @@ class TensionManagerNode(CdprNode):
     # ---- inputs ---------------------------------------------------------------------------------
     def on_collision(self, msg: CollisionEvent) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
-        try:
-            detection = detection_from_msg(msg, self.m)
-        except InvalidMessage as exc:
-            self.reject("collision", str(exc))
-            detection = None
+        detection = self.accept("collision", detection_from_msg, msg, self.m)
         if self.mode == "realtime":
             if stamp > self.last_ns:
                 self.step(stamp, detection, None)
@@ -71,11 +67,7 @@ class TensionManagerNode(CdprNode):
 
     def on_state(self, msg: PlatformState) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
-        try:
-            state = state_from_msg(msg)
-        except InvalidMessage as exc:
-            self.reject("state", str(exc))
-            state = None
+        state = self.accept("state", state_from_msg, msg)
         if self.mode == "realtime":
             if state is not None:
                 self.last_state = state

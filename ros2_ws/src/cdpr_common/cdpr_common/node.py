@@ -93,6 +93,17 @@ class CdprNode(Node):
     def start_diagnostics(self, period_s: float = 1.0) -> None:
         self._diag_timer = self.create_timer(period_s, self.publish_diagnostics)
 
+    def accept(self, name: str, convert: Callable[..., Any], *args: Any) -> Any:
+        """convert(*args) for a received message, or None after rejecting it (counted as `name`)
+        when it raises InvalidMessage."""
+        from .messages import InvalidMessage
+
+        try:
+            return convert(*args)
+        except InvalidMessage as exc:
+            self.reject(name, str(exc))
+            return None
+
     def reject(self, reason: str, detail: str = "") -> None:
         """Count a rejected input; logged (throttled) and reported in diagnostics."""
         self.rejected[reason] += 1

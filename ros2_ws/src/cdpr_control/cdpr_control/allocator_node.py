@@ -26,7 +26,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 
 from cdpr_common.messages import (
-    InvalidMessage, bounds_from_msg, stamp_to_ns, state_from_msg, tensions_to_msg, wrench_from_msg,
+    bounds_from_msg, stamp_to_ns, state_from_msg, tensions_to_msg, wrench_from_msg,
 )
 from cdpr_common.lockstep import StampJoin
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
@@ -76,26 +76,20 @@ class AllocatorNode(CdprNode):
 
     # ---- inputs -----------------------------------------------------------------------
     def on_state(self, msg: PlatformState) -> None:
-        try:
-            state = state_from_msg(msg)
-        except InvalidMessage as exc:
-            self.reject("state", str(exc))
+        state = self.accept("state", state_from_msg, msg)
+        if state is None:
             return
         self._store("state", self.states, stamp_to_ns(msg.header.stamp), state)
 
     def on_bounds(self, msg: TensionBounds) -> None:
-        try:
-            bounds = bounds_from_msg(msg, self.m)
-        except InvalidMessage as exc:
-            self.reject("tension_bounds", str(exc))
+        bounds = self.accept("tension_bounds", bounds_from_msg, msg, self.m)
+        if bounds is None:
             return
         self._store("tension_bounds", self.bounds, stamp_to_ns(msg.header.stamp), bounds)
 
     def on_wrench(self, msg: WrenchStamped) -> None:
-        try:
-            wrench = wrench_from_msg(msg.wrench, "wrench_cmd.wrench")
-        except InvalidMessage as exc:
-            self.reject("wrench_cmd", str(exc))
+        wrench = self.accept("wrench_cmd", wrench_from_msg, msg.wrench, "wrench_cmd.wrench")
+        if wrench is None:
             return
         stamp = stamp_to_ns(msg.header.stamp)
         if stamp <= self.last_done_ns:

@@ -34,7 +34,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 
 from cdpr_common.messages import (
-    NS_PER_S, InvalidMessage, bounds_from_msg, ns_to_stamp, seconds_to_ns, stamp_to_ns, state_from_msg,
+    NS_PER_S, bounds_from_msg, ns_to_stamp, seconds_to_ns, stamp_to_ns, state_from_msg,
     wrench_stamped_to_msg, wrench_to_msg,
 )
 from cdpr_common.lockstep import StampJoin
@@ -148,10 +148,8 @@ class ControllerNode(CdprNode):
 
     # ---- inputs -----------------------------------------------------------------------
     def on_state(self, msg: PlatformState) -> None:
-        try:
-            state = state_from_msg(msg)
-        except InvalidMessage as exc:
-            self.reject("state", str(exc))
+        state = self.accept("state", state_from_msg, msg)
+        if state is None:
             return
         stamp = stamp_to_ns(msg.header.stamp)
         if self.mode == "realtime":
@@ -166,10 +164,8 @@ class ControllerNode(CdprNode):
         self.lockstep_input("state", stamp, state)
 
     def on_bounds(self, msg: TensionBounds) -> None:
-        try:
-            bounds = bounds_from_msg(msg, self.m)
-        except InvalidMessage as exc:
-            self.reject("tension_bounds", str(exc))
+        bounds = self.accept("tension_bounds", bounds_from_msg, msg, self.m)
+        if bounds is None:
             return
         stamp = stamp_to_ns(msg.header.stamp)
         if self.mode == "realtime":
