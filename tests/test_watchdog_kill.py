@@ -131,7 +131,7 @@ def test_killed_controller_triggers_safe_hold_and_a_restarted_controller_resumes
             assert spin_until(ex, lambda: bool(normal()), 3.0), "plant did not leave SAFE_HOLD"
             resumed_ns = normal()[0]  # first command applied again
             tracked = lambda: sum(1 for s, _ in rec.states if s >= resumed_ns and s in rec.references)  # noqa: E731
-            spin_until(ex, lambda: tracked() >= 200, 12.0, procs)  # 4 s of control ticks
+            spin_until(ex, lambda: tracked() >= 250, 14.0, procs)  # 5 s of control ticks (0.5 s start_delay)
             assert ctrl[0].poll() is None
         # tracking from the first state whose command reached the plant (the last one computed in SAFE_HOLD)
         after = [(s, x) for s, x in rec.states if s >= resumed_ns - 40_000_000 and s in rec.references]

@@ -15,7 +15,8 @@ robot_description, config (control YAML; '' = bundled), max_state_age [s] (realt
   state-to-command latency is the transport and compute time, not a timer phase); a wall-clock
   timer at the control rate flags a missing state (no tick for 1.5 periods) as stale;
   reference time = state stamp - stamp of the state of the first tick with fresh inputs and a
-  matched wrench_cmd subscriber (not of the first state received: a transient-local publisher
+  matched wrench_cmd subscriber, less start_delay (0.5 s: the reference rests at its start while the
+  first commands find their way to the plant), (not of the first state received: a transient-local publisher
   replays old history to a late subscriber, and commands sent before the allocator is matched
   are lost while the reference would run on). With start_from_first_state (default)
   the trajectory starts at rest at the position of that first state instead of the scenario's
@@ -95,6 +96,11 @@ class ControllerNode(CdprNode):
         except ControlConfigError as exc:
             raise ConfigError(f"parameter 'config': {exc}") from None
         self.max_state_age = self.positive("max_state_age", 0.05, "Realtime: inputs older than this [s] are stale (no command).")
+        self.start_delay = float(self.declare(
+            "start_delay", 0.5, "Realtime: the reference stays at its start (at rest) for this long [s] after the first tick, "
+            "so that the first commands reach the plant (discovery) before the trajectory moves."))
+        if not self.start_delay >= 0.0:
+            raise ConfigError(f"parameter 'start_delay': must be >= 0 s, got {self.start_delay!r}")
         self.start_from_first_state = bool(self.declare(
             "start_from_first_state", True, "Realtime: the trajectory starts at the position of the state of the first control tick "
             "(a restarted controller does not jump back to the scenario start); false = the scenario's start position."))
@@ -222,7 +228,8 @@ class ControllerNode(CdprNode):
                 self.trajectory = self._trajectory_from(state[0:3])
         self.last_tick_ns = stamp
         self.last_tick_wall_ns = now
-        self.run_tick(stamp, (stamp - self.first_state_ns) / NS_PER_S, state, lower, upper)
+        t_ref = max(0.0, (stamp - self.first_state_ns) / NS_PER_S - self.start_delay)
+        self.run_tick(stamp, t_ref, state, lower, upper)
 
     def run_tick(self, stamp: int, t: float, state: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
         step = controller_step(self.controller, self.robot, self.trajectory, t, state, lower, upper)
