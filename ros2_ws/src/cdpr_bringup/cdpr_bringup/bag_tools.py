@@ -27,24 +27,23 @@ DEFAULT_CLOCK_HZ = 40.0
 PLAY_QOS_DEPTH = 1000
 
 
-def cmd_info(args: argparse.Namespace) -> int:
+def _print_info(action: str, produce: Any, bag: str) -> int:
+    """Print the BagInfo produce(bag) returns; a clear error and status 1 when it fails."""
     try:
-        info = bag_info(args.bag)
+        info = produce(bag)
     except (BagError, OSError) as exc:
-        print(f"[ERROR] cannot read bag {args.bag}: {exc}", file=sys.stderr)
+        print(f"[ERROR] cannot {action} bag {bag}: {exc}", file=sys.stderr)
         return 1
     print(format_bag_info(info), flush=True)
     return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    return _print_info("read", bag_info, args.bag)
 
 
 def cmd_reindex(args: argparse.Namespace) -> int:
-    try:
-        info = reindex_bag(args.bag)
-    except (BagError, OSError) as exc:
-        print(f"[ERROR] cannot reindex bag {args.bag}: {exc}", file=sys.stderr)
-        return 1
-    print(format_bag_info(info), flush=True)
-    return 0
+    return _print_info("reindex", reindex_bag, args.bag)
 
 
 def cmd_record(args: argparse.Namespace) -> int:

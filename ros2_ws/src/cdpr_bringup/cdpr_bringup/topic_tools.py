@@ -270,16 +270,23 @@ def _resolve(node: Any, args: argparse.Namespace) -> tuple[str, str | None]:
     return topic, msgtype
 
 
+def _resolve_class(node: Any, args: argparse.Namespace) -> tuple[str, Any]:
+    """(topic, message class) of args.topic, or (topic, None) after printing why not."""
+    topic, msgtype = _resolve(node, args)
+    if msgtype is None:
+        return topic, None
+    try:
+        return topic, message_class(msgtype)
+    except ValueError as exc:
+        print(f"[ERROR] {exc}", file=sys.stderr)
+        return topic, None
+
+
 def cmd_echo(args: argparse.Namespace) -> int:
     count = 1 if args.once else args.count
     with cli_node("topic_echo", _ros_args(args)) as node:
-        topic, msgtype = _resolve(node, args)
-        if msgtype is None:
-            return 1
-        try:
-            cls = message_class(msgtype)
-        except ValueError as exc:
-            print(f"[ERROR] {exc}", file=sys.stderr)
+        topic, cls = _resolve_class(node, args)
+        if cls is None:
             return 1
         received = {"n": 0, "error": None}
 
@@ -316,13 +323,8 @@ def cmd_hz(args: argparse.Namespace) -> int:
     from collections import deque
 
     with cli_node("topic_hz", _ros_args(args)) as node:
-        topic, msgtype = _resolve(node, args)
-        if msgtype is None:
-            return 1
-        try:
-            cls = message_class(msgtype)
-        except ValueError as exc:
-            print(f"[ERROR] {exc}", file=sys.stderr)
+        topic, cls = _resolve_class(node, args)
+        if cls is None:
             return 1
         stamps: deque[int] = deque(maxlen=args.window + 1)
         state = {"new": False}
