@@ -140,7 +140,10 @@ def test_killed_controller_triggers_safe_hold_and_a_restarted_controller_resumes
         travelled = np.linalg.norm(after[-1][1][0:3] - rest_pose[0:3])
         jump = np.linalg.norm(first_ref[0:3] - rest_pose[0:3])
         assert len(errors) >= 200, f"only {len(errors)} tracked states after the restart"
-        assert jump < 0.01, f"the restarted reference starts {jump * 1e3:.1f} mm from the held platform"
+        first_refs = sorted(k for k in rec.references if k > restart_from)[:3]
+        trace = [(round((k - resumed_ns) * 1e-6), round(float(np.linalg.norm(rec.references[k][0][0:3] - rest_pose[0:3])) * 1e3, 1))
+                 for k in first_refs + [s for s, _ in after[:5]]]
+        assert jump < 0.01, f"the restarted reference starts {jump * 1e3:.1f} mm from the held platform; (ms from resume, mm): {trace}"
         assert errors.max() < 0.005, f"tracking error up to {errors.max() * 1e3:.1f} mm after the restart"
         assert travelled > 0.1, "the platform did not follow the restarted trajectory"
         diag_final = rec.diags[-1][1]

@@ -16,7 +16,9 @@ robot_description, config (control YAML; '' = bundled), max_state_age [s] (realt
   timer at the control rate flags a missing state (no tick for 1.5 periods) as stale;
   reference time = state stamp - stamp of the state of the first tick with fresh inputs and a
   matched wrench_cmd subscriber, less start_delay (0.5 s: the reference rests at its start while the
-  first commands find their way to the plant), (not of the first state received: a transient-local publisher
+  first commands find their way to the plant); the reference clock also pauses while the position
+  error exceeds progress_error_limit (8 mm), so a platform that is not following (commands not
+  applied yet, safe hold) is not left behind by a running trajectory (not of the first state received: a transient-local publisher
   replays old history to a late subscriber, and commands sent before the allocator is matched
   are lost while the reference would run on). With start_from_first_state (default)
   the trajectory starts at rest at the position of that first state instead of the scenario's
@@ -101,6 +103,11 @@ class ControllerNode(CdprNode):
             "so that the first commands reach the plant (discovery) before the trajectory moves."))
         if not self.start_delay >= 0.0:
             raise ConfigError(f"parameter 'start_delay': must be >= 0 s, got {self.start_delay!r}")
+        self.progress_error_limit = float(self.declare(
+            "progress_error_limit", 0.008, "Realtime: the reference clock pauses while the position error exceeds this [m] "
+            "(a platform that does not follow, e.g. held by the plant's safe hold, is not left behind); 0 = never pause."))
+        self.reference_time = 0.0
+        self.last_position_error = 0.0
         self.start_from_first_state = bool(self.declare(
             "start_from_first_state", True, "Realtime: the trajectory starts at the position of the state of the first control tick "
             "(a restarted controller does not jump back to the scenario start); false = the scenario's start position."))
@@ -224,14 +231,19 @@ class ControllerNode(CdprNode):
         self.set_status(DiagnosticStatus.OK, "ok")
         if self.first_state_ns is None:
             self.first_state_ns = stamp
+            self.reference_time = -self.start_delay
             if self.start_from_first_state:
                 self.trajectory = self._trajectory_from(state[0:3])
+        elif self.progress_error_limit <= 0.0 or self.last_position_error <= self.progress_error_limit:
+            self.reference_time += (stamp - self.last_tick_ns) / NS_PER_S
+        else:  # the platform does not follow (commands not applied yet, held, blocked): wait for it
+            self.counters["reference_paused"] += 1
         self.last_tick_ns = stamp
         self.last_tick_wall_ns = now
-        t_ref = max(0.0, (stamp - self.first_state_ns) / NS_PER_S - self.start_delay)
-        self.run_tick(stamp, t_ref, state, lower, upper)
+        out = self.run_tick(stamp, max(0.0, self.reference_time), state, lower, upper)
+        self.last_position_error = float(np.linalg.norm(out.error[0:3]))
 
-    def run_tick(self, stamp: int, t: float, state: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
+    def run_tick(self, stamp: int, t: float, state: np.ndarray, lower: np.ndarray, upper: np.ndarray):
         step = controller_step(self.controller, self.robot, self.trajectory, t, state, lower, upper)
         out = step.output
         self.pub_wrench.publish(wrench_stamped_to_msg(out.wrench, stamp))
@@ -244,6 +256,7 @@ class ControllerNode(CdprNode):
         if len(self.solve_times) >= 500:
             self.set_value("solve_time_median_s", f"{float(np.median(self.solve_times)):.6f}")
             self.solve_times.clear()
+        return out
 
 def main(args=None) -> None:
     sys.exit(run_node(ControllerNode, args))
