@@ -9,7 +9,6 @@ its measurement and the exact command that reproduces it.
 """
 from __future__ import annotations
 
-import fcntl
 import json
 import os
 import platform
@@ -169,33 +168,12 @@ def time_calls(fn: Callable[[], Any], repeat: int) -> tuple[np.ndarray, np.ndarr
 
 
 # ---- private ROS domain ------------------------------------------------------------------------
-_DOMAIN_LOCK = None
-
-
 def reserve_domain(first: int = 120, last: int = 200) -> int:
-    """A ROS_DOMAIN_ID in [first, last] held with an exclusive lock file
-    (/tmp/cdpr-ros-domain-<id>.lock, the scheme of tests/conftest.py) for this process's life;
-    sets ROS_DOMAIN_ID and localhost-only discovery in os.environ (inherited by children).
-    Ids are tried from a random start so that concurrent manual runs rarely pick the same one."""
-    global _DOMAIN_LOCK
-    if _DOMAIN_LOCK is not None:
-        return int(os.environ["ROS_DOMAIN_ID"])
-    span = last - first + 1
-    start = int.from_bytes(os.urandom(2), "little") % span
-    for i in range(span):
-        domain = first + (start + i) % span
-        handle = open(f"/tmp/cdpr-ros-domain-{domain}.lock", "w")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.close()
-            continue
-        _DOMAIN_LOCK = handle
-        os.environ["ROS_DOMAIN_ID"] = str(domain)
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-        os.environ.pop("ROS_LOCALHOST_ONLY", None)
-        return domain
-    raise RuntimeError(f"no free ROS domain id in {first}..{last}")
+    """A private ROS_DOMAIN_ID in [first, last] (cdpr_common.isolation, the scheme of
+    tests/conftest.py), tried from a random start so concurrent manual runs rarely collide."""
+    from cdpr_common.isolation import reserve_ros_domain
+
+    return reserve_ros_domain(first, last, random_start=True)
 
 
 # ---- the reference run's inputs ---------------------------------------------------------------

@@ -88,10 +88,9 @@ def private_domain() -> int:
         if not others:
             return domain
         print(f"  domain {domain} holds foreign nodes {others}; trying another", file=sys.stderr)
-        import bench_common
+        from cdpr_common.isolation import release_ros_domain
 
-        bench_common._DOMAIN_LOCK.close()
-        bench_common._DOMAIN_LOCK = None
+        release_ros_domain()
     raise RuntimeError("no quiet private ROS domain found")
 
 
