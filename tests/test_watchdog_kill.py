@@ -57,7 +57,9 @@ class Recorder:
         self.diags: list[tuple[int, dict[str, str]]] = []
         node.create_subscription(PlatformState, "/cdpr/state", self.on_state, qos)
         node.create_subscription(CableTensions, "/cdpr/tension_cmd", lambda m: self.commands.append(time.monotonic()), qos)
-        node.create_subscription(PlatformReference, "/cdpr/reference", self.on_reference, qos)
+        # transient-local: the controller's reference history from its first tick, even when this
+        # subscriber discovers a restarted controller's publisher seconds late (seen under load)
+        node.create_subscription(PlatformReference, "/cdpr/reference", self.on_reference, subscriber_qos("lockstep"))
         node.create_subscription(DiagnosticArray, "/diagnostics", self.on_diag, 50)
 
     def on_state(self, msg) -> None:
