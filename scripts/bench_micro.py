@@ -6,8 +6,8 @@
   cable on every 100 Hz step.
 - np.cross vs the row-wise formula (cdpr_model.kinematics.cross_rows style) for omega x lever
   (3,) x (8, 3), as in PlantSimulator.length_rates and CollisionDetector.length_residual.
-- platform_acceleration as is vs the same arithmetic on Python floats for the 3-vector cross
-  product (checked equal to 1e-12).
+- cdpr_model.dynamics.body_frame_derivative (scalar floats, what the plant's RK4 stages call) vs
+  the same equations as small numpy operations (checked equal to 1e-12).
 - solve_box_qp on the allocator problems: polish on / polish off.
 - raw proxsuite on the allocator problems split into QP construction, settings, init, solve.
 All back-to-back (warm caches), so the absolute numbers are lower than inside a tick.
@@ -27,9 +27,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_common import load_average, reference_ticks, stats, write_raw  # noqa: E402
 
 from cdpr_control.controllers import load_control_config  # noqa: E402
-from cdpr_model.dynamics import platform_acceleration  # noqa: E402
+from cdpr_model.dynamics import body_frame_derivative  # noqa: E402
 from cdpr_model.feasibility import hold_wrench, lowest_feasible_upper_bound  # noqa: E402
-from cdpr_model.kinematics import rotation_zyx, straight_wrench_matrix  # noqa: E402
+from cdpr_model.kinematics import cross3, rotation_zyx, rotation_zyx_entries, straight_wrench_matrix  # noqa: E402
 from cdpr_model.qp import solve_box_qp  # noqa: E402
 
 
@@ -43,21 +43,20 @@ def timed(fn, args_list, repeat: int) -> np.ndarray:
     return np.asarray(out)
 
 
-def platform_acceleration_floats(description, rotation, omega, cable_wrench, external_wrench=None):
-    """platform_acceleration with the body-frame cross product on Python floats (comparison only)."""
-    total = np.array(cable_wrench, dtype=float)
-    if external_wrench is not None:
-        total += external_wrench
-    accel = np.empty(6)
-    accel[:3] = total[:3] / description.mass
-    accel[2] -= description.gravity
-    omega_body = omega @ rotation
-    h = (description.inertia @ omega_body).tolist()
-    wb0, wb1, wb2 = omega_body.tolist()
-    t0, t1, t2 = (total[3:] @ rotation).tolist()
-    torque_body = np.array((t0 - (wb1 * h[2] - wb2 * h[1]), t1 - (wb2 * h[0] - wb0 * h[2]), t2 - (wb0 * h[1] - wb1 * h[0])))
-    accel[3:] = rotation @ (description.inverse_inertia @ torque_body)
-    return accel
+def body_frame_derivative_numpy(description, state, rotation, wrench_body):
+    """body_frame_derivative's equations as numpy operations (comparison only)."""
+    out = np.empty(12)
+    out[0:3] = state[6:9]
+    cp, sp = np.cos(state[4]), np.sin(state[4])
+    cy, sy = np.cos(state[5]), np.sin(state[5])
+    t = np.array([[cy / cp, sy / cp, 0.0], [-sy, cy, 0.0], [cy * sp / cp, sy * sp / cp, 1.0]])
+    out[3:6] = t @ state[9:12]
+    out[6:9] = rotation @ wrench_body[:3] / description.mass
+    out[8] -= description.gravity
+    omega_body = state[9:12] @ rotation
+    torque = wrench_body[3:] - cross3(omega_body, description.inertia @ omega_body)
+    out[9:12] = rotation @ (description.inverse_inertia @ torque)
+    return out
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -89,14 +88,18 @@ def main(argv: list[str] | None = None) -> dict:
     assert np.allclose(rowwise(omega, lever), np.cross(omega, lever), atol=1e-15)
     out["np_cross_s"] = stats(timed(np.cross, [(omega, lever)] * 2000, args.repeat))
     out["rowwise_cross_s"] = stats(timed(rowwise, [(omega, lever)] * 2000, args.repeat))
-    # 3. platform_acceleration
-    pa_args = []
+    # 3. the plant's rigid-body derivative: scalar floats vs numpy operations
+    floats_args, numpy_args = [], []
     for x, W, tau in zip(ticks.states, ticks.wrench_matrices, ticks.tensions):
-        pa_args.append((robot, rotation_zyx(x[3:6]), x[9:12], W @ tau))
-    for a in pa_args[:50]:
-        assert np.allclose(platform_acceleration(*a), platform_acceleration_floats(*a), rtol=1e-12, atol=1e-12)
-    out["platform_acceleration_s"] = stats(timed(platform_acceleration, pa_args, args.repeat))
-    out["platform_acceleration_floats_s"] = stats(timed(platform_acceleration_floats, pa_args, args.repeat))
+        rotation = rotation_zyx(x[3:6])
+        wrench = W @ tau
+        wrench_body = np.concatenate((wrench[:3] @ rotation, wrench[3:] @ rotation))
+        floats_args.append((robot, x, rotation_zyx_entries(x[3:6]), wrench_body))
+        numpy_args.append((robot, x, rotation, wrench_body))
+    for a, b in zip(floats_args[:50], numpy_args[:50]):
+        assert np.allclose(body_frame_derivative(*a), body_frame_derivative_numpy(*b), rtol=1e-12, atol=1e-12)
+    out["body_frame_derivative_floats_s"] = stats(timed(body_frame_derivative, floats_args, args.repeat))
+    out["body_frame_derivative_numpy_s"] = stats(timed(body_frame_derivative_numpy, numpy_args, args.repeat))
     # 4. polish cost on the allocator problems
     qp = load_control_config().allocator.qp
     m = robot.cable_count

@@ -15,7 +15,7 @@ from cdpr_model.dynamics import output_dynamics, state_derivative
 from cdpr_model.feasibility import hold_wrench, lowest_feasible_upper_bound, wrench_feasibility
 from cdpr_model.kinematics import (
     euler_rate_to_omega, euler_to_quaternion, omega_to_euler_rate, omega_to_euler_rate_derivative,
-    quaternion_to_euler, rotation_zyx, straight_wrench_matrix, summed_moment,
+    quaternion_to_euler, rotation_zyx, stacked_wrench_map, straight_wrench_matrix,
 )
 from cdpr_model.qp import solve_box_qp
 
@@ -78,9 +78,11 @@ def test_rotation_and_euler_rates_against_scipy_and_finite_differences():
         np.testing.assert_allclose(omega_to_euler_rate_derivative(th, thd), t_dot_fd, atol=1e-7)
 
 
-def test_summed_moment_is_the_sum_of_cross_products():
+def test_stacked_wrench_map_gives_resultant_force_and_sum_of_cross_products():
     r, f = RNG.normal(size=(8, 3)), RNG.normal(size=(8, 3))
-    np.testing.assert_allclose(summed_moment(r, f), np.cross(r, f).sum(0), atol=1e-13)
+    wrench = stacked_wrench_map(r) @ f.ravel()
+    np.testing.assert_allclose(wrench[:3], f.sum(0), atol=1e-13)
+    np.testing.assert_allclose(wrench[3:], np.cross(r, f).sum(0), atol=1e-13)
 
 
 def test_output_dynamics_equals_the_derivative_of_y_dot():

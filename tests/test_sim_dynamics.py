@@ -190,3 +190,46 @@ def test_length_rates_match_finite_differences():
 def test_bad_plant_config_names_the_field(field, value, match):
     with pytest.raises(ValueError, match=match):
         plant_config_from_dict({field: value})
+
+
+def _newton_euler(robot, state, units, tensions, external=np.zeros(6)):
+    """Independent x_dot: world-frame Newton-Euler with scipy's rotation, forces tau_i u_i at
+    B_i = p + R b_i, I_w = R I_b R^T, omega_dot = I_w^-1 (tau - omega x I_w omega)."""
+    rot = _rotation(state[3:6])
+    lever = (rot @ robot.anchors.T).T
+    forces = units * tensions[:, None]
+    force = forces.sum(0) + external[:3] + [0, 0, -robot.mass * robot.gravity]
+    torque = np.cross(lever, forces).sum(0) + external[3:]
+    w = state[9:12]
+    iw = rot @ robot.inertia @ rot.T
+    roll, pitch, yaw = state[3:6]
+    # omega = E theta_dot (DESIGN section 2), solved for theta_dot
+    e = np.array([[np.cos(yaw) * np.cos(pitch), -np.sin(yaw), 0],
+                  [np.sin(yaw) * np.cos(pitch), np.cos(yaw), 0], [-np.sin(pitch), 0, 1]])
+    return np.concatenate([state[6:9], np.linalg.solve(e, w), force / robot.mass,
+                           np.linalg.solve(iw, torque - np.cross(w, iw @ w))])
+
+
+@pytest.mark.parametrize("scenario_name,time", [("free", 2.0), ("reference", 4.70), ("push", 4.5)])
+def test_stage_derivative_matches_independent_newton_euler(scenario_name, time):
+    """The plant's Runge-Kutta stage (platform-frame evaluation, wrapped cables pulling along
+    their free segment at B) against a world-frame Newton-Euler model built from the geometry's
+    unit vectors, with a non-diagonal inertia and a tumbling state."""
+    from cdpr_bringup.closed_loop import ClosedLoop
+
+    sc = load_scenario(scenario_name)
+    inertia = np.array([[1.2, 0.15, -0.08], [0.15, 0.9, 0.05], [-0.08, 0.05, 1.5]])
+    sc = replace(sc, robot=replace(sc.robot, inertia=inertia))
+    loop = ClosedLoop(sc)
+    loop.run(steps=int(round(time / sc.plant_period)))
+    sim = loop.plant
+    if scenario_name == "reference":
+        assert sim.memory.side[1] != 0, "cable 2 should be wrapped at 4.70 s"
+    state = sim.state + np.concatenate([np.zeros(3), [0.03, -0.02, 0.04], [0.1, -0.05, 0.02], [0.3, -0.2, 0.5]])
+    sim.state = state
+    sim._wrapped_cables = sim._wrapped_cable_list()
+    geometry = sim._geometry_at(state, sim.time, sim.memory)
+    assert geometry.wrapped.any() == (scenario_name == "reference")
+    tensions = np.linspace(20.0, 60.0, 8)
+    expected = _newton_euler(sim.model, state, geometry.unit_at_anchor, tensions, sim.external_wrench(sim.time))
+    np.testing.assert_allclose(sim._derivative(state, sim.time, tensions), expected, rtol=1e-11, atol=1e-11)

@@ -49,6 +49,9 @@ class RobotDescription:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "inverse_inertia", np.linalg.inv(self.inertia))
+        # Row-major floats of I_b and I_b^-1 for the scalar hot path of the dynamics.
+        object.__setattr__(self, "inertia_scalars", tuple(self.inertia.ravel().tolist()))
+        object.__setattr__(self, "inverse_inertia_scalars", tuple(self.inverse_inertia.ravel().tolist()))
 
     @property
     def cable_count(self) -> int:

@@ -15,17 +15,6 @@ from .description import RobotDescription
 from .kinematics import cross3, omega_to_euler_rate, omega_to_euler_rate_derivative, rotation_zyx
 
 
-def euler_rates(theta: np.ndarray, omega: np.ndarray) -> np.ndarray:
-    """theta_dot = T(theta) omega [rad/s] (scalar form of kinematics.omega_to_euler_rate)."""
-    cp, sp = math.cos(theta[1]), math.sin(theta[1])
-    cy, sy = math.cos(theta[2]), math.sin(theta[2])
-    if abs(cp) < 1e-9:
-        raise ValueError("Euler-angle singularity: pitch = +-90 deg")
-    wx, wy, wz = omega
-    yaw_part = (cy * wx + sy * wy) / cp
-    return np.array((yaw_part, cy * wy - sy * wx, yaw_part * sp + wz))
-
-
 def world_inertia(inertia_body: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """I_w = R I_b R^T [kg m^2]."""
     return rotation @ inertia_body @ rotation.T
@@ -51,41 +40,73 @@ def platform_acceleration(
     cable_wrench: np.ndarray,
     external_wrench: np.ndarray | None = None,
 ) -> np.ndarray:
-    """[v_dot; omega_dot] (6,) from (3) given the cable wrench W tau (6,) [N, N m]."""
+    """[v_dot; omega_dot] (6,) from (3) given the cable wrench W tau (6,) [N, N m], world frame."""
     total = np.array(cable_wrench, dtype=float)
     if external_wrench is not None:
         total += external_wrench
-    out = np.empty(6)
-    _accelerations(description, rotation, omega, total[:3], total[3:], out)
-    return out
+    state = np.zeros(12)
+    state[9:12] = omega
+    return rigid_body_derivative(description, state, rotation, total[:3], total[3:])[6:12]
 
 
-def _accelerations(description: RobotDescription, rotation: np.ndarray, omega: np.ndarray,
-                   force: np.ndarray, torque: np.ndarray, out: np.ndarray) -> None:
-    """Write [v_dot; omega_dot] of (3) into out (6,). Evaluated in the body frame: with
-    omega_b = R^T omega, omega_dot = R I_b^-1 (R^T tau - omega_b x I_b omega_b), which equals
-    I_w^-1 (tau - omega x I_w omega) with I_w = R I_b R^T."""
-    out[0:3] = force / description.mass
-    out[2] -= description.gravity
-    omega_body = omega @ rotation
-    h = description.inertia @ omega_body
-    wb0, wb1, wb2 = omega_body
-    torque_body = torque @ rotation
-    torque_body[0] -= wb1 * h[2] - wb2 * h[1]
-    torque_body[1] -= wb2 * h[0] - wb0 * h[2]
-    torque_body[2] -= wb0 * h[1] - wb1 * h[0]
-    out[3:6] = rotation @ (description.inverse_inertia @ torque_body)
+def body_frame_derivative(description: RobotDescription, state: np.ndarray,
+                          rotation_entries: tuple[float, ...], wrench_body: np.ndarray) -> np.ndarray:
+    """x_dot = [v, T(theta) omega, v_dot, omega_dot] (12,) of (3) for the applied wrench
+    [f_b; tau_b] (6,) [N, N m] about the reference point in the platform frame
+    (f_b = R^T f, tau_b = R^T tau); gravity is added here; rotation_entries: the 9 entries of
+    R = R(theta), row-major (kinematics.rotation_zyx_entries).
+
+    Evaluated in the body frame with omega_b = R^T omega:
+    v_dot = R f_b / m - g e_z,  omega_dot = R I_b^-1 (tau_b - omega_b x I_b omega_b),
+    which equals I_w^-1 (tau - omega x I_w omega) with I_w = R I_b R^T. Scalar arithmetic: for
+    one 12-state this is several times faster than a dozen small numpy calls (the plant
+    evaluates it four times per RK4 step).
+    """
+    _, _, _, _, pitch, yaw, vx, vy, vz, wx, wy, wz = state.tolist()
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_entries
+    fx, fy, fz, tx, ty, tz = wrench_body.tolist()
+    i00, i01, i02, i10, i11, i12, i20, i21, i22 = description.inertia_scalars
+    j00, j01, j02, j10, j11, j12, j20, j21, j22 = description.inverse_inertia_scalars
+    inv_mass = 1.0 / description.mass
+    # omega_b = R^T omega and h_b = I_b omega_b
+    bx = r00 * wx + r10 * wy + r20 * wz
+    by = r01 * wx + r11 * wy + r21 * wz
+    bz = r02 * wx + r12 * wy + r22 * wz
+    hx = i00 * bx + i01 * by + i02 * bz
+    hy = i10 * bx + i11 * by + i12 * bz
+    hz = i20 * bx + i21 * by + i22 * bz
+    # tau_b - omega_b x h_b, then alpha_b = I_b^-1 (...)
+    qx = tx - (by * hz - bz * hy)
+    qy = ty - (bz * hx - bx * hz)
+    qz = tz - (bx * hy - by * hx)
+    ax = j00 * qx + j01 * qy + j02 * qz
+    ay = j10 * qx + j11 * qy + j12 * qz
+    az = j20 * qx + j21 * qy + j22 * qz
+    # theta_dot = T(theta) omega (kinematics.omega_to_euler_rate)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    if abs(cp) < 1e-9:
+        raise ValueError("Euler-angle singularity: pitch = +-90 deg")
+    yaw_part = (cy * wx + sy * wy) / cp
+    return np.array((
+        vx, vy, vz,
+        yaw_part, cy * wy - sy * wx, yaw_part * sp + wz,
+        (r00 * fx + r01 * fy + r02 * fz) * inv_mass,
+        (r10 * fx + r11 * fy + r12 * fz) * inv_mass,
+        (r20 * fx + r21 * fy + r22 * fz) * inv_mass - description.gravity,
+        r00 * ax + r01 * ay + r02 * az,
+        r10 * ax + r11 * ay + r12 * az,
+        r20 * ax + r21 * ay + r22 * az,
+    ))
 
 
 def rigid_body_derivative(description: RobotDescription, state: np.ndarray, rotation: np.ndarray,
                           force: np.ndarray, torque: np.ndarray) -> np.ndarray:
     """x_dot = [v, T(theta) omega, v_dot, omega_dot] (12,) of (3) for the total applied force (3,)
-    [N] and torque (3,) [N m] about the reference point, gravity added here; R = R(theta)."""
-    out = np.empty(12)
-    out[0:3] = state[6:9]
-    out[3:6] = euler_rates(state[3:6], state[9:12])
-    _accelerations(description, rotation, state[9:12], force, torque, out[6:12])
-    return out
+    [N] and torque (3,) [N m] about the reference point in the world frame, gravity added here;
+    R = R(theta). (body_frame_derivative with f_b = R^T f, tau_b = R^T tau.)"""
+    wrench_body = np.concatenate((np.asarray(force, dtype=float) @ rotation, np.asarray(torque, dtype=float) @ rotation))
+    return body_frame_derivative(description, state, rotation.ravel().tolist(), wrench_body)
 
 
 def state_derivative(

@@ -12,18 +12,21 @@ import math
 import numpy as np
 
 
+def rotation_zyx_entries(theta: np.ndarray) -> tuple[float, ...]:
+    """The 9 entries of R = Rz(yaw) Ry(pitch) Rx(roll), row-major, as floats (theta = (roll,
+    pitch, yaw) [rad]); for scalar hot paths that also need R as an array (rotation_zyx)."""
+    roll, pitch, yaw = theta.tolist() if isinstance(theta, np.ndarray) else theta
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr,
+            sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr,
+            -sp, cp * sr, cp * cr)
+
+
 def rotation_zyx(theta: np.ndarray) -> np.ndarray:
     """Rotation matrix R = Rz(yaw) Ry(pitch) Rx(roll) for theta = (roll, pitch, yaw) [rad]."""
-    cr, sr = math.cos(theta[0]), math.sin(theta[0])
-    cp, sp = math.cos(theta[1]), math.sin(theta[1])
-    cy, sy = math.cos(theta[2]), math.sin(theta[2])
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
+    return np.array(rotation_zyx_entries(theta)).reshape(3, 3)
 
 
 def euler_rate_to_omega(theta: np.ndarray) -> np.ndarray:
@@ -78,10 +81,16 @@ def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array((at[1] * bt[2] - at[2] * bt[1], at[2] * bt[0] - at[0] * bt[2], at[0] * bt[1] - at[1] * bt[0]))
 
 
-def summed_moment(lever_arms: np.ndarray, forces: np.ndarray) -> np.ndarray:
-    """sum_i r_i x f_i (3,) for (m, 3) lever arms and forces, via one 3x3 product."""
-    m = lever_arms.T @ forces
-    return np.array((m[1, 2] - m[2, 1], m[2, 0] - m[0, 2], m[0, 1] - m[1, 0]))
+def stacked_wrench_map(lever_arms: np.ndarray) -> np.ndarray:
+    """M (6, 3m) with M @ F.ravel() = [sum_i f_i; sum_i r_i x f_i] for forces F (m, 3) applied at
+    lever arms r_i (m, 3) [m]: blocks [I3; [r_i]x] side by side. One product gives the resultant
+    force and moment of all cables (the plant's Runge-Kutta stages use it with body-frame b_i)."""
+    m = lever_arms.shape[0]
+    out = np.zeros((6, 3 * m))
+    for i, (x, y, z) in enumerate(np.asarray(lever_arms, dtype=float).tolist()):
+        out[0:3, 3 * i:3 * i + 3] = np.eye(3)
+        out[3:6, 3 * i:3 * i + 3] = ((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0))
+    return out
 
 
 def anchor_velocities(velocity: np.ndarray, omega: np.ndarray, lever_arms: np.ndarray) -> np.ndarray:

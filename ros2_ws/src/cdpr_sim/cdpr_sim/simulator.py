@@ -7,8 +7,9 @@ Per plant step of length dt (10 ms at 100 Hz), split into `substeps` RK4 steps:
   tau(s) = tau_cmd + (tau_0 - tau_cmd) exp(-s / T) (exact first-order lag);
 - each RK4 stage builds the cable geometry with the wrap memory of the step start (the set of
   wrapped cables changes only between steps: onset and unwrap are detected at step ends) and
-  the obstacle pose at the stage time, forms W from the first free segment at each anchor and
-  evaluates x_dot with cdpr_model.dynamics.rigid_body_derivative and the injected external wrench;
+  the obstacle pose at the stage time, sums the cable forces along the first free segment at
+  each anchor and evaluates x_dot with cdpr_model.dynamics.body_frame_derivative and the
+  injected external wrench;
 - at the step end the wrap memory is updated (onset, side, unwrap).
 Measurements (as sensors would give them): pose/twist, true wrapped cable lengths and rates
 (encoders), applied tensions; optional seeded Gaussian noise, quantisation and latency.
@@ -23,12 +24,12 @@ from typing import Any, Mapping
 import numpy as np
 
 from cdpr_model.description import DescriptionError, RobotDescription
-from cdpr_model.dynamics import rigid_body_derivative
+from cdpr_model.dynamics import body_frame_derivative
 from cdpr_model.feasibility import hold_wrench, wrench_feasibility
-from cdpr_model.kinematics import anchor_velocities, rotation_zyx, straight_wrench_matrix, summed_moment
+from cdpr_model.kinematics import anchor_velocities, rotation_zyx, rotation_zyx_entries, stacked_wrench_map, straight_wrench_matrix
 from cdpr_model.scenario import Scenario
 
-from .wrapping import CableGeometry, Cylinder, WrapMemory, anchor_units, cable_geometry, obstacle_force, update_memory
+from .wrapping import CableGeometry, Cylinder, WrapMemory, advance_wrap, anchor_unit, cable_geometry, obstacle_force
 
 
 @dataclass(frozen=True)
@@ -110,6 +111,9 @@ def initial_state(scenario: Scenario) -> np.ndarray:
     return np.concatenate((scenario.start_position, scenario.start_orientation, np.zeros(6)))
 
 
+_ONES3 = np.ones(3)  # row sums by a product: faster than einsum for (8, 3)
+
+
 class PlantSimulator:
     """Fixed-step simulator of the platform with wrapping cables; deterministic for a seed."""
 
@@ -129,8 +133,10 @@ class PlantSimulator:
         self._delay: deque[Measurement] = deque()
         self._static_obstacle: Cylinder | None = None
         self._has_push = scenario.push is not None
-        self._sides = [0] * m
-        self._any_wrapped = False
+        self._wrench_map = stacked_wrench_map(self.model.anchors)
+        self._exit_point_list = self.model.exit_points.tolist()
+        self._anchor_list = self.model.anchors.tolist()
+        self._wrapped_cables: list = []
         self._geometry = self._geometry_at(self.state, 0.0, self.memory)
 
     # ---- geometry ---------------------------------------------------------------------
@@ -162,23 +168,46 @@ class PlantSimulator:
 
     # ---- dynamics ---------------------------------------------------------------------
     def _derivative(self, state: np.ndarray, t: float, tensions: np.ndarray) -> np.ndarray:
-        """x_dot of (3) with the wrapped cable directions (same equations as
-        cdpr_model.dynamics.state_derivative: rigid_body_derivative on the summed cable forces)."""
+        """x_dot of (3) with the wrapped cable directions (the equations of
+        cdpr_model.dynamics.state_derivative), evaluated in the platform frame.
+
+        With c_i = R^T (A_i - p) the exit points seen from the platform, a straight cable pulls
+        along d_i = c_i - b_i with weight tau_i / |d_i|; a wrapped cable along R^T u_i (u_i the
+        unit vector from B_i towards D_i) with weight tau_i. f_b = sum w_i d_i and
+        tau_b = sum b_i x (w_i d_i) (one product with kinematics.stacked_wrench_map) go to
+        body_frame_derivative (no lever arms in the world)."""
         model = self.model
-        rotation = rotation_zyx(state[3:6])
-        lever = model.anchors @ rotation.T
-        if self._any_wrapped:
-            units = anchor_units(model.exit_points, state[0:3] + lever, self.obstacle_at(t), self.memory, self._sides)
-            forces = units * tensions[:, None]
-        else:  # straight cables: tau_i (A_i - B_i) / |A_i - B_i| without forming the unit vectors
-            diff = model.exit_points - state[0:3] - lever
-            forces = diff * (tensions / np.sqrt(np.einsum("ij,ij->i", diff, diff)))[:, None]
-        force = forces.sum(axis=0)
-        torque = summed_moment(lever, forces)
+        entries = rotation_zyx_entries(state[3:6])
+        rotation = np.array(entries).reshape(3, 3)
+        directions = (model.exit_points - state[0:3]) @ rotation - model.anchors
+        weights = tensions / np.sqrt((directions * directions) @ _ONES3)
+        if self._wrapped_cables:  # scalar code: usually one cable, cheaper than numpy glue
+            cylinder = self.obstacle_at(t)
+            r00, r01, r02, r10, r11, r12, r20, r21, r22 = entries
+            px, py, pz = state[0:3].tolist()
+            for i, side, arc, a_pt, (bx, by, bz) in self._wrapped_cables:
+                b_pt = (px + r00 * bx + r01 * by + r02 * bz, py + r10 * bx + r11 * by + r12 * bz,
+                        pz + r20 * bx + r21 * by + r22 * bz)
+                unit = anchor_unit(a_pt, b_pt, cylinder, side, arc)
+                if unit is not None:
+                    ux, uy, uz = unit
+                    directions[i] = (r00 * ux + r10 * uy + r20 * uz, r01 * ux + r11 * uy + r21 * uz,
+                                     r02 * ux + r12 * uy + r22 * uz)
+                    weights[i] = tensions[i]
+        wrench = self._wrench_map @ (directions * weights[:, None]).ravel()
         if self._has_push:
             push = self.external_wrench(t)
-            force, torque = force + push[:3], torque + push[3:]
-        return rigid_body_derivative(model, state, rotation, force, torque)
+            wrench[:3] += push[:3] @ rotation
+            wrench[3:] += push[3:] @ rotation
+        return body_frame_derivative(model, state, entries, wrench)
+
+    def _wrapped_cable_list(self) -> list:
+        """(i, side, arc, A_i, b_i) as plain floats for the cables the memory holds wrapped."""
+        if self.scenario.obstacle is None:
+            return []
+        exit_points, anchors = self._exit_point_list, self._anchor_list
+        return [(i, side, arc, exit_points[i], anchors[i])
+                for i, (side, arc) in enumerate(zip(self.memory.side.tolist(), self.memory.arc.tolist())) if side]
 
     def _tension_at(self, start: np.ndarray, command: np.ndarray, elapsed: float) -> np.ndarray:
         lag = self.config.winch_time_constant
@@ -188,14 +217,14 @@ class PlantSimulator:
 
     def step(self, tension_command: np.ndarray) -> None:
         """Advance one plant period with the commanded tensions [N] held (zero-order hold)."""
-        command = np.asarray(tension_command, dtype=float)
-        if command.shape != self.applied_tensions.shape or not np.all(np.isfinite(command)):
+        command = np.array(tension_command, dtype=float)  # a copy: applied_tensions may alias it
+        if command.shape != self.applied_tensions.shape or not np.isfinite(command).all():
             raise ValueError(f"tension command must be {self.applied_tensions.size} finite values")
         slack = command < 0.0
-        self.slack_count += int(np.count_nonzero(slack))
-        command = np.where(slack, 0.0, command)
-        self._sides = self.memory.side.tolist()
-        self._any_wrapped = self.scenario.obstacle is not None and any(self._sides)
+        if slack.any():
+            self.slack_count += int(np.count_nonzero(slack))
+            command[slack] = 0.0
+        self._wrapped_cables = self._wrapped_cable_list()
         h = self.dt / self.config.substeps
         t0 = self.time
         tau0 = self.applied_tensions
@@ -210,15 +239,21 @@ class PlantSimulator:
             k2 = self._derivative(x + 0.5 * h * k1, ts + 0.5 * h, tau_m)
             k3 = self._derivative(x + 0.5 * h * k2, ts + 0.5 * h, tau_m)
             k4 = self._derivative(x + h * k3, ts + h, tau_b)
-            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            # x + h/6 (k1 + 2 k2 + 2 k3 + k4), in place on the stage results
+            k2 += k3
+            k2 *= 2.0
+            k2 += k1
+            k2 += k4
+            k2 *= h / 6.0
+            k2 += x
+            x = k2
         self.state = x
         self.applied_tensions = self._tension_at(tau0, command, self.dt)
         self.step_index += 1
         t1 = self.time
         rotation = rotation_zyx(x[3:6])
         anchors = x[0:3] + self.model.anchors @ rotation.T
-        self.memory = update_memory(self.model.exit_points, anchors, self.obstacle_at(t1), self.memory)
-        self._geometry = self._geometry_at(x, t1, self.memory, rotation)
+        self.memory, self._geometry = advance_wrap(self.model.exit_points, anchors, self.obstacle_at(t1), self.memory)
 
     # ---- outputs ----------------------------------------------------------------------
     def length_rates(self) -> np.ndarray:

@@ -51,6 +51,8 @@ __all__ = [
     "CableGeometry",
     "cable_geometry",
     "update_memory",
+    "advance_wrap",
+    "anchor_unit",
     "obstacle_force",
     "wrapped_path",
 ]
@@ -370,56 +372,60 @@ def cable_geometry(A: np.ndarray, B: np.ndarray, cylinder: Optional[Cylinder],
     """
     A = _as_points(A, "A")
     B = _as_points(B, "B")
+    side_list = memory.side.tolist()
+    if len(side_list) != A.shape[0]:
+        raise ValueError(f"memory has {len(side_list)} cables, A and B have {A.shape[0]}")
+    solved = []
+    if cylinder is not None and any(side_list):
+        arc_prev = memory.arc.tolist()
+        for i, s in enumerate(side_list):
+            if s != 0:
+                res = _closed_form(A[i].tolist(), B[i].tolist(), cylinder, s, arc_prev[i])
+                if res is not None:
+                    solved.append((i, res))
+    return _assemble_geometry(A, B, solved)
+
+
+def _assemble_geometry(A: np.ndarray, B: np.ndarray, solved: Sequence[Tuple[int, _Wrap]]) -> CableGeometry:
+    """CableGeometry with straight cables except the ``(i, closed form)`` pairs in ``solved``."""
     diff = A - B
     straight = np.sqrt(np.einsum("ij,ij->i", diff, diff))
     u_anchor = diff / straight[:, None]
     m = straight.shape[0]
-    side = memory.side
-    if side.shape[0] != m:
-        raise ValueError(f"memory has {side.shape[0]} cables, A and B have {m}")
     length = straight.copy()
     u_exit = -u_anchor
     wrapped = np.zeros(m, dtype=bool)
     arc = np.zeros(m)
     point_c = A.copy()
     point_d = B.copy()
-    side_list = side.tolist()
-    if cylinder is not None and any(side_list):
-        arc_prev = memory.arc.tolist()
-        for i, s in enumerate(side_list):
-            if s == 0:
-                continue
-            res = _closed_form(A[i].tolist(), B[i].tolist(), cylinder, s, arc_prev[i])
-            if res is None:
-                continue
-            length[i] = res[0]
-            arc[i] = res[1]
-            point_c[i] = res[2]
-            point_d[i] = res[3]
-            u_exit[i] = res[4]
-            u_anchor[i] = res[5]
-            wrapped[i] = True
+    for i, res in solved:
+        length[i] = res[0]
+        arc[i] = res[1]
+        point_c[i] = res[2]
+        point_d[i] = res[3]
+        u_exit[i] = res[4]
+        u_anchor[i] = res[5]
+        wrapped[i] = True
     return CableGeometry(length=length, straight_length=straight, unit_at_anchor=u_anchor,
                          unit_at_exit=u_exit, wrapped=wrapped, point_c=point_c,
                          point_d=point_d, arc=arc)
 
 
-def anchor_units(A: np.ndarray, B: np.ndarray, cylinder: Optional[Cylinder], memory: WrapMemory,
-                 side_list: Sequence[int]) -> np.ndarray:
-    """Only ``unit_at_anchor`` of :func:`cable_geometry` (same rules), for Runge-Kutta stages.
+def anchor_unit(a_pt: Sequence[float], b_pt: Sequence[float], cylinder: Cylinder, side: int,
+                arc_prev: float) -> Optional[Tuple[float, float, float]]:
+    """``unit_at_anchor`` of one cable wrapped on ``side`` (rules of :func:`cable_geometry`), or
+    ``None`` when it is straight at this configuration; for Runge-Kutta stages.
 
-    ``side_list`` is ``memory.side.tolist()`` computed once per plant step by the caller;
-    inputs are not re-validated (the caller passes (m, 3) float arrays).
+    Args:
+        a_pt, b_pt: exit point A and anchor B as 3 floats [m], world.
+        cylinder: the obstacle at this time.
+        side: the memory's wrap direction (+1 or -1); arc_prev: the memory's dphi [rad].
+
+    Returns:
+        The unit vector from B towards D (world) as 3 floats, or ``None``.
     """
-    diff = A - B
-    units = diff / np.sqrt(np.einsum("ij,ij->i", diff, diff))[:, None]
-    if cylinder is not None:
-        for i, s in enumerate(side_list):
-            if s:
-                res = _closed_form(A[i].tolist(), B[i].tolist(), cylinder, s, float(memory.arc[i]))
-                if res is not None:
-                    units[i] = res[5]
-    return units
+    res = _closed_form(a_pt, b_pt, cylinder, side, arc_prev)
+    return None if res is None else res[5]
 
 
 def update_memory(A: np.ndarray, B: np.ndarray, cylinder: Optional[Cylinder],
@@ -446,18 +452,31 @@ def update_memory(A: np.ndarray, B: np.ndarray, cylinder: Optional[Cylinder],
     Returns:
         The new :class:`WrapMemory`.
     """
+    return advance_wrap(A, B, cylinder, memory)[0]
+
+
+def advance_wrap(A: np.ndarray, B: np.ndarray, cylinder: Optional[Cylinder],
+                 memory: WrapMemory) -> Tuple[WrapMemory, CableGeometry]:
+    """:func:`update_memory` and :func:`cable_geometry` with the new memory in one pass (each
+    wrapped cable's closed form is solved once): what the plant does at the end of every step.
+
+    Returns:
+        ``(new memory, geometry)``, identical to ``(update_memory(...), cable_geometry(A, B,
+        cylinder, update_memory(...)))``.
+    """
     A = _as_points(A, "A")
     B = _as_points(B, "B")
     m = A.shape[0]
     if memory.side.shape[0] != m:
         raise ValueError(f"memory has {memory.side.shape[0]} cables, A and B have {m}")
     if cylinder is None:
-        return WrapMemory.unwrapped(m)
+        return WrapMemory.unwrapped(m), _assemble_geometry(A, B, ())
     # Scalar loop: for m = 8 plain floats beat numpy on the per-cable onset test.
     side = memory.side.tolist()
     arc = memory.arc.tolist()
     a_all = A.tolist()
     b_all = B.tolist()
+    solved = []
     for i in range(m):
         a_i = a_all[i]
         b_i = b_all[i]
@@ -468,6 +487,7 @@ def update_memory(A: np.ndarray, B: np.ndarray, cylinder: Optional[Cylinder],
                 arc[i] = 0.0
             else:
                 arc[i] = res[1]
+                solved.append((i, res))
             continue
         hits, s = _segment_hits_cylinder(a_i, b_i, cylinder)
         if not hits:
@@ -476,7 +496,8 @@ def update_memory(A: np.ndarray, B: np.ndarray, cylinder: Optional[Cylinder],
         if res is not None:
             side[i] = s
             arc[i] = res[1]
-    return _memory(side, arc)
+            solved.append((i, res))
+    return _memory(side, arc), _assemble_geometry(A, B, solved)
 
 
 def obstacle_force(geometry: CableGeometry, A: np.ndarray, B: np.ndarray,
