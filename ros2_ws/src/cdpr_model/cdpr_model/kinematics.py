@@ -68,10 +68,19 @@ def anchors_world(position: np.ndarray, rotation: np.ndarray, anchors: np.ndarra
     return position + anchors @ rotation.T
 
 
+_ONES3 = np.ones(3)
+
+
+def row_norms(vectors: np.ndarray) -> np.ndarray:
+    """Euclidean norms of the rows of an (m, 3) array (row sums by a product: for m = 8 faster
+    than np.linalg.norm or einsum)."""
+    return np.sqrt((vectors * vectors) @ _ONES3)
+
+
 def straight_cables(exit_points: np.ndarray, anchor_points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Straight cable lengths ||A_i - B_i|| [m] (m,) and unit vectors from B_i towards A_i (m, 3)."""
     vectors = exit_points - anchor_points
-    lengths = np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
+    lengths = row_norms(vectors)
     return lengths, vectors / lengths[:, None]
 
 

@@ -26,7 +26,7 @@ import numpy as np
 from cdpr_model.description import DescriptionError, RobotDescription
 from cdpr_model.dynamics import body_frame_derivative
 from cdpr_model.feasibility import hold_wrench, wrench_feasibility
-from cdpr_model.kinematics import anchor_velocities, rotation_zyx, rotation_zyx_entries, stacked_wrench_map, straight_wrench_matrix
+from cdpr_model.kinematics import anchor_velocities, rotation_zyx, rotation_zyx_entries, row_norms, stacked_wrench_map, straight_wrench_matrix
 from cdpr_model.scenario import Scenario
 
 from .wrapping import CableGeometry, Cylinder, WrapMemory, advance_wrap, anchor_unit, cable_geometry, obstacle_force
@@ -111,9 +111,6 @@ def initial_state(scenario: Scenario) -> np.ndarray:
     return np.concatenate((scenario.start_position, scenario.start_orientation, np.zeros(6)))
 
 
-_ONES3 = np.ones(3)  # row sums by a product: faster than einsum for (8, 3)
-
-
 class PlantSimulator:
     """Fixed-step simulator of the platform with wrapping cables; deterministic for a seed."""
 
@@ -180,7 +177,7 @@ class PlantSimulator:
         entries = rotation_zyx_entries(state[3:6])
         rotation = np.array(entries).reshape(3, 3)
         directions = (model.exit_points - state[0:3]) @ rotation - model.anchors
-        weights = tensions / np.sqrt((directions * directions) @ _ONES3)
+        weights = tensions / row_norms(directions)
         if self._wrapped_cables:  # scalar code: usually one cable, cheaper than numpy glue
             cylinder = self.obstacle_at(t)
             r00, r01, r02, r10, r11, r12, r20, r21, r22 = entries

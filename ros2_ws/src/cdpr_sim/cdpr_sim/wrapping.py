@@ -45,6 +45,8 @@ from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
+from cdpr_model.kinematics import row_norms
+
 __all__ = [
     "Cylinder",
     "WrapMemory",
@@ -389,7 +391,7 @@ def cable_geometry(A: np.ndarray, B: np.ndarray, cylinder: Optional[Cylinder],
 def _assemble_geometry(A: np.ndarray, B: np.ndarray, solved: Sequence[Tuple[int, _Wrap]]) -> CableGeometry:
     """CableGeometry with straight cables except the ``(i, closed form)`` pairs in ``solved``."""
     diff = A - B
-    straight = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+    straight = row_norms(diff)
     u_anchor = diff / straight[:, None]
     m = straight.shape[0]
     length = straight.copy()
