@@ -18,7 +18,7 @@ stamp of the state it was computed from):
   state s to tension_cmd(s) reaching a subscriber (the recorder stands in for the plant: both
   subscribe the same topic on the same host, so the recorder's receive time approximates the
   plant's). Split into state transport (recv(state s) - s), controller (recv(wrench_cmd s) -
-  recv(state s): waiting for the controller's own 50 Hz timer + compute + publish) and allocator
+  recv(state s): state callback, event-driven tick on every control-tick state, publish) and allocator
   (recv(tension_cmd s) - recv(wrench_cmd s)).
 - timer_jitter_s: period error of the plant's 100 Hz timer, diff(state stamps) - 10 ms (the
   stamp is taken right after the step, so step-time variation is included); p99 of |error|.
@@ -342,8 +342,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                                target="p99 <= 2 ms", check=("p99", "<=", TARGET_LATENCY_P99),
                                command=cmd_text, load=load,
                                notes=(f"{args.realtime} realtime runs; per-run medians "
-                                      f"{', '.join(f'{np.median(x) * 1e3:.2f} ms' for x in lat)} (the controller's 50 Hz timer "
-                                      f"phase against the plant's 100 Hz timer is fixed within a run and differs between runs); "
+                                      f"{', '.join(f'{np.median(x) * 1e3:.2f} ms' for x in lat)} (the controller ticks when a "
+                                      f"control-tick state arrives); "
                                       f"commands not matching a recorded state after the recorder matched (cross-talk check): "
                                       f"{unmatched}; first tension_cmd "
                                       + ", ".join(f"{i['plant_ready_to_first_command_s']:.2f}" for i in infos
@@ -356,7 +356,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                                target="p99 <= 2 ms", check=("p99", "<=", TARGET_LATENCY_P99), command=cmd_text, load=load,
                                notes="includes the recorder's start-up backlog (receive times late by up to seconds)"))
             for label, parts in (("stage: state transport (plant -> subscriber)", trans),
-                                 ("stage: controller (timer wait + compute + publish)", ctl),
+                                 ("stage: controller (state callback + tick + publish)", ctl),
                                  ("stage: allocator (compute + publish)", alloc)):
                 rows.append(figure("loop_latency_s", label, "s", np.concatenate(parts), command=cmd_text, load=load,
                                    notes="stage boundaries are the recorder's callback times, which lag arrival when the "
