@@ -17,6 +17,8 @@ from cdpr_sim.wrapping import (  # noqa: E402
     CableGeometry,
     Cylinder,
     WrapMemory,
+    advance_wrap,
+    anchor_unit,
     cable_geometry,
     obstacle_force,
     update_memory,
@@ -203,6 +205,32 @@ def test_continuity_through_onset_and_unwrap():
     # The transition steps are no rougher than the ordinary ones.
     ordinary = np.delete(du, transitions)
     assert du[transitions].max() <= 2.0 * ordinary.max()
+
+
+def test_advance_wrap_equals_update_then_geometry_through_onset_and_unwrap():
+    """The plant's one-pass step end (advance_wrap) against update_memory followed by
+    cable_geometry with the new memory, and the RK-stage anchor_unit against the geometry, on a
+    sweep of two cables (one wraps and unwraps, one never touches) - bit for bit."""
+    cyl = Cylinder(center=ORIGIN, axis=Z, radius=0.05, length=0.6)
+    a = np.array([[-2.0, 0.0, 0.1], [-2.0, 1.0, 0.1]])
+    mem = WrapMemory.unwrapped(2)
+    seen = set()
+    for y in np.concatenate([np.arange(-0.3, 0.1, 2e-3), np.arange(0.1, -0.3, -2e-3)]):
+        b = np.array([[1.5, y, -0.1], [1.5, 1.0 + y, -0.1]])
+        new_mem, geo = advance_wrap(a, b, cyl, mem)
+        ref_mem = update_memory(a, b, cyl, mem)
+        ref_geo = cable_geometry(a, b, cyl, ref_mem)
+        np.testing.assert_array_equal(new_mem.side, ref_mem.side)
+        np.testing.assert_array_equal(new_mem.arc, ref_mem.arc)
+        for name in ("length", "straight_length", "unit_at_anchor", "unit_at_exit", "wrapped", "point_c", "point_d", "arc"):
+            np.testing.assert_array_equal(getattr(geo, name), getattr(ref_geo, name), err_msg=name)
+        for i, side in enumerate(new_mem.side.tolist()):
+            if side:
+                unit = anchor_unit(a[i].tolist(), b[i].tolist(), cyl, side, float(new_mem.arc[i]))
+                np.testing.assert_array_equal(unit, geo.unit_at_anchor[i])
+        seen.add(tuple(geo.wrapped.tolist()))
+        mem = new_mem
+    assert seen == {(False, False), (True, False)}
 
 
 def test_side_kept_past_the_axis_and_arc_beyond_pi():
