@@ -20,6 +20,9 @@ stamp of the state it was computed from):
   plant's). Split into state transport (recv(state s) - s), controller (recv(wrench_cmd s) -
   recv(state s): state callback, event-driven tick on every control-tick state, publish) and allocator
   (recv(tension_cmd s) - recv(wrench_cmd s)).
+  The plant also measures the loop latency itself (tension_cmd callback time - the stamp of its
+  state, on its own clock, every command of the run; its end-of-run log line): that row is the
+  latency as the consumer of the commands sees it; its p99 is the largest per-run p99.
 - timer_jitter_s: period error of the plant's 100 Hz timer, diff(state stamps) - 10 ms (the
   stamp is taken right after the step, so step-time variation is included); p99 of |error|.
 - rss_bytes / cpu_fraction: psutil on the node processes started by that run (found by the
@@ -211,6 +214,19 @@ def log_times(log: Path, needle: str) -> list[float]:
     return out
 
 
+_PLANT_LATENCY = re.compile(r"loop latency .* over (\d+) commands: median ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms")
+
+
+def plant_loop_latency(log: Path) -> dict | None:
+    """The realtime plant's own loop-latency summary (its end-of-run log line) [s], or None."""
+    for line in log.read_text(errors="replace").splitlines():
+        m = _PLANT_LATENCY.search(line)
+        if m:
+            return {"samples": int(m.group(1)), "median": float(m.group(2)) * 1e-3, "p99": float(m.group(3)) * 1e-3,
+                    "max": float(m.group(4)) * 1e-3}
+    return None
+
+
 # ---- realtime bag analysis ---------------------------------------------------------------------
 def realtime_bag(bag: Path) -> dict:
     from cdpr_bringup.bagio import cdr_leading_stamp_ns, read_bag
@@ -330,6 +346,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 info.update({"latency": stats(b["latency"]), "usage": usage, "command_wall_s": r["wall_s"],
                              "grid_offset": stats(b["grid_offset"]),
                              "late_over_5ms": int(np.count_nonzero(b["period_error"] > 5e-3))})
+                info["plant_loop_latency"] = plant_loop_latency(out / "logs" / "plant.log")
                 infos.append(info)
                 print(f"  realtime run {i}: {b['commands']} commands ({b['command_rate_hz'] or 0:.1f} Hz, first "
                       f"{info['plant_ready_to_first_command_s'] or 0:.2f} s after 'plant ready'), latency median {np.median(b['latency']) * 1e3:.2f} ms, "
@@ -337,6 +354,18 @@ def main(argv: list[str] | None = None) -> list[dict]:
             raw["realtime"] = infos
             cmd_text = "cd /work/main && . scripts/env.sh && export ROS_DOMAIN_ID=<private> && python -m cdpr_bringup run reference --mode realtime --out DIR --quiet"
             unmatched = sum(i["unmatched_commands"] for i in infos)
+            at_plant = [i["plant_loop_latency"] for i in infos if i["plant_loop_latency"]]
+            if at_plant:
+                rows.append(figure(
+                    "loop_latency_s", "at the plant: tension_cmd callback - stamp of its state (plant clock; p99 = largest per-run p99)", "s",
+                    summary={"n": sum(x["samples"] for x in at_plant), "min": None,
+                             "median": float(np.median([x["median"] for x in at_plant])), "mean": None, "p90": None,
+                             "p99": max(x["p99"] for x in at_plant), "max": max(x["max"] for x in at_plant)},
+                    target="p99 <= 2 ms", check=("p99", "<=", TARGET_LATENCY_P99), command=cmd_text, load=load,
+                    notes=("the plant's own measurement over every command of a run (its 'loop latency' log line and "
+                           "/diagnostics loop_latency.*), per run median / p99 / max: "
+                           + "; ".join(f"{x['median'] * 1e3:.2f} / {x['p99'] * 1e3:.2f} / {x['max'] * 1e3:.2f} ms" for x in at_plant)),
+                    extra={"per_run": at_plant}))
             L = np.concatenate(lat)
             rows.append(figure("loop_latency_s", "state published -> tension_cmd received (steady: from 1 s after the first command)", "s", L,
                                target="p99 <= 2 ms", check=("p99", "<=", TARGET_LATENCY_P99),

@@ -37,13 +37,16 @@ def test_emergency_stop_clamp_reject_and_watchdog_through_the_node():
         command = HOLD.copy()
         command[0] += 0.5
 
-        def stream(seconds: float, values: np.ndarray = command) -> None:
-            end, sent = time.monotonic() + seconds, 0.0
+        def stream(seconds: float, values: np.ndarray = command, age_ns: int | None = None) -> int:
+            """Publish `values` at 50 Hz, unstamped or stamped `age_ns` before now; return the count."""
+            end, sent, count = time.monotonic() + seconds, 0.0, 0
             while time.monotonic() < end:
                 if time.monotonic() - sent >= 0.02:
-                    pub.publish(tensions_to_msg(values, 0))
-                    sent = time.monotonic()
+                    stamp = 0 if age_ns is None else node.get_clock().now().nanoseconds - age_ns
+                    pub.publish(tensions_to_msg(values, stamp))
+                    sent, count = time.monotonic(), count + 1
                 ex.spin_once(timeout_sec=0.005)
+            return count
 
         def latest(key: str) -> str | None:
             return next((d[key] for d in reversed(diags) if key in d), None)
@@ -51,6 +54,11 @@ def test_emergency_stop_clamp_reject_and_watchdog_through_the_node():
         assert spin_until(ex, lambda: len(efforts) > 10, 20.0, procs)
         stream(0.5)
         assert latest("safety.state") == "NORMAL"
+        assert latest("loop_latency.samples") is None  # unstamped commands have no latency
+        # commands stamped as if computed from a state 5 ms old: the plant reports >= 5 ms + transport
+        sent = stream(1.2, age_ns=5_000_000)
+        assert 0.8 * sent <= int(latest("loop_latency.samples")) <= sent
+        assert 0.005 <= float(latest("loop_latency.median_s")) <= float(latest("loop_latency.p99_s")) < 0.05
         np.testing.assert_allclose(efforts[-1], command, atol=1e-12)
         future = estop.call_async(SetBool.Request(data=True))
         assert spin_until(ex, future.done, 5.0) and future.result().success and "ESTOP" in future.result().message

@@ -9,7 +9,10 @@ The plant talks to a backend (cdpr_sim.backends: `backend:=sim` PlantSimulator i
 Modes: lockstep (sim backend only; publishes /clock; on control ticks waits for the tension_cmd
 stamped with the current state; waits before step 0 until its peers are matched; no watchdog)
 and realtime (sim: 100 Hz wall timer; socket: one cycle per measurement frame of the drives;
-zero-order hold of the latest valid command, watchdog on wall-clock time).
+zero-order hold of the latest valid command, watchdog on wall-clock time). In realtime the plant
+measures the loop latency as it sees it, (receive time of tension_cmd) - (stamp of the state it
+was computed from), on its own clock, and reports median / p99 / max over the last 6000 commands
+in /diagnostics (loop_latency.*) and at the end of a run (unstamped commands are not counted).
 Safety state changes are logged and published on /diagnostics at once (besides the 1 Hz report).
 """
 from __future__ import annotations
@@ -18,6 +21,7 @@ import math
 import sys
 import threading
 import time
+from collections import deque
 from functools import wraps
 
 import numpy as np
@@ -116,6 +120,7 @@ class PlantNode(CdprNode):
         self.exit_code = 0
         self.wait_since = time.monotonic()
         self.step_wall: list[float] = []
+        self.loop_latency_ns: deque[int] = deque(maxlen=6000)  # realtime: tension_cmd receive - its stamp
         self.published = 0          # measurements published (plant steps in realtime)
         self.measurement: Measurement | None = None
         self.backend_ok = True
@@ -205,6 +210,8 @@ class PlantNode(CdprNode):
             return
         stamp = stamp_to_ns(msg.header.stamp)
         if self.mode == "realtime":
+            if stamp > 0:  # unstamped commands (e.g. typed by hand) have no latency
+                self.loop_latency_ns.append(self.get_clock().now().nanoseconds - stamp)
             self.safety.submit(tensions, self.safety_time())
             self.counters["commands"] += 1
             self.report_transitions()
@@ -300,6 +307,7 @@ class PlantNode(CdprNode):
         self.step_and_publish()
         if self.stop_at_end and self.backend.step_index >= self.last_step:
             self.get_logger().info(f"run complete at t = {self.backend.time:.2f} s")
+            self.log_loop_latency()
             self.finished = True
 
     @locked
@@ -320,7 +328,17 @@ class PlantNode(CdprNode):
         self.report_transitions()
         if self.stop_at_end and self.published >= self.last_step + 1:
             self.get_logger().info(f"run complete after {self.published} measurements")
+            self.log_loop_latency()
             self.finished = True
+
+    def log_loop_latency(self) -> None:
+        summary = self.loop_latency_summary()
+        if summary:
+            self.publish_diagnostics()
+            self.get_logger().info(
+                f"loop latency (tension_cmd received - its state's stamp) over {summary['samples']} commands: median "
+                f"{float(summary['median_s']) * 1e3:.2f} ms, p99 {float(summary['p99_s']) * 1e3:.2f} ms, "
+                f"max {float(summary['max_s']) * 1e3:.2f} ms")
 
     @locked
     def check_backend(self) -> None:
@@ -431,8 +449,19 @@ class PlantNode(CdprNode):
             self.set_value(key, value)
         if self.step_wall:
             self.set_value("step_time_median_s", f"{float(np.median(self.step_wall[-1000:])):.6f}")
+        for key, value in self.loop_latency_summary().items():
+            self.set_value(f"loop_latency.{key}", value)
         self.set_safety_diagnostics()
         super().publish_diagnostics()
+
+    def loop_latency_summary(self) -> dict[str, str]:
+        """Realtime: samples, median, p99, max [s] of tension_cmd receive time - its stamp."""
+        if not self.loop_latency_ns:
+            return {}
+        seconds = np.asarray(self.loop_latency_ns, dtype=float) * 1e-9
+        median, p99 = np.percentile(seconds, [50, 99])
+        return {"samples": str(seconds.size), "median_s": f"{median:.6f}", "p99_s": f"{p99:.6f}",
+                "max_s": f"{seconds.max():.6f}"}
 
     def set_safety_diagnostics(self) -> None:
         """safety.* values and the node's level: ERROR for ESTOP or lost drives, WARN in SAFE_HOLD."""
