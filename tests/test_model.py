@@ -43,6 +43,8 @@ def _base():
     (lambda d: d["assumed"].update(tension_min=100.0), "tension_min"),
     (lambda d: d.update(exit_points=[[0, 0, "x"]] * 8), "exit_points"),
     (lambda d: d.pop("exit_points"), "exit_points"),
+    (lambda d: d.update(pulley_radius=0.02), "pulley_radius.*not modelled"),
+    (lambda d: d.update(pulley_radius=-0.02), "pulley_radius"),
 ])
 def test_invalid_description_names_the_field(mutate, field):
     data = _base()

@@ -30,7 +30,7 @@ class RobotDescription:
     anchors: (m, 3) platform anchor points b_i in the platform frame [m].
     mass: platform mass [kg]. inertia: (3, 3) body-frame inertia about the reference point [kg m^2].
     tension_min / tension_max: (m,) tension limits [N]. pulley_radius: swivel pulley radius [m]
-    (0 = fixed exit points). gravity: [m/s^2].
+    (only 0 = fixed exit points is accepted: the pulley geometry is not modelled). gravity: [m/s^2].
     """
 
     name: str
@@ -130,6 +130,10 @@ def description_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Ro
     _require(bool(np.all(t_min < t_max)), "tension_min", "must be below tension_max for every cable")
     pulley = float(merged.get("pulley_radius", 0.0))
     _require(np.isfinite(pulley) and pulley >= 0, "pulley_radius", "must be >= 0 m (0 = fixed exit points)")
+    # DESIGN section 5 makes the swivel-pulley exit geometry optional; this stack does not model it,
+    # so a non-zero radius would silently be ignored: refuse it instead.
+    _require(pulley == 0.0, "pulley_radius",
+             "swivel-pulley exit geometry is not modelled by this stack; set 0 (fixed exit points A_i)")
     gravity = float(merged.get("gravity", GRAVITY))
     _require(np.isfinite(gravity) and gravity >= 0, "gravity", "must be >= 0 m/s^2")
     frame = merged.get("frame") or {}

@@ -101,7 +101,9 @@ class TrajectorySpec:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A complete scenario; times in s, positions in m, angles in rad."""
+    """A complete scenario; times in s, positions in m, angles in rad. payload_mass [kg]: the
+    plant's platform mass when it differs from the description (the controllers keep the
+    description's); the inertia is kept (a point payload at the reference point)."""
 
     name: str
     robot: RobotDescription

@@ -38,5 +38,5 @@ assumed:
   tension_min: 1.0                           # N
   tension_max: 100.0                         # N
 # Description fields read by cdpr_model.load_description (values from `assumed` above apply):
-pulley_radius: 0.0                           # m, fixed exit points (published data give exit points only)
+pulley_radius: 0.0                           # m, fixed exit points (published data give exit points only; > 0 is refused)
 gravity: 9.81                                # m/s^2
