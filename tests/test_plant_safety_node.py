@@ -56,8 +56,11 @@ def test_emergency_stop_clamp_reject_and_watchdog_through_the_node():
         assert latest("safety.state") == "NORMAL"
         assert latest("loop_latency.samples") is None  # unstamped commands have no latency
         # commands stamped as if computed from a state 5 ms old: the plant reports >= 5 ms + transport
-        sent = stream(1.2, age_ns=5_000_000)
-        assert 0.8 * sent <= int(latest("loop_latency.samples")) <= sent
+        # (in its 1 Hz diagnostics: stream until a report covers 40 of them)
+        sent, deadline = 0, time.monotonic() + 10.0
+        while int(latest("loop_latency.samples") or 0) < 40 and time.monotonic() < deadline:
+            sent += stream(0.25, age_ns=5_000_000)
+        assert 40 <= int(latest("loop_latency.samples")) <= sent  # only the stamped ones count
         assert 0.005 <= float(latest("loop_latency.median_s")) <= float(latest("loop_latency.p99_s")) < 0.05
         np.testing.assert_allclose(efforts[-1], command, atol=1e-12)
         future = estop.call_async(SetBool.Request(data=True))
