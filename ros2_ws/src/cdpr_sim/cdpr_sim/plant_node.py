@@ -332,9 +332,8 @@ class PlantNode(CdprNode):
             self.finished = True
 
     def log_loop_latency(self) -> None:
-        summary = self.loop_latency_summary()
+        summary = self.loop_latency_summary()  # (run_node publishes the final /diagnostics report)
         if summary:
-            self.publish_diagnostics()
             self.get_logger().info(
                 f"loop latency (tension_cmd received - its state's stamp) over {summary['samples']} commands: median "
                 f"{float(summary['median_s']) * 1e3:.2f} ms, p99 {float(summary['p99_s']) * 1e3:.2f} ms, "

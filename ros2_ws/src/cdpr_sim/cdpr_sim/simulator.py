@@ -26,7 +26,7 @@ import numpy as np
 from cdpr_model.description import DescriptionError, RobotDescription
 from cdpr_model.dynamics import body_frame_derivative
 from cdpr_model.feasibility import hold_wrench, wrench_feasibility
-from cdpr_model.kinematics import anchor_velocities, rotation_zyx, rotation_zyx_entries, row_norms, stacked_wrench_map, straight_wrench_matrix
+from cdpr_model.kinematics import anchor_velocities, anchors_world, rotation_zyx, rotation_zyx_entries, row_norms, stacked_wrench_map, straight_wrench_matrix
 from cdpr_model.scenario import Scenario
 
 from .wrapping import CableGeometry, Cylinder, WrapMemory, advance_wrap, anchor_unit, cable_geometry, obstacle_force
@@ -153,10 +153,8 @@ class PlantSimulator:
             return self._static_obstacle
         return Cylinder(center=spec.center_at(t), axis=spec.axis, radius=spec.radius, length=spec.length)
 
-    def _geometry_at(self, state: np.ndarray, t: float, memory: WrapMemory, rotation: np.ndarray | None = None) -> CableGeometry:
-        rotation = rotation_zyx(state[3:6]) if rotation is None else rotation
-        anchors = state[0:3] + self.model.anchors @ rotation.T
-        return cable_geometry(self.model.exit_points, anchors, self.obstacle_at(t), memory)
+    def _geometry_at(self, state: np.ndarray, t: float, memory: WrapMemory) -> CableGeometry:
+        return cable_geometry(self.model.exit_points, self.anchors_world(state), self.obstacle_at(t), memory)
 
     def external_wrench(self, t: float) -> np.ndarray:
         """Injected wrench on the platform [N, N m] (the "push" variant), world frame."""
@@ -248,9 +246,7 @@ class PlantSimulator:
         self.applied_tensions = self._tension_at(tau0, command, self.dt)
         self.step_index += 1
         t1 = self.time
-        rotation = rotation_zyx(x[3:6])
-        anchors = x[0:3] + self.model.anchors @ rotation.T
-        self.memory, self._geometry = advance_wrap(self.model.exit_points, anchors, self.obstacle_at(t1), self.memory)
+        self.memory, self._geometry = advance_wrap(self.model.exit_points, self.anchors_world(x), self.obstacle_at(t1), self.memory)
 
     # ---- outputs ----------------------------------------------------------------------
     def length_rates(self) -> np.ndarray:
@@ -297,9 +293,7 @@ class PlantSimulator:
 
     def wrap_snapshot(self) -> WrapSnapshot:
         """Ground truth of the wrap and the cables' force on the obstacle at the current time."""
-        x = self.state
-        anchors = x[0:3] + self.model.anchors @ rotation_zyx(x[3:6]).T
-        force = obstacle_force(self._geometry, self.model.exit_points, anchors, self.applied_tensions)
+        force = obstacle_force(self._geometry, self.model.exit_points, self.anchors_world(), self.applied_tensions)
         return WrapSnapshot(self.time, self._geometry, self.obstacle_at(self.time), force)
 
     def hold_tensions(self) -> np.ndarray:
@@ -309,7 +303,7 @@ class PlantSimulator:
         hold = wrench_feasibility(w, hold_wrench(robot.gravity_wrench), robot.tension_min, robot.tension_max)
         return np.clip(hold.tensions, robot.tension_min, robot.tension_max)
 
-    def anchors_world(self) -> np.ndarray:
-        """B_i in the world [m] at the current state."""
-        x = self.state
-        return x[0:3] + self.model.anchors @ rotation_zyx(x[3:6]).T
+    def anchors_world(self, state: np.ndarray | None = None) -> np.ndarray:
+        """B_i = p + R b_i in the world [m] at `state` (default: the current state)."""
+        x = self.state if state is None else state
+        return anchors_world(x[0:3], rotation_zyx(x[3:6]), self.model.anchors)
