@@ -26,6 +26,7 @@ from cdpr_collision.detector import (
     DetectionOutput, DetectorConfig, InvalidInput,
 )
 from cdpr_model.scenario import load_scenario
+from cdpr_model.timebase import seconds_to_ns as ns
 
 DT = 0.01
 REFERENCE = load_scenario("reference")
@@ -113,7 +114,7 @@ def detect(samples, config=DetectorConfig(), seed=None, length_std=1e-4, tension
         if rng is not None:
             lengths = lengths + rng.normal(0.0, length_std, M)
             tensions = tensions + rng.normal(0.0, tension_std, M)
-        outputs.append(detector.update(t, x, lengths, rates, tensions))
+        outputs.append(detector.update(ns(t), x, lengths, rates, tensions))
     return outputs
 
 
@@ -185,14 +186,14 @@ def test_length_residual_equals_the_excess_and_wrench_residual_the_push():
 def test_input_validation_leaves_state_unchanged():
     detector = CollisionDetector(ROBOT)
     t, x, lengths, rates, tensions, _ = make_run(steps=1)[0]
-    detector.update(0.0, x, lengths, rates, tensions)
+    detector.update(0, x, lengths, rates, tensions)
     for bad in (dict(state=np.full(12, np.nan)), dict(lengths=lengths[:-1]), dict(tensions=np.r_[tensions[:-1], np.inf])):
         args = dict(state=x, lengths=lengths, length_rates=rates, tensions=tensions) | bad
         with pytest.raises(InvalidInput):
-            detector.update(0.01, **args)
+            detector.update(ns(0.01), **args)
     with pytest.raises(InvalidInput, match="stamp"):
-        detector.update(0.0, x, lengths, rates, tensions)
-    assert detector.update(0.01, x, lengths, rates, tensions).stamp == 0.01
+        detector.update(0, x, lengths, rates, tensions)
+    assert detector.update(ns(0.01), x, lengths, rates, tensions).time == 0.01
 
 
 # ---- detector: cable contact -------------------------------------------------------------------------
@@ -212,9 +213,9 @@ def test_synthetic_wrap_detected_within_100ms_on_the_right_cable():
     outputs = detect(make_run(excess=wrap_like_excess(onset)))
     first = first_detection(outputs)
     assert first is not None and first.kind == KIND_CABLE and first.cable == 2
-    assert first.stamp - onset <= 0.1 + 1e-9
-    assert first.onset == first.stamp
-    assert all(not o.in_collision for o in outputs if o.stamp < onset)
+    assert first.time - onset <= 0.1 + 1e-9
+    assert first.onset_time == first.time
+    assert all(not o.in_collision for o in outputs if o.time < onset)
     assert all(o.contact_cables == (2,) for o in outputs if o.in_collision)
     assert outputs[-1].in_collision and outputs[-1].cable == 2
 
@@ -230,11 +231,11 @@ def test_slow_linear_excess_detected_when_the_window_mean_crosses():
     n, threshold = config.onset_samples, config.length_onset_threshold
     r = np.array([o.residual[1] for o in outputs])
     window_mean = np.convolve(r, np.ones(n) / n)[: r.size]
-    expected = outputs[int(np.argmax(window_mean > threshold))].stamp
-    raw_crossing = outputs[int(np.argmax(r > threshold))].stamp
+    expected = outputs[int(np.argmax(window_mean > threshold))].time
+    raw_crossing = outputs[int(np.argmax(r > threshold))].time
     first = first_detection(outputs)
-    assert first.cable == 2 and first.stamp == pytest.approx(expected)
-    assert raw_crossing <= first.stamp <= raw_crossing + (n - 1) * DT
+    assert first.cable == 2 and first.time == pytest.approx(expected)
+    assert raw_crossing <= first.time <= raw_crossing + (n - 1) * DT
 
 
 def test_real_wrap_on_reference_path(reference_samples):
@@ -243,11 +244,11 @@ def test_real_wrap_on_reference_path(reference_samples):
     assert wrapped_cables == {2}  # DESIGN section 10: cable 2 and no other cable
     outputs = detect(reference_samples)
     first = first_detection(outputs)
-    latency = first.stamp - truth_onset
-    print(f"\nreference (noise-free, kinematic): wrap onset {truth_onset:.2f} s, detected {first.stamp:.2f} s, "
+    latency = first.time - truth_onset
+    print(f"\nreference (noise-free, kinematic): wrap onset {truth_onset:.2f} s, detected {first.time:.2f} s, "
           f"latency {latency * 1e3:.0f} ms")
     assert first.kind == KIND_CABLE and first.cable == 2 and 0.0 <= latency <= 0.1 + 1e-9
-    contact = [o for o in outputs if o.stamp >= first.stamp]
+    contact = [o for o in outputs if o.time >= first.time]
     assert all(o.in_collision and o.kind == KIND_CABLE and o.contact_cables == (2,) for o in contact)
     assert max(np.max(np.abs(np.delete(o.residual, 1))) for o in outputs) < 1e-9
     assert outputs[-1].residual[1] == pytest.approx(0.014, abs=0.001)  # DESIGN: about 14 mm at 9.12 s
@@ -264,11 +265,11 @@ def test_withdraw_contact_ends_and_reports_end_time():
     outputs = detect(samples)
     assert {o.kind for o in outputs} == {KIND_NONE, KIND_CABLE}
     ends = [o for prev, o in zip(outputs, outputs[1:]) if prev.in_collision and not o.in_collision]
-    assert len(ends) == 1 and ends[0].end == ends[0].stamp
+    assert len(ends) == 1 and ends[0].end_time == ends[0].time
     geometric_end = wrapped_times[-1] + DT
-    print(f"\nwithdraw: wrap {wrapped_times[0]:.2f}-{geometric_end:.2f} s, detected end {ends[0].stamp:.2f} s")
-    assert abs(ends[0].stamp - geometric_end) <= 0.05
-    assert all(o.end == ends[0].stamp and o.onset < ends[0].stamp for o in outputs[outputs.index(ends[0]):])
+    print(f"\nwithdraw: wrap {wrapped_times[0]:.2f}-{geometric_end:.2f} s, detected end {ends[0].time:.2f} s")
+    assert abs(ends[0].time - geometric_end) <= 0.05
+    assert all(o.end_time == ends[0].time and o.onset_time < ends[0].time for o in outputs[outputs.index(ends[0]):])
 
 
 # ---- detector: platform contact and payload change -----------------------------------------------------
@@ -277,9 +278,9 @@ def test_push_is_platform_never_cable(push_samples):
     outputs = detect(push_samples)
     flagged = [o for o in outputs if o.in_collision]
     assert flagged and all(o.kind == KIND_PLATFORM and o.cable == 0 for o in flagged)
-    assert push.start_time < flagged[0].stamp < push.start_time + 0.2
-    assert push.start_time + push.duration - 0.2 < flagged[-1].stamp < push.start_time + push.duration + 0.2
-    plateau = [o for o in outputs if push.start_time + 0.4 <= o.stamp <= push.start_time + 0.8]
+    assert push.start_time < flagged[0].time < push.start_time + 0.2
+    assert push.start_time + push.duration - 0.2 < flagged[-1].time < push.start_time + push.duration + 0.2
+    plateau = [o for o in outputs if push.start_time + 0.4 <= o.time <= push.start_time + 0.8]
     np.testing.assert_allclose([o.wrench_residual for o in plateau], [[20, 0, 0, 0, 0, 0]] * len(plateau), atol=0.05)
 
 
@@ -290,8 +291,8 @@ def test_payload_change_is_payload_and_mass_is_adopted():
     flagged = [o for o in outputs if o.in_collision]
     kinds = [o.kind for o in flagged]
     assert flagged and KIND_CABLE not in kinds and kinds[-1] == KIND_PAYLOAD
-    assert 2.0 < flagged[0].stamp < 2.1
-    payload_at = next(o.stamp for o in flagged if o.kind == KIND_PAYLOAD)
+    assert 2.0 < flagged[0].time < 2.1
+    payload_at = next(o.time for o in flagged if o.kind == KIND_PAYLOAD)
     assert payload_at == pytest.approx(2.0 + DetectorConfig().payload_samples * DT, abs=0.06)
     assert outputs[-1].mass_estimate == pytest.approx(ROBOT.mass + picked, abs=0.05)
     assert not outputs[-1].in_collision and np.linalg.norm(outputs[-1].wrench_residual) < 0.5
@@ -301,7 +302,7 @@ def test_cable_evidence_wins_over_wrench_evidence():
     scenario = load_scenario("push")
     samples = make_run(scenario, excess=wrap_like_excess(4.3, cable=6), push=scenario.push, steps=700)
     outputs = detect(samples)
-    kinds = [(round(o.stamp, 2), o.kind, o.cable) for o in outputs if o.in_collision]
+    kinds = [(round(o.time, 2), o.kind, o.cable) for o in outputs if o.in_collision]
     assert kinds[0][1] == KIND_PLATFORM  # the push starts first
     after = [k for k in kinds if k[0] >= 4.3 + 0.1]
     assert after and all(k[1:] == (KIND_CABLE, 7) for k in after)
@@ -314,12 +315,12 @@ def test_noise_latency_distribution_and_false_alarms(reference_samples, push_sam
     for seed in range(20):
         ref = detect(reference_samples, seed=seed)
         first = first_detection(ref)
-        latencies.append(first.stamp - truth_onset)
+        latencies.append(first.time - truth_onset)
         misidentified += int(first.cable != 2 or any(o.contact_cables not in ((), (2,)) for o in ref))
         false_cable += sum(o.kind == KIND_CABLE for o in detect(push_samples, seed=100 + seed))
         push_detected += any(o.kind == KIND_PLATFORM for o in detect(push_samples, seed=100 + seed))
         false_any_free += sum(o.in_collision for o in detect(free_samples, seed=200 + seed))
-        false_cable += sum(o.in_collision for o in ref if o.stamp < truth_onset)
+        false_cable += sum(o.in_collision for o in ref if o.time < truth_onset)
     ms = np.array(latencies) * 1e3
     values, counts = np.unique(np.round(ms).astype(int), return_counts=True)
     print(f"\nnoise study (20 seeds, lengths 0.1 mm, tensions 0.2 N): latency ms min {ms.min():.0f} "
@@ -339,7 +340,7 @@ def test_threshold_adapts_to_noisier_residuals_without_false_alarms():
     for seed in range(5):
         rng, detector = np.random.default_rng(seed), CollisionDetector(ROBOT, config)
         for k in range(500):
-            out = detector.update(k * DT, x, lengths + rng.normal(0, sigma, M), rates, tensions + rng.normal(0, 0.2, M))
+            out = detector.update(ns(k * DT), x, lengths + rng.normal(0, sigma, M), rates, tensions + rng.normal(0, 0.2, M))
             flagged += out.in_collision
         thresholds.append(out.onset_thresholds)
     expected = config.noise_factor * sigma / math.sqrt(config.onset_samples)
@@ -352,14 +353,14 @@ START = np.concatenate((REFERENCE.start_position, np.zeros(9)))
 
 
 def contact(t: float, cable: int = 2, on: bool = True) -> DetectionOutput:
-    out = DetectionOutput.none(M, t)
+    out = DetectionOutput.none(M, ns(t))
     return replace(out, in_collision=on, kind=KIND_CABLE if on else KIND_NONE, cable=cable if on else 0)
 
 
 def manage(events, t_end, config=ManagerConfig(), state=START, external=None):
     """events(t) -> DetectionOutput; returns the BoundsOutputs of steps 0..t_end."""
     manager = TensionBoundManager(ROBOT, config)
-    return [manager.update(k * DT, events(k * DT), state, external) for k in range(int(round(t_end / DT)) + 1)]
+    return [manager.update(ns(k * DT), events(k * DT), state, external) for k in range(int(round(t_end / DT)) + 1)]
 
 
 def expected_upper(s: float, cable: int = 1) -> np.ndarray:
@@ -382,7 +383,7 @@ def test_schedule_closed_form_hold_and_restore():
     t_on, t_off = 1.0, 3.2
     out = manage(lambda t: contact(t, on=t_on - 1e-9 <= t < t_off - 1e-9), 6.0)
     for o in out:
-        t = o.stamp
+        t = o.time
         if t < t_on - 1e-9:
             s, phase = 0.0, NOMINAL
         elif t < t_off - 1e-9:
@@ -412,8 +413,8 @@ def test_second_collision_during_restore_ramps_down_continuously():
     assert np.max(np.abs(np.diff(upper))) <= SPAN[1] * 1.875 * DT + 1e-9  # no jump
     phi_again = 1.0 - (t_again - (t_off + 1.0))  # restoring phase reached at t_again (0.5)
     for o in out:
-        if o.stamp >= t_again - 1e-9:
-            phi = min(1.0, phi_again + (o.stamp - t_again))
+        if o.time >= t_again - 1e-9:
+            phi = min(1.0, phi_again + (o.time - t_again))
             assert o.upper[1] == pytest.approx(ROBOT.tension_max[1] - smoothstep(phi) * SPAN[1], abs=1e-9)
             assert o.phase == (REDUCING if phi < 1.0 else REDUCED)
     assert out[-1].upper[1] == pytest.approx(ROBOT.tension_min[1])
@@ -421,7 +422,7 @@ def test_second_collision_during_restore_ramps_down_continuously():
 
 def test_short_contact_restores_from_the_reached_phase():
     out = manage(lambda t: contact(t, on=1.0 - 1e-9 <= t < 1.4 - 1e-9), 4.0)
-    by_t = {round(o.stamp, 2): o for o in out}
+    by_t = {round(o.time, 2): o for o in out}
     held = ROBOT.tension_max[1] - smoothstep(0.4) * SPAN[1]
     for t in np.arange(1.4, 2.4, DT):
         assert by_t[round(t, 2)].upper[1] == pytest.approx(held, abs=1e-9) and by_t[round(t, 2)].phase == REDUCED
@@ -437,7 +438,7 @@ def test_other_cable_while_first_holds_manages_both():
             return contact(t, cable=5)
         return contact(t, on=False)
     out = manage(events, 7.0)
-    by_t = {round(o.stamp, 2): o for o in out}
+    by_t = {round(o.time, 2): o for o in out}
     o = by_t[3.5]  # cable 2 holding (until 3.5) and cable 5 reducing since 3.0
     assert o.cable == 5 and o.phase == REDUCING and o.phases[1] in (REDUCED, RESTORING)
     assert o.upper[1] == pytest.approx(ROBOT.tension_min[1]) and o.upper[4] == pytest.approx(
@@ -450,7 +451,7 @@ def test_other_cable_while_first_holds_manages_both():
 
 def test_platform_and_payload_never_release_a_cable():
     for kind in (KIND_PLATFORM, KIND_PAYLOAD):
-        out = manage(lambda t: replace(DetectionOutput.none(M, t), in_collision=t > 0.5, kind=kind), 2.0)
+        out = manage(lambda t: replace(DetectionOutput.none(M, ns(t)), in_collision=t > 0.5, kind=kind), 2.0)
         assert all(o.phase == NOMINAL and np.array_equal(o.upper, ROBOT.tension_max) for o in out)
 
 
@@ -492,7 +493,7 @@ def test_infeasible_release_stops_at_feasible_bound_plus_margin():
     assert final.schedule == pytest.approx((ROBOT.tension_max[1] - lowest - margin) / SPAN[1], abs=1e-8)
     for o in out:  # never below the limit; schedule followed until it reaches the limit
         assert o.upper[1] >= lowest + margin - 1e-6
-        scheduled = ROBOT.tension_max[1] - smoothstep(o.stamp) * SPAN[1]
+        scheduled = ROBOT.tension_max[1] - smoothstep(o.time) * SPAN[1]
         assert o.upper[1] == pytest.approx(max(scheduled, lowest + margin), abs=1e-6)
         assert o.limited_by_feasibility == (scheduled < lowest + margin - 1e-6)
     assert lowest_tension_lp(state, 1, final.upper) is not None  # the published box holds the platform
@@ -547,8 +548,8 @@ def closed_loop(name: str):
     for k in range(scenario.step_count):
         meas, t = sim.measure(), k * DT
         x = meas.state
-        d = detector.update(t, x, meas.lengths, meas.length_rates, meas.tensions)
-        b = manager.update(t, d, x)
+        d = detector.update(ns(t), x, meas.lengths, meas.length_rates, meas.tensions)
+        b = manager.update(ns(t), d, x)
         if k % scenario.control_decimation == 0:
             p_d, v_d = min_jerk(scenario, t)
             accel = (min_jerk(scenario, t + DT)[1] - min_jerk(scenario, t - DT)[1]) / (2 * DT)
@@ -571,11 +572,11 @@ def test_closed_loop_with_plant_simulator(closed_loops):
     log = closed_loops["reference"]
     onset = next(t for t, _, _, wrapped, _ in log if wrapped.any())
     first = next(d for _, d, _, _, _ in log if d.in_collision)
-    print(f"\nclosed loop (plant simulator): wrap onset {onset:.2f} s, detected {first.stamp:.2f} s "
-          f"(latency {(first.stamp - onset) * 1e3:.0f} ms), cable {first.cable}")
-    assert first.kind == KIND_CABLE and first.cable == 2 and 0 <= first.stamp - onset <= 0.1 + 1e-9
+    print(f"\nclosed loop (plant simulator): wrap onset {onset:.2f} s, detected {first.time:.2f} s "
+          f"(latency {(first.time - onset) * 1e3:.0f} ms), cable {first.cable}")
+    assert first.kind == KIND_CABLE and first.cable == 2 and 0 <= first.time - onset <= 0.1 + 1e-9
     assert all(d.kind in (KIND_NONE, KIND_CABLE) and d.cable in (0, 2) for _, d, _, _, _ in log)
-    reduced = [b for t, _, b, _, _ in log if t >= first.stamp + 1.0]
+    reduced = [b for t, _, b, _, _ in log if t >= first.time + 1.0]
     assert all(b.upper[1] == pytest.approx(ROBOT.tension_min[1]) and b.phase == REDUCED for b in reduced)
     for k in range(2, len(log)):  # applied@t_k was commanded at t_(k-1) or t_(k-2) within those bounds
         assert log[k][4].tensions[1] <= max(log[k - 1][2].upper[1], log[k - 2][2].upper[1]) + 1e-6
@@ -594,9 +595,9 @@ def test_closed_loop_measurements_with_noise(closed_loops):
     for seed in range(20):
         out = detect(ref, seed=seed)
         first = first_detection(out)
-        latencies.append((first.stamp - onset) * 1e3)
+        latencies.append((first.time - onset) * 1e3)
         wrong += int(first.cable != 2 or any(o.contact_cables not in ((), (2,)) for o in out))
-        false_alarms += sum(o.in_collision for o in out if o.stamp < onset)
+        false_alarms += sum(o.in_collision for o in out if o.time < onset)
         out_push = detect(push, seed=100 + seed)
         false_alarms += sum(o.kind == KIND_CABLE for o in out_push)
         push_platform += any(o.kind == KIND_PLATFORM for o in out_push)

@@ -64,7 +64,7 @@ def expected_outputs(all_inputs):
     manager = TensionBoundManager(ROBOT, ManagerConfig.from_mapping(MANAGER_PARAMS))
     detections, bounds, last_x = [], [], None
     for k, (x, lengths, rates, tensions) in enumerate(all_inputs):
-        t = k * PERIOD_NS / 1e9
+        t = k * PERIOD_NS  # [ns]
         if k in BAD_CABLES or k in BAD_STATE:
             d = detector.hold(t)
         else:
@@ -178,7 +178,7 @@ def test_lockstep_outputs_match_the_cores(plant):
     for stamp, d, b in zip(stamps, detections, bounds):
         c, tb = node.collisions[stamp], node.bounds[stamp]
         assert (c.in_collision, c.cable, c.kind) == (d.in_collision, d.cable, d.kind), f"step {stamp // PERIOD_NS}"
-        assert (stamp_to_ns(c.onset), stamp_to_ns(c.end)) == (round(d.onset * 1e9), round(d.end * 1e9))
+        assert (stamp_to_ns(c.onset), stamp_to_ns(c.end)) == (d.onset, d.end)
         np.testing.assert_allclose(c.residual, d.residual, atol=1e-12)
         np.testing.assert_allclose(c.wrench_residual, d.wrench_residual, atol=1e-9)
         np.testing.assert_allclose(tb.upper, b.upper, atol=1e-9)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear, minimize
 
-import cdpr_control.allocator as allocator_module
+import cdpr_model.distribution as distribution_module
 from cdpr_control.allocator import (
     ALLOCATION_CLIPPED, ALLOCATION_EXACT, ALLOCATION_LEAST_SQUARES, TensionAllocator,
 )
@@ -123,8 +123,8 @@ def test_infeasible_wrench_is_flagged_and_stays_within_bounds(wrench):
 
 
 def test_solver_failure_still_returns_finite_tensions_within_bounds(monkeypatch):
-    real = allocator_module.solve_box_qp
-    monkeypatch.setattr(allocator_module, "solve_box_qp",
+    real = distribution_module.solve_box_qp
+    monkeypatch.setattr(distribution_module, "solve_box_qp",
                         lambda *a, **k: replace(real(*a, **k), status=STATUS_MAX_ITER, x=np.full(a[1].shape[0], np.nan)))
     x, W, w, lower, upper = next(feasible_cases(1, seed=5))
     res = TensionAllocator().allocate(W, w, lower, upper)

@@ -165,12 +165,11 @@ def internal_force_hold(wrench_matrix: np.ndarray, hold: np.ndarray, lower: np.n
 
 def static_holds(robot: Any, state: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
     """(A, B): min-norm static hold of the measured pose and A plus an internal force [N]."""
-    from cdpr_model.feasibility import hold_wrench, wrench_feasibility
+    from cdpr_model.distribution import static_hold_tensions
     from cdpr_model.kinematics import straight_wrench_matrix
 
     w_matrix = straight_wrench_matrix(robot.exit_points, robot.anchors, state[0:3], state[3:6])
-    hold = wrench_feasibility(w_matrix, hold_wrench(robot.gravity_wrench), robot.tension_min, robot.tension_max)
-    a = np.clip(hold.tensions, robot.tension_min, robot.tension_max)
+    a = static_hold_tensions(robot, state[0:3], state[3:6])
     return a, internal_force_hold(w_matrix, a, robot.tension_min, robot.tension_max, delta)
 
 

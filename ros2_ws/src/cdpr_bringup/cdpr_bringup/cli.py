@@ -65,7 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="verb", required=True)
     run = sub.add_parser("run", help="run the stack on a scenario (all nodes as processes, bag recorded)")
     run.add_argument("scenario", help="bundled scenario (reference, withdraw, push, free) or YAML path")
-    run.add_argument("--controller", default="res_iss_clf_qp", choices=["res_iss_clf_qp", "clf_qp", "pid"])
+    from cdpr_control.controllers import CONTROLLER_NAMES
+
+    run.add_argument("--controller", default=CONTROLLER_NAMES[0], choices=CONTROLLER_NAMES)
     run.add_argument("--management", default="on", choices=["on", "off"], help="tension-bound management of the hit cable")
     run.add_argument("--mode", default="lockstep", choices=["lockstep", "realtime"])
     run.add_argument("--out", help="run directory (default runs/<UTC time>/<scenario>_<controller>_<management>)")

@@ -19,9 +19,9 @@ from cdpr_control.allocator import TensionAllocator
 from cdpr_control.controllers import control_tick, load_control_config, make_controller
 from cdpr_control.trajectory import Trajectory
 from cdpr_model.scenario import Scenario
+from cdpr_model.timebase import ns_to_seconds, seconds_to_ns
 from cdpr_sim.simulator import PlantConfig, PlantSimulator
 
-NS_PER_S = 1_000_000_000
 
 
 @dataclass
@@ -72,11 +72,11 @@ class ClosedLoop:
         self.detector = CollisionDetector(robot, detector_config or DetectorConfig.load(None))
         self.manager = TensionBoundManager(robot, manager_config or ManagerConfig.load(None))
         self.management = management
-        self.period_ns = int(round(scenario.plant_period * NS_PER_S))
+        self.period_ns = seconds_to_ns(scenario.plant_period)
         self.command = self.plant.hold_tensions()
 
-    def bounds(self, t: float, detection, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        out: BoundsOutput = self.manager.update(t, detection, state)
+    def bounds(self, stamp: int, detection, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        out: BoundsOutput = self.manager.update(stamp, detection, state)
         if not self.management:
             robot = self.scenario.robot
             return robot.tension_min.copy(), robot.tension_max.copy()
@@ -87,10 +87,11 @@ class ClosedLoop:
         steps = self.scenario.step_count if steps is None else steps
         dec = self.scenario.control_decimation
         for k in range(steps + 1):
-            t = (k * self.period_ns) / NS_PER_S
+            stamp = k * self.period_ns
+            t = ns_to_seconds(stamp)
             meas = self.plant.measure()
-            detection = self.detector.update(t, meas.state, meas.lengths, meas.length_rates, meas.tensions)
-            lower, upper = self.bounds(t, detection, meas.state)
+            detection = self.detector.update(stamp, meas.state, meas.lengths, meas.length_rates, meas.tensions)
+            lower, upper = self.bounds(stamp, detection, meas.state)
             rec.time.append(t)
             rec.state.append(meas.state)
             rec.true_state.append(self.plant.state.copy())

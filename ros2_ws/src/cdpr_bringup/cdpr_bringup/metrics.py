@@ -27,31 +27,34 @@ import yaml
 
 from .bagio import BagError, bag_typestore, read_bag
 
-NS_PER_S = 1_000_000_000
+from cdpr_common import topics
+from cdpr_common.topics import (  # noqa: F401 (message constants, re-exported)
+    KIND_CABLE, KIND_NONE, KIND_PAYLOAD, KIND_PLATFORM, NS_PER_S, QP_INFEASIBLE, QP_MAX_ITER, QP_NOT_RUN, QP_SOLVED,
+    QP_STALE_INPUT,
+)
 
-# ---- topics and message constants (cdpr_msgs) -------------------------------------------------
-STATE = "/cdpr/state"
-CABLE_STATES = "/cdpr/cable_states"
-REFERENCE = "/cdpr/reference"
-WRENCH_CMD = "/cdpr/wrench_cmd"
-STATUS = "/cdpr/controller_status"
-BOUNDS = "/cdpr/tension_bounds"
-COLLISION = "/cdpr/collision"
-TENSION_CMD = "/cdpr/tension_cmd"
-WRAP = "/cdpr/sim/wrap"
-EXTERNAL_WRENCH = "/cdpr/sim/external_wrench"
-MARKERS = "/cdpr/markers"
-CLOCK = "/clock"
-DIAGNOSTICS = "/diagnostics"
+# ---- topics (absolute names, as recorded) and message constants (cdpr_msgs) -------------------
+STATE = topics.absolute(topics.STATE)
+CABLE_STATES = topics.absolute(topics.CABLE_STATES)
+REFERENCE = topics.absolute(topics.REFERENCE)
+WRENCH_CMD = topics.absolute(topics.WRENCH_CMD)
+STATUS = topics.absolute(topics.CONTROLLER_STATUS)
+BOUNDS = topics.absolute(topics.TENSION_BOUNDS)
+COLLISION = topics.absolute(topics.COLLISION)
+TENSION_CMD = topics.absolute(topics.TENSION_CMD)
+WRAP = topics.absolute(topics.SIM_WRAP)
+EXTERNAL_WRENCH = topics.absolute(topics.SIM_EXTERNAL_WRENCH)
+MARKERS = topics.absolute(topics.MARKERS)
+CLOCK = topics.CLOCK
+DIAGNOSTICS = topics.DIAGNOSTICS
 CONTRACT_TOPICS = (STATE, CABLE_STATES, REFERENCE, WRENCH_CMD, STATUS, BOUNDS, COLLISION, TENSION_CMD, WRAP,
                    EXTERNAL_WRENCH, MARKERS, CLOCK, DIAGNOSTICS)
 REQUIRED_TOPICS = (STATE, STATUS)
 
-KIND_NONE, KIND_CABLE, KIND_PLATFORM, KIND_PAYLOAD = 0, 1, 2, 3          # CollisionEvent
-QP_SOLVED, QP_MAX_ITER, QP_INFEASIBLE, QP_NOT_RUN, QP_STALE_INPUT = 0, 1, 2, 3, 4  # ControllerStatus
 QP_STATUS_NAMES = {QP_SOLVED: "solved", QP_MAX_ITER: "max_iter", QP_INFEASIBLE: "infeasible",
                    QP_NOT_RUN: "not_run", QP_STALE_INPUT: "stale_input"}
-PHASE_NOMINAL, PHASE_REDUCING, PHASE_REDUCED, PHASE_RESTORING = 0, 1, 2, 3  # TensionBounds
+PHASE_NOMINAL, PHASE_REDUCING, PHASE_REDUCED, PHASE_RESTORING = (  # TensionBounds
+    topics.NOMINAL, topics.REDUCING, topics.REDUCED, topics.RESTORING)
 
 # ---- evaluation constants ---------------------------------------------------------------------
 BOUND_TOLERANCE_N = 1e-6        # a tension beyond its bound by more than this is a violation [N]

@@ -39,24 +39,11 @@ from rclpy.qos import QoSProfile
 
 from cdpr_bringup.bagio import BagError, BagWriter, cdr_leading_stamp_ns, ensure_type, leading_stamp, make_typestore
 from cdpr_bringup.topic_tools import adapted_qos, message_class
+from cdpr_common import topics
 from cdpr_common.node import CdprNode, ConfigError, run_node, subscriber_qos
 
 # DESIGN section 3: relative name -> type. None = type decided at runtime (subscribed when seen).
-CONTRACT_TOPICS: dict[str, str | None] = {
-    "state": "cdpr_msgs/msg/PlatformState",
-    "cable_states": "sensor_msgs/msg/JointState",
-    "reference": "cdpr_msgs/msg/PlatformReference",
-    "wrench_cmd": "geometry_msgs/msg/WrenchStamped",
-    "controller_status": "cdpr_msgs/msg/ControllerStatus",
-    "tension_bounds": "cdpr_msgs/msg/TensionBounds",
-    "collision": "cdpr_msgs/msg/CollisionEvent",
-    "tension_cmd": "cdpr_msgs/msg/CableTensions",
-    "sim/wrap": "cdpr_msgs/msg/WrapState",
-    "sim/external_wrench": "geometry_msgs/msg/WrenchStamped",
-    "markers": None,
-    "/clock": "rosgraph_msgs/msg/Clock",
-    "/diagnostics": None,
-}
+CONTRACT_TOPICS: dict[str, str | None] = dict(topics.MESSAGE_TYPES)
 DEFAULT_TOPICS = list(CONTRACT_TOPICS)
 QOS_DEPTH = 1000
 

@@ -46,18 +46,14 @@ import numpy as np
 from cdpr_model.description import RobotDescription
 from cdpr_model.feasibility import hold_wrench, lowest_feasible_upper_bound
 from cdpr_model.kinematics import straight_wrench_matrix
+from cdpr_model.timebase import ns_to_seconds, seconds_to_ns
 
 from .detector import (
-    KIND_CABLE, TIME_TOLERANCE, CollisionConfigError, DetectionOutput, InvalidInput, _param, config_from_mapping,
-    read_config_section, validate_vector,
+    KIND_CABLE, CollisionConfigError, DetectionOutput, InvalidInput, _param, config_from_mapping, read_config_section,
+    validate_stamp, validate_vector,
 )
 
-# TensionBounds phase constants (equal to cdpr_msgs/TensionBounds).
-NOMINAL = 0
-REDUCING = 1
-REDUCED = 2
-RESTORING = 3
-PHASE_NAMES = {NOMINAL: "nominal", REDUCING: "reducing", REDUCED: "reduced", RESTORING: "restoring"}
+from cdpr_common.topics import NOMINAL, PHASE_NAMES, REDUCED, REDUCING, RESTORING  # noqa: F401 (TensionBounds.phase)
 
 
 def smoothstep(x: float | np.ndarray) -> float | np.ndarray:
@@ -97,10 +93,11 @@ class BoundsOutput:
     lower, upper (m,) [N]; cable 1..m (0 none), phase, schedule, limited_by_feasibility,
     feasible_limit [N] of that cable (0 when none); phases (m,) int; schedules (m,) effective s;
     limits (m,) [N] feasibility limit per managed cable (tau_min when unmanaged);
-    hold_infeasible: the static hold was infeasible even with tau_max for some managed cable.
+    hold_infeasible: the static hold was infeasible even with tau_max for some managed cable;
+    stamp [ns] (`time` in s).
     """
 
-    stamp: float
+    stamp: int
     lower: np.ndarray
     upper: np.ndarray
     cable: int
@@ -114,29 +111,34 @@ class BoundsOutput:
     limited: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     hold_infeasible: bool = False
 
+    @property
+    def time(self) -> float:
+        """stamp [s]."""
+        return ns_to_seconds(self.stamp)
+
 
 @dataclass
 class CableSchedule:
     """Ramp phase of one cable: phi(t) = clip(phi_a + direction (t - t_a) / T_r, 0, 1).
 
     direction +1 while in contact (reducing), 0 while holding (after the contact end) or idle,
-    -1 while restoring. end_time [s]: detected end of the contact (None when not holding).
-    started [s]: start of the last reduction (orders the managed cables)."""
+    -1 while restoring. Times are integer ns: anchor_time t_a; end_time: detected end of the
+    contact (None when not holding); started: start of the last reduction (orders the managed
+    cables)."""
 
-    anchor_time: float = 0.0
+    anchor_time: int = 0
     anchor_phase: float = 0.0
     direction: int = 0
-    end_time: float | None = None
-    started: float = 0.0
+    end_time: int | None = None
+    started: int = 0
 
-    def phase_at(self, t: float, ramp_time: float) -> float:
-        """phi(t) in [0, 1]; within TIME_TOLERANCE / ramp_time of an end it snaps to that end
-        (stamps given as float seconds carry rounding errors of ~1e-16 s)."""
-        phase = self.anchor_phase + self.direction * (t - self.anchor_time) / ramp_time
-        snap = TIME_TOLERANCE / ramp_time
-        return 0.0 if phase <= snap else 1.0 if phase >= 1.0 - snap else float(phase)
+    def phase_at(self, t: int, ramp_ns: int) -> float:
+        """phi(t) in [0, 1] at stamp t [ns] for the ramp time T_r = ramp_ns [ns] (exact
+        integer differences: a ramp ends exactly at t_a + T_r)."""
+        phase = self.anchor_phase + self.direction * (t - self.anchor_time) / ramp_ns
+        return min(max(float(phase), 0.0), 1.0)
 
-    def restart(self, t: float, phase: float, direction: int) -> None:
+    def restart(self, t: int, phase: float, direction: int) -> None:
         self.anchor_time, self.anchor_phase, self.direction = t, phase, direction
 
     @property
@@ -151,18 +153,20 @@ class TensionBoundManager:
         self.robot = robot
         self.config = config
         self.m = robot.cable_count
+        self.ramp_ns = seconds_to_ns(config.ramp_time)
+        self.hold_ns = seconds_to_ns(config.hold_time)
         self.reset()
 
     def reset(self) -> None:
         """All cables nominal."""
         self.schedules = [CableSchedule() for _ in range(self.m)]
-        self._last_stamp: float | None = None
+        self._last_stamp: int | None = None
 
     # ---- schedule -----------------------------------------------------------------------------
-    def _advance(self, i: int, t: float, contact: bool) -> float:
-        """Update cable i's schedule for step t; returns its phase phi(t)."""
-        c, sch = self.config, self.schedules[i]
-        phase = sch.phase_at(t, c.ramp_time)
+    def _advance(self, i: int, t: int, contact: bool) -> float:
+        """Update cable i's schedule for step t [ns]; returns its phase phi(t)."""
+        sch = self.schedules[i]
+        phase = sch.phase_at(t, self.ramp_ns)
         if contact:
             if sch.direction != 1:  # new contact (from nominal, hold or restoring): ramp down from phi
                 sch.restart(t, phase, 1)
@@ -172,10 +176,10 @@ class TensionBoundManager:
         if sch.direction == 1:  # contact ended at this step: freeze and hold
             sch.restart(t, phase, 0)
             sch.end_time = t
-        if sch.direction == 0 and sch.end_time is not None and t >= sch.end_time + c.hold_time - TIME_TOLERANCE:
-            sch.restart(sch.end_time + c.hold_time, sch.anchor_phase, -1)
+        if sch.direction == 0 and sch.end_time is not None and t >= sch.end_time + self.hold_ns:
+            sch.restart(sch.end_time + self.hold_ns, sch.anchor_phase, -1)
             sch.end_time = None
-            phase = sch.phase_at(t, c.ramp_time)
+            phase = sch.phase_at(t, self.ramp_ns)
         if sch.direction == -1 and phase <= 0.0:
             sch.restart(t, 0.0, 0)
         return phase
@@ -214,9 +218,9 @@ class TensionBoundManager:
         return limits, limited, infeasible
 
     # ---- step -----------------------------------------------------------------------------------
-    def update(self, stamp: float, detection: DetectionOutput, state: Any,
+    def update(self, stamp: int, detection: DetectionOutput, state: Any,
                external_wrench: Any | None = None) -> BoundsOutput:
-        """Bounds for step `stamp` [s] from the detector output of that step and the measured
+        """Bounds for step `stamp` [ns] from the detector output of that step and the measured
         state x (12,). external_wrench (6,) [N, N m]: estimated w_e for the hold wrench (None: the
         detector's wrench residual if include_external_wrench, else none).
 
@@ -225,13 +229,11 @@ class TensionBoundManager:
         state = validate_vector(state, "state", 12)
         if not 0 <= int(detection.cable) <= self.m:
             raise InvalidInput(f"detection.cable: must be 0..{self.m}, got {detection.cable}")
-        if self._last_stamp is not None and stamp <= self._last_stamp + 1e-12:
-            raise InvalidInput(f"stamp: {stamp:.9f} s is not after the last processed {self._last_stamp:.9f} s")
+        stamp = validate_stamp(stamp, self._last_stamp)
         if external_wrench is None and self.config.include_external_wrench:
             external_wrench = detection.wrench_residual
         if external_wrench is not None:
             external_wrench = validate_vector(external_wrench, "external_wrench", 6)
-        stamp = float(stamp)
         robot = self.robot
         contact_cable = detection.cable - 1 if (detection.in_collision and detection.kind == KIND_CABLE
                                                 and detection.cable > 0) else -1

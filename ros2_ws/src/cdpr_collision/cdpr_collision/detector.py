@@ -1,6 +1,6 @@
 """Collision detection and cable identification from real sensor data (DESIGN section 8), pure numpy.
 
-Inputs per plant step k (stamp t_k [s]): the measured state x = [p, theta, v, omega] (12,), the
+Inputs per plant step k (stamp t_k, integer ns): the measured state x = [p, theta, v, omega] (12,), the
 measured cable lengths l_meas (m,) [m] (winch encoders; a wrapped cable is longer than the
 straight model), their rates (m,) [m/s] and the measured (applied) tensions tau (m,) [N]. The
 detector never uses the simulator's wrap ground truth.
@@ -75,15 +75,11 @@ import numpy as np
 from cdpr_model.description import DescriptionError, RobotDescription, read_yaml
 from cdpr_model.dynamics import coriolis_wrench, world_inertia
 from cdpr_model.kinematics import anchor_velocities, rotation_zyx, straight_cables, wrench_matrix
+from cdpr_model.timebase import ns_to_seconds
 
-# CollisionEvent kind constants (equal to cdpr_msgs/CollisionEvent; the core does not import ROS).
-KIND_NONE = 0
-KIND_CABLE = 1
-KIND_PLATFORM = 2
-KIND_PAYLOAD = 3
-KIND_NAMES = {KIND_NONE: "none", KIND_CABLE: "cable", KIND_PLATFORM: "platform", KIND_PAYLOAD: "payload"}
+# CollisionEvent kind constants (cdpr_common.topics: pure Python, equal to cdpr_msgs/CollisionEvent).
+from cdpr_common.topics import KIND_CABLE, KIND_NAMES, KIND_NONE, KIND_PAYLOAD, KIND_PLATFORM  # noqa: E402,F401
 
-TIME_TOLERANCE = 1e-6  # s, comparisons of stamps given as floats
 NOISE_PRIOR_WEIGHT = 5  # samples' worth of weight of the prior noise variance (the base threshold's)
 
 
@@ -221,18 +217,18 @@ class DetectorConfig:
 class DetectionOutput:
     """One detector step (CollisionEvent fields plus diagnostics).
 
-    stamp, onset, end [s] (0 = none); cable 1..m (0 none); kind KIND_*; residual (m,) [m];
+    stamp, onset, end [ns] (integer; 0 = none; `time`, `onset_time`, `end_time` in s); cable 1..m (0 none); kind KIND_*; residual (m,) [m];
     wrench_residual (6,) [N, N m] filtered; residual_rate (m,) [m/s]; contact_cables: numbers of
     every cable in contact (the reported one first); onset_thresholds (m,) [m] in use;
     mass_estimate [kg] used by the wrench residual.
     """
 
-    stamp: float
+    stamp: int
     in_collision: bool
     cable: int
     kind: int
-    onset: float
-    end: float
+    onset: int
+    end: int
     residual: np.ndarray
     wrench_residual: np.ndarray
     residual_rate: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -240,11 +236,35 @@ class DetectionOutput:
     onset_thresholds: np.ndarray = field(default_factory=lambda: np.zeros(0))
     mass_estimate: float = 0.0
 
+    @property
+    def time(self) -> float:
+        """stamp [s]."""
+        return ns_to_seconds(self.stamp)
+
+    @property
+    def onset_time(self) -> float:
+        """onset [s]."""
+        return ns_to_seconds(self.onset)
+
+    @property
+    def end_time(self) -> float:
+        """end [s]."""
+        return ns_to_seconds(self.end)
+
     @staticmethod
-    def none(cable_count: int, stamp: float = 0.0) -> "DetectionOutput":
-        """No contact, zero residuals."""
-        return DetectionOutput(stamp, False, 0, KIND_NONE, 0.0, 0.0, np.zeros(cable_count), np.zeros(6),
+    def none(cable_count: int, stamp: int = 0) -> "DetectionOutput":
+        """No contact, zero residuals, stamped `stamp` [ns]."""
+        return DetectionOutput(int(stamp), False, 0, KIND_NONE, 0, 0, np.zeros(cable_count), np.zeros(6),
                                np.zeros(cable_count))
+
+
+def validate_stamp(stamp: Any, last: int | None) -> int:
+    """Integer-ns stamp after `last` (None: any), else InvalidInput."""
+    if isinstance(stamp, bool) or not isinstance(stamp, (int, np.integer)):
+        raise InvalidInput(f"stamp: must be integer nanoseconds, got {stamp!r}")
+    if last is not None and stamp <= last:
+        raise InvalidInput(f"stamp: {int(stamp)} ns is not after the last processed {last} ns")
+    return int(stamp)
 
 
 def validate_vector(values: Any, name: str, size: int) -> np.ndarray:
@@ -271,7 +291,7 @@ class CollisionDetector:
         """Forget all history (new run)."""
         m = self.m
         self.mass = float(self.robot.mass)
-        self._last_stamp: float | None = None
+        self._last_stamp: int | None = None
         self._dt_last: float | None = None
         self._prev_state: np.ndarray | None = None
         self._prev_tensions: np.ndarray | None = None
@@ -285,20 +305,20 @@ class CollisionDetector:
         self._active = np.zeros(m, dtype=bool)
         self._window: list[np.ndarray] = []  # last N clipped residuals
         self._below = np.zeros(m, dtype=int)
-        self._cable_onset = np.zeros(m)
+        self._cable_onset = np.zeros(m, dtype=np.int64)  # [ns]
         self._primary = -1
         # wrench channel
         self._wrench_active = False
         self._wrench_kind = KIND_NONE
-        self._wrench_onset = 0.0
+        self._wrench_onset = 0  # [ns]
         self._wrench_over = 0
         self._wrench_under = 0
         self._vertical_run = 0
         self._mass_adapted = False
         # output memory
         self._in_collision = False
-        self._onset = 0.0
-        self._end = 0.0
+        self._onset = 0  # [ns]
+        self._end = 0  # [ns]
         self._reported = (KIND_NONE, 0)
 
     # ---- evidence ---------------------------------------------------------------------------
@@ -348,7 +368,7 @@ class CollisionDetector:
         return c.length_onset_threshold * scale, c.length_release_threshold * scale
 
     # ---- decision ---------------------------------------------------------------------------
-    def _update_cables(self, stamp: float, residual: np.ndarray, onset: np.ndarray, release: np.ndarray) -> None:
+    def _update_cables(self, stamp: int, residual: np.ndarray, onset: np.ndarray, release: np.ndarray) -> None:
         c = self.config
         self._window.append(np.minimum(residual, 2.0 * onset))
         if len(self._window) > c.onset_samples:
@@ -367,7 +387,7 @@ class CollisionDetector:
             first = candidates[self._cable_onset[candidates] == self._cable_onset[candidates].min()]
             self._primary = int(first[np.argmax(residual[first])])
 
-    def _update_wrench(self, stamp: float, wrench: np.ndarray, residual: np.ndarray, release: np.ndarray) -> None:
+    def _update_wrench(self, stamp: int, wrench: np.ndarray, residual: np.ndarray, release: np.ndarray) -> None:
         c = self.config
         force, torque = float(np.linalg.norm(wrench[:3])), float(np.linalg.norm(wrench[3:]))
         no_length = not self._active.any() and bool(np.all(residual < release))
@@ -397,10 +417,10 @@ class CollisionDetector:
         self._wrench_filtered = self._wrench_filtered - np.array([0.0, 0.0, wrench[2], 0.0, 0.0, 0.0])
         self._mass_adapted = True
 
-    def _compose(self, stamp: float) -> tuple[bool, int, int]:
+    def _compose(self, stamp: int) -> tuple[bool, int, int]:
         if self._primary >= 0:
             report = (KIND_CABLE, self._primary + 1)
-            onset = float(self._cable_onset[self._primary])
+            onset = int(self._cable_onset[self._primary])
         elif self._wrench_active:
             report = (self._wrench_kind, 0)
             onset = self._wrench_onset
@@ -409,7 +429,7 @@ class CollisionDetector:
             onset = None
         in_collision = report[0] != KIND_NONE
         if in_collision:
-            self._onset, self._end = onset, 0.0
+            self._onset, self._end = onset, 0
         elif self._in_collision:
             self._end = stamp
         self._in_collision = in_collision
@@ -422,26 +442,22 @@ class CollisionDetector:
         """Last step length [s] (0.01 before the second sample)."""
         return 0.01 if self._dt_last is None else self._dt_last
 
-    def validate(self, stamp: float, state: Any, lengths: Any, length_rates: Any, tensions: Any) -> tuple[np.ndarray, ...]:
-        """Validated arrays, or InvalidInput (the detector state is then unchanged)."""
-        if not (isinstance(stamp, (int, float, np.integer, np.floating)) and math.isfinite(stamp)):
-            raise InvalidInput(f"stamp: must be a finite number of seconds, got {stamp!r}")
-        if self._last_stamp is not None and stamp <= self._last_stamp + 1e-12:
-            raise InvalidInput(f"stamp: {stamp:.9f} s is not after the last processed {self._last_stamp:.9f} s")
-        return (validate_vector(state, "state", 12), validate_vector(lengths, "lengths", self.m),
+    def validate(self, stamp: Any, state: Any, lengths: Any, length_rates: Any, tensions: Any) -> tuple[Any, ...]:
+        """(stamp, state, lengths, rates, tensions) validated, or InvalidInput (the detector state
+        is then unchanged)."""
+        return (validate_stamp(stamp, self._last_stamp), validate_vector(state, "state", 12), validate_vector(lengths, "lengths", self.m),
                 validate_vector(length_rates, "length_rates", self.m), validate_vector(tensions, "tensions", self.m))
 
-    def update(self, stamp: float, state: Any, lengths: Any, length_rates: Any, tensions: Any) -> DetectionOutput:
-        """Process step `stamp` [s]: x (12,), lengths (m,) [m], rates (m,) [m/s], tensions (m,) [N].
+    def update(self, stamp: int, state: Any, lengths: Any, length_rates: Any, tensions: Any) -> DetectionOutput:
+        """Process step `stamp` [ns]: x (12,), lengths (m,) [m], rates (m,) [m/s], tensions (m,) [N].
 
         Raises InvalidInput (state unchanged) for a malformed sample or a non-increasing stamp.
         """
-        state, lengths, length_rates, tensions = self.validate(stamp, state, lengths, length_rates, tensions)
-        stamp = float(stamp)
+        stamp, state, lengths, length_rates, tensions = self.validate(stamp, state, lengths, length_rates, tensions)
         residual, residual_rate = self.length_residual(state, lengths, length_rates)
         onset_thr, release_thr = self.thresholds()
         paired = tensions if self.config.tension_sample_lag == 0 else self._prev_tensions
-        dt = None if self._last_stamp is None else stamp - self._last_stamp
+        dt = None if self._last_stamp is None else ns_to_seconds(stamp - self._last_stamp)  # [s]
         if dt is not None and dt <= self.config.max_step_gap and paired is not None and self._prev_state is not None:
             raw = self.wrench_residual(state, self._prev_state, dt, paired)
             if self._wrench_primed:
@@ -466,13 +482,13 @@ class CollisionDetector:
             contact_cables=tuple(contacts), onset_thresholds=onset_thr, mass_estimate=self.mass,
         )
 
-    def hold(self, stamp: float) -> DetectionOutput | None:
+    def hold(self, stamp: int) -> DetectionOutput | None:
         """The last decision re-stamped (for a step whose inputs were rejected); None before any step."""
         if self._last_stamp is None:
             return None
         kind, cable = self._reported
         return DetectionOutput(
-            stamp=float(stamp), in_collision=self._in_collision, cable=cable, kind=kind, onset=self._onset,
+            stamp=int(stamp), in_collision=self._in_collision, cable=cable, kind=kind, onset=self._onset,
             end=self._end, residual=self._residual_history[-1].copy(), wrench_residual=self._wrench_filtered.copy(),
             residual_rate=np.zeros(self.m), contact_cables=tuple(int(i) + 1 for i in np.flatnonzero(self._active)),
             onset_thresholds=self.thresholds()[0], mass_estimate=self.mass,

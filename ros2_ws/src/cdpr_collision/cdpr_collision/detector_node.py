@@ -27,10 +27,10 @@ from rclpy.exceptions import ParameterException
 from sensor_msgs.msg import JointState
 
 from cdpr_common.messages import (
-    MAX_RESIDUAL_ABS, MAX_STATE_ABS, MAX_TENSION_ABS, InvalidMessage, finite_array, ns_to_stamp, seconds_to_ns,
-    stamp_to_ns, state_from_msg,
+    MAX_RESIDUAL_ABS, MAX_STATE_ABS, MAX_TENSION_ABS, InvalidMessage, finite_array, ns_to_stamp, stamp_to_ns,
+    state_from_msg,
 )
-from cdpr_common.lockstep import StampJoin
+from cdpr_common.policy import InputPolicy
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
 from cdpr_msgs.msg import CollisionEvent, PlatformState
 
@@ -38,8 +38,6 @@ from .detector import (
     KIND_NAMES, CollisionDetector, DetectionOutput, DetectorConfig, InvalidInput, config_from_mapping,
     read_config_section,
 )
-
-NS_PER_S = 1e9
 
 
 def declare_config(node: CdprNode, cls: type, section: str):
@@ -80,8 +78,8 @@ def detection_to_msg(out: DetectionOutput, stamp_ns: int) -> CollisionEvent:
     msg.header.frame_id = "world"
     msg.in_collision = bool(out.in_collision)
     msg.cable, msg.kind = int(out.cable), int(out.kind)
-    msg.onset = ns_to_stamp(seconds_to_ns(out.onset))
-    msg.end = ns_to_stamp(seconds_to_ns(out.end))
+    msg.onset = ns_to_stamp(out.onset)
+    msg.end = ns_to_stamp(out.end)
     msg.residual = [float(r) for r in out.residual]
     msg.wrench_residual = [float(w) for w in out.wrench_residual]
     return msg
@@ -96,8 +94,8 @@ def detection_from_msg(msg: CollisionEvent, cable_count: int) -> DetectionOutput
     residual = finite_array(msg.residual, "collision.residual", cable_count, MAX_RESIDUAL_ABS)
     wrench = finite_array(msg.wrench_residual, "collision.wrench_residual", 6)
     return DetectionOutput(
-        stamp=stamp_to_ns(msg.header.stamp) / NS_PER_S, in_collision=bool(msg.in_collision), cable=int(msg.cable),
-        kind=int(msg.kind), onset=stamp_to_ns(msg.onset) / NS_PER_S, end=stamp_to_ns(msg.end) / NS_PER_S,
+        stamp=stamp_to_ns(msg.header.stamp), in_collision=bool(msg.in_collision), cable=int(msg.cable),
+        kind=int(msg.kind), onset=stamp_to_ns(msg.onset), end=stamp_to_ns(msg.end),
         residual=residual, wrench_residual=wrench,
     )
 
@@ -117,7 +115,10 @@ class CollisionDetectorNode(CdprNode):
         qos = subscriber_qos(self.mode)
         self.create_subscription(PlatformState, "state", self.on_state, qos)
         self.create_subscription(JointState, "cable_states", self.on_cables, qos)
-        self.join = StampJoin(("state", "cable_states"))
+        # both modes pair state and cable_states by exact stamp (a pose paired with lengths of another
+        # instant would read speed x lag as a length residual); realtime skips pairs whose partner
+        # is rejected or never comes
+        self.policy = InputPolicy(self.mode, ("state", "cable_states"), exact=True)
         self.last_ns = -1
         self.start_diagnostics()
         self.get_logger().info(f"collision detector ready: {self.m} cables, mode {self.mode}, onset "
@@ -125,39 +126,28 @@ class CollisionDetectorNode(CdprNode):
 
     # ---- inputs ---------------------------------------------------------------------------------
     def on_state(self, msg: PlatformState) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
-        state = self.accept("state", state_from_msg, msg)
-        if self.mode == "realtime" and state is None:
-            return  # realtime: a rejected state completes no step (the pair of that stamp is skipped)
-        self.lockstep_input("state", stamp, state)
+        self.offer("state", stamp_to_ns(msg.header.stamp), self.accept("state", state_from_msg, msg))
 
     def on_cables(self, msg: JointState) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
-        cables = self.accept("cable_states", cables_from_msg, msg, self.m)
-        if self.mode == "realtime" and cables is None:
-            return
-        self.lockstep_input("cable_states", stamp, cables)
+        self.offer("cable_states", stamp_to_ns(msg.header.stamp), self.accept("cable_states", cables_from_msg, msg, self.m))
 
     # ---- steps ----------------------------------------------------------------------------------
-    def lockstep_input(self, name: str, stamp: int, value) -> None:
-        """Compute every complete step (state and cable_states of one stamp) in stamp order. Both
-        modes pair by exact stamp (a pose paired with lengths of another instant would read
-        speed x lag as a length residual); realtime skips pairs whose partner never comes."""
-        if self.join.is_stale(stamp):
-            self.reject(f"stale_{name}", f"stamp {stamp} ns already processed")
-            return
-        for done, inputs in self.join.add(name, stamp, value):
-            self.step(done, inputs["state"], inputs["cable_states"])
+    def offer(self, name: str, stamp: int, value) -> None:
+        """Input policy -> every complete step (state and cable_states of one stamp), in stamp order."""
+        steps = self.policy.offer(name, stamp, value)
+        self.count_refusals(self.policy)
+        for step in steps:
+            self.step(step.stamp, step.inputs["state"], step.inputs["cable_states"])
 
     def step(self, stamp: int, state: np.ndarray | None, cables: tuple | None) -> None:
         out = None
         if state is not None and cables is not None:
             try:
-                out = self.detector.update(stamp / NS_PER_S, state, *cables)
+                out = self.detector.update(stamp, state, *cables)
             except InvalidInput as exc:
                 self.reject("input", str(exc))
         if out is None:
-            out = self.detector.hold(stamp / NS_PER_S) or DetectionOutput.none(self.m, stamp / NS_PER_S)
+            out = self.detector.hold(stamp) or DetectionOutput.none(self.m, stamp)
             self.counters["held"] += 1
         self.pub.publish(detection_to_msg(out, stamp))
         self.last_ns = stamp

@@ -21,13 +21,13 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 
 from cdpr_common.messages import bounds_to_msg, stamp_to_ns, state_from_msg
-from cdpr_common.lockstep import StampJoin
+from cdpr_common.policy import InputPolicy
 from cdpr_common.node import CdprNode, publisher_qos, run_node, subscriber_qos
 from cdpr_msgs.msg import CollisionEvent, PlatformState, TensionBounds
 
 from .bounds import PHASE_NAMES, ManagerConfig, TensionBoundManager
 from .detector import DetectionOutput, InvalidInput
-from .detector_node import NS_PER_S, declare_config, detection_from_msg
+from .detector_node import declare_config, detection_from_msg
 
 
 class TensionManagerNode(CdprNode):
@@ -45,43 +45,30 @@ class TensionManagerNode(CdprNode):
         qos = subscriber_qos(self.mode)
         self.create_subscription(CollisionEvent, "collision", self.on_collision, qos)
         self.create_subscription(PlatformState, "state", self.on_state, qos)
-        self.join = StampJoin(("collision", "state"))
         self.last_ns = -1
         self.last_detection = DetectionOutput.none(self.m)
         self.last_state = np.concatenate((self.scenario.start_position, self.scenario.start_orientation, np.zeros(6)))
+        # lockstep: collision@t_k and state@t_k; realtime: on each collision, the state of its stamp (else the newest)
+        self.policy = InputPolicy(self.mode, ("collision", "state"), trigger="collision",
+                                  defaults={"state": self.last_state})  # the start pose before any state
         self.start_diagnostics()
         self.get_logger().info(f"tension manager ready: ramp {self.config.ramp_time} s, hold {self.config.hold_time} s, "
                                f"margin {self.config.feasibility_margin} N, mode {self.mode}")
 
     # ---- inputs ---------------------------------------------------------------------------------
     def on_collision(self, msg: CollisionEvent) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
-        detection = self.accept("collision", detection_from_msg, msg, self.m)
-        if self.mode == "realtime":
-            if stamp > self.last_ns:
-                self.step(stamp, detection, None)
-            else:
-                self.reject("stale_collision", f"stamp {stamp} ns not after the last processed")
-            return
-        self.lockstep_input("collision", stamp, detection)
+        self.offer("collision", stamp_to_ns(msg.header.stamp), self.accept("collision", detection_from_msg, msg, self.m))
 
     def on_state(self, msg: PlatformState) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
-        state = self.accept("state", state_from_msg, msg)
-        if self.mode == "realtime":
-            if state is not None:
-                self.last_state = state
-            return
-        self.lockstep_input("state", stamp, state)
+        self.offer("state", stamp_to_ns(msg.header.stamp), self.accept("state", state_from_msg, msg))
 
     # ---- steps ----------------------------------------------------------------------------------
-    def lockstep_input(self, name: str, stamp: int, value) -> None:
-        """Lockstep: compute every complete step (collision and state of one stamp) in order."""
-        if self.join.is_stale(stamp):
-            self.reject(f"stale_{name}", f"stamp {stamp} ns already processed")
-            return
-        for done, inputs in self.join.add(name, stamp, value):
-            self.step(done, inputs["collision"], inputs["state"])
+    def offer(self, name: str, stamp: int, value) -> None:
+        """Input policy -> every step to compute, in stamp order."""
+        steps = self.policy.offer(name, stamp, value)
+        self.count_refusals(self.policy)
+        for step in steps:
+            self.step(step.stamp, step.inputs["collision"], step.inputs["state"])
 
     def step(self, stamp: int, detection: DetectionOutput | None, state: np.ndarray | None) -> None:
         if detection is None:
@@ -89,10 +76,9 @@ class TensionManagerNode(CdprNode):
             self.counters["held_detection"] += 1
         if state is None:
             state = self.last_state
-            if self.mode == "lockstep":
-                self.counters["held_state"] += 1
+            self.counters["held_state"] += 1
         try:
-            out = self.manager.update(stamp / NS_PER_S, detection, state)
+            out = self.manager.update(stamp, detection, state)
         except InvalidInput as exc:
             self.reject("input", str(exc))
             return

@@ -15,8 +15,9 @@ from geometry_msgs.msg import Wrench, WrenchStamped
 from cdpr_model.kinematics import euler_to_quaternion
 from cdpr_msgs.msg import CableTensions, PlatformState, TensionBounds
 
-WORLD_FRAME = "world"
-NS_PER_S = 1_000_000_000
+from cdpr_model.timebase import NS_PER_S, seconds_to_ns  # noqa: F401 (re-exported)
+
+from .topics import WORLD_FRAME
 
 
 class InvalidMessage(ValueError):
@@ -31,11 +32,6 @@ def stamp_to_ns(stamp: Time) -> int:
 def ns_to_stamp(ns: int) -> Time:
     """Integer nanoseconds -> builtin_interfaces/Time."""
     return Time(sec=int(ns // NS_PER_S), nanosec=int(ns % NS_PER_S))
-
-
-def seconds_to_ns(seconds: float) -> int:
-    """Seconds -> integer nanoseconds (rounded)."""
-    return int(round(seconds * NS_PER_S))
 
 
 from cdpr_model.limits import MAX_RESIDUAL_ABS, MAX_STATE_ABS, MAX_TENSION_ABS, MAX_WRENCH_ABS  # noqa: F401 (re-exported)

@@ -109,6 +109,11 @@ class CdprNode(Node):
         self.rejected[reason] += 1
         self.get_logger().warning(f"rejected {reason}: {detail}", throttle_duration_sec=1.0)
 
+    def count_refusals(self, policy: Any) -> None:
+        """Count the inputs an InputPolicy refused (stale stamps) as rejected."""
+        for refusal in policy.take_refusals():
+            self.reject(refusal.key, refusal.detail)
+
     def set_status(self, level: int, message: str) -> None:
         self._diag_level, self._diag_message = level, message
 

@@ -87,7 +87,7 @@ class ControllerNode(CdprNode):
 
     def __init__(self) -> None:
         super().__init__("controller", namespace="/cdpr")
-        name = self.declare("controller", "res_iss_clf_qp", f"Controller: {' | '.join(CONTROLLER_NAMES)}.")
+        name = self.declare("controller", CONTROLLER_NAMES[0], f"Controller: {' | '.join(CONTROLLER_NAMES)}.")
         if name not in CONTROLLER_NAMES:
             raise ConfigError(f"parameter 'controller': must be one of {', '.join(CONTROLLER_NAMES)}, got '{name}'")
         self.mode = self.declare_mode()

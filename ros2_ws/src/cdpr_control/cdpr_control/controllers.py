@@ -33,7 +33,7 @@ import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping, Protocol
+from typing import Any, Callable, Mapping, Protocol
 
 import numpy as np
 
@@ -46,14 +46,8 @@ from .allocator import AllocationResult, AllocatorSettings, TensionAllocator
 from .clf import OUTPUT_DIM, ResClf
 from .trajectory import Trajectory
 
-CONTROLLER_NAMES = ("res_iss_clf_qp", "clf_qp", "pid")
-
 # Same values as the cdpr_msgs/ControllerStatus constants (the core does not import messages).
-QP_SOLVED = 0
-QP_MAX_ITER = 1
-QP_INFEASIBLE = 2
-QP_NOT_RUN = 3
-QP_STALE_INPUT = 4
+from cdpr_common.topics import QP_INFEASIBLE, QP_MAX_ITER, QP_NOT_RUN, QP_SOLVED, QP_STALE_INPUT  # noqa: E402,F401
 
 _ROW_NORM_MIN = 1e-12  # |L_GV G_p| below which the CLF row is independent of u
 _MINUS_INF = np.array([-np.inf])
@@ -443,15 +437,27 @@ class PidController:
                              QP_NOT_RUN, 0.0, 0)
 
 
-def make_controller(name: str, description: RobotDescription, config: ControlConfig) -> ClfQpController | PidController:
-    """Controller by name: res_iss_clf_qp | clf_qp | pid (ControlConfigError otherwise)."""
-    if name == "res_iss_clf_qp":
-        return ClfQpController(name, description, config.res_iss_clf_qp, config.care_q, config.care_r, config.qp)
-    if name == "clf_qp":
-        return ClfQpController(name, description, config.clf_qp, config.care_q, config.care_r, config.qp)
-    if name == "pid":
-        return PidController(description, config.pid, ResClf(config.lyapunov_epsilon, config.care_q, config.care_r))
-    raise ControlConfigError(f"controller '{name}': must be one of {', '.join(CONTROLLER_NAMES)}")
+# ---------------------------------------------------------------------------------------------
+# the controller registry: name -> factory(description, config). The one list of controllers:
+# the controller node's parameter, `cdpr run --controller` and the benchmarks read it. A new
+# controller adds its class (and its config section) and one entry here.
+# ---------------------------------------------------------------------------------------------
+ControllerFactory = Callable[[RobotDescription, ControlConfig], Controller]
+
+CONTROLLERS: dict[str, ControllerFactory] = {
+    "res_iss_clf_qp": lambda d, c: ClfQpController("res_iss_clf_qp", d, c.res_iss_clf_qp, c.care_q, c.care_r, c.qp),
+    "clf_qp": lambda d, c: ClfQpController("clf_qp", d, c.clf_qp, c.care_q, c.care_r, c.qp),
+    "pid": lambda d, c: PidController(d, c.pid, ResClf(c.lyapunov_epsilon, c.care_q, c.care_r)),
+}
+CONTROLLER_NAMES = tuple(CONTROLLERS)  # registration order; the first is the default
+
+
+def make_controller(name: str, description: RobotDescription, config: ControlConfig) -> Controller:
+    """Controller `name` of the registry CONTROLLERS (ControlConfigError for an unknown name)."""
+    factory = CONTROLLERS.get(name)
+    if factory is None:
+        raise ControlConfigError(f"controller '{name}': must be one of {', '.join(CONTROLLERS)}")
+    return factory(description, config)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -500,7 +506,7 @@ def control_tick(controller: Controller, allocator: TensionAllocator, descriptio
 
 
 __all__ = [
-    "CONTROLLER_NAMES", "ClfQpController", "ClfQpGains", "ControlConfig", "ControlConfigError", "ControlOutput",
+    "CONTROLLERS", "CONTROLLER_NAMES", "ClfQpController", "ClfQpGains", "ControlConfig", "ControlConfigError", "ControlOutput",
     "ControllerStep", "PidController", "PidGains", "TickResult", "control_config_from_dict", "control_tick",
     "controller_step", "inverse_output_dynamics", "load_control_config", "make_controller", "output_error",
 ]

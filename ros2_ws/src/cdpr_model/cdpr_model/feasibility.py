@@ -10,7 +10,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linprog
 
-from .qp import QPSettings, solve_box_qp
+from .distribution import distribute_tensions, static_hold_wrench
+from .qp import QPSettings
 
 
 @dataclass(frozen=True)
@@ -22,12 +23,7 @@ class FeasibilityResult:
     residual: float
 
 
-def hold_wrench(gravity_wrench: np.ndarray, external_wrench: np.ndarray | None = None) -> np.ndarray:
-    """Wrench the cables must produce to hold the platform at rest: -(w_g + w_e) [N, N m]."""
-    total = np.array(gravity_wrench, dtype=float)
-    if external_wrench is not None:
-        total = total + external_wrench
-    return -total
+hold_wrench = static_hold_wrench  # -(w_g + w_e) [N, N m]
 
 
 def wrench_feasibility(
@@ -37,23 +33,15 @@ def wrench_feasibility(
     upper: np.ndarray,
     tolerance: float = 1e-6,
 ) -> FeasibilityResult:
-    """Minimum-norm tensions with W tau = w inside [lower, upper], or the closest wrench if none.
+    """Minimum-norm tensions with W tau = w inside [lower, upper], or the closest wrench if none
+    (cdpr_model.distribution.distribute_tensions), as a FeasibilityResult."""
+    result = distribute_tensions(wrench_matrix, wrench, lower, upper, tolerance=tolerance)
+    return FeasibilityResult(result.feasible, result.tensions, result.wrench_error)
 
-    Stage 1: bounded least squares min ||W tau - w||^2 (+ 1e-10 ||tau||^2) over the box decides
-    feasibility; stage 2 (if feasible): min ||tau||^2 s.t. W tau = w inside the box.
-    """
-    m = wrench_matrix.shape[1]
-    hessian = wrench_matrix.T @ wrench_matrix + 1e-10 * np.eye(m)
-    lsq = solve_box_qp(hessian, -wrench_matrix.T @ wrench, lower, upper, settings=QPSettings(eps_abs=1e-12))
-    tensions = np.clip(lsq.x, lower, upper)
-    residual = float(np.linalg.norm(wrench_matrix @ tensions - wrench))
-    if residual > tolerance:
-        return FeasibilityResult(False, tensions, residual)
-    exact = solve_box_qp(np.eye(m), np.zeros(m), lower, upper, wrench_matrix, wrench)
-    if exact.solved:
-        tensions = np.clip(exact.x, lower, upper)
-        residual = float(np.linalg.norm(wrench_matrix @ tensions - wrench))
-    return FeasibilityResult(residual <= tolerance, tensions, residual)
+
+# The supervisor's yes/no check: stage 1 of the distribution only, a few iterations, unpolished
+# (only the residual's comparison with the tolerance is used).
+_CHECK_SETTINGS = QPSettings(eps_abs=1e-9, max_iter=200, polish=False)
 
 
 def can_produce(
@@ -63,16 +51,10 @@ def can_produce(
     upper: np.ndarray,
     tolerance: float = 1e-6,
 ) -> bool:
-    """Fast yes/no: is there tau in the box with ||W tau - w|| <= tolerance? One minimum-norm QP
-    with W tau = w as equality (well conditioned, a few iterations; not polished: only the
-    residual's comparison with the tolerance is used). A solver failure counts as no."""
-    m = wrench_matrix.shape[1]
-    exact = solve_box_qp(np.eye(m), np.zeros(m), lower, upper, wrench_matrix, wrench,
-                         settings=QPSettings(eps_abs=1e-9, max_iter=200, polish=False))
-    if not exact.solved:
-        return False
-    tensions = np.clip(exact.x, lower, upper)
-    return bool(np.linalg.norm(wrench_matrix @ tensions - wrench) <= tolerance)
+    """Fast yes/no: is there tau in the box with ||W tau - w|| <= tolerance? Stage 1 (minimum
+    norm with W tau = w) of distribute_tensions without fallback; a solver failure counts as no."""
+    return distribute_tensions(wrench_matrix, wrench, lower, upper, tolerance=tolerance, settings=_CHECK_SETTINGS,
+                               fallback=False).feasible
 
 
 def lowest_feasible_upper_bound(

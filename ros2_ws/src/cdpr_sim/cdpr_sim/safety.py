@@ -16,7 +16,7 @@ written to the backend (simulator or drives):
   at rest plus a spatial-inertia-scaled PD on the pose error e and the twist nu), allocated
   within [tau_min, tau_max] with the straight-cable W(p, theta) at the measured pose: one box QP
   per step (cdpr_model.qp), regularised towards the static hold tensions of the held pose
-  (cdpr_model.feasibility.wrench_feasibility, computed once per hold); the closest feasible
+  (cdpr_model.distribution.static_hold_tensions, computed once per hold); the closest feasible
   wrench if w is not feasible. A valid command leaves SAFE_HOLD (the rate limit smooths the
   transition);
 - ESTOP: latched SAFE_HOLD of the pose at engagement; commands are validated but not applied;
@@ -36,10 +36,9 @@ import numpy as np
 
 from cdpr_model.description import RobotDescription
 from cdpr_model.dynamics import spatial_inertia, world_inertia
-from cdpr_model.feasibility import hold_wrench, wrench_feasibility
+from cdpr_model.distribution import distribute_tensions, static_hold_tensions as _static_hold_tensions, static_hold_wrench
 from cdpr_model.kinematics import rotation_zyx, straight_wrench_matrix
 from cdpr_model.limits import MAX_TENSION_ABS
-from cdpr_model.qp import solve_box_qp
 
 NORMAL = "NORMAL"
 SAFE_HOLD = "SAFE_HOLD"
@@ -95,26 +94,22 @@ def safe_hold_wrench(robot: RobotDescription, state: np.ndarray, hold_pose: np.n
     omega_n = 2.0 * math.pi * config.hold_frequency
     inertia = spatial_inertia(robot.mass, world_inertia(robot.inertia, rotation_zyx(state[3:6])))
     correction = omega_n**2 * pose_error(state, hold_pose) + 2.0 * config.hold_damping_ratio * omega_n * state[6:12]
-    return hold_wrench(robot.gravity_wrench) - inertia @ correction
+    return static_hold_wrench(robot.gravity_wrench) - inertia @ correction
 
 
 def static_hold_tensions(robot: RobotDescription, pose: np.ndarray) -> np.ndarray:
-    """Minimum-norm tensions [N] within the bounds holding the platform at rest at pose (6,):
-    wrench_feasibility of hold_wrench(w_g) with the straight-cable W(p, theta)."""
-    w_matrix = straight_wrench_matrix(robot.exit_points, robot.anchors, pose[0:3], pose[3:6])
-    result = wrench_feasibility(w_matrix, hold_wrench(robot.gravity_wrench), robot.tension_min, robot.tension_max)
-    return np.clip(result.tensions, robot.tension_min, robot.tension_max)
+    """Minimum-norm tensions [N] within [tau_min, tau_max] holding the platform at rest at pose
+    (6,) (cdpr_model.distribution.static_hold_tensions)."""
+    return _static_hold_tensions(robot, pose[0:3], pose[3:6])
 
 
 def allocate_wrench(w_matrix: np.ndarray, wrench: np.ndarray, preferred: np.ndarray, lower: np.ndarray,
                     upper: np.ndarray, weight: float = HOLD_REGULARISATION) -> np.ndarray:
-    """Tensions in [lower, upper] minimising ||W tau - w||^2 + weight ||tau - preferred||^2 (one
-    box QP through cdpr_model.qp): the wrench exactly when feasible, else the closest one."""
-    hessian = w_matrix.T @ w_matrix + weight * np.eye(w_matrix.shape[1])
-    gradient = -(w_matrix.T @ wrench + weight * preferred)
-    result = solve_box_qp(hessian, gradient, lower, upper)
-    tensions = result.x if np.all(np.isfinite(result.x)) else preferred
-    return np.clip(tensions, lower, upper)
+    """Tensions in [lower, upper] minimising ||W tau - w||^2 + weight ||tau - preferred||^2: the
+    least-squares stage of cdpr_model.distribution.distribute_tensions (one box QP): the wrench
+    exactly when feasible, else the closest one; `preferred` if the solver fails."""
+    return distribute_tensions(w_matrix, wrench, lower, upper, preferred=preferred, regularization=weight,
+                               exact=False).tensions
 
 
 def safe_hold_tensions(robot: RobotDescription, state: np.ndarray, hold_pose: np.ndarray, config: SafetyConfig,

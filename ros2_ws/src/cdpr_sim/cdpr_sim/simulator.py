@@ -25,8 +25,8 @@ import numpy as np
 
 from cdpr_model.description import DescriptionError, RobotDescription
 from cdpr_model.dynamics import body_frame_derivative
-from cdpr_model.feasibility import hold_wrench, wrench_feasibility
-from cdpr_model.kinematics import anchor_velocities, anchors_world, rotation_zyx, rotation_zyx_entries, row_norms, stacked_wrench_map, straight_wrench_matrix
+from cdpr_model.distribution import static_hold_tensions
+from cdpr_model.kinematics import anchor_velocities, anchors_world, rotation_zyx, rotation_zyx_entries, row_norms, stacked_wrench_map
 from cdpr_model.scenario import Scenario
 
 from .wrapping import CableGeometry, Cylinder, WrapMemory, advance_wrap, anchor_unit, cable_geometry, obstacle_force
@@ -298,10 +298,7 @@ class PlantSimulator:
 
     def hold_tensions(self) -> np.ndarray:
         """Minimum-norm tensions holding the current pose statically (straight-cable model) [N]."""
-        robot = self.model
-        w = straight_wrench_matrix(robot.exit_points, robot.anchors, self.state[0:3], self.state[3:6])
-        hold = wrench_feasibility(w, hold_wrench(robot.gravity_wrench), robot.tension_min, robot.tension_max)
-        return np.clip(hold.tensions, robot.tension_min, robot.tension_max)
+        return static_hold_tensions(self.model, self.state[0:3], self.state[3:6])
 
     def anchors_world(self, state: np.ndarray | None = None) -> np.ndarray:
         """B_i = p + R b_i in the world [m] at `state` (default: the current state)."""

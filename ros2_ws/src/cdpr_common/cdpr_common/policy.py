@@ -1,0 +1,215 @@
+"""The input policy of every node (DESIGN section 9): which inputs a step is computed from.
+
+Pure Python (no rclpy; the clock is injected), so the timing rules are unit-tested without DDS.
+A node feeds each validated input with `offer(name, stamp_ns, value)` (value None = rejected
+input) and computes, then publishes, each returned `Step`:
+
+- lockstep: step t_k is computed only from inputs stamped t_k (exact integer-ns join,
+  cdpr_common.lockstep.StampJoin); a rejected input still completes its step (value None: the
+  node holds its last output) so that the chain keeps going; an input at or before the last
+  completed step is refused (`Refusal`); `stamps` limits the join to some stamps (the control
+  ticks).
+- realtime: a step is computed when the trigger input arrives, on that value and, for each
+  other input, its value with the trigger's stamp if one was received, else the newest one.
+  With `exact=True` realtime pairs by exact stamp as lockstep does, in either arrival order
+  (no trigger; a pair whose partner is rejected or never arrives is skipped). Rejected inputs
+  complete nothing. A trigger that finds an input missing is refused
+  ('<trigger>_no_inputs'). When the newest value of an input in `max_age_ns` ({name: ns}, or
+  one age for all inputs) is older than that against the clock, the step is `stale` (the node
+  reports it and publishes no command). A trigger older than the newest other input by more
+  than `max_lag_ns` is refused ('<trigger>_stale': computed without knowing the newest inputs). `min_interval_ns` paces the steps: a trigger sooner than that after the
+  stamp of the last step is skipped (event-driven ticks at the control rate).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable
+
+from .lockstep import StampJoin
+
+LOCKSTEP = "lockstep"
+REALTIME = "realtime"
+MODES = (LOCKSTEP, REALTIME)
+
+
+@dataclass(frozen=True)
+class Step:
+    """One step to compute: stamp [ns], inputs {name: value} (None: rejected, lockstep), stamps
+    {name: stamp of the value used} [ns]; stale: why the inputs are too old (None: fresh)."""
+
+    stamp: int
+    inputs: dict[str, Any]
+    stamps: dict[str, int] = field(default_factory=dict)
+    stale: str | None = None
+
+
+@dataclass(frozen=True)
+class Refusal:
+    """An input that completes nothing and must be counted: key (counter name) and detail."""
+
+    key: str
+    detail: str
+
+
+class InputPolicy:
+    """Lockstep join by exact stamp or realtime latest-with-age, for the inputs `names`.
+
+    mode: 'lockstep' | 'realtime'; trigger: the input whose arrival computes a realtime step
+    (default the first name); clock_ns: () -> now [ns] (node clock; realtime ages and pacing);
+    max_age_ns: oldest accepted age [ns] of the newest value, one for all inputs or {name: ns}
+    (None: no check); max_lag_ns: largest lag [ns] of the trigger behind the newest other input
+    (None: no check); min_interval_ns: realtime pacing
+    [ns] (0: every trigger); stamps: lockstep stamp filter (None: every stamp); exact: realtime
+    pairs by exact stamp only; defaults: realtime values {name: value} used (stamp -1) until that
+    input first arrives (not age-checked); limit: buffered stamps per input.
+    """
+
+    def __init__(self, mode: str, names: Iterable[str], *, trigger: str | None = None,
+                 clock_ns: Callable[[], int] | None = None, max_age_ns: int | dict[str, int] | None = None,
+                 max_lag_ns: int | None = None, min_interval_ns: int = 0, stamps: Callable[[int], bool] | None = None, exact: bool = False,
+                 defaults: dict[str, Any] | None = None, limit: int = 1000) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode: must be one of {', '.join(MODES)}, got '{mode}'")
+        self.mode = mode
+        self.names = tuple(names)
+        self.trigger = self.names[0] if trigger is None else trigger
+        if self.trigger not in self.names:
+            raise ValueError(f"trigger: '{self.trigger}' is not one of the inputs {self.names}")
+        if mode == REALTIME and max_age_ns is not None and clock_ns is None:
+            raise ValueError("clock_ns: required for the realtime age check")
+        self.clock_ns = clock_ns
+        self.max_age_ns = dict.fromkeys(self.names, max_age_ns) if isinstance(max_age_ns, int) else dict(max_age_ns or {})
+        self.max_lag_ns = max_lag_ns
+        self.min_interval_ns = int(min_interval_ns)
+        self.stamps = stamps
+        self.exact = exact
+        self.defaults = dict(defaults or {})
+        self.limit = limit
+        self.join = StampJoin(self.names, limit)
+        self.recent: dict[str, dict[int, Any]] = {name: {} for name in self.names}
+        self.last_stamp = -1  # stamp of the last step [ns]
+        self.refusals: list[Refusal] = []
+
+    @property
+    def lockstep(self) -> bool:
+        return self.mode == LOCKSTEP
+
+    def offer(self, name: str, stamp: int, value: Any) -> list[Step]:
+        """Feed one input (value None: rejected); returns the steps that became computable, in
+        stamp order. Refused inputs are appended to `refusals` (the node counts and clears them)."""
+        if self.lockstep:
+            return self._offer_lockstep(name, stamp, value)
+        return self._offer_realtime(name, stamp, value)
+
+    def take_refusals(self) -> list[Refusal]:
+        """The refusals since the last call."""
+        out, self.refusals = self.refusals, []
+        return out
+
+    # ---- lockstep ------------------------------------------------------------------------------
+    def _offer_lockstep(self, name: str, stamp: int, value: Any) -> list[Step]:
+        if self.stamps is not None and not self.stamps(stamp):
+            return []
+        if self.join.is_stale(stamp):
+            self.refusals.append(Refusal(f"stale_{name}", f"stamp {stamp} ns already processed"))
+            return []
+        steps = [Step(done, inputs, dict.fromkeys(inputs, done)) for done, inputs in self.join.add(name, stamp, value)]
+        if steps:
+            self.last_stamp = steps[-1].stamp
+        return steps
+
+    # ---- realtime ------------------------------------------------------------------------------
+    def _offer_realtime(self, name: str, stamp: int, value: Any) -> list[Step]:
+        if value is None:
+            return []
+        if self.exact:
+            steps = self._offer_lockstep(name, stamp, value)
+            return [Step(s.stamp, s.inputs, s.stamps, self._staleness(s.stamps)) for s in steps]  # exact pairs
+        if name != self.trigger:
+            self._remember(name, stamp, value)
+            return []
+        if stamp <= self.last_stamp:
+            self.refusals.append(Refusal(f"stale_{name}", f"stamp {stamp} ns not after the last step {self.last_stamp} ns"))
+            return []
+        since = stamp - self.last_stamp
+        if self.last_stamp >= 0 and self.min_interval_ns and since < self.min_interval_ns:
+            self._remember(name, stamp, value)
+            return []
+        inputs, stamps = {name: value}, {name: stamp}
+        for other in self.names:
+            if other == name:
+                continue
+            chosen = self._pick(other, stamp)
+            if chosen is None:
+                self.refusals.append(Refusal(f"{name}_no_inputs", f"no valid {other} yet"))
+                return []
+            stamps[other], inputs[other] = chosen
+        stale = self._staleness({name: stamp})
+        if stale is None and self.max_lag_ns is not None:
+            newest = max(self._newest(other) for other in self.names if other != name)
+            if newest - stamp > self.max_lag_ns:
+                self.refusals.append(Refusal(f"{name}_stale", f"{name} {(newest - stamp) * 1e-9:.3f} s older than the "
+                                                              f"newest input (limit {self.max_lag_ns * 1e-9:.3f} s)"))
+                return []
+        self.last_stamp = stamp
+        self._forget_before(stamp)
+        return [Step(stamp, inputs, stamps, stale)]
+
+    def _remember(self, name: str, stamp: int, value: Any) -> None:
+        buffer = self.recent[name]
+        buffer[stamp] = value
+        if len(buffer) > self.limit:
+            del buffer[min(buffer)]
+
+    def _pick(self, name: str, stamp: int) -> tuple[int, Any] | None:
+        buffer = self.recent[name]
+        if stamp in buffer:
+            return stamp, buffer[stamp]
+        if not buffer:
+            return (-1, self.defaults[name]) if name in self.defaults else None
+        newest = max(buffer)
+        return newest, buffer[newest]
+
+    def _forget_before(self, stamp: int) -> None:
+        """Keep, per input, the values from `stamp` on and the newest one."""
+        for buffer in self.recent.values():
+            if buffer:
+                newest = max(buffer)
+                for old in [s for s in buffer if s < stamp and s != newest]:
+                    del buffer[old]
+
+    def _newest(self, name: str, extra: dict[str, int] | None = None) -> int:
+        """Newest stamp [ns] received for `name` (-1: none), with `extra` {name: stamp} counted too."""
+        candidates = list(self.recent[name])
+        if extra and name in extra:
+            candidates.append(extra[name])
+        return max(candidates, default=-1)
+
+    def _staleness(self, current: dict[str, int]) -> str | None:
+        """Why the newest value of an age-checked input is too old (None: all fresh); `current`
+        {name: stamp} are the values of this step not yet remembered (the trigger's)."""
+        if not self.max_age_ns:
+            return None
+        now = self.clock_ns()
+        for name, limit in self.max_age_ns.items():
+            newest = self._newest(name, current)
+            if newest < 0:
+                continue
+            age = abs(now - newest)  # a future stamp is no fresher
+            if age > limit:
+                return f"stale {name}: newest is {age * 1e-9:.3f} s old (limit {limit * 1e-9:.3f} s)"
+        return None
+
+    def newest_age_ns(self, name: str) -> int | None:
+        """Realtime: age [ns] of the newest value of `name` against the clock (None: none yet)."""
+        buffer = self.recent[name]
+        if name == self.trigger and self.last_stamp >= 0:
+            newest = max([self.last_stamp, *buffer])
+        elif buffer:
+            newest = max(buffer)
+        else:
+            return None
+        return self.clock_ns() - newest
+
+
+__all__ = ["InputPolicy", "LOCKSTEP", "MODES", "REALTIME", "Refusal", "Step"]

@@ -1,0 +1,129 @@
+"""The tension distribution of the stack (allocator (1), static holds, safety hold, feasibility).
+
+One function, `distribute_tensions`, turns a wrench into cable tensions inside a box
+[lower, upper] with the straight-cable wrench matrix W (6, m). Every caller uses it: the
+allocator (cdpr_control.allocator), the static hold of a pose (`static_hold_tensions`: the
+plant's initial command, the safety layer's hold target, check-plant's commands), the safety
+hold's pose PD (cdpr_sim.safety) and the feasibility supervisor's yes/no check
+(cdpr_model.feasibility.can_produce). Every QP goes through cdpr_model.qp (proxsuite).
+
+Stages (with tau_p the preferred tensions, 0 when not given):
+
+1. exact ("exact=True"): minimise ||tau - tau_p||^2  s.t.  W tau = w,  lower <= tau <= upper
+   (the minimum-norm distribution (1) when tau_p = 0). Accepted when the solver reports solved
+   and ||W tau - w|| <= tolerance.
+2. least squares (fallback, or the only stage with exact=False):
+   minimise ||W tau - w||^2 + rho ||tau - tau_p||^2  s.t.  lower <= tau <= upper
+   (the closest wrench the bounds allow; rho small, only to pick one solution).
+3. last resort (both QPs failed): tau_p if given, else the least-squares solution pinv(W) w,
+   clipped to the box.
+
+The returned tensions are always finite and inside [lower, upper] (clipped after every solve).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .description import RobotDescription
+from .kinematics import straight_wrench_matrix
+from .qp import STATUS_INFEASIBLE, STATUS_SOLVED, QPSettings, solve_box_qp
+
+DISTRIBUTION_EXACT = 0  # W tau = w within tolerance
+DISTRIBUTION_LEAST_SQUARES = 1  # closest wrench within the bounds (stage 2)
+DISTRIBUTION_CLIPPED = 2  # both QPs failed: stage 3
+
+
+@dataclass(frozen=True)
+class TensionDistribution:
+    """tensions (m,) [N]; feasible: ||W tau - w|| <= tolerance; status: DISTRIBUTION_*;
+    qp_status: cdpr_model.qp status of the last QP; wrench_error ||W tau - w|| [N, N m] (mixed
+    norm); solve_time [s] (wall clock, all QPs); iterations (all QPs)."""
+
+    tensions: np.ndarray
+    feasible: bool
+    status: int
+    qp_status: int
+    wrench_error: float
+    solve_time: float
+    iterations: int
+
+
+def distribute_tensions(
+    wrench_matrix: np.ndarray,
+    wrench: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    *,
+    preferred: np.ndarray | None = None,
+    regularization: float = 1e-10,
+    tolerance: float = 1e-6,
+    settings: QPSettings = QPSettings(),
+    exact: bool = True,
+    fallback: bool = True,
+) -> TensionDistribution:
+    """Tensions producing `wrench` (6,) [N, N m] with W = `wrench_matrix` (6, m) in [lower, upper] (m,) [N].
+
+    preferred (m,) [N]: tau_p of the stages above (None: 0, the minimum-norm solution);
+    regularization rho [-] of stage 2; tolerance [N, N m] on ||W tau - w|| for `feasible`;
+    settings: solver settings of both QPs; exact=False skips stage 1; fallback=False returns the
+    result of stage 1 even when it failed (status DISTRIBUTION_CLIPPED, tensions clipped).
+    """
+    m = wrench_matrix.shape[1]
+    solve_time, iterations = 0.0, 0
+    if exact:
+        gradient = np.zeros(m) if preferred is None else -np.asarray(preferred, dtype=float)
+        first = solve_box_qp(np.eye(m), gradient, lower, upper, wrench_matrix, wrench, settings=settings)
+        solve_time, iterations = first.solve_time, first.iterations
+        finite = bool(np.all(np.isfinite(first.x)))
+        tensions = np.clip(first.x, lower, upper) if finite else np.clip(np.zeros(m), lower, upper)
+        error = float(np.linalg.norm(wrench_matrix @ tensions - wrench))
+        if finite and first.status == STATUS_SOLVED and error <= tolerance:
+            return TensionDistribution(tensions, True, DISTRIBUTION_EXACT, first.status, error, solve_time, iterations)
+        if not fallback:
+            return TensionDistribution(tensions, False, DISTRIBUTION_CLIPPED, first.status, error, solve_time, iterations)
+    hessian = wrench_matrix.T @ wrench_matrix + regularization * np.eye(m)
+    if preferred is None:
+        gradient = -wrench_matrix.T @ wrench
+    else:
+        gradient = -(wrench_matrix.T @ wrench + regularization * np.asarray(preferred, dtype=float))
+    lsq = solve_box_qp(hessian, gradient, lower, upper, settings=settings)
+    solve_time += lsq.solve_time
+    iterations += lsq.iterations
+    if lsq.solved:
+        tensions, status, qp_status = np.clip(lsq.x, lower, upper), DISTRIBUTION_LEAST_SQUARES, lsq.status
+    else:
+        guess = np.linalg.pinv(wrench_matrix) @ wrench if preferred is None else np.asarray(preferred, dtype=float)
+        tensions = np.clip(guess if np.all(np.isfinite(guess)) else lower, lower, upper)
+        status, qp_status = DISTRIBUTION_CLIPPED, STATUS_INFEASIBLE if lsq.status == STATUS_SOLVED else lsq.status
+    error = float(np.linalg.norm(wrench_matrix @ tensions - wrench))
+    return TensionDistribution(tensions, error <= tolerance, status, qp_status, error, solve_time, iterations)
+
+
+def static_hold_wrench(gravity_wrench: np.ndarray, external_wrench: np.ndarray | None = None) -> np.ndarray:
+    """Wrench the cables must produce to hold the platform at rest: -(w_g + w_e) [N, N m] (eq. (3)
+    with zero velocity and acceleration: the Coriolis term vanishes)."""
+    total = np.array(gravity_wrench, dtype=float)
+    if external_wrench is not None:
+        total = total + external_wrench
+    return -total
+
+
+def static_hold_tensions(description: RobotDescription, position: np.ndarray, orientation: np.ndarray,
+                         lower: np.ndarray | None = None, upper: np.ndarray | None = None,
+                         external_wrench: np.ndarray | None = None) -> np.ndarray:
+    """Minimum-norm tensions [N] in [lower, upper] (default [tau_min, tau_max]) holding the
+    platform at rest at position p (3,) [m], ZYX orientation theta (3,) [rad] against gravity
+    (and external_wrench (6,) when given); the closest wrench when the hold is infeasible."""
+    lower = description.tension_min if lower is None else lower
+    upper = description.tension_max if upper is None else upper
+    w_matrix = straight_wrench_matrix(description.exit_points, description.anchors, position, orientation)
+    wrench = static_hold_wrench(description.gravity_wrench, external_wrench)
+    return distribute_tensions(w_matrix, wrench, lower, upper).tensions
+
+
+__all__ = [
+    "DISTRIBUTION_CLIPPED", "DISTRIBUTION_EXACT", "DISTRIBUTION_LEAST_SQUARES", "TensionDistribution",
+    "distribute_tensions", "static_hold_tensions", "static_hold_wrench",
+]

@@ -1,0 +1,105 @@
+"""cdpr_common.policy.InputPolicy without DDS: lockstep exact-stamp join and realtime
+latest-with-age and pacing, driven by a fake clock (integer ns)."""
+from __future__ import annotations
+
+import pytest
+
+from cdpr_common.policy import InputPolicy, Step
+
+MS = 1_000_000  # ns
+
+
+class FakeClock:
+    """A clock the test moves by hand: now [ns]."""
+
+    def __init__(self, now: int = 0) -> None:
+        self.now = now
+
+    def __call__(self) -> int:
+        return self.now
+
+
+def test_lockstep_joins_by_exact_stamp_in_stamp_order_whatever_the_arrival_order():
+    policy = InputPolicy("lockstep", ("state", "bounds"))
+    assert policy.offer("bounds", 20 * MS, "b20") == []
+    assert policy.offer("state", 10 * MS, "s10") == []
+    assert policy.offer("state", 20 * MS, "s20") == [Step(20 * MS, {"state": "s20", "bounds": "b20"},
+                                                          {"state": 20 * MS, "bounds": 20 * MS})]
+    # 10 ms never completed and is now older than the last step: refused, counted by the node
+    assert policy.offer("bounds", 10 * MS, "b10") == []
+    assert [r.key for r in policy.take_refusals()] == ["stale_bounds"]
+    assert policy.take_refusals() == []
+
+
+def test_lockstep_rejected_input_still_completes_its_step_and_the_stamp_filter_applies():
+    policy = InputPolicy("lockstep", ("state", "bounds"), stamps=lambda s: s % (20 * MS) == 0)
+    assert policy.offer("state", 10 * MS, "s10") == []  # not a control tick: ignored, not refused
+    assert policy.offer("state", 20 * MS, None) == []
+    steps = policy.offer("bounds", 20 * MS, "b20")
+    assert [(s.stamp, s.inputs) for s in steps] == [(20 * MS, {"state": None, "bounds": "b20"})]
+    assert policy.take_refusals() == []
+
+
+def test_realtime_uses_the_trigger_stamp_when_present_else_the_newest_and_flags_old_inputs():
+    clock = FakeClock(100 * MS)
+    policy = InputPolicy("realtime", ("wrench", "state", "bounds"), clock_ns=clock, max_age_ns=50 * MS)
+    policy.offer("state", 80 * MS, "s80")
+    policy.offer("state", 90 * MS, "s90")
+    policy.offer("bounds", 90 * MS, "b90")
+    assert policy.offer("bounds", 95 * MS, None) == []  # rejected: ignored
+    (step,) = policy.offer("wrench", 80 * MS, "w80")
+    assert step.inputs == {"wrench": "w80", "state": "s80", "bounds": "b90"}
+    assert step.stamps == {"wrench": 80 * MS, "state": 80 * MS, "bounds": 90 * MS} and step.stale is None
+    clock.now = 145 * MS  # the newest state (90 ms) is 55 ms old
+    (step,) = policy.offer("wrench", 90 * MS, "w90")
+    assert step.inputs["state"] == "s90" and step.stale is not None and "0.055 s" in step.stale
+    assert policy.offer("wrench", 90 * MS, "again") == []  # not after the last step
+    assert [r.key for r in policy.take_refusals()] == ["stale_wrench"]
+
+
+def test_realtime_waits_for_every_input_and_paces_by_the_minimum_interval():
+    clock = FakeClock(0)
+    policy = InputPolicy("realtime", ("state", "bounds"), clock_ns=clock, min_interval_ns=15 * MS)
+    assert policy.offer("state", 0, "s0") == []  # no bounds yet: no step
+    policy.offer("bounds", 0, "b0")
+    ticks = []
+    for k in range(1, 9):  # states every 10 ms: a tick every second state (>= 15 ms apart)
+        clock.now = k * 10 * MS
+        ticks += [s.stamp for s in policy.offer("state", k * 10 * MS, f"s{k}")]
+    assert ticks == [10 * MS, 30 * MS, 50 * MS, 70 * MS]
+
+
+def test_realtime_exact_pairs_in_either_order_and_skips_rejected_pairs():
+    policy = InputPolicy("realtime", ("state", "cables"), exact=True)
+    assert policy.offer("cables", 10 * MS, "c10") == []
+    assert [s.inputs for s in policy.offer("state", 10 * MS, "s10")] == [{"state": "s10", "cables": "c10"}]
+    assert policy.offer("state", 20 * MS, None) == [] and policy.offer("cables", 20 * MS, "c20") == []
+    assert [s.stamp for s in policy.offer("state", 30 * MS, "s30") + policy.offer("cables", 30 * MS, "c30")] == [30 * MS]
+
+
+def test_bad_configuration_names_the_argument():
+    with pytest.raises(ValueError, match="mode"):
+        InputPolicy("fast", ("a",))
+    with pytest.raises(ValueError, match="trigger"):
+        InputPolicy("realtime", ("a", "b"), trigger="c")
+    with pytest.raises(ValueError, match="clock_ns"):
+        InputPolicy("realtime", ("a",), max_age_ns=1)
+
+
+def test_realtime_refuses_a_trigger_without_inputs_or_lagging_behind_the_newest_input():
+    clock = FakeClock(1000 * MS)
+    policy = InputPolicy("realtime", ("wrench", "state", "bounds"), clock_ns=clock, max_age_ns={"state": 50 * MS},
+                         max_lag_ns=30 * MS)
+    assert policy.offer("wrench", 900 * MS, "w") == []
+    assert [r.key for r in policy.take_refusals()] == ["wrench_no_inputs"]
+    policy.offer("state", 1000 * MS, "s")
+    policy.offer("bounds", 1000 * MS, "b")
+    assert policy.offer("wrench", 960 * MS, "old") == []  # 40 ms behind the newest state/bounds
+    assert [r.key for r in policy.take_refusals()] == ["wrench_stale"]
+    (step,) = policy.offer("wrench", 1000 * MS, "new")
+    assert step.stale is None and step.inputs == {"wrench": "new", "state": "s", "bounds": "b"}
+    clock.now = 1100 * MS  # newest state 100 ms old: the step is stale (the node refuses it)
+    policy.offer("bounds", 1090 * MS, "b2")
+    (step,) = policy.offer("wrench", 1090 * MS, "w2")
+    assert step.stale is not None and step.stale.startswith("stale state")
+    assert policy.newest_age_ns("state") == 100 * MS
