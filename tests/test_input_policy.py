@@ -103,3 +103,12 @@ def test_realtime_refuses_a_trigger_without_inputs_or_lagging_behind_the_newest_
     (step,) = policy.offer("wrench", 1090 * MS, "w2")
     assert step.stale is not None and step.stale.startswith("stale state")
     assert policy.newest_age_ns("state") == 100 * MS
+
+
+def test_realtime_inputs_named_newest_always_take_their_newest_value():
+    policy = InputPolicy("realtime", ("wrench", "state", "bounds"), newest=("bounds",))
+    for stamp in (10 * MS, 20 * MS):
+        policy.offer("state", stamp, f"s{stamp // MS}")
+        policy.offer("bounds", stamp, f"b{stamp // MS}")
+    (step,) = policy.offer("wrench", 10 * MS, "w10")
+    assert step.inputs == {"wrench": "w10", "state": "s10", "bounds": "b20"}

@@ -20,6 +20,7 @@ from cdpr_control.controllers import control_tick, load_control_config, make_con
 from cdpr_control.trajectory import Trajectory
 from cdpr_model.scenario import Scenario
 from cdpr_model.timebase import ns_to_seconds, seconds_to_ns
+from cdpr_model.types import StraightGeometry, straight_geometry
 from cdpr_sim.simulator import PlantConfig, PlantSimulator
 
 
@@ -75,8 +76,9 @@ class ClosedLoop:
         self.period_ns = seconds_to_ns(scenario.plant_period)
         self.command = self.plant.hold_tensions()
 
-    def bounds(self, stamp: int, detection, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        out: BoundsOutput = self.manager.update(stamp, detection, state)
+    def bounds(self, stamp: int, detection, state: np.ndarray, geometry: StraightGeometry | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+        out: BoundsOutput = self.manager.update(stamp, detection, state, geometry=geometry)
         if not self.management:
             robot = self.scenario.robot
             return robot.tension_min.copy(), robot.tension_max.copy()
@@ -90,8 +92,9 @@ class ClosedLoop:
             stamp = k * self.period_ns
             t = ns_to_seconds(stamp)
             meas = self.plant.measure()
-            detection = self.detector.update(stamp, meas.state, meas.lengths, meas.length_rates, meas.tensions)
-            lower, upper = self.bounds(stamp, detection, meas.state)
+            geometry = straight_geometry(self.scenario.robot, meas.state)  # W once per step, shared
+            detection = self.detector.update(stamp, meas.state, meas.lengths, meas.length_rates, meas.tensions, geometry)
+            lower, upper = self.bounds(stamp, detection, meas.state, geometry)
             rec.time.append(t)
             rec.state.append(meas.state)
             rec.true_state.append(self.plant.state.copy())
@@ -105,7 +108,7 @@ class ClosedLoop:
             if k % dec == 0:
                 start = time.perf_counter()
                 tick = control_tick(self.controller, self.allocator, self.scenario.robot, self.trajectory, t,
-                                    meas.state, lower, upper)
+                                    meas.state, lower, upper, geometry)
                 rec.tick_seconds.append(time.perf_counter() - start)
                 self.command = tick.tensions
                 out = tick.step.output

@@ -45,7 +45,7 @@ import numpy as np
 
 from cdpr_model.description import RobotDescription
 from cdpr_model.feasibility import hold_wrench, lowest_feasible_upper_bound
-from cdpr_model.kinematics import straight_wrench_matrix
+from cdpr_model.types import StraightGeometry, straight_geometry
 from cdpr_model.timebase import ns_to_seconds, seconds_to_ns
 
 from .detector import (
@@ -195,7 +195,7 @@ class TensionBoundManager:
         return REDUCED
 
     # ---- feasibility ----------------------------------------------------------------------------
-    def _supervise(self, state: np.ndarray, upper: np.ndarray, managed: list[int],
+    def _supervise(self, w_mat: np.ndarray, upper: np.ndarray, managed: list[int],
                    external_wrench: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, bool]:
         """Raise the managed bounds to their feasibility limits (in place); returns (limits,
         limited flags, hold_infeasible)."""
@@ -203,7 +203,6 @@ class TensionBoundManager:
         limits = robot.tension_min.copy()
         limited = np.zeros(self.m, dtype=bool)
         infeasible = False
-        w_mat = straight_wrench_matrix(robot.exit_points, robot.anchors, state[0:3], state[3:6])
         wrench = hold_wrench(robot.gravity_wrench, external_wrench)
         for i in managed:
             trial = upper.copy()
@@ -219,10 +218,11 @@ class TensionBoundManager:
 
     # ---- step -----------------------------------------------------------------------------------
     def update(self, stamp: int, detection: DetectionOutput, state: Any,
-               external_wrench: Any | None = None) -> BoundsOutput:
+               external_wrench: Any | None = None, geometry: StraightGeometry | None = None) -> BoundsOutput:
         """Bounds for step `stamp` [ns] from the detector output of that step and the measured
         state x (12,). external_wrench (6,) [N, N m]: estimated w_e for the hold wrench (None: the
-        detector's wrench residual if include_external_wrench, else none).
+        detector's wrench residual if include_external_wrench, else none); geometry: the
+        straight-cable model at the pose of `state` when the caller has it.
 
         Raises InvalidInput (detector module) for a malformed state or cable number.
         """
@@ -243,7 +243,8 @@ class TensionBoundManager:
         managed = sorted((i for i in range(self.m) if not self.schedules[i].idle), key=lambda i: self.schedules[i].started)
         limits, limited, infeasible = robot.tension_min.copy(), np.zeros(self.m, dtype=bool), False
         if managed and self.config.feasibility_check and self.config.management:
-            limits, limited, infeasible = self._supervise(state, upper, managed, external_wrench)
+            geometry = straight_geometry(robot, state) if geometry is None else geometry
+            limits, limited, infeasible = self._supervise(geometry.wrench_matrix, upper, managed, external_wrench)
         self._last_stamp = stamp
         if not self.config.management:
             return BoundsOutput(stamp=stamp, lower=robot.tension_min.copy(), upper=robot.tension_max.copy(), cable=0,

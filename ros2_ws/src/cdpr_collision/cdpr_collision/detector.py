@@ -76,6 +76,7 @@ from cdpr_model.description import DescriptionError, RobotDescription, read_yaml
 from cdpr_model.dynamics import coriolis_wrench, world_inertia
 from cdpr_model.kinematics import anchor_velocities, rotation_zyx, straight_cables, wrench_matrix
 from cdpr_model.timebase import ns_to_seconds
+from cdpr_model.types import StraightGeometry, angular_velocity, linear_velocity, straight_geometry
 
 # CollisionEvent kind constants (cdpr_common.topics: pure Python, equal to cdpr_msgs/CollisionEvent).
 from cdpr_common.topics import KIND_CABLE, KIND_NAMES, KIND_NONE, KIND_PAYLOAD, KIND_PLATFORM  # noqa: E402,F401
@@ -322,14 +323,14 @@ class CollisionDetector:
         self._reported = (KIND_NONE, 0)
 
     # ---- evidence ---------------------------------------------------------------------------
-    def length_residual(self, state: np.ndarray, lengths: np.ndarray, length_rates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(r (m,) [m], r_dot (m,) [m/s]) against the straight-cable model at the measured pose."""
-        rotation = rotation_zyx(state[3:6])
-        lever = self.robot.anchors @ rotation.T
-        straight, units = straight_cables(self.robot.exit_points, state[0:3] + lever)
-        anchor_velocity = anchor_velocities(state[6:9], state[9:12], lever)
-        straight_rate = -np.einsum("ij,ij->i", units, anchor_velocity)
-        return lengths - straight, length_rates - straight_rate
+    def length_residual(self, state: np.ndarray, lengths: np.ndarray, length_rates: np.ndarray,
+                        geometry: StraightGeometry | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(r (m,) [m], r_dot (m,) [m/s]) against the straight-cable model at the measured pose
+        (`geometry`: that model at the pose of `state`, when the caller computed it already)."""
+        geometry = straight_geometry(self.robot, state) if geometry is None else geometry
+        anchor_velocity = anchor_velocities(linear_velocity(state), angular_velocity(state), geometry.lever_arms)
+        straight_rate = -np.einsum("ij,ij->i", geometry.units, anchor_velocity)
+        return lengths - geometry.lengths, length_rates - straight_rate
 
     def wrench_residual(self, state: np.ndarray, previous: np.ndarray, dt: float, tensions: np.ndarray) -> np.ndarray:
         """Raw unexplained wrench w_res = I_s a + C - W tau - w_g (6,) [N, N m] over the last step,
@@ -448,13 +449,15 @@ class CollisionDetector:
         return (validate_stamp(stamp, self._last_stamp), validate_vector(state, "state", 12), validate_vector(lengths, "lengths", self.m),
                 validate_vector(length_rates, "length_rates", self.m), validate_vector(tensions, "tensions", self.m))
 
-    def update(self, stamp: int, state: Any, lengths: Any, length_rates: Any, tensions: Any) -> DetectionOutput:
-        """Process step `stamp` [ns]: x (12,), lengths (m,) [m], rates (m,) [m/s], tensions (m,) [N].
+    def update(self, stamp: int, state: Any, lengths: Any, length_rates: Any, tensions: Any,
+               geometry: StraightGeometry | None = None) -> DetectionOutput:
+        """Process step `stamp` [ns]: x (12,), lengths (m,) [m], rates (m,) [m/s], tensions (m,) [N]
+        (geometry: the straight-cable model at the pose of x, when the caller has it).
 
         Raises InvalidInput (state unchanged) for a malformed sample or a non-increasing stamp.
         """
         stamp, state, lengths, length_rates, tensions = self.validate(stamp, state, lengths, length_rates, tensions)
-        residual, residual_rate = self.length_residual(state, lengths, length_rates)
+        residual, residual_rate = self.length_residual(state, lengths, length_rates, geometry)
         onset_thr, release_thr = self.thresholds()
         paired = tensions if self.config.tension_sample_lag == 0 else self._prev_tensions
         dt = None if self._last_stamp is None else ns_to_seconds(stamp - self._last_stamp)  # [s]

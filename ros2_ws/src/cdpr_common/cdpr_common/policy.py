@@ -10,7 +10,9 @@ input) and computes, then publishes, each returned `Step`:
   completed step is refused (`Refusal`); `stamps` limits the join to some stamps (the control
   ticks).
 - realtime: a step is computed when the trigger input arrives, on that value and, for each
-  other input, its value with the trigger's stamp if one was received, else the newest one.
+  other input, its value with the trigger's stamp if one was received, else the newest one (the
+  inputs named in `newest` always take their newest value, e.g. tension bounds: the latest in
+  force).
   With `exact=True` realtime pairs by exact stamp as lockstep does, in either arrival order
   (no trigger; a pair whose partner is rejected or never arrives is skipped). Rejected inputs
   complete nothing. A trigger that finds an input missing is refused
@@ -61,13 +63,14 @@ class InputPolicy:
     (None: no check); min_interval_ns: realtime pacing
     [ns] (0: every trigger); stamps: lockstep stamp filter (None: every stamp); exact: realtime
     pairs by exact stamp only; defaults: realtime values {name: value} used (stamp -1) until that
-    input first arrives (not age-checked); limit: buffered stamps per input.
+    input first arrives (not age-checked); newest: realtime inputs that always take their newest
+    value; limit: buffered stamps per input.
     """
 
     def __init__(self, mode: str, names: Iterable[str], *, trigger: str | None = None,
                  clock_ns: Callable[[], int] | None = None, max_age_ns: int | dict[str, int] | None = None,
                  max_lag_ns: int | None = None, min_interval_ns: int = 0, stamps: Callable[[int], bool] | None = None, exact: bool = False,
-                 defaults: dict[str, Any] | None = None, limit: int = 1000) -> None:
+                 defaults: dict[str, Any] | None = None, newest: Iterable[str] = (), limit: int = 1000) -> None:
         if mode not in MODES:
             raise ValueError(f"mode: must be one of {', '.join(MODES)}, got '{mode}'")
         self.mode = mode
@@ -84,6 +87,7 @@ class InputPolicy:
         self.stamps = stamps
         self.exact = exact
         self.defaults = dict(defaults or {})
+        self.newest = frozenset(newest)
         self.limit = limit
         self.join = StampJoin(self.names, limit)
         self.recent: dict[str, dict[int, Any]] = {name: {} for name in self.names}
@@ -163,7 +167,7 @@ class InputPolicy:
 
     def _pick(self, name: str, stamp: int) -> tuple[int, Any] | None:
         buffer = self.recent[name]
-        if stamp in buffer:
+        if stamp in buffer and name not in self.newest:
             return stamp, buffer[stamp]
         if not buffer:
             return (-1, self.defaults[name]) if name in self.defaults else None

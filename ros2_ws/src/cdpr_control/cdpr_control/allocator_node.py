@@ -26,9 +26,9 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 
 from cdpr_common.messages import (
-    bounds_from_msg, stamp_to_ns, state_from_msg, tensions_to_msg, wrench_from_msg,
+    bounds_from_msg, seconds_to_ns, stamp_to_ns, state_from_msg, tensions_to_msg, wrench_from_msg,
 )
-from cdpr_common.lockstep import StampJoin
+from cdpr_common.policy import InputPolicy
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
 from cdpr_msgs.msg import CableTensions, PlatformState, TensionBounds
 
@@ -62,11 +62,15 @@ class AllocatorNode(CdprNode):
         self.create_subscription(PlatformState, "state", self.on_state, sub_qos)
         self.create_subscription(TensionBounds, "tension_bounds", self.on_bounds, sub_qos)
         self.create_subscription(WrenchStamped, "wrench_cmd", self.on_wrench, sub_qos)
-        self.states: dict[int, np.ndarray] = {}  # realtime: recent states by stamp
-        self.bounds: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # realtime: the latest bounds
-        self.join = StampJoin(("state", "tension_bounds", "wrench_cmd"), BUFFER_LIMIT)  # lockstep
+        # lockstep: state, bounds and wrench_cmd of one stamp; realtime: on each wrench_cmd, the state of
+        # its stamp (else the newest) and the newest bounds; newest state older than max_state_age: no
+        # tensions; a command older than the newest state/bounds by max_command_age: refused
+        self.policy = InputPolicy(self.mode, ("wrench_cmd", "state", "tension_bounds"), clock_ns=self.now_ns,
+                                  max_age_ns={"state": seconds_to_ns(self.max_state_age)},
+                                  max_lag_ns=seconds_to_ns(self.max_command_age), newest=("tension_bounds",),
+                                  limit=BUFFER_LIMIT)
         self.last_done_ns = -1
-        if self.mode == "realtime":
+        if not self.policy.lockstep:
             from rclpy.clock import Clock, ClockType
 
             period = self.scenario.plant_period * self.scenario.control_decimation
@@ -75,17 +79,20 @@ class AllocatorNode(CdprNode):
         self.get_logger().info(f"allocator ready: scenario '{self.scenario.name}', mode {self.mode}")
 
     # ---- inputs -----------------------------------------------------------------------
+    def now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
     def on_state(self, msg: PlatformState) -> None:
         state = self.accept("state", state_from_msg, msg)
         if state is None:
             return
-        self._store("state", self.states, stamp_to_ns(msg.header.stamp), state)
+        self.offer("state", stamp_to_ns(msg.header.stamp), state)
 
     def on_bounds(self, msg: TensionBounds) -> None:
         bounds = self.accept("tension_bounds", bounds_from_msg, msg, self.m)
         if bounds is None:
             return
-        self._store("tension_bounds", self.bounds, stamp_to_ns(msg.header.stamp), bounds)
+        self.offer("tension_bounds", stamp_to_ns(msg.header.stamp), bounds)
 
     def on_wrench(self, msg: WrenchStamped) -> None:
         wrench = self.accept("wrench_cmd", wrench_from_msg, msg.wrench, "wrench_cmd.wrench")
@@ -95,58 +102,27 @@ class AllocatorNode(CdprNode):
         if stamp <= self.last_done_ns:
             self.reject("wrench_cmd_stamp", f"stamp {stamp} ns not newer than the last allocated command")
             return
-        if self.mode == "realtime":
-            self.realtime_allocate(stamp, wrench)
-            return
-        self._store("wrench_cmd", None, stamp, wrench)
+        self.offer("wrench_cmd", stamp, wrench)
 
-    def _store(self, name: str, store: dict | None, stamp: int, value) -> None:
-        if self.mode == "lockstep":
-            # only control-tick stamps complete (a wrench exists for those alone)
-            for done, inputs in self.join.add(name, stamp, value):
-                lower, upper = inputs["tension_bounds"]
-                self.publish(done, inputs["state"], inputs["wrench_cmd"], lower, upper)
-            return
-        if name == "state":
-            store[stamp] = value
-            if len(store) > BUFFER_LIMIT:
-                del store[min(store)]
-        elif store is not None:
-            store.clear()
-            store[stamp] = value
+    def offer(self, name: str, stamp: int, value) -> None:
+        """Input policy -> allocate and publish every step (stale steps: refused, counted)."""
+        steps = self.policy.offer(name, stamp, value)
+        self.count_refusals(self.policy)
+        for step in steps:
+            if step.stale is not None:
+                self.reject("wrench_cmd_missing_state", f"missing state: {step.stale}")
+                continue
+            lower, upper = step.inputs["tension_bounds"]
+            self.publish(step.stamp, step.inputs["state"], step.inputs["wrench_cmd"], lower, upper)
 
     # ---- allocation ---------------------------------------------------------------------
-    def state_missing(self) -> str | None:
-        """Realtime: why the newest state cannot be used (None when it is fresh)."""
-        if not self.states:
-            return "missing state: none received yet"
-        age = (self.get_clock().now().nanoseconds - max(self.states)) * 1e-9
-        return f"missing state: newest is {age:.3f} s old" if age > self.max_state_age else None
-
     def supervise(self) -> None:
-        why = self.state_missing()
-        if why is not None and self.last_done_ns >= 0:
+        """Realtime timer: report a missing state (newest older than max_state_age) while commanding."""
+        age = self.policy.newest_age_ns("state")
+        if self.last_done_ns >= 0 and (age is None or age * 1e-9 > self.max_state_age):
+            why = "none received yet" if age is None else f"newest is {age * 1e-9:.3f} s old"
             self.counters["missing_state"] += 1
-            self.set_status(DiagnosticStatus.WARN, f"{why}; no tensions commanded")
-
-    def realtime_allocate(self, stamp: int, wrench: np.ndarray) -> None:
-        if not self.states or not self.bounds:
-            self.reject("wrench_cmd_no_inputs", "no valid state or tension_bounds yet")
-            return
-        why = self.state_missing()
-        if why is not None:
-            self.reject("wrench_cmd_missing_state", why)
-            return
-        bounds_stamp = max(self.bounds)
-        newest = max(bounds_stamp, max(self.states))
-        if (newest - stamp) * 1e-9 > self.max_command_age:
-            self.reject("wrench_cmd_stale", f"command {(newest - stamp) * 1e-9:.3f} s older than the latest bounds/state")
-            return
-        state = self.states.get(stamp, self.states[max(self.states)])
-        lower, upper = self.bounds[bounds_stamp]
-        self.states = {s: v for s, v in self.states.items() if s >= stamp}
-        self.bounds = {bounds_stamp: self.bounds[bounds_stamp]}
-        self.publish(stamp, state, wrench, lower, upper)
+            self.set_status(DiagnosticStatus.WARN, f"missing state: {why}; no tensions commanded")
 
     def publish(self, stamp: int, state: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
         result = self.allocator.allocate_at(self.robot, state, wrench, lower, upper)

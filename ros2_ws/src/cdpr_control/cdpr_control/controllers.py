@@ -39,7 +39,8 @@ import numpy as np
 
 from cdpr_model.description import DescriptionError, RobotDescription, read_yaml
 from cdpr_model.dynamics import output_dynamics, world_inertia
-from cdpr_model.kinematics import euler_rate_to_omega, omega_to_euler_rate, rotation_zyx, straight_wrench_matrix
+from cdpr_model.kinematics import euler_rate_to_omega, omega_to_euler_rate, rotation_zyx
+from cdpr_model.types import StraightGeometry, straight_geometry
 from cdpr_model.qp import STATUS_MAX_ITER, STATUS_SOLVED, QPSettings, solve_box_qp
 
 from .allocator import AllocationResult, AllocatorSettings, TensionAllocator
@@ -488,19 +489,22 @@ class TickResult:
 
 
 def controller_step(controller: Controller, description: RobotDescription, trajectory: Trajectory, t: float,
-                    state: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> ControllerStep:
-    """Reference at t [s], model terms (W, F_p, G_p, y_dot) at the measured state, controller."""
+                    state: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                    geometry: StraightGeometry | None = None) -> ControllerStep:
+    """Reference at t [s], model terms (W, F_p, G_p, y_dot) at the measured state, controller
+    (geometry: the straight-cable model at the pose of `state` when the caller has it)."""
     y_d, yd_dot, yd_ddot = trajectory.sample(t)
-    W = straight_wrench_matrix(description.exit_points, description.anchors, state[0:3], state[3:6])
+    W = (straight_geometry(description, state) if geometry is None else geometry).wrench_matrix
     F_p, G_p, y_dot = output_dynamics(description, state, W)
     output = controller.compute(t, state, (lower, upper), y_d, yd_dot, yd_ddot, W, F_p, G_p, y_dot=y_dot)
     return ControllerStep(t, y_d, yd_dot, yd_ddot, W, output)
 
 
 def control_tick(controller: Controller, allocator: TensionAllocator, description: RobotDescription,
-                 trajectory: Trajectory, t: float, state: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> TickResult:
+                 trajectory: Trajectory, t: float, state: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                 geometry: StraightGeometry | None = None) -> TickResult:
     """controller_step then the allocator (1) on its wrench with the same W and bounds."""
-    step = controller_step(controller, description, trajectory, t, state, lower, upper)
+    step = controller_step(controller, description, trajectory, t, state, lower, upper, geometry)
     allocation = allocator.allocate(step.wrench_matrix, step.output.wrench, lower, upper)
     return TickResult(step, allocation)
 
