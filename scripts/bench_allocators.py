@@ -2,7 +2,7 @@
 """allocator_solve_s: the same tension-distribution problems solved by proxsuite, quadprog, OSQP and
 Pott's closed-form method, in one run, with their agreement.
 
-Problems: every control tick of a cdpr_bringup.closed_loop.ClosedLoop run of the reference
+Problems: every control tick of a cdpr_bringup.evaluation.closed_loop.ClosedLoop run of the reference
 scenario (RES-ISS-CLF-QP, management on): W (6, 8) straight-cable wrench matrix at the measured
 pose, w the commanded wrench, bounds [lower, upper] as managed (cable 2's upper bound reduced
 after the arm is detected). The stack's allocator problem (1) is

@@ -209,10 +209,10 @@ class _RecordingAllocator:
 
 
 def reference_ticks(controller: str = "res_iss_clf_qp", scenario_name: str = "reference"):
-    """Run cdpr_bringup.closed_loop.ClosedLoop on the scenario and return (scenario, record,
+    """Run cdpr_bringup.evaluation.closed_loop.ClosedLoop on the scenario and return (scenario, record,
     TickInputs) with the inputs of every control tick (management on: cable 2's upper bound is
     reduced after the arm is detected in the reference scenario)."""
-    from cdpr_bringup.closed_loop import ClosedLoop
+    from cdpr_bringup.evaluation.closed_loop import ClosedLoop
     from cdpr_model.scenario import load_scenario
 
     scenario = load_scenario(scenario_name)

@@ -2,7 +2,7 @@
 """control_tick_s: one control tick in-process (model terms + controller QP + allocator QP), per controller.
 
 States, bounds (with cable 2's reduced upper bound after the arm is detected) and tick times come
-from a cdpr_bringup.closed_loop.ClosedLoop run of the scenario with that controller (management
+from a cdpr_bringup.evaluation.closed_loop.ClosedLoop run of the scenario with that controller (management
 on). The ticks are then replayed in order through cdpr_control.controllers.control_tick with a
 fresh controller and allocator per pass (the controllers keep state between ticks), timed with
 time.perf_counter (wall) and time.thread_time (CPU of this thread: a wall outlier without a CPU

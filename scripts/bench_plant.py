@@ -30,7 +30,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_common import figure, load_average, print_table, stats, this_command, write_raw  # noqa: E402
 
-from cdpr_bringup.closed_loop import ClosedLoop  # noqa: E402
+from cdpr_bringup.evaluation.closed_loop import ClosedLoop  # noqa: E402
 from cdpr_model.scenario import load_scenario  # noqa: E402
 
 TARGET_STEP_MEDIAN_S = 100e-6

@@ -94,7 +94,7 @@ def pyinstrument_profile(name: str, work) -> dict:
 def in_process_profiles() -> dict:
     from bench_plant import plant_at
 
-    from cdpr_bringup.closed_loop import ClosedLoop
+    from cdpr_bringup.evaluation.closed_loop import ClosedLoop
     from cdpr_control.allocator import TensionAllocator
     from cdpr_control.controllers import control_tick, load_control_config, make_controller
     from cdpr_control.trajectory import Trajectory

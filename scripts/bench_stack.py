@@ -229,7 +229,7 @@ def plant_loop_latency(log: Path) -> dict | None:
 
 # ---- realtime bag analysis ---------------------------------------------------------------------
 def realtime_bag(bag: Path) -> dict:
-    from cdpr_bringup.bagio import cdr_leading_stamp_ns, read_bag
+    from cdpr_bringup.tools.bagio import cdr_leading_stamp_ns, read_bag
 
     recv: dict[str, dict[int, int]] = defaultdict(dict)
     topics = ["/cdpr/state", "/cdpr/wrench_cmd", "/cdpr/tension_cmd", "/cdpr/tension_bounds", "/cdpr/controller_status"]

@@ -25,8 +25,8 @@ NODES = {
     "tension_manager": "cdpr_collision.manager_node",
     "controller": "cdpr_control.controller_node",
     "allocator": "cdpr_control.allocator_node",
-    "recorder": "cdpr_bringup.recorder_node",
-    "fault_relay": "cdpr_bringup.fault_relay",
+    "recorder": "cdpr_bringup.orchestration.recorder_node",
+    "fault_relay": "cdpr_bringup.orchestration.fault_relay",
 }
 RELAY = {"in_topic": "tension_cmd_raw", "out_topic": "tension_cmd", "type": "cdpr_msgs/msg/CableTensions"}
 SCENARIO_NODES = ("plant", "collision_detector", "tension_manager", "controller", "allocator")

@@ -4,9 +4,9 @@
 - recorder process (lockstep stamps) stopped with SIGINT: complete bag, exact counts, stamps;
 - recorder process (realtime) killed with SIGKILL: readable, at most the last ~second lost,
   repairable with `bag reindex`;
-- `python -m cdpr_bringup.bag_tools play` into a listener: same bytes in the same order per
+- `python -m cdpr_bringup.tools.bag_tools play` into a listener: same bytes in the same order per
   topic, recorded timing scaled by --rate, /clock from the bag time;
-- `python -m cdpr_bringup.topic_tools list/info/echo/hz` against a talker.
+- `python -m cdpr_bringup.tools.topic_tools list/info/echo/hz` against a talker.
 """
 from __future__ import annotations
 
@@ -31,8 +31,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from rosbags.rosbag2 import Reader  # noqa: E402
 
-from cdpr_bringup.bagio import BagWriter, bag_info, read_bag, reindex_bag  # noqa: E402
-from cdpr_bringup.topic_tools import rate_statistics  # noqa: E402
+from cdpr_bringup.tools.bagio import BagWriter, bag_info, read_bag, reindex_bag  # noqa: E402
+from cdpr_bringup.tools.topic_tools import rate_statistics  # noqa: E402
 from cdpr_msgs.msg import CableTensions, PlatformState  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
@@ -93,7 +93,7 @@ def finish(proc: subprocess.Popen, timeout: float = 15.0) -> tuple[int, str, str
 
 
 def recorder_args(output: Path, mode: str) -> list[str]:
-    return ["-m", "cdpr_bringup.recorder_node", "--ros-args", "-p", f"output:={output}", "-p", f"mode:={mode}",
+    return ["-m", "cdpr_bringup.orchestration.recorder_node", "--ros-args", "-p", f"output:={output}", "-p", f"mode:={mode}",
             "-p", f"topics:=[state, tension_cmd, {CHATTER}]", "-p", "flush_period:=0.5"]
 
 
@@ -199,7 +199,7 @@ def test_recorder_sigint_writes_complete_bag_with_exact_counts_and_stamps(lockst
     assert info.complete and info.duration_ns == 199 * PERIOD_NS
     assert info.topic(STATE).frequency == pytest.approx(100.0, rel=1e-9)
     assert info.topic(TENSION).frequency == pytest.approx(50.0, rel=1e-2)
-    text = subprocess.run([PY, "-m", "cdpr_bringup.bag_tools", "info", str(output)], capture_output=True,
+    text = subprocess.run([PY, "-m", "cdpr_bringup.tools.bag_tools", "info", str(output)], capture_output=True,
                           text=True, timeout=20)
     assert text.returncode == 0, text.stderr
     assert "Messages:          320" in text.stdout and "Complete:          yes" in text.stdout
@@ -257,7 +257,7 @@ def test_play_reproduces_bytes_order_and_scaled_timing(lockstep_bag):
     for topic, cls in classes.items():
         node.create_subscription(cls, topic, lambda raw, t=topic: received[t].append((time.monotonic(), raw)),
                                  qos, raw=True)
-    player = subprocess.Popen([PY, "-m", "cdpr_bringup.bag_tools", "play", str(bag), "--rate", str(rate),
+    player = subprocess.Popen([PY, "-m", "cdpr_bringup.tools.bag_tools", "play", str(bag), "--rate", str(rate),
                                "--clock", str(clock_hz), "--wait-for-subscribers", "10"],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -296,7 +296,7 @@ def test_play_reproduces_bytes_order_and_scaled_timing(lockstep_bag):
 def test_topic_list_info_echo_hz_against_a_talker(procs):
     talker = procs.start(TALKER, "--rate", "50")
     wait_line(talker, "READY", 20)
-    tool = ["-m", "cdpr_bringup.topic_tools"]
+    tool = ["-m", "cdpr_bringup.tools.topic_tools"]
     runs = {
         "list": procs.start(*tool, "list", "-t", "--spin-time", "4"),
         "info": procs.start(*tool, "info", CHATTER),

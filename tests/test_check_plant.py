@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cdpr_bringup.check_plant import (
+from cdpr_bringup.tools.check_plant import (
     Check, internal_force_hold, progress_towards, rate_check, skipped, stamp_check, static_holds,
 )
 from cdpr_model.kinematics import straight_wrench_matrix

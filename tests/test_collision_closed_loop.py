@@ -10,7 +10,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from cdpr_bringup.closed_loop import ClosedLoop
+from cdpr_bringup.evaluation.closed_loop import ClosedLoop
 from cdpr_collision.bounds import smoothstep
 from cdpr_model.scenario import load_scenario
 from cdpr_msgs.msg import CollisionEvent

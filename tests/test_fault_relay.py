@@ -32,7 +32,7 @@ import yaml
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 
-from cdpr_bringup.fault_relay import FaultInjector, FaultLevels
+from cdpr_bringup.orchestration.fault_relay import FaultInjector, FaultLevels
 from cdpr_common.node import ConfigError
 from cdpr_model.description import bundled_config
 from cdpr_model.scenario import scenario_path

@@ -53,8 +53,10 @@ def test_realtime_uses_the_trigger_stamp_when_present_else_the_newest_and_flags_
     clock.now = 145 * MS  # the newest state (90 ms) is 55 ms old
     (step,) = policy.offer("wrench", 90 * MS, "w90")
     assert step.inputs["state"] == "s90" and step.stale is not None and "0.055 s" in step.stale
-    assert policy.offer("wrench", 90 * MS, "again") == []  # not after the last step
+    assert policy.offer("wrench", 80 * MS, "again") == []  # not after the last (fresh) step
     assert [r.key for r in policy.take_refusals()] == ["stale_wrench"]
+    (step,) = policy.offer("wrench", 90 * MS, "retry")  # a stale step does not advance the last step
+    assert step.stale is not None
 
 
 def test_realtime_waits_for_every_input_and_paces_by_the_minimum_interval():
@@ -112,3 +114,11 @@ def test_realtime_inputs_named_newest_always_take_their_newest_value():
         policy.offer("bounds", stamp, f"b{stamp // MS}")
     (step,) = policy.offer("wrench", 10 * MS, "w10")
     assert step.inputs == {"wrench": "w10", "state": "s10", "bounds": "b20"}
+
+
+def test_realtime_old_trigger_becomes_a_stale_step_when_asked():
+    policy = InputPolicy("realtime", ("state", "bounds"), old_is_stale=True)
+    policy.offer("bounds", 0, "b")
+    assert policy.offer("state", 20 * MS, "s20")[0].stale is None
+    (old,) = policy.offer("state", 10 * MS, "s10")
+    assert old.stamp == 10 * MS and old.stale.startswith("old input") and policy.take_refusals() == []

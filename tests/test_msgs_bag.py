@@ -25,7 +25,7 @@ from rclpy.serialization import deserialize_message, serialize_message  # noqa: 
 from rosbags.rosbag2 import Reader  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
-from cdpr_bringup.bagio import (BagWriter, bag_connections, bag_info, make_typestore, msg_directory,  # noqa: E402
+from cdpr_bringup.tools.bagio import (BagWriter, bag_connections, bag_info, make_typestore, msg_directory,  # noqa: E402
                                 read_bag, read_messages, register_msg_files)
 
 

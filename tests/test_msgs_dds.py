@@ -62,7 +62,7 @@ def test_every_type_crosses_dds_between_processes():
             assert talker.poll() is None, f"talker exited: {talker.stderr.read()}"
         assert sorted(received) == names, f"missing: {sorted(set(names) - set(received))}"
 
-        from cdpr_bringup.bagio import make_typestore
+        from cdpr_bringup.tools.bagio import make_typestore
 
         typestore = make_typestore()
         for msgtype in names:

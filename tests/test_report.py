@@ -1,4 +1,4 @@
-"""Run metrics and the HTML report (cdpr_bringup.metrics, cdpr_bringup.report).
+"""Run metrics and the HTML report (cdpr_bringup.evaluation.metrics, cdpr_bringup.evaluation.report).
 
 Run directories are produced without ROS nodes by tests/helpers/make_run.py (in-process closed
 loop -> real messages -> MCAP bag). Metric values are checked against numpy computations on the
@@ -31,10 +31,10 @@ from rclpy.serialization import deserialize_message, serialize_message  # noqa: 
 
 from make_run import make_run  # noqa: E402
 
-from cdpr_bringup.bagio import BagWriter, read_bag  # noqa: E402
-from cdpr_bringup.metrics import (LABEL_KEYS, METRIC_KEYS, METRICS, compute_run_metrics, load_run,  # noqa: E402
+from cdpr_bringup.tools.bagio import BagWriter, read_bag  # noqa: E402
+from cdpr_bringup.evaluation.metrics import (LABEL_KEYS, METRIC_KEYS, METRICS, compute_run_metrics, load_run,  # noqa: E402
                                   SETTLING_BAND_MM, OSCILLATION_WINDOW_S)
-from cdpr_bringup.report import FIGURES, ReportError, build_report  # noqa: E402
+from cdpr_bringup.evaluation.report import FIGURES, ReportError, build_report  # noqa: E402
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 NS = 1_000_000_000

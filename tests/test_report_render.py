@@ -13,7 +13,7 @@ from matplotlib import image
 sys.path.insert(0, str(Path(__file__).resolve().parent / "helpers"))
 from make_run import make_run  # noqa: E402
 
-from cdpr_bringup.report import build_report  # noqa: E402
+from cdpr_bringup.evaluation.report import build_report  # noqa: E402
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cdpr_bringup.bagio import read_bag, read_messages
-from cdpr_bringup.closed_loop import ClosedLoop
+from cdpr_bringup.tools.bagio import read_bag, read_messages
+from cdpr_bringup.evaluation.closed_loop import ClosedLoop
 from cdpr_model.scenario import load_scenario
 
 PLANT_TOPICS = ["/cdpr/state", "/cdpr/cable_states", "/cdpr/tension_bounds", "/cdpr/collision",
@@ -67,7 +67,7 @@ def test_two_lockstep_runs_are_identical(runs):
     """Decoded messages and log times are equal (rclpy does not zero CDR padding bytes, so the
     raw bytes are not compared)."""
     from rclpy.serialization import deserialize_message
-    from cdpr_bringup.topic_tools import message_class
+    from cdpr_bringup.tools.topic_tools import message_class
 
     def decoded(bag, topic):
         return [(t, deserialize_message(bytes(r), message_class(y))) for _tp, y, t, r in read_bag(bag, [topic])]

@@ -215,7 +215,7 @@ def test_stage_derivative_matches_independent_newton_euler(scenario_name, time):
     """The plant's Runge-Kutta stage (platform-frame evaluation, wrapped cables pulling along
     their free segment at B) against a world-frame Newton-Euler model built from the geometry's
     unit vectors, with a non-diagonal inertia and a tumbling state."""
-    from cdpr_bringup.closed_loop import ClosedLoop
+    from cdpr_bringup.evaluation.closed_loop import ClosedLoop
 
     sc = load_scenario(scenario_name)
     inertia = np.array([[1.2, 0.15, -0.08], [0.15, 0.9, 0.05], [-0.08, 0.05, 1.5]])

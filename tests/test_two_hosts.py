@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cdpr_bringup.bagio import read_messages
+from cdpr_bringup.tools.bagio import read_messages
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "helpers"))
 from realtime_stack import plant_command, ros_command, stack_commands  # noqa: E402
@@ -147,7 +147,7 @@ def test_plant_and_stack_on_two_hosts_complete_the_reference_scenario(tmp_path):
             assert "LOWER_UP" in link, f"veth end {dev} in {ns} is not up: {link}"
         logs_b = []
         for i, cmd in enumerate([*stack_commands("reference", prefix=in_b),
-                                 ros_command("cdpr_bringup.recorder_node", {"mode": "realtime", "output": str(bag)}, prefix=in_b)]):
+                                 ros_command("cdpr_bringup.orchestration.recorder_node", {"mode": "realtime", "output": str(bag)}, prefix=in_b)]):
             logs_b.append(tmp_path / f"b{i}.log")
             procs.append(start(cmd, env, logs_b[-1]))
         assert wait_for_lines(logs_b[:4], "ready", 30.0) and wait_for_lines(logs_b[4:], "recording", 30.0), (

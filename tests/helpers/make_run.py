@@ -1,10 +1,10 @@
 """A realistic run directory without ROS nodes, for fast report/metrics tests.
 
-:func:`make_run` runs the in-process closed loop (``cdpr_bringup.closed_loop.ClosedLoop``: plant,
+:func:`make_run` runs the in-process closed loop (``cdpr_bringup.evaluation.closed_loop.ClosedLoop``: plant,
 detector, tension manager, controller, allocator stepped like the lockstep ROS run) and writes
 what the nodes would publish into ``<run_dir>/bag`` (real rclpy messages built with the
 cdpr_common.messages helpers, serialised with ``rclpy.serialization.serialize_message``, written
-with ``cdpr_bringup.bagio.BagWriter``; log time = header stamp, as the lockstep recorder does),
+with ``cdpr_bringup.tools.bagio.BagWriter``; log time = header stamp, as the lockstep recorder does),
 plus ``<run_dir>/config.yaml`` with ``options: {scenario, controller, management, mode}`` and the
 scenario's rates.
 
@@ -29,8 +29,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
-from cdpr_bringup.bagio import BagWriter
-from cdpr_bringup.closed_loop import ClosedLoop, LoopRecord
+from cdpr_bringup.tools.bagio import BagWriter
+from cdpr_bringup.evaluation.closed_loop import ClosedLoop, LoopRecord
 from cdpr_collision.detector_node import detection_to_msg
 from cdpr_control.controller_node import controller_status_msg, reference_msg
 from cdpr_sim.plant_node import wrap_state_msg

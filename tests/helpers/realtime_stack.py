@@ -26,7 +26,7 @@ STACK = {
     "allocator": "cdpr_control.allocator_node",
 }
 PLANT = "cdpr_sim.plant_node"
-RELAY = "cdpr_bringup.fault_relay"
+RELAY = "cdpr_bringup.orchestration.fault_relay"
 
 
 def ros_command(module: str, params: dict[str, Any], remaps: Sequence[str] = (), prefix: Sequence[str] = ()) -> list[str]:

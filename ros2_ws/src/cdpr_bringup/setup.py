@@ -20,8 +20,8 @@ setup(
     entry_points={
         'console_scripts': [
             'cdpr = cdpr_bringup.cli:main',
-            'recorder = cdpr_bringup.recorder_node:main',
-            'fault_relay = cdpr_bringup.fault_relay:main',
+            'recorder = cdpr_bringup.orchestration.recorder_node:main',
+            'fault_relay = cdpr_bringup.orchestration.fault_relay:main',
         ],
     },
 )

@@ -28,7 +28,7 @@ def _parse_param(text: str) -> tuple[str, str, object]:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .orchestrate import RunError, RunOptions, run
+    from .orchestration.orchestrate import RunError, RunOptions, run
 
     out = Path(args.out) if args.out else Path("runs") / datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ") / (
         f"{Path(args.scenario).stem}_{args.controller}_{'managed' if args.management == 'on' else 'unmanaged'}")
@@ -49,7 +49,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from .report import ReportError, build_report
+    from .evaluation.report import ReportError, build_report
 
     try:
         html = build_report([Path(d) for d in args.run_dirs], Path(args.out) if args.out else None)
@@ -78,13 +78,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-metrics", action="store_true", help="skip metrics.json")
     run.set_defaults(func=_cmd_run)
     try:
-        from .topic_tools import add_topic_parser
+        from .tools.topic_tools import add_topic_parser
 
         add_topic_parser(sub)
     except ImportError:  # pragma: no cover - tools missing from a partial install
         pass
     try:
-        from .bag_tools import add_bag_parser
+        from .tools.bag_tools import add_bag_parser
 
         add_bag_parser(sub)
     except ImportError:  # pragma: no cover
@@ -94,7 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", help="report directory (default: <parent of the first run>/report)")
     rep.set_defaults(func=_cmd_report)
     try:
-        from .check_plant import add_check_plant_parser
+        from .tools.check_plant import add_check_plant_parser
 
         add_check_plant_parser(sub)
     except ImportError:
@@ -103,7 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .topic_tools import split_ros_args
+    from .tools.topic_tools import split_ros_args
 
     tool_args, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(tool_args)

@@ -20,7 +20,9 @@ input) and computes, then publishes, each returned `Step`:
   one age for all inputs) is older than that against the clock, the step is `stale` (the node
   reports it and publishes no command). A trigger older than the newest other input by more
   than `max_lag_ns` is refused ('<trigger>_stale': computed without knowing the newest inputs). `min_interval_ns` paces the steps: a trigger sooner than that after the
-  stamp of the last step is skipped (event-driven ticks at the control rate).
+  stamp of the last step is skipped (event-driven ticks at the control rate). A trigger at or
+  before the last step is refused ('stale_<trigger>'), or, with `old_is_stale`, returned as a
+  stale step (the node reports it). Only fresh steps advance the last step.
 """
 from __future__ import annotations
 
@@ -64,13 +66,15 @@ class InputPolicy:
     [ns] (0: every trigger); stamps: lockstep stamp filter (None: every stamp); exact: realtime
     pairs by exact stamp only; defaults: realtime values {name: value} used (stamp -1) until that
     input first arrives (not age-checked); newest: realtime inputs that always take their newest
-    value; limit: buffered stamps per input.
+    value; old_is_stale: realtime triggers at or before the last step become stale steps instead
+    of refusals; limit: buffered stamps per input.
     """
 
     def __init__(self, mode: str, names: Iterable[str], *, trigger: str | None = None,
                  clock_ns: Callable[[], int] | None = None, max_age_ns: int | dict[str, int] | None = None,
                  max_lag_ns: int | None = None, min_interval_ns: int = 0, stamps: Callable[[int], bool] | None = None, exact: bool = False,
-                 defaults: dict[str, Any] | None = None, newest: Iterable[str] = (), limit: int = 1000) -> None:
+                 defaults: dict[str, Any] | None = None, newest: Iterable[str] = (), old_is_stale: bool = False,
+                 limit: int = 1000) -> None:
         if mode not in MODES:
             raise ValueError(f"mode: must be one of {', '.join(MODES)}, got '{mode}'")
         self.mode = mode
@@ -88,6 +92,7 @@ class InputPolicy:
         self.exact = exact
         self.defaults = dict(defaults or {})
         self.newest = frozenset(newest)
+        self.old_is_stale = old_is_stale
         self.limit = limit
         self.join = StampJoin(self.names, limit)
         self.recent: dict[str, dict[int, Any]] = {name: {} for name in self.names}
@@ -133,7 +138,10 @@ class InputPolicy:
             self._remember(name, stamp, value)
             return []
         if stamp <= self.last_stamp:
-            self.refusals.append(Refusal(f"stale_{name}", f"stamp {stamp} ns not after the last step {self.last_stamp} ns"))
+            why = f"stamp {stamp} ns not after the last step {self.last_stamp} ns"
+            if self.old_is_stale:
+                return [Step(stamp, {name: value}, {name: stamp}, f"old input: {why}")]
+            self.refusals.append(Refusal(f"stale_{name}", why))
             return []
         since = stamp - self.last_stamp
         if self.last_stamp >= 0 and self.min_interval_ns and since < self.min_interval_ns:
@@ -155,8 +163,9 @@ class InputPolicy:
                 self.refusals.append(Refusal(f"{name}_stale", f"{name} {(newest - stamp) * 1e-9:.3f} s older than the "
                                                               f"newest input (limit {self.max_lag_ns * 1e-9:.3f} s)"))
                 return []
-        self.last_stamp = stamp
-        self._forget_before(stamp)
+        if stale is None:
+            self.last_stamp = stamp
+            self._forget_before(stamp)
         return [Step(stamp, inputs, stamps, stale)]
 
     def _remember(self, name: str, stamp: int, value: Any) -> None:

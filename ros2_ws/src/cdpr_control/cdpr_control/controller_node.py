@@ -40,7 +40,8 @@ from cdpr_common.messages import (
     NS_PER_S, bounds_from_msg, ns_to_stamp, seconds_to_ns, stamp_to_ns, state_from_msg,
     wrench_stamped_to_msg, wrench_to_msg,
 )
-from cdpr_common.lockstep import StampJoin
+from cdpr_common.policy import InputPolicy
+from cdpr_model.timebase import ns_to_seconds
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
 from cdpr_msgs.msg import ControllerStatus, PlatformReference, PlatformState, TensionBounds
 from geometry_msgs.msg import WrenchStamped
@@ -125,15 +126,20 @@ class ControllerNode(CdprNode):
         sub_qos = subscriber_qos(self.mode)
         self.create_subscription(PlatformState, "state", self.on_state, sub_qos)
         self.create_subscription(TensionBounds, "tension_bounds", self.on_bounds, sub_qos)
-        self.states: dict[int, np.ndarray] = {}  # realtime: the latest state
-        self.bounds: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # realtime: the latest bounds
-        self.join = StampJoin(("state", "tension_bounds"), BUFFER_LIMIT)  # lockstep
         self.last_tick_ns = -1
         self.last_tick_wall_ns = 0
         self.plant_period_ns = seconds_to_ns(self.scenario.plant_period)
         self.first_state_ns: int | None = None
         self.solve_times: list[float] = []
-        if self.mode == "realtime":
+        # lockstep: state@t_k and tension_bounds@t_k of the control ticks; realtime: a tick when a state
+        # arrives one control period (less half a plant period) after the last tick's, on the newest
+        # bounds; state or bounds older than max_state_age (or an old state): stale, status only
+        self.policy = InputPolicy(
+            self.mode, ("state", "tension_bounds"), clock_ns=lambda: self.get_clock().now().nanoseconds,
+            max_age_ns=seconds_to_ns(self.max_state_age), min_interval_ns=self.control_period_ns - self.plant_period_ns // 2,
+            stamps=lambda stamp: stamp % self.control_period_ns == 0, newest=("tension_bounds",), old_is_stale=True,
+            limit=BUFFER_LIMIT)
+        if not self.policy.lockstep:
             from rclpy.clock import Clock, ClockType
 
             self.create_timer(self.scenario.plant_period * self.scenario.control_decimation, self.supervise,
@@ -162,38 +168,28 @@ class ControllerNode(CdprNode):
     # ---- inputs -----------------------------------------------------------------------
     def on_state(self, msg: PlatformState) -> None:
         state = self.accept("state", state_from_msg, msg)
-        if state is None:
-            return
-        stamp = stamp_to_ns(msg.header.stamp)
-        if self.mode == "realtime":
-            self.states = {stamp: state}  # the reference clock starts at the first fresh tick
-            since_tick = stamp - self.last_tick_ns
-            if self.last_tick_ns < 0 or not 0 < since_tick < self.control_period_ns - self.plant_period_ns // 2:
-                self.realtime_tick()  # event-driven: one tick per control period, when its state arrives
-                # (an old or out-of-order state goes through too, and is flagged stale there)
-            return
-        if self.first_state_ns is None:
-            self.first_state_ns = stamp
-        self.lockstep_input("state", stamp, state)
+        if state is not None:
+            self.offer("state", stamp_to_ns(msg.header.stamp), state)
 
     def on_bounds(self, msg: TensionBounds) -> None:
         bounds = self.accept("tension_bounds", bounds_from_msg, msg, self.m)
-        if bounds is None:
-            return
-        stamp = stamp_to_ns(msg.header.stamp)
-        if self.mode == "realtime":
-            self.bounds = {stamp: bounds}
-            return
-        self.lockstep_input("tension_bounds", stamp, bounds)
+        if bounds is not None:
+            self.offer("tension_bounds", stamp_to_ns(msg.header.stamp), bounds)
 
-    def lockstep_input(self, name: str, stamp: int, value) -> None:
-        """Lockstep: buffer control-tick inputs by stamp; tick when state and bounds are both in."""
-        if stamp % self.control_period_ns or self.join.is_stale(stamp):
-            return  # not a control tick, or already processed
-        for done, inputs in self.join.add(name, stamp, value):
-            lower, upper = inputs["tension_bounds"]
-            self.last_tick_ns = done
-            self.run_tick(done, done / NS_PER_S, inputs["state"], lower, upper)
+    def offer(self, name: str, stamp: int, value) -> None:
+        """Input policy -> a tick for every step (lockstep: reference time t_k; realtime: the
+        node's reference clock); stale steps: a QP_STALE_INPUT status, no command."""
+        steps = self.policy.offer(name, stamp, value)
+        self.policy.take_refusals()  # lockstep: non-tick or repeated stamps are simply not ticks
+        for step in steps:
+            if step.stale is not None:
+                self.report_stale(step.stamp, step.stale)
+            elif self.policy.lockstep:
+                lower, upper = step.inputs["tension_bounds"]
+                self.last_tick_ns = step.stamp
+                self.run_tick(step.stamp, ns_to_seconds(step.stamp), step.inputs["state"], lower, upper)
+            else:
+                self.realtime_tick(step.stamp, step.inputs["state"], step.inputs["tension_bounds"])
 
     # ---- ticks --------------------------------------------------------------------------
 
@@ -215,16 +211,10 @@ class ControllerNode(CdprNode):
         if silent > 1.5 * self.control_period_ns:
             self.report_stale(now, f"missing state: none fresh for {silent / NS_PER_S:.3f} s")
 
-    def realtime_tick(self) -> None:
-        if not self.states or not self.bounds:
-            return
-        (stamp, state), = self.states.items()
-        (bounds_stamp, (lower, upper)), = self.bounds.items()
+    def realtime_tick(self, stamp: int, state: np.ndarray, bounds: tuple[np.ndarray, np.ndarray]) -> None:
+        """A fresh realtime step: starts or advances the reference clock, then ticks."""
+        lower, upper = bounds
         now = self.get_clock().now().nanoseconds
-        age = max(abs(now - stamp), abs(now - bounds_stamp)) * 1e-9  # a future stamp is no fresher
-        if age > self.max_state_age:
-            self.report_stale(stamp, f"stale inputs ({age:.3f} s > max_state_age)")
-            return
         if self.first_state_ns is None and self.pub_wrench.get_subscription_count() == 0:
             self.set_status(DiagnosticStatus.WARN, "waiting for a wrench_cmd subscriber (allocator) before starting the trajectory")
             return

@@ -26,7 +26,7 @@ from cdpr_model.scenario import load_scenario, scenario_path
 from cdpr_control.controllers import CONTROLLER_NAMES as CONTROLLERS  # the registry's names
 # (node name, module); started in this order, the plant last
 NODES = (
-    ("recorder", "cdpr_bringup.recorder_node"),
+    ("recorder", "cdpr_bringup.orchestration.recorder_node"),
     ("collision_detector", "cdpr_collision.detector_node"),
     ("tension_manager", "cdpr_collision.manager_node"),
     ("controller", "cdpr_control.controller_node"),
@@ -249,7 +249,7 @@ def run(options: RunOptions) -> int:
         print(f"cdpr run: FAILED: {failure}", file=sys.stderr)
         return 1
     if options.metrics:
-        from .metrics import RunDataError, compute_run_metrics
+        from ..evaluation.metrics import RunDataError, compute_run_metrics
 
         try:
             metrics = compute_run_metrics(out)

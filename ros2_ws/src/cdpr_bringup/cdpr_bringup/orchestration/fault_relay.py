@@ -3,7 +3,7 @@
 Placed between two nodes by remapping, e.g. the allocator publishes ``tension_cmd_raw``
 (``-r tension_cmd:=tension_cmd_raw``) and the relay forwards it to ``tension_cmd``:
 
-    python -m cdpr_bringup.fault_relay --ros-args -p in_topic:=tension_cmd_raw \
+    python -m cdpr_bringup.orchestration.fault_relay --ros-args -p in_topic:=tension_cmd_raw \
         -p out_topic:=tension_cmd -p type:=cdpr_msgs/msg/CableTensions -p drop:=5.0 -p delay_ms:=10.0
 
 Messages are relayed raw (serialized bytes, no deserialization). Per received message, in this
@@ -138,7 +138,7 @@ class FaultRelayNode(CdprNode):
         super().__init__("fault_relay", namespace="/cdpr")
         from rclpy.clock import Clock, ClockType
 
-        from .topic_tools import message_class
+        from ..tools.topic_tools import message_class
 
         in_topic = self.declare("in_topic", "", "Topic to relay from (relative names resolve in the namespace).")
         out_topic = self.declare("out_topic", "", "Topic to republish on.")

@@ -52,7 +52,7 @@ fails. Checks (``--skip`` takes a name or a group prefix, e.g. ``rate`` or ``rej
   without the safe hold arrive within 2 s (skip it for a driver whose safe hold latches).
 
 Run: ``cdpr check-plant [--namespace /cdpr] [--duration 3] [--skip CHECK ...] [--timeout 10]``
-(or ``python -m cdpr_bringup.check_plant``). Remappings: ``--ros-args -r ...``.
+(or ``python -m cdpr_bringup.tools.check_plant``). Remappings: ``--ros-args -r ...``.
 """
 from __future__ import annotations
 

@@ -8,7 +8,7 @@ Parameters
   working directory. An existing path is a configuration error (exit status 2).
 - ``mode`` (lockstep | realtime): QoS (transient-local subscriptions in lockstep) and time base.
 - ``flush_period`` (float, s, 0.5): the pending MCAP chunk is written to disk at least this
-  often, so a SIGKILL loses at most about this much data (see cdpr_bringup.bagio).
+  often, so a SIGKILL loses at most about this much data (see cdpr_bringup.tools.bagio).
 - ``discovery_period`` (float, s, 0.5): how often the graph is polled for topics whose type is
   only known at runtime.
 
@@ -37,8 +37,8 @@ from typing import Any, Callable
 from rclpy.clock import Clock, ClockType
 from rclpy.qos import QoSProfile
 
-from cdpr_bringup.bagio import BagError, BagWriter, cdr_leading_stamp_ns, ensure_type, leading_stamp, make_typestore
-from cdpr_bringup.topic_tools import adapted_qos, message_class
+from cdpr_bringup.tools.bagio import BagError, BagWriter, cdr_leading_stamp_ns, ensure_type, leading_stamp, make_typestore
+from cdpr_bringup.tools.topic_tools import adapted_qos, message_class
 from cdpr_common import topics
 from cdpr_common.node import CdprNode, ConfigError, run_node, subscriber_qos
 
@@ -74,7 +74,7 @@ class RecorderNode(CdprNode):
             self.wanted[resolved] = contract.get(resolved)
         try:
             self.writer = BagWriter(output, self.typestore, flush_period=flush_period,
-                                    custom_data={"cdpr.mode": self.mode, "cdpr.recorder": "cdpr_bringup.recorder_node"})
+                                    custom_data={"cdpr.mode": self.mode, "cdpr.recorder": "cdpr_bringup.orchestration.recorder_node"})
         except BagError as exc:
             raise ConfigError(f"parameter 'output': {exc}") from exc
         self.last_stamp_ns = 0

@@ -8,7 +8,7 @@ seconds; the other verbs wait until the topic appears, at most ``--spin-time`` s
 QoS of echo/hz adapts to the publishers (reliable / transient-local only when all offer it);
 hz always subscribes volatile so latched history does not count as a burst. hz measures
 arrival times on the node clock (``--ros-args -p use_sim_time:=true`` for sim time).
-Run standalone with ``python -m cdpr_bringup.topic_tools <verb> ...``; from another argparse CLI
+Run standalone with ``python -m cdpr_bringup.tools.topic_tools <verb> ...``; from another argparse CLI
 use :func:`add_topic_parser` and set ``args.ros_args`` (see :func:`split_ros_args`).
 """
 from __future__ import annotations

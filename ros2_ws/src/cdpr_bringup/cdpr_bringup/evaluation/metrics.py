@@ -25,7 +25,7 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 import yaml
 
-from .bagio import BagError, bag_typestore, read_bag
+from ..tools.bagio import BagError, bag_typestore, read_bag
 
 from cdpr_common import topics
 from cdpr_common.topics import (  # noqa: F401 (message constants, re-exported)

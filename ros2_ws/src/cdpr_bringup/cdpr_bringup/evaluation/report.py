@@ -1,6 +1,6 @@
 """`cdpr report`: figures, metrics table and a self-contained HTML page from run directories.
 
-Everything is computed from each run's bag (``RUN/bag``) through :mod:`cdpr_bringup.metrics`;
+Everything is computed from each run's bag (``RUN/bag``) through :mod:`cdpr_bringup.evaluation.metrics`;
 ``RUN/config.yaml`` only provides labels and the reproduction command.
 
 Output (default ``<parent of the first run>/report``):
@@ -489,7 +489,7 @@ def _reproduce_section(runs: Sequence[Run], out: Path) -> str:
     revision = _git_revision(Path(__file__).resolve().parent)
     rev = f"<p class=\"muted\">Source revision: {_esc(revision)}.</p>" if revision else ""
     return (f"<pre>{_esc(chr(10).join(lines))}</pre>{rev}<p class=\"muted\">Metrics are computed only from each "
-            "run's bag (RUN/bag) by cdpr_bringup.metrics; <code>cdpr run</code> also writes them to "
+            "run's bag (RUN/bag) by cdpr_bringup.evaluation.metrics; <code>cdpr run</code> also writes them to "
             "RUN/metrics.json. Lockstep runs are deterministic apart from wall-clock fields (solve_time).</p>")
 
 

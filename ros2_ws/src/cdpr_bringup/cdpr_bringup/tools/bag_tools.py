@@ -10,7 +10,7 @@
   --start-paused).
 - ``record [TOPICS ...] [-o OUT] [--all] [--mode M]``: runs the recorder node in this process.
 - ``reindex BAG``: rewrites a recovered bag into a complete one (summary and metadata.yaml).
-Run standalone with ``python -m cdpr_bringup.bag_tools <verb> ...``.
+Run standalone with ``python -m cdpr_bringup.tools.bag_tools <verb> ...``.
 """
 from __future__ import annotations
 
@@ -20,8 +20,8 @@ import time
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
-from cdpr_bringup.bagio import BagError, bag_connections, bag_info, format_bag_info, read_bag, reindex_bag
-from cdpr_bringup.topic_tools import cli_node, message_class, run
+from cdpr_bringup.tools.bagio import BagError, bag_connections, bag_info, format_bag_info, read_bag, reindex_bag
+from cdpr_bringup.tools.topic_tools import cli_node, message_class, run
 
 DEFAULT_CLOCK_HZ = 40.0
 PLAY_QOS_DEPTH = 1000
@@ -49,7 +49,7 @@ def cmd_reindex(args: argparse.Namespace) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     from rclpy.parameter import Parameter
 
-    from cdpr_bringup.recorder_node import RecorderNode
+    from cdpr_bringup.orchestration.recorder_node import RecorderNode
     from cdpr_common.node import run_node
 
     overrides = [Parameter("mode", value=args.mode), Parameter("record_all", value=bool(args.all))]

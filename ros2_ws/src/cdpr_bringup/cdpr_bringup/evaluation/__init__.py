@@ -1,0 +1,1 @@
+"""Evaluating runs: metrics from a bag, the HTML/figure report, the in-process closed loop (no ROS)."""
