@@ -76,7 +76,7 @@ from cdpr_model.description import DescriptionError, RobotDescription, read_yaml
 from cdpr_model.dynamics import coriolis_wrench, world_inertia
 from cdpr_model.kinematics import anchor_velocities, rotation_zyx, straight_cables, wrench_matrix
 from cdpr_model.timebase import ns_to_seconds
-from cdpr_model.types import StraightGeometry, angular_velocity, linear_velocity, straight_geometry
+from cdpr_model.types import StraightGeometry, angular_velocity, linear_velocity, orientation, position, straight_geometry, twist
 
 # CollisionEvent kind constants (cdpr_common.topics: pure Python, equal to cdpr_msgs/CollisionEvent).
 from cdpr_common.topics import KIND_CABLE, KIND_NAMES, KIND_NONE, KIND_PAYLOAD, KIND_PLATFORM  # noqa: E402,F401
@@ -336,14 +336,14 @@ class CollisionDetector:
         """Raw unexplained wrench w_res = I_s a + C - W tau - w_g (6,) [N, N m] over the last step,
         a = (nu_k - nu_{k-1}) / dt, I_s, C, W at the mid-point state, w_g with the mass estimate."""
         mid = 0.5 * (state + previous)
-        rotation = rotation_zyx(mid[3:6])
+        rotation = rotation_zyx(orientation(mid))
         lever = self.robot.anchors @ rotation.T
-        _, units = straight_cables(self.robot.exit_points, mid[0:3] + lever)
+        _, units = straight_cables(self.robot.exit_points, position(mid) + lever)
         inertia_w = world_inertia(self.robot.inertia, rotation)
-        accel = (state[6:12] - previous[6:12]) / dt
+        accel = (twist(state) - twist(previous)) / dt
         inertial = np.concatenate((self.mass * accel[:3], inertia_w @ accel[3:]))
         gravity = np.array([0.0, 0.0, -self.mass * self.robot.gravity, 0.0, 0.0, 0.0])
-        return inertial + coriolis_wrench(inertia_w, mid[9:12]) - wrench_matrix(units, lever) @ tensions - gravity
+        return inertial + coriolis_wrench(inertia_w, angular_velocity(mid)) - wrench_matrix(units, lever) @ tensions - gravity
 
     def _update_noise(self, residual: np.ndarray, thresholds: np.ndarray) -> None:
         """sigma_i^2 <- EWMA of (second difference of r_i)^2 / 6 while cable i is quiet (not in

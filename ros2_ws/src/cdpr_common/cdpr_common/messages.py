@@ -35,6 +35,7 @@ def ns_to_stamp(ns: int) -> Time:
 
 
 from cdpr_model.limits import MAX_RESIDUAL_ABS, MAX_STATE_ABS, MAX_TENSION_ABS, MAX_WRENCH_ABS  # noqa: F401 (re-exported)
+from cdpr_model.types import angular_velocity, linear_velocity, orientation, position
 
 
 def finite_array(values: Sequence[float], field: str, expected_len: int | None = None,
@@ -55,7 +56,7 @@ def state_to_msg(state: np.ndarray, stamp_ns: int, frame_id: str = WORLD_FRAME) 
     msg = PlatformState()
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.header.frame_id = frame_id
-    p, th, v, w = (float(x) for x in state[0:3]), state[3:6], state[6:9], state[9:12]
+    p, th, v, w = (float(x) for x in position(state)), orientation(state), linear_velocity(state), angular_velocity(state)
     msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = p
     q = euler_to_quaternion(th)
     o = msg.pose.orientation

@@ -26,6 +26,7 @@ from cdpr_model.distribution import (
 )
 from cdpr_model.kinematics import straight_wrench_matrix
 from cdpr_model.qp import QPSettings
+from cdpr_model.types import orientation, position
 
 
 @dataclass(frozen=True)
@@ -54,7 +55,7 @@ class TensionAllocator:
     def allocate_at(self, description: RobotDescription, state: np.ndarray, wrench: np.ndarray, lower: np.ndarray,
                     upper: np.ndarray) -> AllocationResult:
         """allocate() with W = straight_wrench_matrix at the measured pose of `state` (12,)."""
-        wrench_matrix = straight_wrench_matrix(description.exit_points, description.anchors, state[0:3], state[3:6])
+        wrench_matrix = straight_wrench_matrix(description.exit_points, description.anchors, position(state), orientation(state))
         return self.allocate(wrench_matrix, wrench, lower, upper)
 
 

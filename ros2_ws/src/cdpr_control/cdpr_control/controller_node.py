@@ -43,6 +43,7 @@ from cdpr_common.messages import (
 from cdpr_common.policy import InputPolicy
 from cdpr_model.timebase import ns_to_seconds
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
+from cdpr_model.types import position
 from cdpr_msgs.msg import ControllerStatus, PlatformReference, PlatformState, TensionBounds
 from geometry_msgs.msg import WrenchStamped
 
@@ -223,7 +224,7 @@ class ControllerNode(CdprNode):
             self.first_state_ns = stamp
             self.reference_time = -self.start_delay
             if self.start_from_first_state:
-                self.trajectory = self._trajectory_from(state[0:3])
+                self.trajectory = self._trajectory_from(position(state))
         elif self.progress_error_limit <= 0.0 or self.last_position_error <= self.progress_error_limit:
             self.reference_time += (stamp - self.last_tick_ns) / NS_PER_S
         else:  # the platform does not follow (commands not applied yet, held, blocked): wait for it

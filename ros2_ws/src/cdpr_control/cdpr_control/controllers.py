@@ -40,7 +40,7 @@ import numpy as np
 from cdpr_model.description import DescriptionError, RobotDescription, read_yaml
 from cdpr_model.dynamics import output_dynamics, world_inertia
 from cdpr_model.kinematics import euler_rate_to_omega, omega_to_euler_rate, rotation_zyx
-from cdpr_model.types import StraightGeometry, straight_geometry
+from cdpr_model.types import StraightGeometry, angular_velocity, linear_velocity, orientation, position, straight_geometry
 from cdpr_model.qp import STATUS_MAX_ITER, STATUS_SOLVED, QPSettings, solve_box_qp
 
 from .allocator import AllocationResult, AllocatorSettings, TensionAllocator
@@ -231,13 +231,13 @@ def wrap_angle(angle: np.ndarray) -> np.ndarray:
 
 def output_error(state: np.ndarray, y_dot: np.ndarray, y_d: np.ndarray, yd_dot: np.ndarray) -> np.ndarray:
     """eta = [y - y_d; y_dot - yd_dot] (12,), orientation error wrapped to [-pi, pi)."""
-    position_error = np.concatenate((state[0:3] - y_d[0:3], wrap_angle(state[3:6] - y_d[3:6])))
+    position_error = np.concatenate((position(state) - y_d[0:3], wrap_angle(orientation(state) - y_d[3:6])))
     return np.concatenate((position_error, y_dot - yd_dot))
 
 
 def euler_rates(state: np.ndarray) -> np.ndarray:
     """y_dot = [v; T(theta) omega] (6,)."""
-    return np.concatenate((state[6:9], omega_to_euler_rate(state[3:6]) @ state[9:12]))
+    return np.concatenate((linear_velocity(state), omega_to_euler_rate(orientation(state)) @ angular_velocity(state)))
 
 
 def qp_status_code(solver_status: int, finite: bool) -> int:
@@ -390,7 +390,7 @@ def inverse_output_dynamics(description: RobotDescription, state: np.ndarray, ac
                = I_w omega_dot + omega x I_w omega with omega_dot = E theta_ddot + E_dot theta_dot
     (E T = I and E_dot theta_dot = -E T_dot omega).
     """
-    theta = state[3:6]
+    theta = orientation(state)
     inertia_w = world_inertia(description.inertia, rotation_zyx(theta))
     force = description.mass * (acceleration[:3] - F_p[:3])
     torque = inertia_w @ (euler_rate_to_omega(theta) @ (acceleration[3:] - F_p[3:]))

@@ -26,6 +26,7 @@ from dataclasses import replace
 import numpy as np
 
 from cdpr_model.scenario import load_scenario
+from cdpr_model.types import pose
 
 from .backends import (
     MAX_FRAME_BYTES, ProtocolError, check_hello, command_from_frame, decode_frame, encode_frame, hello_frame,
@@ -157,7 +158,7 @@ class DriveEmulator:
         if self.braked:
             return
         self.braked = True
-        self.sim.state = np.concatenate((self.sim.state[0:6], np.zeros(6)))
+        self.sim.state = np.concatenate((pose(self.sim.state), np.zeros(6)))
         self.brake_tensions = self.sim.hold_tensions()
         self.command = self.brake_tensions.copy()
 

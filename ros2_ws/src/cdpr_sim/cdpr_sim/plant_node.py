@@ -37,6 +37,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from cdpr_common.messages import ns_to_stamp, seconds_to_ns, stamp_to_ns, state_to_msg, wrench_stamped_to_msg
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
 from cdpr_model.kinematics import anchors_world, euler_to_quaternion, rotation_zyx
+from cdpr_model.types import orientation, position
 from cdpr_msgs.msg import CableTensions, WrapState
 
 from .backends import BACKENDS, BackendError, PlantBackend, SimBackend, SocketBackend
@@ -416,7 +417,7 @@ class PlantNode(CdprNode):
         x = meas.state
         paths = self.backend.cable_paths()
         if paths is None:
-            anchors = anchors_world(x[0:3], rotation_zyx(x[3:6]), robot.anchors)
+            anchors = anchors_world(position(x), rotation_zyx(orientation(x)), robot.anchors)
             paths = [np.vstack((robot.exit_points[i], anchors[i])) for i in range(self.m)]
         for i in range(self.m):
             cable = base("cables", i + 1, Marker.LINE_STRIP)
@@ -425,8 +426,8 @@ class PlantNode(CdprNode):
             cable.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in paths[i]]
             out.markers.append(cable)
         box = base("platform", 0, Marker.CUBE)
-        box.pose.position.x, box.pose.position.y, box.pose.position.z = (float(v) for v in x[0:3])
-        q = euler_to_quaternion(x[3:6])
+        box.pose.position.x, box.pose.position.y, box.pose.position.z = (float(v) for v in position(x))
+        q = euler_to_quaternion(orientation(x))
         box.pose.orientation.x, box.pose.orientation.y, box.pose.orientation.z, box.pose.orientation.w = (float(v) for v in q)
         box.scale.x, box.scale.y, box.scale.z = (float(v) for v in robot.platform_box)
         box.color.r, box.color.g, box.color.b = 0.2, 0.4, 0.9

@@ -39,6 +39,7 @@ from cdpr_model.dynamics import spatial_inertia, world_inertia
 from cdpr_model.distribution import distribute_tensions, static_hold_tensions as _static_hold_tensions, static_hold_wrench
 from cdpr_model.kinematics import rotation_zyx, straight_wrench_matrix
 from cdpr_model.limits import MAX_TENSION_ABS
+from cdpr_model.types import orientation, pose, position, twist
 
 NORMAL = "NORMAL"
 SAFE_HOLD = "SAFE_HOLD"
@@ -85,22 +86,22 @@ def orientation_error(theta: np.ndarray, theta_ref: np.ndarray) -> np.ndarray:
 
 def pose_error(state: np.ndarray, hold_pose: np.ndarray) -> np.ndarray:
     """e (6,) = [p - p_hold [m], rotation error [rad]] of state x (12,) from hold_pose (6,)."""
-    return np.concatenate((state[0:3] - hold_pose[0:3], orientation_error(state[3:6], hold_pose[3:6])))
+    return np.concatenate((position(state) - position(hold_pose), orientation_error(orientation(state), orientation(hold_pose))))
 
 
 def safe_hold_wrench(robot: RobotDescription, state: np.ndarray, hold_pose: np.ndarray, config: SafetyConfig) -> np.ndarray:
     """w = -w_g - I_s(theta) (omega_n^2 e + 2 zeta omega_n nu) [N, N m] (world frame, about the
     platform reference point); nu = [v, omega] world frame; I_s as in eq. (3)."""
     omega_n = 2.0 * math.pi * config.hold_frequency
-    inertia = spatial_inertia(robot.mass, world_inertia(robot.inertia, rotation_zyx(state[3:6])))
-    correction = omega_n**2 * pose_error(state, hold_pose) + 2.0 * config.hold_damping_ratio * omega_n * state[6:12]
+    inertia = spatial_inertia(robot.mass, world_inertia(robot.inertia, rotation_zyx(orientation(state))))
+    correction = omega_n**2 * pose_error(state, hold_pose) + 2.0 * config.hold_damping_ratio * omega_n * twist(state)
     return static_hold_wrench(robot.gravity_wrench) - inertia @ correction
 
 
 def static_hold_tensions(robot: RobotDescription, pose: np.ndarray) -> np.ndarray:
     """Minimum-norm tensions [N] within [tau_min, tau_max] holding the platform at rest at pose
     (6,) (cdpr_model.distribution.static_hold_tensions)."""
-    return _static_hold_tensions(robot, pose[0:3], pose[3:6])
+    return _static_hold_tensions(robot, position(pose), orientation(pose))
 
 
 def allocate_wrench(w_matrix: np.ndarray, wrench: np.ndarray, preferred: np.ndarray, lower: np.ndarray,
@@ -118,7 +119,7 @@ def safe_hold_tensions(robot: RobotDescription, state: np.ndarray, hold_pose: np
     the bounds allow) with the straight-cable W at the measured pose, kept near the static hold
     tensions of the held pose (computed when not given)."""
     static = static_hold_tensions(robot, hold_pose) if static is None else static
-    w_matrix = straight_wrench_matrix(robot.exit_points, robot.anchors, state[0:3], state[3:6])
+    w_matrix = straight_wrench_matrix(robot.exit_points, robot.anchors, position(state), orientation(state))
     wrench = safe_hold_wrench(robot, state, hold_pose, config)
     return allocate_wrench(w_matrix, wrench, static, robot.tension_min, robot.tension_max)
 
@@ -211,7 +212,7 @@ class SafetyLayer:
     # ---- per plant step -----------------------------------------------------------------
     def update(self, now: float, state: np.ndarray, dt: float) -> np.ndarray:
         """Tensions [N] to write for the next plant step of dt [s], given the measured state x."""
-        self.measured_pose = np.asarray(state[0:6], dtype=float).copy()
+        self.measured_pose = np.asarray(pose(state), dtype=float).copy()
         if self.state == NORMAL and self.last_command_time is not None:
             age = now - self.last_command_time
             if age > self.config.watchdog_timeout:

@@ -28,6 +28,7 @@ from cdpr_model.dynamics import body_frame_derivative
 from cdpr_model.distribution import static_hold_tensions
 from cdpr_model.kinematics import anchor_velocities, anchors_world, rotation_zyx, rotation_zyx_entries, row_norms, stacked_wrench_map
 from cdpr_model.scenario import Scenario
+from cdpr_model.types import angular_velocity, linear_velocity, orientation, position
 
 from .wrapping import CableGeometry, Cylinder, WrapMemory, advance_wrap, anchor_unit, cable_geometry, obstacle_force
 
@@ -172,14 +173,14 @@ class PlantSimulator:
         tau_b = sum b_i x (w_i d_i) (one product with kinematics.stacked_wrench_map) go to
         body_frame_derivative (no lever arms in the world)."""
         model = self.model
-        entries = rotation_zyx_entries(state[3:6])
+        entries = rotation_zyx_entries(orientation(state))
         rotation = np.array(entries).reshape(3, 3)
-        directions = (model.exit_points - state[0:3]) @ rotation - model.anchors
+        directions = (model.exit_points - position(state)) @ rotation - model.anchors
         weights = tensions / row_norms(directions)
         if self._wrapped_cables:  # scalar code: usually one cable, cheaper than numpy glue
             cylinder = self.obstacle_at(t)
             r00, r01, r02, r10, r11, r12, r20, r21, r22 = entries
-            px, py, pz = state[0:3].tolist()
+            px, py, pz = position(state).tolist()
             for i, side, arc, a_pt, (bx, by, bz) in self._wrapped_cables:
                 b_pt = (px + r00 * bx + r01 * by + r02 * bz, py + r10 * bx + r11 * by + r12 * bz,
                         pz + r20 * bx + r21 * by + r22 * bz)
@@ -252,8 +253,8 @@ class PlantSimulator:
     def length_rates(self) -> np.ndarray:
         """Cable length rates [m/s]: -u_B.(B_dot - V) + u_A.V with V the obstacle velocity."""
         x = self.state
-        lever = self.model.anchors @ rotation_zyx(x[3:6]).T
-        anchor_velocity = anchor_velocities(x[6:9], x[9:12], lever)
+        lever = self.model.anchors @ rotation_zyx(orientation(x)).T
+        anchor_velocity = anchor_velocities(linear_velocity(x), angular_velocity(x), lever)
         geometry = self._geometry
         rates = -np.einsum("ij,ij->i", geometry.unit_at_anchor, anchor_velocity)
         spec = self.scenario.obstacle
@@ -298,9 +299,9 @@ class PlantSimulator:
 
     def hold_tensions(self) -> np.ndarray:
         """Minimum-norm tensions holding the current pose statically (straight-cable model) [N]."""
-        return static_hold_tensions(self.model, self.state[0:3], self.state[3:6])
+        return static_hold_tensions(self.model, position(self.state), orientation(self.state))
 
     def anchors_world(self, state: np.ndarray | None = None) -> np.ndarray:
         """B_i = p + R b_i in the world [m] at `state` (default: the current state)."""
         x = self.state if state is None else state
-        return anchors_world(x[0:3], rotation_zyx(x[3:6]), self.model.anchors)
+        return anchors_world(position(x), rotation_zyx(orientation(x)), self.model.anchors)

@@ -64,6 +64,7 @@ from dataclasses import dataclass, field
 from typing import Any, Iterable, Sequence
 
 import numpy as np
+from cdpr_model.types import orientation, position
 
 WORLD_FRAME = "world"
 STATE_TYPE = "cdpr_msgs/msg/PlatformState"
@@ -168,8 +169,8 @@ def static_holds(robot: Any, state: np.ndarray, delta: float) -> tuple[np.ndarra
     from cdpr_model.distribution import static_hold_tensions
     from cdpr_model.kinematics import straight_wrench_matrix
 
-    w_matrix = straight_wrench_matrix(robot.exit_points, robot.anchors, state[0:3], state[3:6])
-    a = static_hold_tensions(robot, state[0:3], state[3:6])
+    w_matrix = straight_wrench_matrix(robot.exit_points, robot.anchors, position(state), orientation(state))
+    a = static_hold_tensions(robot, position(state), orientation(state))
     return a, internal_force_hold(w_matrix, a, robot.tension_min, robot.tension_max, delta)
 
 
