@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -49,13 +49,15 @@ class ObstacleMotion:
 
 @dataclass(frozen=True)
 class ObstacleSpec:
-    """Cylinder: centre [m], unit axis, radius [m], length [m], optional motion."""
+    """Obstacle of a registered shape (OBSTACLE_SHAPES; 'cylinder': centre [m], unit axis,
+    radius [m], length [m]), optional motion."""
 
     center: np.ndarray
     axis: np.ndarray
     radius: float
     length: float
     motion: ObstacleMotion | None = None
+    shape: str = "cylinder"
 
     def center_at(self, t: float) -> np.ndarray:
         """Centre of the cylinder at time t [s] [m]."""
@@ -133,14 +135,30 @@ class Scenario:
         return int(round(self.duration * self.plant_rate))
 
 
+def _cylinder_fields(raw: Mapping[str, Any]) -> dict[str, Any]:
+    """Fields of a 'cylinder' obstacle: center [m], unit axis (normalised), radius [m], length [m]."""
+    axis = _vector(raw.get("axis"), 3, "obstacle.axis")
+    if np.linalg.norm(axis) < 1e-12:
+        raise _fail("obstacle.axis", "must be a non-zero vector")
+    return dict(center=_vector(raw.get("center"), 3, "obstacle.center"), axis=axis / np.linalg.norm(axis),
+                radius=_positive(raw.get("radius"), "obstacle.radius"), length=_positive(raw.get("length"), "obstacle.length"))
+
+
+# Obstacle shapes: name -> parser of the shape's fields (`obstacle.shape` in the scenario YAML,
+# default cylinder). A new shape adds its parser here and its contact model to the plant's
+# OBSTACLE_MODELS (cdpr_sim.simulator).
+OBSTACLE_SHAPES: dict[str, Callable[[Mapping[str, Any]], dict[str, Any]]] = {"cylinder": _cylinder_fields}
+
+
 def _obstacle(raw: Mapping[str, Any] | None) -> ObstacleSpec | None:
     if raw is None:
         return None
     if not isinstance(raw, Mapping):
         raise _fail("obstacle", "must be a mapping or null")
-    axis = _vector(raw.get("axis"), 3, "obstacle.axis")
-    if np.linalg.norm(axis) < 1e-12:
-        raise _fail("obstacle.axis", "must be a non-zero vector")
+    shape = raw.get("shape", "cylinder")
+    if shape not in OBSTACLE_SHAPES:
+        raise _fail("obstacle.shape", f"must be one of {', '.join(OBSTACLE_SHAPES)}, got {shape!r}")
+    fields = OBSTACLE_SHAPES[shape](raw)
     motion = None
     if raw.get("motion") is not None:
         mraw = raw["motion"]
@@ -152,13 +170,7 @@ def _obstacle(raw: Mapping[str, Any] | None) -> ObstacleSpec | None:
             speed=_positive(mraw.get("speed"), "obstacle.motion.speed", allow_zero=True),
             direction=direction / np.linalg.norm(direction),
         )
-    return ObstacleSpec(
-        center=_vector(raw.get("center"), 3, "obstacle.center"),
-        axis=axis / np.linalg.norm(axis),
-        radius=_positive(raw.get("radius"), "obstacle.radius"),
-        length=_positive(raw.get("length"), "obstacle.length"),
-        motion=motion,
-    )
+    return ObstacleSpec(**fields, motion=motion, shape=shape)
 
 
 def _push(raw: Mapping[str, Any] | None) -> PushSpec | None:

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field, replace
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -27,7 +27,7 @@ from cdpr_model.description import DescriptionError, RobotDescription
 from cdpr_model.dynamics import body_frame_derivative
 from cdpr_model.distribution import static_hold_tensions
 from cdpr_model.kinematics import anchor_velocities, anchors_world, rotation_zyx, rotation_zyx_entries, row_norms, stacked_wrench_map
-from cdpr_model.scenario import Scenario
+from cdpr_model.scenario import ObstacleSpec, Scenario
 from cdpr_model.types import angular_velocity, linear_velocity, orientation, position
 
 from .wrapping import CableGeometry, Cylinder, WrapMemory, advance_wrap, anchor_unit, cable_geometry, obstacle_force
@@ -112,6 +112,13 @@ def initial_state(scenario: Scenario) -> np.ndarray:
     return np.concatenate((scenario.start_position, scenario.start_orientation, np.zeros(6)))
 
 
+# Contact models of the obstacle shapes of cdpr_model.scenario.OBSTACLE_SHAPES: name ->
+# (spec, centre [m]) -> the wrapping model's obstacle (cdpr_sim.wrapping).
+OBSTACLE_MODELS: dict[str, Callable[[ObstacleSpec, np.ndarray], Cylinder]] = {
+    "cylinder": lambda spec, center: Cylinder(center=center, axis=spec.axis, radius=spec.radius, length=spec.length),
+}
+
+
 class PlantSimulator:
     """Fixed-step simulator of the platform with wrapping cables; deterministic for a seed."""
 
@@ -148,11 +155,12 @@ class PlantSimulator:
         spec = self.scenario.obstacle
         if spec is None:
             return None
+        model = OBSTACLE_MODELS[spec.shape]
         if spec.motion is None or t <= spec.motion.start_time:
             if self._static_obstacle is None:
-                self._static_obstacle = Cylinder(center=spec.center, axis=spec.axis, radius=spec.radius, length=spec.length)
+                self._static_obstacle = model(spec, spec.center)
             return self._static_obstacle
-        return Cylinder(center=spec.center_at(t), axis=spec.axis, radius=spec.radius, length=spec.length)
+        return model(spec, spec.center_at(t))
 
     def _geometry_at(self, state: np.ndarray, t: float, memory: WrapMemory) -> CableGeometry:
         return cable_geometry(self.model.exit_points, self.anchors_world(state), self.obstacle_at(t), memory)

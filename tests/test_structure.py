@@ -1,0 +1,87 @@
+"""The shared structure: message constants equal the cdpr_msgs definitions, the controller and
+obstacle-shape registries, the time base and the typed state accessors."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from cdpr_common import topics
+from cdpr_control.controllers import CONTROLLERS, CONTROLLER_NAMES, ControlConfigError, load_control_config, make_controller
+from cdpr_model import types
+from cdpr_model.description import DescriptionError
+from cdpr_model.kinematics import straight_cables, straight_wrench_matrix
+from cdpr_model.scenario import OBSTACLE_SHAPES, load_scenario, scenario_path
+from cdpr_model.timebase import NS_PER_S, ns_to_seconds, seconds_to_ns
+
+MSG_DIR = Path(__file__).resolve().parents[1] / "ros2_ws" / "src" / "cdpr_msgs" / "msg"
+
+
+def msg_constants(name: str) -> dict[str, int]:
+    """uint8 NAME=value lines of a .msg file, read as text (independent of the Python module)."""
+    return {k: int(v) for k, v in re.findall(r"^uint8 (\w+)=(\d+)", (MSG_DIR / f"{name}.msg").read_text(), re.M)}
+
+
+def test_message_constants_equal_the_msg_definitions():
+    kinds = msg_constants("CollisionEvent")
+    assert (topics.KIND_NONE, topics.KIND_CABLE, topics.KIND_PLATFORM, topics.KIND_PAYLOAD) == (
+        kinds["NONE"], kinds["CABLE"], kinds["PLATFORM"], kinds["PAYLOAD"])
+    phases = msg_constants("TensionBounds")
+    assert (topics.NOMINAL, topics.REDUCING, topics.REDUCED, topics.RESTORING) == (
+        phases["NOMINAL"], phases["REDUCING"], phases["REDUCED"], phases["RESTORING"])
+    status = msg_constants("ControllerStatus")
+    assert {k: getattr(topics, k) for k in status} == status
+
+
+def test_topic_names_resolve_in_the_namespace():
+    assert topics.absolute(topics.STATE) == "/cdpr/state"
+    assert topics.absolute(topics.SIM_WRAP) == "/cdpr/sim/wrap"
+    assert topics.absolute(topics.CLOCK) == "/clock"
+    assert set(topics.MESSAGE_TYPES) >= {topics.STATE, topics.TENSION_CMD, topics.COLLISION}
+
+
+def test_time_base_is_integer_and_exact():
+    assert isinstance(NS_PER_S, int) and NS_PER_S == 10**9
+    assert seconds_to_ns(0.01) == 10_000_000 and all(seconds_to_ns(k * 0.01) == k * 10_000_000 for k in range(2000))
+    assert ns_to_seconds(912 * 10_000_000) == 9.12
+
+
+def test_every_registered_controller_is_built_under_its_name():
+    robot = load_scenario("free").robot
+    config = load_control_config(None)
+    assert CONTROLLER_NAMES == tuple(CONTROLLERS) and CONTROLLER_NAMES[0] == "res_iss_clf_qp"
+    for name in CONTROLLER_NAMES:
+        assert make_controller(name, robot, config).name == name
+    with pytest.raises(ControlConfigError, match="must be one of res_iss_clf_qp"):
+        make_controller("lqr", robot, config)
+
+
+def test_obstacle_shape_is_looked_up_in_the_registry(tmp_path):
+    assert load_scenario("reference").obstacle.shape == "cylinder" and "cylinder" in OBSTACLE_SHAPES
+    data = yaml.safe_load(scenario_path("reference").read_text())
+    data["obstacle"]["shape"] = "sphere"
+    path = tmp_path / "sphere.yaml"
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(DescriptionError, match="obstacle.shape"):
+        load_scenario(path)
+
+
+def test_state_accessors_and_straight_geometry_match_the_kinematics():
+    robot = load_scenario("reference").robot
+    x = np.arange(12, dtype=float) * 0.1
+    x[0:3] = (1.2, 1.7, 1.1)
+    assert np.shares_memory(types.position(x), x)
+    np.testing.assert_array_equal(np.concatenate((types.pose(x), types.twist(x))), x)
+    np.testing.assert_array_equal(types.make_state(x[0:3], x[3:6], x[6:9], x[9:12]), x)
+    geometry = types.straight_geometry(robot, x)
+    np.testing.assert_array_equal(geometry.wrench_matrix, straight_wrench_matrix(robot.exit_points, robot.anchors, x[0:3], x[3:6]))
+    lengths, _ = straight_cables(robot.exit_points, x[0:3] + robot.anchors @ geometry.rotation.T)
+    np.testing.assert_array_equal(geometry.lengths, lengths)
+    # the lengths are the distances |A_i - (p + R b_i)| computed independently
+    anchors = x[0:3] + (geometry.rotation @ robot.anchors.T).T
+    np.testing.assert_allclose(geometry.lengths, np.linalg.norm(robot.exit_points - anchors, axis=1), rtol=1e-14)
+    with pytest.raises(ValueError, match="lower <= upper"):
+        types.StampedBounds(0, np.ones(2), np.zeros(2))
