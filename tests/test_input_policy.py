@@ -76,7 +76,8 @@ def test_realtime_exact_pairs_in_either_order_and_skips_rejected_pairs():
     assert policy.offer("cables", 10 * MS, "c10") == []
     assert [s.inputs for s in policy.offer("state", 10 * MS, "s10")] == [{"state": "s10", "cables": "c10"}]
     assert policy.offer("state", 20 * MS, None) == [] and policy.offer("cables", 20 * MS, "c20") == []
-    assert [s.stamp for s in policy.offer("state", 30 * MS, "s30") + policy.offer("cables", 30 * MS, "c30")] == [30 * MS]
+    steps = policy.offer("state", 30 * MS, "s30") + policy.offer("cables", 30 * MS, "c30")
+    assert [s.stamp for s in steps] == [30 * MS]
 
 
 def test_bad_configuration_names_the_argument():

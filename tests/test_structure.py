@@ -10,7 +10,9 @@ import pytest
 import yaml
 
 from cdpr_common import topics
-from cdpr_control.controllers import CONTROLLERS, CONTROLLER_NAMES, ControlConfigError, load_control_config, make_controller
+from cdpr_control.controllers import (
+    CONTROLLER_NAMES, CONTROLLERS, ControlConfigError, load_control_config, make_controller,
+)
 from cdpr_model import types
 from cdpr_model.description import DescriptionError
 from cdpr_model.kinematics import straight_cables, straight_wrench_matrix
@@ -77,7 +79,8 @@ def test_state_accessors_and_straight_geometry_match_the_kinematics():
     np.testing.assert_array_equal(np.concatenate((types.pose(x), types.twist(x))), x)
     np.testing.assert_array_equal(types.make_state(x[0:3], x[3:6], x[6:9], x[9:12]), x)
     geometry = types.straight_geometry(robot, x)
-    np.testing.assert_array_equal(geometry.wrench_matrix, straight_wrench_matrix(robot.exit_points, robot.anchors, x[0:3], x[3:6]))
+    expected = straight_wrench_matrix(robot.exit_points, robot.anchors, x[0:3], x[3:6])
+    np.testing.assert_array_equal(geometry.wrench_matrix, expected)
     lengths, _ = straight_cables(robot.exit_points, x[0:3] + robot.anchors @ geometry.rotation.T)
     np.testing.assert_array_equal(geometry.lengths, lengths)
     # the lengths are the distances |A_i - (p + R b_i)| computed independently

@@ -19,8 +19,8 @@ input) and computes, then publishes, each returned `Step`:
   ('<trigger>_no_inputs'). When the newest value of an input in `max_age_ns` ({name: ns}, or
   one age for all inputs) is older than that against the clock, the step is `stale` (the node
   reports it and publishes no command). A trigger older than the newest other input by more
-  than `max_lag_ns` is refused ('<trigger>_stale': computed without knowing the newest inputs). `min_interval_ns` paces the steps: a trigger sooner than that after the
-  stamp of the last step is skipped (event-driven ticks at the control rate). A trigger at or
+  than `max_lag_ns` is refused ('<trigger>_stale': computed without knowing the newest inputs).
+  `min_interval_ns` paces the steps: a trigger sooner than that after the stamp of the last step is skipped (event-driven ticks at the control rate). A trigger at or
   before the last step is refused ('stale_<trigger>'), or, with `old_is_stale`, returned as a
   stale step (the node reports it). Only fresh steps advance the last step.
 """
@@ -72,7 +72,8 @@ class InputPolicy:
 
     def __init__(self, mode: str, names: Iterable[str], *, trigger: str | None = None,
                  clock_ns: Callable[[], int] | None = None, max_age_ns: int | dict[str, int] | None = None,
-                 max_lag_ns: int | None = None, min_interval_ns: int = 0, stamps: Callable[[int], bool] | None = None, exact: bool = False,
+                 max_lag_ns: int | None = None, min_interval_ns: int = 0,
+                 stamps: Callable[[int], bool] | None = None, exact: bool = False,
                  defaults: dict[str, Any] | None = None, newest: Iterable[str] = (), old_is_stale: bool = False,
                  limit: int = 1000) -> None:
         if mode not in MODES:
@@ -85,7 +86,8 @@ class InputPolicy:
         if mode == REALTIME and max_age_ns is not None and clock_ns is None:
             raise ValueError("clock_ns: required for the realtime age check")
         self.clock_ns = clock_ns
-        self.max_age_ns = dict.fromkeys(self.names, max_age_ns) if isinstance(max_age_ns, int) else dict(max_age_ns or {})
+        one_age = isinstance(max_age_ns, int)
+        self.max_age_ns = dict.fromkeys(self.names, max_age_ns) if one_age else dict(max_age_ns or {})
         self.max_lag_ns = max_lag_ns
         self.min_interval_ns = int(min_interval_ns)
         self.stamps = stamps

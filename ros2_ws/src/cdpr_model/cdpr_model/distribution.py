@@ -82,7 +82,8 @@ def distribute_tensions(
         if finite and first.status == STATUS_SOLVED and error <= tolerance:
             return TensionDistribution(tensions, True, DISTRIBUTION_EXACT, first.status, error, solve_time, iterations)
         if not fallback:
-            return TensionDistribution(tensions, False, DISTRIBUTION_CLIPPED, first.status, error, solve_time, iterations)
+            return TensionDistribution(tensions, False, DISTRIBUTION_CLIPPED, first.status, error, solve_time,
+                                       iterations)
     hessian = wrench_matrix.T @ wrench_matrix + regularization * np.eye(m)
     if preferred is None:
         gradient = -wrench_matrix.T @ wrench

@@ -141,7 +141,8 @@ def _cylinder_fields(raw: Mapping[str, Any]) -> dict[str, Any]:
     if np.linalg.norm(axis) < 1e-12:
         raise _fail("obstacle.axis", "must be a non-zero vector")
     return dict(center=_vector(raw.get("center"), 3, "obstacle.center"), axis=axis / np.linalg.norm(axis),
-                radius=_positive(raw.get("radius"), "obstacle.radius"), length=_positive(raw.get("length"), "obstacle.length"))
+                radius=_positive(raw.get("radius"), "obstacle.radius"),
+                length=_positive(raw.get("length"), "obstacle.length"))
 
 
 # Obstacle shapes: name -> parser of the shape's fields (`obstacle.shape` in the scenario YAML,
