@@ -26,6 +26,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import ParameterException
 from sensor_msgs.msg import JointState
 
+from cdpr_common import topics
 from cdpr_common.messages import (
     MAX_RESIDUAL_ABS, MAX_STATE_ABS, MAX_TENSION_ABS, InvalidMessage, finite_array, ns_to_stamp, stamp_to_ns,
     state_from_msg,
@@ -111,10 +112,10 @@ class CollisionDetectorNode(CdprNode):
         self.m = self.robot.cable_count
         self.config = declare_config(self, DetectorConfig, "detector")
         self.detector = CollisionDetector(self.robot, self.config)
-        self.pub = self.create_publisher(CollisionEvent, "collision", publisher_qos())
+        self.pub = self.create_publisher(CollisionEvent, topics.COLLISION, publisher_qos())
         qos = subscriber_qos(self.mode)
-        self.create_subscription(PlatformState, "state", self.on_state, qos)
-        self.create_subscription(JointState, "cable_states", self.on_cables, qos)
+        self.create_subscription(PlatformState, topics.STATE, self.on_state, qos)
+        self.create_subscription(JointState, topics.CABLE_STATES, self.on_cables, qos)
         # both modes pair state and cable_states by exact stamp (a pose paired with lengths of another
         # instant would read speed x lag as a length residual); realtime skips pairs whose partner
         # is rejected or never comes

@@ -20,6 +20,7 @@ import sys
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 
+from cdpr_common import topics
 from cdpr_common.messages import bounds_to_msg, stamp_to_ns, state_from_msg
 from cdpr_common.policy import InputPolicy
 from cdpr_common.node import CdprNode, publisher_qos, run_node, subscriber_qos
@@ -41,10 +42,10 @@ class TensionManagerNode(CdprNode):
         self.m = self.robot.cable_count
         self.config = declare_config(self, ManagerConfig, "manager")
         self.manager = TensionBoundManager(self.robot, self.config)
-        self.pub = self.create_publisher(TensionBounds, "tension_bounds", publisher_qos())
+        self.pub = self.create_publisher(TensionBounds, topics.TENSION_BOUNDS, publisher_qos())
         qos = subscriber_qos(self.mode)
-        self.create_subscription(CollisionEvent, "collision", self.on_collision, qos)
-        self.create_subscription(PlatformState, "state", self.on_state, qos)
+        self.create_subscription(CollisionEvent, topics.COLLISION, self.on_collision, qos)
+        self.create_subscription(PlatformState, topics.STATE, self.on_state, qos)
         self.last_ns = -1
         self.last_detection = DetectionOutput.none(self.m)
         self.last_state = np.concatenate((self.scenario.start_position, self.scenario.start_orientation, np.zeros(6)))

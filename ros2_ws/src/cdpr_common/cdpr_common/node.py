@@ -23,6 +23,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from cdpr_model.description import DescriptionError
 from cdpr_model.scenario import Scenario, load_scenario
 
+from .topics import DIAGNOSTICS
+
 MODES = ("lockstep", "realtime")
 EXIT_CONFIG_ERROR = 2
 
@@ -55,7 +57,7 @@ class CdprNode(Node):
         self._diag_values: dict[str, str] = {}
         self._diag_level = DiagnosticStatus.OK
         self._diag_message = "ok"
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
         self._diag_timer = None
 
     # ---- parameters -------------------------------------------------------------------

@@ -25,6 +25,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 
+from cdpr_common import topics
 from cdpr_common.messages import (
     bounds_from_msg, seconds_to_ns, stamp_to_ns, state_from_msg, tensions_to_msg, wrench_from_msg,
 )
@@ -57,11 +58,11 @@ class AllocatorNode(CdprNode):
         self.robot = self.scenario.robot
         self.m = self.robot.cable_count
         self.allocator = TensionAllocator(config.allocator)
-        self.pub_tensions = self.create_publisher(CableTensions, "tension_cmd", publisher_qos())
+        self.pub_tensions = self.create_publisher(CableTensions, topics.TENSION_CMD, publisher_qos())
         sub_qos = subscriber_qos(self.mode)
-        self.create_subscription(PlatformState, "state", self.on_state, sub_qos)
-        self.create_subscription(TensionBounds, "tension_bounds", self.on_bounds, sub_qos)
-        self.create_subscription(WrenchStamped, "wrench_cmd", self.on_wrench, sub_qos)
+        self.create_subscription(PlatformState, topics.STATE, self.on_state, sub_qos)
+        self.create_subscription(TensionBounds, topics.TENSION_BOUNDS, self.on_bounds, sub_qos)
+        self.create_subscription(WrenchStamped, topics.WRENCH_CMD, self.on_wrench, sub_qos)
         # lockstep: state, bounds and wrench_cmd of one stamp; realtime: on each wrench_cmd, the state of
         # its stamp (else the newest) and the newest bounds; newest state older than max_state_age: no
         # tensions; a command older than the newest state/bounds by max_command_age: refused

@@ -36,6 +36,7 @@ import sys
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 
+from cdpr_common import topics
 from cdpr_common.messages import (
     NS_PER_S, bounds_from_msg, ns_to_stamp, seconds_to_ns, stamp_to_ns, state_from_msg,
     wrench_stamped_to_msg, wrench_to_msg,
@@ -121,12 +122,12 @@ class ControllerNode(CdprNode):
         self._warn_sampling_limit(name)
 
         qos = publisher_qos()
-        self.pub_wrench = self.create_publisher(WrenchStamped, "wrench_cmd", qos)
-        self.pub_status = self.create_publisher(ControllerStatus, "controller_status", qos)
-        self.pub_reference = self.create_publisher(PlatformReference, "reference", qos)
+        self.pub_wrench = self.create_publisher(WrenchStamped, topics.WRENCH_CMD, qos)
+        self.pub_status = self.create_publisher(ControllerStatus, topics.CONTROLLER_STATUS, qos)
+        self.pub_reference = self.create_publisher(PlatformReference, topics.REFERENCE, qos)
         sub_qos = subscriber_qos(self.mode)
-        self.create_subscription(PlatformState, "state", self.on_state, sub_qos)
-        self.create_subscription(TensionBounds, "tension_bounds", self.on_bounds, sub_qos)
+        self.create_subscription(PlatformState, topics.STATE, self.on_state, sub_qos)
+        self.create_subscription(TensionBounds, topics.TENSION_BOUNDS, self.on_bounds, sub_qos)
         self.last_tick_ns = -1
         self.last_tick_wall_ns = 0
         self.plant_period_ns = seconds_to_ns(self.scenario.plant_period)

@@ -34,6 +34,7 @@ from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
 from visualization_msgs.msg import Marker, MarkerArray
 
+from cdpr_common import topics
 from cdpr_common.messages import ns_to_stamp, seconds_to_ns, stamp_to_ns, state_to_msg, wrench_stamped_to_msg
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
 from cdpr_model.kinematics import anchors_world, euler_to_quaternion, rotation_zyx
@@ -128,17 +129,17 @@ class PlantNode(CdprNode):
         self.ready = False          # set at the end of __init__ (the drive thread may call earlier)
 
         qos = publisher_qos()
-        self.pub_state = self.create_publisher(type(state_to_msg(np.zeros(12), 0)), "state", qos)
-        self.pub_cables = self.create_publisher(JointState, "cable_states", qos)
+        self.pub_state = self.create_publisher(type(state_to_msg(np.zeros(12), 0)), topics.STATE, qos)
+        self.pub_cables = self.create_publisher(JointState, topics.CABLE_STATES, qos)
         has_truth = isinstance(self.backend, SimBackend)
-        self.pub_wrap = self.create_publisher(WrapState, "sim/wrap", qos) if has_truth else None
-        self.pub_ext = self.create_publisher(type(wrench_stamped_to_msg(np.zeros(6), 0)), "sim/external_wrench", qos) if has_truth else None
-        self.pub_markers = self.create_publisher(MarkerArray, "markers", publisher_qos(100))
-        self.pub_clock = self.create_publisher(Clock, "/clock", qos) if self.mode == "lockstep" else None
-        self.sub_cmd = self.create_subscription(CableTensions, "tension_cmd", self.on_command, subscriber_qos(self.mode))
+        self.pub_wrap = self.create_publisher(WrapState, topics.SIM_WRAP, qos) if has_truth else None
+        self.pub_ext = self.create_publisher(type(wrench_stamped_to_msg(np.zeros(6), 0)), topics.SIM_EXTERNAL_WRENCH, qos) if has_truth else None
+        self.pub_markers = self.create_publisher(MarkerArray, topics.MARKERS, publisher_qos(100))
+        self.pub_clock = self.create_publisher(Clock, topics.CLOCK, qos) if self.mode == "lockstep" else None
+        self.sub_cmd = self.create_subscription(CableTensions, topics.TENSION_CMD, self.on_command, subscriber_qos(self.mode))
         estop_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self.create_subscription(Bool, "emergency_stop", self.on_emergency_topic, estop_qos)
-        self.create_service(SetBool, "emergency_stop", self.on_emergency_service)
+        self.create_subscription(Bool, topics.EMERGENCY_STOP, self.on_emergency_topic, estop_qos)
+        self.create_service(SetBool, topics.EMERGENCY_STOP, self.on_emergency_service)
         wall = self._wall_clock()
         try:
             self.backend.start()
@@ -239,9 +240,9 @@ class PlantNode(CdprNode):
 
     # ---- lockstep ---------------------------------------------------------------------
     def peers_ready(self) -> tuple[bool, str]:
-        if self.count_subscribers("state") < self.expected_state_subscribers:
+        if self.count_subscribers(topics.STATE) < self.expected_state_subscribers:
             return False, f"{self.count_subscribers('state')}/{self.expected_state_subscribers} subscribers of state"
-        if self.count_publishers("tension_cmd") < 1:
+        if self.count_publishers(topics.TENSION_CMD) < 1:
             return False, "a publisher of tension_cmd (allocator)"
         present = set(self.get_node_names())
         missing = [n for n in self.expected_peers if n and n not in present]

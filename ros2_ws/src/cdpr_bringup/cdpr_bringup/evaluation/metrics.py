@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import yaml
@@ -831,8 +831,3 @@ def run_metrics(run: RunData) -> dict[str, Any]:
 def compute_run_metrics(run_dir: Path) -> dict:
     """Metrics of one run directory (JSON-serialisable; see :data:`METRICS`)."""
     return run_metrics(load_run(run_dir))
-
-
-def metric_table(rows: Iterable[dict[str, Any]]) -> list[list[Any]]:
-    """Rows (one per run): label columns then the metric columns of :data:`METRICS`."""
-    return [[row.get(k) for k in LABEL_KEYS + METRIC_KEYS] for row in rows]
