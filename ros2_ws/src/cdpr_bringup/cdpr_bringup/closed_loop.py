@@ -38,6 +38,7 @@ class LoopRecord:
     in_collision: list = field(default_factory=list)
     collision_cable: list = field(default_factory=list)
     collision_kind: list = field(default_factory=list)
+    obstacle_force: list = field(default_factory=list)  # force of the cables on the obstacle [N] (3,)
     tick_time: list = field(default_factory=list)        # control tick times [s]
     command: list = field(default_factory=list)         # tension commands [N]
     wrench: list = field(default_factory=list)          # commanded wrench [N, N m]
@@ -101,6 +102,7 @@ class ClosedLoop:
             rec.in_collision.append(detection.in_collision)
             rec.collision_cable.append(detection.cable)
             rec.collision_kind.append(detection.kind)
+            rec.obstacle_force.append(self.plant.wrap_snapshot().obstacle_force)
             if k % dec == 0:
                 start = time.perf_counter()
                 tick = control_tick(self.controller, self.allocator, self.scenario.robot, self.trajectory, t,

@@ -46,7 +46,7 @@ from .allocator import AllocationResult, AllocatorSettings, TensionAllocator
 from .clf import OUTPUT_DIM, ResClf
 from .trajectory import Trajectory
 
-CONTROLLER_NAMES = ("res_iss_clf_qp", "clf_qp", "pid")
+CONTROLLER_NAMES = ("res_iss_clf_qp", "clf_qp", "pid", "pid_matched", "clf_qp_matched", "res_iss_clf_qp_do")
 
 # Same values as the cdpr_msgs/ControllerStatus constants (the core does not import messages).
 QP_SOLVED = 0
@@ -102,6 +102,7 @@ class ControlConfig:
     qp: QPSettings
     allocator: AllocatorSettings
     source: str = ""
+    observer_bandwidth: float = 20.0  # res_iss_clf_qp_do.observer_bandwidth [rad/s] (optional section)
 
 
 def _section(data: Mapping[str, Any], key: str) -> Mapping[str, Any]:
@@ -185,6 +186,8 @@ def control_config_from_dict(data: Mapping[str, Any], source: str = "<dict>") ->
             qp=qp_settings,
         ),
         source=source,
+        observer_bandwidth=(_number(data["res_iss_clf_qp_do"], "res_iss_clf_qp_do", "observer_bandwidth")
+                            if isinstance(data.get("res_iss_clf_qp_do"), Mapping) else 20.0),
     )
 
 
@@ -451,6 +454,10 @@ def make_controller(name: str, description: RobotDescription, config: ControlCon
         return ClfQpController(name, description, config.clf_qp, config.care_q, config.care_r, config.qp)
     if name == "pid":
         return PidController(description, config.pid, ResClf(config.lyapunov_epsilon, config.care_q, config.care_r))
+    from .variants import VARIANT_FACTORIES  # matched baselines and the observer variant (issue 12)
+
+    if name in VARIANT_FACTORIES:
+        return VARIANT_FACTORIES[name](description, config)
     raise ControlConfigError(f"controller '{name}': must be one of {', '.join(CONTROLLER_NAMES)}")
 
 
