@@ -4,6 +4,8 @@
   cdpr topic list|info|echo|hz ...
   cdpr bag info|play ...
   cdpr report RUN_DIR... [--out DIR]
+  cdpr gains [--controller C]          effective closed-loop gains per axis
+  cdpr sweep [--out DIR]               eps x eps_bar sweep with matched PIDs (in-process)
 """
 from __future__ import annotations
 
@@ -65,7 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="verb", required=True)
     run = sub.add_parser("run", help="run the stack on a scenario (all nodes as processes, bag recorded)")
     run.add_argument("scenario", help="bundled scenario (reference, withdraw, push, free) or YAML path")
-    run.add_argument("--controller", default="res_iss_clf_qp", choices=["res_iss_clf_qp", "clf_qp", "pid"])
+    from cdpr_control.controllers import CONTROLLER_NAMES
+
+    run.add_argument("--controller", default="res_iss_clf_qp", choices=CONTROLLER_NAMES)
     run.add_argument("--management", default="on", choices=["on", "off"], help="tension-bound management of the hit cable")
     run.add_argument("--mode", default="lockstep", choices=["lockstep", "realtime"])
     run.add_argument("--out", help="run directory (default runs/<UTC time>/<scenario>_<controller>_<management>)")
@@ -96,6 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
 
         add_check_plant_parser(sub)
     except ImportError:
+        pass
+    try:
+        from .control_tools import add_control_parsers  # cdpr gains, cdpr sweep
+
+        add_control_parsers(sub)
+    except ImportError:  # pragma: no cover
         pass
     return parser
 

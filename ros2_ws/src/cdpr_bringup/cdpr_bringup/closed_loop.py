@@ -3,7 +3,7 @@ allocator, stepped exactly like the lockstep ROS run, for tests and benchmarks.
 
 Per plant step k (t_k = k * period, computed from integer nanoseconds as the nodes do):
 measurement -> detector -> manager (bounds of t_k) -> on control ticks: controller + allocator
-(tension command of t_k) -> plant step with the held command. The ROS lockstep run computes the
+against the lowest bound over the hold interval [t_k, t_k + T_c] (upper_held; tension command of t_k) -> plant step with the held command. The ROS lockstep run computes the
 same functions on the same (float64-exact) message contents, so both give the same numbers.
 """
 from __future__ import annotations
@@ -71,17 +71,20 @@ class ClosedLoop:
         self.allocator = TensionAllocator(config.allocator)
         self.trajectory = Trajectory.from_scenario(scenario)
         self.detector = CollisionDetector(robot, detector_config or DetectorConfig.load(None))
-        self.manager = TensionBoundManager(robot, manager_config or ManagerConfig.load(None))
+        self.control_period = scenario.plant_period * scenario.control_decimation
+        self.manager = TensionBoundManager(robot, manager_config or ManagerConfig.load(None), self.control_period)
         self.management = management
         self.period_ns = int(round(scenario.plant_period * NS_PER_S))
         self.command = self.plant.hold_tensions()
 
-    def bounds(self, t: float, detection, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def bounds(self, t: float, detection, state: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(lower, upper, upper_held) at t: the bound of this step and the lowest bound over the
+        interval a command computed now is held (what the controller and allocator command against)."""
         out: BoundsOutput = self.manager.update(t, detection, state)
         if not self.management:
             robot = self.scenario.robot
-            return robot.tension_min.copy(), robot.tension_max.copy()
-        return out.lower, out.upper
+            return robot.tension_min.copy(), robot.tension_max.copy(), robot.tension_max.copy()
+        return out.lower, out.upper, out.upper_held
 
     def run(self, steps: int | None = None) -> LoopRecord:
         rec = LoopRecord()
@@ -91,7 +94,7 @@ class ClosedLoop:
             t = (k * self.period_ns) / NS_PER_S
             meas = self.plant.measure()
             detection = self.detector.update(t, meas.state, meas.lengths, meas.length_rates, meas.tensions)
-            lower, upper = self.bounds(t, detection, meas.state)
+            lower, upper, upper_held = self.bounds(t, detection, meas.state)
             rec.time.append(t)
             rec.state.append(meas.state)
             rec.true_state.append(self.plant.state.copy())
@@ -106,7 +109,7 @@ class ClosedLoop:
             if k % dec == 0:
                 start = time.perf_counter()
                 tick = control_tick(self.controller, self.allocator, self.scenario.robot, self.trajectory, t,
-                                    meas.state, lower, upper)
+                                    meas.state, lower, upper_held)
                 rec.tick_seconds.append(time.perf_counter() - start)
                 self.command = tick.tensions
                 out = tick.step.output

@@ -21,6 +21,7 @@ from cdpr_model.scenario import Scenario, load_scenario
 from cdpr_sim.simulator import PlantConfig
 
 from .closed_loop import ClosedLoop
+from .metrics import BOUND_TOLERANCE_N
 
 SWEEP_EPSILONS = (1.0, 0.5, 0.3, 0.2, 0.1)
 SWEEP_EPSILON_BARS: tuple[float | None, ...] = (None, 1.7, 0.5)
@@ -64,7 +65,8 @@ def closed_loop_metrics(scenario: Scenario | str, spec: ControllerSpec = Control
     from the measured state), rms_position_error_true_mm (true plant pose vs reference),
     peak_obstacle_force_n (max |force of the cables on the obstacle| over the plant steps),
     rms_tension_rate_n_per_s (RMS over ticks and cables of the command increment / T_c),
-    applied_max_excess_n (max over plant steps after the first command of applied - upper, >= 0),
+    applied_max_excess_n (max over plant steps after the first command of applied - upper beyond the
+    1e-6 N tolerance of metrics.py, 0 when none) and applied_violations (count of such step-cable pairs),
     stiffness / damping / natural_frequency / damping_ratio (x axis, analytic), plus the spec's label.
     """
     scenario = load_scenario(scenario) if isinstance(scenario, (str, Path)) else scenario
@@ -79,7 +81,9 @@ def closed_loop_metrics(scenario: Scenario | str, spec: ControllerSpec = Control
     true_err = rec["true_state"][tick_idx, :3] - rec["reference"][:, :3]
     period = scenario.plant_period * scenario.control_decimation
     rate = np.diff(rec["command"], axis=0) / period
-    applied_excess = np.max(rec["applied"][1:] - rec["upper"][1:]) if rec["applied"].shape[0] > 1 else 0.0
+    excess = rec["applied"][1:] - rec["upper"][1:]
+    violations = excess > BOUND_TOLERANCE_N  # as metrics.py: beyond the 1e-6 N tolerance
+    applied_excess = float(excess[violations].max()) if violations.any() else 0.0
     gains = analytic_gains(loop.controller, config)
     out = dict(spec.label())
     out.update({
@@ -91,7 +95,8 @@ def closed_loop_metrics(scenario: Scenario | str, spec: ControllerSpec = Control
         "rms_position_error_true_mm": float(np.sqrt(np.mean(np.sum(true_err ** 2, axis=1))) * 1e3),
         "peak_obstacle_force_n": float(np.max(np.linalg.norm(rec["obstacle_force"], axis=1))),
         "rms_tension_rate_n_per_s": float(np.sqrt(np.mean(rate ** 2))) if rate.size else 0.0,
-        "applied_max_excess_n": float(max(applied_excess, 0.0)),
+        "applied_max_excess_n": applied_excess, "applied_violations": int(violations.sum()),
+        "largest_applied_excess_below_tolerance_n": float(max(excess[~violations].max(), 0.0)) if (~violations).any() else 0.0,
         "stiffness": float(gains.stiffness[0]), "damping": float(gains.damping[0]),
         "natural_frequency": float(gains.natural_frequency[0]), "damping_ratio": float(gains.damping_ratio[0]),
     })

@@ -34,9 +34,24 @@ flagged (hold_infeasible). Because later cables are checked with the earlier cab
 bounds and earlier ones with looser (scheduled) bounds of the later ones, the final box holds the
 platform. The published schedule is the effective one, (tau_max - upper) / (tau_max - tau_min),
 so upper = tau_max - schedule (tau_max - tau_min) always holds.
+
+Held-interval bound (hold_horizon h > 0, the control period). A command computed at a control
+tick t_k is applied until t_k + h, while the bound may keep falling. The schedule is known ahead,
+so the manager also returns upper_held: the lowest bound over [t, t + h] given what is known at
+t. Within the interval the phase of each cable is linear in t (monotone), the smoothstep is
+increasing, so the lowest scheduled bound is tau_max - sigma(max(phi(t), phi(t + h))) span
+(phi(t + h) continued along the current direction: reducing gives the bound at t + h, holding and
+restoring give the bound at t), raised to the feasibility limit of t as the bound itself is:
+    upper_held = min(upper, max(tau_max - sigma(max(phi(t), phi(t + h))) span, L)).
+A reduction that starts between two ticks cannot be foreseen by the command of the earlier tick,
+so with h > 0 a new reduction's ramp starts at the next multiple of h at or after the detection
+(its phase held until then; a delay below one control period): the command of every tick then
+sees every ramp it will be held through. Not foreseen: a change of the feasibility limit L
+between ticks (the platform moves), only active when limited_by_feasibility.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -113,6 +128,7 @@ class BoundsOutput:
     limits: np.ndarray = field(default_factory=lambda: np.zeros(0))
     limited: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     hold_infeasible: bool = False
+    upper_held: np.ndarray = field(default_factory=lambda: np.zeros(0))  # lowest upper over the hold interval [N]
 
 
 @dataclass
@@ -131,8 +147,12 @@ class CableSchedule:
 
     def phase_at(self, t: float, ramp_time: float) -> float:
         """phi(t) in [0, 1]; within TIME_TOLERANCE / ramp_time of an end it snaps to that end
-        (stamps given as float seconds carry rounding errors of ~1e-16 s)."""
-        phase = self.anchor_phase + self.direction * (t - self.anchor_time) / ramp_time
+        (stamps given as float seconds carry rounding errors of ~1e-16 s). A reduction anchored
+        in the future (held-interval alignment) keeps its anchor phase until its anchor time."""
+        elapsed = t - self.anchor_time
+        if self.direction == 1 and elapsed < 0.0:
+            elapsed = 0.0
+        phase = self.anchor_phase + self.direction * elapsed / ramp_time
         snap = TIME_TOLERANCE / ramp_time
         return 0.0 if phase <= snap else 1.0 if phase >= 1.0 - snap else float(phase)
 
@@ -147,9 +167,13 @@ class CableSchedule:
 class TensionBoundManager:
     """Per-step manager of the upper tension bounds; call update() once per plant step."""
 
-    def __init__(self, robot: RobotDescription, config: ManagerConfig = ManagerConfig()) -> None:
+    def __init__(self, robot: RobotDescription, config: ManagerConfig = ManagerConfig(), hold_horizon: float = 0.0) -> None:
+        """hold_horizon [s]: interval a command is held (the control period; 0 = upper_held is upper)."""
+        if not (np.isfinite(hold_horizon) and hold_horizon >= 0.0):
+            raise CollisionConfigError(f"hold_horizon: must be a number >= 0 s (the control period), got {hold_horizon!r}")
         self.robot = robot
         self.config = config
+        self.hold_horizon = float(hold_horizon)
         self.m = robot.cable_count
         self.reset()
 
@@ -165,7 +189,7 @@ class TensionBoundManager:
         phase = sch.phase_at(t, c.ramp_time)
         if contact:
             if sch.direction != 1:  # new contact (from nominal, hold or restoring): ramp down from phi
-                sch.restart(t, phase, 1)
+                sch.restart(self._next_tick(t), phase, 1)
                 sch.end_time = None
                 sch.started = t
             return phase
@@ -179,6 +203,22 @@ class TensionBoundManager:
         if sch.direction == -1 and phase <= 0.0:
             sch.restart(t, 0.0, 0)
         return phase
+
+    def _next_tick(self, t: float) -> float:
+        """First multiple of hold_horizon at or after t (t itself when hold_horizon is 0)."""
+        h = self.hold_horizon
+        if h <= 0.0:
+            return t
+        return max(t, math.ceil((t - TIME_TOLERANCE) / h) * h)
+
+    def held_upper(self, stamp: float, phases: np.ndarray, upper: np.ndarray, limits: np.ndarray) -> np.ndarray:
+        """Lowest bound over [stamp, stamp + hold_horizon] (module docstring), (m,) [N]."""
+        if self.hold_horizon <= 0.0:
+            return upper.copy()
+        robot = self.robot
+        ahead = np.array([s.phase_at(stamp + self.hold_horizon, self.config.ramp_time) for s in self.schedules])
+        lowest = robot.tension_max - smoothstep(np.maximum(phases, ahead)) * (robot.tension_max - robot.tension_min)
+        return np.minimum(upper, np.maximum(lowest, limits))
 
     def _phase_name(self, i: int, phase: float, limited: bool) -> int:
         sch = self.schedules[i]
@@ -247,7 +287,8 @@ class TensionBoundManager:
             return BoundsOutput(stamp=stamp, lower=robot.tension_min.copy(), upper=robot.tension_max.copy(), cable=0,
                                 phase=NOMINAL, schedule=0.0, limited_by_feasibility=False, feasible_limit=0.0,
                                 phases=np.zeros(self.m, dtype=int), schedules=np.zeros(self.m),
-                                limits=robot.tension_min.copy(), limited=np.zeros(self.m, dtype=bool))
+                                limits=robot.tension_min.copy(), limited=np.zeros(self.m, dtype=bool),
+                                upper_held=robot.tension_max.copy())
         effective = (robot.tension_max - upper) / span
         names = np.array([self._phase_name(i, phases[i], limited[i]) for i in range(self.m)], dtype=int)
         if managed:
@@ -257,7 +298,8 @@ class TensionBoundManager:
             cable, phase, schedule, flag, limit = 0, NOMINAL, 0.0, False, 0.0
         return BoundsOutput(stamp=stamp, lower=robot.tension_min.copy(), upper=upper, cable=cable, phase=phase,
                             schedule=schedule, limited_by_feasibility=flag, feasible_limit=limit, phases=names,
-                            schedules=effective, limits=limits, limited=limited, hold_infeasible=infeasible)
+                            schedules=effective, limits=limits, limited=limited, hold_infeasible=infeasible,
+                            upper_held=self.held_upper(stamp, phases, upper, limits))
 
 
 __all__ = ["NOMINAL", "REDUCING", "REDUCED", "RESTORING", "PHASE_NAMES", "smoothstep", "ManagerConfig",

@@ -40,7 +40,8 @@ class TensionManagerNode(CdprNode):
         self.robot = self.scenario.robot
         self.m = self.robot.cable_count
         self.config = declare_config(self, ManagerConfig, "manager")
-        self.manager = TensionBoundManager(self.robot, self.config)
+        self.manager = TensionBoundManager(self.robot, self.config,  # held-interval bound over one control period
+                                           self.scenario.plant_period * self.scenario.control_decimation)
         self.pub = self.create_publisher(TensionBounds, "tension_bounds", publisher_qos())
         qos = subscriber_qos(self.mode)
         self.create_subscription(CollisionEvent, "collision", self.on_collision, qos)
@@ -98,7 +99,7 @@ class TensionManagerNode(CdprNode):
             return
         self.last_detection, self.last_state, self.last_ns = detection, state, stamp
         self.pub.publish(bounds_to_msg(out.lower, out.upper, stamp, out.cable, out.phase, out.schedule,
-                                       out.limited_by_feasibility, out.feasible_limit))
+                                       out.limited_by_feasibility, out.feasible_limit, out.upper_held))
         self.counters["steps"] += 1
         self.set_value("cable", out.cable)
         self.set_value("phase", PHASE_NAMES[out.phase])

@@ -91,7 +91,7 @@ def tensions_from_msg(msg: CableTensions, cable_count: int) -> np.ndarray:
 
 
 def bounds_to_msg(lower, upper, stamp_ns: int, cable: int, phase: int, schedule: float,
-                  limited: bool = False, feasible_limit: float = 0.0) -> TensionBounds:
+                  limited: bool = False, feasible_limit: float = 0.0, upper_held=None) -> TensionBounds:
     msg = TensionBounds()
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.header.frame_id = WORLD_FRAME
@@ -99,12 +99,20 @@ def bounds_to_msg(lower, upper, stamp_ns: int, cable: int, phase: int, schedule:
     msg.upper = [float(x) for x in upper]
     msg.cable, msg.phase, msg.schedule = int(cable), int(phase), float(schedule)
     msg.limited_by_feasibility, msg.feasible_limit = bool(limited), float(feasible_limit)
+    msg.upper_held = [] if upper_held is None else [float(x) for x in upper_held]
     return msg
 
 
 def bounds_from_msg(msg: TensionBounds, cable_count: int) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) to command against: upper is msg.upper_held (the lowest bound over the hold
+    interval) when the message carries it, else msg.upper."""
     lower = finite_array(msg.lower, "tension_bounds.lower", cable_count, MAX_TENSION_ABS)
     upper = finite_array(msg.upper, "tension_bounds.upper", cable_count, MAX_TENSION_ABS)
+    if len(msg.upper_held):
+        held = finite_array(msg.upper_held, "tension_bounds.upper_held", cable_count, MAX_TENSION_ABS)
+        if np.any(held > upper):
+            raise InvalidMessage("tension_bounds: upper_held above upper")
+        upper = held
     if np.any(lower > upper):
         raise InvalidMessage("tension_bounds: lower above upper")
     return lower, upper

@@ -18,3 +18,6 @@ float64 schedule
 bool limited_by_feasibility
 # Lowest upper bound [N] the supervisor found feasible for `cable` (tau_min when not limited).
 float64 feasible_limit
+# Lowest upper bound [N] per cable over the interval a command computed now is held (the control
+# period; from the known schedule): what the controller and allocator command against. Empty = upper.
+float64[] upper_held

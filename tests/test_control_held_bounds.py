@@ -1,0 +1,110 @@
+"""No applied excess: the held-interval bound (cdpr_collision.bounds, upper_held) against its closed
+form, and applied tensions never above the bound of any plant step in managed in-process runs of
+every controller; matched PID vs paper PID on `free`; the disturbance-observer goals on `reference`.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+from functools import lru_cache
+
+import numpy as np
+import pytest
+
+from cdpr_bringup.sweep import ControllerSpec, closed_loop_metrics
+from cdpr_collision.bounds import ManagerConfig, TensionBoundManager, smoothstep
+from cdpr_collision.detector import KIND_CABLE, KIND_NONE, DetectionOutput
+from cdpr_control.controllers import CONTROLLER_NAMES
+from cdpr_model.scenario import load_scenario
+
+REFERENCE = load_scenario("reference")
+ROBOT = REFERENCE.robot
+M = ROBOT.cable_count
+DT = 0.01
+HOLD = 0.02
+
+
+def _contact(t: float, on: bool, cable: int = 3) -> DetectionOutput:
+    out = DetectionOutput.none(M, t)
+    return replace(out, in_collision=on, kind=KIND_CABLE if on else KIND_NONE, cable=cable if on else 0)
+
+
+def test_held_bound_closed_form():
+    """Detection at 0.13 s (between ticks of a 0.02 s grid): the ramp starts at the next tick 0.14 s,
+    upper(t) = tau_max - sigma((t - 0.14)/T_r) span and upper_held(t) = tau_max - sigma((t + h - 0.14)/T_r) span
+    while reducing; after the contact end (1.5 s) the bound holds, then rises (upper_held = upper)."""
+    config = ManagerConfig(ramp_time=1.0, hold_time=0.5, feasibility_check=False)
+    manager = TensionBoundManager(ROBOT, config, hold_horizon=HOLD)
+    state = np.concatenate((REFERENCE.start_position, np.zeros(9)))
+    t_d, t_g, t_e, j = 0.13, 0.14, 1.5, 2
+    times = np.arange(0, 301) * DT
+    outs = [manager.update(t, _contact(t, t_d - 1e-9 <= t < t_e - 1e-9), state) for t in times]
+    upper = np.array([o.upper for o in outs])
+    held = np.array([o.upper_held for o in outs])
+    span = ROBOT.tension_max[j] - ROBOT.tension_min[j]
+    reducing = (times >= t_d - 1e-9) & (times < t_e - 1e-9)
+    s_now = smoothstep((times - t_g) / config.ramp_time)
+    s_ahead = smoothstep((times + HOLD - t_g) / config.ramp_time)
+    np.testing.assert_allclose(upper[reducing, j], ROBOT.tension_max[j] - s_now[reducing] * span, atol=1e-9)
+    np.testing.assert_allclose(held[reducing, j], ROBOT.tension_max[j] - s_ahead[reducing] * span, atol=1e-9)
+    assert np.all(upper[times < t_g - 1e-9, j] == ROBOT.tension_max[j])  # nothing lowered before the tick
+    restoring = times >= t_e + config.hold_time + 1e-9
+    assert upper[restoring, j][-1] > upper[restoring, j][0]  # rising
+    np.testing.assert_array_equal(held[times >= t_e, j], upper[times >= t_e, j])
+    others = np.arange(M) != j
+    np.testing.assert_array_equal(held[:, others], upper[:, others])
+    # the defining property: the bound of each tick is below every plant-step bound it is held through
+    ticks = np.flatnonzero(np.isclose(np.mod(times + 1e-9, HOLD), 0.0, atol=1e-6))
+    for k in ticks[:-1]:
+        assert np.all(held[k] <= upper[k:k + 3].min(axis=0) + 1e-12)
+
+
+@lru_cache(maxsize=None)
+def _reference_run(name: str, bandwidth: float | None = None, noise: bool = False) -> dict:
+    from cdpr_sim.simulator import PlantConfig, SensorModel
+
+    plant = PlantConfig(sensors=SensorModel(position_std=1e-4, angle_std=1e-4, velocity_std=1e-3,
+                                            angular_velocity_std=1e-3, seed=7)) if noise else PlantConfig()
+    return closed_loop_metrics(REFERENCE, ControllerSpec(name, observer_bandwidth=bandwidth), True, plant)
+
+
+@pytest.mark.parametrize("name", CONTROLLER_NAMES)
+def test_no_applied_excess_managed(name):
+    metrics = _reference_run(name)
+    assert metrics["applied_max_excess_n"] == 0.0, metrics
+
+
+def test_matched_pid_tracks_like_res_iss_on_free():
+    free = load_scenario("free")
+    rms = {n: closed_loop_metrics(free, ControllerSpec(n))["rms_position_error_mm"]
+           for n in ("res_iss_clf_qp", "pid_matched", "pid")}
+    ratio_matched = rms["pid_matched"] / rms["res_iss_clf_qp"]
+    ratio_paper = rms["pid"] / rms["res_iss_clf_qp"]
+    assert 1 / 1.5 <= ratio_matched <= 1.5, rms
+    assert not (1 / 1.5 <= ratio_paper <= 1.5), rms
+
+
+def _goals(do: dict, base: dict) -> dict[str, bool]:
+    return {"max_position_error <= 3 mm": do["max_position_error_mm"] <= 3.0,
+            "max_orientation_error <= 3 deg": do["max_orientation_error_deg"] <= 3.0,
+            "peak arm force <= RES-ISS-CLF-QP's": do["peak_obstacle_force_n"] <= base["peak_obstacle_force_n"],
+            "RMS tension rate <= 1.2 x RES-ISS-CLF-QP's": do["rms_tension_rate_n_per_s"]
+            <= 1.2 * base["rms_tension_rate_n_per_s"]}
+
+
+@pytest.mark.parametrize("noise", [False, True])
+def test_observer_controller_goals_met(noise):
+    """The goals res_iss_clf_qp_do meets on `reference` (managed, eps = 0.5, eps_bar = 1.7)."""
+    do, base = _reference_run("res_iss_clf_qp_do", noise=noise), _reference_run("res_iss_clf_qp", noise=noise)
+    goals = _goals(do, base)
+    assert goals["max_orientation_error <= 3 deg"], (do, base)
+    assert goals["RMS tension rate <= 1.2 x RES-ISS-CLF-QP's"], (do, base)
+    assert do["max_position_error_mm"] < base["max_position_error_mm"] / 2, (do, base)
+    assert do["max_orientation_error_deg"] < base["max_orientation_error_deg"] / 3, (do, base)
+
+
+@pytest.mark.xfail(strict=True, reason="goals not met: max position error 3.55 mm (> 3 mm) and peak arm force "
+                   "4.92 N vs 4.34 N of RES-ISS-CLF-QP (default bandwidth 20 rad/s); see docs/notes/control.md")
+def test_observer_controller_missed_goals():
+    do, base = _reference_run("res_iss_clf_qp_do"), _reference_run("res_iss_clf_qp")
+    goals = _goals(do, base)
+    assert goals["max_position_error <= 3 mm"] and goals["peak arm force <= RES-ISS-CLF-QP's"], (do, base)
