@@ -26,6 +26,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from .report_lyapunov import GUARANTEE_TEXT, fig_lyapunov_evidence
 from .metrics import (KIND_CABLE, KIND_PLATFORM, LABEL_KEYS, METRIC_KEYS, METRICS, RunData, RunDataError, is_clf,
                       load_run, run_metrics, tracking_error)
 
@@ -259,10 +260,10 @@ def fig_clf_constraint(runs: Sequence[Run]):
         ax.set_visible(False)
     for ax, run in zip(axes.flat, chosen):
         st = run.data.status
-        ax.plot(st.t, st["lyapunov_rate"], color=run.color, lw=1.2, label="LHS: L_FV + L_GV b (lyapunov_rate)")
-        ax.plot(st.t, st["lyapunov_bound"], "k--", lw=1.0, label="bound (lyapunov_bound)")
+        margin = st["lyapunov_bound"] + st["slack"] - st["lyapunov_rate"]
+        ax.plot(st.t, margin, color=run.color, lw=1.2, label="margin: bound + slack - LHS (>= 0: row holds)")
         if np.any(st["slack"] > 0):
-            ax.plot(st.t, st["lyapunov_bound"] + st["slack"], color="0.5", lw=0.8, ls=":", label="bound + slack")
+            ax.plot(st.t, st["slack"], color="0.5", lw=0.8, ls=":", label="slack")
         ax.set_yscale("symlog", linthresh=1e-2)
         _mark_events(ax, [run])
         ax.set_title(run.label, fontsize=9)
@@ -324,8 +325,14 @@ FIGURES: tuple[FigureSpec, ...] = (
     FigureSpec("lyapunov", "Lyapunov functions",
                "V_eps(eta) published by each controller (log scale).", fig_lyapunov),
     FigureSpec("clf_constraint", "CLF constraint",
-               "LHS of the CLF constraint (lyapunov_rate = L_FV + L_GV b at the chosen u) against its bound "
-               "(lyapunov_bound; + slack when relaxed), CLF controllers; symmetric log scale.", fig_clf_constraint),
+               "Margin of the CLF constraint, bound + slack - LHS (LHS = lyapunov_rate = L_FV + L_GV b at the chosen "
+               "u, model terms), CLF controllers; symmetric log scale. The model terms hold by construction; the "
+               "measured evidence is in the next figure.", fig_clf_constraint),
+    FigureSpec("lyapunov_evidence", "Lyapunov evidence measured along the recorded trajectory",
+               "Left: V_eps from the recorded state and reference, against the ISS bound implied by the disturbance "
+               "d_hat estimated from the data. Middle: its measured rate (finite differences) and the model's "
+               "L_FV + L_GV b. Right: |d_hat| and the CLF row margin of the model terms (>= 0 when the row holds). "
+               + GUARANTEE_TEXT, lambda runs: fig_lyapunov_evidence(runs, _figure, _mark_events)),
     FigureSpec("contact", "Contact and detection",
                "Norm of the force of the cables on the obstacle (/cdpr/sim/wrap) and the detector's output "
                "(/cdpr/collision) against the wrap ground truth.", fig_contact),
