@@ -2,7 +2,9 @@
 # The main job: sets up on first use, then runs the paper's comparison on the reference scenario
 # in lockstep (every node a separate process, every run recorded to an MCAP rosbag2) and builds
 # the report: RES-ISS-CLF-QP with and without management, CLF-QP with management, PID-QP with and
-# without management, and RES-ISS-CLF-QP on the "withdraw" variant.
+# without management, and RES-ISS-CLF-QP on the "withdraw" variant; then at matched bandwidth
+# (clf_qp_matched, pid_matched: same natural frequency and damping as RES-ISS-CLF-QP, `cdpr gains`)
+# and RES-ISS-CLF-QP with the disturbance observer. The report shows both comparisons side by side.
 # Output: runs/<UTC timestamp>/<run>/{bag/,config.yaml,metrics.json,params/,logs/} and
 #         runs/<UTC timestamp>/report/{report.html,metrics.md,metrics.csv,*.png}
 set -euo pipefail
@@ -21,6 +23,9 @@ runs=(
   "reference pid on"
   "reference pid off"
   "withdraw res_iss_clf_qp on"
+  "reference clf_qp_matched on"
+  "reference pid_matched on"
+  "reference res_iss_clf_qp_do on"
 )
 for spec in "${runs[@]}"; do
   read -r scenario controller management <<<"$spec"
@@ -30,6 +35,7 @@ for spec in "${runs[@]}"; do
     --mode lockstep --out "$base/$name"
 done
 python -m cdpr_bringup report "$base"/*/ --out "$base/report"
+python -m cdpr_bringup gains > "$base/report/gains.txt"
 echo
 cat "$base/report/metrics.md"
 echo

@@ -51,8 +51,8 @@ def test_analytic_gains_match_numerical_linearisation(name):
     numerical = numerical_gains(controller, TensionAllocator(CONFIG.allocator), ROBOT, Trajectory.from_scenario(SCENARIO))
     assert np.all(relative_difference(analytic.stiffness, numerical.stiffness) < 0.01), (analytic, numerical)
     assert np.all(relative_difference(analytic.damping, numerical.damping) < 0.01), (analytic, numerical)
-    if name.startswith("pid"):
-        # integral: one tick dt later, exact for the PID's rectangle rule
+    if name.startswith("pid") or name == "res_iss_clf_qp_do":
+        # integral: one tick dt later (PID: rectangle rule; observer: k (1 - exp(-L T)) / T)
         scale = np.maximum(analytic.integral, 1.0)
         assert np.all(np.abs(analytic.integral - numerical.integral) / scale < 0.01), (analytic, numerical)
 

@@ -26,7 +26,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .report_lyapunov import GUARANTEE_TEXT, fig_lyapunov_evidence
+from .report_lyapunov import GUARANTEE_TEXT, comparison_section, fig_lyapunov_evidence
 from .metrics import (KIND_CABLE, KIND_PLATFORM, LABEL_KEYS, METRIC_KEYS, METRICS, RunData, RunDataError, is_clf,
                       load_run, run_metrics, tracking_error)
 
@@ -526,6 +526,7 @@ QP tension distribution and a time-varying upper bound on the collided cable (DE
 <p class="muted">One column per run (metrics.csv and metrics.md hold one row per run). "–" = not applicable
 (e.g. no contact in the run). Definitions below.</p>
 {_metrics_table(runs)}
+{comparison_section(runs)}
 <h2>Figures</h2>
 {''.join(figs)}
 <h2>Metric definitions</h2>

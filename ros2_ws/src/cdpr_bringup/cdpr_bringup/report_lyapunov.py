@@ -48,7 +48,6 @@ def run_evidence(run) -> Any | None:
     keep = np.zeros(stamps.size, bool)
     keep[i_cab_src] = True
     i_ref, i_st = i_ref[keep], i_st[keep]
-    tensions = cab["tension"][i_cab][:-1]
     # tensions held over [t_k, t_k+1]: the applied value reported at t_k+1 (zero-order hold)
     tensions = np.vstack((cab["tension"][i_cab][1:], cab["tension"][i_cab][-1:]))
     states = np.hstack((st["pose"][i_st], st["twist"][i_st]))
@@ -90,3 +89,41 @@ def fig_lyapunov_evidence(runs: Sequence, figure, mark_events):
             ax.legend(fontsize=6, loc="upper left")
             ax.set_xlabel("t [s]")
     return fig
+
+
+PAPER_SET = ("res_iss_clf_qp", "clf_qp", "pid")
+MATCHED_SET = ("res_iss_clf_qp", "clf_qp_matched", "pid_matched", "res_iss_clf_qp_do")
+COMPARISON_KEYS = (("rms_position_error_mm", "RMS pos. error [mm]"), ("max_position_error_mm", "max pos. error [mm]"),
+                   ("max_orientation_error_deg", "max orient. error [deg]"),
+                   ("peak_obstacle_force_n", "peak arm force [N]"),
+                   ("applied_max_excess_n", "applied max excess [N]"))
+
+
+def _comparison_table(runs: Sequence, names: Sequence[str], title: str) -> str:
+    import html
+
+    rows = [r for r in runs if r.data.controller in names and r.data.management]
+    rows.sort(key=lambda r: (r.data.scenario, names.index(r.data.controller)))
+    if not rows:
+        return f"<p class='muted'>{html.escape(title)}: no managed runs of {', '.join(names)}.</p>"
+    head = "<tr><th>run</th>" + "".join(f"<th>{html.escape(label)}</th>" for _, label in COMPARISON_KEYS) + "</tr>"
+    body = []
+    for r in rows:
+        cells = []
+        for key, _ in COMPARISON_KEYS:
+            v = r.metrics.get(key)
+            cells.append("–" if v is None else f"{v:.3g}" if isinstance(v, float) else html.escape(str(v)))
+        body.append(f"<tr><td>{html.escape(r.label)}</td>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    return f"<div><h3>{html.escape(title)}</h3><table>{head}{''.join(body)}</table></div>"
+
+
+def comparison_section(runs: Sequence) -> str:
+    """Two tables side by side: the controllers as in the paper, and at matched bandwidth (same w_n and
+    zeta per axis as RES-ISS-CLF-QP, `cdpr gains`), so that what differs is the method, not the gains."""
+    return ("<h2>Comparisons</h2><p class='muted'>Left: the controllers as configured in the paper (their "
+            "effective stiffness differs: RES-ISS-CLF-QP 21.4 1/s^2, CLF-QP 2.4, PID 300; `cdpr gains`). Right: at "
+            "matched bandwidth (clf_qp_matched, pid_matched: same natural frequency and damping ratio as "
+            "RES-ISS-CLF-QP) and RES-ISS-CLF-QP with the disturbance observer.</p>"
+            "<div style='display:flex;gap:2em;flex-wrap:wrap'>"
+            + _comparison_table(runs, PAPER_SET, "As in the paper")
+            + _comparison_table(runs, MATCHED_SET, "Matched bandwidth") + "</div>")

@@ -169,13 +169,17 @@ class DisturbanceObserverClfQp(ClfQpController):
         self.observer.commit(F_p + G_p @ out.tensions_proposal)
         return out
 
-    def effective_gains(self) -> EffectiveGains:
-        """Instantaneous (one-tick, observer at rest) gains: those of the CLF part."""
-        return clf_effective_gains(self.clf, self.gains.epsilon_bar)
+    def effective_gains(self, period: float = 0.02) -> EffectiveGains:
+        """Gains seen over one tick of `period` [s] from rest: stiffness and damping of the CLF part,
+        integral k (1 - exp(-L T)) / T (a constant error e at rest gives a_0 = -k e, then
+        d_hat_1 = beta k e: the observer's first-tick integral action; -> L k as T -> 0)."""
+        base = clf_effective_gains(self.clf, self.gains.epsilon_bar)
+        beta = -math.expm1(-self.observer.bandwidth * period)
+        return EffectiveGains(base.stiffness, base.damping, base.stiffness * beta / period)
 
     def equivalent_gains(self) -> EffectiveGains:
         """Continuous linearised loop with the observer: k + L d, d + L, L k per axis."""
-        base, bw = self.effective_gains(), self.observer.bandwidth
+        base, bw = clf_effective_gains(self.clf, self.gains.epsilon_bar), self.observer.bandwidth
         return EffectiveGains(base.stiffness + bw * base.damping, base.damping + bw, bw * base.stiffness)
 
 
