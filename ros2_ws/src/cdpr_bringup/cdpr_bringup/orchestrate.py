@@ -23,7 +23,7 @@ import yaml
 from cdpr_model.description import read_yaml
 from cdpr_model.scenario import load_scenario, scenario_path
 
-CONTROLLERS = ("res_iss_clf_qp", "clf_qp", "pid")
+from cdpr_control.controllers import CONTROLLER_NAMES as CONTROLLERS  # noqa: E402  (one list of names)
 # (node name, module); started in this order, the plant last
 NODES = (
     ("recorder", "cdpr_bringup.recorder_node"),
