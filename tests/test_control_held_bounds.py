@@ -127,3 +127,18 @@ def test_observer_controller_missed_goals():
     do, base = _reference_run("res_iss_clf_qp_do"), _reference_run("res_iss_clf_qp")
     goals = _goals(do, base)
     assert goals["max_position_error <= 3 mm"] and goals["peak arm force <= RES-ISS-CLF-QP's"], (do, base)
+
+
+def test_no_applied_excess_at_100_hz_control():
+    """Controller rate 100 Hz (rates.control_hz; the hold horizon follows it): still no excess."""
+    from cdpr_model.description import read_yaml
+    from cdpr_model.scenario import scenario_from_dict, scenario_path
+
+    path = scenario_path("reference")
+    data = read_yaml(path, "scenario")
+    data["rates"] = dict(data["rates"], control_hz=100.0)
+    scenario = scenario_from_dict(data, source=str(path), base_dir=path.parent)
+    assert scenario.control_decimation == 1
+    metrics = closed_loop_metrics(scenario, ControllerSpec("res_iss_clf_qp"))
+    assert metrics["applied_max_excess_n"] == 0.0, metrics
+    assert metrics["max_position_error_mm"] < 20.0
