@@ -23,6 +23,10 @@ Controllers (common interface ``compute(t, state, bounds, y_d, yd_dot, yd_ddot, 
 - :class:`PidController`: Cartesian PID on y with acceleration feed-forward and inverse output
   dynamics (gravity and inertia compensation); its tensions come from the allocator only.
 
+Variants (cdpr_control.variants, same interface): ``pid_matched`` and ``clf_qp_matched`` (gains
+derived at start-up from RES-ISS-CLF-QP's effective gains, cdpr_control.gains) and
+``res_iss_clf_qp_do`` (RES-ISS-CLF-QP with a disturbance observer).
+
 :func:`controller_step` evaluates the model terms (W, F_p, G_p from cdpr_model, straight cables at
 the measured pose) and runs a controller; :func:`control_tick` adds the allocator (1). The
 controller node, the allocator node and in-process closed loops all go through these functions.
