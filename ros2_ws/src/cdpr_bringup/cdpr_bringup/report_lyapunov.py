@@ -69,8 +69,11 @@ def fig_lyapunov_evidence(runs: Sequence, figure, mark_events):
         row[0].semilogy(ev.time[ok], ev.value[ok], color=run.color, lw=1.2, label="V_eps measured")
         if np.isfinite(ev.iss_bound).any():
             row[0].semilogy(ev.time, ev.iss_bound, "k--", lw=1.0, label="ISS bound V_bar(|d_hat|)")
-            ratio = float(np.nanmax(ev.value / np.where(ev.iss_bound > 0, ev.iss_bound, np.nan)))
-            row[0].set_title(f"{run.label}: max V / V_bar = {ratio:.3g}", fontsize=8)
+            held = 100.0 * float(np.mean(ev.bound_respected))
+            late = ev.time >= ev.time[0] + 0.5  # the first samples start from V_bar_0 = V_0 ~ 0
+            ratio = float(np.nanmax(ev.value[late] / np.where(ev.iss_bound[late] > 0, ev.iss_bound[late], np.nan)))
+            row[0].set_title(f"{run.label}: V <= V_bar on {held:.0f} % of samples; max V/V_bar after 0.5 s "
+                             f"= {ratio:.3g}", fontsize=8)
         else:
             row[0].set_title(f"{run.label}: no ISS term (no bound)", fontsize=8)
         row[1].plot(ev.time, ev.rate, color=run.color, lw=1.0, label="dV/dt measured (finite diff.)")
