@@ -108,3 +108,18 @@ def test_observer_ramp_disturbance_closed_form():
     # a lag rho (T / beta - T / 2) (-> rho / L as T -> 0)
     beta = 1 - math.exp(-bw * dt)
     np.testing.assert_allclose(lag, rho * (dt / beta - dt / 2), rtol=1e-9)
+
+
+def test_cdpr_gains_cli_prints_the_table():
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-m", "cdpr_bringup", "gains", "--controller", "pid_matched"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    x_row = next(line for line in res.stdout.splitlines() if line.strip().startswith("x "))
+    k, d = (float(v) for v in x_row.split()[1:3])
+    assert abs(k - 21.43) < 0.01 and abs(d - 9.468) < 0.001, res.stdout
+    bad = subprocess.run([sys.executable, "-m", "cdpr_bringup", "gains", "--controller", "nope"],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "invalid choice" in bad.stderr
