@@ -48,7 +48,8 @@ def test_res_iss_gains_closed_form_per_axis():
 def test_analytic_gains_match_numerical_linearisation(name):
     controller = make_controller(name, ROBOT, CONFIG)
     analytic = analytic_gains(controller, CONFIG)
-    numerical = numerical_gains(controller, TensionAllocator(CONFIG.allocator), ROBOT, Trajectory.from_scenario(SCENARIO))
+    numerical = numerical_gains(controller, TensionAllocator(CONFIG.allocator), ROBOT,
+                                Trajectory.from_scenario(SCENARIO))
     assert np.all(relative_difference(analytic.stiffness, numerical.stiffness) < 0.01), (analytic, numerical)
     assert np.all(relative_difference(analytic.damping, numerical.damping) < 0.01), (analytic, numerical)
     if name.startswith("pid") or name == "res_iss_clf_qp_do":

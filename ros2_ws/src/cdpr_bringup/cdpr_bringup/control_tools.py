@@ -54,7 +54,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     def progress(row: dict) -> None:
         print(f"{row['controller']:<15} eps={row['epsilon']:<4g} eps_bar={str(row['epsilon_bar']):<5} "
               f"k={row['stiffness']:8.3f} max_err={row['max_position_error_mm']:8.3f} mm "
-              f"force={row['peak_obstacle_force_n']:6.3f} N rate={row['rms_tension_rate_n_per_s']:7.3f} N/s", flush=True)
+              f"force={row['peak_obstacle_force_n']:6.3f} N rate={row['rms_tension_rate_n_per_s']:7.3f} N/s",
+              flush=True)
 
     rows = run_sweep(args.scenario, args.management == "on", sweep_specs(epsilons, bars), progress=progress)
     data, figure = write_sweep(rows, Path(args.out))

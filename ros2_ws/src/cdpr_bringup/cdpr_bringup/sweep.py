@@ -96,7 +96,8 @@ def closed_loop_metrics(scenario: Scenario | str, spec: ControllerSpec = Control
         "peak_obstacle_force_n": float(np.max(np.linalg.norm(rec["obstacle_force"], axis=1))),
         "rms_tension_rate_n_per_s": float(np.sqrt(np.mean(rate ** 2))) if rate.size else 0.0,
         "applied_max_excess_n": applied_excess, "applied_violations": int(violations.sum()),
-        "largest_applied_excess_below_tolerance_n": float(max(excess[~violations].max(), 0.0)) if (~violations).any() else 0.0,
+        "largest_applied_excess_below_tolerance_n":
+            float(max(excess[~violations].max(), 0.0)) if (~violations).any() else 0.0,
         "stiffness": float(gains.stiffness[0]), "damping": float(gains.damping[0]),
         "natural_frequency": float(gains.natural_frequency[0]), "damping_ratio": float(gains.damping_ratio[0]),
     })

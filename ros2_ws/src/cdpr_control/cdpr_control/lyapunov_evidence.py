@@ -75,7 +75,8 @@ def output_disturbance(description: RobotDescription, times: np.ndarray, states:
 
 
 def lyapunov_evidence(clf: ResClf, epsilon_bar: float | None, description: RobotDescription, times: np.ndarray,
-                      states: np.ndarray, y_d: np.ndarray, yd_dot: np.ndarray, tensions: np.ndarray) -> LyapunovEvidence:
+                      states: np.ndarray, y_d: np.ndarray, yd_dot: np.ndarray,
+                      tensions: np.ndarray) -> LyapunovEvidence:
     """V, measured V_dot, d_hat and the ISS comparison bound along a recorded trajectory (module docstring)."""
     times = np.asarray(times, float)
     eta = recorded_error(np.asarray(states, float), np.asarray(y_d, float), np.asarray(yd_dot, float))

@@ -46,7 +46,8 @@ def matched_nominal_clf(target: EffectiveGains, care_r: float) -> tuple[float, f
 
     low, high = math.log(1e-8), math.log(1e8)
     if zeta_of(low) * zeta_of(high) > 0:
-        raise ControlConfigError(f"clf_qp_matched: no CARE weight q gives damping ratio {zeta:.3f}; change res_iss_clf_qp")
+        raise ControlConfigError(
+            f"clf_qp_matched: no CARE weight q gives damping ratio {zeta:.3f}; change res_iss_clf_qp")
     q = math.exp(brentq(zeta_of, low, high, xtol=1e-12, rtol=1e-12))
     k1 = float(clf_effective_gains(ResClf(1.0, q, care_r), None).stiffness[0])
     epsilon = math.sqrt(k1) / omega
