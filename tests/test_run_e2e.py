@@ -138,3 +138,11 @@ def test_sigint_mid_run_leaves_a_readable_bag_and_no_stray_processes(tmp_path):
     assert len(states) > 50, err.decode()[-2000:]
     leftover = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
     assert leftover.stdout.strip() == "", "stray processes: " + leftover.stdout
+
+
+def test_lockstep_managed_run_has_no_applied_excess(runs):
+    """Held-interval bound over ROS: no applied tension above the bound of its plant step."""
+    import json
+
+    metrics = json.loads((runs[0] / "metrics.json").read_text())
+    assert metrics["applied_max_excess_n"] == 0.0 and metrics["applied_violations"] == 0, metrics
