@@ -4,6 +4,8 @@
   cdpr topic list|info|echo|hz ...
   cdpr bag info|play ...
   cdpr report RUN_DIR... [--out DIR]
+  cdpr gains [--controller C]          effective closed-loop gains per axis
+  cdpr sweep [--out DIR]               eps x eps_bar sweep with matched PIDs (in-process)
 """
 from __future__ import annotations
 
@@ -98,6 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
 
         add_check_plant_parser(sub)
     except ImportError:
+        pass
+    try:
+        from .tools.control_tools import add_control_parsers  # cdpr gains, cdpr sweep
+
+        add_control_parsers(sub)
+    except ImportError:  # pragma: no cover
         pass
     return parser
 

@@ -23,6 +23,10 @@ Controllers (common interface ``compute(t, state, bounds, y_d, yd_dot, yd_ddot, 
 - :class:`PidController`: Cartesian PID on y with acceleration feed-forward and inverse output
   dynamics (gravity and inertia compensation); its tensions come from the allocator only.
 
+Variants (cdpr_control.variants, same interface): ``pid_matched`` and ``clf_qp_matched`` (gains
+derived at start-up from RES-ISS-CLF-QP's effective gains, cdpr_control.gains) and
+``res_iss_clf_qp_do`` (RES-ISS-CLF-QP with a disturbance observer).
+
 :func:`controller_step` evaluates the model terms (W, F_p, G_p from cdpr_model, straight cables at
 the measured pose) and runs a controller; :func:`control_tick` adds the allocator (1). The
 controller node, the allocator node and in-process closed loops all go through these functions.
@@ -97,6 +101,7 @@ class ControlConfig:
     qp: QPSettings
     allocator: AllocatorSettings
     source: str = ""
+    observer_bandwidth: float = 20.0  # res_iss_clf_qp_do.observer_bandwidth [rad/s] (optional section)
 
 
 def _section(data: Mapping[str, Any], key: str) -> Mapping[str, Any]:
@@ -180,6 +185,8 @@ def control_config_from_dict(data: Mapping[str, Any], source: str = "<dict>") ->
             qp=qp_settings,
         ),
         source=source,
+        observer_bandwidth=(_number(data["res_iss_clf_qp_do"], "res_iss_clf_qp_do", "observer_bandwidth")
+                            if isinstance(data.get("res_iss_clf_qp_do"), Mapping) else 20.0),
     )
 
 
@@ -450,6 +457,21 @@ CONTROLLERS: dict[str, ControllerFactory] = {
     "clf_qp": lambda d, c: ClfQpController("clf_qp", d, c.clf_qp, c.care_q, c.care_r, c.qp),
     "pid": lambda d, c: PidController(d, c.pid, ResClf(c.lyapunov_epsilon, c.care_q, c.care_r)),
 }
+
+
+def _variant(name: str) -> ControllerFactory:
+    """Factory of a controller of cdpr_control.variants (imported on use: variants builds on this module)."""
+
+    def factory(description: RobotDescription, config: ControlConfig) -> Controller:
+        from .variants import VARIANT_FACTORIES
+
+        return VARIANT_FACTORIES[name](description, config)
+
+    return factory
+
+
+# matched baselines and the disturbance-observer variant (issue 12, cdpr_control.variants)
+CONTROLLERS.update({name: _variant(name) for name in ("pid_matched", "clf_qp_matched", "res_iss_clf_qp_do")})
 CONTROLLER_NAMES = tuple(CONTROLLERS)  # registration order; the first is the default
 
 

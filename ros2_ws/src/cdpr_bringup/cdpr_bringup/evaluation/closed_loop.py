@@ -3,7 +3,7 @@ allocator, stepped exactly like the lockstep ROS run, for tests and benchmarks.
 
 Per plant step k (t_k = k * period, computed from integer nanoseconds as the nodes do):
 measurement -> detector -> manager (bounds of t_k) -> on control ticks: controller + allocator
-(tension command of t_k) -> plant step with the held command. The ROS lockstep run computes the
+against the lowest bound over the hold interval [t_k, t_k + T_c] (upper_held; tension command of t_k) -> plant step with the held command. The ROS lockstep run computes the
 same functions on the same (float64-exact) message contents, so both give the same numbers.
 """
 from __future__ import annotations
@@ -39,6 +39,7 @@ class LoopRecord:
     in_collision: list = field(default_factory=list)
     collision_cable: list = field(default_factory=list)
     collision_kind: list = field(default_factory=list)
+    obstacle_force: list = field(default_factory=list)  # force of the cables on the obstacle [N] (3,)
     tick_time: list = field(default_factory=list)        # control tick times [s]
     command: list = field(default_factory=list)         # tension commands [N]
     wrench: list = field(default_factory=list)          # commanded wrench [N, N m]
@@ -71,18 +72,21 @@ class ClosedLoop:
         self.allocator = TensionAllocator(config.allocator)
         self.trajectory = Trajectory.from_scenario(scenario)
         self.detector = CollisionDetector(robot, detector_config or DetectorConfig.load(None))
-        self.manager = TensionBoundManager(robot, manager_config or ManagerConfig.load(None))
+        self.control_period = scenario.plant_period * scenario.control_decimation
+        self.manager = TensionBoundManager(robot, manager_config or ManagerConfig.load(None), self.control_period)
         self.management = management
         self.period_ns = seconds_to_ns(scenario.plant_period)
         self.command = self.plant.hold_tensions()
 
     def bounds(self, stamp: int, detection, state: np.ndarray, geometry: StraightGeometry | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(lower, upper, upper_held) at stamp [ns]: the bound of this step and the lowest bound over the
+        interval a command computed now is held (what the controller and allocator command against)."""
         out: BoundsOutput = self.manager.update(stamp, detection, state, geometry=geometry)
         if not self.management:
             robot = self.scenario.robot
-            return robot.tension_min.copy(), robot.tension_max.copy()
-        return out.lower, out.upper
+            return robot.tension_min.copy(), robot.tension_max.copy(), robot.tension_max.copy()
+        return out.lower, out.upper, out.upper_held
 
     def run(self, steps: int | None = None) -> LoopRecord:
         rec = LoopRecord()
@@ -94,7 +98,7 @@ class ClosedLoop:
             meas = self.plant.measure()
             geometry = straight_geometry(self.scenario.robot, meas.state)  # W once per step, shared
             detection = self.detector.update(stamp, meas.state, meas.lengths, meas.length_rates, meas.tensions, geometry)
-            lower, upper = self.bounds(stamp, detection, meas.state, geometry)
+            lower, upper, upper_held = self.bounds(stamp, detection, meas.state, geometry)
             rec.time.append(t)
             rec.state.append(meas.state)
             rec.true_state.append(self.plant.state.copy())
@@ -105,10 +109,11 @@ class ClosedLoop:
             rec.in_collision.append(detection.in_collision)
             rec.collision_cable.append(detection.cable)
             rec.collision_kind.append(detection.kind)
+            rec.obstacle_force.append(self.plant.wrap_snapshot().obstacle_force)
             if k % dec == 0:
                 start = time.perf_counter()
                 tick = control_tick(self.controller, self.allocator, self.scenario.robot, self.trajectory, t,
-                                    meas.state, lower, upper, geometry)
+                                    meas.state, lower, upper_held, geometry)
                 rec.tick_seconds.append(time.perf_counter() - start)
                 self.command = tick.tensions
                 out = tick.step.output
