@@ -12,7 +12,9 @@ after the arm is detected). The stack's allocator problem (1) is
 Solvers (each called cold, one problem at a time, as the allocator node does; problem-dependent
 matrix assembly is inside the timed call, constant matrices are built once outside):
 - proxsuite_solve_box_qp: cdpr_model.qp.solve_box_qp with the allocator's settings (eps_abs 1e-9,
-  eps_rel 0, polish on) - what the stack runs.
+  eps_rel 0, polish off: proxsuite's SSE build is deterministic without it) - what the stack runs.
+- proxsuite_solve_box_qp_polished: the same with the active-set KKT polish on (what the allocator ran
+  before the SSE build was selected; the controllers' QPs still polish for constraint accuracy).
 - proxsuite_raw: proxsuite.proxqp.dense.QP directly, same settings and initial guess, no polish,
   no result copies.
 - quadprog: Goldfarb-Idnani dual active set (quadprog.solve_qp; G = I, C = [W^T, I, -I], meq = 6).
@@ -44,6 +46,7 @@ Usage: scripts/bench_allocators.py [--repeat N] [--json PATH]
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 import sys
 import time
 from pathlib import Path
@@ -230,6 +233,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     reduced = int(np.count_nonzero(ticks.upper[:, 1] < robot.tension_max[1] - 1e-9))
     solvers: dict[str, Solver] = {
         "proxsuite_solve_box_qp": make_proxsuite_box_qp(m, qp_settings),
+        "proxsuite_solve_box_qp_polished": make_proxsuite_box_qp(m, replace(qp_settings, polish=True)),
         "proxsuite_raw": make_proxsuite_raw(m, qp_settings),
         "quadprog": make_quadprog(m),
         "osqp_cold": make_osqp_cold(m),
@@ -273,7 +277,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     for W, w, lo, up in problems:
         r = solve_box_qp(np.eye(m), -0.5 * (lo + up), lo, up, W, w, settings=qp_settings)
         pott_ref.append(r.x if r.status == STATUS_SOLVED else None)
-    qp_names = ["proxsuite_solve_box_qp", "proxsuite_raw", "quadprog", "osqp_cold", "osqp_update"]
+    qp_names = ["proxsuite_solve_box_qp", "proxsuite_solve_box_qp_polished", "proxsuite_raw", "quadprog", "osqp_cold", "osqp_update"]
     # agreement: max |dtau| over the problems all compared solvers solved
     agreement = {}
     for a in names:

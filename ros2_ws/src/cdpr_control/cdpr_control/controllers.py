@@ -30,7 +30,7 @@ controller node, the allocator node and in-process closed loops all go through t
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping, Protocol
@@ -182,7 +182,7 @@ def control_config_from_dict(data: Mapping[str, Any], source: str = "<dict>") ->
         allocator=AllocatorSettings(
             wrench_tolerance=_number(alloc, "allocator", "wrench_tolerance"),
             least_squares_regularization=_number(alloc, "allocator", "least_squares_regularization"),
-            qp=qp_settings,
+            qp=replace(qp_settings, polish=False),  # deterministic without it (cdpr_model.qp); tensions are clipped
         ),
         source=source,
     )

@@ -3,21 +3,62 @@
 minimise 1/2 x^T H x + g^T x  s.t.  A x = b,  l <= C x <= u,  lb <= x <= ub.
 
 Each solve builds a fresh proxsuite problem (cold start). Warm starting was measured to move x
-by up to 6.5e-4 at eps_abs 1e-6, so it is not used. proxsuite itself was measured here to return
-results that differ by ~1e-14 between identical calls in one process (memory-alignment dependent
-vectorisation), which would break bit-identical lockstep runs and replays. The solution is
-therefore *polished*: the active set is read off proxsuite's primal/dual solution and the
-equality-constrained KKT system of that active set is solved with numpy (a pure function of the
-problem data). The polished point is accepted only if it is primal feasible and its multipliers
-have the right signs; otherwise proxsuite's solution is returned (flag `polished` False).
+by up to 6.5e-4 at eps_abs 1e-6, so it is not used.
+
+Determinism. proxsuite's Python package ships three builds of the same solver and loads the
+widest one the CPU supports (AVX-512, AVX2, else SSE). Its dense LDLT works in scratch memory
+(`Workspace::ldl_stack`, a `veg::Vec<unsigned char>`, i.e. plain malloc, 16-byte aligned on
+glibc x86_64) through `Eigen::Map<..., Eigen::Unaligned>` views; Eigen's vectorised reductions
+and products peel a scalar head up to the first packet-aligned address, so with 32- or 64-byte
+packets the summation order depends on where malloc put the workspace (address mod 32/64), and
+identical calls differed by ~1e-14 (measured: 2 distinct results in 300 identical cold solves
+with the AVX2 and AVX-512 builds, 1 with the SSE build). With 16-byte packets (SSE) every
+allocation is packet aligned, so the order, and the result, is a pure function of the data.
+This module therefore loads proxsuite's SSE build (:func:`_load_proxqp`); it was also the
+fastest of the three on the stack's small problems (8 variables: no wide-vector work to gain).
+If another module imported proxsuite first with a wider build, :data:`DETERMINISTIC_BUILD` is
+False and only the *polish* (settings.polish) gives determinism. The polish also makes the active
+constraints hold to rounding rather than to eps_abs (the CLF row of the controllers' QP relies on
+that); the allocator does without it (cdpr_control.controllers). The active set is read
+off proxsuite's primal/dual solution and the equality-constrained KKT system of that active set
+is solved with numpy (a pure function of the problem data). The polished point is accepted only
+if it is primal feasible and its multipliers have the right signs; otherwise proxsuite's
+solution is returned (flag `polished` False).
 """
 from __future__ import annotations
 
+import sys
 import time
+import types
 from dataclasses import dataclass
 
 import numpy as np
-from proxsuite import proxqp
+
+
+def _load_proxqp():
+    """proxsuite.proxqp from proxsuite's SSE build (see the module docstring).
+
+    proxsuite/__init__.py picks its build by asking its `instructionset` extension for AVX-512 and
+    AVX2; a stand-in answering "no" to both, present only while the package initialises, makes it
+    load `proxsuite_pywrap` (the same solver compiled for SSE). Returns (proxqp, build name)."""
+    if "proxsuite" not in sys.modules:
+        key = "proxsuite.instructionset"
+        stand_in = types.ModuleType(key)
+        stand_in.has_AVX512F = stand_in.has_AVX2 = lambda: False  # type: ignore[attr-defined]
+        sys.modules[key] = stand_in
+        try:
+            import proxsuite
+        finally:
+            if sys.modules.get(key) is stand_in:
+                del sys.modules[key]
+    import proxsuite
+
+    proxqp_module = proxsuite.proxqp
+    return proxqp_module, proxqp_module.__name__.split(".")[1]
+
+
+proxqp, PROXSUITE_BUILD = _load_proxqp()
+DETERMINISTIC_BUILD = PROXSUITE_BUILD == "proxsuite_pywrap"  # SSE: 16-byte packets, bit-identical repeats
 
 STATUS_SOLVED = 0
 STATUS_MAX_ITER = 1
@@ -53,7 +94,10 @@ class QPResult:
 
 @dataclass(frozen=True)
 class QPSettings:
-    """Solver tolerances: eps_abs (absolute residual), eps_rel, max_iter."""
+    """Solver tolerances: eps_abs (absolute residual), eps_rel, max_iter; polish (active-set KKT
+    re-solve: constraints met to rounding instead of eps_abs; with the SSE build it is not needed
+    for determinism, so callers that need only eps_abs accuracy turn it off) and the active-set
+    tolerance it uses."""
 
     eps_abs: float = 1e-9
     eps_rel: float = 0.0
