@@ -36,18 +36,22 @@ fi
 rm -rf bench/raw
 mkdir -p bench/raw
 start=$(date +%s)
+load_start="$(cut -d' ' -f1-3 /proc/loadavg)"
 if [ "$quick" = 1 ]; then
   control=(--repeat 2); alloc=(--repeat 2); plant=(--steps 300 --runs 3); stack=(--lockstep 2 --realtime 1)
+  hop=(--count 300)
 else
   control=(--repeat 5); alloc=(--repeat 5); plant=(--steps 1000 --runs 5); stack=(--lockstep 3 --realtime 3)
+  hop=(--count 1000)
 fi
 echo "== control tick";        python scripts/bench_control.py "${control[@]}"
 echo "== allocator solvers";   python scripts/bench_allocators.py "${alloc[@]}"
 echo "== plant step, in-process RTF"; python scripts/bench_plant.py "${plant[@]}"
 echo "== micro-benchmarks behind the suggestions"; python scripts/bench_micro.py
+echo "== bare rclpy hop (the loop latency's yardstick)"; python scripts/bench_hop.py "${hop[@]}"
 echo "== whole stack (lockstep, realtime)"; python scripts/bench_stack.py "${stack[@]}"
 if [ "$profile" = 1 ]; then
   echo "== profiles";          python scripts/bench_profile.py
 fi
-python scripts/bench_report.py --wall "$(( $(date +%s) - start ))"
+python scripts/bench_report.py --wall "$(( $(date +%s) - start ))" --load-start "$load_start"
 echo "bench: done in $(( $(date +%s) - start )) s; see bench/results.md"

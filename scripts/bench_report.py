@@ -15,9 +15,75 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_common import ROOT, fmt_seconds, machine  # noqa: E402
 
-ORDER = ["control_tick_s", "allocator_solve_s", "plant_step_s", "rtf_inprocess", "rtf_lockstep", "loop_latency_s",
+ORDER = ["hop_s", "control_tick_s", "allocator_solve_s", "plant_step_s", "rtf_inprocess", "rtf_lockstep", "loop_latency_s",
          "timer_jitter_s", "rss_bytes", "cpu_fraction"]
 RUN_FIGURES = {"rtf_inprocess", "rtf_lockstep", "rss_bytes", "cpu_fraction"}  # whole runs: min / median / max
+
+
+CPU_GOAL = 0.05  # fraction of one core per node in realtime
+STACK_NODES = ("plant", "collision_detector", "tension_manager", "controller", "allocator", "recorder")
+
+
+def _find(rows, name: str, variant_start: str) -> dict | None:
+    return next((r for r in rows if r["figure"] == name and r["variant"].startswith(variant_start)), None)
+
+
+def _stat(row: dict | None, key: str) -> float | None:
+    return None if row is None else row["stats"].get(key)
+
+
+def _ratio(name: str, measured: float | None, reference: float | None, goal: str, formula: str,
+           unit: str) -> dict:
+    """measured / reference with the goal "<= 1" or ">= 1" (None when a figure is missing)."""
+    ratio = None if measured is None or not reference else measured / reference
+    met = None if ratio is None else (ratio <= 1.0 if goal == "<= 1" else ratio >= 1.0)
+    return {"name": name, "measured": measured, "reference": reference, "ratio": ratio, "goal": goal, "met": met,
+            "formula": formula, "unit": unit}
+
+
+def ratios(rows) -> list[dict]:
+    """Every speed figure against what it is compared with in the same bench run, and the absolute
+    targets, as rows {name, measured, reference, ratio, goal, met, formula, unit}."""
+    hop_p99 = _stat(_find(rows, "hop_s", "one hop"), "p99")
+    tick_p99 = _stat(_find(rows, "control_tick_s", "res_iss_clf_qp"), "p99")
+    out = []
+    budget = None if hop_p99 is None or tick_p99 is None else 1.5 * (3 * hop_p99 + tick_p99)
+    for variant, label in (("state published -> tension_cmd received (steady", "loop latency p99 (recorder)"),
+                           ("at the plant", "loop latency p99 (at the plant)")):
+        out.append(_ratio(label, _stat(_find(rows, "loop_latency_s", variant), "p99"), budget, "<= 1",
+                          "realtime loop latency p99 / (1.5 x (3 x bare hop p99 + res_iss_clf_qp tick p99))", "s"))
+    rtf_in = _stat(_find(rows, "rtf_inprocess", ""), "median")
+    out.append(_ratio("lockstep RTF (median)", _stat(_find(rows, "rtf_lockstep", "stepping"), "median"),
+                      None if rtf_in is None else 0.5 * rtf_in, ">= 1", "lockstep RTF / (0.5 x in-process RTF)", "x"))
+    out.append(_ratio("allocator solve median, interleaved", _stat(_find(rows, "allocator_solve_s", "proxsuite_solve_box_qp"), "median"),
+                      _stat(_find(rows, "allocator_solve_s", "quadprog"), "median"), "<= 1",
+                      "proxsuite (cdpr_model.qp, as the allocator calls it) / quadprog, same problems, interleaved", "s"))
+    out.append(_ratio("allocator solve median, back-to-back",
+                      _stat(_find(rows, "allocator_solve_s", "proxsuite_solve_box_qp (back-to-back)"), "median"),
+                      _stat(_find(rows, "allocator_solve_s", "quadprog (back-to-back)"), "median"), "<= 1",
+                      "the same, each solver over all problems in a row", "s"))
+    for node in STACK_NODES:
+        row = next((r for r in rows if r["figure"] == "cpu_fraction" and r["variant"] == node), None)
+        out.append(_ratio(f"CPU {node} (realtime, max over runs)", _stat(row, "max"), CPU_GOAL, "<= 1",
+                          "CPU s / wall s over the plant's active period / 0.05 core", "fraction of one core"))
+    out.append(_ratio("control tick p99 (absolute)", tick_p99, 0.5e-3, "<= 1", "res_iss_clf_qp tick p99 / 0.5 ms", "s"))
+    step = [r for r in rows if r["figure"] == "plant_step_s"]
+    out.append(_ratio("plant step median, slowest snapshot (absolute)",
+                      max((_stat(r, "median") for r in step), default=None), 100e-6, "<= 1",
+                      "largest plant_step_s median / 100 µs", "s"))
+    out.append(_ratio("in-process RTF median (absolute)", rtf_in, 20.0, ">= 1", "in-process RTF / 20", "x"))
+    return out
+
+
+def ratios_table(items) -> list[str]:
+    out = ["| figure | measured | compared with | ratio | goal | status | how |", "|---|---|---|---|---|---|---|"]
+    for r in items:
+        unit = r["unit"] if r["unit"] in ("s", "x") else ""
+        st = "—" if r["met"] is None else ("met" if r["met"] else "**MISSED**")
+        ratio = "-" if r["ratio"] is None else f"{r['ratio']:.2f}"
+        out.append(f"| {r['name']} | {value(r['measured'], unit)} | {value(r['reference'], unit)} | {ratio} | "
+                   f"{r['goal']} | {st} | {r['formula']} |")
+    return out
 
 
 def value(v, unit: str) -> str:
@@ -60,13 +126,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--raw", default=str(ROOT / "bench" / "raw"))
     parser.add_argument("--out", default=str(ROOT / "bench"))
     parser.add_argument("--wall", type=float, default=None, help="total wall time of bench.sh [s]")
+    parser.add_argument("--load-start", default=None, help="1/5/15-minute load average when bench.sh started")
     args = parser.parse_args(argv)
     raw_dir, out = Path(args.raw), Path(args.out)
     raw = {p.stem: json.loads(p.read_text()) for p in sorted(raw_dir.glob("*.json"))}
     rows = [r for part in raw.values() for r in part.get("figures", [])]
     rows.sort(key=lambda r: ORDER.index(r["figure"]) if r["figure"] in ORDER else len(ORDER))
     mach = machine()
-    results = {"machine": mach, "bench_wall_s": args.wall, "figures": rows,
+    mach["load_average_start"] = [float(v) for v in args.load_start.split()] if args.load_start else None
+    speed = ratios(rows)
+    results = {"machine": mach, "bench_wall_s": args.wall, "ratios": speed, "figures": rows,
                "allocator": {k: raw.get("allocators", {}).get(k) for k in ("agreement", "quality", "problems",
                                                                           "reduced_cable2_problems", "infeasible_problems")},
                "stack_runs": raw.get("stack", {}).get("runs"), "profiles": raw.get("profile")}
@@ -77,7 +146,7 @@ def main(argv: list[str] | None = None) -> None:
           + (f" in {args.wall:.0f} s" if args.wall else "") + ". Raw data: `bench/results.json`; "
           "figure definitions and how to reproduce each: `bench/README.md`.", "",
           "## Machine", "",
-          f"- CPU: {mach['cpu_model']} ({mach['cores']} cores), memory {mach['memory_bytes'] / 2**30:.1f} GiB, "
+          f"- CPU: {mach['cpu_model']} ({mach['cores']} cores; load average at the start {mach.get('load_average_start')}), memory {mach['memory_bytes'] / 2**30:.1f} GiB, "
           f"kernel {mach['kernel']}, Python {mach['python']}",
           "- versions: " + ", ".join(f"{k} {v}" for k, v in mach["versions"].items() if v),
           "- environment: " + ", ".join(f"{k}={v}" for k, v in mach["env"].items() if v),
@@ -85,7 +154,12 @@ def main(argv: list[str] | None = None) -> None:
           "test runs, so figures are noisy: each row records the 1-minute load before and after it, and the "
           "in-process timings also give the CPU time of the timed thread (time.thread_time): a wall-clock "
           "p99 well above the CPU-time p99 is preemption by other processes, not our code.", "",
-          "## Figures vs targets", ""]
+          "## Speed as ratios (every figure against its yardstick measured in the same run)", "",
+          "Absolute times do not carry between machines or loads; ratios measured in one run do. The yardsticks: "
+          "a bare rclpy hop of a PlatformState between two processes (scripts/bench_hop.py, the nodes' executor and "
+          "QoS), the control tick, the in-process RTF and quadprog on the allocator's own problems.", ""]
+    md += ratios_table(speed)
+    md += ["", "## Figures vs targets", ""]
     md += figures_table(rows)
     noted = [r for r in rows if r.get("notes")]
     if noted:

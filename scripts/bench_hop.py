@@ -1,0 +1,156 @@
+#!/usr/bin/env python3
+"""hop_s: a bare rclpy hop of a PlatformState message between two processes, the yardstick the
+whole-stack loop latency is compared with in the same bench run.
+
+Two processes in a private ROS domain (bench_common.reserve_domain), each a bare rclpy node on
+the executor the stack's nodes use (cdpr_common.node.make_executor: EventsExecutor unless
+CDPR_EXECUTOR=single) with the stack's QoS (publisher_qos / subscriber_qos("realtime")):
+- ping (this process): a steady-clock timer at the plant's rate (100 Hz) publishes a
+  PlatformState (the stack's own message, a state from cdpr_common.messages.state_to_msg) on
+  /hop/ping with the send time in header.stamp;
+- echo (a child process, `bench_hop.py --echo`): republishes every ping unchanged on /hop/pong
+  from its subscription callback (nothing else: no conversion, no validation).
+Round trip = ping's receive time of the pong - the stamp (one clock, no offset); one hop =
+round trip / 2 (the two directions are the same path). The first --warmup round trips (discovery,
+first allocations) are dropped. Median and p99 of the hop are what the realtime loop latency is
+measured against: the stack's loop has 3 such hops (plant -> controller -> allocator -> plant)
+plus the control tick, so its goal is p99 <= 1.5 x (3 hop p99 + tick p99) (bench_report.py).
+
+Usage: scripts/bench_hop.py [--count N] [--warmup N] [--rate HZ] [--json PATH]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_common import NS_PER_S, figure, load_average, print_table, this_command, write_raw  # noqa: E402
+
+PING, PONG = "/hop/ping", "/hop/pong"
+
+
+def _node_parts():
+    import rclpy
+    from rclpy.clock import Clock, ClockType
+
+    from cdpr_common.node import make_executor, publisher_qos, subscriber_qos
+    from cdpr_msgs.msg import PlatformState
+
+    return rclpy, Clock, ClockType, make_executor, publisher_qos, subscriber_qos, PlatformState
+
+
+def echo(deadline_s: float) -> int:
+    """Child: republish every ping on pong until the deadline or SIGINT/SIGTERM."""
+    rclpy, _Clock, _ClockType, make_executor, publisher_qos, subscriber_qos, PlatformState = _node_parts()
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=[])
+    node = rclpy.create_node("hop_echo")
+    pub = node.create_publisher(PlatformState, PONG, publisher_qos())
+    node.create_subscription(PlatformState, PING, pub.publish, subscriber_qos("realtime"))
+    executor = make_executor()
+    executor.add_node(node)
+    end = time.monotonic() + deadline_s
+    try:
+        while rclpy.ok() and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):  # SIGTERM from the ping process
+        pass
+    finally:
+        node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+def measure(count: int, warmup: int, rate_hz: float, match_timeout_s: float = 30.0) -> dict:
+    """Round trips [s] of `count` pings (after `warmup`), sent at rate_hz; the executor's name."""
+    rclpy, Clock, ClockType, make_executor, publisher_qos, subscriber_qos, PlatformState = _node_parts()
+    from cdpr_common.messages import state_to_msg
+
+    budget = match_timeout_s + 2.0 * (count + warmup) / rate_hz + 10.0
+    child = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--echo", "--deadline", f"{budget:.0f}"],
+                             env=os.environ.copy())
+    rclpy.init(args=[])
+    node = rclpy.create_node("hop_ping")
+    pub = node.create_publisher(PlatformState, PING, publisher_qos())
+    clock = Clock(clock_type=ClockType.STEADY_TIME)
+    template = state_to_msg(np.linspace(0.1, 1.2, 12), 0)
+    rtt: list[int] = []
+    sent = {"n": 0}
+
+    def on_pong(msg) -> None:
+        rtt.append(clock.now().nanoseconds - (msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec))
+
+    def tick() -> None:
+        if sent["n"] >= count + warmup or pub.get_subscription_count() == 0:
+            return
+        now = clock.now().nanoseconds
+        template.header.stamp.sec, template.header.stamp.nanosec = divmod(now, NS_PER_S)
+        pub.publish(template)
+        sent["n"] += 1
+
+    node.create_subscription(PlatformState, PONG, on_pong, subscriber_qos("realtime"))
+    executor = make_executor()
+    executor.add_node(node)
+    # wait until both directions are matched, then start the timer
+    end = time.monotonic() + match_timeout_s
+    while time.monotonic() < end and (pub.get_subscription_count() == 0 or node.count_publishers(PONG) == 0):
+        executor.spin_once(timeout_sec=0.05)
+    if pub.get_subscription_count() == 0:
+        raise RuntimeError("hop: the echo process did not match within "
+                           f"{match_timeout_s:.0f} s (ROS_DOMAIN_ID {os.environ.get('ROS_DOMAIN_ID')})")
+    node.create_timer(1.0 / rate_hz, tick, clock=clock)
+    end = time.monotonic() + 2.0 * (count + warmup) / rate_hz + 5.0
+    try:
+        while time.monotonic() < end and len(rtt) < count + warmup:
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        executor_name = type(executor).__name__
+        node.destroy_node()
+        rclpy.shutdown()
+        child.terminate()
+        try:
+            child.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+    samples = np.asarray(rtt[warmup:], dtype=float) / NS_PER_S
+    return {"round_trip_s": samples, "sent": sent["n"], "received": len(rtt), "executor": executor_name}
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--count", type=int, default=1000, help="round trips measured (after the warm-up)")
+    parser.add_argument("--warmup", type=int, default=50, help="round trips dropped at the start")
+    parser.add_argument("--rate", type=float, default=100.0, help="pings per second [Hz] (the plant's rate)")
+    parser.add_argument("--json", default=None, help="raw output file (default bench/raw/hop.json)")
+    parser.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--deadline", type=float, default=120.0, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.echo:
+        sys.exit(echo(args.deadline))
+    command = this_command([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
+    from bench_stack import private_domain
+
+    domain = private_domain()
+    load = load_average()
+    r = measure(args.count, args.warmup, args.rate)
+    rtt = r["round_trip_s"]
+    note = (f"bare rclpy, PlatformState, {r['executor']}, stack QoS (reliable, keep-last 1000), {args.rate:g} Hz, "
+            f"{r['received']}/{r['sent']} returned, first {args.warmup} dropped; ROS domain {domain}")
+    rows = [figure("hop_s", "round trip (ping -> echo process -> ping)", "s", rtt, command=command, load=load, notes=note),
+            figure("hop_s", "one hop (round trip / 2)", "s", rtt / 2.0, command=command, load=load, notes=note)]
+    print_table(rows)
+    write_raw("hop", {"figures": rows, "executor": r["executor"], "domain": domain}, args.json)
+    return rows
+
+
+if __name__ == "__main__":
+    main()
