@@ -11,7 +11,9 @@ CDPR_EXECUTOR=single) with the stack's QoS (publisher_qos / subscriber_qos("real
 - echo (a child process, `bench_hop.py --echo`): republishes every ping unchanged on /hop/pong
   from its subscription callback (nothing else: no conversion, no validation).
 Round trip = ping's receive time of the pong - the stamp (one clock, no offset); one hop =
-round trip / 2 (the two directions are the same path). The first --warmup round trips (discovery,
+round trip / 2 (the two directions are the same path). The CPU fraction of both processes over
+the measured round trips is the floor of what a node that receives and sends one PlatformState
+per plant period costs (cpu_fraction rows, compared with the stack's nodes). The first --warmup round trips (discovery,
 first allocations) are dropped. Median and p99 of the hop are what the realtime loop latency is
 measured against: the stack's loop has 3 such hops (plant -> controller -> allocator -> plant)
 plus the control tick, so its goal is p99 <= 1.5 x (3 hop p99 + tick p99) (bench_report.py).
@@ -108,9 +110,19 @@ def measure(count: int, warmup: int, rate_hz: float, match_timeout_s: float = 30
                            f"{match_timeout_s:.0f} s (ROS_DOMAIN_ID {os.environ.get('ROS_DOMAIN_ID')})")
     node.create_timer(1.0 / rate_hz, tick, clock=clock)
     end = time.monotonic() + 2.0 * (count + warmup) / rate_hz + 5.0
+    import psutil
+
+    echo_proc = psutil.Process(child.pid)
+    cpu = {}
     try:
         while time.monotonic() < end and len(rtt) < count + warmup:
             executor.spin_once(timeout_sec=0.05)
+            if len(rtt) >= warmup and "start" not in cpu:
+                cpu["start"] = (time.monotonic(), time.process_time(), sum(echo_proc.cpu_times()[:2]))
+        if "start" in cpu:
+            (w0, p0, e0), w1 = cpu["start"], time.monotonic()
+            cpu = {"ping": (time.process_time() - p0) / (w1 - w0),
+                   "echo": (sum(echo_proc.cpu_times()[:2]) - e0) / (w1 - w0)}
     finally:
         executor_name = type(executor).__name__
         node.destroy_node()
@@ -122,7 +134,8 @@ def measure(count: int, warmup: int, rate_hz: float, match_timeout_s: float = 30
             child.kill()
             child.wait()
     samples = np.asarray(rtt[warmup:], dtype=float) / NS_PER_S
-    return {"round_trip_s": samples, "sent": sent["n"], "received": len(rtt), "executor": executor_name}
+    return {"round_trip_s": samples, "sent": sent["n"], "received": len(rtt), "executor": executor_name,
+            "cpu_fraction": cpu}
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -147,6 +160,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
             f"{r['received']}/{r['sent']} returned, first {args.warmup} dropped; ROS domain {domain}")
     rows = [figure("hop_s", "round trip (ping -> echo process -> ping)", "s", rtt, command=command, load=load, notes=note),
             figure("hop_s", "one hop (round trip / 2)", "s", rtt / 2.0, command=command, load=load, notes=note)]
+    for side, frac in r["cpu_fraction"].items():  # the CPU floor of a bare node at this message rate
+        rows.append(figure("cpu_fraction", f"bare rclpy {side} process ({args.rate:g} Hz PlatformState in and out)",
+                           "fraction of one core", [frac], command=command, load=load,
+                           notes="CPU s / wall s over the measured round trips (psutil / process_time)"))
     print_table(rows)
     write_raw("hop", {"figures": rows, "executor": r["executor"], "domain": domain}, args.json)
     return rows
