@@ -66,6 +66,10 @@ def ratios(rows) -> list[dict]:
         row = next((r for r in rows if r["figure"] == "cpu_fraction" and r["variant"] == node), None)
         out.append(_ratio(f"CPU {node} (realtime, max over runs)", _stat(row, "max"), CPU_GOAL, "<= 1",
                           "CPU s / wall s over the plant's active period / 0.05 core", "fraction of one core"))
+    floor = next((r for r in rows if r["figure"] == "cpu_fraction" and r["variant"].startswith("bare rclpy echo")), None)
+    out.append(_ratio("CPU floor: bare rclpy echo of a 100 Hz PlatformState", _stat(floor, "max"), CPU_GOAL, "<= 1",
+                      "what receiving and re-sending one message per plant period costs, / 0.05 core",
+                      "fraction of one core"))
     out.append(_ratio("control tick p99 (absolute)", tick_p99, 0.5e-3, "<= 1", "res_iss_clf_qp tick p99 / 0.5 ms", "s"))
     step = [r for r in rows if r["figure"] == "plant_step_s"]
     out.append(_ratio("plant step median, slowest snapshot (absolute)",
