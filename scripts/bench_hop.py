@@ -158,7 +158,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     rtt = r["round_trip_s"]
     note = (f"bare rclpy, PlatformState, {r['executor']}, stack QoS (reliable, keep-last 1000), {args.rate:g} Hz, "
             f"{r['received']}/{r['sent']} returned, first {args.warmup} dropped; ROS domain {domain}")
-    rows = [figure("hop_s", "round trip (ping -> echo process -> ping)", "s", rtt, command=command, load=load, notes=note),
+    rows = [figure("hop_s", "round trip (ping -> echo process -> ping)", "s", rtt, command=command, load=load,
+                   notes=note),
             figure("hop_s", "one hop (round trip / 2)", "s", rtt / 2.0, command=command, load=load, notes=note)]
     for side, frac in r["cpu_fraction"].items():  # the CPU floor of a bare node at this message rate
         rows.append(figure("cpu_fraction", f"bare rclpy {side} process ({args.rate:g} Hz PlatformState in and out)",

@@ -15,7 +15,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_common import ROOT, fmt_seconds, machine  # noqa: E402
 
-ORDER = ["hop_s", "control_tick_s", "allocator_solve_s", "plant_step_s", "rtf_inprocess", "rtf_lockstep", "loop_latency_s",
+ORDER = ["hop_s", "control_tick_s",
+         "allocator_solve_s", "plant_step_s", "rtf_inprocess", "rtf_lockstep", "loop_latency_s",
          "timer_jitter_s", "rss_bytes", "cpu_fraction"]
 RUN_FIGURES = {"rtf_inprocess", "rtf_lockstep", "rss_bytes", "cpu_fraction"}  # whole runs: min / median / max
 
@@ -24,8 +25,9 @@ CPU_GOAL = 0.05  # fraction of one core per node in realtime
 STACK_NODES = ("plant", "collision_detector", "tension_manager", "controller", "allocator", "recorder")
 
 
-def _find(rows, name: str, variant_start: str) -> dict | None:
-    return next((r for r in rows if r["figure"] == name and r["variant"].startswith(variant_start)), None)
+def _find(rows, name: str, variant_start: str, exact: bool = False) -> dict | None:
+    return next((r for r in rows if r["figure"] == name
+                 and (r["variant"] == variant_start if exact else r["variant"].startswith(variant_start))), None)
 
 
 def _stat(row: dict | None, key: str) -> float | None:
@@ -55,9 +57,11 @@ def ratios(rows) -> list[dict]:
     rtf_in = _stat(_find(rows, "rtf_inprocess", ""), "median")
     out.append(_ratio("lockstep RTF (median)", _stat(_find(rows, "rtf_lockstep", "stepping"), "median"),
                       None if rtf_in is None else 0.5 * rtf_in, ">= 1", "lockstep RTF / (0.5 x in-process RTF)", "x"))
-    out.append(_ratio("allocator solve median, interleaved", _stat(_find(rows, "allocator_solve_s", "proxsuite_solve_box_qp"), "median"),
-                      _stat(_find(rows, "allocator_solve_s", "quadprog"), "median"), "<= 1",
-                      "proxsuite (cdpr_model.qp, as the allocator calls it) / quadprog, same problems, interleaved", "s"))
+    out.append(_ratio("allocator solve median, interleaved",
+                      _stat(_find(rows, "allocator_solve_s", "proxsuite_solve_box_qp", True), "median"),
+                      _stat(_find(rows, "allocator_solve_s", "quadprog", True), "median"), "<= 1",
+                      "proxsuite (cdpr_model.qp, as the allocator calls it) / quadprog, same problems, interleaved",
+                      "s"))
     out.append(_ratio("allocator solve median, back-to-back",
                       _stat(_find(rows, "allocator_solve_s", "proxsuite_solve_box_qp (back-to-back)"), "median"),
                       _stat(_find(rows, "allocator_solve_s", "quadprog (back-to-back)"), "median"), "<= 1",
@@ -66,7 +70,7 @@ def ratios(rows) -> list[dict]:
         row = next((r for r in rows if r["figure"] == "cpu_fraction" and r["variant"] == node), None)
         out.append(_ratio(f"CPU {node} (realtime, max over runs)", _stat(row, "max"), CPU_GOAL, "<= 1",
                           "CPU s / wall s over the plant's active period / 0.05 core", "fraction of one core"))
-    floor = next((r for r in rows if r["figure"] == "cpu_fraction" and r["variant"].startswith("bare rclpy echo")), None)
+    floor = _find(rows, "cpu_fraction", "bare rclpy echo")
     out.append(_ratio("CPU floor: bare rclpy echo of a 100 Hz PlatformState", _stat(floor, "max"), CPU_GOAL, "<= 1",
                       "what receiving and re-sending one message per plant period costs, / 0.05 core",
                       "fraction of one core"))
@@ -150,7 +154,8 @@ def main(argv: list[str] | None = None) -> None:
           + (f" in {args.wall:.0f} s" if args.wall else "") + ". Raw data: `bench/results.json`; "
           "figure definitions and how to reproduce each: `bench/README.md`.", "",
           "## Machine", "",
-          f"- CPU: {mach['cpu_model']} ({mach['cores']} cores; load average at the start {mach.get('load_average_start')}), memory {mach['memory_bytes'] / 2**30:.1f} GiB, "
+          f"- CPU: {mach['cpu_model']} ({mach['cores']} cores; load average at the start "
+          f"{mach.get('load_average_start')}), memory {mach['memory_bytes'] / 2**30:.1f} GiB, "
           f"kernel {mach['kernel']}, Python {mach['python']}",
           "- versions: " + ", ".join(f"{k} {v}" for k, v in mach["versions"].items() if v),
           "- environment: " + ", ".join(f"{k}={v}" for k, v in mach["env"].items() if v),
