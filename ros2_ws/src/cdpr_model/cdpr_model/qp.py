@@ -6,18 +6,20 @@ Each solve builds a fresh proxsuite problem (cold start). Warm starting was meas
 by up to 6.5e-4 at eps_abs 1e-6, so it is not used.
 
 Determinism. proxsuite's Python package ships three builds of the same solver and loads the
-widest one the CPU supports (AVX-512, AVX2, else SSE). Its dense LDLT works in scratch memory
-(`Workspace::ldl_stack`, a `veg::Vec<unsigned char>`, i.e. plain malloc, 16-byte aligned on
-glibc x86_64) through `Eigen::Map<..., Eigen::Unaligned>` views; Eigen's vectorised reductions
-and products peel a scalar head up to the first packet-aligned address, so with 32- or 64-byte
-packets the summation order depends on where malloc put the workspace (address mod 32/64), and
-identical calls differed by ~1e-14 (measured: 2 distinct results in 300 identical cold solves
-with the AVX2 and AVX-512 builds, 1 with the SSE build). With 16-byte packets (SSE) every
-allocation is packet aligned, so the order, and the result, is a pure function of the data.
-This module therefore loads proxsuite's SSE build (:func:`_load_proxqp`); it was also the
+widest one the CPU supports (AVX-512, AVX2, else SSE). Its dense LDLT factor lives in
+`Ldlt::ld_storage`, allocated with `SimdAlignedSystemAlloc`, whose minimum alignment is
+`alignof(max_align_t) > VEC/8 ? VEC/8 : alignof(max_align_t)` (proxsuite/linalg/dense/ldlt.hpp,
+v0.7.2), i.e. min(16, vector bytes): 16 bytes even when the vectors are 32 (AVX2) or 64 (AVX-512)
+bytes wide. The factor is then read and updated with vector kernels through unaligned Eigen maps,
+whose split into a scalar head and full packets depends on the address mod 32/64, so the
+summation order, and the last bits of x, depend on where malloc put the factor: identical calls
+differed by ~1e-14 (measured: 2 distinct results in 300 identical cold solves with the AVX2 and
+the AVX-512 builds; 1 with the SSE build, and 1 when one solver object is re-used). With 16-byte
+(SSE) vectors every such allocation is vector aligned and the result is a pure function of the
+data. This module therefore loads proxsuite's SSE build (:func:`_load_proxqp`); it was also the
 fastest of the three on the stack's small problems (8 variables: no wide-vector work to gain).
 If another module imported proxsuite first with a wider build, :data:`DETERMINISTIC_BUILD` is
-False and only the *polish* (settings.polish) gives determinism. The polish also makes the active
+False and only the *polish* gives determinism: it is then applied whatever settings.polish says. The polish also makes the active
 constraints hold to rounding rather than to eps_abs (the CLF row of the controllers' QP relies on
 that); the allocator does without it (cdpr_control.controllers). The active set is read
 off proxsuite's primal/dual solution and the equality-constrained KKT system of that active set
@@ -144,7 +146,7 @@ def solve_box_qp(
         iterations=int(res.info.iter),
         solve_time=elapsed,
     )
-    if settings.polish and status == STATUS_SOLVED:
+    if (settings.polish or not DETERMINISTIC_BUILD) and status == STATUS_SOLVED:  # polish: see module docstring
         polished = _polish(result, hessian, gradient, lower_box, upper_box, eq_matrix, eq_vector,
                            in_matrix, in_lower, in_upper, settings.active_tolerance)
         if polished is not None:
