@@ -22,8 +22,8 @@ If another module imported proxsuite first with a wider build, :data:`DETERMINIS
 False and only the *polish* gives determinism: it is then applied whatever settings.polish says.
 The polish also makes the active constraints hold to rounding rather than to eps_abs (the CLF
 row of the controllers' QP relies on that); the allocator does without it
-(cdpr_control.controllers). The active set is read off proxsuite's primal/dual solution and the equality-constrained KKT system of that active set
-is solved with numpy (a pure function of the problem data). The polished point is accepted only
+(cdpr_control.controllers). The active set is read off proxsuite's primal/dual solution and
+the equality-constrained KKT system of that active set is solved with numpy (a pure function of the problem data). The polished point is accepted only
 if it is primal feasible and its multipliers have the right signs; otherwise proxsuite's
 solution is returned (flag `polished` False).
 """
