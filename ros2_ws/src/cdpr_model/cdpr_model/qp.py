@@ -20,12 +20,12 @@ data. This module therefore loads proxsuite's SSE build (:func:`_load_proxqp`); 
 fastest of the three on the stack's small problems (8 variables: no wide-vector work to gain).
 If another module imported proxsuite first with a wider build, :data:`DETERMINISTIC_BUILD` is
 False and only the *polish* gives determinism: it is then applied whatever settings.polish says.
-The polish also makes the active constraints hold to rounding rather than to eps_abs (the CLF
-row of the controllers' QP relies on that); the allocator does without it
-(cdpr_control.controllers). The active set is read off proxsuite's primal/dual solution and
-the equality-constrained KKT system of that active set is solved with numpy (a pure function of the problem data). The polished point is accepted only
-if it is primal feasible and its multipliers have the right signs; otherwise proxsuite's
-solution is returned (flag `polished` False).
+The polish also makes the active constraints hold to rounding rather than to eps_abs (the CLF row
+of the controllers' QP relies on that); the allocator does without it (cdpr_control.controllers).
+The active set is read off proxsuite's primal/dual solution and the equality-constrained KKT
+system of that active set is solved with numpy (a pure function of the problem data). The polished
+point is accepted only if it is primal feasible and its multipliers have the right signs;
+otherwise proxsuite's solution is returned (flag `polished` False).
 """
 from __future__ import annotations
 
