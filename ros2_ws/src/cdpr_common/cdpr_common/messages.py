@@ -47,10 +47,11 @@ def finite_array(values: Sequence[float], field: str, expected_len: int | None =
     arr = np.asarray(values, dtype=float)
     if expected_len is not None and arr.shape != (expected_len,):
         raise InvalidMessage(f"{field}: expected {expected_len} values, got {arr.size}")
-    if not np.all(np.isfinite(arr)):
-        raise InvalidMessage(f"{field}: non-finite value")
-    if arr.size and float(np.max(np.abs(arr))) > max_abs:
-        raise InvalidMessage(f"{field}: implausible magnitude {float(np.max(np.abs(arr))):.3g} (limit {max_abs:g})")
+    peak = float(np.abs(arr).max()) if arr.size else 0.0  # NaN and inf propagate: one reduction on the hot path
+    if not peak <= max_abs:
+        if not np.isfinite(arr).all():
+            raise InvalidMessage(f"{field}: non-finite value")
+        raise InvalidMessage(f"{field}: implausible magnitude {peak:.3g} (limit {max_abs:g})")
     return arr
 
 
