@@ -18,7 +18,7 @@ first allocations) are dropped. Median and p99 of the hop are what the realtime 
 measured against: the stack's loop has 3 such hops (plant -> controller -> allocator -> plant)
 plus the control tick, so its goal is p99 <= 1.5 x (3 hop p99 + tick p99) (bench_report.py).
 
-Usage: scripts/bench_hop.py [--count N] [--warmup N] [--rate HZ] [--json PATH]
+Usage: scripts/bench_hop.py [--count N] [--warmup N] [--rate HZ] [--raw] [--json PATH]
 """
 from __future__ import annotations
 
@@ -47,15 +47,16 @@ def _node_parts():
     return rclpy, Clock, ClockType, make_executor, publisher_qos, subscriber_qos, PlatformState
 
 
-def echo(deadline_s: float) -> int:
-    """Child: republish every ping on pong until the deadline or SIGINT/SIGTERM."""
+def echo(deadline_s: float, raw: bool = False) -> int:
+    """Child: republish every ping on pong until the deadline or SIGINT/SIGTERM (raw: the
+    serialized bytes, no Python message objects)."""
     rclpy, _Clock, _ClockType, make_executor, publisher_qos, subscriber_qos, PlatformState = _node_parts()
     from rclpy.executors import ExternalShutdownException
 
     rclpy.init(args=[])
     node = rclpy.create_node("hop_echo")
     pub = node.create_publisher(PlatformState, PONG, publisher_qos())
-    node.create_subscription(PlatformState, PING, pub.publish, subscriber_qos("realtime"))
+    node.create_subscription(PlatformState, PING, pub.publish, subscriber_qos("realtime"), raw=raw)
     executor = make_executor()
     executor.add_node(node)
     end = time.monotonic() + deadline_s
@@ -71,14 +72,15 @@ def echo(deadline_s: float) -> int:
     return 0
 
 
-def measure(count: int, warmup: int, rate_hz: float, match_timeout_s: float = 30.0) -> dict:
-    """Round trips [s] of `count` pings (after `warmup`), sent at rate_hz; the executor's name."""
+def measure(count: int, warmup: int, rate_hz: float, match_timeout_s: float = 30.0, raw: bool = False) -> dict:
+    """Round trips [s] of `count` pings (after `warmup`), sent at rate_hz; the executor's name.
+    raw: both subscriptions take the serialized bytes (the pong decoded by cdpr_common.cdr)."""
     rclpy, Clock, ClockType, make_executor, publisher_qos, subscriber_qos, PlatformState = _node_parts()
     from cdpr_common.messages import state_to_msg
 
     budget = match_timeout_s + 2.0 * (count + warmup) / rate_hz + 10.0
-    child = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--echo", "--deadline", f"{budget:.0f}"],
-                             env=os.environ.copy())
+    child = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--echo", "--deadline", f"{budget:.0f}"]
+                             + (["--raw"] if raw else []), env=os.environ.copy())
     rclpy.init(args=[])
     node = rclpy.create_node("hop_ping")
     pub = node.create_publisher(PlatformState, PING, publisher_qos())
@@ -87,8 +89,11 @@ def measure(count: int, warmup: int, rate_hz: float, match_timeout_s: float = 30
     rtt: list[int] = []
     sent = {"n": 0}
 
+    from cdpr_common.cdr import state_from_cdr
+
     def on_pong(msg) -> None:
-        rtt.append(clock.now().nanoseconds - (msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec))
+        now = clock.now().nanoseconds
+        rtt.append(now - (state_from_cdr(msg)[0] if raw else msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec))
 
     def tick() -> None:
         if sent["n"] >= count + warmup or pub.get_subscription_count() == 0:
@@ -98,7 +103,7 @@ def measure(count: int, warmup: int, rate_hz: float, match_timeout_s: float = 30
         pub.publish(template)
         sent["n"] += 1
 
-    node.create_subscription(PlatformState, PONG, on_pong, subscriber_qos("realtime"))
+    node.create_subscription(PlatformState, PONG, on_pong, subscriber_qos("realtime"), raw=raw)
     executor = make_executor()
     executor.add_node(node)
     # wait until both directions are matched, then start the timer
@@ -144,17 +149,26 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--warmup", type=int, default=50, help="round trips dropped at the start")
     parser.add_argument("--rate", type=float, default=100.0, help="pings per second [Hz] (the plant's rate)")
     parser.add_argument("--json", default=None, help="raw output file (default bench/raw/hop.json)")
+    parser.add_argument("--raw", action="store_true",
+                        help="also measure raw (serialized-bytes) subscriptions, as with cdpr_common.cdr")
     parser.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--deadline", type=float, default=120.0, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.echo:
-        sys.exit(echo(args.deadline))
+        sys.exit(echo(args.deadline, args.raw))
     command = this_command([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
     from bench_stack import private_domain
 
     domain = private_domain()
     load = load_average()
     r = measure(args.count, args.warmup, args.rate)
+    raw_rows = []
+    if args.raw:
+        rr = measure(args.count, args.warmup, args.rate, raw=True)
+        raw_rows = [figure("hop_s", "one hop, raw subscriptions (serialized bytes; cdpr_common.cdr decode)", "s",
+                           rr["round_trip_s"] / 2.0, command=command, load=load)]
+        raw_rows += [figure("cpu_fraction", f"bare rclpy {side} process, raw subscriptions", "fraction of one core",
+                            [frac], command=command, load=load) for side, frac in rr["cpu_fraction"].items()]
     rtt = r["round_trip_s"]
     note = (f"bare rclpy, PlatformState, {r['executor']}, stack QoS (reliable, keep-last 1000), {args.rate:g} Hz, "
             f"{r['received']}/{r['sent']} returned, first {args.warmup} dropped; ROS domain {domain}")
@@ -165,6 +179,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         rows.append(figure("cpu_fraction", f"bare rclpy {side} process ({args.rate:g} Hz PlatformState in and out)",
                            "fraction of one core", [frac], command=command, load=load,
                            notes="CPU s / wall s over the measured round trips (psutil / process_time)"))
+    rows += raw_rows
     print_table(rows)
     write_raw("hop", {"figures": rows, "executor": r["executor"], "domain": domain}, args.json)
     return rows
