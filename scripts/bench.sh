@@ -39,10 +39,10 @@ start=$(date +%s)
 load_start="$(cut -d' ' -f1-3 /proc/loadavg)"
 if [ "$quick" = 1 ]; then
   control=(--repeat 2); alloc=(--repeat 2); plant=(--steps 300 --runs 3); stack=(--lockstep 2 --realtime 1)
-  hop=(--count 300)
+  hop=(--count 300 --raw)
 else
   control=(--repeat 5); alloc=(--repeat 5); plant=(--steps 1000 --runs 5); stack=(--lockstep 3 --realtime 3)
-  hop=(--count 1000)
+  hop=(--count 1000 --raw)
 fi
 echo "== control tick";        python scripts/bench_control.py "${control[@]}"
 echo "== allocator solvers";   python scripts/bench_allocators.py "${alloc[@]}"

@@ -93,7 +93,8 @@ def measure(count: int, warmup: int, rate_hz: float, match_timeout_s: float = 30
 
     def on_pong(msg) -> None:
         now = clock.now().nanoseconds
-        rtt.append(now - (state_from_cdr(msg)[0] if raw else msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec))
+        sent_ns = state_from_cdr(msg)[0] if raw else msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec
+        rtt.append(now - sent_ns)
 
     def tick() -> None:
         if sent["n"] >= count + warmup or pub.get_subscription_count() == 0:
