@@ -46,7 +46,7 @@ def _ratio(name: str, measured: float | None, reference: float | None, goal: str
 def ratios(rows) -> list[dict]:
     """Every speed figure against what it is compared with in the same bench run, and the absolute
     targets, as rows {name, measured, reference, ratio, goal, met, formula, unit}."""
-    hop_p99 = _stat(_find(rows, "hop_s", "one hop"), "p99")
+    hop_p99 = _stat(_find(rows, "hop_s", "one hop (round trip"), "p99")
     tick_p99 = _stat(_find(rows, "control_tick_s", "res_iss_clf_qp"), "p99")
     out = []
     budget = None if hop_p99 is None or tick_p99 is None else 1.5 * (3 * hop_p99 + tick_p99)
@@ -70,7 +70,7 @@ def ratios(rows) -> list[dict]:
         row = next((r for r in rows if r["figure"] == "cpu_fraction" and r["variant"] == node), None)
         out.append(_ratio(f"CPU {node} (realtime, max over runs)", _stat(row, "max"), CPU_GOAL, "<= 1",
                           "CPU s / wall s over the plant's active period / 0.05 core", "fraction of one core"))
-    floor = _find(rows, "cpu_fraction", "bare rclpy echo")
+    floor = _find(rows, "cpu_fraction", "bare rclpy echo process (")
     out.append(_ratio("CPU floor: bare rclpy echo of a 100 Hz PlatformState", _stat(floor, "max"), CPU_GOAL, "<= 1",
                       "what receiving and re-sending one message per plant period costs, / 0.05 core",
                       "fraction of one core"))
