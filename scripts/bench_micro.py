@@ -105,7 +105,9 @@ def main(argv: list[str] | None = None) -> dict:
     m = robot.cable_count
     eye, zero = np.eye(m), np.zeros(m)
     problems = [(eye, zero, lo, up, W, w) for W, w, lo, up in zip(ticks.wrench_matrices, ticks.wrenches, ticks.lower, ticks.upper)]
-    out["solve_box_qp_polish_on_s"] = stats(timed(lambda *a: solve_box_qp(*a, settings=qp), problems, args.repeat))
+    polished = replace(qp, polish=True)  # the allocator itself runs without it (deterministic SSE build)
+    out["solve_box_qp_polish_on_s"] = stats(timed(lambda *a: solve_box_qp(*a, settings=polished), problems,
+                                                  args.repeat))
     nopolish = replace(qp, polish=False)
     out["solve_box_qp_polish_off_s"] = stats(timed(lambda *a: solve_box_qp(*a, settings=nopolish), problems, args.repeat))
     # 5. where raw proxsuite's time goes (allocator problems): QP object, settings, init, solve
