@@ -9,6 +9,10 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/launch', ['launch/stack.launch.py']),
+        ('share/' + package_name + '/config', ['config/foxglove_layout.json']),
+        # bin/ keeps `cdpr` on PATH; ros2 run looks in lib/<package>: the node executables again there
+        ('lib/' + package_name, ['ros2_run/recorder', 'ros2_run/fault_relay', 'ros2_run/foxglove_bridge']),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -22,6 +26,7 @@ setup(
             'cdpr = cdpr_bringup.cli:main',
             'recorder = cdpr_bringup.recorder_node:main',
             'fault_relay = cdpr_bringup.fault_relay:main',
+            'foxglove_bridge = cdpr_bringup.foxglove_bridge:main',
         ],
     },
 )

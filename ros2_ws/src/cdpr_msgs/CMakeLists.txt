@@ -6,6 +6,8 @@ find_package(rosidl_default_generators REQUIRED)
 find_package(std_msgs REQUIRED)
 find_package(geometry_msgs REQUIRED)
 find_package(builtin_interfaces REQUIRED)
+find_package(action_msgs REQUIRED)
+find_package(unique_identifier_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PlatformState.msg"
@@ -15,14 +17,15 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/CollisionEvent.msg"
   "msg/ControllerStatus.msg"
   "msg/WrapState.msg"
-  DEPENDENCIES std_msgs geometry_msgs builtin_interfaces
+  "action/MoveTo.action"
+  DEPENDENCIES std_msgs geometry_msgs builtin_interfaces action_msgs unique_identifier_msgs
 )
 
 # PyPI ROS wheels export include folders of the machine they were built on
 # (e.g. /opt/python/cp311-cp311/include/python3.11). CMake refuses imported targets with
 # non-existent include paths, so drop those entries. On a normal ROS install every path exists
 # and this loop changes nothing.
-foreach(_dep std_msgs geometry_msgs builtin_interfaces)
+foreach(_dep std_msgs geometry_msgs builtin_interfaces action_msgs unique_identifier_msgs service_msgs)
   foreach(_gen rosidl_generator_py rosidl_typesupport_c rosidl_generator_c rosidl_typesupport_introspection_c
                rosidl_typesupport_fastrtps_c rosidl_typesupport_cpp rosidl_generator_cpp)
     set(_target "${_dep}::${_dep}__${_gen}")

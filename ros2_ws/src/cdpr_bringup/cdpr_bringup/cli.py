@@ -4,6 +4,8 @@
   cdpr topic list|info|echo|hz ...
   cdpr bag info|play ...
   cdpr report RUN_DIR... [--out DIR]
+  cdpr foxglove [--port 8765]
+  cdpr move X Y Z [--yaw DEG] [--duration S];  cdpr estop on|off;  cdpr node list;  cdpr param list|get|set
 """
 from __future__ import annotations
 
@@ -37,7 +39,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         node_params.setdefault(node, {})[name] = value
     options = RunOptions(scenario=args.scenario, controller=args.controller, management=args.management == "on",
                          mode=args.mode, out=out, duration=args.duration, node_params=node_params,
-                         progress=not args.quiet, metrics=not args.no_metrics)
+                         progress=not args.quiet, metrics=not args.no_metrics, namespace=args.namespace,
+                         ros_args=list(args.ros_args))
     try:
         code = run(options)
     except (RunError, DescriptionError) as exc:
@@ -60,6 +63,16 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_foxglove(args: argparse.Namespace) -> int:
+    from cdpr_common.node import run_node
+
+    from .foxglove_bridge import FoxgloveBridge
+
+    ros_args = list(args.ros_args) or ["--ros-args"]
+    ros_args += ["-p", f"port:={args.port}", "-p", f"host:={args.host}"]
+    return run_node(lambda: FoxgloveBridge(), ["cdpr_foxglove", *ros_args])
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cdpr", description="CDPR human-cable interaction control stack (ROS 2 Jazzy).")
     sub = parser.add_subparsers(dest="verb", required=True)
@@ -73,6 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--param", type=_parse_param, action="append", metavar="NODE:NAME=VALUE",
                      help="extra node parameter, e.g. plant:sensors.length_std=1e-4 (repeatable)")
     run.add_argument("--quiet", action="store_true", help="no progress line")
+    run.add_argument("--namespace", help="put every node and topic under this namespace (default /cdpr), e.g. /robot1")
     run.add_argument("--no-metrics", action="store_true", help="skip metrics.json")
     run.set_defaults(func=_cmd_run)
     try:
@@ -87,10 +101,17 @@ def build_parser() -> argparse.ArgumentParser:
         add_bag_parser(sub)
     except ImportError:  # pragma: no cover
         pass
+    fox = sub.add_parser("foxglove", help="live Foxglove WebSocket server bridging the stack's topics")
+    fox.add_argument("--port", type=int, default=8765, help="TCP port (default 8765; 0 = any free port)")
+    fox.add_argument("--host", default="127.0.0.1", help="listen address (default 127.0.0.1; 0.0.0.0 for other hosts)")
+    fox.set_defaults(func=_cmd_foxglove)
     rep = sub.add_parser("report", help="figures, metrics table and HTML page from run directories")
     rep.add_argument("run_dirs", nargs="+", help="run directories (each with bag/)")
     rep.add_argument("--out", help="report directory (default: <parent of the first run>/report)")
     rep.set_defaults(func=_cmd_report)
+    from .ros_verbs import add_ros_verb_parsers
+
+    add_ros_verb_parsers(sub)
     try:
         from .check_plant import add_check_plant_parser
 

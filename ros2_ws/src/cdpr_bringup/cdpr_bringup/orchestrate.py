@@ -55,6 +55,8 @@ class RunOptions:
     progress: bool = True
     start_timeout: float = 60.0
     metrics: bool = True
+    namespace: str | None = None  # every node (and its relative topics) under this namespace instead of /cdpr
+    ros_args: list[str] = field(default_factory=list)  # extra --ros-args arguments for every node
 
 
 def _params_file(path: Path, params: dict[str, Any]) -> Path:
@@ -73,6 +75,7 @@ def node_parameters(options: RunOptions, scenario_file: str) -> dict[str, dict[s
         "expected_nodes": [n for n, _ in NODES if n != "plant"],
         "start_timeout": options.start_timeout,
         "command_timeout": 30.0,
+        "stop_at_end": True,  # a run ends with its scenario; a plant started alone runs until stopped
     })
     if options.duration is not None:
         params["plant"]["duration"] = float(options.duration)
@@ -86,10 +89,17 @@ def node_parameters(options: RunOptions, scenario_file: str) -> dict[str, dict[s
     return params
 
 
+def node_ros_args(options: RunOptions) -> list[str]:
+    """ROS arguments after the params file: the namespace remap, then the user's --ros-args."""
+    extra = ["-r", f"__ns:={options.namespace}"] if options.namespace else []
+    user = [a for a in options.ros_args if a != "--ros-args"]
+    return extra + user
+
+
 class _Progress:
     """Prints sim time and real-time factor from /clock (lockstep) or state stamps (realtime)."""
 
-    def __init__(self, mode: str, duration: float, enabled: bool) -> None:
+    def __init__(self, mode: str, duration: float, enabled: bool, namespace: str = "/cdpr") -> None:
         self.enabled = enabled
         self.duration = duration
         self.sim_time = 0.0
@@ -114,7 +124,7 @@ class _Progress:
         else:
             from cdpr_msgs.msg import PlatformState
 
-            self.node.create_subscription(PlatformState, "/cdpr/state", lambda m: self._on_time(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec), 10)
+            self.node.create_subscription(PlatformState, f"{namespace.rstrip('/')}/state", lambda m: self._on_time(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec), 10)
 
     def _on_time(self, t: float) -> None:
         if self.t0 is None:
@@ -174,6 +184,8 @@ def run(options: RunOptions) -> int:
     """Run the stack once; returns the exit status (0 = complete)."""
     if options.controller not in CONTROLLERS:
         raise RunError(f"--controller: must be one of {', '.join(CONTROLLERS)}, got '{options.controller}'")
+    if options.namespace is not None and not (options.namespace.startswith("/") and len(options.namespace) > 1):
+        raise RunError(f"--namespace: must be an absolute namespace such as /robot1, got '{options.namespace}'")
     if options.mode not in ("lockstep", "realtime"):
         raise RunError(f"--mode: must be lockstep or realtime, got '{options.mode}'")
     scenario_file = str(scenario_path(options.scenario).resolve())
@@ -200,14 +212,14 @@ def run(options: RunOptions) -> int:
         interrupted["signal"] = signum
 
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    progress = _Progress(options.mode, duration, options.progress)
+    progress = _Progress(options.mode, duration, options.progress, options.namespace or "/cdpr")
     failure: str | None = None
     try:
         for name, module in NODES:
             pfile = _params_file(out / "params" / f"{name}.yaml", params[name])
             log = open(out / "logs" / f"{name}.log", "w")
             procs[name] = subprocess.Popen(
-                [sys.executable, "-m", module, "--ros-args", "--params-file", str(pfile)],
+                [sys.executable, "-m", module, "--ros-args", "--params-file", str(pfile), *node_ros_args(options)],
                 stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
             )
         started = time.monotonic()

@@ -44,6 +44,7 @@ from cdpr_common.node import CdprNode, ConfigError, run_node, subscriber_qos
 # DESIGN section 3: relative name -> type. None = type decided at runtime (subscribed when seen).
 CONTRACT_TOPICS: dict[str, str | None] = {
     "state": "cdpr_msgs/msg/PlatformState",
+    "pose": "geometry_msgs/msg/PoseStamped",
     "cable_states": "sensor_msgs/msg/JointState",
     "reference": "cdpr_msgs/msg/PlatformReference",
     "wrench_cmd": "geometry_msgs/msg/WrenchStamped",

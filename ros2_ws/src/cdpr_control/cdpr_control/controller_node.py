@@ -40,6 +40,7 @@ from cdpr_common.messages import (
     NS_PER_S, bounds_from_msg, ns_to_stamp, seconds_to_ns, stamp_to_ns, state_from_msg,
     wrench_stamped_to_msg, wrench_to_msg,
 )
+from cdpr_common.dynamic_params import DynamicParameters, non_negative, positive
 from cdpr_common.lockstep import StampJoin
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
 from cdpr_msgs.msg import ControllerStatus, PlatformReference, PlatformState, TensionBounds
@@ -49,6 +50,7 @@ from .controllers import (
     CONTROLLER_NAMES, QP_STALE_INPUT, ControlConfigError, load_control_config, make_controller,
     controller_step,
 )
+from .goals import PoseSegment
 from .trajectory import Trajectory
 
 BUFFER_LIMIT = 256  # lockstep: inputs kept while waiting for their partner
@@ -97,20 +99,26 @@ class ControllerNode(CdprNode):
             self.config = load_control_config(config_path)
         except ControlConfigError as exc:
             raise ConfigError(f"parameter 'config': {exc}") from None
-        self.max_state_age = self.positive("max_state_age", 0.05, "Realtime: inputs older than this [s] are stale (no command).")
+        self.dynamic = DynamicParameters(self)
+        self.dynamic.declare("max_state_age", 0.05, "Realtime: inputs older than this [s] are stale (no command).",
+                             positive, lambda v: setattr(self, "max_state_age", float(v)))
         self.start_delay = float(self.declare(
             "start_delay", 0.5, "Realtime: the reference stays at its start (at rest) for this long [s] after the first tick, "
             "so that the first commands reach the plant (discovery) before the trajectory moves."))
         if not self.start_delay >= 0.0:
             raise ConfigError(f"parameter 'start_delay': must be >= 0 s, got {self.start_delay!r}")
-        self.progress_error_limit = float(self.declare(
+        self.dynamic.declare(
             "progress_error_limit", 0.008, "Realtime: the reference clock pauses while the position error exceeds this [m] "
-            "(a platform that does not follow, e.g. held by the plant's safe hold, is not left behind); 0 = never pause."))
+            "(a platform that does not follow, e.g. held by the plant's safe hold, is not left behind); 0 = never pause.",
+            non_negative, lambda v: setattr(self, "progress_error_limit", float(v)))
         self.reference_time = 0.0
         self.last_position_error = 0.0
         self.start_from_first_state = bool(self.declare(
             "start_from_first_state", True, "Realtime: the trajectory starts at the position of the state of the first control tick "
             "(a restarted controller does not jump back to the scenario start); false = the scenario's start position."))
+        self.wait_for_goals = bool(self.declare(
+            "wait_for_goals", False, "Realtime: no scenario trajectory; hold the first state's pose and wait for MoveTo goals "
+            "(action move_to; goals are served in realtime with or without this)."))
         self.robot = self.scenario.robot
         self.m = self.robot.cable_count
         self.controller = make_controller(name, self.robot, self.config)
@@ -138,6 +146,11 @@ class ControllerNode(CdprNode):
 
             self.create_timer(self.scenario.plant_period * self.scenario.control_decimation, self.supervise,
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.goals = None
+        if self.mode == "realtime":
+            from .move_to_server import MoveToServer
+
+            self.goals = MoveToServer(self)
         self.start_diagnostics()
         self.get_logger().info(f"controller '{name}' ready: scenario '{self.scenario.name}', mode {self.mode}, "
                                f"config {self.config.source}")
@@ -232,7 +245,9 @@ class ControllerNode(CdprNode):
         if self.first_state_ns is None:
             self.first_state_ns = stamp
             self.reference_time = -self.start_delay
-            if self.start_from_first_state:
+            if self.wait_for_goals:
+                self.trajectory = PoseSegment.hold(state[0:6])
+            elif self.start_from_first_state:
                 self.trajectory = self._trajectory_from(state[0:3])
         elif self.progress_error_limit <= 0.0 or self.last_position_error <= self.progress_error_limit:
             self.reference_time += (stamp - self.last_tick_ns) / NS_PER_S
@@ -242,6 +257,8 @@ class ControllerNode(CdprNode):
         self.last_tick_wall_ns = now
         out = self.run_tick(stamp, max(0.0, self.reference_time), state, lower, upper)
         self.last_position_error = float(np.linalg.norm(out.error[0:3]))
+        if self.goals is not None:
+            self.goals.on_tick(self.last_position_error, float(np.linalg.norm(out.error[3:6])))
 
     def run_tick(self, stamp: int, t: float, state: np.ndarray, lower: np.ndarray, upper: np.ndarray):
         step = controller_step(self.controller, self.robot, self.trajectory, t, state, lower, upper)

@@ -1,8 +1,9 @@
 """Node `plant`: the CDPR behind the topic contract (DESIGN sections 3 and 9), simulated or real.
 
-Publishes state, cable_states, markers, /clock (lockstep) and /diagnostics, plus the ground truth
-sim/wrap and sim/external_wrench when the backend has it; consumes tension_cmd and
-emergency_stop (std_msgs/Bool topic and std_srvs/SetBool service, true = stop, false = release).
+Publishes state, pose (geometry_msgs/PoseStamped, the state's pose), cable_states, markers,
+/clock (lockstep) and /diagnostics, plus the ground truth sim/wrap and sim/external_wrench when
+the backend has it; consumes tension_cmd and emergency_stop (std_msgs/Bool topic and
+std_srvs/SetBool service, true = stop, false = release).
 The plant talks to a backend (cdpr_sim.backends: `backend:=sim` PlantSimulator in-process, or
 `backend:=socket` a drive gateway over TCP, e.g. drive_emulator) through the safety layer
 (cdpr_sim.safety: clamp, rate limit, watchdog, SAFE_HOLD, e-stop); all math lives there.
@@ -26,7 +27,7 @@ from functools import wraps
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import Point
+from geometry_msgs.msg import Point, PoseStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -109,7 +110,8 @@ class PlantNode(CdprNode):
         self.dt = self.scenario.plant_period
         self.decimation = self.scenario.control_decimation
         self.last_step = int(round(self.duration * self.scenario.plant_rate))
-        self.stop_at_end = bool(self.declare("stop_at_end", True, "Realtime: exit after `duration` (false = run until stopped, like a driver)."))
+        self.stop_at_end = bool(self.declare(
+            "stop_at_end", False, "Realtime: exit after `duration` (cdpr run sets it); false = run until stopped, like a driver."))
         self.safety = SafetyLayer(self.scenario.robot, self._safety_config(), np.zeros(self.m))
         self.backend = self._make_backend(config)
         self.cable_names = [f"cable_{i + 1}" for i in range(self.m)]
@@ -133,6 +135,7 @@ class PlantNode(CdprNode):
         self.pub_wrap = self.create_publisher(WrapState, "sim/wrap", qos) if has_truth else None
         self.pub_ext = self.create_publisher(type(wrench_stamped_to_msg(np.zeros(6), 0)), "sim/external_wrench", qos) if has_truth else None
         self.pub_markers = self.create_publisher(MarkerArray, "markers", publisher_qos(100))
+        self.pub_pose = self.create_publisher(PoseStamped, "pose", qos)  # the pose for RViz / Foxglove 3-D panels
         self.pub_clock = self.create_publisher(Clock, "/clock", qos) if self.mode == "lockstep" else None
         self.sub_cmd = self.create_subscription(CableTensions, "tension_cmd", self.on_command, subscriber_qos(self.mode))
         estop_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -376,7 +379,9 @@ class PlantNode(CdprNode):
         if self.pub_clock is not None:
             self.pub_clock.publish(Clock(clock=ns_to_stamp(stamp)))
         meas = self.measurement = self.backend.read()
-        self.pub_state.publish(state_to_msg(meas.state, stamp))
+        state_msg = state_to_msg(meas.state, stamp)
+        self.pub_state.publish(state_msg)
+        self.pub_pose.publish(PoseStamped(header=state_msg.header, pose=state_msg.pose))
         js = JointState()
         js.header.stamp = ns_to_stamp(stamp)
         js.header.frame_id = "world"

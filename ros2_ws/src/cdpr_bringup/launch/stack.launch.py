@@ -1,0 +1,46 @@
+"""ROS 2 launch file: the CDPR stack in realtime mode, the same nodes with the same params files
+as `cdpr run SCENARIO --mode realtime` (both come from cdpr_bringup.stack_spec).
+
+    ros2 launch cdpr_bringup stack.launch.py scenario:=reference controller:=res_iss_clf_qp \
+        management:=on out:=/tmp/cdpr_launch
+
+Arguments: scenario (bundled name or YAML path), controller (res_iss_clf_qp | clf_qp | pid),
+management (on | off), out (directory of params/ and bag/; must not hold a bag yet).
+Every node runs in namespace /cdpr (its default); the plant's end (scenario duration) ends the
+launch.
+"""
+from pathlib import Path
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+ARGUMENTS = {"scenario": "reference", "controller": "res_iss_clf_qp", "management": "on", "out": "/tmp/cdpr_launch"}
+
+
+def _nodes(context, *_args, **_kwargs):
+    from cdpr_bringup.orchestrate import RunOptions
+    from cdpr_bringup.stack_spec import stack_nodes
+
+    value = {k: LaunchConfiguration(k).perform(context) for k in ARGUMENTS}
+    out = Path(value["out"])
+    options = RunOptions(scenario=value["scenario"], controller=value["controller"],
+                         management=value["management"] == "on", mode="realtime", out=out)
+    actions = []
+    for spec in stack_nodes(options, out / "params"):
+        node = Node(package=spec.package, executable=spec.executable, name=spec.name,
+                    parameters=[str(spec.params_file)], output="screen")
+        actions.append(node)
+        if spec.name == "plant":
+            actions.append(RegisterEventHandler(OnProcessExit(target_action=node, on_exit=[EmitEvent(event=Shutdown())])))
+    return actions
+
+
+def generate_launch_description():
+    return LaunchDescription([
+        *(DeclareLaunchArgument(k, default_value=v) for k, v in ARGUMENTS.items()),
+        OpaqueFunction(function=_nodes),
+    ])
