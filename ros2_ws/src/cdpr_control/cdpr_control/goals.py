@@ -9,7 +9,7 @@ start, after its end its target.
 Validation here is this package's own (small) goal check: finite values, a positive and bounded
 duration, and static feasibility of the poses along the segment under the current tension
 bounds (cdpr_model.feasibility.can_produce of the hold wrench -w_g with the straight-cable
-W(p, theta)). It does not look at cable-cable or cable-obstacle interference.
+W(p, theta)), and the target inside the description's frame_bounds. It does not look at cable-cable or cable-obstacle interference.
 """
 from __future__ import annotations
 
@@ -83,6 +83,11 @@ def validate_move_goal(robot: RobotDescription, start: np.ndarray, target: np.nd
         raise GoalRejected(f"duration: must be in (0, {MAX_GOAL_DURATION:g}] s, got {duration!r}")
     if np.any(np.abs(target[3:5]) >= np.pi / 2):
         raise GoalRejected("euler_zyx: roll and pitch must be within (-90, 90) deg")
+    frame = np.asarray(robot.frame_bounds, dtype=float)
+    if np.any(frame):
+        for axis, (value, (lo, hi)) in enumerate(zip(target[0:3], frame)):
+            if not lo <= value <= hi:
+                raise GoalRejected(f"position.{'xyz'[axis]}: {value:g} m is outside the frame [{lo:g}, {hi:g}] m")
     for s in np.linspace(0.0, 1.0, samples):
         pose = start + s * (target - start)
         if not static_feasible(robot, pose, lower, upper):
