@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
-from cdpr_bringup.bagio import BagError, bag_connections, bag_info, format_bag_info, read_bag, reindex_bag
+from cdpr_bringup.bagio import BagError, bag_connections, bag_info, format_bag_info, read_bag, reindex_bag, replay_qos
 from cdpr_bringup.topic_tools import cli_node, message_class, run
 
 DEFAULT_CLOCK_HZ = 40.0
@@ -81,7 +81,8 @@ class _Player:
             except ValueError as exc:
                 node.get_logger().warning(f"not playing {conn.topic}: {exc}")
                 continue
-            self.publishers[(conn.topic, conn.msgtype)] = node.create_publisher(cls, conn.topic, qos)
+            self.publishers[(conn.topic, conn.msgtype)] = node.create_publisher(
+                cls, conn.topic, replay_qos(conn.offered_qos, qos))  # the recorded publishers' QoS
         self.clock_pub = None
         if clock_hz is not None:
             from rosgraph_msgs.msg import Clock

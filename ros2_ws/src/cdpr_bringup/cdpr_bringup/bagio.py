@@ -142,6 +142,40 @@ def register_definition(typestore: Typestore, msgtype: str, msgdef: str) -> bool
     return msgtype in typestore.fielddefs
 
 
+def _qos_time(duration: Any) -> Any:
+    from rosbags.interfaces import QosTime
+
+    ns = int(getattr(duration, "nanoseconds", 0))
+    return QosTime(ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+def qos_from_profile(profile: Any) -> Any:
+    """rclpy QoSProfile (e.g. of an endpoint from get_publishers_info_by_topic) -> rosbags Qos
+    (the policies' integer values are the same rmw enums in both)."""
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability
+
+    return Qos(QosHistory(int(profile.history)), int(profile.depth), QosReliability(int(profile.reliability)),
+               QosDurability(int(profile.durability)), _qos_time(profile.deadline), _qos_time(profile.lifespan),
+               QosLiveliness(int(profile.liveliness)), _qos_time(profile.liveliness_lease_duration),
+               bool(profile.avoid_ros_namespace_conventions))
+
+
+def replay_qos(offered: Sequence[Any], default: Any) -> Any:
+    """Publisher QoSProfile to replay a topic recorded with ``offered`` (rosbags Qos): reliable /
+    transient-local only when every recorded publisher offered it (what ros2 bag play does), the
+    history depth of ``default`` (DDS discovery does not carry the publishers' depth: it is
+    recorded as 0); ``default`` when the bag recorded none."""
+    if not offered:
+        return default
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    reliable = all(q.reliability.name == "RELIABLE" for q in offered)
+    latched = all(q.durability.name == "TRANSIENT_LOCAL" for q in offered)
+    return QoSProfile(history=default.history, depth=default.depth,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
 def leading_stamp(typestore: Typestore, msgtype: str) -> bool:
     """True when the first field of ``msgtype`` is a std_msgs/Header or builtin_interfaces/Time,
     i.e. when :func:`cdr_leading_stamp_ns` reads its stamp."""
@@ -196,14 +230,17 @@ class BagWriter:
     def message_count(self) -> int:
         return sum(self.counts.values())
 
-    def add_topic(self, topic: str, msgtype: str) -> Any:
-        """Add the connection (topic, msgtype) with its embedded definition; idempotent."""
+    def add_topic(self, topic: str, msgtype: str, offered_qos: Sequence[Any] = ()) -> Any:
+        """Add the connection (topic, msgtype) with its embedded definition and the publishers'
+        QoS (rosbags Qos, see :func:`qos_from_profile`; metadata.yaml offered_qos_profiles as
+        rosbag2 writes them); idempotent."""
         key = (topic, msgtype)
         if key not in self._connections:
             if not ensure_type(self.typestore, msgtype):
                 raise BagError(f"no message definition for type '{msgtype}' (topic {topic}); "
                                "install its package or register its .msg files")
-            self._connections[key] = self._writer.add_connection(topic, msgtype, typestore=self.typestore)
+            self._connections[key] = self._writer.add_connection(topic, msgtype, typestore=self.typestore,
+                                                                 offered_qos_profiles=list(offered_qos))
             self.counts[key] = 0
         return self._connections[key]
 
@@ -262,6 +299,7 @@ class BagConnection:
     msgtype: str
     msgdef: str
     encoding: str = "ros2msg"
+    offered_qos: tuple = ()  # rosbags Qos of the publishers when recorded (metadata.yaml offered_qos_profiles)
 
 
 @dataclass
@@ -304,7 +342,8 @@ def _open_indexed(path: Path, topics: set[str] | None) -> _OpenBag:
     reader = Reader(path)
     reader.open()
     connections = [BagConnection(c.topic, c.msgtype, c.msgdef.data,
-                                 "ros2idl" if c.msgdef.format.name == "IDL" else "ros2msg")
+                                 "ros2idl" if c.msgdef.format.name == "IDL" else "ros2msg",
+                                 tuple(getattr(c.ext, "offered_qos_profiles", None) or ()))
                    for c in reader.connections]
     selected = [c for c in reader.connections if topics is None or c.topic in topics]
     storages = getattr(reader.storage, "storages", [])

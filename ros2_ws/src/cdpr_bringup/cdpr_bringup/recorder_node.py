@@ -37,9 +37,11 @@ from typing import Any, Callable
 from rclpy.clock import Clock, ClockType
 from rclpy.qos import QoSProfile
 
-from cdpr_bringup.bagio import BagError, BagWriter, cdr_leading_stamp_ns, ensure_type, leading_stamp, make_typestore
+from cdpr_bringup.bagio import (
+    BagError, BagWriter, cdr_leading_stamp_ns, ensure_type, leading_stamp, make_typestore, qos_from_profile,
+)
 from cdpr_bringup.topic_tools import adapted_qos, message_class
-from cdpr_common.node import CdprNode, ConfigError, run_node, subscriber_qos
+from cdpr_common.node import CdprNode, ConfigError, run_node, sensor_subscriber_qos, subscriber_qos
 
 # DESIGN section 3: relative name -> type. None = type decided at runtime (subscribed when seen).
 CONTRACT_TOPICS: dict[str, str | None] = {
@@ -59,6 +61,7 @@ CONTRACT_TOPICS: dict[str, str | None] = {
     "/diagnostics": None,
 }
 DEFAULT_TOPICS = list(CONTRACT_TOPICS)
+SENSOR_TOPICS = ("state", "cable_states", "pose")
 QOS_DEPTH = 1000
 
 
@@ -94,9 +97,11 @@ class RecorderNode(CdprNode):
         self.last_stamp_ns = 0
         self._recorded: dict[str, Any] = {}
         self._unsupported: set[tuple[str, str]] = set()
+        sensors = {self.resolve_topic_name(t) for t in SENSOR_TOPICS}  # a driver may publish them best effort
         for topic, msgtype in self.wanted.items():
             if msgtype is not None:
-                self._subscribe(topic, msgtype, subscriber_qos(self.mode, QOS_DEPTH))
+                qos = (sensor_subscriber_qos if topic in sensors else subscriber_qos)(self.mode, QOS_DEPTH)
+                self._subscribe(topic, msgtype, qos)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(flush_period, self.writer.flush, clock=steady)
         self.create_timer(discovery_period, self.discover, clock=steady)
@@ -139,6 +144,7 @@ class RecorderNode(CdprNode):
     def _callback(self, topic: str, msgtype: str) -> Callable[[bytes], None]:
         stamped = self.mode == "lockstep" and leading_stamp(self.typestore, msgtype)
         lockstep = self.mode == "lockstep"
+        first = {"pending": True}
 
         def on_message(raw: bytes) -> None:
             if stamped:
@@ -152,6 +158,10 @@ class RecorderNode(CdprNode):
                 t_ns = self.last_stamp_ns
             else:
                 t_ns = self.get_clock().now().nanoseconds
+            if first["pending"]:  # the publishers' QoS into the bag metadata, as rosbag2 does
+                first["pending"] = False
+                offered = [qos_from_profile(p.qos_profile) for p in self.get_publishers_info_by_topic(topic)]
+                self.writer.add_topic(topic, msgtype, offered)
             self.writer.write(topic, msgtype, t_ns, raw)
             self.counters["messages"] += 1
 

@@ -282,7 +282,38 @@ def _resolve_class(node: Any, args: argparse.Namespace) -> tuple[str, Any]:
         return topic, None
 
 
+def newest_samples(node: Any, cls: Any, topic: str, qos: Any, count: int, latched_wait: float,
+                   timeout: float | None, deliver: Any) -> None:
+    """Deliver the ``count`` newest samples of a topic with transient-local publishers (not the
+    oldest of their backlog, which a transient-local subscription receives first): the next
+    ``count`` live samples (volatile subscription) or, when none arrives within ``latched_wait``
+    [s] (a latched topic, a stopped publisher), the newest ``count`` of the publishers' history."""
+    from collections import deque
+
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+
+    history: deque = deque(maxlen=count)
+    live: list = []
+    latched = QoSProfile(history=qos.history, depth=max(count, 1), reliability=qos.reliability, durability=qos.durability)
+    volatile = QoSProfile(history=qos.history, depth=max(count, 10), reliability=qos.reliability,
+                          durability=DurabilityPolicy.VOLATILE)
+    sub_history = node.create_subscription(cls, topic, lambda m: history.append(m), latched)
+    sub_live = node.create_subscription(cls, topic, lambda m: live.append(m), volatile)
+    deadline = math.inf if timeout is None else time.monotonic() + timeout
+    latched_deadline = time.monotonic() + latched_wait
+    while len(live) < count and time.monotonic() < deadline:
+        if not live and history and time.monotonic() > latched_deadline:
+            break
+        spin_once(node, 0.05)
+    node.destroy_subscription(sub_history)
+    node.destroy_subscription(sub_live)
+    for msg in (live[:count] if len(live) >= count or not history else list(history)):
+        deliver(msg)
+
+
 def cmd_echo(args: argparse.Namespace) -> int:
+    from rclpy.qos import DurabilityPolicy
+
     count = 1 if args.once else args.count
     with cli_node("topic_echo", _ros_args(args)) as node:
         topic, cls = _resolve_class(node, args)
@@ -303,7 +334,11 @@ def cmd_echo(args: argparse.Namespace) -> int:
             print(text)
             print("---", flush=True)
 
-        node.create_subscription(cls, topic, on_message, _subscription_qos(node, topic, args))
+        qos = _subscription_qos(node, topic, args)
+        if count is not None and qos.durability == DurabilityPolicy.TRANSIENT_LOCAL:
+            newest_samples(node, cls, topic, qos, count, args.latched_wait, args.timeout, on_message)
+        else:
+            node.create_subscription(cls, topic, on_message, qos)
         try:
             spin_until(node, lambda: received["error"] is not None or (count is not None and received["n"] >= count),
                        args.timeout)
@@ -393,6 +428,9 @@ def add_topic_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("message_type", nargs="?", help="type 'pkg/msg/Name' (default: from the graph)")
     p.add_argument("--once", action="store_true", help="print the first message and exit")
     p.add_argument("--count", type=int, default=None, help="exit after N messages")
+    p.add_argument("--latched-wait", type=float, default=1.0,
+                   help="--once/--count on a transient-local topic: the newest live samples, or after this long [s] "
+                        "without one the newest of the publishers' history (default 1)")
     p.add_argument("--field", default=None, help="print only this field, e.g. header.stamp or pose.position.x")
     p.add_argument("--timeout", type=float, default=None, help="give up after this many seconds (exit 1)")
     _common(p)

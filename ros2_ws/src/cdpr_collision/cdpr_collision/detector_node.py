@@ -31,7 +31,7 @@ from cdpr_common.messages import (
     stamp_to_ns, state_from_msg,
 )
 from cdpr_common.lockstep import StampJoin
-from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
+from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, sensor_subscriber_qos
 from cdpr_msgs.msg import CollisionEvent, PlatformState
 
 from .detector import (
@@ -114,7 +114,7 @@ class CollisionDetectorNode(CdprNode):
         self.config = declare_config(self, DetectorConfig, "detector")
         self.detector = CollisionDetector(self.robot, self.config)
         self.pub = self.create_publisher(CollisionEvent, "collision", publisher_qos())
-        qos = subscriber_qos(self.mode)
+        qos = sensor_subscriber_qos(self.mode)
         self.create_subscription(PlatformState, "state", self.on_state, qos)
         self.create_subscription(JointState, "cable_states", self.on_cables, qos)
         self.join = StampJoin(("state", "cable_states"))

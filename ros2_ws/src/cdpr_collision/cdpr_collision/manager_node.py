@@ -22,7 +22,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 
 from cdpr_common.messages import bounds_to_msg, stamp_to_ns, state_from_msg
 from cdpr_common.lockstep import StampJoin
-from cdpr_common.node import CdprNode, publisher_qos, run_node, subscriber_qos
+from cdpr_common.node import CdprNode, publisher_qos, run_node, subscriber_qos, sensor_subscriber_qos
 from cdpr_msgs.msg import CollisionEvent, PlatformState, TensionBounds
 
 from .bounds import PHASE_NAMES, ManagerConfig, TensionBoundManager
@@ -44,7 +44,7 @@ class TensionManagerNode(CdprNode):
         self.pub = self.create_publisher(TensionBounds, "tension_bounds", publisher_qos())
         qos = subscriber_qos(self.mode)
         self.create_subscription(CollisionEvent, "collision", self.on_collision, qos)
-        self.create_subscription(PlatformState, "state", self.on_state, qos)
+        self.create_subscription(PlatformState, "state", self.on_state, sensor_subscriber_qos(self.mode))
         self.join = StampJoin(("collision", "state"))
         self.last_ns = -1
         self.last_detection = DetectionOutput.none(self.m)

@@ -45,6 +45,17 @@ def subscriber_qos(mode: str, depth: int = 1000) -> QoSProfile:
                       durability=durability)
 
 
+def sensor_subscriber_qos(mode: str, depth: int = 1000) -> QoSProfile:
+    """Subscriptions of the plant's/driver's measurements (state, cable_states): as
+    subscriber_qos in lockstep; best effort in realtime, so that a driver publishing with the
+    sensor-data profile (best effort, volatile) is matched as well as a reliable one (the newest
+    measurement matters, a lost one is superseded 10 ms later)."""
+    qos = subscriber_qos(mode, depth)
+    if mode != "lockstep":
+        qos.reliability = ReliabilityPolicy.BEST_EFFORT
+    return qos
+
+
 class CdprNode(Node):
     """Base node: declared parameters, scenario loading, diagnostics at 1 Hz, rejection counters."""
 

@@ -29,7 +29,7 @@ from cdpr_common.messages import (
     bounds_from_msg, stamp_to_ns, state_from_msg, tensions_to_msg, wrench_from_msg,
 )
 from cdpr_common.lockstep import StampJoin
-from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
+from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos, sensor_subscriber_qos
 from cdpr_msgs.msg import CableTensions, PlatformState, TensionBounds
 
 from .allocator import TensionAllocator
@@ -59,7 +59,7 @@ class AllocatorNode(CdprNode):
         self.allocator = TensionAllocator(config.allocator)
         self.pub_tensions = self.create_publisher(CableTensions, "tension_cmd", publisher_qos())
         sub_qos = subscriber_qos(self.mode)
-        self.create_subscription(PlatformState, "state", self.on_state, sub_qos)
+        self.create_subscription(PlatformState, "state", self.on_state, sensor_subscriber_qos(self.mode))
         self.create_subscription(TensionBounds, "tension_bounds", self.on_bounds, sub_qos)
         self.create_subscription(WrenchStamped, "wrench_cmd", self.on_wrench, sub_qos)
         self.states: dict[int, np.ndarray] = {}  # realtime: recent states by stamp

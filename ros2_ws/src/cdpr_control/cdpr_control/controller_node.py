@@ -42,7 +42,7 @@ from cdpr_common.messages import (
 )
 from cdpr_common.dynamic_params import DynamicParameters, non_negative, positive
 from cdpr_common.lockstep import StampJoin
-from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
+from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos, sensor_subscriber_qos
 from cdpr_msgs.msg import ControllerStatus, PlatformReference, PlatformState, TensionBounds
 from geometry_msgs.msg import WrenchStamped
 
@@ -131,7 +131,7 @@ class ControllerNode(CdprNode):
         self.pub_status = self.create_publisher(ControllerStatus, "controller_status", qos)
         self.pub_reference = self.create_publisher(PlatformReference, "reference", qos)
         sub_qos = subscriber_qos(self.mode)
-        self.create_subscription(PlatformState, "state", self.on_state, sub_qos)
+        self.create_subscription(PlatformState, "state", self.on_state, sensor_subscriber_qos(self.mode))
         self.create_subscription(TensionBounds, "tension_bounds", self.on_bounds, sub_qos)
         self.states: dict[int, np.ndarray] = {}  # realtime: the latest state
         self.bounds: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # realtime: the latest bounds
