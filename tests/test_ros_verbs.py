@@ -1,5 +1,5 @@
 """Issue 15: a plant started alone (as the README says) keeps running past its scenario and passes
-`cdpr check-plant`; `cdpr estop on` engages its e-stop; `cdpr node list`; `cdpr param
+`cdpr check-plant`; `cdpr estop on` (and `cdpr topic pub` on its topic) engages its e-stop; `cdpr node list`; `cdpr param
 list|get|set` changes a dynamic threshold in a running controller (seen on its /diagnostics and
 in its behaviour) and is refused for a read-only parameter and for an invalid value."""
 from __future__ import annotations
@@ -64,6 +64,14 @@ def test_estop_node_list_and_params():
         off = cdpr("estop", "off")
         assert off.returncode == 0, off.stdout + off.stderr
         assert spin_until(executor, lambda: _safety_state(latest) != "ESTOP", 30, procs)
+        # the same e-stop through its topic, with `cdpr topic pub`
+        pub = cdpr("topic", "pub", "/cdpr/emergency_stop", "std_msgs/msg/Bool", "{data: true}", "--once")
+        assert pub.returncode == 0, pub.stdout + pub.stderr
+        assert spin_until(executor, lambda: _safety_state(latest) == "ESTOP", 30, procs)
+        assert cdpr("estop", "off").returncode == 0
+        assert spin_until(executor, lambda: _safety_state(latest) != "ESTOP", 30, procs)
+        wrong = cdpr("topic", "pub", "/cdpr/emergency_stop", "std_msgs/msg/Bool", "{dta: true}", "--once")
+        assert wrong.returncode == 2 and "dta: no such field" in wrong.stderr, wrong.stderr
 
         listing = cdpr("param", "list", "/cdpr/controller")
         assert listing.returncode == 0 and "progress_error_limit  (dynamic)" in listing.stdout, listing.stdout

@@ -354,6 +354,61 @@ def cmd_echo(args: argparse.Namespace) -> int:
     return 0
 
 
+def fill_message(message: Any, values: Any, path: str = "") -> Any:
+    """Set the fields of ``message`` from a (nested) dict of plain values; ValueError naming the
+    field for an unknown field or a value of the wrong type."""
+    if not isinstance(values, dict):
+        raise ValueError(f"{path or 'message'}: expected a mapping of field names, got {values!r}")
+    fields = message.get_fields_and_field_types()
+    for name, value in values.items():
+        where = f"{path}.{name}" if path else str(name)
+        if name not in fields:
+            raise ValueError(f"{where}: no such field (fields: {', '.join(fields)})")
+        current = getattr(message, name)
+        if hasattr(current, "get_fields_and_field_types"):
+            fill_message(current, value, where)
+            continue
+        try:
+            setattr(message, name, value)
+        except (TypeError, AssertionError, ValueError) as exc:
+            raise ValueError(f"{where}: {value!r} does not fit type {fields[name]} ({exc})") from None
+    return message
+
+
+def cmd_pub(args: argparse.Namespace) -> int:
+    """Publish a message given as YAML (e.g. '{data: true}') --times N at --rate Hz, after the
+    first subscriber matched (at most --spin-time s); reliable + transient-local, depth 10."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    try:
+        cls = message_class(args.message_type)
+        message = fill_message(cls(), yaml.safe_load(args.values) if args.values else {})
+    except (ValueError, yaml.YAMLError) as exc:
+        print(f"[ERROR] {exc}", file=sys.stderr)
+        return 2
+    times = 1 if args.once else args.times
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    with cli_node("topic_pub", _ros_args(args)) as node:
+        topic = node.resolve_topic_name(args.topic)
+        pub = node.create_publisher(cls, topic, qos)
+        spin_until(node, lambda: pub.get_subscription_count() > 0, args.spin_time)
+        if pub.get_subscription_count() == 0:
+            print(f"WARNING: no subscriber of {topic} after {args.spin_time:g} s; publishing anyway", file=sys.stderr)
+        k = 0
+        try:
+            while times is None or k < times:
+                pub.publish(message)
+                k += 1
+                print(f"publishing #{k}: {to_yaml(message_to_ordered(message))}", flush=True)
+                if times is None or k < times:
+                    spin_for(node, 1.0 / args.rate)
+            spin_for(node, 0.2)  # reliable delivery of the last sample before the node goes
+        except KeyboardInterrupt:
+            return 0
+    return 0
+
+
 def cmd_hz(args: argparse.Namespace) -> int:
     from collections import deque
 
@@ -436,6 +491,16 @@ def add_topic_parser(subparsers: Any) -> argparse.ArgumentParser:
     _common(p)
     _qos_options(p)
     p.set_defaults(func=cmd_echo)
+
+    p = verbs.add_parser("pub", help="publish a message given as YAML")
+    p.add_argument("topic")
+    p.add_argument("message_type", help="type 'pkg/msg/Name', e.g. std_msgs/msg/Bool")
+    p.add_argument("values", nargs="?", default="", help="field values as YAML, e.g. '{data: true}'")
+    p.add_argument("--once", action="store_true", help="publish once and exit")
+    p.add_argument("--times", "-t", type=int, default=None, help="publish N times and exit (default: until Ctrl-C)")
+    p.add_argument("--rate", "-r", type=float, default=1.0, help="publishing rate [Hz] (default 1)")
+    _common(p)
+    p.set_defaults(func=cmd_pub)
 
     p = verbs.add_parser("hz", help="print the average publishing rate")
     p.add_argument("topic")
