@@ -4,7 +4,8 @@ Everything is computed from each run's bag (``RUN/bag``) through :mod:`cdpr_brin
 ``RUN/config.yaml`` only provides labels and the reproduction command.
 
 Output (default ``<parent of the first run>/report``):
-- ``figures/*.png`` (matplotlib, Agg): the figures of DESIGN section 11 (:data:`FIGURES`);
+- ``figures/*.png`` (matplotlib, Agg) and the same as ``.svg`` and ``.pdf``: the figures of DESIGN section 11
+  (:data:`FIGURES`; the collided cable's bound with an inset near the lowered bound, orientation tracking);
 - ``metrics.csv`` and ``metrics.md``: one row per run (label = scenario/controller/management);
 - ``metrics.json``: the full metric dicts (with message counts and QP status counts);
 - ``report.html``: one file with the figures embedded as base64 PNG (``data:`` URIs), the metrics
@@ -48,6 +49,7 @@ COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e3
           "#17becf")
 CABLE_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf")
 DPI = 110
+VECTOR_FORMATS = ("svg", "pdf")  # written next to every PNG
 
 
 # ---- figure helpers -----------------------------------------------------------------------------
@@ -123,12 +125,83 @@ def fig_upper_bound(runs: Sequence[Run]):
         drawn = True
     if not drawn:
         _no_data(ax, "no collided cable and no tension_bounds in these runs")
+    else:
+        _bound_inset(ax, runs, common)
     _mark_events(ax, runs)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("tension [N]")
     ax.set_title(f"Upper bound of the collided cable (cable {common})" if common else "Upper bound")
     ax.grid(alpha=0.3)
     _event_legend(ax, runs)
+    return fig
+
+
+def bound_inset_window(t, upper, applied_t, applied, pad_s: float = 0.3) -> tuple[float, float, float, float] | None:
+    """(t0, t1, y0, y1) of the zoom where the applied tension [N] comes closest to the lowered
+    bound [N] (times [s]): the interval in which the bound is below its start value, padded, and
+    a tension range around the lowest bound and the applied tension there; None when the bound
+    never falls."""
+    upper = np.asarray(upper, dtype=float)
+    low = np.flatnonzero(upper < upper[0] - 1e-9) if upper.size else np.array([], dtype=int)
+    if low.size == 0:
+        return None
+    t0, t1 = float(t[low[0]]) - pad_s, float(t[low[-1]]) + pad_s
+    inside = (np.asarray(applied_t) >= t0) & (np.asarray(applied_t) <= t1)
+    floor = float(np.min(upper[low]))
+    values = np.concatenate(([floor], np.asarray(applied, dtype=float)[inside]))
+    near = values[values <= floor + 10.0]  # the part of the applied tension near the bound
+    y0, y1 = float(np.min(near)), float(np.max(near))
+    margin = max(0.5, 0.15 * (y1 - y0))
+    return t0, t1, y0 - margin, y1 + margin
+
+
+def _bound_inset(ax, runs: Sequence[Run], common: int | None) -> None:
+    """Inset: bound and applied tension near the bound (effects of ~1 N hidden on a 100 N axis)."""
+    window = None
+    for run in runs:
+        cable = run.metrics.get("collided_cable") or common
+        b, cs = run.data.bounds, run.data.cable_states
+        if cable is None or b.empty or cs.empty or cs["tension"].shape[1] < cable:
+            continue
+        window = bound_inset_window(b.t, b["upper"][:, cable - 1], cs.t, cs["tension"][:, cable - 1])
+        if window is not None:
+            break
+    if window is None:
+        return
+    t0, t1, y0, y1 = window
+    inset = ax.inset_axes([0.52, 0.38, 0.45, 0.5])
+    for line in list(ax.get_lines()):
+        inset.plot(line.get_xdata(), line.get_ydata(), color=line.get_color(), lw=line.get_linewidth(),
+                   ls=line.get_linestyle(), alpha=line.get_alpha())
+    inset.set_xlim(t0, t1)
+    inset.set_ylim(y0, y1)
+    inset.tick_params(labelsize=7)
+    inset.grid(alpha=0.3)
+    inset.set_title("near the lowered bound", fontsize=7)
+    ax.indicate_inset_zoom(inset, edgecolor="0.4")
+
+
+def fig_orientation(runs: Sequence[Run]):
+    """Roll, pitch, yaw [deg] of every run vs the reference orientation."""
+    fig, axes = _figure(3, 1, height=2.2)
+    for i, name in enumerate(("roll", "pitch", "yaw")):
+        ax = axes[i, 0]
+        for j, run in enumerate(runs):
+            s = run.data.state
+            if s.empty or s["pose"].shape[1] < 6:
+                continue
+            ax.plot(s.t, np.degrees(s["pose"][:, 3 + i]), color=run.color, lw=_overlay_width(j, len(runs)),
+                    label=run.label if i == 0 else None)
+        refs = [r for r in runs if not r.data.reference.empty and r.data.reference["pose"].shape[1] >= 6]
+        if refs:
+            ref = refs[0].data.reference
+            ax.plot(ref.t, np.degrees(ref["pose"][:, 3 + i]), "k--", lw=1.0, label="reference" if i == 0 else None)
+        _mark_events(ax, runs)
+        ax.set_ylabel(f"{name} [deg]")
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_title("Orientation tracking: ZYX angles of the platform vs the reference")
+    axes[-1, 0].set_xlabel("t [s]")
+    _event_legend(axes[0, 0], runs)
     return fig
 
 
@@ -315,6 +388,9 @@ FIGURES: tuple[FigureSpec, ...] = (
     FigureSpec("tracking", "Tracking of each controller",
                "Platform position x, y, z (/cdpr/state) against the reference (/cdpr/reference, dashed).",
                fig_tracking),
+    FigureSpec("orientation", "Orientation tracking",
+               "Platform roll, pitch, yaw (/cdpr/state euler_zyx, degrees) against the reference orientation "
+               "(/cdpr/reference, dashed).", fig_orientation),
     FigureSpec("errors", "Errors of RES-ISS-CLF-QP",
                "Position (mm) and orientation (deg, ZYX) error components eta[0:6] of the RES-ISS-CLF-QP runs "
                "(every run when there is none).", fig_errors),
@@ -575,6 +651,8 @@ def render_figures(runs: Sequence[Run], folder: Path) -> dict[str, Path]:
         fig = spec.make(runs)
         path = folder / f"{spec.name}.png"
         fig.savefig(path, format="png", dpi=DPI)
+        for fmt in VECTOR_FORMATS:  # for papers: the same figure as vector graphics
+            fig.savefig(folder / f"{spec.name}.{fmt}", format=fmt)
         paths[spec.name] = path
     return paths
 
