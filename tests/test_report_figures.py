@@ -23,7 +23,7 @@ def test_inset_window_of_a_synthetic_release():
     applied = np.where((t > 4.0) & (t < 7.0), 2.4, 30.0)
     t0, t1, y0, y1 = bound_inset_window(t, upper, t, applied)
     assert t0 == pytest.approx(4.01 - 0.3) and t1 == pytest.approx(6.99 + 0.3)
-    assert y0 < 1.0 and 2.4 < y1 < 10.0  # the bound and the applied tension near it, not the 30 N around
+    assert y0 < 1.0 and 2.4 < y1 < 7.0  # the bound and the applied tension near it, not the 30 N around
     assert bound_inset_window(t, np.full_like(t, 100.0), t, applied) is None
 
 

@@ -149,7 +149,7 @@ def bound_inset_window(t, upper, applied_t, applied, pad_s: float = 0.3) -> tupl
     inside = (np.asarray(applied_t) >= t0) & (np.asarray(applied_t) <= t1)
     floor = float(np.min(upper[low]))
     values = np.concatenate(([floor], np.asarray(applied, dtype=float)[inside]))
-    near = values[values <= floor + 10.0]  # the part of the applied tension near the bound
+    near = values[values <= floor + 5.0]  # the part of the applied tension near the bound
     y0, y1 = float(np.min(near)), float(np.max(near))
     margin = max(0.5, 0.15 * (y1 - y0))
     return t0, t1, y0 - margin, y1 + margin
@@ -169,7 +169,7 @@ def _bound_inset(ax, runs: Sequence[Run], common: int | None) -> None:
     if window is None:
         return
     t0, t1, y0, y1 = window
-    inset = ax.inset_axes([0.52, 0.38, 0.45, 0.5])
+    inset = ax.inset_axes([0.07, 0.3, 0.4, 0.5])  # left: the bound is flat at tau_max there, legend right
     for line in list(ax.get_lines()):
         inset.plot(line.get_xdata(), line.get_ydata(), color=line.get_color(), lw=line.get_linewidth(),
                    ls=line.get_linestyle(), alpha=line.get_alpha())
