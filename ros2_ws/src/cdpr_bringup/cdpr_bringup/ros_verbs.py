@@ -140,6 +140,17 @@ def parameter_value_to_python(value: Any) -> Any:
     return convert(value)
 
 
+def _like(current: Any, value: Any) -> Any:
+    """Integers given for a float (or float-array) parameter become floats, as `ros2 param set`
+    users expect ('2' for a double parameter)."""
+    if isinstance(current, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if isinstance(current, (list, tuple)) and current and all(isinstance(c, float) for c in current) \
+            and isinstance(value, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        return [float(v) for v in value]
+    return value
+
+
 def _cmd_param(args: argparse.Namespace) -> int:
     from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters, SetParameters
     from rclpy.parameter import Parameter
@@ -172,6 +183,9 @@ def _cmd_param(args: argparse.Namespace) -> int:
                 print("cdpr param set: VALUE is required", file=sys.stderr)
                 return 2
             value = yaml.safe_load(args.value)
+            current = call_service(node, GetParameters, f"{target}/get_parameters",
+                                   GetParameters.Request(names=[args.name]), args.timeout).values
+            value = _like(parameter_value_to_python(current[0]) if current else None, value)
             request = SetParameters.Request(parameters=[Parameter(args.name, value=value).to_parameter_msg()])
             result = call_service(node, SetParameters, f"{target}/set_parameters", request, args.timeout).results[0]
         except RuntimeError as exc:

@@ -27,6 +27,21 @@ def non_negative(value: Any) -> str | None:
     return None if ok else f"must be a number >= 0, got {value!r}"
 
 
+def finite_vector(size: int, minimum: float = 0.0, strict: bool = False) -> Check:
+    """Check: ``size`` finite numbers, each > minimum (strict) or >= minimum."""
+
+    def check(value: Any) -> str | None:
+        try:
+            values = [float(v) for v in value]
+        except (TypeError, ValueError):
+            return f"must be a list of {size} numbers, got {value!r}"
+        ok = len(values) == size and all(v == v and abs(v) != float("inf") for v in values)
+        ok = ok and all(v > minimum if strict else v >= minimum for v in values)
+        return None if ok else f"must be {size} finite numbers {'>' if strict else '>='} {minimum:g}, got {value!r}"
+
+    return check
+
+
 class DynamicParameters:
     """Dynamic parameters of one node: declare with a check and an apply callback."""
 

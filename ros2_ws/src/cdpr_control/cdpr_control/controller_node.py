@@ -40,7 +40,7 @@ from cdpr_common.messages import (
     NS_PER_S, bounds_from_msg, ns_to_stamp, seconds_to_ns, stamp_to_ns, state_from_msg,
     wrench_stamped_to_msg, wrench_to_msg,
 )
-from cdpr_common.dynamic_params import DynamicParameters, non_negative, positive
+from cdpr_common.dynamic_params import DynamicParameters, finite_vector, non_negative, positive
 from cdpr_common.lockstep import StampJoin
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos, sensor_subscriber_qos
 from cdpr_msgs.msg import ControllerStatus, PlatformReference, PlatformState, TensionBounds
@@ -124,6 +124,8 @@ class ControllerNode(CdprNode):
         self.controller = make_controller(name, self.robot, self.config)
         self.trajectory = Trajectory.from_scenario(self.scenario)
         self.control_period_ns = self.scenario.control_decimation * seconds_to_ns(self.scenario.plant_period)
+        if name == "pid":
+            self._declare_pid_gains()
         self._warn_sampling_limit(name)
 
         qos = publisher_qos()
@@ -154,6 +156,18 @@ class ControllerNode(CdprNode):
         self.start_diagnostics()
         self.get_logger().info(f"controller '{name}' ready: scenario '{self.scenario.name}', mode {self.mode}, "
                                f"config {self.config.source}")
+
+    def _declare_pid_gains(self) -> None:
+        """PID gains per axis (x, y, z, roll, pitch, yaw) as dynamic parameters pid.kp/ki/kd."""
+        from dataclasses import replace
+
+        for key, unit, strict in (("kp", "1/s^2", True), ("ki", "1/s^3", False), ("kd", "1/s", True)):
+            def apply(value, key=key) -> None:
+                self.controller.gains = replace(self.controller.gains, **{key: np.asarray(value, dtype=float)})
+
+            self.dynamic.declare(f"pid.{key}", [float(v) for v in getattr(self.controller.gains, key)],
+                                 f"PID gain {key} [{unit}] per axis x, y, z, roll, pitch, yaw (default: the control YAML).",
+                                 finite_vector(6, 0.0, strict), apply)
 
     def _trajectory_from(self, position: np.ndarray) -> Trajectory:
         """The scenario's trajectory re-started at rest at `position` [m]."""
