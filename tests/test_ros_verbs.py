@@ -6,6 +6,10 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
+
+import numpy as np
+import pytest
 
 from ros_harness import node_command, processes, ros_peer, spin_until
 
@@ -95,3 +99,62 @@ def test_estop_node_list_and_params():
         assert invalid.returncode == 1 and "max_state_age" in invalid.stderr and "positive" in invalid.stderr
         assert float(cdpr("param", "get", "/cdpr/controller", "max_state_age").stdout) == 0.08
         assert all(p.poll() is None for p in procs)
+
+
+def test_param_set_changes_a_pid_gain_in_a_running_controller():
+    """Against an independent closed form: at rest with a constant position error e_x and ki = 0,
+    the PID's force is m (-kp e_x) + gravity terms, so raising kp by dkp changes wrench_cmd.force.x
+    by -m dkp e_x."""
+    from geometry_msgs.msg import WrenchStamped
+
+    from cdpr_common.messages import bounds_to_msg, state_to_msg
+    from cdpr_common.node import publisher_qos
+    from cdpr_model.scenario import load_scenario
+    from cdpr_msgs.msg import PlatformState, TensionBounds
+
+    scenario = load_scenario("free")
+    robot = scenario.robot
+    controller = node_command("cdpr_control.controller_node", {"scenario": "free", "mode": "realtime",
+                                                               "controller": "pid", "start_delay": 1000.0})
+    with processes(controller) as procs, ros_peer("gain_probe") as (node, executor):
+        pub_state = node.create_publisher(PlatformState, "/cdpr/state", publisher_qos(10))
+        pub_bounds = node.create_publisher(TensionBounds, "/cdpr/tension_bounds", publisher_qos(10))
+        forces: list[tuple[int, float]] = []
+        node.create_subscription(WrenchStamped, "/cdpr/wrench_cmd",
+                                 lambda m: forces.append((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec,
+                                                          m.wrench.force.x)), 100)
+        offset = {"x": 0.0}
+
+        def publish() -> None:
+            stamp = time.time_ns()
+            state = np.zeros(12)
+            state[0:3] = scenario.start_position + np.array([offset["x"], 0.0, 0.0])
+            pub_bounds.publish(bounds_to_msg(robot.tension_min, robot.tension_max, stamp, 0, 0, 0.0))
+            pub_state.publish(state_to_msg(state, stamp))
+
+        node.create_timer(0.01, publish)
+        assert spin_until(executor, lambda: len(forces) > 5, 60, procs), "no wrench_cmd"
+        assert cdpr("param", "set", "/cdpr/controller", "pid.ki", "[0, 0, 0, 0, 0, 0]").returncode == 0
+        offset["x"] = 0.01  # the reference holds the first state's position (start_delay)
+
+        def settled_force(after_ns: int) -> float:
+            n = len(forces)
+            assert spin_until(executor, lambda: len([f for s, f in forces[n:] if s > after_ns]) >= 10, 60, procs)
+            return float(np.median([f for s, f in forces[n:] if s > after_ns][-5:]))
+
+        before = settled_force(time.time_ns())
+        kp = cdpr("param", "get", "/cdpr/controller", "pid.kp")
+        kp0 = yaml_list(kp.stdout)[0]
+        changed = cdpr("param", "set", "/cdpr/controller", "pid.kp", f"[{kp0 + 300}, {kp0 + 300}, {kp0 + 300}, 300, 300, 300]")
+        assert changed.returncode == 0, changed.stderr
+        after = settled_force(time.time_ns())
+        expected = -robot.mass * 300.0 * 0.01
+        assert after - before == pytest.approx(expected, rel=1e-3), (before, after, expected)
+        refused = cdpr("param", "set", "/cdpr/controller", "pid.kp", "[1, 2, 3]")
+        assert refused.returncode == 1 and "6 finite numbers" in refused.stderr
+
+
+def yaml_list(text: str) -> list[float]:
+    import yaml
+
+    return [float(v) for v in yaml.safe_load(text)]
