@@ -11,8 +11,8 @@ One line per check: ``PASS|FAIL|SKIP  <name>  <measured value>``; exit 0 only wh
 fails. Checks (``--skip`` takes a name or a group prefix, e.g. ``rate`` or ``rejection.nan``):
 
 - ``topics.state``, ``topics.cable_states``: one publisher with the contract type
-  (cdpr_msgs/msg/PlatformState, sensor_msgs/msg/JointState) and RELIABLE QoS (the stack's
-  subscriptions are reliable: a best-effort driver would never match them).
+  (cdpr_msgs/msg/PlatformState, sensor_msgs/msg/JointState), RELIABLE or BEST_EFFORT QoS (the
+  stack's realtime subscriptions of the measurements are best effort and match both).
   ``topics.tension_cmd``: the plant node subscribes cdpr_msgs/msg/CableTensions and nobody else
   publishes it. ``topics.sim/wrap``, ``topics.sim/external_wrench``: with ``--sim require``, or
   when present with ``--sim auto`` (the default). ``topics.mode``: the plant publishes no
@@ -355,9 +355,10 @@ class PlantChecker:
             return Check(name, False, f"{topic}: {len(pubs)} publishers ({who}); expected one plant")
         if types != [msgtype]:
             return Check(name, False, f"{topic}: type {', '.join(types)} (expected {msgtype})")
-        if pubs[0].qos_profile.reliability != ReliabilityPolicy.RELIABLE:
-            return Check(name, False, f"{topic}: {pubs[0].qos_profile.reliability.name} QoS (the stack subscribes RELIABLE)")
-        return Check(name, True, f"{topic} [{msgtype}] RELIABLE from {who}")
+        reliability = pubs[0].qos_profile.reliability
+        if reliability not in (ReliabilityPolicy.RELIABLE, ReliabilityPolicy.BEST_EFFORT):
+            return Check(name, False, f"{topic}: {reliability.name} QoS (the stack needs RELIABLE or BEST_EFFORT)")
+        return Check(name, True, f"{topic} [{msgtype}] {reliability.name} from {who}")
 
     def command_input_check(self) -> Check:
         topic = self.topic["tension_cmd"]
@@ -390,8 +391,12 @@ class PlantChecker:
         types = {"state": STATE_TYPE, "cable_states": CABLES_TYPE, **SIM_TOPICS}
         for name in names:
             self.samples[name] = Samples()
+            pubs = self.node.get_publishers_info_by_topic(self.topic[name])
+            best_effort = any(p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for p in pubs)
+            topic_qos = QoSProfile(history=qos.history, depth=qos.depth, durability=qos.durability,
+                                   reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else qos.reliability)
             self.node.create_subscription(message_class(types[name]), self.topic[name],
-                                          lambda msg, n=name: self._on_message(n, msg), qos)
+                                          lambda msg, n=name: self._on_message(n, msg), topic_qos)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 100)
         self.publisher = self.node.create_publisher(message_class(COMMAND_TYPE), self.topic["tension_cmd"], QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
