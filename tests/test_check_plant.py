@@ -98,6 +98,7 @@ BROKEN_CASES = {
     "rate50": {"rate.state", "rate.cable_states"},
     "frame": {"frame.state", "frame.cable_states"},
     "nan": {"rejection.wrong_size", "rejection.nan"},
+    "sensordata": set(),  # best-effort measurements (sensor-data profile): conformant (issue 15)
 }
 
 

@@ -13,6 +13,8 @@ Faults:
 - none:    contract-conformant.
 - rate50:  publishes state and cable_states at 50 Hz.
 - frame:   header.frame_id 'map' instead of 'world'.
+- sensordata: contract-conformant, state and cable_states published best effort + volatile
+           (the sensor-data profile of many drivers; the stack accepts it).
 - nan:     applies every command, including non-finite and wrong-size ones (resized), and
            counts no rejection.
 """
@@ -32,7 +34,7 @@ from cdpr_model.kinematics import straight_cables, straight_wrench_matrix, ancho
 from cdpr_model.scenario import load_scenario
 from cdpr_msgs.msg import CableTensions
 
-FAULTS = ("none", "rate50", "frame", "nan")
+FAULTS = ("none", "rate50", "frame", "nan", "sensordata")
 
 
 class BrokenPlant(CdprNode):
@@ -57,6 +59,10 @@ class BrokenPlant(CdprNode):
         self.last_command = -1e9
         self.frame = "map" if fault == "frame" else "world"
         qos = publisher_qos()
+        if fault == "sensordata":
+            from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+            qos.reliability, qos.durability = ReliabilityPolicy.BEST_EFFORT, DurabilityPolicy.VOLATILE
         self.pub_state = self.create_publisher(type(state_to_msg(self.state, 0)), "state", qos)
         self.pub_cables = self.create_publisher(JointState, "cable_states", qos)
         self.create_subscription(CableTensions, "tension_cmd", self.on_command, subscriber_qos("realtime"))
