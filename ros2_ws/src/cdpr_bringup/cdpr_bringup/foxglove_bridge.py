@@ -52,7 +52,8 @@ class FoxgloveBridge(CdprNode):
         self._foxglove = foxglove
         host = str(self.declare("host", "127.0.0.1", "Address the WebSocket server listens on."))
         port = int(self.declare("port", DEFAULT_PORT, "TCP port of the WebSocket server (0 = chosen by the OS)."))
-        topics = self.declare("topics", BRIDGE_TOPICS, "Topics to bridge (relative names resolve in the node namespace).")
+        topics = self.declare("topics", BRIDGE_TOPICS,
+                              "Topics to bridge (relative names resolve in the node namespace).")
         self.all_topics = bool(self.declare("all_topics", False, "Also bridge every other topic of the graph."))
         period = self.positive("discovery_period", 0.5, "Period [s] of the graph poll for new topics.")
         if not 0 <= port <= 65535:

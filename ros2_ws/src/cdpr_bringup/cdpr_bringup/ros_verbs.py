@@ -52,8 +52,8 @@ def _cmd_move(args: argparse.Namespace) -> int:
         while not client.server_is_ready() and time.monotonic() < deadline:
             node.executor.spin_once(timeout_sec=0.05)
         if not client.server_is_ready():
-            print(f"cdpr move: no MoveTo server at {_join(args.namespace, 'move_to')} (a realtime controller serves it)",
-                  file=sys.stderr)
+            server = _join(args.namespace, "move_to")
+            print(f"cdpr move: no MoveTo server at {server} (a realtime controller serves it)", file=sys.stderr)
             return 2
 
         def on_feedback(msg: Any) -> None:
@@ -67,8 +67,8 @@ def _cmd_move(args: argparse.Namespace) -> int:
             return 1
         handle = sent.result()
         if not handle.accepted:
-            print("cdpr move: goal rejected (the controller's log and /diagnostics goal.last_rejection give the reason)",
-                  file=sys.stderr)
+            print("cdpr move: goal rejected (the controller's log and /diagnostics goal.last_rejection give "
+                  "the reason)", file=sys.stderr)
             return 1
         result = handle.get_result_async()
         try:

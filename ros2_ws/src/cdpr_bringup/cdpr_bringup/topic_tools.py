@@ -294,7 +294,8 @@ def newest_samples(node: Any, cls: Any, topic: str, qos: Any, count: int, latche
 
     history: deque = deque(maxlen=count)
     live: list = []
-    latched = QoSProfile(history=qos.history, depth=max(count, 1), reliability=qos.reliability, durability=qos.durability)
+    latched = QoSProfile(history=qos.history, depth=max(count, 1), reliability=qos.reliability,
+                         durability=qos.durability)
     volatile = QoSProfile(history=qos.history, depth=max(count, 10), reliability=qos.reliability,
                           durability=DurabilityPolicy.VOLATILE)
     sub_history = node.create_subscription(cls, topic, lambda m: history.append(m), latched)

@@ -35,7 +35,8 @@ def _nodes(context, *_args, **_kwargs):
                     parameters=[str(spec.params_file)], output="screen")
         actions.append(node)
         if spec.name == "plant":
-            actions.append(RegisterEventHandler(OnProcessExit(target_action=node, on_exit=[EmitEvent(event=Shutdown())])))
+            on_exit = OnProcessExit(target_action=node, on_exit=[EmitEvent(event=Shutdown())])
+            actions.append(RegisterEventHandler(on_exit))
     return actions
 
 
