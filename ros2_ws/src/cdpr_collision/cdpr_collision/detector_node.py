@@ -32,7 +32,7 @@ from cdpr_common.messages import (
     state_from_msg,
 )
 from cdpr_common.policy import InputPolicy
-from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
+from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, sensor_subscriber_qos
 from cdpr_msgs.msg import CollisionEvent, PlatformState
 
 from .detector import (
@@ -113,7 +113,7 @@ class CollisionDetectorNode(CdprNode):
         self.config = declare_config(self, DetectorConfig, "detector")
         self.detector = CollisionDetector(self.robot, self.config)
         self.pub = self.create_publisher(CollisionEvent, topics.COLLISION, publisher_qos())
-        qos = subscriber_qos(self.mode)
+        qos = sensor_subscriber_qos(self.mode)
         self.create_subscription(PlatformState, topics.STATE, self.on_state, qos)
         self.create_subscription(JointState, topics.CABLE_STATES, self.on_cables, qos)
         # both modes pair state and cable_states by exact stamp (a pose paired with lengths of another

@@ -23,7 +23,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from cdpr_common import topics
 from cdpr_common.messages import bounds_to_msg, stamp_to_ns, state_from_msg
 from cdpr_common.policy import InputPolicy
-from cdpr_common.node import CdprNode, publisher_qos, run_node, subscriber_qos
+from cdpr_common.node import CdprNode, publisher_qos, run_node, sensor_subscriber_qos, subscriber_qos
 from cdpr_msgs.msg import CollisionEvent, PlatformState, TensionBounds
 
 from .bounds import PHASE_NAMES, ManagerConfig, TensionBoundManager
@@ -46,7 +46,7 @@ class TensionManagerNode(CdprNode):
         self.pub = self.create_publisher(TensionBounds, topics.TENSION_BOUNDS, publisher_qos())
         qos = subscriber_qos(self.mode)
         self.create_subscription(CollisionEvent, topics.COLLISION, self.on_collision, qos)
-        self.create_subscription(PlatformState, topics.STATE, self.on_state, qos)
+        self.create_subscription(PlatformState, topics.STATE, self.on_state, sensor_subscriber_qos(self.mode))
         self.last_ns = -1
         self.last_detection = DetectionOutput.none(self.m)
         self.last_state = np.concatenate((self.scenario.start_position, self.scenario.start_orientation, np.zeros(6)))

@@ -23,6 +23,7 @@ CONTROLLER_STATUS = "controller_status"  # cdpr_msgs/ControllerStatus, control r
 TENSION_CMD = "tension_cmd"              # cdpr_msgs/CableTensions, control rate
 SIM_WRAP = "sim/wrap"                    # cdpr_msgs/WrapState (simulation ground truth)
 SIM_EXTERNAL_WRENCH = "sim/external_wrench"  # geometry_msgs/WrenchStamped (ground truth)
+POSE = "pose"                            # geometry_msgs/PoseStamped, the platform pose for RViz/Foxglove
 MARKERS = "markers"                      # visualization_msgs/MarkerArray
 EMERGENCY_STOP = "emergency_stop"        # std_msgs/Bool topic and std_srvs/SetBool service
 CLOCK = "/clock"                         # rosgraph_msgs/Clock (lockstep sim time)
@@ -31,6 +32,7 @@ DIAGNOSTICS = "/diagnostics"             # diagnostic_msgs/DiagnosticArray
 # Recorded topics -> message type (None: recorded with whatever type the publisher offers).
 MESSAGE_TYPES: dict[str, str | None] = {
     STATE: "cdpr_msgs/msg/PlatformState",
+    POSE: "geometry_msgs/msg/PoseStamped",
     CABLE_STATES: "sensor_msgs/msg/JointState",
     REFERENCE: "cdpr_msgs/msg/PlatformReference",
     WRENCH_CMD: "geometry_msgs/msg/WrenchStamped",

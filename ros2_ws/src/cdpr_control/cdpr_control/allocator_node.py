@@ -30,7 +30,7 @@ from cdpr_common.messages import (
     bounds_from_msg, seconds_to_ns, stamp_to_ns, state_from_msg, tensions_to_msg, wrench_from_msg,
 )
 from cdpr_common.policy import InputPolicy
-from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
+from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, sensor_subscriber_qos, subscriber_qos
 from cdpr_msgs.msg import CableTensions, PlatformState, TensionBounds
 
 from .allocator import TensionAllocator
@@ -60,7 +60,7 @@ class AllocatorNode(CdprNode):
         self.allocator = TensionAllocator(config.allocator)
         self.pub_tensions = self.create_publisher(CableTensions, topics.TENSION_CMD, publisher_qos())
         sub_qos = subscriber_qos(self.mode)
-        self.create_subscription(PlatformState, topics.STATE, self.on_state, sub_qos)
+        self.create_subscription(PlatformState, topics.STATE, self.on_state, sensor_subscriber_qos(self.mode))
         self.create_subscription(TensionBounds, topics.TENSION_BOUNDS, self.on_bounds, sub_qos)
         self.create_subscription(WrenchStamped, topics.WRENCH_CMD, self.on_wrench, sub_qos)
         # lockstep: state, bounds and wrench_cmd of one stamp; realtime: on each wrench_cmd, the state of

@@ -282,7 +282,39 @@ def _resolve_class(node: Any, args: argparse.Namespace) -> tuple[str, Any]:
         return topic, None
 
 
+def newest_samples(node: Any, cls: Any, topic: str, qos: Any, count: int, latched_wait: float,
+                   timeout: float | None, deliver: Any) -> None:
+    """Deliver the ``count`` newest samples of a topic with transient-local publishers (not the
+    oldest of their backlog, which a transient-local subscription receives first): the next
+    ``count`` live samples (volatile subscription) or, when none arrives within ``latched_wait``
+    [s] (a latched topic, a stopped publisher), the newest ``count`` of the publishers' history."""
+    from collections import deque
+
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+
+    history: deque = deque(maxlen=count)
+    live: list = []
+    latched = QoSProfile(history=qos.history, depth=max(count, 1), reliability=qos.reliability,
+                         durability=qos.durability)
+    volatile = QoSProfile(history=qos.history, depth=max(count, 10), reliability=qos.reliability,
+                          durability=DurabilityPolicy.VOLATILE)
+    sub_history = node.create_subscription(cls, topic, lambda m: history.append(m), latched)
+    sub_live = node.create_subscription(cls, topic, lambda m: live.append(m), volatile)
+    deadline = math.inf if timeout is None else time.monotonic() + timeout
+    latched_deadline = time.monotonic() + latched_wait
+    while len(live) < count and time.monotonic() < deadline:
+        if not live and history and time.monotonic() > latched_deadline:
+            break
+        spin_once(node, 0.05)
+    node.destroy_subscription(sub_history)
+    node.destroy_subscription(sub_live)
+    for msg in (live[:count] if len(live) >= count or not history else list(history)):
+        deliver(msg)
+
+
 def cmd_echo(args: argparse.Namespace) -> int:
+    from rclpy.qos import DurabilityPolicy
+
     count = 1 if args.once else args.count
     with cli_node("topic_echo", _ros_args(args)) as node:
         topic, cls = _resolve_class(node, args)
@@ -303,7 +335,11 @@ def cmd_echo(args: argparse.Namespace) -> int:
             print(text)
             print("---", flush=True)
 
-        node.create_subscription(cls, topic, on_message, _subscription_qos(node, topic, args))
+        qos = _subscription_qos(node, topic, args)
+        if count is not None and qos.durability == DurabilityPolicy.TRANSIENT_LOCAL:
+            newest_samples(node, cls, topic, qos, count, args.latched_wait, args.timeout, on_message)
+        else:
+            node.create_subscription(cls, topic, on_message, qos)
         try:
             spin_until(node, lambda: received["error"] is not None or (count is not None and received["n"] >= count),
                        args.timeout)
@@ -316,6 +352,61 @@ def cmd_echo(args: argparse.Namespace) -> int:
             print(f"[ERROR] received {received['n']} of {count} messages on {topic} within {args.timeout} s",
                   file=sys.stderr)
             return 1
+    return 0
+
+
+def fill_message(message: Any, values: Any, path: str = "") -> Any:
+    """Set the fields of ``message`` from a (nested) dict of plain values; ValueError naming the
+    field for an unknown field or a value of the wrong type."""
+    if not isinstance(values, dict):
+        raise ValueError(f"{path or 'message'}: expected a mapping of field names, got {values!r}")
+    fields = message.get_fields_and_field_types()
+    for name, value in values.items():
+        where = f"{path}.{name}" if path else str(name)
+        if name not in fields:
+            raise ValueError(f"{where}: no such field (fields: {', '.join(fields)})")
+        current = getattr(message, name)
+        if hasattr(current, "get_fields_and_field_types"):
+            fill_message(current, value, where)
+            continue
+        try:
+            setattr(message, name, value)
+        except (TypeError, AssertionError, ValueError) as exc:
+            raise ValueError(f"{where}: {value!r} does not fit type {fields[name]} ({exc})") from None
+    return message
+
+
+def cmd_pub(args: argparse.Namespace) -> int:
+    """Publish a message given as YAML (e.g. '{data: true}') --times N at --rate Hz, after the
+    first subscriber matched (at most --spin-time s); reliable + transient-local, depth 10."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    try:
+        cls = message_class(args.message_type)
+        message = fill_message(cls(), yaml.safe_load(args.values) if args.values else {})
+    except (ValueError, yaml.YAMLError) as exc:
+        print(f"[ERROR] {exc}", file=sys.stderr)
+        return 2
+    times = 1 if args.once else args.times
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    with cli_node("topic_pub", _ros_args(args)) as node:
+        topic = node.resolve_topic_name(args.topic)
+        pub = node.create_publisher(cls, topic, qos)
+        spin_until(node, lambda: pub.get_subscription_count() > 0, args.spin_time)
+        if pub.get_subscription_count() == 0:
+            print(f"WARNING: no subscriber of {topic} after {args.spin_time:g} s; publishing anyway", file=sys.stderr)
+        k = 0
+        try:
+            while times is None or k < times:
+                pub.publish(message)
+                k += 1
+                print(f"publishing #{k}: {to_yaml(message_to_ordered(message))}", flush=True)
+                if times is None or k < times:
+                    spin_for(node, 1.0 / args.rate)
+            spin_for(node, 0.2)  # reliable delivery of the last sample before the node goes
+        except KeyboardInterrupt:
+            return 0
     return 0
 
 
@@ -393,11 +484,24 @@ def add_topic_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("message_type", nargs="?", help="type 'pkg/msg/Name' (default: from the graph)")
     p.add_argument("--once", action="store_true", help="print the first message and exit")
     p.add_argument("--count", type=int, default=None, help="exit after N messages")
+    p.add_argument("--latched-wait", type=float, default=1.0,
+                   help="--once/--count on a transient-local topic: the newest live samples, or after this long [s] "
+                        "without one the newest of the publishers' history (default 1)")
     p.add_argument("--field", default=None, help="print only this field, e.g. header.stamp or pose.position.x")
     p.add_argument("--timeout", type=float, default=None, help="give up after this many seconds (exit 1)")
     _common(p)
     _qos_options(p)
     p.set_defaults(func=cmd_echo)
+
+    p = verbs.add_parser("pub", help="publish a message given as YAML")
+    p.add_argument("topic")
+    p.add_argument("message_type", help="type 'pkg/msg/Name', e.g. std_msgs/msg/Bool")
+    p.add_argument("values", nargs="?", default="", help="field values as YAML, e.g. '{data: true}'")
+    p.add_argument("--once", action="store_true", help="publish once and exit")
+    p.add_argument("--times", "-t", type=int, default=None, help="publish N times and exit (default: until Ctrl-C)")
+    p.add_argument("--rate", "-r", type=float, default=1.0, help="publishing rate [Hz] (default 1)")
+    _common(p)
+    p.set_defaults(func=cmd_pub)
 
     p = verbs.add_parser("hz", help="print the average publishing rate")
     p.add_argument("topic")
