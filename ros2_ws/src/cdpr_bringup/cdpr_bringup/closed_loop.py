@@ -19,7 +19,10 @@ from cdpr_control.allocator import TensionAllocator
 from cdpr_control.controllers import control_tick, load_control_config, make_controller
 from cdpr_control.trajectory import Trajectory
 from cdpr_model.scenario import Scenario
+from cdpr_sim.sensing import SensingConfig, SensingModel, sensing_config_from_dict
 from cdpr_sim.simulator import PlantConfig, PlantSimulator
+
+from .sensed_loop import SensedFrontEnd
 
 NS_PER_S = 1_000_000_000
 
@@ -61,7 +64,8 @@ class ClosedLoop:
 
     def __init__(self, scenario: Scenario, controller: str = "res_iss_clf_qp", management: bool = True,
                  plant_config: PlantConfig = PlantConfig(), control_config=None,
-                 detector_config: DetectorConfig | None = None, manager_config: ManagerConfig | None = None) -> None:
+                 detector_config: DetectorConfig | None = None, manager_config: ManagerConfig | None = None,
+                 sensing: SensingConfig | None = None) -> None:
         self.scenario = scenario
         robot = scenario.robot
         self.plant = PlantSimulator(scenario, plant_config)
@@ -74,6 +78,9 @@ class ClosedLoop:
         self.management = management
         self.period_ns = int(round(scenario.plant_period * NS_PER_S))
         self.command = self.plant.hold_tensions()
+        self.sensing = sensing if sensing is not None else sensing_config_from_dict(scenario.sensing)
+        self.front_end = (SensedFrontEnd(scenario, self.sensing, detector_config or DetectorConfig.load(None))
+                          if self.sensing.estimated else None)
 
     def bounds(self, t: float, detection, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         out: BoundsOutput = self.manager.update(t, detection, state)
@@ -88,8 +95,11 @@ class ClosedLoop:
         dec = self.scenario.control_decimation
         for k in range(steps + 1):
             t = (k * self.period_ns) / NS_PER_S
-            meas = self.plant.measure()
-            detection = self.detector.update(t, meas.state, meas.lengths, meas.length_rates, meas.tensions)
+            if self.front_end is None:
+                meas = self.plant.measure()
+                detection = self.detector.update(t, meas.state, meas.lengths, meas.length_rates, meas.tensions)
+            else:  # estimated pose: sensor models -> state estimator -> detection on the estimate
+                meas, detection = self.front_end.step(k, t, self.plant)
             lower, upper = self.bounds(t, detection, meas.state)
             rec.time.append(t)
             rec.state.append(meas.state)

@@ -466,6 +466,11 @@ class CollisionDetector:
             contact_cables=tuple(contacts), onset_thresholds=onset_thr, mass_estimate=self.mass,
         )
 
+    @property
+    def wrench_contact(self) -> tuple[bool, int, float]:
+        """(active, kind, onset [s]) of the wrench channel (platform contact / payload)."""
+        return self._wrench_active, self._wrench_kind, self._wrench_onset
+
     def hold(self, stamp: float) -> DetectionOutput | None:
         """The last decision re-stamped (for a step whose inputs were rejected); None before any step."""
         if self._last_stamp is None:

@@ -16,6 +16,7 @@ import numpy as np
 import yaml
 
 GRAVITY = 9.81  # m/s^2, DESIGN section 2
+DEFAULT_CABLE_STIFFNESS_EA = 1.0e5  # N, axial stiffness E A of a cable when the description gives none
 
 
 class DescriptionError(ValueError):
@@ -31,6 +32,9 @@ class RobotDescription:
     mass: platform mass [kg]. inertia: (3, 3) body-frame inertia about the reference point [kg m^2].
     tension_min / tension_max: (m,) tension limits [N]. pulley_radius: swivel pulley radius [m]
     (only 0 = fixed exit points is accepted: the pulley geometry is not modelled). gravity: [m/s^2].
+    cable_stiffness_ea: (m,) axial stiffness E A of each cable [N] (strain = tension / EA; default
+    1e5 N, a 1.5-2 mm Dyneema-type cable); used by the sensing models and the state estimator only
+    (the plant's dynamics keep the cables inelastic, DESIGN section 4).
     """
 
     name: str
@@ -46,6 +50,7 @@ class RobotDescription:
     home_position: np.ndarray = field(default_factory=lambda: np.zeros(3))
     frame_bounds: np.ndarray = field(default_factory=lambda: np.zeros((3, 2)))
     source: str = ""
+    cable_stiffness_ea: np.ndarray = field(default_factory=lambda: np.full(8, DEFAULT_CABLE_STIFFNESS_EA))
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "inverse_inertia", np.linalg.inv(self.inertia))
@@ -136,6 +141,9 @@ def description_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Ro
              "swivel-pulley exit geometry is not modelled by this stack; set 0 (fixed exit points A_i)")
     gravity = float(merged.get("gravity", GRAVITY))
     _require(np.isfinite(gravity) and gravity >= 0, "gravity", "must be >= 0 m/s^2")
+    stiffness = _per_cable(merged.get("cable_stiffness_ea", DEFAULT_CABLE_STIFFNESS_EA), m, "cable_stiffness_ea")
+    _require(bool(np.all(stiffness > 0)), "cable_stiffness_ea",
+             "must be > 0 N (axial stiffness E*A of each cable; the default is 1e5 N)")
     frame = merged.get("frame") or {}
     bounds = np.array([frame.get(k, [0.0, 0.0]) for k in ("x", "y", "z")], dtype=float)
     return RobotDescription(
@@ -152,6 +160,7 @@ def description_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Ro
         home_position=np.asarray(merged.get("home_position", [0.0, 0.0, 0.0]), dtype=float),
         frame_bounds=bounds,
         source=source,
+        cable_stiffness_ea=stiffness,
     )
 
 

@@ -7,7 +7,7 @@ Bundled scenarios: reference, withdraw, push, free (cdpr_model/config/scenarios)
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -117,6 +117,7 @@ class Scenario:
     push: PushSpec | None
     payload_mass: float | None
     source: str = ""
+    sensing: Mapping[str, Any] = field(default_factory=dict)  # raw `sensing` section (cdpr_sim.sensing validates)
 
     @property
     def plant_period(self) -> float:
@@ -179,6 +180,14 @@ def _push(raw: Mapping[str, Any] | None) -> PushSpec | None:
     )
 
 
+def _sensing_section(raw: Any) -> dict:
+    if raw is None:
+        return {}
+    if not isinstance(raw, Mapping):
+        raise _fail("sensing", "must be a mapping (mode: ideal|realistic|realistic_tracker, sensor parameters)")
+    return dict(raw)
+
+
 def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: Path | None = None) -> Scenario:
     """Validate a parsed scenario mapping."""
     if not isinstance(data, Mapping):
@@ -224,6 +233,7 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir
         push=_push(data.get("push")),
         payload_mass=None if payload is None else _positive(payload, "payload_mass"),
         source=source,
+        sensing=_sensing_section(data.get("sensing")),
     )
 
 

@@ -40,3 +40,4 @@ assumed:
 # Description fields read by cdpr_model.load_description (values from `assumed` above apply):
 pulley_radius: 0.0                           # m, fixed exit points (published data give exit points only; > 0 is refused)
 gravity: 9.81                                # m/s^2
+cable_stiffness_ea: 1.0e5                    # N, axial stiffness E*A per cable (assumed; sensing models and estimator only)

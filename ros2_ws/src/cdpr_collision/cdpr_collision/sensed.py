@@ -1,0 +1,55 @@
+"""Detection on an estimated pose (pure numpy): the state estimator's outputs feed the signature
+detector (cable contact, cable identity) and the wrench channel of CollisionDetector (platform
+contact / payload, from the measured tensions against the dynamics at the estimated pose and
+acceleration). Used by the in-process loop and by the detector node when the pose is estimated.
+
+Composition: a cable contact found by the signature detector has priority (kind CABLE, its cable);
+otherwise the kind of the wrench channel (PLATFORM / PAYLOAD) when that channel is active; the
+per-cable length channel of CollisionDetector is not used (with an FK pose its residuals are the
+null-space projections, which flag the wrong cables).
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from cdpr_model.description import RobotDescription
+
+from .detector import KIND_CABLE, KIND_NONE, CollisionDetector, DetectionOutput, DetectorConfig
+from .estimation import Estimate
+from .signature import SignatureConfig, SignatureDetector, SignatureOutput
+
+
+class EstimatedPoseDetector:
+    """CollisionDetector's wrench channel + SignatureDetector; update() per estimator output."""
+
+    def __init__(self, robot: RobotDescription, detector_config: DetectorConfig, signature_config: SignatureConfig) -> None:
+        self.wrench_detector = CollisionDetector(robot, detector_config)
+        self.signature = SignatureDetector(robot, signature_config)
+        self.last_signature: SignatureOutput | None = None
+        self._onset = 0.0
+        self._end = 0.0
+        self._in_collision = False
+
+    def update(self, estimate: Estimate, lengths: np.ndarray, rates: np.ndarray, tensions: np.ndarray) -> DetectionOutput:
+        """lengths/rates: stretch-compensated (geometric) [m], [m/s]; tensions measured [N]."""
+        base = self.wrench_detector.update(estimate.stamp, estimate.state, lengths, rates, tensions)
+        tracker = None if np.isnan(estimate.tracker_stamp) else estimate.tracker_innovation
+        sig = self.signature.update(estimate.stamp, estimate.fk_pose, estimate.residual, tracker)
+        self.last_signature = sig
+        wrench_active, wrench_kind, wrench_onset = self.wrench_detector.wrench_contact
+        if sig.cable:
+            kind, cable, onset = KIND_CABLE, sig.cable, sig.onset
+        elif wrench_active:
+            kind, cable, onset = wrench_kind, 0, wrench_onset
+        else:
+            kind, cable, onset = KIND_NONE, 0, None
+        in_collision = kind != KIND_NONE
+        if in_collision:
+            self._onset, self._end = onset, 0.0
+        elif self._in_collision:
+            self._end = estimate.stamp
+        self._in_collision = in_collision
+        return replace(base, in_collision=in_collision, cable=cable, kind=kind, onset=self._onset, end=self._end,
+                       residual=estimate.residual, contact_cables=(cable,) if cable else ())
