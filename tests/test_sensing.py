@@ -188,3 +188,70 @@ def test_tracker_fusion_removes_a_constant_fk_bias(robot):
     fk_error = np.linalg.norm(est.fk_pose[:3] - pose[:3])
     assert fk_error > 2e-4
     assert np.linalg.norm(est.state[:3] - pose[:3]) < 1e-3 * fk_error
+
+
+# ---- closed loop in-process (the same functions as the lockstep ROS graph) -------------------------
+def sensed_run(name: str, mode: str, seed: int):
+    from cdpr_bringup.closed_loop import ClosedLoop
+
+    scenario = load_scenario(name)
+    return ClosedLoop(scenario, "res_iss_clf_qp", sensing=sensing_config_from_dict({"seed": seed}, mode)).run().arrays()
+
+
+def first_flag(rec, cable=None):
+    flagged = rec["in_collision"] & (rec["collision_kind"] == 1)
+    if cable is not None:
+        flagged &= rec["collision_cable"] == cable
+    idx = np.flatnonzero(flagged)
+    return rec["time"][idx[0]] if idx.size else None
+
+
+@pytest.mark.slow
+def test_detection_with_tracker_over_seeds_is_right_and_deterministic():
+    """realistic_tracker on `reference`: cable 2 flagged within 100 ms of the geometric onset, no
+    other cable ever flagged, for 3 seeds; a seed repeated gives the same run."""
+    for seed in range(3):
+        rec = sensed_run("reference", "realistic_tracker", seed)
+        onset = rec["time"][np.argmax(rec["wrapped"][:, 1])]
+        detected = first_flag(rec, 2)
+        assert detected is not None and 0.0 <= detected - onset <= 0.100 + 1e-9, (seed, detected, onset)
+        flagged = rec["in_collision"] & (rec["collision_kind"] == 1)
+        assert set(rec["collision_cable"][flagged].tolist()) == {2}
+    again = sensed_run("reference", "realistic_tracker", 2)
+    np.testing.assert_array_equal(again["state"], rec["state"])
+    np.testing.assert_array_equal(again["collision_cable"], rec["collision_cable"])
+
+
+@pytest.mark.slow
+def test_free_run_estimator_error_and_no_flag():
+    """realistic on `free`: estimator RMS against the plant's truth <= 0.5 mm and 0.05 deg, and no
+    cable flagged."""
+    for seed in range(2):
+        rec = sensed_run("free", "realistic", seed)
+        error = rec["state"][:, :6] - rec["true_state"][:, :6]
+        assert np.sqrt(np.mean(np.sum(error[:, :3] ** 2, axis=1))) <= 5e-4
+        assert math.degrees(np.sqrt(np.mean(np.sum(error[:, 3:] ** 2, axis=1)))) <= 0.05
+        assert first_flag(rec) is None
+
+
+@pytest.mark.slow
+def test_fk_only_cannot_tell_cable_2_from_cable_6():
+    """realistic (no tracker) on `reference`: a contact is detected, but with lengths alone the
+    signatures of cables 2 and 6 are parallel (test_null_space_projection_of_cable_2_at_4_64s), so
+    the flagged cable is one of the pair {2, 6}: the identity is physically ambiguous."""
+    rec = sensed_run("reference", "realistic", 0)
+    onset = rec["time"][np.argmax(rec["wrapped"][:, 1])]
+    detected = first_flag(rec)
+    assert detected is not None and detected - onset <= 0.150
+    flagged = rec["in_collision"] & (rec["collision_kind"] == 1)
+    assert set(rec["collision_cable"][flagged].tolist()) <= {2, 6}
+
+
+def test_ideal_sensing_is_the_default_and_unchanged():
+    """Without a sensing section the loop is today's: no front end, measured = true state."""
+    from cdpr_bringup.closed_loop import ClosedLoop
+
+    loop = ClosedLoop(load_scenario("reference"), "res_iss_clf_qp")
+    assert loop.front_end is None
+    rec = loop.run(30).arrays()
+    np.testing.assert_array_equal(rec["state"], rec["true_state"])

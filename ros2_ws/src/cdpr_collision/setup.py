@@ -21,6 +21,7 @@ setup(
         'console_scripts': [
             'collision_detector = cdpr_collision.detector_node:main',
             'tension_manager = cdpr_collision.manager_node:main',
+            'state_estimator = cdpr_collision.estimator_node:main',
         ],
     },
 )

@@ -15,6 +15,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/CollisionEvent.msg"
   "msg/ControllerStatus.msg"
   "msg/WrapState.msg"
+  "msg/StateEstimate.msg"
   DEPENDENCIES std_msgs geometry_msgs builtin_interfaces
 )
 

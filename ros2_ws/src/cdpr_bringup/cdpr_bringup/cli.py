@@ -37,7 +37,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         node_params.setdefault(node, {})[name] = value
     options = RunOptions(scenario=args.scenario, controller=args.controller, management=args.management == "on",
                          mode=args.mode, out=out, duration=args.duration, node_params=node_params,
-                         progress=not args.quiet, metrics=not args.no_metrics)
+                         progress=not args.quiet, metrics=not args.no_metrics, sensing=args.sensing)
     try:
         code = run(options)
     except (RunError, DescriptionError) as exc:
@@ -70,6 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--mode", default="lockstep", choices=["lockstep", "realtime"])
     run.add_argument("--out", help="run directory (default runs/<UTC time>/<scenario>_<controller>_<management>)")
     run.add_argument("--duration", type=float, help="override the scenario duration [s]")
+    run.add_argument("--sensing", choices=["ideal", "realistic", "realistic_tracker"],
+                     help="sensor models: ideal = exact state (default unless the scenario's `sensing` says otherwise); "
+                          "realistic* = encoders/winch tensions (+ tracker), pose by the state_estimator node")
     run.add_argument("--param", type=_parse_param, action="append", metavar="NODE:NAME=VALUE",
                      help="extra node parameter, e.g. plant:sensors.length_std=1e-4 (repeatable)")
     run.add_argument("--quiet", action="store_true", help="no progress line")

@@ -33,6 +33,7 @@ NODES = (
     ("allocator", "cdpr_control.allocator_node"),
     ("plant", "cdpr_sim.plant_node"),
 )
+ESTIMATOR = ("state_estimator", "cdpr_collision.estimator_node")  # started first when the pose is estimated
 STATE_SUBSCRIBERS = ("recorder", "collision_detector", "tension_manager", "controller", "allocator")
 EXIT_INTERRUPTED = 130
 
@@ -55,6 +56,19 @@ class RunOptions:
     progress: bool = True
     start_timeout: float = 60.0
     metrics: bool = True
+    sensing: str | None = None  # ideal | realistic | realistic_tracker; None = the scenario's `sensing` section
+
+
+def sensing_mode(options: RunOptions, scenario_file: str) -> str:
+    """The run's sensing mode (validated): --sensing, else the scenario's, else ideal."""
+    from cdpr_sim.sensing import sensing_config_from_dict
+
+    return sensing_config_from_dict(load_scenario(scenario_file).sensing, options.sensing).mode
+
+
+def run_nodes(options: RunOptions, scenario_file: str) -> tuple[tuple[str, str], ...]:
+    """(name, module) of the run's nodes in start order (the plant last)."""
+    return ((ESTIMATOR,) if sensing_mode(options, scenario_file) != "ideal" else ()) + NODES
 
 
 def _params_file(path: Path, params: dict[str, Any]) -> Path:
@@ -66,11 +80,17 @@ def node_parameters(options: RunOptions, scenario_file: str) -> dict[str, dict[s
     """Parameters of every node for this run."""
     lockstep = options.mode == "lockstep"
     common = {"scenario": scenario_file, "mode": options.mode, "use_sim_time": lockstep}
-    params = {name: dict(common) for name, _ in NODES}
+    nodes = run_nodes(options, scenario_file)
+    params = {name: dict(common) for name, _ in nodes}
     params["plant"]["use_sim_time"] = False
+    sensing = sensing_mode(options, scenario_file)
+    if sensing != "ideal":
+        params["plant"]["sensing"] = sensing
+        params["collision_detector"]["pose_source"] = "estimated"
+        params["collision_detector"]["tracker"] = params["state_estimator"]["tracker"] = sensing == "realistic_tracker"
     params["plant"].update({
         "expected_state_subscribers": len(STATE_SUBSCRIBERS),
-        "expected_nodes": [n for n, _ in NODES if n != "plant"],
+        "expected_nodes": [n for n, _ in nodes if n != "plant"],
         "start_timeout": options.start_timeout,
         "command_timeout": 30.0,
     })
@@ -203,7 +223,7 @@ def run(options: RunOptions) -> int:
     progress = _Progress(options.mode, duration, options.progress)
     failure: str | None = None
     try:
-        for name, module in NODES:
+        for name, module in run_nodes(options, scenario_file):
             pfile = _params_file(out / "params" / f"{name}.yaml", params[name])
             log = open(out / "logs" / f"{name}.log", "w")
             procs[name] = subprocess.Popen(
@@ -232,7 +252,7 @@ def run(options: RunOptions) -> int:
         # drain: the last commands and diagnostics reach the recorder, then stop it last
         if failure is None:
             progress.poll(0.5)
-        _stop(procs, [n for n, _ in NODES if n not in ("recorder",)])
+        _stop(procs, [n for n, _ in run_nodes(options, scenario_file) if n not in ("recorder",)])
         _stop(procs, ["recorder"], timeout=20.0)
         bad = [n for n, p in procs.items() if n != "plant" and p.returncode not in (0, -signal.SIGINT)]
         if failure is None and bad:

@@ -56,6 +56,9 @@ CONTRACT_TOPICS: dict[str, str | None] = {
     "markers": None,
     "/clock": "rosgraph_msgs/msg/Clock",
     "/diagnostics": None,
+    "sim/state": None,        # sensing realistic*: the plant's truth (runtime type: absent in ideal runs)
+    "tracker/pose": None,
+    "state_estimate": None,
 }
 DEFAULT_TOPICS = list(CONTRACT_TOPICS)
 QOS_DEPTH = 1000

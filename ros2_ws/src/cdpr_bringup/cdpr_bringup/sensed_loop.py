@@ -10,7 +10,7 @@ import numpy as np
 
 from cdpr_collision.detector import DetectionOutput, DetectorConfig
 from cdpr_collision.estimation import Estimate, EstimatorConfig, StateEstimator
-from cdpr_collision.sensed import EstimatedPoseDetector
+from cdpr_collision.sensed import EstimatedPoseDetector, default_signature_config
 from cdpr_collision.signature import SignatureConfig
 from cdpr_model.scenario import Scenario
 from cdpr_sim.sensing import CableReading, SensingConfig, SensingModel
@@ -19,9 +19,7 @@ from cdpr_sim.simulator import Measurement, PlantSimulator
 
 def signature_config_for(sensing: SensingConfig) -> SignatureConfig:
     """The detector's noise model for a sensing configuration (tracker evidence only with a tracker)."""
-    if sensing.tracker:
-        return SignatureConfig(tracker_position_std=sensing.tracker_position_std, tracker_angle_std=sensing.tracker_angle_std)
-    return SignatureConfig()
+    return default_signature_config(sensing.tracker, sensing.tracker_position_std, sensing.tracker_angle_std)
 
 
 @dataclass
@@ -48,7 +46,7 @@ class SensedFrontEnd:
         for sample in self.model.tracker_samples(k, plant.state[:6]):
             self.estimator.add_tracker(sample.stamp, sample.pose)
         estimate = self.estimator.update(t, reading.lengths, reading.length_rates, reading.tensions)
-        lengths, rates = self.estimator.compensated(reading.lengths, reading.length_rates, reading.tensions)
+        lengths, rates = self.detector.compensated(estimate, reading.lengths, reading.length_rates, reading.tensions)
         detection = self.detector.update(estimate, lengths, rates, reading.tensions)
         self.last = SensedStep(reading, estimate)
         return Measurement(t, estimate.state, reading.lengths, reading.length_rates, reading.tensions), detection

@@ -118,6 +118,12 @@ class CollisionDetectorNode(CdprNode):
         self.create_subscription(PlatformState, "state", self.on_state, qos)
         self.create_subscription(JointState, "cable_states", self.on_cables, qos)
         self.join = StampJoin(("state", "cable_states"))
+        self.estimated = self.declare_pose_source()
+        if self.estimated is not None:  # detection on the estimate (sensing realistic*): also state_estimate
+            from cdpr_msgs.msg import StateEstimate
+
+            self.create_subscription(StateEstimate, "state_estimate", self.on_estimate, qos)
+            self.join = StampJoin(("state", "cable_states", "state_estimate"))
         self.last_ns = -1
         self.start_diagnostics()
         self.get_logger().info(f"collision detector ready: {self.m} cables, mode {self.mode}, onset "
@@ -138,6 +144,23 @@ class CollisionDetectorNode(CdprNode):
             return
         self.lockstep_input("cable_states", stamp, cables)
 
+    def declare_pose_source(self):
+        """Parameters pose_source (measured | estimated) and tracker; the detector on the estimate or None."""
+        source = self.declare("pose_source", "measured", "measured: state is a measured pose; estimated: from state_estimator "
+                                                         "(detection by residual signatures, needs state_estimate).")
+        if source not in ("measured", "estimated"):
+            raise ConfigError(f"parameter 'pose_source': must be measured or estimated, got '{source}'")
+        tracker = bool(self.declare("tracker", False, "Estimated pose: use the tracker innovation of state_estimate."))
+        if source == "measured":
+            return None
+        from .sensed import EstimatedPoseDetector, default_signature_config
+
+        return EstimatedPoseDetector(self.robot, self.config, default_signature_config(tracker))
+
+    def on_estimate(self, msg) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        self.lockstep_input("state_estimate", stamp, msg)
+
     # ---- steps ----------------------------------------------------------------------------------
     def lockstep_input(self, name: str, stamp: int, value) -> None:
         """Compute every complete step (state and cable_states of one stamp) in stamp order. Both
@@ -147,11 +170,13 @@ class CollisionDetectorNode(CdprNode):
             self.reject(f"stale_{name}", f"stamp {stamp} ns already processed")
             return
         for done, inputs in self.join.add(name, stamp, value):
-            self.step(done, inputs["state"], inputs["cable_states"])
+            self.step(done, inputs["state"], inputs["cable_states"], inputs.get("state_estimate"))
 
-    def step(self, stamp: int, state: np.ndarray | None, cables: tuple | None) -> None:
+    def step(self, stamp: int, state: np.ndarray | None, cables: tuple | None, estimate=None) -> None:
         out = None
-        if state is not None and cables is not None:
+        if state is not None and cables is not None and self.estimated is not None:
+            out = self.step_estimated(state, cables, estimate)
+        elif state is not None and cables is not None:
             try:
                 out = self.detector.update(stamp / NS_PER_S, state, *cables)
             except InvalidInput as exc:
@@ -169,6 +194,19 @@ class CollisionDetectorNode(CdprNode):
         self.set_value("kind", KIND_NAMES[out.kind])
         self.set_value("max_residual_mm", f"{float(np.max(out.residual)) * 1e3:.3f}")
         self.set_value("mass_estimate", f"{out.mass_estimate:.3f}")
+
+
+    def step_estimated(self, state: np.ndarray, cables: tuple, estimate) -> DetectionOutput | None:
+        """Detection on the estimate (cdpr_collision.sensed); None after rejecting the input."""
+        from .estimator_node import estimate_from_msg
+
+        try:
+            est = estimate_from_msg(estimate, state, self.m)
+            lengths, rates = self.estimated.compensated(est, *cables)
+            return self.estimated.update(est, lengths, rates, cables[2])
+        except (InvalidMessage, InvalidInput) as exc:
+            self.reject("state_estimate", str(exc))
+            return None
 
 
 def main(args=None) -> None:

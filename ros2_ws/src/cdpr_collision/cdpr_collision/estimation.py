@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from cdpr_model.cables import length_jacobian, stretched_length, twist_jacobian
+from cdpr_model.cables import compensate_stretch, length_jacobian, twist_jacobian
 from cdpr_model.description import RobotDescription
 
 
@@ -148,8 +148,7 @@ class StateEstimator:
         """(geometric lengths (m,) [m], their rates (m,) [m/s]) from encoder readings and tensions."""
         if not self.config.compensate_stretch:
             return lengths, rates
-        ea = self.robot.cable_stiffness_ea
-        return stretched_length(lengths, tensions, ea), rates * (1.0 + np.maximum(tensions, 0.0) / ea)
+        return compensate_stretch(lengths, rates, tensions, self.robot.cable_stiffness_ea)
 
     def update(self, stamp: float, lengths: Any, rates: Any, tensions: Any) -> Estimate:
         """Estimate at `stamp` [s] from encoder lengths [m], rates [m/s] and tensions [N] (m,) each.

@@ -14,11 +14,18 @@ from dataclasses import replace
 
 import numpy as np
 
+from cdpr_model.cables import compensate_stretch
 from cdpr_model.description import RobotDescription
 
 from .detector import KIND_CABLE, KIND_NONE, CollisionDetector, DetectionOutput, DetectorConfig
 from .estimation import Estimate
 from .signature import SignatureConfig, SignatureDetector, SignatureOutput
+
+
+def default_signature_config(tracker: bool, position_std: float = 2.0e-4, angle_std: float = 8.726646259971648e-4) -> SignatureConfig:
+    """The signature detector's noise model: encoders only, or with a tracker of these standard
+    deviations [m], [rad] (defaults: the `realistic_tracker` tracker, 0.2 mm and 0.05 deg)."""
+    return SignatureConfig(tracker_position_std=position_std, tracker_angle_std=angle_std) if tracker else SignatureConfig()
 
 
 class EstimatedPoseDetector:
@@ -31,6 +38,11 @@ class EstimatedPoseDetector:
         self._onset = 0.0
         self._end = 0.0
         self._in_collision = False
+
+    def compensated(self, estimate: Estimate, lengths: np.ndarray, rates: np.ndarray,
+                    tensions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Stretch-compensated (geometric) lengths [m] and rates [m/s] of encoder readings."""
+        return compensate_stretch(lengths, rates, tensions, self.wrench_detector.robot.cable_stiffness_ea)
 
     def update(self, estimate: Estimate, lengths: np.ndarray, rates: np.ndarray, tensions: np.ndarray) -> DetectionOutput:
         """lengths/rates: stretch-compensated (geometric) [m], [m/s]; tensions measured [N]."""

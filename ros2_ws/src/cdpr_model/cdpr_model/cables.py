@@ -45,3 +45,11 @@ def twist_jacobian(exit_points: np.ndarray, anchors: np.ndarray, pose: np.ndarra
     lever = anchors @ rotation.T
     _, units = straight_cables(exit_points, pose[0:3] + lever)
     return -wrench_matrix(units, lever).T
+
+
+def compensate_stretch(lengths: np.ndarray, rates: np.ndarray, tensions: np.ndarray,
+                       stiffness_ea: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(geometric lengths L = L0 (1 + tau/EA) [m], rates L0_dot (1 + tau/EA) [m/s]) of encoder
+    readings L0, L0_dot (m,) under the measured tensions tau (m,) [N] (tau_dot term neglected)."""
+    scale = 1.0 + np.maximum(tensions, 0.0) / stiffness_ea
+    return lengths * scale, rates * scale

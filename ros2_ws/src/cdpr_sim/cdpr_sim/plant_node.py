@@ -26,7 +26,7 @@ from functools import wraps
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import Point
+from geometry_msgs.msg import Point, PoseStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -42,6 +42,7 @@ from cdpr_msgs.msg import CableTensions, WrapState
 from .backends import BACKENDS, BackendError, PlantBackend, SimBackend, SocketBackend
 from .markers import frame_edges, quaternion_z_to, tension_colour
 from .safety import ESTOP, NORMAL, SAFE_HOLD, SafetyConfig, SafetyLayer
+from .sensing import SensingModel, sensing_config_from_dict
 from .simulator import Measurement, plant_config_from_dict
 
 SENSOR_FIELDS = ("position_std", "angle_std", "velocity_std", "angular_velocity_std", "length_std",
@@ -76,6 +77,17 @@ def wrap_state_msg(snap, stamp: int) -> WrapState:
         msg.obstacle_pose.position.x, msg.obstacle_pose.position.y, msg.obstacle_pose.position.z = (float(v) for v in c)
         o = msg.obstacle_pose.orientation
         o.x, o.y, o.z, o.w = (float(v) for v in q)
+    return msg
+
+
+def pose_stamped_msg(pose: np.ndarray, stamp: int) -> PoseStamped:
+    """[x, y, z, roll, pitch, yaw] (6,) -> geometry_msgs/PoseStamped in `world` stamped `stamp` [ns]."""
+    msg = PoseStamped()
+    msg.header.stamp = ns_to_stamp(stamp)
+    msg.header.frame_id = "world"
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in pose[:3])
+    q = msg.pose.orientation
+    q.x, q.y, q.z, q.w = (float(v) for v in euler_to_quaternion(pose[3:6]))
     return msg
 
 
@@ -127,7 +139,14 @@ class PlantNode(CdprNode):
         self.ready = False          # set at the end of __init__ (the drive thread may call earlier)
 
         qos = publisher_qos()
-        self.pub_state = self.create_publisher(type(state_to_msg(np.zeros(12), 0)), "state", qos)
+        sensing = self.declare("sensing", "", "Sensing: ideal | realistic | realistic_tracker; empty = the scenario's `sensing` section.")
+        self.sensing = sensing_config_from_dict(self.scenario.sensing, sensing or None)
+        if self.sensing.estimated and not isinstance(self.backend, SimBackend):
+            raise ConfigError("parameter 'sensing': realistic sensing is simulated for backend:=sim only (a driver reports its own sensors)")
+        self.sensor_model = SensingModel(self.scenario.robot, self.sensing, self.scenario.plant_rate) if self.sensing.estimated else None
+        # pose estimated: the truth goes to sim/state and state_estimator publishes `state`
+        self.pub_state = self.create_publisher(type(state_to_msg(np.zeros(12), 0)), "sim/state" if self.sensor_model else "state", qos)
+        self.pub_tracker = self.create_publisher(PoseStamped, "tracker/pose", qos) if self.sensing.tracker else None
         self.pub_cables = self.create_publisher(JointState, "cable_states", qos)
         has_truth = isinstance(self.backend, SimBackend)
         self.pub_wrap = self.create_publisher(WrapState, "sim/wrap", qos) if has_truth else None
@@ -381,10 +400,14 @@ class PlantNode(CdprNode):
         js.header.stamp = ns_to_stamp(stamp)
         js.header.frame_id = "world"
         js.name = self.cable_names
-        js.position = meas.lengths.tolist()
-        js.velocity = meas.length_rates.tolist()
-        js.effort = meas.tensions.tolist()
+        reading = meas if self.sensor_model is None else self.sensor_model.cable_reading(meas.lengths, meas.length_rates, meas.tensions)
+        js.position = reading.lengths.tolist()
+        js.velocity = reading.length_rates.tolist()
+        js.effort = reading.tensions.tolist()
         self.pub_cables.publish(js)
+        if self.pub_tracker is not None:
+            for sample in self.sensor_model.tracker_samples(self.backend.step_index, meas.state[:6]):
+                self.pub_tracker.publish(pose_stamped_msg(sample.pose, seconds_to_ns(sample.stamp)))
         snap = self.backend.wrap_snapshot()
         if snap is not None and self.pub_wrap is not None:
             self.pub_wrap.publish(wrap_state_msg(snap, stamp))

@@ -1,0 +1,77 @@
+"""Realistic sensing over DDS (issue 13): `cdpr run --sensing realistic_tracker` in lockstep starts
+the state_estimator node; its `state` equals the in-process loop's estimate and the plant's truth
+goes to `sim/state`; a realtime run publishes state from the estimator too."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from cdpr_bringup.bagio import read_bag, read_messages
+from cdpr_bringup.closed_loop import ClosedLoop
+from cdpr_model.scenario import load_scenario
+from cdpr_sim.sensing import sensing_config_from_dict
+
+pytestmark = pytest.mark.slow
+DURATION = "5.5"  # past the cable-2 onset at ~4.56 s
+
+
+def cdpr(*args: str, **kwargs) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "cdpr_bringup", *args], capture_output=True, text=True, **kwargs)
+
+
+def by_stamp(bag, topic):
+    out = {}
+    for _topic, _y, _t, msg in read_messages(bag, [topic]):
+        out[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = msg
+    return out
+
+
+def pose_of(msg) -> np.ndarray:
+    p, e = msg.pose.position, msg.euler_zyx
+    return np.array([p.x, p.y, p.z, e.x, e.y, e.z])
+
+
+@pytest.fixture(scope="module")
+def lockstep_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sensing") / "run"
+    res = cdpr("run", "reference", "--sensing", "realistic_tracker", "--duration", DURATION, "--out", str(out),
+               "--quiet", "--no-metrics", timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return out / "bag"
+
+
+def test_lockstep_estimator_equals_in_process(lockstep_run):
+    topics = {t for t, *_ in read_bag(lockstep_run)}
+    assert {"/cdpr/state", "/cdpr/sim/state", "/cdpr/tracker/pose", "/cdpr/state_estimate"} <= topics
+    states, truth = by_stamp(lockstep_run, "/cdpr/state"), by_stamp(lockstep_run, "/cdpr/sim/state")
+    collisions, cmds = by_stamp(lockstep_run, "/cdpr/collision"), by_stamp(lockstep_run, "/cdpr/tension_cmd")
+    scenario = load_scenario("reference")
+    steps = int(round(float(DURATION) * scenario.plant_rate))
+    assert sorted(states) == [k * 10_000_000 for k in range(steps + 1)]
+    loop = ClosedLoop(scenario, "res_iss_clf_qp", sensing=sensing_config_from_dict({}, "realistic_tracker"))
+    rec = loop.run(steps).arrays()
+    dds_state = np.array([pose_of(states[k]) for k in sorted(states)])
+    dds_truth = np.array([pose_of(truth[k]) for k in sorted(truth)])
+    # the tracker pose goes through a quaternion on the wire: equal to ~1e-12, not bit for bit
+    np.testing.assert_allclose(dds_state, rec["state"][:, :6], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(dds_truth, rec["true_state"][:, :6], rtol=0, atol=1e-8)
+    assert np.max(np.abs(dds_state - dds_truth)) > 1e-6  # the published state is an estimate, not the truth
+    cables = np.array([collisions[k].cable for k in sorted(collisions)])
+    np.testing.assert_array_equal(cables, rec["collision_cable"])
+    assert 2 in set(cables.tolist())
+    np.testing.assert_allclose(np.array([cmds[k].tension for k in sorted(cmds)]), rec["command"], rtol=0, atol=1e-6)
+
+
+def test_realtime_run_publishes_the_estimate(tmp_path):
+    out = tmp_path / "rt"
+    res = cdpr("run", "free", "--sensing", "realistic", "--mode", "realtime", "--duration", "3.0", "--out", str(out),
+               "--quiet", "--no-metrics", timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    states, truth = by_stamp(out / "bag", "/cdpr/state"), by_stamp(out / "bag", "/cdpr/sim/state")
+    common = sorted(set(states) & set(truth))
+    assert len(common) > 100
+    error = np.array([pose_of(states[k])[:3] - pose_of(truth[k])[:3] for k in common])
+    assert np.sqrt(np.mean(np.sum(error**2, axis=1))) < 5e-4  # estimator RMS goal on `free`
