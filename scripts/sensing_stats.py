@@ -20,7 +20,7 @@ import numpy as np
 from cdpr_bringup.closed_loop import ClosedLoop
 from cdpr_bringup.sensed_loop import signature_config_for
 from cdpr_collision.detector import KIND_CABLE
-from cdpr_collision.signature import SignatureConfig, encoder_signatures, signature_cosines, tracker_whitening
+from cdpr_collision.signature import encoder_signatures, signature_cosines, tracker_whitening, wrench_separation
 from cdpr_control.trajectory import Trajectory
 from cdpr_model.scenario import load_scenario
 from cdpr_sim.sensing import sensing_config_from_dict
@@ -88,6 +88,13 @@ def identifiability(times: np.ndarray, mode: str = "realistic_tracker") -> list[
         pose = traj.sample(float(t))[0]
         enc, jac = encoder_signatures(robot, pose, cfg.length_noise_std)
         _, trk = tracker_whitening(jac, cfg.length_noise_std, cfg.tracker_position_std, cfg.tracker_angle_std)
+        separation = np.degrees(wrench_separation(robot, pose))
+        np.fill_diagonal(separation, np.inf)
+        for i in range(robot.cable_count):
+            j = int(np.argmin(separation[i]))
+            rows.append({"time": float(t), "sensors": "tensions(wrench)", "cable": i + 1, "sensitivity_per_mm": math.nan,
+                         "closest": j + 1, "cosine": float(math.cos(math.radians(separation[i, j]))),
+                         "angle_deg": float(separation[i, j])})
         for name, sig in (("encoders", enc), ("encoders+tracker", np.vstack((enc, trk)))):
             cos = signature_cosines(sig)
             np.fill_diagonal(cos, -np.inf)
@@ -109,9 +116,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.identifiability:
         rows = identifiability(np.array([1.0, 3.0, 4.56, 4.64, 6.0, 7.5, 9.0]))
-        print("time_s sensors cable sensitivity[sigma/mm] closest cosine")
+        print("time_s sensors cable sensitivity[sigma/mm] closest cosine (tensions: smallest principal angle)")
         for r in rows:
-            print(f"{r['time']:.2f} {r['sensors']} {r['cable']} {r['sensitivity_per_mm']:.2f} {r['closest']} {r['cosine']:+.3f}")
+            extra = f" angle {r['angle_deg']:.1f} deg" if "angle_deg" in r else ""
+            print(f"{r['time']:.2f} {r['sensors']} {r['cable']} {r['sensitivity_per_mm']:.2f} {r['closest']} {r['cosine']:+.4f}{extra}")
         return 0
     results = []
     for mode in args.modes:

@@ -173,3 +173,32 @@ def signature_table(robot: RobotDescription, pose: np.ndarray, config: Signature
             rows.append({"sensors": name, "cable": i + 1, "sensitivity": float(norms[i]),
                          "closest": j + 1, "cosine": float(cos[i, j])})
     return rows
+
+
+def wrench_deflection_subspaces(robot: RobotDescription, pose: np.ndarray) -> np.ndarray:
+    """(m, 6, 2) orthonormal bases of the wrench change a deflection of cable i can cause: its
+    force at B_i turns away from u_i, so Delta w = tau_i [a; (R b_i) x a] with a _|_ u_i (2-D)."""
+    from cdpr_model.kinematics import rotation_zyx, straight_cables
+
+    lever = robot.anchors @ rotation_zyx(pose[3:6]).T
+    _, units = straight_cables(robot.exit_points, pose[0:3] + lever)
+    bases = []
+    for u, r in zip(units, lever):
+        perpendicular = null_space(u[None, :])  # (3, 2)
+        span = np.vstack((perpendicular, np.cross(r, perpendicular.T).T))
+        q, _ = np.linalg.qr(span)
+        bases.append(q)
+    return np.array(bases)
+
+
+def wrench_separation(robot: RobotDescription, pose: np.ndarray) -> np.ndarray:
+    """(m, m) smallest principal angle [rad] between the wrench-deflection subspaces of cables i, j
+    (0: some deflection of i gives the same wrench residual direction as one of j)."""
+    bases = wrench_deflection_subspaces(robot, pose)
+    m = len(bases)
+    angles = np.zeros((m, m))
+    for i in range(m):
+        for j in range(m):
+            sigma = np.linalg.svd(bases[i].T @ bases[j], compute_uv=False)
+            angles[i, j] = float(np.arccos(np.clip(sigma.max(), -1.0, 1.0)))
+    return angles
