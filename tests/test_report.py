@@ -125,7 +125,8 @@ def test_every_metric_present_and_json(ref_metrics):
     # the main run has a contact, a detection and a QP: these must all be defined
     for key in METRIC_KEYS:
         if key in ("contact_end_s", "platform_detection_time_s", "platform_detection_latency_ms",
-                   "collision_end_detected_s", "collision_end_latency_ms", "restoration_time_s"):
+                   "collision_end_detected_s", "collision_end_latency_ms", "restoration_time_s",
+                   "estimator_rms_position_mm", "estimator_rms_orientation_deg"):  # ideal sensing: no estimate
             assert ref_metrics[key] is None, key
         else:
             assert ref_metrics[key] is not None, key

@@ -40,6 +40,7 @@ COLLISION = "/cdpr/collision"
 TENSION_CMD = "/cdpr/tension_cmd"
 WRAP = "/cdpr/sim/wrap"
 EXTERNAL_WRENCH = "/cdpr/sim/external_wrench"
+SIM_STATE = "/cdpr/sim/state"  # the plant's truth when the pose is estimated (sensing realistic*)
 MARKERS = "/cdpr/markers"
 CLOCK = "/clock"
 DIAGNOSTICS = "/diagnostics"
@@ -95,9 +96,13 @@ METRICS: tuple[MetricDef, ...] = (
        "space-separated."),
     # tracking
     _m("error_source", "-", "tracking", "Where the tracking error comes from: 'controller_status' "
-       "(eta[0:3] position, eta[3:6] ZYX angles, 50 Hz) or 'state-reference' (state minus reference "
+       "(eta[0:3] position, eta[3:6] ZYX angles, 50 Hz), 'sim/state-reference' (the plant's truth minus the "
+       "reference, when the pose was estimated) or 'state-reference' (state minus reference "
        "matched by stamp) when the status carries no error."),
     _m("rms_position_error_mm", "mm", "tracking", "RMS over the run of |e_p|, e_p = p - p_d."),
+    _m("estimator_rms_position_mm", "mm", "tracking", "RMS of |p_state - p_truth| (state vs sim/state by stamp; "
+       "only when the pose is estimated)."),
+    _m("estimator_rms_orientation_deg", "deg", "tracking", "RMS of |theta_state - theta_truth| (as above)."),
     _m("max_position_error_mm", "mm", "tracking", "Maximum over the run of |e_p|."),
     _m("rms_orientation_error_deg", "deg", "tracking", "RMS over the run of |e_theta| (ZYX Euler-angle "
        "error vector)."),
@@ -364,6 +369,7 @@ def _decode_wrap(msgs: list) -> dict[str, np.ndarray]:
 
 DECODERS: dict[str, Callable[[list], dict[str, np.ndarray]]] = {
     STATE: _decode_state,                       # pose (n,6) [m, rad], twist (n,6) [m/s, rad/s]
+    SIM_STATE: _decode_state,                   # the same fields, ground truth (realistic sensing only)
     CABLE_STATES: _decode_cables,               # length [m], velocity [m/s], tension [N] (n,m)
     REFERENCE: _decode_reference,               # pose, velocity, acceleration (n,6)
     WRENCH_CMD: _decode_wrench_stamped,         # wrench (n,6) [N, N m]
@@ -560,7 +566,15 @@ def collided_cable(run: RunData, contact: Contact) -> int | None:
 
 # ---- tracking -----------------------------------------------------------------------------------
 def tracking_error(run: RunData) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
-    """(t [s], position error (n,3) [m], orientation error (n,3) [rad], source)."""
+    """(t [s], position error (n,3) [m], orientation error (n,3) [rad], source). When the bag has the
+    plant's truth (sim/state: the pose was estimated), the error is truth minus reference: the
+    controller's own error would be the estimate's."""
+    truth = run.topic(SIM_STATE)
+    if not truth.empty:
+        ia, ib = match_stamps(run.reference.stamp_ns, truth.stamp_ns)
+        if ia.size:
+            d = truth["pose"][ib] - run.reference["pose"][ia]
+            return run.reference.t[ia], d[:, 0:3], wrap_angle(d[:, 3:6]), "sim/state-reference"
     st = run.status
     if not st.empty:
         err = st["error"]
@@ -593,6 +607,18 @@ def settling_time(t: np.ndarray, err_norm: np.ndarray, t_c: float, band: float) 
     return float(tt[outside[-1] + 1] - t_c)
 
 
+def estimator_metrics(run: RunData) -> dict[str, Any]:
+    """RMS of the published state against the plant's truth (sim/state), matched by stamp; None
+    when the run has no truth topic (ideal sensing: state is the truth)."""
+    truth, state = run.topic(SIM_STATE), run.state
+    ia, ib = match_stamps(state.stamp_ns, truth.stamp_ns) if not truth.empty else (np.zeros(0, int), np.zeros(0, int))
+    if ia.size == 0:
+        return {"estimator_rms_position_mm": None, "estimator_rms_orientation_deg": None}
+    d = state["pose"][ia] - truth["pose"][ib]
+    return {"estimator_rms_position_mm": rms(np.linalg.norm(d[:, 0:3], axis=1) * 1e3),
+            "estimator_rms_orientation_deg": rms(np.degrees(np.linalg.norm(wrap_angle(d[:, 3:6]), axis=1)))}
+
+
 def _tracking_metrics(run: RunData, contact: Contact) -> dict[str, Any]:
     t, ep, eo, source = tracking_error(run)
     p_mm = np.linalg.norm(ep, axis=1) * 1e3
@@ -603,6 +629,7 @@ def _tracking_metrics(run: RunData, contact: Contact) -> dict[str, Any]:
         "rms_orientation_error_deg": rms(o_deg), "max_orientation_error_deg": _max(o_deg),
         "final_position_error_mm": float(p_mm[-1]) if p_mm.size else None,
     }
+    out.update(estimator_metrics(run))
     keys = ("rms_position_error_after_contact_mm", "max_position_error_after_contact_mm",
             "rms_orientation_error_after_contact_deg", "max_orientation_error_after_contact_deg",
             "overshoot_mm", "oscillation_mm", "settling_time_s", "settled")
