@@ -75,3 +75,21 @@ def test_realtime_run_publishes_the_estimate(tmp_path):
     assert len(common) > 100
     error = np.array([pose_of(states[k])[:3] - pose_of(truth[k])[:3] for k in common])
     assert np.sqrt(np.mean(np.sum(error**2, axis=1))) < 5e-4  # estimator RMS goal on `free`
+
+
+@pytest.mark.parametrize("module, params, needle", [
+    ("cdpr_collision.estimator_node", ["mode:=fast"], "parameter 'mode'"),
+    ("cdpr_collision.estimator_node", ["tracker:=true", "tracker_rate:=30.0"], "parameter 'tracker_rate'"),
+    ("cdpr_collision.detector_node", ["pose_source:=guess"], "parameter 'pose_source'"),
+    ("cdpr_sim.plant_node", ["sensing:=perfect"], "sensing.mode"),
+])
+def test_bad_sensing_parameters_stop_the_node_with_exit_2(module, params, needle):
+    args = [sys.executable, "-m", module, "--ros-args"] + [x for p in params for x in ("-p", p)]
+    res = subprocess.run(args, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2, res.stderr[-2000:]
+    assert needle in res.stdout + res.stderr
+
+
+def test_cdpr_run_rejects_an_unknown_sensing_mode(tmp_path):
+    res = cdpr("run", "free", "--sensing", "perfect", "--out", str(tmp_path / "x"), timeout=60)
+    assert res.returncode == 2 and "--sensing" in res.stderr
