@@ -255,3 +255,28 @@ def test_ideal_sensing_is_the_default_and_unchanged():
     assert loop.front_end is None
     rec = loop.run(30).arrays()
     np.testing.assert_array_equal(rec["state"], rec["true_state"])
+
+
+def test_signature_detector_reports_the_ambiguous_pair_with_lengths_only():
+    """A synthetic extra length on cable 2 (FK residual = its null-space projection): detected,
+    reported as 2 or 6, and the other member of the pair listed as ambiguous; with the tracker
+    innovation of the same contact (-J^+ delta e_2) the match is cable 2 with no ambiguity."""
+    from cdpr_collision.signature import SignatureConfig, SignatureDetector
+
+    scenario = load_scenario("reference")
+    robot = scenario.robot
+    pose = Trajectory.from_scenario(scenario).sample(4.64)[0]
+    _, jac = length_jacobian(robot.exit_points, robot.anchors, pose)
+    extra = np.zeros(8)
+    extra[1] = 1e-3
+    residual = extra - jac @ np.linalg.pinv(jac) @ extra
+    innovation = -np.linalg.pinv(jac) @ extra
+    fk_only = SignatureDetector(robot, SignatureConfig(warmup_samples=0))
+    tracked = SignatureDetector(robot, SignatureConfig(tracker_position_std=2e-4, tracker_angle_std=math.radians(0.05),
+                                                       warmup_samples=0))
+    for k in range(3):
+        a = fk_only.update(k * 0.01, pose, residual)
+        b = tracked.update(k * 0.01, pose, residual, innovation)
+    assert a.cable in (2, 6) and set(a.ambiguous) == {2, 6} - {a.cable}
+    assert b.cable == 2 and b.ambiguous == ()
+    assert b.extra_length[1] == pytest.approx(1e-3, rel=1e-6)

@@ -203,7 +203,10 @@ class CollisionDetectorNode(CdprNode):
         try:
             est = estimate_from_msg(estimate, state, self.m)
             lengths, rates = self.estimated.compensated(est, *cables)
-            return self.estimated.update(est, lengths, rates, cables[2])
+            out = self.estimated.update(est, lengths, rates, cables[2])
+            ambiguous = self.estimated.last_signature.ambiguous
+            self.set_value("ambiguous_cables", " ".join(map(str, ambiguous)) or "none")
+            return out
         except (InvalidMessage, InvalidInput) as exc:
             self.reject("state_estimate", str(exc))
             return None

@@ -77,7 +77,8 @@ def match(z: np.ndarray, signatures: np.ndarray) -> tuple[np.ndarray, np.ndarray
 @dataclass(frozen=True)
 class SignatureOutput:
     """stamp [s]; cable 1..m in contact (0 none); onset/end [s]; statistic (m,) N T_i; extra
-    length estimate (m,) [m]; evidence (k,) whitened z."""
+    length estimate (m,) [m]; evidence (k,) whitened z; ambiguous: the other cables whose signature
+    has a cosine > AMBIGUITY_COSINE with the reported one (they cannot be told apart from it)."""
 
     stamp: float
     cable: int
@@ -86,6 +87,10 @@ class SignatureOutput:
     statistic: np.ndarray
     extra_length: np.ndarray
     evidence: np.ndarray
+    ambiguous: tuple[int, ...] = ()
+
+
+AMBIGUITY_COSINE = 0.99
 
 
 class SignatureDetector:
@@ -144,7 +149,11 @@ class SignatureDetector:
             best = int(np.argmax(candidates))
             if candidates[best] > c.onset_statistic:
                 self.cable, self.onset, self.end, self.below = best + 1, float(stamp), 0.0, 0
-        return SignatureOutput(float(stamp), self.cable, self.onset, self.end, statistic, delta, z)
+        ambiguous: tuple[int, ...] = ()
+        if self.cable:
+            cos = signature_cosines(signatures)[self.cable - 1]
+            ambiguous = tuple(int(j) + 1 for j in np.flatnonzero(cos > AMBIGUITY_COSINE) if j != self.cable - 1)
+        return SignatureOutput(float(stamp), self.cable, self.onset, self.end, statistic, delta, z, ambiguous)
 
 
 def signature_cosines(signatures: np.ndarray) -> np.ndarray:
