@@ -8,6 +8,7 @@ Usage: python scripts/sensing_stats.py [--seeds 20] [--modes realistic realistic
 Latency is measured from the geometric onset (first plant step at which the plant's wrap memory
 holds cable 2 wrapped) to the detector's onset stamp; end-of-contact from the unwrap step.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -16,7 +17,6 @@ import math
 import sys
 
 import numpy as np
-
 from cdpr_bringup.closed_loop import ClosedLoop
 from cdpr_bringup.sensed_loop import signature_config_for
 from cdpr_collision.detector import KIND_CABLE
@@ -38,7 +38,9 @@ def tracking_rms(rec: dict, trajectory: Trajectory) -> tuple[float, float]:
 def estimator_rms(rec: dict) -> tuple[float, float]:
     """(position RMS [m], angle RMS [rad]) of the published state against the truth."""
     e = rec["state"][:, 0:6] - rec["true_state"][:, 0:6]
-    return float(np.sqrt(np.mean(np.sum(e[:, 0:3] ** 2, axis=1)))), float(np.sqrt(np.mean(np.sum(e[:, 3:6] ** 2, axis=1))))
+    return float(np.sqrt(np.mean(np.sum(e[:, 0:3] ** 2, axis=1)))), float(
+        np.sqrt(np.mean(np.sum(e[:, 3:6] ** 2, axis=1)))
+    )
 
 
 def detection_summary(rec: dict, cable: int = 2) -> dict:
@@ -92,17 +94,33 @@ def identifiability(times: np.ndarray, mode: str = "realistic_tracker") -> list[
         np.fill_diagonal(separation, np.inf)
         for i in range(robot.cable_count):
             j = int(np.argmin(separation[i]))
-            rows.append({"time": float(t), "sensors": "tensions(wrench)", "cable": i + 1, "sensitivity_per_mm": math.nan,
-                         "closest": j + 1, "cosine": float(math.cos(math.radians(separation[i, j]))),
-                         "angle_deg": float(separation[i, j])})
+            rows.append(
+                {
+                    "time": float(t),
+                    "sensors": "tensions(wrench)",
+                    "cable": i + 1,
+                    "sensitivity_per_mm": math.nan,
+                    "closest": j + 1,
+                    "cosine": float(math.cos(math.radians(separation[i, j]))),
+                    "angle_deg": float(separation[i, j]),
+                }
+            )
         for name, sig in (("encoders", enc), ("encoders+tracker", np.vstack((enc, trk)))):
             cos = signature_cosines(sig)
             np.fill_diagonal(cos, -np.inf)
             norms = np.linalg.norm(sig, axis=0)
             for i in range(robot.cable_count):
                 j = int(np.argmax(cos[i]))
-                rows.append({"time": float(t), "sensors": name, "cable": i + 1, "sensitivity_per_mm": float(norms[i] * 1e-3),
-                             "closest": j + 1, "cosine": float(cos[i, j])})
+                rows.append(
+                    {
+                        "time": float(t),
+                        "sensors": name,
+                        "cable": i + 1,
+                        "sensitivity_per_mm": float(norms[i] * 1e-3),
+                        "closest": j + 1,
+                        "cosine": float(cos[i, j]),
+                    }
+                )
     return rows
 
 
@@ -119,7 +137,9 @@ def main(argv: list[str] | None = None) -> int:
         print("time_s sensors cable sensitivity[sigma/mm] closest cosine (tensions: smallest principal angle)")
         for r in rows:
             extra = f" angle {r['angle_deg']:.1f} deg" if "angle_deg" in r else ""
-            print(f"{r['time']:.2f} {r['sensors']} {r['cable']} {r['sensitivity_per_mm']:.2f} {r['closest']} {r['cosine']:+.4f}{extra}")
+            print(
+                f"{r['time']:.2f} {r['sensors']} {r['cable']} {r['sensitivity_per_mm']:.2f} {r['closest']} {r['cosine']:+.4f}{extra}"
+            )
         return 0
     results = []
     for mode in args.modes:
@@ -138,10 +158,14 @@ def main(argv: list[str] | None = None) -> int:
             def mmm(a: np.ndarray, scale: float = 1.0) -> str:
                 a = a[np.isfinite(a)] * scale
                 return "n/a" if a.size == 0 else f"{a.min():.0f}/{np.median(a):.0f}/{a.max():.0f}"
-            print(f"{mode:18s} {name:9s} latency ms min/med/max {mmm(lat, 1e3):>12s} missed {missed} "
-                  f"end ms {mmm(end, 1e3):>12s} wrong {wrong} false {fa} "
-                  f"est RMS {np.median(est_m) * 1e3:.3f} mm {math.degrees(np.median(est_r)):.4f} deg "
-                  f"track RMS {np.median(trk) * 1e3:.2f} mm", flush=True)
+
+            print(
+                f"{mode:18s} {name:9s} latency ms min/med/max {mmm(lat, 1e3):>12s} missed {missed} "
+                f"end ms {mmm(end, 1e3):>12s} wrong {wrong} false {fa} "
+                f"est RMS {np.median(est_m) * 1e3:.3f} mm {math.degrees(np.median(est_r)):.4f} deg "
+                f"track RMS {np.median(trk) * 1e3:.2f} mm",
+                flush=True,
+            )
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=1)

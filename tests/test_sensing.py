@@ -4,13 +4,13 @@ Physics checked against independent computations: the FK against the forward mod
 Jacobian against finite differences, the stretch against the closed form L0 = L EA / (EA + tau),
 the winch friction direction against the torque balance, the twist against l_dot = J nu.
 """
+
 from __future__ import annotations
 
 import math
 
 import numpy as np
 import pytest
-
 from cdpr_collision.estimation import EstimatorInputError, StateEstimator, forward_kinematics
 from cdpr_collision.signature import encoder_signatures, signature_cosines
 from cdpr_control.trajectory import Trajectory
@@ -32,10 +32,12 @@ def lengths_at(robot, pose):
     return np.linalg.norm(robot.exit_points - b, axis=1)
 
 
-POSES = [np.array([1.784, 2.230, 0.869, 0.0, 0.0, 0.0]),
-         np.array([1.30, 2.30, 0.60, 0.02, -0.03, 0.05]),
-         np.array([2.50, 3.00, 0.60, -0.04, 0.01, -0.06]),
-         np.array([2.40, 2.40, 1.10, 0.05, 0.05, 0.1])]
+POSES = [
+    np.array([1.784, 2.230, 0.869, 0.0, 0.0, 0.0]),
+    np.array([1.30, 2.30, 0.60, 0.02, -0.03, 0.05]),
+    np.array([2.50, 3.00, 0.60, -0.04, 0.01, -0.06]),
+    np.array([2.40, 2.40, 1.10, 0.05, 0.05, 0.1]),
+]
 
 
 @pytest.mark.parametrize("pose", POSES)
@@ -60,7 +62,9 @@ def test_length_jacobian_matches_finite_differences(robot):
     lengths, jac = length_jacobian(robot.exit_points, robot.anchors, pose)
     assert np.allclose(lengths, lengths_at(robot, pose), atol=1e-14)
     h = 1e-6
-    numeric = np.array([(lengths_at(robot, pose + h * e) - lengths_at(robot, pose - h * e)) / (2 * h) for e in np.eye(6)]).T
+    numeric = np.array(
+        [(lengths_at(robot, pose + h * e) - lengths_at(robot, pose - h * e)) / (2 * h) for e in np.eye(6)]
+    ).T
     assert np.allclose(jac, numeric, atol=1e-8)
 
 
@@ -75,8 +79,12 @@ def test_twist_from_rates_inverts_the_velocity_map(robot):
     rates = -np.einsum("ij,ij->i", units, twist[:3] + np.cross(twist[3:], lever))
     assert np.allclose(jac @ twist, rates, atol=1e-14)
     estimator = StateEstimator(robot, pose)
-    est = estimator.update(0.0, unstretched_length(lengths_at(robot, pose), np.full(8, 20.0), robot.cable_stiffness_ea),
-                           rates / (1 + 20.0 / robot.cable_stiffness_ea), np.full(8, 20.0))
+    est = estimator.update(
+        0.0,
+        unstretched_length(lengths_at(robot, pose), np.full(8, 20.0), robot.cable_stiffness_ea),
+        rates / (1 + 20.0 / robot.cable_stiffness_ea),
+        np.full(8, 20.0),
+    )
     assert np.allclose(est.state[6:], twist, atol=1e-12)
     assert np.allclose(est.state[:6], pose, atol=1e-9)
 
@@ -90,8 +98,14 @@ def test_stretch_sign_and_magnitude_against_closed_form(robot):
     assert stretch[0] == pytest.approx(20.0 * 2.5 / 1e5, rel=2e-4)  # ~0.5 mm, the issue's number
     assert stretched_length(paid_out, tension, ea)[0] == pytest.approx(2.5, rel=1e-15)
     # the sensing model: noise-free encoder reads L0 exactly
-    config = SensingConfig(mode="realistic", encoder_noise_std=0.0, encoder_resolution=0.0, encoder_rate_noise_std=0.0,
-                           tension_noise_std=0.0, tension_bias_std=0.0)
+    config = SensingConfig(
+        mode="realistic",
+        encoder_noise_std=0.0,
+        encoder_resolution=0.0,
+        encoder_rate_noise_std=0.0,
+        tension_noise_std=0.0,
+        tension_bias_std=0.0,
+    )
     reading = SensingModel(robot, config, 100.0).cable_reading(np.full(8, 2.5), np.zeros(8), np.full(8, 20.0))
     assert np.allclose(reading.lengths, 2.5 - 2.5 * 20.0 / (1e5 + 20.0), atol=1e-15)
 
@@ -101,14 +115,21 @@ def test_estimator_compensates_stretch(robot):
     tensions = np.linspace(5.0, 80.0, 8)
     paid_out = unstretched_length(lengths_at(robot, pose), tensions, robot.cable_stiffness_ea)
     compensated = StateEstimator(robot, pose).update(0.0, paid_out, np.zeros(8), tensions)
-    raw = StateEstimator(robot, pose, config=__import__("cdpr_collision.estimation", fromlist=["EstimatorConfig"])
-                         .EstimatorConfig(compensate_stretch=False)).update(0.0, paid_out, np.zeros(8), tensions)
+    raw = StateEstimator(
+        robot,
+        pose,
+        config=__import__("cdpr_collision.estimation", fromlist=["EstimatorConfig"]).EstimatorConfig(
+            compensate_stretch=False
+        ),
+    ).update(0.0, paid_out, np.zeros(8), tensions)
     assert np.max(np.abs(compensated.state[:3] - pose[:3])) <= 1e-9
     assert np.max(np.abs(raw.state[:3] - pose[:3])) > 1e-4  # uncompensated stretch: a pose error > 0.1 mm
 
 
 def test_winch_friction_direction():
-    config = SensingConfig(mode="realistic", drum_radius=0.04, winch_coulomb_torque=0.02, winch_viscous_coefficient=0.002)
+    config = SensingConfig(
+        mode="realistic", drum_radius=0.04, winch_coulomb_torque=0.02, winch_viscous_coefficient=0.002
+    )
     tension = np.full(3, 30.0)
     speed = np.array([5.0, 0.0, -5.0])  # rad/s: paying out, at rest, reeling in
     measured = winch_measured_tension(tension, speed, config)
@@ -135,12 +156,20 @@ def test_sensing_config_errors_name_the_field():
     with pytest.raises(DescriptionError, match="sensing.tension_noise_std"):
         sensing_config_from_dict({"tension_noise_std": -1.0})
     with pytest.raises(DescriptionError, match="tracker_rate"):
-        SensingModel(load_description(None), sensing_config_from_dict({"tracker_rate": 30.0}, "realistic_tracker"), 100.0)
+        SensingModel(
+            load_description(None), sensing_config_from_dict({"tracker_rate": 30.0}, "realistic_tracker"), 100.0
+        )
 
 
 def test_description_cable_stiffness_field():
-    base = {"exit_points": [[0, 0, 3]] * 8, "anchors": [[0.1, 0, 0]] * 8, "mass": 10.0, "inertia_diag": [1, 1, 1],
-            "tension_min": 1.0, "tension_max": 100.0}
+    base = {
+        "exit_points": [[0, 0, 3]] * 8,
+        "anchors": [[0.1, 0, 0]] * 8,
+        "mass": 10.0,
+        "inertia_diag": [1, 1, 1],
+        "tension_min": 1.0,
+        "tension_max": 100.0,
+    }
     assert np.all(description_from_dict(base).cable_stiffness_ea == 1e5)
     assert np.all(description_from_dict({**base, "cable_stiffness_ea": 2e5}).cable_stiffness_ea == 2e5)
     with pytest.raises(DescriptionError, match="cable_stiffness_ea"):
@@ -272,8 +301,9 @@ def test_signature_detector_reports_the_ambiguous_pair_with_lengths_only():
     residual = extra - jac @ np.linalg.pinv(jac) @ extra
     innovation = -np.linalg.pinv(jac) @ extra
     fk_only = SignatureDetector(robot, SignatureConfig(warmup_samples=0))
-    tracked = SignatureDetector(robot, SignatureConfig(tracker_position_std=2e-4, tracker_angle_std=math.radians(0.05),
-                                                       warmup_samples=0))
+    tracked = SignatureDetector(
+        robot, SignatureConfig(tracker_position_std=2e-4, tracker_angle_std=math.radians(0.05), warmup_samples=0)
+    )
     for k in range(3):
         a = fk_only.update(k * 0.01, pose, residual)
         b = tracked.update(k * 0.01, pose, residual, innovation)

@@ -1,6 +1,7 @@
 """Realistic sensing over DDS (issue 13): `cdpr run --sensing realistic_tracker` in lockstep starts
 the state_estimator node; its `state` equals the in-process loop's estimate and the plant's truth
 goes to `sim/state`; a realtime run publishes state from the estimator too."""
+
 from __future__ import annotations
 
 import subprocess
@@ -8,7 +9,6 @@ import sys
 
 import numpy as np
 import pytest
-
 from cdpr_bringup.bagio import read_bag, read_messages
 from cdpr_bringup.closed_loop import ClosedLoop
 from cdpr_model.scenario import load_scenario
@@ -37,8 +37,19 @@ def pose_of(msg) -> np.ndarray:
 @pytest.fixture(scope="module")
 def lockstep_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("sensing") / "run"
-    res = cdpr("run", "reference", "--sensing", "realistic_tracker", "--duration", DURATION, "--out", str(out),
-               "--quiet", "--no-metrics", timeout=300)
+    res = cdpr(
+        "run",
+        "reference",
+        "--sensing",
+        "realistic_tracker",
+        "--duration",
+        DURATION,
+        "--out",
+        str(out),
+        "--quiet",
+        "--no-metrics",
+        timeout=300,
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     return out / "bag"
 
@@ -67,8 +78,21 @@ def test_lockstep_estimator_equals_in_process(lockstep_run):
 
 def test_realtime_run_publishes_the_estimate(tmp_path):
     out = tmp_path / "rt"
-    res = cdpr("run", "free", "--sensing", "realistic", "--mode", "realtime", "--duration", "3.0", "--out", str(out),
-               "--quiet", "--no-metrics", timeout=300)
+    res = cdpr(
+        "run",
+        "free",
+        "--sensing",
+        "realistic",
+        "--mode",
+        "realtime",
+        "--duration",
+        "3.0",
+        "--out",
+        str(out),
+        "--quiet",
+        "--no-metrics",
+        timeout=300,
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     states, truth = by_stamp(out / "bag", "/cdpr/state"), by_stamp(out / "bag", "/cdpr/sim/state")
     common = sorted(set(states) & set(truth))
@@ -77,12 +101,15 @@ def test_realtime_run_publishes_the_estimate(tmp_path):
     assert np.sqrt(np.mean(np.sum(error**2, axis=1))) < 5e-4  # estimator RMS goal on `free`
 
 
-@pytest.mark.parametrize("module, params, needle", [
-    ("cdpr_collision.estimator_node", ["mode:=fast"], "parameter 'mode'"),
-    ("cdpr_collision.estimator_node", ["tracker:=true", "tracker_rate:=30.0"], "parameter 'tracker_rate'"),
-    ("cdpr_collision.detector_node", ["pose_source:=guess"], "parameter 'pose_source'"),
-    ("cdpr_sim.plant_node", ["sensing:=perfect"], "sensing.mode"),
-])
+@pytest.mark.parametrize(
+    "module, params, needle",
+    [
+        ("cdpr_collision.estimator_node", ["mode:=fast"], "parameter 'mode'"),
+        ("cdpr_collision.estimator_node", ["tracker:=true", "tracker_rate:=30.0"], "parameter 'tracker_rate'"),
+        ("cdpr_collision.detector_node", ["pose_source:=guess"], "parameter 'pose_source'"),
+        ("cdpr_sim.plant_node", ["sensing:=perfect"], "sensing.mode"),
+    ],
+)
 def test_bad_sensing_parameters_stop_the_node_with_exit_2(module, params, needle):
     args = [sys.executable, "-m", module, "--ros-args"] + [x for p in params for x in ("-p", p)]
     res = subprocess.run(args, capture_output=True, text=True, timeout=120)

@@ -2,12 +2,12 @@
 models of the plant (cdpr_sim.sensing) -> state_estimator core -> detection on the estimate,
 in the order of the lockstep ROS graph (the tracker samples due at t_k are fused before the
 cable sample of t_k is processed, as the estimator node does)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-
 from cdpr_collision.detector import DetectionOutput, DetectorConfig
 from cdpr_collision.estimation import Estimate, EstimatorConfig, StateEstimator
 from cdpr_collision.sensed import EstimatedPoseDetector, default_signature_config
@@ -31,8 +31,13 @@ class SensedStep:
 class SensedFrontEnd:
     """Sensor models + estimator + detector of one in-process run."""
 
-    def __init__(self, scenario: Scenario, sensing: SensingConfig, detector_config: DetectorConfig,
-                 estimator_config: EstimatorConfig = EstimatorConfig()) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        sensing: SensingConfig,
+        detector_config: DetectorConfig,
+        estimator_config: EstimatorConfig = EstimatorConfig(),
+    ) -> None:
         robot = scenario.robot
         self.model = SensingModel(robot, sensing, scenario.plant_rate)
         start = np.concatenate((scenario.start_position, scenario.start_orientation))

@@ -25,6 +25,7 @@ Per cable sample at stamp t_k (lengths l0 (m,) [m] = paid-out unstretched length
    counted. The raw error e (tracker minus FK at the same stamp, not minus the bias) is exported
    as `tracker_innovation` for the detector (the bias would learn a persistent contact away).
 """
+
 from __future__ import annotations
 
 import math
@@ -33,7 +34,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-
 from cdpr_model.cables import compensate_stretch, length_jacobian, twist_jacobian
 from cdpr_model.description import RobotDescription
 
@@ -92,9 +92,14 @@ def wrap_angles(angles: np.ndarray) -> np.ndarray:
     return -np.remainder(-angles + math.pi, 2.0 * math.pi) + math.pi
 
 
-def forward_kinematics(robot: RobotDescription, lengths: np.ndarray, initial_pose: np.ndarray,
-                       max_iterations: int = 20, step_tolerance: float = 1e-12,
-                       damping: float = 1e-3) -> tuple[np.ndarray, np.ndarray, int, bool]:
+def forward_kinematics(
+    robot: RobotDescription,
+    lengths: np.ndarray,
+    initial_pose: np.ndarray,
+    max_iterations: int = 20,
+    step_tolerance: float = 1e-12,
+    damping: float = 1e-3,
+) -> tuple[np.ndarray, np.ndarray, int, bool]:
     """Levenberg-Marquardt FK: the pose [p, theta] (6,) whose straight cable lengths best fit
     `lengths` (m,) [m], from `initial_pose` (6,). Returns (pose, residual l - l(pose) (m,),
     iterations, converged)."""
@@ -128,8 +133,9 @@ class StateEstimator:
     """FK + twist + tracker fusion; call update() once per cable sample with increasing stamps and
     add_tracker() for each tracker sample (any order relative to update, stamps by capture)."""
 
-    def __init__(self, robot: RobotDescription, initial_pose: np.ndarray,
-                 config: EstimatorConfig = EstimatorConfig()) -> None:
+    def __init__(
+        self, robot: RobotDescription, initial_pose: np.ndarray, config: EstimatorConfig = EstimatorConfig()
+    ) -> None:
         self.robot = robot
         self.config = config
         self.m = robot.cable_count
@@ -144,7 +150,9 @@ class StateEstimator:
         self._last_tracker_stamp: float | None = None
         self._pending: list[tuple[float, np.ndarray]] = []  # tracker samples ahead of the FK history
 
-    def compensated(self, lengths: np.ndarray, rates: np.ndarray, tensions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def compensated(
+        self, lengths: np.ndarray, rates: np.ndarray, tensions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(geometric lengths (m,) [m], their rates (m,) [m/s]) from encoder readings and tensions."""
         if not self.config.compensate_stretch:
             return lengths, rates
@@ -163,7 +171,8 @@ class StateEstimator:
         geometric, geometric_rates = self.compensated(lengths, rates, tensions)
         c = self.config
         pose, residual, iterations, converged = forward_kinematics(
-            self.robot, geometric, self.pose, c.max_iterations, c.step_tolerance, c.initial_damping)
+            self.robot, geometric, self.pose, c.max_iterations, c.step_tolerance, c.initial_damping
+        )
         if not converged or not np.all(np.isfinite(pose)):
             pose = pose if np.all(np.isfinite(pose)) else self.pose
         self.pose = pose
@@ -173,13 +182,22 @@ class StateEstimator:
         self._pending = [sample for sample in self._pending if sample[0] > stamp + 1e-6]
         for sample_stamp, sample_pose in due:
             self.add_tracker(sample_stamp, sample_pose)
-        twist = np.linalg.lstsq(twist_jacobian(self.robot.exit_points, self.robot.anchors, pose), geometric_rates,
-                                rcond=None)[0]
+        twist = np.linalg.lstsq(
+            twist_jacobian(self.robot.exit_points, self.robot.anchors, pose), geometric_rates, rcond=None
+        )[0]
         fused = pose + self.bias
-        return Estimate(stamp=float(stamp), state=np.concatenate((fused, twist)), fk_pose=pose.copy(),
-                        residual=residual, fit_rms=float(np.sqrt(np.mean(residual**2))), iterations=iterations,
-                        converged=converged, tracker_innovation=self.innovation.copy(),
-                        tracker_stamp=self.tracker_stamp, bias=self.bias.copy())
+        return Estimate(
+            stamp=float(stamp),
+            state=np.concatenate((fused, twist)),
+            fk_pose=pose.copy(),
+            residual=residual,
+            fit_rms=float(np.sqrt(np.mean(residual**2))),
+            iterations=iterations,
+            converged=converged,
+            tracker_innovation=self.innovation.copy(),
+            tracker_stamp=self.tracker_stamp,
+            bias=self.bias.copy(),
+        )
 
     def _remember(self, stamp: float, pose: np.ndarray) -> None:
         key = int(round(stamp * 1e9))

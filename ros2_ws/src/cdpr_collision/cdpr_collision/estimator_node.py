@@ -13,19 +13,19 @@ the schedule of the simulated tracker), only after that sample has arrived: the 
 the same as the in-process loop's. Realtime: each cable sample is processed on arrival and
 tracker samples are fused when they arrive (by their capture stamp).
 """
+
 from __future__ import annotations
 
 import math
 import sys
 
 import numpy as np
-from geometry_msgs.msg import PoseStamped
-from sensor_msgs.msg import JointState
-
 from cdpr_common.messages import InvalidMessage, finite_array, ns_to_stamp, stamp_to_ns, state_to_msg
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
 from cdpr_model.kinematics import quaternion_to_euler
 from cdpr_msgs.msg import StateEstimate
+from geometry_msgs.msg import PoseStamped
+from sensor_msgs.msg import JointState
 
 from .detector_node import cables_from_msg
 from .estimation import Estimate, EstimatorConfig, EstimatorInputError, StateEstimator
@@ -64,12 +64,18 @@ def estimate_to_msg(est: Estimate, stamp_ns: int) -> StateEstimate:
 def estimate_from_msg(msg: StateEstimate, state: np.ndarray, cable_count: int) -> Estimate:
     """StateEstimate (+ the state of the same stamp) -> Estimate (validated)."""
     tracker_stamp = stamp_to_ns(msg.tracker_stamp) / NS_PER_S if msg.tracker_valid else math.nan
-    return Estimate(stamp=stamp_to_ns(msg.header.stamp) / NS_PER_S, state=state,
-                    fk_pose=finite_array(msg.fk_pose, "state_estimate.fk_pose", 6),
-                    residual=finite_array(msg.residual, "state_estimate.residual", cable_count),
-                    fit_rms=float(msg.fit_rms), iterations=int(msg.iterations), converged=bool(msg.converged),
-                    tracker_innovation=finite_array(msg.tracker_innovation, "state_estimate.tracker_innovation", 6),
-                    tracker_stamp=tracker_stamp, bias=finite_array(msg.bias, "state_estimate.bias", 6))
+    return Estimate(
+        stamp=stamp_to_ns(msg.header.stamp) / NS_PER_S,
+        state=state,
+        fk_pose=finite_array(msg.fk_pose, "state_estimate.fk_pose", 6),
+        residual=finite_array(msg.residual, "state_estimate.residual", cable_count),
+        fit_rms=float(msg.fit_rms),
+        iterations=int(msg.iterations),
+        converged=bool(msg.converged),
+        tracker_innovation=finite_array(msg.tracker_innovation, "state_estimate.tracker_innovation", 6),
+        tracker_stamp=tracker_stamp,
+        bias=finite_array(msg.bias, "state_estimate.bias", 6),
+    )
 
 
 class StateEstimatorNode(CdprNode):
@@ -83,18 +89,26 @@ class StateEstimatorNode(CdprNode):
         self.m = robot.cable_count
         self.tracker = bool(self.declare("tracker", False, "Fuse tracker/pose (motion capture)."))
         rate = self.positive("tracker_rate", 100.0, "Lockstep: tracker rate [Hz] (the schedule of its samples).")
-        latency = self.declare("tracker_latency", 0.015, "Lockstep: tracker latency [s] (samples due at capture + latency).")
+        latency = self.declare(
+            "tracker_latency", 0.015, "Lockstep: tracker latency [s] (samples due at capture + latency)."
+        )
         config = EstimatorConfig(
             max_iterations=int(self.declare("max_iterations", 20, "Levenberg-Marquardt iterations per sample.")),
-            tracker_time_constant=self.positive("tracker_time_constant", 0.1, "Time constant [s] of the tracker bias filter."),
-            compensate_stretch=bool(self.declare("compensate_stretch", True, "Undo the elastic stretch with the measured tensions.")),
+            tracker_time_constant=self.positive(
+                "tracker_time_constant", 0.1, "Time constant [s] of the tracker bias filter."
+            ),
+            compensate_stretch=bool(
+                self.declare("compensate_stretch", True, "Undo the elastic stretch with the measured tensions.")
+            ),
         )
         if latency < 0 or config.max_iterations < 1:
             raise ConfigError("parameter 'tracker_latency' must be >= 0 s and 'max_iterations' >= 1")
         period_ns = int(round(NS_PER_S / self.scenario.plant_rate))
         ratio = self.scenario.plant_rate / rate
         if self.tracker and (abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1):
-            raise ConfigError(f"parameter 'tracker_rate': {rate} Hz must divide the plant rate {self.scenario.plant_rate} Hz")
+            raise ConfigError(
+                f"parameter 'tracker_rate': {rate} Hz must divide the plant rate {self.scenario.plant_rate} Hz"
+            )
         self.period_ns, self.decimation = period_ns, max(1, int(round(ratio)))
         self.latency_steps = int(math.ceil(latency * self.scenario.plant_rate - 1e-9))
         start = np.concatenate((self.scenario.start_position, self.scenario.start_orientation))
@@ -109,7 +123,9 @@ class StateEstimatorNode(CdprNode):
         self.tracker_seen: set[int] = set()
         self.last_ns = -1
         self.start_diagnostics()
-        self.get_logger().info(f"state estimator ready: {self.m} cables, mode {self.mode}, tracker {'on' if self.tracker else 'off'}")
+        self.get_logger().info(
+            f"state estimator ready: {self.m} cables, mode {self.mode}, tracker {'on' if self.tracker else 'off'}"
+        )
 
     def expected_tracker_ns(self, stamp: int) -> int | None:
         """Lockstep: capture stamp [ns] of the tracker sample due at cable stamp `stamp`, or None."""

@@ -8,12 +8,12 @@ otherwise the kind of the wrench channel (PLATFORM / PAYLOAD) when that channel 
 per-cable length channel of CollisionDetector is not used (with an FK pose its residuals are the
 null-space projections, which flag the wrong cables).
 """
+
 from __future__ import annotations
 
 from dataclasses import replace
 
 import numpy as np
-
 from cdpr_model.cables import compensate_stretch
 from cdpr_model.description import RobotDescription
 
@@ -22,16 +22,24 @@ from .estimation import Estimate
 from .signature import SignatureConfig, SignatureDetector, SignatureOutput
 
 
-def default_signature_config(tracker: bool, position_std: float = 2.0e-4, angle_std: float = 8.726646259971648e-4) -> SignatureConfig:
+def default_signature_config(
+    tracker: bool, position_std: float = 2.0e-4, angle_std: float = 8.726646259971648e-4
+) -> SignatureConfig:
     """The signature detector's noise model: encoders only, or with a tracker of these standard
     deviations [m], [rad] (defaults: the `realistic_tracker` tracker, 0.2 mm and 0.05 deg)."""
-    return SignatureConfig(tracker_position_std=position_std, tracker_angle_std=angle_std) if tracker else SignatureConfig()
+    return (
+        SignatureConfig(tracker_position_std=position_std, tracker_angle_std=angle_std)
+        if tracker
+        else SignatureConfig()
+    )
 
 
 class EstimatedPoseDetector:
     """CollisionDetector's wrench channel + SignatureDetector; update() per estimator output."""
 
-    def __init__(self, robot: RobotDescription, detector_config: DetectorConfig, signature_config: SignatureConfig) -> None:
+    def __init__(
+        self, robot: RobotDescription, detector_config: DetectorConfig, signature_config: SignatureConfig
+    ) -> None:
         self.wrench_detector = CollisionDetector(robot, detector_config)
         self.signature = SignatureDetector(robot, signature_config)
         self.last_signature: SignatureOutput | None = None
@@ -39,12 +47,15 @@ class EstimatedPoseDetector:
         self._end = 0.0
         self._in_collision = False
 
-    def compensated(self, estimate: Estimate, lengths: np.ndarray, rates: np.ndarray,
-                    tensions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def compensated(
+        self, estimate: Estimate, lengths: np.ndarray, rates: np.ndarray, tensions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Stretch-compensated (geometric) lengths [m] and rates [m/s] of encoder readings."""
         return compensate_stretch(lengths, rates, tensions, self.wrench_detector.robot.cable_stiffness_ea)
 
-    def update(self, estimate: Estimate, lengths: np.ndarray, rates: np.ndarray, tensions: np.ndarray) -> DetectionOutput:
+    def update(
+        self, estimate: Estimate, lengths: np.ndarray, rates: np.ndarray, tensions: np.ndarray
+    ) -> DetectionOutput:
         """lengths/rates: stretch-compensated (geometric) [m], [m/s]; tensions measured [N]."""
         base = self.wrench_detector.update(estimate.stamp, estimate.state, lengths, rates, tensions)
         tracker = None if np.isnan(estimate.tracker_stamp) else estimate.tracker_innovation
@@ -63,5 +74,13 @@ class EstimatedPoseDetector:
         elif self._in_collision:
             self._end = estimate.stamp
         self._in_collision = in_collision
-        return replace(base, in_collision=in_collision, cable=cable, kind=kind, onset=self._onset, end=self._end,
-                       residual=estimate.residual, contact_cables=(cable,) if cable else ())
+        return replace(
+            base,
+            in_collision=in_collision,
+            cable=cable,
+            kind=kind,
+            onset=self._onset,
+            end=self._end,
+            residual=estimate.residual,
+            contact_cables=(cable,) if cable else (),
+        )

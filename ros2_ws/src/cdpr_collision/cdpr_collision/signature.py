@@ -24,15 +24,15 @@ on i cannot be told from one on j), near -1 is resolved by the sign of delta. `s
 gives, per cable, the sensitivity |s_i| (whitened residual per metre of extra length) and the
 closest other cable with its cosine, for lengths only and with a tracker.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import null_space
-
 from cdpr_model.cables import length_jacobian
 from cdpr_model.description import RobotDescription
+from scipy.linalg import null_space
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,9 @@ class SignatureConfig:
     warmup_samples: int = 20
 
 
-def encoder_signatures(robot: RobotDescription, pose: np.ndarray, length_noise_std: float) -> tuple[np.ndarray, np.ndarray]:
+def encoder_signatures(
+    robot: RobotDescription, pose: np.ndarray, length_noise_std: float
+) -> tuple[np.ndarray, np.ndarray]:
     """(N^T / sigma_l ((m-6) x m): maps an FK residual to whitened evidence, and equals the cable
     signatures column by column; J (m x 6) at pose)."""
     _, jac = length_jacobian(robot.exit_points, robot.anchors, pose)
@@ -59,10 +61,14 @@ def encoder_signatures(robot: RobotDescription, pose: np.ndarray, length_noise_s
     return basis.T / length_noise_std, jac
 
 
-def tracker_whitening(jac: np.ndarray, length_noise_std: float, position_std: float, angle_std: float) -> tuple[np.ndarray, np.ndarray]:
+def tracker_whitening(
+    jac: np.ndarray, length_noise_std: float, position_std: float, angle_std: float
+) -> tuple[np.ndarray, np.ndarray]:
     """(L^-1 (6 x 6), signatures -L^-1 J^+ (6 x m)) for the tracker innovation, C = L L^T =
     Sigma_t + sigma_l^2 (J^T J)^-1."""
-    covariance = np.diag(np.repeat([position_std**2, angle_std**2], 3)) + length_noise_std**2 * np.linalg.inv(jac.T @ jac)
+    covariance = np.diag(np.repeat([position_std**2, angle_std**2], 3)) + length_noise_std**2 * np.linalg.inv(
+        jac.T @ jac
+    )
     inverse_factor = np.linalg.inv(np.linalg.cholesky(covariance))
     return inverse_factor, -inverse_factor @ np.linalg.pinv(jac)
 
@@ -110,22 +116,31 @@ class SignatureDetector:
     def uses_tracker(self) -> bool:
         return self.config.tracker_position_std > 0.0 and self.config.tracker_angle_std > 0.0
 
-    def evidence(self, fk_pose: np.ndarray, residual: np.ndarray, tracker_innovation: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    def evidence(
+        self, fk_pose: np.ndarray, residual: np.ndarray, tracker_innovation: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(z (k,), S (k x m)) at the FK pose from the FK residual (m,) [m] and the tracker
         innovation (6,) [m, rad] (None: encoder evidence only)."""
         c = self.config
         encoder, jac = encoder_signatures(self.robot, fk_pose, c.length_noise_std)
         z, signatures = encoder @ residual, encoder
         if tracker_innovation is not None and self.uses_tracker:
-            whiten, tracker_sig = tracker_whitening(jac, c.length_noise_std, c.tracker_position_std, c.tracker_angle_std)
+            whiten, tracker_sig = tracker_whitening(
+                jac, c.length_noise_std, c.tracker_position_std, c.tracker_angle_std
+            )
             z = np.concatenate((z, whiten @ tracker_innovation))
             signatures = np.vstack((signatures, tracker_sig))
         return z, signatures
 
-    def update(self, stamp: float, fk_pose: np.ndarray, residual: np.ndarray,
-               tracker_innovation: np.ndarray | None = None) -> SignatureOutput:
+    def update(
+        self, stamp: float, fk_pose: np.ndarray, residual: np.ndarray, tracker_innovation: np.ndarray | None = None
+    ) -> SignatureOutput:
         c = self.config
-        raw = residual if tracker_innovation is None or not self.uses_tracker else np.concatenate((residual, tracker_innovation))
+        raw = (
+            residual
+            if tracker_innovation is None or not self.uses_tracker
+            else np.concatenate((residual, tracker_innovation))
+        )
         if self.window and self.window[0].shape != raw.shape:
             self.window = []  # the tracker evidence appeared: restart the window
         self.window.append(raw)  # raw (physical) values: the null-space basis may turn between samples
@@ -171,7 +186,9 @@ def signature_table(robot: RobotDescription, pose: np.ndarray, config: Signature
     encoder, jac = encoder_signatures(robot, pose, config.length_noise_std)
     sets = {"encoders": encoder}
     if detector.uses_tracker:
-        _, tracker_sig = tracker_whitening(jac, config.length_noise_std, config.tracker_position_std, config.tracker_angle_std)
+        _, tracker_sig = tracker_whitening(
+            jac, config.length_noise_std, config.tracker_position_std, config.tracker_angle_std
+        )
         sets["tracker"] = np.vstack((encoder, tracker_sig))
     for name, signatures in sets.items():
         cos = signature_cosines(signatures)
@@ -179,8 +196,15 @@ def signature_table(robot: RobotDescription, pose: np.ndarray, config: Signature
         norms = np.linalg.norm(signatures, axis=0)
         for i in range(robot.cable_count):
             j = int(np.argmax(cos[i]))
-            rows.append({"sensors": name, "cable": i + 1, "sensitivity": float(norms[i]),
-                         "closest": j + 1, "cosine": float(cos[i, j])})
+            rows.append(
+                {
+                    "sensors": name,
+                    "cable": i + 1,
+                    "sensitivity": float(norms[i]),
+                    "closest": j + 1,
+                    "cosine": float(cos[i, j]),
+                }
+            )
     return rows
 
 

@@ -7,6 +7,7 @@ L0 has under tension tau the length L = L0 (1 + tau / EA). Hence
 Only the free length between the exit point A_i and the anchor B_i is counted (the drum-to-pulley
 segment is taken as inextensible or calibrated out).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -47,8 +48,9 @@ def twist_jacobian(exit_points: np.ndarray, anchors: np.ndarray, pose: np.ndarra
     return -wrench_matrix(units, lever).T
 
 
-def compensate_stretch(lengths: np.ndarray, rates: np.ndarray, tensions: np.ndarray,
-                       stiffness_ea: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def compensate_stretch(
+    lengths: np.ndarray, rates: np.ndarray, tensions: np.ndarray, stiffness_ea: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """(geometric lengths L = L0 (1 + tau/EA) [m], rates L0_dot (1 + tau/EA) [m/s]) of encoder
     readings L0, L0_dot (m,) under the measured tensions tau (m,) [N] (tau_dot term neglected)."""
     scale = 1.0 + np.maximum(tensions, 0.0) / stiffness_ea

@@ -33,15 +33,16 @@ All random draws come from one numpy Generator seeded with `seed`.
 Modes: `ideal` (no sensing model: the plant publishes the exact state, today's behaviour bit for
 bit), `realistic` (encoders, winch tension, no tracker), `realistic_tracker` (plus the tracker).
 """
+
 from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
-
 from cdpr_model.cables import unstretched_length
 from cdpr_model.description import DescriptionError, RobotDescription
 
@@ -93,10 +94,14 @@ def sensing_config_from_dict(data: Mapping[str, Any] | None, mode: str | None = 
     if unknown:
         raise DescriptionError(f"scenario field 'sensing.{unknown[0]}': unknown; known: {', '.join(known)}")
     if data.get("mode", "ideal") not in SENSING_MODES:
-        raise DescriptionError(f"scenario field 'sensing.mode': must be one of {', '.join(SENSING_MODES)}, got {data['mode']!r}")
+        raise DescriptionError(
+            f"scenario field 'sensing.mode': must be one of {', '.join(SENSING_MODES)}, got {data['mode']!r}"
+        )
     if data.get("tension_source", "winch") not in TENSION_SOURCES:
-        raise DescriptionError(f"scenario field 'sensing.tension_source': must be one of {', '.join(TENSION_SOURCES)}, "
-                               f"got {data['tension_source']!r}")
+        raise DescriptionError(
+            f"scenario field 'sensing.tension_source': must be one of {', '.join(TENSION_SOURCES)}, "
+            f"got {data['tension_source']!r}"
+        )
     for key, value in data.items():
         if key in ("mode", "tension_source"):
             continue
@@ -133,8 +138,10 @@ class TrackerSample:
 def winch_measured_tension(tension: np.ndarray, drum_speed: np.ndarray, config: SensingConfig) -> np.ndarray:
     """tau_meas = tau - (T_c tanh(omega/omega_s) + c_v omega) / r [N] (before bias and noise);
     omega (m,) [rad/s] > 0 paying out. Quasi-static drum torque balance, see the module doc."""
-    friction = (config.winch_coulomb_torque * np.tanh(drum_speed / config.coulomb_smoothing_speed)
-                + config.winch_viscous_coefficient * drum_speed)
+    friction = (
+        config.winch_coulomb_torque * np.tanh(drum_speed / config.coulomb_smoothing_speed)
+        + config.winch_viscous_coefficient * drum_speed
+    )
     return tension - friction / config.drum_radius
 
 
@@ -150,8 +157,10 @@ class SensingModel:
         self.plant_rate = float(plant_rate)
         ratio = plant_rate / config.tracker_rate
         if config.tracker and (abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1):
-            raise DescriptionError(f"scenario field 'sensing.tracker_rate': {config.tracker_rate} Hz must divide the "
-                                   f"plant rate {plant_rate} Hz (plant_hz / tracker_rate an integer >= 1)")
+            raise DescriptionError(
+                f"scenario field 'sensing.tracker_rate': {config.tracker_rate} Hz must divide the "
+                f"plant rate {plant_rate} Hz (plant_hz / tracker_rate an integer >= 1)"
+            )
         self.tracker_decimation = max(1, int(round(ratio)))
         self._tracker_queue: deque[TrackerSample] = deque()
 
@@ -181,7 +190,9 @@ class SensingModel:
             return []
         t = step_index / self.plant_rate
         if step_index % self.tracker_decimation == 0:
-            noise = np.concatenate((self.rng.normal(0.0, c.tracker_position_std, 3), self.rng.normal(0.0, c.tracker_angle_std, 3)))
+            noise = np.concatenate(
+                (self.rng.normal(0.0, c.tracker_position_std, 3), self.rng.normal(0.0, c.tracker_angle_std, 3))
+            )
             self._tracker_queue.append(TrackerSample(t, np.asarray(true_pose, dtype=float)[:6] + noise))
         due = []
         while self._tracker_queue and self._tracker_queue[0].stamp + c.tracker_latency <= t + 1e-9:
