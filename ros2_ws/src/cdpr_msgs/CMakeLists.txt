@@ -17,6 +17,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/CollisionEvent.msg"
   "msg/ControllerStatus.msg"
   "msg/WrapState.msg"
+  "msg/StateEstimate.msg"
   "action/MoveTo.action"
   DEPENDENCIES std_msgs geometry_msgs builtin_interfaces action_msgs unique_identifier_msgs
 )

@@ -119,7 +119,14 @@ class CollisionDetectorNode(CdprNode):
         # both modes pair state and cable_states by exact stamp (a pose paired with lengths of another
         # instant would read speed x lag as a length residual); realtime skips pairs whose partner
         # is rejected or never comes
-        self.policy = InputPolicy(self.mode, ("state", "cable_states"), exact=True)
+        inputs = ("state", "cable_states")
+        self.estimated = self.declare_pose_source()
+        if self.estimated is not None:  # detection on the estimate (sensing realistic*): also state_estimate
+            from cdpr_msgs.msg import StateEstimate
+
+            self.create_subscription(StateEstimate, topics.STATE_ESTIMATE, self.on_estimate, qos)
+            inputs += ("state_estimate",)
+        self.policy = InputPolicy(self.mode, inputs, exact=True)
         self.last_ns = -1
         self.start_diagnostics()
         self.get_logger().info(f"collision detector ready: {self.m} cables, mode {self.mode}, onset "
@@ -132,17 +139,36 @@ class CollisionDetectorNode(CdprNode):
     def on_cables(self, msg: JointState) -> None:
         self.offer("cable_states", stamp_to_ns(msg.header.stamp), self.accept("cable_states", cables_from_msg, msg, self.m))
 
+    def declare_pose_source(self):
+        """Parameters pose_source (measured | estimated) and tracker; the detector on the estimate or None."""
+        source = self.declare("pose_source", "measured", "measured: state is a measured pose; estimated: from state_estimator "
+                                                         "(detection by residual signatures, needs state_estimate).")
+        if source not in ("measured", "estimated"):
+            raise ConfigError(f"parameter 'pose_source': must be measured or estimated, got '{source}'")
+        tracker = bool(self.declare("tracker", False, "Estimated pose: use the tracker innovation of state_estimate."))
+        if source == "measured":
+            return None
+        from .sensed import EstimatedPoseDetector, default_signature_config
+
+        return EstimatedPoseDetector(self.robot, self.config, default_signature_config(tracker))
+
+    def on_estimate(self, msg) -> None:
+        self.offer("state_estimate", stamp_to_ns(msg.header.stamp), msg)
+
     # ---- steps ----------------------------------------------------------------------------------
     def offer(self, name: str, stamp: int, value) -> None:
-        """Input policy -> every complete step (state and cable_states of one stamp), in stamp order."""
+        """Input policy -> every complete step (state, cable_states and, on an estimated pose,
+        state_estimate of one stamp), in stamp order."""
         steps = self.policy.offer(name, stamp, value)
         self.count_refusals(self.policy)
         for step in steps:
-            self.step(step.stamp, step.inputs["state"], step.inputs["cable_states"])
+            self.step(step.stamp, step.inputs["state"], step.inputs["cable_states"], step.inputs.get("state_estimate"))
 
-    def step(self, stamp: int, state: np.ndarray | None, cables: tuple | None) -> None:
+    def step(self, stamp: int, state: np.ndarray | None, cables: tuple | None, estimate=None) -> None:
         out = None
-        if state is not None and cables is not None:
+        if state is not None and cables is not None and self.estimated is not None:
+            out = self.step_estimated(state, cables, estimate)
+        elif state is not None and cables is not None:
             try:
                 out = self.detector.update(stamp, state, *cables)
             except InvalidInput as exc:
@@ -160,6 +186,22 @@ class CollisionDetectorNode(CdprNode):
         self.set_value("kind", KIND_NAMES[out.kind])
         self.set_value("max_residual_mm", f"{float(np.max(out.residual)) * 1e3:.3f}")
         self.set_value("mass_estimate", f"{out.mass_estimate:.3f}")
+
+
+    def step_estimated(self, state: np.ndarray, cables: tuple, estimate) -> DetectionOutput | None:
+        """Detection on the estimate (cdpr_collision.sensed); None after rejecting the input."""
+        from .estimator_node import estimate_from_msg
+
+        try:
+            est = estimate_from_msg(estimate, state, self.m)
+            lengths, rates = self.estimated.compensated(est, *cables)
+            out = self.estimated.update(est, lengths, rates, cables[2])
+            ambiguous = self.estimated.last_signature.ambiguous
+            self.set_value("ambiguous_cables", " ".join(map(str, ambiguous)) or "none")
+            return out
+        except (InvalidMessage, InvalidInput) as exc:
+            self.reject("state_estimate", str(exc))
+            return None
 
 
 def main(args=None) -> None:

@@ -23,6 +23,9 @@ CONTROLLER_STATUS = "controller_status"  # cdpr_msgs/ControllerStatus, control r
 TENSION_CMD = "tension_cmd"              # cdpr_msgs/CableTensions, control rate
 SIM_WRAP = "sim/wrap"                    # cdpr_msgs/WrapState (simulation ground truth)
 SIM_EXTERNAL_WRENCH = "sim/external_wrench"  # geometry_msgs/WrenchStamped (ground truth)
+SIM_STATE = "sim/state"                  # cdpr_msgs/PlatformState, the plant's truth when the pose is estimated
+TRACKER_POSE = "tracker/pose"            # geometry_msgs/PoseStamped, motion-capture pose (own rate, latency)
+STATE_ESTIMATE = "state_estimate"        # cdpr_msgs/StateEstimate, FK residual and fit quality
 POSE = "pose"                            # geometry_msgs/PoseStamped, the platform pose for RViz/Foxglove
 MARKERS = "markers"                      # visualization_msgs/MarkerArray
 EMERGENCY_STOP = "emergency_stop"        # std_msgs/Bool topic and std_srvs/SetBool service
@@ -43,6 +46,9 @@ MESSAGE_TYPES: dict[str, str | None] = {
     SIM_WRAP: "cdpr_msgs/msg/WrapState",
     SIM_EXTERNAL_WRENCH: "geometry_msgs/msg/WrenchStamped",
     MARKERS: None,
+    SIM_STATE: None,       # sensing realistic*: runtime type (absent in ideal runs)
+    TRACKER_POSE: None,
+    STATE_ESTIMATE: None,
     CLOCK: "rosgraph_msgs/msg/Clock",
     DIAGNOSTICS: None,
 }

@@ -23,6 +23,10 @@ from cdpr_model.timebase import ns_to_seconds, seconds_to_ns
 from cdpr_model.types import StraightGeometry, straight_geometry
 from cdpr_sim.simulator import PlantConfig, PlantSimulator
 
+from cdpr_sim.sensing import SensingConfig, SensingModel, sensing_config_from_dict
+
+from .sensed_loop import SensedFrontEnd
+
 
 
 @dataclass
@@ -63,7 +67,8 @@ class ClosedLoop:
 
     def __init__(self, scenario: Scenario, controller: str = "res_iss_clf_qp", management: bool = True,
                  plant_config: PlantConfig = PlantConfig(), control_config=None,
-                 detector_config: DetectorConfig | None = None, manager_config: ManagerConfig | None = None) -> None:
+                 detector_config: DetectorConfig | None = None, manager_config: ManagerConfig | None = None,
+                 sensing: SensingConfig | None = None) -> None:
         self.scenario = scenario
         robot = scenario.robot
         self.plant = PlantSimulator(scenario, plant_config)
@@ -77,6 +82,9 @@ class ClosedLoop:
         self.management = management
         self.period_ns = seconds_to_ns(scenario.plant_period)
         self.command = self.plant.hold_tensions()
+        self.sensing = sensing if sensing is not None else sensing_config_from_dict(scenario.sensing)
+        self.front_end = (SensedFrontEnd(scenario, self.sensing, detector_config or DetectorConfig.load(None))
+                          if self.sensing.estimated else None)
 
     def bounds(self, stamp: int, detection, state: np.ndarray, geometry: StraightGeometry | None = None
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -95,9 +103,14 @@ class ClosedLoop:
         for k in range(steps + 1):
             stamp = k * self.period_ns
             t = ns_to_seconds(stamp)
-            meas = self.plant.measure()
-            geometry = straight_geometry(self.scenario.robot, meas.state)  # W once per step, shared
-            detection = self.detector.update(stamp, meas.state, meas.lengths, meas.length_rates, meas.tensions, geometry)
+            if self.front_end is None:
+                meas = self.plant.measure()
+                geometry = straight_geometry(self.scenario.robot, meas.state)  # W once per step, shared
+                detection = self.detector.update(stamp, meas.state, meas.lengths, meas.length_rates, meas.tensions,
+                                                 geometry)
+            else:  # estimated pose: sensor models -> state estimator -> detection on the estimate
+                meas, detection = self.front_end.step(k, t, self.plant)
+                geometry = straight_geometry(self.scenario.robot, meas.state)
             lower, upper, upper_held = self.bounds(stamp, detection, meas.state, geometry)
             rec.time.append(t)
             rec.state.append(meas.state)
