@@ -20,6 +20,7 @@ import math
 import sys
 
 import numpy as np
+from cdpr_model.timebase import NS_PER_S, ns_to_seconds, seconds_to_ns
 from cdpr_common.messages import InvalidMessage, finite_array, ns_to_stamp, stamp_to_ns, state_to_msg
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
 from cdpr_model.kinematics import quaternion_to_euler
@@ -30,7 +31,6 @@ from sensor_msgs.msg import JointState
 from .detector_node import cables_from_msg
 from .estimation import Estimate, EstimatorConfig, EstimatorInputError, StateEstimator
 
-NS_PER_S = 1e9
 
 
 def tracker_pose_from_msg(msg: PoseStamped) -> np.ndarray:
@@ -55,7 +55,7 @@ def estimate_to_msg(est: Estimate, stamp_ns: int) -> StateEstimate:
     msg.converged = bool(est.converged)
     msg.tracker_valid = not math.isnan(est.tracker_stamp)
     if msg.tracker_valid:
-        msg.tracker_stamp = ns_to_stamp(int(round(est.tracker_stamp * NS_PER_S)))
+        msg.tracker_stamp = ns_to_stamp(seconds_to_ns(est.tracker_stamp))
     msg.tracker_innovation = [float(v) for v in est.tracker_innovation]
     msg.bias = [float(v) for v in est.bias]
     return msg
@@ -63,9 +63,9 @@ def estimate_to_msg(est: Estimate, stamp_ns: int) -> StateEstimate:
 
 def estimate_from_msg(msg: StateEstimate, state: np.ndarray, cable_count: int) -> Estimate:
     """StateEstimate (+ the state of the same stamp) -> Estimate (validated)."""
-    tracker_stamp = stamp_to_ns(msg.tracker_stamp) / NS_PER_S if msg.tracker_valid else math.nan
+    tracker_stamp = ns_to_seconds(stamp_to_ns(msg.tracker_stamp)) if msg.tracker_valid else math.nan
     return Estimate(
-        stamp=stamp_to_ns(msg.header.stamp) / NS_PER_S,
+        stamp=ns_to_seconds(stamp_to_ns(msg.header.stamp)),
         state=state,
         fk_pose=finite_array(msg.fk_pose, "state_estimate.fk_pose", 6),
         residual=finite_array(msg.residual, "state_estimate.residual", cable_count),
@@ -103,7 +103,7 @@ class StateEstimatorNode(CdprNode):
         )
         if latency < 0 or config.max_iterations < 1:
             raise ConfigError("parameter 'tracker_latency' must be >= 0 s and 'max_iterations' >= 1")
-        period_ns = int(round(NS_PER_S / self.scenario.plant_rate))
+        period_ns = seconds_to_ns(self.scenario.plant_period)
         ratio = self.scenario.plant_rate / rate
         if self.tracker and (abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1):
             raise ConfigError(
@@ -138,7 +138,7 @@ class StateEstimatorNode(CdprNode):
         stamp = stamp_to_ns(msg.header.stamp)
         pose = self.accept("tracker_pose", tracker_pose_from_msg, msg)
         self.tracker_seen.add(stamp)  # a rejected sample still releases the lockstep wait
-        if pose is not None and not self.estimator.add_tracker(stamp / NS_PER_S, pose):
+        if pose is not None and not self.estimator.add_tracker(ns_to_seconds(stamp), pose):
             self.reject("tracker_stamp", f"tracker stamp {stamp} ns has no FK pose in the history")
         self.process()
 
@@ -162,7 +162,7 @@ class StateEstimatorNode(CdprNode):
             cables = self.cables.pop(stamp)
             self.tracker_seen = {s for s in self.tracker_seen if s > stamp - 2 * NS_PER_S}
             try:
-                est = self.estimator.update(stamp / NS_PER_S, *cables)
+                est = self.estimator.update(ns_to_seconds(stamp), *cables)
             except EstimatorInputError as exc:
                 self.reject("input", str(exc))
                 continue
