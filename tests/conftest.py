@@ -26,10 +26,5 @@ def repo_root() -> Path:
     return REPO
 
 
-@pytest.fixture(scope="session")
-def shared_dir() -> Path:
-    return REPO.parent / "shared"
-
-
 def python_executable() -> str:
     return sys.executable

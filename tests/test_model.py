@@ -3,6 +3,7 @@ output dynamics, QP polish, feasibility."""
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,8 +23,11 @@ from cdpr_model.qp import solve_box_qp
 RNG = np.random.default_rng(42)
 
 
-def test_bundled_description_matches_the_published_geometry(shared_dir):
-    published = yaml.safe_load((shared_dir / "data" / "craft.yaml").read_text())
+PUBLISHED_CRAFT = Path(__file__).parent / "data" / "craft_published.yaml"
+
+
+def test_bundled_description_matches_the_published_geometry():
+    published = yaml.safe_load(PUBLISHED_CRAFT.read_text())
     robot = load_description()
     np.testing.assert_array_equal(robot.exit_points, published["exit_points"])
     np.testing.assert_array_equal(robot.anchors, published["anchors"])

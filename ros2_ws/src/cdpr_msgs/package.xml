@@ -3,7 +3,7 @@
 <package format="3">
   <name>cdpr_msgs</name>
   <version>0.1.0</version>
-  <description>Message contract of the CDPR human-cable interaction control stack (DESIGN section 3).</description>
+  <description>Message contract of the CDPR human-cable interaction control stack (docs/design.md §3).</description>
   <maintainer email="maintainers@cdpr-stack.org">CDPR stack maintainers</maintainer>
   <license>Apache-2.0</license>
 

@@ -202,7 +202,7 @@ def add_bag_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_play)
 
     p = verbs.add_parser("record", help="record topics (runs the recorder node)")
-    p.add_argument("topics", nargs="*", help="topics (default: the DESIGN section 3 topics in /cdpr)")
+    p.add_argument("topics", nargs="*", help="topics (default: the docs/design.md §3 topics in /cdpr)")
     p.add_argument("-o", "--output", default="", help="bag directory to create")
     p.add_argument("-a", "--all", action="store_true", help="record every topic of the graph")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="realtime",

@@ -1,6 +1,6 @@
 """``cdpr check-plant``: check a running plant or hardware driver against the topic contract.
 
-DESIGN section 3 (a driver replaces the plant by publishing its outputs and consuming its
+docs/design.md §3 (a driver replaces the plant by publishing its outputs and consuming its
 inputs, nothing else) and section 9 (realtime: 100 Hz wall-clock steps, zero-order hold of the
 latest command, watchdog on stale commands). The checker plays the allocator: it publishes
 ``tension_cmd`` (static-hold tensions for the measured pose, 50 Hz, stamped with the latest

@@ -1,4 +1,4 @@
-"""Per-run evaluation metrics (DESIGN section 11), computed only from a run's bag.
+"""Per-run evaluation metrics (docs/design.md §11), computed only from a run's bag.
 
 A run directory holds ``bag/`` (the MCAP rosbag2 written by the recorder) and, optionally,
 ``config.yaml`` (written by ``cdpr run``; only its ``options`` — scenario, controller,

@@ -2,7 +2,7 @@
 
 Parameters
 - ``topics`` (string[]): topics to record, resolved relative to the node namespace (remappings
-  apply). Default: every topic of DESIGN section 3, including /clock and /diagnostics.
+  apply). Default: every topic of docs/design.md §3, including /clock and /diagnostics.
 - ``record_all`` (bool, false): also record every other topic that appears in the graph.
 - ``output`` (string): bag directory to create; empty = ``cdpr_bag_<UTC date-time>`` in the
   working directory. An existing path is a configuration error (exit status 2).
@@ -41,7 +41,7 @@ from cdpr_bringup.bagio import BagError, BagWriter, cdr_leading_stamp_ns, ensure
 from cdpr_bringup.topic_tools import adapted_qos, message_class
 from cdpr_common.node import CdprNode, ConfigError, run_node, subscriber_qos
 
-# DESIGN section 3: relative name -> type. None = type decided at runtime (subscribed when seen).
+# docs/design.md §3: relative name -> type. None = type decided at runtime (subscribed when seen).
 CONTRACT_TOPICS: dict[str, str | None] = {
     "state": "cdpr_msgs/msg/PlatformState",
     "cable_states": "sensor_msgs/msg/JointState",

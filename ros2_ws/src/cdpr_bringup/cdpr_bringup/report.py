@@ -4,7 +4,7 @@ Everything is computed from each run's bag (``RUN/bag``) through :mod:`cdpr_brin
 ``RUN/config.yaml`` only provides labels and the reproduction command.
 
 Output (default ``<parent of the first run>/report``):
-- ``figures/*.png`` (matplotlib, Agg): the figures of DESIGN section 11 (:data:`FIGURES`);
+- ``figures/*.png`` (matplotlib, Agg): the figures of docs/design.md §11 (:data:`FIGURES`);
 - ``metrics.csv`` and ``metrics.md``: one row per run (label = scenario/controller/management);
 - ``metrics.json``: the full metric dicts (with message counts and QP status counts);
 - ``report.html``: one file with the figures embedded as base64 PNG (``data:`` URIs), the metrics
@@ -512,7 +512,7 @@ def write_html(runs: Sequence[Run], figures: dict[str, Path], out: Path) -> Path
 <body>
 <h1>CDPR human–cable interaction: run report</h1>
 <p class="muted">Generated {_esc(generated)} from {len(runs)} run(s). RES-ISS-CLF-QP vs CLF-QP vs PID-QP with
-QP tension distribution and a time-varying upper bound on the collided cable (DESIGN section 11).</p>
+QP tension distribution and a time-varying upper bound on the collided cable (docs/design.md §11).</p>
 <h2>Runs</h2>
 {_runs_table(runs)}
 <h2>Metrics</h2>

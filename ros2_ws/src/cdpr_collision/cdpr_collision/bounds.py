@@ -1,4 +1,4 @@
-"""Time-varying tension bounds of the collided cable and the feasibility supervisor (DESIGN section 7).
+"""Time-varying tension bounds of the collided cable and the feasibility supervisor (docs/design.md §7).
 
 Schedule. For a cable in contact the upper bound follows
     u_i(t) = tau_max,i - s(t) (tau_max,i - tau_min,i),   S(t) = s(t) S_i  (allocator (1)),

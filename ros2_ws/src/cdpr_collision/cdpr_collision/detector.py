@@ -1,4 +1,4 @@
-"""Collision detection and cable identification from real sensor data (DESIGN section 8), pure numpy.
+"""Collision detection and cable identification from real sensor data (docs/design.md §8), pure numpy.
 
 Inputs per plant step k (stamp t_k [s]): the measured state x = [p, theta, v, omega] (12,), the
 measured cable lengths l_meas (m,) [m] (winch encoders; a wrapped cable is longer than the

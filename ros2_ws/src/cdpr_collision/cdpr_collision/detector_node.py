@@ -1,4 +1,4 @@
-"""Node `collision_detector` (namespace /cdpr): state + cable_states -> collision (DESIGN sections 3, 8, 9).
+"""Node `collision_detector` (namespace /cdpr): state + cable_states -> collision (docs/design.md §3, §8, §9).
 
 Subscribes `state` (cdpr_msgs/PlatformState) and `cable_states` (sensor_msgs/JointState: position
 = measured length, velocity = length rate, effort = measured tension) only, never `sim/*`.
@@ -9,7 +9,7 @@ Lockstep: step t_k is computed only from state@t_k and cable_states@t_k (exact i
 match, buffered in dicts, older entries dropped). A malformed/non-finite input is rejected
 (counted, never applied); the step is still published with the previous decision re-stamped
 (`held` counter) so that the lockstep chain keeps going. Realtime: also paired by exact stamp
-(state and cable_states of one measurement carry one stamp, DESIGN section 3); a pair whose
+(state and cable_states of one measurement carry one stamp, docs/design.md §3); a pair whose
 partner is rejected or never arrives is skipped.
 
 Parameters: scenario / robot_description (robot model), mode, config_file (collision YAML, empty

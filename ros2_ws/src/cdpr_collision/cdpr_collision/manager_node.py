@@ -1,4 +1,4 @@
-"""Node `tension_manager` (namespace /cdpr): collision + state -> tension_bounds (DESIGN sections 3, 7, 9).
+"""Node `tension_manager` (namespace /cdpr): collision + state -> tension_bounds (docs/design.md §3, §7, §9).
 
 Subscribes `collision` (cdpr_msgs/CollisionEvent) and `state` (cdpr_msgs/PlatformState);
 publishes `tension_bounds` (cdpr_msgs/TensionBounds) for every plant step, stamped with the

@@ -1,4 +1,4 @@
-"""Lockstep input join (DESIGN section 9): step k is computed only from inputs stamped t_k.
+"""Lockstep input join (docs/design.md §9): step k is computed only from inputs stamped t_k.
 
 Pure Python (no rclpy): every lockstep node buffers its inputs by exact integer-ns stamp and
 computes a step once all inputs of that stamp have arrived, in stamp order.

@@ -3,7 +3,7 @@
     minimise ||tau||^2  s.t.  W tau = w_cmd,  lower <= tau <= upper
 
 with W (6, m) the straight-cable wrench matrix at the measured pose and [lower, upper] the managed
-tension bounds (upper = (I - S(t)) tau_max, DESIGN section 7). When the wrench cannot be produced
+tension bounds (upper = (I - S(t)) tau_max, docs/design.md §7). When the wrench cannot be produced
 inside the bounds (solver status not solved, or ||W tau - w|| above the tolerance) the allocator
 falls back to bounded least squares on the wrench
 

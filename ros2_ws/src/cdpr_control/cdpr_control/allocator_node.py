@@ -1,4 +1,4 @@
-"""Node `allocator`: tension distribution (1) behind the topic contract (DESIGN sections 3, 7, 9).
+"""Node `allocator`: tension distribution (1) behind the topic contract (docs/design.md §3, §7, §9).
 
 Subscribes `state`, `tension_bounds` and `wrench_cmd`; publishes `tension_cmd` (CableTensions,
 header.stamp = the wrench command's stamp = the stamp of the state it was computed from) and

@@ -1,4 +1,4 @@
-"""Node `controller`: output-tracking controller behind the topic contract (DESIGN sections 3, 9).
+"""Node `controller`: output-tracking controller behind the topic contract (docs/design.md §3, §9).
 
 Subscribes `state` (PlatformState) and `tension_bounds` (TensionBounds); publishes `wrench_cmd`
 (WrenchStamped, header.stamp = stamp of the state it was computed from), `controller_status`

@@ -1,4 +1,4 @@
-"""Output-tracking controllers of the platform (DESIGN section 6) and the shared control tick.
+"""Output-tracking controllers of the platform (docs/design.md §6) and the shared control tick.
 
 Output y = [p; theta] (6,), y_dot = [v; T omega]; output dynamics (12): y_ddot = F_p + G_p u + d_y,
 with u (m,) the cable tensions [N]. Error eta = [y - y_d; y_dot - yd_dot] (12,),

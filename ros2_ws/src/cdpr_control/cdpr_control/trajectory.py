@@ -1,4 +1,4 @@
-"""Reference trajectory of the pick-and-place task (DESIGN sections 6 and 10).
+"""Reference trajectory of the pick-and-place task (docs/design.md §6 and §10).
 
 Minimum-jerk (quintic) segments from the scenario's start position through the way-points, with
 zero velocity and acceleration at every way-point, and a constant orientation theta_d. Before

@@ -15,7 +15,7 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
-GRAVITY = 9.81  # m/s^2, DESIGN section 2
+GRAVITY = 9.81  # m/s^2, docs/design.md §2
 
 
 class DescriptionError(ValueError):
@@ -130,7 +130,7 @@ def description_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Ro
     _require(bool(np.all(t_min < t_max)), "tension_min", "must be below tension_max for every cable")
     pulley = float(merged.get("pulley_radius", 0.0))
     _require(np.isfinite(pulley) and pulley >= 0, "pulley_radius", "must be >= 0 m (0 = fixed exit points)")
-    # DESIGN section 5 makes the swivel-pulley exit geometry optional; this stack does not model it,
+    # docs/design.md §5 makes the swivel-pulley exit geometry optional; this stack does not model it,
     # so a non-zero radius would silently be ignored: refuse it instead.
     _require(pulley == 0.0, "pulley_radius",
              "swivel-pulley exit geometry is not modelled by this stack; set 0 (fixed exit points A_i)")

@@ -1,6 +1,6 @@
 """Kinematics of a CDPR platform with ZYX Euler angles and world-frame angular velocity.
 
-Conventions (DESIGN section 2): theta = (roll phi, pitch vartheta, yaw psi),
+Conventions (docs/design.md §2): theta = (roll phi, pitch vartheta, yaw psi),
 R = Rz(psi) Ry(vartheta) Rx(phi); omega = E(theta) theta_dot with
 E = [[c_psi c_th, -s_psi, 0], [s_psi c_th, c_psi, 0], [-s_th, 0, 1]] and T = E^-1.
 Anchor of cable i in the world: B_i = p + R b_i.

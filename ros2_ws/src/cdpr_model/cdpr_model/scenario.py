@@ -1,4 +1,4 @@
-"""Scenario description (DESIGN section 10): start pose, reference way-points, obstacle, push.
+"""Scenario description (docs/design.md §10): start pose, reference way-points, obstacle, push.
 
 A scenario YAML names the robot description, the rates, the duration, the start pose, the
 pick-and-place way-points, an optional cylinder obstacle (with optional motion: the "withdraw"

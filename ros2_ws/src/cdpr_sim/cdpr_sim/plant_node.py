@@ -1,4 +1,4 @@
-"""Node `plant`: the CDPR behind the topic contract (DESIGN sections 3 and 9), simulated or real.
+"""Node `plant`: the CDPR behind the topic contract (docs/design.md §3 and §9), simulated or real.
 
 Publishes state, cable_states, markers, /clock (lockstep) and /diagnostics, plus the ground truth
 sim/wrap and sim/external_wrench when the backend has it; consumes tension_cmd and

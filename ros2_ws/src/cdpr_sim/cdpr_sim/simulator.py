@@ -1,5 +1,5 @@
 """Plant simulator core (no rclpy): rigid platform (3) driven by cables that may wrap on a
-cylinder (DESIGN sections 4, 5), integrated with classic RK4 at the plant rate.
+cylinder (docs/design.md §4, §5), integrated with classic RK4 at the plant rate.
 
 Per plant step of length dt (10 ms at 100 Hz), split into `substeps` RK4 steps:
 - the commanded tensions are made physical: a negative command slackens the cable (applied 0,

@@ -1,4 +1,4 @@
-"""Cable wrapping on a finite cylindrical obstacle (DESIGN section 5), pure numpy + math.
+"""Cable wrapping on a finite cylindrical obstacle (docs/design.md §5), pure numpy + math.
 
 The obstacle is a finite circular cylinder (a human arm): centre ``c`` [m], unit axis ``a``,
 radius ``r`` [m] and length ``L`` [m]. Cable ``i`` runs from its pulley exit point ``A_i``

@@ -1,4 +1,4 @@
-# Collision detector and tension-bound manager (cdpr_collision, DESIGN sections 7 and 8). SI units.
+# Collision detector and tension-bound manager (cdpr_collision, docs/design.md §7 and §8). SI units.
 # Every field may be overridden per node with `--ros-args -p <field>:=<value>`; an invalid value
 # stops the node with exit code 2 and a message naming the field.
 detector:

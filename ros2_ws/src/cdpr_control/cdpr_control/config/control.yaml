@@ -1,4 +1,4 @@
-# Controller gains and QP weights of cdpr_control (DESIGN section 6). SI units.
+# Controller gains and QP weights of cdpr_control (docs/design.md §6). SI units.
 # Write exponents with a sign (1.0e+8, not 1.0e8): YAML 1.1 reads 1.0e8 as a string.
 clf:                     # CARE (15): F^T P + P F - P G R^-1 G^T P + Q = 0
   q: 25.0                # Q = q I12

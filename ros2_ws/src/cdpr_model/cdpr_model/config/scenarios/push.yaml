@@ -1,4 +1,4 @@
-# Variant "push": no obstacle; 20 N along +x on the platform from t = 4.0 s for 1 s (DESIGN section 10).
+# Variant "push": no obstacle; 20 N along +x on the platform from t = 4.0 s for 1 s (docs/design.md §10).
 name: push
 robot: craft.yaml            # bundled description or a path relative to this file
 rates: {plant_hz: 100.0, control_hz: 50.0}

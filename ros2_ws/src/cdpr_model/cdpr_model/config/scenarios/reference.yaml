@@ -1,4 +1,4 @@
-# Reference scenario (DESIGN section 10): CRAFT pick-and-place with a human arm in the workspace.
+# Reference scenario (docs/design.md §10): CRAFT pick-and-place with a human arm in the workspace.
 name: reference
 robot: craft.yaml            # bundled description or a path relative to this file
 rates: {plant_hz: 100.0, control_hz: 50.0}

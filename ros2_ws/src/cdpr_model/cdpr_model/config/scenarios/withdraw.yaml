@@ -1,4 +1,4 @@
-# Variant "withdraw": the arm moves away from the cable from t = 6.5 s (DESIGN section 10).
+# Variant "withdraw": the arm moves away from the cable from t = 6.5 s (docs/design.md §10).
 name: withdraw
 robot: craft.yaml            # bundled description or a path relative to this file
 rates: {plant_hz: 100.0, control_hz: 50.0}
