@@ -21,7 +21,7 @@ for arg in "$@"; do
     *) echo "bench.sh: unknown option '$arg'" >&2; exit 2 ;;
   esac
 done
-"$root/scripts/setup.sh"
+"$root/scripts/setup.sh" bench
 # shellcheck disable=SC1091
 . "$root/scripts/env.sh"
 cd "$root"

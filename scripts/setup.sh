@@ -1,6 +1,10 @@
 #!/usr/bin/env bash
 # Idempotent set-up: virtual environment in .venv, pinned requirements, colcon build of ros2_ws.
 # A second run with nothing changed takes seconds; a change under ros2_ws/src triggers a rebuild.
+# Usage: scripts/setup.sh [test] [bench]. Always installs requirements/runtime.txt and build.txt;
+# `test` adds requirements/test.txt (pytest, ruff, mypy; scripts/test.sh and lint.sh pass it),
+# `bench` adds requirements/bench.txt (scripts/bench.sh passes it). Each file is reinstalled only
+# when its content changed (hash stamp per file in .venv/.cdpr).
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 venv="${CDPR_VENV:-$root/.venv}"
@@ -15,18 +19,34 @@ need c++ "g++ (build-essential)"
   echo "setup: Python 3.11 is required (the ROS 2 Jazzy wheels are cp311); found $("$py" --version 2>&1)" >&2; exit 1; }
 "$py" -c 'import venv, ensurepip' 2>/dev/null || { echo "setup: the python3 venv module is missing; install python3-venv" >&2; exit 1; }
 
+sets=(runtime build)
+for arg in "$@"; do
+  case "$arg" in
+    test|bench) sets+=("$arg") ;;
+    *) echo "setup: unknown requirement set '$arg' (known: test, bench)" >&2; exit 2 ;;
+  esac
+done
 stamp_dir="$venv/.cdpr"
-req_hash="$(sha256sum "$root/requirements.txt" | cut -d' ' -f1)"
 if [ ! -x "$venv/bin/python" ]; then
   echo "setup: creating virtual environment $venv"
   "$py" -m venv "$venv"
 fi
 mkdir -p "$stamp_dir"
-if [ "$(cat "$stamp_dir/requirements.sha256" 2>/dev/null)" != "$req_hash" ]; then
-  echo "setup: installing pinned requirements (about 30 s)"
-  "$venv/bin/python" -m pip install --disable-pip-version-check -q -r "$root/requirements.txt"
-  echo "$req_hash" > "$stamp_dir/requirements.sha256"
-  rm -f "$stamp_dir/build.sha256"
+install_args=() changed=()
+for set in "${sets[@]}"; do
+  file="$root/requirements/$set.txt"
+  [ -f "$file" ] || { echo "setup: $file is missing" >&2; exit 1; }
+  if [ "$(cat "$stamp_dir/requirements-$set.sha256" 2>/dev/null)" != "$(sha256sum "$file" | cut -d' ' -f1)" ]; then
+    install_args+=(-r "$file") changed+=("$set")
+  fi
+done
+if [ ${#changed[@]} -gt 0 ]; then
+  echo "setup: installing pinned requirements: ${changed[*]} (about 30 s)"
+  "$venv/bin/python" -m pip install --disable-pip-version-check -q "${install_args[@]}"
+  for set in "${changed[@]}"; do
+    sha256sum "$root/requirements/$set.txt" | cut -d' ' -f1 > "$stamp_dir/requirements-$set.sha256"
+    case "$set" in runtime|build) rm -f "$stamp_dir/build.sha256" ;; esac  # rebuild against them
+  done
 fi
 
 # shellcheck disable=SC1091

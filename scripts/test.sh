@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Runs the whole test suite: sets up on first use (scripts/setup.sh), then pytest.
-# Extra arguments go to pytest (e.g. scripts/test.sh -k wrapping -x).
+# Extra arguments go to pytest (e.g. scripts/test.sh -k wrapping -x). Fast tier, no DDS or node
+# processes: scripts/test.sh -m "not ros".
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
-"$root/scripts/setup.sh"
+"$root/scripts/setup.sh" test
 "$root/scripts/install-test-deps.sh"
 # shellcheck disable=SC1091
 . "$root/scripts/env.sh"

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from cdpr_model.kinematics import anchors_world, rotation_zyx
 from cdpr_model.scenario import load_scenario
