@@ -18,6 +18,8 @@ from cdpr_model.scenario import scenario_path
 
 from ros_harness import node_command
 
+pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
+
 TIMEOUT = 30.0
 NODES = {
     "plant": "cdpr_sim.plant_node",

@@ -162,6 +162,7 @@ def lockstep_bag(tmp_path_factory):
         group.close()
 
 
+@pytest.mark.ros
 def test_recorder_sigint_writes_complete_bag_with_exact_counts_and_stamps(lockstep_bag):
     output, err = lockstep_bag
     assert (output / "metadata.yaml").exists()
@@ -206,6 +207,7 @@ def test_recorder_sigint_writes_complete_bag_with_exact_counts_and_stamps(lockst
     assert f"Topic: {STATE}" in text.stdout and "Count: 200 | Frequency: 100.00 Hz" in text.stdout
 
 
+@pytest.mark.ros
 def test_recorder_sigkill_loses_at_most_the_last_second(procs, tmp_path):
     output = tmp_path / "killed"
     recorder = procs.start(*recorder_args(output, "realtime"))
@@ -238,6 +240,7 @@ def test_recorder_sigkill_loses_at_most_the_last_second(procs, tmp_path):
 
 
 # ---- bag play -----------------------------------------------------------------------------
+@pytest.mark.ros
 def test_play_reproduces_bytes_order_and_scaled_timing(lockstep_bag):
     bag, _ = lockstep_bag
     recorded = {t: [m for m in read_bag(bag) if m.topic == t] for t in TYPES}
@@ -293,6 +296,7 @@ def test_play_reproduces_bytes_order_and_scaled_timing(lockstep_bag):
 
 
 # ---- topic tools --------------------------------------------------------------------------
+@pytest.mark.ros
 def test_topic_list_info_echo_hz_against_a_talker(procs):
     talker = procs.start(TALKER, "--rate", "50")
     wait_line(talker, "READY", 20)

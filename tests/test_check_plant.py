@@ -79,6 +79,7 @@ def test_reaction_commands_are_static_holds_of_the_measured_pose():
 
 
 # ---- against running plants ----------------------------------------------------------------------
+@pytest.mark.ros
 def test_sim_plant_in_realtime_passes_every_check():
     params = {"mode": "realtime", "stop_at_end": False}
     with processes(node_command("cdpr_sim.plant_node", params)) as procs:
@@ -119,6 +120,7 @@ def broken_results() -> dict[str, tuple[int, dict[str, str], str, bool]]:
     return results
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize("fault", list(BROKEN_CASES))
 def test_broken_plant_fails_naming_the_item(fault, broken_results):
     code, verdicts, out, alive = broken_results[fault]
@@ -136,12 +138,12 @@ def test_broken_plant_fails_naming_the_item(fault, broken_results):
     assert verdicts.get("watchdog") == "PASS" and verdicts.get("watchdog.recovery") == "PASS", out  # 1 Hz reporter
 
 
+@pytest.mark.ros
 def test_socket_backend_with_drive_emulator_passes():
     """plant backend:=socket + drive emulator: the plant's cycle follows the drive frames and a
     command is applied from the drive's next period, so a reaction takes up to two periods
     (within the 20 ms margin used here)."""
-    if not EMULATOR.exists():
-        pytest.skip("socket backend not available yet: ros2_ws/src/cdpr_sim/cdpr_sim/drive_emulator.py is missing")
+    assert EMULATOR.exists(), f"the drive emulator the socket backend is tested with is missing: {EMULATOR}"
     emulator = subprocess.Popen([sys.executable, "-m", "cdpr_sim.drive_emulator", "--port", "0", "--scenario", "reference"],
                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, start_new_session=True)
     try:

@@ -240,7 +240,7 @@ def test_slow_linear_excess_detected_when_the_window_mean_crosses():
 def test_real_wrap_on_reference_path(reference_samples):
     truth_onset = next(t for t, *_, wrapped in reference_samples if wrapped.any())
     wrapped_cables = {int(i) + 1 for *_, w in reference_samples for i in np.flatnonzero(w)}
-    assert wrapped_cables == {2}  # DESIGN section 10: cable 2 and no other cable
+    assert wrapped_cables == {2}  # docs/design.md §10: cable 2 and no other cable
     outputs = detect(reference_samples)
     first = first_detection(outputs)
     latency = first.stamp - truth_onset
@@ -250,7 +250,7 @@ def test_real_wrap_on_reference_path(reference_samples):
     contact = [o for o in outputs if o.stamp >= first.stamp]
     assert all(o.in_collision and o.kind == KIND_CABLE and o.contact_cables == (2,) for o in contact)
     assert max(np.max(np.abs(np.delete(o.residual, 1))) for o in outputs) < 1e-9
-    assert outputs[-1].residual[1] == pytest.approx(0.014, abs=0.001)  # DESIGN: about 14 mm at 9.12 s
+    assert outputs[-1].residual[1] == pytest.approx(0.014, abs=0.001)  # docs/design.md §10: about 14 mm at 9.12 s
 
 
 def test_withdraw_contact_ends_and_reports_end_time():
@@ -471,7 +471,7 @@ def path_state(t: float) -> np.ndarray:
 
 
 def test_release_is_feasible_along_the_reference_contact():
-    """DESIGN section 10: the static equilibrium stays feasible with cable 2 at tau_min."""
+    """docs/design.md §10: the static equilibrium stays feasible with cable 2 at tau_min."""
     for t in np.arange(4.6, 9.12, 0.5):
         lowest = lowest_tension_lp(path_state(t), 1, ROBOT.tension_max)
         assert lowest == pytest.approx(ROBOT.tension_min[1], abs=1e-6)

@@ -30,6 +30,8 @@ from cdpr_model.kinematics import straight_wrench_matrix
 from cdpr_model.scenario import load_scenario
 from cdpr_msgs.msg import CollisionEvent, PlatformState, TensionBounds
 
+pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
+
 STEPS = 50
 PERIOD_NS = 10_000_000
 BAD_CABLES = {20: "nan", 45: "short"}  # step -> kind of malformed cable_states published instead

@@ -24,6 +24,8 @@ from geometry_msgs.msg import WrenchStamped
 
 from ros_harness import node_command, processes, ros_peer, spin_until
 
+pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
+
 SCENARIO = load_scenario("free")
 ROBOT = SCENARIO.robot
 PERIOD_NS = 10_000_000

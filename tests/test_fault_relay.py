@@ -125,6 +125,7 @@ def set_levels(node, ex, relay: str, levels: dict) -> None:
     node.destroy_client(client)
 
 
+@pytest.mark.ros
 def test_stack_under_transport_faults_stays_stable_within_documented_levels(tmp_path, capsys):
     scenario = str(shuttle_scenario(tmp_path / "shuttle.yaml", 2 * len(LEVELS) + 2))
     relays = [relay_command("relay_tension_cmd", "tension_cmd_raw", "tension_cmd", "cdpr_msgs/msg/CableTensions", seed=1),

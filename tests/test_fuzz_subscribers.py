@@ -19,6 +19,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
@@ -37,6 +38,8 @@ from sensor_msgs.msg import JointState
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ros_harness import node_command, processes, ros_peer, spin_until
+
+pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
 
 SCENARIO = load_scenario("reference")
 ROBOT = SCENARIO.robot

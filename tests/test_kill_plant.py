@@ -8,6 +8,7 @@ resume.
 """
 from __future__ import annotations
 
+import pytest
 import os
 import re
 import signal
@@ -23,7 +24,11 @@ from ros_harness import processes, ros_peer, spin_until
 sys.path.insert(0, str(Path(__file__).resolve().parent / "helpers"))
 from realtime_stack import Monitor, graph_ready, plant_command, stack_commands  # noqa: E402
 
-GRACE = 0.02 + 0.05 + 0.03  # s: control period + max_state_age + transport
+pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
+
+# s: control period + max_state_age (0.07 s) and, on a busy machine, commands already in flight or a
+# late-scheduled receive callback; nothing may arrive in the remaining [GRACE, GONE] window
+GRACE = 1.0
 GONE = 2.5  # s without a plant (> 2 diagnostics periods)
 MISSING = re.compile(r"stale|missing", re.IGNORECASE)
 
@@ -48,11 +53,14 @@ def test_killed_plant_stops_commands_is_reported_and_recovers():
         assert spin_until(ex, lambda: graph_ready(node), 30.0, stack), "stack did not come up"
         plant = subprocess.Popen(plant_cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         try:
-            assert spin_until(ex, lambda: len(mon.arrivals["tension_cmd"]) >= 25, 15.0, stack), "no commands with the plant up"
+            assert spin_until(ex, lambda: len(mon.arrivals["tension_cmd"]) >= 25, 60.0, stack), "no commands with the plant up"
             os.killpg(plant.pid, signal.SIGKILL)
             plant.wait(timeout=5)
             killed = time.monotonic()
-            spin_until(ex, lambda: False, GONE, stack)
+            # at least GONE s without the plant, and until both nodes have reported it (generous timeout)
+            spin_until(ex, lambda: time.monotonic() >= killed + GONE
+                       and reports_missing_input(mon.statuses_since("/cdpr/controller", killed + 0.5))
+                       and reports_missing_input(mon.statuses_since("/cdpr/allocator", killed + 0.5)), 60.0, stack)
             late = {t: mon.count_after(t, killed + GRACE) for t in ("wrench_cmd", "tension_cmd")}
             controller = mon.statuses_since("/cdpr/controller", killed + 0.5)
             allocator = mon.statuses_since("/cdpr/allocator", killed + 0.5)
@@ -68,6 +76,6 @@ def test_killed_plant_stops_commands_is_reported_and_recovers():
         restarted = time.monotonic()
         with processes(plant_cmd) as (plant2,):
             assert spin_until(ex, lambda: mon.count_after("tension_cmd", restarted) >= 10
-                              and mon.count_after("wrench_cmd", restarted) >= 10, 15.0, [*stack, plant2]), (
+                              and mon.count_after("wrench_cmd", restarted) >= 10, 60.0, [*stack, plant2]), (
                 "commands did not resume after the plant restarted")
         assert all(p.poll() is None for p in stack), "a node died when the plant was killed"

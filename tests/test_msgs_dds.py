@@ -41,6 +41,7 @@ def test_samples_are_non_default_and_distinct():
         assert len(scalars) == len(set(scalars)), f"{msgtype}: repeated values"
 
 
+@pytest.mark.ros
 def test_every_type_crosses_dds_between_processes():
     talker = subprocess.Popen([sys.executable, str(HERE / "helpers" / "msgs_talker.py"), str(TIMEOUT_S + 10)],
                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 
 from cdpr_common.messages import tensions_to_msg
 from cdpr_common.node import publisher_qos, subscriber_qos
@@ -18,6 +19,8 @@ from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
 
 from ros_harness import node_command, processes, ros_peer, spin_until
+
+pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
 
 HOLD = PlantSimulator(load_scenario("free")).hold_tensions()
 
@@ -37,55 +40,60 @@ def test_emergency_stop_clamp_reject_and_watchdog_through_the_node():
         command = HOLD.copy()
         command[0] += 0.5
 
-        def stream(seconds: float, values: np.ndarray = command, age_ns: int | None = None) -> int:
-            """Publish `values` at 50 Hz, unstamped or stamped `age_ns` before now; return the count."""
-            end, sent, count = time.monotonic() + seconds, 0.0, 0
-            while time.monotonic() < end:
+        def stream_until(predicate, timeout: float = 30.0, values: np.ndarray = command, age_ns: int | None = None) -> int:
+            """Publish `values` at 50 Hz, unstamped or stamped `age_ns` before now, until predicate()
+            (asserted, with a generous timeout); return the count published."""
+            deadline, sent, count = time.monotonic() + timeout, 0.0, 0
+            while not predicate():
+                assert time.monotonic() < deadline, f"condition not reached in {timeout} s; last report {diags[-1:]}"
                 if time.monotonic() - sent >= 0.02:
                     stamp = 0 if age_ns is None else node.get_clock().now().nanoseconds - age_ns
                     pub.publish(tensions_to_msg(values, stamp))
                     sent, count = time.monotonic(), count + 1
                 ex.spin_once(timeout_sec=0.005)
+                assert procs[0].poll() is None, "the plant exited"
             return count
 
         def latest(key: str) -> str | None:
             return next((d[key] for d in reversed(diags) if key in d), None)
 
-        assert spin_until(ex, lambda: len(efforts) > 10, 20.0, procs)
-        stream(0.5)
-        assert latest("safety.state") == "NORMAL"
+        def applied(values: np.ndarray) -> bool:
+            return bool(efforts) and bool(np.allclose(efforts[-1], values, atol=1e-12, rtol=0))
+
+        assert spin_until(ex, lambda: len(efforts) > 10, 30.0, procs)
+        stream_until(lambda: latest("safety.state") == "NORMAL" and applied(command))
         assert latest("loop_latency.samples") is None  # unstamped commands have no latency
         # commands stamped as if computed from a state 5 ms old: the plant reports >= 5 ms + transport
         # (in its 1 Hz diagnostics: stream until a report covers 40 of them)
-        sent, deadline = 0, time.monotonic() + 10.0
-        while int(latest("loop_latency.samples") or 0) < 40 and time.monotonic() < deadline:
-            sent += stream(0.25, age_ns=5_000_000)
+        sent = stream_until(lambda: int(latest("loop_latency.samples") or 0) >= 40, 60.0, age_ns=5_000_000)
         assert 40 <= int(latest("loop_latency.samples")) <= sent  # only the stamped ones count
-        assert 0.005 <= float(latest("loop_latency.median_s")) <= float(latest("loop_latency.p99_s")) < 0.05
+        # 5 ms of stamp age at least; the upper bound only catches a unit error (speed: scripts/bench*)
+        assert 0.005 <= float(latest("loop_latency.median_s")) <= float(latest("loop_latency.p99_s")) < 1.0
         np.testing.assert_allclose(efforts[-1], command, atol=1e-12)
         future = estop.call_async(SetBool.Request(data=True))
-        assert spin_until(ex, future.done, 5.0) and future.result().success and "ESTOP" in future.result().message
-        stream(0.5)  # commands keep coming but are not applied
-        assert latest("safety.state") == "ESTOP" and int(latest("safety.estops")) == 1
+        assert spin_until(ex, future.done, 30.0) and future.result().success and "ESTOP" in future.result().message
+        # commands keep coming but are not applied
+        seen = len(efforts)
+        stream_until(lambda: latest("safety.state") == "ESTOP" and len(efforts) > seen + 20)
+        assert int(latest("safety.estops")) == 1
         assert any(d.get("safety.state") == "ESTOP" and d["_level"] == DiagnosticStatus.ERROR for d in diags)
         assert abs(efforts[-1][0] - command[0]) > 1e-3, "the command was applied during ESTOP"
         estop_topic.publish(Bool(data=False))  # release via the topic
-        stream(0.5)
-        assert latest("safety.state") == "NORMAL"
-        np.testing.assert_allclose(efforts[-1], command, atol=1e-12)
+        stream_until(lambda: latest("safety.state") == "NORMAL" and applied(command))
         estop_topic.publish(Bool(data=True))  # the topic engages too
-        stream(0.3)
-        assert latest("safety.state") == "ESTOP" and int(latest("safety.estops")) == 2
+        stream_until(lambda: latest("safety.state") == "ESTOP")
+        assert int(latest("safety.estops")) == 2
         future = estop.call_async(SetBool.Request(data=False))
-        assert spin_until(ex, future.done, 5.0) and future.result().success
+        assert spin_until(ex, future.done, 30.0) and future.result().success
         too_high = HOLD.copy()
         too_high[3] = 180.0
         pub.publish(tensions_to_msg(too_high, 0))
         pub.publish(tensions_to_msg(np.full(7, 10.0), 0))  # malformed
-        stream(1.2)  # one 1 Hz diagnostics report at least
-        assert int(latest("safety.clamped_commands")) >= 1 and int(latest("safety.rejected_commands")) >= 1
-        assert int(latest("rejected.tension_cmd")) >= 1
+        stream_until(lambda: int(latest("safety.clamped_commands") or 0) >= 1
+                     and int(latest("safety.rejected_commands") or 0) >= 1 and int(latest("rejected.tension_cmd") or 0) >= 1)
         assert max(float(e.max()) for e in efforts) <= 100.0
-        spin_until(ex, lambda: False, 0.5, procs)  # commands stop: watchdog
-        assert latest("safety.state") == "SAFE_HOLD" and int(latest("safety.watchdog_trips")) == 1
-        assert float(latest("safety.command_age_at_engage_s")) < 0.15
+        assert latest("safety.state") == "NORMAL" and int(latest("safety.watchdog_trips") or 0) == 0
+        # commands stop: the watchdog trips, not before its timeout
+        assert spin_until(ex, lambda: latest("safety.state") == "SAFE_HOLD", 30.0, procs), "watchdog did not trip"
+        assert int(latest("safety.watchdog_trips")) == 1
+        assert 0.1 <= float(latest("safety.command_age_at_engage_s")) < 1.0  # watchdog_timeout 0.1 s

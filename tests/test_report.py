@@ -141,7 +141,7 @@ def test_tracking_metrics_match_numpy(ref, ref_metrics):
     onset = rec.time[int(np.argmax(wrapped_any))]
     assert ref_metrics["contact_source"] == "wrap"
     assert ref_metrics["contact_onset_s"] == pytest.approx(onset, abs=1e-12)
-    assert 4.4 < onset < 4.7  # DESIGN section 10: cable 2 meets the arm at about 4.56 s
+    assert 4.4 < onset < 4.7  # docs/design.md §10: cable 2 meets the arm at about 4.56 s
     assert ref_metrics["collided_cable"] == 2 and ref_metrics["wrapped_cables"] == "2"
     after = t_tick >= onset
     expect = {
@@ -458,16 +458,17 @@ def test_cli_report_error_exit_code(tmp_path, capsys):
 
 
 # ---- a real run of the node stack -----------------------------------------------------------------
+@pytest.mark.ros
 @pytest.mark.slow
 def test_report_from_real_node_run(tmp_path, ref):
     """`python -m cdpr_bringup run free` (all nodes as processes, lockstep) -> metrics.json and the
-    report; skipped (not failed) when the node stack itself cannot complete a run here."""
+    report. A run that does not complete fails the test (it is the stack under test)."""
     out = tmp_path / "free_real"
     env = dict(os.environ)
     proc = subprocess.run([sys.executable, "-m", "cdpr_bringup", "run", "free", "--out", str(out), "--quiet"],
                           capture_output=True, text=True, timeout=150, env=env)
-    if proc.returncode != 0 or not (out / "metrics.json").exists():
-        pytest.skip(f"node run did not complete (status {proc.returncode}): {proc.stderr[-800:]}")
+    assert proc.returncode == 0, f"node run failed (status {proc.returncode}): {proc.stderr[-800:]}"
+    assert (out / "metrics.json").exists(), f"node run wrote no metrics.json: {proc.stderr[-800:]}"
     written = json.loads((out / "metrics.json").read_text())
     m = compute_run_metrics(out)
     assert written["rms_position_error_mm"] == pytest.approx(m["rms_position_error_mm"])

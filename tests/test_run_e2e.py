@@ -10,7 +10,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -20,6 +19,8 @@ import pytest
 from cdpr_bringup.bagio import read_bag, read_messages
 from cdpr_bringup.closed_loop import ClosedLoop
 from cdpr_model.scenario import load_scenario
+
+pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
 
 PLANT_TOPICS = ["/cdpr/state", "/cdpr/cable_states", "/cdpr/tension_bounds", "/cdpr/collision",
                 "/cdpr/sim/wrap", "/cdpr/sim/external_wrench", "/clock"]
@@ -109,10 +110,12 @@ def test_recorded_states_replayed_into_a_fresh_controller_reproduce_wrench_cmd(r
                                            subscriber_qos("lockstep"), raw=True)
         ctrl = node_command("cdpr_control.controller_node", {"scenario": "reference", "mode": "lockstep",
                                                              "use_sim_time": True, "controller": "res_iss_clf_qp"})
-        play = [sys.executable, "-m", "cdpr_bringup", "bag", "play", str(runs[0] / "bag"), "--rate", "20", "--wait-for-subscribers", "10",
+        play = [sys.executable, "-m", "cdpr_bringup", "bag", "play", str(runs[0] / "bag"), "--rate", "20", "--wait-for-subscribers", "60",
                 "--topics", "/cdpr/state", "/cdpr/tension_bounds", "/clock"]
         with processes(ctrl) as procs:
-            time.sleep(3.0)  # controller up and discovered
+            # the controller process is up once its wrench_cmd publisher is discovered; the player then
+            # waits until each of its publishers has a subscriber (--wait-for-subscribers)
+            assert spin_until(ex, lambda: node.count_publishers("/cdpr/wrench_cmd") > 0, 60.0, procs), "controller not up"
             player = subprocess.run(play, capture_output=True, text=True, timeout=120)
             assert player.returncode == 0, player.stderr[-2000:]
             assert spin_until(ex, lambda: len(got) >= len(recorded), 30.0, procs), f"{len(got)} of {len(recorded)}"
@@ -123,14 +126,20 @@ def test_recorded_states_replayed_into_a_fresh_controller_reproduce_wrench_cmd(r
 
 
 def test_sigint_mid_run_leaves_a_readable_bag_and_no_stray_processes(tmp_path):
+    from ros_harness import ros_peer, spin_until
+    from cdpr_common.node import subscriber_qos
+    from cdpr_msgs.msg import PlatformState
+
     out = tmp_path / "interrupted"
     proc = subprocess.Popen([sys.executable, "-m", "cdpr_bringup", "run", "reference", "--out", str(out), "--quiet",
                              "--mode", "realtime"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
-    deadline = time.monotonic() + 60
     bag = out / "bag"
-    while time.monotonic() < deadline and not any(bag.glob("*.mcap")):
-        time.sleep(0.2)
-    time.sleep(4.0)
+    seen = []
+    with ros_peer("sigint_watch") as (node, ex):  # the run is in this test's ROS domain (inherited)
+        node.create_subscription(PlatformState, "/cdpr/state", lambda m: seen.append(1), subscriber_qos("realtime"))
+        # mid-run: the recorder has its bag open and the stack has published a few hundred states
+        running = spin_until(ex, lambda: any(bag.glob("*.mcap")) and len(seen) >= 200, 120.0, [proc])
+    assert running, f"run not under way: bag files {list(bag.glob('*'))}, {len(seen)} states seen"
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode != 0

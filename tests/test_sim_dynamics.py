@@ -53,12 +53,19 @@ def test_zero_gravity_spin_conserves_energy_and_momentum():
     sim = PlantSimulator(sc, state=x0)
     e0 = kinetic_energy(sim.model, sim.state)
     h0 = angular_momentum(sim.model, sim.state)
+    omegas, angles = [sim.state[9:12].copy()], [sim.state[3:6].copy()]
     for _ in range(300):
         sim.step(np.zeros(8))
+        omegas.append(sim.state[9:12].copy())
+        angles.append(sim.state[3:6].copy())
     assert abs(kinetic_energy(sim.model, sim.state) - e0) / e0 < 1e-7
     np.testing.assert_allclose(angular_momentum(sim.model, sim.state), h0, rtol=0, atol=1e-7 * np.linalg.norm(h0))
-    # the platform really tumbled (not a trivial spin about a principal axis)
-    assert np.ptp([sim.state[3]]) >= 0 and abs(sim.state[5] - 0.3) > 1.0
+    # the platform really tumbled, so the conservation checks above were not trivial: omega (world
+    # frame) is not constant and roll/pitch swing (here 3.9 deg and 0.14/0.21 rad; a plain spin
+    # omega = (0, 0, 1.2) rad/s from the same pose gives 0.6 deg and 0.01/0.03 rad and fails this)
+    directions = np.array(omegas) / np.linalg.norm(omegas, axis=1, keepdims=True)
+    assert np.degrees(np.arccos(np.clip(directions @ directions[0], -1.0, 1.0))).max() > 2.0
+    assert np.all(np.ptp(np.array(angles)[:, 0:2], axis=0) > 0.1)
 
 
 def test_matches_independent_rigid_body_integration():
@@ -203,7 +210,7 @@ def _newton_euler(robot, state, units, tensions, external=np.zeros(6)):
     w = state[9:12]
     iw = rot @ robot.inertia @ rot.T
     roll, pitch, yaw = state[3:6]
-    # omega = E theta_dot (DESIGN section 2), solved for theta_dot
+    # omega = E theta_dot (docs/design.md §2), solved for theta_dot
     e = np.array([[np.cos(yaw) * np.cos(pitch), -np.sin(yaw), 0],
                   [np.sin(yaw) * np.cos(pitch), np.cos(yaw), 0], [-np.sin(pitch), 0, 1]])
     return np.concatenate([state[6:9], np.linalg.solve(e, w), force / robot.mass,

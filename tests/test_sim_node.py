@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -18,6 +17,8 @@ from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
 from ros_harness import node_command, processes, spin_until, ros_peer
+
+pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
 
 STEPS = 40  # plant steps (0.4 s)
 

@@ -30,6 +30,8 @@ from cdpr_bringup.bagio import read_messages
 sys.path.insert(0, str(Path(__file__).resolve().parent / "helpers"))
 from realtime_stack import plant_command, ros_command, stack_commands  # noqa: E402
 
+pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
+
 DURATION = 4.0  # s of the reference scenario tracked (after the controller's start)
 DISCOVERY = 4.0  # s more plant run time: cross-host discovery takes up to a few seconds
 MAX_ERROR = 0.010  # m
@@ -152,11 +154,11 @@ def test_plant_and_stack_on_two_hosts_complete_the_reference_scenario(tmp_path):
             procs.append(start(cmd, env, logs_b[-1]))
         assert wait_for_lines(logs_b[:4], "ready", 30.0) and wait_for_lines(logs_b[4:], "recording", 30.0), (
             "host B nodes did not start: " + " | ".join(log.read_text()[-300:] for log in logs_b))
-        time.sleep(1.0)  # discovery of host B's participants among themselves
         plant_log = tmp_path / "a_plant.log"
         plant = start(plant_command("reference", DURATION + DISCOVERY, prefix=in_a), env, plant_log)
         procs.append(plant)
-        time.sleep(2.0)
+        # the plant's participant exists (and would map shared memory) once it logs "plant ready"
+        assert wait_for_lines([plant_log], "plant ready", 60.0) or plant.poll() is not None, plant_log.read_text()[-800:]
         for proc, log in ((plant, plant_log), (procs[2], logs_b[2])):  # the plant (host A), the controller (host B)
             assert proc.poll() is None, f"{proc.args[-8:]} exited with {proc.returncode}: {log.read_text()[-800:]}"
             segments = shm_segments(proc.pid)
@@ -166,10 +168,9 @@ def test_plant_and_stack_on_two_hosts_complete_the_reference_scenario(tmp_path):
         except subprocess.TimeoutExpired:
             pytest.fail(f"plant did not complete: {plant_log.read_text()[-800:]}")
         assert plant.returncode == 0, plant_log.read_text()[-800:]
-        time.sleep(1.2)  # the last diagnostics reach host B
         stop(procs)
         assert all(p.returncode == 0 for p in procs[:-1]), [log.read_text()[-300:] for log in logs_b]
-        states, references, commands, plant_commands = {}, {}, 0, 0
+        states, references, command_stamps, plant_counts = {}, {}, [], []
         topics = ["/cdpr/state", "/cdpr/reference", "/cdpr/tension_cmd", "/diagnostics"]
         for topic, _, _, msg in read_messages(bag, topics):
             stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
@@ -179,25 +180,34 @@ def test_plant_and_stack_on_two_hosts_complete_the_reference_scenario(tmp_path):
             elif topic == "/cdpr/reference":
                 references[stamp] = np.asarray(msg.pose[:3], dtype=float)
             elif topic == "/cdpr/tension_cmd":
-                commands += 1
+                command_stamps.append(stamp)
             elif topic == "/diagnostics":
                 for status in msg.status:
                     if status.name == "/cdpr/plant":
                         values = {kv.key: kv.value for kv in status.values}
-                        plant_commands = max(plant_commands, int(values.get("count.commands", 0)))
-        assert states and references, f"{len(states)} states, {len(references)} references recorded on host B"
+                        plant_counts.append((stamp, int(values.get("count.commands", 0))))
+        assert states and references and plant_counts, (
+            f"{len(states)} states, {len(references)} references, {len(plant_counts)} plant diagnostics recorded on host B")
+        # commands crossing B -> A: the plant's count in the last of its reports that reached host B,
+        # against the tension_cmd host B published up to that report's stamp (no wait for the last one)
+        report_stamp, plant_commands = max(plant_counts)
+        commands = len(command_stamps)
+        sent_before_report = sum(1 for s in command_stamps if s <= report_stamp)
         stamps = np.array(sorted(states), dtype=np.int64)
         span = (stamps[-1] - stamps[0]) * 1e-9
         tracked = (max(references) - min(references)) * 1e-9
         common = sorted(s for s in set(states) & set(references) if s - min(references) <= DURATION * 1e9)
         errors = np.array([np.linalg.norm(references[s] - states[s]) for s in common])
         summary = (f"states {len(states)} over {span:.2f} s (longest gap {np.max(np.diff(stamps)) * 1e-6:.0f} ms), "
-                   f"controller tracked {tracked:.2f} s, {commands} tension_cmd on host B, the plant counted "
-                   f"{plant_commands}, max error over {DURATION:g} s {errors.max() * 1e3:.2f} mm")
+                   f"controller tracked {tracked:.2f} s, {commands} tension_cmd on host B ({sent_before_report} up "
+                   f"to the plant's last report received), the plant counted {plant_commands}, max error over {DURATION:g} s {errors.max() * 1e3:.2f} mm")
         print(f"two hosts: {summary}")
         assert len(states) >= 0.9 * span * 100, summary  # state crosses A -> B at 100 Hz
         assert tracked >= DURATION, summary  # the controller ran for the whole scenario window
-        assert plant_commands >= 0.9 * tracked * 50, summary  # tension_cmd crosses B -> A at 50 Hz
+        covered = (report_stamp - min(references)) * 1e-9  # s of control ticks up to that report
+        assert covered >= DURATION - 1.0, summary  # the report is one of the last (1 Hz)
+        assert sent_before_report >= 0.9 * covered * 50, summary  # the controller + allocator ran at 50 Hz
+        assert plant_commands >= 0.9 * sent_before_report, summary  # tension_cmd crosses B -> A
         assert len(common) >= 0.9 * DURATION * 50 and errors.max() < MAX_ERROR, summary
     finally:
         stop(procs)

@@ -1,4 +1,4 @@
-"""Tests of cdpr_sim.wrapping: cable wrapping on a finite cylinder (DESIGN section 5)."""
+"""Tests of cdpr_sim.wrapping: cable wrapping on a finite cylinder (docs/design.md §5)."""
 from __future__ import annotations
 
 import math
