@@ -6,16 +6,31 @@
   <description>Scenario configs, process orchestration, rosbag record/replay, topic tools, report and the cdpr CLI.</description>
   <maintainer email="maintainers@cdpr-stack.org">CDPR stack maintainers</maintainer>
   <license>Apache-2.0</license>
+  <!-- rosdep keys; message packages for the types each module imports (the recorder and the topic
+       tools also handle every type of the docs/design.md §3 topics) -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>cdpr_model</exec_depend>
   <exec_depend>cdpr_common</exec_depend>
   <exec_depend>cdpr_sim</exec_depend>
   <exec_depend>cdpr_collision</exec_depend>
   <exec_depend>cdpr_control</exec_depend>
   <exec_depend>cdpr_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- rosbags: pip-only (requirements/runtime.txt rosbags==0.11.9): MCAP rosbag2 writer/reader -->
   <exec_depend>rosbags</exec_depend>
+  <!-- mcap: pip-only (requirements/runtime.txt mcap==1.6.0): sequential MCAP read up to a truncated tail (bagio) -->
+  <exec_depend>mcap</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>

@@ -6,11 +6,12 @@
   <description>Collision detection, cable identification and time-varying tension-bound management for CDPRs.</description>
   <maintainer email="maintainers@cdpr-stack.org">CDPR stack maintainers</maintainer>
   <license>Apache-2.0</license>
+  <!-- rosdep keys of what the modules import -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>cdpr_model</exec_depend>
   <exec_depend>cdpr_common</exec_depend>
   <exec_depend>cdpr_msgs</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

@@ -6,10 +6,14 @@
   <description>ROS 2 glue shared by the CDPR nodes: message conversions, validation, QoS, parameters, diagnostics and node lifecycle.</description>
   <maintainer email="maintainers@cdpr-stack.org">CDPR stack maintainers</maintainer>
   <license>Apache-2.0</license>
+  <!-- rosdep keys of what the modules import -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>cdpr_model</exec_depend>
   <exec_depend>cdpr_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>

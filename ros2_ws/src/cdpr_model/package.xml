@@ -6,9 +6,11 @@
   <description>Robot description (YAML), kinematics, dynamics and wrench feasibility of cable-driven parallel robots; pure numpy, no rclpy.</description>
   <maintainer email="maintainers@cdpr-stack.org">CDPR stack maintainers</maintainer>
   <license>Apache-2.0</license>
+  <!-- rosdep keys of what the modules import -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- proxsuite: pip-installed (requirements/runtime.txt proxsuite==0.8.0); rosdistro also has a `proxsuite` package -->
   <exec_depend>proxsuite</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>

@@ -6,7 +6,9 @@
   <description>100 Hz plant simulator of a suspended CDPR with cable wrapping on a cylinder, and plant backends.</description>
   <maintainer email="maintainers@cdpr-stack.org">CDPR stack maintainers</maintainer>
   <license>Apache-2.0</license>
+  <!-- rosdep keys of what the modules import -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>cdpr_model</exec_depend>
   <exec_depend>cdpr_common</exec_depend>
   <exec_depend>cdpr_msgs</exec_depend>
@@ -17,7 +19,6 @@
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
-  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
