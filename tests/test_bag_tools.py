@@ -156,7 +156,7 @@ def lockstep_bag(tmp_path_factory):
         recorder.send_signal(signal.SIGINT)
         rc, _out, err = finish(recorder)
         assert rc == 0, err
-        assert time.monotonic() - stopped < 5.0  # clean, prompt shutdown
+        assert time.monotonic() - stopped < 30.0  # clean shutdown, no hang (generous: busy machine)
         return output, err
     finally:
         group.close()

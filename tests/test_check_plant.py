@@ -104,17 +104,18 @@ BROKEN_CASES = {
 
 @pytest.fixture(scope="module")
 def broken_results() -> dict[str, tuple[int, dict[str, str], str, bool]]:
-    """Every fault variant at once (own namespace each), checked concurrently:
+    """Every fault variant (own namespace each), one plant + checker pair at a time: check-plant
+    measures rates and latencies on the wall clock, and four pairs at once on two busy cores made
+    the checkers lag seconds behind (false rate/stamp failures):
     fault -> (exit code, verdicts, output, plant alive at the end)."""
-    cmds = [[sys.executable, BROKEN, fault, "--ros-args", "-r", f"__ns:=/broken_{fault}", "-p", "watchdog_time:=0.3"]
-            for fault in BROKEN_CASES]
     results = {}
-    with processes(*cmds) as procs:
-        checkers = {fault: subprocess.Popen(
-            [sys.executable, "-m", "cdpr_bringup", "check-plant", "--namespace", f"/broken_{fault}", *FAST,
-             "--watchdog-time", "0.3"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for fault in BROKEN_CASES}
-        for (fault, checker), plant in zip(checkers.items(), procs):
-            out, _ = checker.communicate(timeout=90)
+    for fault in BROKEN_CASES:
+        cmd = [sys.executable, BROKEN, fault, "--ros-args", "-r", f"__ns:=/broken_{fault}", "-p", "watchdog_time:=0.3"]
+        with processes(cmd) as (plant,):
+            checker = subprocess.run(
+                [sys.executable, "-m", "cdpr_bringup", "check-plant", "--namespace", f"/broken_{fault}", *FAST,
+                 "--watchdog-time", "0.3"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=120)
+            out = checker.stdout
             verdicts = {m.group(2): m.group(1) for m in map(LINE.match, out.splitlines()) if m}
             results[fault] = (checker.returncode, verdicts, out, plant.poll() is None)
     return results

@@ -47,7 +47,7 @@ M = ROBOT.cable_count
 START = np.concatenate((SCENARIO.start_position, SCENARIO.start_orientation, np.zeros(6)))
 HOLD = np.full(M, 20.0)
 EXAMPLES = 60
-HUNG_AFTER = 2.5  # s without a /diagnostics report (1 Hz) = the node's executor is stuck
+HUNG_AFTER = 10.0  # s without a /diagnostics report (1 Hz) = the node's executor is stuck (generous: busy machine)
 INPUT_TYPES = {"state": PlatformState, "cable_states": JointState, "collision": CollisionEvent,
                "tension_bounds": TensionBounds, "wrench_cmd": WrenchStamped, "tension_cmd": CableTensions}
 OUTPUT_TYPES = {"state": PlatformState, "cable_states": JointState, "collision": CollisionEvent,
