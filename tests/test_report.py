@@ -290,8 +290,13 @@ def test_injected_faults_are_counted(ref, ref_metrics, runs_root):
     assert m["false_alarm_steps"] == 5 and m["false_alarm_events"] == 1
     assert m["wrong_cable_steps"] == 3
     assert m["detection_latency_ms"] == pytest.approx(base["detection_latency_ms"])
-    assert m["deadline_misses"] == base["deadline_misses"] + 3
-    assert m["solve_time_max_ms"] == pytest.approx(50.0)
+    # solve_time is wall clock: on a busy machine a real tick at an injected stamp may already have
+    # missed the 20 ms deadline, or a real solve may exceed the injected 50 ms
+    status = load_run(ref.run_dir).status
+    original = dict(zip(status.stamp_ns.tolist(), status["solve_time"].tolist()))
+    newly_missed = sum(1 for t in slow if original[t] <= base["control_period_ms"] * 1e-3)
+    assert m["deadline_misses"] == base["deadline_misses"] + newly_missed
+    assert m["solve_time_max_ms"] == pytest.approx(max(50.0, base["solve_time_max_ms"]))
     # untouched metrics stay identical
     for key in ("rms_position_error_mm", "peak_obstacle_force_n", "settling_time_s", "oscillation_mm"):
         assert m[key] == base[key], key
