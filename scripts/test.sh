@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Runs the whole test suite: sets up on first use (scripts/setup.sh), then pytest.
-# Extra arguments go to pytest (e.g. scripts/test.sh -k wrapping -x). Fast tier, no DDS or node
-# processes: scripts/test.sh -m "not ros".
+# Extra arguments go to pytest (e.g. scripts/test.sh -k wrapping -x). Tiers (markers in pytest.ini):
+# no DDS or node processes: -m "not ros"; fast (also without the long closed-loop statistics):
+# -m "not ros and not slow".
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 "$root/scripts/setup.sh" test

@@ -93,6 +93,7 @@ def test_withdraw_end_detected_within_100_ms_and_bound_restored_by_schedule():
     assert upper[-1] == pytest.approx(100.0), "restored to tau_max 2 s after the end of contact"
 
 
+@pytest.mark.slow  # noise statistics / closed loops: outside the fast tier
 def test_noise_latency_and_false_alarms_over_20_seeds():
     """Sensor noise on: latency distribution and false alarms (reported; bars on the mean)."""
     latencies, false_alarms, wrong = [], 0, 0

@@ -308,6 +308,7 @@ def test_cable_evidence_wins_over_wrench_evidence():
 
 
 # ---- detector: noise study ---------------------------------------------------------------------------------
+@pytest.mark.slow  # noise statistics / closed loops: outside the fast tier
 def test_noise_latency_distribution_and_false_alarms(reference_samples, push_samples, free_samples):
     truth_onset = next(t for t, *_, wrapped in reference_samples if wrapped.any())
     latencies, misidentified, false_cable, false_any_free, push_detected = [], 0, 0, 0, 0
@@ -567,6 +568,7 @@ def closed_loops():
     return {name: closed_loop(name) for name in ("reference", "push", "free")}
 
 
+@pytest.mark.slow  # noise statistics / closed loops: outside the fast tier
 def test_closed_loop_with_plant_simulator(closed_loops):
     log = closed_loops["reference"]
     onset = next(t for t, _, _, wrapped, _ in log if wrapped.any())
@@ -584,6 +586,7 @@ def test_closed_loop_with_plant_simulator(closed_loops):
     assert not any(d.in_collision for _, d, _, _, _ in closed_loops["free"])
 
 
+@pytest.mark.slow  # noise statistics / closed loops: outside the fast tier
 def test_closed_loop_measurements_with_noise(closed_loops):
     """The closed loops' true measurements with seeded noise added (not fed back), 20 seeds."""
     def replay(name):
