@@ -149,9 +149,9 @@ def lockstep_bag(tmp_path_factory):
     try:
         recorder = group.start(*recorder_args(output, "lockstep"))
         talker = group.start(TALKER, "--count", "200", "--wait-subscribers")
-        wait_line(talker, "READY", 20)
-        assert wait_line(talker, "DONE", 10) == "DONE 200"
-        time.sleep(0.5)
+        wait_line(talker, "READY", 60)
+        assert wait_line(talker, "DONE", 60) == "DONE 200"  # DONE after the recorder acknowledged all 320
+        time.sleep(0.5)  # its callbacks take them from the reader (nothing to wait on from outside)
         stopped = time.monotonic()
         recorder.send_signal(signal.SIGINT)
         rc, _out, err = finish(recorder)
@@ -212,8 +212,18 @@ def test_recorder_sigkill_loses_at_most_the_last_second(procs, tmp_path):
     output = tmp_path / "killed"
     recorder = procs.start(*recorder_args(output, "realtime"))
     talker = procs.start(TALKER, "--stamps", "wall", "--wait-subscribers")
-    wait_line(talker, "READY", 20)
-    time.sleep(2.5)
+    wait_line(talker, "READY", 60)
+
+    def flushed_states() -> int:
+        try:
+            return sum(1 for _ in read_bag(output, [STATE]))
+        except Exception:  # noqa: BLE001 (no file or no complete chunk yet)
+            return 0
+
+    deadline = time.monotonic() + 60.0  # the recorder has flushed a few hundred states (~1 s flush period)
+    while flushed_states() < 150:
+        assert time.monotonic() < deadline, "the recorder flushed fewer than 150 states in 60 s"
+        time.sleep(0.2)
     killed_at = time.time_ns()
     recorder.send_signal(signal.SIGKILL)
     recorder.wait(timeout=5)

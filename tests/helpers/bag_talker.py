@@ -17,6 +17,7 @@ import sys
 import time
 
 import rclpy
+from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
@@ -70,6 +71,11 @@ def main() -> int:
         delay = start + k * period - time.monotonic()
         if delay > 0:
             time.sleep(delay)
+    # a finite run: DONE only once every matched subscriber (the recorder) acknowledged all
+    # (reliable publishers); an open-ended run may have lost its subscriber (SIGKILL test)
+    if args.count:
+        for pub in (state_pub, tension_pub, chatter_pub):
+            pub.wait_for_all_acked(Duration(seconds=30))
     print(f"DONE {k}", flush=True)
     # keep serving transient-local history until asked to stop
     while not stop["now"] and args.count:
