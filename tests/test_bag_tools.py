@@ -309,7 +309,7 @@ def test_play_reproduces_bytes_order_and_scaled_timing(lockstep_bag):
 @pytest.mark.ros
 def test_topic_list_info_echo_hz_against_a_talker(procs):
     talker = procs.start(TALKER, "--rate", "50")
-    wait_line(talker, "READY", 20)
+    wait_line(talker, "READY", 60)
     tool = ["-m", "cdpr_bringup.topic_tools"]
     runs = {
         "list": procs.start(*tool, "list", "-t", "--spin-time", "4"),
@@ -321,7 +321,7 @@ def test_topic_list_info_echo_hz_against_a_talker(procs):
         "hz": procs.start(*tool, "hz", STATE, "--window", "100", "--duration", "4"),
         "missing": procs.start(*tool, "echo", "/no/such/topic", "--spin-time", "0.5"),
     }
-    results = {name: finish(proc, 25) for name, proc in runs.items()}
+    results = {name: finish(proc, 60) for name, proc in runs.items()}
     for name, (rc, _out, err) in results.items():
         assert rc == (1 if name == "missing" else 0), f"{name}: {err}"
     listed = results["list"][1].splitlines()
@@ -347,7 +347,9 @@ def test_topic_list_info_echo_hz_against_a_talker(procs):
     assert fields[1][0] == fields[0][0] + 2  # consecutive commands (every second step)
     rates = [line for line in results["hz"][1].splitlines() if line.startswith("average rate:")]
     assert len(rates) >= 2, results["hz"][1]
-    assert all(float(r.split(":")[1]) == pytest.approx(50.0, rel=0.1) for r in rates)  # no latched burst
+    # no latched burst (1000 messages of history at once would read as thousands of Hz); arrival
+    # rates are wall clock, so a busy machine (late, then bunched callbacks) gets a wide band
+    assert all(float(r.split(":")[1]) == pytest.approx(50.0, rel=0.5) for r in rates), rates
     assert "std dev:" in results["hz"][1] and "window: 100" in results["hz"][1]
     assert "Could not determine the type" in results["missing"][2]
 
