@@ -79,6 +79,7 @@ def test_reaction_commands_are_static_holds_of_the_measured_pose():
 
 
 # ---- against running plants ----------------------------------------------------------------------
+@pytest.mark.ros
 def test_sim_plant_in_realtime_passes_every_check():
     params = {"mode": "realtime", "stop_at_end": False}
     with processes(node_command("cdpr_sim.plant_node", params)) as procs:
@@ -104,22 +105,24 @@ BROKEN_CASES = {
 
 @pytest.fixture(scope="module")
 def broken_results() -> dict[str, tuple[int, dict[str, str], str, bool]]:
-    """Every fault variant at once (own namespace each), checked concurrently:
+    """Every fault variant (own namespace each), one plant + checker pair at a time: check-plant
+    measures rates and latencies on the wall clock, and four pairs at once on two busy cores made
+    the checkers lag seconds behind (false rate/stamp failures):
     fault -> (exit code, verdicts, output, plant alive at the end)."""
-    cmds = [[sys.executable, BROKEN, fault, "--ros-args", "-r", f"__ns:=/broken_{fault}", "-p", "watchdog_time:=0.3"]
-            for fault in BROKEN_CASES]
     results = {}
-    with processes(*cmds) as procs:
-        checkers = {fault: subprocess.Popen(
-            [sys.executable, "-m", "cdpr_bringup", "check-plant", "--namespace", f"/broken_{fault}", *FAST,
-             "--watchdog-time", "0.3"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for fault in BROKEN_CASES}
-        for (fault, checker), plant in zip(checkers.items(), procs):
-            out, _ = checker.communicate(timeout=90)
+    for fault in BROKEN_CASES:
+        cmd = [sys.executable, BROKEN, fault, "--ros-args", "-r", f"__ns:=/broken_{fault}", "-p", "watchdog_time:=0.3"]
+        with processes(cmd) as (plant,):
+            checker = subprocess.run(
+                [sys.executable, "-m", "cdpr_bringup", "check-plant", "--namespace", f"/broken_{fault}", *FAST,
+                 "--watchdog-time", "0.3"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=120)
+            out = checker.stdout
             verdicts = {m.group(2): m.group(1) for m in map(LINE.match, out.splitlines()) if m}
             results[fault] = (checker.returncode, verdicts, out, plant.poll() is None)
     return results
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize("fault", list(BROKEN_CASES))
 def test_broken_plant_fails_naming_the_item(fault, broken_results):
     code, verdicts, out, alive = broken_results[fault]
@@ -137,12 +140,12 @@ def test_broken_plant_fails_naming_the_item(fault, broken_results):
     assert verdicts.get("watchdog") == "PASS" and verdicts.get("watchdog.recovery") == "PASS", out  # 1 Hz reporter
 
 
+@pytest.mark.ros
 def test_socket_backend_with_drive_emulator_passes():
     """plant backend:=socket + drive emulator: the plant's cycle follows the drive frames and a
     command is applied from the drive's next period, so a reaction takes up to two periods
     (within the 20 ms margin used here)."""
-    if not EMULATOR.exists():
-        pytest.skip("socket backend not available yet: ros2_ws/src/cdpr_sim/cdpr_sim/drive_emulator.py is missing")
+    assert EMULATOR.exists(), f"the drive emulator the socket backend is tested with is missing: {EMULATOR}"
     emulator = subprocess.Popen([sys.executable, "-m", "cdpr_sim.drive_emulator", "--port", "0", "--scenario", "reference"],
                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, start_new_session=True)
     try:

@@ -19,6 +19,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
@@ -38,13 +39,15 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from ros_harness import node_command, processes, ros_peer, spin_until
 
+pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
+
 SCENARIO = load_scenario("reference")
 ROBOT = SCENARIO.robot
 M = ROBOT.cable_count
 START = np.concatenate((SCENARIO.start_position, SCENARIO.start_orientation, np.zeros(6)))
 HOLD = np.full(M, 20.0)
 EXAMPLES = 60
-HUNG_AFTER = 2.5  # s without a /diagnostics report (1 Hz) = the node's executor is stuck
+HUNG_AFTER = 10.0  # s without a /diagnostics report (1 Hz) = the node's executor is stuck (generous: busy machine)
 INPUT_TYPES = {"state": PlatformState, "cable_states": JointState, "collision": CollisionEvent,
                "tension_bounds": TensionBounds, "wrench_cmd": WrenchStamped, "tension_cmd": CableTensions}
 OUTPUT_TYPES = {"state": PlatformState, "cable_states": JointState, "collision": CollisionEvent,

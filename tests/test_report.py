@@ -142,7 +142,7 @@ def test_tracking_metrics_match_numpy(ref, ref_metrics):
     onset = rec.time[int(np.argmax(wrapped_any))]
     assert ref_metrics["contact_source"] == "wrap"
     assert ref_metrics["contact_onset_s"] == pytest.approx(onset, abs=1e-12)
-    assert 4.4 < onset < 4.7  # DESIGN section 10: cable 2 meets the arm at about 4.56 s
+    assert 4.4 < onset < 4.7  # docs/design.md §10: cable 2 meets the arm at about 4.56 s
     assert ref_metrics["collided_cable"] == 2 and ref_metrics["wrapped_cables"] == "2"
     after = t_tick >= onset
     expect = {
@@ -291,8 +291,13 @@ def test_injected_faults_are_counted(ref, ref_metrics, runs_root):
     assert m["false_alarm_steps"] == 5 and m["false_alarm_events"] == 1
     assert m["wrong_cable_steps"] == 3
     assert m["detection_latency_ms"] == pytest.approx(base["detection_latency_ms"])
-    assert m["deadline_misses"] == base["deadline_misses"] + 3
-    assert m["solve_time_max_ms"] == pytest.approx(50.0)
+    # solve_time is wall clock: on a busy machine a real tick at an injected stamp may already have
+    # missed the 20 ms deadline, or a real solve may exceed the injected 50 ms
+    status = load_run(ref.run_dir).status
+    original = dict(zip(status.stamp_ns.tolist(), status["solve_time"].tolist()))
+    newly_missed = sum(1 for t in slow if original[t] <= base["control_period_ms"] * 1e-3)
+    assert m["deadline_misses"] == base["deadline_misses"] + newly_missed
+    assert m["solve_time_max_ms"] == pytest.approx(max(50.0, base["solve_time_max_ms"]))
     # untouched metrics stay identical
     for key in ("rms_position_error_mm", "peak_obstacle_force_n", "settling_time_s", "oscillation_mm"):
         assert m[key] == base[key], key
@@ -459,16 +464,17 @@ def test_cli_report_error_exit_code(tmp_path, capsys):
 
 
 # ---- a real run of the node stack -----------------------------------------------------------------
+@pytest.mark.ros
 @pytest.mark.slow
 def test_report_from_real_node_run(tmp_path, ref):
     """`python -m cdpr_bringup run free` (all nodes as processes, lockstep) -> metrics.json and the
-    report; skipped (not failed) when the node stack itself cannot complete a run here."""
+    report. A run that does not complete fails the test (it is the stack under test)."""
     out = tmp_path / "free_real"
     env = dict(os.environ)
     proc = subprocess.run([sys.executable, "-m", "cdpr_bringup", "run", "free", "--out", str(out), "--quiet"],
                           capture_output=True, text=True, timeout=150, env=env)
-    if proc.returncode != 0 or not (out / "metrics.json").exists():
-        pytest.skip(f"node run did not complete (status {proc.returncode}): {proc.stderr[-800:]}")
+    assert proc.returncode == 0, f"node run failed (status {proc.returncode}): {proc.stderr[-800:]}"
+    assert (out / "metrics.json").exists(), f"node run wrote no metrics.json: {proc.stderr[-800:]}"
     written = json.loads((out / "metrics.json").read_text())
     m = compute_run_metrics(out)
     assert written["rms_position_error_mm"] == pytest.approx(m["rms_position_error_mm"])

@@ -1,4 +1,4 @@
-"""The input policy of every node (DESIGN section 9): which inputs a step is computed from.
+"""The input policy of every node (docs/design.md §9): which inputs a step is computed from.
 
 Pure Python (no rclpy; the clock is injected), so the timing rules are unit-tested without DDS.
 A node feeds each validated input with `offer(name, stamp_ns, value)` (value None = rejected

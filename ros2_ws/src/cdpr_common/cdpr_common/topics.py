@@ -1,4 +1,4 @@
-"""The topic contract in one place (DESIGN section 3): names, message types, message constants.
+"""The topic contract in one place (docs/design.md §3): names, message types, message constants.
 
 Pure Python (no rclpy), so cores, nodes, the recorder, the metrics and the tools all read the
 same names. Nodes are created in NAMESPACE and use the relative names (remappable with

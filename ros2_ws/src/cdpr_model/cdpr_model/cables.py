@@ -1,5 +1,5 @@
 """Elastic cable stretch and the cable-length Jacobian (shared by the sensing models and the
-state estimator; the plant's dynamics keep the cables inelastic, DESIGN section 4).
+state estimator; the plant's dynamics keep the cables inelastic, docs/design.md §4).
 
 Linear elastic cable of axial stiffness EA [N]: a cable whose unstretched (paid-out) length is
 L0 has under tension tau the length L = L0 (1 + tau / EA). Hence

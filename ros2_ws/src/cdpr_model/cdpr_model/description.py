@@ -15,7 +15,7 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
-GRAVITY = 9.81  # m/s^2, DESIGN section 2
+GRAVITY = 9.81  # m/s^2, docs/design.md §2
 DEFAULT_CABLE_STIFFNESS_EA = 1.0e5  # N, axial stiffness E A of a cable when the description gives none
 
 
@@ -34,7 +34,7 @@ class RobotDescription:
     (only 0 = fixed exit points is accepted: the pulley geometry is not modelled). gravity: [m/s^2].
     cable_stiffness_ea: (m,) axial stiffness E A of each cable [N] (strain = tension / EA; default
     1e5 N, a 1.5-2 mm Dyneema-type cable); used by the sensing models and the state estimator only
-    (the plant's dynamics keep the cables inelastic, DESIGN section 4).
+    (the plant's dynamics keep the cables inelastic, docs/design.md §4).
     """
 
     name: str
@@ -135,7 +135,7 @@ def description_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Ro
     _require(bool(np.all(t_min < t_max)), "tension_min", "must be below tension_max for every cable")
     pulley = float(merged.get("pulley_radius", 0.0))
     _require(np.isfinite(pulley) and pulley >= 0, "pulley_radius", "must be >= 0 m (0 = fixed exit points)")
-    # DESIGN section 5 makes the swivel-pulley exit geometry optional; this stack does not model it,
+    # docs/design.md §5 makes the swivel-pulley exit geometry optional; this stack does not model it,
     # so a non-zero radius would silently be ignored: refuse it instead.
     _require(pulley == 0.0, "pulley_radius",
              "swivel-pulley exit geometry is not modelled by this stack; set 0 (fixed exit points A_i)")

@@ -1,9 +1,9 @@
 """Sensor models of a real CDPR (pure numpy, no rclpy): winch encoders, tension from motor current
-or load cells, and an optional motion-capture tracker (DESIGN section 3, "Sensing").
+or load cells, and an optional motion-capture tracker (docs/design.md §3, "Sensing").
 
 What is modelled (and what is not)
 ----------------------------------
-* The plant's dynamics keep the cables massless and inelastic (DESIGN section 4): the simulated
+* The plant's dynamics keep the cables massless and inelastic (docs/design.md §4): the simulated
   geometric path length L_i (wrapped or straight) is the length under the applied tension tau_i.
   The elastic stretch enters the *measurement* only: a winch encoder counts the cable the drum
   paid out, i.e. the unstretched length L0_i = L_i EA_i / (EA_i + tau_i)

@@ -2,7 +2,7 @@
 
 Parameters
 - ``topics`` (string[]): topics to record, resolved relative to the node namespace (remappings
-  apply). Default: every topic of DESIGN section 3, including /clock and /diagnostics.
+  apply). Default: every topic of docs/design.md §3, including /clock and /diagnostics.
 - ``record_all`` (bool, false): also record every other topic that appears in the graph.
 - ``output`` (string): bag directory to create; empty = ``cdpr_bag_<UTC date-time>`` in the
   working directory. An existing path is a configuration error (exit status 2).
@@ -42,7 +42,7 @@ from cdpr_bringup.tools.topic_tools import adapted_qos, message_class
 from cdpr_common import topics
 from cdpr_common.node import CdprNode, ConfigError, run_node, sensor_subscriber_qos, subscriber_qos
 
-# DESIGN section 3: relative name -> type. None = type decided at runtime (subscribed when seen).
+# docs/design.md §3: relative name -> type. None = type decided at runtime (subscribed when seen).
 CONTRACT_TOPICS: dict[str, str | None] = dict(topics.MESSAGE_TYPES)
 DEFAULT_TOPICS = list(CONTRACT_TOPICS)
 SENSOR_TOPICS = ("state", "cable_states", "pose")
