@@ -19,6 +19,7 @@ REPO = Path(__file__).resolve().parents[1]
 reserve_ros_domain(11, 100)  # own ROS_DOMAIN_ID + localhost discovery, inherited by child processes
 os.environ.setdefault("RCUTILS_LOGGING_USE_STDOUT", "0")
 os.environ.setdefault("MPLBACKEND", "Agg")
+os.environ.setdefault("CDPR_GATEWAY_TOKEN", "test-gateway-token")  # shared secret of the drive gateway tests
 
 
 @pytest.fixture(scope="session")

@@ -20,6 +20,7 @@ from typing import Any
 
 import yaml
 
+from cdpr_common.isolation import die_with_parent
 from cdpr_model.description import read_yaml
 from cdpr_model.scenario import load_scenario, scenario_path
 
@@ -170,6 +171,20 @@ def _log_tail(path: Path, lines: int = 15) -> str:
         return ""
 
 
+def _check_output_directory(out: Path) -> None:
+    """Create out/params and out/logs; RunError (one line) when --out is a file or not writable."""
+    if out.exists() and not out.is_dir():
+        raise RunError(f"--out: {out} is a file, not a directory; choose a directory")
+    try:
+        for sub in ("params", "logs"):
+            (out / sub).mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise RunError(f"--out: cannot write the run directory {out}: {exc.strerror or exc}; choose a writable place") from None
+
+
 def run(options: RunOptions) -> int:
     """Run the stack once; returns the exit status (0 = complete)."""
     if options.controller not in CONTROLLERS:
@@ -181,8 +196,7 @@ def run(options: RunOptions) -> int:
     out = options.out
     if (out / "bag").exists():
         raise RunError(f"--out: {out} already holds a run (bag/ exists); choose a new directory")
-    (out / "params").mkdir(parents=True, exist_ok=True)
-    (out / "logs").mkdir(parents=True, exist_ok=True)
+    _check_output_directory(out)
     params = node_parameters(options, scenario_file)
     resolved = {
         "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()},
@@ -208,7 +222,7 @@ def run(options: RunOptions) -> int:
             log = open(out / "logs" / f"{name}.log", "w")
             procs[name] = subprocess.Popen(
                 [sys.executable, "-m", module, "--ros-args", "--params-file", str(pfile)],
-                stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                stdout=log, stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=die_with_parent,
             )
         started = time.monotonic()
         while True:

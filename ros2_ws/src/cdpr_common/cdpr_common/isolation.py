@@ -43,3 +43,24 @@ def release_ros_domain() -> None:
     if _LOCK is not None:
         _LOCK.close()
         _LOCK = None
+
+
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def die_with_parent(signum: int = 15) -> None:
+    """In a child process (subprocess preexec_fn): receive `signum` (SIGTERM: a clean shutdown,
+    bag closed) when the parent dies by any signal, SIGKILL included (prctl PR_SET_PDEATHSIG,
+    kept across exec). When the parent is already gone (its death raced this call) the signal is
+    sent at once. No-op off Linux."""
+    import ctypes
+    import signal as _signal
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    parent = os.getppid()
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.prctl(PR_SET_PDEATHSIG, _signal.Signals(signum), 0, 0, 0)
+    if os.getppid() != parent:
+        os.kill(os.getpid(), signum)

@@ -140,6 +140,20 @@ class CdprNode(Node):
         self._diag_pub.publish(msg)
 
 
+def check_parameter_overrides(node: Node) -> None:
+    """ConfigError naming the first parameter override (-p, params file) that the node did not
+    declare, and the closest declared name: a typo must not silently run with the default."""
+    import difflib
+
+    declared = set(node._parameters)  # rclpy keeps declared parameters and overrides privately
+    undeclared = sorted(k for k in node._parameter_overrides if k not in declared and not k.startswith("qos_overrides."))
+    if undeclared:
+        close = difflib.get_close_matches(undeclared[0], sorted(declared), n=1, cutoff=0.6)
+        hint = f"did you mean '{close[0]}'? " if close else ""
+        raise ConfigError(f"parameter '{undeclared[0]}': not a parameter of node '{node.get_name()}'; {hint}"
+                          f"(declared: {', '.join(sorted(declared))})")
+
+
 def make_executor():
     """rclpy's EventsExecutor (experimental in Jazzy; several times less overhead per callback
     than the wait-set based executors) unless CDPR_EXECUTOR=single."""
@@ -172,6 +186,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
     try:
         try:
             node = factory()
+            check_parameter_overrides(node)
         except (ConfigError, DescriptionError, ValueError) as exc:
             print(f"[ERROR] {exc}", file=sys.stderr, flush=True)
             return EXIT_CONFIG_ERROR

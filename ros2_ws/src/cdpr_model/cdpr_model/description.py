@@ -7,10 +7,11 @@ and the fix when the file is invalid.
 """
 from __future__ import annotations
 
+import difflib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterable, Mapping
 
 import numpy as np
 import yaml
@@ -71,6 +72,30 @@ class RobotDescription:
         return replace(self, mass=float(mass))
 
 
+def known_keys(data: Mapping[str, Any], known: Iterable[str], where: str, prefix: str = "",
+               error: type[Exception] | None = None) -> None:
+    """Refuse unknown keys of a YAML mapping: a typo must not silently fall back to a default.
+
+    The first unknown key (sorted) raises `error` (DescriptionError by default): "<where> field
+    '<prefix><key>': unknown key; did you mean '<prefix><closest>'? (known: ...)", the closest
+    valid key by difflib.get_close_matches. `prefix` is the section path, e.g. "obstacle.".
+    One helper for every YAML loader (descriptions, scenarios, control/collision configs)."""
+    if not isinstance(data, Mapping):
+        return
+    known = list(known)
+    unknown = [k for k in data if k not in known]
+    if unknown:
+        name = sorted(map(str, unknown))[0]
+        close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
+        hint = f"did you mean '{prefix}{close[0]}'? " if close else ""
+        raise (error or DescriptionError)(
+            f"{where} field '{prefix}{name}': unknown key; {hint}(known: {', '.join(known)})")
+
+
+DESCRIPTION_KEYS = ("name", "frame", "exit_points", "anchors", "platform_box", "home_position", "home_orientation_deg",
+                    "assumed", "mass", "inertia", "inertia_diag", "tension_min", "tension_max", "pulley_radius", "gravity")
+
+
 def _require(condition: bool, field_name: str, why: str) -> None:
     if not condition:
         raise DescriptionError(f"robot description field '{field_name}': {why}")
@@ -101,6 +126,9 @@ def _per_cable(raw: Any, m: int, field_name: str) -> np.ndarray:
 def description_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> RobotDescription:
     """Validate a parsed description mapping (fields as in config/craft.yaml)."""
     _require(isinstance(data, Mapping), "<root>", "the file must contain a mapping of fields")
+    known_keys(data, DESCRIPTION_KEYS, "robot description")
+    known_keys(data.get("assumed") or {}, [k for k in DESCRIPTION_KEYS if k != "assumed"], "robot description", "assumed.")
+    known_keys(data.get("frame") or {}, ("x", "y", "z"), "robot description", "frame.")
     merged: dict[str, Any] = dict(data.get("assumed", {}) or {})
     merged.update({k: v for k, v in data.items() if k != "assumed"})
     for key in ("exit_points", "anchors", "mass", "tension_min", "tension_max"):

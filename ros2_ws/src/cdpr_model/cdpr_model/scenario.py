@@ -13,9 +13,27 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .description import DescriptionError, RobotDescription, bundled_config, load_description, read_yaml
+from .description import DescriptionError, RobotDescription, bundled_config, known_keys, load_description, read_yaml
+from .workspace import path_violation
 
 BUNDLED_SCENARIOS = ("reference", "withdraw", "push", "free")
+SCENARIO_KEYS = ("name", "robot", "rates", "duration", "start", "trajectory", "obstacle", "push", "payload_mass")
+SECTION_KEYS = {"rates.": ("plant_hz", "control_hz"), "start.": ("position", "orientation"),
+                "trajectory.": ("waypoints", "segment_durations", "orientation"),
+                "obstacle.": ("center", "axis", "radius", "length", "motion"),
+                "obstacle.motion.": ("start_time", "speed", "direction"),
+                "push.": ("start_time", "duration", "ramp", "force", "torque")}
+
+
+def _check_keys(data: Mapping[str, Any]) -> None:
+    """Unknown keys anywhere in a scenario are errors naming the key and the closest valid one."""
+    known_keys(data, SCENARIO_KEYS, "scenario")
+    for prefix, keys in SECTION_KEYS.items():
+        section: Any = data
+        for part in prefix.rstrip(".").split("."):
+            section = section.get(part) if isinstance(section, Mapping) else None
+        if isinstance(section, Mapping):
+            known_keys(section, keys, "scenario", prefix)
 
 
 def _fail(field_name: str, why: str) -> DescriptionError:
@@ -183,6 +201,7 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir
     """Validate a parsed scenario mapping."""
     if not isinstance(data, Mapping):
         raise _fail("<root>", "the file must contain a mapping")
+    _check_keys(data)
     robot_ref = data.get("robot", "craft.yaml")
     robot_path = Path(robot_ref)
     if not robot_path.is_absolute():
@@ -207,7 +226,7 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir
     start = data.get("start", {}) or {}
     payload = data.get("payload_mass")
     duration = _positive(data.get("duration", float(durations.sum())), "duration")
-    return Scenario(
+    scenario = Scenario(
         name=str(data.get("name", Path(source).stem)),
         robot=robot,
         plant_rate=plant_rate,
@@ -225,6 +244,17 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir
         payload_mass=None if payload is None else _positive(payload, "payload_mass"),
         source=source,
     )
+    _check_path(scenario)
+    return scenario
+
+
+def _check_path(scenario: Scenario) -> None:
+    """Every way-point and the sampled path inside the frame and the static wrench-feasible
+    workspace with margin (cdpr_model.workspace); the first violation stops the load."""
+    points = np.vstack((scenario.start_position[None, :], scenario.trajectory.waypoints))
+    violation = path_violation(scenario.robot, points, scenario.trajectory.segment_durations, scenario.trajectory.orientation)
+    if violation is not None:
+        raise _fail("trajectory.waypoints", violation.message())
 
 
 def scenario_path(name_or_path: str | Path) -> Path:

@@ -14,24 +14,47 @@ ground truth (wrap_snapshot(), external_wrench(t), cable_paths()); the others re
   `measurement_timeout` s) is detected and reported by health(); the backend reconnects every
   `reconnect_period` s.
 
-Drive gateway protocol, version 1 (PROTOCOL_VERSION): newline-delimited JSON over one TCP
-connection, UTF-8, one object per line (at most MAX_FRAME_BYTES), floats in SI units written
-with Python's repr (exact round trip). The plant (client) connects to the gateway (server).
-  client -> server  {"type": "hello", "protocol": 1, "cables": m}
-  server -> client  {"type": "hello", "protocol": 1, "cables": m, "rate": 100.0, "scenario": "free"}
-  client -> server  {"type": "command", "seq": n, "tensions": [m values, N]}
-  server -> client  {"type": "measurement", "seq": k, "ack": n, "time": t [s],
-                     "state": [12: p (m), theta ZYX (rad), v (m/s), omega world (rad/s)],
-                     "lengths": [m, m], "length_rates": [m, m/s], "tensions": [m, N]}
-  server -> client  {"type": "error", "message": "..."}  (then the server closes the connection)
-`seq` counts the sender's frames from 1; `ack` is the seq of the command the drives are applying
-(0 = none yet). The server holds the last valid command; malformed commands are ignored and
-counted. On loss of its client the gateway must brake (drive_emulator does).
+Drive gateway protocol, version 2 (PROTOCOL_VERSION; docs/notes/harden.md has the full text):
+newline-delimited JSON over one TCP connection, UTF-8, one object per line (at most MAX_FRAME_BYTES),
+floats in SI units written with Python's repr (exact round trip). The plant (client) connects to
+the gateway (server). Both sides hold a shared secret token (TOKEN_ENV or a token file, see
+load_token); it never crosses the wire.
+  1. client -> server  {"type": "hello", "protocol": 2, "cables": m, "nonce": cn}            (plain)
+  2. server -> client  {"type": "hello", "protocol": 2, "cables": m, "nonce": sn, "proof": P,
+                        "rate": 100.0, "scenario": "free", "limits": {...}}                   (plain)
+     cn, sn: 32 hex digits of fresh randomness; P = HMAC-SHA256(token, "cdpr-gateway-v2 server|cn|sn")
+     (hex): the client checks P in constant time, so a gateway without the token is refused.
+  3. every later frame is sealed: {"frame": "<inner JSON text>", "mac": "<hex>"} with
+     mac = HMAC-SHA256(K_dir, inner UTF-8 bytes), K_c2s / K_s2c = HMAC-SHA256(token,
+     "cdpr-gateway-v2 c2s|cn|sn") / (... "s2c" ...). Each inner frame has "seq": the sender's
+     frame counter from 1 within the session, strictly increasing: a frame with a bad mac
+     (unauthenticated) or a seq not above the last accepted one (replayed) is refused and
+     counted; a frame of another session fails its mac (fresh nonces, fresh keys).
+  4. client -> server  {"type": "auth", "seq": 1, "takeover": false}
+     server -> client  {"type": "granted", "seq": 1}        (this client now controls the drives)
+     or                 {"type": "error", "seq": 1, "message": "..."} and the server closes: the
+     gateway already has a controlling client and takeover is false. With takeover true the
+     previous controller receives {"type": "error", "message": "taken over by ..."} (sealed)
+     and is closed; the new client controls from the next period.
+  5. client -> server  {"type": "command", "seq": n, "tensions": [m values, N]}
+     server -> client  {"type": "measurement", "seq": k, "ack": n, "time": t [s],
+                        "state": [12: p (m), theta ZYX (rad), v (m/s), omega world (rad/s)],
+                        "lengths": [m, m], "length_rates": [m, m/s], "tensions": [m, N]}
+`ack` is the seq of the command the drives are applying (0 = none yet). The gateway enforces the
+robot's limits itself (from the robot description it was started with): every command is clipped
+to [tension_min, tension_max] and each period's change to max_tension_rate * period; malformed
+commands are ignored and counted. Its own watchdog engages the brakes (platform held at rest)
+when no valid command arrived for watchdog_timeout s, and on loss of the controlling client; the
+next valid command releases them. An error before step 4 is sent plain, then the server closes.
 """
 from __future__ import annotations
 
+import hashlib
+import hmac
 import json
 import math
+import os
+import secrets
 import socket
 import threading
 import time
@@ -48,7 +71,9 @@ from cdpr_model.scenario import Scenario
 from .simulator import Measurement, PlantConfig, PlantSimulator, WrapSnapshot
 from .wrapping import wrapped_path
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
+TOKEN_ENV = "CDPR_GATEWAY_TOKEN"
+TOKEN_FILE_ENV = "CDPR_GATEWAY_TOKEN_FILE"
 MAX_FRAME_BYTES = 65536
 BACKENDS = ("sim", "socket")
 
@@ -101,6 +126,106 @@ def _counter(frame: dict[str, Any], key: str) -> int:
 
 def hello_frame(cables: int, **extra: Any) -> dict[str, Any]:
     return {"type": "hello", "protocol": PROTOCOL_VERSION, "cables": int(cables), **extra}
+
+
+# ---- authentication (protocol v2) -------------------------------------------------------
+def load_token(token_file: str | os.PathLike | None = None) -> bytes:
+    """The shared secret: the file `token_file` (or $CDPR_GATEWAY_TOKEN_FILE), else $CDPR_GATEWAY_TOKEN;
+    surrounding whitespace stripped. BackendError naming both ways when there is none."""
+    path = token_file or os.environ.get(TOKEN_FILE_ENV)
+    if path:
+        try:
+            token = open(path, "rb").read().strip()
+        except OSError as exc:
+            raise BackendError(f"drive gateway token file '{path}': {exc.strerror}") from None
+        if not token:
+            raise BackendError(f"drive gateway token file '{path}' is empty")
+        return token
+    token = os.environ.get(TOKEN_ENV, "").strip().encode()
+    if not token:
+        raise BackendError(f"no drive gateway token: set {TOKEN_ENV} or give a token file ({TOKEN_FILE_ENV}, "
+                           "--token-file, parameter socket.token_file); both sides need the same one")
+    return token
+
+
+def new_nonce() -> str:
+    """32 hex digits of fresh randomness (one per side and session)."""
+    return secrets.token_hex(16)
+
+
+def _mac(key: bytes, label: str, *parts: str) -> bytes:
+    return hmac.new(key, "|".join((f"cdpr-gateway-v2 {label}",) + parts).encode(), hashlib.sha256).digest()
+
+
+def server_proof(token: bytes, client_nonce: str, server_nonce: str) -> str:
+    """P of the server hello: proves the gateway holds the token (hex)."""
+    return _mac(token, "server", client_nonce, server_nonce).hex()
+
+
+def check_server_proof(token: bytes, frame: dict[str, Any], client_nonce: str) -> str:
+    """Verify a server hello's proof in constant time; returns the server nonce."""
+    nonce, proof = frame.get("nonce"), frame.get("proof")
+    if not isinstance(nonce, str) or not isinstance(proof, str):
+        raise ProtocolError("server hello: fields 'nonce' and 'proof' are missing (protocol v2 gateway?)")
+    if not hmac.compare_digest(proof, server_proof(token, client_nonce, nonce)):
+        raise ProtocolError("server hello: wrong proof (the gateway has another token)")
+    return nonce
+
+
+def session_keys(token: bytes, client_nonce: str, server_nonce: str) -> tuple[bytes, bytes]:
+    """(K_c2s, K_s2c): the per-session frame keys of both directions."""
+    return _mac(token, "c2s", client_nonce, server_nonce), _mac(token, "s2c", client_nonce, server_nonce)
+
+
+class AuthenticationError(ProtocolError):
+    """A sealed frame with a wrong mac or a replayed sequence number."""
+
+
+class FrameSealer:
+    """Seals outgoing frames of one direction of one session: adds seq (1, 2, ...) and the mac."""
+
+    def __init__(self, key: bytes) -> None:
+        self.key, self.seq = key, 0
+
+    def seal(self, frame: dict[str, Any]) -> bytes:
+        self.seq += 1
+        inner = json.dumps({**frame, "seq": self.seq}, separators=(",", ":"))
+        mac = hmac.new(self.key, inner.encode(), hashlib.sha256).hexdigest()
+        return (json.dumps({"frame": inner, "mac": mac}, separators=(",", ":")) + "\n").encode()
+
+
+class FrameOpener:
+    """Opens incoming sealed frames of one direction: mac checked in constant time, seq strictly
+    increasing (AuthenticationError otherwise: the frame is refused, the last seq unchanged)."""
+
+    def __init__(self, key: bytes) -> None:
+        self.key, self.last_seq = key, 0
+
+    def open(self, line: bytes) -> dict[str, Any]:
+        outer = _decode_json(line)
+        inner, mac = outer.get("frame"), outer.get("mac")
+        if not isinstance(inner, str) or not isinstance(mac, str):
+            raise AuthenticationError("unauthenticated frame (expected {\"frame\": ..., \"mac\": ...})")
+        if not hmac.compare_digest(mac, hmac.new(self.key, inner.encode(), hashlib.sha256).hexdigest()):
+            raise AuthenticationError("frame with a wrong mac refused")
+        frame = decode_frame(inner.encode())
+        seq = _counter(frame, "seq")
+        if seq <= self.last_seq:
+            raise AuthenticationError(f"replayed frame refused (seq {seq} <= {self.last_seq})")
+        self.last_seq = seq
+        return frame
+
+
+def _decode_json(line: bytes) -> dict[str, Any]:
+    if len(line) > MAX_FRAME_BYTES:
+        raise ProtocolError(f"frame longer than {MAX_FRAME_BYTES} bytes")
+    try:
+        value = json.loads(line)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ProtocolError(f"not a JSON line: {exc}") from None
+    if not isinstance(value, dict):
+        raise ProtocolError("frame: expected a JSON object")
+    return value
 
 
 def check_hello(frame: dict[str, Any], cables: int) -> None:
@@ -266,8 +391,15 @@ class SocketBackend(PlantBackend):
 
     def __init__(self, cables: int, host: str = "127.0.0.1", port: int = 47100, connect_timeout: float = 10.0,
                  measurement_timeout: float = 0.1, reconnect_period: float = 1.0,
-                 on_measurement: Callable[[], None] | None = None) -> None:
+                 on_measurement: Callable[[], None] | None = None, token: bytes | None = None,
+                 takeover: bool = False) -> None:
+        """token: the shared secret (None = load_token() at start); takeover: ask to replace the
+        gateway's current controlling client (which is told) instead of being refused."""
         self.cables = cables
+        self.token = token
+        self.takeover = takeover
+        self._sealer: FrameSealer | None = None
+        self._opener: FrameOpener | None = None
         self.host, self.port = host, int(port)
         self.connect_timeout = connect_timeout
         self.measurement_timeout = measurement_timeout
@@ -293,23 +425,43 @@ class SocketBackend(PlantBackend):
 
     # ---- connection -------------------------------------------------------------------
     def _connect(self, timeout: float) -> socket.socket:
+        """TCP connect + protocol v2 handshake (hello, proof, auth, granted); the socket on success."""
+        if self.token is None:
+            self.token = load_token()
         sock = socket.create_connection((self.host, self.port), timeout=timeout)
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        sock.sendall(encode_frame(hello_frame(self.cables)))
-        reader = sock.makefile("rb")
-        line = reader.readline(MAX_FRAME_BYTES + 1)
-        if not line:
+        try:
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            nonce = new_nonce()
+            sock.sendall(encode_frame(hello_frame(self.cables, nonce=nonce)))
+            reader = sock.makefile("rb")
+            frame = decode_frame(self._handshake_line(reader))
+            if frame.get("type") == "error":
+                raise BackendError(f"socket backend: {self.endpoint} refused: {frame.get('message')}")
+            check_hello(frame, self.cables)
+            server_nonce = check_server_proof(self.token, frame, nonce)
+            c2s, s2c = session_keys(self.token, nonce, server_nonce)
+            sealer, opener = FrameSealer(c2s), FrameOpener(s2c)
+            sock.sendall(sealer.seal({"type": "auth", "takeover": bool(self.takeover)}))
+            reply = opener.open(self._handshake_line(reader))
+            if reply.get("type") == "error":
+                raise BackendError(f"socket backend: {self.endpoint} refused: {reply.get('message')}")
+            if reply.get("type") != "granted":
+                raise ProtocolError(f"expected a granted frame, got '{reply.get('type')}'")
+        except BaseException:
             sock.close()
-            raise BackendError(f"socket backend: {self.endpoint} closed the connection during the handshake")
-        frame = decode_frame(line)
-        if frame.get("type") == "error":
-            sock.close()
-            raise BackendError(f"socket backend: {self.endpoint} refused: {frame.get('message')}")
-        check_hello(frame, self.cables)
+            raise
         self.server_info = frame
         sock.settimeout(None)
         self._reader = reader
+        with self._send_lock:
+            self._sealer, self._opener = sealer, opener
         return sock
+
+    def _handshake_line(self, reader) -> bytes:
+        line = reader.readline(MAX_FRAME_BYTES + 1)
+        if not line:
+            raise BackendError(f"socket backend: {self.endpoint} closed the connection during the handshake")
+        return line
 
     def start(self) -> None:
         deadline = time.monotonic() + self.connect_timeout
@@ -320,6 +472,10 @@ class SocketBackend(PlantBackend):
                 break
             except ProtocolError as exc:
                 raise BackendError(f"socket backend: {self.endpoint}: {exc}") from None
+            except BackendError as exc:
+                if "refused" in str(exc) or "token" in str(exc):
+                    raise
+                last_error = str(exc)
             except OSError as exc:
                 last_error = str(exc)
             if time.monotonic() >= deadline:
@@ -380,7 +536,15 @@ class SocketBackend(PlantBackend):
 
     def _handle(self, line: bytes) -> None:
         try:
-            frame = decode_frame(line)
+            opener = self._opener
+            if opener is None:
+                return
+            try:
+                frame = opener.open(line)
+            except AuthenticationError as exc:
+                self.counts["unauthenticated_frames"] += 1
+                self._last_protocol_error = str(exc)
+                return
             if frame["type"] == "error":
                 self._drop(f"gateway error: {frame.get('message')}")
                 return
@@ -407,7 +571,8 @@ class SocketBackend(PlantBackend):
         with self._send_lock:
             self._seq += 1
             try:
-                sock.sendall(encode_frame(command_frame(self._seq, np.asarray(tensions, dtype=float))))
+                frame = command_frame(self._seq, np.asarray(tensions, dtype=float))
+                sock.sendall(self._sealer.seal(frame) if self._sealer is not None else encode_frame(frame))
                 self.counts["commands_sent"] += 1
             except OSError as exc:
                 self.counts["commands_dropped"] += 1

@@ -39,7 +39,7 @@ from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, sub
 from cdpr_model.kinematics import anchors_world, euler_to_quaternion, rotation_zyx
 from cdpr_msgs.msg import CableTensions, WrapState
 
-from .backends import BACKENDS, BackendError, PlantBackend, SimBackend, SocketBackend
+from .backends import BACKENDS, BackendError, PlantBackend, SimBackend, SocketBackend, load_token
 from .markers import frame_edges, quaternion_z_to, tension_colour
 from .safety import ESTOP, NORMAL, SAFE_HOLD, SafetyConfig, SafetyLayer
 from .simulator import Measurement, plant_config_from_dict
@@ -178,6 +178,8 @@ class PlantNode(CdprNode):
         connect_timeout = self.positive("socket.connect_timeout", 10.0, "Socket backend: seconds to wait for the gateway and its first measurement at start.")
         rx_timeout = self.positive("socket.measurement_timeout", 0.1, "Socket backend: connection reported lost when no measurement arrived for this long [s].")
         reconnect = self.positive("socket.reconnect_period", 1.0, "Socket backend: seconds between reconnection attempts after a loss.")
+        token_file = self.declare("socket.token_file", "", "Socket backend: file with the gateway's shared secret (empty = $CDPR_GATEWAY_TOKEN_FILE, else $CDPR_GATEWAY_TOKEN).")
+        takeover = bool(self.declare("socket.takeover", False, "Socket backend: take control from the gateway's current client (it is told) instead of being refused."))
         if self.backend_name == "sim":
             return SimBackend(self.scenario, config)
         if self.mode == "lockstep":
@@ -185,7 +187,12 @@ class PlantNode(CdprNode):
                               "use mode:=realtime with backend:=socket (or backend:=sim for lockstep)")
         if not isinstance(port, int) or not 0 < port < 65536:
             raise ConfigError(f"parameter 'socket.port': must be an integer in 1..65535, got {port!r}")
-        return SocketBackend(self.m, host, port, connect_timeout, rx_timeout, reconnect, on_measurement=self.on_drive_measurement)
+        try:
+            token = load_token(token_file or None)
+        except BackendError as exc:
+            raise ConfigError(f"parameter 'socket.token_file': {exc}") from None
+        return SocketBackend(self.m, host, port, connect_timeout, rx_timeout, reconnect, on_measurement=self.on_drive_measurement,
+                             token=token, takeover=takeover)
 
     def _wall_clock(self):
         from rclpy.clock import Clock as RclClock, ClockType
