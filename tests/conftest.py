@@ -20,6 +20,7 @@ reserve_ros_domain(11, 100)  # own ROS_DOMAIN_ID + localhost discovery, inherite
 os.environ.setdefault("RCUTILS_LOGGING_USE_STDOUT", "0")
 os.environ.setdefault("MPLBACKEND", "Agg")
 os.environ.setdefault("CDPR_GATEWAY_TOKEN", "test-gateway-token")  # shared secret of the drive gateway tests
+os.environ.setdefault("CDPR_OPERATOR_TOKEN", "test-operator-token")  # releases the plant's e-stop
 
 
 @pytest.fixture(scope="session")

@@ -171,7 +171,7 @@ def test_plant_node_with_the_socket_backend_publishes_state_at_100_hz_and_report
             while time.monotonic() - t0 < 2.0:
                 ex.spin_once(timeout_sec=0.005)
                 if time.monotonic() - sent >= 0.02:
-                    pub.publish(tensions_to_msg(command, 0))
+                    pub.publish(tensions_to_msg(command, states[-1][1]))  # stamped with the latest state (fresh)
                     sent = time.monotonic()
             window = [s for s in states[first:] if s[0] >= t0 + 0.5]
             rate = (len(window) - 1) / (window[-1][0] - window[0][0])

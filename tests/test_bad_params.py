@@ -18,7 +18,7 @@ from cdpr_model.scenario import scenario_path
 
 from ros_harness import node_command
 
-TIMEOUT = 30.0
+TIMEOUT = 120.0  # s per case: all cases start at once on a shared 2-core machine
 NODES = {
     "plant": "cdpr_sim.plant_node",
     "collision_detector": "cdpr_collision.detector_node",
@@ -109,3 +109,17 @@ def test_node_specific_fields_are_named(files):
     ]
     failures = run_cases(cases)
     assert not failures, "\n".join(failures)
+
+
+def test_undeclared_parameter_overrides_stop_every_node_naming_the_closest_declared_one(tmp_path):
+    """Issue 17: `-p tension_typo:=3.0` must not run with the default silently."""
+    cases = [(node, {"tension_typo": 3.0}, ("tension_typo", "not a parameter")) for node in NODES if node != "fault_relay"]
+    cases += [("plant", {"max_tension_rat": 100.0}, ("max_tension_rat", "did you mean 'max_tension_rate'")),
+              ("fault_relay", {**RELAY, "dorp": 1.0}, ("dorp", "did you mean 'drop'"))]
+    failures = run_cases(cases)
+    assert not failures, "\n".join(failures)
+    # the same through a params file (what `cdpr run` writes)
+    params = tmp_path / "plant.yaml"
+    params.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"scenario": "free", "watchdog_timout": 0.5}}}))
+    res = subprocess.run([*node_command(NODES["plant"]), "--params-file", str(params)], capture_output=True, text=True, timeout=TIMEOUT)
+    assert res.returncode == 2 and "did you mean 'watchdog_timeout'" in res.stderr, res.stderr[-400:]

@@ -3,14 +3,17 @@ until released, out-of-range commands are clamped, malformed ones rejected, the 
 when commands stop; everything reported on /diagnostics (realtime, sim backend)."""
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import time
 
 import numpy as np
 
-from cdpr_common.messages import tensions_to_msg
+from cdpr_common.messages import stamp_to_ns, tensions_to_msg
 from cdpr_common.node import publisher_qos, subscriber_qos
 from cdpr_model.scenario import load_scenario
-from cdpr_msgs.msg import CableTensions
+from cdpr_msgs.msg import CableTensions, PlatformState
 from cdpr_sim.simulator import PlantSimulator
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import JointState
@@ -37,13 +40,17 @@ def test_emergency_stop_clamp_reject_and_watchdog_through_the_node():
         command = HOLD.copy()
         command[0] += 0.5
 
-        def stream(seconds: float, values: np.ndarray = command, age_ns: int | None = None) -> int:
-            """Publish `values` at 50 Hz, unstamped or stamped `age_ns` before now; return the count."""
+        state_stamps: list[int] = []
+        node.create_subscription(PlatformState, "/cdpr/state", lambda m: state_stamps.append(stamp_to_ns(m.header.stamp)),
+                                 subscriber_qos("realtime"))
+
+        def stream(seconds: float, values: np.ndarray = command, stamp: int | None = None) -> int:
+            """Publish `values` at 50 Hz stamped with the latest state (the fresh command of a
+            controller) or with `stamp`; return the count."""
             end, sent, count = time.monotonic() + seconds, 0.0, 0
             while time.monotonic() < end:
                 if time.monotonic() - sent >= 0.02:
-                    stamp = 0 if age_ns is None else node.get_clock().now().nanoseconds - age_ns
-                    pub.publish(tensions_to_msg(values, stamp))
+                    pub.publish(tensions_to_msg(values, state_stamps[-1] if stamp is None else stamp))
                     sent, count = time.monotonic(), count + 1
                 ex.spin_once(timeout_sec=0.005)
             return count
@@ -51,17 +58,18 @@ def test_emergency_stop_clamp_reject_and_watchdog_through_the_node():
         def latest(key: str) -> str | None:
             return next((d[key] for d in reversed(diags) if key in d), None)
 
-        assert spin_until(ex, lambda: len(efforts) > 10, 20.0, procs)
-        stream(0.5)
-        assert latest("safety.state") == "NORMAL"
-        assert latest("loop_latency.samples") is None  # unstamped commands have no latency
-        # commands stamped as if computed from a state 5 ms old: the plant reports >= 5 ms + transport
+        assert spin_until(ex, lambda: len(efforts) > 10 and len(state_stamps) > 10, 20.0, procs)
+        stream(0.5, stamp=0)  # unstamped commands are not fresh: rejected, the plant stays in SAFE_HOLD
+        assert spin_until(ex, lambda: int(latest("safety.stale_commands") or 0) > 0, 3.0, procs)
+        assert latest("safety.state") == "SAFE_HOLD" and int(latest("safety.commands")) == 0
+        # commands stamped with the latest state: the plant reports the loop latency, > 0
         # (in its 1 Hz diagnostics: stream until a report covers 40 of them)
         sent, deadline = 0, time.monotonic() + 10.0
         while int(latest("loop_latency.samples") or 0) < 40 and time.monotonic() < deadline:
-            sent += stream(0.25, age_ns=5_000_000)
-        assert 40 <= int(latest("loop_latency.samples")) <= sent  # only the stamped ones count
-        assert 0.005 <= float(latest("loop_latency.median_s")) <= float(latest("loop_latency.p99_s")) < 0.05
+            sent += stream(0.25)
+        assert latest("safety.state") == "NORMAL"
+        assert 40 <= int(latest("loop_latency.samples")) <= sent
+        assert 0.0 < float(latest("loop_latency.median_s")) <= float(latest("loop_latency.p99_s")) < 0.25
         np.testing.assert_allclose(efforts[-1], command, atol=1e-12)
         future = estop.call_async(SetBool.Request(data=True))
         assert spin_until(ex, future.done, 5.0) and future.result().success and "ESTOP" in future.result().message
@@ -69,19 +77,31 @@ def test_emergency_stop_clamp_reject_and_watchdog_through_the_node():
         assert latest("safety.state") == "ESTOP" and int(latest("safety.estops")) == 1
         assert any(d.get("safety.state") == "ESTOP" and d["_level"] == DiagnosticStatus.ERROR for d in diags)
         assert abs(efforts[-1][0] - command[0]) > 1e-3, "the command was applied during ESTOP"
-        estop_topic.publish(Bool(data=False))  # release via the topic
-        stream(0.5)
+        estop_topic.publish(Bool(data=False))  # a topic message never releases
+        future = estop.call_async(SetBool.Request(data=False))  # nor the service without the token
+        assert spin_until(ex, future.done, 5.0) and not future.result().success and "token" in future.result().message
+        stream(1.2)
+        assert latest("safety.state") == "ESTOP" and int(latest("count.estop_release_refused")) == 2
+        wrong = subprocess.run([sys.executable, "-m", "cdpr_bringup", "estop", "off"], capture_output=True, text=True,
+                               timeout=60, env=dict(os.environ, CDPR_OPERATOR_TOKEN="guess"))
+        assert wrong.returncode == 1 and "refused" in wrong.stderr, wrong.stderr
+        released = subprocess.run([sys.executable, "-m", "cdpr_bringup", "estop", "off"], capture_output=True, text=True, timeout=60)
+        assert released.returncode == 0 and "released" in released.stdout, released.stderr
+        spin_until(ex, lambda: False, 0.5, procs)  # the states queued while the CLI ran
+        deadline = time.monotonic() + 5.0
+        while latest("safety.state") != "NORMAL" and time.monotonic() < deadline:
+            stream(0.25)
         assert latest("safety.state") == "NORMAL"
         np.testing.assert_allclose(efforts[-1], command, atol=1e-12)
-        estop_topic.publish(Bool(data=True))  # the topic engages too
+        estop_topic.publish(Bool(data=True))  # the topic engages
         stream(0.3)
         assert latest("safety.state") == "ESTOP" and int(latest("safety.estops")) == 2
-        future = estop.call_async(SetBool.Request(data=False))
-        assert spin_until(ex, future.done, 5.0) and future.result().success
+        assert subprocess.run([sys.executable, "-m", "cdpr_bringup", "estop", "off"], capture_output=True, timeout=60).returncode == 0
+        spin_until(ex, lambda: False, 0.5, procs)
         too_high = HOLD.copy()
         too_high[3] = 180.0
-        pub.publish(tensions_to_msg(too_high, 0))
-        pub.publish(tensions_to_msg(np.full(7, 10.0), 0))  # malformed
+        pub.publish(tensions_to_msg(too_high, state_stamps[-1]))
+        pub.publish(tensions_to_msg(np.full(7, 10.0), state_stamps[-1]))  # malformed
         stream(1.2)  # one 1 Hz diagnostics report at least
         assert int(latest("safety.clamped_commands")) >= 1 and int(latest("safety.rejected_commands")) >= 1
         assert int(latest("rejected.tension_cmd")) >= 1
@@ -89,3 +109,75 @@ def test_emergency_stop_clamp_reject_and_watchdog_through_the_node():
         spin_until(ex, lambda: False, 0.5, procs)  # commands stop: watchdog
         assert latest("safety.state") == "SAFE_HOLD" and int(latest("safety.watchdog_trips")) == 1
         assert float(latest("safety.command_age_at_engage_s")) < 0.15
+
+
+def plant_peer(name: str):
+    params = {"scenario": "free", "mode": "realtime", "stop_at_end": False}
+    return ros_peer(name), processes(node_command("cdpr_sim.plant_node", params))
+
+
+def test_commands_stamped_in_2100_or_1970_are_rejected_and_the_watchdog_engages():
+    """Issue 17 item 5: stale or invented stamps must not count as a live controller."""
+    peer, plant = plant_peer("plant_freshness_test")
+    with peer as (node, ex), plant as procs:
+        states: list[int] = []
+        diags: list[dict] = []
+        node.create_subscription(PlatformState, "/cdpr/state", lambda m: states.append(stamp_to_ns(m.header.stamp)), subscriber_qos("realtime"))
+        node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diags.extend(
+            {kv.key: kv.value for kv in s.values} for s in m.status if s.name == "/cdpr/plant"), 50)
+        pub = node.create_publisher(CableTensions, "/cdpr/tension_cmd", publisher_qos())
+
+        def latest(key: str) -> str | None:
+            return next((d[key] for d in reversed(diags) if key in d), None)
+
+        def stream(seconds: float, stamp_of) -> None:
+            end, sent = time.monotonic() + seconds, 0.0
+            while time.monotonic() < end:
+                if time.monotonic() - sent >= 0.02:
+                    pub.publish(tensions_to_msg(HOLD, stamp_of()))
+                    sent = time.monotonic()
+                ex.spin_once(timeout_sec=0.005)
+
+        assert spin_until(ex, lambda: len(states) > 10, 20.0, procs)
+        stream(1.0, lambda: states[-1])  # a live controller: NORMAL
+        assert spin_until(ex, lambda: latest("safety.state") == "NORMAL", 3.0, procs)
+        year_2100 = 4_102_444_800 * 10**9
+        stream(1.5, lambda: year_2100)  # only 2100-stamped commands now: the watchdog must trip
+        assert spin_until(ex, lambda: latest("safety.state") == "SAFE_HOLD" and int(latest("safety.watchdog_trips") or 0) == 1, 3.0, procs)
+        stream(1.2, lambda: 1)  # 1970
+        stream(1.2, lambda: states[-1] - 10**9)  # not the stamp of any published state
+        assert spin_until(ex, lambda: latest("safety.state") == "SAFE_HOLD" and int(latest("safety.stale_commands") or 0) >= 100, 3.0, procs)
+        assert int(latest("rejected.tension_cmd_stale")) == int(latest("safety.stale_commands"))
+
+
+def test_the_plant_keeps_its_rate_under_a_1_khz_emergency_stop_flood():
+    """Issue 17 item 4: toggling emergency_stop at 1 kHz (v1: plant at 6 Hz, 661 ms gaps)."""
+    peer, plant = plant_peer("plant_estop_flood_test")
+    with peer as (node, ex), plant as procs:
+        states: list[int] = []
+        diags: list[dict] = []
+        node.create_subscription(PlatformState, "/cdpr/state", lambda m: states.append(stamp_to_ns(m.header.stamp)), subscriber_qos("realtime"))
+        node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diags.extend(
+            {kv.key: kv.value for kv in s.values} for s in m.status if s.name == "/cdpr/plant"), 50)
+        estop_topic = node.create_publisher(Bool, "/cdpr/emergency_stop", 1000)
+        assert spin_until(ex, lambda: len(states) > 10 and estop_topic.get_subscription_count() > 0, 20.0, procs)
+        first, sent, toggle = len(states), 0, True
+        start = time.monotonic()
+        while time.monotonic() - start < 3.0:
+            target = int((time.monotonic() - start) * 1000.0)
+            while sent < target:
+                estop_topic.publish(Bool(data=toggle))
+                toggle, sent = not toggle, sent + 1
+            ex.spin_once(timeout_sec=0.0005)
+        spin_until(ex, lambda: False, 1.5, procs)
+        window = states[first:]
+        seconds = (window[-1] - window[0]) * 1e-9
+        rate = (len(window) - 1) / seconds
+        gaps = np.diff(window) * 1e-9
+        print(f"\n{sent} e-stop messages in 3 s; plant state at {rate:.1f} Hz, largest gap {gaps.max() * 1e3:.1f} ms")
+        assert sent >= 2900
+        assert rate >= 95.0, f"plant at {rate:.1f} Hz under the flood"
+        estops = next(d["safety.estops"] for d in reversed(diags) if "safety.estops" in d)
+        assert estops == "1"  # engaged once; the releases were refused
+        refused = int(next(d["count.estop_release_refused"] for d in reversed(diags) if "count.estop_release_refused" in d))
+        assert refused >= 1000

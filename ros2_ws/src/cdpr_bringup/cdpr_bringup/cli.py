@@ -87,6 +87,9 @@ def build_parser() -> argparse.ArgumentParser:
         add_bag_parser(sub)
     except ImportError:  # pragma: no cover
         pass
+    from .estop import add_estop_parser
+
+    add_estop_parser(sub)
     rep = sub.add_parser("report", help="figures, metrics table and HTML page from run directories")
     rep.add_argument("run_dirs", nargs="+", help="run directories (each with bag/)")
     rep.add_argument("--out", help="report directory (default: <parent of the first run>/report)")

@@ -80,6 +80,7 @@ def node_parameters(options: RunOptions, scenario_file: str) -> dict[str, dict[s
     params["controller"]["controller"] = options.controller
     params["tension_manager"]["management"] = bool(options.management)
     params["recorder"]["output"] = str((options.out / "bag").resolve())
+    del params["recorder"]["scenario"]  # not a recorder parameter (undeclared overrides stop a node)
     for node, extra in options.node_params.items():
         if node not in params:
             raise RunError(f"--param: unknown node '{node}'; nodes: {', '.join(params)}")

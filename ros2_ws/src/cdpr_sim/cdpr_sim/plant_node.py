@@ -41,7 +41,7 @@ from cdpr_msgs.msg import CableTensions, WrapState
 
 from .backends import BACKENDS, BackendError, PlantBackend, SimBackend, SocketBackend, load_token
 from .markers import frame_edges, quaternion_z_to, tension_colour
-from .safety import ESTOP, NORMAL, SAFE_HOLD, SafetyConfig, SafetyLayer
+from .safety import ESTOP, NORMAL, SAFE_HOLD, CommandFreshness, SafetyConfig, SafetyLayer, release_authorised
 from .simulator import Measurement, plant_config_from_dict
 
 SENSOR_FIELDS = ("position_std", "angle_std", "velocity_std", "angular_velocity_std", "length_std",
@@ -111,6 +111,7 @@ class PlantNode(CdprNode):
         self.last_step = int(round(self.duration * self.scenario.plant_rate))
         self.stop_at_end = bool(self.declare("stop_at_end", True, "Realtime: exit after `duration` (false = run until stopped, like a driver)."))
         self.safety = SafetyLayer(self.scenario.robot, self._safety_config(), np.zeros(self.m))
+        self.freshness, self.operator_token = self._command_freshness(), self._operator_token()
         self.backend = self._make_backend(config)
         self.cable_names = [f"cable_{i + 1}" for i in range(self.m)]
         self.pending: dict[int, np.ndarray] = {}
@@ -169,6 +170,28 @@ class PlantNode(CdprNode):
             watchdog_timeout=float(watchdog) if watchdog > 0 and self.mode == "realtime" else math.inf,
             hold_frequency=frequency, hold_damping_ratio=damping)
 
+    def _command_freshness(self) -> CommandFreshness:
+        age = self.declare("max_command_age", 0.25, "Realtime: apply a tension_cmd only if its stamp is that of a state published in the last this many seconds; 0 = off.")
+        if not isinstance(age, (int, float)) or not math.isfinite(age) or age < 0:
+            raise ConfigError(f"parameter 'max_command_age': must be a number >= 0 [s] (0 = off), got {age!r}")
+        return CommandFreshness(float(age) if age > 0 and self.mode == "realtime" else math.inf)
+
+    def _operator_token(self) -> bytes:
+        """Operator token that releases the e-stop (file parameter, else $CDPR_OPERATOR_TOKEN; none = latched)."""
+        import os
+
+        path = self.declare("operator_token_file", "", "File with the operator token that releases the e-stop (empty = $CDPR_OPERATOR_TOKEN; none = the e-stop latches).")
+        try:
+            token = open(path, "rb").read().strip() if path else os.environ.get("CDPR_OPERATOR_TOKEN", "").strip().encode()
+        except OSError as exc:
+            raise ConfigError(f"parameter 'operator_token_file': {path}: {exc.strerror}") from None
+        from rcl_interfaces.msg import ParameterDescriptor
+
+        self.declare_parameter("emergency_stop_release", "", ParameterDescriptor(
+            description="Set to the operator token to release the e-stop (never stored; `cdpr estop off`)."))
+        self.add_on_set_parameters_callback(self.on_release_request)
+        return token
+
     def _make_backend(self, config) -> PlantBackend:
         self.backend_name = self.declare("backend", "sim", "Plant backend: sim (PlantSimulator in this process) | socket (drive gateway over TCP, realtime only).")
         if self.backend_name not in BACKENDS:
@@ -217,6 +240,11 @@ class PlantNode(CdprNode):
             return
         stamp = stamp_to_ns(msg.header.stamp)
         if self.mode == "realtime":
+            stale = self.freshness.check(stamp, self.safety_time())
+            if stale:
+                self.safety.counts["stale_commands"] += 1
+                self.reject("tension_cmd_stale", stale)
+                return
             if stamp > 0:  # unstamped commands (e.g. typed by hand) have no latency
                 self.loop_latency_ns.append(self.get_clock().now().nanoseconds - stamp)
             self.safety.submit(tensions, self.safety_time())
@@ -232,16 +260,45 @@ class PlantNode(CdprNode):
 
     @locked
     def on_emergency_topic(self, msg: Bool) -> None:
-        self.safety.emergency_stop(bool(msg.data), self.safety_time())
-        self.report_transitions()
+        """true engages (idempotent: nothing logged or published unless the state changes);
+        false is refused and counted: releasing needs the operator token."""
+        if msg.data:
+            if self.safety.emergency_stop(True, self.safety_time()):
+                self.report_transitions()
+        else:
+            self.counters["estop_release_refused"] += 1
 
     @locked
     def on_emergency_service(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
-        changed = self.safety.emergency_stop(bool(request.data), self.safety_time())
+        if not request.data:
+            self.counters["estop_release_refused"] += 1
+            response.success = False
+            response.message = ("release refused: it needs the operator token (`cdpr estop off`, parameter "
+                                "emergency_stop_release); " + self.safety.state)
+            return response
+        changed = self.safety.emergency_stop(True, self.safety_time())
         self.report_transitions()
         response.success = True
         response.message = f"{self.safety.state}{'' if changed else ' (unchanged)'}"
         return response
+
+    def on_release_request(self, params):
+        """Parameter emergency_stop_release: the operator token releases the e-stop. The value is
+        never stored (the result is unsuccessful either way; its reason says what happened)."""
+        from rcl_interfaces.msg import SetParametersResult
+
+        for param in params:
+            if param.name != "emergency_stop_release":
+                continue
+            if not release_authorised(self.operator_token, str(param.value)):
+                self.counters["estop_release_refused"] += 1
+                self.get_logger().warning("e-stop release refused: wrong or no operator token", throttle_duration_sec=1.0)
+                return SetParametersResult(successful=False, reason="refused: wrong operator token")
+            with self.lock:
+                changed = self.safety.emergency_stop(False, self.safety_time())
+                self.report_transitions()
+            return SetParametersResult(successful=False, reason=f"released: {self.safety.state}" if changed else f"not engaged: {self.safety.state}")
+        return SetParametersResult(successful=True)
 
     # ---- lockstep ---------------------------------------------------------------------
     def peers_ready(self) -> tuple[bool, str]:
@@ -383,6 +440,7 @@ class PlantNode(CdprNode):
         if self.pub_clock is not None:
             self.pub_clock.publish(Clock(clock=ns_to_stamp(stamp)))
         meas = self.measurement = self.backend.read()
+        self.freshness.published(stamp, self.safety_time())
         self.pub_state.publish(state_to_msg(meas.state, stamp))
         js = JointState()
         js.header.stamp = ns_to_stamp(stamp)
@@ -474,7 +532,7 @@ class PlantNode(CdprNode):
         safety, now = self.safety, self.safety_time()
         self.set_value("safety.state", safety.state)
         self.set_value("safety.reason", safety.reason)
-        for key in ("commands", "clamped_commands", "rate_limited_steps", "rejected_commands", "watchdog_trips", "estops", "hold_steps"):
+        for key in ("commands", "clamped_commands", "rate_limited_steps", "rejected_commands", "stale_commands", "watchdog_trips", "estops", "hold_steps"):
             self.set_value(f"safety.{key}", safety.counts[key])
         age = safety.command_age(now)
         self.set_value("safety.command_age_s", "none" if age is None else f"{age:.4f}")

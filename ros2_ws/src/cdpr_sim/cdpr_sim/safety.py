@@ -27,6 +27,7 @@ States: NORMAL, SAFE_HOLD, ESTOP. Times are seconds of any monotonic clock chose
 """
 from __future__ import annotations
 
+import hmac
 import math
 from collections import Counter
 from dataclasses import dataclass
@@ -136,6 +137,46 @@ def rate_limit(previous: np.ndarray, target: np.ndarray, max_step: float) -> tup
     if not np.any(over):
         return target.copy(), False
     return np.where(over, previous + np.clip(delta, -max_step, max_step), target), True
+
+
+class CommandFreshness:
+    """Realtime command freshness (issue 17): a tension command is applied only if its stamp is
+    the stamp of a state this plant published within the last `max_age` s (its own clock, `now`
+    in s). Anything else (unstamped, from 1970 or 2100, a replay of an old command, a state
+    never published) is rejected by the caller and does not feed the watchdog. max_age = inf:
+    every stamp is fresh (lockstep, where the exact-stamp join already decides)."""
+
+    def __init__(self, max_age: float) -> None:
+        self.max_age = float(max_age)
+        self._published: dict[int, float] = {}  # state stamp [ns] -> publish time [s] (insertion ordered)
+
+    def published(self, stamp_ns: int, now: float) -> None:
+        """Record a published state stamp; forget those older than max_age."""
+        if math.isinf(self.max_age):
+            return
+        self._published[int(stamp_ns)] = now
+        while self._published:
+            oldest = next(iter(self._published))
+            if now - self._published[oldest] <= self.max_age:
+                break
+            del self._published[oldest]
+
+    def check(self, stamp_ns: int, now: float) -> str:
+        """"" when fresh, else the reason."""
+        if math.isinf(self.max_age):
+            return ""
+        sent = self._published.get(int(stamp_ns))
+        if sent is None:
+            return f"tension command stamped {stamp_ns} ns: not the stamp of a state published in the last {self.max_age:g} s"
+        if now - sent > self.max_age:
+            return f"tension command for the state of {now - sent:.3f} s ago (max_command_age {self.max_age:g} s)"
+        return ""
+
+
+def release_authorised(token: bytes, offered: str) -> bool:
+    """Deliberate e-stop release: the offered operator token equals the configured one (constant
+    time); with no configured token nothing releases the e-stop."""
+    return bool(token) and hmac.compare_digest(token, offered.encode())
 
 
 class SafetyLayer:
