@@ -92,7 +92,8 @@ def test_socket_backend_commands_go_through_and_measurements_come_back():
             assert 80 <= received <= 120, f"{received} measurements in 1 s"
             meas = backend.read()
             assert meas.tensions.tobytes() == command.tobytes()  # the drives apply exactly the command
-            assert int(backend.diagnostics()["backend.ack"]) == backend.counts["commands_sent"] + 1  # seq 1 = the auth frame
+            # the drives acknowledge the last command sent (seq 1 of the session is the auth frame)
+            assert wait_for(lambda: int(backend.diagnostics()["backend.ack"]) == backend.counts["commands_sent"] + 1, 1.0)
             assert meas.time > first.time and np.linalg.norm(meas.state[0:3] - first.state[0:3]) > 1e-4  # it moved
             assert backend.health() == (True, "ok")
             gaps = np.diff(arrivals[-80:])

@@ -16,7 +16,7 @@ setup(
     maintainer_email='maintainers@cdpr-stack.org',
     description='ROS 2 glue shared by the CDPR nodes.',
     license='Apache-2.0',
-    package_data={package_name: ['config/*.yaml']},
+    package_data={package_name: ['config/*.yaml', 'config/*.xml']},
     entry_points={
         'console_scripts': [
         ],

@@ -37,7 +37,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         node_params.setdefault(node, {})[name] = value
     options = RunOptions(scenario=args.scenario, controller=args.controller, management=args.management == "on",
                          mode=args.mode, out=out, duration=args.duration, node_params=node_params,
-                         progress=not args.quiet, metrics=not args.no_metrics)
+                         progress=not args.quiet, metrics=not args.no_metrics, domain=args.domain, network=args.network)
     try:
         code = run(options)
     except (RunError, DescriptionError) as exc:
@@ -74,6 +74,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="extra node parameter, e.g. plant:sensors.length_std=1e-4 (repeatable)")
     run.add_argument("--quiet", action="store_true", help="no progress line")
     run.add_argument("--no-metrics", action="store_true", help="skip metrics.json")
+    run.add_argument("--domain", type=int, help="ROS_DOMAIN_ID of the run (default: reserve a free one in 201..232)")
+    run.add_argument("--network", default="localhost", choices=["localhost", "subnet"],
+                     help="localhost: loopback-only DDS (bundled Fast DDS profile; default); subnet: multi-host, "
+                          "the caller's DDS environment")
     run.set_defaults(func=_cmd_run)
     try:
         from .topic_tools import add_topic_parser

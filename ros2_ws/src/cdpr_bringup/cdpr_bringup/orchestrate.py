@@ -20,7 +20,7 @@ from typing import Any
 
 import yaml
 
-from cdpr_common.isolation import die_with_parent
+from cdpr_common.isolation import die_with_parent, run_environment
 from cdpr_model.description import read_yaml
 from cdpr_model.scenario import load_scenario, scenario_path
 
@@ -56,6 +56,8 @@ class RunOptions:
     progress: bool = True
     start_timeout: float = 60.0
     metrics: bool = True
+    domain: int | None = None     # ROS_DOMAIN_ID of the run (None = reserve a free one)
+    network: str = "localhost"    # localhost (loopback only) | subnet (multi-host: the caller's environment)
 
 
 def _params_file(path: Path, params: dict[str, Any]) -> Path:
@@ -198,6 +200,10 @@ def run(options: RunOptions) -> int:
     if (out / "bag").exists():
         raise RunError(f"--out: {out} already holds a run (bag/ exists); choose a new directory")
     _check_output_directory(out)
+    try:  # own domain, loopback only (issue 17); the progress listener of this process joins it
+        os.environ.update(run_environment(options.domain, options.network))
+    except ValueError as exc:
+        raise RunError(str(exc)) from None
     params = node_parameters(options, scenario_file)
     resolved = {
         "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()},

@@ -64,3 +64,47 @@ def die_with_parent(signum: int = 15) -> None:
     libc.prctl(PR_SET_PDEATHSIG, _signal.Signals(signum), 0, 0, 0)
     if os.getppid() != parent:
         os.kill(os.getpid(), signum)
+
+
+RUN_DOMAINS = (201, 232)  # cdpr run's own domains (tests use 11..100, benchmarks 120..200)
+PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
+
+def loopback_profile() -> str:
+    """Path of the bundled Fast DDS profile that keeps every socket on 127.0.0.1."""
+    from importlib import resources
+
+    return str(resources.files("cdpr_common") / "config" / "fastdds_loopback.xml")
+
+
+def run_environment(domain: int | None = None, network: str = "localhost", base: dict | None = None) -> dict[str, str]:
+    """Environment of the nodes of one `cdpr run` (issue 17: runs never see each other).
+
+    domain: ROS_DOMAIN_ID to use (None = reserve a free one of RUN_DOMAINS for the life of this
+    process). network "localhost" (default): with rmw_fastrtps_cpp, the bundled loopback profile
+    (UDP on 127.0.0.1 and shared memory only, unicast discovery on 127.0.0.1) unless the caller
+    set a profile file of its own, and ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET, because with LOCALHOST
+    rmw_fastrtps replaces the profile's transports by its own set, which binds 0.0.0.0 and every
+    interface (measured: sockets on 192.0.2.2 with LOCALHOST alone); with another RMW,
+    LOCALHOST. network "subnet": multi-host runs, the caller's environment as it is (its own
+    profile, discovery range or static peers)."""
+    env = dict(os.environ if base is None else base)
+    if domain is None:
+        release_ros_domain()
+        domain = reserve_ros_domain(*RUN_DOMAINS, random_start=True)
+    if not 0 <= int(domain) <= 232:
+        raise ValueError(f"--domain: must be a ROS domain id in 0..232, got {domain}")
+    env["ROS_DOMAIN_ID"] = str(int(domain))
+    if network == "subnet":
+        return env
+    if network != "localhost":
+        raise ValueError(f"--network: must be localhost or subnet, got '{network}'")
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    own_profile = any(env.get(v) for v in PROFILE_VARIABLES)
+    if env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") == "rmw_fastrtps_cpp" and not own_profile:
+        for variable in PROFILE_VARIABLES:
+            env[variable] = loopback_profile()
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"  # the profile decides (loopback only)
+    else:
+        env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    return env
