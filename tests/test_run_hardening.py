@@ -2,12 +2,14 @@
 orchestrator leaves no node running (parent-death signal), and the recorder's bag is closed."""
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
 import sys
 import time
 
+import psutil
 import pytest
 
 pytestmark = pytest.mark.ros
@@ -60,3 +62,60 @@ def test_kill_9_of_cdpr_run_leaves_no_node_after_5_s_and_a_readable_bag(tmp_path
 
     count = sum(1 for _ in read_messages(out / "bag", ["/cdpr/state"]))
     assert count > 0, "the recorder's bag is not readable"
+
+
+VARIABLE_KEYS = ("solve_time", "run_dir", "wall", "latency", "cpu")  # wall-clock measurements, not outcomes
+
+
+def outcome(metrics_path) -> dict:
+    data = json.loads(metrics_path.read_text())
+    out = {k: v for k, v in data.items() if not any(word in k for word in VARIABLE_KEYS)}
+    # /diagnostics and /rosout are published on the wall clock (1 Hz, logs): their counts vary
+    out["message_counts"] = {t: n for t, n in data.get("message_counts", {}).items() if t not in ("/diagnostics", "/rosout")}
+    return out
+
+
+def socket_addresses(pids: list[int]) -> set[str]:
+    addresses = set()
+    for pid in pids:
+        try:
+            addresses |= {c.laddr.ip for c in psutil.Process(pid).net_connections(kind="inet")}
+        except psutil.NoSuchProcess:
+            pass
+    return addresses
+
+
+def test_two_concurrent_runs_equal_solo_runs_and_their_dds_sockets_are_loopback_only(tmp_path):
+    """Issue 17 items 3 and 8: two default `cdpr run` at once (same environment, v1: shared domain,
+    ZeroDivisionError in metrics, each bag with both plants) give the solo run's metrics, and no
+    node of a default run has a socket on a non-loopback address."""
+    args = ["reference", "--duration", "4", "--quiet"]
+    solo = cdpr("run", *args, "--out", str(tmp_path / "solo"), timeout=600)
+    assert solo.returncode == 0, solo.stderr[-1500:]
+    outs = [tmp_path / "a", tmp_path / "b"]
+    procs = [subprocess.Popen([sys.executable, "-m", "cdpr_bringup", "run", *args, "--out", str(out)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for out in outs]
+    addresses, sampled = set(), 0
+    while any(p.poll() is None for p in procs):
+        pids = [pid for out in outs for pid in pids_of(out)]
+        if len(pids) >= 12:
+            addresses |= socket_addresses(pids)
+            sampled += 1
+        time.sleep(0.2)
+    results = [p.communicate() for p in procs]
+    assert all(p.returncode == 0 for p in procs), [r[1][-1500:] for r in results]
+    reference = outcome(tmp_path / "solo" / "metrics.json")
+    for out in outs:
+        assert outcome(out / "metrics.json") == reference
+    domains = {yaml_env(out) for out in outs}
+    assert len(domains) == 2, f"both runs in domain {domains}"
+    assert sampled > 0 and addresses, "no socket of the run's nodes was sampled"
+    assert addresses <= {"127.0.0.1", "::1"}, f"DDS sockets on {sorted(addresses)}"
+    print(f"\nsockets of both runs' nodes ({sampled} samples): {sorted(addresses)}")
+
+
+def yaml_env(out) -> int:
+    """The run's ROS domain as recorded in its config.yaml."""
+    import yaml
+
+    return int(yaml.safe_load((out / "config.yaml").read_text())["ros_domain_id"])

@@ -209,6 +209,7 @@ def run(options: RunOptions) -> int:
         "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()},
         "scenario": read_yaml(scenario_file, "scenario"),
         "scenario_file": scenario_file,
+        "ros_domain_id": int(os.environ["ROS_DOMAIN_ID"]),
         "robot": read_yaml(scenario.robot.source, "robot description") if scenario.robot.source else None,
         "nodes": params,
     }
