@@ -150,7 +150,7 @@ class _Progress:
             self.node = None
 
 
-def _stop(procs: dict[str, subprocess.Popen], names: list[str], timeout: float = 10.0) -> None:
+def _stop(procs: dict[str, subprocess.Popen], names: list[str], timeout: float = 10.0, dump_dir: Path | None = None) -> None:
     for name in names:
         p = procs.get(name)
         if p is not None and p.poll() is None:
@@ -163,8 +163,24 @@ def _stop(procs: dict[str, subprocess.Popen], names: list[str], timeout: float =
         try:
             p.wait(timeout=max(0.1, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
+            _dump_stacks(p, name, dump_dir)
             os.killpg(p.pid, signal.SIGKILL)
             p.wait()
+
+
+def _dump_stacks(proc: subprocess.Popen, name: str, dump_dir: Path | None) -> None:
+    """Before killing a node that did not exit: its threads' stacks (py-spy dump, when installed)
+    into dump_dir/<name>.hang.txt, so a hang at shutdown can be diagnosed."""
+    import shutil
+
+    spy = shutil.which("py-spy")
+    if dump_dir is None or spy is None:
+        return
+    try:
+        res = subprocess.run([spy, "dump", "--pid", str(proc.pid)], capture_output=True, text=True, timeout=20)
+        (dump_dir / f"{name}.hang.txt").write_text(res.stdout + res.stderr)
+    except (OSError, subprocess.SubprocessError):
+        pass
 
 
 def _log_tail(path: Path, lines: int = 15) -> str:
@@ -254,8 +270,8 @@ def run(options: RunOptions) -> int:
         # drain: the last commands and diagnostics reach the recorder, then stop it last
         if failure is None:
             progress.poll(0.5)
-        _stop(procs, [n for n, _ in NODES if n not in ("recorder",)])
-        _stop(procs, ["recorder"], timeout=20.0)
+        _stop(procs, [n for n, _ in NODES if n not in ("recorder",)], dump_dir=out / "logs")
+        _stop(procs, ["recorder"], timeout=20.0, dump_dir=out / "logs")
         bad = [n for n, p in procs.items() if n != "plant" and p.returncode not in (0, -signal.SIGINT)]
         if failure is None and bad:
             failure = f"node '{bad[0]}' exited with status {procs[bad[0]].returncode} at shutdown:\n{_log_tail(out / 'logs' / (bad[0] + '.log'))}"
