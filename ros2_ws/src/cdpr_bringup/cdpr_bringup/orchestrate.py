@@ -273,6 +273,14 @@ def run(options: RunOptions) -> int:
         _stop(procs, [n for n, _ in NODES if n not in ("recorder",)], dump_dir=out / "logs")
         _stop(procs, ["recorder"], timeout=20.0, dump_dir=out / "logs")
         bad = [n for n, p in procs.items() if n != "plant" and p.returncode not in (0, -signal.SIGINT)]
+        # stepping complete (plant exited 0) and the recorder closed its bag: a node that had to be
+        # killed at shutdown is reported (its stacks in logs/<node>.hang.txt), the run is complete
+        hung = [n for n in bad if n != "recorder" and procs[n].returncode == -signal.SIGKILL]
+        if failure is None and hung and "recorder" not in bad:
+            for name in hung:
+                print(f"cdpr run: warning: node '{name}' did not exit within 10 s of SIGINT and was killed "
+                      f"(stacks: {out / 'logs' / (name + '.hang.txt')}); the run and its bag are complete", file=sys.stderr)
+            bad = [n for n in bad if n not in hung]
         if failure is None and bad:
             failure = f"node '{bad[0]}' exited with status {procs[bad[0]].returncode} at shutdown:\n{_log_tail(out / 'logs' / (bad[0] + '.log'))}"
     finally:
