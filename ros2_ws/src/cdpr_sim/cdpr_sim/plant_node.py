@@ -2,7 +2,10 @@
 
 Publishes state, cable_states, markers, /clock (lockstep) and /diagnostics, plus the ground truth
 sim/wrap and sim/external_wrench when the backend has it; consumes tension_cmd and
-emergency_stop (std_msgs/Bool topic and std_srvs/SetBool service, true = stop, false = release).
+emergency_stop (std_msgs/Bool topic and std_srvs/SetBool service: true = stop, idempotent; false is
+refused: the release needs the operator token, parameter emergency_stop_release / `cdpr estop off`).
+In realtime a tension_cmd is applied only when stamped with a state published in the last
+max_command_age s (CommandFreshness in cdpr_sim.safety).
 The plant talks to a backend (cdpr_sim.backends: `backend:=sim` PlantSimulator in-process, or
 `backend:=socket` a drive gateway over TCP, e.g. drive_emulator) through the safety layer
 (cdpr_sim.safety: clamp, rate limit, watchdog, SAFE_HOLD, e-stop); all math lives there.
