@@ -113,7 +113,8 @@ def test_node_specific_fields_are_named(files):
 
 def test_undeclared_parameter_overrides_stop_every_node_naming_the_closest_declared_one(tmp_path):
     """Issue 17: `-p tension_typo:=3.0` must not run with the default silently."""
-    cases = [(node, {"tension_typo": 3.0}, ("tension_typo", "not a parameter")) for node in NODES if node != "fault_relay"]
+    cases = [(node, {"tension_typo": 3.0, **({"output": str(tmp_path / "bag")} if node == "recorder" else {})},
+              ("tension_typo", "not a parameter")) for node in NODES if node != "fault_relay"]
     cases += [("plant", {"max_tension_rat": 100.0}, ("max_tension_rat", "did you mean 'max_tension_rate'")),
               ("fault_relay", {**RELAY, "dorp": 1.0}, ("dorp", "did you mean 'drop'"))]
     failures = run_cases(cases)
