@@ -93,7 +93,8 @@ def test_socket_backend_commands_go_through_and_measurements_come_back():
             assert received >= 100, f"{received} measurements in 30 s"  # the rate itself: scripts/bench*
             meas = backend.read()
             assert meas.tensions.tobytes() == command.tobytes()  # the drives apply exactly the command
-            assert int(backend.diagnostics()["backend.ack"]) == backend.counts["commands_sent"]
+            # the drives acknowledge the last command sent (seq 1 of the session is the auth frame)
+            assert wait_for(lambda: int(backend.diagnostics()["backend.ack"]) == backend.counts["commands_sent"] + 1, 1.0)
             assert meas.time > first.time and np.linalg.norm(meas.state[0:3] - first.state[0:3]) > 1e-4  # it moved
             assert backend.health() == (True, "ok")
             gaps = np.diff(arrivals[-80:])
@@ -178,7 +179,7 @@ def test_plant_node_with_the_socket_backend_publishes_state_at_100_hz_and_report
                 assert time.monotonic() - t0 < 60.0, f"{len(window())} states; last tensions {efforts[-1:]}"
                 ex.spin_once(timeout_sec=0.005)
                 if time.monotonic() - sent >= 0.02:
-                    pub.publish(tensions_to_msg(command, 0))
+                    pub.publish(tensions_to_msg(command, states[-1][1]))  # stamped with the latest state (fresh)
                     sent = time.monotonic()
             window = window()
             rate = (len(window) - 1) / (window[-1][0] - window[0][0])

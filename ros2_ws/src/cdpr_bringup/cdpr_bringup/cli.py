@@ -42,7 +42,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     options = RunOptions(scenario=args.scenario, controller=args.controller, management=args.management == "on",
                          mode=args.mode, out=out, duration=args.duration, node_params=node_params,
                          progress=not args.quiet, metrics=not args.no_metrics, namespace=args.namespace,
-                         ros_args=list(args.ros_args), sensing=args.sensing)
+                         ros_args=list(args.ros_args), sensing=args.sensing,
+                         domain=args.domain, network=args.network)
     try:
         code = run(options)
     except (RunError, DescriptionError) as exc:
@@ -95,6 +96,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="no progress line")
     run.add_argument("--namespace", help="put every node and topic under this namespace (default /cdpr), e.g. /robot1")
     run.add_argument("--no-metrics", action="store_true", help="skip metrics.json")
+    run.add_argument("--domain", type=int, help="ROS_DOMAIN_ID of the run (default: reserve a free one in 201..232)")
+    run.add_argument("--network", default="localhost", choices=["localhost", "subnet"],
+                     help="localhost: loopback-only DDS (bundled Fast DDS profile; default); subnet: multi-host, "
+                          "the caller's DDS environment")
     run.set_defaults(func=_cmd_run)
     try:
         from .tools.topic_tools import add_topic_parser
@@ -112,6 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
     fox.add_argument("--port", type=int, default=8765, help="TCP port (default 8765; 0 = any free port)")
     fox.add_argument("--host", default="127.0.0.1", help="listen address (default 127.0.0.1; 0.0.0.0 for other hosts)")
     fox.set_defaults(func=_cmd_foxglove)
+    from .tools.estop import add_estop_parser
+
+    add_estop_parser(sub)
     rep = sub.add_parser("report", help="figures, metrics table and HTML page from run directories")
     rep.add_argument("run_dirs", nargs="+", help="run directories (each with bag/)")
     rep.add_argument("--out", help="report directory (default: <parent of the first run>/report)")

@@ -20,6 +20,7 @@ from typing import Any
 
 import yaml
 
+from cdpr_common.isolation import die_with_parent, run_environment
 from cdpr_model.description import read_yaml
 from cdpr_model.scenario import load_scenario, scenario_path
 
@@ -58,6 +59,8 @@ class RunOptions:
     metrics: bool = True
     namespace: str | None = None  # every node (and its relative topics) under this namespace instead of /cdpr
     ros_args: list[str] = field(default_factory=list)  # extra --ros-args arguments for every node
+    domain: int | None = None     # ROS_DOMAIN_ID of the run (None = reserve a free one)
+    network: str = "localhost"    # localhost (loopback only) | subnet (multi-host: the caller's environment)
     sensing: str | None = None  # ideal | realistic | realistic_tracker; None = the scenario's `sensing` section
 
 
@@ -102,6 +105,7 @@ def node_parameters(options: RunOptions, scenario_file: str) -> dict[str, dict[s
     params["controller"]["controller"] = options.controller
     params["tension_manager"]["management"] = bool(options.management)
     params["recorder"]["output"] = str((options.out / "bag").resolve())
+    del params["recorder"]["scenario"]  # not a recorder parameter (undeclared overrides stop a node)
     for node, extra in options.node_params.items():
         if node not in params:
             raise RunError(f"--param: unknown node '{node}'; nodes: {', '.join(params)}")
@@ -176,7 +180,7 @@ class _Progress:
             self.node = None
 
 
-def _stop(procs: dict[str, subprocess.Popen], names: list[str], timeout: float = 10.0) -> None:
+def _stop(procs: dict[str, subprocess.Popen], names: list[str], timeout: float = 10.0, dump_dir: Path | None = None) -> None:
     for name in names:
         p = procs.get(name)
         if p is not None and p.poll() is None:
@@ -189,8 +193,24 @@ def _stop(procs: dict[str, subprocess.Popen], names: list[str], timeout: float =
         try:
             p.wait(timeout=max(0.1, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
+            _dump_stacks(p, name, dump_dir)
             os.killpg(p.pid, signal.SIGKILL)
             p.wait()
+
+
+def _dump_stacks(proc: subprocess.Popen, name: str, dump_dir: Path | None) -> None:
+    """Before killing a node that did not exit: its threads' stacks (py-spy dump, when installed)
+    into dump_dir/<name>.hang.txt, so a hang at shutdown can be diagnosed."""
+    import shutil
+
+    spy = shutil.which("py-spy")
+    if dump_dir is None or spy is None:
+        return
+    try:
+        res = subprocess.run([spy, "dump", "--pid", str(proc.pid)], capture_output=True, text=True, timeout=20)
+        (dump_dir / f"{name}.hang.txt").write_text(res.stdout + res.stderr)
+    except (OSError, subprocess.SubprocessError):
+        pass
 
 
 def _log_tail(path: Path, lines: int = 15) -> str:
@@ -198,6 +218,20 @@ def _log_tail(path: Path, lines: int = 15) -> str:
         return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
     except OSError:
         return ""
+
+
+def _check_output_directory(out: Path) -> None:
+    """Create out/params and out/logs; RunError (one line) when --out is a file or not writable."""
+    if out.exists() and not out.is_dir():
+        raise RunError(f"--out: {out} is a file, not a directory; choose a directory")
+    try:
+        for sub in ("params", "logs"):
+            (out / sub).mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise RunError(f"--out: cannot write the run directory {out}: {exc.strerror or exc}; choose a writable place") from None
 
 
 def run(options: RunOptions) -> int:
@@ -213,13 +247,17 @@ def run(options: RunOptions) -> int:
     out = options.out
     if (out / "bag").exists():
         raise RunError(f"--out: {out} already holds a run (bag/ exists); choose a new directory")
-    (out / "params").mkdir(parents=True, exist_ok=True)
-    (out / "logs").mkdir(parents=True, exist_ok=True)
+    _check_output_directory(out)
+    try:  # own domain, loopback only (issue 17); the progress listener of this process joins it
+        os.environ.update(run_environment(options.domain, options.network))
+    except ValueError as exc:
+        raise RunError(str(exc)) from None
     params = node_parameters(options, scenario_file)
     resolved = {
         "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()},
         "scenario": read_yaml(scenario_file, "scenario"),
         "scenario_file": scenario_file,
+        "ros_domain_id": int(os.environ["ROS_DOMAIN_ID"]),
         "robot": read_yaml(scenario.robot.source, "robot description") if scenario.robot.source else None,
         "nodes": params,
     }
@@ -240,7 +278,7 @@ def run(options: RunOptions) -> int:
             log = open(out / "logs" / f"{name}.log", "w")
             procs[name] = subprocess.Popen(
                 [sys.executable, "-m", module, "--ros-args", "--params-file", str(pfile), *node_ros_args(options)],
-                stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                stdout=log, stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=die_with_parent,
             )
         started = time.monotonic()
         while True:
@@ -264,9 +302,17 @@ def run(options: RunOptions) -> int:
         # drain: the last commands and diagnostics reach the recorder, then stop it last
         if failure is None:
             progress.poll(0.5)
-        _stop(procs, [n for n, _ in run_nodes(options, scenario_file) if n not in ("recorder",)])
-        _stop(procs, ["recorder"], timeout=20.0)
+        _stop(procs, [n for n, _ in run_nodes(options, scenario_file) if n not in ("recorder",)], dump_dir=out / "logs")
+        _stop(procs, ["recorder"], timeout=20.0, dump_dir=out / "logs")
         bad = [n for n, p in procs.items() if n != "plant" and p.returncode not in (0, -signal.SIGINT)]
+        # stepping complete (plant exited 0) and the recorder closed its bag: a node that had to be
+        # killed at shutdown is reported (its stacks in logs/<node>.hang.txt), the run is complete
+        hung = [n for n in bad if n != "recorder" and procs[n].returncode == -signal.SIGKILL]
+        if failure is None and hung and "recorder" not in bad:
+            for name in hung:
+                print(f"cdpr run: warning: node '{name}' did not exit within 10 s of SIGINT and was killed "
+                      f"(stacks: {out / 'logs' / (name + '.hang.txt')}); the run and its bag are complete", file=sys.stderr)
+            bad = [n for n in bad if n not in hung]
         if failure is None and bad:
             failure = f"node '{bad[0]}' exited with status {procs[bad[0]].returncode} at shutdown:\n{_log_tail(out / 'logs' / (bad[0] + '.log'))}"
     finally:

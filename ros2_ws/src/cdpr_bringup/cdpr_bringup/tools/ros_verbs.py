@@ -1,12 +1,11 @@
-"""``cdpr move``, ``cdpr estop``, ``cdpr node list``, ``cdpr param list|get|set``: the ROS verbs
+"""``cdpr move``, ``cdpr node list``, ``cdpr param list|get|set``: the ROS verbs
 a user reaches for, without ros2cli.
 
 - ``cdpr move X Y Z [--roll R] [--pitch P] [--yaw Y] [--duration S] [--namespace /cdpr]``: sends a
   cdpr_msgs/action/MoveTo goal to ``<ns>/move_to`` (served by a realtime controller), prints the
   feedback and the result; exit 0 when the target is reached, 1 when rejected/aborted/cancelled
   (Ctrl-C cancels the goal).
-- ``cdpr estop on|off [--namespace /cdpr]``: calls the plant's ``<ns>/emergency_stop`` service
-  (std_srvs/SetBool); ``off`` is a plain release (the plant decides whether it is allowed).
+- ``cdpr estop on|off`` is in cdpr_bringup.tools.estop (the release needs the operator token).
 - ``cdpr node list``: fully qualified names of the nodes in the graph.
 - ``cdpr param list|get|set NODE [NAME] [VALUE]``: rcl_interfaces parameter services of NODE
   (fully qualified, e.g. /cdpr/controller); VALUE is parsed as YAML. A refused set prints the
@@ -85,7 +84,7 @@ def _cmd_move(args: argparse.Namespace) -> int:
         return 0 if res.reached else 1
 
 
-# ---- estop -----------------------------------------------------------------------------------
+# ---- services ----------------------------------------------------------------------------------
 def call_service(node: Any, srv_type: Any, name: str, request: Any, timeout: float = SERVICE_TIMEOUT) -> Any:
     """Call a service and return its response; RuntimeError naming it when absent or silent."""
     client = node.create_client(srv_type, name)
@@ -95,20 +94,6 @@ def call_service(node: Any, srv_type: Any, name: str, request: Any, timeout: flo
     if not _wait_future(node, future, timeout):
         raise RuntimeError(f"service {name} did not answer within {timeout:g} s")
     return future.result()
-
-
-def _cmd_estop(args: argparse.Namespace) -> int:
-    from std_srvs.srv import SetBool
-
-    name = _join(args.namespace, "emergency_stop")
-    with cli_node("estop", args.ros_args) as node:
-        try:
-            response = call_service(node, SetBool, name, SetBool.Request(data=args.state == "on"), args.timeout)
-        except RuntimeError as exc:
-            print(f"cdpr estop: {exc}", file=sys.stderr)
-            return 2
-    print(f"emergency stop {args.state}: {'ok' if response.success else 'refused'} ({response.message})")
-    return 0 if response.success else 1
 
 
 # ---- node list -------------------------------------------------------------------------------
@@ -211,12 +196,6 @@ def add_ros_verb_parsers(sub: Any) -> None:
     move.add_argument("--timeout", type=float, default=DISCOVERY_TIMEOUT * 2, help="wait for the server [s]")
     move.add_argument("--quiet", action="store_true", help="no feedback lines")
     move.set_defaults(func=_cmd_move)
-
-    estop = sub.add_parser("estop", help="engage (on) or release (off) the plant's emergency stop")
-    estop.add_argument("state", choices=["on", "off"])
-    estop.add_argument("--namespace", default="/cdpr", help="namespace of the plant (default /cdpr)")
-    estop.add_argument("--timeout", type=float, default=SERVICE_TIMEOUT, help="wait for the service [s]")
-    estop.set_defaults(func=_cmd_estop)
 
     node = sub.add_parser("node", help="nodes of the graph")
     node_sub = node.add_subparsers(dest="node_verb", required=True)

@@ -1,0 +1,121 @@
+"""`cdpr run` hardening (issue 17): unusable --out gives one line and exit 2; kill -9 of the
+orchestrator leaves no node running (parent-death signal), and the recorder's bag is closed."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import psutil
+import pytest
+
+pytestmark = pytest.mark.ros
+
+
+def cdpr(*args: str, **kwargs) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "cdpr_bringup", *args], capture_output=True, text=True, **kwargs)
+
+
+@pytest.mark.parametrize("kind", ["file", "under_a_file", "read_only"])
+def test_out_on_a_file_or_a_read_only_place_is_one_line_and_exit_2(tmp_path, kind):
+    target = {"file": tmp_path / "afile", "under_a_file": tmp_path / "afile" / "run", "read_only": "/sys/cdpr-run"}[kind]
+    (tmp_path / "afile").write_text("not a directory")
+    res = cdpr("run", "free", "--duration", "0.5", "--out", str(target), timeout=120)
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 2 and len(lines) == 1 and lines[0].startswith("cdpr run: --out:"), res.stderr
+    assert "Traceback" not in res.stderr
+
+
+def pids_of(out) -> list[int]:
+    res = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
+    return [int(p) for p in res.stdout.split()]
+
+
+def test_kill_9_of_cdpr_run_leaves_no_node_after_5_s_and_a_readable_bag(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "cdpr_bringup", "run", "reference", "--out", str(out), "--quiet"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120.0
+        recorder_log = out / "logs" / "recorder.log"
+        while time.monotonic() < deadline:  # readiness: the recorder records and the plant steps
+            if recorder_log.exists() and "recording" in recorder_log.read_text(errors="replace") and len(pids_of(out)) >= 6:
+                break
+            assert proc.poll() is None, proc.stderr.read()
+            time.sleep(0.2)
+        nodes = pids_of(out)
+        assert len(nodes) >= 6, f"nodes did not start: {nodes}"
+        proc.kill()  # SIGKILL of the orchestrator: no handler runs
+        proc.wait()
+        killed = time.monotonic()
+        while pids_of(out) and time.monotonic() - killed < 5.0:
+            time.sleep(0.1)
+        left = pids_of(out)
+        assert not left, f"{len(left)} node processes still running 5 s after kill -9 of cdpr run: {left}"
+    finally:
+        for pid in pids_of(out):
+            os.kill(pid, signal.SIGKILL)
+    from cdpr_bringup.bagio import read_messages
+
+    count = sum(1 for _ in read_messages(out / "bag", ["/cdpr/state"]))
+    assert count > 0, "the recorder's bag is not readable"
+
+
+VARIABLE_KEYS = ("solve_time", "run_dir", "wall", "latency", "cpu")  # wall-clock measurements, not outcomes
+
+
+def outcome(metrics_path) -> dict:
+    data = json.loads(metrics_path.read_text())
+    out = {k: v for k, v in data.items() if not any(word in k for word in VARIABLE_KEYS)}
+    # /diagnostics and /rosout are published on the wall clock (1 Hz, logs): their counts vary
+    out["message_counts"] = {t: n for t, n in data.get("message_counts", {}).items() if t not in ("/diagnostics", "/rosout")}
+    return out
+
+
+def socket_addresses(pids: list[int]) -> set[str]:
+    addresses = set()
+    for pid in pids:
+        try:
+            addresses |= {c.laddr.ip for c in psutil.Process(pid).net_connections(kind="inet")}
+        except psutil.NoSuchProcess:
+            pass
+    return addresses
+
+
+def test_two_concurrent_runs_equal_solo_runs_and_their_dds_sockets_are_loopback_only(tmp_path):
+    """Issue 17 items 3 and 8: two default `cdpr run` at once (same environment, v1: shared domain,
+    ZeroDivisionError in metrics, each bag with both plants) give the solo run's metrics, and no
+    node of a default run has a socket on a non-loopback address."""
+    args = ["reference", "--duration", "4", "--quiet"]
+    solo = cdpr("run", *args, "--out", str(tmp_path / "solo"), timeout=600)
+    assert solo.returncode == 0, solo.stderr[-1500:]
+    outs = [tmp_path / "a", tmp_path / "b"]
+    procs = [subprocess.Popen([sys.executable, "-m", "cdpr_bringup", "run", *args, "--out", str(out)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for out in outs]
+    addresses, sampled = set(), 0
+    while any(p.poll() is None for p in procs):
+        pids = [pid for out in outs for pid in pids_of(out)]
+        if len(pids) >= 12:
+            addresses |= socket_addresses(pids)
+            sampled += 1
+        time.sleep(0.2)
+    results = [p.communicate() for p in procs]
+    assert all(p.returncode == 0 for p in procs), [r[1][-1500:] for r in results]
+    reference = outcome(tmp_path / "solo" / "metrics.json")
+    for out in outs:
+        assert outcome(out / "metrics.json") == reference
+    domains = {yaml_env(out) for out in outs}
+    assert len(domains) == 2, f"both runs in domain {domains}"
+    assert sampled > 0 and addresses, "no socket of the run's nodes was sampled"
+    assert addresses <= {"127.0.0.1", "::1"}, f"DDS sockets on {sorted(addresses)}"
+    print(f"\nsockets of both runs' nodes ({sampled} samples): {sorted(addresses)}")
+
+
+def yaml_env(out) -> int:
+    """The run's ROS domain as recorded in its config.yaml."""
+    import yaml
+
+    return int(yaml.safe_load((out / "config.yaml").read_text())["ros_domain_id"])
