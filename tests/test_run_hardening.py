@@ -58,7 +58,7 @@ def test_kill_9_of_cdpr_run_leaves_no_node_after_5_s_and_a_readable_bag(tmp_path
     finally:
         for pid in pids_of(out):
             os.kill(pid, signal.SIGKILL)
-    from cdpr_bringup.bagio import read_messages
+    from cdpr_bringup.tools.bagio import read_messages
 
     count = sum(1 for _ in read_messages(out / "bag", ["/cdpr/state"]))
     assert count > 0, "the recorder's bag is not readable"
