@@ -98,7 +98,8 @@ def known_keys(data: Mapping[str, Any], known: Iterable[str], where: str, prefix
 
 
 DESCRIPTION_KEYS = ("name", "frame", "exit_points", "anchors", "platform_box", "home_position", "home_orientation_deg",
-                    "assumed", "mass", "inertia", "inertia_diag", "tension_min", "tension_max", "pulley_radius", "gravity")
+                    "assumed", "mass", "inertia", "inertia_diag", "tension_min", "tension_max", "pulley_radius", "gravity",
+                    "cable_stiffness_ea")
 
 
 def _require(condition: bool, field_name: str, why: str) -> None:

@@ -17,10 +17,11 @@ from .description import DescriptionError, RobotDescription, bundled_config, kno
 from .workspace import path_violation
 
 BUNDLED_SCENARIOS = ("reference", "withdraw", "push", "free")
-SCENARIO_KEYS = ("name", "robot", "rates", "duration", "start", "trajectory", "obstacle", "push", "payload_mass")
+SCENARIO_KEYS = ("name", "robot", "rates", "duration", "start", "trajectory", "obstacle", "push", "payload_mass",
+                 "sensing")
 SECTION_KEYS = {"rates.": ("plant_hz", "control_hz"), "start.": ("position", "orientation"),
                 "trajectory.": ("waypoints", "segment_durations", "orientation"),
-                "obstacle.": ("center", "axis", "radius", "length", "motion"),
+                "obstacle.": ("shape", "center", "axis", "radius", "length", "motion"),
                 "obstacle.motion.": ("start_time", "speed", "direction"),
                 "push.": ("start_time", "duration", "ramp", "force", "torque")}
 
