@@ -112,6 +112,14 @@ class InputPolicy:
             return self._offer_lockstep(name, stamp, value)
         return self._offer_realtime(name, stamp, value)
 
+    def latest(self, name: str) -> tuple[int, Any] | None:
+        """Realtime: (stamp [ns], value) of the newest buffered `name` (None: none yet)."""
+        buffer = self.recent[name]
+        if not buffer:
+            return None
+        newest = max(buffer)
+        return newest, buffer[newest]
+
     def take_refusals(self) -> list[Refusal]:
         """The refusals since the last call."""
         out, self.refusals = self.refusals, []

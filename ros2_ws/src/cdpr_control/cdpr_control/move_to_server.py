@@ -47,11 +47,12 @@ class MoveToServer:
 
     def on_goal(self, goal: Any) -> GoalResponse:
         node = self.node
-        if node.first_state_ns is None or not node.bounds:
+        latest_bounds = node.policy.latest("tension_bounds")
+        if node.first_state_ns is None or latest_bounds is None:
             node.get_logger().warning("MoveTo rejected: the controller has not started (no state or bounds yet)")
             node.counters["goals_rejected"] += 1
             return GoalResponse.REJECT
-        (_stamp, (lower, upper)), = node.bounds.items()
+        _stamp, (lower, upper) = latest_bounds
         _t, start = self.reference_now()
         try:
             validate_move_goal(node.robot, start, goal_target(goal), float(goal.duration), lower, upper)
