@@ -4,6 +4,7 @@
   cdpr topic list|info|echo|hz ...
   cdpr bag info|play ...
   cdpr report RUN_DIR... [--out DIR]
+  cdpr campaign SPEC.yaml --out DIR [--workers N | --scheduler ADDRESS] | export DIR SAMPLE --out XDIR | report DIR
 """
 from __future__ import annotations
 
@@ -91,6 +92,12 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("run_dirs", nargs="+", help="run directories (each with bag/)")
     rep.add_argument("--out", help="report directory (default: <parent of the first run>/report)")
     rep.set_defaults(func=_cmd_report)
+    try:
+        from .campaign.cli import add_campaign_parser
+
+        add_campaign_parser(sub)
+    except ImportError:  # pragma: no cover - dask/pyarrow missing
+        pass
     try:
         from .check_plant import add_check_plant_parser
 

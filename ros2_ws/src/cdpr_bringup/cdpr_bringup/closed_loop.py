@@ -74,9 +74,12 @@ class ClosedLoop:
         self.management = management
         self.period_ns = int(round(scenario.plant_period * NS_PER_S))
         self.command = self.plant.hold_tensions()
+        self.observer = None            # optional: on_step(t, meas, detection, bounds, plant), on_tick(t, tick)
+        self.last_bounds: BoundsOutput | None = None
 
     def bounds(self, t: float, detection, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         out: BoundsOutput = self.manager.update(t, detection, state)
+        self.last_bounds = out
         if not self.management:
             robot = self.scenario.robot
             return robot.tension_min.copy(), robot.tension_max.copy()
@@ -101,12 +104,16 @@ class ClosedLoop:
             rec.in_collision.append(detection.in_collision)
             rec.collision_cable.append(detection.cable)
             rec.collision_kind.append(detection.kind)
+            if self.observer is not None:
+                self.observer.on_step(t, meas, detection, self.last_bounds, lower, upper, self.plant)
             if k % dec == 0:
                 start = time.perf_counter()
                 tick = control_tick(self.controller, self.allocator, self.scenario.robot, self.trajectory, t,
                                     meas.state, lower, upper)
                 rec.tick_seconds.append(time.perf_counter() - start)
                 self.command = tick.tensions
+                if self.observer is not None:
+                    self.observer.on_tick(t, tick)
                 out = tick.step.output
                 rec.tick_time.append(t)
                 rec.command.append(tick.tensions)
