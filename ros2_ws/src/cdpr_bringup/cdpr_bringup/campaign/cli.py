@@ -53,6 +53,11 @@ def campaign_main(argv: list[str]) -> int:
     from cdpr_model.description import DescriptionError
 
     verb = argv[0] if argv else ""
+    if verb in ("-h", "--help"):
+        print(__doc__)
+        for parser in (_run_parser(), _export_parser(), _report_parser()):
+            print(parser.format_help())
+        return 0
     try:
         if verb == "export":
             from .export import export_sample
@@ -88,5 +93,6 @@ def add_campaign_parser(sub) -> None:
     """Register `cdpr campaign` (its own argument parsing: SPEC | export | report)."""
     p = sub.add_parser("campaign", help="robustness campaign on Dask (run | export | report)", usage=USAGE,
                        description=USAGE, formatter_class=argparse.RawDescriptionHelpFormatter, add_help=False)
+    p.add_argument("-h", "--help", action="store_true", dest="campaign_help")
     p.add_argument("campaign_args", nargs=argparse.REMAINDER)
-    p.set_defaults(func=lambda args: campaign_main(args.campaign_args))
+    p.set_defaults(func=lambda args: campaign_main(["--help"] if args.campaign_help else args.campaign_args))
