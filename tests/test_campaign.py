@@ -286,3 +286,24 @@ def test_export_and_run_sh_reproduce_the_row_metrics(local_run, tmp_path):
     assert compared > 40
     assert supervisor_limited(load_run(tmp_path / "x" / "run")) == row["supervisor_limited"]
     assert json.loads((tmp_path / "x" / "row.json").read_text())["sample"] == row["sample"]
+
+
+def test_an_infeasible_trajectory_is_a_row_with_its_status_not_a_dropped_sample():
+    from cdpr_bringup.campaign.runner import evaluate_sample
+    from cdpr_bringup.campaign.sampling import STATUS_INFEASIBLE
+
+    raw = {**small_spec(), "payload": [9.0, 9.0]}        # plant mass x 10: no static hold within tau_max
+    row = evaluate_sample(raw, 0)
+    assert row["status"] == STATUS_INFEASIBLE and row["sample"] == 0 and row["payload_rel"] == 9.0
+    assert "detection_latency_s" not in row               # not run
+
+
+@pytest.mark.parametrize("change, field", [({"samples": 0}, "samples"), ({"controllers": ["lqr"]}, "controllers"),
+                                           ({"obstacle": {"radius": [0.08, 0.03]}}, "obstacle.radius"),
+                                           ({"sensing": {"noisy": {"lenght_std": 1e-4}}}, "sensing.noisy.lenght_std"),
+                                           ({"pushes": {}}, "pushes")])
+def test_a_bad_spec_names_the_field(change, field):
+    from cdpr_bringup.campaign.spec import CampaignSpecError
+
+    with pytest.raises(CampaignSpecError, match=f"'{field}'"):
+        spec_from_dict({**small_spec(), **change})
