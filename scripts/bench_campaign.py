@@ -10,6 +10,7 @@ for the integrator to merge; goal: speed-up >= 1.7.
 
     python scripts/bench_campaign.py [--spec campaigns/contact.yaml] [--samples 40] [--repeat 2]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -25,9 +26,8 @@ from bench_common import ROOT, figure, load_average, machine, this_command, writ
 
 
 def timed_batch(client, raw: dict, ids: list[int]) -> float:
-    from distributed import wait
-
     from cdpr_bringup.campaign.runner import evaluate_sample
+    from distributed import wait
 
     start = time.perf_counter()
     futures = [client.submit(evaluate_sample, raw, i, pure=False) for i in ids]
@@ -40,14 +40,25 @@ def timed_batch(client, raw: dict, ids: list[int]) -> float:
 
 
 def measure(workers: int, raw: dict, ids: list[int], repeat: int) -> list[float]:
+    from cdpr_bringup.campaign.runner import evaluate_sample
     from distributed import Client, LocalCluster
 
-    from cdpr_bringup.campaign.runner import evaluate_sample
-
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                      host="127.0.0.1", scheduler_port=0, silence_logs=40) as cluster, Client(cluster) as client:
-        warm = [client.submit(evaluate_sample, raw, raw["samples"] + w, pure=False, workers=[addr])
-                for w, addr in enumerate(client.scheduler_info()["workers"])]
+    with (
+        LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            host="127.0.0.1",
+            scheduler_port=0,
+            silence_logs=40,
+        ) as cluster,
+        Client(cluster) as client,
+    ):
+        warm = [
+            client.submit(evaluate_sample, raw, raw["samples"] + w, pure=False, workers=[addr])
+            for w, addr in enumerate(client.scheduler_info()["workers"])
+        ]
         client.gather(warm)
         return [timed_batch(client, raw, ids) for _ in range(repeat)]
 
@@ -70,17 +81,41 @@ def main() -> int:
     speedup = best1 / best2
     cmd = this_command()
     figures = [
-        figure("campaign_samples_per_second_per_worker", "1 worker", "1/s", per_worker_1, command=cmd, load=load,
-               notes=f"{args.samples} samples of {Path(args.spec).name}, LocalCluster, threads_per_worker=1"),
-        figure("campaign_samples_per_second_per_worker", "2 workers", "1/s", per_worker_2, command=cmd, load=load,
-               notes=f"{args.samples} samples of {Path(args.spec).name}, LocalCluster, threads_per_worker=1"),
-        figure("campaign_speedup_1_to_2_workers", "LocalCluster", "-", [speedup], target=">= 1.7",
-               check=("median", ">=", 1.7), command=cmd, load=load,
-               notes=f"best of {args.repeat}: 1 worker {best1:.2f} s, 2 workers {best2:.2f} s; cpu_count {os.cpu_count()}"),
+        figure(
+            "campaign_samples_per_second_per_worker",
+            "1 worker",
+            "1/s",
+            per_worker_1,
+            command=cmd,
+            load=load,
+            notes=f"{args.samples} samples of {Path(args.spec).name}, LocalCluster, threads_per_worker=1",
+        ),
+        figure(
+            "campaign_samples_per_second_per_worker",
+            "2 workers",
+            "1/s",
+            per_worker_2,
+            command=cmd,
+            load=load,
+            notes=f"{args.samples} samples of {Path(args.spec).name}, LocalCluster, threads_per_worker=1",
+        ),
+        figure(
+            "campaign_speedup_1_to_2_workers",
+            "LocalCluster",
+            "-",
+            [speedup],
+            target=">= 1.7",
+            check=("median", ">=", 1.7),
+            command=cmd,
+            load=load,
+            notes=f"best of {args.repeat}: 1 worker {best1:.2f} s, 2 workers {best2:.2f} s; cpu_count {os.cpu_count()}",
+        ),
     ]
     path = write_raw("campaign", {"machine": machine(), "figures": figures}, args.out)
-    print(f"1 worker: {best1:.2f} s, 2 workers: {best2:.2f} s for {args.samples} samples -> speed-up {speedup:.2f}; "
-          f"{max(per_worker_1):.3f} samples/s/worker (1), {max(per_worker_2):.3f} (2); {path}")
+    print(
+        f"1 worker: {best1:.2f} s, 2 workers: {best2:.2f} s for {args.samples} samples -> speed-up {speedup:.2f}; "
+        f"{max(per_worker_1):.3f} samples/s/worker (1), {max(per_worker_2):.3f} (2); {path}"
+    )
     return 0
 
 

@@ -5,6 +5,7 @@ A small variant of campaigns/smoke.yaml (8 samples of 2 s) keeps each test near 
 loaded 2-core machine. Rows are compared without the columns that measure wall time or name
 the worker process.
 """
+
 from __future__ import annotations
 
 import json
@@ -21,7 +22,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-
 from cdpr_bringup.campaign.execute import run_campaign
 from cdpr_bringup.campaign.sampling import STATUS_OK, draw_sample, sample_rng
 from cdpr_bringup.campaign.spec import spec_from_dict
@@ -30,7 +30,14 @@ from cdpr_bringup.metrics import METRIC_KEYS
 
 REPO = Path(__file__).resolve().parents[1]
 # wall-clock measurements and process names: legitimately different between two executions
-VOLATILE = {"wall_time_s", "worker", "solve_time_median_ms", "solve_time_p99_ms", "solve_time_max_ms", "deadline_misses"}
+VOLATILE = {
+    "wall_time_s",
+    "worker",
+    "solve_time_median_ms",
+    "solve_time_p99_ms",
+    "solve_time_max_ms",
+    "deadline_misses",
+}
 SAMPLES = 8
 
 
@@ -58,6 +65,7 @@ def same_rows(a: list[dict], b: list[dict]) -> bool:
         if isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y):
             return True
         return x == y
+
     return len(a) == len(b) and all(set(r) == set(s) and all(eq(r[k], s[k]) for k in r) for r, s in zip(a, b))
 
 
@@ -83,12 +91,28 @@ class HandCluster:
         self.address = f"tcp://127.0.0.1:{self.port}"
         self.procs: list[subprocess.Popen] = []
         self.log = tmp
-        self.procs.append(self._start("scheduler", ["scheduler", "--host", "127.0.0.1", "--port", str(self.port),
-                                                    "--no-dashboard"]))
+        self.procs.append(
+            self._start("scheduler", ["scheduler", "--host", "127.0.0.1", "--port", str(self.port), "--no-dashboard"])
+        )
         self.wait(lambda c: True)
-        self.workers = [self._start(f"worker{i}", ["worker", self.address, "--nworkers", "1", "--nthreads", "1",
-                                                   "--no-dashboard", "--no-nanny", "--host", "127.0.0.1"])
-                        for i in range(workers)]
+        self.workers = [
+            self._start(
+                f"worker{i}",
+                [
+                    "worker",
+                    self.address,
+                    "--nworkers",
+                    "1",
+                    "--nthreads",
+                    "1",
+                    "--no-dashboard",
+                    "--no-nanny",
+                    "--host",
+                    "127.0.0.1",
+                ],
+            )
+            for i in range(workers)
+        ]
         self.procs += self.workers
         self.wait(lambda c: len(c.scheduler_info()["workers"]) >= workers)
 
@@ -149,14 +173,14 @@ def test_contact_placement_hits_the_chosen_cable_first_on_the_nominal_path():
         c, ax = np.array(ob["center"]), np.array(ob["axis"])
         u = np.linspace(0, 1, 300)[:, None]
         w = np.linspace(-ob["length"] / 2, ob["length"] / 2, 41)[:, None]
-        axis_pts = c + w * ax                                                    # (41, 3)
+        axis_pts = c + w * ax  # (41, 3)
         t_end = s.params.get("nominal_contact_s")
         dists = []
         for B in path.anchors:
             seg = path.robot.exit_points[:, None, :] + u[None] * (B - path.robot.exit_points)[:, None, :]  # (8,400,3)
             d = np.linalg.norm(seg[:, :, None, :] - axis_pts[None, None], axis=3).min(axis=(1, 2))
             dists.append(d)
-        dists = np.array(dists)                                                   # (times, 8)
+        dists = np.array(dists)  # (times, 8)
         if s.params["target_cable"]:
             first = np.flatnonzero((dists < ob["radius"] + 2e-3).any(axis=1))[0]
             hit = np.flatnonzero(dists[first] < ob["radius"] + 2e-3) + 1
@@ -172,10 +196,27 @@ def test_contact_placement_hits_the_chosen_cable_first_on_the_nominal_path():
 def test_local_cluster_writes_one_row_per_sample_with_the_issue_columns(local_run):
     table = read_results(local_run)
     assert table.column("sample").to_pylist() == list(range(SAMPLES))
-    for name in ("sample", "seed", "controller", "management", "collided_cable", "identified_cable",
-                 "detection_latency_s", "false_alarm_events", "max_position_error_m", "max_orientation_error_rad",
-                 "peak_obstacle_force_n", "applied_max_excess_n", "supervisor_limited", "status",
-                 "obstacle_radius_m", "payload_rel", "speed_scale", "push_force_n", "sensing_mode"):
+    for name in (
+        "sample",
+        "seed",
+        "controller",
+        "management",
+        "collided_cable",
+        "identified_cable",
+        "detection_latency_s",
+        "false_alarm_events",
+        "max_position_error_m",
+        "max_orientation_error_rad",
+        "peak_obstacle_force_n",
+        "applied_max_excess_n",
+        "supervisor_limited",
+        "status",
+        "obstacle_radius_m",
+        "payload_rel",
+        "speed_scale",
+        "push_force_n",
+        "sensing_mode",
+    ):
         assert name in table.column_names, name
     rows = table.to_pylist()
     ok = [r for r in rows if r["status"] == STATUS_OK]
@@ -183,7 +224,7 @@ def test_local_cluster_writes_one_row_per_sample_with_the_issue_columns(local_ru
     for r in ok:  # derived columns equal their metrics definitions
         assert r["max_position_error_m"] == pytest.approx(r["max_position_error_mm"] / 1e3, rel=1e-12)
         if r["collided_cable"]:
-            assert r["collided_cable"] == r["target_cable"]   # ground truth: the targeted cable wrapped
+            assert r["collided_cable"] == r["target_cable"]  # ground truth: the targeted cable wrapped
     assert any(r["collided_cable"] for r in ok) and any(not r["collided_cable"] for r in ok)
     assert (local_run / "results.parquet").is_file()
 
@@ -215,14 +256,28 @@ def test_another_spec_in_the_same_directory_is_refused(local_run, tmp_path):
 def test_scheduler_and_two_workers_over_tcp_give_identical_rows(local_run, spec_file, tmp_path):
     cluster = HandCluster(2, tmp_path)
     try:
-        res = subprocess.run([sys.executable, "-m", "cdpr_bringup", "campaign", str(spec_file), "--out",
-                              str(tmp_path / "tcp"), "--scheduler", cluster.address, "--quiet"],
-                             capture_output=True, text=True, timeout=400)
+        res = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "cdpr_bringup",
+                "campaign",
+                str(spec_file),
+                "--out",
+                str(tmp_path / "tcp"),
+                "--scheduler",
+                cluster.address,
+                "--quiet",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=400,
+        )
         assert res.returncode == 0, res.stderr[-3000:]
     finally:
         cluster.close()
     tcp = read_results(tmp_path / "tcp")
-    assert len(set(tcp.column("worker").to_pylist())) == 2          # both workers took part
+    assert len(set(tcp.column("worker").to_pylist())) == 2  # both workers took part
     assert same_rows(comparable(tcp), comparable(read_results(local_run)))
 
 
@@ -231,8 +286,9 @@ def test_kill_9_of_a_worker_mid_campaign_leaves_every_sample_exactly_once(local_
     out = tmp_path / "killed"
     result: dict = {}
     try:
-        thread = threading.Thread(target=lambda: result.update(r=run_campaign(spec_file, out, scheduler=cluster.address,
-                                                                                progress=False)))
+        thread = threading.Thread(
+            target=lambda: result.update(r=run_campaign(spec_file, out, scheduler=cluster.address, progress=False))
+        )
         thread.start()
         deadline = time.monotonic() + 300
         while len(finished_samples(out)) < 2 and time.monotonic() < deadline:
@@ -245,7 +301,7 @@ def test_kill_9_of_a_worker_mid_campaign_leaves_every_sample_exactly_once(local_
         cluster.close()
     assert cluster.workers[0].returncode == -signal.SIGKILL
     table = read_results(out)
-    assert sorted(table.column("sample").to_pylist()) == list(range(SAMPLES))   # each exactly once
+    assert sorted(table.column("sample").to_pylist()) == list(range(SAMPLES))  # each exactly once
     assert result["r"].ran == SAMPLES and result["r"].failed == 0
     assert same_rows(comparable(table), comparable(read_results(local_run)))
 
@@ -255,13 +311,27 @@ TIMING = {"solve_time_median_ms", "solve_time_p99_ms", "solve_time_max_ms", "dea
 
 @pytest.mark.ros
 def test_export_and_run_sh_reproduce_the_row_metrics(local_run, tmp_path):
-    from cdpr_bringup.metrics import load_run
     from cdpr_bringup.campaign.runner import supervisor_limited
+    from cdpr_bringup.metrics import load_run
 
     rows = [r for r in read_results(local_run).to_pylist() if r["status"] == STATUS_OK]
     row = next((r for r in rows if r["collided_cable"] and r["controller"] != "pid"), rows[0])
-    res = subprocess.run([sys.executable, "-m", "cdpr_bringup", "campaign", "export", str(local_run), str(row["sample"]),
-                          "--out", str(tmp_path / "x")], capture_output=True, text=True, timeout=120)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cdpr_bringup",
+            "campaign",
+            "export",
+            str(local_run),
+            str(row["sample"]),
+            "--out",
+            str(tmp_path / "x"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert res.returncode == 0, res.stderr
     run_sh = tmp_path / "x" / "run.sh"
     assert os.access(run_sh, os.X_OK) and (tmp_path / "x" / "scenario.yaml").is_file()
@@ -292,16 +362,22 @@ def test_an_infeasible_trajectory_is_a_row_with_its_status_not_a_dropped_sample(
     from cdpr_bringup.campaign.runner import evaluate_sample
     from cdpr_bringup.campaign.sampling import STATUS_INFEASIBLE
 
-    raw = {**small_spec(), "payload": [9.0, 9.0]}        # plant mass x 10: no static hold within tau_max
+    raw = {**small_spec(), "payload": [9.0, 9.0]}  # plant mass x 10: no static hold within tau_max
     row = evaluate_sample(raw, 0)
     assert row["status"] == STATUS_INFEASIBLE and row["sample"] == 0 and row["payload_rel"] == 9.0
-    assert "detection_latency_s" not in row               # not run
+    assert "detection_latency_s" not in row  # not run
 
 
-@pytest.mark.parametrize("change, field", [({"samples": 0}, "samples"), ({"controllers": ["lqr"]}, "controllers"),
-                                           ({"obstacle": {"radius": [0.08, 0.03]}}, "obstacle.radius"),
-                                           ({"sensing": {"noisy": {"lenght_std": 1e-4}}}, "sensing.noisy.lenght_std"),
-                                           ({"pushes": {}}, "pushes")])
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        ({"samples": 0}, "samples"),
+        ({"controllers": ["lqr"]}, "controllers"),
+        ({"obstacle": {"radius": [0.08, 0.03]}}, "obstacle.radius"),
+        ({"sensing": {"noisy": {"lenght_std": 1e-4}}}, "sensing.noisy.lenght_std"),
+        ({"pushes": {}}, "pushes"),
+    ],
+)
 def test_a_bad_spec_names_the_field(change, field):
     from cdpr_bringup.campaign.spec import CampaignSpecError
 

@@ -1,9 +1,10 @@
 """`cdpr campaign` verbs.
 
-  cdpr campaign SPEC.yaml --out DIR [--workers N | --scheduler ADDRESS] [--quiet]
-  cdpr campaign export DIR SAMPLE --out XDIR
-  cdpr campaign report DIR [--out RDIR]
+cdpr campaign SPEC.yaml --out DIR [--workers N | --scheduler ADDRESS] [--quiet]
+cdpr campaign export DIR SAMPLE --out XDIR
+cdpr campaign report DIR [--out RDIR]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -35,7 +36,10 @@ def _run_parser() -> argparse.ArgumentParser:
 
 
 def _export_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="cdpr campaign export", description="Scenario + run.sh reproducing one sample with every node as a process.")
+    p = argparse.ArgumentParser(
+        prog="cdpr campaign export",
+        description="Scenario + run.sh reproducing one sample with every node as a process.",
+    )
     p.add_argument("dir", help="campaign directory")
     p.add_argument("sample", type=int, help="sample id")
     p.add_argument("--out", required=True, help="export directory (scenario.yaml, run.sh, row.json)")
@@ -43,7 +47,9 @@ def _export_parser() -> argparse.ArgumentParser:
 
 
 def _report_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="cdpr campaign report", description="Summary report (HTML + PNG + Markdown) of a campaign.")
+    p = argparse.ArgumentParser(
+        prog="cdpr campaign report", description="Summary report (HTML + PNG + Markdown) of a campaign."
+    )
     p.add_argument("dir", help="campaign directory")
     p.add_argument("--out", help="report directory (default DIR/report)")
     return p
@@ -76,23 +82,32 @@ def campaign_main(argv: list[str]) -> int:
         from .execute import run_campaign
 
         args = _run_parser().parse_args(argv)
-        result = run_campaign(Path(args.spec), Path(args.out), workers=args.workers, scheduler=args.scheduler,
-                              progress=not args.quiet)
+        result = run_campaign(
+            Path(args.spec), Path(args.out), workers=args.workers, scheduler=args.scheduler, progress=not args.quiet
+        )
     except (DescriptionError, FileNotFoundError, ValueError) as exc:
         print(f"cdpr campaign: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:  # scheduler unreachable, etc.
         print(f"cdpr campaign: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
-    print(f"campaign {args.out}: {result.total} samples, {result.skipped} already done, {result.ran} run now "
-          f"({result.failed} errors) in {result.seconds:.1f} s; results: {result.results}")
+    print(
+        f"campaign {args.out}: {result.total} samples, {result.skipped} already done, {result.ran} run now "
+        f"({result.failed} errors) in {result.seconds:.1f} s; results: {result.results}"
+    )
     return 1 if result.failed else 0
 
 
 def add_campaign_parser(sub) -> None:
     """Register `cdpr campaign` (its own argument parsing: SPEC | export | report)."""
-    p = sub.add_parser("campaign", help="robustness campaign on Dask (run | export | report)", usage=USAGE,
-                       description=USAGE, formatter_class=argparse.RawDescriptionHelpFormatter, add_help=False)
+    p = sub.add_parser(
+        "campaign",
+        help="robustness campaign on Dask (run | export | report)",
+        usage=USAGE,
+        description=USAGE,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        add_help=False,
+    )
     p.add_argument("-h", "--help", action="store_true", dest="campaign_help")
     p.add_argument("campaign_args", nargs=argparse.REMAINDER)
     p.set_defaults(func=lambda args: campaign_main(["--help"] if args.campaign_help else args.campaign_args))

@@ -9,8 +9,10 @@ file system. A worker that dies takes its in-flight tasks with it; the scheduler
 another worker (Dask's allowed-failures, 3 by default) and since a row is keyed by its sample id,
 a sample is written once. Rerunning the same command skips the samples already on disk.
 """
+
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
@@ -30,9 +32,9 @@ SPEC_FILE = "campaign.yaml"
 @dataclass
 class CampaignResult:
     total: int
-    skipped: int        # already on disk (resume)
-    ran: int            # finished in this call
-    failed: int         # rows with status error written in this call
+    skipped: int  # already on disk (resume)
+    ran: int  # finished in this call
+    failed: int  # rows with status error written in this call
     seconds: float
     results: Path | None
 
@@ -53,8 +55,10 @@ def prepare_directory(spec_path: Path, out: Path) -> tuple[CampaignSpec, dict]:
     if stored.is_file():
         previous = yaml.safe_load(stored.read_text())
         if previous != raw:
-            raise CampaignSpecError(f"--out {out}: holds another campaign ({stored} differs from {spec_path}); "
-                                    "use a new --out directory, or the same spec to resume")
+            raise CampaignSpecError(
+                f"--out {out}: holds another campaign ({stored} differs from {spec_path}); "
+                "use a new --out directory, or the same spec to resume"
+            )
     else:
         stored.write_text(yaml.safe_dump(raw, sort_keys=True))
     return spec, raw
@@ -66,9 +70,13 @@ def _progress(done: int, total: int, failed: int, start: float, enabled: bool) -
     elapsed = time.monotonic() - start
     rate = done / elapsed if elapsed > 0 else 0.0
     eta = (total - done) / rate if rate > 0 else float("nan")
-    eta_text = time.strftime("%M:%S", time.gmtime(eta)) if eta == eta else "--:--"
-    print(f"\r  {done}/{total} samples  {failed} failed  {rate:5.2f} samples/s  elapsed {elapsed:6.1f} s  ETA {eta_text}",
-          end="", file=sys.stderr, flush=True)
+    eta_text = time.strftime("%H:%M:%S", time.gmtime(eta)) if math.isfinite(eta) else "--:--"
+    print(
+        f"\r  {done}/{total} samples  {failed} failed  {rate:5.2f} samples/s  elapsed {elapsed:6.1f} s  ETA {eta_text}",
+        end="",
+        file=sys.stderr,
+        flush=True,
+    )
 
 
 def _client(workers: int | None, scheduler: str | None):
@@ -77,13 +85,26 @@ def _client(workers: int | None, scheduler: str | None):
     if scheduler:
         return Client(scheduler, timeout="60s"), None
     n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                           host="127.0.0.1", scheduler_port=0, silence_logs=40)
+    cluster = LocalCluster(
+        n_workers=n,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=None,
+        host="127.0.0.1",
+        scheduler_port=0,
+        silence_logs=40,
+    )
     return Client(cluster), cluster
 
 
-def run_campaign(spec_path: Path, out: Path, workers: int | None = None, scheduler: str | None = None,
-                 progress: bool = True, retries: int = 2) -> CampaignResult:
+def run_campaign(
+    spec_path: Path,
+    out: Path,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: bool = True,
+    retries: int = 2,
+) -> CampaignResult:
     """Run every sample of the spec not yet in `out` (see the module docstring)."""
     from distributed import as_completed
 
@@ -95,8 +116,10 @@ def run_campaign(spec_path: Path, out: Path, workers: int | None = None, schedul
     if todo:
         client, cluster = _client(workers, scheduler)
         try:
-            futures = [client.submit(evaluate_sample, raw, i, key=f"{spec.name}-sample-{i:06d}", retries=retries, pure=False)
-                       for i in todo]
+            futures = [
+                client.submit(evaluate_sample, raw, i, key=f"{spec.name}-sample-{i:06d}", retries=retries, pure=False)
+                for i in todo
+            ]
             ids = {f.key: i for f, i in zip(futures, todo)}
             _progress(0, len(todo), 0, start, progress)
             for future in as_completed(futures):

@@ -7,6 +7,7 @@ model and seed are passed as --param. The plant node's tension-rate limiter is s
 (plant:max_tension_rate=0.0): the campaign's in-process loop applies the allocator's command as is,
 and with the limiter off the lockstep run equals it to 1e-9 (docs/DEVELOPING.md).
 """
+
 from __future__ import annotations
 
 import json
@@ -29,10 +30,23 @@ def _json_value(value):
 
 def run_command(sample, scenario_file: str, run_dir: str) -> list[str]:
     """The `cdpr run` arguments (after the program) reproducing `sample`."""
-    args = ["run", scenario_file, "--controller", sample.controller, "--management", "on" if sample.management else "off",
-            "--mode", "lockstep", "--out", run_dir, "--quiet", "--param", "plant:max_tension_rate=0.0"]
+    args = [
+        "run",
+        scenario_file,
+        "--controller",
+        sample.controller,
+        "--management",
+        "on" if sample.management else "off",
+        "--mode",
+        "lockstep",
+        "--out",
+        run_dir,
+        "--quiet",
+        "--param",
+        "plant:max_tension_rate=0.0",
+    ]
     for key, value in sorted(sample.sensors.items()):
-        text = yaml.safe_dump(value).splitlines()[0]   # YAML scalar (5e-05 -> 5.0e-05, read back as a float)
+        text = yaml.safe_dump(value).splitlines()[0]  # YAML scalar (5e-05 -> 5.0e-05, read back as a float)
         args += ["--param", f"plant:sensors.{key}={text}"]
     return args
 
@@ -53,7 +67,8 @@ def export_sample(campaign_dir: Path, sample_id: int, out: Path) -> Path:
     (out / "scenario.yaml").write_text(
         f"# Sample {sample_id} of campaign '{spec.name}' (seed {spec.seed}); controller {sample.controller}, "
         f"management {'on' if sample.management else 'off'}, sensing {sample.sensing_mode}\n"
-        + yaml.safe_dump(sample.scenario, sort_keys=False))
+        + yaml.safe_dump(sample.scenario, sort_keys=False)
+    )
     if sample_path(campaign_dir, sample_id).is_file():
         table = read_results(campaign_dir)
         row = next(r for r in table.to_pylist() if r["sample"] == sample_id)
@@ -67,6 +82,7 @@ def export_sample(campaign_dir: Path, sample_id: int, out: Path) -> Path:
         "# Needs the stack's environment (. scripts/env.sh). Output: run/ (bag, metrics.json) next to this file.\n"
         "set -euo pipefail\n"
         'here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"\n'
-        f'exec "${{PYTHON:-python3}}" -m cdpr_bringup {args} "$@"\n')
+        f'exec "${{PYTHON:-python3}}" -m cdpr_bringup {args} "$@"\n'
+    )
     script.chmod(script.stat().st_mode | stat.S_IXUSR | stat.S_IXGRP | stat.S_IXOTH)
     return script

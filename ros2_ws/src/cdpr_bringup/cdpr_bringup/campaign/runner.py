@@ -9,6 +9,7 @@ run carry the same values under the same names.
 
 :func:`evaluate_sample` draws a campaign sample, runs it and returns its Parquet row.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -21,7 +22,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from cdpr_collision.bounds import ManagerConfig
 from cdpr_common.messages import seconds_to_ns
 from cdpr_model.scenario import Scenario, scenario_from_dict
@@ -40,12 +40,49 @@ class TopicRecorder:
         self.controller = controller
         self.step_ns: list[int] = []
         self.tick_ns: list[int] = []
-        self.rows: dict[str, list] = {k: [] for k in (
-            "pose", "twist", "length", "velocity", "tension", "lower", "upper", "b_cable", "phase", "schedule",
-            "limited", "feasible_limit", "in_collision", "c_cable", "kind", "onset_ns", "end_ns", "residual",
-            "wrapped", "wrapped_length", "straight_length", "obstacle_force", "obstacle_present", "external",
-            "y_d", "yd_dot", "yd_ddot", "wrench", "lyapunov", "lyapunov_rate", "lyapunov_bound", "slack", "error",
-            "qp_status", "solve_time", "proposal", "iterations", "command")}
+        self.rows: dict[str, list] = {
+            k: []
+            for k in (
+                "pose",
+                "twist",
+                "length",
+                "velocity",
+                "tension",
+                "lower",
+                "upper",
+                "b_cable",
+                "phase",
+                "schedule",
+                "limited",
+                "feasible_limit",
+                "in_collision",
+                "c_cable",
+                "kind",
+                "onset_ns",
+                "end_ns",
+                "residual",
+                "wrapped",
+                "wrapped_length",
+                "straight_length",
+                "obstacle_force",
+                "obstacle_present",
+                "external",
+                "y_d",
+                "yd_dot",
+                "yd_ddot",
+                "wrench",
+                "lyapunov",
+                "lyapunov_rate",
+                "lyapunov_bound",
+                "slack",
+                "error",
+                "qp_status",
+                "solve_time",
+                "proposal",
+                "iterations",
+                "command",
+            )
+        }
 
     def on_step(self, t: float, meas, detection, bounds, lower, upper, plant) -> None:
         r = self.rows
@@ -101,48 +138,105 @@ class TopicRecorder:
         wrench_of = np.asarray(r["wrench"], float).reshape(-1, 6)
         series = {
             M.STATE: step({"pose": a("pose").reshape(-1, 6), "twist": a("twist").reshape(-1, 6)}),
-            M.CABLE_STATES: step({"length": stack("length"), "velocity": stack("velocity"), "tension": stack("tension")}),
-            M.BOUNDS: step({"lower": stack("lower"), "upper": stack("upper"), "cable": a("b_cable", int),
-                            "phase": a("phase", int), "schedule": a("schedule"), "limited": a("limited", bool),
-                            "feasible_limit": a("feasible_limit")}),
-            M.COLLISION: step({"in_collision": a("in_collision", bool), "cable": a("c_cable", int), "kind": a("kind", int),
-                               "onset_ns": a("onset_ns", np.int64), "end_ns": a("end_ns", np.int64),
-                               "residual": stack("residual")}),
-            M.WRAP: step({"wrapped": M._stack(r["wrapped"], dtype=bool), "wrapped_length": stack("wrapped_length"),
-                          "straight_length": stack("straight_length"),
-                          "obstacle_force": a("obstacle_force").reshape(-1, 3),
-                          "obstacle_present": a("obstacle_present", bool)}),
+            M.CABLE_STATES: step(
+                {"length": stack("length"), "velocity": stack("velocity"), "tension": stack("tension")}
+            ),
+            M.BOUNDS: step(
+                {
+                    "lower": stack("lower"),
+                    "upper": stack("upper"),
+                    "cable": a("b_cable", int),
+                    "phase": a("phase", int),
+                    "schedule": a("schedule"),
+                    "limited": a("limited", bool),
+                    "feasible_limit": a("feasible_limit"),
+                }
+            ),
+            M.COLLISION: step(
+                {
+                    "in_collision": a("in_collision", bool),
+                    "cable": a("c_cable", int),
+                    "kind": a("kind", int),
+                    "onset_ns": a("onset_ns", np.int64),
+                    "end_ns": a("end_ns", np.int64),
+                    "residual": stack("residual"),
+                }
+            ),
+            M.WRAP: step(
+                {
+                    "wrapped": M._stack(r["wrapped"], dtype=bool),
+                    "wrapped_length": stack("wrapped_length"),
+                    "straight_length": stack("straight_length"),
+                    "obstacle_force": a("obstacle_force").reshape(-1, 3),
+                    "obstacle_present": a("obstacle_present", bool),
+                }
+            ),
             M.EXTERNAL_WRENCH: step({"wrench": a("external").reshape(-1, 6)}),
-            M.REFERENCE: tick({"pose": stack("y_d", 6), "velocity": stack("yd_dot", 6), "acceleration": stack("yd_ddot", 6)}),
+            M.REFERENCE: tick(
+                {"pose": stack("y_d", 6), "velocity": stack("yd_dot", 6), "acceleration": stack("yd_ddot", 6)}
+            ),
             M.WRENCH_CMD: tick({"wrench": wrench_of}),
             M.TENSION_CMD: tick({"tension": stack("command")}),
-            M.STATUS: tick({"controller": np.array([self.controller] * len(tick_ns), dtype=object),
-                            "lyapunov": a("lyapunov"), "lyapunov_rate": a("lyapunov_rate"),
-                            "lyapunov_bound": a("lyapunov_bound"), "slack": a("slack"), "error": stack("error", 12),
-                            "qp_status": a("qp_status", int), "solve_time": a("solve_time"),
-                            "tension_proposal": stack("proposal"), "wrench": wrench_of,
-                            "iterations": a("iterations", int)}),
+            M.STATUS: tick(
+                {
+                    "controller": np.array([self.controller] * len(tick_ns), dtype=object),
+                    "lyapunov": a("lyapunov"),
+                    "lyapunov_rate": a("lyapunov_rate"),
+                    "lyapunov_bound": a("lyapunov_bound"),
+                    "slack": a("slack"),
+                    "error": stack("error", 12),
+                    "qp_status": a("qp_status", int),
+                    "solve_time": a("solve_time"),
+                    "tension_proposal": stack("proposal"),
+                    "wrench": wrench_of,
+                    "iterations": a("iterations", int),
+                }
+            ),
         }
         counts = {topic: len(s) for topic, s in series.items()}
         config = {"options": options, "scenario": {"rates": {"control_hz": control_hz}}}
-        return M.RunData(Path("<in-process>"), config, dict(options), t0, counts, {}, series,
-                         int(series[M.CABLE_STATES]["tension"].shape[1]))
+        return M.RunData(
+            Path("<in-process>"),
+            config,
+            dict(options),
+            t0,
+            counts,
+            {},
+            series,
+            int(series[M.CABLE_STATES]["tension"].shape[1]),
+        )
 
 
-def run_scenario(scenario: Scenario, controller: str = "res_iss_clf_qp", management: bool = True,
-                 control_config=None, plant_config: PlantConfig = PlantConfig(),
-                 manager_config: ManagerConfig | None = None) -> dict[str, Any]:
+def run_scenario(
+    scenario: Scenario,
+    controller: str = "res_iss_clf_qp",
+    management: bool = True,
+    control_config=None,
+    plant_config: PlantConfig = PlantConfig(),
+    manager_config: ManagerConfig | None = None,
+) -> dict[str, Any]:
     """Metrics dict (:data:`cdpr_bringup.metrics.METRICS` keys) of one in-process closed-loop run.
 
     The tension manager runs with ``management`` in its config, as the manager node does.
     """
     manager = dataclasses.replace(manager_config or ManagerConfig.load(None), management=bool(management))
-    loop = ClosedLoop(scenario, controller, management=management, plant_config=plant_config,
-                      control_config=control_config, manager_config=manager)
+    loop = ClosedLoop(
+        scenario,
+        controller,
+        management=management,
+        plant_config=plant_config,
+        control_config=control_config,
+        manager_config=manager,
+    )
     recorder = TopicRecorder(controller)
     loop.observer = recorder
     loop.run()
-    options = {"scenario": scenario.name, "controller": controller, "management": bool(management), "mode": "in-process"}
+    options = {
+        "scenario": scenario.name,
+        "controller": controller,
+        "management": bool(management),
+        "mode": "in-process",
+    }
     data = recorder.run_data(options, scenario.control_rate)
     out = M.run_metrics(data)
     out["supervisor_limited"] = supervisor_limited(data)
@@ -185,11 +279,18 @@ def evaluate_sample(spec_raw: dict, sample_id: int) -> dict[str, Any]:
     start = time.perf_counter()
     spec = spec_from_dict(spec_raw)
     sample: Sample = draw_sample(spec, sample_id)
-    row: dict[str, Any] = {"sample": sample_id, "seed": sample.seed, "campaign_seed": spec.seed,
-                           "status": sample.status, "note": sample.note, "controller": sample.controller,
-                           "management": sample.management, "sensing_mode": sample.sensing_mode,
-                           **{f"sensor_{k}": float(v) for k, v in sample.sensors.items() if k != "seed"},
-                           **sample.params}
+    row: dict[str, Any] = {
+        "sample": sample_id,
+        "seed": sample.seed,
+        "campaign_seed": spec.seed,
+        "status": sample.status,
+        "note": sample.note,
+        "controller": sample.controller,
+        "management": sample.management,
+        "sensing_mode": sample.sensing_mode,
+        **{f"sensor_{k}": float(v) for k, v in sample.sensors.items() if k != "seed"},
+        **sample.params,
+    }
     if sample.status == STATUS_OK:
         try:
             scenario = scenario_from_dict(sample.scenario, source=sample.scenario["name"])
@@ -199,7 +300,9 @@ def evaluate_sample(spec_raw: dict, sample_id: int) -> dict[str, Any]:
             row.update(row_from_metrics(metrics))
             row["supervisor_limited"] = metrics["supervisor_limited"]
         except Exception as exc:  # noqa: BLE001 - a failing sample is a row, not a lost campaign
-            row.update(status=STATUS_ERROR, note=f"{type(exc).__name__}: {exc} | {traceback.format_exc(limit=3)[-400:]}")
+            row.update(
+                status=STATUS_ERROR, note=f"{type(exc).__name__}: {exc} | {traceback.format_exc(limit=3)[-400:]}"
+            )
     row["wall_time_s"] = time.perf_counter() - start
     row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
     return row

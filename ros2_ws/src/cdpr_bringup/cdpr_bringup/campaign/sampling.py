@@ -14,6 +14,7 @@ places the cylinder beside a cable and keeps it only if its radius inflated by t
 touches no cable along the path. A trajectory whose static hold is infeasible anywhere (straight-
 cable W, cdpr_model.feasibility) is reported as status 'infeasible_trajectory', not redrawn.
 """
+
 from __future__ import annotations
 
 import copy
@@ -21,7 +22,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-
 from cdpr_control.trajectory import Trajectory
 from cdpr_model.description import read_yaml
 from cdpr_model.feasibility import hold_wrench, wrench_feasibility
@@ -31,11 +31,16 @@ from cdpr_sim.wrapping import Cylinder, WrapMemory, advance_wrap
 
 from .spec import CampaignSpec
 
-STATUS_OK, STATUS_INFEASIBLE, STATUS_PLACEMENT, STATUS_ERROR = "ok", "infeasible_trajectory", "placement_failed", "error"
-EARLIEST_CONTACT_S = 0.1          # a placement touching a cable before this is redrawn [s]
-PLATFORM_CLEARANCE_M = 0.25       # platform half-diagonal (0.28 x 0.28 x 0.20 box ~ 0.245 m) [m]
-FEASIBILITY_SAMPLES = 40          # points along the path checked for a feasible static hold
-CHECK_DECIMATION = 2              # placement checks every 2nd plant step (20 ms at 100 Hz)
+STATUS_OK, STATUS_INFEASIBLE, STATUS_PLACEMENT, STATUS_ERROR = (
+    "ok",
+    "infeasible_trajectory",
+    "placement_failed",
+    "error",
+)
+EARLIEST_CONTACT_S = 0.1  # a placement touching a cable before this is redrawn [s]
+PLATFORM_CLEARANCE_M = 0.25  # platform half-diagonal (0.28 x 0.28 x 0.20 box ~ 0.245 m) [m]
+FEASIBILITY_SAMPLES = 40  # points along the path checked for a feasible static hold
+CHECK_DECIMATION = 2  # placement checks every 2nd plant step (20 ms at 100 Hz)
 
 
 @dataclass
@@ -43,14 +48,14 @@ class Sample:
     """A drawn sample: its scenario mapping (YAML-ready), controller settings and flat parameters."""
 
     sample: int
-    seed: int                      # per-sample seed (also the sensor-noise seed) [-]
+    seed: int  # per-sample seed (also the sensor-noise seed) [-]
     status: str
-    scenario: dict                 # scenario mapping (cdpr_model.scenario format)
+    scenario: dict  # scenario mapping (cdpr_model.scenario format)
     controller: str
     management: bool
     sensing_mode: str
-    sensors: dict                  # PlantConfig.sensors fields
-    params: dict = field(default_factory=dict)    # flat sampled parameters (Parquet columns)
+    sensors: dict  # PlantConfig.sensors fields
+    params: dict = field(default_factory=dict)  # flat sampled parameters (Parquet columns)
     note: str = ""
 
 
@@ -114,8 +119,9 @@ class NominalPath:
         return float(np.min(np.linalg.norm(rel - s[:, None] * axis, axis=1)))
 
 
-def _placement(rng: np.random.Generator, path: NominalPath, cable: int, t_hit: float, u: float,
-               radius: float, offset: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _placement(
+    rng: np.random.Generator, path: NominalPath, cable: int, t_hit: float, u: float, radius: float, offset: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(centre, axis, sweep direction n) of a cylinder at distance `offset` [m] from cable `cable`
     (1..m) at the point u along the segment at time t_hit, on the side the segment sweeps toward."""
     A, B = path.segment(t_hit)
@@ -131,8 +137,9 @@ def _placement(rng: np.random.Generator, path: NominalPath, cable: int, t_hit: f
     return point + offset * n, axis, n
 
 
-def _place_obstacle(spec: CampaignSpec, rng: np.random.Generator, path: NominalPath, contact: bool,
-                    duration: float) -> tuple[dict | None, dict]:
+def _place_obstacle(
+    spec: CampaignSpec, rng: np.random.Generator, path: NominalPath, contact: bool, duration: float
+) -> tuple[dict | None, dict]:
     """Obstacle mapping (or None when placement failed) and the flat placement parameters."""
     dist = spec.obstacle
     params: dict[str, Any] = {}
@@ -147,21 +154,35 @@ def _place_obstacle(spec: CampaignSpec, rng: np.random.Generator, path: NominalP
         if path.platform_clearance(center, axis, length) < radius + PLATFORM_CLEARANCE_M:
             continue
         cyl = Cylinder(center=center, axis=axis, radius=radius, length=length)
-        params = {"target_cable": cable if contact else 0, "hit_time_s": t_hit, "along_cable": u,
-                  "obstacle_radius_m": radius, "obstacle_length_m": length, "placement_attempts": attempt + 1,
-                  "obstacle_center_x": center[0], "obstacle_center_y": center[1], "obstacle_center_z": center[2]}
+        params = {
+            "target_cable": cable if contact else 0,
+            "hit_time_s": t_hit,
+            "along_cable": u,
+            "obstacle_radius_m": radius,
+            "obstacle_length_m": length,
+            "placement_attempts": attempt + 1,
+            "obstacle_center_x": center[0],
+            "obstacle_center_y": center[1],
+            "obstacle_center_z": center[2],
+        }
         if contact:
             t_first, wrapped = path.first_wrap(cyl)
             if t_first is None or t_first < EARLIEST_CONTACT_S or np.flatnonzero(wrapped).tolist() != [cable - 1]:
                 continue
             params["nominal_contact_s"] = t_first
         else:
-            inflated = Cylinder(center=center, axis=axis, radius=radius + dist.miss_margin,
-                                length=length + 2 * dist.miss_margin)
+            inflated = Cylinder(
+                center=center, axis=axis, radius=radius + dist.miss_margin, length=length + 2 * dist.miss_margin
+            )
             if path.touches_any(inflated):
                 continue
             params["nominal_contact_s"] = float("nan")
-        obstacle: dict[str, Any] = {"center": center.tolist(), "axis": axis.tolist(), "radius": radius, "length": length}
+        obstacle: dict[str, Any] = {
+            "center": center.tolist(),
+            "axis": axis.tolist(),
+            "radius": radius,
+            "length": length,
+        }
         withdraw = contact and rng.uniform() < dist.withdraw_probability
         params["withdraw"] = bool(withdraw)
         params["contact_duration_s"] = float("nan")
@@ -169,7 +190,11 @@ def _place_obstacle(spec: CampaignSpec, rng: np.random.Generator, path: NominalP
         if withdraw:
             hold = _uniform(rng, dist.contact_duration)
             speed = _uniform(rng, dist.withdraw_speed)
-            obstacle["motion"] = {"start_time": params["nominal_contact_s"] + hold, "speed": speed, "direction": n.tolist()}
+            obstacle["motion"] = {
+                "start_time": params["nominal_contact_s"] + hold,
+                "speed": speed,
+                "direction": n.tolist(),
+            }
             params.update(contact_duration_s=hold, withdraw_speed_mps=speed)
         return obstacle, params
     params.update(target_cable=0, placement_attempts=dist.attempts)
@@ -179,14 +204,31 @@ def _place_obstacle(spec: CampaignSpec, rng: np.random.Generator, path: NominalP
 def _push(spec: CampaignSpec, rng: np.random.Generator) -> tuple[dict | None, dict]:
     dist = spec.push
     if not rng.uniform() < dist.probability:
-        return None, {"push_force_n": 0.0, "push_start_s": float("nan"), "push_duration_s": float("nan"),
-                      "push_dir_x": 0.0, "push_dir_y": 0.0, "push_dir_z": 0.0}
+        return None, {
+            "push_force_n": 0.0,
+            "push_start_s": float("nan"),
+            "push_duration_s": float("nan"),
+            "push_dir_x": 0.0,
+            "push_dir_y": 0.0,
+            "push_dir_z": 0.0,
+        }
     direction = _unit(rng.normal(size=3))
     magnitude, start, duration = _uniform(rng, dist.force), _uniform(rng, dist.start_time), _uniform(rng, dist.duration)
-    push = {"start_time": start, "duration": duration, "ramp": 0.2 * duration,
-            "force": (magnitude * direction).tolist(), "torque": [0.0, 0.0, 0.0]}
-    return push, {"push_force_n": magnitude, "push_start_s": start, "push_duration_s": duration,
-                  "push_dir_x": direction[0], "push_dir_y": direction[1], "push_dir_z": direction[2]}
+    push = {
+        "start_time": start,
+        "duration": duration,
+        "ramp": 0.2 * duration,
+        "force": (magnitude * direction).tolist(),
+        "torque": [0.0, 0.0, 0.0],
+    }
+    return push, {
+        "push_force_n": magnitude,
+        "push_start_s": start,
+        "push_duration_s": duration,
+        "push_dir_x": direction[0],
+        "push_dir_y": direction[1],
+        "push_dir_z": direction[2],
+    }
 
 
 def statically_feasible(scenario: Scenario) -> bool:
@@ -219,7 +261,11 @@ def draw_sample(spec: CampaignSpec, sample: int) -> Sample:
     base, base_dir = base_scenario_dict(spec)
     data = copy.deepcopy(base)
     data["name"] = f"{spec.name}_{sample:06d}"
-    data["robot"] = str(Path(base_dir) / data.get("robot", "craft.yaml")) if (Path(base_dir) / data.get("robot", "craft.yaml")).is_file() else data.get("robot", "craft.yaml")
+    data["robot"] = (
+        str(Path(base_dir) / data.get("robot", "craft.yaml"))
+        if (Path(base_dir) / data.get("robot", "craft.yaml")).is_file()
+        else data.get("robot", "craft.yaml")
+    )
     controller = str(rng.choice(spec.controllers))
     management = bool(spec.management[int(rng.integers(len(spec.management)))])
     modes = sorted(spec.sensing)
@@ -227,10 +273,18 @@ def draw_sample(spec: CampaignSpec, sample: int) -> Sample:
     sensors = dict(spec.sensing[mode])
     sensors["seed"] = seed
     waypoints = np.asarray(data["trajectory"]["waypoints"], float)
-    waypoints = waypoints + rng.uniform(-spec.waypoint_jitter, spec.waypoint_jitter, waypoints.shape) if spec.waypoint_jitter else waypoints
+    waypoints = (
+        waypoints + rng.uniform(-spec.waypoint_jitter, spec.waypoint_jitter, waypoints.shape)
+        if spec.waypoint_jitter
+        else waypoints
+    )
     scale = _uniform(rng, spec.speed_scale)
     durations = np.asarray(data["trajectory"]["segment_durations"], float) / scale
-    data["trajectory"] = {**data["trajectory"], "waypoints": waypoints.tolist(), "segment_durations": durations.tolist()}
+    data["trajectory"] = {
+        **data["trajectory"],
+        "waypoints": waypoints.tolist(),
+        "segment_durations": durations.tolist(),
+    }
     duration = spec.duration if spec.duration is not None else float(durations.sum())
     data["duration"] = duration
     scenario = scenario_from_dict(data, source=data["name"], base_dir=Path(base_dir))
@@ -239,8 +293,14 @@ def draw_sample(spec: CampaignSpec, sample: int) -> Sample:
     contact = bool(rng.uniform() < spec.obstacle.contact_probability)
     push, push_params = _push(spec, rng)
     data["push"] = push
-    params: dict[str, Any] = {"speed_scale": scale, "payload_rel": payload_rel, "payload_mass_kg": data["payload_mass"],
-                              "duration_s": duration, "contact_planned": contact, **push_params}
+    params: dict[str, Any] = {
+        "speed_scale": scale,
+        "payload_rel": payload_rel,
+        "payload_mass_kg": data["payload_mass"],
+        "duration_s": duration,
+        "contact_planned": contact,
+        **push_params,
+    }
     for j, w in enumerate(waypoints):
         params.update({f"waypoint{j + 1}_x": w[0], f"waypoint{j + 1}_y": w[1], f"waypoint{j + 1}_z": w[2]})
     out = Sample(sample, seed, STATUS_OK, data, controller, management, mode, sensors, params)

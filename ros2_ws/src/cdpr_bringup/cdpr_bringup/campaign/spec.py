@@ -3,6 +3,7 @@
 Every range is a list [low, high] (uniform); every choice a list of values (uniform). Errors name
 the field and the fix. See campaigns/smoke.yaml for a commented example.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -10,12 +11,20 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import yaml
-
 from cdpr_model.description import DescriptionError
 
 CONTROLLER_NAMES = ("res_iss_clf_qp", "clf_qp", "pid")
-SENSOR_FIELDS = ("position_std", "angle_std", "velocity_std", "angular_velocity_std", "length_std",
-                 "length_rate_std", "tension_std", "length_quantum", "tension_quantum")
+SENSOR_FIELDS = (
+    "position_std",
+    "angle_std",
+    "velocity_std",
+    "angular_velocity_std",
+    "length_std",
+    "length_rate_std",
+    "tension_std",
+    "length_quantum",
+    "tension_quantum",
+)
 
 
 class CampaignSpecError(DescriptionError):
@@ -29,8 +38,11 @@ def _fail(name: str, why: str) -> CampaignSpecError:
 def _range(raw: Any, name: str, low: float = float("-inf"), high: float = float("inf")) -> tuple[float, float]:
     if isinstance(raw, (int, float)) and not isinstance(raw, bool):
         raw = [raw, raw]
-    if (not isinstance(raw, (list, tuple)) or len(raw) != 2
-            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in raw)):
+    if (
+        not isinstance(raw, (list, tuple))
+        or len(raw) != 2
+        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in raw)
+    ):
         raise _fail(name, f"must be a range [low, high] of numbers, got {raw!r}")
     a, b = float(raw[0]), float(raw[1])
     if not (low <= a <= b <= high):
@@ -56,25 +68,25 @@ def _section(data: Mapping[str, Any], key: str, known: set[str]) -> dict[str, An
 
 @dataclass(frozen=True)
 class ObstacleDistribution:
-    contact_probability: float = 0.8          # share of samples whose obstacle hits a cable
+    contact_probability: float = 0.8  # share of samples whose obstacle hits a cable
     cables: tuple[int, ...] = tuple(range(1, 9))
-    radius: tuple[float, float] = (0.03, 0.08)           # m
-    length: tuple[float, float] = (0.4, 0.8)             # m
-    hit_time: tuple[float, float] = (1.0, 6.0)           # s, chosen first-contact time on the nominal path
-    along_cable: tuple[float, float] = (0.3, 0.75)       # contact point: fraction of |A_i B_i| from A_i
-    withdraw_probability: float = 0.5                    # the arm withdraws after contact_duration
-    contact_duration: tuple[float, float] = (0.5, 2.0)   # s
-    withdraw_speed: tuple[float, float] = (0.2, 0.6)     # m/s
-    miss_margin: float = 0.05                            # m, clearance of every cable for a miss
-    attempts: int = 40                                   # deterministic resamples of a placement
+    radius: tuple[float, float] = (0.03, 0.08)  # m
+    length: tuple[float, float] = (0.4, 0.8)  # m
+    hit_time: tuple[float, float] = (1.0, 6.0)  # s, chosen first-contact time on the nominal path
+    along_cable: tuple[float, float] = (0.3, 0.75)  # contact point: fraction of |A_i B_i| from A_i
+    withdraw_probability: float = 0.5  # the arm withdraws after contact_duration
+    contact_duration: tuple[float, float] = (0.5, 2.0)  # s
+    withdraw_speed: tuple[float, float] = (0.2, 0.6)  # m/s
+    miss_margin: float = 0.05  # m, clearance of every cable for a miss
+    attempts: int = 40  # deterministic resamples of a placement
 
 
 @dataclass(frozen=True)
 class PushDistribution:
     probability: float = 0.0
-    force: tuple[float, float] = (5.0, 30.0)           # N, magnitude; direction uniform on the sphere
-    start_time: tuple[float, float] = (1.0, 5.0)       # s
-    duration: tuple[float, float] = (0.3, 1.0)         # s (ramps = 20 % of it each)
+    force: tuple[float, float] = (5.0, 30.0)  # N, magnitude; direction uniform on the sphere
+    start_time: tuple[float, float] = (1.0, 5.0)  # s
+    duration: tuple[float, float] = (0.3, 1.0)  # s (ramps = 20 % of it each)
 
 
 @dataclass(frozen=True)
@@ -88,12 +100,12 @@ class CampaignSpec:
     duration: float | None
     obstacle: ObstacleDistribution
     push: PushDistribution
-    payload: tuple[float, float]            # relative payload change (-0.3, 0.3) = +-30 %
-    waypoint_jitter: float                  # m, uniform per coordinate
-    speed_scale: tuple[float, float]        # > 1 = faster (segment durations divided by it)
+    payload: tuple[float, float]  # relative payload change (-0.3, 0.3) = +-30 %
+    waypoint_jitter: float  # m, uniform per coordinate
+    speed_scale: tuple[float, float]  # > 1 = faster (segment durations divided by it)
     controllers: tuple[str, ...]
     management: tuple[bool, ...]
-    sensing: dict[str, dict[str, float]]    # mode name -> plant sensor-model fields
+    sensing: dict[str, dict[str, float]]  # mode name -> plant sensor-model fields
     raw: dict = field(default_factory=dict, compare=False)
 
 
@@ -101,8 +113,20 @@ def spec_from_dict(data: Mapping[str, Any]) -> CampaignSpec:
     """Validate a parsed campaign mapping (see the module docstring)."""
     if not isinstance(data, Mapping):
         raise _fail("<root>", "the file must contain a mapping")
-    known = {"name", "seed", "samples", "base_scenario", "duration", "obstacle", "push", "payload",
-             "trajectory", "controllers", "management", "sensing"}
+    known = {
+        "name",
+        "seed",
+        "samples",
+        "base_scenario",
+        "duration",
+        "obstacle",
+        "push",
+        "payload",
+        "trajectory",
+        "controllers",
+        "management",
+        "sensing",
+    }
     unknown = set(data) - known
     if unknown:
         raise _fail(sorted(unknown)[0], f"unknown key; known: {', '.join(sorted(known))}")
@@ -149,7 +173,9 @@ def spec_from_dict(data: Mapping[str, Any]) -> CampaignSpec:
         raise _fail("management", f"must be a list of true/false, got {list(management)!r}")
     sensing_raw = data.get("sensing") or {"ideal": {}}
     if not isinstance(sensing_raw, Mapping):
-        raise _fail("sensing", "must map mode names to sensor-model fields, e.g. {ideal: {}, noisy: {length_std: 1e-4}}")
+        raise _fail(
+            "sensing", "must map mode names to sensor-model fields, e.g. {ideal: {}, noisy: {length_std: 1e-4}}"
+        )
     sensing: dict[str, dict[str, float]] = {}
     for mode, fields in sensing_raw.items():
         fields = dict(fields or {})
@@ -160,13 +186,20 @@ def spec_from_dict(data: Mapping[str, Any]) -> CampaignSpec:
                 raise _fail(f"sensing.{mode}.{key}", f"must be a number >= 0, got {value!r}")
         sensing[str(mode)] = {k: float(v) for k, v in fields.items()}
     return CampaignSpec(
-        name=str(data.get("name", "campaign")), seed=seed, samples=samples,
+        name=str(data.get("name", "campaign")),
+        seed=seed,
+        samples=samples,
         base_scenario=str(data.get("base_scenario", "reference")),
-        duration=None if duration is None else float(duration), obstacle=obstacle, push=push,
+        duration=None if duration is None else float(duration),
+        obstacle=obstacle,
+        push=push,
         payload=_range(data.get("payload", [0.0, 0.0]), "payload", -0.9, 10.0),
         waypoint_jitter=jitter,
         speed_scale=_range(tr.get("speed_scale", [1.0, 1.0]), "trajectory.speed_scale", 1e-3),
-        controllers=controllers, management=management, sensing=sensing, raw=dict(data),
+        controllers=controllers,
+        management=management,
+        sensing=sensing,
+        raw=dict(data),
     )
 
 

@@ -6,6 +6,7 @@ DIR/rows/sample-NNNNNN.parquet   one row; written to a temporary name, then os.r
 DIR/results.parquet every row, sorted by sample (rewritten at the end of each campaign run;
                     read_results() rebuilds it from rows/ and works without it)
 """
+
 from __future__ import annotations
 
 import math
@@ -21,14 +22,39 @@ from .. import metrics as M
 
 ROWS = "rows"
 RESULTS = "results.parquet"
-INT_COLUMNS = {"sample", "seed", "campaign_seed", "collided_cable", "identified_cable", "target_cable",
-               "placement_attempts", "false_alarm_events", "false_alarm_steps", "wrong_cable_steps",
-               "commanded_violations", "applied_violations", "applied_violations_held", "qp_failures",
-               "control_ticks", "deadline_misses", "stale_inputs", "clf_constraint_violations",
-               "commanded_unmatched", "applied_unmatched"}
+INT_COLUMNS = {
+    "sample",
+    "seed",
+    "campaign_seed",
+    "collided_cable",
+    "identified_cable",
+    "target_cable",
+    "placement_attempts",
+    "false_alarm_events",
+    "false_alarm_steps",
+    "wrong_cable_steps",
+    "commanded_violations",
+    "applied_violations",
+    "applied_violations_held",
+    "qp_failures",
+    "control_ticks",
+    "deadline_misses",
+    "stale_inputs",
+    "clf_constraint_violations",
+    "commanded_unmatched",
+    "applied_unmatched",
+}
 BOOL_COLUMNS = {"management", "settled", "identification_correct", "supervisor_limited", "withdraw", "contact_planned"}
-STRING_COLUMNS = {"status", "note", "controller", "sensing_mode", "worker", "contact_source", "wrapped_cables",
-                  "error_source"}
+STRING_COLUMNS = {
+    "status",
+    "note",
+    "controller",
+    "sensing_mode",
+    "worker",
+    "contact_source",
+    "wrapped_cables",
+    "error_source",
+}
 
 
 def column_type(name: str, value: Any) -> pa.DataType:
@@ -86,7 +112,9 @@ def read_results(out: Path) -> pa.Table:
     """Every row of a campaign directory as one table sorted by sample (from rows/)."""
     files = sorted((Path(out) / ROWS).glob("sample-*.parquet"))
     if not files:
-        raise FileNotFoundError(f"campaign directory {out}: no results (rows/sample-*.parquet); run `cdpr campaign` first")
+        raise FileNotFoundError(
+            f"campaign directory {out}: no results (rows/sample-*.parquet); run `cdpr campaign` first"
+        )
     table = pa.concat_tables([pq.read_table(f) for f in files], promote_options="default")
     return table.sort_by("sample")
 
@@ -110,5 +138,3 @@ METRIC_COLUMNS: tuple[str, ...] = M.METRIC_KEYS
 
 def column(table: pa.Table, name: str, default: Any = None) -> list:
     return table.column(name).to_pylist() if name in table.column_names else [default] * table.num_rows
-
-
