@@ -48,7 +48,7 @@ def measure(workers: int, raw: dict, ids: list[int], repeat: int) -> list[float]
             n_workers=workers,
             threads_per_worker=1,
             processes=True,
-            dashboard_address=None,
+            dashboard_address=":0",
             host="127.0.0.1",
             scheduler_port=0,
             silence_logs=40,

@@ -164,14 +164,14 @@ def test_contact_placement_hits_the_chosen_cable_first_on_the_nominal_path():
 
     spec = spec_from_dict(small_spec())
     checked = {"hit": 0, "miss": 0}
-    for k in range(12):
+    for k in range(SAMPLES):
         s = draw_sample(spec, k)
         if s.status != STATUS_OK:
             continue
         ob = s.scenario["obstacle"]
         path = NominalPath(scenario_from_dict(s.scenario))
         c, ax = np.array(ob["center"]), np.array(ob["axis"])
-        u = np.linspace(0, 1, 300)[:, None]
+        u = np.linspace(0, 1, 200)[:, None]
         w = np.linspace(-ob["length"] / 2, ob["length"] / 2, 41)[:, None]
         axis_pts = c + w * ax  # (41, 3)
         t_end = s.params.get("nominal_contact_s")

@@ -89,7 +89,7 @@ def _client(workers: int | None, scheduler: str | None):
         n_workers=n,
         threads_per_worker=1,
         processes=True,
-        dashboard_address=None,
+        dashboard_address=":0",
         host="127.0.0.1",
         scheduler_port=0,
         silence_logs=40,
