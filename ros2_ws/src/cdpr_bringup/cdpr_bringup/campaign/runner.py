@@ -294,6 +294,8 @@ def evaluate_sample(spec_raw: dict, sample_id: int) -> dict[str, Any]:
     if sample.status == STATUS_OK:
         try:
             scenario = scenario_from_dict(sample.scenario, source=sample.scenario["name"])
+            # Sensing hook: the sample's sensing mode maps to the plant's sensor model here; realistic sensing
+            # models (issue 13) plug in by extending SensorModel fields or by building their estimator here.
             plant = plant_config_from_dict({"sensors": dict(sample.sensors)})
             metrics = run_scenario(scenario, sample.controller, sample.management, plant_config=plant)
             row.update({k: metrics.get(k) for k in M.METRIC_KEYS})
