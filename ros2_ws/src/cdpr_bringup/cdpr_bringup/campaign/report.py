@@ -129,9 +129,10 @@ def fig_latency_cdf(rows: Sequence[dict]):
             continue
         lat = np.sort([r["detection_latency_s"] * 1e3 for r in rs if _finite(r.get("detection_latency_s"))])
         y = np.arange(1, lat.size + 1) / len(rs)
+        right = max([r["detection_latency_s"] * 1e3 for r in rows if _finite(r.get("detection_latency_s"))] + [0.0])
         ax.step(
-            np.concatenate(([0.0], lat)),
-            np.concatenate(([0.0], y)),
+            np.concatenate(([0.0], lat, [right * 1.05])),
+            np.concatenate(([0.0], y, y[-1:] if y.size else [0.0])),
             where="post",
             color=COLORS[cable - 1],
             label=f"cable {cable} (n={len(rs)})",
