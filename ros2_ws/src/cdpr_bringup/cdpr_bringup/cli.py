@@ -8,6 +8,7 @@
   cdpr sweep [--out DIR]               eps x eps_bar sweep with matched PIDs (in-process)
   cdpr foxglove [--port 8765]
   cdpr move X Y Z [--yaw DEG] [--duration S];  cdpr estop on|off;  cdpr node list;  cdpr param list|get|set
+  cdpr campaign SPEC.yaml --out DIR [--workers N | --scheduler ADDRESS] | export DIR SAMPLE --out XDIR | report DIR
 """
 from __future__ import annotations
 
@@ -127,6 +128,12 @@ def build_parser() -> argparse.ArgumentParser:
     from .tools.ros_verbs import add_ros_verb_parsers
 
     add_ros_verb_parsers(sub)
+    try:
+        from .campaign.cli import add_campaign_parser
+
+        add_campaign_parser(sub)
+    except ImportError:  # pragma: no cover - dask/pyarrow missing
+        pass
     try:
         from .tools.check_plant import add_check_plant_parser
 

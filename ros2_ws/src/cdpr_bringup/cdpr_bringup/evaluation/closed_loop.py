@@ -85,12 +85,15 @@ class ClosedLoop:
         self.sensing = sensing if sensing is not None else sensing_config_from_dict(scenario.sensing)
         self.front_end = (SensedFrontEnd(scenario, self.sensing, detector_config or DetectorConfig.load(None))
                           if self.sensing.estimated else None)
+        self.observer = None            # optional: on_step(t, meas, detection, bounds, lower, upper, plant), on_tick(t, tick)
+        self.last_bounds: BoundsOutput | None = None
 
     def bounds(self, stamp: int, detection, state: np.ndarray, geometry: StraightGeometry | None = None
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(lower, upper, upper_held) at stamp [ns]: the bound of this step and the lowest bound over the
         interval a command computed now is held (what the controller and allocator command against)."""
         out: BoundsOutput = self.manager.update(stamp, detection, state, geometry=geometry)
+        self.last_bounds = out
         if not self.management:
             robot = self.scenario.robot
             return robot.tension_min.copy(), robot.tension_max.copy(), robot.tension_max.copy()
@@ -123,12 +126,16 @@ class ClosedLoop:
             rec.collision_cable.append(detection.cable)
             rec.collision_kind.append(detection.kind)
             rec.obstacle_force.append(self.plant.wrap_snapshot().obstacle_force)
+            if self.observer is not None:
+                self.observer.on_step(t, meas, detection, self.last_bounds, lower, upper, self.plant)
             if k % dec == 0:
                 start = time.perf_counter()
                 tick = control_tick(self.controller, self.allocator, self.scenario.robot, self.trajectory, t,
                                     meas.state, lower, upper_held, geometry)
                 rec.tick_seconds.append(time.perf_counter() - start)
                 self.command = tick.tensions
+                if self.observer is not None:
+                    self.observer.on_tick(t, tick)
                 out = tick.step.output
                 rec.tick_time.append(t)
                 rec.command.append(tick.tensions)
