@@ -63,17 +63,18 @@ from cdpr_model.types import StraightGeometry, straight_geometry
 from cdpr_model.timebase import ns_to_seconds, seconds_to_ns
 
 from .detector import (
-    KIND_CABLE, CollisionConfigError, DetectionOutput, InvalidInput, _param, config_from_mapping, read_config_section,
+    CollisionConfigError, DetectionOutput, InvalidInput, _param, config_from_mapping, read_config_section,
     validate_stamp, validate_vector,
 )
 
-from cdpr_common.topics import NOMINAL, PHASE_NAMES, REDUCED, REDUCING, RESTORING  # noqa: F401 (TensionBounds.phase)
+from cdpr_common.topics import KIND_CABLE, NOMINAL, PHASE_NAMES, REDUCED, REDUCING, RESTORING  # noqa: F401 (TensionBounds.phase)
 
 
 def smoothstep(x: float | np.ndarray) -> float | np.ndarray:
     """Quintic smoothstep sigma(x) = 10 x^3 - 15 x^4 + 6 x^5, x clipped to [0, 1] (C2 ramp)."""
     x = np.clip(x, 0.0, 1.0)
-    return x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
+    sigma: float | np.ndarray = x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
+    return sigma
 
 
 @dataclass(frozen=True)
@@ -221,7 +222,8 @@ class TensionBoundManager:
         robot = self.robot
         ahead = np.array([s.phase_at(stamp + self.hold_horizon_ns, self.ramp_ns) for s in self.schedules])
         lowest = robot.tension_max - smoothstep(np.maximum(phases, ahead)) * (robot.tension_max - robot.tension_min)
-        return np.minimum(upper, np.maximum(lowest, limits))
+        clipped: np.ndarray = np.minimum(upper, np.maximum(lowest, limits))
+        return clipped
 
     def _phase_name(self, i: int, phase: float, limited: bool) -> int:
         sch = self.schedules[i]

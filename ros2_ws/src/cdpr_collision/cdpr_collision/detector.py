@@ -68,7 +68,7 @@ import math
 from dataclasses import MISSING, dataclass, field, fields
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, ClassVar, Mapping, Protocol, TypeVar
 
 import numpy as np
 
@@ -121,7 +121,18 @@ def _check_value(name: str, value: Any, check: str, section: str) -> Any:
     return value
 
 
-def config_from_mapping(cls: type, data: Mapping[str, Any] | None, section: str):
+class _CheckedConfig(Protocol):
+    """A config dataclass with a cross-field check (DetectorConfig, ManagerConfig)."""
+
+    __dataclass_fields__: ClassVar[dict[str, Any]]
+
+    def check(self) -> None: ...
+
+
+_ConfigT = TypeVar("_ConfigT", bound=_CheckedConfig)
+
+
+def config_from_mapping(cls: type[_ConfigT], data: Mapping[str, Any] | None, section: str) -> _ConfigT:
     """Build the config dataclass `cls` from a mapping: unknown fields and invalid values raise
     CollisionConfigError naming '<section>.<field>'; missing fields take the defaults; then the
     class's cross-field `check()` runs."""
@@ -131,7 +142,7 @@ def config_from_mapping(cls: type, data: Mapping[str, Any] | None, section: str)
     if unknown:
         raise CollisionConfigError(
             f"collision config field '{section}.{unknown[0]}': unknown; known fields: {', '.join(known)}")
-    values = {}
+    values: dict[str, Any] = {}
     for name, spec in known.items():
         raw = data.get(name, spec.default if spec.default is not MISSING else None)
         values[name] = _check_value(name, raw, spec.metadata["check"], section)
@@ -145,7 +156,7 @@ def bundled_collision_config() -> Path:
     return Path(str(resources.files("cdpr_collision") / "config" / "collision.yaml"))
 
 
-def read_config_section(path: str | Path | None, section: str) -> dict:
+def read_config_section(path: str | Path | None, section: str) -> dict[str, Any]:
     """The mapping under `section` of a collision YAML (None or '' = the bundled file)."""
     path = bundled_collision_config() if path in (None, "") else Path(path)
     try:
@@ -165,7 +176,7 @@ def read_config_section(path: str | Path | None, section: str) -> dict:
     return dict(raw)
 
 
-def _param(default: Any, check: str, doc: str):
+def _param(default: Any, check: str, doc: str) -> Any:
     return field(default=default, metadata={"check": check, "doc": doc})
 
 
@@ -343,7 +354,8 @@ class CollisionDetector:
         accel = (twist(state) - twist(previous)) / dt
         inertial = np.concatenate((self.mass * accel[:3], inertia_w @ accel[3:]))
         gravity = np.array([0.0, 0.0, -self.mass * self.robot.gravity, 0.0, 0.0, 0.0])
-        return inertial + coriolis_wrench(inertia_w, angular_velocity(mid)) - wrench_matrix(units, lever) @ tensions - gravity
+        residual: np.ndarray = inertial + coriolis_wrench(inertia_w, angular_velocity(mid)) - wrench_matrix(units, lever) @ tensions - gravity
+        return residual
 
     def _update_noise(self, residual: np.ndarray, thresholds: np.ndarray) -> None:
         """sigma_i^2 <- EWMA of (second difference of r_i)^2 / 6 while cable i is quiet (not in
@@ -430,6 +442,7 @@ class CollisionDetector:
             onset = None
         in_collision = report[0] != KIND_NONE
         if in_collision:
+            assert onset is not None  # (narrowing: only KIND_NONE has no onset)
             self._onset, self._end = onset, 0
         elif self._in_collision:
             self._end = stamp

@@ -18,7 +18,9 @@ from cdpr_model.cables import compensate_stretch
 from cdpr_model.description import RobotDescription
 from cdpr_model.timebase import seconds_to_ns
 
-from .detector import KIND_CABLE, KIND_NONE, CollisionDetector, DetectionOutput, DetectorConfig
+from cdpr_common.topics import KIND_CABLE, KIND_NONE
+
+from .detector import CollisionDetector, DetectionOutput, DetectorConfig
 from .estimation import Estimate
 from .signature import SignatureConfig, SignatureDetector, SignatureOutput
 
@@ -73,6 +75,7 @@ class EstimatedPoseDetector:
             kind, cable, onset = KIND_NONE, 0, None
         in_collision = kind != KIND_NONE
         if in_collision:
+            assert onset is not None  # (narrowing: only KIND_NONE has no onset)
             self._onset, self._end = onset, 0
         elif self._in_collision:
             self._end = stamp_ns

@@ -29,6 +29,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from typing import Any
+
 import numpy as np
 from cdpr_model.cables import length_jacobian
 from cdpr_model.description import RobotDescription
@@ -174,10 +176,11 @@ class SignatureDetector:
 def signature_cosines(signatures: np.ndarray) -> np.ndarray:
     """(m x m) cosines between cable signatures (columns of S)."""
     unit = signatures / np.linalg.norm(signatures, axis=0)
-    return unit.T @ unit
+    cosines: np.ndarray = unit.T @ unit
+    return cosines
 
 
-def signature_table(robot: RobotDescription, pose: np.ndarray, config: SignatureConfig) -> list[dict]:
+def signature_table(robot: RobotDescription, pose: np.ndarray, config: SignatureConfig) -> list[dict[str, Any]]:
     """Per cable at `pose`: sensitivity |s_i| [1/m] and the most similar other cable (largest
     cosine) with lengths only ('encoders') and with the tracker ('tracker', if configured).
     Extra length needed for detection at statistic gamma with one sample: sqrt(gamma) / |s_i|."""

@@ -33,13 +33,15 @@ def care_solution(q: float = 25.0, r: float = 1.0) -> np.ndarray:
         raise ValueError(f"CARE weights q and r must be positive numbers, got q={q!r}, r={r!r}")
     f, g = chain_matrices()
     p = solve_continuous_are(f, g, q * np.eye(STATE_DIM), r * np.eye(OUTPUT_DIM))
-    return 0.5 * (p + p.T)
+    symmetric: np.ndarray = 0.5 * (p + p.T)
+    return symmetric
 
 
 def care_residual(p: np.ndarray, q: float = 25.0, r: float = 1.0) -> np.ndarray:
     """F^T P + P F - P G R^-1 G^T P + Q (12, 12); zero at the CARE solution."""
     f, g = chain_matrices()
-    return f.T @ p + p @ f - p @ g @ g.T @ p / r + q * np.eye(STATE_DIM)
+    residual: np.ndarray = f.T @ p + p @ f - p @ g @ g.T @ p / r + q * np.eye(STATE_DIM)
+    return residual
 
 
 @dataclass(frozen=True)
@@ -88,4 +90,5 @@ class ResClf:
         Per axis this is -(p12/eps^2) e - (p22/eps) e_dot: the eps-scaled CARE feedback, used
         only by the fallback when the CLF QP fails.
         """
-        return -(eta @ self._lg_matrix) / (2.0 * self.epsilon)
+        gradient: np.ndarray = -(eta @ self._lg_matrix) / (2.0 * self.epsilon)
+        return gradient

@@ -45,7 +45,7 @@ from cdpr_model.description import DescriptionError, RobotDescription, read_yaml
 from cdpr_model.dynamics import output_dynamics, world_inertia
 from cdpr_model.kinematics import euler_rate_to_omega, omega_to_euler_rate, rotation_zyx
 from cdpr_model.types import StraightGeometry, angular_velocity, linear_velocity, orientation, position, straight_geometry
-from cdpr_model.qp import STATUS_MAX_ITER, STATUS_SOLVED, QPSettings, solve_box_qp
+from cdpr_model.qp import STATUS_MAX_ITER, STATUS_SOLVED, QPResult, QPSettings, solve_box_qp
 
 from .allocator import AllocationResult, AllocatorSettings, TensionAllocator
 from .clf import OUTPUT_DIM, ResClf
@@ -115,12 +115,12 @@ def _section(data: Mapping[str, Any], key: str) -> Mapping[str, Any]:
 def _number(section: Mapping[str, Any], path: str, key: str, low: float = 0.0, high: float = np.inf,
             include_low: bool = False) -> float:
     value = section.get(key)
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value)
-    ok = ok and (value >= low if include_low else value > low) and value <= high
+    number = float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else math.nan
+    ok = math.isfinite(number) and (number >= low if include_low else number > low) and number <= high
     if not ok:
         bound = f"{'>=' if include_low else '>'} {low}" + (f" and <= {high}" if np.isfinite(high) else "")
         raise ControlConfigError(f"control config field '{path}.{key}': must be a number {bound}, got {value!r}")
-    return float(value)
+    return number
 
 
 def _axis_vector(section: Mapping[str, Any], path: str, key: str, allow_zero: bool) -> np.ndarray:
@@ -347,7 +347,7 @@ class ClfQpController:
         return ControlOutput(u, W @ u, value, rate, -decay, slack, eta, status, solve_time, iterations, fallback)
 
     def _solve_with_row(self, hessian_u: np.ndarray, gradient_u: np.ndarray, row_u: np.ndarray, rhs: float,
-                        lower: np.ndarray, upper: np.ndarray):
+                        lower: np.ndarray, upper: np.ndarray) -> tuple[QPResult, np.ndarray, float]:
         """The QP in z = (u, delta_s): returns (QPResult, u, delta_s)."""
         m = row_u.size
         hessian = np.zeros((m + 1, m + 1))

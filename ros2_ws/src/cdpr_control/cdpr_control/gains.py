@@ -42,7 +42,7 @@ from cdpr_model.kinematics import euler_rate_to_omega, straight_wrench_matrix
 
 from .allocator import TensionAllocator
 from .clf import OUTPUT_DIM, ResClf
-from .controllers import ClfQpGains, ControlConfig, PidGains
+from .controllers import ClfQpGains, ControlConfig, Controller, PidGains
 from .trajectory import Trajectory
 
 AXIS_NAMES = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -60,12 +60,14 @@ class EffectiveGains:
     @property
     def natural_frequency(self) -> np.ndarray:
         """w_n = sqrt(k) [rad/s] (6,)."""
-        return np.sqrt(self.stiffness)
+        natural_frequency: np.ndarray = np.sqrt(self.stiffness)
+        return natural_frequency
 
     @property
     def damping_ratio(self) -> np.ndarray:
         """zeta = d / (2 sqrt(k)) [-] (6,)."""
-        return self.damping / (2.0 * np.sqrt(self.stiffness))
+        damping_ratio: np.ndarray = self.damping / (2.0 * np.sqrt(self.stiffness))
+        return damping_ratio
 
     def as_dict(self) -> dict[str, list[float]]:
         return {"stiffness": self.stiffness.tolist(), "damping": self.damping.tolist(),
@@ -103,14 +105,16 @@ def pid_effective_gains(gains: PidGains) -> EffectiveGains:
                           np.asarray(gains.ki, float).copy())
 
 
-def analytic_gains(controller, config: ControlConfig) -> EffectiveGains:
+def analytic_gains(controller: Controller, config: ControlConfig) -> EffectiveGains:
     """Analytic gains of a controller object made by make_controller (CLF, PID or their variants)."""
     if hasattr(controller, "effective_gains"):
-        return controller.effective_gains()
+        gains: EffectiveGains = controller.effective_gains()
+        return gains
     if hasattr(controller, "clf") and hasattr(controller, "gains") and isinstance(controller.gains, ClfQpGains):
         return clf_effective_gains(controller.clf, controller.gains.epsilon_bar)
-    if isinstance(getattr(controller, "gains", None), PidGains):
-        return pid_effective_gains(controller.gains)
+    pid_gains = getattr(controller, "gains", None)
+    if isinstance(pid_gains, PidGains):
+        return pid_effective_gains(pid_gains)
     raise TypeError(f"no analytic gains for controller {getattr(controller, 'name', controller)!r}")
 
 
@@ -120,7 +124,7 @@ def _rest_state(y_d: np.ndarray) -> np.ndarray:
     return state
 
 
-def _output_acceleration_error(controller, allocator: TensionAllocator, description: RobotDescription,
+def _output_acceleration_error(controller: Controller, allocator: TensionAllocator, description: RobotDescription,
                                reference: tuple[np.ndarray, np.ndarray, np.ndarray], t: float,
                                state: np.ndarray) -> np.ndarray:
     """b = F_p + G_p u - yd_ddot (6,) of one tick (controller.compute + allocator) at `state`, time t
@@ -131,10 +135,11 @@ def _output_acceleration_error(controller, allocator: TensionAllocator, descript
     lower, upper = description.tension_min, description.tension_max
     out = controller.compute(t, state, (lower, upper), y_d, yd_dot, yd_ddot, W, F_p, G_p, y_dot=y_dot)
     tensions = allocator.allocate(W, out.wrench, lower, upper).tensions
-    return F_p + G_p @ tensions - yd_ddot
+    error: np.ndarray = F_p + G_p @ tensions - yd_ddot
+    return error
 
 
-def numerical_gains(controller, allocator: TensionAllocator, description: RobotDescription, trajectory: Trajectory,
+def numerical_gains(controller: Controller, allocator: TensionAllocator, description: RobotDescription, trajectory: Trajectory,
                     position_step: float = 1e-2, velocity_step: float = 1e-2, integral_dt: float = 0.02,
                     t: float = 0.0) -> EffectiveGains:
     """Finite-difference gains of the controller's own tick at rest on the reference pose y_d(t).
@@ -198,7 +203,8 @@ def format_gains_table(name: str, gains: EffectiveGains, numerical: EffectiveGai
 
 def relative_difference(a: np.ndarray, b: np.ndarray, floor: float = 1e-9) -> np.ndarray:
     """|a - b| / max(|a|, floor) elementwise."""
-    return np.abs(a - b) / np.maximum(np.abs(a), floor)
+    relative: np.ndarray = np.abs(a - b) / np.maximum(np.abs(a), floor)
+    return relative
 
 
 __all__ = [

@@ -97,7 +97,8 @@ def lyapunov_evidence(clf: ResClf, epsilon_bar: float | None, description: Robot
 
 def clf_row_margin(lyapunov_rate: np.ndarray, lyapunov_bound: np.ndarray, slack: np.ndarray) -> np.ndarray:
     """Margin of the CLF row (model terms): bound + slack - LHS [1/s] (>= 0 when the row holds)."""
-    return np.asarray(lyapunov_bound) + np.asarray(slack) - np.asarray(lyapunov_rate)
+    margin: np.ndarray = np.asarray(lyapunov_bound) + np.asarray(slack) - np.asarray(lyapunov_rate)
+    return margin
 
 
 __all__ = ["LyapunovEvidence", "clf_row_margin", "lyapunov_evidence", "output_disturbance", "recorded_error"]

@@ -9,7 +9,7 @@ Output y_d = [x, y, z, roll, pitch, yaw] [m, rad] and its first two time derivat
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -35,6 +35,8 @@ class Trajectory:
     points: np.ndarray
     durations: np.ndarray
     orientation: np.ndarray
+    # derived in __post_init__: start time of each segment and the end time, (k+1,) [s]
+    _starts: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.points.ndim != 2 or self.points.shape[1] != 3 or self.points.shape[0] < 2:

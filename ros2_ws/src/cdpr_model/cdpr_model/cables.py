@@ -17,12 +17,14 @@ from .kinematics import euler_rate_to_omega, rotation_zyx, straight_cables, wren
 
 def unstretched_length(length: np.ndarray, tension: np.ndarray, stiffness_ea: np.ndarray) -> np.ndarray:
     """L0 = L EA / (EA + tau) [m] of cables of geometric length L [m] under tension tau [N], (m,)."""
-    return length * stiffness_ea / (stiffness_ea + np.maximum(tension, 0.0))
+    unstretched: np.ndarray = length * stiffness_ea / (stiffness_ea + np.maximum(tension, 0.0))
+    return unstretched
 
 
 def stretched_length(unstretched: np.ndarray, tension: np.ndarray, stiffness_ea: np.ndarray) -> np.ndarray:
     """L = L0 (1 + tau / EA) [m]: the geometric length of a paid-out length L0 [m] under tau [N], (m,)."""
-    return unstretched * (1.0 + np.maximum(tension, 0.0) / stiffness_ea)
+    stretched: np.ndarray = unstretched * (1.0 + np.maximum(tension, 0.0) / stiffness_ea)
+    return stretched
 
 
 def length_jacobian(exit_points: np.ndarray, anchors: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -52,6 +52,11 @@ class RobotDescription:
     frame_bounds: np.ndarray = field(default_factory=lambda: np.zeros((3, 2)))
     source: str = ""
     cable_stiffness_ea: np.ndarray = field(default_factory=lambda: np.full(8, DEFAULT_CABLE_STIFFNESS_EA))
+    # derived in __post_init__ (not constructor arguments): I_b^-1 and the row-major floats of I_b and
+    # I_b^-1 for the scalar hot path of the dynamics
+    inverse_inertia: np.ndarray = field(init=False, repr=False, compare=False)
+    inertia_scalars: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    inverse_inertia_scalars: tuple[float, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "inverse_inertia", np.linalg.inv(self.inertia))
@@ -77,7 +82,7 @@ class RobotDescription:
         return replace(self, mass=float(mass))
 
 
-def known_keys(data: Mapping[str, Any], known: Iterable[str], where: str, prefix: str = "",
+def known_keys(data: object, known: Iterable[str], where: str, prefix: str = "",
                error: type[Exception] | None = None) -> None:
     """Refuse unknown keys of a YAML mapping: a typo must not silently fall back to a default.
 

@@ -17,7 +17,8 @@ from .kinematics import cross3, omega_to_euler_rate, omega_to_euler_rate_derivat
 
 def world_inertia(inertia_body: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """I_w = R I_b R^T [kg m^2]."""
-    return rotation @ inertia_body @ rotation.T
+    inertia_world: np.ndarray = rotation @ inertia_body @ rotation.T
+    return inertia_world
 
 
 def spatial_inertia(mass: float, inertia_world: np.ndarray) -> np.ndarray:
@@ -106,7 +107,7 @@ def rigid_body_derivative(description: RobotDescription, state: np.ndarray, rota
     [N] and torque (3,) [N m] about the reference point in the world frame, gravity added here;
     R = R(theta). (body_frame_derivative with f_b = R^T f, tau_b = R^T tau.)"""
     wrench_body = np.concatenate((np.asarray(force, dtype=float) @ rotation, np.asarray(torque, dtype=float) @ rotation))
-    return body_frame_derivative(description, state, rotation.ravel().tolist(), wrench_body)
+    return body_frame_derivative(description, state, tuple(rotation.ravel().tolist()), wrench_body)
 
 
 def state_derivative(
@@ -163,4 +164,5 @@ def kinetic_energy(description: RobotDescription, state: np.ndarray) -> float:
 def angular_momentum(description: RobotDescription, state: np.ndarray) -> np.ndarray:
     """World angular momentum about the centre of mass, I_w omega [kg m^2/s]."""
     rotation = rotation_zyx(state[3:6])
-    return world_inertia(description.inertia, rotation) @ state[9:12]
+    momentum: np.ndarray = world_inertia(description.inertia, rotation) @ state[9:12]
+    return momentum

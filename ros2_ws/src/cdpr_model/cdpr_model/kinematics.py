@@ -60,12 +60,14 @@ def omega_to_euler_rate_derivative(theta: np.ndarray, theta_dot: np.ndarray) -> 
         ]
     )
     t = omega_to_euler_rate(theta)
-    return -t @ e_dot @ t
+    rate: np.ndarray = -t @ e_dot @ t
+    return rate
 
 
 def anchors_world(position: np.ndarray, rotation: np.ndarray, anchors: np.ndarray) -> np.ndarray:
     """B_i = p + R b_i for all cables, (m, 3) [m]."""
-    return position + anchors @ rotation.T
+    points: np.ndarray = position + anchors @ rotation.T
+    return points
 
 
 _ONES3 = np.ones(3)
@@ -74,7 +76,8 @@ _ONES3 = np.ones(3)
 def row_norms(vectors: np.ndarray) -> np.ndarray:
     """Euclidean norms of the rows of an (m, 3) array (row sums by a product: for m = 8 faster
     than np.linalg.norm or einsum)."""
-    return np.sqrt((vectors * vectors) @ _ONES3)
+    norms: np.ndarray = np.sqrt((vectors * vectors) @ _ONES3)
+    return norms
 
 
 def straight_cables(exit_points: np.ndarray, anchor_points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -106,7 +109,8 @@ def anchor_velocities(velocity: np.ndarray, omega: np.ndarray, lever_arms: np.nd
     """B_i_dot = v + omega x (R b_i) for all anchors (m, 3) [m/s] (one 3x3 product)."""
     wx, wy, wz = omega
     skew_t = np.array(((0.0, wz, -wy), (-wz, 0.0, wx), (wy, -wx, 0.0)))  # [omega]x^T
-    return velocity + lever_arms @ skew_t
+    velocities: np.ndarray = velocity + lever_arms @ skew_t
+    return velocities
 
 
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:

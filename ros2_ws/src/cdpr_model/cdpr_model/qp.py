@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 
-def _load_proxqp():
+def _load_proxqp() -> tuple[types.ModuleType, str]:
     """proxsuite.proxqp from proxsuite's SSE build (see the module docstring).
 
     proxsuite/__init__.py picks its build by asking its `instructionset` extension for AVX-512 and
@@ -55,7 +55,7 @@ def _load_proxqp():
                 del sys.modules[key]
     import proxsuite
 
-    proxqp_module = proxsuite.proxqp
+    proxqp_module: types.ModuleType = proxsuite.proxqp
     return proxqp_module, proxqp_module.__name__.split(".")[1]
 
 
@@ -154,8 +154,10 @@ def solve_box_qp(
     return result
 
 
-def _polish(result: QPResult, hessian, gradient, lower_box, upper_box, eq_matrix, eq_vector,
-            in_matrix, in_lower, in_upper, tol: float) -> QPResult | None:
+def _polish(result: QPResult, hessian: np.ndarray, gradient: np.ndarray, lower_box: np.ndarray,
+            upper_box: np.ndarray, eq_matrix: np.ndarray | None, eq_vector: np.ndarray | None,
+            in_matrix: np.ndarray | None, in_lower: np.ndarray | None, in_upper: np.ndarray | None,
+            tol: float) -> QPResult | None:
     """Polished result for the active set read off `result` by the primal gaps
     (|x - bound| <= tol (1 + |x|)), or else by the multipliers' signs; None if neither verifies."""
     x = result.x
@@ -179,9 +181,11 @@ def _polish(result: QPResult, hessian, gradient, lower_box, upper_box, eq_matrix
     return polished
 
 
-def _solve_active_set(result: QPResult, hessian, gradient, lower_box, upper_box, eq_matrix, eq_vector,
-                      in_matrix, in_lower, in_upper, tol: float, at_lower, at_upper,
-                      in_lo, in_up) -> QPResult | None:
+def _solve_active_set(result: QPResult, hessian: np.ndarray, gradient: np.ndarray, lower_box: np.ndarray,
+                      upper_box: np.ndarray, eq_matrix: np.ndarray | None, eq_vector: np.ndarray | None,
+                      in_matrix: np.ndarray | None, in_lower: np.ndarray | None, in_upper: np.ndarray | None,
+                      tol: float, at_lower: np.ndarray, at_upper: np.ndarray,
+                      in_lo: np.ndarray | None, in_up: np.ndarray | None) -> QPResult | None:
     """Solve the KKT system with the given active set; None unless primal/dual feasible.
 
     Multipliers follow proxsuite's convention H x + g + A^T y + C^T z + z_box = 0."""
@@ -191,12 +195,16 @@ def _solve_active_set(result: QPResult, hessian, gradient, lower_box, upper_box,
     x_new = np.where(at_lower, lower_box, upper_box)
     x_new[free] = 0.0
     n_eq = 0 if eq_matrix is None else eq_matrix.shape[0]
-    blocks, rhs = [], []
+    blocks: list[np.ndarray] = []
+    rhs: list[np.ndarray] = []
     if n_eq:
+        assert eq_matrix is not None and eq_vector is not None  # (narrowing: given together)
         blocks.append(eq_matrix)
         rhs.append(eq_vector)
     in_active = None
     if in_lo is not None:
+        # (narrowing: the active-set masks exist only with the inequality rows)
+        assert in_up is not None and in_matrix is not None and in_lower is not None and in_upper is not None
         in_active = in_lo | in_up
         if in_active.any():
             blocks.append(in_matrix[in_active])
@@ -231,6 +239,7 @@ def _solve_active_set(result: QPResult, hessian, gradient, lower_box, upper_box,
         return None
     z = np.zeros(0)
     if in_matrix is not None and in_matrix.shape[0]:
+        assert in_lower is not None and in_upper is not None and in_lo is not None and in_up is not None
         z = np.zeros(in_matrix.shape[0])
         z[in_active] = mult[n_eq:]
         cx = in_matrix @ x_new

@@ -104,7 +104,7 @@ class PushSpec:
         if self.ramp <= 0.0:
             return 1.0
         x = min(t - t0, t3 - t, self.ramp) / self.ramp
-        return 0.5 - 0.5 * np.cos(np.pi * x)
+        return float(0.5 - 0.5 * np.cos(np.pi * x))
 
     def wrench(self, t: float) -> np.ndarray:
         """External wrench [N, N m] at time t."""
@@ -212,7 +212,7 @@ def _push(raw: Mapping[str, Any] | None) -> PushSpec | None:
     )
 
 
-def _sensing_section(raw: Any) -> dict:
+def _sensing_section(raw: Any) -> dict[str, Any]:
     if raw is None:
         return {}
     if not isinstance(raw, Mapping):

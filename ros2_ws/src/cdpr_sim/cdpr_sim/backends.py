@@ -60,7 +60,7 @@ import threading
 import time
 from abc import ABC, abstractmethod
 from collections import Counter
-from typing import Any, Callable
+from typing import Any, BinaryIO, Callable
 
 import numpy as np
 
@@ -129,7 +129,7 @@ def hello_frame(cables: int, **extra: Any) -> dict[str, Any]:
 
 
 # ---- authentication (protocol v2) -------------------------------------------------------
-def load_token(token_file: str | os.PathLike | None = None) -> bytes:
+def load_token(token_file: str | os.PathLike[str] | None = None) -> bytes:
     """The shared secret: the file `token_file` (or $CDPR_GATEWAY_TOKEN_FILE), else $CDPR_GATEWAY_TOKEN;
     surrounding whitespace stripped. BackendError naming both ways when there is none."""
     path = token_file or os.environ.get(TOKEN_FILE_ENV)
@@ -457,7 +457,7 @@ class SocketBackend(PlantBackend):
             self._sealer, self._opener = sealer, opener
         return sock
 
-    def _handshake_line(self, reader) -> bytes:
+    def _handshake_line(self, reader: BinaryIO) -> bytes:
         line = reader.readline(MAX_FRAME_BYTES + 1)
         if not line:
             raise BackendError(f"socket backend: {self.endpoint} closed the connection during the handshake")

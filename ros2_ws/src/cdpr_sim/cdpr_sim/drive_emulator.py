@@ -27,6 +27,8 @@ import signal
 import socket
 import sys
 import time
+from collections.abc import Sequence
+from typing import Any, TextIO
 from dataclasses import replace
 
 import numpy as np
@@ -43,7 +45,7 @@ from .simulator import Measurement, PlantConfig, PlantSimulator, plant_config_fr
 
 
 class _Client:
-    def __init__(self, sock: socket.socket, address) -> None:
+    def __init__(self, sock: socket.socket, address: tuple[str, int]) -> None:
         self.sock = sock
         self.address = address
         self.buffer = b""
@@ -68,7 +70,7 @@ class DriveEmulator:
     """
 
     def __init__(self, scenario_name: str, host: str = "127.0.0.1", port: int = 0, config: PlantConfig = PlantConfig(),
-                 log=sys.stderr, token: bytes = b"", max_tension_rate: float = 500.0, watchdog_timeout: float = 0.2,
+                 log: TextIO = sys.stderr, token: bytes = b"", max_tension_rate: float = 500.0, watchdog_timeout: float = 0.2,
                  handshake_timeout: float = 2.0, max_pending: int = 4) -> None:
         if not token:
             raise ValueError("drive gateway token is empty")
@@ -102,7 +104,8 @@ class DriveEmulator:
 
     @property
     def address(self) -> tuple[str, int]:
-        return self.server.getsockname()[:2]
+        host, port = self.server.getsockname()[:2]
+        return str(host), int(port)
 
     def stop(self) -> None:
         self.running = False
@@ -141,7 +144,7 @@ class DriveEmulator:
         if self.client is not None:
             self._close(self.client, reason)
 
-    def _send(self, client: _Client, frame: dict, sealed: bool = True) -> None:
+    def _send(self, client: _Client, frame: dict[str, Any], sealed: bool = True) -> None:
         try:
             client.sock.sendall(client.sealer.seal(frame) if sealed and client.sealer else encode_frame(frame))
         except (BlockingIOError, InterruptedError):
@@ -180,6 +183,7 @@ class DriveEmulator:
             self._hello(client, line)
             return
         try:
+            assert client.opener is not None  # (narrowing: set by the greeting)
             frame = client.opener.open(line)
         except AuthenticationError as exc:
             self.counts["replayed" if "replayed" in str(exc) else "unauthenticated"] += 1
@@ -220,7 +224,7 @@ class DriveEmulator:
                                        rate=1.0 / self.period, scenario=self.scenario.name, limits=limits), sealed=False)
         client.greeted, client.sealer, client.opener = True, FrameSealer(s2c), FrameOpener(c2s)
 
-    def _authenticate(self, client: _Client, frame: dict) -> None:
+    def _authenticate(self, client: _Client, frame: dict[str, Any]) -> None:
         if frame.get("type") != "auth":
             self._refuse(client, f"expected an auth frame, got '{frame.get('type')}'")
             return
@@ -251,6 +255,7 @@ class DriveEmulator:
             self.braked = False
             self.applied = self.brake_tensions.copy()
             self._say("command: brakes released")
+        assert self.client is not None  # (narrowing: commands come from the controlling client)
         self.client.commanded = True
 
     def _expire_pending(self) -> None:
@@ -276,7 +281,8 @@ class DriveEmulator:
         limited = np.clip(change, -step, step)
         if not np.array_equal(limited, change):
             self.counts["rate_limited"] += 1
-        return self.applied + limited
+        tensions: np.ndarray = self.applied + limited
+        return tensions
 
     def _measurement(self) -> Measurement:
         meas = self.sim.measure()
@@ -325,7 +331,7 @@ class DriveEmulator:
         self.server.close()
 
 
-def parse_args(argv=None) -> argparse.Namespace:
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="drive_emulator", description=__doc__.split("\n\n")[0])
     parser.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     parser.add_argument("--port", type=int, default=47100, help="TCP port (0 = any free port; default 47100)")
@@ -341,7 +347,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     try:
         config = plant_config_from_dict({"substeps": args.substeps, "winch_time_constant": args.winch_time_constant})

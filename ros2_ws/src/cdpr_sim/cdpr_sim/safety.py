@@ -274,9 +274,9 @@ class SafetyLayer:
         out, limited = rate_limit(self.output, target, self.config.max_tension_rate * dt)
         if limited:
             self.counts["rate_limited_steps"] += 1
-        out = np.clip(out, self.robot.tension_min, self.robot.tension_max)
-        self.output = out
-        return out
+        clipped: np.ndarray = np.clip(out, self.robot.tension_min, self.robot.tension_max)
+        self.output = clipped
+        return clipped
 
     # ---- reporting ----------------------------------------------------------------------
     def _transition(self, now: float, state: str, reason: str) -> None:

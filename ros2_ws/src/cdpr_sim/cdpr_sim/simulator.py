@@ -32,6 +32,9 @@ from cdpr_model.types import angular_velocity, linear_velocity, orientation, pos
 
 from .wrapping import CableGeometry, Cylinder, WrapMemory, advance_wrap, anchor_unit, cable_geometry, obstacle_force
 
+# (cable index i, wrap side, arc [rad], exit point A_i [m], anchor b_i [m]) of a cable wrapped on the obstacle
+WrappedCable = tuple[int, int, float, list[float], list[float]]
+
 
 @dataclass(frozen=True)
 class SensorModel:
@@ -141,7 +144,7 @@ class PlantSimulator:
         self._wrench_map = stacked_wrench_map(self.model.anchors)
         self._exit_point_list = self.model.exit_points.tolist()
         self._anchor_list = self.model.anchors.tolist()
-        self._wrapped_cables: list = []
+        self._wrapped_cables: list[WrappedCable] = []
         self._geometry = self._geometry_at(self.state, 0.0, self.memory)
 
     # ---- geometry ---------------------------------------------------------------------
@@ -187,6 +190,7 @@ class PlantSimulator:
         weights = tensions / row_norms(directions)
         if self._wrapped_cables:  # scalar code: usually one cable, cheaper than numpy glue
             cylinder = self.obstacle_at(t)
+            assert cylinder is not None  # (narrowing: cables wrap only with an obstacle)
             r00, r01, r02, r10, r11, r12, r20, r21, r22 = entries
             px, py, pz = position(state).tolist()
             for i, side, arc, a_pt, (bx, by, bz) in self._wrapped_cables:
@@ -205,7 +209,7 @@ class PlantSimulator:
             wrench[3:] += push[3:] @ rotation
         return body_frame_derivative(model, state, entries, wrench)
 
-    def _wrapped_cable_list(self) -> list:
+    def _wrapped_cable_list(self) -> list[WrappedCable]:
         """(i, side, arc, A_i, b_i) as plain floats for the cables the memory holds wrapped."""
         if self.scenario.obstacle is None:
             return []
@@ -217,7 +221,8 @@ class PlantSimulator:
         lag = self.config.winch_time_constant
         if lag <= 0.0:
             return command
-        return command + (start - command) * math.exp(-elapsed / lag)
+        tensions: np.ndarray = command + (start - command) * math.exp(-elapsed / lag)
+        return tensions
 
     def step(self, tension_command: np.ndarray) -> None:
         """Advance one plant period with the commanded tensions [N] held (zero-order hold)."""
@@ -264,7 +269,7 @@ class PlantSimulator:
         lever = self.model.anchors @ rotation_zyx(orientation(x)).T
         anchor_velocity = anchor_velocities(linear_velocity(x), angular_velocity(x), lever)
         geometry = self._geometry
-        rates = -np.einsum("ij,ij->i", geometry.unit_at_anchor, anchor_velocity)
+        rates: np.ndarray = -np.einsum("ij,ij->i", geometry.unit_at_anchor, anchor_velocity)
         spec = self.scenario.obstacle
         if spec is not None and spec.motion is not None and self.time > spec.motion.start_time and np.any(geometry.wrapped):
             velocity = spec.motion.direction * spec.motion.speed

@@ -210,7 +210,7 @@ class CableGeometry:
     arc: np.ndarray
 
 
-def _memory(side: list, arc: list) -> WrapMemory:
+def _memory(side: list[int], arc: list[float]) -> WrapMemory:
     """Build a :class:`WrapMemory` from validated Python lists without re-validation (fast)."""
     side_arr = np.array(side, dtype=np.int64)
     arc_arr = np.array(arc, dtype=float)
@@ -528,7 +528,8 @@ def obstacle_force(geometry: CableGeometry, A: np.ndarray, B: np.ndarray,
     to_b = B - geometry.point_d[wrapped]
     u = (to_a / np.linalg.norm(to_a, axis=1)[:, None]
          + to_b / np.linalg.norm(to_b, axis=1)[:, None])
-    return tau @ u
+    wrench: np.ndarray = tau @ u
+    return wrench
 
 
 def wrapped_path(A_i: np.ndarray, B_i: np.ndarray, cylinder: Optional[Cylinder], side: int,
