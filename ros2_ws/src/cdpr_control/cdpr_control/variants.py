@@ -19,12 +19,11 @@ import numpy as np
 from scipy.optimize import brentq
 
 from cdpr_model.description import RobotDescription
-from cdpr_model.qp import QPSettings
 
 from .clf import OUTPUT_DIM, ResClf
 from .controllers import (
-    ClfQpController, ClfQpGains, ControlConfig, ControlConfigError, ControllerFactory, ControlOutput, PidController,
-    PidGains, euler_rates,
+    ClfQpController, ClfQpGains, ControlConfig, ControlConfigError, ControlOutput, PidController, PidGains,
+    euler_rates,
 )
 from .gains import EffectiveGains, clf_effective_gains
 
@@ -155,7 +154,7 @@ class DisturbanceObserverClfQp(ClfQpController):
     """
 
     def __init__(self, name: str, description: RobotDescription, gains: ClfQpGains, care_q: float, care_r: float,
-                 qp_settings: QPSettings, bandwidth: float) -> None:
+                 qp_settings, bandwidth: float) -> None:
         super().__init__(name, description, gains, care_q, care_r, qp_settings)
         self.observer = AccelerationDisturbanceObserver(bandwidth)
 
@@ -163,7 +162,7 @@ class DisturbanceObserverClfQp(ClfQpController):
         super().reset()
         self.observer.reset()
 
-    def compute(self, t: float, state: np.ndarray, bounds: tuple[np.ndarray, np.ndarray], y_d: np.ndarray, yd_dot: np.ndarray, yd_ddot: np.ndarray,
+    def compute(self, t: float, state: np.ndarray, bounds, y_d: np.ndarray, yd_dot: np.ndarray, yd_ddot: np.ndarray,
                 W: np.ndarray, F_p: np.ndarray, G_p: np.ndarray, y_dot: np.ndarray | None = None) -> ControlOutput:
         y_dot = euler_rates(state) if y_dot is None else y_dot
         estimate = self.observer.update(t, y_dot)
@@ -192,7 +191,7 @@ def make_res_iss_clf_qp_do(description: RobotDescription, config: ControlConfig)
 
 
 # name -> factory(description, config); controllers.make_controller dispatches here for these names
-VARIANT_FACTORIES: dict[str, ControllerFactory] = {
+VARIANT_FACTORIES = {
     "pid_matched": make_pid_matched,
     "clf_qp_matched": make_clf_qp_matched,
     "res_iss_clf_qp_do": make_res_iss_clf_qp_do,
