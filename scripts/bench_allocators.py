@@ -46,19 +46,19 @@ Usage: scripts/bench_allocators.py [--repeat N] [--json PATH]
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import figure, load_average, print_table, reference_ticks, stats, this_command, write_raw  # noqa: E402
+from bench_common import figure, load_average, print_table, reference_ticks, stats, this_command, write_raw
 
-from cdpr_control.controllers import load_control_config  # noqa: E402
-from cdpr_model.qp import STATUS_SOLVED, solve_box_qp  # noqa: E402
+from cdpr_control.controllers import load_control_config
+from cdpr_model.qp import STATUS_SOLVED, solve_box_qp
 
 Solver = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], "np.ndarray | None"]
 FEAS_TOL = 1e-6  # [N, N m] wrench residual / bound violation counted as feasible

@@ -26,13 +26,13 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import figure, load_average, print_table, reference_ticks, stats, this_command, write_raw  # noqa: E402
+from bench_common import figure, load_average, print_table, reference_ticks, stats, this_command, write_raw
 
-from cdpr_control.allocator import TensionAllocator  # noqa: E402
-from cdpr_control.controllers import CONTROLLER_NAMES, control_tick, load_control_config, make_controller  # noqa: E402
-from cdpr_control.trajectory import Trajectory  # noqa: E402
-from cdpr_model.dynamics import output_dynamics  # noqa: E402
-from cdpr_model.kinematics import straight_wrench_matrix  # noqa: E402
+from cdpr_control.allocator import TensionAllocator
+from cdpr_control.controllers import CONTROLLER_NAMES, control_tick, load_control_config, make_controller
+from cdpr_control.trajectory import Trajectory
+from cdpr_model.dynamics import output_dynamics
+from cdpr_model.kinematics import straight_wrench_matrix
 
 TARGET_P99_S = 0.5e-3
 

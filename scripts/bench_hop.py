@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import NS_PER_S, figure, load_average, print_table, this_command, write_raw  # noqa: E402
+from bench_common import NS_PER_S, figure, load_average, print_table, this_command, write_raw
 
 PING, PONG = "/hop/ping", "/hop/pong"
 

@@ -24,13 +24,13 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import load_average, reference_ticks, stats, write_raw  # noqa: E402
+from bench_common import load_average, reference_ticks, stats, write_raw
 
-from cdpr_control.controllers import load_control_config  # noqa: E402
-from cdpr_model.dynamics import body_frame_derivative  # noqa: E402
-from cdpr_model.feasibility import hold_wrench, lowest_feasible_upper_bound  # noqa: E402
-from cdpr_model.kinematics import cross3, rotation_zyx, rotation_zyx_entries, straight_wrench_matrix  # noqa: E402
-from cdpr_model.qp import solve_box_qp  # noqa: E402
+from cdpr_control.controllers import load_control_config
+from cdpr_model.dynamics import body_frame_derivative
+from cdpr_model.feasibility import hold_wrench, lowest_feasible_upper_bound
+from cdpr_model.kinematics import cross3, rotation_zyx, rotation_zyx_entries, straight_wrench_matrix
+from cdpr_model.qp import solve_box_qp
 
 
 def timed(fn, args_list, repeat: int) -> np.ndarray:

@@ -28,10 +28,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import figure, load_average, print_table, stats, this_command, write_raw  # noqa: E402
+from bench_common import figure, load_average, print_table, stats, this_command, write_raw
 
-from cdpr_bringup.evaluation.closed_loop import ClosedLoop  # noqa: E402
-from cdpr_model.scenario import load_scenario  # noqa: E402
+from cdpr_bringup.evaluation.closed_loop import ClosedLoop
+from cdpr_model.scenario import load_scenario
 
 TARGET_STEP_MEDIAN_S = 100e-6
 TARGET_RTF = 20.0

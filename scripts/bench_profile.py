@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import ROOT, load_average, reference_ticks, write_raw  # noqa: E402
+from bench_common import ROOT, load_average, reference_ticks, write_raw
 
 PROFILES = ROOT / "bench" / "profiles"
 TOP = 15
@@ -177,7 +177,6 @@ def _wait_for(predicate, timeout: float, step: float = 0.05) -> bool:
 
 def stack_profile(mode: str, base: Path, seconds: int, delay: float, rate: int = 100) -> dict:
     import psutil
-
     from bench_stack import NODES, cdpr_run_command, log_times, private_domain
 
     private_domain()

@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import ROOT, fmt_seconds, machine  # noqa: E402
+from bench_common import ROOT, fmt_seconds, machine
 
 ORDER = ["hop_s", "control_tick_s",
          "allocator_solve_s", "plant_step_s", "rtf_inprocess", "rtf_lockstep", "loop_latency_s",

@@ -51,8 +51,16 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import (  # noqa: E402
-    NS_PER_S, ROOT, figure, load_average, print_table, reserve_domain, stats, this_command, write_raw,
+from bench_common import (
+    NS_PER_S,
+    ROOT,
+    figure,
+    load_average,
+    print_table,
+    reserve_domain,
+    stats,
+    this_command,
+    write_raw,
 )
 
 NODES = ("recorder", "collision_detector", "tension_manager", "controller", "allocator", "plant")
@@ -110,7 +118,7 @@ class NodeSampler(threading.Thread):
         self.pids: dict[str, int] = {}
         self.stop_event = threading.Event()
 
-    def _discover(self) -> dict[str, "object"]:
+    def _discover(self) -> dict[str, object]:
         import psutil
 
         procs = {}
@@ -320,7 +328,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                                target=">= 3", check=("median", ">=", TARGET_RTF_LOCKSTEP), command=cmd_text, load=load,
                                notes=(f"{args.lockstep} runs; stepping wall "
                                       + ", ".join(f"{r_['stepping_wall_s']:.2f}" for r_ in raw["lockstep"]) + " s; start-up "
-                                      f"(command start -> peers matched) "
+                                      "(command start -> peers matched) "
                                       + ", ".join(f"{r_['startup_s']:.2f}" for r_ in raw["lockstep"]) + f" s; bench: {command}"),
                                extra={"cpu_fraction_per_node_during_stepping": {
                                    k: [u[k]["cpu_fraction"] for u in lock_usage if k in u] for k in lock_usage[0]}}))

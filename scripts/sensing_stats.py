@@ -17,6 +17,7 @@ import math
 import sys
 
 import numpy as np
+
 from cdpr_bringup.evaluation.closed_loop import ClosedLoop
 from cdpr_bringup.evaluation.sensed_loop import signature_config_for
 from cdpr_collision.detector import KIND_CABLE

@@ -13,15 +13,22 @@ from contextlib import contextmanager
 
 import numpy as np
 import pytest
+from ros_harness import node_command, processes, ros_peer, spin_until
 
 from cdpr_model.scenario import load_scenario
 from cdpr_sim.backends import (
-    BackendError, ProtocolError, SimBackend, SocketBackend, command_frame, command_from_frame, decode_frame,
-    encode_frame, measurement_frame, measurement_from_frame,
+    BackendError,
+    ProtocolError,
+    SimBackend,
+    SocketBackend,
+    command_frame,
+    command_from_frame,
+    decode_frame,
+    encode_frame,
+    measurement_frame,
+    measurement_from_frame,
 )
 from cdpr_sim.simulator import PlantSimulator
-
-from ros_harness import node_command, processes, ros_peer, spin_until
 
 HOLD = PlantSimulator(load_scenario("free")).hold_tensions()
 
@@ -131,9 +138,8 @@ def test_connection_loss_is_detected_reported_and_the_backend_reconnects():
 
 @pytest.mark.ros
 def test_socket_backend_refuses_a_gateway_with_another_cable_count_and_a_missing_gateway():
-    with emulator() as (_proc, port):
-        with pytest.raises(BackendError, match="cable count"):
-            SocketBackend(7, port=port, connect_timeout=2.0).start()
+    with emulator() as (_proc, port), pytest.raises(BackendError, match="cable count"):
+        SocketBackend(7, port=port, connect_timeout=2.0).start()
     with pytest.raises(BackendError, match=f"127.0.0.1:{port}"):
         SocketBackend(8, port=port, connect_timeout=0.5).start()
 
@@ -153,11 +159,12 @@ def test_sim_backend_steps_like_the_simulator():
 
 @pytest.mark.ros
 def test_plant_node_with_the_socket_backend_publishes_state_at_100_hz_and_reports_a_lost_gateway():
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from sensor_msgs.msg import JointState
+
     from cdpr_common.messages import stamp_to_ns, tensions_to_msg
     from cdpr_common.node import publisher_qos, subscriber_qos
     from cdpr_msgs.msg import CableTensions, PlatformState
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-    from sensor_msgs.msg import JointState
 
     with emulator() as (emu, port):
         params = {"scenario": "free", "mode": "realtime", "backend": "socket", "socket.port": port, "stop_at_end": False}

@@ -11,12 +11,11 @@ from pathlib import Path
 
 import pytest
 import yaml
+from ros_harness import node_command
 
 from cdpr_control.controllers import bundled_control_config
 from cdpr_model.description import bundled_config
 from cdpr_model.scenario import scenario_path
-
-from ros_harness import node_command
 
 pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
 

@@ -27,14 +27,14 @@ TALKER = str(HERE / "helpers" / "bag_talker.py")
 PY = sys.executable
 
 rclpy = pytest.importorskip("rclpy")
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
-from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
-from rosbags.rosbag2 import Reader  # noqa: E402
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.rosbag2 import Reader
+from std_msgs.msg import String
 
-from cdpr_bringup.tools.bagio import BagWriter, bag_info, read_bag, reindex_bag  # noqa: E402
-from cdpr_bringup.tools.topic_tools import rate_statistics  # noqa: E402
-from cdpr_msgs.msg import CableTensions, PlatformState  # noqa: E402
-from std_msgs.msg import String  # noqa: E402
+from cdpr_bringup.tools.bagio import BagWriter, bag_info, read_bag, reindex_bag
+from cdpr_bringup.tools.topic_tools import rate_statistics
+from cdpr_msgs.msg import CableTensions, PlatformState
 
 STATE, TENSION, CHATTER = "/cdpr/state", "/cdpr/tension_cmd", "/talker/chatter"
 TYPES = {STATE: "cdpr_msgs/msg/PlatformState", TENSION: "cdpr_msgs/msg/CableTensions", CHATTER: "std_msgs/msg/String"}

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+
 from cdpr_bringup.campaign.execute import run_campaign
 from cdpr_bringup.campaign.sampling import STATUS_OK, draw_sample, sample_rng
 from cdpr_bringup.campaign.spec import spec_from_dict

@@ -19,11 +19,24 @@ import yaml
 from scipy.optimize import linprog
 
 from cdpr_collision.bounds import (
-    NOMINAL, REDUCED, REDUCING, RESTORING, ManagerConfig, TensionBoundManager, smoothstep,
+    NOMINAL,
+    REDUCED,
+    REDUCING,
+    RESTORING,
+    ManagerConfig,
+    TensionBoundManager,
+    smoothstep,
 )
 from cdpr_collision.detector import (
-    KIND_CABLE, KIND_NONE, KIND_PAYLOAD, KIND_PLATFORM, CollisionConfigError, CollisionDetector,
-    DetectionOutput, DetectorConfig, InvalidInput,
+    KIND_CABLE,
+    KIND_NONE,
+    KIND_PAYLOAD,
+    KIND_PLATFORM,
+    CollisionConfigError,
+    CollisionDetector,
+    DetectionOutput,
+    DetectorConfig,
+    InvalidInput,
 )
 from cdpr_model.scenario import load_scenario
 from cdpr_model.timebase import seconds_to_ns as ns

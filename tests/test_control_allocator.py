@@ -10,7 +10,10 @@ from scipy.optimize import lsq_linear, minimize
 
 import cdpr_model.distribution as distribution_module
 from cdpr_control.allocator import (
-    ALLOCATION_CLIPPED, ALLOCATION_EXACT, ALLOCATION_LEAST_SQUARES, TensionAllocator,
+    ALLOCATION_CLIPPED,
+    ALLOCATION_EXACT,
+    ALLOCATION_LEAST_SQUARES,
+    TensionAllocator,
 )
 from cdpr_model.feasibility import hold_wrench
 from cdpr_model.kinematics import straight_wrench_matrix

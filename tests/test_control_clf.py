@@ -12,13 +12,25 @@ import yaml
 import cdpr_control.controllers as controllers
 from cdpr_control.clf import ResClf, care_residual, care_solution, chain_matrices
 from cdpr_control.controllers import (
-    QP_INFEASIBLE, QP_MAX_ITER, QP_NOT_RUN, QP_SOLVED, ControlConfigError, control_config_from_dict,
-    controller_step, inverse_output_dynamics, load_control_config, make_controller,
+    QP_INFEASIBLE,
+    QP_MAX_ITER,
+    QP_NOT_RUN,
+    QP_SOLVED,
+    ControlConfigError,
+    control_config_from_dict,
+    controller_step,
+    inverse_output_dynamics,
+    load_control_config,
+    make_controller,
 )
 from cdpr_control.trajectory import Trajectory, minimum_jerk_profile
 from cdpr_model.dynamics import platform_acceleration, world_inertia
 from cdpr_model.kinematics import (
-    euler_rate_to_omega, omega_to_euler_rate, omega_to_euler_rate_derivative, rotation_zyx, straight_wrench_matrix,
+    euler_rate_to_omega,
+    omega_to_euler_rate,
+    omega_to_euler_rate_derivative,
+    rotation_zyx,
+    straight_wrench_matrix,
 )
 from cdpr_model.qp import STATUS_MAX_ITER, QPSettings
 from cdpr_model.scenario import load_scenario
@@ -65,7 +77,7 @@ def test_lyapunov_terms_match_finite_differences_along_the_linear_chain():
             v = lambda s: float((eta + s * drift) @ p_eps @ (eta + s * drift))  # noqa: E731
             dv = (v(h) - v(-h)) / (2 * h)
             assert terms.lf + terms.lg @ mu == pytest.approx(dv, rel=1e-6, abs=1e-9)
-            dv0 = (v_mu0 := lambda s: float((eta + s * f @ eta) @ p_eps @ (eta + s * f @ eta)))(h) - v_mu0(-h)  # noqa: E731
+            dv0 = (v_mu0 := lambda s: float((eta + s * f @ eta) @ p_eps @ (eta + s * f @ eta)))(h) - v_mu0(-h)
             assert terms.lf == pytest.approx(dv0 / (2 * h), rel=1e-6, abs=1e-9)
             for j in range(6):  # L_GV column by column: dV/dt per unit mu_j
                 unit = np.zeros(6)

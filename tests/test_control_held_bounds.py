@@ -5,7 +5,7 @@ every controller; matched PID vs paper PID on `free`; the disturbance-observer g
 from __future__ import annotations
 
 from dataclasses import replace
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import pytest
@@ -60,7 +60,7 @@ def test_held_bound_closed_form():
         assert np.all(held[k] <= upper[k:k + 3].min(axis=0) + 1e-12)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _reference_run(name: str, bandwidth: float | None = None, noise: float = 0.0) -> dict:
     """Managed in-process run on `reference`; noise scales the sensor noise of 0.1 mm / 0.1 mrad on
     the pose and 1 mm/s / 1 mrad/s on the twist (seeded)."""

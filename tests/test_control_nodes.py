@@ -11,6 +11,9 @@ import subprocess
 
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
+from ros_harness import node_command, processes, ros_peer, spin_until
 
 from cdpr_common.messages import bounds_to_msg, stamp_to_ns, state_to_msg, wrench_from_msg, wrench_stamped_to_msg
 from cdpr_common.node import publisher_qos, subscriber_qos
@@ -19,10 +22,6 @@ from cdpr_control.controllers import controller_step, load_control_config, make_
 from cdpr_control.trajectory import Trajectory
 from cdpr_model.scenario import load_scenario
 from cdpr_msgs.msg import CableTensions, ControllerStatus, PlatformReference, PlatformState, TensionBounds
-from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import WrenchStamped
-
-from ros_harness import node_command, processes, ros_peer, spin_until
 
 pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
 

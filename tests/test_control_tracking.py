@@ -17,7 +17,12 @@ from cdpr_control.allocator import TensionAllocator
 from cdpr_control.controllers import QP_SOLVED, TickResult, control_tick, load_control_config, make_controller
 from cdpr_control.trajectory import Trajectory
 from cdpr_model.dynamics import platform_acceleration, state_derivative
-from cdpr_model.kinematics import omega_to_euler_rate, omega_to_euler_rate_derivative, rotation_zyx, straight_wrench_matrix
+from cdpr_model.kinematics import (
+    omega_to_euler_rate,
+    omega_to_euler_rate_derivative,
+    rotation_zyx,
+    straight_wrench_matrix,
+)
 from cdpr_model.scenario import load_scenario
 
 SCENARIO = load_scenario("free")

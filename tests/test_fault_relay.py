@@ -31,16 +31,15 @@ import pytest
 import yaml
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
+from ros_harness import processes, ros_peer, spin_until
 
 from cdpr_bringup.orchestration.fault_relay import FaultInjector, FaultLevels
 from cdpr_common.node import ConfigError
 from cdpr_model.description import bundled_config
 from cdpr_model.scenario import scenario_path
 
-from ros_harness import processes, ros_peer, spin_until
-
 sys.path.insert(0, str(Path(__file__).resolve().parent / "helpers"))
-from realtime_stack import Monitor, graph_ready, plant_command, relay_command, stack_commands  # noqa: E402
+from realtime_stack import Monitor, graph_ready, plant_command, relay_command, stack_commands
 
 
 # ---- the injector (pure) -----------------------------------------------------------------------

@@ -11,7 +11,6 @@ import sys
 import time
 
 import pytest
-
 from ros_harness import node_command, processes
 
 websockets = pytest.importorskip("websockets")
@@ -50,7 +49,7 @@ async def collect(url: str, timeout: float, want_messages: int = 20) -> tuple[di
         while time.monotonic() < deadline and min(len(v) for v in payloads.values()) < want_messages:
             try:
                 frame = await asyncio.wait_for(ws.recv(), timeout=1.0)
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 continue
             if isinstance(frame, str):
                 msg = json.loads(frame)

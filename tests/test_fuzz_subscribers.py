@@ -20,24 +20,37 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from ros_harness import node_command, processes, ros_peer, spin_until
+from sensor_msgs.msg import JointState
 
-from builtin_interfaces.msg import Time
 from cdpr_common.messages import (
-    MAX_RESIDUAL_ABS, MAX_STATE_ABS, MAX_TENSION_ABS, MAX_WRENCH_ABS, bounds_to_msg, ns_to_stamp, state_to_msg, tensions_to_msg,
+    MAX_RESIDUAL_ABS,
+    MAX_STATE_ABS,
+    MAX_TENSION_ABS,
+    MAX_WRENCH_ABS,
+    bounds_to_msg,
+    ns_to_stamp,
+    state_to_msg,
+    tensions_to_msg,
     wrench_stamped_to_msg,
 )
 from cdpr_common.node import publisher_qos
 from cdpr_model.feasibility import hold_wrench
 from cdpr_model.scenario import load_scenario
-from cdpr_msgs.msg import CableTensions, CollisionEvent, ControllerStatus, PlatformReference, PlatformState, TensionBounds
-from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import WrenchStamped
-from sensor_msgs.msg import JointState
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-from ros_harness import node_command, processes, ros_peer, spin_until
+from cdpr_msgs.msg import (
+    CableTensions,
+    CollisionEvent,
+    ControllerStatus,
+    PlatformReference,
+    PlatformState,
+    TensionBounds,
+)
 
 pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
 

@@ -11,19 +11,27 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
+from test_backends import HOLD, emulator, wait_for
 
 from cdpr_model.scenario import load_scenario
 from cdpr_sim.backends import (
-    BackendError, FrameOpener, FrameSealer, SocketBackend, check_hello, check_server_proof, command_frame,
-    decode_frame, encode_frame, hello_frame, measurement_from_frame, new_nonce, session_keys,
+    BackendError,
+    FrameOpener,
+    FrameSealer,
+    SocketBackend,
+    check_hello,
+    check_server_proof,
+    command_frame,
+    decode_frame,
+    encode_frame,
+    hello_frame,
+    measurement_from_frame,
+    new_nonce,
+    session_keys,
 )
-from cdpr_sim.simulator import PlantSimulator
-
-from test_backends import HOLD, emulator, wait_for
 
 TOKEN = os.environ["CDPR_GATEWAY_TOKEN"].encode()
 ROBOT = load_scenario("free").robot

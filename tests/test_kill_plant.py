@@ -8,7 +8,6 @@ resume.
 """
 from __future__ import annotations
 
-import pytest
 import os
 import re
 import signal
@@ -17,12 +16,12 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
-
 from ros_harness import processes, ros_peer, spin_until
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "helpers"))
-from realtime_stack import Monitor, graph_ready, plant_command, stack_commands  # noqa: E402
+from realtime_stack import Monitor, graph_ready, plant_command, stack_commands
 
 pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
 

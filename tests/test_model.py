@@ -15,8 +15,14 @@ from cdpr_model.description import DescriptionError, description_from_dict, load
 from cdpr_model.dynamics import output_dynamics, state_derivative
 from cdpr_model.feasibility import hold_wrench, lowest_feasible_upper_bound, wrench_feasibility
 from cdpr_model.kinematics import (
-    euler_rate_to_omega, euler_to_quaternion, omega_to_euler_rate, omega_to_euler_rate_derivative,
-    quaternion_to_euler, rotation_zyx, stacked_wrench_map, straight_wrench_matrix,
+    euler_rate_to_omega,
+    euler_to_quaternion,
+    omega_to_euler_rate,
+    omega_to_euler_rate_derivative,
+    quaternion_to_euler,
+    rotation_zyx,
+    stacked_wrench_map,
+    straight_wrench_matrix,
 )
 from cdpr_model.qp import solve_box_qp
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -15,8 +14,8 @@ from cdpr_control.goals import GoalRejected, PoseSegment, validate_move_goal
 from cdpr_model.scenario import load_scenario
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent / "helpers"))
-from realtime_stack import Monitor, graph_ready, plant_command, stack_commands  # noqa: E402
-from ros_harness import processes, ros_peer, spin_until  # noqa: E402
+from realtime_stack import Monitor, graph_ready, plant_command, stack_commands
+from ros_harness import processes, ros_peer, spin_until
 
 SCENARIO = load_scenario("free")
 START = np.r_[SCENARIO.start_position, 0.0, 0.0, 0.0]
@@ -91,7 +90,7 @@ def test_move_to_goals_on_a_realtime_stack(tmp_path):
         assert handle.accepted
         result = _wait(executor, handle.get_result_async(), 60, procs)
         assert result.status == GoalStatus.STATUS_SUCCEEDED and result.result.reached
-        assert feedback and 0 <= min(f.feedback.progress for f in feedback) and max(f.feedback.progress for f in feedback) == 1.0
+        assert feedback and min(f.feedback.progress for f in feedback) >= 0 and max(f.feedback.progress for f in feedback) == 1.0
         last_ref = max(monitor.references)
         assert np.allclose(monitor.references[last_ref], target[0:3], atol=1e-9)
         t_done = max(monitor.states)

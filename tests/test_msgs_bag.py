@@ -18,15 +18,23 @@ import yaml
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE / "helpers"))
 
-from msg_samples import MSG_DIR, cdpr_type_names, compare, load_class, msg_constants, sample  # noqa: E402
+from msg_samples import MSG_DIR, cdpr_type_names, compare, load_class, msg_constants, sample
 
 pytest.importorskip("rclpy")
-from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
-from rosbags.rosbag2 import Reader  # noqa: E402
-from rosbags.typesys import Stores, get_typestore  # noqa: E402
+from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
 
-from cdpr_bringup.tools.bagio import (BagWriter, bag_connections, bag_info, make_typestore, msg_directory,  # noqa: E402
-                                read_bag, read_messages, register_msg_files)
+from cdpr_bringup.tools.bagio import (
+    BagWriter,
+    bag_connections,
+    bag_info,
+    make_typestore,
+    msg_directory,
+    read_bag,
+    read_messages,
+    register_msg_files,
+)
 
 
 def topic_of(msgtype: str) -> str:

@@ -19,10 +19,10 @@ import pytest
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE / "helpers"))
 
-from msg_samples import cdpr_type_names, compare, leaves, load_class, msg_constants, sample  # noqa: E402
+from msg_samples import cdpr_type_names, compare, leaves, load_class, msg_constants, sample
 
 rclpy = pytest.importorskip("rclpy")
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                  durability=DurabilityPolicy.TRANSIENT_LOCAL)

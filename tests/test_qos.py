@@ -10,7 +10,6 @@ import time
 
 import numpy as np
 import yaml
-
 from ros_harness import node_command, processes, ros_peer, spin_until
 
 NS = 1_000_000_000
@@ -93,7 +92,7 @@ def test_bag_records_offered_qos_and_play_restores_it(tmp_path):
 
     from cdpr_common.messages import state_to_msg
     from cdpr_common.node import publisher_qos
-    from cdpr_msgs.msg import TensionBounds, PlatformState
+    from cdpr_msgs.msg import PlatformState, TensionBounds
 
     bag = tmp_path / "qos_bag"
     recorder = node_command("cdpr_bringup.orchestration.recorder_node", {"output": str(bag), "mode": "realtime",

@@ -27,14 +27,20 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE / "helpers"))
 
 pytest.importorskip("rclpy")
-from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+from make_run import make_run
+from rclpy.serialization import deserialize_message, serialize_message
 
-from make_run import make_run  # noqa: E402
-
-from cdpr_bringup.tools.bagio import BagWriter, read_bag  # noqa: E402
-from cdpr_bringup.evaluation.metrics import (LABEL_KEYS, METRIC_KEYS, METRICS, compute_run_metrics, load_run,  # noqa: E402
-                                  SETTLING_BAND_MM, OSCILLATION_WINDOW_S)
-from cdpr_bringup.evaluation.report import FIGURES, ReportError, build_report  # noqa: E402
+from cdpr_bringup.evaluation.metrics import (
+    LABEL_KEYS,
+    METRIC_KEYS,
+    METRICS,
+    OSCILLATION_WINDOW_S,
+    SETTLING_BAND_MM,
+    compute_run_metrics,
+    load_run,
+)
+from cdpr_bringup.evaluation.report import FIGURES, ReportError, build_report
+from cdpr_bringup.tools.bagio import BagWriter, read_bag
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 NS = 1_000_000_000

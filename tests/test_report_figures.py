@@ -12,9 +12,9 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE / "helpers"))
 pytest.importorskip("rclpy")
 
-from make_run import make_run  # noqa: E402
+from make_run import make_run
 
-from cdpr_bringup.evaluation.report import FIGURES, bound_inset_window, fig_upper_bound, load_runs, build_report  # noqa: E402
+from cdpr_bringup.evaluation.report import FIGURES, bound_inset_window, build_report, fig_upper_bound, load_runs
 
 
 def test_inset_window_of_a_synthetic_release():

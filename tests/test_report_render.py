@@ -11,9 +11,9 @@ import pytest
 from matplotlib import image
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "helpers"))
-from make_run import make_run  # noqa: E402
+from make_run import make_run
 
-from cdpr_bringup.evaluation.report import build_report  # noqa: E402
+from cdpr_bringup.evaluation.report import build_report
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 

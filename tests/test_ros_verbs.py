@@ -10,7 +10,6 @@ import time
 
 import numpy as np
 import pytest
-
 from ros_harness import node_command, processes, ros_peer, spin_until
 
 SHARED_MACHINE = ["--reaction-margin", "0.02"]

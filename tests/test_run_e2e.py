@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cdpr_bringup.tools.bagio import read_bag, read_messages
 from cdpr_bringup.evaluation.closed_loop import ClosedLoop
+from cdpr_bringup.tools.bagio import read_bag, read_messages
 from cdpr_model.scenario import load_scenario
 
 pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
@@ -68,6 +68,7 @@ def test_two_lockstep_runs_are_identical(runs):
     """Decoded messages and log times are equal (rclpy does not zero CDR padding bytes, so the
     raw bytes are not compared)."""
     from rclpy.serialization import deserialize_message
+
     from cdpr_bringup.tools.topic_tools import message_class
 
     def decoded(bag, topic):
@@ -96,9 +97,10 @@ def test_in_process_closed_loop_gives_the_same_numbers(runs):
 def test_recorded_states_replayed_into_a_fresh_controller_reproduce_wrench_cmd(runs, tmp_path):
     """Play state + tension_bounds (+ /clock) from the bag into a new controller process; its
     wrench_cmd must equal the recorded one bit for bit."""
-    from ros_harness import node_command, processes, ros_peer, spin_until
-    from cdpr_common.node import subscriber_qos
     from geometry_msgs.msg import WrenchStamped
+    from ros_harness import node_command, processes, ros_peer, spin_until
+
+    from cdpr_common.node import subscriber_qos
 
     recorded = {}
     for _tp, _y, _t, raw in read_bag(runs[0] / "bag", ["/cdpr/wrench_cmd"]):
@@ -127,6 +129,7 @@ def test_recorded_states_replayed_into_a_fresh_controller_reproduce_wrench_cmd(r
 
 def test_sigint_mid_run_leaves_a_readable_bag_and_no_stray_processes(tmp_path):
     from ros_harness import ros_peer, spin_until
+
     from cdpr_common.node import subscriber_qos
     from cdpr_msgs.msg import PlatformState
 

@@ -10,7 +10,14 @@ import pytest
 
 from cdpr_model.scenario import load_scenario
 from cdpr_sim.safety import (
-    ESTOP, NORMAL, SAFE_HOLD, SafetyConfig, SafetyLayer, orientation_error, rate_limit, safe_hold_tensions,
+    ESTOP,
+    NORMAL,
+    SAFE_HOLD,
+    SafetyConfig,
+    SafetyLayer,
+    orientation_error,
+    rate_limit,
+    safe_hold_tensions,
 )
 from cdpr_sim.simulator import PlantSimulator, initial_state
 

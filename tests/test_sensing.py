@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+
 from cdpr_collision.estimation import EstimatorInputError, StateEstimator, forward_kinematics
 from cdpr_collision.signature import encoder_signatures, signature_cosines
 from cdpr_control.trajectory import Trajectory

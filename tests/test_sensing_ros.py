@@ -9,8 +9,9 @@ import sys
 
 import numpy as np
 import pytest
-from cdpr_bringup.tools.bagio import read_bag, read_messages
+
 from cdpr_bringup.evaluation.closed_loop import ClosedLoop
+from cdpr_bringup.tools.bagio import read_bag, read_messages
 from cdpr_model.scenario import load_scenario
 from cdpr_sim.sensing import sensing_config_from_dict
 

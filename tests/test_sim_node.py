@@ -5,18 +5,17 @@ import subprocess
 
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from ros_harness import node_command, processes, ros_peer, spin_until
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from visualization_msgs.msg import MarkerArray
 
 from cdpr_common.messages import stamp_to_ns, tensions_to_msg
 from cdpr_common.node import publisher_qos, subscriber_qos
 from cdpr_model.scenario import load_scenario
 from cdpr_msgs.msg import CableTensions, PlatformState, WrapState
 from cdpr_sim.simulator import PlantSimulator
-from diagnostic_msgs.msg import DiagnosticArray
-from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
-from visualization_msgs.msg import MarkerArray
-
-from ros_harness import node_command, processes, spin_until, ros_peer
 
 pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
 

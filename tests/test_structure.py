@@ -11,7 +11,11 @@ import yaml
 
 from cdpr_common import topics
 from cdpr_control.controllers import (
-    CONTROLLER_NAMES, CONTROLLERS, ControlConfigError, load_control_config, make_controller,
+    CONTROLLER_NAMES,
+    CONTROLLERS,
+    ControlConfigError,
+    load_control_config,
+    make_controller,
 )
 from cdpr_model import types
 from cdpr_model.description import DescriptionError
@@ -29,11 +33,11 @@ def msg_constants(name: str) -> dict[str, int]:
 
 def test_message_constants_equal_the_msg_definitions():
     kinds = msg_constants("CollisionEvent")
-    assert (topics.KIND_NONE, topics.KIND_CABLE, topics.KIND_PLATFORM, topics.KIND_PAYLOAD) == (
-        kinds["NONE"], kinds["CABLE"], kinds["PLATFORM"], kinds["PAYLOAD"])
+    assert (
+        kinds["NONE"], kinds["CABLE"], kinds["PLATFORM"], kinds["PAYLOAD"]) == (topics.KIND_NONE, topics.KIND_CABLE, topics.KIND_PLATFORM, topics.KIND_PAYLOAD)
     phases = msg_constants("TensionBounds")
-    assert (topics.NOMINAL, topics.REDUCING, topics.REDUCED, topics.RESTORING) == (
-        phases["NOMINAL"], phases["REDUCING"], phases["REDUCED"], phases["RESTORING"])
+    assert (
+        phases["NOMINAL"], phases["REDUCING"], phases["REDUCED"], phases["RESTORING"]) == (topics.NOMINAL, topics.REDUCING, topics.REDUCED, topics.RESTORING)
     status = msg_constants("ControllerStatus")
     assert {k: getattr(topics, k) for k in status} == status
 
@@ -54,7 +58,7 @@ def test_time_base_is_integer_and_exact():
 def test_every_registered_controller_is_built_under_its_name():
     robot = load_scenario("free").robot
     config = load_control_config(None)
-    assert CONTROLLER_NAMES == tuple(CONTROLLERS) and CONTROLLER_NAMES[0] == "res_iss_clf_qp"
+    assert tuple(CONTROLLERS) == CONTROLLER_NAMES and CONTROLLER_NAMES[0] == "res_iss_clf_qp"
     for name in CONTROLLER_NAMES:
         assert make_controller(name, robot, config).name == name
     with pytest.raises(ControlConfigError, match="must be one of res_iss_clf_qp"):

@@ -28,7 +28,7 @@ import pytest
 from cdpr_bringup.tools.bagio import read_messages
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "helpers"))
-from realtime_stack import plant_command, ros_command, stack_commands  # noqa: E402
+from realtime_stack import plant_command, ros_command, stack_commands
 
 pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
 

@@ -28,13 +28,12 @@ import time
 
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from ros_harness import node_command, processes, ros_peer, spin_until
 
 from cdpr_common.messages import stamp_to_ns, state_from_msg
 from cdpr_common.node import subscriber_qos
 from cdpr_msgs.msg import CableTensions, PlatformReference, PlatformState
-from diagnostic_msgs.msg import DiagnosticArray
-
-from ros_harness import node_command, processes, ros_peer, spin_until
 
 pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
 

@@ -9,11 +9,11 @@ _SRC = pathlib.Path(__file__).resolve().parents[1] / "ros2_ws/src/cdpr_sim"
 if _SRC.is_dir() and str(_SRC) not in sys.path:  # source tree; an installed package also works
     sys.path.insert(0, str(_SRC))
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-from scipy.optimize import minimize  # noqa: E402
+import numpy as np
+import pytest
+from scipy.optimize import minimize
 
-from cdpr_sim.wrapping import (  # noqa: E402
+from cdpr_sim.wrapping import (
     CableGeometry,
     Cylinder,
     WrapMemory,

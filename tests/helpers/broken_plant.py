@@ -30,7 +30,7 @@ from sensor_msgs.msg import JointState
 from cdpr_common.messages import InvalidMessage, ns_to_stamp, state_to_msg, tensions_from_msg
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
 from cdpr_model.feasibility import hold_wrench, wrench_feasibility
-from cdpr_model.kinematics import straight_cables, straight_wrench_matrix, anchors_world, rotation_zyx
+from cdpr_model.kinematics import anchors_world, rotation_zyx, straight_cables, straight_wrench_matrix
 from cdpr_model.scenario import load_scenario
 from cdpr_msgs.msg import CableTensions
 

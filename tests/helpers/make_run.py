@@ -29,13 +29,13 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
-from cdpr_bringup.tools.bagio import BagWriter
 from cdpr_bringup.evaluation.closed_loop import ClosedLoop, LoopRecord
+from cdpr_bringup.tools.bagio import BagWriter
 from cdpr_collision.detector_node import detection_to_msg
-from cdpr_control.controller_node import controller_status_msg, reference_msg
-from cdpr_sim.plant_node import wrap_state_msg
 from cdpr_common.messages import bounds_to_msg, ns_to_stamp, state_to_msg, tensions_to_msg, wrench_stamped_to_msg
+from cdpr_control.controller_node import controller_status_msg, reference_msg
 from cdpr_model.scenario import load_scenario
+from cdpr_sim.plant_node import wrap_state_msg
 
 NS_PER_S = 1_000_000_000
 

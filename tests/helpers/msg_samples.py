@@ -13,8 +13,9 @@ from __future__ import annotations
 import array
 import importlib
 import re
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 REPO = Path(__file__).resolve().parents[2]
 MSG_DIR = REPO / "ros2_ws" / "src" / "cdpr_msgs" / "msg"
@@ -52,8 +53,14 @@ class _Counter:
 
 
 def _value(slot: Any, counter: _Counter) -> Any:
-    from rosidl_parser.definition import (AbstractNestedType, AbstractString, Array, BasicType, BoundedSequence,
-                                          NamespacedType)
+    from rosidl_parser.definition import (
+        AbstractNestedType,
+        AbstractString,
+        Array,
+        BasicType,
+        BoundedSequence,
+        NamespacedType,
+    )
 
     if isinstance(slot, AbstractNestedType):
         if isinstance(slot, Array):

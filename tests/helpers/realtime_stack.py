@@ -14,8 +14,9 @@ import math
 import sys
 import time
 from collections import defaultdict
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -74,10 +75,11 @@ class Monitor:
     command_ages: list[tuple[float, float]] = field(default_factory=list)  # (arrival, now - stamp [s]) of tension_cmd
 
     def __post_init__(self) -> None:
-        from cdpr_msgs.msg import CableTensions, ControllerStatus, PlatformReference, PlatformState
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import WrenchStamped
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        from cdpr_msgs.msg import CableTensions, ControllerStatus, PlatformReference, PlatformState
 
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 from cdpr_model.description import DescriptionError
@@ -35,7 +35,7 @@ def _parse_param(text: str) -> tuple[str, str, object]:
 def _cmd_run(args: argparse.Namespace) -> int:
     from .orchestration.orchestrate import RunError, RunOptions, run
 
-    out = Path(args.out) if args.out else Path("runs") / datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ") / (
+    out = Path(args.out) if args.out else Path("runs") / datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ") / (
         f"{Path(args.scenario).stem}_{args.controller}_{'managed' if args.management == 'on' else 'unmanaged'}")
     node_params: dict[str, dict] = {}
     for node, name, value in args.param or []:

@@ -51,23 +51,29 @@ between ticks (the platform moves), only active when limited_by_feasibility.
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
+from cdpr_common.topics import KIND_CABLE, NOMINAL, PHASE_NAMES, REDUCED, REDUCING, RESTORING
 from cdpr_model.description import RobotDescription
 from cdpr_model.feasibility import hold_wrench, lowest_feasible_upper_bound
-from cdpr_model.types import StraightGeometry, straight_geometry
 from cdpr_model.timebase import ns_to_seconds, seconds_to_ns
+from cdpr_model.types import StraightGeometry, straight_geometry
 
 from .detector import (
-    CollisionConfigError, DetectionOutput, InvalidInput, _param, config_from_mapping, read_config_section,
-    validate_stamp, validate_vector,
+    CollisionConfigError,
+    DetectionOutput,
+    InvalidInput,
+    _param,
+    config_from_mapping,
+    read_config_section,
+    validate_stamp,
+    validate_vector,
 )
-
-from cdpr_common.topics import KIND_CABLE, NOMINAL, PHASE_NAMES, REDUCED, REDUCING, RESTORING  # noqa: F401 (TensionBounds.phase)
 
 
 def smoothstep(x: float | np.ndarray) -> float | np.ndarray:
@@ -92,11 +98,11 @@ class ManagerConfig:
         """No cross-field constraints."""
 
     @classmethod
-    def from_mapping(cls, data: Mapping[str, Any] | None) -> "ManagerConfig":
+    def from_mapping(cls, data: Mapping[str, Any] | None) -> ManagerConfig:
         return config_from_mapping(cls, data, "manager")
 
     @classmethod
-    def load(cls, path: str | Path | None = None) -> "ManagerConfig":
+    def load(cls, path: str | Path | None = None) -> ManagerConfig:
         """Section `manager` of a collision YAML (None = bundled defaults)."""
         return cls.from_mapping(read_config_section(path, "manager"))
 
@@ -306,5 +312,16 @@ class TensionBoundManager:
                             upper_held=self.held_upper(stamp, phases, upper, limits))
 
 
-__all__ = ["NOMINAL", "REDUCING", "REDUCED", "RESTORING", "PHASE_NAMES", "smoothstep", "ManagerConfig",
-           "BoundsOutput", "CableSchedule", "TensionBoundManager", "CollisionConfigError"]
+__all__ = [
+    "NOMINAL",
+    "PHASE_NAMES",
+    "REDUCED",
+    "REDUCING",
+    "RESTORING",
+    "BoundsOutput",
+    "CableSchedule",
+    "CollisionConfigError",
+    "ManagerConfig",
+    "TensionBoundManager",
+    "smoothstep",
+]

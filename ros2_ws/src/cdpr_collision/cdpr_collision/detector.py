@@ -65,21 +65,29 @@ simulator, 70-90 ms over 20 noise seeds (tests/test_collision_core.py).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import MISSING, dataclass, field, fields
 from importlib import resources
 from pathlib import Path
-from typing import Any, ClassVar, Mapping, Protocol, TypeVar
+from typing import Any, ClassVar, Protocol, TypeVar
 
 import numpy as np
 
+# CollisionEvent kind constants (cdpr_common.topics: pure Python, equal to cdpr_msgs/CollisionEvent).
+from cdpr_common.topics import KIND_CABLE, KIND_NAMES, KIND_NONE, KIND_PAYLOAD, KIND_PLATFORM  # noqa: F401
 from cdpr_model.description import DescriptionError, RobotDescription, read_yaml
 from cdpr_model.dynamics import coriolis_wrench, world_inertia
 from cdpr_model.kinematics import anchor_velocities, rotation_zyx, straight_cables, wrench_matrix
 from cdpr_model.timebase import ns_to_seconds
-from cdpr_model.types import StraightGeometry, angular_velocity, linear_velocity, orientation, position, straight_geometry, twist
-
-# CollisionEvent kind constants (cdpr_common.topics: pure Python, equal to cdpr_msgs/CollisionEvent).
-from cdpr_common.topics import KIND_CABLE, KIND_NAMES, KIND_NONE, KIND_PAYLOAD, KIND_PLATFORM  # noqa: E402,F401
+from cdpr_model.types import (
+    StraightGeometry,
+    angular_velocity,
+    linear_velocity,
+    orientation,
+    position,
+    straight_geometry,
+    twist,
+)
 
 NOISE_PRIOR_WEIGHT = 5  # samples' worth of weight of the prior noise variance (the base threshold's)
 
@@ -215,11 +223,11 @@ class DetectorConfig:
                     f"({getattr(self, release)} >= {getattr(self, onset)}); lower it for hysteresis")
 
     @classmethod
-    def from_mapping(cls, data: Mapping[str, Any] | None) -> "DetectorConfig":
+    def from_mapping(cls, data: Mapping[str, Any] | None) -> DetectorConfig:
         return config_from_mapping(cls, data, "detector")
 
     @classmethod
-    def load(cls, path: str | Path | None = None) -> "DetectorConfig":
+    def load(cls, path: str | Path | None = None) -> DetectorConfig:
         """Section `detector` of a collision YAML (None = bundled defaults)."""
         return cls.from_mapping(read_config_section(path, "detector"))
 
@@ -264,7 +272,7 @@ class DetectionOutput:
         return ns_to_seconds(self.end)
 
     @staticmethod
-    def none(cable_count: int, stamp: int = 0) -> "DetectionOutput":
+    def none(cable_count: int, stamp: int = 0) -> DetectionOutput:
         """No contact, zero residuals, stamped `stamp` [ns]."""
         return DetectionOutput(int(stamp), False, 0, KIND_NONE, 0, 0, np.zeros(cable_count), np.zeros(6),
                                np.zeros(cable_count))

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
 from cdpr_model.cables import compensate_stretch, length_jacobian, twist_jacobian
 from cdpr_model.description import RobotDescription
 

@@ -14,11 +14,11 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+
+from cdpr_common.topics import KIND_CABLE, KIND_NONE
 from cdpr_model.cables import compensate_stretch
 from cdpr_model.description import RobotDescription
 from cdpr_model.timebase import seconds_to_ns
-
-from cdpr_common.topics import KIND_CABLE, KIND_NONE
 
 from .detector import CollisionDetector, DetectionOutput, DetectorConfig
 from .estimation import Estimate

@@ -28,13 +28,13 @@ closest other cable with its cosine, for lengths only and with a tracker.
 from __future__ import annotations
 
 from dataclasses import dataclass
-
 from typing import Any
 
 import numpy as np
+from scipy.linalg import null_space
+
 from cdpr_model.cables import length_jacobian
 from cdpr_model.description import RobotDescription
-from scipy.linalg import null_space
 
 
 @dataclass(frozen=True)

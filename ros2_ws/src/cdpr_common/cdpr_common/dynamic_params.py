@@ -8,7 +8,8 @@ reported on /diagnostics as ``param.<name>``.
 """
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 

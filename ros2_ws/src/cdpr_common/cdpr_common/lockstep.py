@@ -5,7 +5,8 @@ computes a step once all inputs of that stamp have arrived, in stamp order.
 """
 from __future__ import annotations
 
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
 
 
 class StampJoin:

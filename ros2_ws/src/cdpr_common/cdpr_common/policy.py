@@ -26,8 +26,9 @@ input) and computes, then publishes, each returned `Step`:
 """
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable
+from typing import Any
 
 from .lockstep import StampJoin
 
@@ -235,4 +236,4 @@ class InputPolicy:
         return self.clock_ns() - newest
 
 
-__all__ = ["InputPolicy", "LOCKSTEP", "MODES", "REALTIME", "Refusal", "Step"]
+__all__ = ["LOCKSTEP", "MODES", "REALTIME", "InputPolicy", "Refusal", "Step"]

@@ -20,10 +20,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from cdpr_model.description import RobotDescription
-from cdpr_model.distribution import (
-    DISTRIBUTION_CLIPPED as ALLOCATION_CLIPPED, DISTRIBUTION_EXACT as ALLOCATION_EXACT,
-    DISTRIBUTION_LEAST_SQUARES as ALLOCATION_LEAST_SQUARES, TensionDistribution as AllocationResult, distribute_tensions,
-)
+from cdpr_model.distribution import DISTRIBUTION_CLIPPED as ALLOCATION_CLIPPED
+from cdpr_model.distribution import DISTRIBUTION_EXACT as ALLOCATION_EXACT
+from cdpr_model.distribution import DISTRIBUTION_LEAST_SQUARES as ALLOCATION_LEAST_SQUARES
+from cdpr_model.distribution import TensionDistribution as AllocationResult
+from cdpr_model.distribution import distribute_tensions
 from cdpr_model.kinematics import straight_wrench_matrix
 from cdpr_model.qp import QPSettings
 from cdpr_model.types import orientation, position

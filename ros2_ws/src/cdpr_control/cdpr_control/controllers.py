@@ -34,25 +34,32 @@ controller node, the allocator node and in-process closed loops all go through t
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
-from typing import Any, Callable, Mapping, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
+# Same values as the cdpr_msgs/ControllerStatus constants (the core does not import messages).
+from cdpr_common.topics import QP_INFEASIBLE, QP_MAX_ITER, QP_NOT_RUN, QP_SOLVED, QP_STALE_INPUT  # noqa: F401
 from cdpr_model.description import DescriptionError, RobotDescription, read_yaml
 from cdpr_model.dynamics import output_dynamics, world_inertia
 from cdpr_model.kinematics import euler_rate_to_omega, omega_to_euler_rate, rotation_zyx
-from cdpr_model.types import StraightGeometry, angular_velocity, linear_velocity, orientation, position, straight_geometry
 from cdpr_model.qp import STATUS_MAX_ITER, STATUS_SOLVED, QPResult, QPSettings, solve_box_qp
+from cdpr_model.types import (
+    StraightGeometry,
+    angular_velocity,
+    linear_velocity,
+    orientation,
+    position,
+    straight_geometry,
+)
 
 from .allocator import AllocationResult, AllocatorSettings, TensionAllocator
 from .clf import OUTPUT_DIM, ResClf
 from .trajectory import Trajectory
-
-# Same values as the cdpr_msgs/ControllerStatus constants (the core does not import messages).
-from cdpr_common.topics import QP_INFEASIBLE, QP_MAX_ITER, QP_NOT_RUN, QP_SOLVED, QP_STALE_INPUT  # noqa: E402,F401
 
 _ROW_NORM_MIN = 1e-12  # |L_GV G_p| below which the CLF row is independent of u
 _MINUS_INF = np.array([-np.inf])

@@ -42,7 +42,7 @@ class PoseSegment:
     duration: float
 
     @classmethod
-    def hold(cls, pose: np.ndarray, t0: float = 0.0) -> "PoseSegment":
+    def hold(cls, pose: np.ndarray, t0: float = 0.0) -> PoseSegment:
         """A segment that holds ``pose`` (6,) for ever."""
         pose = np.asarray(pose, dtype=float)
         return cls(pose, pose, float(t0), 1.0)

@@ -46,7 +46,7 @@ class Trajectory:
         object.__setattr__(self, "_starts", np.concatenate(([0.0], np.cumsum(self.durations))))
 
     @classmethod
-    def from_scenario(cls, scenario: Scenario) -> "Trajectory":
+    def from_scenario(cls, scenario: Scenario) -> Trajectory:
         """Start position -> trajectory.waypoints with trajectory.segment_durations."""
         spec = scenario.trajectory
         points = np.vstack((scenario.start_position[None, :], spec.waypoints)).astype(float)

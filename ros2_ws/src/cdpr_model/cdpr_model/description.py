@@ -8,10 +8,11 @@ and the fix when the file is invalid.
 from __future__ import annotations
 
 import difflib
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 import numpy as np
 import yaml
@@ -74,7 +75,7 @@ class RobotDescription:
         """w_g = [0, 0, -m g, 0, 0, 0] [N, N m] (reference point = centre of mass)."""
         return np.array([0.0, 0.0, -self.mass * self.gravity, 0.0, 0.0, 0.0])
 
-    def with_mass(self, mass: float) -> "RobotDescription":
+    def with_mass(self, mass: float) -> RobotDescription:
         """Copy with another platform mass (e.g. the plant's payload differs from the model)."""
         _require(mass > 0.0 and np.isfinite(mass), "mass", "must be a positive number of kg")
         from dataclasses import replace

@@ -7,9 +7,10 @@ Bundled scenarios: reference, withdraw, push, free (cdpr_model/config/scenarios)
 """
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import numpy as np
 

@@ -118,7 +118,23 @@ def straight_geometry(description: RobotDescription, state: np.ndarray) -> Strai
 
 
 __all__ = [
-    "ANGULAR_VELOCITY", "LINEAR_VELOCITY", "ORIENTATION", "POSE", "POSITION", "STATE_SIZE", "TWIST", "StampedBounds",
-    "StampedState", "StraightGeometry", "angular_velocity", "anchors_world", "linear_velocity", "make_state",
-    "orientation", "pose", "position", "straight_geometry", "twist",
+    "ANGULAR_VELOCITY",
+    "LINEAR_VELOCITY",
+    "ORIENTATION",
+    "POSE",
+    "POSITION",
+    "STATE_SIZE",
+    "TWIST",
+    "StampedBounds",
+    "StampedState",
+    "StraightGeometry",
+    "anchors_world",
+    "angular_velocity",
+    "linear_velocity",
+    "make_state",
+    "orientation",
+    "pose",
+    "position",
+    "straight_geometry",
+    "twist",
 ]

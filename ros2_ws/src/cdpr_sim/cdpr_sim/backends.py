@@ -60,12 +60,12 @@ import threading
 import time
 from abc import ABC, abstractmethod
 from collections import Counter
-from typing import Any, BinaryIO, Callable
+from collections.abc import Callable
+from typing import Any, BinaryIO
 
 import numpy as np
 
 from cdpr_model.limits import MAX_STATE_ABS, MAX_TENSION_ABS
-
 from cdpr_model.scenario import Scenario
 
 from .simulator import Measurement, PlantConfig, PlantSimulator, WrapSnapshot

@@ -28,8 +28,8 @@ import socket
 import sys
 import time
 from collections.abc import Sequence
-from typing import Any, TextIO
 from dataclasses import replace
+from typing import Any, TextIO
 
 import numpy as np
 
@@ -37,9 +37,22 @@ from cdpr_model.scenario import load_scenario
 from cdpr_model.types import pose
 
 from .backends import (
-    MAX_FRAME_BYTES, AuthenticationError, BackendError, FrameOpener, FrameSealer, ProtocolError, check_hello,
-    command_from_frame, decode_frame, encode_frame, hello_frame, load_token, measurement_frame, new_nonce,
-    server_proof, session_keys,
+    MAX_FRAME_BYTES,
+    AuthenticationError,
+    BackendError,
+    FrameOpener,
+    FrameSealer,
+    ProtocolError,
+    check_hello,
+    command_from_frame,
+    decode_frame,
+    encode_frame,
+    hello_frame,
+    load_token,
+    measurement_frame,
+    new_nonce,
+    server_proof,
+    session_keys,
 )
 from .simulator import Measurement, PlantConfig, PlantSimulator, plant_config_from_dict
 

@@ -30,14 +30,15 @@ from __future__ import annotations
 import hmac
 import math
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
 from cdpr_model.description import RobotDescription
+from cdpr_model.distribution import distribute_tensions, static_hold_wrench
+from cdpr_model.distribution import static_hold_tensions as _static_hold_tensions
 from cdpr_model.dynamics import spatial_inertia, world_inertia
-from cdpr_model.distribution import distribute_tensions, static_hold_tensions as _static_hold_tensions, static_hold_wrench
 from cdpr_model.kinematics import rotation_zyx, straight_wrench_matrix
 from cdpr_model.limits import MAX_TENSION_ABS
 from cdpr_model.types import orientation, pose, position, twist

@@ -43,6 +43,7 @@ from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
+
 from cdpr_model.cables import unstretched_length
 from cdpr_model.description import DescriptionError, RobotDescription
 

@@ -18,15 +18,23 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import numpy as np
 
 from cdpr_model.description import DescriptionError, RobotDescription
-from cdpr_model.dynamics import body_frame_derivative
 from cdpr_model.distribution import static_hold_tensions
-from cdpr_model.kinematics import anchor_velocities, anchors_world, rotation_zyx, rotation_zyx_entries, row_norms, stacked_wrench_map
+from cdpr_model.dynamics import body_frame_derivative
+from cdpr_model.kinematics import (
+    anchor_velocities,
+    anchors_world,
+    rotation_zyx,
+    rotation_zyx_entries,
+    row_norms,
+    stacked_wrench_map,
+)
 from cdpr_model.scenario import ObstacleSpec, Scenario
 from cdpr_model.types import angular_velocity, linear_velocity, orientation, position
 

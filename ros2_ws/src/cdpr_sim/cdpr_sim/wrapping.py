@@ -40,29 +40,29 @@ scalar ``math`` code, which is faster than numpy on scalars. No ROS dependency.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
 from cdpr_model.kinematics import row_norms
 
 __all__ = [
+    "CableGeometry",
     "Cylinder",
     "WrapMemory",
-    "CableGeometry",
-    "cable_geometry",
-    "update_memory",
     "advance_wrap",
     "anchor_unit",
+    "cable_geometry",
     "obstacle_force",
+    "update_memory",
     "wrapped_path",
 ]
 
 _TWO_PI = 2.0 * math.pi
 
 
-def _finite_vector3(value: object, name: str) -> Tuple[float, float, float]:
+def _finite_vector3(value: object, name: str) -> tuple[float, float, float]:
     """Return ``value`` as three finite floats or raise ``ValueError`` naming ``name``."""
     try:
         arr = np.asarray(value, dtype=float)
@@ -109,7 +109,7 @@ class Cylinder:
     # Derived (not part of the constructor): right-handed basis (e1, e2, axis) as the columns of
     # a (3, 3) matrix, and the same data as plain floats for the scalar closed form.
     _basis: np.ndarray = field(init=False, repr=False, compare=False)
-    _scalars: Tuple[float, ...] = field(init=False, repr=False, compare=False)
+    _scalars: tuple[float, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         cx, cy, cz = _finite_vector3(self.center, "center")
@@ -178,7 +178,7 @@ class WrapMemory:
         object.__setattr__(self, "arc", arc)
 
     @staticmethod
-    def unwrapped(m: int) -> "WrapMemory":
+    def unwrapped(m: int) -> WrapMemory:
         """Memory of ``m`` cables none of which is wrapped."""
         return WrapMemory(side=np.zeros(m, dtype=np.int64), arc=np.zeros(m))
 
@@ -223,12 +223,12 @@ def _memory(side: list[int], arc: list[float]) -> WrapMemory:
 
 
 # Result of the scalar closed form: (length, dphi, C, D, u_exit, u_anchor, phi_C, h_C, h_D)
-_Wrap = Tuple[float, float, Tuple[float, float, float], Tuple[float, float, float],
-              Tuple[float, float, float], Tuple[float, float, float], float, float, float]
+_Wrap = tuple[float, float, tuple[float, float, float], tuple[float, float, float],
+              tuple[float, float, float], tuple[float, float, float], float, float, float]
 
 
 def _closed_form(a_pt: Sequence[float], b_pt: Sequence[float], cyl: Cylinder, s: int,
-                 arc_prev: float) -> Optional[_Wrap]:
+                 arc_prev: float) -> _Wrap | None:
     """Wrapped path of one cable on side ``s`` (scalar ``math`` code).
 
     Args:
@@ -295,7 +295,7 @@ def _closed_form(a_pt: Sequence[float], b_pt: Sequence[float], cyl: Cylinder, s:
 
 
 def _segment_hits_cylinder(a_pt: Sequence[float], b_pt: Sequence[float],
-                           cyl: Cylinder) -> Tuple[bool, int]:
+                           cyl: Cylinder) -> tuple[bool, int]:
     """Exact test whether segment AB intersects the finite solid cylinder, and the onset side.
 
     Returns:
@@ -351,7 +351,7 @@ def _as_points(x: np.ndarray, name: str) -> np.ndarray:
     return arr
 
 
-def cable_geometry(A: np.ndarray, B: np.ndarray, cylinder: Optional[Cylinder],
+def cable_geometry(A: np.ndarray, B: np.ndarray, cylinder: Cylinder | None,
                    memory: WrapMemory) -> CableGeometry:
     """Cable geometry with the given side memory, without changing the wrap set.
 
@@ -388,7 +388,7 @@ def cable_geometry(A: np.ndarray, B: np.ndarray, cylinder: Optional[Cylinder],
     return _assemble_geometry(A, B, solved)
 
 
-def _assemble_geometry(A: np.ndarray, B: np.ndarray, solved: Sequence[Tuple[int, _Wrap]]) -> CableGeometry:
+def _assemble_geometry(A: np.ndarray, B: np.ndarray, solved: Sequence[tuple[int, _Wrap]]) -> CableGeometry:
     """CableGeometry with straight cables except the ``(i, closed form)`` pairs in ``solved``."""
     diff = A - B
     straight = row_norms(diff)
@@ -414,7 +414,7 @@ def _assemble_geometry(A: np.ndarray, B: np.ndarray, solved: Sequence[Tuple[int,
 
 
 def anchor_unit(a_pt: Sequence[float], b_pt: Sequence[float], cylinder: Cylinder, side: int,
-                arc_prev: float) -> Optional[Tuple[float, float, float]]:
+                arc_prev: float) -> tuple[float, float, float] | None:
     """``unit_at_anchor`` of one cable wrapped on ``side`` (rules of :func:`cable_geometry`), or
     ``None`` when it is straight at this configuration; for Runge-Kutta stages.
 
@@ -430,7 +430,7 @@ def anchor_unit(a_pt: Sequence[float], b_pt: Sequence[float], cylinder: Cylinder
     return None if res is None else res[5]
 
 
-def update_memory(A: np.ndarray, B: np.ndarray, cylinder: Optional[Cylinder],
+def update_memory(A: np.ndarray, B: np.ndarray, cylinder: Cylinder | None,
                   memory: WrapMemory) -> WrapMemory:
     """Update the wrap-side memory at the end of a plant step.
 
@@ -457,8 +457,8 @@ def update_memory(A: np.ndarray, B: np.ndarray, cylinder: Optional[Cylinder],
     return advance_wrap(A, B, cylinder, memory)[0]
 
 
-def advance_wrap(A: np.ndarray, B: np.ndarray, cylinder: Optional[Cylinder],
-                 memory: WrapMemory) -> Tuple[WrapMemory, CableGeometry]:
+def advance_wrap(A: np.ndarray, B: np.ndarray, cylinder: Cylinder | None,
+                 memory: WrapMemory) -> tuple[WrapMemory, CableGeometry]:
     """:func:`update_memory` and :func:`cable_geometry` with the new memory in one pass (each
     wrapped cable's closed form is solved once): what the plant does at the end of every step.
 
@@ -532,7 +532,7 @@ def obstacle_force(geometry: CableGeometry, A: np.ndarray, B: np.ndarray,
     return wrench
 
 
-def wrapped_path(A_i: np.ndarray, B_i: np.ndarray, cylinder: Optional[Cylinder], side: int,
+def wrapped_path(A_i: np.ndarray, B_i: np.ndarray, cylinder: Cylinder | None, side: int,
                  arc_prev: float, n_points: int = 16) -> np.ndarray:
     """Polyline of one cable for visualisation.
 

@@ -21,10 +21,10 @@ from typing import Any
 import yaml
 
 from cdpr_common.isolation import die_with_parent, run_environment
+from cdpr_control.controllers import CONTROLLER_NAMES as CONTROLLERS  # the registry's names
 from cdpr_model.description import read_yaml
 from cdpr_model.scenario import load_scenario, scenario_path
 
-from cdpr_control.controllers import CONTROLLER_NAMES as CONTROLLERS  # the registry's names
 # (node name, module); started in this order, the plant last
 NODES = (
     ("recorder", "cdpr_bringup.orchestration.recorder_node"),

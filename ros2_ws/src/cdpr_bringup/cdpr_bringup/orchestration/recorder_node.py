@@ -31,13 +31,22 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from rclpy.clock import Clock, ClockType
 from rclpy.qos import QoSProfile
 
-from cdpr_bringup.tools.bagio import BagError, BagWriter, cdr_leading_stamp_ns, ensure_type, leading_stamp, make_typestore, qos_from_profile
+from cdpr_bringup.tools.bagio import (
+    BagError,
+    BagWriter,
+    cdr_leading_stamp_ns,
+    ensure_type,
+    leading_stamp,
+    make_typestore,
+    qos_from_profile,
+)
 from cdpr_bringup.tools.topic_tools import adapted_qos, message_class
 from cdpr_common import topics
 from cdpr_common.node import CdprNode, ConfigError, run_node, sensor_subscriber_qos, subscriber_qos

@@ -17,10 +17,19 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
 
-from cdpr_bringup.tools.bagio import BagError, bag_connections, bag_info, format_bag_info, read_bag, reindex_bag, replay_qos
+from cdpr_bringup.tools.bagio import (
+    BagError,
+    bag_connections,
+    bag_info,
+    format_bag_info,
+    read_bag,
+    reindex_bag,
+    replay_qos,
+)
 from cdpr_bringup.tools.topic_tools import cli_node, message_class, run
 
 DEFAULT_CLOCK_HZ = 40.0

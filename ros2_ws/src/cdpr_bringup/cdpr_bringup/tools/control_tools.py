@@ -52,7 +52,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         None if b.strip() == "none" else float(b) for b in args.epsilon_bars.split(",")]
 
     def progress(row: dict) -> None:
-        print(f"{row['controller']:<15} eps={row['epsilon']:<4g} eps_bar={str(row['epsilon_bar']):<5} "
+        print(f"{row['controller']:<15} eps={row['epsilon']:<4g} eps_bar={row['epsilon_bar']!s:<5} "
               f"k={row['stiffness']:8.3f} max_err={row['max_position_error_mm']:8.3f} mm "
               f"force={row['peak_obstacle_force_n']:6.3f} N rate={row['rms_tension_rate_n_per_s']:7.3f} N/s",
               flush=True)

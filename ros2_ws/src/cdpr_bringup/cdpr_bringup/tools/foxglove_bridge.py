@@ -21,12 +21,13 @@ Parameters:
 from __future__ import annotations
 
 import sys
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from rclpy.clock import Clock, ClockType
 
-from cdpr_bringup.tools.bagio import ensure_type, make_typestore
 from cdpr_bringup.orchestration.recorder_node import DEFAULT_TOPICS
+from cdpr_bringup.tools.bagio import ensure_type, make_typestore
 from cdpr_bringup.tools.topic_tools import adapted_qos, message_class
 from cdpr_common.node import CdprNode, ConfigError, run_node
 
@@ -67,7 +68,7 @@ class FoxgloveBridge(CdprNode):
         self._skipped: set[str] = set()
         try:
             self.server = foxglove.start_server(name="cdpr", host=host, port=port)
-        except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types (address in use, ...)
+        except Exception as exc:  # re-raised as ConfigError: the SDK raises its own error types (address in use, ...)
             raise ConfigError(f"parameters 'host'/'port': cannot listen on {host}:{port}: {exc}") from exc
         self.port = int(self.server.port)
         self.set_value("url", f"ws://{host}:{self.port}")

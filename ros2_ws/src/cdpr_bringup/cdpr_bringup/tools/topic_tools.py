@@ -19,8 +19,9 @@ import importlib
 import math
 import sys
 import time
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from typing import Any, Iterator, Sequence
+from typing import Any
 
 import yaml
 
@@ -83,10 +84,9 @@ def cli_node(name: str, ros_args: Sequence[str] = ()) -> Iterator[Any]:
     import os
 
     import rclpy
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.signals import SignalHandlerOptions
-
-    from rclpy.executors import SingleThreadedExecutor
 
     context = rclpy.Context()
     rclpy.init(args=["cdpr", *ros_args], context=context, signal_handler_options=SignalHandlerOptions.NO)
@@ -167,7 +167,7 @@ def get_field(message: Any, path: str) -> Any:
     for part in path.split("."):
         if part == "":
             continue
-        if isinstance(value, (list, tuple, array.array)) or hasattr(value, "__getitem__") and part.isdigit():
+        if isinstance(value, (list, tuple, array.array)) or (hasattr(value, "__getitem__") and part.isdigit()):
             value = value[int(part)]
         elif hasattr(value, "get_fields_and_field_types") and part in value.get_fields_and_field_types():
             value = getattr(value, part)
