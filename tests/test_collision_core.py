@@ -465,7 +465,7 @@ def test_other_cable_while_first_holds_manages_both():
 
 def test_platform_and_payload_never_release_a_cable():
     for kind in (KIND_PLATFORM, KIND_PAYLOAD):
-        out = manage(lambda t: replace(DetectionOutput.none(M, ns(t)), in_collision=t > 0.5, kind=kind), 2.0)
+        out = manage(lambda t, kind=kind: replace(DetectionOutput.none(M, ns(t)), in_collision=t > 0.5, kind=kind), 2.0)
         assert all(o.phase == NOMINAL and np.array_equal(o.upper, ROBOT.tension_max) for o in out)
 
 

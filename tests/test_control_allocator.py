@@ -74,8 +74,9 @@ def test_feasible_wrench_is_reproduced_with_minimum_norm_and_kkt_holds():
         active += mu_l.size + mu_u.size
         # independent solver: SLSQP on the same problem, its optimum cannot be lower
         scale = 1e-3  # objective in kN^2 keeps SLSQP's line search well scaled
-        ref = minimize(lambda t: scale * (t @ t), np.clip(np.linalg.pinv(W) @ w, lower, upper), jac=lambda t: 2 * scale * t,
-                       constraints=[{"type": "eq", "fun": lambda t: W @ t - w, "jac": lambda t: W}],
+        ref = minimize(lambda t, s=scale: s * (t @ t), np.clip(np.linalg.pinv(W) @ w, lower, upper),
+                       jac=lambda t, s=scale: 2 * s * t,
+                       constraints=[{"type": "eq", "fun": lambda t, W=W, w=w: W @ t - w, "jac": lambda t, W=W: W}],
                        bounds=list(zip(lower, upper)), method="SLSQP", options={"ftol": 1e-12, "maxiter": 500})
         assert ref.success, ref.message
         assert np.linalg.norm(W @ ref.x - w) < 1e-6

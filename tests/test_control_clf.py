@@ -74,16 +74,18 @@ def test_lyapunov_terms_match_finite_differences_along_the_linear_chain():
             assert terms.value == pytest.approx(float(eta @ p_eps @ eta), rel=1e-9)
             h = 1e-6  # central difference of V(eta(t)) with eta(t) = eta + t (F eta + G mu)
             drift = f @ eta + g @ mu
-            v = lambda s: float((eta + s * drift) @ p_eps @ (eta + s * drift))  # noqa: E731
+            def v(s: float, eta: np.ndarray = eta, drift: np.ndarray = drift, p_eps: np.ndarray = p_eps) -> float:
+                return float((eta + s * drift) @ p_eps @ (eta + s * drift))
+
             dv = (v(h) - v(-h)) / (2 * h)
             assert terms.lf + terms.lg @ mu == pytest.approx(dv, rel=1e-6, abs=1e-9)
-            dv0 = (v_mu0 := lambda s: float((eta + s * f @ eta) @ p_eps @ (eta + s * f @ eta)))(h) - v_mu0(-h)
+            dv0 = v(h, drift=f @ eta) - v(-h, drift=f @ eta)  # mu = 0
             assert terms.lf == pytest.approx(dv0 / (2 * h), rel=1e-6, abs=1e-9)
             for j in range(6):  # L_GV column by column: dV/dt per unit mu_j
                 unit = np.zeros(6)
                 unit[j] = 1.0
-                vj = lambda s: float((eta + s * g @ unit) @ p_eps @ (eta + s * g @ unit))  # noqa: E731
-                assert terms.lg[j] == pytest.approx((vj(h) - vj(-h)) / (2 * h), rel=1e-6, abs=1e-9)
+                dvj = v(h, drift=g @ unit) - v(-h, drift=g @ unit)
+                assert terms.lg[j] == pytest.approx(dvj / (2 * h), rel=1e-6, abs=1e-9)
 
 
 def test_res_clf_nominal_feedback_decays_at_the_guaranteed_rate():

@@ -146,7 +146,7 @@ def test_stack_under_transport_faults_stays_stable_within_documented_levels(tmp_
             started = time.monotonic() - (time.time_ns() - first) * 1e-9  # the first reference's time, monotonic
             for i, (label, topic, levels, within) in enumerate(LEVELS):
                 begin = started + i * WINDOW
-                spin_until(ex, lambda: time.monotonic() >= begin, WINDOW + 5.0, watched)
+                spin_until(ex, lambda due=begin: time.monotonic() >= due, WINDOW + 5.0, watched)
                 for relay in ("relay_tension_cmd", "relay_state"):
                     set_levels(node, ex, relay, levels if relay == f"relay_{topic}" else {})
                 rows.append([label, topic, levels, within, begin])

@@ -324,10 +324,10 @@ def test_fuzzed_inputs_never_crash_never_leak_non_finite_and_are_all_counted():
                 @given(drawn=STRATEGIES[topic])
                 def fuzz_one(drawn) -> None:
                     msg, ok = drawn
-                    pub_of[topic].publish(msg)
-                    recent[:] = recent[-4:] + [f"{n.namespace}/{topic}: {msg}"]
-                    sent[(n.name, topic)] += 1
-                    invalid[(n.name, topic)] += 0 if ok else 1
+                    pub_of[topic].publish(msg)  # noqa: B023 (runs in this iteration)
+                    recent[:] = [*recent[-4:], f"{n.namespace}/{topic}: {msg}"]  # noqa: B023 (runs in this iteration)
+                    sent[(n.name, topic)] += 1  # noqa: B023 (runs in this iteration)
+                    invalid[(n.name, topic)] += 0 if ok else 1  # noqa: B023 (runs in this iteration)
                     for _ in range(3):
                         ex.spin_once(timeout_sec=0.002)
 

@@ -128,10 +128,13 @@ def test_polished_qp_matches_an_independent_solver_and_is_deterministic():
         again = [solve_box_qp(h, g, lb, ub, a, b, c, np.array([-np.inf]), np.array([float((c @ (lb + ub) / 2)[0])])).x
                  for _ in range(20)]
         assert all(np.array_equal(res.x, x) for x in again)
-        ref = minimize(lambda x: 0.5 * x @ h @ x + g @ x, res.x + 0.01, jac=lambda x: h @ x + g, method="SLSQP",
-                       bounds=list(zip(lb, ub)),
-                       constraints=[{"type": "eq", "fun": lambda x: a @ x - b, "jac": lambda x: a},
-                                    {"type": "ineq", "fun": lambda x: float((c @ (lb + ub) / 2)[0]) - c @ x, "jac": lambda x: -c}],
+        # (loop values bound as defaults: the callbacks run inside this iteration anyway)
+        c_max = float((c @ (lb + ub) / 2)[0])
+        ref = minimize(lambda x, h=h, g=g: 0.5 * x @ h @ x + g @ x, res.x + 0.01, jac=lambda x, h=h, g=g: h @ x + g,
+                       method="SLSQP", bounds=list(zip(lb, ub)),
+                       constraints=[{"type": "eq", "fun": lambda x, a=a, b=b: a @ x - b, "jac": lambda x, a=a: a},
+                                    {"type": "ineq", "fun": lambda x, c=c, c_max=c_max: c_max - c @ x,
+                                     "jac": lambda x, c=c: -c}],
                        options={"ftol": 1e-14, "maxiter": 500})
         np.testing.assert_allclose(res.x, ref.x, atol=1e-5)
         # KKT: stationarity with proxsuite's sign convention

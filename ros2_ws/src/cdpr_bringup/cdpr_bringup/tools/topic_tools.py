@@ -435,7 +435,7 @@ def cmd_hz(args: argparse.Namespace) -> int:
         next_print = start + 1.0
         try:
             while args.duration is None or time.monotonic() - start < args.duration:
-                spin_until(node, lambda: time.monotonic() >= next_print, None)
+                spin_until(node, lambda due=next_print: time.monotonic() >= due, None)
                 next_print += 1.0
                 stats = rate_statistics(list(stamps))
                 if state["new"] and stats is not None:
