@@ -207,7 +207,7 @@ def stack_profile(mode: str, base: Path, seconds: int, delay: float, rate: int =
             spies.append((name, raw, subprocess.Popen(
                 ["py-spy", "record", "--pid", str(pid), "--rate", str(rate), "--duration", str(int(seconds)), "--nonblocking",
                  "--format", "raw", "--output", str(raw)], stdout=subprocess.DEVNULL,
-                stderr=open(out / f"pyspy_{name}.log", "w"))))
+                stderr=open(out / f"pyspy_{name}.log", "w"))))  # noqa: SIM115 (py-spy writes it while it runs)
         for _name, _raw, spy in spies:
             try:
                 spy.wait(timeout=seconds + 30)

@@ -36,6 +36,7 @@ Usage: scripts/bench_stack.py [--lockstep N] [--realtime N] [--out DIR] [--json 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import re
 import shutil
@@ -122,10 +123,8 @@ class NodeSampler(threading.Thread):
         import psutil
 
         procs = {}
-        try:
+        with contextlib.suppress(psutil.Error):
             procs["orchestrator"] = psutil.Process(self.orchestrator_pid)
-        except psutil.Error:
-            pass
         for p in psutil.process_iter(["cmdline"]):
             cmd = p.info.get("cmdline") or []
             for arg in cmd:
@@ -345,8 +344,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     raise RuntimeError(f"realtime run {i} failed ({r['returncode']}):\n{r['output']}")
                 b = realtime_bag(out / "bag")
                 usage = r["sampler"].usage(b["first_state_wall"], b["last_state_wall"])
-                lat.append(b["latency"]); lat_all.append(b["latency_all"]); trans.append(b["transport"]); ctl.append(b["controller"]); alloc.append(b["allocator"])
-                perr.append(b["period_error"]); perr_closed.append(b["period_error_closed_loop"]); usages.append(usage)
+                lat.append(b["latency"])
+                lat_all.append(b["latency_all"])
+                trans.append(b["transport"])
+                ctl.append(b["controller"])
+                alloc.append(b["allocator"])
+                perr.append(b["period_error"])
+                perr_closed.append(b["period_error_closed_loop"])
+                usages.append(usage)
                 info = {k: v for k, v in b.items() if not isinstance(v, np.ndarray)}
                 ready = log_times(out / "logs" / "plant.log", "plant ready")
                 info["plant_ready_to_first_command_s"] = (b["first_command_recv_wall"] - ready[0]

@@ -36,7 +36,7 @@ def processes(*commands: Sequence[str], log_dir: Path | None = None) -> Iterator
     procs = []
     try:
         for i, cmd in enumerate(commands):
-            out = open(log_dir / f"proc{i}.log", "w") if log_dir else subprocess.DEVNULL
+            out = open(log_dir / f"proc{i}.log", "w") if log_dir else subprocess.DEVNULL  # noqa: SIM115 (closed with the process)
             procs.append(subprocess.Popen(list(cmd), stdout=out, stderr=subprocess.STDOUT if log_dir else subprocess.PIPE,
                                           start_new_session=True, env=os.environ.copy()))
         yield procs

@@ -82,7 +82,7 @@ def test_protocol_frames_round_trip_exactly_and_malformed_frames_are_refused():
 
 @pytest.mark.ros
 def test_socket_backend_commands_go_through_and_measurements_come_back():
-    with emulator() as (proc, port):
+    with emulator() as (_proc, port):
         arrivals = []
         backend = SocketBackend(8, port=port, connect_timeout=10.0, on_measurement=lambda: arrivals.append(time.monotonic()))
         backend.start()
@@ -200,7 +200,7 @@ def test_plant_node_with_the_socket_backend_publishes_state_at_100_hz_and_report
             os.killpg(emu.pid, signal.SIGKILL)  # gateway lost
             killed = time.monotonic()
             assert spin_until(ex, lambda: any("connection lost" in d["_msg"] or "no measurement" in d["_msg"] for d in diags), 30.0, procs)
-            lost = [d for d in diags if "connection lost" in d["_msg"] or "no measurement" in d["_msg"]][0]
+            lost = next(d for d in diags if "connection lost" in d["_msg"] or "no measurement" in d["_msg"])
             assert lost["_level"] == DiagnosticStatus.ERROR and str(port) in lost["_msg"]
             print(f"\ngateway loss reported on /diagnostics {time.monotonic() - killed:.3f} s after kill -9; state at {rate:.1f} Hz")
             count = len(states)

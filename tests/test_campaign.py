@@ -118,7 +118,7 @@ class HandCluster:
         self.wait(lambda c: len(c.scheduler_info()["workers"]) >= workers)
 
     def _start(self, name: str, args: list[str]) -> subprocess.Popen:
-        log = open(self.log / f"{name}.log", "w")
+        log = open(self.log / f"{name}.log", "w")  # noqa: SIM115 (the worker process writes it)
         exe = str(Path(sys.executable).with_name("dask"))
         return subprocess.Popen([exe, *args], stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
 

@@ -10,6 +10,7 @@ Run with -s to see the latency / false-alarm statistics quoted in the README.
 """
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import replace
 
@@ -198,7 +199,7 @@ def test_length_residual_equals_the_excess_and_wrench_residual_the_push():
 
 def test_input_validation_leaves_state_unchanged():
     detector = CollisionDetector(ROBOT)
-    t, x, lengths, rates, tensions, _ = make_run(steps=1)[0]
+    _t, x, lengths, rates, tensions, _ = make_run(steps=1)[0]
     detector.update(0, x, lengths, rates, tensions)
     for bad in (dict(state=np.full(12, np.nan)), dict(lengths=lengths[:-1]), dict(tensions=np.r_[tensions[:-1], np.inf])):
         args = dict(state=x, lengths=lengths, length_rates=rates, tensions=tensions) | bad
@@ -277,7 +278,7 @@ def test_withdraw_contact_ends_and_reports_end_time():
     wrapped_times = [s[0] for s in samples if s[5].any()]
     outputs = detect(samples)
     assert {o.kind for o in outputs} == {KIND_NONE, KIND_CABLE}
-    ends = [o for prev, o in zip(outputs, outputs[1:]) if prev.in_collision and not o.in_collision]
+    ends = [o for prev, o in itertools.pairwise(outputs) if prev.in_collision and not o.in_collision]
     assert len(ends) == 1 and ends[0].end_time == ends[0].time
     geometric_end = wrapped_times[-1] + DT
     print(f"\nwithdraw: wrap {wrapped_times[0]:.2f}-{geometric_end:.2f} s, detected end {ends[0].time:.2f} s")
@@ -349,7 +350,7 @@ def test_threshold_adapts_to_noisier_residuals_without_false_alarms():
     """Residual noise 0.3 mm (3x the default design point): the onset threshold rises to about
     noise_factor sigma / sqrt(N) and no sample is flagged (static platform, 5 seeds x 5 s)."""
     config = DetectorConfig()
-    t, x, lengths, rates, tensions, _ = make_run(load_scenario("free"), steps=0)[0]
+    _t, x, lengths, rates, tensions, _ = make_run(load_scenario("free"), steps=0)[0]
     sigma, flagged, thresholds = 3e-4, 0, []
     for seed in range(5):
         rng, detector = np.random.default_rng(seed), CollisionDetector(ROBOT, config)
@@ -470,7 +471,10 @@ def test_platform_and_payload_never_release_a_cable():
 
 
 # ---- manager: feasibility supervisor -----------------------------------------------------------------------
-def lowest_tension_lp(x: np.ndarray, cable: int, upper: np.ndarray, external=np.zeros(6)) -> float | None:
+_NO_WRENCH = np.zeros(6)  # default external wrench (read only)
+
+
+def lowest_tension_lp(x: np.ndarray, cable: int, upper: np.ndarray, external=_NO_WRENCH) -> float | None:
     """Independent LP: min tau_cable s.t. W tau = -(w_g + w_e), tau_min <= tau <= upper."""
     b = x[:3] + ROBOT.anchors
     u = (ROBOT.exit_points - b) / np.linalg.norm(ROBOT.exit_points - b, axis=1)[:, None]

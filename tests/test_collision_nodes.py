@@ -67,10 +67,7 @@ def expected_outputs(all_inputs):
     detections, bounds, last_x = [], [], None
     for k, (x, lengths, rates, tensions) in enumerate(all_inputs):
         t = k * PERIOD_NS  # [ns]
-        if k in BAD_CABLES or k in BAD_STATE:
-            d = detector.hold(t)
-        else:
-            d = detector.update(t, x, lengths, rates, tensions)
+        d = detector.hold(t) if k in BAD_CABLES or k in BAD_STATE else detector.update(t, x, lengths, rates, tensions)
         if k not in BAD_STATE:
             last_x = x
         detections.append(d)

@@ -62,7 +62,7 @@ def feasible_cases(count: int, seed: int = 0):
 def test_feasible_wrench_is_reproduced_with_minimum_norm_and_kkt_holds():
     alloc = TensionAllocator()
     active = 0
-    for x, W, w, lower, upper in feasible_cases(60):
+    for _x, W, w, lower, upper in feasible_cases(60):
         res = alloc.allocate(W, w, lower, upper)
         tau = res.tensions
         assert res.feasible and res.status == ALLOCATION_EXACT
@@ -87,7 +87,7 @@ def test_feasible_wrench_is_reproduced_with_minimum_norm_and_kkt_holds():
 
 def test_kkt_certificate_rejects_a_non_optimal_point():
     """The certificate used above can fail: a feasible but non-minimal tension vector."""
-    x, W, w, lower, upper = next(feasible_cases(1, seed=3))
+    _x, W, w, lower, upper = next(feasible_cases(1, seed=3))
     tau = TensionAllocator().allocate(W, w, lower, upper).tensions
     null = np.linalg.svd(W)[2][-1]
     step = 0.5 * null / np.max(np.abs(null))
@@ -130,7 +130,7 @@ def test_solver_failure_still_returns_finite_tensions_within_bounds(monkeypatch)
     real = distribution_module.solve_box_qp
     monkeypatch.setattr(distribution_module, "solve_box_qp",
                         lambda *a, **k: replace(real(*a, **k), status=STATUS_MAX_ITER, x=np.full(a[1].shape[0], np.nan)))
-    x, W, w, lower, upper = next(feasible_cases(1, seed=5))
+    _x, W, w, lower, upper = next(feasible_cases(1, seed=5))
     res = TensionAllocator().allocate(W, w, lower, upper)
     assert res.status == ALLOCATION_CLIPPED and np.all(np.isfinite(res.tensions))
     assert np.all(res.tensions >= lower) and np.all(res.tensions <= upper)

@@ -8,6 +8,7 @@ a command and must be counted in /diagnostics.
 from __future__ import annotations
 
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -147,7 +148,7 @@ def test_bad_controller_parameter_exits_with_code_2_naming_it():
 def test_bad_control_config_exits_with_code_2_naming_the_field(tmp_path):
     text = load_control_config().source
     bad = tmp_path / "control.yaml"
-    bad.write_text(open(text).read().replace("epsilon_bar: 1.7", "epsilon_bar: -1.7"))
+    bad.write_text(Path(text).read_text().replace("epsilon_bar: 1.7", "epsilon_bar: -1.7"))
     done = run_expecting_failure("cdpr_control.allocator_node", {"config": str(bad), "scenario": "free"})
     assert done.returncode == 2 and "res_iss_clf_qp.epsilon_bar" in done.stderr
 

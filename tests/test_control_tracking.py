@@ -7,6 +7,7 @@ the tensions. The CLF constraint (17) is re-evaluated independently with numpy a
 """
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, replace
 
@@ -196,8 +197,8 @@ def check_iss(runs: dict[float, Run], label: str) -> None:
         assert final_v <= 1.05 * bound  # continuous-time ISS bound, 5 % allowance for sampling
     maxima = [run.max for run in runs.values()]
     steadies = [steady(run) for run in runs.values()]
-    assert all(a > b for a, b in zip(maxima, maxima[1:])), maxima
-    assert all(a > b for a, b in zip(steadies, steadies[1:])), steadies
+    assert all(a > b for a, b in itertools.pairwise(maxima)), maxima
+    assert all(a > b for a, b in itertools.pairwise(steadies)), steadies
 
 
 def test_iss_error_shrinks_with_eps_bar_at_the_nominal_rate():

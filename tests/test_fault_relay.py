@@ -136,8 +136,10 @@ def test_stack_under_transport_faults_stays_stable_within_documented_levels(tmp_
     rows = []
     with ros_peer("fault_monitor") as (node, ex), processes(*stack_commands(scenario, remaps=remaps), *relays) as procs:
         mon = Monitor(node)
-        ready = lambda: graph_ready(node, 1) and node.count_subscribers("/cdpr/state_relayed") >= 2 \
-            and node.count_subscribers("/cdpr/tension_cmd_raw") >= 1
+        def ready() -> bool:
+            return (graph_ready(node, 1) and node.count_subscribers("/cdpr/state_relayed") >= 2
+                    and node.count_subscribers("/cdpr/tension_cmd_raw") >= 1)
+
         assert spin_until(ex, ready, 30.0, procs), "stack did not come up"
         with processes(plant_command(scenario, 120.0)) as (plant,):
             watched = [*procs, plant]
@@ -180,7 +182,7 @@ def test_stack_under_transport_faults_stays_stable_within_documented_levels(tmp_
              "| allocator refused (~1 s blur) | plant SAFE_HOLD trips | longest state gap [ms] "
              "| oldest tension_cmd at arrival [ms] | relay in/dropped/dup/reordered (~1 s blur) | documented |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for label, topic, levels, within, begin, r in rows:
+    for label, topic, _levels, within, _begin, r in rows:
         c = r["relay"]
         table.append(f"| {label} | {topic} | {r['max_error_mm']:.2f} | {r['rms_error_mm']:.2f} | {r['ticks']} | "
                      f"{r['stale']} | {r['refused']:.0f} | {r['safe_hold']:.0f} | {r['gap_ms']:.0f} | {r['command_age_ms']:.0f} | {c['in']:.0f}/{c['dropped']:.0f}/{c['duplicated']:.0f}/"
@@ -188,7 +190,7 @@ def test_stack_under_transport_faults_stays_stable_within_documented_levels(tmp_
     text = "\n".join(table)
     with capsys.disabled():
         print("\n" + text)
-    for label, topic, levels, within, begin, r in rows:
+    for label, topic, _levels, within, _begin, r in rows:
         if within is None:
             continue
         if within:

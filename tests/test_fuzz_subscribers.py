@@ -350,7 +350,7 @@ def test_fuzzed_inputs_never_crash_never_leak_non_finite_and_are_all_counted():
     if silent:
         problems.append(f"no output at all on {silent}")
     for (name, topic), count in invalid.items():
-        status = diagnostics[f"{[n.namespace for n in NODES if n.name == name][0]}/{name}"]
+        status = diagnostics[f"{next(n.namespace for n in NODES if n.name == name)}/{name}"]
         counted = int(status.get(f"rejected.{topic}", 0))
         assert count > 0, f"{name}/{topic}: the strategy produced no malformed message in {sent[(name, topic)]}"
         if counted != count:

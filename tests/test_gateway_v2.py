@@ -114,9 +114,9 @@ def test_a_5000_N_command_is_clamped_and_rate_limited_by_the_gateway_and_the_pla
 
 def test_a_client_without_the_token_is_refused_and_the_gateway_with_another_token_too():
     with emulator() as (_proc, port):
-        with pytest.raises(Exception, match="mac|refused|closed"):
+        with pytest.raises(Exception, match=r"mac|refused|closed"):
             RawClient(port, token=b"wrong-token")
-        with pytest.raises(BackendError, match="token|proof"):
+        with pytest.raises(BackendError, match=r"token|proof"):
             SocketBackend(8, port=port, connect_timeout=2.0, token=b"wrong-token").start()
         # a plain (unsealed) v1-style command from a fresh connection is refused and never applied
         sock = socket.create_connection(("127.0.0.1", port), timeout=5.0)
@@ -150,7 +150,7 @@ def test_replayed_and_tampered_frames_are_refused_and_counted():
         assert acks[-1] == client.sealer.seq  # still the last valid command (HOLD), not the replay
         for _ in range(10):
             client.command(HOLD)
-            _seq, ack, meas = client.measurement()
+            _seq, _ack, _meas = client.measurement()
         assert wait_for(lambda: client.measurement()[1] == client.sealer.seq, 2.0)
         np.testing.assert_allclose(client.measurement()[2].tensions, HOLD, atol=1e-9)
         client.close()

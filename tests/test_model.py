@@ -107,7 +107,9 @@ def test_output_dynamics_equals_the_derivative_of_y_dot():
         f_p, g_p, y_dot = output_dynamics(robot, x, w)
         xdot = state_derivative(robot, x, w @ u)
         h = 1e-6
-        y_dot_of = lambda s: np.concatenate([s[6:9], omega_to_euler_rate(s[3:6]) @ s[9:12]])
+        def y_dot_of(s: np.ndarray) -> np.ndarray:
+            return np.concatenate([s[6:9], omega_to_euler_rate(s[3:6]) @ s[9:12]])
+
         y_ddot_fd = (y_dot_of(x + h * xdot) - y_dot_of(x - h * xdot)) / (2 * h)
         np.testing.assert_allclose(f_p + g_p @ u, y_ddot_fd, atol=1e-6)
         np.testing.assert_allclose(y_dot, y_dot_of(x), atol=1e-15)

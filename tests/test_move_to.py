@@ -42,7 +42,7 @@ def test_validation_names_the_reason():
         validate_move_goal(robot, START, START, 0.0, lo, hi)
     with pytest.raises(GoalRejected, match="static-feasible"):
         validate_move_goal(robot, START, START + np.r_[1.7, 0, 0, 0, 0, 0], 2.0, lo, hi)
-    with pytest.raises(GoalRejected, match="position.z"):
+    with pytest.raises(GoalRejected, match=r"position\.z"):
         validate_move_goal(robot, START, START + np.r_[0, 0, -2.0, 0, 0, 0], 2.0, lo, hi)
     with pytest.raises(GoalRejected, match="finite"):
         validate_move_goal(robot, START, START + np.nan, 2.0, lo, hi)

@@ -96,7 +96,7 @@ def test_rosbags_typestore_from_package_msg_files(bag):
         for msgtype in cdpr_type_names():
             consts = {name: value for name, _kind, value in store.fielddefs[msgtype][0]}
             assert consts == msg_constants(msgtype), msgtype
-        for topic, msgtype, _t, raw, msg in expected:
+        for _topic, msgtype, _t, raw, msg in expected:
             obj = store.deserialize_cdr(raw, msgtype)
             assert compare(msg, obj) == [], msgtype
             # independent serializer: rosbags' CDR of the object decodes in rclpy to the sample

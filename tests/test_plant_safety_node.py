@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -60,6 +61,14 @@ def test_emergency_stop_clamp_reject_and_watchdog_through_the_node():
 
         def latest(key: str) -> str | None:
             return next((d[key] for d in reversed(diags) if key in d), None)
+
+        def stream_until(predicate: Callable[[], bool], timeout: float = 30.0) -> int:
+            """stream() in 0.1 s slices until predicate() (asserted, generous timeout); return the count."""
+            deadline, count = time.monotonic() + timeout, 0
+            while not predicate():
+                assert time.monotonic() < deadline, f"condition not reached in {timeout} s; last report {diags[-1:]}"
+                count += stream(0.1)
+            return count
 
         assert spin_until(ex, lambda: len(efforts) > 10 and len(state_stamps) > 10, 20.0, procs)
         stream(0.5, stamp=0)  # unstamped commands are not fresh: rejected, the plant stays in SAFE_HOLD

@@ -2,6 +2,7 @@
 orchestrator leaves no node running (parent-death signal), and the recorder's bag is closed."""
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -78,10 +79,8 @@ def outcome(metrics_path) -> dict:
 def socket_addresses(pids: list[int]) -> set[str]:
     addresses = set()
     for pid in pids:
-        try:
+        with contextlib.suppress(psutil.NoSuchProcess):
             addresses |= {c.laddr.ip for c in psutil.Process(pid).net_connections(kind="inet")}
-        except psutil.NoSuchProcess:
-            pass
     return addresses
 
 

@@ -150,11 +150,11 @@ def test_tracker_latency_and_rate(robot):
 
 
 def test_sensing_config_errors_name_the_field():
-    with pytest.raises(DescriptionError, match="sensing.mode"):
+    with pytest.raises(DescriptionError, match=r"sensing\.mode"):
         sensing_config_from_dict({"mode": "perfect"})
-    with pytest.raises(DescriptionError, match="sensing.encoder_noise"):
+    with pytest.raises(DescriptionError, match=r"sensing\.encoder_noise"):
         sensing_config_from_dict({"encoder_noise": 1.0})
-    with pytest.raises(DescriptionError, match="sensing.tension_noise_std"):
+    with pytest.raises(DescriptionError, match=r"sensing\.tension_noise_std"):
         sensing_config_from_dict({"tension_noise_std": -1.0})
     with pytest.raises(DescriptionError, match="tracker_rate"):
         SensingModel(

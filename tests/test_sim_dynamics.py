@@ -154,7 +154,7 @@ def test_deterministic_with_seeded_noise():
         sim = PlantSimulator(sc, cfg)
         seq = []
         rng = np.random.default_rng(3)
-        for k in range(60):
+        for _ in range(60):
             sim.step(sim.hold_tensions() + rng.normal(0, 0.5, 8))
             m = sim.measure()
             seq.append(np.concatenate([sim.state, m.state, m.lengths, m.tensions]))
@@ -199,7 +199,10 @@ def test_bad_plant_config_names_the_field(field, value, match):
         plant_config_from_dict({field: value})
 
 
-def _newton_euler(robot, state, units, tensions, external=np.zeros(6)):
+_NO_WRENCH = np.zeros(6)  # default external wrench (read only)
+
+
+def _newton_euler(robot, state, units, tensions, external=_NO_WRENCH):
     """Independent x_dot: world-frame Newton-Euler with scipy's rotation, forces tau_i u_i at
     B_i = p + R b_i, I_w = R I_b R^T, omega_dot = I_w^-1 (tau - omega x I_w omega)."""
     rot = _rotation(state[3:6])
@@ -209,7 +212,7 @@ def _newton_euler(robot, state, units, tensions, external=np.zeros(6)):
     torque = np.cross(lever, forces).sum(0) + external[3:]
     w = state[9:12]
     iw = rot @ robot.inertia @ rot.T
-    roll, pitch, yaw = state[3:6]
+    _roll, pitch, yaw = state[3:6]
     # omega = E theta_dot (docs/design.md §2), solved for theta_dot
     e = np.array([[np.cos(yaw) * np.cos(pitch), -np.sin(yaw), 0],
                   [np.sin(yaw) * np.cos(pitch), np.cos(yaw), 0], [-np.sin(pitch), 0, 1]])

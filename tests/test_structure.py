@@ -71,7 +71,7 @@ def test_obstacle_shape_is_looked_up_in_the_registry(tmp_path):
     data["obstacle"]["shape"] = "sphere"
     path = tmp_path / "sphere.yaml"
     path.write_text(yaml.safe_dump(data))
-    with pytest.raises(DescriptionError, match="obstacle.shape"):
+    with pytest.raises(DescriptionError, match=r"obstacle\.shape"):
         load_scenario(path)
 
 

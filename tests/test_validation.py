@@ -62,7 +62,7 @@ def test_a_waypoint_inside_the_frame_but_statically_infeasible_is_refused(tmp_pa
     assert np.all(frame_box(ROBOT)[:, 0] + 0.05 <= high) and np.all(high <= frame_box(ROBOT)[:, 1] - 0.05)
     bad = yaml.safe_load(yaml.safe_dump(REFERENCE))
     bad["trajectory"]["waypoints"][2] = high.tolist()
-    with pytest.raises(DescriptionError, match="W3.*wrench-feasible"):
+    with pytest.raises(DescriptionError, match=r"W3.*wrench-feasible"):
         load_scenario(write(tmp_path, bad))
 
 
@@ -101,7 +101,7 @@ def test_unknown_robot_description_keys_are_errors():
     description_from_dict(data)
     with pytest.raises(DescriptionError, match="did you mean 'tension_max'"):
         description_from_dict({**data, "tension_maxx": 80.0})
-    with pytest.raises(DescriptionError, match="did you mean 'assumed.mass'"):
+    with pytest.raises(DescriptionError, match=r"did you mean 'assumed\.mass'"):
         description_from_dict({**data, "assumed": {**data["assumed"], "mas": 12.0}})
-    with pytest.raises(DescriptionError, match="frame.zz"):
+    with pytest.raises(DescriptionError, match=r"frame\.zz"):
         description_from_dict({**data, "frame": {**data["frame"], "zz": [0, 1]}})

@@ -23,7 +23,7 @@ def reserve_ros_domain(first: int, last: int, random_start: bool = False) -> int
     start = int.from_bytes(os.urandom(2), "little") % span if random_start else 0
     for i in range(span):
         domain = first + (start + i) % span
-        handle = open(f"/tmp/cdpr-ros-domain-{domain}.lock", "w")
+        handle = open(f"/tmp/cdpr-ros-domain-{domain}.lock", "w")  # noqa: SIM115 (held open: the lock lives as long as the handle)
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:

@@ -98,7 +98,10 @@ def path_violation(robot: RobotDescription, points: np.ndarray, durations: np.nd
     return None
 
 
+_LEVEL = np.zeros(3)  # default orientation of goal_violation [rad] (read only)
+
+
 def goal_violation(robot: RobotDescription, start: np.ndarray, goal: np.ndarray, duration: float,
-                   orientation: np.ndarray = np.zeros(3), **margins: float) -> PathViolation | None:
+                   orientation: np.ndarray = _LEVEL, **margins: float) -> PathViolation | None:
     """A runtime goal (e.g. MoveTo): the minimum-jerk move from `start` to `goal` [m] in `duration` s."""
     return path_violation(robot, np.vstack((start, goal)).astype(float), np.array([float(duration)]), orientation, **margins)

@@ -49,6 +49,7 @@ next valid command releases them. An error before step 4 is sent plain, then the
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import hmac
 import json
@@ -61,6 +62,7 @@ import time
 from abc import ABC, abstractmethod
 from collections import Counter
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
@@ -135,7 +137,7 @@ def load_token(token_file: str | os.PathLike[str] | None = None) -> bytes:
     path = token_file or os.environ.get(TOKEN_FILE_ENV)
     if path:
         try:
-            token = open(path, "rb").read().strip()
+            token = Path(path).read_bytes().strip()
         except OSError as exc:
             raise BackendError(f"drive gateway token file '{path}': {exc.strerror}") from None
         if not token:
@@ -270,10 +272,10 @@ class PlantBackend(ABC):
     name = "abstract"
     supports_lockstep = False
 
-    def start(self) -> None:
+    def start(self) -> None:  # noqa: B027 (optional hook: no-op by default)
         """Connect / initialise; a first measurement is available afterwards (BackendError if not)."""
 
-    def stop(self) -> None:
+    def stop(self) -> None:  # noqa: B027 (optional hook: no-op by default)
         """Release the drives / connection (idempotent)."""
 
     @abstractmethod
@@ -289,7 +291,7 @@ class PlantBackend(ABC):
         """Number of measurements received so far (a new one increments it)."""
         return 0
 
-    def step(self, dt: float) -> None:
+    def step(self, dt: float) -> None:  # noqa: B027 (optional hook: no-op by default)
         """Advance simulated time by one plant period dt [s]; drives keep their own time (no-op)."""
 
     def initial_tensions(self) -> np.ndarray:
@@ -504,10 +506,8 @@ class SocketBackend(PlantBackend):
             if sock is not None or not self._lost_reason:
                 self._lost_reason = reason
         if sock is not None:
-            try:
+            with contextlib.suppress(OSError):
                 sock.shutdown(socket.SHUT_RDWR)
-            except OSError:
-                pass
             sock.close()
 
     def _receive_loop(self) -> None:

@@ -275,7 +275,7 @@ def run(options: RunOptions) -> int:
     try:
         for name, module in run_nodes(options, scenario_file):
             pfile = _params_file(out / "params" / f"{name}.yaml", params[name])
-            log = open(out / "logs" / f"{name}.log", "w")
+            log = open(out / "logs" / f"{name}.log", "w")  # noqa: SIM115 (the node process writes it; closed at shutdown)
             procs[name] = subprocess.Popen(
                 [sys.executable, "-m", module, "--ros-args", "--params-file", str(pfile), *node_ros_args(options)],
                 stdout=log, stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=die_with_parent,

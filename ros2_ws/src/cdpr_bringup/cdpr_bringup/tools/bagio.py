@@ -106,10 +106,10 @@ def make_typestore(packages: Sequence[str] = ("cdpr_msgs",)) -> Typestore:
 
 
 def _referenced_types(typestore: Typestore, msgtype: str) -> Iterator[str]:
-    for _name, (kind, detail) in typestore.fielddefs[msgtype][1]:
+    for _name, (_kind, detail) in typestore.fielddefs[msgtype][1]:
         inner = detail
         while isinstance(inner, tuple) and len(inner) == 2 and isinstance(inner[0], tuple):
-            kind, inner = inner[0]  # array/sequence: ((nodetype, detail), size)
+            _kind, inner = inner[0]  # array/sequence: ((nodetype, detail), size)
         if isinstance(inner, str):
             yield inner
 

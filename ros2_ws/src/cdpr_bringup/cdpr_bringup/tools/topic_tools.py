@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import array
 import importlib
+import itertools
 import math
 import sys
 import time
@@ -182,7 +183,7 @@ def rate_statistics(stamps_ns: Sequence[int]) -> tuple[float, float, float, floa
     with fewer than two stamps. Rate = 1 / mean period, as ros2 topic hz."""
     if len(stamps_ns) < 2:
         return None
-    periods = [(b - a) * 1e-9 for a, b in zip(stamps_ns[:-1], stamps_ns[1:])]
+    periods = [(b - a) * 1e-9 for a, b in itertools.pairwise(stamps_ns)]
     mean = sum(periods) / len(periods)
     if mean <= 0:
         return None
