@@ -204,10 +204,10 @@ def stack_profile(mode: str, base: Path, seconds: int, delay: float, rate: int =
             time.sleep(delay)
         for name, pid in pids.items():
             raw = out / f"pyspy_{name}.txt"
+            log = open(out / f"pyspy_{name}.log", "w")  # noqa: SIM115 (py-spy writes it while it runs)
             spies.append((name, raw, subprocess.Popen(
                 ["py-spy", "record", "--pid", str(pid), "--rate", str(rate), "--duration", str(int(seconds)), "--nonblocking",
-                 "--format", "raw", "--output", str(raw)], stdout=subprocess.DEVNULL,
-                stderr=open(out / f"pyspy_{name}.log", "w"))))  # noqa: SIM115 (py-spy writes it while it runs)
+                 "--format", "raw", "--output", str(raw)], stdout=subprocess.DEVNULL, stderr=log)))
         for _name, _raw, spy in spies:
             try:
                 spy.wait(timeout=seconds + 30)

@@ -102,8 +102,9 @@ def test_killed_controller_triggers_safe_hold_and_a_restarted_controller_resumes
             os.killpg(ctrl[0].pid, signal.SIGKILL)
             kill_ns = time.time_ns()
             ctrl[0].wait()
-        held_reports = lambda: [(s, d) for s, d in rec.diags  # noqa: E731
-                                if s >= kill_ns - 50_000_000 and d.get("safety.state") == "SAFE_HOLD"]
+        def held_reports() -> list[tuple[int, dict[str, str]]]:
+            return [(s, d) for s, d in rec.diags if s >= kill_ns - 50_000_000 and d.get("safety.state") == "SAFE_HOLD"]
+
         # the plant holds on its own: wait for its report, then for 1.5 s of states after the engagement
         assert spin_until(ex, lambda: bool(held_reports()), 60.0, procs), "no SAFE_HOLD reported after the controller was killed"
         assert spin_until(ex, lambda: len(rec.state_between(held_reports()[0][0])) >= 150, 60.0, procs), "plant stopped publishing"
