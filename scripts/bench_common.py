@@ -240,4 +240,4 @@ def print_table(rows: list[dict[str, Any]]) -> None:
         else:
             med, p99, mx = (("-" if s.get(k) is None else f"{s[k]:.4g}") for k in ("median", "p99", "max"))
         flag = "" if r["met"] is None else ("met" if r["met"] else "MISSED")
-        print(f"  {r['figure']:>18} {r['variant']:<34} n={s['n']:<6} median {med:>10}  p99 {p99:>10}  max {mx:>10}  {flag}")
+        print(f"  {r['figure']:>18} {r['variant']:<34} n={s['n']:<6} " f"median {med:>10}  p99 {p99:>10}  max {mx:>10}  {flag}")

@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         rows.append(figure(
             "control_tick_s", name + ("" if not args.no_polish else " (polish off)"), "s", r["wall"],
             target="p99 <= 0.5 ms", check=("p99", "<=", TARGET_P99_S), command=command, load=load,
-            notes=(f"{r['ticks']} ticks x {args.repeat} passes along the ClosedLoop run ({r['reduced_ticks']} ticks with "
+            notes=(f"{r['ticks']} ticks x {args.repeat} passes along the " f"ClosedLoop run ({r['reduced_ticks']} ticks with "
                    f"cable 2's upper bound reduced); replay reproduces the run's tensions: {r['replay_equal']}; "
                    f"wall p99 per pass {', '.join(f'{v * 1e3:.2f}' for v in pass_p99)} ms"),
             extra={"cpu_time": stats(r["cpu"]), "parts": r["parts"], "inline_closed_loop": stats(r["inline"]),

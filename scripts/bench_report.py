@@ -115,7 +115,7 @@ def status(row) -> str:
 
 
 def figures_table(rows) -> list[str]:
-    out = ["| figure | variant | n | min | median | p99 | max | p99 CPU-time | target | status | load 1-min before→after |",
+    out = ["| figure | variant | n | min | median | p99 | max | p99 " "CPU-time | target | status | load 1-min before→after |",
            "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         s, u = r["stats"], r["unit"]
@@ -177,7 +177,7 @@ def main(argv: list[str] | None = None) -> None:
     alloc = results["allocator"]
     if alloc.get("quality"):
         md += ["", "## Allocator solvers: agreement and quality", "",
-               f"{alloc['problems']} problems of the reference run ({alloc['reduced_cable2_problems']} with cable 2's upper "
+               f"{alloc['problems']} problems of the reference run " f"({alloc['reduced_cable2_problems']} with cable 2's upper "
                f"bound reduced; {alloc['infeasible_problems']} infeasible for proxsuite). Pott's method minimises "
                "‖τ − τ_m‖ (τ_m mid-range), not ‖τ‖: it is compared with the exact bounded optimum of its own objective.", "",
                "| solver | returned | feasible (|Wτ−w|, bounds ≤ 1e-6) | max ‖Wτ−w‖∞ | max bound violation [N] | "

@@ -321,8 +321,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                                         "startup_s": matched[0] - r["start_wall"],
                                         "after_stepping_s": r["start_wall"] + r["wall_s"] - done[0],
                                         "usage": usage})
-                print(f"  lockstep run {i}: stepping {stepping:.2f} s (rtf {rtf_step[-1]:.2f}), whole command {r['wall_s']:.2f} s")
-            cmd_text = "cd /work/main && . scripts/env.sh && export ROS_DOMAIN_ID=<private> && python -m cdpr_bringup run reference --mode lockstep --out DIR --quiet"
+                print(f"  lockstep run {i}: stepping {stepping:.2f} s (rtf " f"{rtf_step[-1]:.2f}), whole command {r['wall_s']:.2f} s")
+            cmd_text = "cd /work/main && . scripts/env.sh && export ROS_DOMAIN_ID=<private> && " "python -m cdpr_bringup run reference --mode lockstep --out DIR --quiet"
             rows.append(figure("rtf_lockstep", "stepping phase (plant log: peers matched -> run complete)", "x", rtf_step,
                                target=">= 3", check=("median", ">=", TARGET_RTF_LOCKSTEP), command=cmd_text, load=load,
                                notes=(f"{args.lockstep} runs; stepping wall "
@@ -362,15 +362,15 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 info["plant_loop_latency"] = plant_loop_latency(out / "logs" / "plant.log")
                 infos.append(info)
                 print(f"  realtime run {i}: {b['commands']} commands ({b['command_rate_hz'] or 0:.1f} Hz, first "
-                      f"{info['plant_ready_to_first_command_s'] or 0:.2f} s after 'plant ready'), latency median {np.median(b['latency']) * 1e3:.2f} ms, "
+                      f"{info['plant_ready_to_first_command_s'] or 0:.2f} s after 'plant " f"ready'), latency median {np.median(b['latency']) * 1e3:.2f} ms, "
                       f"unmatched {b['unmatched_commands']}")
             raw["realtime"] = infos
-            cmd_text = "cd /work/main && . scripts/env.sh && export ROS_DOMAIN_ID=<private> && python -m cdpr_bringup run reference --mode realtime --out DIR --quiet"
+            cmd_text = "cd /work/main && . scripts/env.sh && export ROS_DOMAIN_ID=<private> && " "python -m cdpr_bringup run reference --mode realtime --out DIR --quiet"
             unmatched = sum(i["unmatched_commands"] for i in infos)
             at_plant = [i["plant_loop_latency"] for i in infos if i["plant_loop_latency"]]
             if at_plant:
                 rows.append(figure(
-                    "loop_latency_s", "at the plant: tension_cmd callback - stamp of its state (plant clock; p99 = largest per-run p99)", "s",
+                    "loop_latency_s", "at the plant: tension_cmd callback - stamp of its " "state (plant clock; p99 = largest per-run p99)", "s",
                     summary={"n": sum(x["samples"] for x in at_plant), "min": None,
                              "median": float(np.median([x["median"] for x in at_plant])), "mean": None, "p90": None,
                              "p99": max(x["p99"] for x in at_plant), "max": max(x["max"] for x in at_plant)},

@@ -202,7 +202,7 @@ def test_plant_node_with_the_socket_backend_publishes_state_at_100_hz_and_report
             assert spin_until(ex, lambda: any("connection lost" in d["_msg"] or "no measurement" in d["_msg"] for d in diags), 30.0, procs)
             lost = next(d for d in diags if "connection lost" in d["_msg"] or "no measurement" in d["_msg"])
             assert lost["_level"] == DiagnosticStatus.ERROR and str(port) in lost["_msg"]
-            print(f"\ngateway loss reported on /diagnostics {time.monotonic() - killed:.3f} s after kill -9; state at {rate:.1f} Hz")
+            print("\ngateway loss reported on /diagnostics " f"{time.monotonic() - killed:.3f} s after kill -9; state at {rate:.1f} Hz")
             count = len(states)
             spin_until(ex, lambda: False, 0.5)
             assert len(states) - count <= 1, "state kept flowing without drives"

@@ -84,7 +84,7 @@ def wait_line(proc: subprocess.Popen, prefix: str, timeout: float) -> str:
                 return line.strip()
             if not line and proc.poll() is not None:
                 break
-    raise AssertionError(f"no '{prefix}' line within {timeout} s (rc={proc.poll()}): {proc.stderr.read() if proc.poll() is not None else ''}")
+    raise AssertionError(f"no '{prefix}' line within {timeout} s (rc={proc.poll()}): " f"{proc.stderr.read() if proc.poll() is not None else ''}")
 
 
 def finish(proc: subprocess.Popen, timeout: float = 15.0) -> tuple[int, str, str]:

@@ -74,7 +74,8 @@ def make_run(scenario=REFERENCE, excess=None, obstacle=None, push=None, mass=Non
     """Samples (t, x, lengths, rates, tensions, truth_wrapped (m,) bool) along the path.
 
     excess(t) -> (m,) synthetic extra length [m]; obstacle: a cdpr_sim.wrapping.Cylinder, or a
-    function of t returning one (moving obstacle), for real wrapped lengths; push: PushSpec (external wrench); mass(t) -> true platform mass [kg].
+    function of t returning one (moving obstacle), for real wrapped lengths; push: PushSpec
+    (external wrench); mass(t) -> true platform mass [kg].
     Tensions: W_true tau = m_true a + 0 - w_g,true - w_e over each step (a = finite difference of v,
     W_true from the true cable directions at the mid-point), tau close to 20 N (null space)."""
     from cdpr_sim.wrapping import WrapMemory, cable_geometry, update_memory

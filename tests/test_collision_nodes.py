@@ -172,7 +172,7 @@ def test_lockstep_outputs_match_the_cores(plant):
         rclpy.spin_once(node, timeout_sec=0.0)
     stamps = [k * PERIOD_NS for k in range(STEPS)]
     assert spin_until(node, lambda: all(s in node.collisions and s in node.bounds for s in stamps), 20.0), (
-        f"missing collision {sorted(set(stamps) - set(node.collisions))[:5]}, bounds {sorted(set(stamps) - set(node.bounds))[:5]}")
+        f"missing collision {sorted(set(stamps) - set(node.collisions))[:5]}, " f"bounds {sorted(set(stamps) - set(node.bounds))[:5]}")
     detections, bounds = expected_outputs(all_inputs)
     for stamp, d, b in zip(stamps, detections, bounds):
         c, tb = node.collisions[stamp], node.bounds[stamp]

@@ -185,7 +185,7 @@ def test_stack_under_transport_faults_stays_stable_within_documented_levels(tmp_
     for label, topic, _levels, within, _begin, r in rows:
         c = r["relay"]
         table.append(f"| {label} | {topic} | {r['max_error_mm']:.2f} | {r['rms_error_mm']:.2f} | {r['ticks']} | "
-                     f"{r['stale']} | {r['refused']:.0f} | {r['safe_hold']:.0f} | {r['gap_ms']:.0f} | {r['command_age_ms']:.0f} | {c['in']:.0f}/{c['dropped']:.0f}/{c['duplicated']:.0f}/"
+                     f"{r['stale']} | {r['refused']:.0f} | {r['safe_hold']:.0f} | {r['gap_ms']:.0f} | " f"{r['command_age_ms']:.0f} | {c['in']:.0f}/{c['dropped']:.0f}/{c['duplicated']:.0f}/"
                      f"{c['reordered']:.0f} | {'-' if within is None else 'within' if within else 'beyond'} |")
     text = "\n".join(table)
     with capsys.disabled():

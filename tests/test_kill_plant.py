@@ -65,9 +65,9 @@ def test_killed_plant_stops_commands_is_reported_and_recovers():
             allocator = mon.statuses_since("/cdpr/allocator", killed + 0.5)
             assert late == {"wrench_cmd": 0, "tension_cmd": 0}, f"commands while the plant was gone: {late}"
             assert reports_missing_input(controller), (
-                f"controller diagnostics without a stale/missing-input report: {[(level(s), s.message) for s in controller]}")
+                "controller diagnostics without a stale/missing-input " f"report: {[(level(s), s.message) for s in controller]}")
             assert reports_missing_input(allocator), (
-                f"allocator diagnostics without a stale/missing-input report: {[(level(s), s.message) for s in allocator]}")
+                "allocator diagnostics without a stale/missing-input " f"report: {[(level(s), s.message) for s in allocator]}")
         finally:
             if plant.poll() is None:
                 os.killpg(plant.pid, signal.SIGKILL)

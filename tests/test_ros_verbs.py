@@ -1,5 +1,6 @@
 """Issue 15: a plant started alone (as the README says) keeps running past its scenario and passes
-`cdpr check-plant`; `cdpr estop on` (and `cdpr topic pub` on its topic) engages its e-stop; `cdpr node list`; `cdpr param
+`cdpr check-plant`; `cdpr estop on` (and `cdpr topic pub` on its topic) engages its e-stop;
+`cdpr node list`; `cdpr param
 list|get|set` changes a dynamic threshold in a running controller (seen on its /diagnostics and
 in its behaviour) and is refused for a read-only parameter and for an invalid value."""
 from __future__ import annotations

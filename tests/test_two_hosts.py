@@ -187,7 +187,7 @@ def test_plant_and_stack_on_two_hosts_complete_the_reference_scenario(tmp_path):
                         values = {kv.key: kv.value for kv in status.values}
                         plant_counts.append((stamp, int(values.get("count.commands", 0))))
         assert states and references and plant_counts, (
-            f"{len(states)} states, {len(references)} references, {len(plant_counts)} plant diagnostics recorded on host B")
+            f"{len(states)} states, {len(references)} references, " f"{len(plant_counts)} plant diagnostics recorded on host B")
         # commands crossing B -> A: the plant's count in the last of its reports that reached host B,
         # against the tension_cmd host B published up to that report's stamp (no wait for the last one)
         report_stamp, plant_commands = max(plant_counts)
@@ -200,7 +200,7 @@ def test_plant_and_stack_on_two_hosts_complete_the_reference_scenario(tmp_path):
         errors = np.array([np.linalg.norm(references[s] - states[s]) for s in common])
         summary = (f"states {len(states)} over {span:.2f} s (longest gap {np.max(np.diff(stamps)) * 1e-6:.0f} ms), "
                    f"controller tracked {tracked:.2f} s, {commands} tension_cmd on host B ({sent_before_report} up "
-                   f"to the plant's last report received), the plant counted {plant_commands}, max error over {DURATION:g} s {errors.max() * 1e3:.2f} mm")
+                   f"to the plant's last report received), the plant counted {plant_commands}, " f"max error over {DURATION:g} s {errors.max() * 1e3:.2f} mm")
         print(f"two hosts: {summary}")
         assert len(states) >= 0.9 * span * 100, summary  # state crosses A -> B at 100 Hz
         assert tracked >= DURATION, summary  # the controller ran for the whole scenario window

@@ -132,7 +132,7 @@ def test_killed_controller_triggers_safe_hold_and_a_restarted_controller_resumes
         late = max(0.0, command_age - WATCHDOG - 0.05)
         allowed = 0.02 + speed_at_kill * late
         assert distances.max() < allowed and drift_wait < allowed, \
-            f"drift {distances.max() * 1e3:.1f} / {drift_wait * 1e3:.1f} mm; speed at kill {speed_at_kill:.3f} m/s, t {t_kill_traj:.2f} s"
+            f"drift {distances.max() * 1e3:.1f} / {drift_wait * 1e3:.1f} mm; " f"speed at kill {speed_at_kill:.3f} m/s, t {t_kill_traj:.2f} s"
         rest_pose = hold_states[-1][1]
         restart_from = rec.states[-1][0]
         n_commands = len(rec.commands)
@@ -172,6 +172,6 @@ def test_killed_controller_triggers_safe_hold_and_a_restarted_controller_resumes
               f"{(resumed_ns - restart_from) * 1e-9:.2f} s after the restart; settled (< 1 mm/s) "
               f"{settle:.3f} s after engagement; drift from the held pose: max {distances.max() * 1e3:.1f} mm, "
               f"at rest {distances[-1] * 1e3:.2f} mm; restart: reference starts {jump * 1e3:.2f} mm from the "
-              f"platform, tracking error max {errors.max() * 1e3:.1f} mm, first 0.25 s {errors[:25].mean() * 1e3:.2f} mm, "
+              f"platform, tracking error max {errors.max() * 1e3:.1f} " f"mm, first 0.25 s {errors[:25].mean() * 1e3:.2f} mm, "
               f"last 0.25 s {errors[-25:].mean() * 1e3:.2f} mm, travelled {travelled * 1e3:.0f} mm; watchdog trips "
               f"before the kill {trips_before}, total {diag_final.get('safety.watchdog_trips')}")

@@ -14,7 +14,8 @@ setup(
     zip_safe=True,
     maintainer='CDPR stack maintainers',
     maintainer_email='maintainers@cdpr-stack.org',
-    description='Robot description (YAML), kinematics, dynamics and wrench feasibility of cable-driven parallel robots; pure numpy, no rclpy.',
+    description=('Robot description (YAML), kinematics, dynamics and wrench feasibility of cable-driven '
+                 'parallel robots; pure numpy, no rclpy.'),
     license='Apache-2.0',
     package_data={package_name: ['config/*.yaml']},
     entry_points={

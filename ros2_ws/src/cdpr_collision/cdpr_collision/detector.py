@@ -237,7 +237,8 @@ class DetectorConfig:
 class DetectionOutput:
     """One detector step (CollisionEvent fields plus diagnostics).
 
-    stamp, onset, end [ns] (integer; 0 = none; `time`, `onset_time`, `end_time` in s); cable 1..m (0 none); kind KIND_*; residual (m,) [m];
+    stamp, onset, end [ns] (integer; 0 = none; `time`, `onset_time`, `end_time` in s); cable 1..m
+    (0 none); kind KIND_*; residual (m,) [m];
     wrench_residual (6,) [N, N m] filtered; residual_rate (m,) [m/s]; contact_cables: numbers of
     every cable in contact (the reported one first); onset_thresholds (m,) [m] in use;
     mass_estimate [kg] used by the wrench residual.

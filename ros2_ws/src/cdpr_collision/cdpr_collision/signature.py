@@ -13,7 +13,8 @@ C = Sigma_t + sigma_l^2 (J^T J)^-1: z_t = L^-1 e, s_t,i = -L^-1 J^+ e_i.
 Stacked z = [z_e; z_t], signatures S = [s_e; s_t] (k x m). For each cable the generalised
 likelihood-ratio statistic with the estimate delta_i = s_i.z / |s_i|^2 >= 0 is
 T_i = (s_i.z)^2 / |s_i|^2 (chi^2 with 1 dof when cable i is in contact and delta = 0).
-Decision on the evidence of the mean residual/innovation of the last N samples (N = `window`): cable i enters contact when
+Decision on the evidence of the mean residual/innovation of the last N samples (N = `window`):
+cable i enters contact when
 N T_i(z_bar) > `onset_statistic` for the cable of largest T_i with delta_i > 0 (the identified
 cable); it leaves contact after `end_samples` samples with N T_i < `release_statistic`.
 Only one cable is reported at a time (the matched one); the others are never flagged.

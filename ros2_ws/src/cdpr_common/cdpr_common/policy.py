@@ -20,7 +20,8 @@ input) and computes, then publishes, each returned `Step`:
   one age for all inputs) is older than that against the clock, the step is `stale` (the node
   reports it and publishes no command). A trigger older than the newest other input by more
   than `max_lag_ns` is refused ('<trigger>_stale': computed without knowing the newest inputs).
-  `min_interval_ns` paces the steps: a trigger sooner than that after the stamp of the last step is skipped (event-driven ticks at the control rate). A trigger at or
+  `min_interval_ns` paces the steps: a trigger sooner than that after the stamp of the last step
+  is skipped (event-driven ticks at the control rate). A trigger at or
   before the last step is refused ('stale_<trigger>'), or, with `old_is_stale`, returned as a
   stale step (the node reports it). Only fresh steps advance the last step.
 """

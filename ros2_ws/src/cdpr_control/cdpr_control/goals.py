@@ -9,7 +9,8 @@ start, after its end its target.
 Validation here is this package's own (small) goal check: finite values, a positive and bounded
 duration, and static feasibility of the poses along the segment under the current tension
 bounds (cdpr_model.feasibility.can_produce of the hold wrench -w_g with the straight-cable
-W(p, theta)), and the target inside the description's frame_bounds. It does not look at cable-cable or cable-obstacle interference.
+W(p, theta)), and the target inside the description's frame_bounds. It does not look at
+cable-cable or cable-obstacle interference.
 """
 from __future__ import annotations
 

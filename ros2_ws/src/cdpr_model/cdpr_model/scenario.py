@@ -289,7 +289,7 @@ def scenario_path(name_or_path: str | Path) -> Path:
     path = Path(name_or_path)
     if not path.is_file():
         raise DescriptionError(
-            f"scenario '{name_or_path}': not a bundled scenario ({', '.join(BUNDLED_SCENARIOS)}) nor an existing YAML file"
+            f"scenario '{name_or_path}': not a bundled scenario " f"({', '.join(BUNDLED_SCENARIOS)}) nor an existing YAML file"
         )
     return path
 

@@ -39,7 +39,7 @@ class PathViolation:
         if self.waypoint == 0:
             return f"the start pose ({p}) m: {self.reason}"
         target = "" if self.target is None else " (" + ", ".join(f"{v:.3f}" for v in self.target) + ") m"
-        return f"segment to way-point W{self.waypoint}{target}: at t = {self.time:.2f} s the path is at ({p}) m, {self.reason}"
+        return f"segment to way-point W{self.waypoint}{target}: at t = " f"{self.time:.2f} s the path is at ({p}) m, {self.reason}"
 
 
 def frame_box(robot: RobotDescription) -> np.ndarray:

@@ -482,7 +482,7 @@ class SocketBackend(PlantBackend):
                 last_error = str(exc)
             if time.monotonic() >= deadline:
                 raise BackendError(f"socket backend: cannot connect to the drive gateway at {self.endpoint} within "
-                                   f"{self.connect_timeout:.1f} s ({last_error}); is it running (e.g. drive_emulator --port {self.port})?")
+                                   f"{self.connect_timeout:.1f} s ({last_error}); is it " f"running (e.g. drive_emulator --port {self.port})?")
             time.sleep(0.1)
         self._lost_reason = ""
         self._thread = threading.Thread(target=self._receive_loop, name="drive-gateway-rx", daemon=True)

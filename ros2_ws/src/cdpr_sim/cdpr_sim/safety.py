@@ -164,7 +164,7 @@ class CommandFreshness:
             return ""
         sent = self._published.get(int(stamp_ns))
         if sent is None:
-            return f"tension command stamped {stamp_ns} ns: not the stamp of a state published in the last {self.max_age:g} s"
+            return f"tension command stamped {stamp_ns} ns: not the stamp " f"of a state published in the last {self.max_age:g} s"
         if now - sent > self.max_age:
             return f"tension command for the state of {now - sent:.3f} s ago (max_command_age {self.max_age:g} s)"
         return ""
@@ -212,11 +212,11 @@ class SafetyLayer:
             tensions = None
         reason = ""
         if tensions is None or tensions.shape != (self.m,):
-            reason = f"tension command: expected {self.m} values, got {np.size(values) if tensions is not None else 'non-numeric'}"
+            reason = f"tension command: expected {self.m} values, got " f"{np.size(values) if tensions is not None else 'non-numeric'}"
         elif not np.all(np.isfinite(tensions)):
             reason = "tension command: non-finite value"
         elif float(np.max(np.abs(tensions))) > MAX_TENSION_ABS:
-            reason = f"tension command: implausible magnitude {float(np.max(np.abs(tensions))):.3g} N (limit {MAX_TENSION_ABS:g})"
+            reason = "tension command: implausible magnitude " f"{float(np.max(np.abs(tensions))):.3g} N (limit {MAX_TENSION_ABS:g})"
         if reason:
             self.counts["rejected_commands"] += 1
             return None, reason

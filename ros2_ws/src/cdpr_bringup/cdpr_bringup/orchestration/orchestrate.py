@@ -293,7 +293,7 @@ def run(options: RunOptions) -> int:
             dead = [n for n, p in procs.items() if n != "plant" and p.poll() is not None]
             if dead:
                 name = dead[0]
-                failure = f"node '{name}' died (exit status {procs[name].returncode}); log {out / 'logs' / (name + '.log')}:\n{_log_tail(out / 'logs' / (name + '.log'))}"
+                failure = f"node '{name}' died (exit status {procs[name].returncode}); log " f"{out / 'logs' / (name + '.log')}:\n{_log_tail(out / 'logs' / (name + '.log'))}"
                 break
             if options.mode == "realtime" and time.monotonic() - started > duration + options.start_timeout + 30:
                 failure = "realtime run did not end in time"
@@ -314,7 +314,7 @@ def run(options: RunOptions) -> int:
                       f"(stacks: {out / 'logs' / (name + '.hang.txt')}); the run and its bag are complete", file=sys.stderr)
             bad = [n for n in bad if n not in hung]
         if failure is None and bad:
-            failure = f"node '{bad[0]}' exited with status {procs[bad[0]].returncode} at shutdown:\n{_log_tail(out / 'logs' / (bad[0] + '.log'))}"
+            failure = f"node '{bad[0]}' exited with status {procs[bad[0]].returncode} " f"at shutdown:\n{_log_tail(out / 'logs' / (bad[0] + '.log'))}"
     finally:
         progress.close()
         _stop(procs, list(procs), timeout=5.0)
