@@ -22,13 +22,12 @@ from pathlib import Path
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import ROOT, figure, load_average, machine, this_command, write_raw
+from bench_common import ROOT, figure, load_average, machine, this_command, write_raw  # noqa: E402
 
 
 def timed_batch(client, raw: dict, ids: list[int]) -> float:
-    from distributed import wait
-
     from cdpr_bringup.campaign.runner import evaluate_sample
+    from distributed import wait
 
     start = time.perf_counter()
     futures = [client.submit(evaluate_sample, raw, i, pure=False) for i in ids]
@@ -41,9 +40,8 @@ def timed_batch(client, raw: dict, ids: list[int]) -> float:
 
 
 def measure(workers: int, raw: dict, ids: list[int], repeat: int) -> list[float]:
-    from distributed import Client, LocalCluster
-
     from cdpr_bringup.campaign.runner import evaluate_sample
+    from distributed import Client, LocalCluster
 
     with (
         LocalCluster(

@@ -7,21 +7,21 @@ import os
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from ros_harness import node_command, processes, ros_peer, spin_until
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool
-from std_srvs.srv import SetBool
 
 from cdpr_common.messages import stamp_to_ns, tensions_to_msg
 from cdpr_common.node import publisher_qos, subscriber_qos
 from cdpr_model.scenario import load_scenario
 from cdpr_msgs.msg import CableTensions, PlatformState
 from cdpr_sim.simulator import PlantSimulator
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+from std_srvs.srv import SetBool
+
+from ros_harness import node_command, processes, ros_peer, spin_until
 
 pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
 
@@ -61,14 +61,6 @@ def test_emergency_stop_clamp_reject_and_watchdog_through_the_node():
 
         def latest(key: str) -> str | None:
             return next((d[key] for d in reversed(diags) if key in d), None)
-
-        def stream_until(predicate: Callable[[], bool], timeout: float = 30.0) -> int:
-            """stream() in 0.1 s slices until predicate() (asserted, generous timeout); return the count."""
-            deadline, count = time.monotonic() + timeout, 0
-            while not predicate():
-                assert time.monotonic() < deadline, f"condition not reached in {timeout} s; last report {diags[-1:]}"
-                count += stream(0.1)
-            return count
 
         assert spin_until(ex, lambda: len(efforts) > 10 and len(state_stamps) > 10, 20.0, procs)
         stream(0.5, stamp=0)  # unstamped commands are not fresh: rejected, the plant stays in SAFE_HOLD
