@@ -21,9 +21,11 @@ from scipy.optimize import brentq
 from cdpr_model.description import RobotDescription
 
 from .clf import OUTPUT_DIM, ResClf
+from cdpr_model.qp import solve_box_qp
+
 from .controllers import (
-    ClfQpController, ClfQpGains, ControlConfig, ControlConfigError, ControlOutput, PidController, PidGains,
-    euler_rates,
+    _ROW_NORM_MIN, QP_SOLVED, ClfQpController, ClfQpGains, ControlConfig, ControlConfigError, ControlOutput,
+    PidController, PidGains, euler_rates, output_error, qp_status_code,
 )
 from .gains import EffectiveGains, clf_effective_gains
 
@@ -154,9 +156,10 @@ class DisturbanceObserverClfQp(ClfQpController):
     """
 
     def __init__(self, name: str, description: RobotDescription, gains: ClfQpGains, care_q: float, care_r: float,
-                 qp_settings, bandwidth: float) -> None:
+                 qp_settings, bandwidth: float, per_axis_rows: bool = True) -> None:
         super().__init__(name, description, gains, care_q, care_r, qp_settings)
         self.observer = AccelerationDisturbanceObserver(bandwidth)
+        self.per_axis_rows = bool(per_axis_rows)
 
     def reset(self) -> None:
         super().reset()
@@ -166,9 +169,83 @@ class DisturbanceObserverClfQp(ClfQpController):
                 W: np.ndarray, F_p: np.ndarray, G_p: np.ndarray, y_dot: np.ndarray | None = None) -> ControlOutput:
         y_dot = euler_rates(state) if y_dot is None else y_dot
         estimate = self.observer.update(t, y_dot)
-        out = super().compute(t, state, bounds, y_d, yd_dot, yd_ddot, W, F_p + estimate, G_p, y_dot=y_dot)
+        if self.per_axis_rows:
+            out = self._compute_per_axis(state, bounds, y_d, yd_dot, yd_ddot, W, F_p + estimate, G_p, y_dot)
+        else:
+            out = super().compute(t, state, bounds, y_d, yd_dot, yd_ddot, W, F_p + estimate, G_p, y_dot=y_dot)
         self.observer.commit(F_p + G_p @ out.tensions_proposal)
         return out
+
+    def axis_terms(self, eta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Per output axis i (6): V_i = eta_i^T P_eps,i eta_i, L_FV_i, L_GV_i (the i-th entry of L_GV;
+        the other entries of that row are 0) and decay_i = (c3/eps) V_i + (1/eps_bar) L_GV_i^2.
+
+        P_eps is block diagonal per axis (Q = q I12, R = r I6 on the decoupled chain), so
+        V_eps = sum_i V_i, L_FV = sum_i L_FV_i, ||L_GV||^2 = sum_i L_GV_i^2: the six rows sum to the
+        single CLF row of ClfQpController."""
+        n = OUTPUT_DIM
+        p = self.clf.p_eps
+        e, e_dot = eta[:n], eta[n:]
+        p11, p12, p22 = np.diag(p[:n, :n]), np.diag(p[:n, n:]), np.diag(p[n:, n:])
+        value = p11 * e * e + 2.0 * p12 * e * e_dot + p22 * e_dot * e_dot
+        lf = 2.0 * (p11 * e + p12 * e_dot) * e_dot  # d/dt along eta_dot = F eta: e_dot = e_dot, e_ddot = 0
+        lg = 2.0 * (p12 * e + p22 * e_dot)
+        decay = self.clf.decay_rate * value + self._iss_gain * lg * lg
+        return value, lf, lg, decay
+
+    def _compute_per_axis(self, state: np.ndarray, bounds, y_d: np.ndarray, yd_dot: np.ndarray, yd_ddot: np.ndarray,
+                          W: np.ndarray, F_p: np.ndarray, G_p: np.ndarray, y_dot: np.ndarray) -> ControlOutput:
+        """The QP of ClfQpController with the CLF row split into the six per-axis rows of
+        :meth:`axis_terms`, each with its own slack delta_i >= 0 (weight p_delta, scaled as there):
+            min ||G_p u + F_p - yd_ddot||^2 + lambda ||u||^2 + p_delta sum_i delta_i^2
+            s.t. L_FV_i + L_GV_i (F_p + G_p u - yd_ddot)_i + decay_i <= delta_i,  lower <= u <= upper.
+        A row with L_GV_i G_p[i] = 0 does not depend on u and is left out (delta_i = max(0, LHS_i)).
+        Reported: V, rate and bound are the sums over the axes (those of the single row), slack = sum_i delta_i,
+        so rate <= bound + slack holds as for ClfQpController."""
+        lower, upper = bounds
+        m = G_p.shape[1]
+        eta = output_error(state, y_dot, y_d, yd_dot)
+        value, lf, lg, decay = self.axis_terms(eta)
+        drift = F_p - yd_ddot
+        rows_u = lg[:, None] * G_p  # (6, m): d(L_GV_i b_i)/du
+        rhs = -lf - lg * drift - decay
+        norms = np.linalg.norm(rows_u, axis=1)
+        active = np.flatnonzero(norms > _ROW_NORM_MIN)
+        hessian_u = G_p.T @ G_p
+        hessian_u.flat[:: m + 1] += self.gains.regularization
+        n_rows = active.size
+        hessian = np.zeros((m + n_rows, m + n_rows))
+        hessian[:m, :m] = hessian_u
+        hessian[m:, m:] = np.eye(n_rows)
+        hessian *= 2.0
+        gradient = np.zeros(m + n_rows)
+        gradient[:m] = 2.0 * (G_p.T @ drift)
+        rows = np.zeros((n_rows, m + n_rows))
+        rows[:, :m] = rows_u[active]
+        rows[np.arange(n_rows), m + np.arange(n_rows)] = -self._slack_scale
+        row_norms = np.linalg.norm(rows, axis=1) if n_rows else np.ones(0)
+        box_low = np.concatenate((lower, np.zeros(n_rows)))
+        box_up = np.concatenate((upper, np.full(n_rows, np.inf)))
+        if n_rows:
+            result = solve_box_qp(hessian, gradient, box_low, box_up, in_matrix=rows / row_norms[:, None],
+                                  in_lower=np.full(n_rows, -np.inf), in_upper=rhs[active] / row_norms,
+                                  settings=self.qp_settings)
+        else:
+            result = solve_box_qp(hessian, gradient, box_low, box_up, settings=self.qp_settings)
+        status = qp_status_code(result.status, bool(np.all(np.isfinite(result.x))))
+        solve_time, iterations, fallback = result.solve_time, result.iterations, ""
+        if status == QP_SOLVED:
+            u = np.clip(result.x[:m], lower, upper)
+        else:
+            u, extra_time, extra_iter, fallback = self._fallback(eta, W, G_p, drift, lower, upper)
+            solve_time, iterations = solve_time + extra_time, iterations + extra_iter
+        axis_rate = lf + lg * (drift + G_p @ u)
+        slack_axes = np.maximum(axis_rate + decay, 0.0)  # rows left out, or the fallback's relaxation
+        if status == QP_SOLVED and n_rows:
+            slack_axes[active] = np.maximum(result.x[m:] * self._slack_scale, 0.0)
+        self._previous = u
+        return ControlOutput(u, W @ u, float(value.sum()), float(axis_rate.sum()), -float(decay.sum()),
+                             float(slack_axes.sum()), eta, status, solve_time, iterations, fallback)
 
     def effective_gains(self, period: float = 0.02) -> EffectiveGains:
         """Gains seen over one tick of `period` [s] from rest: stiffness and damping of the CLF part,
