@@ -116,19 +116,30 @@ def test_observer_controller_better_with_full_noise():
     assert do["applied_max_excess_n"] == 0.0
 
 
-@pytest.mark.xfail(strict=True, reason="goal not met: RMS tension rate 12.1 N/s vs 8.45 N/s of RES-ISS-CLF-QP (1.43 x) "
-                   "at full sensor noise: the velocity noise enters d_hat with gain ~ L = 20 rad/s")
+@pytest.mark.xfail(strict=True, reason="goal not met: RMS tension rate 10.23 N/s vs 8.45 N/s of RES-ISS-CLF-QP (1.211 x "
+                   "> 1.2 x) at full sensor noise: the velocity noise enters d_hat with RMS gain 9.47 1/s at the "
+                   "noise-matched bandwidth L = 9.96 rad/s (1.46 x at L = 20); see docs/notes/control_do.md")
 def test_observer_controller_tension_rate_full_noise():
     do, base = _reference_run("res_iss_clf_qp_do", noise=1.0), _reference_run("res_iss_clf_qp", noise=1.0)
     assert _goals(do, base)["RMS tension rate <= 1.2 x RES-ISS-CLF-QP's"], (do, base)
 
 
-@pytest.mark.xfail(strict=True, reason="goals not met: max position error 3.55 mm (> 3 mm) and peak arm force "
-                   "4.92 N vs 4.34 N of RES-ISS-CLF-QP (default bandwidth 20 rad/s); see docs/notes/control.md")
+def test_observer_controller_position_goal_met():
+    """Max position error <= 3 mm on `reference` managed (1.57 mm; 3.55 mm with the single CLF row), also
+    at full sensor noise (1.75 mm)."""
+    for noise in (0.0, 1.0):
+        do, base = _reference_run("res_iss_clf_qp_do", noise=noise), _reference_run("res_iss_clf_qp", noise=noise)
+        assert _goals(do, base)["max_position_error <= 3 mm"], (noise, do, base)
+
+
+@pytest.mark.xfail(strict=True, reason="goal not met: peak arm force 4.87 N vs 4.34 N of RES-ISS-CLF-QP: at the peak "
+                   "(5.34 s, both controllers) the hit cable carries the same ~17 N (min-norm distribution until the "
+                   "managed bound crosses it); the force per newton is larger because the platform is held 0.9 mm "
+                   "instead of 7.9 mm from the reference that presses the cable into the arm; "
+                   "see docs/notes/control_do.md")
 def test_observer_controller_missed_goals():
     do, base = _reference_run("res_iss_clf_qp_do"), _reference_run("res_iss_clf_qp")
-    goals = _goals(do, base)
-    assert goals["max_position_error <= 3 mm"] and goals["peak arm force <= RES-ISS-CLF-QP's"], (do, base)
+    assert _goals(do, base)["peak arm force <= RES-ISS-CLF-QP's"], (do, base)
 
 
 def test_no_applied_excess_at_100_hz_control():

@@ -32,6 +32,26 @@ from .gains import EffectiveGains, clf_effective_gains
 DEFAULT_OBSERVER_BANDWIDTH = 20.0  # rad/s, used when control.yaml has no res_iss_clf_qp_do section
 
 
+def observer_noise_gain(bandwidth: float, period: float) -> float:
+    """RMS gain [1/s] from white velocity-measurement noise n_k (std sigma) to d_hat_k of the sampled
+    AccelerationDisturbanceObserver: d_hat_k = (beta/T)(n_k - s_k) with s_{k+1} = (1 - beta) s_k + beta n_k,
+    so var(d_hat) = (beta/T)^2 sigma^2 (1 + beta/(2 - beta)) = (beta/T)^2 sigma^2 2/(2 - beta), beta = 1 - exp(-L T)."""
+    beta = -math.expm1(-bandwidth * period)
+    return beta / period * math.sqrt(2.0 / (2.0 - beta))
+
+
+def noise_matched_bandwidth(damping: float, period: float) -> float:
+    """Observer bandwidth L [rad/s] whose velocity-noise gain (observer_noise_gain) equals the CLF's own
+    velocity-noise gain, its damping d [1/s] (b = ... - d e_dot): the observer may at most double the
+    variance of the velocity noise in the commanded acceleration. Independent of the noise level (both
+    gains scale with it) and of the scenario; depends on the tick T [s] and the CLF gains only."""
+    if not (damping > 0 and period > 0 and damping * period < 1.0):
+        raise ControlConfigError(f"noise_matched_bandwidth: need damping > 0, period > 0, d T < 1; got {damping}, {period}")
+    beta = brentq(lambda b: observer_noise_gain(-math.log1p(-b) / period, period) - damping, 1e-12, 1.0 - 1e-12,
+                  xtol=1e-14)
+    return -math.log1p(-beta) / period
+
+
 def matched_pid_gains(target: EffectiveGains, template: PidGains) -> PidGains:
     """PD gains with the target's stiffness and damping per axis (ki = 0, the template's integral limit)."""
     return PidGains(kp=target.stiffness.copy(), ki=np.zeros(OUTPUT_DIM), kd=target.damping.copy(),
@@ -133,22 +153,39 @@ class AccelerationDisturbanceObserver:
 
 
 class DisturbanceObserverClfQp(ClfQpController):
-    """RES-ISS-CLF-QP (17)/(18) with the disturbance estimate in the model: ``res_iss_clf_qp_do``.
+    """RES-ISS-CLF-QP (17)/(18) with the disturbance estimate in the model and one CLF row per output
+    axis: ``res_iss_clf_qp_do``.
 
-    Each tick: d_hat = observer.update(t, y_dot) (AccelerationDisturbanceObserver), then the QP of
-    ClfQpController with F_p replaced by F_p + d_hat in the cost ||G_p u + F_p + d_hat - yd_ddot||^2
-    and in the CLF row, then observer.commit(F_p + G_p u) (the model acceleration without d_hat).
+    Each tick: d_hat = observer.update(t, y_dot) (AccelerationDisturbanceObserver), then the QP with
+    F_p replaced by F_p + d_hat in the cost ||G_p u + F_p + d_hat - yd_ddot||^2 and in the CLF rows,
+    then observer.commit(F_p + G_p u) (the model acceleration without d_hat).
+
+    Per-axis rows (:meth:`axis_terms`, :meth:`_compute_per_axis`; ``per_axis_rows=False`` gives the
+    single row of ClfQpController). P_eps is block diagonal per axis, V_eps = sum_i V_i, and the six rows
+        L_FV_i + L_GV_i b_hat_i <= -(c3/eps) V_i - (1/eps_bar) L_GV_i^2 + delta_i
+    sum to the single RES-ISS row (with delta = sum delta_i), so every guarantee of the single row is
+    kept; in addition each axis decays on its own. Why: with one row, the min-norm QP leaves the row
+    inactive whenever the *total* V_eps decays fast enough, and then applies pure feed-forward; on
+    `reference` (single row, L = 20) the position error grew from 0.34 mm to its maximum 3.55 mm at
+    t = 6.66 s, 1.1 s after the contact transient, while the orientation part of V_eps was decaying
+    (slack 0: row inactive from 5.9 s to 6.3 s). With per-axis rows the maximum is 1.03 mm (5.70 s).
+    The analytic gains are unchanged: at rest with an error on one axis only that axis's row is active
+    and it is the single row.
 
     Combined ISS argument. With the true y_ddot = F_p + G_p u + d and the estimation error
-    e_d = d - d_hat, the CLF row enforces L_FV + L_GV b_hat <= -(c3/eps) V_eps - (1/eps_bar)||L_GV||^2
-    (+ slack) for b_hat = F_p + d_hat + G_p u - yd_ddot, so along the true chain
-        V_dot = L_FV + L_GV (b_hat + e_d) <= -(c3/eps) V_eps - (1/eps_bar)||L_GV||^2 + L_GV e_d
-              <= -(c3/eps) V_eps + (eps_bar/4) ||e_d||^2       (completing the square):
-    the ISS term now acts on the estimation error only. The observer error obeys
-    e_d_dot = -L e_d + d_dot (continuous form), so ||e_d(t)|| <= exp(-L t)||e_d(0)|| + sup||d_dot|| / L:
-    ISS from d_dot; the cascade of the two ISS systems is ISS from (e_d(0), d_dot) to eta. Not
-    covered: the sampled-data effect of the 50 Hz tick (L T = 0.4 at the default), measurement noise
-    (it enters d_hat with gain ~ L on the velocity noise) and bound saturation (the QP box).
+    e_d = d - d_hat, each row enforces L_FV_i + L_GV_i b_hat_i <= -(c3/eps) V_i - (1/eps_bar) L_GV_i^2 (+ delta_i)
+    for b_hat = F_p + d_hat + G_p u - yd_ddot, so along the true chain
+        V_i_dot = L_FV_i + L_GV_i (b_hat_i + e_d,i) <= -(c3/eps) V_i - (1/eps_bar) L_GV_i^2 + L_GV_i e_d,i
+                <= -(c3/eps) V_i + (eps_bar/4) e_d,i^2       (completing the square):
+    the ISS term acts on the estimation error of that axis only, and summing gives
+    V_eps_dot <= -(c3/eps) V_eps + (eps_bar/4)||e_d||^2. The observer error obeys e_d_dot = -L e_d + d_dot
+    (continuous form), so ||e_d(t)|| <= exp(-L t)||e_d(0)|| + sup||d_dot|| / L: ISS from d_dot; the cascade
+    of the two ISS systems is ISS from (e_d(0), d_dot) to eta. Assumed: the disturbance is lumped on the
+    output acceleration (matched, any cause: wrapped cable, push, model error), the rows are feasible
+    without slack (the box can make delta_i > 0: the guarantee then holds with delta_i added), the
+    continuous chain. Not covered: the sampled-data effect of the tick (L T = 0.2 at the default),
+    measurement noise (it enters d_hat with the RMS gain observer_noise_gain, ~ the CLF damping at the
+    default bandwidth, noise_matched_bandwidth) and bound saturation (the QP box).
 
     Linearised (continuous, per axis, PD gains k, d of the CLF part), the loop is the PID
         b = -(d + L) e_dot - (k + L d) e - L k int(e):

@@ -19,7 +19,11 @@ clf_qp:                  # nominal CLF-QP: eps = 1, no ISS term
   regularization: 1.0e-5
   slack_weight: 1.0e+8
 res_iss_clf_qp_do:       # RES-ISS-CLF-QP + disturbance observer (eps, eps_bar, weights of res_iss_clf_qp)
-  observer_bandwidth: 20.0 # L [rad/s] of d_hat_dot = L (d - d_hat); L T = 0.4 at 50 Hz
+  observer_bandwidth: 9.959 # L [rad/s] of d_hat_dot = L (d - d_hat), by the noise-gain rule of
+                           # cdpr_control.variants.noise_matched_bandwidth at T_c = 0.02 s: the observer's gain
+                           # from velocity noise to d_hat, (beta/T) sqrt(2/(2 - beta)), beta = 1 - exp(-L T),
+                           # equals the CLF's own velocity-noise gain (its damping d = 9.468 1/s). At 100 Hz
+                           # control the rule gives 9.72 rad/s. (Before: 20.0, L T = 0.4 a priori.)
 pid:                     # a = yd_ddot - kd e_dot - kp e - ki int(e), per axis x y z roll pitch yaw
   kp: 300.0              # 1/s^2   triple closed-loop pole at -10 rad/s: (s + 10)^3 = s^3 + 30 s^2 + 300 s + 1000
   ki: 1000.0             # 1/s^3   (w T_c = 0.2 at 50 Hz). Free reference: RMS 0.015 mm; w = 5: 0.07 mm,
