@@ -134,7 +134,7 @@ def test_observer_controller_position_goal_met():
 
 @pytest.mark.xfail(strict=True, reason="goal not met: peak arm force 4.87 N vs 4.34 N of RES-ISS-CLF-QP: at the peak "
                    "(5.34 s, both controllers) the hit cable carries the same ~17 N (min-norm distribution until the "
-                   "managed bound crosses it); the force per newton is larger because the platform is held 0.9 mm "
+                   "managed bound crosses it); the force per newton is larger because the platform is held 1.4 mm "
                    "instead of 7.9 mm from the reference that presses the cable into the arm; "
                    "see docs/notes/control_do.md")
 def test_observer_controller_missed_goals():
