@@ -6,9 +6,12 @@ from __future__ import annotations
 import numpy as np
 
 from cdpr_bringup.evaluation.closed_loop import ClosedLoop
-from cdpr_control.controllers import load_control_config, make_controller
+from cdpr_control.controllers import QP_SOLVED, load_control_config, make_controller
 from cdpr_control.variants import (
-    AccelerationDisturbanceObserver, noise_matched_bandwidth, observer_noise_gain, res_iss_effective_gains,
+    AccelerationDisturbanceObserver,
+    noise_matched_bandwidth,
+    observer_noise_gain,
+    res_iss_effective_gains,
 )
 from cdpr_model.scenario import load_scenario
 
@@ -34,9 +37,10 @@ def test_axis_rows_hold_in_a_closed_loop_run():
     """On `reference` (managed, 6 s through the contact) every tick's total rate <= bound + slack, and the
     QP solved; the per-axis rows are what the controller used (V = sum of the axis values)."""
     loop = ClosedLoop(REFERENCE, "res_iss_clf_qp_do", True)
-    rec = loop.run(int(round(6.0 / REFERENCE.plant_period))).arrays()
+    rec = loop.run(round(6.0 / REFERENCE.plant_period)).arrays()
     assert np.all(rec["lyapunov_rate"] <= rec["lyapunov_bound"] + rec["slack"] + 1e-6), \
         np.max(rec["lyapunov_rate"] - rec["lyapunov_bound"] - rec["slack"])
+    assert np.all(rec["qp_status"] == QP_SOLVED)
     values = np.array([loop.controller.axis_terms(eta)[0].sum() for eta in rec["error"]])
     np.testing.assert_allclose(rec["lyapunov"], values, rtol=1e-9, atol=1e-15)
 

@@ -116,8 +116,8 @@ def test_observer_controller_better_with_full_noise():
     assert do["applied_max_excess_n"] == 0.0
 
 
-@pytest.mark.xfail(strict=True, reason="goal not met: RMS tension rate 10.23 N/s vs 8.45 N/s of RES-ISS-CLF-QP (1.211 x "
-                   "> 1.2 x) at full sensor noise: the velocity noise enters d_hat with RMS gain 9.47 1/s at the "
+@pytest.mark.xfail(strict=True, reason="goal not met: RMS tension rate 10.23 N/s vs 8.45 N/s of RES-ISS-CLF-QP "
+                   "(1.211 x > 1.2 x) at full sensor noise: the velocity noise enters d_hat with RMS gain 9.47 1/s at the "
                    "noise-matched bandwidth L = 9.96 rad/s (1.46 x at L = 20); see docs/notes/control_do.md")
 def test_observer_controller_tension_rate_full_noise():
     do, base = _reference_run("res_iss_clf_qp_do", noise=1.0), _reference_run("res_iss_clf_qp", noise=1.0)

@@ -19,13 +19,22 @@ import numpy as np
 from scipy.optimize import brentq
 
 from cdpr_model.description import RobotDescription
-
-from .clf import OUTPUT_DIM, ResClf
 from cdpr_model.qp import solve_box_qp
 
+from .clf import OUTPUT_DIM, ResClf
 from .controllers import (
-    _ROW_NORM_MIN, QP_SOLVED, ClfQpController, ClfQpGains, ControlConfig, ControlConfigError, ControlOutput,
-    PidController, PidGains, euler_rates, output_error, qp_status_code,
+    _ROW_NORM_MIN,
+    QP_SOLVED,
+    ClfQpController,
+    ClfQpGains,
+    ControlConfig,
+    ControlConfigError,
+    ControlOutput,
+    PidController,
+    PidGains,
+    euler_rates,
+    output_error,
+    qp_status_code,
 )
 from .gains import EffectiveGains, clf_effective_gains
 
@@ -46,7 +55,8 @@ def noise_matched_bandwidth(damping: float, period: float) -> float:
     variance of the velocity noise in the commanded acceleration. Independent of the noise level (both
     gains scale with it) and of the scenario; depends on the tick T [s] and the CLF gains only."""
     if not (damping > 0 and period > 0 and damping * period < 1.0):
-        raise ControlConfigError(f"noise_matched_bandwidth: need damping > 0, period > 0, d T < 1; got {damping}, {period}")
+        raise ControlConfigError(f"noise_matched_bandwidth: need damping > 0, period > 0 and damping * period < 1; "
+                                 f"got damping {damping!r}, period {period!r}")
     beta = brentq(lambda b: observer_noise_gain(-math.log1p(-b) / period, period) - damping, 1e-12, 1.0 - 1e-12,
                   xtol=1e-14)
     return -math.log1p(-beta) / period
