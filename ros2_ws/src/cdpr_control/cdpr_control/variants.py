@@ -255,30 +255,10 @@ class DisturbanceObserverClfQp(ClfQpController):
         value, lf, lg, decay = self.axis_terms(eta)
         drift = F_p - yd_ddot
         rows_u = lg[:, None] * G_p  # (6, m): d(L_GV_i b_i)/du
-        rhs = -lf - lg * drift - decay
-        norms = np.linalg.norm(rows_u, axis=1)
-        active = np.flatnonzero(norms > _ROW_NORM_MIN)
-        hessian_u = G_p.T @ G_p
-        hessian_u.flat[:: m + 1] += self.gains.regularization
+        active = np.flatnonzero(np.linalg.norm(rows_u, axis=1) > _ROW_NORM_MIN)
+        rhs = -lf - lg * drift - decay  # row i: rows_u[i] u - delta_i <= rhs_i
+        result = self._solve_with_axis_rows(G_p, drift, rows_u[active], rhs[active], lower, upper)
         n_rows = active.size
-        hessian = np.zeros((m + n_rows, m + n_rows))
-        hessian[:m, :m] = hessian_u
-        hessian[m:, m:] = np.eye(n_rows)
-        hessian *= 2.0
-        gradient = np.zeros(m + n_rows)
-        gradient[:m] = 2.0 * (G_p.T @ drift)
-        rows = np.zeros((n_rows, m + n_rows))
-        rows[:, :m] = rows_u[active]
-        rows[np.arange(n_rows), m + np.arange(n_rows)] = -self._slack_scale
-        row_norms = np.linalg.norm(rows, axis=1) if n_rows else np.ones(0)
-        box_low = np.concatenate((lower, np.zeros(n_rows)))
-        box_up = np.concatenate((upper, np.full(n_rows, np.inf)))
-        if n_rows:
-            result = solve_box_qp(hessian, gradient, box_low, box_up, in_matrix=rows / row_norms[:, None],
-                                  in_lower=np.full(n_rows, -np.inf), in_upper=rhs[active] / row_norms,
-                                  settings=self.qp_settings)
-        else:
-            result = solve_box_qp(hessian, gradient, box_low, box_up, settings=self.qp_settings)
         status = qp_status_code(result.status, bool(np.all(np.isfinite(result.x))))
         solve_time, iterations, fallback = result.solve_time, result.iterations, ""
         if status == QP_SOLVED:
@@ -293,6 +273,27 @@ class DisturbanceObserverClfQp(ClfQpController):
         self._previous = u
         return ControlOutput(u, W @ u, float(value.sum()), float(axis_rate.sum()), -float(decay.sum()),
                              float(slack_axes.sum()), eta, status, solve_time, iterations, fallback)
+
+    def _solve_with_axis_rows(self, G_p: np.ndarray, drift: np.ndarray, rows_u: np.ndarray, rhs: np.ndarray,
+                              lower: np.ndarray, upper: np.ndarray):
+        """The QP in z = (u, delta_s) (m + n): H = 2 blockdiag(G_p^T G_p + lambda I, I_n),
+        g = [2 G_p^T drift; 0], rows [rows_u, -I_n / sqrt(p_delta)] z <= rhs (each row normalised),
+        box [lower, 0] <= z <= [upper, inf]. rows_u (n, m) and rhs (n,) of the rows that depend on u."""
+        m, n_rows = G_p.shape[1], rows_u.shape[0]
+        hessian = np.zeros((m + n_rows, m + n_rows))
+        hessian[:m, :m] = G_p.T @ G_p
+        hessian[np.arange(m), np.arange(m)] += self.gains.regularization
+        hessian[m:, m:] = np.eye(n_rows)
+        hessian *= 2.0
+        gradient = np.concatenate((2.0 * (G_p.T @ drift), np.zeros(n_rows)))
+        box_low = np.concatenate((lower, np.zeros(n_rows)))
+        box_up = np.concatenate((upper, np.full(n_rows, np.inf)))
+        if not n_rows:
+            return solve_box_qp(hessian, gradient, box_low, box_up, settings=self.qp_settings)
+        rows = np.hstack((rows_u, -self._slack_scale * np.eye(n_rows)))
+        row_norms = np.linalg.norm(rows, axis=1)
+        return solve_box_qp(hessian, gradient, box_low, box_up, in_matrix=rows / row_norms[:, None],
+                            in_lower=np.full(n_rows, -np.inf), in_upper=rhs / row_norms, settings=self.qp_settings)
 
     def effective_gains(self, period: float = 0.02) -> EffectiveGains:
         """Gains seen over one tick of `period` [s] from rest: stiffness and damping of the CLF part,
