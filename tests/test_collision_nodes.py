@@ -63,7 +63,9 @@ def expected_outputs(all_inputs):
     """The cores in-process, with the nodes' handling of rejected inputs (detector: previous
     decision re-stamped; manager: last valid state)."""
     detector = CollisionDetector(ROBOT, DetectorConfig.from_mapping(DETECTOR_PARAMS))
-    manager = TensionBoundManager(ROBOT, ManagerConfig.from_mapping(MANAGER_PARAMS))
+    # the node's held-interval horizon: one control period (a new ramp starts on the control grid)
+    manager = TensionBoundManager(ROBOT, ManagerConfig.from_mapping(MANAGER_PARAMS),
+                                  SCENARIO.plant_period * SCENARIO.control_decimation)
     detections, bounds, last_x = [], [], None
     for k, (x, lengths, rates, tensions) in enumerate(all_inputs):
         t = k * PERIOD_NS  # [ns]

@@ -4,6 +4,7 @@ to every node; each run completes and its bag holds its own robot's topics only,
 loop (commands stamped with its own states)."""
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -12,7 +13,7 @@ from cdpr_bringup.tools.bagio import bag_info, read_messages
 
 def _run(out, *extra: str) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "cdpr_bringup", "run", "free", "--mode", "realtime", "--duration", "6.0",
-           "--quiet", "--no-metrics", "--out", str(out), *extra]
+           "--quiet", "--no-metrics", "--out", str(out), "--domain", os.environ["ROS_DOMAIN_ID"], *extra]  # one domain
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 

@@ -132,10 +132,11 @@ def test_sigint_mid_run_leaves_a_readable_bag_and_no_stray_processes(tmp_path):
 
     out = tmp_path / "interrupted"
     proc = subprocess.Popen([sys.executable, "-m", "cdpr_bringup", "run", "reference", "--out", str(out), "--quiet",
-                             "--mode", "realtime"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+                             "--mode", "realtime", "--domain", os.environ["ROS_DOMAIN_ID"], "--network", "subnet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     bag = out / "bag"
     seen = []
-    with ros_peer("sigint_watch") as (node, ex):  # the run is in this test's ROS domain (inherited)
+    with ros_peer("sigint_watch") as (node, ex):  # the run is in this test's ROS domain (--domain, the test's discovery settings)
         node.create_subscription(PlatformState, "/cdpr/state", lambda m: seen.append(1), subscriber_qos("realtime"))
         # mid-run: the recorder has its bag open and the stack has published a few hundred states
         running = spin_until(ex, lambda: any(bag.glob("*.mcap")) and len(seen) >= 200, 120.0, [proc])

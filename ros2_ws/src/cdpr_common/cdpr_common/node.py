@@ -18,6 +18,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.exceptions import ParameterException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from cdpr_model.description import DescriptionError
@@ -205,7 +206,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
         try:
             node = factory()
             check_parameter_overrides(node)
-        except (ConfigError, DescriptionError, ValueError) as exc:
+        except (ConfigError, DescriptionError, ValueError, ParameterException) as exc:  # a bad value at declare time too
             print(f"[ERROR] {exc}", file=sys.stderr, flush=True)
             return EXIT_CONFIG_ERROR
         executor.add_node(node)
