@@ -29,7 +29,6 @@ from sensor_msgs.msg import JointState
 from cdpr_common import topics
 from cdpr_common.messages import (
     MAX_RESIDUAL_ABS, MAX_STATE_ABS, MAX_TENSION_ABS, InvalidMessage, finite_array, ns_to_stamp, stamp_to_ns,
-    state_from_msg,
 )
 from cdpr_common.policy import InputPolicy
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, sensor_subscriber_qos
@@ -114,7 +113,7 @@ class CollisionDetectorNode(CdprNode):
         self.detector = CollisionDetector(self.robot, self.config)
         self.pub = self.create_publisher(CollisionEvent, topics.COLLISION, publisher_qos())
         qos = sensor_subscriber_qos(self.mode)
-        self.create_subscription(PlatformState, topics.STATE, self.on_state, qos)
+        self.create_subscription(PlatformState, topics.STATE, self.on_state, qos, raw=True)
         self.create_subscription(JointState, topics.CABLE_STATES, self.on_cables, qos)
         # both modes pair state and cable_states by exact stamp (a pose paired with lengths of another
         # instant would read speed x lag as a length residual); realtime skips pairs whose partner
@@ -133,8 +132,10 @@ class CollisionDetectorNode(CdprNode):
                                f"{self.config.length_onset_threshold * 1e3:.2f} mm x {self.config.onset_samples}")
 
     # ---- inputs ---------------------------------------------------------------------------------
-    def on_state(self, msg: PlatformState) -> None:
-        self.offer("state", stamp_to_ns(msg.header.stamp), self.accept("state", state_from_msg, msg))
+    def on_state(self, raw: bytes) -> None:
+        stamp, state = self.accept_state_cdr(raw)  # raw CDR: ~10 us instead of rclpy's message objects
+        if stamp is not None:
+            self.offer("state", stamp, state)
 
     def on_cables(self, msg: JointState) -> None:
         self.offer("cable_states", stamp_to_ns(msg.header.stamp), self.accept("cable_states", cables_from_msg, msg, self.m))

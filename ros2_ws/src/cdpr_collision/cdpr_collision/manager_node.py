@@ -21,7 +21,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 
 from cdpr_common import topics
-from cdpr_common.messages import bounds_to_msg, stamp_to_ns, state_from_msg
+from cdpr_common.messages import bounds_to_msg, stamp_to_ns
 from cdpr_common.policy import InputPolicy
 from cdpr_common.node import CdprNode, publisher_qos, run_node, sensor_subscriber_qos, subscriber_qos
 from cdpr_msgs.msg import CollisionEvent, PlatformState, TensionBounds
@@ -46,7 +46,7 @@ class TensionManagerNode(CdprNode):
         self.pub = self.create_publisher(TensionBounds, topics.TENSION_BOUNDS, publisher_qos())
         qos = subscriber_qos(self.mode)
         self.create_subscription(CollisionEvent, topics.COLLISION, self.on_collision, qos)
-        self.create_subscription(PlatformState, topics.STATE, self.on_state, sensor_subscriber_qos(self.mode))
+        self.create_subscription(PlatformState, topics.STATE, self.on_state, sensor_subscriber_qos(self.mode), raw=True)
         self.last_ns = -1
         self.last_detection = DetectionOutput.none(self.m)
         self.last_state = np.concatenate((self.scenario.start_position, self.scenario.start_orientation, np.zeros(6)))
@@ -61,8 +61,10 @@ class TensionManagerNode(CdprNode):
     def on_collision(self, msg: CollisionEvent) -> None:
         self.offer("collision", stamp_to_ns(msg.header.stamp), self.accept("collision", detection_from_msg, msg, self.m))
 
-    def on_state(self, msg: PlatformState) -> None:
-        self.offer("state", stamp_to_ns(msg.header.stamp), self.accept("state", state_from_msg, msg))
+    def on_state(self, raw: bytes) -> None:
+        stamp, state = self.accept_state_cdr(raw)  # raw CDR: ~10 us instead of rclpy's message objects
+        if stamp is not None:
+            self.offer("state", stamp, state)
 
     # ---- steps ----------------------------------------------------------------------------------
     def offer(self, name: str, stamp: int, value) -> None:

@@ -104,10 +104,17 @@ def bounds_to_msg(lower, upper, stamp_ns: int, cable: int, phase: int, schedule:
 def bounds_from_msg(msg: TensionBounds, cable_count: int) -> tuple[np.ndarray, np.ndarray]:
     """(lower, upper) to command against: upper is msg.upper_held (the lowest bound over the hold
     interval) when the message carries it, else msg.upper."""
-    lower = finite_array(msg.lower, "tension_bounds.lower", cable_count, MAX_TENSION_ABS)
-    upper = finite_array(msg.upper, "tension_bounds.upper", cable_count, MAX_TENSION_ABS)
-    if len(msg.upper_held):
-        held = finite_array(msg.upper_held, "tension_bounds.upper_held", cable_count, MAX_TENSION_ABS)
+    return bounds_from_arrays(msg.lower, msg.upper, msg.upper_held, cable_count)
+
+
+def bounds_from_arrays(lower: Sequence[float], upper: Sequence[float], upper_held: Sequence[float],
+                       cable_count: int) -> tuple[np.ndarray, np.ndarray]:
+    """The validation of bounds_from_msg on the fields lower, upper, upper_held [N] (cable_count,)
+    (upper_held may be empty) -> (lower, upper to command against)."""
+    lower = finite_array(lower, "tension_bounds.lower", cable_count, MAX_TENSION_ABS)
+    upper = finite_array(upper, "tension_bounds.upper", cable_count, MAX_TENSION_ABS)
+    if len(upper_held):
+        held = finite_array(upper_held, "tension_bounds.upper_held", cable_count, MAX_TENSION_ABS)
         if np.any(held > upper):
             raise InvalidMessage("tension_bounds: upper_held above upper")
         upper = held

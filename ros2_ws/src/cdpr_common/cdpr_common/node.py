@@ -117,6 +117,18 @@ class CdprNode(Node):
             self.reject(name, str(exc))
             return None
 
+    def accept_state_cdr(self, raw: bytes) -> tuple[int | None, Any]:
+        """(stamp [ns], x (12,)) of a serialized PlatformState (a `raw=True` subscription; decoded by
+        cdpr_common.cdr, bit-identical to state_from_msg, without building rclpy's message objects).
+        x is None after rejecting it (counted as 'state'); stamp is None too when unreadable."""
+        from .cdr import state_from_cdr, state_stamp_from_cdr
+
+        stamp = self.accept("state", state_stamp_from_cdr, raw)
+        if stamp is None:
+            return None, None
+        decoded = self.accept("state", state_from_cdr, raw)
+        return stamp, None if decoded is None else decoded[1]
+
     def reject(self, reason: str, detail: str = "") -> None:
         """Count a rejected input; logged (throttled) and reported in diagnostics."""
         self.rejected[reason] += 1

@@ -26,8 +26,9 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 
 from cdpr_common import topics
+from cdpr_common.cdr import bounds_from_cdr
 from cdpr_common.messages import (
-    bounds_from_msg, seconds_to_ns, stamp_to_ns, state_from_msg, tensions_to_msg, wrench_from_msg,
+    seconds_to_ns, stamp_to_ns, tensions_to_msg, wrench_from_msg,
 )
 from cdpr_common.policy import InputPolicy
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, sensor_subscriber_qos, subscriber_qos
@@ -60,8 +61,8 @@ class AllocatorNode(CdprNode):
         self.allocator = TensionAllocator(config.allocator)
         self.pub_tensions = self.create_publisher(CableTensions, topics.TENSION_CMD, publisher_qos())
         sub_qos = subscriber_qos(self.mode)
-        self.create_subscription(PlatformState, topics.STATE, self.on_state, sensor_subscriber_qos(self.mode))
-        self.create_subscription(TensionBounds, topics.TENSION_BOUNDS, self.on_bounds, sub_qos)
+        self.create_subscription(PlatformState, topics.STATE, self.on_state, sensor_subscriber_qos(self.mode), raw=True)
+        self.create_subscription(TensionBounds, topics.TENSION_BOUNDS, self.on_bounds, sub_qos, raw=True)
         self.create_subscription(WrenchStamped, topics.WRENCH_CMD, self.on_wrench, sub_qos)
         # lockstep: state, bounds and wrench_cmd of one stamp; realtime: on each wrench_cmd, the state of
         # its stamp (else the newest) and the newest bounds; newest state older than max_state_age: no
@@ -83,17 +84,17 @@ class AllocatorNode(CdprNode):
     def now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
-    def on_state(self, msg: PlatformState) -> None:
-        state = self.accept("state", state_from_msg, msg)
+    def on_state(self, raw: bytes) -> None:
+        stamp, state = self.accept_state_cdr(raw)  # raw CDR: ~10 us instead of rclpy's message objects
         if state is None:
             return
-        self.offer("state", stamp_to_ns(msg.header.stamp), state)
+        self.offer("state", stamp, state)
 
-    def on_bounds(self, msg: TensionBounds) -> None:
-        bounds = self.accept("tension_bounds", bounds_from_msg, msg, self.m)
-        if bounds is None:
+    def on_bounds(self, raw: bytes) -> None:
+        decoded = self.accept("tension_bounds", bounds_from_cdr, raw, self.m)  # raw CDR, as the state
+        if decoded is None:
             return
-        self.offer("tension_bounds", stamp_to_ns(msg.header.stamp), bounds)
+        self.offer("tension_bounds", *decoded)
 
     def on_wrench(self, msg: WrenchStamped) -> None:
         wrench = self.accept("wrench_cmd", wrench_from_msg, msg.wrench, "wrench_cmd.wrench")

@@ -37,8 +37,9 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 
 from cdpr_common import topics
+from cdpr_common.cdr import bounds_from_cdr
 from cdpr_common.messages import (
-    NS_PER_S, bounds_from_msg, ns_to_stamp, seconds_to_ns, stamp_to_ns, state_from_msg,
+    NS_PER_S, ns_to_stamp, seconds_to_ns,
     wrench_stamped_to_msg, wrench_to_msg,
 )
 from cdpr_common.policy import InputPolicy
@@ -136,8 +137,8 @@ class ControllerNode(CdprNode):
         self.pub_status = self.create_publisher(ControllerStatus, topics.CONTROLLER_STATUS, qos)
         self.pub_reference = self.create_publisher(PlatformReference, topics.REFERENCE, qos)
         sub_qos = subscriber_qos(self.mode)
-        self.create_subscription(PlatformState, topics.STATE, self.on_state, sensor_subscriber_qos(self.mode))
-        self.create_subscription(TensionBounds, topics.TENSION_BOUNDS, self.on_bounds, sub_qos)
+        self.create_subscription(PlatformState, topics.STATE, self.on_state, sensor_subscriber_qos(self.mode), raw=True)
+        self.create_subscription(TensionBounds, topics.TENSION_BOUNDS, self.on_bounds, sub_qos, raw=True)
         self.last_tick_ns = -1
         self.last_tick_wall_ns = 0
         self.plant_period_ns = seconds_to_ns(self.scenario.plant_period)
@@ -195,15 +196,15 @@ class ControllerNode(CdprNode):
                                       f"exceeds the sampled-data stability limit at {1 / period:.0f} Hz")
 
     # ---- inputs -----------------------------------------------------------------------
-    def on_state(self, msg: PlatformState) -> None:
-        state = self.accept("state", state_from_msg, msg)
+    def on_state(self, raw: bytes) -> None:
+        stamp, state = self.accept_state_cdr(raw)  # raw CDR: ~10 us instead of rclpy's message objects
         if state is not None:
-            self.offer("state", stamp_to_ns(msg.header.stamp), state)
+            self.offer("state", stamp, state)
 
-    def on_bounds(self, msg: TensionBounds) -> None:
-        bounds = self.accept("tension_bounds", bounds_from_msg, msg, self.m)
-        if bounds is not None:
-            self.offer("tension_bounds", stamp_to_ns(msg.header.stamp), bounds)
+    def on_bounds(self, raw: bytes) -> None:
+        decoded = self.accept("tension_bounds", bounds_from_cdr, raw, self.m)  # raw CDR, as the state
+        if decoded is not None:
+            self.offer("tension_bounds", *decoded)
 
     def offer(self, name: str, stamp: int, value) -> None:
         """Input policy -> a tick for every step (lockstep: reference time t_k; realtime: the
