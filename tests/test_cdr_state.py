@@ -106,3 +106,41 @@ def test_bounds_decode_equals_rclpy_deserialization_and_rejects_the_same():
     for cut in (2, 10, 30, 80, len(good) - 1):
         with pytest.raises(InvalidMessage, match=r"^tension_bounds.*truncated"):
             bounds_from_cdr(good[:cut], 8)
+
+
+def test_wrench_decode_equals_rclpy_deserialization_and_rejects_the_same():
+    """wrench_from_cdr(raw) against wrench_from_msg(deserialize_message(raw).wrench, 'wrench_cmd.wrench')
+    (what the allocator did): frame ids of every length mod 8, NaN / inf / huge; same values bit for
+    bit or the same rejection message; truncated or unknown encodings rejected."""
+    from geometry_msgs.msg import WrenchStamped
+
+    from cdpr_common.cdr import wrench_from_cdr
+    from cdpr_common.messages import wrench_from_msg, wrench_stamped_to_msg
+
+    def verdict(convert, raw):
+        try:
+            return "ok", convert(raw)[1].tobytes()
+        except InvalidMessage as exc:
+            return "rejected", str(exc)
+
+    def reference_of(raw):
+        return deserialize_message(raw, WrenchStamped)
+
+    rng = np.random.default_rng(3)
+    verdicts = set()
+    for i in range(300):
+        wrench = rng.normal(size=6) * 50.0
+        if rng.random() < 0.3:
+            wrench[rng.integers(6)] = rng.choice([np.nan, np.inf, -np.inf, 1e300])
+        raw = serialize_message(wrench_stamped_to_msg(wrench, int(rng.integers(0, 2**40)), "f" * (i % 9)))
+        reference = reference_of(raw)
+        expected = verdict(lambda r: (0, wrench_from_msg(reference_of(r).wrench, "wrench_cmd.wrench")), raw)
+        assert verdict(wrench_from_cdr, raw) == expected
+        if expected[0] == "ok":
+            assert wrench_from_cdr(raw)[0] == stamp_to_ns(reference.header.stamp)
+        verdicts.add(expected[0] if expected[0] == "ok" else expected[1].split(": ")[1].split(" ")[0])
+    assert verdicts == {"ok", "non-finite", "implausible"}, verdicts
+    good = serialize_message(wrench_stamped_to_msg(np.ones(6), 5))
+    for cut in (3, 12, len(good) - 1):
+        with pytest.raises(InvalidMessage, match=r"^wrench_cmd: .*truncated"):
+            wrench_from_cdr(good[:cut])

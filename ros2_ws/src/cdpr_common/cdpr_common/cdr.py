@@ -21,7 +21,7 @@ import numpy as np
 
 from cdpr_model.limits import MAX_STATE_ABS
 
-from .messages import NS_PER_S, InvalidMessage, bounds_from_arrays, finite_array
+from .messages import MAX_WRENCH_ABS, NS_PER_S, InvalidMessage, bounds_from_arrays, finite_array
 
 _ENCAPSULATION = 4
 _DOUBLES = 16  # position 3, orientation 4, euler_zyx 3, linear 3, angular 3
@@ -29,11 +29,12 @@ _STATE_INDEX = np.r_[0:3, 7:16]  # x = [p, euler_zyx, v, omega] (12,)
 _DTYPES = {b"\x00\x01": (struct.Struct("<iII"), "<f8"), b"\x00\x00": (struct.Struct(">iII"), ">f8")}
 
 
-def _header(raw: bytes | memoryview) -> tuple[int, int, str]:
-    """(stamp [ns], frame_id length incl. NUL, numpy float64 dtype) of a serialized PlatformState."""
+def _header(raw: bytes | memoryview, field: str = "state", kind: str = "PlatformState") -> tuple[int, int, str]:
+    """(stamp [ns], frame_id length incl. NUL, numpy float64 dtype) of a serialized message that
+    starts with a std_msgs/Header (`field`, `kind`: the topic and type named in the error)."""
     kinds = _DTYPES.get(bytes(raw[:2]))
     if kinds is None or len(raw) < _ENCAPSULATION + 12:
-        raise InvalidMessage("state: not a CDR-encoded PlatformState (unknown encapsulation or truncated)")
+        raise InvalidMessage(f"{field}: not a CDR-encoded {kind} (unknown encapsulation or truncated)")
     head, f64 = kinds
     sec, nanosec, name_len = head.unpack_from(raw, _ENCAPSULATION)
     return sec * NS_PER_S + nanosec, name_len, f64
@@ -86,11 +87,7 @@ def bounds_from_cdr(raw: bytes | memoryview, cable_count: int) -> tuple[int, tup
     Layout after the header (as for PlatformState): float64[] lower, float64[] upper, uint8 cable,
     uint8 phase, float64 schedule, bool limited_by_feasibility, float64 feasible_limit,
     float64[] upper_held."""
-    try:
-        stamp, name_len, f64 = _header(raw)
-    except InvalidMessage:
-        raise InvalidMessage("tension_bounds: not a CDR-encoded TensionBounds (unknown encapsulation or "
-                             "truncated)") from None
+    stamp, name_len, f64 = _header(raw, "tension_bounds", "TensionBounds")
     u32 = _U32[f64]
     lower, pos = _doubles(raw, _ENCAPSULATION + 12 + name_len, f64, u32, "tension_bounds.lower")
     upper, pos = _doubles(raw, pos, f64, u32, "tension_bounds.upper")
@@ -99,3 +96,16 @@ def bounds_from_cdr(raw: bytes | memoryview, cable_count: int) -> tuple[int, tup
     pos += -(pos - _ENCAPSULATION) % 8 + 8  # feasible_limit
     held, _ = _doubles(raw, pos, f64, u32, "tension_bounds.upper_held")
     return stamp, bounds_from_arrays(lower, upper, held, cable_count)
+
+
+def wrench_from_cdr(raw: bytes | memoryview) -> tuple[int, np.ndarray]:
+    """(header.stamp [ns], wrench [f; m] (6,) [N, N m]) of a serialized geometry_msgs/WrenchStamped
+    (header, then force xyz and torque xyz as 8-aligned doubles), identical to
+    wrench_from_msg(deserialize_message(raw).wrench, "wrench_cmd.wrench") with the same rejections."""
+    stamp, name_len, f64 = _header(raw, "wrench_cmd", "WrenchStamped")
+    body = 12 + name_len
+    body += -body % 8
+    if _ENCAPSULATION + body + 8 * 6 > len(raw):
+        raise InvalidMessage(f"wrench_cmd: truncated WrenchStamped ({len(raw)} bytes)")
+    values = np.frombuffer(raw, f64, 6, _ENCAPSULATION + body).astype(float)
+    return stamp, finite_array(values, "wrench_cmd.wrench", max_abs=MAX_WRENCH_ABS)

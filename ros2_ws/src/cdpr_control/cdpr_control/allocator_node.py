@@ -26,9 +26,9 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 
 from cdpr_common import topics
-from cdpr_common.cdr import bounds_from_cdr
+from cdpr_common.cdr import bounds_from_cdr, wrench_from_cdr
 from cdpr_common.messages import (
-    seconds_to_ns, stamp_to_ns, tensions_to_msg, wrench_from_msg,
+    seconds_to_ns, tensions_to_msg,
 )
 from cdpr_common.policy import InputPolicy
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, sensor_subscriber_qos, subscriber_qos
@@ -63,7 +63,7 @@ class AllocatorNode(CdprNode):
         sub_qos = subscriber_qos(self.mode)
         self.create_subscription(PlatformState, topics.STATE, self.on_state, sensor_subscriber_qos(self.mode), raw=True)
         self.create_subscription(TensionBounds, topics.TENSION_BOUNDS, self.on_bounds, sub_qos, raw=True)
-        self.create_subscription(WrenchStamped, topics.WRENCH_CMD, self.on_wrench, sub_qos)
+        self.create_subscription(WrenchStamped, topics.WRENCH_CMD, self.on_wrench, sub_qos, raw=True)
         # lockstep: state, bounds and wrench_cmd of one stamp; realtime: on each wrench_cmd, the state of
         # its stamp (else the newest) and the newest bounds; newest state older than max_state_age: no
         # tensions; a command older than the newest state/bounds by max_command_age: refused
@@ -96,11 +96,11 @@ class AllocatorNode(CdprNode):
             return
         self.offer("tension_bounds", *decoded)
 
-    def on_wrench(self, msg: WrenchStamped) -> None:
-        wrench = self.accept("wrench_cmd", wrench_from_msg, msg.wrench, "wrench_cmd.wrench")
-        if wrench is None:
+    def on_wrench(self, raw: bytes) -> None:
+        decoded = self.accept("wrench_cmd", wrench_from_cdr, raw)  # raw CDR, as the state
+        if decoded is None:
             return
-        stamp = stamp_to_ns(msg.header.stamp)
+        stamp, wrench = decoded
         if stamp <= self.last_done_ns:
             self.reject("wrench_cmd_stamp", f"stamp {stamp} ns not newer than the last allocated command")
             return
