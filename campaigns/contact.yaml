@@ -1,6 +1,6 @@
 # Contact campaign: 1000 samples of 8 s over the whole reference path (sampled way-points, speed, payload,
 # obstacle on each of the 8 cables or missing them all, pushes), every controller, managed and unmanaged,
-# ideal and noisy sensing. About 0.5 s per sample per worker on an idle core: `cdpr campaign campaigns/contact.yaml --out runs/contact --workers 2`
+# ideal and realistic sensing (with and without tracker). About 0.5 s per sample per worker on an idle core: `cdpr campaign campaigns/contact.yaml --out runs/contact --workers 2`
 name: contact
 seed: 14
 samples: 1000
@@ -28,6 +28,7 @@ trajectory:
   speed_scale: [0.9, 1.2]
 controllers: [res_iss_clf_qp, clf_qp, pid]
 management: [true, false]
-sensing:                      # mode -> plant sensor model (cdpr_sim.simulator.SensorModel); seed = sample seed
-  ideal: {}
-  noisy: {length_std: 5.0e-5, tension_std: 0.05}
+sensing:                      # mode (cdpr_sim.sensing) -> SensingConfig overrides; seed = the sample's seed
+  ideal: {}                   # exact state from the plant
+  realistic: {}               # encoders + winch-current tensions -> state_estimator (FK by LM) -> detection
+  realistic_tracker: {}       # the same + a 100 Hz optical tracker fused by the estimator

@@ -1,5 +1,5 @@
 # Smoke campaign: 24 short samples (4 s of the reference path), contact and contact-free,
-# every controller, managed and unmanaged, ideal and noisy sensing. `cdpr campaign campaigns/smoke.yaml --out runs/smoke`
+# every controller, managed and unmanaged, ideal and realistic sensing (with and without tracker). `cdpr campaign campaigns/smoke.yaml --out runs/smoke`
 name: smoke
 seed: 20261215
 samples: 24
@@ -27,6 +27,7 @@ trajectory:
   speed_scale: [0.9, 1.2]
 controllers: [res_iss_clf_qp, clf_qp, pid]
 management: [true, false]
-sensing:                      # mode -> plant sensor model (cdpr_sim.simulator.SensorModel); seed = sample seed
-  ideal: {}
-  noisy: {length_std: 5.0e-5, tension_std: 0.05}
+sensing:                      # mode (cdpr_sim.sensing) -> SensingConfig overrides; seed = the sample's seed
+  ideal: {}                   # exact state from the plant
+  realistic: {}               # encoders + winch-current tensions -> state_estimator (FK by LM) -> detection
+  realistic_tracker: {}       # the same + a 100 Hz optical tracker fused by the estimator

@@ -311,7 +311,7 @@ TIMING = {"solve_time_median_ms", "solve_time_p99_ms", "solve_time_max_ms", "dea
 
 @pytest.mark.ros
 def test_export_and_run_sh_reproduce_the_row_metrics(local_run, tmp_path):
-    from cdpr_bringup.campaign.runner import supervisor_limited
+    from cdpr_bringup.evaluation.inprocess import supervisor_limited
     from cdpr_bringup.evaluation.metrics import load_run
 
     rows = [r for r in read_results(local_run).to_pylist() if r["status"] == STATUS_OK]
@@ -374,7 +374,9 @@ def test_an_infeasible_trajectory_is_a_row_with_its_status_not_a_dropped_sample(
         ({"samples": 0}, "samples"),
         ({"controllers": ["lqr"]}, "controllers"),
         ({"obstacle": {"radius": [0.08, 0.03]}}, "obstacle.radius"),
-        ({"sensing": {"noisy": {"lenght_std": 1e-4}}}, "sensing.noisy.lenght_std"),
+        ({"sensing": {"noisy": {}}}, "sensing.noisy"),
+        ({"sensing": {"realistic": {"encoder_noise_stdd": 1e-4}}}, "sensing.realistic.encoder_noise_stdd"),
+        ({"sensing": {"realistic": {"seed": 3}}}, "sensing.realistic.seed"),
         ({"pushes": {}}, "pushes"),
     ],
 )

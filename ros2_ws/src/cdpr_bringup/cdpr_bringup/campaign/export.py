@@ -2,8 +2,9 @@
 
 Writes XDIR/scenario.yaml (the sample's scenario, redrawn from the campaign spec and the sample
 id), XDIR/row.json (the sample's campaign row, when it is on disk) and an executable XDIR/run.sh
-that runs the lockstep stack on it, writing XDIR/run/ (bag, metrics.json). The plant's sensor
-model and seed are passed as --param. The plant node's tension-rate limiter is switched off
+that runs the lockstep stack on it, writing XDIR/run/ (bag, metrics.json). The sample's sensing
+(mode, fields, seed = the sample's seed) is the scenario's `sensing` section, and run.sh passes
+`--sensing MODE` (with realistic sensing the orchestrator starts the state_estimator node). The plant node's tension-rate limiter is switched off
 (plant:max_tension_rate=0.0): the campaign's in-process loop applies the allocator's command as is,
 and with the limiter off the lockstep run equals it to 1e-9 (docs/DEVELOPING.md).
 """
@@ -45,10 +46,7 @@ def run_command(sample, scenario_file: str, run_dir: str) -> list[str]:
         "--param",
         "plant:max_tension_rate=0.0",
     ]
-    for key, value in sorted(sample.sensors.items()):
-        text = yaml.safe_dump(value).splitlines()[0]  # YAML scalar (5e-05 -> 5.0e-05, read back as a float)
-        args += ["--param", f"plant:sensors.{key}={text}"]
-    return args
+    return args + ["--sensing", sample.sensing_mode]  # the seed and fields: scenario.yaml's `sensing` section
 
 
 def export_sample(campaign_dir: Path, sample_id: int, out: Path) -> Path:

@@ -54,7 +54,7 @@ class Sample:
     controller: str
     management: bool
     sensing_mode: str
-    sensors: dict  # PlantConfig.sensors fields
+    sensing: dict  # the scenario's `sensing` section (cdpr_sim.sensing.SensingConfig fields, seed = seed)
     params: dict = field(default_factory=dict)  # flat sampled parameters (Parquet columns)
     note: str = ""
 
@@ -270,8 +270,8 @@ def draw_sample(spec: CampaignSpec, sample: int) -> Sample:
     management = bool(spec.management[int(rng.integers(len(spec.management)))])
     modes = sorted(spec.sensing)
     mode = modes[int(rng.integers(len(modes)))]
-    sensors = dict(spec.sensing[mode])
-    sensors["seed"] = seed
+    sensing = {**spec.sensing[mode], "mode": mode, "seed": seed}
+    data["sensing"] = sensing
     waypoints = np.asarray(data["trajectory"]["waypoints"], float)
     waypoints = (
         waypoints + rng.uniform(-spec.waypoint_jitter, spec.waypoint_jitter, waypoints.shape)
@@ -303,7 +303,7 @@ def draw_sample(spec: CampaignSpec, sample: int) -> Sample:
     }
     for j, w in enumerate(waypoints):
         params.update({f"waypoint{j + 1}_x": w[0], f"waypoint{j + 1}_y": w[1], f"waypoint{j + 1}_z": w[2]})
-    out = Sample(sample, seed, STATUS_OK, data, controller, management, mode, sensors, params)
+    out = Sample(sample, seed, STATUS_OK, data, controller, management, mode, sensing, params)
     scenario = scenario_from_dict(data, source=data["name"], base_dir=Path(base_dir))
     if not statically_feasible(scenario):
         data["obstacle"] = None

@@ -12,19 +12,31 @@ from typing import Any, Mapping
 
 import yaml
 from cdpr_model.description import DescriptionError
+from cdpr_sim.sensing import SENSING_MODES, sensing_config_from_dict
 
 CONTROLLER_NAMES = ("res_iss_clf_qp", "clf_qp", "pid")
-SENSOR_FIELDS = (
-    "position_std",
-    "angle_std",
-    "velocity_std",
-    "angular_velocity_std",
-    "length_std",
-    "length_rate_std",
-    "tension_std",
-    "length_quantum",
-    "tension_quantum",
-)
+
+
+def _sensing(raw: Any) -> dict[str, dict[str, Any]]:
+    """Sensing modes (cdpr_sim.sensing.SENSING_MODES) -> overrides of SensingConfig fields (the scenario's
+    `sensing` section without mode and seed: the seed is the sample's)."""
+    if not isinstance(raw, Mapping):
+        raise _fail("sensing", f"must map sensing modes ({', '.join(SENSING_MODES)}) to sensing fields, "
+                    "e.g. {ideal: {}, realistic: {encoder_noise_std: 5.0e-5}}")
+    out: dict[str, dict[str, Any]] = {}
+    for mode, fields in raw.items():
+        if mode not in SENSING_MODES:
+            raise _fail(f"sensing.{mode}", f"unknown sensing mode; known: {', '.join(SENSING_MODES)}")
+        fields = dict(fields or {})
+        for key in ("mode", "seed"):
+            if key in fields:
+                raise _fail(f"sensing.{mode}.{key}", "set by the campaign (the key's mode; the sample's seed): remove it")
+        try:
+            sensing_config_from_dict({**fields, "mode": mode})
+        except DescriptionError as exc:
+            raise CampaignSpecError(str(exc).replace("scenario field 'sensing.", f"campaign field 'sensing.{mode}.")) from None
+        out[str(mode)] = fields
+    return out
 
 
 class CampaignSpecError(DescriptionError):
@@ -105,7 +117,7 @@ class CampaignSpec:
     speed_scale: tuple[float, float]  # > 1 = faster (segment durations divided by it)
     controllers: tuple[str, ...]
     management: tuple[bool, ...]
-    sensing: dict[str, dict[str, float]]  # mode name -> plant sensor-model fields
+    sensing: dict[str, dict[str, Any]]  # sensing mode -> SensingConfig field overrides (cdpr_sim.sensing)
     raw: dict = field(default_factory=dict, compare=False)
 
 
@@ -171,20 +183,7 @@ def spec_from_dict(data: Mapping[str, Any]) -> CampaignSpec:
     management = tuple(data.get("management", (True,)))
     if not management or not all(isinstance(m, bool) for m in management):
         raise _fail("management", f"must be a list of true/false, got {list(management)!r}")
-    sensing_raw = data.get("sensing") or {"ideal": {}}
-    if not isinstance(sensing_raw, Mapping):
-        raise _fail(
-            "sensing", "must map mode names to sensor-model fields, e.g. {ideal: {}, noisy: {length_std: 1e-4}}"
-        )
-    sensing: dict[str, dict[str, float]] = {}
-    for mode, fields in sensing_raw.items():
-        fields = dict(fields or {})
-        for key, value in fields.items():
-            if key not in SENSOR_FIELDS:
-                raise _fail(f"sensing.{mode}.{key}", f"unknown sensor field; known: {', '.join(SENSOR_FIELDS)}")
-            if not isinstance(value, (int, float)) or value < 0:
-                raise _fail(f"sensing.{mode}.{key}", f"must be a number >= 0, got {value!r}")
-        sensing[str(mode)] = {k: float(v) for k, v in fields.items()}
+    sensing = _sensing(data.get("sensing") or {"ideal": {}})
     return CampaignSpec(
         name=str(data.get("name", "campaign")),
         seed=seed,

@@ -139,6 +139,9 @@ METRICS: tuple[MetricDef, ...] = (
     _m("mean_obstacle_force_after_contact_n", "N", "tensions", "Mean of |obstacle_force| over t >= t_c + 1.5 s "
        "while a cable is wrapped: the force on the person once the bound manager has released the cable "
        "(detection + 1 s ramp); compare managed and unmanaged runs."),
+    _m("rms_tension_rate_n_per_s", "N/s", "tensions", "RMS over consecutive /cdpr/tension_cmd messages and "
+       "cables of (tau_k - tau_{k-1}) / T_c (T_c = control_period_ms): how much the command chatters; "
+       "empty with fewer than two commands."),
     _m("reduction_time_s", "s", "tensions", "Time from the cable detection to the first bounds message "
        "with phase REDUCED for the collided cable (bound fully lowered)."),
     _m("restoration_time_s", "s", "tensions", "Time from the detected end of collision to the first bounds "
@@ -661,10 +664,19 @@ def _tracking_metrics(run: RunData, contact: Contact) -> dict[str, Any]:
 
 
 # ---- tensions, bounds ---------------------------------------------------------------------------
+def tension_rate_rms(run: RunData) -> float | None:
+    """RMS [N/s] over consecutive tension_cmd messages and cables of the command increment / T_c."""
+    cmd = run.tension_cmd
+    if len(cmd) < 2:
+        return None
+    return rms((np.diff(cmd["tension"], axis=0) / control_period(run)).ravel())
+
+
 def _tension_metrics(run: RunData, contact: Contact, cable: int | None) -> dict[str, Any]:
     out: dict[str, Any] = dict.fromkeys(("peak_applied_tension_collided_n", "peak_commanded_tension_collided_n",
                                          "min_upper_bound_collided_n", "peak_obstacle_force_n",
                                          "mean_obstacle_force_after_contact_n"))
+    out["rms_tension_rate_n_per_s"] = tension_rate_rms(run)
     wrap = run.wrap
     if not wrap.empty:
         force = np.linalg.norm(wrap["obstacle_force"], axis=1)

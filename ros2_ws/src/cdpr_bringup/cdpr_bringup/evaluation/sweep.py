@@ -1,7 +1,7 @@
-"""One in-process runner (closed_loop.ClosedLoop) returning a metrics dict, and the eps x eps_bar sweep.
+"""The eps x eps_bar sweep on the in-process runner (cdpr_bringup.evaluation.inprocess, shared with the campaign).
 
-:func:`closed_loop_metrics` is the single runner (the campaign can reuse it): a scenario plus a
-controller configuration -> a flat dict of numbers. :func:`run_sweep` evaluates
+:func:`closed_loop_metrics`: a scenario plus a controller configuration -> the metrics.py dict of the
+run (the same numbers `cdpr run` writes to metrics.json) plus the label and effective gains. :func:`run_sweep` evaluates
 eps in {1, 0.5, 0.3, 0.2, 0.1} x eps_bar in {none, 1.7, 0.5}, each RES-(ISS-)CLF-QP with its
 matched PID (pid_matched: same w_n and zeta per axis, cdpr_control.variants), and
 :func:`sweep_figure` plots tracking error vs peak arm force vs tension rate.
@@ -13,15 +13,13 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Iterable
 
-import numpy as np
-
 from cdpr_control.controllers import ControlConfig, load_control_config
 from cdpr_control.gains import analytic_gains
 from cdpr_model.scenario import Scenario, load_scenario
 from cdpr_sim.simulator import PlantConfig
 
-from .closed_loop import ClosedLoop
-from .metrics import BOUND_TOLERANCE_N
+from .inprocess import run_loop, supervisor_limited
+from .metrics import run_metrics
 
 SWEEP_EPSILONS = (1.0, 0.5, 0.3, 0.2, 0.1)
 SWEEP_EPSILON_BARS: tuple[float | None, ...] = (None, 1.7, 0.5)
@@ -59,45 +57,21 @@ class ControllerSpec:
 def closed_loop_metrics(scenario: Scenario | str, spec: ControllerSpec = ControllerSpec(), management: bool = True,
                         plant_config: PlantConfig = PlantConfig(), base_config: ControlConfig | None = None,
                         duration: float | None = None) -> dict[str, Any]:
-    """Run the in-process closed loop and return its metrics.
-
-    Keys: rms/max_position_error_mm and max_orientation_error_deg (controller error eta at the ticks,
-    from the measured state), rms_position_error_true_mm (true plant pose vs reference),
-    peak_obstacle_force_n (max |force of the cables on the obstacle| over the plant steps),
-    rms_tension_rate_n_per_s (RMS over ticks and cables of the command increment / T_c),
-    applied_max_excess_n (max over plant steps after the first command of applied - upper beyond the
-    1e-6 N tolerance of metrics.py, 0 when none) and applied_violations (count of such step-cable pairs),
-    stiffness / damping / natural_frequency / damping_ratio (x axis, analytic), plus the spec's label.
-    """
+    """One sweep row: the in-process run's metrics (:func:`cdpr_bringup.evaluation.inprocess.run_scenario`,
+    the metrics.py dict of `cdpr run`: rms/max_position_error_mm, max_orientation_error_deg,
+    peak_obstacle_force_n, rms_tension_rate_n_per_s, applied_max_excess_n, ...), the spec's label and
+    the analytic effective gains of the controller along x (stiffness, damping, natural_frequency,
+    damping_ratio; cdpr_control.gains). ``duration`` [s] None = the whole scenario."""
     scenario = load_scenario(scenario) if isinstance(scenario, (str, Path)) else scenario
     config = spec.config(base_config if base_config is not None else load_control_config(None))
-    loop = ClosedLoop(scenario, spec.name, management, plant_config, control_config=config)
     steps = None if duration is None else int(round(duration / scenario.plant_period))
-    rec = loop.run(steps).arrays()
-    error = rec["error"]
-    pos_mm = np.linalg.norm(error[:, :3], axis=1) * 1e3
-    ori_deg = np.degrees(np.linalg.norm(error[:, 3:6], axis=1))
-    tick_idx = np.searchsorted(rec["time"], rec["tick_time"])
-    true_err = rec["true_state"][tick_idx, :3] - rec["reference"][:, :3]
-    period = scenario.plant_period * scenario.control_decimation
-    rate = np.diff(rec["command"], axis=0) / period
-    excess = rec["applied"][1:] - rec["upper"][1:]
-    violations = excess > BOUND_TOLERANCE_N  # as metrics.py: beyond the 1e-6 N tolerance
-    applied_excess = float(excess[violations].max()) if violations.any() else 0.0
+    loop, data = run_loop(scenario, spec.name, management, config, plant_config, steps=steps)
+    metrics = run_metrics(data)
     gains = analytic_gains(loop.controller, config)
-    out = dict(spec.label())
+    out = dict(metrics)
+    out.update(spec.label())
     out.update({
-        "scenario": scenario.name, "management": management,
-        "rms_position_error_mm": float(np.sqrt(np.mean(pos_mm ** 2))),
-        "max_position_error_mm": float(pos_mm.max()),
-        "rms_orientation_error_deg": float(np.sqrt(np.mean(ori_deg ** 2))),
-        "max_orientation_error_deg": float(ori_deg.max()),
-        "rms_position_error_true_mm": float(np.sqrt(np.mean(np.sum(true_err ** 2, axis=1))) * 1e3),
-        "peak_obstacle_force_n": float(np.max(np.linalg.norm(rec["obstacle_force"], axis=1))),
-        "rms_tension_rate_n_per_s": float(np.sqrt(np.mean(rate ** 2))) if rate.size else 0.0,
-        "applied_max_excess_n": applied_excess, "applied_violations": int(violations.sum()),
-        "largest_applied_excess_below_tolerance_n":
-            float(max(excess[~violations].max(), 0.0)) if (~violations).any() else 0.0,
+        "scenario": scenario.name, "management": management, "supervisor_limited": supervisor_limited(data),
         "stiffness": float(gains.stiffness[0]), "damping": float(gains.damping[0]),
         "natural_frequency": float(gains.natural_frequency[0]), "damping_ratio": float(gains.damping_ratio[0]),
     })
