@@ -315,7 +315,9 @@ def test_export_and_run_sh_reproduce_the_row_metrics(local_run, tmp_path):
     from cdpr_bringup.evaluation.metrics import load_run
 
     rows = [r for r in read_results(local_run).to_pylist() if r["status"] == STATUS_OK]
-    row = next((r for r in rows if r["collided_cable"] and r["controller"] != "pid"), rows[0])
+    # prefer an estimated-pose sample (realistic sensing: the export must start the state estimator)
+    row = next((r for r in rows if r["collided_cable"] and r["controller"] != "pid" and r["sensing_mode"] != "ideal"),
+               next((r for r in rows if r["collided_cable"] and r["controller"] != "pid"), rows[0]))
     res = subprocess.run(
         [
             sys.executable,
@@ -335,6 +337,9 @@ def test_export_and_run_sh_reproduce_the_row_metrics(local_run, tmp_path):
     assert res.returncode == 0, res.stderr
     run_sh = tmp_path / "x" / "run.sh"
     assert os.access(run_sh, os.X_OK) and (tmp_path / "x" / "scenario.yaml").is_file()
+    assert f"--sensing {row['sensing_mode']}" in run_sh.read_text()
+    exported = yaml.safe_load((tmp_path / "x" / "scenario.yaml").read_text())
+    assert exported["sensing"]["mode"] == row["sensing_mode"] and exported["sensing"]["seed"] == row["seed"]
     env = dict(os.environ, PYTHON=sys.executable)
     res = subprocess.run([str(run_sh)], capture_output=True, text=True, timeout=400, env=env)
     assert res.returncode == 0, res.stderr[-3000:]
@@ -354,6 +359,10 @@ def test_export_and_run_sh_reproduce_the_row_metrics(local_run, tmp_path):
             assert got == want, key
         compared += 1
     assert compared > 40
+    estimator_log = tmp_path / "x" / "run" / "logs" / "state_estimator.log"
+    assert estimator_log.is_file() == (row["sensing_mode"] != "ideal")
+    if row["sensing_mode"] != "ideal":  # the plant published its truth and the metrics used it
+        assert metrics["message_counts"].get("/cdpr/sim/state", 0) > 0 and metrics["error_source"] == "sim/state-reference"
     assert supervisor_limited(load_run(tmp_path / "x" / "run")) == row["supervisor_limited"]
     assert json.loads((tmp_path / "x" / "row.json").read_text())["sample"] == row["sample"]
 

@@ -18,12 +18,14 @@ cable W, cdpr_model.feasibility) is reported as status 'infeasible_trajectory', 
 from __future__ import annotations
 
 import copy
+import functools
+from pathlib import Path
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from cdpr_control.trajectory import Trajectory
-from cdpr_model.description import read_yaml
+from cdpr_model.description import bundled_config, load_description, read_yaml
 from cdpr_model.feasibility import hold_wrench, wrench_feasibility
 from cdpr_model.kinematics import anchors_world, rotation_zyx, straight_wrench_matrix
 from cdpr_model.scenario import Scenario, scenario_from_dict, scenario_path
@@ -247,9 +249,23 @@ def statically_feasible(scenario: Scenario) -> bool:
 
 
 def base_scenario_dict(spec: CampaignSpec) -> tuple[dict, str]:
-    """The base scenario's YAML mapping and its directory (for relative robot paths)."""
-    path = scenario_path(spec.base_scenario)
+    """The base scenario's YAML mapping (a copy) and its directory (for relative robot paths)."""
+    data, base_dir = _base_scenario(spec.base_scenario)
+    return copy.deepcopy(data), base_dir
+
+
+@functools.lru_cache(maxsize=8)
+def _base_scenario(name: str) -> tuple[dict, str]:
+    """Read once per worker process (every sample of a campaign starts from it)."""
+    path = scenario_path(name)
     return dict(read_yaml(path, "scenario")), str(path.parent)
+
+
+@functools.lru_cache(maxsize=8)
+def robot_mass(robot: str) -> float:
+    """Nominal platform mass [kg] of a robot description (file path or bundled name), read once per process."""
+    path = Path(robot)
+    return load_description(path if path.is_file() else bundled_config(robot)).mass
 
 
 def draw_sample(spec: CampaignSpec, sample: int) -> Sample:
@@ -287,9 +303,8 @@ def draw_sample(spec: CampaignSpec, sample: int) -> Sample:
     }
     duration = spec.duration if spec.duration is not None else float(durations.sum())
     data["duration"] = duration
-    scenario = scenario_from_dict(data, source=data["name"], base_dir=Path(base_dir))
     payload_rel = _uniform(rng, spec.payload)
-    data["payload_mass"] = scenario.robot.mass * (1.0 + payload_rel)
+    data["payload_mass"] = robot_mass(data["robot"]) * (1.0 + payload_rel)
     contact = bool(rng.uniform() < spec.obstacle.contact_probability)
     push, push_params = _push(spec, rng)
     data["push"] = push

@@ -99,7 +99,9 @@ class ClosedLoop:
             return robot.tension_min.copy(), robot.tension_max.copy(), robot.tension_max.copy()
         return out.lower, out.upper, out.upper_held
 
-    def run(self, steps: int | None = None) -> LoopRecord:
+    def run(self, steps: int | None = None, record: bool = True) -> LoopRecord:
+        """Step the loop `steps` plant steps (None = the scenario's); record=False keeps only the wall
+        times in the LoopRecord (an observer records what it needs, e.g. inprocess.TopicRecorder)."""
         rec = LoopRecord()
         steps = self.scenario.step_count if steps is None else steps
         dec = self.scenario.control_decimation
@@ -115,17 +117,8 @@ class ClosedLoop:
                 meas, detection = self.front_end.step(k, t, self.plant)
                 geometry = straight_geometry(self.scenario.robot, meas.state)
             lower, upper, upper_held = self.bounds(stamp, detection, meas.state, geometry)
-            rec.time.append(t)
-            rec.state.append(meas.state)
-            rec.true_state.append(self.plant.state.copy())
-            rec.lengths.append(meas.lengths)
-            rec.applied.append(self.plant.applied_tensions.copy())
-            rec.wrapped.append(self.plant.memory.side != 0)
-            rec.upper.append(upper)
-            rec.in_collision.append(detection.in_collision)
-            rec.collision_cable.append(detection.cable)
-            rec.collision_kind.append(detection.kind)
-            rec.obstacle_force.append(self.plant.wrap_snapshot().obstacle_force)
+            if record:
+                self._record_step(rec, t, meas, detection, upper)
             if self.observer is not None:
                 self.observer.on_step(t, meas, detection, self.last_bounds, lower, upper, self.plant)
             if k % dec == 0:
@@ -136,21 +129,39 @@ class ClosedLoop:
                 self.command = tick.tensions
                 if self.observer is not None:
                     self.observer.on_tick(t, tick)
-                out = tick.step.output
-                rec.tick_time.append(t)
-                rec.command.append(tick.tensions)
-                rec.wrench.append(out.wrench)
-                rec.reference.append(tick.step.y_d)
-                rec.error.append(out.error)
-                rec.lyapunov.append(out.lyapunov)
-                rec.lyapunov_rate.append(out.lyapunov_rate)
-                rec.lyapunov_bound.append(out.lyapunov_bound)
-                rec.slack.append(out.slack)
-                rec.proposal.append(out.tensions_proposal)
-                rec.qp_status.append(out.qp_status)
+                if record:
+                    self._record_tick(rec, t, tick)
             if k == steps:
                 break
             start = time.perf_counter()
             self.plant.step(self.command)
             rec.step_seconds.append(time.perf_counter() - start)
         return rec
+
+    def _record_step(self, rec: LoopRecord, t: float, meas, detection, upper: np.ndarray) -> None:
+        rec.time.append(t)
+        rec.state.append(meas.state)
+        rec.true_state.append(self.plant.state.copy())
+        rec.lengths.append(meas.lengths)
+        rec.applied.append(self.plant.applied_tensions.copy())
+        rec.wrapped.append(self.plant.memory.side != 0)
+        rec.upper.append(upper)
+        rec.in_collision.append(detection.in_collision)
+        rec.collision_cable.append(detection.cable)
+        rec.collision_kind.append(detection.kind)
+        rec.obstacle_force.append(self.plant.wrap_snapshot().obstacle_force)
+
+    @staticmethod
+    def _record_tick(rec: LoopRecord, t: float, tick) -> None:
+        out = tick.step.output
+        rec.tick_time.append(t)
+        rec.command.append(tick.tensions)
+        rec.wrench.append(out.wrench)
+        rec.reference.append(tick.step.y_d)
+        rec.error.append(out.error)
+        rec.lyapunov.append(out.lyapunov)
+        rec.lyapunov_rate.append(out.lyapunov_rate)
+        rec.lyapunov_bound.append(out.lyapunov_bound)
+        rec.slack.append(out.slack)
+        rec.proposal.append(out.tensions_proposal)
+        rec.qp_status.append(out.qp_status)

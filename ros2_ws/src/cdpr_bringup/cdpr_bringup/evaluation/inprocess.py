@@ -234,7 +234,7 @@ def run_loop(
     )
     recorder = TopicRecorder(controller, estimated=loop.sensing.estimated)
     loop.observer = recorder
-    loop.run(steps)
+    loop.run(steps, record=False)  # the recorder has every topic; no second copy in a LoopRecord
     options = {
         "scenario": scenario.name,
         "controller": controller,
