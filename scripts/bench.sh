@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Benchmarks (scripts, not tests): speed, latency and cost of the stack, side by side with the
 # alternatives. Sets up via scripts/setup.sh, runs every bench_*.py, writes bench/results.json and
-# bench/results.md (bench/README.md describes each figure). About 2-2.5 minutes on 2 cores.
+# bench/results.md (bench/README.md describes each figure). About 3.5-4 minutes on 2 cores
+# (the campaign throughput alone about 1-1.5 min).
 #
 #   scripts/bench.sh [--quick] [--no-profile]
 #     --quick       fewer repeats and runs (about 1.5 minutes; noisier)
@@ -39,10 +40,10 @@ start=$(date +%s)
 load_start="$(cut -d' ' -f1-3 /proc/loadavg)"
 if [ "$quick" = 1 ]; then
   control=(--repeat 2); alloc=(--repeat 2); plant=(--steps 300 --runs 3); stack=(--lockstep 2 --realtime 1)
-  hop=(--count 300 --raw)
+  hop=(--count 300 --raw); campaign=(--samples 12 --repeat 1)
 else
   control=(--repeat 5); alloc=(--repeat 5); plant=(--steps 1000 --runs 5); stack=(--lockstep 3 --realtime 3)
-  hop=(--count 1000 --raw)
+  hop=(--count 1000 --raw); campaign=(--samples 24 --repeat 2)
 fi
 echo "== control tick";        python scripts/bench_control.py "${control[@]}"
 echo "== allocator solvers";   python scripts/bench_allocators.py "${alloc[@]}"
@@ -50,6 +51,7 @@ echo "== plant step, in-process RTF"; python scripts/bench_plant.py "${plant[@]}
 echo "== micro-benchmarks behind the suggestions"; python scripts/bench_micro.py
 echo "== bare rclpy hop (the loop latency's yardstick)"; python scripts/bench_hop.py "${hop[@]}"
 echo "== whole stack (lockstep, realtime)"; python scripts/bench_stack.py "${stack[@]}"
+echo "== campaign throughput (1 and 2 Dask workers)"; python scripts/bench_campaign.py "${campaign[@]}"
 if [ "$profile" = 1 ]; then
   echo "== profiles";          python scripts/bench_profile.py
 fi

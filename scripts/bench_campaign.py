@@ -19,13 +19,15 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_common import ROOT, figure, load_average, machine, this_command, write_raw  # noqa: E402
 
 
-def timed_batch(client, raw: dict, ids: list[int]) -> float:
+def timed_batch(client, raw: dict, ids: list[int], rows: list[dict]) -> float:
+    """Seconds from the first submit to the last result; the rows are appended to `rows`."""
     from cdpr_bringup.campaign.runner import evaluate_sample
     from distributed import wait
 
@@ -36,10 +38,11 @@ def timed_batch(client, raw: dict, ids: list[int]) -> float:
     bad = [f for f in futures if f.status != "finished"]
     if bad:
         raise RuntimeError(f"{len(bad)} samples failed: {bad[0].exception()}")
+    rows += client.gather(futures)
     return elapsed
 
 
-def measure(workers: int, raw: dict, ids: list[int], repeat: int) -> list[float]:
+def measure(workers: int, raw: dict, ids: list[int], repeat: int, rows: list[dict]) -> list[float]:
     from cdpr_bringup.campaign.runner import evaluate_sample
     from distributed import Client, LocalCluster
 
@@ -60,7 +63,7 @@ def measure(workers: int, raw: dict, ids: list[int], repeat: int) -> list[float]
             for w, addr in enumerate(client.scheduler_info()["workers"])
         ]
         client.gather(warm)
-        return [timed_batch(client, raw, ids) for _ in range(repeat)]
+        return [timed_batch(client, raw, ids, rows) for _ in range(repeat)]
 
 
 def main() -> int:
@@ -73,8 +76,10 @@ def main() -> int:
     raw = yaml.safe_load(Path(args.spec).read_text())
     ids = list(range(args.samples))
     load = load_average()
-    one = measure(1, raw, ids, args.repeat)
-    two = measure(2, raw, ids, args.repeat)
+    rows1: list[dict] = []
+    rows2: list[dict] = []
+    one = measure(1, raw, ids, args.repeat, rows1)
+    two = measure(2, raw, ids, args.repeat, rows2)
     best1, best2 = min(one), min(two)
     per_worker_1 = [args.samples / t for t in one]
     per_worker_2 = [args.samples / t / 2 for t in two]
@@ -111,6 +116,13 @@ def main() -> int:
             notes=f"best of {args.repeat}: 1 worker {best1:.2f} s, 2 workers {best2:.2f} s; cpu_count {os.cpu_count()}",
         ),
     ]
+    for label, rows in (("1 worker", rows1), ("2 workers", rows2)):
+        figures.append(figure(
+            "campaign_sample_cpu_s", label, "s", [r["cpu_time_s"] for r in rows], command=cmd, load=load,
+            extra={"wall_time": {"median": float(np.median([r["wall_time_s"] for r in rows]))}},
+            notes=f"CPU time of one sample in its worker process (row cpu_time_s; wall median in extra); "
+            f"statuses {sorted({r['status'] for r in rows})}",
+        ))
     path = write_raw("campaign", {"machine": machine(), "figures": figures}, args.out)
     print(
         f"1 worker: {best1:.2f} s, 2 workers: {best2:.2f} s for {args.samples} samples -> speed-up {speedup:.2f}; "

@@ -17,11 +17,14 @@ from bench_common import ROOT, fmt_seconds, machine  # noqa: E402
 
 ORDER = ["hop_s", "control_tick_s",
          "allocator_solve_s", "plant_step_s", "rtf_inprocess", "rtf_lockstep", "loop_latency_s",
-         "timer_jitter_s", "rss_bytes", "cpu_fraction"]
+         "timer_jitter_s", "rss_bytes", "cpu_fraction", "campaign_samples_per_second_per_worker",
+         "campaign_speedup_1_to_2_workers", "campaign_sample_cpu_s"]
 RUN_FIGURES = {"rtf_inprocess", "rtf_lockstep", "rss_bytes", "cpu_fraction"}  # whole runs: min / median / max
 
 
 CPU_GOAL = 0.05  # fraction of one core per node in realtime
+CAMPAIGN_SPEEDUP_GOAL = 1.7  # issue 14: 1 -> 2 workers
+CONTACT_SAMPLES, CONTACT_BUDGET_S = 1000, 900.0  # campaigns/contact.yaml on 2 workers: <= 15 min
 STACK_NODES = ("plant", "collision_detector", "tension_manager", "controller", "allocator", "recorder")
 
 
@@ -80,7 +83,20 @@ def ratios(rows) -> list[dict]:
                       max((_stat(r, "median") for r in step), default=None), 100e-6, "<= 1",
                       "largest plant_step_s median / 100 µs", "s"))
     out.append(_ratio("in-process RTF median (absolute)", rtf_in, 20.0, ">= 1", "in-process RTF / 20", "x"))
-    return out
+    return out + campaign_ratios(rows)
+
+
+def campaign_ratios(rows) -> list[dict]:
+    """scripts/bench_campaign.py: the 1 -> 2 worker speed-up against its goal, and contact.yaml's wall
+    time projected from the 2-worker throughput against the 15-minute budget."""
+    speedup = _stat(_find(rows, "campaign_speedup_1_to_2_workers", ""), "median")
+    per_worker_2 = _stat(_find(rows, "campaign_samples_per_second_per_worker", "2 workers"), "max")
+    projected = None if not per_worker_2 else CONTACT_SAMPLES / (2 * per_worker_2)
+    return [_ratio("campaign speed-up 1 -> 2 workers", speedup, CAMPAIGN_SPEEDUP_GOAL, ">= 1",
+                   f"(time of the samples on 1 worker / on 2 workers) / {CAMPAIGN_SPEEDUP_GOAL}", "x"),
+            _ratio("campaigns/contact.yaml projected wall time, 2 workers", projected, CONTACT_BUDGET_S, "<= 1",
+                   f"{CONTACT_SAMPLES} / (2 x best samples/s/worker with 2 workers) / {CONTACT_BUDGET_S:g} s "
+                   "(cluster start-up not counted)", "s")]
 
 
 def ratios_table(items) -> list[str]:

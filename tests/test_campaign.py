@@ -32,6 +32,7 @@ REPO = Path(__file__).resolve().parents[1]
 # wall-clock measurements and process names: legitimately different between two executions
 VOLATILE = {
     "wall_time_s",
+    "cpu_time_s",
     "worker",
     "solve_time_median_ms",
     "solve_time_p99_ms",

@@ -99,6 +99,9 @@ def summarize(rows: Sequence[dict]) -> dict[str, Any]:
         "wall_time_s_per_sample": float(
             np.median([r["wall_time_s"] for r in rows if _finite(r.get("wall_time_s"))] or [float("nan")])
         ),
+        "cpu_time_s_per_sample": float(
+            np.median([r["cpu_time_s"] for r in rows if _finite(r.get("cpu_time_s"))] or [float("nan")])
+        ),
     }
 
 
@@ -227,6 +230,7 @@ def _tables(s: dict[str, Any]) -> dict[str, list[list[str]]]:
         ["false-alarm events (all run samples)", str(s["false_alarm_events"])],
         ["samples where the feasibility supervisor limited a release", str(s["supervisor_limited"])],
         ["median wall time per sample [s]", _fmt(s["wall_time_s_per_sample"])],
+        ["median CPU time per sample [s]", _fmt(s["cpu_time_s_per_sample"])],
     ]
     groups = [
         [

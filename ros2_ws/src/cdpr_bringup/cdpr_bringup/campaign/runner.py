@@ -50,7 +50,7 @@ def evaluate_sample(spec_raw: dict, sample_id: int) -> dict[str, Any]:
     Statuses: ok, infeasible_trajectory / placement_failed (not run), error (the run raised;
     the message is in `note`). Runs on a Dask worker; depends only on (spec, sample id).
     """
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     spec = spec_from_dict(spec_raw)
     sample: Sample = draw_sample(spec, sample_id)
     row: dict[str, Any] = {
@@ -78,5 +78,6 @@ def evaluate_sample(spec_raw: dict, sample_id: int) -> dict[str, Any]:
                 status=STATUS_ERROR, note=f"{type(exc).__name__}: {exc} | {traceback.format_exc(limit=3)[-400:]}"
             )
     row["wall_time_s"] = time.perf_counter() - start
+    row["cpu_time_s"] = time.process_time() - cpu_start  # of the worker process (> wall_time_s: other threads)
     row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
     return row
