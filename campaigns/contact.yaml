@@ -1,6 +1,10 @@
 # Contact campaign: 1000 samples of 8 s over the whole reference path (sampled way-points, speed, payload,
 # obstacle on each of the 8 cables or missing them all, pushes), every controller, managed and unmanaged,
-# ideal and realistic sensing (with and without tracker). About 0.5 s per sample per worker on an idle core: `cdpr campaign campaigns/contact.yaml --out runs/contact --workers 2`
+# ideal and realistic sensing (with and without tracker). `cdpr campaign campaigns/contact.yaml --out runs/contact --workers 2`
+# Cost (docs/notes/unify.md): CPU time per sample, measured on 16 samples of this spec, median 1.04-1.12 s,
+# mean 1.14 s (ideal sensing 0.5-1.5 s, realistic 1.0-2.3 s; 8 s simulated each, nothing shortened), i.e.
+# about 1000 x 1.14 s / 2 workers = 9.5 min on an otherwise idle 2-core machine (<= 15 min); on the shared
+# machine at load average 5-10 the wall time per sample was 1.3-3.5 x its CPU time.
 name: contact
 seed: 14
 samples: 1000
