@@ -1,10 +1,10 @@
 # Contact campaign: 1000 samples of 8 s over the whole reference path (sampled way-points, speed, payload,
 # obstacle on each of the 8 cables or missing them all, pushes), every controller, managed and unmanaged,
 # ideal and realistic sensing (with and without tracker). `cdpr campaign campaigns/contact.yaml --out runs/contact --workers 2`
-# Cost (docs/notes/unify.md): CPU time per sample, measured on 16 samples of this spec, median 1.04-1.12 s,
-# mean 1.14 s (ideal sensing 0.5-1.5 s, realistic 1.0-2.3 s; 8 s simulated each, nothing shortened), i.e.
-# about 1000 x 1.14 s / 2 workers = 9.5 min on an otherwise idle 2-core machine (<= 15 min); on the shared
-# machine at load average 5-10 the wall time per sample was 1.3-3.5 x its CPU time.
+# Cost (docs/notes/unify.md): CPU time per sample, measured on 56 samples of this spec under load 5-12,
+# median 1.32 s, mean 1.27 s (ideal sensing 0.73 s, realistic 1.39 s, realistic_tracker 1.55 s on average;
+# 8 s simulated each, nothing shortened): about 1000 x 1.27 s / 2 workers = 10.6 min on an otherwise idle
+# 2-core machine (<= 15 min). Under load the wall time per sample was 1.3-5 x its CPU time.
 name: contact
 seed: 14
 samples: 1000
