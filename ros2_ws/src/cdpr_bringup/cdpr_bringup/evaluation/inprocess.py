@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from cdpr_collision.bounds import ManagerConfig
 from cdpr_model.scenario import Scenario
 from cdpr_model.timebase import NS_PER_S
