@@ -18,12 +18,14 @@ cable W, cdpr_model.feasibility) is reported as status 'infeasible_trajectory', 
 from __future__ import annotations
 
 import copy
+import functools
+from pathlib import Path
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from cdpr_control.trajectory import Trajectory
-from cdpr_model.description import read_yaml
+from cdpr_model.description import bundled_config, load_description, read_yaml
 from cdpr_model.feasibility import hold_wrench, wrench_feasibility
 from cdpr_model.kinematics import anchors_world, rotation_zyx, straight_wrench_matrix
 from cdpr_model.scenario import Scenario, scenario_from_dict, scenario_path
@@ -54,7 +56,7 @@ class Sample:
     controller: str
     management: bool
     sensing_mode: str
-    sensors: dict  # PlantConfig.sensors fields
+    sensing: dict  # the scenario's `sensing` section (cdpr_sim.sensing.SensingConfig fields, seed = seed)
     params: dict = field(default_factory=dict)  # flat sampled parameters (Parquet columns)
     note: str = ""
 
@@ -247,9 +249,23 @@ def statically_feasible(scenario: Scenario) -> bool:
 
 
 def base_scenario_dict(spec: CampaignSpec) -> tuple[dict, str]:
-    """The base scenario's YAML mapping and its directory (for relative robot paths)."""
-    path = scenario_path(spec.base_scenario)
+    """The base scenario's YAML mapping (a copy) and its directory (for relative robot paths)."""
+    data, base_dir = _base_scenario(spec.base_scenario)
+    return copy.deepcopy(data), base_dir
+
+
+@functools.lru_cache(maxsize=8)
+def _base_scenario(name: str) -> tuple[dict, str]:
+    """Read once per worker process (every sample of a campaign starts from it)."""
+    path = scenario_path(name)
     return dict(read_yaml(path, "scenario")), str(path.parent)
+
+
+@functools.lru_cache(maxsize=8)
+def robot_mass(robot: str) -> float:
+    """Nominal platform mass [kg] of a robot description (file path or bundled name), read once per process."""
+    path = Path(robot)
+    return load_description(path if path.is_file() else bundled_config(robot)).mass
 
 
 def draw_sample(spec: CampaignSpec, sample: int) -> Sample:
@@ -270,8 +286,8 @@ def draw_sample(spec: CampaignSpec, sample: int) -> Sample:
     management = bool(spec.management[int(rng.integers(len(spec.management)))])
     modes = sorted(spec.sensing)
     mode = modes[int(rng.integers(len(modes)))]
-    sensors = dict(spec.sensing[mode])
-    sensors["seed"] = seed
+    sensing = {**spec.sensing[mode], "mode": mode, "seed": seed}
+    data["sensing"] = sensing
     waypoints = np.asarray(data["trajectory"]["waypoints"], float)
     waypoints = (
         waypoints + rng.uniform(-spec.waypoint_jitter, spec.waypoint_jitter, waypoints.shape)
@@ -287,9 +303,8 @@ def draw_sample(spec: CampaignSpec, sample: int) -> Sample:
     }
     duration = spec.duration if spec.duration is not None else float(durations.sum())
     data["duration"] = duration
-    scenario = scenario_from_dict(data, source=data["name"], base_dir=Path(base_dir))
     payload_rel = _uniform(rng, spec.payload)
-    data["payload_mass"] = scenario.robot.mass * (1.0 + payload_rel)
+    data["payload_mass"] = robot_mass(data["robot"]) * (1.0 + payload_rel)
     contact = bool(rng.uniform() < spec.obstacle.contact_probability)
     push, push_params = _push(spec, rng)
     data["push"] = push
@@ -303,7 +318,7 @@ def draw_sample(spec: CampaignSpec, sample: int) -> Sample:
     }
     for j, w in enumerate(waypoints):
         params.update({f"waypoint{j + 1}_x": w[0], f"waypoint{j + 1}_y": w[1], f"waypoint{j + 1}_z": w[2]})
-    out = Sample(sample, seed, STATUS_OK, data, controller, management, mode, sensors, params)
+    out = Sample(sample, seed, STATUS_OK, data, controller, management, mode, sensing, params)
     scenario = scenario_from_dict(data, source=data["name"], base_dir=Path(base_dir))
     if not statically_feasible(scenario):
         data["obstacle"] = None
