@@ -23,13 +23,14 @@ import numpy as np
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import ROOT, figure, load_average, machine, this_command, write_raw  # noqa: E402
+from bench_common import ROOT, figure, load_average, machine, this_command, write_raw
 
 
 def timed_batch(client, raw: dict, ids: list[int], rows: list[dict]) -> float:
     """Seconds from the first submit to the last result; the rows are appended to `rows`."""
-    from cdpr_bringup.campaign.runner import evaluate_sample
     from distributed import wait
+
+    from cdpr_bringup.campaign.runner import evaluate_sample
 
     start = time.perf_counter()
     futures = [client.submit(evaluate_sample, raw, i, pure=False) for i in ids]
@@ -43,8 +44,9 @@ def timed_batch(client, raw: dict, ids: list[int], rows: list[dict]) -> float:
 
 
 def measure(workers: int, raw: dict, ids: list[int], repeat: int, rows: list[dict]) -> list[float]:
-    from cdpr_bringup.campaign.runner import evaluate_sample
     from distributed import Client, LocalCluster
+
+    from cdpr_bringup.campaign.runner import evaluate_sample
 
     with (
         LocalCluster(

@@ -10,18 +10,17 @@ import time
 
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from ros_harness import node_command, processes, ros_peer, spin_until
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+from std_srvs.srv import SetBool
 
 from cdpr_common.messages import stamp_to_ns, tensions_to_msg
 from cdpr_common.node import publisher_qos, subscriber_qos
 from cdpr_model.scenario import load_scenario
 from cdpr_msgs.msg import CableTensions, PlatformState
 from cdpr_sim.simulator import PlantSimulator
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool
-from std_srvs.srv import SetBool
-
-from ros_harness import node_command, processes, ros_peer, spin_until
 
 pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
 

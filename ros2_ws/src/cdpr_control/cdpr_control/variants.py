@@ -18,17 +18,18 @@ from dataclasses import replace
 import numpy as np
 from scipy.optimize import brentq
 
+from cdpr_common.topics import QP_SOLVED
 from cdpr_model.description import RobotDescription
-from cdpr_model.qp import solve_box_qp
+from cdpr_model.qp import QPResult, QPSettings, solve_box_qp
 
 from .clf import OUTPUT_DIM, ResClf
 from .controllers import (
     _ROW_NORM_MIN,
-    QP_SOLVED,
     ClfQpController,
     ClfQpGains,
     ControlConfig,
     ControlConfigError,
+    ControllerFactory,
     ControlOutput,
     PidController,
     PidGains,
@@ -203,7 +204,7 @@ class DisturbanceObserverClfQp(ClfQpController):
     """
 
     def __init__(self, name: str, description: RobotDescription, gains: ClfQpGains, care_q: float, care_r: float,
-                 qp_settings, bandwidth: float, per_axis_rows: bool = True) -> None:
+                 qp_settings: QPSettings, bandwidth: float, per_axis_rows: bool = True) -> None:
         super().__init__(name, description, gains, care_q, care_r, qp_settings)
         self.observer = AccelerationDisturbanceObserver(bandwidth)
         self.per_axis_rows = bool(per_axis_rows)
@@ -212,7 +213,7 @@ class DisturbanceObserverClfQp(ClfQpController):
         super().reset()
         self.observer.reset()
 
-    def compute(self, t: float, state: np.ndarray, bounds, y_d: np.ndarray, yd_dot: np.ndarray, yd_ddot: np.ndarray,
+    def compute(self, t: float, state: np.ndarray, bounds: tuple[np.ndarray, np.ndarray], y_d: np.ndarray, yd_dot: np.ndarray, yd_ddot: np.ndarray,
                 W: np.ndarray, F_p: np.ndarray, G_p: np.ndarray, y_dot: np.ndarray | None = None) -> ControlOutput:
         y_dot = euler_rates(state) if y_dot is None else y_dot
         estimate = self.observer.update(t, y_dot)
@@ -240,7 +241,7 @@ class DisturbanceObserverClfQp(ClfQpController):
         decay = self.clf.decay_rate * value + self._iss_gain * lg * lg
         return value, lf, lg, decay
 
-    def _compute_per_axis(self, state: np.ndarray, bounds, y_d: np.ndarray, yd_dot: np.ndarray, yd_ddot: np.ndarray,
+    def _compute_per_axis(self, state: np.ndarray, bounds: tuple[np.ndarray, np.ndarray], y_d: np.ndarray, yd_dot: np.ndarray, yd_ddot: np.ndarray,
                           W: np.ndarray, F_p: np.ndarray, G_p: np.ndarray, y_dot: np.ndarray) -> ControlOutput:
         """The QP of ClfQpController with the CLF row split into the six per-axis rows of
         :meth:`axis_terms`, each with its own slack delta_i >= 0 (weight p_delta, scaled as there):
@@ -275,7 +276,7 @@ class DisturbanceObserverClfQp(ClfQpController):
                              float(slack_axes.sum()), eta, status, solve_time, iterations, fallback)
 
     def _solve_with_axis_rows(self, G_p: np.ndarray, drift: np.ndarray, rows_u: np.ndarray, rhs: np.ndarray,
-                              lower: np.ndarray, upper: np.ndarray):
+                              lower: np.ndarray, upper: np.ndarray) -> QPResult:
         """The QP in z = (u, delta_s) (m + n): H = 2 blockdiag(G_p^T G_p + lambda I, I_n),
         g = [2 G_p^T drift; 0], rows [rows_u, -I_n / sqrt(p_delta)] z <= rhs (each row normalised),
         box [lower, 0] <= z <= [upper, inf]. rows_u (n, m) and rhs (n,) of the rows that depend on u."""
@@ -316,7 +317,7 @@ def make_res_iss_clf_qp_do(description: RobotDescription, config: ControlConfig)
 
 
 # name -> factory(description, config); controllers.make_controller dispatches here for these names
-VARIANT_FACTORIES = {
+VARIANT_FACTORIES: dict[str, ControllerFactory] = {
     "pid_matched": make_pid_matched,
     "clf_qp_matched": make_clf_qp_matched,
     "res_iss_clf_qp_do": make_res_iss_clf_qp_do,
