@@ -118,8 +118,13 @@ def test_bag_records_offered_qos_and_play_restores_it(tmp_path):
     assert {"history", "depth", "deadline", "lifespan", "liveliness", "liveliness_lease_duration",
             "avoid_ros_namespace_conventions"} <= set(state_qos)
 
-    play = [sys.executable, "-m", "cdpr_bringup", "bag", "play", str(bag), "--rate", "0.2"]
+    # the player waits for a subscriber on each topic before it publishes (and exits when done), so
+    # its publishers are there to be inspected however long discovery takes on a busy machine
+    play = [sys.executable, "-m", "cdpr_bringup", "bag", "play", str(bag), "--rate", "0.2",
+            "--wait-for-subscribers", "60"]
     with processes(play) as procs, ros_peer("qos_probe") as (node, executor):
+        for topic, msg_type in (("/cdpr/state", PlatformState), ("/cdpr/tension_bounds", TensionBounds)):
+            node.create_subscription(msg_type, topic, lambda _m: None, qos_profile_sensor_data)  # matches any offer
         def player_endpoints():
             found = {}
             for topic in ("/cdpr/state", "/cdpr/tension_bounds"):

@@ -59,7 +59,12 @@ def test_estop_node_list_and_params():
         assert spin_until(executor, lambda: "/cdpr/plant" in latest and "/cdpr/controller" in latest, 60, procs)
         assert _safety_state(latest) != "ESTOP"
 
-        listed = cdpr("node", "list")
+        # discovery of every participant can take longer than one listing's spin on a busy machine:
+        # list until both nodes show up (a readiness predicate, not a longer fixed wait)
+        for _ in range(10):
+            listed = cdpr("node", "list")
+            if listed.returncode != 0 or {"/cdpr/plant", "/cdpr/controller"} <= set(listed.stdout.split()):
+                break
         assert listed.returncode == 0 and {"/cdpr/plant", "/cdpr/controller"} <= set(listed.stdout.split()), listed.stdout
 
         on = cdpr("estop", "on")
