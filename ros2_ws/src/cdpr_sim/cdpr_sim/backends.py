@@ -59,6 +59,7 @@ import socket
 import threading
 import time
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
 from collections import Counter
 from typing import Any, Callable
 
@@ -75,7 +76,6 @@ PROTOCOL_VERSION = 2
 TOKEN_ENV = "CDPR_GATEWAY_TOKEN"
 TOKEN_FILE_ENV = "CDPR_GATEWAY_TOKEN_FILE"
 MAX_FRAME_BYTES = 65536
-BACKENDS = ("sim", "socket")
 
 
 class BackendError(RuntimeError):
@@ -604,3 +604,96 @@ class SocketBackend(PlantBackend):
                       "backend.measurements": str(self._count), "backend.ack": str(self._ack)}
         values.update({f"backend.{k}": str(v) for k, v in sorted(self.counts.items())})
         return values
+
+
+# ---------------------------------------------------------------------------------------------
+# The plant-backend registry: name -> (parameters, factory). The plant node declares every
+# backend's parameters (so a params file may carry them whichever backend runs), reads their
+# values and calls the chosen factory. A new backend adds its class, its parameter list and one
+# entry here; the node does not change.
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class BackendParameter:
+    """A node parameter of a backend: name, default (its type is the parameter's type), description;
+    positive: a number that must be > 0."""
+
+    name: str
+    default: Any
+    description: str
+    positive: bool = False
+
+
+@dataclass(frozen=True)
+class BackendRequest:
+    """What a backend factory gets: the scenario, the plant configuration, the timing mode,
+    the parameter values {name: value} and the node's measurement callback (realtime drives)."""
+
+    scenario: Scenario
+    plant_config: PlantConfig
+    mode: str
+    values: dict[str, Any]
+    on_measurement: Callable[[], None] | None = None
+
+
+class BackendConfigError(BackendError):
+    """A backend parameter is unusable: `parameter` names it (the node reports it as a config error)."""
+
+    def __init__(self, parameter: str, why: str) -> None:
+        super().__init__(f"parameter '{parameter}': {why}")
+        self.parameter = parameter
+
+
+def _sim_backend(request: BackendRequest) -> PlantBackend:
+    return SimBackend(request.scenario, request.plant_config)
+
+
+SOCKET_PARAMETERS = (
+    BackendParameter("socket.host", "127.0.0.1", "Socket backend: drive gateway host."),
+    BackendParameter("socket.port", 47100, "Socket backend: drive gateway TCP port."),
+    BackendParameter("socket.connect_timeout", 10.0,
+                     "Socket backend: seconds to wait for the gateway and its first measurement at start.", True),
+    BackendParameter("socket.measurement_timeout", 0.1,
+                     "Socket backend: connection reported lost when no measurement arrived for this long [s].", True),
+    BackendParameter("socket.reconnect_period", 1.0,
+                     "Socket backend: seconds between reconnection attempts after a loss.", True),
+    BackendParameter("socket.token_file", "", "Socket backend: file with the gateway's shared secret "
+                     "(empty = $CDPR_GATEWAY_TOKEN_FILE, else $CDPR_GATEWAY_TOKEN)."),
+    BackendParameter("socket.takeover", False, "Socket backend: take control from the gateway's current client "
+                     "(it is told) instead of being refused."),
+)
+
+
+def _socket_backend(request: BackendRequest) -> PlantBackend:
+    v = request.values
+    if request.mode == "lockstep":
+        raise BackendConfigError("backend", "socket drives run on their own clock and cannot do lockstep; "
+                                            "use mode:=realtime with backend:=socket (or backend:=sim for lockstep)")
+    port = v["socket.port"]
+    if not isinstance(port, int) or not 0 < port < 65536:
+        raise BackendConfigError("socket.port", f"must be an integer in 1..65535, got {port!r}")
+    try:
+        token = load_token(v["socket.token_file"] or None)
+    except BackendError as exc:
+        raise BackendConfigError("socket.token_file", str(exc)) from None
+    return SocketBackend(request.scenario.robot.cable_count, v["socket.host"], port, v["socket.connect_timeout"],
+                         v["socket.measurement_timeout"], v["socket.reconnect_period"],
+                         on_measurement=request.on_measurement, token=token, takeover=bool(v["socket.takeover"]))
+
+
+BACKENDS: dict[str, tuple[tuple[BackendParameter, ...], Callable[[BackendRequest], PlantBackend]]] = {
+    "sim": ((), _sim_backend),
+    "socket": (SOCKET_PARAMETERS, _socket_backend),
+}
+
+
+def backend_parameters() -> list[BackendParameter]:
+    """Every registered backend's parameters (declared by the plant node whichever backend runs)."""
+    return [param for params, _ in BACKENDS.values() for param in params]
+
+
+def make_backend(name: str, request: BackendRequest) -> PlantBackend:
+    """Backend `name` of the registry (BackendConfigError naming 'backend' for an unknown name)."""
+    entry = BACKENDS.get(name)
+    if entry is None:
+        raise BackendConfigError("backend", f"must be one of {', '.join(BACKENDS)}, got '{name}'")
+    return entry[1](request)

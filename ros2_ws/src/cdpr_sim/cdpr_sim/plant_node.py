@@ -45,7 +45,9 @@ from cdpr_model.kinematics import anchors_world, euler_to_quaternion, rotation_z
 from cdpr_model.types import orientation, position
 from cdpr_msgs.msg import CableTensions, WrapState
 
-from .backends import BACKENDS, BackendError, PlantBackend, SimBackend, SocketBackend, load_token
+from .backends import (
+    BACKENDS, BackendConfigError, BackendError, BackendRequest, PlantBackend, SimBackend, backend_parameters, make_backend,
+)
 from .markers import frame_edges, quaternion_z_to, tension_colour
 from .safety import ESTOP, NORMAL, SAFE_HOLD, CommandFreshness, SafetyConfig, SafetyLayer, release_authorised
 from .sensing import SensingModel, sensing_config_from_dict
@@ -220,29 +222,17 @@ class PlantNode(CdprNode):
         return token
 
     def _make_backend(self, config) -> PlantBackend:
-        self.backend_name = self.declare("backend", "sim", "Plant backend: sim (PlantSimulator in this process) | socket (drive gateway over TCP, realtime only).")
-        if self.backend_name not in BACKENDS:
-            raise ConfigError(f"parameter 'backend': must be one of {', '.join(BACKENDS)}, got '{self.backend_name}'")
-        host = self.declare("socket.host", "127.0.0.1", "Socket backend: drive gateway host.")
-        port = self.declare("socket.port", 47100, "Socket backend: drive gateway TCP port.")
-        connect_timeout = self.positive("socket.connect_timeout", 10.0, "Socket backend: seconds to wait for the gateway and its first measurement at start.")
-        rx_timeout = self.positive("socket.measurement_timeout", 0.1, "Socket backend: connection reported lost when no measurement arrived for this long [s].")
-        reconnect = self.positive("socket.reconnect_period", 1.0, "Socket backend: seconds between reconnection attempts after a loss.")
-        token_file = self.declare("socket.token_file", "", "Socket backend: file with the gateway's shared secret (empty = $CDPR_GATEWAY_TOKEN_FILE, else $CDPR_GATEWAY_TOKEN).")
-        takeover = bool(self.declare("socket.takeover", False, "Socket backend: take control from the gateway's current client (it is told) instead of being refused."))
-        if self.backend_name == "sim":
-            return SimBackend(self.scenario, config)
-        if self.mode == "lockstep":
-            raise ConfigError("parameter 'backend': socket drives run on their own clock and cannot do lockstep; "
-                              "use mode:=realtime with backend:=socket (or backend:=sim for lockstep)")
-        if not isinstance(port, int) or not 0 < port < 65536:
-            raise ConfigError(f"parameter 'socket.port': must be an integer in 1..65535, got {port!r}")
+        """The backend of parameter `backend` from the registry cdpr_sim.backends.BACKENDS (every
+        backend's parameters are declared, whichever runs)."""
+        self.backend_name = self.declare("backend", "sim", f"Plant backend: {' | '.join(BACKENDS)} (sim: PlantSimulator "
+                                         "in this process; socket: drive gateway over TCP, realtime only).")
+        values = {p.name: (self.positive if p.positive else self.declare)(p.name, p.default, p.description)
+                  for p in backend_parameters()}
+        request = BackendRequest(self.scenario, config, self.mode, values, on_measurement=self.on_drive_measurement)
         try:
-            token = load_token(token_file or None)
-        except BackendError as exc:
-            raise ConfigError(f"parameter 'socket.token_file': {exc}") from None
-        return SocketBackend(self.m, host, port, connect_timeout, rx_timeout, reconnect, on_measurement=self.on_drive_measurement,
-                             token=token, takeover=takeover)
+            return make_backend(self.backend_name, request)
+        except BackendConfigError as exc:
+            raise ConfigError(str(exc)) from None
 
     def _wall_clock(self):
         from rclpy.clock import Clock as RclClock, ClockType
