@@ -5,6 +5,9 @@
 # without management, and RES-ISS-CLF-QP on the "withdraw" variant; then at matched bandwidth
 # (clf_qp_matched, pid_matched: same natural frequency and damping as RES-ISS-CLF-QP, `cdpr gains`)
 # and RES-ISS-CLF-QP with the disturbance observer. The report shows both comparisons side by side.
+# Then the reference run under realistic sensing (encoders + winch tensions, pose by FK in the
+# state_estimator) and realistic_tracker (+ motion-capture tracker): the report's "Sensing" section
+# shows the estimator's error against the plant's truth and the detection per sensing mode.
 # Output: runs/<UTC timestamp>/<run>/{bag/,config.yaml,metrics.json,params/,logs/} and
 #         runs/<UTC timestamp>/report/{report.html,metrics.md,metrics.csv,*.png}
 set -euo pipefail
@@ -26,13 +29,17 @@ runs=(
   "reference clf_qp_matched on"
   "reference pid_matched on"
   "reference res_iss_clf_qp_do on"
+  "reference res_iss_clf_qp on realistic"
+  "reference res_iss_clf_qp on realistic_tracker"
 )
 for spec in "${runs[@]}"; do
-  read -r scenario controller management <<<"$spec"
+  read -r scenario controller management sensing <<<"$spec"
+  sensing="${sensing:-ideal}"
   name="${scenario}_${controller}_$([ "$management" = on ] && echo managed || echo unmanaged)"
+  [ "$sensing" = ideal ] || name="${name}_${sensing}"
   echo "== $name"
   python -m cdpr_bringup run "$scenario" --controller "$controller" --management "$management" \
-    --mode lockstep --out "$base/$name"
+    --sensing "$sensing" --mode lockstep --out "$base/$name"
 done
 python -m cdpr_bringup report "$base"/*/ --out "$base/report"
 python -m cdpr_bringup gains > "$base/report/gains.txt"

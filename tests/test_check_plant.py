@@ -13,8 +13,10 @@ import numpy as np
 import pytest
 
 from cdpr_bringup.tools.check_plant import (
-    Check, internal_force_hold, progress_towards, rate_check, skipped, stamp_check, static_holds,
+    Check, estimate_error_check, estimate_stamp_check, fk_pose, internal_force_hold, progress_towards, rate_check,
+    skipped, stamp_check, static_holds,
 )
+from cdpr_model.cables import length_jacobian
 from cdpr_model.kinematics import straight_wrench_matrix
 from cdpr_model.scenario import load_scenario
 
@@ -48,7 +50,15 @@ def test_rate_and_stamp_evaluation():
     t = np.arange(301) * 0.01
     stamps = (np.arange(301) * 10_000_000 + 1_700_000_000_000_000_000).tolist()
     assert rate_check("rate.x", t.tolist(), stamps, 100.0, 0.1).passed
-    assert not rate_check("rate.x", (t * 2).tolist(), stamps, 100.0, 0.1).passed  # 50 Hz arrivals
+    slow = (np.arange(301) * 20_000_000 + 1_700_000_000_000_000_000).tolist()
+    assert not rate_check("rate.x", (t * 2).tolist(), slow, 100.0, 0.1).passed  # a 50 Hz publisher
+    # judged by stamps: a checker that received them in bursts (busy machine), or lost every 7th,
+    # does not fail a 100 Hz publisher; the losses are reported
+    bursty = np.repeat(t[::10], 10)[:301]
+    assert rate_check("rate.x", bursty.tolist(), stamps, 100.0, 0.1).passed
+    lossy = [s for k, s in enumerate(stamps) if k % 7 != 3]
+    check = rate_check("rate.x", t[: len(lossy)].tolist(), lossy, 100.0, 0.1)
+    assert check.passed and f"{301 - len(lossy)} missing" in check.value, check.value
     received = [s + 1_000_000 for s in stamps]
     assert stamp_check("stamps.x", stamps, received, 0.05).passed
     swapped = stamps.copy()
@@ -56,6 +66,12 @@ def test_rate_and_stamp_evaluation():
     assert not stamp_check("stamps.x", swapped, received, 0.05).passed
     sim_time = [k * 10_000_000 for k in range(301)]  # sim time from 0 in a realtime run: ancient stamps
     assert not stamp_check("stamps.x", sim_time, received, 0.05).passed
+    # ages bounded relative to the checker's own lag: 80 ms late arrivals fail alone, pass when the
+    # checker's own loop-back probe was 40 ms late over the same window
+    late = [s + 80_000_000 for s in stamps]
+    assert not stamp_check("stamps.x", stamps, late, 0.05).passed
+    assert stamp_check("stamps.x", stamps, late, 0.05, own_lag=0.04).passed
+    assert not stamp_check("stamps.x", stamps, late, 0.05, own_lag=0.02).passed
     assert skipped("rejection.nan", ["rejection"]) and not skipped("rate.state", ["rejection"])
     assert Check("a", None, "x").line().startswith("SKIP")
 
@@ -78,6 +94,41 @@ def test_reaction_commands_are_static_holds_of_the_measured_pose():
     assert progress_towards(b, a, b) == pytest.approx(1.0) and progress_towards(a, a, b) == pytest.approx(0.0)
 
 
+def test_estimate_checks():
+    cables = [1_000 + 10 * k for k in range(100)]
+    assert estimate_stamp_check(cables[5:], cables).passed
+    assert estimate_stamp_check([cables[0] - 10, *cables[5:], cables[-1] + 10], cables).passed  # outside: not judged
+    shifted = [s + 3 for s in cables[5:]]  # an estimator restamping with its own clock
+    assert not estimate_stamp_check(shifted, cables).passed
+    truth = {s: np.zeros(12) for s in cables}
+    est = {s: np.zeros(12) for s in cables}
+    for k, s in enumerate(cables):  # 0.3 mm along x and 0.03 deg of yaw, alternating sign
+        est[s][0], est[s][5] = (-1) ** k * 0.3e-3, (-1) ** k * np.radians(0.03)
+    check = estimate_error_check(est, truth, 0.5e-3, np.radians(0.05))
+    assert check.passed and "0.300 mm" in check.value and "0.0300 deg" in check.value, check.value
+    assert not estimate_error_check(est, truth, 0.2e-3, np.radians(0.05)).passed
+    assert not estimate_error_check(est, truth, 0.5e-3, np.radians(0.02)).passed
+    wrapped = {s: v.copy() for s, v in truth.items()}  # +pi vs -pi is no error
+    for s in cables:
+        wrapped[s][5], truth[s][5] = np.pi - 1e-9, -np.pi + 1e-9
+    assert estimate_error_check(wrapped, truth, 1e-6, 1e-6).passed
+    assert not estimate_error_check(est, {}, 1.0, 1.0).passed
+
+
+def test_checker_fk_recovers_the_pose_from_stretched_encoder_lengths():
+    """The checker's own FK (no state published): encoder lengths L0 = L EA / (EA + tau) of a
+    known pose, the FK of them (stretch compensated) returns that pose from 2 cm / 2 deg away."""
+    scenario = load_scenario("reference")
+    robot = scenario.robot
+    pose = np.concatenate((scenario.start_position + [0.05, -0.03, 0.02], scenario.start_orientation + [0.01, 0.0, 0.02]))
+    lengths, _ = length_jacobian(robot.exit_points, robot.anchors, pose)
+    tensions = np.linspace(20.0, 60.0, robot.cable_count)
+    encoder = lengths * robot.cable_stiffness_ea / (robot.cable_stiffness_ea + tensions)
+    assert np.max(lengths - encoder) > 1e-4  # the stretch matters (> 0.1 mm)
+    start = pose[:6] + np.array([0.02, -0.02, 0.01, np.radians(2), -np.radians(1), np.radians(2)])
+    np.testing.assert_allclose(fk_pose(robot, encoder, tensions, start), pose, atol=1e-9)
+
+
 # ---- against running plants ----------------------------------------------------------------------
 @pytest.mark.ros
 def test_sim_plant_in_realtime_passes_every_check():
@@ -92,6 +143,53 @@ def test_sim_plant_in_realtime_passes_every_check():
                 "cables.sizes", "values.finite", "reaction", "rejection.wrong_size", "rejection.nan", "watchdog",
                 "watchdog.recovery"}
     assert expected <= {k for k, v in verdicts.items() if v == "PASS"}, out
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("sensing", ["realistic", "realistic_tracker"])
+def test_realistic_sensing_plant_with_the_estimator_passes(sensing):
+    """The realistic contract: the sim plant publishes cable_states (+ tracker/pose) and its truth
+    on sim/state, not state; the state_estimator node publishes state. check-plant (--pose auto
+    decides 'estimated') validates the driver's topics, that every estimated state carries a
+    cable_states stamp, and the estimate against sim/state (RMS <= 0.5 mm / 0.05 deg)."""
+    tracker = sensing == "realistic_tracker"
+    plant = node_command("cdpr_sim.plant_node", {"mode": "realtime", "stop_at_end": False, "sensing": sensing})
+    estimator = node_command("cdpr_collision.estimator_node", {"mode": "realtime", "tracker": tracker})
+    with processes(plant, estimator) as procs:
+        code, verdicts, out = check_plant("/cdpr", "--duration", "2.0", *(["--tracker", "require"] if tracker else []),
+                                          *SHARED_MACHINE)
+        alive = [p.poll() is None for p in procs]
+    print(out)
+    assert all(alive), out
+    assert code == 0, out
+    assert "pose estimated" in out, out
+    expected = {"topics.cable_states", "topics.state", "topics.tension_cmd", "rate.cable_states", "stamps.cable_states",
+                "rate.state", "stamps.state", "estimate.stamps", "estimate.error", "cables.names", "reaction",
+                "rejection.nan", "watchdog"}
+    if tracker:
+        expected |= {"topics.tracker/pose", "rate.tracker/pose", "stamps.tracker/pose", "frame.tracker/pose"}
+    assert expected <= {k for k, v in verdicts.items() if v == "PASS"}, out
+
+
+@pytest.mark.ros
+def test_driver_without_estimator_is_checked_on_cable_states_alone():
+    """A driver that publishes only cable_states (no state anywhere): the checker holds the pose of
+    its own FK, skips estimate.* and passes; demanding a tracker that is absent fails naming it."""
+    plant = node_command("cdpr_sim.plant_node", {"mode": "realtime", "stop_at_end": False, "sensing": "realistic"})
+    with processes(plant) as procs:
+        code, verdicts, out = check_plant("/cdpr", "--duration", "1.5", "--pose", "estimated", "--sim", "off",
+                                          "--skip", "watchdog", "rejection", *SHARED_MACHINE)
+        code_trk, verdicts_trk, out_trk = check_plant("/cdpr", "--pose", "estimated", "--tracker", "require",
+                                                      "--timeout", "3", "--duration", "0.5", "--skip", "watchdog",
+                                                      "rejection", "reaction", *SHARED_MACHINE)
+        alive = procs[0].poll() is None
+    print(out, out_trk)
+    assert alive, out
+    assert code == 0, out
+    assert verdicts.get("topics.state") == "SKIP" and verdicts.get("estimate.stamps") == "SKIP", out
+    assert {"rate.cable_states", "stamps.cable_states", "cables.names", "reaction"} <= {
+        k for k, v in verdicts.items() if v == "PASS"}, out
+    assert code_trk == 1 and verdicts_trk.get("topics.tracker/pose") == "FAIL", out_trk
 
 
 BROKEN_CASES = {

@@ -181,6 +181,11 @@ METRICS: tuple[MetricDef, ...] = (
     _m("collision_end_detected_s", "s", "detection", "First collision stamp >= contact_end_s with "
        "in_collision False (wrap contacts that end)."),
     _m("collision_end_latency_ms", "ms", "detection", "collision_end_detected_s - contact_end_s."),
+    _m("sensing_mode", "-", "detection", "Sensing of the run: config.yaml options.sensing, else the scenario's "
+       "sensing.mode, else 'ideal' (realistic*: the pose is estimated from cable_states [+ tracker])."),
+    _m("ambiguous_cables", "-", "detection", "Cables the detector reported as indistinguishable from the one it "
+       "flagged (key ambiguous_cables of its /diagnostics, union over the run), space-separated; 'none' when it "
+       "reported the key but never a cable; empty when it does not report it (detection on the exact pose)."),
     # solver / timing
     _m("control_period_ms", "ms", "solver", "Control period: 1/control_hz of config.yaml, else the median "
        "controller_status stamp interval, else 20 ms."),
@@ -370,6 +375,27 @@ def _decode_wrap(msgs: list) -> dict[str, np.ndarray]:
     }
 
 
+def _diagnostic_values(msgs: list, key: str) -> np.ndarray:
+    """Per DiagnosticArray, the value of `key` in its first status that has it, else "" (n,) str."""
+    found = [next((kv.value for st in m.status for kv in st.values if kv.key == key), "") for m in msgs]
+    return np.array(found, dtype=object)
+
+
+def sensing_metrics(run: RunData) -> dict[str, Any]:
+    """sensing_mode and ambiguous_cables (see METRICS)."""
+    mode = run.options.get("sensing")
+    if not mode:
+        section = (run.config.get("scenario") or {}).get("sensing") if isinstance(run.config.get("scenario"), dict) else None
+        mode = section.get("mode") if isinstance(section, dict) else None
+    if not mode:
+        mode = "realistic" if not run.topic(SIM_STATE).empty else "ideal"
+    values = [str(v) for v in run.topic(DIAGNOSTICS).fields.get("ambiguous", [])] if not run.topic(DIAGNOSTICS).empty else []
+    reported = [v for v in values if v]
+    cables = sorted({int(c) for v in reported for c in v.split() if c.isdigit()})
+    ambiguous = " ".join(map(str, cables)) if cables else ("none" if reported else None)
+    return {"sensing_mode": mode, "ambiguous_cables": ambiguous}
+
+
 DECODERS: dict[str, Callable[[list], dict[str, np.ndarray]]] = {
     STATE: _decode_state,                       # pose (n,6) [m, rad], twist (n,6) [m/s, rad/s]
     SIM_STATE: _decode_state,                   # the same fields, ground truth (realistic sensing only)
@@ -382,6 +408,7 @@ DECODERS: dict[str, Callable[[list], dict[str, np.ndarray]]] = {
     TENSION_CMD: _decode_tensions,              # tension (n,m) [N]
     WRAP: _decode_wrap,                         # wrapped (n,m) bool, lengths, obstacle_force (n,3) [N]
     EXTERNAL_WRENCH: _decode_wrench_stamped,    # wrench (n,6)
+    DIAGNOSTICS: lambda msgs: {"ambiguous": _diagnostic_values(msgs, "ambiguous_cables")},  # (n,) str, "" = absent
 }
 
 
@@ -848,6 +875,7 @@ def run_metrics(run: RunData) -> dict[str, Any]:
     out.update(_tension_metrics(run, contact, cable))
     out.update(_violation_metrics(run))
     out.update(_detection_metrics(run, contact, cable))
+    out.update(sensing_metrics(run))
     out.update(_solver_metrics(run))
     out["message_counts"] = dict(sorted(run.counts.items()))
     missing = [k for k in METRIC_KEYS if k not in out]

@@ -28,6 +28,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .report_lyapunov import GUARANTEE_TEXT, comparison_section, fig_lyapunov_evidence
+from .report_sensing import sensing_section
 from .metrics import (KIND_CABLE, KIND_PLATFORM, LABEL_KEYS, METRIC_KEYS, METRICS, RunData, RunDataError, is_clf,
                       load_run, run_metrics, tracking_error)
 
@@ -603,6 +604,7 @@ QP tension distribution and a time-varying upper bound on the collided cable (do
 (e.g. no contact in the run). Definitions below.</p>
 {_metrics_table(runs)}
 {comparison_section(runs)}
+{sensing_section(runs)}
 <h2>Figures</h2>
 {''.join(figs)}
 <h2>Metric definitions</h2>

@@ -4,46 +4,75 @@ docs/design.md §3 (a driver replaces the plant by publishing its outputs and co
 inputs, nothing else) and section 9 (realtime: 100 Hz wall-clock steps, zero-order hold of the
 latest command, watchdog on stale commands). The checker plays the allocator: it publishes
 ``tension_cmd`` (static-hold tensions for the measured pose, 50 Hz, stamped with the latest
-state stamp) and observes ``state``, ``cable_states`` and ``/diagnostics``. Stop the allocator
-first (another ``tension_cmd`` publisher fails the ``topics.tension_cmd`` check).
+cable_states stamp = the plant's step) and observes ``cable_states``, ``state``, ``tracker/pose``
+and ``/diagnostics``. Stop the allocator first (another ``tension_cmd`` publisher fails the
+``topics.tension_cmd`` check).
+
+Two contracts (``--pose``):
+
+- ``plant`` (ideal sensing): the plant publishes ``state`` and ``cable_states``.
+- ``estimated`` (realistic sensing, what a lab's drives give): the driver publishes only
+  ``cable_states`` (``cable_i``; position = encoder length as paid out [m], velocity [m/s],
+  effort = measured tension [N]) and, if the lab has one, ``tracker/pose`` (PoseStamped stamped
+  at capture). ``state`` then comes from the ``state_estimator`` node; when it runs, the
+  ``estimate.*`` checks judge it. Without ``state`` the checker computes the pose of the static
+  hold by its own FK of cable_states (cdpr_collision.estimation, from the scenario's start pose).
+- ``auto`` (default): ``estimated`` when the node publishing cable_states (the plant) does not
+  publish ``state``.
+
+Timing is judged by the plant's stamps wherever the contract is about stamps, and ages are
+bounded relative to the checker's own lag (a loop-back probe the checker publishes to itself
+at 100 Hz over the same window), so a loaded machine does not fail a conformant plant.
 
 One line per check: ``PASS|FAIL|SKIP  <name>  <measured value>``; exit 0 only when no check
 fails. Checks (``--skip`` takes a name or a group prefix, e.g. ``rate`` or ``rejection.nan``):
 
-- ``topics.state``, ``topics.cable_states``: one publisher with the contract type
-  (cdpr_msgs/msg/PlatformState, sensor_msgs/msg/JointState), RELIABLE or BEST_EFFORT QoS (the
-  stack's realtime subscriptions of the measurements are best effort and match both).
-  ``topics.tension_cmd``: the plant node subscribes cdpr_msgs/msg/CableTensions and nobody else
-  publishes it. ``topics.sim/wrap``, ``topics.sim/external_wrench``: with ``--sim require``, or
-  when present with ``--sim auto`` (the default). ``topics.mode``: the plant publishes no
-  /clock (a lockstep plant is not a realtime driver).
-- ``rate.<topic>``: arrival rate (n - 1) / (t_last - t_first) over ``--duration`` seconds AND
-  the rate of the header stamps within ``--rate-tolerance`` (10 %) of ``--rate`` (100 Hz).
-- ``stamps.<topic>``: header stamps strictly increasing, and the age at arrival (receive
-  time on the system clock minus the stamp) in [-5 ms, ``--max-age``] for 99 % of the samples
-  (``--max-age`` 50 ms = the controller's max_state_age: older states make it skip ticks).
+- ``topics.cable_states``, ``topics.state``: one publisher with the contract type
+  (sensor_msgs/msg/JointState, cdpr_msgs/msg/PlatformState), RELIABLE or BEST_EFFORT QoS (the
+  stack's realtime subscriptions of the measurements are best effort and match both); with an
+  estimated pose ``topics.state`` is the estimator's (SKIP when none runs).
+  ``topics.tension_cmd``: the plant node (the publisher of cable_states) subscribes
+  cdpr_msgs/msg/CableTensions and nobody else publishes it. ``topics.sim/wrap``,
+  ``topics.sim/external_wrench``: with ``--sim require``, or when present with ``--sim auto``
+  (the default). ``topics.tracker/pose``: geometry_msgs/msg/PoseStamped, with ``--tracker
+  require`` or when present (``auto``). ``topics.mode``: the plant publishes no /clock (a
+  lockstep plant is not a realtime driver).
+- ``rate.<topic>``: the rate of the header stamps, 1 / median(stamp step), within
+  ``--rate-tolerance`` (10 %) of ``--rate`` (100 Hz; tracker/pose: ``--tracker-rate``); the
+  arrival rate and the messages missing from the stamp grid are reported, not judged.
+- ``stamps.<topic>`` (state, cable_states, tracker/pose): header stamps strictly increasing,
+  and the age at arrival (receive time on the system clock minus the stamp) in [-5 ms,
+  ``--max-age`` + the checker's own probe lag p99] for 99 % of the samples (``--max-age`` 50 ms
+  = the controller's max_state_age: older states make it skip ticks; tracker/pose:
+  ``--tracker-max-age``, 50 ms).
 - ``frame.<topic>``: header.frame_id == "world" for every sample.
 - ``cables.names``: JointState names exactly cable_1..cable_m (m from the robot description of
   ``--scenario`` / ``--robot-description``); ``cables.sizes``: position, velocity and effort
   have m entries; ``values.finite``: every received value finite.
+- ``estimate.stamps`` (estimated pose, estimator running): every state stamp is a cable_states
+  stamp (the estimator publishes the state of t_k from cable_states@t_k). ``estimate.error``
+  (also needs ``sim/state``, the simulated plant's truth; SKIP for a driver): position and
+  orientation RMS of state against sim/state joined by stamp <= ``--estimate-position-rms``
+  (0.5 mm) and ``--estimate-orientation-rms`` (0.05 deg).
 - ``reaction``: the plant applies a command within one plant period plus transport. Definition
   (``--reaction-trials`` trials, alternating between two static holds A and B of the measured
   pose: A = min-norm feasible hold from cdpr_model.feasibility, B = A + an internal force (a
   null-space vector of W, same wrench, largest change ``--reaction-delta`` N)): let tau_0 be
-  the effort of the last cable_states received before the command is published at t_0 and C
-  the command; progress(e) = (e - tau_0).(C - tau_0) / |C - tau_0|^2 (0 = unchanged, 1 =
-  reached). t_0 is a random phase (seeded) within a plant period after a cable_states arrival.
-  The reaction time is the arrival time of the first cable_states after t_0 with
-  progress >= ``--reaction-fraction`` (0.5) minus t_0. PASS when every trial's reaction time
-  <= period + ``--reaction-margin`` (10 ms + 10 ms): the command waits at most one period for
-  the next plant step, which applies it and publishes the measured tensions; the margin covers
-  the step's computation and both DDS transports.
+  the effort of the last cable_states received before the command is published at t_0 (system
+  clock) and C the command; progress(e) = (e - tau_0).(C - tau_0) / |C - tau_0|^2 (0 =
+  unchanged, 1 = reached). t_0 is a random phase (seeded) within a plant period after a
+  cable_states arrival. The reaction time is the STAMP of the first cable_states with progress
+  >= ``--reaction-fraction`` (0.5) minus t_0 (its arrival at the checker is reported, not
+  judged). PASS when every trial's reaction time <= period + ``--reaction-margin`` (10 ms + 10
+  ms): the command waits at most one period for the next plant step, which applies it and
+  stamps the measured tensions; the margin covers the command's transport and the step.
 - ``rejection.wrong_size``, ``rejection.nan``: a tension_cmd with m - 1 values, then one with a
   NaN (the other values C + 20 N), each followed by ``--reject-pause`` seconds without valid
-  commands (shorter than the watchdog): every cable_states effort in that pause must stay
-  within ``--tension-tolerance`` of the held command, and the sum of the plant's
-  ``rejected.*`` diagnostics counters must increase.
-- ``watchdog``: while commanded, the plant's diagnostics never report the safe hold; after the
+  commands (shorter than the watchdog): every cable_states effort stamped in that pause (and
+  before the watchdog could engage) must stay within ``--tension-tolerance`` of the held
+  command, and the sum of the plant's ``rejected.*`` diagnostics counters must increase.
+- ``watchdog``: while commanded, the plant's diagnostics never report the safe hold (unless the
+  checker's own commands paused longer than the watchdog, reported as a note); after the
   commands stop, the first report of it arrives between ``--watchdog-time`` - 15 ms (one
   plant step + 5 ms) and ``--watchdog-time`` + 1.5 s (a plant that reports only at 1 Hz) after
   the last command. The report is the value of key ``--watchdog-key`` (safety.state)
@@ -51,8 +80,14 @@ fails. Checks (``--skip`` takes a name or a group prefix, e.g. ``rate`` or ``rej
   status message containing it. ``watchdog.recovery``: valid commands again make a report
   without the safe hold arrive within 2 s (skip it for a driver whose safe hold latches).
 
-Run: ``cdpr check-plant [--namespace /cdpr] [--duration 3] [--skip CHECK ...] [--timeout 10]``
-(or ``python -m cdpr_bringup.tools.check_plant``). Remappings: ``--ros-args -r ...``.
+Run: ``cdpr check-plant [--namespace /cdpr] [--duration 3] [--pose auto|plant|estimated]
+[--tracker auto|require|off] [--skip CHECK ...] [--timeout 10]`` (or ``python -m
+cdpr_bringup.tools.check_plant``). Remappings: ``--ros-args -r ...``. A realistic-sensing sim
+plant with its estimator, for example::
+
+    ros2 run cdpr_sim plant --ros-args -p mode:=realtime -p sensing:=realistic_tracker -p stop_at_end:=false
+    ros2 run cdpr_collision state_estimator --ros-args -p mode:=realtime -p tracker:=true
+    cdpr check-plant --pose estimated --tracker require
 """
 from __future__ import annotations
 
@@ -64,13 +99,18 @@ from dataclasses import dataclass, field
 from typing import Any, Iterable, Sequence
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from cdpr_model.types import orientation, position
 
 WORLD_FRAME = "world"
 STATE_TYPE = "cdpr_msgs/msg/PlatformState"
 CABLES_TYPE = "sensor_msgs/msg/JointState"
 COMMAND_TYPE = "cdpr_msgs/msg/CableTensions"
+TRACKER_TYPE = "geometry_msgs/msg/PoseStamped"
+PROBE_TYPE = "std_msgs/msg/Header"
 SIM_TOPICS = {"sim/wrap": "cdpr_msgs/msg/WrapState", "sim/external_wrench": "geometry_msgs/msg/WrenchStamped"}
+TRUTH_TOPIC = "sim/state"  # the simulated plant's truth when the pose is estimated (not part of a driver)
+PROBE_PERIOD = 0.01  # s, the checker's own loop-back lag probe
 COMMAND_PERIOD = 0.02  # s, the allocator's rate (50 Hz)
 MAX_FUTURE_AGE = -0.005  # s, stamps ahead of the receiver's clock by more than this fail
 DIAGNOSTICS_WAIT = 1.5  # s, longest wait for the next 1 Hz diagnostics report
@@ -93,19 +133,30 @@ class Check:
 
 def rate_check(name: str, arrivals_s: Sequence[float], stamps_ns: Sequence[int], expected_hz: float,
                tolerance: float) -> Check:
-    """Arrival rate and stamp rate both within expected_hz * (1 +- tolerance)."""
-    if len(arrivals_s) < 3:
-        return Check(name, False, f"{len(arrivals_s)} messages received")
-    arrival_rate = (len(arrivals_s) - 1) / max(arrivals_s[-1] - arrivals_s[0], 1e-9)
+    """The publisher's rate from the header stamps, 1 / median(stamp step), within expected_hz *
+    (1 +- tolerance). The contract is about stamps: the arrival times are reported (they carry the
+    checker's own scheduling on a loaded machine) but not judged; messages the checker lost shift
+    neither the median step nor the verdict (their count is reported)."""
+    if len(stamps_ns) < 3:
+        return Check(name, False, f"{len(stamps_ns)} messages received")
+    steps = np.diff(np.asarray(stamps_ns, dtype=np.int64))
+    positive = steps[steps > 0]
+    stamp_rate = 1e9 / float(np.median(positive)) if positive.size else math.inf
     span = (stamps_ns[-1] - stamps_ns[0]) * 1e-9
-    stamp_rate = (len(stamps_ns) - 1) / span if span > 0 else math.inf
-    ok = all(abs(r - expected_hz) <= tolerance * expected_hz for r in (arrival_rate, stamp_rate))
-    return Check(name, ok, f"{arrival_rate:.1f} Hz arrival, {stamp_rate:.1f} Hz stamps "
-                           f"(expected {expected_hz:g} Hz +-{tolerance * 100:g}%, {len(arrivals_s)} msgs)")
+    expected_count = int(round(span * stamp_rate)) + 1 if math.isfinite(stamp_rate) else len(stamps_ns)
+    missing = max(expected_count - len(stamps_ns), 0)
+    arrival_rate = (len(arrivals_s) - 1) / max(arrivals_s[-1] - arrivals_s[0], 1e-9) if len(arrivals_s) > 1 else 0.0
+    ok = abs(stamp_rate - expected_hz) <= tolerance * expected_hz
+    return Check(name, ok, f"{stamp_rate:.1f} Hz by stamps (expected {expected_hz:g} Hz +-{tolerance * 100:g}%; "
+                           f"{len(stamps_ns)} msgs, {missing} missing from the stamp grid; arrival {arrival_rate:.1f} Hz, not judged)")
 
 
-def stamp_check(name: str, stamps_ns: Sequence[int], receive_ns: Sequence[int], max_age: float) -> Check:
-    """Strictly increasing stamps; 99th percentile of the arrival age in [MAX_FUTURE_AGE, max_age]."""
+def stamp_check(name: str, stamps_ns: Sequence[int], receive_ns: Sequence[int], max_age: float,
+                own_lag: float = 0.0) -> Check:
+    """Strictly increasing stamps; 99th percentile of the arrival age in [MAX_FUTURE_AGE, max_age +
+    own_lag]. own_lag [s] is the p99 age of the checker's own loop-back probe over the same window
+    (cdpr_bringup's transport + scheduling delay on this machine): the part of an age that is the
+    checker's, not the plant's."""
     if len(stamps_ns) < 2:
         return Check(name, False, f"{len(stamps_ns)} messages received")
     stamps = np.asarray(stamps_ns, dtype=np.int64)
@@ -113,10 +164,57 @@ def stamp_check(name: str, stamps_ns: Sequence[int], receive_ns: Sequence[int], 
     backwards = int(np.count_nonzero(steps <= 0))
     ages = (np.asarray(receive_ns, dtype=np.int64) - stamps) * 1e-9
     lo, med, hi = np.percentile(ages, [1, 50, 99])
-    ok = backwards == 0 and lo >= MAX_FUTURE_AGE and hi <= max_age
+    allowed = max_age + max(own_lag, 0.0)
+    ok = backwards == 0 and lo >= MAX_FUTURE_AGE and hi <= allowed
     order = "increasing" if backwards == 0 else f"{backwards} non-increasing"
     return Check(name, ok, f"{order}; age at arrival median {med * 1e3:.1f} ms, p1 {lo * 1e3:.1f} ms, "
-                           f"p99 {hi * 1e3:.1f} ms (allowed {MAX_FUTURE_AGE * 1e3:.0f}..{max_age * 1e3:.0f} ms)")
+                           f"p99 {hi * 1e3:.1f} ms (allowed {MAX_FUTURE_AGE * 1e3:.0f}..{allowed * 1e3:.0f} ms = "
+                           f"{max_age * 1e3:.0f} + checker lag p99 {max(own_lag, 0.0) * 1e3:.1f})")
+
+
+def estimate_stamp_check(state_stamps_ns: Sequence[int], cable_stamps_ns: Sequence[int]) -> Check:
+    """The estimator publishes the state of t_k from cable_states@t_k: every state stamp within the
+    span of the received cable stamps must be one of them."""
+    cables = set(int(s) for s in cable_stamps_ns)
+    if not cables or not state_stamps_ns:
+        return Check("estimate.stamps", False, f"{len(state_stamps_ns)} state, {len(cables)} cable_states messages")
+    lo, hi = min(cables), max(cables)
+    inside = [int(s) for s in state_stamps_ns if lo <= s <= hi]
+    foreign = [s for s in inside if s not in cables]
+    return Check("estimate.stamps", bool(inside) and not foreign,
+                 f"{len(inside) - len(foreign)} of {len(inside)} state stamps are cable_states stamps"
+                 + (f" (first foreign {foreign[0]} ns)" if foreign else ""))
+
+
+def estimate_error_check(estimated: dict[int, np.ndarray], truth: dict[int, np.ndarray], position_rms: float,
+                         orientation_rms: float) -> Check:
+    """RMS of the estimated pose against the plant's truth (sim/state) joined by stamp: the
+    Euclidean position error [m] and the orientation error (ZYX angles, wrapped) [rad], each RMS
+    over the samples, against the bounds."""
+    common = sorted(set(estimated) & set(truth))
+    if not common:
+        return Check("estimate.error", False, f"no state stamp matches a sim/state stamp ({len(estimated)} vs {len(truth)})")
+    est = np.array([estimated[k][:6] for k in common])
+    ref = np.array([truth[k][:6] for k in common])
+    dp = np.linalg.norm(est[:, :3] - ref[:, :3], axis=1)
+    dtheta = np.linalg.norm(np.angle(np.exp(1j * (est[:, 3:] - ref[:, 3:]))), axis=1)
+    rms_p, rms_o = float(np.sqrt(np.mean(dp ** 2))), float(np.sqrt(np.mean(dtheta ** 2)))
+    ok = rms_p <= position_rms and rms_o <= orientation_rms
+    return Check("estimate.error", ok, f"vs sim/state over {len(common)} stamps: position RMS {rms_p * 1e3:.3f} mm "
+                                       f"(max {float(dp.max()) * 1e3:.3f}), orientation RMS {math.degrees(rms_o):.4f} deg "
+                                       f"(bounds {position_rms * 1e3:g} mm, {math.degrees(orientation_rms):g} deg)")
+
+
+def fk_pose(robot: Any, lengths: np.ndarray, tensions: np.ndarray, initial: np.ndarray) -> np.ndarray:
+    """The checker's own pose [p, theta] (6,) from a cable_states sample (encoder lengths L0 [m],
+    measured tensions [N]) when no state is published: stretch compensation and the estimator's
+    Levenberg-Marquardt FK (cdpr_collision.estimation), from `initial` (6,)."""
+    from cdpr_collision.estimation import forward_kinematics
+    from cdpr_model.cables import compensate_stretch
+
+    geometric, _ = compensate_stretch(lengths, np.zeros_like(lengths), tensions, robot.cable_stiffness_ea)
+    pose, _, _, _ = forward_kinematics(robot, geometric, initial, max_iterations=50)
+    return pose
 
 
 def frame_check(name: str, frame_ids: Iterable[str], expected: str = WORLD_FRAME) -> Check:
@@ -199,7 +297,11 @@ class Samples:
 
 
 def _stamp_ns(msg: Any) -> int:
-    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+    return _stamp_ns_of(msg.header)
+
+
+def _stamp_ns_of(header: Any) -> int:
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
 class PlantChecker:
@@ -211,7 +313,8 @@ class PlantChecker:
 
         self.node, self.args = node, args
         ns = args.namespace.rstrip("/")
-        self.topic = {name: f"{ns}/{name}" for name in ("state", "cable_states", "tension_cmd", *SIM_TOPICS)}
+        self.topic = {name: f"{ns}/{name}" for name in ("state", "cable_states", "tension_cmd", "tracker/pose",
+                                                        TRUTH_TOPIC, *SIM_TOPICS)}
         self.robot = (load_description(args.robot_description) if args.robot_description
                       else load_scenario(args.scenario).robot)
         self.m = self.robot.cable_count
@@ -224,6 +327,10 @@ class PlantChecker:
         self.commanding = False
         self.last_command_time = -math.inf
         self.publisher = None
+        self.estimated = args.pose == "estimated"  # decided in check_topics for --pose auto
+        self.command_times: list[float] = []  # monotonic send times of the valid commands
+        self.probe_lag: list[float] = []  # s, the checker's own loop-back probe ages
+        self.probe_publisher = None
 
     # ---- plumbing -------------------------------------------------------------------------
     def report(self, check: Check) -> None:
@@ -265,9 +372,9 @@ class PlantChecker:
         from cdpr_msgs.msg import CableTensions
 
         msg = CableTensions()
-        state = self.latest("state")
-        if state is not None:
-            msg.header.stamp = state.header.stamp
+        cables = self.latest("cable_states")  # the plant's step stamp (state, if any, carries the same)
+        if cables is not None:
+            msg.header.stamp = cables.header.stamp
         msg.header.frame_id = WORLD_FRAME
         msg.tension = [float(t) for t in tensions]
         self.publisher.publish(msg)
@@ -276,6 +383,7 @@ class PlantChecker:
         if self.commanding and self.command is not None:
             self.publish(self.command)
             self.last_command_time = time.monotonic()
+            self.command_times.append(self.last_command_time)
 
     def set_command(self, tensions: np.ndarray) -> float:
         """Hold `tensions` from now on (published at once, then at 50 Hz); returns the send time."""
@@ -283,24 +391,46 @@ class PlantChecker:
         self.commanding = True
         self.publish(self.command)
         self.last_command_time = time.monotonic()
+        self.command_times.append(self.last_command_time)
         return self.last_command_time
+
+    def longest_command_gap(self, since: float) -> float:
+        """Longest interval [s] between the checker's valid commands after `since` (monotonic),
+        up to now: how long the checker itself left the plant uncommanded."""
+        times = [t for t in self.command_times if t > since] + [time.monotonic()]
+        return float(np.max(np.diff(times))) if len(times) > 1 else 0.0
+
+    def _probe_tick(self) -> None:
+        from std_msgs.msg import Header
+
+        now = time.time_ns()
+        self.probe_publisher.publish(Header(stamp=Time(sec=now // 1_000_000_000, nanosec=now % 1_000_000_000)))
+
+    def _on_probe(self, msg: Any) -> None:
+        self.probe_lag.append((time.time_ns() - _stamp_ns_of(msg)) * 1e-9)
+
+    def own_lag(self) -> float:
+        """p99 [s] of the checker's loop-back probe ages since the last clear (0 without samples)."""
+        return float(np.percentile(self.probe_lag, 99)) if self.probe_lag else 0.0
 
     # ---- checks ---------------------------------------------------------------------------
     def run(self) -> list[Check]:
         if not self.check_topics():
             return self.results
         self.subscribe()
-        if not self.spin(self.args.timeout, lambda: self.latest("state") is not None and self.latest("cable_states") is not None):
-            self.report(Check("topics.data", False, f"no state/cable_states message within {self.args.timeout:g} s"))
+        needed = ["cable_states"] + (["state"] if not self.estimated else [])
+        if not self.spin(self.args.timeout, lambda: all(self.latest(n) is not None for n in needed)):
+            self.report(Check("topics.data", False, f"no {'/'.join(needed)} message within {self.args.timeout:g} s"))
             return self.results
-        state = self.state_vector(self.latest("state"))
+        state = self.hold_state()
         if state is None:
-            self.report(Check("values.finite", False, "non-finite state: cannot compute a static hold"))
+            self.report(Check("values.finite", False, "non-finite state or cable_states: cannot compute a static hold"))
             return self.results
         self.hold_a, self.hold_b = static_holds(self.robot, state, self.args.reaction_delta)
         self.set_command(self.hold_a)
         self.spin(self.args.settle)
         self.diagnostics.clear()  # from here on the plant is commanded
+        self.commanded_since = time.monotonic()
         self.check_stream()
         if self.wanted("reaction"):
             self.check_reaction()
@@ -315,32 +445,52 @@ class PlantChecker:
         """Graph checks; False when the mandatory topics are missing (nothing else can run)."""
         node, args = self.node, self.args
         state_t, cables_t, cmd_t = self.topic["state"], self.topic["cable_states"], self.topic["tension_cmd"]
-        required = [state_t, cables_t] + ([self.topic[k] for k in SIM_TOPICS] if args.sim == "require" else [])
+        required = [cables_t] + ([state_t] if args.pose == "plant" else []) \
+            + ([self.topic[k] for k in SIM_TOPICS] if args.sim == "require" else []) \
+            + ([self.topic["tracker/pose"]] if args.tracker == "require" else [])
         present = lambda: all(node.get_publishers_info_by_topic(t) for t in required) \
             and node.get_subscriptions_info_by_topic(cmd_t)
         self.spin(args.timeout, present)
+        if args.pose == "auto":  # a plant's endpoints may be discovered one by one: give state its chance
+            self.spin(min(2.0, args.timeout), lambda: bool(node.get_publishers_info_by_topic(state_t)))
         self.spin(0.3)  # let the endpoint lists settle
+        cable_pubs = node.get_publishers_info_by_topic(cables_t)
+        if cable_pubs:
+            self.plant_fqn = args.diagnostics_name or "/".join((cable_pubs[0].node_namespace.rstrip("/"), cable_pubs[0].node_name))
+        state_pubs = {f"{p.node_namespace.rstrip('/')}/{p.node_name}" for p in node.get_publishers_info_by_topic(state_t)}
+        if args.pose == "auto":  # the pose is estimated when the plant (cable_states' publisher) does not publish state
+            self.estimated = self.plant_fqn is not None and self.plant_fqn not in state_pubs
         ok = True
-        for key, msgtype in (("state", STATE_TYPE), ("cable_states", CABLES_TYPE)):
-            check = self.endpoint_check(f"topics.{key}", self.topic[key], msgtype)
+        check = self.endpoint_check("topics.cable_states", cables_t, CABLES_TYPE)
+        ok = check.passed is not False
+        self.report(check)
+        if not self.estimated:
+            check = self.endpoint_check("topics.state", state_t, STATE_TYPE)
             ok = ok and check.passed is not False
             self.report(check)
-        pubs = node.get_publishers_info_by_topic(state_t)
-        if pubs:
-            self.plant_fqn = args.diagnostics_name or "/".join((pubs[0].node_namespace.rstrip("/"), pubs[0].node_name))
+        elif state_pubs:
+            check = self.endpoint_check("topics.state", state_t, STATE_TYPE)
+            self.report(Check(check.name, check.passed, f"{check.value} (estimated pose: a state estimator)"))
+        else:
+            self.report(Check("topics.state", None, "estimated pose, no state estimator running (estimate.* skipped)"))
         self.report(self.command_input_check())
         for key, msgtype in SIM_TOPICS.items():
             if args.sim == "off" or (args.sim == "auto" and not node.get_publishers_info_by_topic(self.topic[key])):
                 self.report(Check(f"topics.{key}", None, "not published (optional)" if args.sim == "auto" else "--sim off"))
                 continue
             self.report(self.endpoint_check(f"topics.{key}", self.topic[key], msgtype))
+        tracker_t = self.topic["tracker/pose"]
+        if args.tracker == "off" or (args.tracker == "auto" and not node.get_publishers_info_by_topic(tracker_t)):
+            self.report(Check("topics.tracker/pose", None, "not published (optional)" if args.tracker == "auto" else "--tracker off"))
+        else:
+            self.report(self.endpoint_check("topics.tracker/pose", tracker_t, TRACKER_TYPE))
         if self.plant_fqn is None:
             self.report(Check("topics.mode", None, "no plant found"))
             return False
         clock_nodes = {f"{p.node_namespace.rstrip('/')}/{p.node_name}" for p in node.get_publishers_info_by_topic("/clock")}
         lockstep = self.plant_fqn in clock_nodes
         self.report(Check("topics.mode", not lockstep, "plant publishes /clock (lockstep mode); run it with mode:=realtime"
-                          if lockstep else "realtime (no /clock from the plant)"))
+                          if lockstep else f"realtime (no /clock from the plant); pose {'estimated' if self.estimated else 'from the plant'}"))
         return ok and not lockstep
 
     def endpoint_check(self, name: str, topic: str, msgtype: str) -> Check:
@@ -363,7 +513,7 @@ class PlantChecker:
     def command_input_check(self) -> Check:
         topic = self.topic["tension_cmd"]
         if self.plant_fqn is None:
-            return Check("topics.tension_cmd", False, f"{topic}: no plant found (no publisher of state)")
+            return Check("topics.tension_cmd", False, f"{topic}: no plant found (no publisher of cable_states)")
         subs = self.node.get_subscriptions_info_by_topic(topic)
         mine = self.node.get_name()
         others = [p for p in self.node.get_publishers_info_by_topic(topic) if p.node_name != mine]
@@ -386,9 +536,13 @@ class PlantChecker:
 
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
-        names = ["state", "cable_states"] + [k for k in SIM_TOPICS if self.node.get_publishers_info_by_topic(self.topic[k])
-                                             and self.args.sim != "off"]
-        types = {"state": STATE_TYPE, "cable_states": CABLES_TYPE, **SIM_TOPICS}
+        published = lambda k: bool(self.node.get_publishers_info_by_topic(self.topic[k]))
+        names = ["cable_states"] + [k for k in ("state",) if published(k)] \
+            + [k for k in SIM_TOPICS if published(k) and self.args.sim != "off"] \
+            + [k for k in ("tracker/pose",) if published(k) and self.args.tracker != "off"] \
+            + [k for k in (TRUTH_TOPIC,) if self.estimated and published(k) and self.args.sim != "off"]
+        types = {"state": STATE_TYPE, "cable_states": CABLES_TYPE, "tracker/pose": TRACKER_TYPE, TRUTH_TOPIC: STATE_TYPE,
+                 **SIM_TOPICS}
         for name in names:
             self.samples[name] = Samples()
             pubs = self.node.get_publishers_info_by_topic(self.topic[name])
@@ -404,7 +558,29 @@ class PlantChecker:
         from rclpy.clock import Clock, ClockType
 
         self.node.create_timer(COMMAND_PERIOD, self._command_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        probe_topic = f"{self.args.namespace.rstrip('/')}/_check_plant_probe_{self.node.get_name()}"
+        self.probe_publisher = self.node.create_publisher(message_class(PROBE_TYPE), probe_topic, qos)
+        self.node.create_subscription(message_class(PROBE_TYPE), probe_topic, self._on_probe, qos)
+        self.node.create_timer(PROBE_PERIOD, self._probe_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.spin(0.5, lambda: self.publisher.get_subscription_count() > 0)
+
+    def hold_state(self) -> np.ndarray | None:
+        """State (12,) whose static hold the checker commands: the latest `state` (the plant's, or
+        the estimator's), else the checker's own FK of the latest cable_states (twist zero)."""
+        state = self.latest("state")
+        if state is not None:
+            return self.state_vector(state)
+        cables = self.latest("cable_states")
+        lengths, tensions = np.asarray(cables.position, float), np.asarray(cables.effort, float)
+        if lengths.shape != (self.m,) or tensions.shape != (self.m,) or not np.all(np.isfinite(lengths + tensions)):
+            return None
+        if not hasattr(self, "fk_initial"):
+            from cdpr_model.scenario import load_scenario
+
+            scenario = load_scenario(self.args.scenario)
+            self.fk_initial = np.concatenate((scenario.start_position, scenario.start_orientation))
+        self.fk_initial = fk_pose(self.robot, lengths, tensions, self.fk_initial)
+        return np.concatenate((self.fk_initial, np.zeros(6)))
 
     @staticmethod
     def state_vector(msg: Any) -> np.ndarray | None:
@@ -413,25 +589,49 @@ class PlantChecker:
         return x if np.all(np.isfinite(x)) else None
 
     def check_stream(self) -> None:
-        """Rates, stamps, frames, cable names/sizes and finiteness over --duration seconds."""
+        """Rates, stamps, frames, cable names/sizes, finiteness and (estimated pose) the estimate
+        over --duration seconds; ages are judged against the checker's own probe lag of the window."""
         for s in self.samples.values():
             s.clear()
+        self.probe_lag.clear()
         self.spin(self.args.duration)
+        lag = self.own_lag()
         for name, s in self.samples.items():
             stamps = [_stamp_ns(m) for m in s.messages]
-            self.report(rate_check(f"rate.{name}", s.arrival, stamps, self.args.rate, self.args.rate_tolerance))
-            if name in ("state", "cable_states"):
-                self.report(stamp_check(f"stamps.{name}", stamps, s.receive_ns, self.args.max_age))
+            tracker = name == "tracker/pose"
+            self.report(rate_check(f"rate.{name}", s.arrival, stamps, self.args.tracker_rate if tracker else self.args.rate,
+                                   self.args.rate_tolerance))
+            if name in ("state", "cable_states", "tracker/pose"):
+                max_age = self.args.tracker_max_age if tracker else self.args.max_age
+                self.report(stamp_check(f"stamps.{name}", stamps, s.receive_ns, max_age, lag))
                 self.report(frame_check(f"frame.{name}", (m.header.frame_id for m in s.messages)))
         cables = self.samples["cable_states"].messages
         self.report(cable_names_check((tuple(m.name) for m in cables), self.m))
         self.report(cable_sizes_check(((len(m.position), len(m.velocity), len(m.effort)) for m in cables), self.m))
-        bad = sum(1 for m in self.samples["state"].messages if self.state_vector(m) is None)
+        states = self.samples["state"].messages if "state" in self.samples else []
+        bad = sum(1 for m in states if self.state_vector(m) is None)
         bad_cables = sum(1 for m in cables if not np.all(np.isfinite(np.concatenate(
             [np.asarray(m.position, float), np.asarray(m.velocity, float), np.asarray(m.effort, float)]))))
-        total = len(cables) + len(self.samples["state"].messages)
+        total = len(cables) + len(states)
         self.report(Check("values.finite", bad + bad_cables == 0 and total > 0,
                           f"{bad} state and {bad_cables} cable_states messages with non-finite values of {total}"))
+        if self.estimated:
+            self.check_estimate(states, cables)
+
+    def check_estimate(self, states: list[Any], cables: list[Any]) -> None:
+        """estimate.stamps (state of t_k from cable_states@t_k) and estimate.error (vs sim/state)."""
+        if not states:
+            for name in ("estimate.stamps", "estimate.error"):
+                self.report(Check(name, None, "no state estimator running"))
+            return
+        self.report(estimate_stamp_check([_stamp_ns(m) for m in states], [_stamp_ns(m) for m in cables]))
+        truth = self.samples.get(TRUTH_TOPIC)
+        if truth is None or not truth.messages:
+            self.report(Check("estimate.error", None, f"no {TRUTH_TOPIC} (a driver has no truth to compare with)"))
+            return
+        as_dict = lambda msgs: {_stamp_ns(m): v for m in msgs if (v := self.state_vector(m)) is not None}
+        self.report(estimate_error_check(as_dict(states), as_dict(truth.messages), self.args.estimate_position_rms,
+                                         math.radians(self.args.estimate_orientation_rms)))
 
     def effort(self, msg: Any) -> np.ndarray | None:
         e = np.asarray(msg.effort, dtype=float)
@@ -441,6 +641,7 @@ class PlantChecker:
         bound = self.period + self.args.reaction_margin
         latencies: list[float] = []
         samples_used: list[int] = []
+        arrivals: list[float] = []
         failure = ""
         phases = np.random.default_rng(7)
         for trial in range(self.args.reaction_trials):
@@ -454,6 +655,7 @@ class PlantChecker:
                 failure = "cable_states effort of the wrong size"
                 break
             first = len(self.samples["cable_states"].messages)
+            sent_ns = time.time_ns()
             sent = self.set_command(target)
             found: dict[str, float] = {}
 
@@ -461,10 +663,11 @@ class PlantChecker:
                 s = self.samples["cable_states"]
                 count = 0
                 for arrival, msg in zip(s.arrival[first:], s.messages[first:]):
-                    count += 1
+                    stamp = _stamp_ns(msg)
+                    count += stamp > sent_ns
                     e = self.effort(msg)
                     if e is not None and progress_towards(e, before, target) >= self.args.reaction_fraction:
-                        found.update(latency=arrival - sent, count=count)
+                        found.update(latency=(stamp - sent_ns) * 1e-9, arrival=arrival - sent, count=count)
                         return True
                 return False
 
@@ -472,6 +675,7 @@ class PlantChecker:
                 failure = f"trial {trial + 1}: effort did not move {self.args.reaction_fraction:g} of the way to the command within {max(0.5, 5 * bound) * 1e3:.0f} ms"
                 break
             latencies.append(found["latency"])
+            arrivals.append(found["arrival"])
             samples_used.append(int(found["count"]))
         if failure:
             self.report(Check("reaction", False, failure))
@@ -479,8 +683,10 @@ class PlantChecker:
         worst = max(latencies)
         self.report(Check("reaction", worst <= bound,
                           f"max {worst * 1e3:.1f} ms, median {float(np.median(latencies)) * 1e3:.1f} ms over "
-                          f"{len(latencies)} trials (bound {bound * 1e3:.0f} ms = period + margin; reached on sample "
-                          f"{max(samples_used)} after the command at worst; change {np.max(np.abs(self.hold_b - self.hold_a)):.2f} N)"))
+                          f"{len(latencies)} trials, stamp of the reacting cable_states - send time (bound {bound * 1e3:.0f} ms "
+                          f"= period + margin; reached on sample {max(samples_used)} stamped after the command at worst; "
+                          f"arrival at the checker max {max(arrivals) * 1e3:.1f} ms, not judged; "
+                          f"change {np.max(np.abs(self.hold_b - self.hold_a)):.2f} N)"))
 
     def rejected_total(self) -> int | None:
         if not self.diagnostics:
@@ -503,11 +709,20 @@ class PlantChecker:
         else:
             bad[0] = math.nan
         self.commanding = False
+        last_valid_ns = time.time_ns()  # the valid command published last is at most this old
+        last_valid_ns -= int((time.monotonic() - self.last_command_time) * 1e9)
         self.publish(bad)
+        sent_ns = time.time_ns()
         sent = time.monotonic()
         self.spin(self.args.reject_pause)
-        after = self.samples["cable_states"].since(sent)
+        resumed_ns = time.time_ns()
         self.set_command(held)
+        # judged: the cable_states stamped after the bad command, before the valid one resumed and
+        # before the plant's watchdog could engage (a checker that overslept its pause is no fault
+        # of the plant); wait until the plant's samples of that window have arrived
+        window_end = min(resumed_ns, last_valid_ns + int((self.args.watchdog_time - self.period) * 1e9))
+        self.spin(1.0, lambda: any(_stamp_ns(m) >= window_end for m in self.samples["cable_states"].since(sent)))
+        after = [m for m in self.samples["cable_states"].since(sent) if sent_ns < _stamp_ns(m) < window_end]
         efforts = [np.asarray(m.effort, dtype=float) for m in after]
         deviations = [float(np.max(np.abs(e - held))) if e.shape == held.shape and np.all(np.isfinite(e)) else math.inf
                       for e in efforts]
@@ -518,7 +733,8 @@ class PlantChecker:
         counted = count_after is not None and count_after > count_before
         what = "m - 1 values" if kind == "wrong_size" else "a NaN"
         worst = max(deviations) if deviations else math.nan
-        detail = (f"command with {what}: {len(efforts)} cable_states in {self.args.reject_pause * 1e3:.0f} ms, max |effort - held| "
+        detail = (f"command with {what}: {len(efforts)} cable_states stamped in the {(window_end - sent_ns) * 1e-6:.0f} ms after it, "
+                  f"max |effort - held| "
                   f"{worst:.3g} N (tolerance {self.args.tension_tolerance:g}); rejected.* {count_before} -> {count_after}")
         self.report(Check(name, applied_ok and counted, detail))
 
@@ -530,9 +746,14 @@ class PlantChecker:
 
     def check_watchdog(self) -> None:
         early = [s for _, s in self.diagnostics if self.safe_hold_reported(s)]
-        if early:
-            self.report(Check("watchdog", False, f"safe hold reported while commanded at 50 Hz ({early[-1].message})"))
+        gap = self.longest_command_gap(self.commanded_since)
+        if early and gap < self.args.watchdog_time - self.period:
+            self.report(Check("watchdog", False, f"safe hold reported while commanded at 50 Hz, longest gap between the "
+                                                 f"checker's commands {gap * 1e3:.0f} ms ({early[-1].message})"))
             return
+        if early:  # the checker itself left the plant uncommanded longer than its watchdog: not the plant's fault
+            print(f"note: safe hold while commanded follows a {gap * 1e3:.0f} ms gap between the checker's own commands "
+                  f"(>= watchdog {self.args.watchdog_time:g} s - one period): not judged", flush=True)
         self.commanding = False
         stopped = self.last_command_time
         limit = self.args.watchdog_time + DIAGNOSTICS_WAIT
@@ -557,8 +778,7 @@ class PlantChecker:
 
     def check_recovery(self) -> None:
         """Valid commands again: the safe hold must be left (reported) within DIAGNOSTICS_WAIT + 0.5 s."""
-        state = self.latest("state")
-        vector = self.state_vector(state) if state is not None else None
+        vector = self.hold_state()
         if vector is not None:
             self.hold_a, self.hold_b = static_holds(self.robot, vector, self.args.reaction_delta)
         resumed = self.set_command(self.hold_a)
@@ -600,6 +820,19 @@ def add_check_plant_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="reference", help="scenario whose robot description gives m and the geometry")
     p.add_argument("--robot-description", default="", help="robot description YAML (overrides --scenario's robot)")
     p.add_argument("--sim", choices=("auto", "require", "off"), default="auto", help="check the sim/* topics (auto: when present)")
+    p.add_argument("--pose", choices=("auto", "plant", "estimated"), default="auto",
+                   help="who publishes state: plant (ideal contract), estimated (the driver publishes only cable_states "
+                        "[+ tracker/pose]; state, if any, from a state estimator); auto: estimated when the cable_states "
+                        "publisher does not publish state (default)")
+    p.add_argument("--tracker", choices=("auto", "require", "off"), default="auto",
+                   help="check tracker/pose (geometry_msgs/PoseStamped, stamped at capture; auto: when present)")
+    p.add_argument("--tracker-rate", type=float, default=100.0, help="expected tracker rate [Hz] (default 100)")
+    p.add_argument("--tracker-max-age", type=float, default=0.05,
+                   help="largest p99 age of a tracker stamp at arrival [s] (default 0.05: latency 15 ms + transport)")
+    p.add_argument("--estimate-position-rms", type=float, default=0.5e-3,
+                   help="estimated pose vs sim/state: largest position RMS [m] (default 0.5e-3)")
+    p.add_argument("--estimate-orientation-rms", type=float, default=0.05,
+                   help="estimated pose vs sim/state: largest orientation RMS [deg] (default 0.05)")
     p.add_argument("--rate", type=float, default=100.0, help="expected rate of state/cable_states [Hz] (default 100)")
     p.add_argument("--rate-tolerance", type=float, default=0.10, help="relative rate tolerance (default 0.10)")
     p.add_argument("--max-age", type=float, default=0.05, help="largest p99 age of a stamp at arrival [s] (default 0.05)")
