@@ -155,6 +155,7 @@ class PlantNode(CdprNode):
         # pose estimated: the truth goes to sim/state and state_estimator publishes `state`
         self.pub_state = self.create_publisher(type(state_to_msg(np.zeros(12), 0)), topics.SIM_STATE if self.sensor_model else topics.STATE, qos)
         self.pub_tracker = self.create_publisher(PoseStamped, topics.TRACKER_POSE, qos) if self.sensing.tracker else None
+        self.tracker_step_stamps: dict[int, int] = {}  # plant step index -> its stamp [ns] (tracker capture stamps)
         self.pub_cables = self.create_publisher(JointState, topics.CABLE_STATES, qos)
         has_truth = isinstance(self.backend, SimBackend)
         self.pub_wrap = self.create_publisher(WrapState, topics.SIM_WRAP, qos) if has_truth else None
@@ -481,8 +482,14 @@ class PlantNode(CdprNode):
         js.effort = reading.tensions.tolist()
         self.pub_cables.publish(js)
         if self.pub_tracker is not None:
+            # stamped at capture with the stamp of the plant step it was captured at (realtime: the
+            # wall-clock stamp of that step's cable_states, not the simulated time)
+            step_stamps = self.tracker_step_stamps
+            step_stamps[self.backend.step_index] = stamp
+            step_stamps.pop(self.backend.step_index - int(10 * self.scenario.plant_rate), None)
             for sample in self.sensor_model.tracker_samples(self.backend.step_index, meas.state[:6]):
-                self.pub_tracker.publish(pose_stamped_msg(sample.pose, seconds_to_ns(sample.stamp)))
+                captured = step_stamps.get(round(sample.stamp * self.scenario.plant_rate), seconds_to_ns(sample.stamp))
+                self.pub_tracker.publish(pose_stamped_msg(sample.pose, captured))
         snap = self.backend.wrap_snapshot()
         if snap is not None and self.pub_wrap is not None:
             self.pub_wrap.publish(wrap_state_msg(snap, stamp))

@@ -63,14 +63,18 @@ fails. Checks (``--skip`` takes a name or a group prefix, e.g. ``rate`` or ``rej
   unchanged, 1 = reached). t_0 is a random phase (seeded) within a plant period after a
   cable_states arrival. The reaction time is the STAMP of the first cable_states with progress
   >= ``--reaction-fraction`` (0.5) minus t_0 (its arrival at the checker is reported, not
-  judged). PASS when every trial's reaction time <= period + ``--reaction-margin`` (10 ms + 10
-  ms): the command waits at most one period for the next plant step, which applies it and
-  stamps the measured tensions; the margin covers the command's transport and the step.
+  judged). PASS when in every trial the reaction time <= period + ``--reaction-margin`` (10 ms
+  + 10 ms) OR the reacting sample is the first or second cable_states stamped after t_0: the
+  command waits at most one period for the next plant step, which applies it and stamps the
+  measured tensions (counting steps keeps a plant whose timer a loaded machine delays, which
+  the rate and stamp checks judge, from failing this check as well).
 - ``rejection.wrong_size``, ``rejection.nan``: a tension_cmd with m - 1 values, then one with a
   NaN (the other values C + 20 N), each followed by ``--reject-pause`` seconds without valid
   commands (shorter than the watchdog): every cable_states effort stamped in that pause (and
-  before the watchdog could engage) must stay within ``--tension-tolerance`` of the held
-  command, and the sum of the plant's ``rejected.*`` diagnostics counters must increase.
+  before the watchdog could engage) must stay within ``--tension-tolerance`` + 4 x the effort
+  noise of the measured hold (mean and per-cable std of the 20 cable_states before the bad
+  command: a realistic tension measurement reads the held command with friction, bias and
+  noise), and the sum of the plant's ``rejected.*`` diagnostics counters must increase.
 - ``watchdog``: while commanded, the plant's diagnostics never report the safe hold (unless the
   checker's own commands paused longer than the watchdog, reported as a note); after the
   commands stop, the first report of it arrives between ``--watchdog-time`` - 15 ms (one
@@ -115,6 +119,9 @@ COMMAND_PERIOD = 0.02  # s, the allocator's rate (50 Hz)
 MAX_FUTURE_AGE = -0.005  # s, stamps ahead of the receiver's clock by more than this fail
 DIAGNOSTICS_WAIT = 1.5  # s, longest wait for the next 1 Hz diagnostics report
 BAD_OFFSET = 20.0  # N, added to the values of the malformed commands
+REACTION_SAMPLES = 2  # a command reached by the 2nd plant step stamped after it was applied within one period
+HOLD_SAMPLES = 20  # cable_states averaged for the measured effort of a held command
+NOISE_SIGMAS = 4.0  # rejection: allowed effort deviation = --tension-tolerance + this x the effort noise
 
 
 # ---- pure evaluation (no rclpy) ----------------------------------------------------------------
@@ -681,10 +688,12 @@ class PlantChecker:
             self.report(Check("reaction", False, failure))
             return
         worst = max(latencies)
-        self.report(Check("reaction", worst <= bound,
+        in_time = all(lat <= bound or used <= REACTION_SAMPLES for lat, used in zip(latencies, samples_used))
+        self.report(Check("reaction", in_time,
                           f"max {worst * 1e3:.1f} ms, median {float(np.median(latencies)) * 1e3:.1f} ms over "
                           f"{len(latencies)} trials, stamp of the reacting cable_states - send time (bound {bound * 1e3:.0f} ms "
-                          f"= period + margin; reached on sample {max(samples_used)} stamped after the command at worst; "
+                          f"= period + margin, or reached by sample {REACTION_SAMPLES} stamped after the command; reached on "
+                          f"sample {max(samples_used)} at worst; "
                           f"arrival at the checker max {max(arrivals) * 1e3:.1f} ms, not judged; "
                           f"change {np.max(np.abs(self.hold_b - self.hold_a)):.2f} N)"))
 
@@ -708,6 +717,9 @@ class PlantChecker:
             bad = bad[:-1]
         else:
             bad[0] = math.nan
+        fresh = len(self.samples["cable_states"].messages) + HOLD_SAMPLES  # samples of the settled hold only
+        self.spin(1.0 + HOLD_SAMPLES * self.period, lambda: len(self.samples["cable_states"].messages) >= fresh)
+        reference, noise = self.measured_hold(held)
         self.commanding = False
         last_valid_ns = time.time_ns()  # the valid command published last is at most this old
         last_valid_ns -= int((time.monotonic() - self.last_command_time) * 1e9)
@@ -724,19 +736,33 @@ class PlantChecker:
         self.spin(1.0, lambda: any(_stamp_ns(m) >= window_end for m in self.samples["cable_states"].since(sent)))
         after = [m for m in self.samples["cable_states"].since(sent) if sent_ns < _stamp_ns(m) < window_end]
         efforts = [np.asarray(m.effort, dtype=float) for m in after]
-        deviations = [float(np.max(np.abs(e - held))) if e.shape == held.shape and np.all(np.isfinite(e)) else math.inf
+        deviations = [float(np.max(np.abs(e - reference))) if e.shape == held.shape and np.all(np.isfinite(e)) else math.inf
                       for e in efforts]
+        tolerance = self.args.tension_tolerance + NOISE_SIGMAS * noise
         self.spin(DIAGNOSTICS_WAIT + 0.5, lambda: len(self.diagnostics) > n_diag and self.diagnostics[-1][0] > sent + 0.05
                   and (self.rejected_total() or 0) > count_before)
         count_after = self.rejected_total()
-        applied_ok = bool(efforts) and max(deviations) <= self.args.tension_tolerance
+        applied_ok = bool(efforts) and max(deviations) <= tolerance
         counted = count_after is not None and count_after > count_before
         what = "m - 1 values" if kind == "wrong_size" else "a NaN"
         worst = max(deviations) if deviations else math.nan
         detail = (f"command with {what}: {len(efforts)} cable_states stamped in the {(window_end - sent_ns) * 1e-6:.0f} ms after it, "
-                  f"max |effort - held| "
-                  f"{worst:.3g} N (tolerance {self.args.tension_tolerance:g}); rejected.* {count_before} -> {count_after}")
+                  f"max |effort - measured hold| {worst:.3g} N (tolerance {tolerance:.3g} = {self.args.tension_tolerance:g} + "
+                  f"{NOISE_SIGMAS:g} x effort noise {noise:.3g}; bad values +{BAD_OFFSET:g} N); "
+                  f"rejected.* {count_before} -> {count_after}")
         self.report(Check(name, applied_ok and counted, detail))
+
+    def measured_hold(self, held: np.ndarray) -> tuple[np.ndarray, float]:
+        """(per-cable mean effort (m,) [N], largest per-cable std [N]) of the last HOLD_SAMPLES
+        cable_states while `held` is commanded: what the plant's sensors read for the held command
+        (a realistic tension measurement carries winch friction, bias and noise); `held` and 0
+        when too few samples."""
+        efforts = [e for m in self.samples["cable_states"].messages[-HOLD_SAMPLES:]
+                   if (e := self.effort(m)) is not None and np.all(np.isfinite(e))]
+        if len(efforts) < 3:
+            return held, 0.0
+        stack = np.array(efforts)
+        return stack.mean(axis=0), float(stack.std(axis=0, ddof=1).max())
 
     def safe_hold_reported(self, status: Any) -> bool:
         wanted = self.args.watchdog_value.lower()
