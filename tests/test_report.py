@@ -122,11 +122,13 @@ def test_every_metric_present_and_json(ref_metrics):
     assert json.loads(text) == ref_metrics
     assert len({d.key for d in METRICS}) == len(METRICS)
     assert all(d.unit and len(d.definition) > 20 for d in METRICS)
+    assert ref_metrics["sensing_mode"] == "ideal"
     # the main run has a contact, a detection and a QP: these must all be defined
     for key in METRIC_KEYS:
         if key in ("contact_end_s", "platform_detection_time_s", "platform_detection_latency_ms",
                    "collision_end_detected_s", "collision_end_latency_ms", "restoration_time_s",
-                   "estimator_rms_position_mm", "estimator_rms_orientation_deg"):  # ideal sensing: no estimate
+                   "estimator_rms_position_mm", "estimator_rms_orientation_deg",
+                   "ambiguous_cables"):  # ideal sensing: no estimate, the detector reports no ambiguity
             assert ref_metrics[key] is None, key
         else:
             assert ref_metrics[key] is not None, key
