@@ -120,7 +120,8 @@ def test_checker_fk_recovers_the_pose_from_stretched_encoder_lengths():
     known pose, the FK of them (stretch compensated) returns that pose from 2 cm / 2 deg away."""
     scenario = load_scenario("reference")
     robot = scenario.robot
-    pose = np.concatenate((scenario.start_position + [0.05, -0.03, 0.02], scenario.start_orientation + [0.01, 0.0, 0.02]))
+    offset = np.array([0.05, -0.03, 0.02, 0.01, 0.0, 0.02])
+    pose = np.concatenate((scenario.start_position, scenario.start_orientation)) + offset
     lengths, _ = length_jacobian(robot.exit_points, robot.anchors, pose)
     tensions = np.linspace(20.0, 60.0, robot.cable_count)
     encoder = lengths * robot.cable_stiffness_ea / (robot.cable_stiffness_ea + tensions)

@@ -83,7 +83,7 @@ def test_sensed_run_metrics_against_the_bag(sensed_runs, sensing):
     assert len(both) >= 0.95 * len(truth)
     e_est = np.array([np.linalg.norm(state[k][:3] - truth[k][:3]) for k in both]) * 1e3
     assert m["estimator_rms_position_mm"] == pytest.approx(float(np.sqrt(np.mean(e_est ** 2))), rel=1e-9)
-    assert 0.0 < m["estimator_rms_position_mm"]
+    assert m["estimator_rms_position_mm"] > 0.0
     # detection: the first CABLE collision message at or after the geometric onset (first wrapped step)
     wrapped = [stamp(w) for w in msgs["/cdpr/sim/wrap"] if any(w.wrapped)]
     assert wrapped, "the reference contact did not start within the run"

@@ -42,8 +42,8 @@ def sensing_section(runs: Sequence[Any]) -> str:
         return ""
     esc = html.escape
     head = "<tr><th>run</th>" + "".join(f"<th>{esc(title)}</th>" for _, title in COLUMNS) + "</tr>"
-    body = "".join("<tr><td>" + esc(row["label"]) + "</td>" + "".join(
-        f'<td class="num">{esc(format_value(key, row[key], row))}</td>' for key, _ in COLUMNS) + "</tr>" for row in rows)
+    cells = lambda row: "".join(f'<td class="num">{esc(format_value(key, row[key], row))}</td>' for key, _ in COLUMNS)
+    body = "".join(f"<tr><td>{esc(row['label'])}</td>{cells(row)}</tr>" for row in rows)
     return f"""<h2 id="sensing">Sensing: estimator and detection per sensing mode</h2>
 <p class="muted">ideal: the controller and the detector see the plant's exact state. realistic: encoders and
 winch tensions, the pose by FK (state_estimator); realistic_tracker: plus a motion-capture tracker. With an

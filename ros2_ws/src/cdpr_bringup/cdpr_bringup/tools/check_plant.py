@@ -666,7 +666,7 @@ class PlantChecker:
             sent = self.set_command(target)
             found: dict[str, float] = {}
 
-            def reacted() -> bool:
+            def reacted(first: int = first, sent_ns: int = sent_ns, before: np.ndarray = before) -> bool:
                 s = self.samples["cable_states"]
                 count = 0
                 for arrival, msg in zip(s.arrival[first:], s.messages[first:]):
