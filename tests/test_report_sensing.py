@@ -111,6 +111,7 @@ def test_sensed_run_metrics_against_the_bag(sensed_runs, sensing):
 def test_report_sensing_section(sensed_runs, tmp_path):
     html = build_report([sensed_runs["realistic"], sensed_runs["realistic_tracker"]], tmp_path / "report").read_text()
     assert 'id="sensing"' in html
+    assert "--sensing realistic_tracker\n" in html and "--sensing realistic\n" in html  # how reproduced
     section = html[html.index('id="sensing"'):]
     section = section[:section.index("</table>")]
     for sensing in ("realistic", "realistic_tracker"):

@@ -543,6 +543,8 @@ def run_command(run: RunData) -> str:
             "--mode", str(o.get("mode", "lockstep")), "--out", str(o.get("out") or run.run_dir)]
     if o.get("duration") is not None:
         args += ["--duration", str(o["duration"])]
+    if o.get("sensing"):
+        args += ["--sensing", str(o["sensing"])]
     for node, params in (o.get("node_params") or {}).items():
         for name, value in (params or {}).items():
             args += ["--param", f"{node}:{name}={json.dumps(value) if not isinstance(value, str) else value}"]

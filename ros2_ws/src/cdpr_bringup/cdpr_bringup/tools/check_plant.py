@@ -338,6 +338,7 @@ class PlantChecker:
         self.command_times: list[float] = []  # monotonic send times of the valid commands
         self.probe_lag: list[float] = []  # s, the checker's own loop-back probe ages
         self.probe_publisher = None
+        self.fk_initial: np.ndarray | None = None  # the checker's own FK pose (no state published)
 
     # ---- plumbing -------------------------------------------------------------------------
     def report(self, check: Check) -> None:
@@ -581,7 +582,7 @@ class PlantChecker:
         lengths, tensions = np.asarray(cables.position, float), np.asarray(cables.effort, float)
         if lengths.shape != (self.m,) or tensions.shape != (self.m,) or not np.all(np.isfinite(lengths + tensions)):
             return None
-        if not hasattr(self, "fk_initial"):
+        if self.fk_initial is None:
             from cdpr_model.scenario import load_scenario
 
             scenario = load_scenario(self.args.scenario)
