@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from cdpr_bringup.tools.check_plant import (
-    Check, estimate_error_check, estimate_stamp_check, fk_pose, internal_force_hold, progress_towards, rate_check,
+    Check, checker_delays, estimate_error_check, estimate_stamp_check, fk_pose, internal_force_hold, progress_towards, rate_check,
     skipped, stamp_check, static_holds,
 )
 from cdpr_model.cables import length_jacobian
@@ -72,6 +72,14 @@ def test_rate_and_stamp_evaluation():
     assert not stamp_check("stamps.x", stamps, late, 0.05).passed
     assert stamp_check("stamps.x", stamps, late, 0.05, own_lag=0.04).passed
     assert not stamp_check("stamps.x", stamps, late, 0.05, own_lag=0.02).passed
+    # a checker stalled 300 ms (no probe tick from 1.00 s to 1.30 s): the samples stamped in the stall
+    # arrive up to 300 ms old; that part of their age is the checker's
+    ticks = [s for s in stamps if not stamps[100] < s < stamps[130]]
+    stalled = [s + 1_000_000 if not stamps[100] < s < stamps[130] else stamps[130] + 1_000_000 for s in stamps]
+    delays = checker_delays(stamps, ticks, 0.01)
+    assert delays[115] == pytest.approx(0.14) and delays[50] == 0.0
+    assert not stamp_check("stamps.x", stamps, stalled, 0.05).passed
+    assert stamp_check("stamps.x", stamps, stalled, 0.05, 0.0, delays).passed
     assert skipped("rejection.nan", ["rejection"]) and not skipped("rate.state", ["rejection"])
     assert Check("a", None, "x").line().startswith("SKIP")
 

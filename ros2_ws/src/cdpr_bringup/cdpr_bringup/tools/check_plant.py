@@ -22,7 +22,8 @@ Two contracts (``--pose``):
 
 Timing is judged by the plant's stamps wherever the contract is about stamps, and ages are
 bounded relative to the checker's own lag (a loop-back probe the checker publishes to itself
-at 100 Hz over the same window), so a loaded machine does not fail a conformant plant.
+at 100 Hz over the same window: its transport age, and the stalls of the checker's executor seen
+as late probe ticks), so a loaded machine does not fail a conformant plant.
 
 One line per check: ``PASS|FAIL|SKIP  <name>  <measured value>``; exit 0 only when no check
 fails. Checks (``--skip`` takes a name or a group prefix, e.g. ``rate`` or ``rejection.nan``):
@@ -41,8 +42,10 @@ fails. Checks (``--skip`` takes a name or a group prefix, e.g. ``rate`` or ``rej
   ``--rate-tolerance`` (10 %) of ``--rate`` (100 Hz; tracker/pose: ``--tracker-rate``); the
   arrival rate and the messages missing from the stamp grid are reported, not judged.
 - ``stamps.<topic>`` (state, cable_states, tracker/pose): header stamps strictly increasing,
-  and the age at arrival (receive time on the system clock minus the stamp) in [-5 ms,
-  ``--max-age`` + the checker's own probe lag p99] for 99 % of the samples (``--max-age`` 50 ms
+  and the age at arrival (receive time on the system clock minus the stamp, less the time the
+  checker itself was stalled after that stamp: from the stamp to the checker's next probe tick
+  minus one probe period) in [-5 ms, ``--max-age`` + the checker's own probe lag p99] for 99 %
+  of the samples (``--max-age`` 50 ms
   = the controller's max_state_age: older states make it skip ticks; tracker/pose:
   ``--tracker-max-age``, 50 ms).
 - ``frame.<topic>``: header.frame_id == "world" for every sample.
@@ -158,25 +161,43 @@ def rate_check(name: str, arrivals_s: Sequence[float], stamps_ns: Sequence[int],
                            f"{len(stamps_ns)} msgs, {missing} missing from the stamp grid; arrival {arrival_rate:.1f} Hz, not judged)")
 
 
+def checker_delays(stamps_ns: Sequence[int], ticks_ns: Sequence[int], period: float) -> np.ndarray:
+    """Per stamp, how long the checker itself could not take a message stamped then [s]: the time
+    from the stamp to the checker's first probe tick at or after it (system clock, ns; the probe
+    timer runs in the checker's executor, so a stalled checker ticks late), minus one probe
+    period; 0 when no tick follows (the end of the window)."""
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    ticks = np.sort(np.asarray(ticks_ns, dtype=np.int64))
+    if ticks.size == 0 or stamps.size == 0:
+        return np.zeros(stamps.size)
+    idx = np.searchsorted(ticks, stamps)
+    after = np.where(idx < ticks.size, ticks[np.minimum(idx, ticks.size - 1)], stamps)
+    return np.maximum((after - stamps) * 1e-9 - period, 0.0)
+
+
 def stamp_check(name: str, stamps_ns: Sequence[int], receive_ns: Sequence[int], max_age: float,
-                own_lag: float = 0.0) -> Check:
+                own_lag: float = 0.0, own_delays: Sequence[float] | None = None) -> Check:
     """Strictly increasing stamps; 99th percentile of the arrival age in [MAX_FUTURE_AGE, max_age +
-    own_lag]. own_lag [s] is the p99 age of the checker's own loop-back probe over the same window
-    (cdpr_bringup's transport + scheduling delay on this machine): the part of an age that is the
+    own_lag], where the age of each sample is first reduced by `own_delays` [s] (the time the checker
+    itself was stalled after its stamp, see checker_delays) and own_lag [s] is the p99 transport age
+    of the checker's loop-back probe over the same window: the parts of an age that are the
     checker's, not the plant's."""
     if len(stamps_ns) < 2:
         return Check(name, False, f"{len(stamps_ns)} messages received")
     stamps = np.asarray(stamps_ns, dtype=np.int64)
     steps = np.diff(stamps)
     backwards = int(np.count_nonzero(steps <= 0))
-    ages = (np.asarray(receive_ns, dtype=np.int64) - stamps) * 1e-9
+    raw = (np.asarray(receive_ns, dtype=np.int64) - stamps) * 1e-9
+    ages = raw - (np.asarray(own_delays, dtype=float) if own_delays is not None else 0.0)
     lo, med, hi = np.percentile(ages, [1, 50, 99])
     allowed = max_age + max(own_lag, 0.0)
     ok = backwards == 0 and lo >= MAX_FUTURE_AGE and hi <= allowed
     order = "increasing" if backwards == 0 else f"{backwards} non-increasing"
+    stalls = f", raw p99 {float(np.percentile(raw, 99)) * 1e3:.1f} ms before removing the checker's own stalls" \
+        if own_delays is not None else ""
     return Check(name, ok, f"{order}; age at arrival median {med * 1e3:.1f} ms, p1 {lo * 1e3:.1f} ms, "
                            f"p99 {hi * 1e3:.1f} ms (allowed {MAX_FUTURE_AGE * 1e3:.0f}..{allowed * 1e3:.0f} ms = "
-                           f"{max_age * 1e3:.0f} + checker lag p99 {max(own_lag, 0.0) * 1e3:.1f})")
+                           f"{max_age * 1e3:.0f} + checker probe lag p99 {max(own_lag, 0.0) * 1e3:.1f}{stalls})")
 
 
 def estimate_stamp_check(state_stamps_ns: Sequence[int], cable_stamps_ns: Sequence[int]) -> Check:
@@ -337,6 +358,7 @@ class PlantChecker:
         self.estimated = args.pose == "estimated"  # decided in check_topics for --pose auto
         self.command_times: list[float] = []  # monotonic send times of the valid commands
         self.probe_lag: list[float] = []  # s, the checker's own loop-back probe ages
+        self.probe_ticks: list[int] = []  # system ns of the probe timer's ticks (the checker's executor ran)
         self.probe_publisher = None
         self.fk_initial: np.ndarray | None = None  # the checker's own FK pose (no state published)
 
@@ -412,6 +434,7 @@ class PlantChecker:
         from std_msgs.msg import Header
 
         now = time.time_ns()
+        self.probe_ticks.append(now)
         self.probe_publisher.publish(Header(stamp=Time(sec=now // 1_000_000_000, nanosec=now % 1_000_000_000)))
 
     def _on_probe(self, msg: Any) -> None:
@@ -602,6 +625,7 @@ class PlantChecker:
         for s in self.samples.values():
             s.clear()
         self.probe_lag.clear()
+        self.probe_ticks.clear()
         self.spin(self.args.duration)
         lag = self.own_lag()
         for name, s in self.samples.items():
@@ -611,7 +635,8 @@ class PlantChecker:
                                    self.args.rate_tolerance))
             if name in ("state", "cable_states", "tracker/pose"):
                 max_age = self.args.tracker_max_age if tracker else self.args.max_age
-                self.report(stamp_check(f"stamps.{name}", stamps, s.receive_ns, max_age, lag))
+                delays = checker_delays(stamps, self.probe_ticks, PROBE_PERIOD)
+                self.report(stamp_check(f"stamps.{name}", stamps, s.receive_ns, max_age, lag, delays))
                 self.report(frame_check(f"frame.{name}", (m.header.frame_id for m in s.messages)))
         cables = self.samples["cable_states"].messages
         self.report(cable_names_check((tuple(m.name) for m in cables), self.m))
