@@ -188,8 +188,11 @@ def stamp_check(name: str, stamps_ns: Sequence[int], receive_ns: Sequence[int], 
     steps = np.diff(stamps)
     backwards = int(np.count_nonzero(steps <= 0))
     raw = (np.asarray(receive_ns, dtype=np.int64) - stamps) * 1e-9
-    ages = raw - (np.asarray(own_delays, dtype=float) if own_delays is not None else 0.0)
-    lo, med, hi = np.percentile(ages, [1, 50, 99])
+    # a stall only explains an age it precedes: never below 0, and future stamps (raw < 0) stay the plant's
+    stall = np.minimum(np.asarray(own_delays, dtype=float), np.maximum(raw, 0.0)) if own_delays is not None else 0.0
+    ages = raw - stall
+    lo = float(np.percentile(raw, 1))
+    med, hi = np.percentile(ages, [50, 99])
     allowed = max_age + max(own_lag, 0.0)
     ok = backwards == 0 and lo >= MAX_FUTURE_AGE and hi <= allowed
     order = "increasing" if backwards == 0 else f"{backwards} non-increasing"
@@ -449,7 +452,7 @@ class PlantChecker:
         if not self.check_topics():
             return self.results
         self.subscribe()
-        needed = ["cable_states"] + (["state"] if not self.estimated else [])
+        needed = ["cable_states"] + (["state"] if "state" in self.samples else [])  # the estimator's too, when it runs
         if not self.spin(self.args.timeout, lambda: all(self.latest(n) is not None for n in needed)):
             self.report(Check("topics.data", False, f"no {'/'.join(needed)} message within {self.args.timeout:g} s"))
             return self.results
