@@ -61,8 +61,8 @@ fails. Checks (``--skip`` takes a name or a group prefix, e.g. ``rate`` or ``rej
   (``--reaction-trials`` trials, alternating between two static holds A and B of the measured
   pose: A = min-norm feasible hold from cdpr_model.feasibility, B = A + an internal force (a
   null-space vector of W, same wrench, largest change ``--reaction-delta`` N)): let tau_0 be
-  the effort of the last cable_states received before the command is published at t_0 (system
-  clock) and C the command; progress(e) = (e - tau_0).(C - tau_0) / |C - tau_0|^2 (0 =
+  the mean effort of the last 5 cable_states received before the command is published at t_0
+  (system clock; the previous command settled) and C the command; progress(e) = (e - tau_0).(C - tau_0) / |C - tau_0|^2 (0 =
   unchanged, 1 = reached). t_0 is a random phase (seeded) within a plant period after a
   cable_states arrival. The reaction time is the STAMP of the first cable_states with progress
   >= ``--reaction-fraction`` (0.5) minus t_0 (its arrival at the checker is reported, not
@@ -122,6 +122,7 @@ COMMAND_PERIOD = 0.02  # s, the allocator's rate (50 Hz)
 MAX_FUTURE_AGE = -0.005  # s, stamps ahead of the receiver's clock by more than this fail
 DIAGNOSTICS_WAIT = 1.5  # s, longest wait for the next 1 Hz diagnostics report
 BAD_OFFSET = 20.0  # N, added to the values of the malformed commands
+BEFORE_SAMPLES = 5  # reaction: cable_states averaged for tau_0 (after the previous command settled)
 REACTION_SAMPLES = 2  # a command reached by the 2nd plant step stamped after it was applied within one period
 HOLD_SAMPLES = 20  # cable_states averaged for the measured effort of a held command
 NOISE_SIGMAS = 4.0  # rejection: allowed effort deviation = --tension-tolerance + this x the effort noise
@@ -682,11 +683,13 @@ class PlantChecker:
         phases = np.random.default_rng(7)
         for trial in range(self.args.reaction_trials):
             target = self.hold_b if trial % 2 == 0 else self.hold_a
-            self.spin(self.period * 3)  # settle on the previous command
-            count = len(self.samples["cable_states"].messages)
-            self.spin(2 * self.period, lambda: len(self.samples["cable_states"].messages) > count)
+            # settle on the previous command: BEFORE_SAMPLES new samples, averaged (a realistic tension
+            # reading is noisy: one sample as tau_0 would shift every progress value of the trial)
+            count = len(self.samples["cable_states"].messages) + BEFORE_SAMPLES
+            self.spin(1.0, lambda: len(self.samples["cable_states"].messages) >= count)
             self.spin(float(phases.uniform(0.0, self.period)))  # a random phase within the plant period
-            before = self.effort(self.latest("cable_states"))
+            recent = [self.effort(m) for m in self.samples["cable_states"].messages[-BEFORE_SAMPLES:]]
+            before = None if any(e is None for e in recent) else np.mean(recent, axis=0)
             if before is None:
                 failure = "cable_states effort of the wrong size"
                 break
