@@ -28,6 +28,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .report_lyapunov import GUARANTEE_TEXT, comparison_section, fig_lyapunov_evidence
+from .report_sensing import sensing_section
 from .metrics import (KIND_CABLE, KIND_PLATFORM, LABEL_KEYS, METRIC_KEYS, METRICS, RunData, RunDataError, is_clf,
                       load_run, run_metrics, tracking_error)
 
@@ -542,6 +543,8 @@ def run_command(run: RunData) -> str:
             "--mode", str(o.get("mode", "lockstep")), "--out", str(o.get("out") or run.run_dir)]
     if o.get("duration") is not None:
         args += ["--duration", str(o["duration"])]
+    if o.get("sensing"):
+        args += ["--sensing", str(o["sensing"])]
     for node, params in (o.get("node_params") or {}).items():
         for name, value in (params or {}).items():
             args += ["--param", f"{node}:{name}={json.dumps(value) if not isinstance(value, str) else value}"]
@@ -603,6 +606,7 @@ QP tension distribution and a time-varying upper bound on the collided cable (do
 (e.g. no contact in the run). Definitions below.</p>
 {_metrics_table(runs)}
 {comparison_section(runs)}
+{sensing_section(runs)}
 <h2>Figures</h2>
 {''.join(figs)}
 <h2>Metric definitions</h2>
