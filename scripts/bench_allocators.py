@@ -43,6 +43,7 @@ problems in a row, warm caches).
 Target: proxsuite at least as fast (median) as every other QP solver in the same run.
 Usage: scripts/bench_allocators.py [--repeat N] [--json PATH]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -71,6 +72,7 @@ def make_proxsuite_box_qp(m: int, settings) -> Solver:
     def solve(W, w, lo, up):
         r = solve_box_qp(eye, zero, lo, up, W, w, settings=settings)
         return r.x if r.status == STATUS_SOLVED else None
+
     return solve
 
 
@@ -90,6 +92,7 @@ def make_proxsuite_raw(m: int, settings) -> Solver:
         qp.init(eye, zero, W, w, None, None, None, lo, up)
         qp.solve()
         return qp.results.x if qp.results.info.status == solved else None
+
     return solve
 
 
@@ -117,11 +120,13 @@ def make_quadprog(m: int, pinned_as_equalities: bool = True) -> Solver:
             return quadprog.solve_qp(eye, zero, C, b, meq)[0]
         except ValueError:  # "constraints are inconsistent, no solution"
             return None
+
     return solve
 
 
-OSQP_SETTINGS = dict(eps_abs=1e-9, eps_rel=0.0, eps_prim_inf=1e-12, eps_dual_inf=1e-12, max_iter=100_000,
-                     polishing=True, verbose=False)
+OSQP_SETTINGS = dict(
+    eps_abs=1e-9, eps_rel=0.0, eps_prim_inf=1e-12, eps_dual_inf=1e-12, max_iter=100_000, polishing=True, verbose=False
+)
 
 
 def _osqp_matrices(W: np.ndarray):
@@ -157,6 +162,7 @@ def make_osqp_cold(m: int) -> Solver:
         prob.setup(P, zero, A, np.concatenate((w, lo)), np.concatenate((w, up)), **OSQP_SETTINGS)
         res = prob.solve()
         return res.x.copy() if _osqp_ok(res) else None
+
     return solve
 
 
@@ -166,12 +172,20 @@ def make_osqp_update(m: int, W0: np.ndarray) -> Solver:
     P, A = _osqp_matrices(W0)
     n_eq = W0.shape[0]
     prob = osqp.OSQP()
-    prob.setup(P, np.zeros(m), A, np.concatenate((np.zeros(n_eq), np.zeros(m))),
-               np.concatenate((np.zeros(n_eq), np.full(m, 1e6))), **OSQP_SETTINGS)
+    prob.setup(
+        P,
+        np.zeros(m),
+        A,
+        np.concatenate((np.zeros(n_eq), np.zeros(m))),
+        np.concatenate((np.zeros(n_eq), np.full(m, 1e6))),
+        **OSQP_SETTINGS,
+    )
+
     def solve(W, w, lo, up):
         prob.update(Ax=_osqp_values(W), l=np.concatenate((w, lo)), u=np.concatenate((w, up)))
         res = prob.solve()
         return res.x.copy() if _osqp_ok(res) else None
+
     return solve
 
 
@@ -246,11 +260,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
     wall = {k: np.empty((args.repeat, n)) for k in names}
     cpu = {k: np.empty((args.repeat, n)) for k in names}
     solutions: dict[str, list] = {k: [None] * n for k in names}
-    print(f"allocator solvers: {n} problems x {args.repeat} passes ({reduced} with cable 2's upper bound reduced); "
-          f"load average {load}")
+    print(
+        f"allocator solvers: {n} problems x {args.repeat} passes ({reduced} with cable 2's upper bound reduced); "
+        f"load average {load}"
+    )
     for p in range(args.repeat):
         for i, (W, w, lo, up) in enumerate(problems):
-            order = names[(i + p) % len(names):] + names[:(i + p) % len(names)]  # rotate: spread load noise
+            order = names[(i + p) % len(names) :] + names[: (i + p) % len(names)]  # rotate: spread load noise
             for k in order:
                 fn = solvers[k]
                 c0 = time.thread_time()
@@ -277,7 +293,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
     for W, w, lo, up in problems:
         r = solve_box_qp(np.eye(m), -0.5 * (lo + up), lo, up, W, w, settings=qp_settings)
         pott_ref.append(r.x if r.status == STATUS_SOLVED else None)
-    qp_names = ["proxsuite_solve_box_qp", "proxsuite_solve_box_qp_polished", "proxsuite_raw", "quadprog", "osqp_cold", "osqp_update"]
+    qp_names = [
+        "proxsuite_solve_box_qp",
+        "proxsuite_solve_box_qp_polished",
+        "proxsuite_raw",
+        "quadprog",
+        "osqp_cold",
+        "osqp_update",
+    ]
     # agreement: max |dtau| over the problems all compared solvers solved
     agreement = {}
     for a in names:
@@ -286,31 +309,47 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 continue
             both = [i for i in range(n) if solutions[a][i] is not None and solutions[b][i] is not None]
             d = [float(np.max(np.abs(solutions[a][i] - solutions[b][i]))) for i in both]
-            agreement[f"{a} vs {b}"] = {"problems": len(both), "max_abs_dtau_N": max(d) if d else None,
-                                        "median_abs_dtau_N": float(np.median(d)) if d else None}
+            agreement[f"{a} vs {b}"] = {
+                "problems": len(both),
+                "max_abs_dtau_N": max(d) if d else None,
+                "median_abs_dtau_N": float(np.median(d)) if d else None,
+            }
     quality = {}
     for k in names:
         sol = solutions[k]
         ok = [i for i in range(n) if sol[i] is not None]
         feas = [feasibility(*problems[i], sol[i]) for i in ok]
         norms = [float(sol[i] @ sol[i]) for i in ok]
-        q = {"returned": len(ok), "failed": n - len(ok),
-             "max_wrench_residual": max((f[0] for f in feas), default=None),
-             "max_bound_violation_N": max((f[1] for f in feas), default=None),
-             "feasible": int(sum(f[0] <= FEAS_TOL and f[1] <= FEAS_TOL for f in feas))}
+        q = {
+            "returned": len(ok),
+            "failed": n - len(ok),
+            "max_wrench_residual": max((f[0] for f in feas), default=None),
+            "max_bound_violation_N": max((f[1] for f in feas), default=None),
+            "feasible": int(sum(f[0] <= FEAS_TOL and f[1] <= FEAS_TOL for f in feas)),
+        }
         ref = [i for i in ok if solutions["proxsuite_solve_box_qp"][i] is not None]
         if ref:
-            gaps = [norms[ok.index(i)] - float(solutions["proxsuite_solve_box_qp"][i] @ solutions["proxsuite_solve_box_qp"][i])
-                    for i in ref]
+            gaps = [
+                norms[ok.index(i)]
+                - float(solutions["proxsuite_solve_box_qp"][i] @ solutions["proxsuite_solve_box_qp"][i])
+                for i in ref
+            ]
             q["max_norm2_excess_vs_proxsuite_N2"] = float(max(gaps))
         if k.startswith("pott"):
             both = [i for i in ok if pott_ref[i] is not None]
             q["vs_own_objective_optimum"] = {
                 "problems": len(both),
                 "max_abs_dtau_N": max((float(np.max(np.abs(sol[i] - pott_ref[i]))) for i in both), default=None),
-                "max_objective_excess_N2": max((float(np.sum((sol[i] - 0.5 * (problems[i][2] + problems[i][3])) ** 2)
-                                                      - np.sum((pott_ref[i] - 0.5 * (problems[i][2] + problems[i][3])) ** 2))
-                                                for i in both), default=None),
+                "max_objective_excess_N2": max(
+                    (
+                        float(
+                            np.sum((sol[i] - 0.5 * (problems[i][2] + problems[i][3])) ** 2)
+                            - np.sum((pott_ref[i] - 0.5 * (problems[i][2] + problems[i][3])) ** 2)
+                        )
+                        for i in both
+                    ),
+                    default=None,
+                ),
                 "optimum_exists": int(sum(r is not None for r in pott_ref)),
             }
         quality[k] = q
@@ -323,24 +362,52 @@ def main(argv: list[str] | None = None) -> list[dict]:
     for k in names:
         is_prox = k.startswith("proxsuite")
         check = ("median", "<=", other_qp[fastest_other]) if is_prox else None
-        target = f"median <= fastest other QP solver ({fastest_other}, {other_qp[fastest_other] * 1e6:.1f} µs)" if is_prox else None
+        target = (
+            f"median <= fastest other QP solver ({fastest_other}, {other_qp[fastest_other] * 1e6:.1f} µs)"
+            if is_prox
+            else None
+        )
         note = ""
         if k == "quadprog":
-            note = (f"cables pinned at lower == upper passed as equality rows (as box rows quadprog reports "
-                    f"inconsistent constraints on {naive_failures}/{n} problems)")
+            note = (
+                f"cables pinned at lower == upper passed as equality rows (as box rows quadprog reports "
+                f"inconsistent constraints on {naive_failures}/{n} problems)"
+            )
         if k.startswith("pott"):
             note = "reference implementation of Pott (2014) for comparison; minimises ||tau - tau_m||, not ||tau||"
-        rows.append(figure("allocator_solve_s", k, "s", wall[k], target=target, check=check, command=command, load=load,
-                           notes=note, extra={"cpu_time": stats(cpu[k]), "quality": quality[k]}))
+        rows.append(
+            figure(
+                "allocator_solve_s",
+                k,
+                "s",
+                wall[k],
+                target=target,
+                check=check,
+                command=command,
+                load=load,
+                notes=note,
+                extra={"cpu_time": stats(cpu[k]), "quality": quality[k]},
+            )
+        )
     warm_med = {k: float(np.median(warm[k])) for k in names}
     warm_fastest = min(("quadprog", "osqp_cold", "osqp_update"), key=warm_med.get)
     for k in names:
         is_prox = k.startswith("proxsuite")
-        rows.append(figure(
-            "allocator_solve_s", f"{k} (back-to-back)", "s", warm[k],
-            target=f"median <= fastest other QP solver ({warm_fastest}, {warm_med[warm_fastest] * 1e6:.1f} µs)" if is_prox else None,
-            check=("median", "<=", warm_med[warm_fastest]) if is_prox else None, command=command, load=load,
-            notes="each solver over all problems in a row (warm caches)"))
+        rows.append(
+            figure(
+                "allocator_solve_s",
+                f"{k} (back-to-back)",
+                "s",
+                warm[k],
+                target=f"median <= fastest other QP solver ({warm_fastest}, {warm_med[warm_fastest] * 1e6:.1f} µs)"
+                if is_prox
+                else None,
+                check=("median", "<=", warm_med[warm_fastest]) if is_prox else None,
+                command=command,
+                load=load,
+                notes="each solver over all problems in a row (warm caches)",
+            )
+        )
     cpu_med = {k: float(np.median(cpu[k])) for k in names}
     cpu_fastest = min(cpu_med[k] for k in ("quadprog", "osqp_cold", "osqp_update"))
     for row in rows:  # the same comparison on CPU time (each solver against the fastest other on CPU time)
@@ -349,16 +416,26 @@ def main(argv: list[str] | None = None) -> list[dict]:
     print_table(rows)
     for k in names:
         q = quality[k]
-        print(f"    {k:<24} returned {q['returned']}/{n} feasible {q['feasible']} max |W tau - w| "
-              f"{q['max_wrench_residual']:.2e} max bound viol {q['max_bound_violation_N']:.2e}"
-              + (f" | vs own-objective optimum: max |dtau| {q['vs_own_objective_optimum']['max_abs_dtau_N']:.3g} N"
-                 if "vs_own_objective_optimum" in q and q['vs_own_objective_optimum']['max_abs_dtau_N'] is not None else ""))
+        print(
+            f"    {k:<24} returned {q['returned']}/{n} feasible {q['feasible']} max |W tau - w| "
+            f"{q['max_wrench_residual']:.2e} max bound viol {q['max_bound_violation_N']:.2e}"
+            + (
+                f" | vs own-objective optimum: max |dtau| {q['vs_own_objective_optimum']['max_abs_dtau_N']:.3g} N"
+                if "vs_own_objective_optimum" in q and q["vs_own_objective_optimum"]["max_abs_dtau_N"] is not None
+                else ""
+            )
+        )
     for key, v in agreement.items():
         if v["max_abs_dtau_N"] is not None and not key.startswith("pott"):
             print(f"    agree {key:<50} max |dtau| {v['max_abs_dtau_N']:.2e} N over {v['problems']}")
-    payload = {"figures": rows, "agreement": agreement, "quality": quality, "problems": n,
-               "reduced_cable2_problems": reduced,
-               "infeasible_problems": int(sum(s is None for s in solutions["proxsuite_solve_box_qp"]))}
+    payload = {
+        "figures": rows,
+        "agreement": agreement,
+        "quality": quality,
+        "problems": n,
+        "reduced_cable2_problems": reduced,
+        "infeasible_problems": int(sum(s is None for s in solutions["proxsuite_solve_box_qp"])),
+    }
     write_raw("allocators", payload, args.json)
     return rows
 

@@ -119,12 +119,19 @@ def main() -> int:
         ),
     ]
     for label, rows in (("1 worker", rows1), ("2 workers", rows2)):
-        figures.append(figure(
-            "campaign_sample_cpu_s", label, "s", [r["cpu_time_s"] for r in rows], command=cmd, load=load,
-            extra={"wall_time": {"median": float(np.median([r["wall_time_s"] for r in rows]))}},
-            notes=f"CPU time of one sample in its worker process (row cpu_time_s; wall median in extra); "
-            f"statuses {sorted({r['status'] for r in rows})}",
-        ))
+        figures.append(
+            figure(
+                "campaign_sample_cpu_s",
+                label,
+                "s",
+                [r["cpu_time_s"] for r in rows],
+                command=cmd,
+                load=load,
+                extra={"wall_time": {"median": float(np.median([r["wall_time_s"] for r in rows]))}},
+                notes=f"CPU time of one sample in its worker process (row cpu_time_s; wall median in extra); "
+                f"statuses {sorted({r['status'] for r in rows})}",
+            )
+        )
     path = write_raw("campaign", {"machine": machine(), "figures": figures}, args.out)
     print(
         f"1 worker: {best1:.2f} s, 2 workers: {best2:.2f} s for {args.samples} samples -> speed-up {speedup:.2f}; "

@@ -7,6 +7,7 @@ Every figure is a dict (see :func:`figure`) with SI values (seconds, bytes, frac
 statistics of its samples, its target and whether the target is met, the load average around
 its measurement and the exact command that reproduces it.
 """
+
 from __future__ import annotations
 
 import json
@@ -33,8 +34,15 @@ def stats(samples: Iterable[float]) -> dict[str, float | int | None]:
     x = np.asarray(list(samples) if not isinstance(samples, np.ndarray) else samples, dtype=float).ravel()
     if x.size == 0:
         return {"n": 0, "min": None, "median": None, "mean": None, "p90": None, "p99": None, "max": None}
-    return {"n": int(x.size), "min": float(x.min()), "median": float(np.median(x)), "mean": float(x.mean()),
-            "p90": float(np.percentile(x, 90)), "p99": float(np.percentile(x, 99)), "max": float(x.max())}
+    return {
+        "n": int(x.size),
+        "min": float(x.min()),
+        "median": float(np.median(x)),
+        "mean": float(x.mean()),
+        "p90": float(np.percentile(x, 90)),
+        "p99": float(np.percentile(x, 99)),
+        "max": float(x.max()),
+    }
 
 
 def load_average() -> list[float]:
@@ -58,8 +66,18 @@ def machine() -> dict[str, Any]:
     from importlib import metadata
 
     versions = {}
-    for dist in ("numpy", "scipy", "proxsuite", "quadprog", "osqp", "psutil", "pyinstrument", "py-spy",
-                 "ros-jazzy-rclpy", "ros-jazzy-rmw-fastrtps-cpp"):
+    for dist in (
+        "numpy",
+        "scipy",
+        "proxsuite",
+        "quadprog",
+        "osqp",
+        "psutil",
+        "pyinstrument",
+        "py-spy",
+        "ros-jazzy-rclpy",
+        "ros-jazzy-rmw-fastrtps-cpp",
+    ):
         try:
             versions[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:
@@ -78,8 +96,10 @@ def machine() -> dict[str, Any]:
         "kernel": platform.release(),
         "python": platform.python_version(),
         "versions": versions,
-        "env": {k: os.environ.get(k) for k in ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE", "OMP_NUM_THREADS",
-                                                  "RMW_IMPLEMENTATION")},
+        "env": {
+            k: os.environ.get(k)
+            for k in ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE", "OMP_NUM_THREADS", "RMW_IMPLEMENTATION")
+        },
         "load_average": load_average(),
         "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
@@ -89,10 +109,21 @@ def machine() -> dict[str, Any]:
 _OPS = {"<=": lambda a, b: a <= b, ">=": lambda a, b: a >= b}
 
 
-def figure(name: str, variant: str, unit: str, samples: Sequence[float] | np.ndarray | None = None, *,
-           target: str | None = None, met: bool | None = None, check: tuple[str, str, float] | None = None,
-           command: str = "", load: Sequence[float] = (), summary: dict | None = None, notes: str = "",
-           extra: dict | None = None) -> dict[str, Any]:
+def figure(
+    name: str,
+    variant: str,
+    unit: str,
+    samples: Sequence[float] | np.ndarray | None = None,
+    *,
+    target: str | None = None,
+    met: bool | None = None,
+    check: tuple[str, str, float] | None = None,
+    command: str = "",
+    load: Sequence[float] = (),
+    summary: dict | None = None,
+    notes: str = "",
+    extra: dict | None = None,
+) -> dict[str, Any]:
     """One row of results.json: figure name, variant (e.g. controller), unit, statistics.
     check = (statistic, "<=" | ">=", threshold) decides `met` from the statistics (and `met_cpu_time`
     from extra["cpu_time"] when given); otherwise `met` is taken as passed (None = no target)."""
@@ -105,8 +136,14 @@ def figure(name: str, variant: str, unit: str, samples: Sequence[float] | np.nda
         if cpu and cpu.get(key) is not None:
             met_cpu = bool(_OPS[op](cpu[key], threshold))
     row: dict[str, Any] = {
-        "figure": name, "variant": variant, "unit": unit, "stats": st,
-        "target": target, "met": met, "met_cpu_time": met_cpu, "check": list(check) if check else None,
+        "figure": name,
+        "variant": variant,
+        "unit": unit,
+        "stats": st,
+        "target": target,
+        "met": met,
+        "met_cpu_time": met_cpu,
+        "check": list(check) if check else None,
         "command": command,
         "load_average_before_after": [list(load), load_average()] if load else [load_average()],
         "notes": notes,
@@ -120,8 +157,12 @@ def this_command(argv: Sequence[str] | None = None) -> str:
     """The command line that reproduces this script's figures (from the repository root)."""
     args = list(sys.argv if argv is None else argv)
     script = os.path.relpath(os.path.abspath(args[0]), ROOT)
-    return "cd " + shlex.quote(str(ROOT)) + " && . scripts/env.sh && python " + " ".join(
-        shlex.quote(a) for a in [script, *args[1:]])
+    return (
+        "cd "
+        + shlex.quote(str(ROOT))
+        + " && . scripts/env.sh && python "
+        + " ".join(shlex.quote(a) for a in [script, *args[1:]])
+    )
 
 
 def write_raw(name: str, payload: dict[str, Any], path: str | Path | None = None) -> Path:
@@ -182,13 +223,13 @@ def reserve_domain(first: int = 120, last: int = 200) -> int:
 class TickInputs:
     """What the control tick saw at every tick of a ClosedLoop run, in order."""
 
-    times: np.ndarray        # (n,) t_k [s]
-    states: np.ndarray       # (n, 12) measured states
-    lower: np.ndarray        # (n, m) managed lower bounds [N]
-    upper: np.ndarray        # (n, m) managed upper bounds [N]
+    times: np.ndarray  # (n,) t_k [s]
+    states: np.ndarray  # (n, 12) measured states
+    lower: np.ndarray  # (n, m) managed lower bounds [N]
+    upper: np.ndarray  # (n, m) managed upper bounds [N]
     wrench_matrices: np.ndarray  # (n, 6, m) straight-cable W at the measured pose
-    wrenches: np.ndarray     # (n, 6) commanded wrenches [N, N m]
-    tensions: np.ndarray     # (n, m) allocated tensions of the run [N]
+    wrenches: np.ndarray  # (n, 6) commanded wrenches [N, N m]
+    tensions: np.ndarray  # (n, m) allocated tensions of the run [N]
 
 
 class _RecordingAllocator:
@@ -226,7 +267,9 @@ def reference_ticks(controller: str = "res_iss_clf_qp", scenario_name: str = "re
     times = np.asarray(rec.tick_time)
     n = len(recorder.calls)
     if states.shape[0] != n or times.shape[0] != n:
-        raise RuntimeError(f"tick bookkeeping mismatch: {states.shape[0]} states, {times.shape[0]} ticks, {n} allocations")
+        raise RuntimeError(
+            f"tick bookkeeping mismatch: {states.shape[0]} states, {times.shape[0]} ticks, {n} allocations"
+        )
     W, w, lo, up = (np.stack(c) for c in zip(*recorder.calls))
     return scenario, rec, TickInputs(times, states, lo, up, W, w, np.stack(recorder.results))
 
@@ -240,4 +283,7 @@ def print_table(rows: list[dict[str, Any]]) -> None:
         else:
             med, p99, mx = (("-" if s.get(k) is None else f"{s[k]:.4g}") for k in ("median", "p99", "max"))
         flag = "" if r["met"] is None else ("met" if r["met"] else "MISSED")
-        print(f"  {r['figure']:>18} {r['variant']:<34} n={s['n']:<6} " f"median {med:>10}  p99 {p99:>10}  max {mx:>10}  {flag}")
+        print(
+            f"  {r['figure']:>18} {r['variant']:<34} n={s['n']:<6} "
+            f"median {med:>10}  p99 {p99:>10}  max {mx:>10}  {flag}"
+        )

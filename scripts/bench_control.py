@@ -15,6 +15,7 @@ cdpr_model.qp's polish).
 Target: p99 <= 0.5 ms (wall). Usage:
   scripts/bench_control.py [--repeat N] [--scenario reference] [--no-polish] [--json PATH]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -66,8 +67,16 @@ def bench_controller(name: str, scenario_name: str, repeat: int, polish: bool) -
         if p == 0:
             replay_equal = bool(np.array_equal(np.stack(out), ticks.tensions))
     # parts (separate pass so that the tick timing above carries no extra timer calls)
-    parts = {k: [] for k in ("model_terms", "controller_compute", "allocator_allocate", "controller_qp_solver",
-                             "allocator_qp_solver")}
+    parts = {
+        k: []
+        for k in (
+            "model_terms",
+            "controller_compute",
+            "allocator_allocate",
+            "controller_qp_solver",
+            "allocator_qp_solver",
+        )
+    }
     controller, allocator = make_controller(name, robot, config), TensionAllocator(config.allocator)
     for t, x, lo, up in zip(ticks.times, ticks.states, ticks.lower, ticks.upper):
         t0 = time.perf_counter()
@@ -86,8 +95,12 @@ def bench_controller(name: str, scenario_name: str, repeat: int, polish: bool) -
         parts["allocator_qp_solver"].append(alloc.solve_time)
     reduced = int(np.count_nonzero(ticks.upper[:, 1] < robot.tension_max[1] - 1e-9))
     return {
-        "wall": np.asarray(wall), "cpu": np.asarray(cpu), "parts": {k: stats(v) for k, v in parts.items()},
-        "inline": np.asarray(rec.tick_seconds), "replay_equal": replay_equal, "ticks": len(ticks.times),
+        "wall": np.asarray(wall),
+        "cpu": np.asarray(cpu),
+        "parts": {k: stats(v) for k, v in parts.items()},
+        "inline": np.asarray(rec.tick_seconds),
+        "replay_equal": replay_equal,
+        "ticks": len(ticks.times),
         "reduced_ticks": reduced,
     }
 
@@ -96,33 +109,56 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5, help="passes over the recorded ticks")
     parser.add_argument("--scenario", default="reference")
-    parser.add_argument("--no-polish", action="store_true",
-                        help="disable cdpr_model.qp's deterministic polish in the replay (shows its cost; not for runs)")
+    parser.add_argument(
+        "--no-polish",
+        action="store_true",
+        help="disable cdpr_model.qp's deterministic polish in the replay (shows its cost; not for runs)",
+    )
     parser.add_argument("--json", default=None, help="raw output file (default bench/raw/control.json)")
     args = parser.parse_args(argv)
     command = this_command([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
-    print(f"control tick, scenario '{args.scenario}', {args.repeat} passes, polish {'off' if args.no_polish else 'on'}; "
-          f"load average {load_average()}")
+    print(
+        f"control tick, scenario '{args.scenario}', {args.repeat} passes, polish {'off' if args.no_polish else 'on'}; "
+        f"load average {load_average()}"
+    )
     rows = []
     for name in CONTROLLER_NAMES:
         load = load_average()
         r = bench_controller(name, args.scenario, args.repeat, not args.no_polish)
         per_pass = r["wall"].reshape(args.repeat, -1)
         pass_p99 = [float(np.percentile(x, 99)) for x in per_pass]
-        rows.append(figure(
-            "control_tick_s", name + ("" if not args.no_polish else " (polish off)"), "s", r["wall"],
-            target="p99 <= 0.5 ms", check=("p99", "<=", TARGET_P99_S), command=command, load=load,
-            notes=(f"{r['ticks']} ticks x {args.repeat} passes along the " f"ClosedLoop run ({r['reduced_ticks']} ticks with "
-                   f"cable 2's upper bound reduced); replay reproduces the run's tensions: {r['replay_equal']}; "
-                   f"wall p99 per pass {', '.join(f'{v * 1e3:.2f}' for v in pass_p99)} ms"),
-            extra={"cpu_time": stats(r["cpu"]), "parts": r["parts"], "inline_closed_loop": stats(r["inline"]),
-                   "wall_p99_per_pass": pass_p99,
-                   "replay_equal": r["replay_equal"]}))
+        rows.append(
+            figure(
+                "control_tick_s",
+                name + ("" if not args.no_polish else " (polish off)"),
+                "s",
+                r["wall"],
+                target="p99 <= 0.5 ms",
+                check=("p99", "<=", TARGET_P99_S),
+                command=command,
+                load=load,
+                notes=(
+                    f"{r['ticks']} ticks x {args.repeat} passes along the "
+                    f"ClosedLoop run ({r['reduced_ticks']} ticks with "
+                    f"cable 2's upper bound reduced); replay reproduces the run's tensions: {r['replay_equal']}; "
+                    f"wall p99 per pass {', '.join(f'{v * 1e3:.2f}' for v in pass_p99)} ms"
+                ),
+                extra={
+                    "cpu_time": stats(r["cpu"]),
+                    "parts": r["parts"],
+                    "inline_closed_loop": stats(r["inline"]),
+                    "wall_p99_per_pass": pass_p99,
+                    "replay_equal": r["replay_equal"],
+                },
+            )
+        )
     print_table(rows)
     for row in rows:
         p = row["extra"]["parts"]
-        print(f"    {row['variant']:<16} cpu p99 {row['extra']['cpu_time']['p99'] * 1e3:.3f} ms | parts (median ms): "
-              + ", ".join(f"{k} {v['median'] * 1e3:.3f}" for k, v in p.items()))
+        print(
+            f"    {row['variant']:<16} cpu p99 {row['extra']['cpu_time']['p99'] * 1e3:.3f} ms | parts (median ms): "
+            + ", ".join(f"{k} {v['median'] * 1e3:.3f}" for k, v in p.items())
+        )
     write_raw("control", {"figures": rows}, args.json)
     return rows
 

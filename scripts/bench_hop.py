@@ -20,6 +20,7 @@ plus the control tick, so its goal is p99 <= 1.5 x (3 hop p99 + tick p99) (bench
 
 Usage: scripts/bench_hop.py [--count N] [--warmup N] [--rate HZ] [--raw] [--json PATH]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -79,8 +80,11 @@ def measure(count: int, warmup: int, rate_hz: float, match_timeout_s: float = 30
     from cdpr_common.messages import state_to_msg
 
     budget = match_timeout_s + 2.0 * (count + warmup) / rate_hz + 10.0
-    child = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--echo", "--deadline", f"{budget:.0f}"]
-                             + (["--raw"] if raw else []), env=os.environ.copy())
+    child = subprocess.Popen(
+        [sys.executable, os.path.abspath(__file__), "--echo", "--deadline", f"{budget:.0f}"]
+        + (["--raw"] if raw else []),
+        env=os.environ.copy(),
+    )
     rclpy.init(args=[])
     node = rclpy.create_node("hop_ping")
     pub = node.create_publisher(PlatformState, PING, publisher_qos())
@@ -112,8 +116,10 @@ def measure(count: int, warmup: int, rate_hz: float, match_timeout_s: float = 30
     while time.monotonic() < end and (pub.get_subscription_count() == 0 or node.count_publishers(PONG) == 0):
         executor.spin_once(timeout_sec=0.05)
     if pub.get_subscription_count() == 0:
-        raise RuntimeError("hop: the echo process did not match within "
-                           f"{match_timeout_s:.0f} s (ROS_DOMAIN_ID {os.environ.get('ROS_DOMAIN_ID')})")
+        raise RuntimeError(
+            "hop: the echo process did not match within "
+            f"{match_timeout_s:.0f} s (ROS_DOMAIN_ID {os.environ.get('ROS_DOMAIN_ID')})"
+        )
     node.create_timer(1.0 / rate_hz, tick, clock=clock)
     end = time.monotonic() + 2.0 * (count + warmup) / rate_hz + 5.0
     import psutil
@@ -127,8 +133,10 @@ def measure(count: int, warmup: int, rate_hz: float, match_timeout_s: float = 30
                 cpu["start"] = (time.monotonic(), time.process_time(), sum(echo_proc.cpu_times()[:2]))
         if "start" in cpu:
             (w0, p0, e0), w1 = cpu["start"], time.monotonic()
-            cpu = {"ping": (time.process_time() - p0) / (w1 - w0),
-                   "echo": (sum(echo_proc.cpu_times()[:2]) - e0) / (w1 - w0)}
+            cpu = {
+                "ping": (time.process_time() - p0) / (w1 - w0),
+                "echo": (sum(echo_proc.cpu_times()[:2]) - e0) / (w1 - w0),
+            }
     finally:
         executor_name = type(executor).__name__
         node.destroy_node()
@@ -140,8 +148,13 @@ def measure(count: int, warmup: int, rate_hz: float, match_timeout_s: float = 30
             child.kill()
             child.wait()
     samples = np.asarray(rtt[warmup:], dtype=float) / NS_PER_S
-    return {"round_trip_s": samples, "sent": sent["n"], "received": len(rtt), "executor": executor_name,
-            "cpu_fraction": cpu}
+    return {
+        "round_trip_s": samples,
+        "sent": sent["n"],
+        "received": len(rtt),
+        "executor": executor_name,
+        "cpu_fraction": cpu,
+    }
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -150,8 +163,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--warmup", type=int, default=50, help="round trips dropped at the start")
     parser.add_argument("--rate", type=float, default=100.0, help="pings per second [Hz] (the plant's rate)")
     parser.add_argument("--json", default=None, help="raw output file (default bench/raw/hop.json)")
-    parser.add_argument("--raw", action="store_true",
-                        help="also measure raw (serialized-bytes) subscriptions, as with cdpr_common.cdr")
+    parser.add_argument(
+        "--raw", action="store_true", help="also measure raw (serialized-bytes) subscriptions, as with cdpr_common.cdr"
+    )
     parser.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--deadline", type=float, default=120.0, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -166,20 +180,48 @@ def main(argv: list[str] | None = None) -> list[dict]:
     raw_rows = []
     if args.raw:
         rr = measure(args.count, args.warmup, args.rate, raw=True)
-        raw_rows = [figure("hop_s", "one hop, raw subscriptions (serialized bytes; cdpr_common.cdr decode)", "s",
-                           rr["round_trip_s"] / 2.0, command=command, load=load)]
-        raw_rows += [figure("cpu_fraction", f"bare rclpy {side} process, raw subscriptions", "fraction of one core",
-                            [frac], command=command, load=load) for side, frac in rr["cpu_fraction"].items()]
+        raw_rows = [
+            figure(
+                "hop_s",
+                "one hop, raw subscriptions (serialized bytes; cdpr_common.cdr decode)",
+                "s",
+                rr["round_trip_s"] / 2.0,
+                command=command,
+                load=load,
+            )
+        ]
+        raw_rows += [
+            figure(
+                "cpu_fraction",
+                f"bare rclpy {side} process, raw subscriptions",
+                "fraction of one core",
+                [frac],
+                command=command,
+                load=load,
+            )
+            for side, frac in rr["cpu_fraction"].items()
+        ]
     rtt = r["round_trip_s"]
-    note = (f"bare rclpy, PlatformState, {r['executor']}, stack QoS (reliable, keep-last 1000), {args.rate:g} Hz, "
-            f"{r['received']}/{r['sent']} returned, first {args.warmup} dropped; ROS domain {domain}")
-    rows = [figure("hop_s", "round trip (ping -> echo process -> ping)", "s", rtt, command=command, load=load,
-                   notes=note),
-            figure("hop_s", "one hop (round trip / 2)", "s", rtt / 2.0, command=command, load=load, notes=note)]
+    note = (
+        f"bare rclpy, PlatformState, {r['executor']}, stack QoS (reliable, keep-last 1000), {args.rate:g} Hz, "
+        f"{r['received']}/{r['sent']} returned, first {args.warmup} dropped; ROS domain {domain}"
+    )
+    rows = [
+        figure("hop_s", "round trip (ping -> echo process -> ping)", "s", rtt, command=command, load=load, notes=note),
+        figure("hop_s", "one hop (round trip / 2)", "s", rtt / 2.0, command=command, load=load, notes=note),
+    ]
     for side, frac in r["cpu_fraction"].items():  # the CPU floor of a bare node at this message rate
-        rows.append(figure("cpu_fraction", f"bare rclpy {side} process ({args.rate:g} Hz PlatformState in and out)",
-                           "fraction of one core", [frac], command=command, load=load,
-                           notes="CPU s / wall s over the measured round trips (psutil / process_time)"))
+        rows.append(
+            figure(
+                "cpu_fraction",
+                f"bare rclpy {side} process ({args.rate:g} Hz PlatformState in and out)",
+                "fraction of one core",
+                [frac],
+                command=command,
+                load=load,
+                notes="CPU s / wall s over the measured round trips (psutil / process_time)",
+            )
+        )
     rows += raw_rows
     print_table(rows)
     write_raw("hop", {"figures": rows, "executor": r["executor"], "domain": domain}, args.json)

@@ -13,6 +13,7 @@
 All back-to-back (warm caches), so the absolute numbers are lower than inside a tick.
 Usage: scripts/bench_micro.py [--repeat N] [--json PATH]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -83,7 +84,9 @@ def main(argv: list[str] | None = None) -> dict:
     lever = robot.anchors @ rotation_zyx(ticks.states[len(ticks.states) // 2, 3:6]).T
 
     def rowwise(a, b):
-        return np.stack((a[1] * b[:, 2] - a[2] * b[:, 1], a[2] * b[:, 0] - a[0] * b[:, 2], a[0] * b[:, 1] - a[1] * b[:, 0]), axis=1)
+        return np.stack(
+            (a[1] * b[:, 2] - a[2] * b[:, 1], a[2] * b[:, 0] - a[0] * b[:, 2], a[0] * b[:, 1] - a[1] * b[:, 0]), axis=1
+        )
 
     assert np.allclose(rowwise(omega, lever), np.cross(omega, lever), atol=1e-15)
     out["np_cross_s"] = stats(timed(np.cross, [(omega, lever)] * 2000, args.repeat))
@@ -104,12 +107,18 @@ def main(argv: list[str] | None = None) -> dict:
     qp = load_control_config().allocator.qp
     m = robot.cable_count
     eye, zero = np.eye(m), np.zeros(m)
-    problems = [(eye, zero, lo, up, W, w) for W, w, lo, up in zip(ticks.wrench_matrices, ticks.wrenches, ticks.lower, ticks.upper)]
+    problems = [
+        (eye, zero, lo, up, W, w)
+        for W, w, lo, up in zip(ticks.wrench_matrices, ticks.wrenches, ticks.lower, ticks.upper)
+    ]
     polished = replace(qp, polish=True)  # the allocator itself runs without it (deterministic SSE build)
-    out["solve_box_qp_polish_on_s"] = stats(timed(lambda *a: solve_box_qp(*a, settings=polished), problems,
-                                                  args.repeat))
+    out["solve_box_qp_polish_on_s"] = stats(
+        timed(lambda *a: solve_box_qp(*a, settings=polished), problems, args.repeat)
+    )
     nopolish = replace(qp, polish=False)
-    out["solve_box_qp_polish_off_s"] = stats(timed(lambda *a: solve_box_qp(*a, settings=nopolish), problems, args.repeat))
+    out["solve_box_qp_polish_off_s"] = stats(
+        timed(lambda *a: solve_box_qp(*a, settings=nopolish), problems, args.repeat)
+    )
     # 5. where raw proxsuite's time goes (allocator problems): QP object, settings, init, solve
     from proxsuite import proxqp
 

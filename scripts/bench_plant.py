@@ -17,6 +17,7 @@ control ticks and the rest (measurement, detector, manager, records).
 Targets: plant step median <= 100 µs; rtf_inprocess >= 20.
 Usage: scripts/bench_plant.py [--steps N] [--runs N] [--json PATH]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -66,9 +67,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
     command = this_command([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
     rows = []
     print(f"plant step and in-process RTF; load average {load_average()}")
-    snapshots = {"wrapped (reference, t=4.70 s, cable 2 wrapped)": ("reference", 4.70, True),
-                 "not_wrapped (reference, t=2.00 s)": ("reference", 2.00, False),
-                 "no_obstacle (free, t=4.70 s)": ("free", 4.70, False)}
+    snapshots = {
+        "wrapped (reference, t=4.70 s, cable 2 wrapped)": ("reference", 4.70, True),
+        "not_wrapped (reference, t=2.00 s)": ("reference", 2.00, False),
+        "no_obstacle (free, t=4.70 s)": ("free", 4.70, False),
+    }
     for label, (scen, t, expect_wrap) in snapshots.items():
         load = load_average()
         plant, cmd = plant_at(scen, t)
@@ -76,10 +79,20 @@ def main(argv: list[str] | None = None) -> list[dict]:
         if expect_wrap and 2 not in wrapped:
             raise RuntimeError(f"{label}: cable 2 is not wrapped at t = {t} s (wrapped: {wrapped})")
         wall, cpu = time_steps(plant, cmd, args.steps)
-        rows.append(figure("plant_step_s", label, "s", wall, target="median <= 100 µs",
-                           check=("median", "<=", TARGET_STEP_MEDIAN_S), command=command, load=load,
-                           notes=f"wrapped cables at the snapshot: {wrapped or 'none'}",
-                           extra={"cpu_time": stats(cpu)}))
+        rows.append(
+            figure(
+                "plant_step_s",
+                label,
+                "s",
+                wall,
+                target="median <= 100 µs",
+                check=("median", "<=", TARGET_STEP_MEDIAN_S),
+                command=command,
+                load=load,
+                notes=f"wrapped cables at the snapshot: {wrapped or 'none'}",
+                extra={"cpu_time": stats(cpu)},
+            )
+        )
     # along a full run, and rtf
     scenario = load_scenario("reference")
     walls, builds, breakdown, along = [], [], None, None
@@ -96,26 +109,55 @@ def main(argv: list[str] | None = None) -> list[dict]:
             step_s = np.asarray(rec.step_seconds)
             wrapped = np.asarray(rec.wrapped)[: step_s.size].any(axis=1)
             along = (step_s[wrapped], step_s[~wrapped])
-            breakdown = {"wall_s": t2 - t1, "plant_steps_s": float(step_s.sum()),
-                         "control_ticks_s": float(np.sum(rec.tick_seconds)),
-                         "rest_s": float((t2 - t1) - step_s.sum() - np.sum(rec.tick_seconds))}
-    for label, x in (("along_run_wrapped (reference ClosedLoop)", along[0]),
-                     ("along_run_not_wrapped (reference ClosedLoop)", along[1])):
-        rows.append(figure("plant_step_s", label, "s", x, target="median <= 100 µs",
-                           check=("median", "<=", TARGET_STEP_MEDIAN_S), command=command, load=load,
-                           notes="steps timed by ClosedLoop.run itself (first run)"))
+            breakdown = {
+                "wall_s": t2 - t1,
+                "plant_steps_s": float(step_s.sum()),
+                "control_ticks_s": float(np.sum(rec.tick_seconds)),
+                "rest_s": float((t2 - t1) - step_s.sum() - np.sum(rec.tick_seconds)),
+            }
+    for label, x in (
+        ("along_run_wrapped (reference ClosedLoop)", along[0]),
+        ("along_run_not_wrapped (reference ClosedLoop)", along[1]),
+    ):
+        rows.append(
+            figure(
+                "plant_step_s",
+                label,
+                "s",
+                x,
+                target="median <= 100 µs",
+                check=("median", "<=", TARGET_STEP_MEDIAN_S),
+                command=command,
+                load=load,
+                notes="steps timed by ClosedLoop.run itself (first run)",
+            )
+        )
     rtf = scenario.duration / np.asarray(walls)
     b = breakdown
-    rows.append(figure("rtf_inprocess", "reference, res_iss_clf_qp", "x", rtf, target=">= 20",
-                       check=("median", ">=", TARGET_RTF), command=command, load=load,
-                       notes=(f"{args.runs} runs of ClosedLoop(reference).run(); construction "
-                              f"{np.median(builds) * 1e3:.0f} ms (not counted); first run {b['wall_s']:.3f} s = plant steps "
-                              f"{b['plant_steps_s']:.3f} s + control ticks {b['control_ticks_s']:.3f} s + rest (measure, "
-                              f"detector, tension manager, records) {b['rest_s']:.3f} s"),
-                       extra={"wall_s": stats(walls), "breakdown_first_run": breakdown}))
+    rows.append(
+        figure(
+            "rtf_inprocess",
+            "reference, res_iss_clf_qp",
+            "x",
+            rtf,
+            target=">= 20",
+            check=("median", ">=", TARGET_RTF),
+            command=command,
+            load=load,
+            notes=(
+                f"{args.runs} runs of ClosedLoop(reference).run(); construction "
+                f"{np.median(builds) * 1e3:.0f} ms (not counted); first run {b['wall_s']:.3f} s = plant steps "
+                f"{b['plant_steps_s']:.3f} s + control ticks {b['control_ticks_s']:.3f} s + rest (measure, "
+                f"detector, tension manager, records) {b['rest_s']:.3f} s"
+            ),
+            extra={"wall_s": stats(walls), "breakdown_first_run": breakdown},
+        )
+    )
     print_table(rows)
-    print(f"    in-process run breakdown: wall {b['wall_s']:.3f} s = plant steps {b['plant_steps_s']:.3f} s "
-          f"+ control ticks {b['control_ticks_s']:.3f} s + rest (measure, detector, manager, records) {b['rest_s']:.3f} s")
+    print(
+        f"    in-process run breakdown: wall {b['wall_s']:.3f} s = plant steps {b['plant_steps_s']:.3f} s "
+        f"+ control ticks {b['control_ticks_s']:.3f} s + rest (measure, detector, manager, records) {b['rest_s']:.3f} s"
+    )
     write_raw("plant", {"figures": rows}, args.json)
     return rows
 

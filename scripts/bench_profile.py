@@ -16,6 +16,7 @@ stack) and self share (time in the function itself), as shares of the profiled w
 go to bench/profiles/, the summary to bench/raw/profile.json.
 Usage: scripts/bench_profile.py [--no-stack] [--json PATH]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -87,8 +88,14 @@ def pyinstrument_profile(name: str, work) -> dict:
     inc, slf = tree_shares(root, total)
     PROFILES.mkdir(parents=True, exist_ok=True)
     (PROFILES / f"{name}.txt").write_text(profiler.output_text(unicode=True, color=False, show_all=False))
-    return {"tool": "pyinstrument", "duration_s": session.duration, "samples": session.sample_count,
-            "inclusive": inc, "self": slf, "load_average": load_average()}
+    return {
+        "tool": "pyinstrument",
+        "duration_s": session.duration,
+        "samples": session.sample_count,
+        "inclusive": inc,
+        "self": slf,
+        "load_average": load_average(),
+    }
 
 
 def in_process_profiles() -> dict:
@@ -134,8 +141,12 @@ def in_process_profiles() -> dict:
             ClosedLoop(reference).run()
 
     out = {}
-    for name, work in (("control_tick", ticks_work), ("allocator_solve_box_qp", alloc_work),
-                       ("plant_step", plant_work), ("closed_loop", loop_work)):
+    for name, work in (
+        ("control_tick", ticks_work),
+        ("allocator_solve_box_qp", alloc_work),
+        ("plant_step", plant_work),
+        ("closed_loop", loop_work),
+    ):
         out[name] = pyinstrument_profile(name, work)
         print_profile(name, out[name])
     return out
@@ -181,11 +192,17 @@ def stack_profile(mode: str, base: Path, seconds: int, delay: float, rate: int =
 
     private_domain()
     out = (base / f"profile_{mode}").resolve()
-    proc = subprocess.Popen(cdpr_run_command(mode, out), cwd=ROOT, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.STDOUT, start_new_session=True)
+    proc = subprocess.Popen(
+        cdpr_run_command(mode, out),
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     spies = []
     result = {"tool": "py-spy", "mode": mode, "seconds": seconds, "rate_hz": rate, "nodes": {}}
     try:
+
         def node_pids():
             found = {}
             for p in psutil.process_iter(["cmdline"]):
@@ -205,9 +222,31 @@ def stack_profile(mode: str, base: Path, seconds: int, delay: float, rate: int =
         for name, pid in pids.items():
             raw = out / f"pyspy_{name}.txt"
             log = open(out / f"pyspy_{name}.log", "w")  # noqa: SIM115 (py-spy writes it while it runs)
-            spies.append((name, raw, subprocess.Popen(
-                ["py-spy", "record", "--pid", str(pid), "--rate", str(rate), "--duration", str(int(seconds)), "--nonblocking",
-                 "--format", "raw", "--output", str(raw)], stdout=subprocess.DEVNULL, stderr=log)))
+            spies.append(
+                (
+                    name,
+                    raw,
+                    subprocess.Popen(
+                        [
+                            "py-spy",
+                            "record",
+                            "--pid",
+                            str(pid),
+                            "--rate",
+                            str(rate),
+                            "--duration",
+                            str(int(seconds)),
+                            "--nonblocking",
+                            "--format",
+                            "raw",
+                            "--output",
+                            str(raw),
+                        ],
+                        stdout=subprocess.DEVNULL,
+                        stderr=log,
+                    ),
+                )
+            )
         for _name, _raw, spy in spies:
             try:
                 spy.wait(timeout=seconds + 30)
@@ -231,7 +270,8 @@ def stack_profile(mode: str, base: Path, seconds: int, delay: float, rate: int =
         busy = total / (rate * seconds)
         skip = lambda k: k.endswith(":<module>") or k.endswith(":_run_module_as_main") or k.endswith(":_run_code")  # noqa: E731
         result["nodes"][name] = {
-            "samples": total, "busy_fraction_of_one_core": busy,
+            "samples": total,
+            "busy_fraction_of_one_core": busy,
             "inclusive": [(k, v / total) for k, v in inc.most_common() if not skip(k)][:TOP] if total else [],
             "self": [(k, v / total) for k, v in slf.most_common()][:TOP] if total else [],
         }
@@ -258,13 +298,17 @@ def main(argv: list[str] | None = None) -> dict:
     if not args.no_stack and shutil.which("py-spy"):
         base = Path(tempfile.mkdtemp(prefix="cdpr_bench_profile_"))
         try:
-            for mode, seconds, delay in (("lockstep", args.lockstep_seconds, 0.0),
-                                         ("realtime", args.realtime_seconds, args.realtime_delay)):
+            for mode, seconds, delay in (
+                ("lockstep", args.lockstep_seconds, 0.0),
+                ("realtime", args.realtime_seconds, args.realtime_delay),
+            ):
                 prof = stack_profile(mode, base, seconds, delay)
                 result["stack"][mode] = prof
                 for node, p in prof["nodes"].items():
-                    print(f"  {mode} {node}: busy {p['busy_fraction_of_one_core']:.2f} core; self: "
-                          + "; ".join(f"{k} {v * 100:.0f}%" for k, v in p["self"][:5]))
+                    print(
+                        f"  {mode} {node}: busy {p['busy_fraction_of_one_core']:.2f} core; self: "
+                        + "; ".join(f"{k} {v * 100:.0f}%" for k, v in p["self"][:5])
+                    )
         finally:
             shutil.rmtree(base, ignore_errors=True)
     write_raw("profile", result, args.json)

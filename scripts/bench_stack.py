@@ -33,6 +33,7 @@ stamp of the state it was computed from):
 Targets: rtf_lockstep >= 3; loop_latency_s p99 <= 2 ms; timer_jitter_s p99 <= 1 ms; RSS <= 150 MB.
 Usage: scripts/bench_stack.py [--lockstep N] [--realtime N] [--out DIR] [--json PATH]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -164,8 +165,12 @@ class NodeSampler(threading.Thread):
             frac = None
             if inside.shape[0] >= 2 and inside[-1, 0] > inside[0, 0]:
                 frac = float((inside[-1, 1] - inside[0, 1]) / (inside[-1, 0] - inside[0, 0]))
-            out[name] = {"rss_peak_bytes": int(a[:, 2].max()), "rss_median_bytes": int(np.median(a[:, 2])),
-                         "cpu_fraction": frac, "samples": int(a.shape[0])}
+            out[name] = {
+                "rss_peak_bytes": int(a[:, 2].max()),
+                "rss_median_bytes": int(np.median(a[:, 2])),
+                "cpu_fraction": frac,
+                "samples": int(a.shape[0]),
+            }
         return out
 
 
@@ -193,8 +198,13 @@ def run_stack(mode: str, out: Path, profiler=None) -> dict:
     _kill_leftovers(sampler)
     if profiler is not None:
         profiler.finish()
-    return {"wall_s": wall, "start_wall": t0, "returncode": proc.returncode, "output": output.decode(errors="replace")[-2000:],
-            "sampler": sampler}
+    return {
+        "wall_s": wall,
+        "start_wall": t0,
+        "returncode": proc.returncode,
+        "output": output.decode(errors="replace")[-2000:],
+        "sampler": sampler,
+    }
 
 
 def _kill_leftovers(sampler: NodeSampler) -> None:
@@ -221,7 +231,9 @@ def log_times(log: Path, needle: str) -> list[float]:
     return out
 
 
-_PLANT_LATENCY = re.compile(r"loop latency .* over (\d+) commands: median ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms")
+_PLANT_LATENCY = re.compile(
+    r"loop latency .* over (\d+) commands: median ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms"
+)
 
 
 def plant_loop_latency(log: Path) -> dict | None:
@@ -229,8 +241,12 @@ def plant_loop_latency(log: Path) -> dict | None:
     for line in log.read_text(errors="replace").splitlines():
         m = _PLANT_LATENCY.search(line)
         if m:
-            return {"samples": int(m.group(1)), "median": float(m.group(2)) * 1e-3, "p99": float(m.group(3)) * 1e-3,
-                    "max": float(m.group(4)) * 1e-3}
+            return {
+                "samples": int(m.group(1)),
+                "median": float(m.group(2)) * 1e-3,
+                "p99": float(m.group(3)) * 1e-3,
+                "max": float(m.group(4)) * 1e-3,
+            }
     return None
 
 
@@ -271,18 +287,30 @@ def realtime_bag(bag: Path) -> dict:
     active = (stamps[-1] - stamps[0]) / NS_PER_S if stamps.size > 1 else 0.0
     cmd_span = (max(cmds) - min(cmds)) / NS_PER_S if len(cmds) > 1 else 0.0
     return {
-        "latency": lat, "latency_all": lat_all, "transport": transport, "controller": ctl, "allocator": alloc,
-        "grid_offset": grid_offset, "period_error": period_error, "period_error_closed_loop": period_error_closed, "states": int(stamps.size), "commands": len(cmds),
+        "latency": lat,
+        "latency_all": lat_all,
+        "transport": transport,
+        "controller": ctl,
+        "allocator": alloc,
+        "grid_offset": grid_offset,
+        "period_error": period_error,
+        "period_error_closed_loop": period_error_closed,
+        "states": int(stamps.size),
+        "commands": len(cmds),
         # after the first recorded state every command must match a recorded state: > 0 means cross-talk
         "unmatched_commands": len(cmds) - len(matched) - len(early) - len(late),
         "commands_after_last_recorded_state": len(late),
         "commands_before_recorder_matched": len(early),
         "first_command_recv_wall": min(recv["/cdpr/tension_cmd"].values()) / NS_PER_S if cmds else None,
-        "active_wall_s": active, "first_state_wall": stamps[0] / NS_PER_S if stamps.size else None,
+        "active_wall_s": active,
+        "first_state_wall": stamps[0] / NS_PER_S if stamps.size else None,
         "last_state_wall": stamps[-1] / NS_PER_S if stamps.size else None,
         "command_rate_hz": (len(cmds) - 1) / cmd_span if cmd_span > 0 else None,
-        "first_bounds_after_s": ((min(recv["/cdpr/tension_bounds"]) - stamps[0]) / NS_PER_S
-                                 if recv["/cdpr/tension_bounds"] and stamps.size else None),
+        "first_bounds_after_s": (
+            (min(recv["/cdpr/tension_bounds"]) - stamps[0]) / NS_PER_S
+            if recv["/cdpr/tension_bounds"] and stamps.size
+            else None
+        ),
     }
 
 
@@ -290,7 +318,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--lockstep", type=int, default=3, help="lockstep runs")
     parser.add_argument("--realtime", type=int, default=2, help="realtime runs")
-    parser.add_argument("--out", default=None, help="directory for the run directories (default: a temporary one, removed)")
+    parser.add_argument(
+        "--out", default=None, help="directory for the run directories (default: a temporary one, removed)"
+    )
     parser.add_argument("--json", default=None, help="raw output file (default bench/raw/stack.json)")
     args = parser.parse_args(argv)
     command = this_command([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
@@ -317,22 +347,61 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 rtf_cmd.append(SCENARIO_DURATION / r["wall_s"])
                 usage = r["sampler"].usage(matched[0], done[0])
                 lock_usage.append(usage)
-                raw["lockstep"].append({"stepping_wall_s": stepping, "command_wall_s": r["wall_s"],
-                                        "startup_s": matched[0] - r["start_wall"],
-                                        "after_stepping_s": r["start_wall"] + r["wall_s"] - done[0],
-                                        "usage": usage})
-                print(f"  lockstep run {i}: stepping {stepping:.2f} s (rtf " f"{rtf_step[-1]:.2f}), whole command {r['wall_s']:.2f} s")
-            cmd_text = "cd /work/main && . scripts/env.sh && export ROS_DOMAIN_ID=<private> && " "python -m cdpr_bringup run reference --mode lockstep --out DIR --quiet"
-            rows.append(figure("rtf_lockstep", "stepping phase (plant log: peers matched -> run complete)", "x", rtf_step,
-                               target=">= 3", check=("median", ">=", TARGET_RTF_LOCKSTEP), command=cmd_text, load=load,
-                               notes=(f"{args.lockstep} runs; stepping wall "
-                                      + ", ".join(f"{r_['stepping_wall_s']:.2f}" for r_ in raw["lockstep"]) + " s; start-up "
-                                      "(command start -> peers matched) "
-                                      + ", ".join(f"{r_['startup_s']:.2f}" for r_ in raw["lockstep"]) + f" s; bench: {command}"),
-                               extra={"cpu_fraction_per_node_during_stepping": {
-                                   k: [u[k]["cpu_fraction"] for u in lock_usage if k in u] for k in lock_usage[0]}}))
-            rows.append(figure("rtf_lockstep", "whole command (start-up, stepping, shutdown, metrics)", "x", rtf_cmd,
-                               target=None, met=None, command=cmd_text, load=load, notes=f"{args.lockstep} runs"))
+                raw["lockstep"].append(
+                    {
+                        "stepping_wall_s": stepping,
+                        "command_wall_s": r["wall_s"],
+                        "startup_s": matched[0] - r["start_wall"],
+                        "after_stepping_s": r["start_wall"] + r["wall_s"] - done[0],
+                        "usage": usage,
+                    }
+                )
+                print(
+                    f"  lockstep run {i}: stepping {stepping:.2f} s (rtf "
+                    f"{rtf_step[-1]:.2f}), whole command {r['wall_s']:.2f} s"
+                )
+            cmd_text = (
+                "cd /work/main && . scripts/env.sh && export ROS_DOMAIN_ID=<private> && "
+                "python -m cdpr_bringup run reference --mode lockstep --out DIR --quiet"
+            )
+            rows.append(
+                figure(
+                    "rtf_lockstep",
+                    "stepping phase (plant log: peers matched -> run complete)",
+                    "x",
+                    rtf_step,
+                    target=">= 3",
+                    check=("median", ">=", TARGET_RTF_LOCKSTEP),
+                    command=cmd_text,
+                    load=load,
+                    notes=(
+                        f"{args.lockstep} runs; stepping wall "
+                        + ", ".join(f"{r_['stepping_wall_s']:.2f}" for r_ in raw["lockstep"])
+                        + " s; start-up "
+                        "(command start -> peers matched) "
+                        + ", ".join(f"{r_['startup_s']:.2f}" for r_ in raw["lockstep"])
+                        + f" s; bench: {command}"
+                    ),
+                    extra={
+                        "cpu_fraction_per_node_during_stepping": {
+                            k: [u[k]["cpu_fraction"] for u in lock_usage if k in u] for k in lock_usage[0]
+                        }
+                    },
+                )
+            )
+            rows.append(
+                figure(
+                    "rtf_lockstep",
+                    "whole command (start-up, stepping, shutdown, metrics)",
+                    "x",
+                    rtf_cmd,
+                    target=None,
+                    met=None,
+                    command=cmd_text,
+                    load=load,
+                    notes=f"{args.lockstep} runs",
+                )
+            )
         # ---- realtime --------------------------------------------------------------------
         if args.realtime > 0:
             load = load_average()
@@ -354,74 +423,184 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 usages.append(usage)
                 info = {k: v for k, v in b.items() if not isinstance(v, np.ndarray)}
                 ready = log_times(out / "logs" / "plant.log", "plant ready")
-                info["plant_ready_to_first_command_s"] = (b["first_command_recv_wall"] - ready[0]
-                                                          if ready and b["first_command_recv_wall"] else None)
-                info.update({"latency": stats(b["latency"]), "usage": usage, "command_wall_s": r["wall_s"],
-                             "grid_offset": stats(b["grid_offset"]),
-                             "late_over_5ms": int(np.count_nonzero(b["period_error"] > 5e-3))})
+                info["plant_ready_to_first_command_s"] = (
+                    b["first_command_recv_wall"] - ready[0] if ready and b["first_command_recv_wall"] else None
+                )
+                info.update(
+                    {
+                        "latency": stats(b["latency"]),
+                        "usage": usage,
+                        "command_wall_s": r["wall_s"],
+                        "grid_offset": stats(b["grid_offset"]),
+                        "late_over_5ms": int(np.count_nonzero(b["period_error"] > 5e-3)),
+                    }
+                )
                 info["plant_loop_latency"] = plant_loop_latency(out / "logs" / "plant.log")
                 infos.append(info)
-                print(f"  realtime run {i}: {b['commands']} commands ({b['command_rate_hz'] or 0:.1f} Hz, first "
-                      f"{info['plant_ready_to_first_command_s'] or 0:.2f} s after 'plant " f"ready'), latency median {np.median(b['latency']) * 1e3:.2f} ms, "
-                      f"unmatched {b['unmatched_commands']}")
+                print(
+                    f"  realtime run {i}: {b['commands']} commands ({b['command_rate_hz'] or 0:.1f} Hz, first "
+                    f"{info['plant_ready_to_first_command_s'] or 0:.2f} s after 'plant "
+                    f"ready'), latency median {np.median(b['latency']) * 1e3:.2f} ms, "
+                    f"unmatched {b['unmatched_commands']}"
+                )
             raw["realtime"] = infos
-            cmd_text = "cd /work/main && . scripts/env.sh && export ROS_DOMAIN_ID=<private> && " "python -m cdpr_bringup run reference --mode realtime --out DIR --quiet"
+            cmd_text = (
+                "cd /work/main && . scripts/env.sh && export ROS_DOMAIN_ID=<private> && "
+                "python -m cdpr_bringup run reference --mode realtime --out DIR --quiet"
+            )
             unmatched = sum(i["unmatched_commands"] for i in infos)
             at_plant = [i["plant_loop_latency"] for i in infos if i["plant_loop_latency"]]
             if at_plant:
-                rows.append(figure(
-                    "loop_latency_s", "at the plant: tension_cmd callback - stamp of its " "state (plant clock; p99 = largest per-run p99)", "s",
-                    summary={"n": sum(x["samples"] for x in at_plant), "min": None,
-                             "median": float(np.median([x["median"] for x in at_plant])), "mean": None, "p90": None,
-                             "p99": max(x["p99"] for x in at_plant), "max": max(x["max"] for x in at_plant)},
-                    target="p99 <= 2 ms", check=("p99", "<=", TARGET_LATENCY_P99), command=cmd_text, load=load,
-                    notes=("the plant's own measurement over every command of a run (its 'loop latency' log line and "
-                           "/diagnostics loop_latency.*), per run median / p99 / max: "
-                           + "; ".join(f"{x['median'] * 1e3:.2f} / {x['p99'] * 1e3:.2f} / {x['max'] * 1e3:.2f} ms" for x in at_plant)),
-                    extra={"per_run": at_plant}))
+                rows.append(
+                    figure(
+                        "loop_latency_s",
+                        "at the plant: tension_cmd callback - stamp of its "
+                        "state (plant clock; p99 = largest per-run p99)",
+                        "s",
+                        summary={
+                            "n": sum(x["samples"] for x in at_plant),
+                            "min": None,
+                            "median": float(np.median([x["median"] for x in at_plant])),
+                            "mean": None,
+                            "p90": None,
+                            "p99": max(x["p99"] for x in at_plant),
+                            "max": max(x["max"] for x in at_plant),
+                        },
+                        target="p99 <= 2 ms",
+                        check=("p99", "<=", TARGET_LATENCY_P99),
+                        command=cmd_text,
+                        load=load,
+                        notes=(
+                            "the plant's own measurement over every command of a run (its 'loop latency' log line and "
+                            "/diagnostics loop_latency.*), per run median / p99 / max: "
+                            + "; ".join(
+                                f"{x['median'] * 1e3:.2f} / {x['p99'] * 1e3:.2f} / {x['max'] * 1e3:.2f} ms"
+                                for x in at_plant
+                            )
+                        ),
+                        extra={"per_run": at_plant},
+                    )
+                )
             L = np.concatenate(lat)
-            rows.append(figure("loop_latency_s", "state published -> tension_cmd received (steady: from 1 s after the first command)", "s", L,
-                               target="p99 <= 2 ms", check=("p99", "<=", TARGET_LATENCY_P99),
-                               command=cmd_text, load=load,
-                               notes=(f"{args.realtime} realtime runs; per-run medians "
-                                      f"{', '.join(f'{np.median(x) * 1e3:.2f} ms' for x in lat)} (the controller ticks when a "
-                                      f"control-tick state arrives); "
-                                      f"commands not matching a recorded state after the recorder matched (cross-talk check): "
-                                      f"{unmatched}; first tension_cmd "
-                                      + ", ".join(f"{i['plant_ready_to_first_command_s']:.2f}" for i in infos
-                                                  if i['plant_ready_to_first_command_s'] is not None)
-                                      + " s after the plant's 'plant ready' log line (the plant steps with its hold "
-                                        "tensions until then)"),
-                               extra={"per_run": [stats(x) for x in lat]}))
+            rows.append(
+                figure(
+                    "loop_latency_s",
+                    "state published -> tension_cmd received (steady: from 1 s after the first command)",
+                    "s",
+                    L,
+                    target="p99 <= 2 ms",
+                    check=("p99", "<=", TARGET_LATENCY_P99),
+                    command=cmd_text,
+                    load=load,
+                    notes=(
+                        f"{args.realtime} realtime runs; per-run medians "
+                        f"{', '.join(f'{np.median(x) * 1e3:.2f} ms' for x in lat)} (the controller ticks when a "
+                        f"control-tick state arrives); "
+                        f"commands not matching a recorded state after the recorder matched (cross-talk check): "
+                        f"{unmatched}; first tension_cmd "
+                        + ", ".join(
+                            f"{i['plant_ready_to_first_command_s']:.2f}"
+                            for i in infos
+                            if i["plant_ready_to_first_command_s"] is not None
+                        )
+                        + " s after the plant's 'plant ready' log line (the plant steps with its hold "
+                        "tensions until then)"
+                    ),
+                    extra={"per_run": [stats(x) for x in lat]},
+                )
+            )
             LA = np.concatenate(lat_all)
-            rows.append(figure("loop_latency_s", "state published -> tension_cmd received (every command, incl. start-up)", "s", LA,
-                               target="p99 <= 2 ms", check=("p99", "<=", TARGET_LATENCY_P99), command=cmd_text, load=load,
-                               notes="includes the recorder's start-up backlog (receive times late by up to seconds)"))
-            for label, parts in (("stage: state transport (plant -> subscriber)", trans),
-                                 ("stage: controller (state callback + tick + publish)", ctl),
-                                 ("stage: allocator (compute + publish)", alloc)):
-                rows.append(figure("loop_latency_s", label, "s", np.concatenate(parts), command=cmd_text, load=load,
-                                   notes="stage boundaries are the recorder's callback times, which lag arrival when the "
-                                         "recorder is busy, so a stage can come out negative; the total is unaffected "
-                                         "(both ends are the plant's stamp and one receive time)"))
-            for label, parts in (("plant 100 Hz |period error|, closed loop (after the first tension_cmd)", perr_closed),
-                                 ("plant 100 Hz |period error|, every recorded state (incl. start-up)", perr)):
+            rows.append(
+                figure(
+                    "loop_latency_s",
+                    "state published -> tension_cmd received (every command, incl. start-up)",
+                    "s",
+                    LA,
+                    target="p99 <= 2 ms",
+                    check=("p99", "<=", TARGET_LATENCY_P99),
+                    command=cmd_text,
+                    load=load,
+                    notes="includes the recorder's start-up backlog (receive times late by up to seconds)",
+                )
+            )
+            for label, parts in (
+                ("stage: state transport (plant -> subscriber)", trans),
+                ("stage: controller (state callback + tick + publish)", ctl),
+                ("stage: allocator (compute + publish)", alloc),
+            ):
+                rows.append(
+                    figure(
+                        "loop_latency_s",
+                        label,
+                        "s",
+                        np.concatenate(parts),
+                        command=cmd_text,
+                        load=load,
+                        notes="stage boundaries are the recorder's callback times, which lag arrival when the "
+                        "recorder is busy, so a stage can come out negative; the total is unaffected "
+                        "(both ends are the plant's stamp and one receive time)",
+                    )
+                )
+            for label, parts in (
+                ("plant 100 Hz |period error|, closed loop (after the first tension_cmd)", perr_closed),
+                ("plant 100 Hz |period error|, every recorded state (incl. start-up)", perr),
+            ):
                 P = np.concatenate(parts)
-                rows.append(figure("timer_jitter_s", label, "s", np.abs(P), target="p99 <= 1 ms",
-                                   check=("p99", "<=", TARGET_JITTER_P99), command=cmd_text, load=load,
-                                   notes="signed period error (s): " + ", ".join(f"{k} {v:.2e}" for k, v in stats(P).items()
-                                                                                 if k != "n"),
-                                   extra={"signed": stats(P), "grid_offset_per_run": [i["grid_offset"] for i in infos]}))
-            names = [n for n in ("plant", "collision_detector", "tension_manager", "controller", "allocator", "recorder",
-                                 "orchestrator") if n in usages[0]]
+                rows.append(
+                    figure(
+                        "timer_jitter_s",
+                        label,
+                        "s",
+                        np.abs(P),
+                        target="p99 <= 1 ms",
+                        check=("p99", "<=", TARGET_JITTER_P99),
+                        command=cmd_text,
+                        load=load,
+                        notes="signed period error (s): "
+                        + ", ".join(f"{k} {v:.2e}" for k, v in stats(P).items() if k != "n"),
+                        extra={"signed": stats(P), "grid_offset_per_run": [i["grid_offset"] for i in infos]},
+                    )
+                )
+            names = [
+                n
+                for n in (
+                    "plant",
+                    "collision_detector",
+                    "tension_manager",
+                    "controller",
+                    "allocator",
+                    "recorder",
+                    "orchestrator",
+                )
+                if n in usages[0]
+            ]
             for n in names:
                 rss = [u[n]["rss_peak_bytes"] for u in usages if n in u]
                 cpu = [u[n]["cpu_fraction"] for u in usages if n in u and u[n]["cpu_fraction"] is not None]
-                rows.append(figure("rss_bytes", n, "bytes", rss, target="<= 150 MB" if n != "orchestrator" else None,
-                                   check=("max", "<=", TARGET_RSS) if n != "orchestrator" else None, command=cmd_text, load=load,
-                                   notes="peak RSS per realtime run"))
-                rows.append(figure("cpu_fraction", n, "fraction of one core", cpu, command=cmd_text, load=load,
-                                   notes="CPU s / wall s over the plant's active period, per realtime run"))
+                rows.append(
+                    figure(
+                        "rss_bytes",
+                        n,
+                        "bytes",
+                        rss,
+                        target="<= 150 MB" if n != "orchestrator" else None,
+                        check=("max", "<=", TARGET_RSS) if n != "orchestrator" else None,
+                        command=cmd_text,
+                        load=load,
+                        notes="peak RSS per realtime run",
+                    )
+                )
+                rows.append(
+                    figure(
+                        "cpu_fraction",
+                        n,
+                        "fraction of one core",
+                        cpu,
+                        command=cmd_text,
+                        load=load,
+                        notes="CPU s / wall s over the plant's active period, per realtime run",
+                    )
+                )
     finally:
         if not args.out:
             shutil.rmtree(base, ignore_errors=True)

@@ -139,7 +139,8 @@ def main(argv: list[str] | None = None) -> int:
         for r in rows:
             extra = f" angle {r['angle_deg']:.1f} deg" if "angle_deg" in r else ""
             print(
-                f"{r['time']:.2f} {r['sensors']} {r['cable']} " f"{r['sensitivity_per_mm']:.2f} {r['closest']} {r['cosine']:+.4f}{extra}"
+                f"{r['time']:.2f} {r['sensors']} {r['cable']} "
+                f"{r['sensitivity_per_mm']:.2f} {r['closest']} {r['cosine']:+.4f}{extra}"
             )
         return 0
     results = []

@@ -3,6 +3,7 @@
 A domain id is reserved with an exclusive file lock (/tmp/cdpr-ros-domain-<id>.lock), so two
 test runs on one machine never share a domain; child processes inherit the environment.
 """
+
 from __future__ import annotations
 
 import os

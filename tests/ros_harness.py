@@ -1,5 +1,6 @@
 """Helpers for process-level tests: start nodes as separate OS processes, talk to them from an
 rclpy node in the test process, and always clean up."""
+
 from __future__ import annotations
 
 import os
@@ -37,8 +38,15 @@ def processes(*commands: Sequence[str], log_dir: Path | None = None) -> Iterator
     try:
         for i, cmd in enumerate(commands):
             out = open(log_dir / f"proc{i}.log", "w") if log_dir else subprocess.DEVNULL  # noqa: SIM115 (closed with the process)
-            procs.append(subprocess.Popen(list(cmd), stdout=out, stderr=subprocess.STDOUT if log_dir else subprocess.PIPE,
-                                          start_new_session=True, env=os.environ.copy()))
+            procs.append(
+                subprocess.Popen(
+                    list(cmd),
+                    stdout=out,
+                    stderr=subprocess.STDOUT if log_dir else subprocess.PIPE,
+                    start_new_session=True,
+                    env=os.environ.copy(),
+                )
+            )
         yield procs
     finally:
         for p in procs:
@@ -69,8 +77,12 @@ def ros_peer(name: str = "test_peer") -> Iterator[tuple[Node, SingleThreadedExec
         rclpy.shutdown(context=context)
 
 
-def spin_until(executor: SingleThreadedExecutor, predicate: Callable[[], bool], timeout: float,
-               procs: Sequence[subprocess.Popen] = ()) -> bool:
+def spin_until(
+    executor: SingleThreadedExecutor,
+    predicate: Callable[[], bool],
+    timeout: float,
+    procs: Sequence[subprocess.Popen] = (),
+) -> bool:
     """Spin until predicate() or timeout [s]; fails early if a watched process died."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -79,6 +91,8 @@ def spin_until(executor: SingleThreadedExecutor, predicate: Callable[[], bool], 
         executor.spin_once(timeout_sec=0.02)
         for p in procs:
             if p.poll() is not None and p.returncode not in (0,):
-                raise RuntimeError(f"process {p.args[:3]} exited with {p.returncode}: "
-                                   f"{p.stderr.read().decode(errors='replace') if p.stderr else ''}")
+                raise RuntimeError(
+                    f"process {p.args[:3]} exited with {p.returncode}: "
+                    f"{p.stderr.read().decode(errors='replace') if p.stderr else ''}"
+                )
     return predicate()

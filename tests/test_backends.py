@@ -1,6 +1,7 @@
 """Plant backends (issue 7): SocketBackend against a real drive_emulator process over localhost
 TCP (commands through, measurements back, connection loss detected, reconnection), the gateway
 protocol's validation, and the plant node with backend:=socket in realtime."""
+
 from __future__ import annotations
 
 import os
@@ -34,8 +35,13 @@ HOLD = PlantSimulator(load_scenario("free")).hold_tensions()
 
 
 def start_emulator(port: int = 0, scenario: str = "free") -> tuple[subprocess.Popen, int]:
-    proc = subprocess.Popen([sys.executable, "-m", "cdpr_sim.drive_emulator", "--port", str(port), "--scenario", scenario],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cdpr_sim.drive_emulator", "--port", str(port), "--scenario", scenario],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     line = proc.stdout.readline()
     match = re.search(r"listening on [\d.]+:(\d+)", line)
     assert match, f"emulator did not start: {line!r} {proc.stderr.read() if proc.poll() is not None else ''}"
@@ -70,12 +76,19 @@ def test_protocol_frames_round_trip_exactly_and_malformed_frames_are_refused():
     for field in ("state", "lengths", "length_rates", "tensions"):
         assert getattr(back, field).tobytes() == getattr(meas, field).tobytes()
     tensions = HOLD + 1e-3 / 7
-    assert command_from_frame(decode_frame(encode_frame(command_frame(5, tensions))), 8)[1].tobytes() == tensions.tobytes()
+    assert (
+        command_from_frame(decode_frame(encode_frame(command_frame(5, tensions))), 8)[1].tobytes() == tensions.tobytes()
+    )
     for bad in (b"not json\n", b"[1, 2]\n", b'{"seq": 1}\n'):
         with pytest.raises(ProtocolError):
             decode_frame(bad)
     good = command_frame(1, HOLD)
-    for field, value in (("tensions", [1.0] * 7), ("tensions", [float("nan")] * 8), ("seq", -1), ("tensions", ["1"] * 8)):
+    for field, value in (
+        ("tensions", [1.0] * 7),
+        ("tensions", [float("nan")] * 8),
+        ("seq", -1),
+        ("tensions", ["1"] * 8),
+    ):
         with pytest.raises(ProtocolError, match=field):
             command_from_frame(decode_frame(encode_frame({**good, field: value})), 8)
 
@@ -84,7 +97,9 @@ def test_protocol_frames_round_trip_exactly_and_malformed_frames_are_refused():
 def test_socket_backend_commands_go_through_and_measurements_come_back():
     with emulator() as (_proc, port):
         arrivals = []
-        backend = SocketBackend(8, port=port, connect_timeout=10.0, on_measurement=lambda: arrivals.append(time.monotonic()))
+        backend = SocketBackend(
+            8, port=port, connect_timeout=10.0, on_measurement=lambda: arrivals.append(time.monotonic())
+        )
         backend.start()
         try:
             assert backend.server_info["scenario"] == "free" and backend.server_info["rate"] == pytest.approx(100.0)
@@ -101,7 +116,9 @@ def test_socket_backend_commands_go_through_and_measurements_come_back():
             meas = backend.read()
             assert meas.tensions.tobytes() == command.tobytes()  # the drives apply exactly the command
             # the drives acknowledge the last command sent (seq 1 of the session is the auth frame)
-            assert wait_for(lambda: int(backend.diagnostics()["backend.ack"]) == backend.counts["commands_sent"] + 1, 1.0)
+            assert wait_for(
+                lambda: int(backend.diagnostics()["backend.ack"]) == backend.counts["commands_sent"] + 1, 1.0
+            )
             assert meas.time > first.time and np.linalg.norm(meas.state[0:3] - first.state[0:3]) > 1e-4  # it moved
             assert backend.health() == (True, "ok")
             gaps = np.diff(arrivals[-80:])
@@ -167,14 +184,40 @@ def test_plant_node_with_the_socket_backend_publishes_state_at_100_hz_and_report
     from cdpr_msgs.msg import CableTensions, PlatformState
 
     with emulator() as (emu, port):
-        params = {"scenario": "free", "mode": "realtime", "backend": "socket", "socket.port": port, "stop_at_end": False}
-        with ros_peer("socket_backend_test") as (node, ex), processes(node_command("cdpr_sim.plant_node", params)) as procs:
+        params = {
+            "scenario": "free",
+            "mode": "realtime",
+            "backend": "socket",
+            "socket.port": port,
+            "stop_at_end": False,
+        }
+        with (
+            ros_peer("socket_backend_test") as (node, ex),
+            processes(node_command("cdpr_sim.plant_node", params)) as procs,
+        ):
             states, efforts, diags = [], [], []
-            node.create_subscription(PlatformState, "/cdpr/state", lambda m: states.append((time.monotonic(), stamp_to_ns(m.header.stamp))), subscriber_qos("realtime"))
-            node.create_subscription(JointState, "/cdpr/cable_states", lambda m: efforts.append(np.array(m.effort)), subscriber_qos("realtime"))
-            node.create_subscription(DiagnosticArray, "/diagnostics",
-                                     lambda m: diags.extend({kv.key: kv.value for kv in s.values} | {"_level": s.level, "_msg": s.message}
-                                                            for s in m.status if s.name == "/cdpr/plant"), 10)
+            node.create_subscription(
+                PlatformState,
+                "/cdpr/state",
+                lambda m: states.append((time.monotonic(), stamp_to_ns(m.header.stamp))),
+                subscriber_qos("realtime"),
+            )
+            node.create_subscription(
+                JointState,
+                "/cdpr/cable_states",
+                lambda m: efforts.append(np.array(m.effort)),
+                subscriber_qos("realtime"),
+            )
+            node.create_subscription(
+                DiagnosticArray,
+                "/diagnostics",
+                lambda m: diags.extend(
+                    {kv.key: kv.value for kv in s.values} | {"_level": s.level, "_msg": s.message}
+                    for s in m.status
+                    if s.name == "/cdpr/plant"
+                ),
+                10,
+            )
             pub = node.create_publisher(CableTensions, "/cdpr/tension_cmd", publisher_qos())
             assert spin_until(ex, lambda: len(states) > 20, 20.0, procs), "no state from the plant"
             command = HOLD + 0.25
@@ -192,17 +235,31 @@ def test_plant_node_with_the_socket_backend_publishes_state_at_100_hz_and_report
             rate = (len(window) - 1) / (window[-1][0] - window[0][0])
             # one state per drive frame (10 ms): the stamps step by the drive period; the receive rate
             # (wall clock, load-dependent) is only printed
-            assert np.median(np.diff([s[1] for s in window])) == pytest.approx(10_000_000, rel=0.1), f"state at {rate:.1f} Hz"
+            assert np.median(np.diff([s[1] for s in window])) == pytest.approx(10_000_000, rel=0.1), (
+                f"state at {rate:.1f} Hz"
+            )
             stamps = [s[1] for s in states]
             assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
             np.testing.assert_allclose(efforts[-1], command, atol=1e-12)  # the drives apply the command
-            assert spin_until(ex, lambda: any(d.get("safety.state") == "NORMAL" and d.get("backend.connected") == "True" for d in diags), 30.0)
+            assert spin_until(
+                ex,
+                lambda: any(d.get("safety.state") == "NORMAL" and d.get("backend.connected") == "True" for d in diags),
+                30.0,
+            )
             os.killpg(emu.pid, signal.SIGKILL)  # gateway lost
             killed = time.monotonic()
-            assert spin_until(ex, lambda: any("connection lost" in d["_msg"] or "no measurement" in d["_msg"] for d in diags), 30.0, procs)
+            assert spin_until(
+                ex,
+                lambda: any("connection lost" in d["_msg"] or "no measurement" in d["_msg"] for d in diags),
+                30.0,
+                procs,
+            )
             lost = next(d for d in diags if "connection lost" in d["_msg"] or "no measurement" in d["_msg"])
             assert lost["_level"] == DiagnosticStatus.ERROR and str(port) in lost["_msg"]
-            print("\ngateway loss reported on /diagnostics " f"{time.monotonic() - killed:.3f} s after kill -9; state at {rate:.1f} Hz")
+            print(
+                "\ngateway loss reported on /diagnostics "
+                f"{time.monotonic() - killed:.3f} s after kill -9; state at {rate:.1f} Hz"
+            )
             count = len(states)
             spin_until(ex, lambda: False, 0.5)
             assert len(states) - count <= 1, "state kept flowing without drives"
@@ -211,9 +268,13 @@ def test_plant_node_with_the_socket_backend_publishes_state_at_100_hz_and_report
 
 @pytest.mark.ros
 def test_socket_backend_refuses_lockstep_naming_the_parameter():
-    res = subprocess.run(node_command("cdpr_sim.plant_node", {"backend": "socket", "mode": "lockstep"}), capture_output=True, timeout=30)
+    res = subprocess.run(
+        node_command("cdpr_sim.plant_node", {"backend": "socket", "mode": "lockstep"}), capture_output=True, timeout=30
+    )
     assert res.returncode == 2 and b"backend" in res.stderr and b"lockstep" in res.stderr
-    res = subprocess.run(node_command("cdpr_sim.plant_node", {"backend": "can", "mode": "realtime"}), capture_output=True, timeout=30)
+    res = subprocess.run(
+        node_command("cdpr_sim.plant_node", {"backend": "can", "mode": "realtime"}), capture_output=True, timeout=30
+    )
     assert res.returncode == 2 and b"backend" in res.stderr
 
 

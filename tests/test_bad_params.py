@@ -4,6 +4,7 @@ message naming the field, before it publishes anything.
 Each case runs `python -m <module> --ros-args -p ...` as a subprocess (all cases of a test
 concurrently, each with a timeout).
 """
+
 from __future__ import annotations
 
 import subprocess
@@ -58,9 +59,17 @@ def files(tmp_path_factory) -> dict[str, str]:
 
 def run_cases(cases: list[tuple[str, dict, tuple[str, ...]]]) -> list[str]:
     """Start every case at once; returns failure descriptions (empty = all as expected)."""
-    procs = [(node, params, needles, subprocess.Popen(node_command(NODES[node], params), stdout=subprocess.PIPE,
-                                                     stderr=subprocess.PIPE, text=True))
-             for node, params, needles in cases]
+    procs = [
+        (
+            node,
+            params,
+            needles,
+            subprocess.Popen(
+                node_command(NODES[node], params), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+            ),
+        )
+        for node, params, needles in cases
+    ]
     failures = []
     for node, params, needles, proc in procs:
         try:
@@ -114,14 +123,25 @@ def test_node_specific_fields_are_named(files):
 
 def test_undeclared_parameter_overrides_stop_every_node_naming_the_closest_declared_one(tmp_path):
     """Issue 17: `-p tension_typo:=3.0` must not run with the default silently."""
-    cases = [(node, {"tension_typo": 3.0, **({"output": str(tmp_path / "bag")} if node == "recorder" else {})},
-              ("tension_typo", "not a parameter")) for node in NODES if node != "fault_relay"]
-    cases += [("plant", {"max_tension_rat": 100.0}, ("max_tension_rat", "did you mean 'max_tension_rate'")),
-              ("fault_relay", {**RELAY, "dorp": 1.0}, ("dorp", "did you mean 'drop'"))]
+    cases = [
+        (
+            node,
+            {"tension_typo": 3.0, **({"output": str(tmp_path / "bag")} if node == "recorder" else {})},
+            ("tension_typo", "not a parameter"),
+        )
+        for node in NODES
+        if node != "fault_relay"
+    ]
+    cases += [
+        ("plant", {"max_tension_rat": 100.0}, ("max_tension_rat", "did you mean 'max_tension_rate'")),
+        ("fault_relay", {**RELAY, "dorp": 1.0}, ("dorp", "did you mean 'drop'")),
+    ]
     failures = run_cases(cases)
     assert not failures, "\n".join(failures)
     # the same through a params file (what `cdpr run` writes)
     params = tmp_path / "plant.yaml"
     params.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"scenario": "free", "watchdog_timout": 0.5}}}))
-    res = subprocess.run([*node_command(NODES["plant"]), "--params-file", str(params)], capture_output=True, text=True, timeout=TIMEOUT)
+    res = subprocess.run(
+        [*node_command(NODES["plant"]), "--params-file", str(params)], capture_output=True, text=True, timeout=TIMEOUT
+    )
     assert res.returncode == 2 and "did you mean 'watchdog_timeout'" in res.stderr, res.stderr[-400:]

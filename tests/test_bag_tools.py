@@ -8,6 +8,7 @@
   topic, recorded timing scaled by --rate, /clock from the bag time;
 - `python -m cdpr_bringup.tools.topic_tools list/info/echo/hz` against a talker.
 """
+
 from __future__ import annotations
 
 import select
@@ -48,8 +49,9 @@ class Procs:
         self.procs: list[subprocess.Popen] = []
 
     def start(self, *args: str, cwd: Path | None = None) -> subprocess.Popen:
-        proc = subprocess.Popen([PY, *args], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True, cwd=cwd)
+        proc = subprocess.Popen(
+            [PY, *args], stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=cwd
+        )
         self.procs.append(proc)
         return proc
 
@@ -84,7 +86,10 @@ def wait_line(proc: subprocess.Popen, prefix: str, timeout: float) -> str:
                 return line.strip()
             if not line and proc.poll() is not None:
                 break
-    raise AssertionError(f"no '{prefix}' line within {timeout} s (rc={proc.poll()}): " f"{proc.stderr.read() if proc.poll() is not None else ''}")
+    raise AssertionError(
+        f"no '{prefix}' line within {timeout} s (rc={proc.poll()}): "
+        f"{proc.stderr.read() if proc.poll() is not None else ''}"
+    )
 
 
 def finish(proc: subprocess.Popen, timeout: float = 15.0) -> tuple[int, str, str]:
@@ -93,8 +98,19 @@ def finish(proc: subprocess.Popen, timeout: float = 15.0) -> tuple[int, str, str
 
 
 def recorder_args(output: Path, mode: str) -> list[str]:
-    return ["-m", "cdpr_bringup.orchestration.recorder_node", "--ros-args", "-p", f"output:={output}", "-p", f"mode:={mode}",
-            "-p", f"topics:=[state, tension_cmd, {CHATTER}]", "-p", "flush_period:=0.5"]
+    return [
+        "-m",
+        "cdpr_bringup.orchestration.recorder_node",
+        "--ros-args",
+        "-p",
+        f"output:={output}",
+        "-p",
+        f"mode:={mode}",
+        "-p",
+        f"topics:=[state, tension_cmd, {CHATTER}]",
+        "-p",
+        "flush_period:=0.5",
+    ]
 
 
 def stamp_ns(header) -> int:
@@ -118,8 +134,9 @@ def test_reader_recovers_every_flushed_message_from_a_file_cut_anywhere(tmp_path
     writer.close()
     full = writer.mcap_path.read_bytes()
     assert full.startswith(snapshot) and len(snapshot) == flushed[-1][0]  # close only appends
-    cuts = sorted({*range(0, 200), *range(0, len(full), 97), len(full) - 1,
-                   *(s + d for s, _ in flushed for d in (-1, 0, 1))})
+    cuts = sorted(
+        {*range(0, 200), *range(0, len(full), 97), len(full) - 1, *(s + d for s, _ in flushed for d in (-1, 0, 1))}
+    )
     for cut in cuts:
         if cut > len(full):
             continue
@@ -200,8 +217,9 @@ def test_recorder_sigint_writes_complete_bag_with_exact_counts_and_stamps(lockst
     assert info.complete and info.duration_ns == 199 * PERIOD_NS
     assert info.topic(STATE).frequency == pytest.approx(100.0, rel=1e-9)
     assert info.topic(TENSION).frequency == pytest.approx(50.0, rel=1e-2)
-    text = subprocess.run([PY, "-m", "cdpr_bringup.tools.bag_tools", "info", str(output)], capture_output=True,
-                          text=True, timeout=20)
+    text = subprocess.run(
+        [PY, "-m", "cdpr_bringup.tools.bag_tools", "info", str(output)], capture_output=True, text=True, timeout=20
+    )
     assert text.returncode == 0, text.stderr
     assert "Messages:          320" in text.stdout and "Complete:          yes" in text.stdout
     assert f"Topic: {STATE}" in text.stdout and "Count: 200 | Frequency: 100.00 Hz" in text.stdout
@@ -255,8 +273,12 @@ def test_play_reproduces_bytes_order_and_scaled_timing(lockstep_bag):
     bag, _ = lockstep_bag
     recorded = {t: [m for m in read_bag(bag) if m.topic == t] for t in TYPES}
     rate, clock_hz = 2.0, 50.0
-    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    qos = QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=1000,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node("play_listener", context=context)
@@ -268,15 +290,32 @@ def test_play_reproduces_bytes_order_and_scaled_timing(lockstep_bag):
 
     classes["/clock"] = Clock
     for topic, cls in classes.items():
-        node.create_subscription(cls, topic, lambda raw, t=topic: received[t].append((time.monotonic(), raw)),
-                                 qos, raw=True)
-    player = subprocess.Popen([PY, "-m", "cdpr_bringup.tools.bag_tools", "play", str(bag), "--rate", str(rate),
-                               "--clock", str(clock_hz), "--wait-for-subscribers", "60"],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        node.create_subscription(
+            cls, topic, lambda raw, t=topic: received[t].append((time.monotonic(), raw)), qos, raw=True
+        )
+    player = subprocess.Popen(
+        [
+            PY,
+            "-m",
+            "cdpr_bringup.tools.bag_tools",
+            "play",
+            str(bag),
+            "--rate",
+            str(rate),
+            "--clock",
+            str(clock_hz),
+            "--wait-for-subscribers",
+            "60",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 90
         while time.monotonic() < deadline and not (
-                player.poll() is not None and all(len(received[t]) >= len(recorded[t]) for t in TYPES)):
+            player.poll() is not None and all(len(received[t]) >= len(recorded[t]) for t in TYPES)
+        ):
             executor.spin_once(timeout_sec=0.01)
         rc, _out, err = finish(player, 10)
         assert rc == 0, err
@@ -318,8 +357,20 @@ def test_topic_list_info_echo_hz_against_a_talker(procs):
         "info": procs.start(*tool, "info", CHATTER),
         "info_v": procs.start(*tool, "info", CHATTER, "--verbose"),  # nobody else subscribes it
         "echo": procs.start(*tool, "echo", STATE, "--once", "--timeout", "10"),
-        "echo_rel": procs.start(*tool, "echo", "tension_cmd", "--count", "2", "--field", "tension", "--timeout", "10",
-                                "--ros-args", "-r", "__ns:=/cdpr"),
+        "echo_rel": procs.start(
+            *tool,
+            "echo",
+            "tension_cmd",
+            "--count",
+            "2",
+            "--field",
+            "tension",
+            "--timeout",
+            "10",
+            "--ros-args",
+            "-r",
+            "__ns:=/cdpr",
+        ),
         "hz": procs.start(*tool, "hz", STATE, "--window", "100", "--duration", "4"),
         "missing": procs.start(*tool, "echo", "/no/such/topic", "--spin-time", "0.5"),
     }
@@ -343,7 +394,10 @@ def test_topic_list_info_echo_hz_against_a_talker(procs):
     assert list(doc) == ["header", "pose", "euler_zyx", "twist"]
     assert doc["header"]["frame_id"] == "world" and doc["pose"]["orientation"]["w"] == 1.0
     k = doc["pose"]["position"]["x"]
-    assert float(k).is_integer() and doc["header"]["stamp"] == {"sec": int(k // 50), "nanosec": int(k % 50) * 20_000_000}
+    assert float(k).is_integer() and doc["header"]["stamp"] == {
+        "sec": int(k // 50),
+        "nanosec": int(k % 50) * 20_000_000,
+    }
     fields = [yaml.safe_load(part) for part in results["echo_rel"][1].split("---")[:2]]
     assert all(len(f) == 2 and f[1] == f[0] + 0.5 for f in fields)
     assert fields[1][0] == fields[0][0] + 2  # consecutive commands (every second step)

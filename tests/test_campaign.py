@@ -318,8 +318,10 @@ def test_export_and_run_sh_reproduce_the_row_metrics(local_run, tmp_path):
 
     rows = [r for r in read_results(local_run).to_pylist() if r["status"] == STATUS_OK]
     # prefer an estimated-pose sample (realistic sensing: the export must start the state estimator)
-    row = next((r for r in rows if r["collided_cable"] and r["controller"] != "pid" and r["sensing_mode"] != "ideal"),
-               next((r for r in rows if r["collided_cable"] and r["controller"] != "pid"), rows[0]))
+    row = next(
+        (r for r in rows if r["collided_cable"] and r["controller"] != "pid" and r["sensing_mode"] != "ideal"),
+        next((r for r in rows if r["collided_cable"] and r["controller"] != "pid"), rows[0]),
+    )
     res = subprocess.run(
         [
             sys.executable,
@@ -364,7 +366,9 @@ def test_export_and_run_sh_reproduce_the_row_metrics(local_run, tmp_path):
     estimator_log = tmp_path / "x" / "run" / "logs" / "state_estimator.log"
     assert estimator_log.is_file() == (row["sensing_mode"] != "ideal")
     if row["sensing_mode"] != "ideal":  # the plant published its truth and the metrics used it
-        assert metrics["message_counts"].get("/cdpr/sim/state", 0) > 0 and metrics["error_source"] == "sim/state-reference"
+        assert (
+            metrics["message_counts"].get("/cdpr/sim/state", 0) > 0 and metrics["error_source"] == "sim/state-reference"
+        )
     assert supervisor_limited(load_run(tmp_path / "x" / "run")) == row["supervisor_limited"]
     assert json.loads((tmp_path / "x" / "row.json").read_text())["sample"] == row["sample"]
 

@@ -1,4 +1,5 @@
 """cdpr_common.cdr.state_from_cdr against rclpy's own serialization of PlatformState."""
+
 from __future__ import annotations
 
 import numpy as np

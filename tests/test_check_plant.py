@@ -1,5 +1,6 @@
 """`cdpr check-plant` (issue 7): passes for contract-conformant plants, fails naming the item
 for deliberately broken ones (tests/helpers/broken_plant.py), and for the socket backend."""
+
 from __future__ import annotations
 
 import os
@@ -13,8 +14,17 @@ import numpy as np
 import pytest
 
 from cdpr_bringup.tools.check_plant import (
-    Check, checker_delays, estimate_error_check, estimate_stamp_check, fk_pose, internal_force_hold, progress_towards, rate_check,
-    skipped, stamp_check, static_holds,
+    Check,
+    checker_delays,
+    estimate_error_check,
+    estimate_stamp_check,
+    fk_pose,
+    internal_force_hold,
+    progress_towards,
+    rate_check,
+    skipped,
+    stamp_check,
+    static_holds,
 )
 from cdpr_model.cables import length_jacobian
 from cdpr_model.kinematics import straight_wrench_matrix
@@ -35,8 +45,12 @@ FAST = ["--duration", "1.5", "--reaction-trials", "4", "--settle", "0.3", *SHARE
 
 def check_plant(namespace: str, *extra: str, timeout: float = 60.0) -> tuple[int, dict[str, str], str]:
     """Run the CLI; returns (exit code, {check: verdict}, stdout)."""
-    res = subprocess.run([sys.executable, "-m", "cdpr_bringup", "check-plant", "--namespace", namespace, *extra],
-                         capture_output=True, text=True, timeout=timeout)
+    res = subprocess.run(
+        [sys.executable, "-m", "cdpr_bringup", "check-plant", "--namespace", namespace, *extra],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
     verdicts = {m.group(2): m.group(1) for m in map(LINE.match, res.stdout.splitlines()) if m}
     return res.returncode, verdicts, res.stdout + res.stderr
 
@@ -147,10 +161,26 @@ def test_sim_plant_in_realtime_passes_every_check():
         assert procs[0].poll() is None, "the plant died during the check"
     print(out)
     assert code == 0, out
-    expected = {"topics.state", "topics.cable_states", "topics.tension_cmd", "topics.sim/wrap", "topics.mode",
-                "rate.state", "rate.cable_states", "rate.sim/wrap", "stamps.state", "frame.cable_states", "cables.names",
-                "cables.sizes", "values.finite", "reaction", "rejection.wrong_size", "rejection.nan", "watchdog",
-                "watchdog.recovery"}
+    expected = {
+        "topics.state",
+        "topics.cable_states",
+        "topics.tension_cmd",
+        "topics.sim/wrap",
+        "topics.mode",
+        "rate.state",
+        "rate.cable_states",
+        "rate.sim/wrap",
+        "stamps.state",
+        "frame.cable_states",
+        "cables.names",
+        "cables.sizes",
+        "values.finite",
+        "reaction",
+        "rejection.wrong_size",
+        "rejection.nan",
+        "watchdog",
+        "watchdog.recovery",
+    }
     assert expected <= {k for k, v in verdicts.items() if v == "PASS"}, out
 
 
@@ -165,16 +195,29 @@ def test_realistic_sensing_plant_with_the_estimator_passes(sensing):
     plant = node_command("cdpr_sim.plant_node", {"mode": "realtime", "stop_at_end": False, "sensing": sensing})
     estimator = node_command("cdpr_collision.estimator_node", {"mode": "realtime", "tracker": tracker})
     with processes(plant, estimator) as procs:
-        code, verdicts, out = check_plant("/cdpr", "--duration", "2.0", *(["--tracker", "require"] if tracker else []),
-                                          *SHARED_MACHINE)
+        code, verdicts, out = check_plant(
+            "/cdpr", "--duration", "2.0", *(["--tracker", "require"] if tracker else []), *SHARED_MACHINE
+        )
         alive = [p.poll() is None for p in procs]
     print(out)
     assert all(alive), out
     assert code == 0, out
     assert "pose estimated" in out, out
-    expected = {"topics.cable_states", "topics.state", "topics.tension_cmd", "rate.cable_states", "stamps.cable_states",
-                "rate.state", "stamps.state", "estimate.stamps", "estimate.error", "cables.names", "reaction",
-                "rejection.nan", "watchdog"}
+    expected = {
+        "topics.cable_states",
+        "topics.state",
+        "topics.tension_cmd",
+        "rate.cable_states",
+        "stamps.cable_states",
+        "rate.state",
+        "stamps.state",
+        "estimate.stamps",
+        "estimate.error",
+        "cables.names",
+        "reaction",
+        "rejection.nan",
+        "watchdog",
+    }
     if tracker:
         expected |= {"topics.tracker/pose", "rate.tracker/pose", "stamps.tracker/pose", "frame.tracker/pose"}
     assert expected <= {k for k, v in verdicts.items() if v == "PASS"}, out
@@ -186,18 +229,43 @@ def test_driver_without_estimator_is_checked_on_cable_states_alone():
     its own FK, skips estimate.* and passes; demanding a tracker that is absent fails naming it."""
     plant = node_command("cdpr_sim.plant_node", {"mode": "realtime", "stop_at_end": False, "sensing": "realistic"})
     with processes(plant) as procs:
-        code, verdicts, out = check_plant("/cdpr", "--duration", "1.5", "--pose", "estimated", "--sim", "off",
-                                          "--skip", "watchdog", "rejection", *SHARED_MACHINE)
-        code_trk, verdicts_trk, out_trk = check_plant("/cdpr", "--pose", "estimated", "--tracker", "require",
-                                                      "--timeout", "3", "--duration", "0.5", "--skip", "watchdog",
-                                                      "rejection", "reaction", *SHARED_MACHINE)
+        code, verdicts, out = check_plant(
+            "/cdpr",
+            "--duration",
+            "1.5",
+            "--pose",
+            "estimated",
+            "--sim",
+            "off",
+            "--skip",
+            "watchdog",
+            "rejection",
+            *SHARED_MACHINE,
+        )
+        code_trk, verdicts_trk, out_trk = check_plant(
+            "/cdpr",
+            "--pose",
+            "estimated",
+            "--tracker",
+            "require",
+            "--timeout",
+            "3",
+            "--duration",
+            "0.5",
+            "--skip",
+            "watchdog",
+            "rejection",
+            "reaction",
+            *SHARED_MACHINE,
+        )
         alive = procs[0].poll() is None
     print(out, out_trk)
     assert alive, out
     assert code == 0, out
     assert verdicts.get("topics.state") == "SKIP" and verdicts.get("estimate.stamps") == "SKIP", out
     assert {"rate.cable_states", "stamps.cable_states", "cables.names", "reaction"} <= {
-        k for k, v in verdicts.items() if v == "PASS"}, out
+        k for k, v in verdicts.items() if v == "PASS"
+    }, out
     assert code_trk == 1 and verdicts_trk.get("topics.tracker/pose") == "FAIL", out_trk
 
 
@@ -221,8 +289,22 @@ def broken_results() -> dict[str, tuple[int, dict[str, str], str, bool]]:
         cmd = [sys.executable, BROKEN, fault, "--ros-args", "-r", f"__ns:=/broken_{fault}", "-p", "watchdog_time:=0.3"]
         with processes(cmd) as (plant,):
             checker = subprocess.run(
-                [sys.executable, "-m", "cdpr_bringup", "check-plant", "--namespace", f"/broken_{fault}", *FAST,
-                 "--watchdog-time", "0.3"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=120)
+                [
+                    sys.executable,
+                    "-m",
+                    "cdpr_bringup",
+                    "check-plant",
+                    "--namespace",
+                    f"/broken_{fault}",
+                    *FAST,
+                    "--watchdog-time",
+                    "0.3",
+                ],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+                timeout=120,
+            )
             out = checker.stdout
             verdicts = {m.group(2): m.group(1) for m in map(LINE.match, out.splitlines()) if m}
             results[fault] = (checker.returncode, verdicts, out, plant.poll() is None)
@@ -253,14 +335,21 @@ def test_socket_backend_with_drive_emulator_passes():
     command is applied from the drive's next period, so a reaction takes up to two periods
     (within the 20 ms margin used here)."""
     assert EMULATOR.exists(), f"the drive emulator the socket backend is tested with is missing: {EMULATOR}"
-    emulator = subprocess.Popen([sys.executable, "-m", "cdpr_sim.drive_emulator", "--port", "0", "--scenario", "reference"],
-                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, start_new_session=True)
+    emulator = subprocess.Popen(
+        [sys.executable, "-m", "cdpr_sim.drive_emulator", "--port", "0", "--scenario", "reference"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        start_new_session=True,
+    )
     try:
         line = emulator.stdout.readline()
         match = re.search(r"listening on [\d.]+:(\d+)", line)
         assert match, f"drive emulator: {line!r}"
-        plant = node_command("cdpr_sim.plant_node", {"mode": "realtime", "stop_at_end": False, "backend": "socket",
-                                                     "socket.port": int(match.group(1))})
+        plant = node_command(
+            "cdpr_sim.plant_node",
+            {"mode": "realtime", "stop_at_end": False, "backend": "socket", "socket.port": int(match.group(1))},
+        )
         with processes(plant) as procs:
             code, verdicts, out = check_plant("/cdpr", "--duration", "2.0", "--sim", "off", *SHARED_MACHINE)
             alive = procs[0].poll() is None and emulator.poll() is None
@@ -275,4 +364,6 @@ def test_socket_backend_with_drive_emulator_passes():
     print(out)
     assert alive, out
     assert code == 0, out
-    assert {"reaction", "rejection.nan", "watchdog", "rate.state"} <= {k for k, v in verdicts.items() if v == "PASS"}, out
+    assert {"reaction", "rejection.nan", "watchdog", "rate.state"} <= {k for k, v in verdicts.items() if v == "PASS"}, (
+        out
+    )

@@ -3,6 +3,7 @@
 Ground truth is the simulator's wrap memory (what sim/wrap publishes); the detector sees only
 measured pose/twist, cable lengths and tensions.
 """
+
 from __future__ import annotations
 
 from dataclasses import replace
@@ -98,8 +99,17 @@ def test_noise_latency_and_false_alarms_over_20_seeds():
     """Sensor noise on: latency distribution and false alarms (reported; bars on the mean)."""
     latencies, false_alarms, wrong = [], 0, 0
     for seed in range(20):
-        cfg = PlantConfig(sensors=SensorModel(length_std=1e-4, tension_std=0.2, position_std=1e-4,
-                                              angle_std=1e-4, velocity_std=1e-3, angular_velocity_std=1e-3, seed=seed))
+        cfg = PlantConfig(
+            sensors=SensorModel(
+                length_std=1e-4,
+                tension_std=0.2,
+                position_std=1e-4,
+                angle_std=1e-4,
+                velocity_std=1e-3,
+                angular_velocity_std=1e-3,
+                seed=seed,
+            )
+        )
         rec = run("reference", plant_config=cfg)
         t = rec["time"]
         onset = first_time(t, rec["wrapped"][:, 1])
@@ -109,8 +119,10 @@ def test_noise_latency_and_false_alarms_over_20_seeds():
         detected = first_time(t, alarm & (t >= onset))
         latencies.append(np.inf if detected is None else detected - onset)
     lat_ms = np.array(latencies) * 1e3
-    print(f"\nnoise, 20 seeds: latency ms min {lat_ms.min():.0f} median {np.median(lat_ms):.0f} "
-          f"max {lat_ms.max():.0f}; runs with a false alarm before onset: {false_alarms}; wrong cable: {wrong}")
+    print(
+        f"\nnoise, 20 seeds: latency ms min {lat_ms.min():.0f} median {np.median(lat_ms):.0f} "
+        f"max {lat_ms.max():.0f}; runs with a false alarm before onset: {false_alarms}; wrong cable: {wrong}"
+    )
     assert np.all(np.isfinite(lat_ms)), "every seed must detect the contact"
     assert false_alarms == 0 and wrong == 0
     assert lat_ms.max() <= 150.0

@@ -8,6 +8,7 @@ payload change is the only unexplained wrench). One closed loop with the real pl
 and a small computed-torque controller checks the same claims on integrated dynamics.
 Run with -s to see the latency / false-alarm statistics quoted in the README.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -159,18 +160,21 @@ def test_bundled_config_equals_documented_defaults():
     assert ManagerConfig.load() == ManagerConfig()
 
 
-@pytest.mark.parametrize("section, text, field", [
-    ("detector", "detector: {length_onset_threshold: -0.001}", "detector.length_onset_threshold"),
-    ("detector", "detector: {onset_samples: 2.5}", "detector.onset_samples"),
-    ("detector", "detector: {length_release_threshold: 0.002}", "detector.length_release_threshold"),
-    ("detector", "detector: {onset_treshold: 0.001}", "detector.onset_treshold"),
-    ("detector", "detector: {payload_adapt_mass: 3}", "detector.payload_adapt_mass"),
-    ("manager", "manager: {ramp_time: 0}", "manager.ramp_time"),
-    ("manager", "manager: {feasibility_margin: .nan}", "manager.feasibility_margin"),
-    ("manager", "manger: {ramp_time: 1.0}", "manger"),
-    ("manager", "manager: [1, 2]", "manager"),
-    ("manager", "manager: {ramp_time: 1.0", "invalid YAML"),
-])
+@pytest.mark.parametrize(
+    "section, text, field",
+    [
+        ("detector", "detector: {length_onset_threshold: -0.001}", "detector.length_onset_threshold"),
+        ("detector", "detector: {onset_samples: 2.5}", "detector.onset_samples"),
+        ("detector", "detector: {length_release_threshold: 0.002}", "detector.length_release_threshold"),
+        ("detector", "detector: {onset_treshold: 0.001}", "detector.onset_treshold"),
+        ("detector", "detector: {payload_adapt_mass: 3}", "detector.payload_adapt_mass"),
+        ("manager", "manager: {ramp_time: 0}", "manager.ramp_time"),
+        ("manager", "manager: {feasibility_margin: .nan}", "manager.feasibility_margin"),
+        ("manager", "manger: {ramp_time: 1.0}", "manger"),
+        ("manager", "manager: [1, 2]", "manager"),
+        ("manager", "manager: {ramp_time: 1.0", "invalid YAML"),
+    ],
+)
 def test_invalid_config_names_the_field(tmp_path, section, text, field):
     path = tmp_path / "collision.yaml"
     path.write_text(text)
@@ -202,7 +206,11 @@ def test_input_validation_leaves_state_unchanged():
     detector = CollisionDetector(ROBOT)
     _t, x, lengths, rates, tensions, _ = make_run(steps=1)[0]
     detector.update(0, x, lengths, rates, tensions)
-    for bad in (dict(state=np.full(12, np.nan)), dict(lengths=lengths[:-1]), dict(tensions=np.r_[tensions[:-1], np.inf])):
+    for bad in (
+        dict(state=np.full(12, np.nan)),
+        dict(lengths=lengths[:-1]),
+        dict(tensions=np.r_[tensions[:-1], np.inf]),
+    ):
         args = dict(state=x, lengths=lengths, length_rates=rates, tensions=tensions) | bad
         with pytest.raises(InvalidInput):
             detector.update(ns(0.01), **args)
@@ -215,11 +223,13 @@ def test_input_validation_leaves_state_unchanged():
 def wrap_like_excess(onset: float, cable: int = 1, final: float = 0.014, time_scale: float = 0.33):
     """Synthetic wrap: quadratic growth from `onset` like a real wrap (1.3 mm after 100 ms),
     saturating at `final` [m]: final (1 - exp(-((t - onset) / time_scale)^2))."""
+
     def excess(t):
         out = np.zeros(M)
         if t > onset:
             out[cable] = final * (1.0 - math.exp(-(((t - onset) / time_scale) ** 2)))
         return out
+
     return excess
 
 
@@ -260,8 +270,10 @@ def test_real_wrap_on_reference_path(reference_samples):
     outputs = detect(reference_samples)
     first = first_detection(outputs)
     latency = first.time - truth_onset
-    print(f"\nreference (noise-free, kinematic): wrap onset {truth_onset:.2f} s, detected {first.time:.2f} s, "
-          f"latency {latency * 1e3:.0f} ms")
+    print(
+        f"\nreference (noise-free, kinematic): wrap onset {truth_onset:.2f} s, detected {first.time:.2f} s, "
+        f"latency {latency * 1e3:.0f} ms"
+    )
     assert first.kind == KIND_CABLE and first.cable == 2 and 0.0 <= latency <= 0.1 + 1e-9
     contact = [o for o in outputs if o.time >= first.time]
     assert all(o.in_collision and o.kind == KIND_CABLE and o.contact_cables == (2,) for o in contact)
@@ -284,7 +296,7 @@ def test_withdraw_contact_ends_and_reports_end_time():
     geometric_end = wrapped_times[-1] + DT
     print(f"\nwithdraw: wrap {wrapped_times[0]:.2f}-{geometric_end:.2f} s, detected end {ends[0].time:.2f} s")
     assert abs(ends[0].time - geometric_end) <= 0.05
-    assert all(o.end_time == ends[0].time and o.onset_time < ends[0].time for o in outputs[outputs.index(ends[0]):])
+    assert all(o.end_time == ends[0].time and o.onset_time < ends[0].time for o in outputs[outputs.index(ends[0]) :])
 
 
 # ---- detector: platform contact and payload change -----------------------------------------------------
@@ -339,10 +351,12 @@ def test_noise_latency_distribution_and_false_alarms(reference_samples, push_sam
         false_cable += sum(o.in_collision for o in ref if o.time < truth_onset)
     ms = np.array(latencies) * 1e3
     values, counts = np.unique(np.round(ms).astype(int), return_counts=True)
-    print(f"\nnoise study (20 seeds, lengths 0.1 mm, tensions 0.2 N): latency ms min {ms.min():.0f} "
-          f"median {np.median(ms):.0f} max {ms.max():.0f}; histogram {dict(zip(values.tolist(), counts.tolist()))}; "
-          f"misidentified {misidentified}; false CABLE alarms (push + pre-contact) {false_cable}; "
-          f"alarms on free runs {false_any_free}; push runs detected as PLATFORM {push_detected}/20")
+    print(
+        f"\nnoise study (20 seeds, lengths 0.1 mm, tensions 0.2 N): latency ms min {ms.min():.0f} "
+        f"median {np.median(ms):.0f} max {ms.max():.0f}; histogram {dict(zip(values.tolist(), counts.tolist()))}; "
+        f"misidentified {misidentified}; false CABLE alarms (push + pre-contact) {false_cable}; "
+        f"alarms on free runs {false_any_free}; push runs detected as PLATFORM {push_detected}/20"
+    )
     assert ms.max() <= 100.0 + 1e-6 and misidentified == 0
     assert false_cable == 0 and false_any_free == 0 and push_detected == 20
 
@@ -356,7 +370,9 @@ def test_threshold_adapts_to_noisier_residuals_without_false_alarms():
     for seed in range(5):
         rng, detector = np.random.default_rng(seed), CollisionDetector(ROBOT, config)
         for k in range(500):
-            out = detector.update(ns(k * DT), x, lengths + rng.normal(0, sigma, M), rates, tensions + rng.normal(0, 0.2, M))
+            out = detector.update(
+                ns(k * DT), x, lengths + rng.normal(0, sigma, M), rates, tensions + rng.normal(0, 0.2, M)
+            )
             flagged += out.in_collision
         thresholds.append(out.onset_thresholds)
     expected = config.noise_factor * sigma / math.sqrt(config.onset_samples)
@@ -403,7 +419,11 @@ def test_schedule_closed_form_hold_and_restore():
         if t < t_on - 1e-9:
             s, phase = 0.0, NOMINAL
         elif t < t_off - 1e-9:
-            s = 10 * ((t - t_on) / 1.0) ** 3 - 15 * ((t - t_on) / 1.0) ** 4 + 6 * ((t - t_on) / 1.0) ** 5 if t < t_on + 1 else 1.0
+            s = (
+                10 * ((t - t_on) / 1.0) ** 3 - 15 * ((t - t_on) / 1.0) ** 4 + 6 * ((t - t_on) / 1.0) ** 5
+                if t < t_on + 1
+                else 1.0
+            )
             phase = REDUCING if t < t_on + 1.0 - 1e-9 else REDUCED
         elif t < t_off + 1.0 - 1e-9:
             s, phase = 1.0, REDUCED
@@ -453,12 +473,14 @@ def test_other_cable_while_first_holds_manages_both():
         if 3.0 - 1e-9 <= t < 4.5 - 1e-9:
             return contact(t, cable=5)
         return contact(t, on=False)
+
     out = manage(events, 7.0)
     by_t = {round(o.time, 2): o for o in out}
     o = by_t[3.5]  # cable 2 holding (until 3.5) and cable 5 reducing since 3.0
     assert o.cable == 5 and o.phase == REDUCING and o.phases[1] in (REDUCED, RESTORING)
     assert o.upper[1] == pytest.approx(ROBOT.tension_min[1]) and o.upper[4] == pytest.approx(
-        ROBOT.tension_max[4] - smoothstep(0.5) * SPAN[4])
+        ROBOT.tension_max[4] - smoothstep(0.5) * SPAN[4]
+    )
     assert by_t[4.0].upper[1] == pytest.approx(ROBOT.tension_max[1] - (1 - smoothstep(0.5)) * SPAN[1])
     for k in (1, 4):
         assert np.max(np.abs(np.diff([o.upper[k] for o in out]))) <= SPAN[k] * 1.875 * DT + 1e-9
@@ -592,8 +614,10 @@ def test_closed_loop_with_plant_simulator(closed_loops):
     log = closed_loops["reference"]
     onset = next(t for t, _, _, wrapped, _ in log if wrapped.any())
     first = next(d for _, d, _, _, _ in log if d.in_collision)
-    print(f"\nclosed loop (plant simulator): wrap onset {onset:.2f} s, detected {first.time:.2f} s "
-          f"(latency {(first.time - onset) * 1e3:.0f} ms), cable {first.cable}")
+    print(
+        f"\nclosed loop (plant simulator): wrap onset {onset:.2f} s, detected {first.time:.2f} s "
+        f"(latency {(first.time - onset) * 1e3:.0f} ms), cable {first.cable}"
+    )
     assert first.kind == KIND_CABLE and first.cable == 2 and 0 <= first.time - onset <= 0.1 + 1e-9
     assert all(d.kind in (KIND_NONE, KIND_CABLE) and d.cable in (0, 2) for _, d, _, _, _ in log)
     reduced = [b for t, _, b, _, _ in log if t >= first.time + 1.0]
@@ -608,8 +632,10 @@ def test_closed_loop_with_plant_simulator(closed_loops):
 @pytest.mark.slow  # noise statistics / closed loops: outside the fast tier
 def test_closed_loop_measurements_with_noise(closed_loops):
     """The closed loops' true measurements with seeded noise added (not fed back), 20 seeds."""
+
     def replay(name):
         return [(t, m.state, m.lengths, m.length_rates, m.tensions, w) for t, _, _, w, m in closed_loops[name]]
+
     ref, push, free = replay("reference"), replay("push"), replay("free")
     onset = next(t for t, *_, w in ref if w.any())
     latencies, wrong, false_alarms, push_platform = [], 0, 0, 0
@@ -625,9 +651,11 @@ def test_closed_loop_measurements_with_noise(closed_loops):
         false_alarms += sum(o.in_collision for o in detect(free, seed=200 + seed))
     ms = np.array(latencies)
     values, counts = np.unique(np.round(ms).astype(int), return_counts=True)
-    print(f"\nclosed-loop noise study (20 seeds): latency ms min {ms.min():.0f} median {np.median(ms):.0f} "
-          f"max {ms.max():.0f} histogram {dict(zip(values.tolist(), counts.tolist()))}; misidentified {wrong}; "
-          f"false alarms {false_alarms}; push detected as PLATFORM {push_platform}/20")
+    print(
+        f"\nclosed-loop noise study (20 seeds): latency ms min {ms.min():.0f} median {np.median(ms):.0f} "
+        f"max {ms.max():.0f} histogram {dict(zip(values.tolist(), counts.tolist()))}; misidentified {wrong}; "
+        f"false alarms {false_alarms}; push detected as PLATFORM {push_platform}/20"
+    )
     assert ms.max() <= 100.0 + 1e-6 and wrong == 0 and false_alarms == 0 and push_platform == 20
 
 

@@ -6,6 +6,7 @@ then vanishes) and checks that collision@t_k and tension_bounds@t_k arrive for e
 exactly the values of the cores run in-process on the same inputs, that malformed inputs are
 rejected and counted (and the step still published), and that bad parameters exit with code 2.
 """
+
 from __future__ import annotations
 
 import os
@@ -35,7 +36,7 @@ pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast t
 STEPS = 50
 PERIOD_NS = 10_000_000
 BAD_CABLES = {20: "nan", 45: "short"}  # step -> kind of malformed cable_states published instead
-BAD_STATE = {40}                        # steps whose state has a NaN
+BAD_STATE = {40}  # steps whose state has a NaN
 DETECTOR_PARAMS = {"onset_samples": 2, "end_samples": 2, "length_onset_threshold": 0.0008, "warmup_samples": 5}
 MANAGER_PARAMS = {"ramp_time": 0.12, "hold_time": 0.03, "feasibility_margin": 1.5}
 
@@ -64,8 +65,9 @@ def expected_outputs(all_inputs):
     decision re-stamped; manager: last valid state)."""
     detector = CollisionDetector(ROBOT, DetectorConfig.from_mapping(DETECTOR_PARAMS))
     # the node's held-interval horizon: one control period (a new ramp starts on the control grid)
-    manager = TensionBoundManager(ROBOT, ManagerConfig.from_mapping(MANAGER_PARAMS),
-                                  SCENARIO.plant_period * SCENARIO.control_decimation)
+    manager = TensionBoundManager(
+        ROBOT, ManagerConfig.from_mapping(MANAGER_PARAMS), SCENARIO.plant_period * SCENARIO.control_decimation
+    )
     detections, bounds, last_x = [], [], None
     for k, (x, lengths, rates, tensions) in enumerate(all_inputs):
         t = k * PERIOD_NS  # [ns]
@@ -85,8 +87,13 @@ def ros_args(params: dict) -> list[str]:
 
 
 def launch(module: str, params: dict) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", f"cdpr_collision.{module}", *ros_args(params)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=os.environ.copy())
+    return subprocess.Popen(
+        [sys.executable, "-m", f"cdpr_collision.{module}", *ros_args(params)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=os.environ.copy(),
+    )
 
 
 def stop(proc: subprocess.Popen) -> None:
@@ -110,8 +117,12 @@ class Plant(Node):
         self.bounds: dict[int, TensionBounds] = {}
         self.diagnostics: dict[str, dict[str, str]] = {}
         qos = subscriber_qos("lockstep")
-        self.create_subscription(CollisionEvent, "collision", lambda m: self.collisions.__setitem__(stamp_to_ns(m.header.stamp), m), qos)
-        self.create_subscription(TensionBounds, "tension_bounds", lambda m: self.bounds.__setitem__(stamp_to_ns(m.header.stamp), m), qos)
+        self.create_subscription(
+            CollisionEvent, "collision", lambda m: self.collisions.__setitem__(stamp_to_ns(m.header.stamp), m), qos
+        )
+        self.create_subscription(
+            TensionBounds, "tension_bounds", lambda m: self.bounds.__setitem__(stamp_to_ns(m.header.stamp), m), qos
+        )
         self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, 50)
 
     def on_diagnostics(self, msg: DiagnosticArray) -> None:
@@ -123,7 +134,11 @@ def cable_msg(stamp_ns: int, lengths, rates, tensions) -> JointState:
     msg = JointState()
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.name = [f"cable_{i + 1}" for i in range(len(lengths))]
-    msg.position, msg.velocity, msg.effort = list(map(float, lengths)), list(map(float, rates)), list(map(float, tensions))
+    msg.position, msg.velocity, msg.effort = (
+        list(map(float, lengths)),
+        list(map(float, rates)),
+        list(map(float, tensions)),
+    )
     return msg
 
 
@@ -150,10 +165,16 @@ def plant():
 
 def test_lockstep_outputs_match_the_cores(plant):
     node, procs = plant
-    ready = spin_until(node, lambda: node.pub_state.get_subscription_count() >= 2
-                       and node.pub_cables.get_subscription_count() >= 1
-                       and node.count_publishers("/cdpr/collision") >= 1
-                       and node.count_publishers("/cdpr/tension_bounds") >= 1, 20.0)
+    ready = spin_until(
+        node,
+        lambda: (
+            node.pub_state.get_subscription_count() >= 2
+            and node.pub_cables.get_subscription_count() >= 1
+            and node.count_publishers("/cdpr/collision") >= 1
+            and node.count_publishers("/cdpr/tension_bounds") >= 1
+        ),
+        20.0,
+    )
     if not ready:
         for proc in procs:
             stop(proc)
@@ -174,7 +195,9 @@ def test_lockstep_outputs_match_the_cores(plant):
         rclpy.spin_once(node, timeout_sec=0.0)
     stamps = [k * PERIOD_NS for k in range(STEPS)]
     assert spin_until(node, lambda: all(s in node.collisions and s in node.bounds for s in stamps), 20.0), (
-        f"missing collision {sorted(set(stamps) - set(node.collisions))[:5]}, " f"bounds {sorted(set(stamps) - set(node.bounds))[:5]}")
+        f"missing collision {sorted(set(stamps) - set(node.collisions))[:5]}, "
+        f"bounds {sorted(set(stamps) - set(node.bounds))[:5]}"
+    )
     detections, bounds = expected_outputs(all_inputs)
     for stamp, d, b in zip(stamps, detections, bounds):
         c, tb = node.collisions[stamp], node.bounds[stamp]
@@ -193,12 +216,18 @@ def test_lockstep_outputs_match_the_cores(plant):
     phases = [b.phase for b in bounds]
     assert {0, 1, 2, 3} <= set(phases) and phases[-1] == 0
     assert min(b.upper[1] for b in bounds) < ROBOT.tension_max[1] - 50.0
+
     # malformed inputs rejected and counted by both nodes (diagnostics at 1 Hz)
     def counted():
         det = node.diagnostics.get("/cdpr/collision_detector", {})
         man = node.diagnostics.get("/cdpr/tension_manager", {})
-        return (det.get("rejected.cable_states") == "2" and det.get("rejected.state") == "1"
-                and man.get("rejected.state") == "1" and man.get("count.steps") == str(STEPS))
+        return (
+            det.get("rejected.cable_states") == "2"
+            and det.get("rejected.state") == "1"
+            and man.get("rejected.state") == "1"
+            and man.get("count.steps") == str(STEPS)
+        )
+
     assert spin_until(node, counted, 5.0), node.diagnostics
     assert node.diagnostics["/cdpr/collision_detector"]["count.held"] == "3"
 

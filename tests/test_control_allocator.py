@@ -1,5 +1,6 @@
 """Tension distribution (1): exactness, bounds, KKT optimality (independent numpy and scipy
 checks), infeasible wrenches and solver failures."""
+
 from __future__ import annotations
 
 from dataclasses import replace
@@ -41,7 +42,7 @@ def kkt_certificate(W, w, tau, lower, upper, tol=1e-7):
     mult, *_ = np.linalg.lstsq(a, -tau, rcond=None)
     residual = float(np.linalg.norm(a @ mult + tau))
     n_l = int(at_lower.sum())
-    return residual, mult[6:6 + n_l], mult[6 + n_l:]
+    return residual, mult[6 : 6 + n_l], mult[6 + n_l :]
 
 
 def feasible_cases(count: int, seed: int = 0):
@@ -74,10 +75,15 @@ def test_feasible_wrench_is_reproduced_with_minimum_norm_and_kkt_holds():
         active += mu_l.size + mu_u.size
         # independent solver: SLSQP on the same problem, its optimum cannot be lower
         scale = 1e-3  # objective in kN^2 keeps SLSQP's line search well scaled
-        ref = minimize(lambda t, s=scale: s * (t @ t), np.clip(np.linalg.pinv(W) @ w, lower, upper),
-                       jac=lambda t, s=scale: 2 * s * t,
-                       constraints=[{"type": "eq", "fun": lambda t, W=W, w=w: W @ t - w, "jac": lambda t, W=W: W}],
-                       bounds=list(zip(lower, upper)), method="SLSQP", options={"ftol": 1e-12, "maxiter": 500})
+        ref = minimize(
+            lambda t, s=scale: s * (t @ t),
+            np.clip(np.linalg.pinv(W) @ w, lower, upper),
+            jac=lambda t, s=scale: 2 * s * t,
+            constraints=[{"type": "eq", "fun": lambda t, W=W, w=w: W @ t - w, "jac": lambda t, W=W: W}],
+            bounds=list(zip(lower, upper)),
+            method="SLSQP",
+            options={"ftol": 1e-12, "maxiter": 500},
+        )
         assert ref.success, ref.message
         assert np.linalg.norm(W @ ref.x - w) < 1e-6
         assert tau @ tau <= ref.x @ ref.x + 1e-6 * (1.0 + ref.x @ ref.x)
@@ -105,11 +111,14 @@ def test_gravity_hold_on_the_path_is_feasible():
         assert res.feasible and np.all(res.tensions >= ROBOT.tension_min)
 
 
-@pytest.mark.parametrize("wrench", [
-    np.array([0.0, 0.0, 2000.0, 0.0, 0.0, 0.0]),  # far above what 8 x 100 N can lift
-    np.array([0.0, 0.0, -50.0, 0.0, 0.0, 0.0]),  # pushing down: cables cannot push
-    np.array([300.0, -200.0, 98.1, 20.0, 0.0, -15.0]),
-])
+@pytest.mark.parametrize(
+    "wrench",
+    [
+        np.array([0.0, 0.0, 2000.0, 0.0, 0.0, 0.0]),  # far above what 8 x 100 N can lift
+        np.array([0.0, 0.0, -50.0, 0.0, 0.0, 0.0]),  # pushing down: cables cannot push
+        np.array([300.0, -200.0, 98.1, 20.0, 0.0, -15.0]),
+    ],
+)
 def test_infeasible_wrench_is_flagged_and_stays_within_bounds(wrench):
     x = np.zeros(12)
     x[:3] = [1.784, 2.230, 0.869]
@@ -128,8 +137,11 @@ def test_infeasible_wrench_is_flagged_and_stays_within_bounds(wrench):
 
 def test_solver_failure_still_returns_finite_tensions_within_bounds(monkeypatch):
     real = distribution_module.solve_box_qp
-    monkeypatch.setattr(distribution_module, "solve_box_qp",
-                        lambda *a, **k: replace(real(*a, **k), status=STATUS_MAX_ITER, x=np.full(a[1].shape[0], np.nan)))
+    monkeypatch.setattr(
+        distribution_module,
+        "solve_box_qp",
+        lambda *a, **k: replace(real(*a, **k), status=STATUS_MAX_ITER, x=np.full(a[1].shape[0], np.nan)),
+    )
     _x, W, w, lower, upper = next(feasible_cases(1, seed=5))
     res = TensionAllocator().allocate(W, w, lower, upper)
     assert res.status == ALLOCATION_CLIPPED and np.all(np.isfinite(res.tensions))

@@ -1,5 +1,6 @@
 """cdpr_control core: CARE (15), RES-CLF terms, reference trajectory, CLF-QP (17)/(18) steps,
 PID inverse dynamics and the control configuration (no ROS)."""
+
 from __future__ import annotations
 
 import math
@@ -74,6 +75,7 @@ def test_lyapunov_terms_match_finite_differences_along_the_linear_chain():
             assert terms.value == pytest.approx(float(eta @ p_eps @ eta), rel=1e-9)
             h = 1e-6  # central difference of V(eta(t)) with eta(t) = eta + t (F eta + G mu)
             drift = f @ eta + g @ mu
+
             def v(s: float, eta: np.ndarray = eta, drift: np.ndarray = drift, p_eps: np.ndarray = p_eps) -> float:
                 return float((eta + s * drift) @ p_eps @ (eta + s * drift))
 
@@ -151,8 +153,14 @@ def output_acceleration(state: np.ndarray, tensions: np.ndarray) -> np.ndarray:
 def constraint_lhs(state, tensions, reference, epsilon, epsilon_bar):
     """L_FV + L_GV b + (c3/eps) V + (1/eps_bar)||L_GV||^2 from scratch (closed-form P)."""
     y_d, yd_dot, yd_ddot = reference
-    eta = np.concatenate((state[0:3] - y_d[:3], state[3:6] - y_d[3:], state[6:9] - yd_dot[:3],
-                          omega_to_euler_rate(state[3:6]) @ state[9:12] - yd_dot[3:]))
+    eta = np.concatenate(
+        (
+            state[0:3] - y_d[:3],
+            state[3:6] - y_d[3:],
+            state[6:9] - yd_dot[:3],
+            omega_to_euler_rate(state[3:6]) @ state[9:12] - yd_dot[3:],
+        )
+    )
     i_eps = np.diag(np.concatenate((np.full(6, 1.0 / epsilon), np.ones(6))))
     p = closed_form_p()
     p_eps = i_eps @ p @ i_eps
@@ -240,6 +248,7 @@ def test_qp_failure_falls_back_inside_the_bounds_and_is_flagged(monkeypatch):
     out = controller_step(controller, ROBOT, traj, 1.0, x, lower, upper).output
     assert calls == [True, False] and out.fallback == "nominal_least_squares" and out.qp_status == QP_MAX_ITER
     assert np.all(out.tensions_proposal >= lower) and np.all(out.tensions_proposal <= upper)
+
     # non-finite solution counts as a failure too
     def non_finite(*args, **kwargs):
         result = real(*args, **kwargs)
@@ -272,13 +281,19 @@ def test_pid_wrench_inverts_the_output_dynamics():
         h = 1e-7
         e_dot_m = (euler_rate_to_omega(theta + h * theta_dot) - euler_rate_to_omega(theta - h * theta_dot)) / (2 * h)
         omega_dot = euler_rate_to_omega(theta) @ a[3:] + e_dot_m @ theta_dot
-        expected = np.concatenate((ROBOT.mass * (a[:3] + [0, 0, ROBOT.gravity]), i_w @ omega_dot + np.cross(omega, i_w @ omega)))
+        expected = np.concatenate(
+            (ROBOT.mass * (a[:3] + [0, 0, ROBOT.gravity]), i_w @ omega_dot + np.cross(omega, i_w @ omega))
+        )
         np.testing.assert_allclose(out.wrench, expected, rtol=1e-6, atol=1e-6)
         # and the rigid-body dynamics with that wrench give back the commanded output acceleration
-        theta_dd = omega_to_euler_rate(theta) @ (platform_acceleration(ROBOT, rotation_zyx(theta), omega, out.wrench)[3:]) \
+        theta_dd = (
+            omega_to_euler_rate(theta) @ (platform_acceleration(ROBOT, rotation_zyx(theta), omega, out.wrench)[3:])
             + omega_to_euler_rate_derivative(theta, theta_dot) @ omega
+        )
         np.testing.assert_allclose(theta_dd, a[3:], atol=1e-9)
-        np.testing.assert_allclose(inverse_output_dynamics(ROBOT, x, a, np.r_[0, 0, -ROBOT.gravity, 0, 0, 0])[:3], expected[:3])
+        np.testing.assert_allclose(
+            inverse_output_dynamics(ROBOT, x, a, np.r_[0, 0, -ROBOT.gravity, 0, 0, 0])[:3], expected[:3]
+        )
 
 
 def test_pid_integral_is_advanced_by_the_tick_period_and_clamped():
@@ -303,14 +318,17 @@ def bundled_dict() -> dict:
     return yaml.safe_load(controllers.bundled_control_config().read_text())
 
 
-@pytest.mark.parametrize("path, value, field", [
-    (("res_iss_clf_qp", "epsilon"), 1.5, "res_iss_clf_qp.epsilon"),
-    (("res_iss_clf_qp", "epsilon_bar"), -1.0, "res_iss_clf_qp.epsilon_bar"),
-    (("clf_qp", "slack_weight"), "1.0e6", "clf_qp.slack_weight"),  # YAML 1.1 reads 1.0e6 as a string
-    (("pid", "kp"), [1, 2, 3], "pid.kp"),
-    (("qp", "max_iter"), 0, "qp.max_iter"),
-    (("allocator", "wrench_tolerance"), float("nan"), "allocator.wrench_tolerance"),
-])
+@pytest.mark.parametrize(
+    "path, value, field",
+    [
+        (("res_iss_clf_qp", "epsilon"), 1.5, "res_iss_clf_qp.epsilon"),
+        (("res_iss_clf_qp", "epsilon_bar"), -1.0, "res_iss_clf_qp.epsilon_bar"),
+        (("clf_qp", "slack_weight"), "1.0e6", "clf_qp.slack_weight"),  # YAML 1.1 reads 1.0e6 as a string
+        (("pid", "kp"), [1, 2, 3], "pid.kp"),
+        (("qp", "max_iter"), 0, "qp.max_iter"),
+        (("allocator", "wrench_tolerance"), float("nan"), "allocator.wrench_tolerance"),
+    ],
+)
 def test_invalid_config_names_the_field(path, value, field):
     data = bundled_dict()
     data[path[0]][path[1]] = value
@@ -336,7 +354,16 @@ def test_bundled_config_values():
 def test_status_constants_match_the_message():
     from cdpr_msgs.msg import ControllerStatus
 
-    assert (controllers.QP_SOLVED, controllers.QP_MAX_ITER, controllers.QP_INFEASIBLE, controllers.QP_NOT_RUN,
-            controllers.QP_STALE_INPUT) == (ControllerStatus.QP_SOLVED, ControllerStatus.QP_MAX_ITER,
-                                            ControllerStatus.QP_INFEASIBLE, ControllerStatus.QP_NOT_RUN,
-                                            ControllerStatus.QP_STALE_INPUT)
+    assert (
+        controllers.QP_SOLVED,
+        controllers.QP_MAX_ITER,
+        controllers.QP_INFEASIBLE,
+        controllers.QP_NOT_RUN,
+        controllers.QP_STALE_INPUT,
+    ) == (
+        ControllerStatus.QP_SOLVED,
+        ControllerStatus.QP_MAX_ITER,
+        ControllerStatus.QP_INFEASIBLE,
+        ControllerStatus.QP_NOT_RUN,
+        ControllerStatus.QP_STALE_INPUT,
+    )

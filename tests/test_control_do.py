@@ -1,6 +1,7 @@
 """res_iss_clf_qp_do design (cdpr_control.variants): the per-axis CLF rows against the single RES-ISS
 row they sum to, the row inequalities in a closed-loop run, and the observer's velocity-noise gain
 against a Monte-Carlo estimate and the noise-matched bandwidth rule behind control.yaml's value."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -27,8 +28,9 @@ def test_axis_rows_sum_to_the_single_row():
         eta = rng.normal(scale=0.05, size=12)
         value, lf, lg, decay = controller.axis_terms(eta)
         v_single, lf_single, lg_single, decay_single = controller.constraint_terms(eta)
-        np.testing.assert_allclose([value.sum(), lf.sum(), decay.sum()], [v_single, lf_single, decay_single],
-                                   rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(
+            [value.sum(), lf.sum(), decay.sum()], [v_single, lf_single, decay_single], rtol=1e-12, atol=1e-14
+        )
         np.testing.assert_allclose(lg, lg_single, rtol=1e-12, atol=1e-14)
         assert np.all(value >= 0)
 
@@ -38,8 +40,9 @@ def test_axis_rows_hold_in_a_closed_loop_run():
     QP solved; the per-axis rows are what the controller used (V = sum of the axis values)."""
     loop = ClosedLoop(REFERENCE, "res_iss_clf_qp_do", True)
     rec = loop.run(round(6.0 / REFERENCE.plant_period)).arrays()
-    assert np.all(rec["lyapunov_rate"] <= rec["lyapunov_bound"] + rec["slack"] + 1e-6), \
-        np.max(rec["lyapunov_rate"] - rec["lyapunov_bound"] - rec["slack"])
+    assert np.all(rec["lyapunov_rate"] <= rec["lyapunov_bound"] + rec["slack"] + 1e-6), np.max(
+        rec["lyapunov_rate"] - rec["lyapunov_bound"] - rec["slack"]
+    )
     assert np.all(rec["qp_status"] == QP_SOLVED)
     values = np.array([loop.controller.axis_terms(eta)[0].sum() for eta in rec["error"]])
     np.testing.assert_allclose(rec["lyapunov"], values, rtol=1e-9, atol=1e-15)

@@ -5,6 +5,7 @@ Analytic gains come from P, c3, eps, eps_bar (min-norm solution with the CLF row
 gains; the numerical ones are central finite differences of the controller's tick (QP through
 proxsuite + allocator) at rest on the reference start pose.
 """
+
 from __future__ import annotations
 
 import math
@@ -34,9 +35,9 @@ def test_res_iss_gains_closed_form_per_axis():
     p12 = math.sqrt(q)
     p22 = math.sqrt(q + 2 * p12)
     p11 = p12 * p22
-    lam_max = 0.5 * (p11 + p22 + math.sqrt((p11 - p22) ** 2 + 4 * p12 ** 2))
+    lam_max = 0.5 * (p11 + p22 + math.sqrt((p11 - p22) ** 2 + 4 * p12**2))
     c3 = q / lam_max
-    k = c3 * p11 / (2 * p12 * eps ** 2) + 2 * p12 / (eps * eps_bar)
+    k = c3 * p11 / (2 * p12 * eps**2) + 2 * p12 / (eps * eps_bar)
     d = p12 / (eps * p22) + c3 / (2 * eps) + 2 * p22 / eps_bar
     gains = clf_effective_gains(ResClf(eps, q, 1.0), eps_bar)
     np.testing.assert_allclose(gains.stiffness, k, rtol=1e-10)
@@ -48,8 +49,9 @@ def test_res_iss_gains_closed_form_per_axis():
 def test_analytic_gains_match_numerical_linearisation(name):
     controller = make_controller(name, ROBOT, CONFIG)
     analytic = analytic_gains(controller, CONFIG)
-    numerical = numerical_gains(controller, TensionAllocator(CONFIG.allocator), ROBOT,
-                                Trajectory.from_scenario(SCENARIO))
+    numerical = numerical_gains(
+        controller, TensionAllocator(CONFIG.allocator), ROBOT, Trajectory.from_scenario(SCENARIO)
+    )
     assert np.all(relative_difference(analytic.stiffness, numerical.stiffness) < 0.01), (analytic, numerical)
     assert np.all(relative_difference(analytic.damping, numerical.damping) < 0.01), (analytic, numerical)
     if name.startswith("pid") or name == "res_iss_clf_qp_do":
@@ -98,7 +100,7 @@ def test_observer_ramp_disturbance_closed_form():
     tick's mean disturbance one tick late, so it lags the continuous one by at most rho T."""
     rho = np.array([1.0, -2.0, 0.5, 0.1, 3.0, -1.0])
     bw, dt, n = 20.0, 0.02, 150
-    est = _observe(bw, dt, lambda t0, t1: rho * 0.5 * (t1 ** 2 - t0 ** 2), n)
+    est = _observe(bw, dt, lambda t0, t1: rho * 0.5 * (t1**2 - t0**2), n)
     t = np.arange(n + 1) * dt
     closed = rho[None, :] * (t - (1 - np.exp(-bw * t)) / bw)[:, None]
     assert np.all(np.abs(est - closed) <= np.abs(rho) * dt + 1e-12)
@@ -115,12 +117,20 @@ def test_cdpr_gains_cli_prints_the_table():
     import subprocess
     import sys
 
-    res = subprocess.run([sys.executable, "-m", "cdpr_bringup", "gains", "--controller", "pid_matched"],
-                         capture_output=True, text=True, timeout=300)
+    res = subprocess.run(
+        [sys.executable, "-m", "cdpr_bringup", "gains", "--controller", "pid_matched"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert res.returncode == 0, res.stderr
     x_row = next(line for line in res.stdout.splitlines() if line.strip().startswith("x "))
     k, d = (float(v) for v in x_row.split()[1:3])
     assert abs(k - 21.43) < 0.01 and abs(d - 9.468) < 0.001, res.stdout
-    bad = subprocess.run([sys.executable, "-m", "cdpr_bringup", "gains", "--controller", "nope"],
-                         capture_output=True, text=True, timeout=300)
+    bad = subprocess.run(
+        [sys.executable, "-m", "cdpr_bringup", "gains", "--controller", "nope"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert bad.returncode == 2 and "invalid choice" in bad.stderr

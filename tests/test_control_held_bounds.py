@@ -2,6 +2,7 @@
 form, and applied tensions never above the bound of any plant step in managed in-process runs of
 every controller; matched PID vs paper PID on `free`; the disturbance-observer goals on `reference`.
 """
+
 from __future__ import annotations
 
 from dataclasses import replace
@@ -39,7 +40,9 @@ def test_held_bound_closed_form():
     t_d, t_g, t_e, j = 0.13, 0.14, 1.5, 2
     stamps = np.arange(0, 301) * seconds_to_ns(DT)
     times = stamps / NS_PER_S
-    outs = [manager.update(int(k), _contact(int(k), t_d - 1e-9 <= t < t_e - 1e-9), state) for k, t in zip(stamps, times)]
+    outs = [
+        manager.update(int(k), _contact(int(k), t_d - 1e-9 <= t < t_e - 1e-9), state) for k, t in zip(stamps, times)
+    ]
     upper = np.array([o.upper for o in outs])
     held = np.array([o.upper_held for o in outs])
     span = ROBOT.tension_max[j] - ROBOT.tension_min[j]
@@ -57,7 +60,7 @@ def test_held_bound_closed_form():
     # the defining property: the bound of each tick is below every plant-step bound it is held through
     ticks = np.flatnonzero(np.isclose(np.mod(times + 1e-9, HOLD), 0.0, atol=1e-6))
     for k in ticks[:-1]:
-        assert np.all(held[k] <= upper[k:k + 3].min(axis=0) + 1e-12)
+        assert np.all(held[k] <= upper[k : k + 3].min(axis=0) + 1e-12)
 
 
 @cache
@@ -66,9 +69,19 @@ def _reference_run(name: str, bandwidth: float | None = None, noise: float = 0.0
     the pose and 1 mm/s / 1 mrad/s on the twist (seeded)."""
     from cdpr_sim.simulator import PlantConfig, SensorModel
 
-    plant = PlantConfig(sensors=SensorModel(position_std=1e-4 * noise, angle_std=1e-4 * noise,
-                                            velocity_std=1e-3 * noise, angular_velocity_std=1e-3 * noise,
-                                            seed=7)) if noise else PlantConfig()
+    plant = (
+        PlantConfig(
+            sensors=SensorModel(
+                position_std=1e-4 * noise,
+                angle_std=1e-4 * noise,
+                velocity_std=1e-3 * noise,
+                angular_velocity_std=1e-3 * noise,
+                seed=7,
+            )
+        )
+        if noise
+        else PlantConfig()
+    )
     return closed_loop_metrics(REFERENCE, ControllerSpec(name, observer_bandwidth=bandwidth), True, plant)
 
 
@@ -80,8 +93,10 @@ def test_no_applied_excess_managed(name):
 
 def test_matched_pid_tracks_like_res_iss_on_free():
     free = load_scenario("free")
-    rms = {n: closed_loop_metrics(free, ControllerSpec(n))["rms_position_error_mm"]
-           for n in ("res_iss_clf_qp", "pid_matched", "pid")}
+    rms = {
+        n: closed_loop_metrics(free, ControllerSpec(n))["rms_position_error_mm"]
+        for n in ("res_iss_clf_qp", "pid_matched", "pid")
+    }
     ratio_matched = rms["pid_matched"] / rms["res_iss_clf_qp"]
     ratio_paper = rms["pid"] / rms["res_iss_clf_qp"]
     assert 1 / 1.5 <= ratio_matched <= 1.5, rms
@@ -89,11 +104,13 @@ def test_matched_pid_tracks_like_res_iss_on_free():
 
 
 def _goals(do: dict, base: dict) -> dict[str, bool]:
-    return {"max_position_error <= 3 mm": do["max_position_error_mm"] <= 3.0,
-            "max_orientation_error <= 3 deg": do["max_orientation_error_deg"] <= 3.0,
-            "peak arm force <= RES-ISS-CLF-QP's": do["peak_obstacle_force_n"] <= base["peak_obstacle_force_n"],
-            "RMS tension rate <= 1.2 x RES-ISS-CLF-QP's": do["rms_tension_rate_n_per_s"]
-            <= 1.2 * base["rms_tension_rate_n_per_s"]}
+    return {
+        "max_position_error <= 3 mm": do["max_position_error_mm"] <= 3.0,
+        "max_orientation_error <= 3 deg": do["max_orientation_error_deg"] <= 3.0,
+        "peak arm force <= RES-ISS-CLF-QP's": do["peak_obstacle_force_n"] <= base["peak_obstacle_force_n"],
+        "RMS tension rate <= 1.2 x RES-ISS-CLF-QP's": do["rms_tension_rate_n_per_s"]
+        <= 1.2 * base["rms_tension_rate_n_per_s"],
+    }
 
 
 @pytest.mark.parametrize("noise", [0.0, 0.1])
@@ -116,9 +133,12 @@ def test_observer_controller_better_with_full_noise():
     assert do["applied_max_excess_n"] == 0.0
 
 
-@pytest.mark.xfail(strict=True, reason="goal not met: RMS tension rate 10.23 N/s vs 8.45 N/s of RES-ISS-CLF-QP "
-                   "(1.211 x > 1.2 x) at full sensor noise: the velocity noise enters d_hat with RMS gain 9.47 1/s at the "
-                   "noise-matched bandwidth L = 9.96 rad/s (1.46 x at L = 20); see docs/notes/control_do.md")
+@pytest.mark.xfail(
+    strict=True,
+    reason="goal not met: RMS tension rate 10.23 N/s vs 8.45 N/s of RES-ISS-CLF-QP "
+    "(1.211 x > 1.2 x) at full sensor noise: the velocity noise enters d_hat with RMS gain 9.47 1/s at the "
+    "noise-matched bandwidth L = 9.96 rad/s (1.46 x at L = 20); see docs/notes/control_do.md",
+)
 def test_observer_controller_tension_rate_full_noise():
     do, base = _reference_run("res_iss_clf_qp_do", noise=1.0), _reference_run("res_iss_clf_qp", noise=1.0)
     assert _goals(do, base)["RMS tension rate <= 1.2 x RES-ISS-CLF-QP's"], (do, base)
@@ -132,11 +152,14 @@ def test_observer_controller_position_goal_met():
         assert _goals(do, base)["max_position_error <= 3 mm"], (noise, do, base)
 
 
-@pytest.mark.xfail(strict=True, reason="goal not met: peak arm force 4.87 N vs 4.34 N of RES-ISS-CLF-QP: at the peak "
-                   "(5.34 s, both controllers) the hit cable carries the same ~17 N (min-norm distribution until the "
-                   "managed bound crosses it); the force per newton is larger because the platform is held 1.4 mm "
-                   "instead of 7.9 mm from the reference that presses the cable into the arm; "
-                   "see docs/notes/control_do.md")
+@pytest.mark.xfail(
+    strict=True,
+    reason="goal not met: peak arm force 4.87 N vs 4.34 N of RES-ISS-CLF-QP: at the peak "
+    "(5.34 s, both controllers) the hit cable carries the same ~17 N (min-norm distribution until the "
+    "managed bound crosses it); the force per newton is larger because the platform is held 1.4 mm "
+    "instead of 7.9 mm from the reference that presses the cable into the arm; "
+    "see docs/notes/control_do.md",
+)
 def test_observer_controller_missed_goals():
     do, base = _reference_run("res_iss_clf_qp_do"), _reference_run("res_iss_clf_qp")
     assert _goals(do, base)["peak arm force <= RES-ISS-CLF-QP's"], (do, base)

@@ -1,5 +1,6 @@
 """Lyapunov evidence along a recorded trajectory (cdpr_control.lyapunov_evidence) against the
 controller's own V_eps and a known external push."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -23,8 +24,9 @@ def _run():
     yd_dot = np.array([r[1] for r in refs])
     tensions = np.vstack((rec["applied"][1:], rec["applied"][-1:]))  # tensions applied over [t_k, t_k+1]
     controller = make_controller("res_iss_clf_qp", ROBOT, load_control_config())
-    ev = lyapunov_evidence(controller.clf, controller.gains.epsilon_bar, ROBOT, rec["time"], rec["true_state"], y_d,
-                           yd_dot, tensions)
+    ev = lyapunov_evidence(
+        controller.clf, controller.gains.epsilon_bar, ROBOT, rec["time"], rec["true_state"], y_d, yd_dot, tensions
+    )
     return rec, ev
 
 

@@ -5,6 +5,7 @@ tension_bounds@t_k, and checks that wrench_cmd / tension_cmd come back with the 
 are exactly the in-process core's output for the same inputs. Invalid inputs must never produce
 a command and must be counted in /diagnostics.
 """
+
 from __future__ import annotations
 
 import subprocess
@@ -82,23 +83,48 @@ def test_lockstep_commands_match_the_core_and_invalid_inputs_are_rejected(name):
     statuses: dict[int, ControllerStatus] = {}
     references: dict[int, PlatformReference] = {}
     diags: list = []
-    with ros_peer("control_test_peer") as (node, ex), processes(
+    with (
+        ros_peer("control_test_peer") as (node, ex),
+        processes(
             node_command("cdpr_control.controller_node", {**params, "controller": name}),
-            node_command("cdpr_control.allocator_node", params)) as procs:
+            node_command("cdpr_control.allocator_node", params),
+        ) as procs,
+    ):
         qos = subscriber_qos("lockstep")
-        node.create_subscription(WrenchStamped, "/cdpr/wrench_cmd",
-                                 lambda m: wrenches.__setitem__(stamp_to_ns(m.header.stamp), wrench_from_msg(m.wrench)), qos)
-        node.create_subscription(CableTensions, "/cdpr/tension_cmd",
-                                 lambda m: tensions.__setitem__(stamp_to_ns(m.header.stamp), np.array(m.tension)), qos)
-        node.create_subscription(ControllerStatus, "/cdpr/controller_status",
-                                 lambda m: statuses.__setitem__(stamp_to_ns(m.header.stamp), m), qos)
-        node.create_subscription(PlatformReference, "/cdpr/reference",
-                                 lambda m: references.__setitem__(stamp_to_ns(m.header.stamp), m), qos)
+        node.create_subscription(
+            WrenchStamped,
+            "/cdpr/wrench_cmd",
+            lambda m: wrenches.__setitem__(stamp_to_ns(m.header.stamp), wrench_from_msg(m.wrench)),
+            qos,
+        )
+        node.create_subscription(
+            CableTensions,
+            "/cdpr/tension_cmd",
+            lambda m: tensions.__setitem__(stamp_to_ns(m.header.stamp), np.array(m.tension)),
+            qos,
+        )
+        node.create_subscription(
+            ControllerStatus,
+            "/cdpr/controller_status",
+            lambda m: statuses.__setitem__(stamp_to_ns(m.header.stamp), m),
+            qos,
+        )
+        node.create_subscription(
+            PlatformReference, "/cdpr/reference", lambda m: references.__setitem__(stamp_to_ns(m.header.stamp), m), qos
+        )
         node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
         pub_state = node.create_publisher(PlatformState, "/cdpr/state", publisher_qos())
         pub_bounds = node.create_publisher(TensionBounds, "/cdpr/tension_bounds", publisher_qos())
-        assert spin_until(ex, lambda: pub_state.get_subscription_count() >= 2 and pub_bounds.get_subscription_count() >= 2
-                          and node.count_subscribers("/cdpr/wrench_cmd") >= 2, 30.0, procs), "nodes did not come up"
+        assert spin_until(
+            ex,
+            lambda: (
+                pub_state.get_subscription_count() >= 2
+                and pub_bounds.get_subscription_count() >= 2
+                and node.count_subscribers("/cdpr/wrench_cmd") >= 2
+            ),
+            30.0,
+            procs,
+        ), "nodes did not come up"
         for k in sorted(GOOD_STEPS + (BAD_STATE_STEP, BAD_BOUNDS_STEP)):
             stamp = k * PERIOD_NS
             state = plant_state(k)
@@ -108,17 +134,24 @@ def test_lockstep_commands_match_the_core_and_invalid_inputs_are_rejected(name):
             if k == BAD_BOUNDS_STEP:
                 lower, upper = lower[:7], upper[:7]
             pub_state.publish(state_to_msg(state, stamp))
-            pub_bounds.publish(bounds_to_msg(lower, upper, stamp, cable=2, phase=TensionBounds.REDUCING, schedule=0.05 * k))
+            pub_bounds.publish(
+                bounds_to_msg(lower, upper, stamp, cable=2, phase=TensionBounds.REDUCING, schedule=0.05 * k)
+            )
         good_ticks = [k for k in GOOD_STEPS if k % 2 == 0]
         want = {k * PERIOD_NS for k in good_ticks}
 
         def rejected_reported() -> bool:
             ctl = diagnostics_values(diags, "/cdpr/controller")
             alloc = diagnostics_values(diags, "/cdpr/allocator")
-            return all(int(v.get(f"rejected.{key}", 0)) >= 1 for v in (ctl, alloc) for key in ("state", "tension_bounds"))
+            return all(
+                int(v.get(f"rejected.{key}", 0)) >= 1 for v in (ctl, alloc) for key in ("state", "tension_bounds")
+            )
 
-        assert spin_until(ex, lambda: set(tensions) >= want and rejected_reported(), 20.0, procs), \
-            (sorted(wrenches), sorted(tensions), diagnostics_values(diags, "/cdpr/controller"))
+        assert spin_until(ex, lambda: set(tensions) >= want and rejected_reported(), 20.0, procs), (
+            sorted(wrenches),
+            sorted(tensions),
+            diagnostics_values(diags, "/cdpr/controller"),
+        )
         spin_until(ex, lambda: False, 0.5)  # late extra commands would show up now
     assert set(wrenches) == set(tensions) == set(statuses) == set(references) == want  # no command for bad steps
     expected = expected_outputs(name, good_ticks)
@@ -158,23 +191,46 @@ def test_realtime_stale_inputs_never_produce_commands():
     wrench); the allocator refuses a wrench command older than its bounds."""
     params = {"scenario": "free", "mode": "realtime"}
     wrenches, statuses, tensions, diags = {}, {}, {}, []
-    with ros_peer("control_rt_peer") as (node, ex), processes(
-            node_command("cdpr_control.controller_node", {**params, "controller": "res_iss_clf_qp", "max_state_age": 0.5}),
-            node_command("cdpr_control.allocator_node", {**params, "max_command_age": 0.03, "max_state_age": 0.5},
-                         extra=["-r", "wrench_cmd:=test_wrench_cmd"])) as procs:
+    with (
+        ros_peer("control_rt_peer") as (node, ex),
+        processes(
+            node_command(
+                "cdpr_control.controller_node", {**params, "controller": "res_iss_clf_qp", "max_state_age": 0.5}
+            ),
+            node_command(
+                "cdpr_control.allocator_node",
+                {**params, "max_command_age": 0.03, "max_state_age": 0.5},
+                extra=["-r", "wrench_cmd:=test_wrench_cmd"],
+            ),
+        ) as procs,
+    ):
         qos = subscriber_qos("realtime")
-        node.create_subscription(WrenchStamped, "/cdpr/wrench_cmd",
-                                 lambda m: wrenches.__setitem__(stamp_to_ns(m.header.stamp), m), qos)
-        node.create_subscription(ControllerStatus, "/cdpr/controller_status",
-                                 lambda m: statuses.__setitem__(stamp_to_ns(m.header.stamp), m), qos)
-        node.create_subscription(CableTensions, "/cdpr/tension_cmd",
-                                 lambda m: tensions.__setitem__(stamp_to_ns(m.header.stamp), m), qos)
+        node.create_subscription(
+            WrenchStamped, "/cdpr/wrench_cmd", lambda m: wrenches.__setitem__(stamp_to_ns(m.header.stamp), m), qos
+        )
+        node.create_subscription(
+            ControllerStatus,
+            "/cdpr/controller_status",
+            lambda m: statuses.__setitem__(stamp_to_ns(m.header.stamp), m),
+            qos,
+        )
+        node.create_subscription(
+            CableTensions, "/cdpr/tension_cmd", lambda m: tensions.__setitem__(stamp_to_ns(m.header.stamp), m), qos
+        )
         node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
         pub_state = node.create_publisher(PlatformState, "/cdpr/state", 10)
         pub_bounds = node.create_publisher(TensionBounds, "/cdpr/tension_bounds", 10)
         pub_wrench = node.create_publisher(WrenchStamped, "/cdpr/test_wrench_cmd", 10)
-        assert spin_until(ex, lambda: pub_state.get_subscription_count() >= 2 and pub_wrench.get_subscription_count() >= 1
-                          and node.count_publishers("/cdpr/controller_status") >= 1, 30.0, procs)
+        assert spin_until(
+            ex,
+            lambda: (
+                pub_state.get_subscription_count() >= 2
+                and pub_wrench.get_subscription_count() >= 1
+                and node.count_publishers("/cdpr/controller_status") >= 1
+            ),
+            30.0,
+            procs,
+        )
         spin_until(ex, lambda: False, 0.5)
         now = node.get_clock().now().nanoseconds
         lower, upper = bounds_at(0)
@@ -197,8 +253,12 @@ def test_realtime_stale_inputs_never_produce_commands():
         pub_wrench.publish(hold)
         pub_wrench.publish(wrench_stamped_to_msg(-ROBOT.gravity_wrench, fresh))
         assert spin_until(ex, lambda: fresh in tensions, 5.0, procs)
-        assert spin_until(ex, lambda: int(diagnostics_values(diags, "/cdpr/allocator").get("rejected.wrench_cmd_stale", 0)) >= 1,
-                          5.0, procs)
+        assert spin_until(
+            ex,
+            lambda: int(diagnostics_values(diags, "/cdpr/allocator").get("rejected.wrench_cmd_stale", 0)) >= 1,
+            5.0,
+            procs,
+        )
         assert fresh - 200_000_000 not in tensions
         tau = np.array(tensions[fresh].tension)
         assert np.all(tau >= lower) and np.all(tau <= upper)

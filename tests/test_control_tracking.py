@@ -5,6 +5,7 @@ plant step with straight cables (W from the true pose at every stage), the contr
 allocator at the control rate through cdpr_control.controllers.control_tick, zero-order hold of
 the tensions. The CLF constraint (17) is re-evaluated independently with numpy at every tick.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -44,7 +45,7 @@ class Run:
 
     @property
     def rms(self) -> float:
-        return float(np.sqrt(np.mean(self.position_error ** 2)))
+        return float(np.sqrt(np.mean(self.position_error**2)))
 
     @property
     def max(self) -> float:
@@ -99,8 +100,9 @@ def clf_constraint(state, tensions, tick: TickResult, epsilon, epsilon_bar):
     step = tick.step
     theta, omega = state[3:6], state[9:12]
     t_mat = omega_to_euler_rate(theta)
-    eta = np.concatenate((state[0:3] - step.y_d[:3], theta - step.y_d[3:], state[6:9] - step.yd_dot[:3],
-                          t_mat @ omega - step.yd_dot[3:]))
+    eta = np.concatenate(
+        (state[0:3] - step.y_d[:3], theta - step.y_d[3:], state[6:9] - step.yd_dot[:3], t_mat @ omega - step.yd_dot[3:])
+    )
     W = straight_wrench_matrix(ROBOT.exit_points, ROBOT.anchors, state[0:3], theta)
     acc = platform_acceleration(ROBOT, rotation_zyx(theta), omega, W @ tensions)
     y_ddot = np.concatenate((acc[:3], t_mat @ acc[3:] + omega_to_euler_rate_derivative(theta, t_mat @ omega) @ omega))
@@ -125,11 +127,14 @@ def free_runs() -> dict[str, Run]:
     return {name: simulate(name) for name in ("res_iss_clf_qp", "clf_qp", "pid")}
 
 
-@pytest.mark.parametrize("name, rms_bar, max_bar, angle_bar", [
-    ("res_iss_clf_qp", 2e-3, 5e-3, 5e-3),
-    ("pid", 2e-3, 5e-3, 5e-3),
-    ("clf_qp", 1e-2, 1e-2, 2e-2),  # nominal CLF-QP: eps = 1, no ISS damping: tracks, loosely
-])
+@pytest.mark.parametrize(
+    "name, rms_bar, max_bar, angle_bar",
+    [
+        ("res_iss_clf_qp", 2e-3, 5e-3, 5e-3),
+        ("pid", 2e-3, 5e-3, 5e-3),
+        ("clf_qp", 1e-2, 1e-2, 2e-2),  # nominal CLF-QP: eps = 1, no ISS damping: tracks, loosely
+    ],
+)
 def test_free_tracking(free_runs, name, rms_bar, max_bar, angle_bar):
     run = free_runs[name]
     report(f"free / {name}", run)
@@ -180,7 +185,9 @@ def iss_runs(epsilon_bars, duration, plant_dt, decimation):
     runs = {}
     for eb in epsilon_bars:
         cfg = replace(config, res_iss_clf_qp=replace(config.res_iss_clf_qp, epsilon_bar=eb))
-        runs[eb] = simulate("res_iss_clf_qp", cfg, external=PUSH, duration=duration, plant_dt=plant_dt, decimation=decimation)
+        runs[eb] = simulate(
+            "res_iss_clf_qp", cfg, external=PUSH, duration=duration, plant_dt=plant_dt, decimation=decimation
+        )
     return runs
 
 
@@ -190,7 +197,7 @@ def check_iss(runs: dict[float, Run], label: str) -> None:
     c3 = 25.0 / np.linalg.eigvalsh(closed_form_p())[-1]
     d = np.linalg.norm(PUSH[:3]) / ROBOT.mass  # output-acceleration disturbance [m/s^2]
     for eb, run in runs.items():
-        bound = 0.5 * eb * d ** 2 / (4.0 * c3)
+        bound = 0.5 * eb * d**2 / (4.0 * c3)
         final_v = run.ticks[-1].step.output.lyapunov
         print(f"  {eb:7.2f}   {run.max * 1e3:14.3f}   {steady(run) * 1e3:22.3f}   {final_v:11.4f}   {bound:.4f}")
         assert run.max < 0.1

@@ -18,6 +18,7 @@ control ticks, max error <= MAX_ERROR_WITHIN, no SAFE_HOLD). Beyond: a state del
 and of 60 ms (> the controller's max_state_age 50 ms) must be reported (controller stale ticks,
 allocator refusals or the plant's SAFE_HOLD). The table is printed (it goes in the README).
 """
+
 from __future__ import annotations
 
 import math
@@ -115,9 +116,15 @@ def set_levels(node, ex, relay: str, levels: dict) -> None:
     """All four fault levels of `relay` (0 unless given), by a SetParameters call."""
     client = node.create_client(SetParameters, f"/cdpr/{relay}/set_parameters")
     assert client.wait_for_service(timeout_sec=10.0), f"{relay}: no parameter service"
-    request = SetParameters.Request(parameters=[
-        Parameter(name=k, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(levels.get(k, 0.0))))
-        for k in ("drop", "duplicate", "reorder", "delay_ms")])
+    request = SetParameters.Request(
+        parameters=[
+            Parameter(
+                name=k,
+                value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(levels.get(k, 0.0))),
+            )
+            for k in ("drop", "duplicate", "reorder", "delay_ms")
+        ]
+    )
     future = client.call_async(request)
     assert spin_until(ex, future.done, 5.0), f"{relay}: SetParameters timed out"
     assert all(r.successful for r in future.result().results), future.result()
@@ -127,18 +134,27 @@ def set_levels(node, ex, relay: str, levels: dict) -> None:
 @pytest.mark.ros
 def test_stack_under_transport_faults_stays_stable_within_documented_levels(tmp_path, capsys):
     scenario = str(shuttle_scenario(tmp_path / "shuttle.yaml", 2 * len(LEVELS) + 2))
-    relays = [relay_command("relay_tension_cmd", "tension_cmd_raw", "tension_cmd", "cdpr_msgs/msg/CableTensions", seed=1),
-              relay_command("relay_state", "state", "state_relayed", "cdpr_msgs/msg/PlatformState", seed=2)]
+    relays = [
+        relay_command("relay_tension_cmd", "tension_cmd_raw", "tension_cmd", "cdpr_msgs/msg/CableTensions", seed=1),
+        relay_command("relay_state", "state", "state_relayed", "cdpr_msgs/msg/PlatformState", seed=2),
+    ]
     # the relayed state feeds the control loop; the collision nodes keep the plant's state (in
     # realtime the detector pairs cable_states with the latest state: a state one relay hop late
     # reads as a length residual of speed x lag, i.e. a false cable contact)
-    remaps = {"controller": ["state:=state_relayed"], "allocator": ["state:=state_relayed", "tension_cmd:=tension_cmd_raw"]}
+    remaps = {
+        "controller": ["state:=state_relayed"],
+        "allocator": ["state:=state_relayed", "tension_cmd:=tension_cmd_raw"],
+    }
     rows = []
     with ros_peer("fault_monitor") as (node, ex), processes(*stack_commands(scenario, remaps=remaps), *relays) as procs:
         mon = Monitor(node)
+
         def ready() -> bool:
-            return (graph_ready(node, 1) and node.count_subscribers("/cdpr/state_relayed") >= 2
-                    and node.count_subscribers("/cdpr/tension_cmd_raw") >= 1)
+            return (
+                graph_ready(node, 1)
+                and node.count_subscribers("/cdpr/state_relayed") >= 2
+                and node.count_subscribers("/cdpr/tension_cmd_raw") >= 1
+            )
 
         assert spin_until(ex, ready, 30.0, procs), "stack did not come up"
         with processes(plant_command(scenario, 120.0)) as (plant,):
@@ -160,33 +176,45 @@ def test_stack_under_transport_faults_stays_stable_within_documented_levels(tmp_
             start_ns = first + round((begin - started) * 1e9)
             errors = mon.errors_between(start_ns, start_ns + round(WINDOW * 1e9))
             relay = f"/cdpr/relay_{topic}"
-            row.append({
-                "max_error_mm": float(np.max(errors)) * 1e3 if errors.size else math.nan,
-                "rms_error_mm": float(np.sqrt(np.mean(errors ** 2))) * 1e3 if errors.size else math.nan,
-                "ticks": int(errors.size),
-                "gap_ms": mon.longest_state_gap(start_ns, start_ns + round(WINDOW * 1e9)) * 1e3,
-                "command_age_ms": max((age for a, age in mon.command_ages if begin <= a < stop), default=math.nan) * 1e3,
-                "stale": sum(1 for a, q in mon.statuses if begin <= a < stop and q == STALE),
-                # a fault switched at `begin` trips the watchdog within stale detection + 0.1 s
-                "safe_hold": mon.value_at("/cdpr/plant", "safety.watchdog_trips", stop + 0.5)
-                - mon.value_at("/cdpr/plant", "safety.watchdog_trips", begin + 0.5),
-                "refused": mon.value_at("/cdpr/allocator", "rejected.wrench_cmd_stale", stop + 1.1)
-                - mon.value_at("/cdpr/allocator", "rejected.wrench_cmd_stale", begin + 1.1),
-                "relay": {k: mon.value_at(relay, f"count.{k}", stop + 1.1) - mon.value_at(relay, f"count.{k}", begin + 1.1)
-                          for k in ("in", "dropped", "duplicated", "reordered")},
-            })
+            row.append(
+                {
+                    "max_error_mm": float(np.max(errors)) * 1e3 if errors.size else math.nan,
+                    "rms_error_mm": float(np.sqrt(np.mean(errors**2))) * 1e3 if errors.size else math.nan,
+                    "ticks": int(errors.size),
+                    "gap_ms": mon.longest_state_gap(start_ns, start_ns + round(WINDOW * 1e9)) * 1e3,
+                    "command_age_ms": max((age for a, age in mon.command_ages if begin <= a < stop), default=math.nan)
+                    * 1e3,
+                    "stale": sum(1 for a, q in mon.statuses if begin <= a < stop and q == STALE),
+                    # a fault switched at `begin` trips the watchdog within stale detection + 0.1 s
+                    "safe_hold": mon.value_at("/cdpr/plant", "safety.watchdog_trips", stop + 0.5)
+                    - mon.value_at("/cdpr/plant", "safety.watchdog_trips", begin + 0.5),
+                    "refused": mon.value_at("/cdpr/allocator", "rejected.wrench_cmd_stale", stop + 1.1)
+                    - mon.value_at("/cdpr/allocator", "rejected.wrench_cmd_stale", begin + 1.1),
+                    "relay": {
+                        k: mon.value_at(relay, f"count.{k}", stop + 1.1)
+                        - mon.value_at(relay, f"count.{k}", begin + 1.1)
+                        for k in ("in", "dropped", "duplicated", "reordered")
+                    },
+                }
+            )
         controller_total = mon.latest_values("/cdpr/controller").get("count.stale_inputs", "0")
-    table = [f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; {WINDOW:g} s window per level, "
-             f"{int(WINDOW * 50)} control ticks expected; controller count.stale_inputs total {controller_total}", "",
-             "| fault | topic | max error [mm] | RMS error [mm] | control ticks | controller stale ticks "
-             "| allocator refused (~1 s blur) | plant SAFE_HOLD trips | longest state gap [ms] "
-             "| oldest tension_cmd at arrival [ms] | relay in/dropped/dup/reordered (~1 s blur) | documented |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    table = [
+        f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; {WINDOW:g} s window per level, "
+        f"{int(WINDOW * 50)} control ticks expected; controller count.stale_inputs total {controller_total}",
+        "",
+        "| fault | topic | max error [mm] | RMS error [mm] | control ticks | controller stale ticks "
+        "| allocator refused (~1 s blur) | plant SAFE_HOLD trips | longest state gap [ms] "
+        "| oldest tension_cmd at arrival [ms] | relay in/dropped/dup/reordered (~1 s blur) | documented |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for label, topic, _levels, within, _begin, r in rows:
         c = r["relay"]
-        table.append(f"| {label} | {topic} | {r['max_error_mm']:.2f} | {r['rms_error_mm']:.2f} | {r['ticks']} | "
-                     f"{r['stale']} | {r['refused']:.0f} | {r['safe_hold']:.0f} | {r['gap_ms']:.0f} | " f"{r['command_age_ms']:.0f} | {c['in']:.0f}/{c['dropped']:.0f}/{c['duplicated']:.0f}/"
-                     f"{c['reordered']:.0f} | {'-' if within is None else 'within' if within else 'beyond'} |")
+        table.append(
+            f"| {label} | {topic} | {r['max_error_mm']:.2f} | {r['rms_error_mm']:.2f} | {r['ticks']} | "
+            f"{r['stale']} | {r['refused']:.0f} | {r['safe_hold']:.0f} | {r['gap_ms']:.0f} | "
+            f"{r['command_age_ms']:.0f} | {c['in']:.0f}/{c['dropped']:.0f}/{c['duplicated']:.0f}/"
+            f"{c['reordered']:.0f} | {'-' if within is None else 'within' if within else 'beyond'} |"
+        )
     text = "\n".join(table)
     with capsys.disabled():
         print("\n" + text)
@@ -198,7 +226,9 @@ def test_stack_under_transport_faults_stays_stable_within_documented_levels(tmp_
             assert r["max_error_mm"] <= MAX_ERROR_WITHIN * 1e3, f"{label} on {topic}: unstable\n{text}"
             assert r["safe_hold"] == 0, f"{label} on {topic}: the plant fell back to SAFE_HOLD\n{text}"
         else:  # beyond: the stack must say so (stale ticks, refused commands or the plant's SAFE_HOLD)
-            assert r["stale"] + r["refused"] + r["safe_hold"] > 0, f"{label} on {topic}: beyond the limits, unreported\n{text}"
+            assert r["stale"] + r["refused"] + r["safe_hold"] > 0, (
+                f"{label} on {topic}: beyond the limits, unreported\n{text}"
+            )
     by_label = {(label, topic): r for label, topic, _, _, _, r in rows}
     assert by_label[("drop 20%", "tension_cmd")]["relay"]["dropped"] > 0  # the faults were really injected
     assert by_label[("duplicate 20% + reorder 20%", "tension_cmd")]["relay"]["reordered"] > 0

@@ -1,6 +1,7 @@
 """`cdpr foxglove` (issue 15): a live Foxglove WebSocket server bridging the plant's topics, checked
 with a real WebSocket client (subprotocol foxglove.sdk.v1) that subscribes and decodes the CDR
 payloads twice: with the advertised ros2msg schema alone (rosbags) and with rclpy."""
+
 from __future__ import annotations
 
 import asyncio
@@ -59,8 +60,14 @@ async def collect(url: str, timeout: float, want_messages: int = 20) -> tuple[di
                         channels[c["topic"]] = c
                         by_subscription[c["id"]] = c["topic"]
                     if new:
-                        await ws.send(json.dumps({"op": "subscribe",
-                                                  "subscriptions": [{"id": c["id"], "channelId": c["id"]} for c in new]}))
+                        await ws.send(
+                            json.dumps(
+                                {
+                                    "op": "subscribe",
+                                    "subscriptions": [{"id": c["id"], "channelId": c["id"]} for c in new],
+                                }
+                            )
+                        )
                 continue
             if frame[0] == 0x01:  # MessageData: opcode, uint32 subscription id, uint64 log time, payload
                 (sub_id, _log_time) = struct.unpack_from("<IQ", frame, 1)
@@ -90,8 +97,12 @@ def test_bridge_serves_decodable_state_and_pose(tmp_path):
         assert len(payloads[topic]) >= 20, f"{topic}: {len(payloads[topic])} messages"
     state_schema = channels["/cdpr/state"]["schema"]
     assert channels["/cdpr/state"]["schemaName"] == "cdpr_msgs/msg/PlatformState"
-    for dependency in ("MSG: std_msgs/Header", "MSG: geometry_msgs/Pose", "MSG: geometry_msgs/Twist",
-                       "MSG: builtin_interfaces/Time"):
+    for dependency in (
+        "MSG: std_msgs/Header",
+        "MSG: geometry_msgs/Pose",
+        "MSG: geometry_msgs/Twist",
+        "MSG: builtin_interfaces/Time",
+    ):
         assert dependency in state_schema
 
     # Decoder 1: only the advertised schema text (what Foxglove has), in an empty-ish typestore.
@@ -112,7 +123,10 @@ def test_bridge_serves_decodable_state_and_pose(tmp_path):
         b = deserialize_message(raw, PlatformState)
         assert a.header.frame_id == b.header.frame_id == "world"
         assert (a.pose.position.x, a.pose.position.y, a.pose.position.z) == (
-            b.pose.position.x, b.pose.position.y, b.pose.position.z)
+            b.pose.position.x,
+            b.pose.position.y,
+            b.pose.position.z,
+        )
         states[(b.header.stamp.sec, b.header.stamp.nanosec)] = b
     matched = 0
     for raw in payloads["/cdpr/pose"]:

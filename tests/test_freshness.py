@@ -1,4 +1,5 @@
 """Pure cores of issue 17: command freshness, the e-stop release check, frame sealing."""
+
 from __future__ import annotations
 
 import math
@@ -15,7 +16,7 @@ def test_only_stamps_of_recently_published_states_are_fresh():
         fresh.published(k * 10_000_000, k * 0.01)
     now = 0.99
     assert fresh.check(99 * 10_000_000, now) == ""
-    assert fresh.check(80 * 10_000_000, now) == ""          # 0.19 s ago
+    assert fresh.check(80 * 10_000_000, now) == ""  # 0.19 s ago
     assert "not the stamp" in fresh.check(70 * 10_000_000, now)  # 0.29 s ago: forgotten
     assert "not the stamp" in fresh.check(4_102_444_800 * 10**9, now)  # 2100
     assert "not the stamp" in fresh.check(0, now) and "not the stamp" in fresh.check(99 * 10_000_000 + 1, now)

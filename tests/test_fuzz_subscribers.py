@@ -12,6 +12,7 @@ stamps. Asserted:
   the number of messages an independent oracle (the contract: sizes, finiteness, names,
   ranges, lower <= upper) classified as malformed.
 """
+
 from __future__ import annotations
 
 import math
@@ -61,11 +62,24 @@ START = np.concatenate((SCENARIO.start_position, SCENARIO.start_orientation, np.
 HOLD = np.full(M, 20.0)
 EXAMPLES = 60
 HUNG_AFTER = 10.0  # s without a /diagnostics report (1 Hz) = the node's executor is stuck (generous: busy machine)
-INPUT_TYPES = {"state": PlatformState, "cable_states": JointState, "collision": CollisionEvent,
-               "tension_bounds": TensionBounds, "wrench_cmd": WrenchStamped, "tension_cmd": CableTensions}
-OUTPUT_TYPES = {"state": PlatformState, "cable_states": JointState, "collision": CollisionEvent,
-                "tension_bounds": TensionBounds, "wrench_cmd": WrenchStamped, "tension_cmd": CableTensions,
-                "controller_status": ControllerStatus, "reference": PlatformReference}
+INPUT_TYPES = {
+    "state": PlatformState,
+    "cable_states": JointState,
+    "collision": CollisionEvent,
+    "tension_bounds": TensionBounds,
+    "wrench_cmd": WrenchStamped,
+    "tension_cmd": CableTensions,
+}
+OUTPUT_TYPES = {
+    "state": PlatformState,
+    "cable_states": JointState,
+    "collision": CollisionEvent,
+    "tension_bounds": TensionBounds,
+    "wrench_cmd": WrenchStamped,
+    "tension_cmd": CableTensions,
+    "controller_status": ControllerStatus,
+    "reference": PlatformReference,
+}
 
 
 @dataclass
@@ -79,14 +93,34 @@ class NodeUnderTest:
 
 
 NODES = [
-    NodeUnderTest("plant", "cdpr_sim.plant_node", "/fz_plant", ("tension_cmd",), ("state", "cable_states"),
-                  {"stop_at_end": False, "marker_decimation": 1000}),
-    NodeUnderTest("collision_detector", "cdpr_collision.detector_node", "/fz_det", ("state", "cable_states"), ("collision",)),
-    NodeUnderTest("tension_manager", "cdpr_collision.manager_node", "/fz_man", ("collision", "state"), ("tension_bounds",)),
-    NodeUnderTest("controller", "cdpr_control.controller_node", "/fz_ctl", ("state", "tension_bounds"),
-                  ("wrench_cmd", "controller_status", "reference")),
-    NodeUnderTest("allocator", "cdpr_control.allocator_node", "/fz_alloc", ("state", "tension_bounds", "wrench_cmd"),
-                  ("tension_cmd",)),
+    NodeUnderTest(
+        "plant",
+        "cdpr_sim.plant_node",
+        "/fz_plant",
+        ("tension_cmd",),
+        ("state", "cable_states"),
+        {"stop_at_end": False, "marker_decimation": 1000},
+    ),
+    NodeUnderTest(
+        "collision_detector", "cdpr_collision.detector_node", "/fz_det", ("state", "cable_states"), ("collision",)
+    ),
+    NodeUnderTest(
+        "tension_manager", "cdpr_collision.manager_node", "/fz_man", ("collision", "state"), ("tension_bounds",)
+    ),
+    NodeUnderTest(
+        "controller",
+        "cdpr_control.controller_node",
+        "/fz_ctl",
+        ("state", "tension_bounds"),
+        ("wrench_cmd", "controller_status", "reference"),
+    ),
+    NodeUnderTest(
+        "allocator",
+        "cdpr_control.allocator_node",
+        "/fz_alloc",
+        ("state", "tension_bounds", "wrench_cmd"),
+        ("tension_cmd",),
+    ),
 ]
 
 
@@ -109,7 +143,7 @@ def stamps(draw) -> Time:
     if kind == "zero":
         return Time()
     if kind == "negative":
-        return Time(sec=draw(st.integers(-2**31, -1)), nanosec=draw(st.integers(0, 999_999_999)))
+        return Time(sec=draw(st.integers(-(2**31), -1)), nanosec=draw(st.integers(0, 999_999_999)))
     if kind == "odd":
         return Time(sec=draw(st.integers(0, 2**31 - 1)), nanosec=draw(st.integers(1_000_000_000, 2**32 - 1)))
     offset = {"now": 0, "future": 10**15, "past": -10 * 10**9}[kind]
@@ -147,8 +181,14 @@ def state_msgs(draw):
 def cable_msgs(draw):
     expected = [f"cable_{i + 1}" for i in range(M)]
     names = draw(st.sampled_from(["ok", "empty", "reversed", "duplicate", "short", "wrong"]))
-    name_list = {"ok": expected, "empty": [], "reversed": expected[::-1], "duplicate": ["cable_1"] * M,
-                 "short": expected[:-1], "wrong": [f"winch_{i}" for i in range(M)]}[names]
+    name_list = {
+        "ok": expected,
+        "empty": [],
+        "reversed": expected[::-1],
+        "duplicate": ["cable_1"] * M,
+        "short": expected[:-1],
+        "wrong": [f"winch_{i}" for i in range(M)],
+    }[names]
     offsets = (np.linalg.norm(ROBOT.exit_points - START[:3], axis=1), np.zeros(M), HOLD)  # near the truth
     arrays = []
     for offset in offsets:
@@ -184,8 +224,13 @@ def bounds_msgs(draw):
     msg.lower, msg.upper = [float(v) for v in lower], [float(v) for v in upper]
     msg.cable, msg.phase = draw(st.integers(0, 255)), draw(st.integers(0, 255))
     msg.schedule = draw(weird_float)
-    ok = len(lower) == M and len(upper) == M and finite(lower, MAX_TENSION_ABS) and finite(upper, MAX_TENSION_ABS) and all(
-        lo <= up for lo, up in zip(lower, upper))
+    ok = (
+        len(lower) == M
+        and len(upper) == M
+        and finite(lower, MAX_TENSION_ABS)
+        and finite(upper, MAX_TENSION_ABS)
+        and all(lo <= up for lo, up in zip(lower, upper))
+    )
     return msg, ok
 
 
@@ -201,7 +246,13 @@ def collision_msgs(draw):
     msg.onset, msg.end = draw(stamps()), draw(stamps())
     msg.residual = [float(v) for v in residual]
     msg.wrench_residual = [float(v) for v in wrench]
-    ok = msg.cable <= M and msg.kind <= 3 and len(residual) == M and finite(residual, MAX_RESIDUAL_ABS) and finite(wrench)
+    ok = (
+        msg.cable <= M
+        and msg.kind <= 3
+        and len(residual) == M
+        and finite(residual, MAX_RESIDUAL_ABS)
+        and finite(wrench)
+    )
     return msg, ok
 
 
@@ -215,8 +266,14 @@ def wrench_msgs(draw):
     return msg, finite(values)
 
 
-STRATEGIES = {"state": state_msgs(), "cable_states": cable_msgs(), "tension_cmd": tension_msgs(),
-              "tension_bounds": bounds_msgs(), "collision": collision_msgs(), "wrench_cmd": wrench_msgs()}
+STRATEGIES = {
+    "state": state_msgs(),
+    "cable_states": cable_msgs(),
+    "tension_cmd": tension_msgs(),
+    "tension_bounds": bounds_msgs(),
+    "collision": collision_msgs(),
+    "wrench_cmd": wrench_msgs(),
+}
 
 
 # ---- valid background inputs -------------------------------------------------------------------
@@ -266,10 +323,17 @@ def test_fuzzed_inputs_never_crash_never_leak_non_finite_and_are_all_counted():
     last_report: dict[str, float] = {}
     recent: list[str] = []  # the last fuzzed messages (for the report of a crash or hang)
     with ros_peer("fuzzer") as (node, ex), processes(*cmds) as procs:
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
-        pubs = {(n.namespace, t): node.create_publisher(INPUT_TYPES[t], f"{n.namespace}/{t}", publisher_qos())
-                for n in NODES for t in n.inputs}
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=1000,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.VOLATILE,
+        )
+        pubs = {
+            (n.namespace, t): node.create_publisher(INPUT_TYPES[t], f"{n.namespace}/{t}", publisher_qos())
+            for n in NODES
+            for t in n.inputs
+        }
 
         def on_output(topic: str, msg) -> None:
             outputs_seen[topic] = outputs_seen.get(topic, 0) + 1
@@ -303,24 +367,37 @@ def test_fuzzed_inputs_never_crash_never_leak_non_finite_and_are_all_counted():
 
         def check_alive(what: str) -> None:
             """Alive and responsive: a /diagnostics report (1 Hz) within the last HUNG_AFTER s."""
-            spin_until(ex, lambda: all(time.monotonic() - last_report[f"{n.namespace}/{n.name}"] < HUNG_AFTER
-                                       for n in NODES), HUNG_AFTER)
+            spin_until(
+                ex,
+                lambda: all(time.monotonic() - last_report[f"{n.namespace}/{n.name}"] < HUNG_AFTER for n in NODES),
+                HUNG_AFTER,
+            )
             for n, p in zip(NODES, procs):
                 if p.poll() is not None:
-                    raise AssertionError(f"{n.name} died (exit {p.returncode}) while fuzzing {what}: "
-                                         f"{p.stderr.read().decode(errors='replace')[-2000:]}")
+                    raise AssertionError(
+                        f"{n.name} died (exit {p.returncode}) while fuzzing {what}: "
+                        f"{p.stderr.read().decode(errors='replace')[-2000:]}"
+                    )
                 silent = time.monotonic() - last_report[f"{n.namespace}/{n.name}"]
                 if silent >= HUNG_AFTER:
-                    raise AssertionError(f"{n.name} hung while fuzzing {what}: no /diagnostics for {silent:.1f} s "
-                                         f"(last inputs: {recent[-3:]})")
+                    raise AssertionError(
+                        f"{n.name} hung while fuzzing {what}: no /diagnostics for {silent:.1f} s "
+                        f"(last inputs: {recent[-3:]})"
+                    )
 
         for n in NODES:
             pub_of = {t: pubs[(n.namespace, t)] for t in n.inputs}
             for topic in n.inputs:
                 fuzzing[n.namespace] = topic
 
-                @settings(max_examples=EXAMPLES, deadline=None, database=None, derandomize=True,
-                          phases=(Phase.explicit, Phase.generate), suppress_health_check=list(HealthCheck))
+                @settings(
+                    max_examples=EXAMPLES,
+                    deadline=None,
+                    database=None,
+                    derandomize=True,
+                    phases=(Phase.explicit, Phase.generate),
+                    suppress_health_check=list(HealthCheck),
+                )
                 @given(drawn=STRATEGIES[topic])
                 def fuzz_one(drawn) -> None:
                     msg, ok = drawn
@@ -344,8 +421,10 @@ def test_fuzzed_inputs_never_crash_never_leak_non_finite_and_are_all_counted():
         by_topic: dict[str, list[str]] = {}
         for leak in leaks:
             by_topic.setdefault(leak.split(":")[0], []).append(leak)
-        problems += [f"{topic}: {len(items)} output messages with non-finite values, e.g. {items[0]}"
-                     for topic, items in by_topic.items()]
+        problems += [
+            f"{topic}: {len(items)} output messages with non-finite values, e.g. {items[0]}"
+            for topic, items in by_topic.items()
+        ]
     silent = [f"{n.namespace}/{t}" for n in NODES for t in n.outputs if not outputs_seen.get(f"{n.namespace}/{t}")]
     if silent:
         problems.append(f"no output at all on {silent}")

@@ -2,6 +2,7 @@
 localhost TCP, the gateway itself clamps and rate-limits to the robot description, refuses
 clients without the token, unauthenticated and replayed frames, a second controller (unless it
 asks for a takeover, which the first one sees), and holds the platform when commands stop."""
+
 from __future__ import annotations
 
 import json
@@ -108,7 +109,10 @@ def test_a_5000_N_command_is_clamped_and_rate_limited_by_the_gateway_and_the_pla
         assert all(np.all(p >= bounds[:, 0]) and np.all(p <= bounds[:, 1]) for p in positions)
         client.close()
         text = counters(proc)
-        assert int(re.search(r"(\d+) clamped", text).group(1)) == 30 and int(re.search(r"(\d+) rate_limited", text).group(1)) > 0, text
+        assert (
+            int(re.search(r"(\d+) clamped", text).group(1)) == 30
+            and int(re.search(r"(\d+) rate_limited", text).group(1)) > 0
+        ), text
         print(f"\n5000 N for 0.3 s: platform moved {travelled:.3f} m (v1: z 0.87 -> 3.94 m)")
 
 
@@ -201,8 +205,13 @@ def test_the_gateway_watchdog_holds_the_platform_when_commands_stop():
 
 def test_the_emulator_refuses_to_start_without_a_token():
     env = {k: v for k, v in os.environ.items() if k not in ("CDPR_GATEWAY_TOKEN", "CDPR_GATEWAY_TOKEN_FILE")}
-    res = subprocess.run([sys.executable, "-m", "cdpr_sim.drive_emulator", "--port", "0", "--duration", "1"],
-                         capture_output=True, text=True, timeout=60, env=env)
+    res = subprocess.run(
+        [sys.executable, "-m", "cdpr_sim.drive_emulator", "--port", "0", "--duration", "1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+    )
     assert res.returncode == 2 and "CDPR_GATEWAY_TOKEN" in res.stderr
 
 
@@ -210,9 +219,24 @@ def test_the_token_file_is_read(tmp_path):
     token_file = tmp_path / "token"
     token_file.write_text("file-secret\n")
     env = {k: v for k, v in os.environ.items() if k != "CDPR_GATEWAY_TOKEN"}
-    proc = subprocess.Popen([sys.executable, "-m", "cdpr_sim.drive_emulator", "--port", "0", "--scenario", "free",
-                             "--token-file", str(token_file)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True, env=env)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "cdpr_sim.drive_emulator",
+            "--port",
+            "0",
+            "--scenario",
+            "free",
+            "--token-file",
+            str(token_file),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        env=env,
+    )
     try:
         port = int(proc.stdout.readline().rsplit(":", 1)[1])
         backend = SocketBackend(8, port=port, token=b"file-secret")

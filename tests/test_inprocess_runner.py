@@ -1,6 +1,7 @@
 """The one in-process runner (cdpr_bringup.evaluation.inprocess): its metrics.py dict against numbers
 computed directly from ClosedLoop's own LoopRecord of an identical run (a second, independent path
 through the same loop), and the sweep / campaign rows built on it."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -60,8 +61,9 @@ def test_tension_rate_is_the_rms_command_increment_over_the_control_period(pair,
 
 def test_peak_arm_force_and_applied_excess_equal_the_loop_record(pair):
     metrics, rec = pair
-    assert metrics["peak_obstacle_force_n"] == pytest.approx(np.linalg.norm(rec["obstacle_force"], axis=1).max(),
-                                                             rel=1e-12)
+    assert metrics["peak_obstacle_force_n"] == pytest.approx(
+        np.linalg.norm(rec["obstacle_force"], axis=1).max(), rel=1e-12
+    )
     excess = rec["applied"][1:] - rec["upper"][1:]  # after the first command, as metrics.py
     violations = excess > BOUND_TOLERANCE_N
     expected = float(excess[violations].max()) if violations.any() else 0.0

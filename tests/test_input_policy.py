@@ -1,5 +1,6 @@
 """cdpr_common.policy.InputPolicy without DDS: lockstep exact-stamp join and realtime
 latest-with-age and pacing, driven by a fake clock (integer ns)."""
+
 from __future__ import annotations
 
 import pytest
@@ -23,8 +24,9 @@ def test_lockstep_joins_by_exact_stamp_in_stamp_order_whatever_the_arrival_order
     policy = InputPolicy("lockstep", ("state", "bounds"))
     assert policy.offer("bounds", 20 * MS, "b20") == []
     assert policy.offer("state", 10 * MS, "s10") == []
-    assert policy.offer("state", 20 * MS, "s20") == [Step(20 * MS, {"state": "s20", "bounds": "b20"},
-                                                          {"state": 20 * MS, "bounds": 20 * MS})]
+    assert policy.offer("state", 20 * MS, "s20") == [
+        Step(20 * MS, {"state": "s20", "bounds": "b20"}, {"state": 20 * MS, "bounds": 20 * MS})
+    ]
     # 10 ms never completed and is now older than the last step: refused, counted by the node
     assert policy.offer("bounds", 10 * MS, "b10") == []
     assert [r.key for r in policy.take_refusals()] == ["stale_bounds"]
@@ -91,8 +93,9 @@ def test_bad_configuration_names_the_argument():
 
 def test_realtime_refuses_a_trigger_without_inputs_or_lagging_behind_the_newest_input():
     clock = FakeClock(1000 * MS)
-    policy = InputPolicy("realtime", ("wrench", "state", "bounds"), clock_ns=clock, max_age_ns={"state": 50 * MS},
-                         max_lag_ns=30 * MS)
+    policy = InputPolicy(
+        "realtime", ("wrench", "state", "bounds"), clock_ns=clock, max_age_ns={"state": 50 * MS}, max_lag_ns=30 * MS
+    )
     assert policy.offer("wrench", 900 * MS, "w") == []
     assert [r.key for r in policy.take_refusals()] == ["wrench_no_inputs"]
     policy.offer("state", 1000 * MS, "s")

@@ -6,6 +6,7 @@ computed from the last state) and report the missing input on /diagnostics: leve
 worse and 'stale' or 'missing' in the status message. A restarted plant makes the commands
 resume.
 """
+
 from __future__ import annotations
 
 import os
@@ -52,29 +53,47 @@ def test_killed_plant_stops_commands_is_reported_and_recovers():
         assert spin_until(ex, lambda: graph_ready(node), 30.0, stack), "stack did not come up"
         plant = subprocess.Popen(plant_cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         try:
-            assert spin_until(ex, lambda: len(mon.arrivals["tension_cmd"]) >= 25, 60.0, stack), "no commands with the plant up"
+            assert spin_until(ex, lambda: len(mon.arrivals["tension_cmd"]) >= 25, 60.0, stack), (
+                "no commands with the plant up"
+            )
             os.killpg(plant.pid, signal.SIGKILL)
             plant.wait(timeout=5)
             killed = time.monotonic()
             # at least GONE s without the plant, and until both nodes have reported it (generous timeout)
-            spin_until(ex, lambda: time.monotonic() >= killed + GONE
-                       and reports_missing_input(mon.statuses_since("/cdpr/controller", killed + 0.5))
-                       and reports_missing_input(mon.statuses_since("/cdpr/allocator", killed + 0.5)), 60.0, stack)
+            spin_until(
+                ex,
+                lambda: (
+                    time.monotonic() >= killed + GONE
+                    and reports_missing_input(mon.statuses_since("/cdpr/controller", killed + 0.5))
+                    and reports_missing_input(mon.statuses_since("/cdpr/allocator", killed + 0.5))
+                ),
+                60.0,
+                stack,
+            )
             late = {t: mon.count_after(t, killed + GRACE) for t in ("wrench_cmd", "tension_cmd")}
             controller = mon.statuses_since("/cdpr/controller", killed + 0.5)
             allocator = mon.statuses_since("/cdpr/allocator", killed + 0.5)
             assert late == {"wrench_cmd": 0, "tension_cmd": 0}, f"commands while the plant was gone: {late}"
             assert reports_missing_input(controller), (
-                "controller diagnostics without a stale/missing-input " f"report: {[(level(s), s.message) for s in controller]}")
+                "controller diagnostics without a stale/missing-input "
+                f"report: {[(level(s), s.message) for s in controller]}"
+            )
             assert reports_missing_input(allocator), (
-                "allocator diagnostics without a stale/missing-input " f"report: {[(level(s), s.message) for s in allocator]}")
+                "allocator diagnostics without a stale/missing-input "
+                f"report: {[(level(s), s.message) for s in allocator]}"
+            )
         finally:
             if plant.poll() is None:
                 os.killpg(plant.pid, signal.SIGKILL)
                 plant.wait()
         restarted = time.monotonic()
         with processes(plant_cmd) as (plant2,):
-            assert spin_until(ex, lambda: mon.count_after("tension_cmd", restarted) >= 10
-                              and mon.count_after("wrench_cmd", restarted) >= 10, 60.0, [*stack, plant2]), (
-                "commands did not resume after the plant restarted")
+            assert spin_until(
+                ex,
+                lambda: (
+                    mon.count_after("tension_cmd", restarted) >= 10 and mon.count_after("wrench_cmd", restarted) >= 10
+                ),
+                60.0,
+                [*stack, plant2],
+            ), "commands did not resume after the plant restarted"
         assert all(p.poll() is None for p in stack), "a node died when the plant was killed"

@@ -5,6 +5,7 @@ stack.launch.py starts the nodes of `cdpr run --mode realtime` with the same par
 `launch`/`launch_ros` are not on PyPI: the launch file is executed with minimal stand-ins for the
 launch classes it uses, injected into sys.modules for this test only (they record their
 arguments; nothing of the stack is stubbed)."""
+
 from __future__ import annotations
 
 import ast
@@ -61,9 +62,18 @@ class _LaunchConfiguration:
 
 
 def _stub_modules() -> dict[str, types.ModuleType]:
-    mods = {name: types.ModuleType(name) for name in (
-        "launch", "launch.actions", "launch.event_handlers", "launch.events", "launch.substitutions",
-        "launch_ros", "launch_ros.actions")}
+    mods = {
+        name: types.ModuleType(name)
+        for name in (
+            "launch",
+            "launch.actions",
+            "launch.event_handlers",
+            "launch.events",
+            "launch.substitutions",
+            "launch_ros",
+            "launch_ros.actions",
+        )
+    }
     mods["launch"].LaunchDescription = lambda actions: list(actions)
     for cls in ("DeclareLaunchArgument", "EmitEvent", "OpaqueFunction", "RegisterEventHandler"):
         setattr(mods["launch.actions"], cls, type(cls, (_Recorder,), {}))
@@ -81,7 +91,9 @@ def test_launch_file_starts_the_orchestrators_nodes_with_its_params(tmp_path, mo
     launch = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(launch)
     description = launch.generate_launch_description()
-    declared = {a.args[0]: a.kwargs["default_value"] for a in description if type(a).__name__ == "DeclareLaunchArgument"}
+    declared = {
+        a.args[0]: a.kwargs["default_value"] for a in description if type(a).__name__ == "DeclareLaunchArgument"
+    }
     assert declared.keys() == {"scenario", "controller", "management", "out"}
     opaque = next(a for a in description if type(a).__name__ == "OpaqueFunction")
     out = tmp_path / "launch_run"
@@ -95,9 +107,13 @@ def test_launch_file_starts_the_orchestrators_nodes_with_its_params(tmp_path, mo
         package = module.split(".")[0]
         assert n.kwargs["package"] == package
         assert n.kwargs["executable"] in console_scripts(package)
-        entry = next(s for s in ast.walk(ast.parse((SRC / package / "setup.py").read_text()))
-                     if isinstance(s, ast.Constant) and isinstance(s.value, str)
-                     and s.value.startswith(n.kwargs["executable"] + " = "))
+        entry = next(
+            s
+            for s in ast.walk(ast.parse((SRC / package / "setup.py").read_text()))
+            if isinstance(s, ast.Constant)
+            and isinstance(s.value, str)
+            and s.value.startswith(n.kwargs["executable"] + " = ")
+        )
         assert entry.value.split(" = ")[1] == f"{module}:main"
 
     # The same parameters as `cdpr run withdraw --controller pid --management off --mode realtime --out OUT`.

@@ -1,4 +1,5 @@
 """cdpr_common.lockstep.StampJoin: steps complete in stamp order only when every input is there."""
+
 from cdpr_common.lockstep import StampJoin
 
 

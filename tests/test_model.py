@@ -1,5 +1,6 @@
 """cdpr_model against independent computations: description validation, kinematics,
 output dynamics, QP polish, feasibility."""
+
 from __future__ import annotations
 
 from dataclasses import replace
@@ -45,17 +46,23 @@ def _base():
     return yaml.safe_load(open(load_description().source))
 
 
-@pytest.mark.parametrize("mutate,field", [
-    (lambda d: d.update(anchors=d["anchors"][:7]), "anchors"),
-    (lambda d: d["assumed"].update(mass=-1.0), "mass"),
-    (lambda d: d["assumed"].update(inertia_diag=[0.1, -0.1, 0.1]), "inertia"),
-    (lambda d: (d["assumed"].pop("inertia_diag"), d.update(inertia=[[1, 0.5, 0], [0, 1, 0], [0, 0, 1]])), "inertia"),
-    (lambda d: d["assumed"].update(tension_min=100.0), "tension_min"),
-    (lambda d: d.update(exit_points=[[0, 0, "x"]] * 8), "exit_points"),
-    (lambda d: d.pop("exit_points"), "exit_points"),
-    (lambda d: d.update(pulley_radius=0.02), "pulley_radius.*not modelled"),
-    (lambda d: d.update(pulley_radius=-0.02), "pulley_radius"),
-])
+@pytest.mark.parametrize(
+    "mutate,field",
+    [
+        (lambda d: d.update(anchors=d["anchors"][:7]), "anchors"),
+        (lambda d: d["assumed"].update(mass=-1.0), "mass"),
+        (lambda d: d["assumed"].update(inertia_diag=[0.1, -0.1, 0.1]), "inertia"),
+        (
+            lambda d: (d["assumed"].pop("inertia_diag"), d.update(inertia=[[1, 0.5, 0], [0, 1, 0], [0, 0, 1]])),
+            "inertia",
+        ),
+        (lambda d: d["assumed"].update(tension_min=100.0), "tension_min"),
+        (lambda d: d.update(exit_points=[[0, 0, "x"]] * 8), "exit_points"),
+        (lambda d: d.pop("exit_points"), "exit_points"),
+        (lambda d: d.update(pulley_radius=0.02), "pulley_radius.*not modelled"),
+        (lambda d: d.update(pulley_radius=-0.02), "pulley_radius"),
+    ],
+)
 def test_invalid_description_names_the_field(mutate, field):
     data = _base()
     mutate(data)
@@ -107,6 +114,7 @@ def test_output_dynamics_equals_the_derivative_of_y_dot():
         f_p, g_p, y_dot = output_dynamics(robot, x, w)
         xdot = state_derivative(robot, x, w @ u)
         h = 1e-6
+
         def y_dot_of(s: np.ndarray) -> np.ndarray:
             return np.concatenate([s[6:9], omega_to_euler_rate(s[3:6]) @ s[9:12]])
 
@@ -127,17 +135,25 @@ def test_polished_qp_matches_an_independent_solver_and_is_deterministic():
         res = solve_box_qp(h, g, lb, ub, a, b, c, np.array([-np.inf]), np.array([float((c @ (lb + ub) / 2)[0])]))
         if not res.solved:
             continue
-        again = [solve_box_qp(h, g, lb, ub, a, b, c, np.array([-np.inf]), np.array([float((c @ (lb + ub) / 2)[0])])).x
-                 for _ in range(20)]
+        again = [
+            solve_box_qp(h, g, lb, ub, a, b, c, np.array([-np.inf]), np.array([float((c @ (lb + ub) / 2)[0])])).x
+            for _ in range(20)
+        ]
         assert all(np.array_equal(res.x, x) for x in again)
         # (loop values bound as defaults: the callbacks run inside this iteration anyway)
         c_max = float((c @ (lb + ub) / 2)[0])
-        ref = minimize(lambda x, h=h, g=g: 0.5 * x @ h @ x + g @ x, res.x + 0.01, jac=lambda x, h=h, g=g: h @ x + g,
-                       method="SLSQP", bounds=list(zip(lb, ub)),
-                       constraints=[{"type": "eq", "fun": lambda x, a=a, b=b: a @ x - b, "jac": lambda x, a=a: a},
-                                    {"type": "ineq", "fun": lambda x, c=c, c_max=c_max: c_max - c @ x,
-                                     "jac": lambda x, c=c: -c}],
-                       options={"ftol": 1e-14, "maxiter": 500})
+        ref = minimize(
+            lambda x, h=h, g=g: 0.5 * x @ h @ x + g @ x,
+            res.x + 0.01,
+            jac=lambda x, h=h, g=g: h @ x + g,
+            method="SLSQP",
+            bounds=list(zip(lb, ub)),
+            constraints=[
+                {"type": "eq", "fun": lambda x, a=a, b=b: a @ x - b, "jac": lambda x, a=a: a},
+                {"type": "ineq", "fun": lambda x, c=c, c_max=c_max: c_max - c @ x, "jac": lambda x, c=c: -c},
+            ],
+            options={"ftol": 1e-14, "maxiter": 500},
+        )
         np.testing.assert_allclose(res.x, ref.x, atol=1e-5)
         # KKT: stationarity with proxsuite's sign convention
         np.testing.assert_allclose(h @ res.x + g + a.T @ res.y + c.T @ res.z + res.z_box, 0, atol=1e-8)

@@ -2,6 +2,7 @@
 reached (platform measured on /cdpr/state), one outside the workspace is rejected, one is
 cancelled (the reference then holds), one is preempted by another; `cdpr move` reaches a goal.
 Also the pure segment and validation core."""
+
 from __future__ import annotations
 
 import subprocess
@@ -72,8 +73,10 @@ def test_move_to_goals_on_a_realtime_stack(tmp_path):
 
     from cdpr_msgs.action import MoveTo
 
-    commands = [*stack_commands("free", {"controller": {"wait_for_goals": True}}),
-                plant_command("free", duration=600.0, params={"stop_at_end": False})]
+    commands = [
+        *stack_commands("free", {"controller": {"wait_for_goals": True}}),
+        plant_command("free", duration=600.0, params={"stop_at_end": False}),
+    ]
     with processes(*commands, log_dir=tmp_path) as procs, ros_peer("move_to_test") as (node, executor):
         monitor = Monitor(node)
         client = ActionClient(node, MoveTo, "/cdpr/move_to")
@@ -86,11 +89,17 @@ def test_move_to_goals_on_a_realtime_stack(tmp_path):
         # 1. reached
         target = START + np.r_[0.10, -0.05, 0.05, 0, 0, 0]
         feedback = []
-        handle = _wait(executor, client.send_goal_async(_goal(target, 1.5), feedback_callback=feedback.append), 20, procs)
+        handle = _wait(
+            executor, client.send_goal_async(_goal(target, 1.5), feedback_callback=feedback.append), 20, procs
+        )
         assert handle.accepted
         result = _wait(executor, handle.get_result_async(), 60, procs)
         assert result.status == GoalStatus.STATUS_SUCCEEDED and result.result.reached
-        assert feedback and min(f.feedback.progress for f in feedback) >= 0 and max(f.feedback.progress for f in feedback) == 1.0
+        assert (
+            feedback
+            and min(f.feedback.progress for f in feedback) >= 0
+            and max(f.feedback.progress for f in feedback) == 1.0
+        )
         last_ref = max(monitor.references)
         assert np.allclose(monitor.references[last_ref], target[0:3], atol=1e-9)
         t_done = max(monitor.states)
@@ -130,11 +139,16 @@ def test_move_to_goals_on_a_realtime_stack(tmp_path):
         assert r2.status == GoalStatus.STATUS_SUCCEEDED
 
         # 5. the CLI
-        cli = subprocess.run([sys.executable, "-m", "cdpr_bringup", "move", *map(str, START[0:3]), "--duration", "1.5"],
-                             capture_output=True, text=True, timeout=120)
+        cli = subprocess.run(
+            [sys.executable, "-m", "cdpr_bringup", "move", *map(str, START[0:3]), "--duration", "1.5"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert cli.returncode == 0, cli.stdout + cli.stderr
         assert "reached" in cli.stdout and "progress" in cli.stdout
-        bad = subprocess.run([sys.executable, "-m", "cdpr_bringup", "move", "9", "9", "9"],
-                             capture_output=True, text=True, timeout=120)
+        bad = subprocess.run(
+            [sys.executable, "-m", "cdpr_bringup", "move", "9", "9", "9"], capture_output=True, text=True, timeout=120
+        )
         assert bad.returncode == 1 and "rejected" in bad.stderr
         assert all(p.poll() is None for p in procs)

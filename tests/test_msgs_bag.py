@@ -6,6 +6,7 @@ deserialize_message; with a rosbags typestore whose cdpr types come from the pac
 files (plus a CDR round trip through rosbags' serializer); and with the independent `mcap` +
 `mcap_ros2` reader, which only works because the definitions are embedded in the file.
 """
+
 from __future__ import annotations
 
 import json

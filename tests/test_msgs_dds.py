@@ -7,6 +7,7 @@ sample rebuilt here. Constants of the received classes are checked against the .
 (parsed independently), and the type hash the talker's endpoint advertises against the one the
 bag tools compute from the .msg files (what a bag records as type_description_hash).
 """
+
 from __future__ import annotations
 
 import subprocess
@@ -24,8 +25,12 @@ from msg_samples import cdpr_type_names, compare, leaves, load_class, msg_consta
 rclpy = pytest.importorskip("rclpy")
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
 TIMEOUT_S = 20.0
 
 
@@ -43,8 +48,13 @@ def test_samples_are_non_default_and_distinct():
 
 @pytest.mark.ros
 def test_every_type_crosses_dds_between_processes():
-    talker = subprocess.Popen([sys.executable, str(HERE / "helpers" / "msgs_talker.py"), str(TIMEOUT_S + 10)],
-                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    talker = subprocess.Popen(
+        [sys.executable, str(HERE / "helpers" / "msgs_talker.py"), str(TIMEOUT_S + 10)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node("msgs_dds_listener", context=context)
@@ -55,8 +65,9 @@ def test_every_type_crosses_dds_between_processes():
         names = cdpr_type_names()
         for msgtype in names:
             cls = load_class(msgtype)
-            node.create_subscription(cls, f"/msgs_dds/{cls.__name__}",
-                                     lambda msg, t=msgtype: received.setdefault(t, msg), QOS)
+            node.create_subscription(
+                cls, f"/msgs_dds/{cls.__name__}", lambda msg, t=msgtype: received.setdefault(t, msg), QOS
+            )
         deadline = time.monotonic() + TIMEOUT_S
         while len(received) < len(names) and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)

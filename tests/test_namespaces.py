@@ -2,6 +2,7 @@
 `cdpr run --namespace`, the other under /robot2 with `--ros-args -r __ns:=/robot2` passed through
 to every node; each run completes and its bag holds its own robot's topics only, with its closed
 loop (commands stamped with its own states)."""
+
 from __future__ import annotations
 
 import os
@@ -12,14 +13,32 @@ from cdpr_bringup.tools.bagio import bag_info, read_messages
 
 
 def _run(out, *extra: str) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "cdpr_bringup", "run", "free", "--mode", "realtime", "--duration", "6.0",
-           "--quiet", "--no-metrics", "--out", str(out), "--domain", os.environ["ROS_DOMAIN_ID"], *extra]  # one domain
+    cmd = [
+        sys.executable,
+        "-m",
+        "cdpr_bringup",
+        "run",
+        "free",
+        "--mode",
+        "realtime",
+        "--duration",
+        "6.0",
+        "--quiet",
+        "--no-metrics",
+        "--out",
+        str(out),
+        "--domain",
+        os.environ["ROS_DOMAIN_ID"],
+        *extra,
+    ]  # one domain
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
 def test_two_namespaced_robots_in_one_domain(tmp_path):
-    runs = {"/robot1": _run(tmp_path / "r1", "--namespace", "/robot1"),
-            "/robot2": _run(tmp_path / "r2", "--ros-args", "-r", "__ns:=/robot2")}
+    runs = {
+        "/robot1": _run(tmp_path / "r1", "--namespace", "/robot1"),
+        "/robot2": _run(tmp_path / "r2", "--ros-args", "-r", "__ns:=/robot2"),
+    }
     outputs = {ns: p.communicate(timeout=300)[0] for ns, p in runs.items()}
     for ns, p in runs.items():
         assert p.returncode == 0, f"{ns}: {outputs[ns]}"
@@ -28,8 +47,12 @@ def test_two_namespaced_robots_in_one_domain(tmp_path):
         topics = {t.name for t in info.topics}
         assert {f"{ns}/state", f"{ns}/tension_cmd", f"{ns}/wrench_cmd", f"{ns}/tension_bounds"} <= topics, topics
         assert not any(t.startswith(other) or t.startswith("/cdpr/") for t in topics), topics
-        states = {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
-                  for _t, _type, _ts, m in read_messages(out / "bag", [f"{ns}/state"])}
-        commands = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
-                    for _t, _type, _ts, m in read_messages(out / "bag", [f"{ns}/tension_cmd"])]
+        states = {
+            m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+            for _t, _type, _ts, m in read_messages(out / "bag", [f"{ns}/state"])
+        }
+        commands = [
+            m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+            for _t, _type, _ts, m in read_messages(out / "bag", [f"{ns}/tension_cmd"])
+        ]
         assert len(commands) > 20 and set(commands) <= states, f"{ns}: commands not computed from its own states"

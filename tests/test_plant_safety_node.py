@@ -1,6 +1,7 @@
 """Plant node safety wiring over DDS (issue 7): emergency_stop service and topic latch SAFE_HOLD
 until released, out-of-range commands are clamped, malformed ones rejected, the watchdog trips
 when commands stop; everything reported on /diagnostics (realtime, sim backend)."""
+
 from __future__ import annotations
 
 import os
@@ -32,9 +33,17 @@ def test_emergency_stop_clamp_reject_and_watchdog_through_the_node():
     with ros_peer("plant_safety_test") as (node, ex), processes(node_command("cdpr_sim.plant_node", params)) as procs:
         efforts: list[np.ndarray] = []
         diags: list[dict] = []
-        node.create_subscription(JointState, "/cdpr/cable_states", lambda m: efforts.append(np.array(m.effort)), subscriber_qos("realtime"))
-        node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diags.extend(
-            {kv.key: kv.value for kv in s.values} | {"_level": s.level} for s in m.status if s.name == "/cdpr/plant"), 50)
+        node.create_subscription(
+            JointState, "/cdpr/cable_states", lambda m: efforts.append(np.array(m.effort)), subscriber_qos("realtime")
+        )
+        node.create_subscription(
+            DiagnosticArray,
+            "/diagnostics",
+            lambda m: diags.extend(
+                {kv.key: kv.value for kv in s.values} | {"_level": s.level} for s in m.status if s.name == "/cdpr/plant"
+            ),
+            50,
+        )
         pub = node.create_publisher(CableTensions, "/cdpr/tension_cmd", publisher_qos())
         estop_topic = node.create_publisher(Bool, "/cdpr/emergency_stop", 10)
         estop = node.create_client(SetBool, "/cdpr/emergency_stop")
@@ -43,8 +52,12 @@ def test_emergency_stop_clamp_reject_and_watchdog_through_the_node():
         command[0] += 0.5
 
         state_stamps: list[int] = []
-        node.create_subscription(PlatformState, "/cdpr/state", lambda m: state_stamps.append(stamp_to_ns(m.header.stamp)),
-                                 subscriber_qos("realtime"))
+        node.create_subscription(
+            PlatformState,
+            "/cdpr/state",
+            lambda m: state_stamps.append(stamp_to_ns(m.header.stamp)),
+            subscriber_qos("realtime"),
+        )
 
         def stream(seconds: float, values: np.ndarray = command, stamp: int | None = None) -> int:
             """Publish `values` at 50 Hz stamped with the latest state (the fresh command of a
@@ -84,10 +97,17 @@ def test_emergency_stop_clamp_reject_and_watchdog_through_the_node():
         assert spin_until(ex, future.done, 5.0) and not future.result().success and "token" in future.result().message
         stream(1.2)
         assert latest("safety.state") == "ESTOP" and int(latest("count.estop_release_refused")) == 2
-        wrong = subprocess.run([sys.executable, "-m", "cdpr_bringup", "estop", "off"], capture_output=True, text=True,
-                               timeout=60, env=dict(os.environ, CDPR_OPERATOR_TOKEN="guess"))
+        wrong = subprocess.run(
+            [sys.executable, "-m", "cdpr_bringup", "estop", "off"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env=dict(os.environ, CDPR_OPERATOR_TOKEN="guess"),
+        )
         assert wrong.returncode == 1 and "refused" in wrong.stderr, wrong.stderr
-        released = subprocess.run([sys.executable, "-m", "cdpr_bringup", "estop", "off"], capture_output=True, text=True, timeout=60)
+        released = subprocess.run(
+            [sys.executable, "-m", "cdpr_bringup", "estop", "off"], capture_output=True, text=True, timeout=60
+        )
         assert released.returncode == 0 and "released" in released.stdout, released.stderr
         spin_until(ex, lambda: False, 0.5, procs)  # the states queued while the CLI ran
         deadline = time.monotonic() + 5.0
@@ -98,7 +118,12 @@ def test_emergency_stop_clamp_reject_and_watchdog_through_the_node():
         estop_topic.publish(Bool(data=True))  # the topic engages
         stream(0.3)
         assert latest("safety.state") == "ESTOP" and int(latest("safety.estops")) == 2
-        assert subprocess.run([sys.executable, "-m", "cdpr_bringup", "estop", "off"], capture_output=True, timeout=60).returncode == 0
+        assert (
+            subprocess.run(
+                [sys.executable, "-m", "cdpr_bringup", "estop", "off"], capture_output=True, timeout=60
+            ).returncode
+            == 0
+        )
         spin_until(ex, lambda: False, 0.5, procs)
         too_high = HOLD.copy()
         too_high[3] = 180.0
@@ -124,9 +149,18 @@ def test_commands_stamped_in_2100_or_1970_are_rejected_and_the_watchdog_engages(
     with peer as (node, ex), plant as procs:
         states: list[int] = []
         diags: list[dict] = []
-        node.create_subscription(PlatformState, "/cdpr/state", lambda m: states.append(stamp_to_ns(m.header.stamp)), subscriber_qos("realtime"))
-        node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diags.extend(
-            {kv.key: kv.value for kv in s.values} for s in m.status if s.name == "/cdpr/plant"), 50)
+        node.create_subscription(
+            PlatformState,
+            "/cdpr/state",
+            lambda m: states.append(stamp_to_ns(m.header.stamp)),
+            subscriber_qos("realtime"),
+        )
+        node.create_subscription(
+            DiagnosticArray,
+            "/diagnostics",
+            lambda m: diags.extend({kv.key: kv.value for kv in s.values} for s in m.status if s.name == "/cdpr/plant"),
+            50,
+        )
         pub = node.create_publisher(CableTensions, "/cdpr/tension_cmd", publisher_qos())
 
         def latest(key: str) -> str | None:
@@ -145,10 +179,20 @@ def test_commands_stamped_in_2100_or_1970_are_rejected_and_the_watchdog_engages(
         assert spin_until(ex, lambda: latest("safety.state") == "NORMAL", 3.0, procs)
         year_2100 = 4_102_444_800 * 10**9
         stream(1.5, lambda: year_2100)  # only 2100-stamped commands now: the watchdog must trip
-        assert spin_until(ex, lambda: latest("safety.state") == "SAFE_HOLD" and int(latest("safety.watchdog_trips") or 0) == 1, 3.0, procs)
+        assert spin_until(
+            ex,
+            lambda: latest("safety.state") == "SAFE_HOLD" and int(latest("safety.watchdog_trips") or 0) == 1,
+            3.0,
+            procs,
+        )
         stream(1.2, lambda: 1)  # 1970
         stream(1.2, lambda: states[-1] - 10**9)  # not the stamp of any published state
-        assert spin_until(ex, lambda: latest("safety.state") == "SAFE_HOLD" and int(latest("safety.stale_commands") or 0) >= 100, 3.0, procs)
+        assert spin_until(
+            ex,
+            lambda: latest("safety.state") == "SAFE_HOLD" and int(latest("safety.stale_commands") or 0) >= 100,
+            3.0,
+            procs,
+        )
         assert int(latest("rejected.tension_cmd_stale")) == int(latest("safety.stale_commands"))
 
 
@@ -158,9 +202,18 @@ def test_the_plant_keeps_its_rate_under_a_1_khz_emergency_stop_flood():
     with peer as (node, ex), plant as procs:
         states: list[int] = []
         diags: list[dict] = []
-        node.create_subscription(PlatformState, "/cdpr/state", lambda m: states.append(stamp_to_ns(m.header.stamp)), subscriber_qos("realtime"))
-        node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diags.extend(
-            {kv.key: kv.value for kv in s.values} for s in m.status if s.name == "/cdpr/plant"), 50)
+        node.create_subscription(
+            PlatformState,
+            "/cdpr/state",
+            lambda m: states.append(stamp_to_ns(m.header.stamp)),
+            subscriber_qos("realtime"),
+        )
+        node.create_subscription(
+            DiagnosticArray,
+            "/diagnostics",
+            lambda m: diags.extend({kv.key: kv.value for kv in s.values} for s in m.status if s.name == "/cdpr/plant"),
+            50,
+        )
         estop_topic = node.create_publisher(Bool, "/cdpr/emergency_stop", 1000)
         assert spin_until(ex, lambda: len(states) > 10 and estop_topic.get_subscription_count() > 0, 20.0, procs)
         first, sent, toggle = len(states), 0, True
@@ -181,5 +234,7 @@ def test_the_plant_keeps_its_rate_under_a_1_khz_emergency_stop_flood():
         assert rate >= 95.0, f"plant at {rate:.1f} Hz under the flood"
         estops = next(d["safety.estops"] for d in reversed(diags) if "safety.estops" in d)
         assert estops == "1"  # engaged once; the releases were refused
-        refused = int(next(d["count.estop_release_refused"] for d in reversed(diags) if "count.estop_release_refused" in d))
+        refused = int(
+            next(d["count.estop_release_refused"] for d in reversed(diags) if "count.estop_release_refused" in d)
+        )
         assert refused >= 1000

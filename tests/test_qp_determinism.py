@@ -1,5 +1,6 @@
 """cdpr_model.qp: identical proxsuite solves give bit-identical results without the polish,
 in one process (whatever the heap layout) and across processes."""
+
 from __future__ import annotations
 
 import subprocess
@@ -40,8 +41,12 @@ def test_repeated_unpolished_solves_are_bit_identical_under_varying_heap_layout(
 
 
 def test_unpolished_solves_are_bit_identical_across_processes():
-    code = (f"import sys; sys.path.insert(0, {str(__import__('pathlib').Path(__file__).parent)!r}); "
-            "import test_qp_determinism as t; sys.stdout.write(t._solve().tobytes().hex())")
-    outputs = {subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
-               for _ in range(3)}
+    code = (
+        f"import sys; sys.path.insert(0, {str(__import__('pathlib').Path(__file__).parent)!r}); "
+        "import test_qp_determinism as t; sys.stdout.write(t._solve().tobytes().hex())"
+    )
+    outputs = {
+        subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
+        for _ in range(3)
+    }
     assert outputs == {_solve().tobytes().hex()}

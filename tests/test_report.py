@@ -6,6 +6,7 @@ closed loop's own record (not on the bag), and against deliberately corrupted co
 (bound violations, false alarms, slow solves injected at known stamps). A last test runs the real
 node stack (`python -m cdpr_bringup run free`) and builds the report from its directory.
 """
+
 from __future__ import annotations
 
 import base64
@@ -131,10 +132,17 @@ def test_every_metric_present_and_json(ref_metrics):
     assert ref_metrics["sensing_mode"] == "ideal"
     # the main run has a contact, a detection and a QP: these must all be defined
     for key in METRIC_KEYS:
-        if key in ("contact_end_s", "platform_detection_time_s", "platform_detection_latency_ms",
-                   "collision_end_detected_s", "collision_end_latency_ms", "restoration_time_s",
-                   "estimator_rms_position_mm", "estimator_rms_orientation_deg",
-                   "ambiguous_cables"):  # ideal sensing: no estimate, the detector reports no ambiguity
+        if key in (
+            "contact_end_s",
+            "platform_detection_time_s",
+            "platform_detection_latency_ms",
+            "collision_end_detected_s",
+            "collision_end_latency_ms",
+            "restoration_time_s",
+            "estimator_rms_position_mm",
+            "estimator_rms_orientation_deg",
+            "ambiguous_cables",
+        ):  # ideal sensing: no estimate, the detector reports no ambiguity
             assert ref_metrics[key] is None, key
         else:
             assert ref_metrics[key] is not None, key
@@ -154,8 +162,10 @@ def test_tracking_metrics_match_numpy(ref, ref_metrics):
     assert ref_metrics["collided_cable"] == 2 and ref_metrics["wrapped_cables"] == "2"
     after = t_tick >= onset
     expect = {
-        "rms_position_error_mm": math.sqrt(np.mean(ep ** 2)), "max_position_error_mm": ep.max(),
-        "rms_orientation_error_deg": math.sqrt(np.mean(eo ** 2)), "max_orientation_error_deg": eo.max(),
+        "rms_position_error_mm": math.sqrt(np.mean(ep**2)),
+        "max_position_error_mm": ep.max(),
+        "rms_orientation_error_deg": math.sqrt(np.mean(eo**2)),
+        "max_orientation_error_deg": eo.max(),
         "rms_position_error_after_contact_mm": math.sqrt(np.mean(ep[after] ** 2)),
         "max_position_error_after_contact_mm": ep[after].max(),
         "rms_orientation_error_after_contact_deg": math.sqrt(np.mean(eo[after] ** 2)),
@@ -171,8 +181,8 @@ def test_tracking_metrics_match_numpy(ref, ref_metrics):
     w = int(round(OSCILLATION_WINDOW_S / 0.02))
     ea = err[after, 0:3] * 1e3
     mean = sliding_window_view(ea, w, axis=0).mean(axis=-1)
-    resid = ea[w // 2: w // 2 + len(mean)] - mean
-    assert ref_metrics["oscillation_mm"] == pytest.approx(math.sqrt(np.mean((resid ** 2).sum(axis=1))), rel=1e-9)
+    resid = ea[w // 2 : w // 2 + len(mean)] - mean
+    assert ref_metrics["oscillation_mm"] == pytest.approx(math.sqrt(np.mean((resid**2).sum(axis=1))), rel=1e-9)
     # settling: scan backwards for the last sample outside the band
     ta, pa = t_tick[after], ep[after]
     last_out = max((i for i in range(len(pa)) if pa[i] > SETTLING_BAND_MM), default=None)
@@ -189,7 +199,9 @@ def test_tension_detection_solver_metrics_match_numpy(ref, ref_metrics):
     applied, command, upper = np.asarray(rec.applied), np.asarray(rec.command), np.asarray(rec.upper)
     t_tick = np.asarray(rec.tick_time)
     assert ref_metrics["peak_applied_tension_collided_n"] == pytest.approx(applied[time >= onset, 1].max(), rel=1e-12)
-    assert ref_metrics["peak_commanded_tension_collided_n"] == pytest.approx(command[t_tick >= onset, 1].max(), rel=1e-12)
+    assert ref_metrics["peak_commanded_tension_collided_n"] == pytest.approx(
+        command[t_tick >= onset, 1].max(), rel=1e-12
+    )
     assert ref_metrics["min_upper_bound_collided_n"] == pytest.approx(upper[:, 1].min())
     assert ref_metrics["min_upper_bound_collided_n"] == pytest.approx(1.0)  # released down to tau_min
     force = np.array([np.linalg.norm(s.obstacle_force) for s in cap.snapshots])
@@ -260,7 +272,7 @@ def test_end_of_collision_and_pid(withdraw):
 def test_injected_faults_are_counted(ref, ref_metrics, runs_root):
     """Bound violations, false alarms, a wrong cable and slow solves injected at known stamps."""
     p = ref.period_ns
-    cmd_up, cmd_low = step(1.0, p) * p, step(1.5, p) * p          # control ticks (multiples of 20 ms)
+    cmd_up, cmd_low = step(1.0, p) * p, step(1.5, p) * p  # control ticks (multiples of 20 ms)
     applied_steps = {step(t, p) * p for t in (2.01, 2.02, 2.5, 3.0)}
     false_alarm = {step(1.0, p) * p + i * p for i in range(5)}
     det = ref_metrics["detection_time_s"]
@@ -313,6 +325,7 @@ def test_injected_faults_are_counted(ref, ref_metrics, runs_root):
 
 def test_error_fallback_state_minus_reference(ref, ref_metrics, runs_root):
     """Without eta in controller_status the error is state - reference matched by stamp."""
+
     def edit(topic, _t, msg):
         if topic == "/cdpr/controller_status":
             msg.error = []
@@ -479,8 +492,13 @@ def test_report_from_real_node_run(tmp_path, ref):
     report. A run that does not complete fails the test (it is the stack under test)."""
     out = tmp_path / "free_real"
     env = dict(os.environ)
-    proc = subprocess.run([sys.executable, "-m", "cdpr_bringup", "run", "free", "--out", str(out), "--quiet"],
-                          capture_output=True, text=True, timeout=150, env=env)
+    proc = subprocess.run(
+        [sys.executable, "-m", "cdpr_bringup", "run", "free", "--out", str(out), "--quiet"],
+        capture_output=True,
+        text=True,
+        timeout=150,
+        env=env,
+    )
     assert proc.returncode == 0, f"node run failed (status {proc.returncode}): {proc.stderr[-800:]}"
     assert (out / "metrics.json").exists(), f"node run wrote no metrics.json: {proc.stderr[-800:]}"
     written = json.loads((out / "metrics.json").read_text())

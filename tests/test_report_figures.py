@@ -1,5 +1,6 @@
 """Report figures (issue 15): every figure also as SVG and PDF, the orientation-tracking figure,
 and the inset near the lowered bound (its window against the run's own bound and tensions)."""
+
 from __future__ import annotations
 
 import sys

@@ -1,4 +1,5 @@
 """The HTML report renders in headless Chromium (issue 6): screenshot taken, checked non-blank."""
+
 from __future__ import annotations
 
 import shutil
@@ -18,16 +19,30 @@ from cdpr_bringup.evaluation.report import build_report
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (scripts/install-test-deps.sh installs it as root)")
+@pytest.mark.skipif(
+    CHROMIUM is None, reason="chromium not installed (scripts/install-test-deps.sh installs it as root)"
+)
 def test_report_renders_in_headless_chromium(tmp_path):
     run = make_run(tmp_path / "run", "reference", "res_iss_clf_qp", management=True)
     html = build_report([run.run_dir], tmp_path / "report")
     shot = tmp_path / "shot.png"
     profile = tmp_path / "profile"
-    cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-           "--disable-background-networking", "--disable-component-update", "--disable-sync",
-           f"--user-data-dir={profile}", "--hide-scrollbars", "--window-size=1280,2400",
-           f"--screenshot={shot}", html.resolve().as_uri()]
+    cmd = [
+        CHROMIUM,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--user-data-dir={profile}",
+        "--hide-scrollbars",
+        "--window-size=1280,2400",
+        f"--screenshot={shot}",
+        html.resolve().as_uri(),
+    ]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert shot.is_file(), res.stderr[-2000:]
     pixels = image.imread(shot)[..., :3]

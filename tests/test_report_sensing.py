@@ -8,6 +8,7 @@ reference, not the controller's error of the estimate; the estimator error is st
 sim/state by stamp; the detection is the first CABLE message of /cdpr/collision; the ambiguous
 cables are what the detector put on /diagnostics. The report's Sensing section shows them.
 """
+
 from __future__ import annotations
 
 import subprocess
@@ -42,8 +43,12 @@ def stamp(msg) -> int:
 
 
 def poses(msgs) -> dict[int, np.ndarray]:
-    return {stamp(m): np.array([m.pose.position.x, m.pose.position.y, m.pose.position.z,
-                                m.euler_zyx.x, m.euler_zyx.y, m.euler_zyx.z]) for m in msgs}
+    return {
+        stamp(m): np.array(
+            [m.pose.position.x, m.pose.position.y, m.pose.position.z, m.euler_zyx.x, m.euler_zyx.y, m.euler_zyx.z]
+        )
+        for m in msgs
+    }
 
 
 def reference_poses(msgs) -> dict[int, np.ndarray]:
@@ -56,9 +61,25 @@ def sensed_runs(tmp_path_factory) -> dict[str, Path]:
     runs = {}
     for sensing in ("realistic", "realistic_tracker"):
         out = root / sensing
-        proc = subprocess.run([sys.executable, "-m", "cdpr_bringup", "run", "reference", "--sensing", sensing,
-                               "--duration", str(DURATION_S), "--out", str(out), "--quiet"],
-                              capture_output=True, text=True, timeout=400)
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "cdpr_bringup",
+                "run",
+                "reference",
+                "--sensing",
+                sensing,
+                "--duration",
+                str(DURATION_S),
+                "--out",
+                str(out),
+                "--quiet",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=400,
+        )
         assert proc.returncode == 0, f"{sensing} run failed ({proc.returncode}): {proc.stderr[-1500:]}"
         runs[sensing] = out
     return runs
@@ -77,12 +98,12 @@ def test_sensed_run_metrics_against_the_bag(sensed_runs, sensing):
     common = sorted(set(ref) & set(truth))
     e_truth = np.array([np.linalg.norm(truth[k][:3] - ref[k][:3]) for k in common]) * 1e3
     assert m["error_source"] == "sim/state-reference"
-    assert m["rms_position_error_mm"] == pytest.approx(float(np.sqrt(np.mean(e_truth ** 2))), rel=1e-9)
+    assert m["rms_position_error_mm"] == pytest.approx(float(np.sqrt(np.mean(e_truth**2))), rel=1e-9)
     # the estimator: |p_state - p_truth| by stamp
     both = sorted(set(state) & set(truth))
     assert len(both) >= 0.95 * len(truth)
     e_est = np.array([np.linalg.norm(state[k][:3] - truth[k][:3]) for k in both]) * 1e3
-    assert m["estimator_rms_position_mm"] == pytest.approx(float(np.sqrt(np.mean(e_est ** 2))), rel=1e-9)
+    assert m["estimator_rms_position_mm"] == pytest.approx(float(np.sqrt(np.mean(e_est**2))), rel=1e-9)
     assert m["estimator_rms_position_mm"] > 0.0
     # detection: the first CABLE collision message at or after the geometric onset (first wrapped step)
     wrapped = [stamp(w) for w in msgs["/cdpr/sim/wrap"] if any(w.wrapped)]
@@ -95,28 +116,40 @@ def test_sensed_run_metrics_against_the_bag(sensed_runs, sensing):
     assert m["identified_cable"] == first.cable
     assert m["collided_cable"] == 2
     # ambiguity reported by the detector itself on /diagnostics
-    reported = {kv.value for d in msgs["/diagnostics"] for st in d.status for kv in st.values
-                if kv.key == "ambiguous_cables"}
+    reported = {
+        kv.value for d in msgs["/diagnostics"] for st in d.status for kv in st.values if kv.key == "ambiguous_cables"
+    }
     cables = sorted({int(c) for v in reported for c in v.split() if c.isdigit()})
     assert m["ambiguous_cables"] == (" ".join(map(str, cables)) if cables else "none")
     if sensing == "realistic":  # FK only: cable 2 and 6 have the same length signature
         assert first.cable in (2, 6) and m["ambiguous_cables"] == str(8 - first.cable), m
     else:  # the tracker separates them
         assert first.cable == 2 and m["ambiguous_cables"] == "none", m
-    print(sensing, {k: m[k] for k in ("estimator_rms_position_mm", "estimator_rms_orientation_deg",
-                                      "rms_position_error_mm", "detection_latency_ms", "identified_cable",
-                                      "ambiguous_cables")})
+    print(
+        sensing,
+        {
+            k: m[k]
+            for k in (
+                "estimator_rms_position_mm",
+                "estimator_rms_orientation_deg",
+                "rms_position_error_mm",
+                "detection_latency_ms",
+                "identified_cable",
+                "ambiguous_cables",
+            )
+        },
+    )
 
 
 def test_report_sensing_section(sensed_runs, tmp_path):
     html = build_report([sensed_runs["realistic"], sensed_runs["realistic_tracker"]], tmp_path / "report").read_text()
     assert 'id="sensing"' in html
     assert "--sensing realistic_tracker\n" in html and "--sensing realistic\n" in html  # how reproduced
-    section = html[html.index('id="sensing"'):]
-    section = section[:section.index("</table>")]
+    section = html[html.index('id="sensing"') :]
+    section = section[: section.index("</table>")]
     for sensing in ("realistic", "realistic_tracker"):
         m = compute_run_metrics(sensed_runs[sensing])
-        row = section[section.index(f"<td class=\"num\">{sensing}</td>"):]
-        row = row[:row.index("</tr>")]
+        row = section[section.index(f'<td class="num">{sensing}</td>') :]
+        row = row[: row.index("</tr>")]
         assert f"{m['estimator_rms_position_mm']:.4g}" in row and f"{m['detection_latency_ms']:.4g}" in row, row
         assert "sim/state-reference" in row and f">{m['ambiguous_cables']}<" in row, row

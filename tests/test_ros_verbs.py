@@ -3,6 +3,7 @@
 `cdpr node list`; `cdpr param
 list|get|set` changes a dynamic threshold in a running controller (seen on its /diagnostics and
 in its behaviour) and is refused for a read-only parameter and for an invalid value."""
+
 from __future__ import annotations
 
 import subprocess
@@ -17,7 +18,9 @@ SHARED_MACHINE = ["--reaction-margin", "0.02"]
 
 
 def cdpr(*args: str, timeout: float = 90.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "cdpr_bringup", *args], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "cdpr_bringup", *args], capture_output=True, text=True, timeout=timeout
+    )
 
 
 def _safety_state(diagnostics: dict, name: str = "/cdpr/plant") -> str | None:
@@ -32,10 +35,15 @@ def test_standalone_plant_runs_on_and_passes_check_plant():
     plant = node_command("cdpr_sim.plant_node", {"scenario": "reference", "mode": "realtime", "duration": 1.0})
     with processes(plant) as procs, ros_peer("standalone_probe") as (node, executor):
         stamps: list[int] = []
-        node.create_subscription(PlatformState, "/cdpr/state",
-                                 lambda m: stamps.append(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec), 100)
-        assert spin_until(executor, lambda: len(stamps) > 1 and stamps[-1] - stamps[0] > 2.5e9, 60, procs), \
+        node.create_subscription(
+            PlatformState,
+            "/cdpr/state",
+            lambda m: stamps.append(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec),
+            100,
+        )
+        assert spin_until(executor, lambda: len(stamps) > 1 and stamps[-1] - stamps[0] > 2.5e9, 60, procs), (
             "the plant stopped publishing"
+        )
         assert procs[0].poll() is None, "the plant ended after its scenario duration"
         res = cdpr("check-plant", "--namespace", "/cdpr", "--duration", "2.0", *SHARED_MACHINE, timeout=120)
         code, out = res.returncode, res.stdout + res.stderr
@@ -65,7 +73,9 @@ def test_estop_node_list_and_params():
             listed = cdpr("node", "list")
             if listed.returncode != 0 or {"/cdpr/plant", "/cdpr/controller"} <= set(listed.stdout.split()):
                 break
-        assert listed.returncode == 0 and {"/cdpr/plant", "/cdpr/controller"} <= set(listed.stdout.split()), listed.stdout
+        assert listed.returncode == 0 and {"/cdpr/plant", "/cdpr/controller"} <= set(listed.stdout.split()), (
+            listed.stdout
+        )
 
         on = cdpr("estop", "on")
         assert on.returncode == 0, on.stdout + on.stderr
@@ -119,15 +129,20 @@ def test_param_set_changes_a_pid_gain_in_a_running_controller():
 
     scenario = load_scenario("free")
     robot = scenario.robot
-    controller = node_command("cdpr_control.controller_node", {"scenario": "free", "mode": "realtime",
-                                                               "controller": "pid", "start_delay": 1000.0})
+    controller = node_command(
+        "cdpr_control.controller_node",
+        {"scenario": "free", "mode": "realtime", "controller": "pid", "start_delay": 1000.0},
+    )
     with processes(controller) as procs, ros_peer("gain_probe") as (node, executor):
         pub_state = node.create_publisher(PlatformState, "/cdpr/state", publisher_qos(10))
         pub_bounds = node.create_publisher(TensionBounds, "/cdpr/tension_bounds", publisher_qos(10))
         forces: list[tuple[int, float]] = []
-        node.create_subscription(WrenchStamped, "/cdpr/wrench_cmd",
-                                 lambda m: forces.append((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec,
-                                                          m.wrench.force.x)), 100)
+        node.create_subscription(
+            WrenchStamped,
+            "/cdpr/wrench_cmd",
+            lambda m: forces.append((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m.wrench.force.x)),
+            100,
+        )
         offset = {"x": 0.0}
 
         def publish() -> None:
@@ -150,7 +165,9 @@ def test_param_set_changes_a_pid_gain_in_a_running_controller():
         before = settled_force(time.time_ns())
         kp = cdpr("param", "get", "/cdpr/controller", "pid.kp")
         kp0 = yaml_list(kp.stdout)[0]
-        changed = cdpr("param", "set", "/cdpr/controller", "pid.kp", f"[{kp0 + 300}, {kp0 + 300}, {kp0 + 300}, 300, 300, 300]")
+        changed = cdpr(
+            "param", "set", "/cdpr/controller", "pid.kp", f"[{kp0 + 300}, {kp0 + 300}, {kp0 + 300}, 300, 300, 300]"
+        )
         assert changed.returncode == 0, changed.stderr
         after = settled_force(time.time_ns())
         expected = -robot.mass * 300.0 * 0.01

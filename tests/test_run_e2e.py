@@ -4,6 +4,7 @@ One module-scoped pair of lockstep runs of the reference scenario serves several
 message counts and stamps, determinism, equality with the in-process closed loop, replay of the
 recorded states into a fresh controller node.
 """
+
 from __future__ import annotations
 
 import os
@@ -22,8 +23,15 @@ from cdpr_model.scenario import load_scenario
 
 pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
 
-PLANT_TOPICS = ["/cdpr/state", "/cdpr/cable_states", "/cdpr/tension_bounds", "/cdpr/collision",
-                "/cdpr/sim/wrap", "/cdpr/sim/external_wrench", "/clock"]
+PLANT_TOPICS = [
+    "/cdpr/state",
+    "/cdpr/cable_states",
+    "/cdpr/tension_bounds",
+    "/cdpr/collision",
+    "/cdpr/sim/wrap",
+    "/cdpr/sim/external_wrench",
+    "/clock",
+]
 CONTROL_TOPICS = ["/cdpr/reference", "/cdpr/wrench_cmd", "/cdpr/controller_status", "/cdpr/tension_cmd"]
 STEPS = 912
 
@@ -74,8 +82,16 @@ def test_two_lockstep_runs_are_identical(runs):
     def decoded(bag, topic):
         return [(t, deserialize_message(bytes(r), message_class(y))) for _tp, y, t, r in read_bag(bag, [topic])]
 
-    for topic in ("/cdpr/state", "/cdpr/tension_cmd", "/cdpr/wrench_cmd", "/cdpr/tension_bounds", "/cdpr/collision",
-                  "/cdpr/cable_states", "/cdpr/sim/wrap", "/cdpr/reference"):
+    for topic in (
+        "/cdpr/state",
+        "/cdpr/tension_cmd",
+        "/cdpr/wrench_cmd",
+        "/cdpr/tension_bounds",
+        "/cdpr/collision",
+        "/cdpr/cable_states",
+        "/cdpr/sim/wrap",
+        "/cdpr/reference",
+    ):
         first, second = decoded(runs[0] / "bag", topic), decoded(runs[1] / "bag", topic)
         assert len(first) > 400 and first == second, topic
 
@@ -107,17 +123,39 @@ def test_recorded_states_replayed_into_a_fresh_controller_reproduce_wrench_cmd(r
         recorded[_t] = bytes(raw)
     got = {}
     with ros_peer("replay_listener") as (node, ex):
-        node.create_subscription(WrenchStamped, "/cdpr/wrench_cmd",
-                                           lambda raw: got.__setitem__(len(got), bytes(raw)),
-                                           subscriber_qos("lockstep"), raw=True)
-        ctrl = node_command("cdpr_control.controller_node", {"scenario": "reference", "mode": "lockstep",
-                                                             "use_sim_time": True, "controller": "res_iss_clf_qp"})
-        play = [sys.executable, "-m", "cdpr_bringup", "bag", "play", str(runs[0] / "bag"), "--rate", "20", "--wait-for-subscribers", "60",
-                "--topics", "/cdpr/state", "/cdpr/tension_bounds", "/clock"]
+        node.create_subscription(
+            WrenchStamped,
+            "/cdpr/wrench_cmd",
+            lambda raw: got.__setitem__(len(got), bytes(raw)),
+            subscriber_qos("lockstep"),
+            raw=True,
+        )
+        ctrl = node_command(
+            "cdpr_control.controller_node",
+            {"scenario": "reference", "mode": "lockstep", "use_sim_time": True, "controller": "res_iss_clf_qp"},
+        )
+        play = [
+            sys.executable,
+            "-m",
+            "cdpr_bringup",
+            "bag",
+            "play",
+            str(runs[0] / "bag"),
+            "--rate",
+            "20",
+            "--wait-for-subscribers",
+            "60",
+            "--topics",
+            "/cdpr/state",
+            "/cdpr/tension_bounds",
+            "/clock",
+        ]
         with processes(ctrl) as procs:
             # the controller process is up once its wrench_cmd publisher is discovered; the player then
             # waits until each of its publishers has a subscriber (--wait-for-subscribers)
-            assert spin_until(ex, lambda: node.count_publishers("/cdpr/wrench_cmd") > 0, 60.0, procs), "controller not up"
+            assert spin_until(ex, lambda: node.count_publishers("/cdpr/wrench_cmd") > 0, 60.0, procs), (
+                "controller not up"
+            )
             player = subprocess.run(play, capture_output=True, text=True, timeout=120)
             assert player.returncode == 0, player.stderr[-2000:]
             assert spin_until(ex, lambda: len(got) >= len(recorded), 30.0, procs), f"{len(got)} of {len(recorded)}"
@@ -134,12 +172,33 @@ def test_sigint_mid_run_leaves_a_readable_bag_and_no_stray_processes(tmp_path):
     from cdpr_msgs.msg import PlatformState
 
     out = tmp_path / "interrupted"
-    proc = subprocess.Popen([sys.executable, "-m", "cdpr_bringup", "run", "reference", "--out", str(out), "--quiet",
-                             "--mode", "realtime", "--domain", os.environ["ROS_DOMAIN_ID"], "--network", "subnet"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "cdpr_bringup",
+            "run",
+            "reference",
+            "--out",
+            str(out),
+            "--quiet",
+            "--mode",
+            "realtime",
+            "--domain",
+            os.environ["ROS_DOMAIN_ID"],
+            "--network",
+            "subnet",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
     bag = out / "bag"
     seen = []
-    with ros_peer("sigint_watch") as (node, ex):  # the run is in this test's ROS domain (--domain, the test's discovery settings)
+    with ros_peer("sigint_watch") as (
+        node,
+        ex,
+    ):  # the run is in this test's ROS domain (--domain, the test's discovery settings)
         node.create_subscription(PlatformState, "/cdpr/state", lambda m: seen.append(1), subscriber_qos("realtime"))
         # mid-run: the recorder has its bag open and the stack has published a few hundred states
         running = spin_until(ex, lambda: any(bag.glob("*.mcap")) and len(seen) >= 200, 120.0, [proc])

@@ -1,5 +1,6 @@
 """`cdpr run` hardening (issue 17): unusable --out gives one line and exit 2; kill -9 of the
 orchestrator leaves no node running (parent-death signal), and the recorder's bag is closed."""
+
 from __future__ import annotations
 
 import contextlib
@@ -22,7 +23,9 @@ def cdpr(*args: str, **kwargs) -> subprocess.CompletedProcess:
 
 @pytest.mark.parametrize("kind", ["file", "under_a_file", "read_only"])
 def test_out_on_a_file_or_a_read_only_place_is_one_line_and_exit_2(tmp_path, kind):
-    target = {"file": tmp_path / "afile", "under_a_file": tmp_path / "afile" / "run", "read_only": "/sys/cdpr-run"}[kind]
+    target = {"file": tmp_path / "afile", "under_a_file": tmp_path / "afile" / "run", "read_only": "/sys/cdpr-run"}[
+        kind
+    ]
     (tmp_path / "afile").write_text("not a directory")
     res = cdpr("run", "free", "--duration", "0.5", "--out", str(target), timeout=120)
     lines = res.stderr.strip().splitlines()
@@ -37,13 +40,21 @@ def pids_of(out) -> list[int]:
 
 def test_kill_9_of_cdpr_run_leaves_no_node_after_5_s_and_a_readable_bag(tmp_path):
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "cdpr_bringup", "run", "reference", "--out", str(out), "--quiet"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cdpr_bringup", "run", "reference", "--out", str(out), "--quiet"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 120.0
         recorder_log = out / "logs" / "recorder.log"
         while time.monotonic() < deadline:  # readiness: the recorder records and the plant steps
-            if recorder_log.exists() and "recording" in recorder_log.read_text(errors="replace") and len(pids_of(out)) >= 6:
+            if (
+                recorder_log.exists()
+                and "recording" in recorder_log.read_text(errors="replace")
+                and len(pids_of(out)) >= 6
+            ):
                 break
             assert proc.poll() is None, proc.stderr.read()
             time.sleep(0.2)
@@ -72,7 +83,9 @@ def outcome(metrics_path) -> dict:
     data = json.loads(metrics_path.read_text())
     out = {k: v for k, v in data.items() if not any(word in k for word in VARIABLE_KEYS)}
     # /diagnostics and /rosout are published on the wall clock (1 Hz, logs): their counts vary
-    out["message_counts"] = {t: n for t, n in data.get("message_counts", {}).items() if t not in ("/diagnostics", "/rosout")}
+    out["message_counts"] = {
+        t: n for t, n in data.get("message_counts", {}).items() if t not in ("/diagnostics", "/rosout")
+    }
     return out
 
 
@@ -92,8 +105,15 @@ def test_two_concurrent_runs_equal_solo_runs_and_their_dds_sockets_are_loopback_
     solo = cdpr("run", *args, "--out", str(tmp_path / "solo"), timeout=600)
     assert solo.returncode == 0, solo.stderr[-1500:]
     outs = [tmp_path / "a", tmp_path / "b"]
-    procs = [subprocess.Popen([sys.executable, "-m", "cdpr_bringup", "run", *args, "--out", str(out)],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for out in outs]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "cdpr_bringup", "run", *args, "--out", str(out)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for out in outs
+    ]
     addresses, sampled = set(), 0
     while any(p.poll() is None for p in procs):
         pids = [pid for out in outs for pid in pids_of(out)]

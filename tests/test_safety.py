@@ -1,6 +1,7 @@
 """Safety layer core (cdpr_sim.safety, issue 7): clamp, rate limit, validation, watchdog, e-stop
 state machine against hand computations; SAFE_HOLD tensions within bounds, holding the pose
 (independent W tau vs. the hold wrench) and damping the motion in the simulator."""
+
 from __future__ import annotations
 
 import math
@@ -166,7 +167,9 @@ def test_safe_hold_tensions_within_bounds_hold_the_pose_and_oppose_the_motion():
         displaced = at_rest.copy()
         displaced[0:3] += [0.01, -0.01, 0.005]
         push = hand_wrench(displaced, safe_hold_tensions(ROBOT, displaced, pose, config)) - (-ROBOT.gravity_wrench)
-        np.testing.assert_allclose(push[0:3], -ROBOT.mass * omega_n**2 * np.array([0.01, -0.01, 0.005]), rtol=1e-2, atol=1e-3)
+        np.testing.assert_allclose(
+            push[0:3], -ROBOT.mass * omega_n**2 * np.array([0.01, -0.01, 0.005]), rtol=1e-2, atol=1e-3
+        )
 
 
 def test_infeasible_hold_wrench_stays_within_bounds():
@@ -210,7 +213,11 @@ def test_safe_hold_brings_the_simulated_platform_to_rest_near_the_held_pose():
 
 
 def test_invalid_config_is_refused():
-    for bad in ({"max_tension_rate": 0.0}, {"watchdog_timeout": -1.0}, {"hold_frequency": math.inf},
-                {"hold_damping_ratio": float("nan")}):
+    for bad in (
+        {"max_tension_rate": 0.0},
+        {"watchdog_timeout": -1.0},
+        {"hold_frequency": math.inf},
+        {"hold_damping_ratio": float("nan")},
+    ):
         with pytest.raises(ValueError):
             SafetyConfig(**bad)

@@ -1,4 +1,5 @@
 """Plant dynamics against independent computations (issue 3)."""
+
 from __future__ import annotations
 
 from dataclasses import replace
@@ -187,13 +188,16 @@ def test_length_rates_match_finite_differences():
     np.testing.assert_allclose(PlantSimulator(sc, state=x0).length_rates(), (lp - lm) / (2 * h), atol=1e-8)
 
 
-@pytest.mark.parametrize("field,value,match", [
-    ("substeps", 0, "substeps"),
-    ("winch_time_constant", -1.0, "winch_time_constant"),
-    ("sensors", {"length_sd": 1.0}, "sensors.length_sd"),
-    ("sensors", {"latency_steps": 1.5}, "latency_steps"),
-    ("bogus", 1, "unknown"),
-])
+@pytest.mark.parametrize(
+    "field,value,match",
+    [
+        ("substeps", 0, "substeps"),
+        ("winch_time_constant", -1.0, "winch_time_constant"),
+        ("sensors", {"length_sd": 1.0}, "sensors.length_sd"),
+        ("sensors", {"latency_steps": 1.5}, "latency_steps"),
+        ("bogus", 1, "unknown"),
+    ],
+)
 def test_bad_plant_config_names_the_field(field, value, match):
     with pytest.raises(ValueError, match=match):
         plant_config_from_dict({field: value})
@@ -214,10 +218,16 @@ def _newton_euler(robot, state, units, tensions, external=_NO_WRENCH):
     iw = rot @ robot.inertia @ rot.T
     _roll, pitch, yaw = state[3:6]
     # omega = E theta_dot (docs/design.md §2), solved for theta_dot
-    e = np.array([[np.cos(yaw) * np.cos(pitch), -np.sin(yaw), 0],
-                  [np.sin(yaw) * np.cos(pitch), np.cos(yaw), 0], [-np.sin(pitch), 0, 1]])
-    return np.concatenate([state[6:9], np.linalg.solve(e, w), force / robot.mass,
-                           np.linalg.solve(iw, torque - np.cross(w, iw @ w))])
+    e = np.array(
+        [
+            [np.cos(yaw) * np.cos(pitch), -np.sin(yaw), 0],
+            [np.sin(yaw) * np.cos(pitch), np.cos(yaw), 0],
+            [-np.sin(pitch), 0, 1],
+        ]
+    )
+    return np.concatenate(
+        [state[6:9], np.linalg.solve(e, w), force / robot.mass, np.linalg.solve(iw, torque - np.cross(w, iw @ w))]
+    )
 
 
 @pytest.mark.parametrize("scenario_name,time", [("free", 2.0), ("reference", 4.70), ("push", 4.5)])

@@ -1,4 +1,5 @@
 """Plant node over real DDS (issue 3): lockstep determinism, command validation, outputs."""
+
 from __future__ import annotations
 
 import subprocess
@@ -40,8 +41,22 @@ def run_lockstep(bad_commands: bool = False):
         def on_state(msg):
             stamp = stamp_to_ns(msg.header.stamp)
             e, p, t = msg.euler_zyx, msg.pose.position, msg.twist
-            states[stamp] = np.array([p.x, p.y, p.z, e.x, e.y, e.z, t.linear.x, t.linear.y, t.linear.z,
-                                      t.angular.x, t.angular.y, t.angular.z])
+            states[stamp] = np.array(
+                [
+                    p.x,
+                    p.y,
+                    p.z,
+                    e.x,
+                    e.y,
+                    e.z,
+                    t.linear.x,
+                    t.linear.y,
+                    t.linear.z,
+                    t.angular.x,
+                    t.angular.y,
+                    t.angular.z,
+                ]
+            )
             k = round(stamp / 1e7)
             if k % 2 == 0:
                 if bad_commands:
@@ -54,9 +69,13 @@ def run_lockstep(bad_commands: bool = False):
         qos = subscriber_qos("lockstep")
         node.create_subscription(PlatformState, "/cdpr/state", on_state, qos)
         node.create_subscription(WrapState, "/cdpr/sim/wrap", lambda m: seen.__setitem__("wrap", seen["wrap"] + 1), qos)
-        node.create_subscription(JointState, "/cdpr/cable_states", lambda m: seen.__setitem__("cables", seen["cables"] + 1), qos)
+        node.create_subscription(
+            JointState, "/cdpr/cable_states", lambda m: seen.__setitem__("cables", seen["cables"] + 1), qos
+        )
         node.create_subscription(Clock, "/clock", lambda m: seen.__setitem__("clock", seen["clock"] + 1), qos)
-        node.create_subscription(MarkerArray, "/cdpr/markers", lambda m: seen.__setitem__("markers", seen["markers"] + 1), 10)
+        node.create_subscription(
+            MarkerArray, "/cdpr/markers", lambda m: seen.__setitem__("markers", seen["markers"] + 1), 10
+        )
         node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
         assert spin_until(ex, lambda: procs[0].poll() is not None, 60.0), "plant did not finish"
         assert procs[0].returncode == 0, procs[0].stderr.read().decode()

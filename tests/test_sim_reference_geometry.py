@@ -1,4 +1,5 @@
 """Reference scenario, platform driven kinematically along the reference (issue 3)."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -1,5 +1,6 @@
 """The shared structure: message constants equal the cdpr_msgs definitions, the controller and
 obstacle-shape registries, the time base and the typed state accessors."""
+
 from __future__ import annotations
 
 import re
@@ -33,11 +34,19 @@ def msg_constants(name: str) -> dict[str, int]:
 
 def test_message_constants_equal_the_msg_definitions():
     kinds = msg_constants("CollisionEvent")
-    assert (
-        kinds["NONE"], kinds["CABLE"], kinds["PLATFORM"], kinds["PAYLOAD"]) == (topics.KIND_NONE, topics.KIND_CABLE, topics.KIND_PLATFORM, topics.KIND_PAYLOAD)
+    assert (kinds["NONE"], kinds["CABLE"], kinds["PLATFORM"], kinds["PAYLOAD"]) == (
+        topics.KIND_NONE,
+        topics.KIND_CABLE,
+        topics.KIND_PLATFORM,
+        topics.KIND_PAYLOAD,
+    )
     phases = msg_constants("TensionBounds")
-    assert (
-        phases["NOMINAL"], phases["REDUCING"], phases["REDUCED"], phases["RESTORING"]) == (topics.NOMINAL, topics.REDUCING, topics.REDUCED, topics.RESTORING)
+    assert (phases["NOMINAL"], phases["REDUCING"], phases["REDUCED"], phases["RESTORING"]) == (
+        topics.NOMINAL,
+        topics.REDUCING,
+        topics.REDUCED,
+        topics.RESTORING,
+    )
     status = msg_constants("ControllerStatus")
     assert {k: getattr(topics, k) for k in status} == status
 

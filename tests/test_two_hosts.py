@@ -12,6 +12,7 @@ Needs root and `ip`; skipped with the reason when `ip netns add` is not permitte
 and the veth pair have pid-unique names and are removed in a finally block (deleting a
 namespace deletes its veth end and with it the pair).
 """
+
 from __future__ import annotations
 
 import os
@@ -135,8 +136,12 @@ def test_plant_and_stack_on_two_hosts_complete_the_reference_scenario(tmp_path):
     profile.write_text(PROFILE)
     # SUBNET: with LOCALHOST (the test default) rmw_fastrtps replaces the profile's transports by
     # its own localhost set, shared memory included
-    env = dict(os.environ, FASTRTPS_DEFAULT_PROFILES_FILE=str(profile), ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET",
-               RMW_IMPLEMENTATION="rmw_fastrtps_cpp")
+    env = dict(
+        os.environ,
+        FASTRTPS_DEFAULT_PROFILES_FILE=str(profile),
+        ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET",
+        RMW_IMPLEMENTATION="rmw_fastrtps_cpp",
+    )
     env.pop("ROS_STATIC_PEERS", None)
     in_a, in_b = ["ip", "netns", "exec", NS_A], ["ip", "netns", "exec", NS_B]
     bag = tmp_path / "run" / "bag"
@@ -148,17 +153,26 @@ def test_plant_and_stack_on_two_hosts_complete_the_reference_scenario(tmp_path):
             link = ip("-n", ns, "-o", "link", "show", "dev", dev).stdout
             assert "LOWER_UP" in link, f"veth end {dev} in {ns} is not up: {link}"
         logs_b = []
-        for i, cmd in enumerate([*stack_commands("reference", prefix=in_b),
-                                 ros_command("cdpr_bringup.orchestration.recorder_node", {"mode": "realtime", "output": str(bag)}, prefix=in_b)]):
+        for i, cmd in enumerate(
+            [
+                *stack_commands("reference", prefix=in_b),
+                ros_command(
+                    "cdpr_bringup.orchestration.recorder_node", {"mode": "realtime", "output": str(bag)}, prefix=in_b
+                ),
+            ]
+        ):
             logs_b.append(tmp_path / f"b{i}.log")
             procs.append(start(cmd, env, logs_b[-1]))
         assert wait_for_lines(logs_b[:4], "ready", 30.0) and wait_for_lines(logs_b[4:], "recording", 30.0), (
-            "host B nodes did not start: " + " | ".join(log.read_text()[-300:] for log in logs_b))
+            "host B nodes did not start: " + " | ".join(log.read_text()[-300:] for log in logs_b)
+        )
         plant_log = tmp_path / "a_plant.log"
         plant = start(plant_command("reference", DURATION + DISCOVERY, prefix=in_a), env, plant_log)
         procs.append(plant)
         # the plant's participant exists (and would map shared memory) once it logs "plant ready"
-        assert wait_for_lines([plant_log], "plant ready", 60.0) or plant.poll() is not None, plant_log.read_text()[-800:]
+        assert wait_for_lines([plant_log], "plant ready", 60.0) or plant.poll() is not None, plant_log.read_text()[
+            -800:
+        ]
         for proc, log in ((plant, plant_log), (procs[2], logs_b[2])):  # the plant (host A), the controller (host B)
             assert proc.poll() is None, f"{proc.args[-8:]} exited with {proc.returncode}: {log.read_text()[-800:]}"
             segments = shm_segments(proc.pid)
@@ -187,7 +201,9 @@ def test_plant_and_stack_on_two_hosts_complete_the_reference_scenario(tmp_path):
                         values = {kv.key: kv.value for kv in status.values}
                         plant_counts.append((stamp, int(values.get("count.commands", 0))))
         assert states and references and plant_counts, (
-            f"{len(states)} states, {len(references)} references, " f"{len(plant_counts)} plant diagnostics recorded on host B")
+            f"{len(states)} states, {len(references)} references, "
+            f"{len(plant_counts)} plant diagnostics recorded on host B"
+        )
         # commands crossing B -> A: the plant's count in the last of its reports that reached host B,
         # against the tension_cmd host B published up to that report's stamp (no wait for the last one)
         report_stamp, plant_commands = max(plant_counts)
@@ -198,9 +214,12 @@ def test_plant_and_stack_on_two_hosts_complete_the_reference_scenario(tmp_path):
         tracked = (max(references) - min(references)) * 1e-9
         common = sorted(s for s in set(states) & set(references) if s - min(references) <= DURATION * 1e9)
         errors = np.array([np.linalg.norm(references[s] - states[s]) for s in common])
-        summary = (f"states {len(states)} over {span:.2f} s (longest gap {np.max(np.diff(stamps)) * 1e-6:.0f} ms), "
-                   f"controller tracked {tracked:.2f} s, {commands} tension_cmd on host B ({sent_before_report} up "
-                   f"to the plant's last report received), the plant counted {plant_commands}, " f"max error over {DURATION:g} s {errors.max() * 1e3:.2f} mm")
+        summary = (
+            f"states {len(states)} over {span:.2f} s (longest gap {np.max(np.diff(stamps)) * 1e-6:.0f} ms), "
+            f"controller tracked {tracked:.2f} s, {commands} tension_cmd on host B ({sent_before_report} up "
+            f"to the plant's last report received), the plant counted {plant_commands}, "
+            f"max error over {DURATION:g} s {errors.max() * 1e3:.2f} mm"
+        )
         print(f"two hosts: {summary}")
         assert len(states) >= 0.9 * span * 100, summary  # state crosses A -> B at 100 Hz
         assert tracked >= DURATION, summary  # the controller ran for the whole scenario window

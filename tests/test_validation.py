@@ -1,6 +1,7 @@
 """Scenario validation at load (issue 17, items 2 and 6): way-points and the sampled path inside
 the frame and the static wrench-feasible workspace, unknown YAML keys refused naming the closest
 valid key, and the same pure checks for runtime goals."""
+
 from __future__ import annotations
 
 import subprocess
@@ -48,8 +49,12 @@ def test_w3_outside_the_frame_stops_the_load_naming_the_waypoint_time_and_reason
 def test_cdpr_run_refuses_the_w3_scenario_with_exit_status_2(tmp_path):
     bad = yaml.safe_load(yaml.safe_dump(REFERENCE))
     bad["trajectory"]["waypoints"][2] = [9.5, 3.0, 0.6]
-    res = subprocess.run([sys.executable, "-m", "cdpr_bringup", "run", str(write(tmp_path, bad)), "--out", str(tmp_path / "run")],
-                         capture_output=True, text=True, timeout=120)
+    res = subprocess.run(
+        [sys.executable, "-m", "cdpr_bringup", "run", str(write(tmp_path, bad)), "--out", str(tmp_path / "run")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert res.returncode == 2 and "W3" in res.stderr and "Traceback" not in res.stderr, res.stderr
     assert not (tmp_path / "run" / "bag").exists()
 
@@ -79,11 +84,17 @@ def test_the_path_is_sampled_in_time_and_the_first_violating_sample_is_reported(
     assert pose_violation(ROBOT, previous, np.zeros(3)) is None
 
 
-@pytest.mark.parametrize("section, key, closest", [
-    (None, "obstacel", "obstacle"), (None, "durration", "duration"), (None, "payload_mas", "payload_mass"),
-    ("obstacle", "raduis", "obstacle.radius"), ("trajectory", "waypionts", "trajectory.waypoints"),
-    ("rates", "plant_rate", None),
-])
+@pytest.mark.parametrize(
+    "section, key, closest",
+    [
+        (None, "obstacel", "obstacle"),
+        (None, "durration", "duration"),
+        (None, "payload_mas", "payload_mass"),
+        ("obstacle", "raduis", "obstacle.radius"),
+        ("trajectory", "waypionts", "trajectory.waypoints"),
+        ("rates", "plant_rate", None),
+    ],
+)
 def test_unknown_scenario_keys_are_errors_naming_the_closest_valid_key(tmp_path, section, key, closest):
     data = yaml.safe_load(yaml.safe_dump(REFERENCE))
     target = data if section is None else data[section]

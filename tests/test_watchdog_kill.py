@@ -20,6 +20,7 @@ speed x watchdog_timeout + the braking distance), the controller is killed with 
   below 5 mm for 4 s and the platform travelling along the path (> 0.1 m).
 The figures (engagement time, settling time, drift, tracking error) are printed (pytest -s).
 """
+
 from __future__ import annotations
 
 import os
@@ -58,7 +59,9 @@ class Recorder:
         self.references: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.diags: list[tuple[int, dict[str, str]]] = []
         node.create_subscription(PlatformState, "/cdpr/state", self.on_state, qos)
-        node.create_subscription(CableTensions, "/cdpr/tension_cmd", lambda m: self.commands.append(time.monotonic()), qos)
+        node.create_subscription(
+            CableTensions, "/cdpr/tension_cmd", lambda m: self.commands.append(time.monotonic()), qos
+        )
         # transient-local: the controller's reference history from its first tick, even when this
         # subscriber discovers a restarted controller's publisher seconds late (seen under load)
         node.create_subscription(PlatformReference, "/cdpr/reference", self.on_reference, subscriber_qos("lockstep"))
@@ -102,12 +105,17 @@ def test_killed_controller_triggers_safe_hold_and_a_restarted_controller_resumes
             os.killpg(ctrl[0].pid, signal.SIGKILL)
             kill_ns = time.time_ns()
             ctrl[0].wait()
+
         def held_reports() -> list[tuple[int, dict[str, str]]]:
             return [(s, d) for s, d in rec.diags if s >= kill_ns - 50_000_000 and d.get("safety.state") == "SAFE_HOLD"]
 
         # the plant holds on its own: wait for its report, then for 1.5 s of states after the engagement
-        assert spin_until(ex, lambda: bool(held_reports()), 60.0, procs), "no SAFE_HOLD reported after the controller was killed"
-        assert spin_until(ex, lambda: len(rec.state_between(held_reports()[0][0])) >= 150, 60.0, procs), "plant stopped publishing"
+        assert spin_until(ex, lambda: bool(held_reports()), 60.0, procs), (
+            "no SAFE_HOLD reported after the controller was killed"
+        )
+        assert spin_until(ex, lambda: len(rec.state_between(held_reports()[0][0])) >= 150, 60.0, procs), (
+            "plant stopped publishing"
+        )
         held = held_reports()
         engage_ns, engage = held[0]
         command_age = float(engage["safety.command_age_at_engage_s"])
@@ -131,15 +139,18 @@ def test_killed_controller_triggers_safe_hold_and_a_restarted_controller_resumes
         # load) lets the platform coast longer, at most at its speed at the kill
         late = max(0.0, command_age - WATCHDOG - 0.05)
         allowed = 0.02 + speed_at_kill * late
-        assert distances.max() < allowed and drift_wait < allowed, \
-            f"drift {distances.max() * 1e3:.1f} / {drift_wait * 1e3:.1f} mm; " f"speed at kill {speed_at_kill:.3f} m/s, t {t_kill_traj:.2f} s"
+        assert distances.max() < allowed and drift_wait < allowed, (
+            f"drift {distances.max() * 1e3:.1f} / {drift_wait * 1e3:.1f} mm; "
+            f"speed at kill {speed_at_kill:.3f} m/s, t {t_kill_traj:.2f} s"
+        )
         rest_pose = hold_states[-1][1]
         restart_from = rec.states[-1][0]
         n_commands = len(rec.commands)
 
         with processes(node_command(*CONTROLLER), log_dir=tmp_path / "controller2") as ctrl:
-            assert spin_until(ex, lambda: len(rec.commands) > n_commands + 20, 40.0, list(procs) + list(ctrl)), \
+            assert spin_until(ex, lambda: len(rec.commands) > n_commands + 20, 40.0, list(procs) + list(ctrl)), (
                 "no tension_cmd from the restarted controller"
+            )
             normal = lambda: [s for s, d in rec.diags if s > restart_from and d.get("safety.state") == "NORMAL"]  # noqa: E731
             assert spin_until(ex, lambda: bool(normal()), 30.0), "plant did not leave SAFE_HOLD"
             resumed_ns = normal()[0]  # first command applied again
@@ -154,24 +165,36 @@ def test_killed_controller_triggers_safe_hold_and_a_restarted_controller_resumes
         jump = np.linalg.norm(first_ref[0:3] - rest_pose[0:3])
         assert len(errors) >= 200, f"only {len(errors)} tracked states after the restart"
         first_refs = sorted(k for k in rec.references if k > restart_from)[:3]
-        trace = [(round((k - resumed_ns) * 1e-6), round(float(np.linalg.norm(rec.references[k][0][0:3] - rest_pose[0:3])) * 1e3, 1))
-                 for k in first_refs + [s for s, _ in after[:5]]]
-        assert jump < 0.01, f"the restarted reference starts {jump * 1e3:.1f} mm from the held platform; (ms from resume, mm): {trace}"
+        trace = [
+            (
+                round((k - resumed_ns) * 1e-6),
+                round(float(np.linalg.norm(rec.references[k][0][0:3] - rest_pose[0:3])) * 1e3, 1),
+            )
+            for k in first_refs + [s for s, _ in after[:5]]
+        ]
+        assert jump < 0.01, (
+            f"the restarted reference starts {jump * 1e3:.1f} mm from the held platform; (ms from resume, mm): {trace}"
+        )
         # Typically 0.6-0.7 mm at most; a late command under load (the machine runs the whole suite)
         # can give a short excursion, which the realtime reference governor bounds at 8 mm.
         worst = int(np.argmax(errors))
-        excursion = (f"tracking error after the restart: mean {errors.mean() * 1e3:.2f} mm, max {errors.max() * 1e3:.1f} mm "
-                     f"{(after[worst][0] - resumed_ns) * 1e-9:.2f} s after resuming; watchdog trips "
-                     f"{max(int(d.get('safety.watchdog_trips', 0)) for _, d in rec.diags)} (before the kill {trips_before})")
+        excursion = (
+            f"tracking error after the restart: mean {errors.mean() * 1e3:.2f} mm, max {errors.max() * 1e3:.1f} mm "
+            f"{(after[worst][0] - resumed_ns) * 1e-9:.2f} s after resuming; watchdog trips "
+            f"{max(int(d.get('safety.watchdog_trips', 0)) for _, d in rec.diags)} (before the kill {trips_before})"
+        )
         assert errors.mean() < 0.0015 and errors.max() < 0.008, excursion
         assert travelled > 0.1, "the platform did not follow the restarted trajectory"
         diag_final = rec.diags[-1][1]
-        print(f"\nkilled {t_kill_traj:.2f} s into the trajectory at {np.round(hold_pose[0:3], 3).tolist()} m; "
-              f"speed at kill {speed_at_kill * 1e3:.0f} mm/s; SAFE_HOLD {command_age * 1e3:.0f} ms after the last "
-              f"valid command ({(engage_ns - kill_ns) * 1e-6:.0f} ms after kill -9); tension_cmd again "
-              f"{(resumed_ns - restart_from) * 1e-9:.2f} s after the restart; settled (< 1 mm/s) "
-              f"{settle:.3f} s after engagement; drift from the held pose: max {distances.max() * 1e3:.1f} mm, "
-              f"at rest {distances[-1] * 1e3:.2f} mm; restart: reference starts {jump * 1e3:.2f} mm from the "
-              f"platform, tracking error max {errors.max() * 1e3:.1f} " f"mm, first 0.25 s {errors[:25].mean() * 1e3:.2f} mm, "
-              f"last 0.25 s {errors[-25:].mean() * 1e3:.2f} mm, travelled {travelled * 1e3:.0f} mm; watchdog trips "
-              f"before the kill {trips_before}, total {diag_final.get('safety.watchdog_trips')}")
+        print(
+            f"\nkilled {t_kill_traj:.2f} s into the trajectory at {np.round(hold_pose[0:3], 3).tolist()} m; "
+            f"speed at kill {speed_at_kill * 1e3:.0f} mm/s; SAFE_HOLD {command_age * 1e3:.0f} ms after the last "
+            f"valid command ({(engage_ns - kill_ns) * 1e-6:.0f} ms after kill -9); tension_cmd again "
+            f"{(resumed_ns - restart_from) * 1e-9:.2f} s after the restart; settled (< 1 mm/s) "
+            f"{settle:.3f} s after engagement; drift from the held pose: max {distances.max() * 1e3:.1f} mm, "
+            f"at rest {distances[-1] * 1e3:.2f} mm; restart: reference starts {jump * 1e3:.2f} mm from the "
+            f"platform, tracking error max {errors.max() * 1e3:.1f} "
+            f"mm, first 0.25 s {errors[:25].mean() * 1e3:.2f} mm, "
+            f"last 0.25 s {errors[-25:].mean() * 1e3:.2f} mm, travelled {travelled * 1e3:.0f} mm; watchdog trips "
+            f"before the kill {trips_before}, total {diag_final.get('safety.watchdog_trips')}"
+        )

@@ -1,4 +1,5 @@
 """Tests of cdpr_sim.wrapping: cable wrapping on a finite cylinder (docs/design.md §5)."""
+
 from __future__ import annotations
 
 import math
@@ -56,8 +57,9 @@ def _radial_normal(cyl: Cylinder, p: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
-def _numerical_length(a: np.ndarray, b: np.ndarray, cyl: Cylinder, side: int,
-                      c0: np.ndarray, d0: np.ndarray, arc0: float, rng) -> float:
+def _numerical_length(
+    a: np.ndarray, b: np.ndarray, cyl: Cylinder, side: int, c0: np.ndarray, d0: np.ndarray, arc0: float, rng
+) -> float:
     """Minimise |A-C| + sqrt((r dphi)^2 + (hD-hC)^2) + |D-B| near (but not at) the closed form."""
     f1, f2 = _basis(cyl.axis)
     phi_c, h_c = _angle_height(cyl, c0, f1, f2)
@@ -70,8 +72,7 @@ def _numerical_length(a: np.ndarray, b: np.ndarray, cyl: Cylinder, side: int,
         c = _surface_point(cyl, x[0], x[1], f1, f2)
         d = _surface_point(cyl, x[2], x[3], f1, f2)
         dphi = side * (x[2] - x[0])
-        return (np.linalg.norm(a - c) + math.hypot(r * dphi, x[3] - x[1])
-                + np.linalg.norm(d - b))
+        return np.linalg.norm(a - c) + math.hypot(r * dphi, x[3] - x[1]) + np.linalg.norm(d - b)
 
     def clearance(x: np.ndarray) -> np.ndarray:
         # Free segments must not enter the cylinder: A (resp. B) on the outer side of the
@@ -82,8 +83,13 @@ def _numerical_length(a: np.ndarray, b: np.ndarray, cyl: Cylinder, side: int,
 
     x0 = np.array([phi_c, h_c, phi_d, h_d])
     x0 = x0 + np.array([0.05, 0.01, -0.05, -0.01]) * rng.uniform(0.5, 1.0, 4) * [-side, 1, side, 1]
-    best = minimize(total, x0, method="SLSQP", constraints=[{"type": "ineq", "fun": clearance}],
-                    options={"ftol": 1e-15, "maxiter": 1000})
+    best = minimize(
+        total,
+        x0,
+        method="SLSQP",
+        constraints=[{"type": "ineq", "fun": clearance}],
+        options={"ftol": 1e-15, "maxiter": 1000},
+    )
     assert best.success, best.message
     assert np.all(clearance(best.x) > -1e-9)
     return float(best.fun)
@@ -93,8 +99,7 @@ def _random_wrapped_config(rng):
     """Random cylinder and one cable whose straight segment cuts the body near its middle."""
     axis = rng.standard_normal(3)
     axis /= np.linalg.norm(axis)
-    cyl = Cylinder(center=rng.uniform(-0.5, 0.5, 3), axis=axis,
-                   radius=rng.uniform(0.03, 0.08), length=3.0)
+    cyl = Cylinder(center=rng.uniform(-0.5, 0.5, 3), axis=axis, radius=rng.uniform(0.03, 0.08), length=3.0)
     while True:
         w = rng.standard_normal(3)
         w /= np.linalg.norm(w)
@@ -103,8 +108,7 @@ def _random_wrapped_config(rng):
     f1, f2 = _basis(cyl.axis)
     off = rng.uniform(0.1, 0.8) * cyl.radius
     ang = rng.uniform(0, 2 * math.pi)
-    p = cyl.center + rng.uniform(-0.2, 0.2) * cyl.axis + off * (math.cos(ang) * f1
-                                                               + math.sin(ang) * f2)
+    p = cyl.center + rng.uniform(-0.2, 0.2) * cyl.axis + off * (math.cos(ang) * f1 + math.sin(ang) * f2)
     a = p - rng.uniform(1.0, 3.0) * w
     b = p + rng.uniform(0.3, 1.5) * w
     return cyl, a, b
@@ -128,13 +132,10 @@ def _check_wrapped_cable(geo: CableGeometry, i: int, a, b, cyl: Cylinder, side: 
     assert abs(((c - a) / np.linalg.norm(c - a)) @ n_c) < 1e-9
     assert abs(((d - b) / np.linalg.norm(d - b)) @ n_d) < 1e-9
     np.testing.assert_allclose(geo.unit_at_exit[i], (c - a) / np.linalg.norm(c - a), atol=1e-12)
-    np.testing.assert_allclose(geo.unit_at_anchor[i], (d - b) / np.linalg.norm(d - b),
-                               atol=1e-12)
+    np.testing.assert_allclose(geo.unit_at_anchor[i], (d - b) / np.linalg.norm(d - b), atol=1e-12)
     dh = (d - c) @ cyl.axis
-    np.testing.assert_allclose(_helix_tangent(cyl, c, side, geo.arc[i], dh),
-                               geo.unit_at_exit[i], atol=1e-9)
-    np.testing.assert_allclose(_helix_tangent(cyl, d, side, geo.arc[i], dh),
-                               -geo.unit_at_anchor[i], atol=1e-9)
+    np.testing.assert_allclose(_helix_tangent(cyl, c, side, geo.arc[i], dh), geo.unit_at_exit[i], atol=1e-9)
+    np.testing.assert_allclose(_helix_tangent(cyl, d, side, geo.arc[i], dh), -geo.unit_at_anchor[i], atol=1e-9)
 
 
 def _step(a, b, cyl, mem):
@@ -174,8 +175,7 @@ def test_tangency_and_numerical_minimum_random_configurations():
         _check_wrapped_cable(geo, 0, a, b, cyl, int(mem.side[0]))
         assert geo.length[0] > geo.straight_length[0]
         assert geo.straight_length[0] == pytest.approx(np.linalg.norm(a - b), abs=1e-12)
-        numeric = _numerical_length(a, b, cyl, int(mem.side[0]), geo.point_c[0],
-                                    geo.point_d[0], geo.arc[0], rng)
+        numeric = _numerical_length(a, b, cyl, int(mem.side[0]), geo.point_c[0], geo.point_d[0], geo.arc[0], rng)
         assert abs(geo.length[0] - numeric) < 1e-6
 
 
@@ -222,7 +222,16 @@ def test_advance_wrap_equals_update_then_geometry_through_onset_and_unwrap():
         ref_geo = cable_geometry(a, b, cyl, ref_mem)
         np.testing.assert_array_equal(new_mem.side, ref_mem.side)
         np.testing.assert_array_equal(new_mem.arc, ref_mem.arc)
-        for name in ("length", "straight_length", "unit_at_anchor", "unit_at_exit", "wrapped", "point_c", "point_d", "arc"):
+        for name in (
+            "length",
+            "straight_length",
+            "unit_at_anchor",
+            "unit_at_exit",
+            "wrapped",
+            "point_c",
+            "point_d",
+            "arc",
+        ):
             np.testing.assert_array_equal(getattr(geo, name), getattr(ref_geo, name), err_msg=name)
         for i, side in enumerate(new_mem.side.tolist()):
             if side:
@@ -253,8 +262,7 @@ def test_side_kept_past_the_axis_and_arc_beyond_pi():
         if checked < len(checkpoints) and beta <= checkpoints[checked]:
             # The straight line now passes on the other side of the axis.
             assert straight_side == -onset_side
-            numeric = _numerical_length(a, b, cyl, onset_side, geo.point_c[0], geo.point_d[0],
-                                        geo.arc[0], rng)
+            numeric = _numerical_length(a, b, cyl, onset_side, geo.point_c[0], geo.point_d[0], geo.arc[0], rng)
             assert abs(geo.length[0] - numeric) < 1e-6
             _check_wrapped_cable(geo, 0, a, b, cyl, onset_side)
             if checked == 0:
@@ -267,8 +275,7 @@ def test_side_kept_past_the_axis_and_arc_beyond_pi():
     assert onset_side == -1 and checked == len(checkpoints)
     assert geo.arc[0] > math.pi + 0.5
     _check_wrapped_cable(geo, 0, a, b, cyl, onset_side)
-    numeric = _numerical_length(a, b, cyl, onset_side, geo.point_c[0], geo.point_d[0],
-                                geo.arc[0], rng)
+    numeric = _numerical_length(a, b, cyl, onset_side, geo.point_c[0], geo.point_d[0], geo.arc[0], rng)
     assert abs(geo.length[0] - numeric) < 1e-6
     assert geo.length[0] > geo.straight_length[0]
 
@@ -307,8 +314,7 @@ def test_finite_length_unwraps_when_contact_leaves_end():
             unwrapped_at = z
             # With the stale memory, cable_geometry also returns the straight cable.
             stale = cable_geometry(a[None], b[None], cyl, prev)
-            assert not stale.wrapped[0] and stale.length[0] == pytest.approx(
-                np.linalg.norm(a - b), abs=1e-12)
+            assert not stale.wrapped[0] and stale.length[0] == pytest.approx(np.linalg.norm(a - b), abs=1e-12)
             break
     assert unwrapped_at is not None and 0.0 < unwrapped_at < 0.45
     assert last_wrapped_h > 0.19
@@ -346,13 +352,12 @@ def test_obstacle_force_sum_and_symmetric_direction():
     expected = np.zeros(3)
     for i in (0, 3):
         c, d = geo.point_c[i], geo.point_d[i]
-        expected += tau[i] * ((a[i] - c) / np.linalg.norm(a[i] - c)
-                              + (b[i] - d) / np.linalg.norm(b[i] - d))
+        expected += tau[i] * ((a[i] - c) / np.linalg.norm(a[i] - c) + (b[i] - d) / np.linalg.norm(b[i] - d))
     force = obstacle_force(geo, a, b, tau)
     np.testing.assert_allclose(force, expected, rtol=1e-12, atol=1e-9)
     np.testing.assert_allclose(
-        force, -(tau[[0, 3]] @ (geo.unit_at_exit[[0, 3]] + geo.unit_at_anchor[[0, 3]])),
-        rtol=1e-12, atol=1e-9)
+        force, -(tau[[0, 3]] @ (geo.unit_at_exit[[0, 3]] + geo.unit_at_anchor[[0, 3]])), rtol=1e-12, atol=1e-9
+    )
     # Symmetric in-plane wrap below the centre: force along +y, |F| = 2 tau sin(dphi / 2).
     sym = Cylinder(center=ORIGIN, axis=Z, radius=0.1, length=1.0)
     a_s, b_s = np.array([[-1.0, -0.05, 0.0]]), np.array([[1.0, -0.05, 0.0]])

@@ -9,6 +9,7 @@ Publishes at --rate Hz (reliable, transient-local, depth 1000):
 With --wait-subscribers it first waits (up to 15 s) until each publisher has a subscriber.
 Prints 'READY', then 'DONE <steps>' after --count steps (0 = until SIGINT/SIGTERM or stdin EOF).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,8 +25,12 @@ from std_msgs.msg import String
 
 from cdpr_msgs.msg import CableTensions, PlatformState
 
-QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
 
 
 def main() -> int:
@@ -46,7 +51,8 @@ def main() -> int:
     if args.wait_subscribers:
         deadline = time.monotonic() + 15.0
         while time.monotonic() < deadline and any(
-                p.get_subscription_count() == 0 for p in (state_pub, tension_pub, chatter_pub)):
+            p.get_subscription_count() == 0 for p in (state_pub, tension_pub, chatter_pub)
+        ):
             rclpy.spin_once(node, timeout_sec=0.02)
     print("READY", flush=True)
     period = 1.0 / args.rate

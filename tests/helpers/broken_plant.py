@@ -18,6 +18,7 @@ Faults:
 - nan:     applies every command, including non-finite and wrong-size ones (resized), and
            counts no rejection.
 """
+
 from __future__ import annotations
 
 import sys
@@ -43,7 +44,9 @@ class BrokenPlant(CdprNode):
         if fault not in FAULTS:
             raise ConfigError(f"fault: must be one of {', '.join(FAULTS)}, got '{fault}'")
         self.fault = fault
-        self.watchdog_time = self.positive("watchdog_time", 0.3, "Seconds without a valid command before the safe hold.")
+        self.watchdog_time = self.positive(
+            "watchdog_time", 0.3, "Seconds without a valid command before the safe hold."
+        )
         self.watchdog_key = self.declare("watchdog_key", "safety.state", "Diagnostics key of the safety state.")
         self.watchdog_value = self.declare("watchdog_value", "SAFE_HOLD", "Value reported in the safe hold.")
         scenario = load_scenario("reference")
@@ -52,8 +55,11 @@ class BrokenPlant(CdprNode):
         self.state = np.concatenate((scenario.start_position, scenario.start_orientation, np.zeros(6)))
         p, theta = self.state[0:3], self.state[3:6]
         w = straight_wrench_matrix(robot.exit_points, robot.anchors, p, theta)
-        self.hold = np.clip(wrench_feasibility(w, hold_wrench(robot.gravity_wrench), robot.tension_min,
-                                               robot.tension_max).tensions, robot.tension_min, robot.tension_max)
+        self.hold = np.clip(
+            wrench_feasibility(w, hold_wrench(robot.gravity_wrench), robot.tension_min, robot.tension_max).tensions,
+            robot.tension_min,
+            robot.tension_max,
+        )
         self.lengths, _ = straight_cables(robot.exit_points, anchors_world(p, rotation_zyx(theta), robot.anchors))
         self.command = self.hold.copy()
         self.last_command = -1e9

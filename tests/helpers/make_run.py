@@ -15,6 +15,7 @@ reference derivatives, by wrapping the loop objects' methods. Not reproduced exa
 nodes publish them: markers (an empty MarkerArray every 10 steps), /diagnostics (one status per
 second), and the stamps of topics a node may publish with a different timing in realtime mode.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -44,12 +45,12 @@ NS_PER_S = 1_000_000_000
 class Capture:
     """What the LoopRecord lacks, captured from the loop objects (one entry per call)."""
 
-    measurements: list = field(default_factory=list)   # cdpr_sim Measurement per plant step
-    snapshots: list = field(default_factory=list)      # WrapSnapshot per plant step
-    external: list = field(default_factory=list)       # external wrench (6,) per plant step
-    detections: list = field(default_factory=list)     # DetectionOutput per plant step
-    bounds: list = field(default_factory=list)         # BoundsOutput per plant step
-    outputs: list = field(default_factory=list)        # ControlOutput per control tick
+    measurements: list = field(default_factory=list)  # cdpr_sim Measurement per plant step
+    snapshots: list = field(default_factory=list)  # WrapSnapshot per plant step
+    external: list = field(default_factory=list)  # external wrench (6,) per plant step
+    detections: list = field(default_factory=list)  # DetectionOutput per plant step
+    bounds: list = field(default_factory=list)  # BoundsOutput per plant step
+    outputs: list = field(default_factory=list)  # ControlOutput per control tick
 
 
 @dataclass
@@ -94,8 +95,14 @@ def _time(seconds: float) -> Time:
     return ns_to_stamp(int(round(seconds * NS_PER_S)))
 
 
-def make_run(run_dir: Path | str, scenario: str = "reference", controller: str = "res_iss_clf_qp",
-             management: bool = True, steps: int | None = None, write_config: bool = True) -> GeneratedRun:
+def make_run(
+    run_dir: Path | str,
+    scenario: str = "reference",
+    controller: str = "res_iss_clf_qp",
+    management: bool = True,
+    steps: int | None = None,
+    write_config: bool = True,
+) -> GeneratedRun:
     """Run the closed loop and write run_dir/bag (+ config.yaml); returns the data used."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -107,6 +114,7 @@ def make_run(run_dir: Path | str, scenario: str = "reference", controller: str =
     period_ns, dec = loop.period_ns, spec.control_decimation
     names = [f"cable_{i + 1}" for i in range(robot.cable_count)]
     with BagWriter(run_dir / "bag", flush_period=-1) as bag:
+
         def put(topic: str, msgtype: str, stamp: int, msg) -> None:
             bag.write(topic, msgtype, stamp, serialize_message(msg))
 
@@ -123,38 +131,83 @@ def make_run(run_dir: Path | str, scenario: str = "reference", controller: str =
             js.effort = [float(v) for v in meas.tensions]
             put("/cdpr/cable_states", "sensor_msgs/msg/JointState", stamp, js)
             put("/cdpr/sim/wrap", "cdpr_msgs/msg/WrapState", stamp, wrap_state_msg(cap.snapshots[k], stamp))
-            put("/cdpr/sim/external_wrench", "geometry_msgs/msg/WrenchStamped", stamp,
-                wrench_stamped_to_msg(cap.external[k], stamp))
+            put(
+                "/cdpr/sim/external_wrench",
+                "geometry_msgs/msg/WrenchStamped",
+                stamp,
+                wrench_stamped_to_msg(cap.external[k], stamp),
+            )
             put("/cdpr/collision", "cdpr_msgs/msg/CollisionEvent", stamp, detection_to_msg(det, stamp))
             cable, phase, sched = (bnd.cable, bnd.phase, bnd.schedule) if management else (0, 0, 0.0)
-            put("/cdpr/tension_bounds", "cdpr_msgs/msg/TensionBounds", stamp,
-                bounds_to_msg(robot.tension_min if not management else bnd.lower, rec.upper[k], stamp, cable, phase,
-                              sched, bool(bnd.limited_by_feasibility) and management,
-                              float(bnd.feasible_limit) if management else 0.0))
+            put(
+                "/cdpr/tension_bounds",
+                "cdpr_msgs/msg/TensionBounds",
+                stamp,
+                bounds_to_msg(
+                    robot.tension_min if not management else bnd.lower,
+                    rec.upper[k],
+                    stamp,
+                    cable,
+                    phase,
+                    sched,
+                    bool(bnd.limited_by_feasibility) and management,
+                    float(bnd.feasible_limit) if management else 0.0,
+                ),
+            )
             if k % dec == 0:
                 out = cap.outputs[tick]
-                put("/cdpr/controller_status", "cdpr_msgs/msg/ControllerStatus", stamp,
-                    controller_status_msg(loop.controller.name, out, stamp))
-                put("/cdpr/reference", "cdpr_msgs/msg/PlatformReference", stamp,
-                    reference_msg(*loop.trajectory.sample(t), stamp))
-                put("/cdpr/wrench_cmd", "geometry_msgs/msg/WrenchStamped", stamp, wrench_stamped_to_msg(out.wrench, stamp))
-                put("/cdpr/tension_cmd", "cdpr_msgs/msg/CableTensions", stamp, tensions_to_msg(rec.command[tick], stamp))
+                put(
+                    "/cdpr/controller_status",
+                    "cdpr_msgs/msg/ControllerStatus",
+                    stamp,
+                    controller_status_msg(loop.controller.name, out, stamp),
+                )
+                put(
+                    "/cdpr/reference",
+                    "cdpr_msgs/msg/PlatformReference",
+                    stamp,
+                    reference_msg(*loop.trajectory.sample(t), stamp),
+                )
+                put(
+                    "/cdpr/wrench_cmd",
+                    "geometry_msgs/msg/WrenchStamped",
+                    stamp,
+                    wrench_stamped_to_msg(out.wrench, stamp),
+                )
+                put(
+                    "/cdpr/tension_cmd", "cdpr_msgs/msg/CableTensions", stamp, tensions_to_msg(rec.command[tick], stamp)
+                )
                 tick += 1
             if k % 10 == 0:
                 put("/cdpr/markers", "visualization_msgs/msg/MarkerArray", stamp, MarkerArray())
             if k % 100 == 0 and k > 0:
                 diag = DiagnosticArray()
                 diag.header.stamp = ns_to_stamp(stamp)
-                diag.status = [DiagnosticStatus(level=DiagnosticStatus.OK, name="/cdpr/make_run", message="ok",
-                                                values=[KeyValue(key="step", value=str(k))])]
+                diag.status = [
+                    DiagnosticStatus(
+                        level=DiagnosticStatus.OK,
+                        name="/cdpr/make_run",
+                        message="ok",
+                        values=[KeyValue(key="step", value=str(k))],
+                    )
+                ]
                 put("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", stamp, diag)
         counts = {topic: n for (topic, _type), n in bag.counts.items()}
     if write_config:
-        config = {"options": {"scenario": scenario, "controller": controller, "management": bool(management),
-                              "mode": "lockstep", "out": str(run_dir)},
-                  "scenario": {"name": spec.name, "rates": {"plant_hz": 1.0 / spec.plant_period,
-                                                            "control_hz": 1.0 / (spec.plant_period * dec)}},
-                  "generated_by": "tests/helpers/make_run.py (in-process closed loop, no ROS nodes)"}
+        config = {
+            "options": {
+                "scenario": scenario,
+                "controller": controller,
+                "management": bool(management),
+                "mode": "lockstep",
+                "out": str(run_dir),
+            },
+            "scenario": {
+                "name": spec.name,
+                "rates": {"plant_hz": 1.0 / spec.plant_period, "control_hz": 1.0 / (spec.plant_period * dec)},
+            },
+            "generated_by": "tests/helpers/make_run.py (in-process closed loop, no ROS nodes)",
+        }
         (run_dir / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
     assert tick == len(rec.tick_time) == len(cap.outputs)
     return GeneratedRun(run_dir, rec, cap, period_ns, dec, counts)

@@ -8,6 +8,7 @@ samples independently, so a received message can be checked against its expectat
 names from ``actual`` (an rclpy message, a rosbags typestore object or an mcap_ros2 decoded
 object), returning a list of '<path>: expected X, got Y' mismatches.
 """
+
 from __future__ import annotations
 
 import array

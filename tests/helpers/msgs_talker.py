@@ -4,6 +4,7 @@ Each type goes on /msgs_dds/<Name> with reliable, transient-local QoS (a late li
 it). Prints 'READY <n>' once everything is published, then spins until stdin closes or the
 timeout (argv[1], seconds, default 30) expires.
 """
+
 from __future__ import annotations
 
 import select
@@ -17,8 +18,12 @@ import rclpy
 from msg_samples import cdpr_type_names, load_class, sample
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
 
 
 def main() -> int:

@@ -8,6 +8,7 @@ machines, and realtime subscriptions are volatile: what a plant publishes before
 is lost. So a run starts the plant with a long duration, and the measurement window is the
 first N seconds after the controller's first reference (its trajectory starts at its first
 state), not the plant's start."""
+
 from __future__ import annotations
 
 import math
@@ -30,7 +31,9 @@ PLANT = "cdpr_sim.plant_node"
 RELAY = "cdpr_bringup.orchestration.fault_relay"
 
 
-def ros_command(module: str, params: dict[str, Any], remaps: Sequence[str] = (), prefix: Sequence[str] = ()) -> list[str]:
+def ros_command(
+    module: str, params: dict[str, Any], remaps: Sequence[str] = (), prefix: Sequence[str] = ()
+) -> list[str]:
     """`[prefix...] python -m module --ros-args -p k:=v ... -r a:=b ...`."""
     cmd = [*prefix, sys.executable, "-m", module, "--ros-args"]
     for key, value in params.items():
@@ -42,23 +45,47 @@ def ros_command(module: str, params: dict[str, Any], remaps: Sequence[str] = (),
     return cmd
 
 
-def stack_commands(scenario: str = "reference", params: dict[str, dict] | None = None,
-                   remaps: dict[str, Sequence[str]] | None = None, prefix: Sequence[str] = ()) -> list[list[str]]:
+def stack_commands(
+    scenario: str = "reference",
+    params: dict[str, dict] | None = None,
+    remaps: dict[str, Sequence[str]] | None = None,
+    prefix: Sequence[str] = (),
+) -> list[list[str]]:
     """Collision detector, tension manager, controller and allocator in realtime mode."""
     params, remaps = params or {}, remaps or {}
-    return [ros_command(module, {"mode": "realtime", "scenario": scenario, **params.get(name, {})},
-                        remaps.get(name, ()), prefix) for name, module in STACK.items()]
+    return [
+        ros_command(
+            module, {"mode": "realtime", "scenario": scenario, **params.get(name, {})}, remaps.get(name, ()), prefix
+        )
+        for name, module in STACK.items()
+    ]
 
 
-def plant_command(scenario: str = "reference", duration: float = 3.0, params: dict | None = None,
-                  remaps: Sequence[str] = (), prefix: Sequence[str] = ()) -> list[str]:
-    base = {"mode": "realtime", "scenario": scenario, "duration": duration, "stop_at_end": True, "marker_decimation": 1000}
+def plant_command(
+    scenario: str = "reference",
+    duration: float = 3.0,
+    params: dict | None = None,
+    remaps: Sequence[str] = (),
+    prefix: Sequence[str] = (),
+) -> list[str]:
+    base = {
+        "mode": "realtime",
+        "scenario": scenario,
+        "duration": duration,
+        "stop_at_end": True,
+        "marker_decimation": 1000,
+    }
     return ros_command(PLANT, {**base, **(params or {})}, remaps, prefix)
 
 
 def relay_command(name: str, in_topic: str, out_topic: str, msgtype: str, seed: int = 1, **levels: float) -> list[str]:
-    params = {"in_topic": in_topic, "out_topic": out_topic, "type": msgtype, "seed": seed,
-              **{k: float(v) for k, v in levels.items()}}
+    params = {
+        "in_topic": in_topic,
+        "out_topic": out_topic,
+        "type": msgtype,
+        "seed": seed,
+        **{k: float(v) for k, v in levels.items()},
+    }
     return ros_command(RELAY, params, [f"__node:={name}"])
 
 
@@ -81,8 +108,12 @@ class Monitor:
 
         from cdpr_msgs.msg import CableTensions, ControllerStatus, PlatformReference, PlatformState
 
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=1000,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.VOLATILE,
+        )
         self.node.create_subscription(PlatformState, "/cdpr/state", self._on_state, qos)
         self.node.create_subscription(PlatformReference, "/cdpr/reference", self._on_reference, qos)
         self.node.create_subscription(WrenchStamped, "/cdpr/wrench_cmd", lambda m: self._arrive("wrench_cmd"), qos)
@@ -165,6 +196,8 @@ class Monitor:
 
 def graph_ready(node: Any, state_subscribers: int = 4) -> bool:
     """The stack's subscriptions of state and its tension_cmd publisher are in the graph."""
-    return (node.count_subscribers("/cdpr/state") >= state_subscribers
-            and node.count_publishers("/cdpr/wrench_cmd") >= 1
-            and node.count_subscribers("/cdpr/wrench_cmd") >= 1)
+    return (
+        node.count_subscribers("/cdpr/state") >= state_subscribers
+        and node.count_publishers("/cdpr/wrench_cmd") >= 1
+        and node.count_subscribers("/cdpr/wrench_cmd") >= 1
+    )

@@ -1,26 +1,26 @@
 from setuptools import find_packages, setup
 
-package_name = 'cdpr_control'
+package_name = "cdpr_control"
 
 setup(
     name=package_name,
-    version='0.1.0',
-    packages=find_packages(exclude=['test']),
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
     data_files=[
-        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
-        ('share/' + package_name, ['package.xml']),
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
     ],
-    install_requires=['setuptools'],
+    install_requires=["setuptools"],
     zip_safe=True,
-    maintainer='CDPR stack maintainers',
-    maintainer_email='maintainers@cdpr-stack.org',
-    description='RES-ISS-CLF-QP, CLF-QP and PID-QP controllers and the QP tension allocator for CDPRs.',
-    license='Apache-2.0',
-    package_data={package_name: ['config/*.yaml']},
+    maintainer="CDPR stack maintainers",
+    maintainer_email="maintainers@cdpr-stack.org",
+    description="RES-ISS-CLF-QP, CLF-QP and PID-QP controllers and the QP tension allocator for CDPRs.",
+    license="Apache-2.0",
+    package_data={package_name: ["config/*.yaml"]},
     entry_points={
-        'console_scripts': [
-            'controller = cdpr_control.controller_node:main',
-            'allocator = cdpr_control.allocator_node:main',
+        "console_scripts": [
+            "controller = cdpr_control.controller_node:main",
+            "allocator = cdpr_control.allocator_node:main",
         ],
     },
 )

@@ -1,25 +1,26 @@
 from setuptools import find_packages, setup
 
-package_name = 'cdpr_model'
+package_name = "cdpr_model"
 
 setup(
     name=package_name,
-    version='0.1.0',
-    packages=find_packages(exclude=['test']),
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
     data_files=[
-        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
-        ('share/' + package_name, ['package.xml']),
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
     ],
-    install_requires=['setuptools'],
+    install_requires=["setuptools"],
     zip_safe=True,
-    maintainer='CDPR stack maintainers',
-    maintainer_email='maintainers@cdpr-stack.org',
-    description=('Robot description (YAML), kinematics, dynamics and wrench feasibility of cable-driven '
-                 'parallel robots; pure numpy, no rclpy.'),
-    license='Apache-2.0',
-    package_data={package_name: ['config/*.yaml']},
+    maintainer="CDPR stack maintainers",
+    maintainer_email="maintainers@cdpr-stack.org",
+    description=(
+        "Robot description (YAML), kinematics, dynamics and wrench feasibility of cable-driven "
+        "parallel robots; pure numpy, no rclpy."
+    ),
+    license="Apache-2.0",
+    package_data={package_name: ["config/*.yaml"]},
     entry_points={
-        'console_scripts': [
-        ],
+        "console_scripts": [],
     },
 )

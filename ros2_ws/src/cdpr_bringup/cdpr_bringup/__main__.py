@@ -1,4 +1,5 @@
 """python -m cdpr_bringup == cdpr."""
+
 import sys
 
 from .cli import main

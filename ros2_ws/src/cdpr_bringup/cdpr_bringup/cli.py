@@ -1,15 +1,16 @@
 """The `cdpr` command: run the stack, inspect topics, record/replay bags, build the report.
 
-  cdpr run SCENARIO [--controller C] [--management on|off] [--mode M] [--out DIR]
-  cdpr topic list|info|echo|hz ...
-  cdpr bag info|play ...
-  cdpr report RUN_DIR... [--out DIR]
-  cdpr gains [--controller C]          effective closed-loop gains per axis
-  cdpr sweep [--out DIR]               eps x eps_bar sweep with matched PIDs (in-process)
-  cdpr foxglove [--port 8765]
-  cdpr move X Y Z [--yaw DEG] [--duration S];  cdpr estop on|off;  cdpr node list;  cdpr param list|get|set
-  cdpr campaign SPEC.yaml --out DIR [--workers N | --scheduler ADDRESS] | export DIR SAMPLE --out XDIR | report DIR
+cdpr run SCENARIO [--controller C] [--management on|off] [--mode M] [--out DIR]
+cdpr topic list|info|echo|hz ...
+cdpr bag info|play ...
+cdpr report RUN_DIR... [--out DIR]
+cdpr gains [--controller C]          effective closed-loop gains per axis
+cdpr sweep [--out DIR]               eps x eps_bar sweep with matched PIDs (in-process)
+cdpr foxglove [--port 8765]
+cdpr move X Y Z [--yaw DEG] [--duration S];  cdpr estop on|off;  cdpr node list;  cdpr param list|get|set
+cdpr campaign SPEC.yaml --out DIR [--workers N | --scheduler ADDRESS] | export DIR SAMPLE --out XDIR | report DIR
 """
+
 from __future__ import annotations
 
 import argparse
@@ -35,16 +36,32 @@ def _parse_param(text: str) -> tuple[str, str, object]:
 def _cmd_run(args: argparse.Namespace) -> int:
     from .orchestration.orchestrate import RunError, RunOptions, run
 
-    out = Path(args.out) if args.out else Path("runs") / datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ") / (
-        f"{Path(args.scenario).stem}_{args.controller}_{'managed' if args.management == 'on' else 'unmanaged'}")
+    out = (
+        Path(args.out)
+        if args.out
+        else Path("runs")
+        / datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+        / (f"{Path(args.scenario).stem}_{args.controller}_{'managed' if args.management == 'on' else 'unmanaged'}")
+    )
     node_params: dict[str, dict] = {}
     for node, name, value in args.param or []:
         node_params.setdefault(node, {})[name] = value
-    options = RunOptions(scenario=args.scenario, controller=args.controller, management=args.management == "on",
-                         mode=args.mode, out=out, duration=args.duration, node_params=node_params,
-                         progress=not args.quiet, metrics=not args.no_metrics, namespace=args.namespace,
-                         ros_args=list(args.ros_args), sensing=args.sensing,
-                         domain=args.domain, network=args.network)
+    options = RunOptions(
+        scenario=args.scenario,
+        controller=args.controller,
+        management=args.management == "on",
+        mode=args.mode,
+        out=out,
+        duration=args.duration,
+        node_params=node_params,
+        progress=not args.quiet,
+        metrics=not args.no_metrics,
+        namespace=args.namespace,
+        ros_args=list(args.ros_args),
+        sensing=args.sensing,
+        domain=args.domain,
+        network=args.network,
+    )
     try:
         code = run(options)
     except (RunError, DescriptionError) as exc:
@@ -78,29 +95,45 @@ def _cmd_foxglove(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="cdpr", description="CDPR human-cable interaction control stack (ROS 2 Jazzy).")
+    parser = argparse.ArgumentParser(
+        prog="cdpr", description="CDPR human-cable interaction control stack (ROS 2 Jazzy)."
+    )
     sub = parser.add_subparsers(dest="verb", required=True)
     run = sub.add_parser("run", help="run the stack on a scenario (all nodes as processes, bag recorded)")
     run.add_argument("scenario", help="bundled scenario (reference, withdraw, push, free) or YAML path")
     from cdpr_control.controllers import CONTROLLER_NAMES
 
     run.add_argument("--controller", default=CONTROLLER_NAMES[0], choices=CONTROLLER_NAMES)
-    run.add_argument("--management", default="on", choices=["on", "off"], help="tension-bound management of the hit cable")
+    run.add_argument(
+        "--management", default="on", choices=["on", "off"], help="tension-bound management of the hit cable"
+    )
     run.add_argument("--mode", default="lockstep", choices=["lockstep", "realtime"])
     run.add_argument("--out", help="run directory (default runs/<UTC time>/<scenario>_<controller>_<management>)")
     run.add_argument("--duration", type=float, help="override the scenario duration [s]")
-    run.add_argument("--sensing", choices=["ideal", "realistic", "realistic_tracker"],
-                     help="sensor models: ideal = exact state (default unless the scenario's `sensing` says otherwise); "
-                          "realistic* = encoders/winch tensions (+ tracker), pose by the state_estimator node")
-    run.add_argument("--param", type=_parse_param, action="append", metavar="NODE:NAME=VALUE",
-                     help="extra node parameter, e.g. plant:sensors.length_std=1e-4 (repeatable)")
+    run.add_argument(
+        "--sensing",
+        choices=["ideal", "realistic", "realistic_tracker"],
+        help="sensor models: ideal = exact state (default unless the scenario's `sensing` says otherwise); "
+        "realistic* = encoders/winch tensions (+ tracker), pose by the state_estimator node",
+    )
+    run.add_argument(
+        "--param",
+        type=_parse_param,
+        action="append",
+        metavar="NODE:NAME=VALUE",
+        help="extra node parameter, e.g. plant:sensors.length_std=1e-4 (repeatable)",
+    )
     run.add_argument("--quiet", action="store_true", help="no progress line")
     run.add_argument("--namespace", help="put every node and topic under this namespace (default /cdpr), e.g. /robot1")
     run.add_argument("--no-metrics", action="store_true", help="skip metrics.json")
     run.add_argument("--domain", type=int, help="ROS_DOMAIN_ID of the run (default: reserve a free one in 201..232)")
-    run.add_argument("--network", default="localhost", choices=["localhost", "subnet"],
-                     help="localhost: loopback-only DDS (bundled Fast DDS profile; default); subnet: multi-host, "
-                          "the caller's DDS environment")
+    run.add_argument(
+        "--network",
+        default="localhost",
+        choices=["localhost", "subnet"],
+        help="localhost: loopback-only DDS (bundled Fast DDS profile; default); subnet: multi-host, "
+        "the caller's DDS environment",
+    )
     run.set_defaults(func=_cmd_run)
     try:
         from .tools.topic_tools import add_topic_parser

@@ -9,6 +9,7 @@ management (on | off), out (directory of params/ and bag/; must not hold a bag y
 Every node runs in namespace /cdpr (its default); the plant's end (scenario duration) ends the
 launch.
 """
+
 from pathlib import Path
 
 from launch import LaunchDescription
@@ -27,12 +28,22 @@ def _nodes(context, *_args, **_kwargs):
 
     value = {k: LaunchConfiguration(k).perform(context) for k in ARGUMENTS}
     out = Path(value["out"])
-    options = RunOptions(scenario=value["scenario"], controller=value["controller"],
-                         management=value["management"] == "on", mode="realtime", out=out)
+    options = RunOptions(
+        scenario=value["scenario"],
+        controller=value["controller"],
+        management=value["management"] == "on",
+        mode="realtime",
+        out=out,
+    )
     actions = []
     for spec in stack_nodes(options, out / "params"):
-        node = Node(package=spec.package, executable=spec.executable, name=spec.name,
-                    parameters=[str(spec.params_file)], output="screen")
+        node = Node(
+            package=spec.package,
+            executable=spec.executable,
+            name=spec.name,
+            parameters=[str(spec.params_file)],
+            output="screen",
+        )
         actions.append(node)
         if spec.name == "plant":
             on_exit = OnProcessExit(target_action=node, on_exit=[EmitEvent(event=Shutdown())])
@@ -41,7 +52,9 @@ def _nodes(context, *_args, **_kwargs):
 
 
 def generate_launch_description():
-    return LaunchDescription([
-        *(DeclareLaunchArgument(k, default_value=v) for k, v in ARGUMENTS.items()),
-        OpaqueFunction(function=_nodes),
-    ])
+    return LaunchDescription(
+        [
+            *(DeclareLaunchArgument(k, default_value=v) for k, v in ARGUMENTS.items()),
+            OpaqueFunction(function=_nodes),
+        ]
+    )

@@ -49,6 +49,7 @@ so with h > 0 a new reduction's ramp starts at the next multiple of h at or afte
 sees every ramp it will be held through. Not foreseen: a change of the feasibility limit L
 between ticks (the platform moves), only active when limited_by_feasibility.
 """
+
 from __future__ import annotations
 
 from collections.abc import Mapping
@@ -89,10 +90,16 @@ class ManagerConfig:
 
     ramp_time: float = _param(1.0, "positive", "Duration T_r [s] of the reduction and of the restoring ramp.")
     hold_time: float = _param(1.0, "nonnegative", "Wait [s] after the end of a contact before restoring.")
-    feasibility_margin: float = _param(2.0, "nonnegative", "Margin [N] above the lowest feasible bound where a limited release stops.")
+    feasibility_margin: float = _param(
+        2.0, "nonnegative", "Margin [N] above the lowest feasible bound where a limited release stops."
+    )
     feasibility_check: bool = _param(True, "bool", "Run the static feasibility supervisor (false: schedule only).")
-    include_external_wrench: bool = _param(False, "bool", "Add the detector's wrench residual (estimated w_e) to the hold wrench.")
-    management: bool = _param(True, "bool", "false: always nominal bounds (unmanaged baseline); the schedule state is still kept.")
+    include_external_wrench: bool = _param(
+        False, "bool", "Add the detector's wrench residual (estimated w_e) to the hold wrench."
+    )
+    management: bool = _param(
+        True, "bool", "false: always nominal bounds (unmanaged baseline); the schedule state is still kept."
+    )
 
     def check(self) -> None:
         """No cross-field constraints."""
@@ -175,10 +182,14 @@ class CableSchedule:
 class TensionBoundManager:
     """Per-step manager of the upper tension bounds; call update() once per plant step."""
 
-    def __init__(self, robot: RobotDescription, config: ManagerConfig = ManagerConfig(), hold_horizon: float = 0.0) -> None:
+    def __init__(
+        self, robot: RobotDescription, config: ManagerConfig = ManagerConfig(), hold_horizon: float = 0.0
+    ) -> None:
         """hold_horizon [s]: interval a command is held (the control period; 0 = upper_held is upper)."""
         if not (np.isfinite(hold_horizon) and hold_horizon >= 0.0):
-            raise CollisionConfigError(f"hold_horizon: must be a number >= 0 s (the control period), got {hold_horizon!r}")
+            raise CollisionConfigError(
+                f"hold_horizon: must be a number >= 0 s (the control period), got {hold_horizon!r}"
+            )
         self.robot = robot
         self.config = config
         self.hold_horizon_ns = seconds_to_ns(hold_horizon)
@@ -242,8 +253,9 @@ class TensionBoundManager:
         return REDUCED
 
     # ---- feasibility ----------------------------------------------------------------------------
-    def _supervise(self, w_mat: np.ndarray, upper: np.ndarray, managed: list[int],
-                   external_wrench: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, bool]:
+    def _supervise(
+        self, w_mat: np.ndarray, upper: np.ndarray, managed: list[int], external_wrench: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray, bool]:
         """Raise the managed bounds to their feasibility limits (in place); returns (limits,
         limited flags, hold_infeasible)."""
         robot, margin = self.robot, self.config.feasibility_margin
@@ -264,8 +276,14 @@ class TensionBoundManager:
         return limits, limited, infeasible
 
     # ---- step -----------------------------------------------------------------------------------
-    def update(self, stamp: int, detection: DetectionOutput, state: Any,
-               external_wrench: Any | None = None, geometry: StraightGeometry | None = None) -> BoundsOutput:
+    def update(
+        self,
+        stamp: int,
+        detection: DetectionOutput,
+        state: Any,
+        external_wrench: Any | None = None,
+        geometry: StraightGeometry | None = None,
+    ) -> BoundsOutput:
         """Bounds for step `stamp` [ns] from the detector output of that step and the measured
         state x (12,). external_wrench (6,) [N, N m]: estimated w_e for the hold wrench (None: the
         detector's wrench residual if include_external_wrench, else none); geometry: the
@@ -282,34 +300,67 @@ class TensionBoundManager:
         if external_wrench is not None:
             external_wrench = validate_vector(external_wrench, "external_wrench", 6)
         robot = self.robot
-        contact_cable = detection.cable - 1 if (detection.in_collision and detection.kind == KIND_CABLE
-                                                and detection.cable > 0) else -1
+        contact_cable = (
+            detection.cable - 1
+            if (detection.in_collision and detection.kind == KIND_CABLE and detection.cable > 0)
+            else -1
+        )
         phases = np.array([self._advance(i, stamp, i == contact_cable) for i in range(self.m)])
         span = robot.tension_max - robot.tension_min
         upper = robot.tension_max - smoothstep(phases) * span
-        managed = sorted((i for i in range(self.m) if not self.schedules[i].idle), key=lambda i: self.schedules[i].started)
+        managed = sorted(
+            (i for i in range(self.m) if not self.schedules[i].idle), key=lambda i: self.schedules[i].started
+        )
         limits, limited, infeasible = robot.tension_min.copy(), np.zeros(self.m, dtype=bool), False
         if managed and self.config.feasibility_check and self.config.management:
             geometry = straight_geometry(robot, state) if geometry is None else geometry
             limits, limited, infeasible = self._supervise(geometry.wrench_matrix, upper, managed, external_wrench)
         self._last_stamp = stamp
         if not self.config.management:
-            return BoundsOutput(stamp=stamp, lower=robot.tension_min.copy(), upper=robot.tension_max.copy(), cable=0,
-                                phase=NOMINAL, schedule=0.0, limited_by_feasibility=False, feasible_limit=0.0,
-                                phases=np.zeros(self.m, dtype=int), schedules=np.zeros(self.m),
-                                limits=robot.tension_min.copy(), limited=np.zeros(self.m, dtype=bool),
-                                upper_held=robot.tension_max.copy())
+            return BoundsOutput(
+                stamp=stamp,
+                lower=robot.tension_min.copy(),
+                upper=robot.tension_max.copy(),
+                cable=0,
+                phase=NOMINAL,
+                schedule=0.0,
+                limited_by_feasibility=False,
+                feasible_limit=0.0,
+                phases=np.zeros(self.m, dtype=int),
+                schedules=np.zeros(self.m),
+                limits=robot.tension_min.copy(),
+                limited=np.zeros(self.m, dtype=bool),
+                upper_held=robot.tension_max.copy(),
+            )
         effective = (robot.tension_max - upper) / span
         names = np.array([self._phase_name(i, phases[i], limited[i]) for i in range(self.m)], dtype=int)
         if managed:
             k = managed[-1]
-            cable, phase, schedule, flag, limit = k + 1, int(names[k]), float(effective[k]), bool(limited[k]), float(limits[k])
+            cable, phase, schedule, flag, limit = (
+                k + 1,
+                int(names[k]),
+                float(effective[k]),
+                bool(limited[k]),
+                float(limits[k]),
+            )
         else:
             cable, phase, schedule, flag, limit = 0, NOMINAL, 0.0, False, 0.0
-        return BoundsOutput(stamp=stamp, lower=robot.tension_min.copy(), upper=upper, cable=cable, phase=phase,
-                            schedule=schedule, limited_by_feasibility=flag, feasible_limit=limit, phases=names,
-                            schedules=effective, limits=limits, limited=limited, hold_infeasible=infeasible,
-                            upper_held=self.held_upper(stamp, phases, upper, limits))
+        return BoundsOutput(
+            stamp=stamp,
+            lower=robot.tension_min.copy(),
+            upper=upper,
+            cable=cable,
+            phase=phase,
+            schedule=schedule,
+            limited_by_feasibility=flag,
+            feasible_limit=limit,
+            phases=names,
+            schedules=effective,
+            limits=limits,
+            limited=limited,
+            hold_infeasible=infeasible,
+            upper_held=self.held_upper(stamp, phases, upper, limits),
+        )
 
 
 __all__ = [

@@ -62,6 +62,7 @@ grows ~0.15 mm per step right after its geometric onset (1.3 mm after 100 ms), s
 latency from the first wrapped sample is 80 ms noise-free in the closed loop with the plant
 simulator, 70-90 ms over 20 noise seeds (tests/test_collision_core.py).
 """
+
 from __future__ import annotations
 
 import math
@@ -149,7 +150,8 @@ def config_from_mapping(cls: type[_ConfigT], data: Mapping[str, Any] | None, sec
     unknown = sorted(set(data) - set(known))
     if unknown:
         raise CollisionConfigError(
-            f"collision config field '{section}.{unknown[0]}': unknown; known fields: {', '.join(known)}")
+            f"collision config field '{section}.{unknown[0]}': unknown; known fields: {', '.join(known)}"
+        )
     values: dict[str, Any] = {}
     for name, spec in known.items():
         raw = data.get(name, spec.default if spec.default is not MISSING else None)
@@ -174,7 +176,9 @@ def read_config_section(path: str | Path | None, section: str) -> dict[str, Any]
     if data is None:
         data = {}
     if not isinstance(data, Mapping):
-        raise CollisionConfigError(f"collision config '{path}': must be a mapping with sections 'detector' and 'manager'")
+        raise CollisionConfigError(
+            f"collision config '{path}': must be a mapping with sections 'detector' and 'manager'"
+        )
     unknown = sorted(set(data) - {"detector", "manager"})
     if unknown:
         raise CollisionConfigError(f"collision config field '{unknown[0]}': unknown section; known: detector, manager")
@@ -192,35 +196,56 @@ def _param(default: Any, check: str, doc: str) -> Any:
 class DetectorConfig:
     """Detector parameters (section `detector` of config/collision.yaml); SI units."""
 
-    length_onset_threshold: float = _param(0.00035, "positive", "Length residual onset threshold [m] (lowest value; raised by noise_factor * sigma).")
-    length_release_threshold: float = _param(0.0002, "positive", "Length residual release threshold [m] (< onset: hysteresis).")
-    onset_samples: int = _param(3, "count", "Window N: a cable contact starts when the mean of the last N (clipped) residuals exceeds the onset threshold.")
+    length_onset_threshold: float = _param(
+        0.00035, "positive", "Length residual onset threshold [m] (lowest value; raised by noise_factor * sigma)."
+    )
+    length_release_threshold: float = _param(
+        0.0002, "positive", "Length residual release threshold [m] (< onset: hysteresis)."
+    )
+    onset_samples: int = _param(
+        3,
+        "count",
+        "Window N: a cable contact starts when the mean of the last N (clipped) residuals exceeds the onset threshold.",
+    )
     end_samples: int = _param(3, "count", "Consecutive samples below the release threshold to end a cable contact.")
-    noise_factor: float = _param(6.0, "positive", "Adaptive threshold: onset >= noise_factor * estimated noise std / sqrt(onset_samples).")
+    noise_factor: float = _param(
+        6.0, "positive", "Adaptive threshold: onset >= noise_factor * estimated noise std / sqrt(onset_samples)."
+    )
     noise_time_constant: float = _param(1.0, "positive", "Time constant [s] of the residual noise estimate.")
-    warmup_samples: int = _param(20, "count", "No cable onset during the first N samples (noise estimate converging; running mean).")
+    warmup_samples: int = _param(
+        20, "count", "No cable onset during the first N samples (noise estimate converging; running mean)."
+    )
     wrench_filter_time_constant: float = _param(0.03, "positive", "Low-pass time constant [s] of the wrench residual.")
     force_onset_threshold: float = _param(5.0, "positive", "Unexplained force onset threshold [N] (platform contact).")
     force_release_threshold: float = _param(2.5, "positive", "Unexplained force release threshold [N].")
     torque_onset_threshold: float = _param(1.0, "positive", "Unexplained torque onset threshold [N m].")
     torque_release_threshold: float = _param(0.5, "positive", "Unexplained torque release threshold [N m].")
-    wrench_onset_samples: int = _param(5, "count", "Consecutive samples above a wrench threshold to confirm a platform contact.")
+    wrench_onset_samples: int = _param(
+        5, "count", "Consecutive samples above a wrench threshold to confirm a platform contact."
+    )
     wrench_end_samples: int = _param(10, "count", "Consecutive samples below both release thresholds to end it.")
-    payload_samples: int = _param(50, "count", "Consecutive samples of pure vertical force to classify a payload change.")
+    payload_samples: int = _param(
+        50, "count", "Consecutive samples of pure vertical force to classify a payload change."
+    )
     payload_horizontal_ratio: float = _param(0.25, "ratio", "Pure vertical: |f_xy| <= ratio * |f_z|.")
     payload_adapt_mass: bool = _param(True, "bool", "Adopt the new mass after a payload change (the event then ends).")
     tension_sample_lag: int = _param(0, "lag", "0: tensions@t_k were applied over [t_(k-1), t_k]; 1: one step late.")
-    max_step_gap: float = _param(0.05, "positive", "Largest stamp gap [s] for the twist finite difference (larger: restart).")
+    max_step_gap: float = _param(
+        0.05, "positive", "Largest stamp gap [s] for the twist finite difference (larger: restart)."
+    )
 
     def check(self) -> None:
         """Cross-field constraints (release below onset)."""
-        for onset, release in (("length_onset_threshold", "length_release_threshold"),
-                               ("force_onset_threshold", "force_release_threshold"),
-                               ("torque_onset_threshold", "torque_release_threshold")):
+        for onset, release in (
+            ("length_onset_threshold", "length_release_threshold"),
+            ("force_onset_threshold", "force_release_threshold"),
+            ("torque_onset_threshold", "torque_release_threshold"),
+        ):
             if getattr(self, release) >= getattr(self, onset):
                 raise CollisionConfigError(
                     f"collision config field 'detector.{release}': must be below detector.{onset} "
-                    f"({getattr(self, release)} >= {getattr(self, onset)}); lower it for hysteresis")
+                    f"({getattr(self, release)} >= {getattr(self, onset)}); lower it for hysteresis"
+                )
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any] | None) -> DetectorConfig:
@@ -275,8 +300,9 @@ class DetectionOutput:
     @staticmethod
     def none(cable_count: int, stamp: int = 0) -> DetectionOutput:
         """No contact, zero residuals, stamped `stamp` [ns]."""
-        return DetectionOutput(int(stamp), False, 0, KIND_NONE, 0, 0, np.zeros(cable_count), np.zeros(6),
-                               np.zeros(cable_count))
+        return DetectionOutput(
+            int(stamp), False, 0, KIND_NONE, 0, 0, np.zeros(cable_count), np.zeros(6), np.zeros(cable_count)
+        )
 
 
 def validate_stamp(stamp: Any, last: int | None) -> int:
@@ -317,7 +343,9 @@ class CollisionDetector:
         self._prev_state: np.ndarray | None = None
         self._prev_tensions: np.ndarray | None = None
         self._residual_history: list[np.ndarray] = []
-        self._noise_var = np.full(m, self.config.onset_samples * (self.config.length_onset_threshold / self.config.noise_factor) ** 2)
+        self._noise_var = np.full(
+            m, self.config.onset_samples * (self.config.length_onset_threshold / self.config.noise_factor) ** 2
+        )
         self._noise_count = np.zeros(m)
         self._samples = 0
         self._wrench_filtered = np.zeros(6)
@@ -343,8 +371,9 @@ class CollisionDetector:
         self._reported = (KIND_NONE, 0)
 
     # ---- evidence ---------------------------------------------------------------------------
-    def length_residual(self, state: np.ndarray, lengths: np.ndarray, length_rates: np.ndarray,
-                        geometry: StraightGeometry | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def length_residual(
+        self, state: np.ndarray, lengths: np.ndarray, length_rates: np.ndarray, geometry: StraightGeometry | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(r (m,) [m], r_dot (m,) [m/s]) against the straight-cable model at the measured pose
         (`geometry`: that model at the pose of `state`, when the caller computed it already)."""
         geometry = straight_geometry(self.robot, state) if geometry is None else geometry
@@ -363,7 +392,12 @@ class CollisionDetector:
         accel = (twist(state) - twist(previous)) / dt
         inertial = np.concatenate((self.mass * accel[:3], inertia_w @ accel[3:]))
         gravity = np.array([0.0, 0.0, -self.mass * self.robot.gravity, 0.0, 0.0, 0.0])
-        residual: np.ndarray = inertial + coriolis_wrench(inertia_w, angular_velocity(mid)) - wrench_matrix(units, lever) @ tensions - gravity
+        residual: np.ndarray = (
+            inertial
+            + coriolis_wrench(inertia_w, angular_velocity(mid))
+            - wrench_matrix(units, lever) @ tensions
+            - gravity
+        )
         return residual
 
     def _update_noise(self, residual: np.ndarray, thresholds: np.ndarray) -> None:
@@ -380,7 +414,9 @@ class CollisionDetector:
         self._noise_count = np.where(quiet, self._noise_count + 1, self._noise_count)
         ewma = self._dt_nominal / (self.config.noise_time_constant + self._dt_nominal)
         alpha = np.maximum(ewma, 1.0 / (NOISE_PRIOR_WEIGHT + self._noise_count))  # running mean first
-        self._noise_var = np.where(quiet, self._noise_var + alpha * (second**2 / 6.0 - self._noise_var), self._noise_var)
+        self._noise_var = np.where(
+            quiet, self._noise_var + alpha * (second**2 / 6.0 - self._noise_var), self._noise_var
+        )
 
     def thresholds(self) -> tuple[np.ndarray, np.ndarray]:
         """(onset (m,), release (m,)) length thresholds [m] currently in use."""
@@ -415,8 +451,11 @@ class CollisionDetector:
         no_length = not self._active.any() and bool(np.all(residual < release))
         over = force > c.force_onset_threshold or torque > c.torque_onset_threshold
         under = force < c.force_release_threshold and torque < c.torque_release_threshold
-        vertical = (abs(wrench[2]) > c.force_onset_threshold and math.hypot(wrench[0], wrench[1])
-                    <= c.payload_horizontal_ratio * abs(wrench[2]) and torque <= c.torque_onset_threshold)
+        vertical = (
+            abs(wrench[2]) > c.force_onset_threshold
+            and math.hypot(wrench[0], wrench[1]) <= c.payload_horizontal_ratio * abs(wrench[2])
+            and torque <= c.torque_onset_threshold
+        )
         self._vertical_run = self._vertical_run + 1 if vertical else 0
         if not self._wrench_active:
             self._wrench_over = self._wrench_over + 1 if (over and no_length) else 0
@@ -468,11 +507,23 @@ class CollisionDetector:
     def validate(self, stamp: Any, state: Any, lengths: Any, length_rates: Any, tensions: Any) -> tuple[Any, ...]:
         """(stamp, state, lengths, rates, tensions) validated, or InvalidInput (the detector state
         is then unchanged)."""
-        return (validate_stamp(stamp, self._last_stamp), validate_vector(state, "state", 12), validate_vector(lengths, "lengths", self.m),
-                validate_vector(length_rates, "length_rates", self.m), validate_vector(tensions, "tensions", self.m))
+        return (
+            validate_stamp(stamp, self._last_stamp),
+            validate_vector(state, "state", 12),
+            validate_vector(lengths, "lengths", self.m),
+            validate_vector(length_rates, "length_rates", self.m),
+            validate_vector(tensions, "tensions", self.m),
+        )
 
-    def update(self, stamp: int, state: Any, lengths: Any, length_rates: Any, tensions: Any,
-               geometry: StraightGeometry | None = None) -> DetectionOutput:
+    def update(
+        self,
+        stamp: int,
+        state: Any,
+        lengths: Any,
+        length_rates: Any,
+        tensions: Any,
+        geometry: StraightGeometry | None = None,
+    ) -> DetectionOutput:
         """Process step `stamp` [ns]: x (12,), lengths (m,) [m], rates (m,) [m/s], tensions (m,) [N]
         (geometry: the straight-cable model at the pose of x, when the caller has it).
 
@@ -500,11 +551,21 @@ class CollisionDetector:
         in_collision, cable, kind = self._compose(stamp)
         self._last_stamp, self._prev_state, self._prev_tensions = stamp, state, tensions
         contacts = ([self._primary + 1] if self._primary >= 0 else []) + [
-            int(i) + 1 for i in np.flatnonzero(self._active) if i != self._primary]
+            int(i) + 1 for i in np.flatnonzero(self._active) if i != self._primary
+        ]
         return DetectionOutput(
-            stamp=stamp, in_collision=in_collision, cable=cable, kind=kind, onset=self._onset, end=self._end,
-            residual=residual, wrench_residual=self._wrench_filtered.copy(), residual_rate=residual_rate,
-            contact_cables=tuple(contacts), onset_thresholds=onset_thr, mass_estimate=self.mass,
+            stamp=stamp,
+            in_collision=in_collision,
+            cable=cable,
+            kind=kind,
+            onset=self._onset,
+            end=self._end,
+            residual=residual,
+            wrench_residual=self._wrench_filtered.copy(),
+            residual_rate=residual_rate,
+            contact_cables=tuple(contacts),
+            onset_thresholds=onset_thr,
+            mass_estimate=self.mass,
         )
 
     @property
@@ -518,8 +579,16 @@ class CollisionDetector:
             return None
         kind, cable = self._reported
         return DetectionOutput(
-            stamp=int(stamp), in_collision=self._in_collision, cable=cable, kind=kind, onset=self._onset,
-            end=self._end, residual=self._residual_history[-1].copy(), wrench_residual=self._wrench_filtered.copy(),
-            residual_rate=np.zeros(self.m), contact_cables=tuple(int(i) + 1 for i in np.flatnonzero(self._active)),
-            onset_thresholds=self.thresholds()[0], mass_estimate=self.mass,
+            stamp=int(stamp),
+            in_collision=self._in_collision,
+            cable=cable,
+            kind=kind,
+            onset=self._onset,
+            end=self._end,
+            residual=self._residual_history[-1].copy(),
+            wrench_residual=self._wrench_filtered.copy(),
+            residual_rate=np.zeros(self.m),
+            contact_cables=tuple(int(i) + 1 for i in np.flatnonzero(self._active)),
+            onset_thresholds=self.thresholds()[0],
+            mass_estimate=self.mass,
         )

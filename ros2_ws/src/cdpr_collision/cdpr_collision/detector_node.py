@@ -15,6 +15,7 @@ partner is rejected or never arrives is skipped.
 Parameters: scenario / robot_description (robot model), mode, config_file (collision YAML, empty
 = bundled) and every field of its `detector` section (override, e.g. -p onset_samples:=3).
 """
+
 from __future__ import annotations
 
 import sys
@@ -28,14 +29,25 @@ from sensor_msgs.msg import JointState
 
 from cdpr_common import topics
 from cdpr_common.messages import (
-    MAX_RESIDUAL_ABS, MAX_STATE_ABS, MAX_TENSION_ABS, InvalidMessage, finite_array, ns_to_stamp, stamp_to_ns,
+    MAX_RESIDUAL_ABS,
+    MAX_STATE_ABS,
+    MAX_TENSION_ABS,
+    InvalidMessage,
+    finite_array,
+    ns_to_stamp,
+    stamp_to_ns,
 )
 from cdpr_common.policy import InputPolicy
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, sensor_subscriber_qos
 from cdpr_msgs.msg import CollisionEvent, PlatformState
 
 from .detector import (
-    KIND_NAMES, CollisionDetector, DetectionOutput, DetectorConfig, InvalidInput, config_from_mapping,
+    KIND_NAMES,
+    CollisionDetector,
+    DetectionOutput,
+    DetectorConfig,
+    InvalidInput,
+    config_from_mapping,
     read_config_section,
 )
 
@@ -43,7 +55,9 @@ from .detector import (
 def declare_config(node: CdprNode, cls: type, section: str):
     """Parameter `config_file` + one parameter per field of `cls` (default from the YAML section);
     returns the validated config. Errors name the parameter/field (ConfigError / CollisionConfigError)."""
-    path = node.declare("config_file", "", "Collision YAML (sections detector, manager); empty = bundled config/collision.yaml.")
+    path = node.declare(
+        "config_file", "", "Collision YAML (sections detector, manager); empty = bundled config/collision.yaml."
+    )
     base = config_from_mapping(cls, read_config_section(path, section), section)
     values: dict[str, Any] = {}
     for spec in fields(cls):
@@ -63,7 +77,9 @@ def cables_from_msg(msg: JointState, cable_count: int) -> tuple[np.ndarray, np.n
     order = np.arange(cable_count)
     if names and names != expected:
         if sorted(names) != sorted(expected):
-            raise InvalidMessage(f"cable_states.name: expected {cable_count} names cable_1..cable_{cable_count}, got {names}")
+            raise InvalidMessage(
+                f"cable_states.name: expected {cable_count} names cable_1..cable_{cable_count}, got {names}"
+            )
         order = np.array([names.index(n) for n in expected])
     lengths = finite_array(msg.position, "cable_states.position", cable_count, MAX_STATE_ABS)[order]
     rates = finite_array(msg.velocity, "cable_states.velocity", cable_count, MAX_STATE_ABS)[order]
@@ -94,9 +110,14 @@ def detection_from_msg(msg: CollisionEvent, cable_count: int) -> DetectionOutput
     residual = finite_array(msg.residual, "collision.residual", cable_count, MAX_RESIDUAL_ABS)
     wrench = finite_array(msg.wrench_residual, "collision.wrench_residual", 6)
     return DetectionOutput(
-        stamp=stamp_to_ns(msg.header.stamp), in_collision=bool(msg.in_collision), cable=int(msg.cable),
-        kind=int(msg.kind), onset=stamp_to_ns(msg.onset), end=stamp_to_ns(msg.end),
-        residual=residual, wrench_residual=wrench,
+        stamp=stamp_to_ns(msg.header.stamp),
+        in_collision=bool(msg.in_collision),
+        cable=int(msg.cable),
+        kind=int(msg.kind),
+        onset=stamp_to_ns(msg.onset),
+        end=stamp_to_ns(msg.end),
+        residual=residual,
+        wrench_residual=wrench,
     )
 
 
@@ -128,8 +149,10 @@ class CollisionDetectorNode(CdprNode):
         self.policy = InputPolicy(self.mode, inputs, exact=True)
         self.last_ns = -1
         self.start_diagnostics()
-        self.get_logger().info(f"collision detector ready: {self.m} cables, mode {self.mode}, onset "
-                               f"{self.config.length_onset_threshold * 1e3:.2f} mm x {self.config.onset_samples}")
+        self.get_logger().info(
+            f"collision detector ready: {self.m} cables, mode {self.mode}, onset "
+            f"{self.config.length_onset_threshold * 1e3:.2f} mm x {self.config.onset_samples}"
+        )
 
     # ---- inputs ---------------------------------------------------------------------------------
     def on_state(self, raw: bytes) -> None:
@@ -138,12 +161,18 @@ class CollisionDetectorNode(CdprNode):
             self.offer("state", stamp, state)
 
     def on_cables(self, msg: JointState) -> None:
-        self.offer("cable_states", stamp_to_ns(msg.header.stamp), self.accept("cable_states", cables_from_msg, msg, self.m))
+        self.offer(
+            "cable_states", stamp_to_ns(msg.header.stamp), self.accept("cable_states", cables_from_msg, msg, self.m)
+        )
 
     def declare_pose_source(self):
         """Parameters pose_source (measured | estimated) and tracker; the detector on the estimate or None."""
-        source = self.declare("pose_source", "measured", "measured: state is a measured pose; estimated: from state_estimator "
-                                                         "(detection by residual signatures, needs state_estimate).")
+        source = self.declare(
+            "pose_source",
+            "measured",
+            "measured: state is a measured pose; estimated: from state_estimator "
+            "(detection by residual signatures, needs state_estimate).",
+        )
         if source not in ("measured", "estimated"):
             raise ConfigError(f"parameter 'pose_source': must be measured or estimated, got '{source}'")
         tracker = bool(self.declare("tracker", False, "Estimated pose: use the tracker innovation of state_estimate."))
@@ -187,7 +216,6 @@ class CollisionDetectorNode(CdprNode):
         self.set_value("kind", KIND_NAMES[out.kind])
         self.set_value("max_residual_mm", f"{float(np.max(out.residual)) * 1e3:.3f}")
         self.set_value("mass_estimate", f"{out.mass_estimate:.3f}")
-
 
     def step_estimated(self, state: np.ndarray, cables: tuple, estimate) -> DetectionOutput | None:
         """Detection on the estimate (cdpr_collision.sensed); None after rejecting the input."""

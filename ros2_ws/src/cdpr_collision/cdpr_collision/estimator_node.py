@@ -32,7 +32,6 @@ from .detector_node import cables_from_msg
 from .estimation import Estimate, EstimatorConfig, EstimatorInputError, StateEstimator
 
 
-
 def tracker_pose_from_msg(msg: PoseStamped) -> np.ndarray:
     """PoseStamped -> [x, y, z, roll, pitch, yaw] (6,) [m, rad] (validated, finite, unit quaternion)."""
     p, q = msg.pose.position, msg.pose.orientation

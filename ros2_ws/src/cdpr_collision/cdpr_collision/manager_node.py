@@ -13,6 +13,7 @@ every collision message with the latest state.
 Parameters: scenario / robot_description, mode, config_file and every field of the `manager`
 section of the collision YAML (e.g. -p feasibility_margin:=3.0).
 """
+
 from __future__ import annotations
 
 import sys
@@ -41,8 +42,11 @@ class TensionManagerNode(CdprNode):
         self.robot = self.scenario.robot
         self.m = self.robot.cable_count
         self.config = declare_config(self, ManagerConfig, "manager")
-        self.manager = TensionBoundManager(self.robot, self.config,  # held-interval bound over one control period
-                                           self.scenario.plant_period * self.scenario.control_decimation)
+        self.manager = TensionBoundManager(
+            self.robot,
+            self.config,  # held-interval bound over one control period
+            self.scenario.plant_period * self.scenario.control_decimation,
+        )
         self.pub = self.create_publisher(TensionBounds, topics.TENSION_BOUNDS, publisher_qos())
         qos = subscriber_qos(self.mode)
         self.create_subscription(CollisionEvent, topics.COLLISION, self.on_collision, qos)
@@ -51,15 +55,20 @@ class TensionManagerNode(CdprNode):
         self.last_detection = DetectionOutput.none(self.m)
         self.last_state = np.concatenate((self.scenario.start_position, self.scenario.start_orientation, np.zeros(6)))
         # lockstep: collision@t_k and state@t_k; realtime: on each collision, the state of its stamp (else the newest)
-        self.policy = InputPolicy(self.mode, ("collision", "state"), trigger="collision",
-                                  defaults={"state": self.last_state})  # the start pose before any state
+        self.policy = InputPolicy(
+            self.mode, ("collision", "state"), trigger="collision", defaults={"state": self.last_state}
+        )  # the start pose before any state
         self.start_diagnostics()
-        self.get_logger().info(f"tension manager ready: ramp {self.config.ramp_time} s, hold {self.config.hold_time} s, "
-                               f"margin {self.config.feasibility_margin} N, mode {self.mode}")
+        self.get_logger().info(
+            f"tension manager ready: ramp {self.config.ramp_time} s, hold {self.config.hold_time} s, "
+            f"margin {self.config.feasibility_margin} N, mode {self.mode}"
+        )
 
     # ---- inputs ---------------------------------------------------------------------------------
     def on_collision(self, msg: CollisionEvent) -> None:
-        self.offer("collision", stamp_to_ns(msg.header.stamp), self.accept("collision", detection_from_msg, msg, self.m))
+        self.offer(
+            "collision", stamp_to_ns(msg.header.stamp), self.accept("collision", detection_from_msg, msg, self.m)
+        )
 
     def on_state(self, raw: bytes) -> None:
         stamp, state = self.accept_state_cdr(raw)  # raw CDR: ~10 us instead of rclpy's message objects
@@ -87,8 +96,19 @@ class TensionManagerNode(CdprNode):
             self.reject("input", str(exc))
             return
         self.last_detection, self.last_state, self.last_ns = detection, state, stamp
-        self.pub.publish(bounds_to_msg(out.lower, out.upper, stamp, out.cable, out.phase, out.schedule,
-                                       out.limited_by_feasibility, out.feasible_limit, out.upper_held))
+        self.pub.publish(
+            bounds_to_msg(
+                out.lower,
+                out.upper,
+                stamp,
+                out.cable,
+                out.phase,
+                out.schedule,
+                out.limited_by_feasibility,
+                out.feasible_limit,
+                out.upper_held,
+            )
+        )
         self.counters["steps"] += 1
         self.set_value("cable", out.cable)
         self.set_value("phase", PHASE_NAMES[out.phase])
@@ -99,7 +119,9 @@ class TensionManagerNode(CdprNode):
             self.counters["hold_infeasible"] += 1
             self.set_status(DiagnosticStatus.WARN, "static hold infeasible even at tau_max for a managed cable")
         elif out.limited_by_feasibility:
-            self.set_status(DiagnosticStatus.OK, f"release of cable {out.cable} limited to {out.feasible_limit:.2f} N (feasibility)")
+            self.set_status(
+                DiagnosticStatus.OK, f"release of cable {out.cable} limited to {out.feasible_limit:.2f} N (feasibility)"
+            )
         else:
             self.set_status(DiagnosticStatus.OK, "ok")
 

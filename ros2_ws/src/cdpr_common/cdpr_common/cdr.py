@@ -13,6 +13,7 @@ the end of that header: int32 stamp.sec, uint32 stamp.nanosec, uint32 length of 
 (including its terminating NUL) and its bytes, padding to 8, then the doubles pose.position (3),
 pose.orientation (4), euler_zyx (3), twist.linear (3), twist.angular (3).
 """
+
 from __future__ import annotations
 
 import struct

@@ -6,6 +6,7 @@ declared here; every other parameter stays read-only and rclpy refuses a set wit
 check's reason (the node keeps the old value); an accepted value is handed to ``apply`` and
 reported on /diagnostics as ``param.<name>``.
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable

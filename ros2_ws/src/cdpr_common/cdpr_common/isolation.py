@@ -4,6 +4,7 @@ A domain id is held with an exclusive lock file (/tmp/cdpr-ros-domain-<id>.lock)
 the process, so concurrent runs on one machine never share a domain; ROS_DOMAIN_ID and
 localhost-only discovery are set in os.environ and inherited by child processes.
 """
+
 from __future__ import annotations
 
 import fcntl

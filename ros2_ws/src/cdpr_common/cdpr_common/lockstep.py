@@ -3,6 +3,7 @@
 Pure Python (no rclpy): every lockstep node buffers its inputs by exact integer-ns stamp and
 computes a step once all inputs of that stamp have arrived, in stamp order.
 """
+
 from __future__ import annotations
 
 from collections.abc import Iterable

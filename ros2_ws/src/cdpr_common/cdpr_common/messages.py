@@ -4,6 +4,7 @@ Every conversion from a received message validates it: a wrong size or a non-fin
 :class:`InvalidMessage` naming the field, so nodes can reject, count and report it.
 Stamps travel as integer nanoseconds inside the nodes (exact, hashable for lockstep matching).
 """
+
 from __future__ import annotations
 
 from typing import Iterable, Sequence
@@ -38,8 +39,9 @@ from cdpr_model.limits import MAX_RESIDUAL_ABS, MAX_STATE_ABS, MAX_TENSION_ABS, 
 from cdpr_model.types import angular_velocity, linear_velocity, orientation, position
 
 
-def finite_array(values: Sequence[float], field: str, expected_len: int | None = None,
-                 max_abs: float = MAX_WRENCH_ABS) -> np.ndarray:
+def finite_array(
+    values: Sequence[float], field: str, expected_len: int | None = None, max_abs: float = MAX_WRENCH_ABS
+) -> np.ndarray:
     """Validate a float sequence: length (when given), finiteness and |value| <= max_abs."""
     arr = np.asarray(values, dtype=float)
     if expected_len is not None and arr.shape != (expected_len,):
@@ -57,7 +59,12 @@ def state_to_msg(state: np.ndarray, stamp_ns: int, frame_id: str = WORLD_FRAME) 
     msg = PlatformState()
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.header.frame_id = frame_id
-    p, th, v, w = (float(x) for x in position(state)), orientation(state), linear_velocity(state), angular_velocity(state)
+    p, th, v, w = (
+        (float(x) for x in position(state)),
+        orientation(state),
+        linear_velocity(state),
+        angular_velocity(state),
+    )
     msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = p
     q = euler_to_quaternion(th)
     o = msg.pose.orientation
@@ -88,8 +95,17 @@ def tensions_from_msg(msg: CableTensions, cable_count: int) -> np.ndarray:
     return finite_array(msg.tension, "tension_cmd.tension", cable_count, MAX_TENSION_ABS)
 
 
-def bounds_to_msg(lower, upper, stamp_ns: int, cable: int, phase: int, schedule: float,
-                  limited: bool = False, feasible_limit: float = 0.0, upper_held=None) -> TensionBounds:
+def bounds_to_msg(
+    lower,
+    upper,
+    stamp_ns: int,
+    cable: int,
+    phase: int,
+    schedule: float,
+    limited: bool = False,
+    feasible_limit: float = 0.0,
+    upper_held=None,
+) -> TensionBounds:
     msg = TensionBounds()
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.header.frame_id = WORLD_FRAME
@@ -107,8 +123,9 @@ def bounds_from_msg(msg: TensionBounds, cable_count: int) -> tuple[np.ndarray, n
     return bounds_from_arrays(msg.lower, msg.upper, msg.upper_held, cable_count)
 
 
-def bounds_from_arrays(lower: Sequence[float], upper: Sequence[float], upper_held: Sequence[float],
-                       cable_count: int) -> tuple[np.ndarray, np.ndarray]:
+def bounds_from_arrays(
+    lower: Sequence[float], upper: Sequence[float], upper_held: Sequence[float], cable_count: int
+) -> tuple[np.ndarray, np.ndarray]:
     """The validation of bounds_from_msg on the fields lower, upper, upper_held [N] (cable_count,)
     (upper_held may be empty) -> (lower, upper to command against)."""
     lower = finite_array(lower, "tension_bounds.lower", cable_count, MAX_TENSION_ABS)

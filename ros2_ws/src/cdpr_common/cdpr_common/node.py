@@ -5,6 +5,7 @@ Invalid parameters or YAML stop a node at start-up: the constructor raises Confi
 cdpr_model's DescriptionError), run_node() logs the message, which names the field and the fix,
 and exits with status 2.
 """
+
 from __future__ import annotations
 
 import signal
@@ -36,16 +37,21 @@ class ConfigError(ValueError):
 
 def publisher_qos(depth: int = 1000) -> QoSProfile:
     """Reliable, transient-local, keep-last(depth): late-matched lockstep subscribers get history."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
 
 
 def subscriber_qos(mode: str, depth: int = 1000) -> QoSProfile:
     """Reliable; transient-local in lockstep (no message lost to discovery), volatile in realtime
     (compatible with drivers that publish volatile)."""
     durability = DurabilityPolicy.TRANSIENT_LOCAL if mode == "lockstep" else DurabilityPolicy.VOLATILE
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=durability)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE, durability=durability
+    )
 
 
 def sensor_subscriber_qos(mode: str, depth: int = 1000) -> QoSProfile:
@@ -79,14 +85,18 @@ class CdprNode(Node):
         return self.declare_parameter(name, default, descriptor).value
 
     def declare_mode(self) -> str:
-        mode = self.declare("mode", "lockstep", "Timing mode: lockstep (sim time, exact-stamp inputs) or realtime (wall-clock timers).")
+        mode = self.declare(
+            "mode", "lockstep", "Timing mode: lockstep (sim time, exact-stamp inputs) or realtime (wall-clock timers)."
+        )
         if mode not in MODES:
             raise ConfigError(f"parameter 'mode': must be one of {', '.join(MODES)}, got '{mode}'")
         return mode
 
     def declare_scenario(self) -> Scenario:
         """Parameters 'scenario' (bundled name or YAML path) and 'robot_description' (override)."""
-        ref = self.declare("scenario", "reference", "Scenario: bundled name (reference, withdraw, push, free) or YAML path.")
+        ref = self.declare(
+            "scenario", "reference", "Scenario: bundled name (reference, withdraw, push, free) or YAML path."
+        )
         robot = self.declare("robot_description", "", "Robot description YAML path; empty = the scenario's robot.")
         scenario = load_scenario(ref)
         if robot:
@@ -177,12 +187,16 @@ def check_parameter_overrides(node: Node) -> None:
     import difflib
 
     declared = set(node._parameters)  # rclpy keeps declared parameters and overrides privately
-    undeclared = sorted(k for k in node._parameter_overrides if k not in declared and not k.startswith("qos_overrides."))
+    undeclared = sorted(
+        k for k in node._parameter_overrides if k not in declared and not k.startswith("qos_overrides.")
+    )
     if undeclared:
         close = difflib.get_close_matches(undeclared[0], sorted(declared), n=1, cutoff=0.6)
         hint = f"did you mean '{close[0]}'? " if close else ""
-        raise ConfigError(f"parameter '{undeclared[0]}': not a parameter of node '{node.get_name()}'; {hint}"
-                          f"(declared: {', '.join(sorted(declared))})")
+        raise ConfigError(
+            f"parameter '{undeclared[0]}': not a parameter of node '{node.get_name()}'; {hint}"
+            f"(declared: {', '.join(sorted(declared))})"
+        )
 
 
 def make_executor():
@@ -202,7 +216,9 @@ def make_executor():
 
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
     """rclpy.init, build the node, spin until SIGINT/SIGTERM; exit status 2 on a config error."""
-    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    rclpy.init(
+        args=args if args is not None else sys.argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO
+    )
     executor = make_executor()
     stop = {"requested": False}
 
@@ -218,7 +234,12 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
         try:
             node = factory()
             check_parameter_overrides(node)
-        except (ConfigError, DescriptionError, ValueError, ParameterException) as exc:  # a bad value at declare time too
+        except (
+            ConfigError,
+            DescriptionError,
+            ValueError,
+            ParameterException,
+        ) as exc:  # a bad value at declare time too
             print(f"[ERROR] {exc}", file=sys.stderr, flush=True)
             return EXIT_CONFIG_ERROR
         executor.add_node(node)

@@ -25,6 +25,7 @@ input) and computes, then publishes, each returned `Step`:
   before the last step is refused ('stale_<trigger>'), or, with `old_is_stale`, returned as a
   stale step (the node reports it). Only fresh steps advance the last step.
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
@@ -72,12 +73,23 @@ class InputPolicy:
     of refusals; limit: buffered stamps per input.
     """
 
-    def __init__(self, mode: str, names: Iterable[str], *, trigger: str | None = None,
-                 clock_ns: Callable[[], int] | None = None, max_age_ns: int | dict[str, int] | None = None,
-                 max_lag_ns: int | None = None, min_interval_ns: int = 0,
-                 stamps: Callable[[int], bool] | None = None, exact: bool = False,
-                 defaults: dict[str, Any] | None = None, newest: Iterable[str] = (), old_is_stale: bool = False,
-                 limit: int = 1000) -> None:
+    def __init__(
+        self,
+        mode: str,
+        names: Iterable[str],
+        *,
+        trigger: str | None = None,
+        clock_ns: Callable[[], int] | None = None,
+        max_age_ns: int | dict[str, int] | None = None,
+        max_lag_ns: int | None = None,
+        min_interval_ns: int = 0,
+        stamps: Callable[[int], bool] | None = None,
+        exact: bool = False,
+        defaults: dict[str, Any] | None = None,
+        newest: Iterable[str] = (),
+        old_is_stale: bool = False,
+        limit: int = 1000,
+    ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode: must be one of {', '.join(MODES)}, got '{mode}'")
         self.mode = mode
@@ -172,8 +184,13 @@ class InputPolicy:
         if stale is None and self.max_lag_ns is not None:
             newest = max(self._newest(other) for other in self.names if other != name)
             if newest - stamp > self.max_lag_ns:
-                self.refusals.append(Refusal(f"{name}_stale", f"{name} {(newest - stamp) * 1e-9:.3f} s older than the "
-                                                              f"newest input (limit {self.max_lag_ns * 1e-9:.3f} s)"))
+                self.refusals.append(
+                    Refusal(
+                        f"{name}_stale",
+                        f"{name} {(newest - stamp) * 1e-9:.3f} s older than the "
+                        f"newest input (limit {self.max_lag_ns * 1e-9:.3f} s)",
+                    )
+                )
                 return []
         if stale is None:
             self.last_stamp = stamp

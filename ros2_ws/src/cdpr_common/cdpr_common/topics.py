@@ -5,6 +5,7 @@ same names. Nodes are created in NAMESPACE and use the relative names (remappabl
 --ros-args -r); tools reading a bag use `absolute(name)`. The integer constants equal those of
 the cdpr_msgs definitions (ros2_ws/src/cdpr_msgs/msg/*.msg); tests/test_msgs_* check that.
 """
+
 from __future__ import annotations
 
 from cdpr_model.timebase import NS_PER_S  # noqa: F401 (re-exported: the one time unit)
@@ -13,24 +14,24 @@ NAMESPACE = "/cdpr"
 WORLD_FRAME = "world"
 
 # ---- relative topic names (in NAMESPACE) -------------------------------------------------------
-STATE = "state"                          # cdpr_msgs/PlatformState, plant rate
-CABLE_STATES = "cable_states"            # sensor_msgs/JointState, plant rate
-COLLISION = "collision"                  # cdpr_msgs/CollisionEvent, plant rate
-TENSION_BOUNDS = "tension_bounds"        # cdpr_msgs/TensionBounds, plant rate
-REFERENCE = "reference"                  # cdpr_msgs/PlatformReference, control rate
-WRENCH_CMD = "wrench_cmd"                # geometry_msgs/WrenchStamped, control rate
+STATE = "state"  # cdpr_msgs/PlatformState, plant rate
+CABLE_STATES = "cable_states"  # sensor_msgs/JointState, plant rate
+COLLISION = "collision"  # cdpr_msgs/CollisionEvent, plant rate
+TENSION_BOUNDS = "tension_bounds"  # cdpr_msgs/TensionBounds, plant rate
+REFERENCE = "reference"  # cdpr_msgs/PlatformReference, control rate
+WRENCH_CMD = "wrench_cmd"  # geometry_msgs/WrenchStamped, control rate
 CONTROLLER_STATUS = "controller_status"  # cdpr_msgs/ControllerStatus, control rate
-TENSION_CMD = "tension_cmd"              # cdpr_msgs/CableTensions, control rate
-SIM_WRAP = "sim/wrap"                    # cdpr_msgs/WrapState (simulation ground truth)
+TENSION_CMD = "tension_cmd"  # cdpr_msgs/CableTensions, control rate
+SIM_WRAP = "sim/wrap"  # cdpr_msgs/WrapState (simulation ground truth)
 SIM_EXTERNAL_WRENCH = "sim/external_wrench"  # geometry_msgs/WrenchStamped (ground truth)
-SIM_STATE = "sim/state"                  # cdpr_msgs/PlatformState, the plant's truth when the pose is estimated
-TRACKER_POSE = "tracker/pose"            # geometry_msgs/PoseStamped, motion-capture pose (own rate, latency)
-STATE_ESTIMATE = "state_estimate"        # cdpr_msgs/StateEstimate, FK residual and fit quality
-POSE = "pose"                            # geometry_msgs/PoseStamped, the platform pose for RViz/Foxglove
-MARKERS = "markers"                      # visualization_msgs/MarkerArray
-EMERGENCY_STOP = "emergency_stop"        # std_msgs/Bool topic and std_srvs/SetBool service
-CLOCK = "/clock"                         # rosgraph_msgs/Clock (lockstep sim time)
-DIAGNOSTICS = "/diagnostics"             # diagnostic_msgs/DiagnosticArray
+SIM_STATE = "sim/state"  # cdpr_msgs/PlatformState, the plant's truth when the pose is estimated
+TRACKER_POSE = "tracker/pose"  # geometry_msgs/PoseStamped, motion-capture pose (own rate, latency)
+STATE_ESTIMATE = "state_estimate"  # cdpr_msgs/StateEstimate, FK residual and fit quality
+POSE = "pose"  # geometry_msgs/PoseStamped, the platform pose for RViz/Foxglove
+MARKERS = "markers"  # visualization_msgs/MarkerArray
+EMERGENCY_STOP = "emergency_stop"  # std_msgs/Bool topic and std_srvs/SetBool service
+CLOCK = "/clock"  # rosgraph_msgs/Clock (lockstep sim time)
+DIAGNOSTICS = "/diagnostics"  # diagnostic_msgs/DiagnosticArray
 
 # Recorded topics -> message type (None: recorded with whatever type the publisher offers).
 MESSAGE_TYPES: dict[str, str | None] = {
@@ -46,7 +47,7 @@ MESSAGE_TYPES: dict[str, str | None] = {
     SIM_WRAP: "cdpr_msgs/msg/WrapState",
     SIM_EXTERNAL_WRENCH: "geometry_msgs/msg/WrenchStamped",
     MARKERS: None,
-    SIM_STATE: None,       # sensing realistic*: runtime type (absent in ideal runs)
+    SIM_STATE: None,  # sensing realistic*: runtime type (absent in ideal runs)
     TRACKER_POSE: None,
     STATE_ESTIMATE: None,
     CLOCK: "rosgraph_msgs/msg/Clock",

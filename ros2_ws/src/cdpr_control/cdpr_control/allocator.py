@@ -13,6 +13,7 @@ falls back to bounded least squares on the wrench
 the last resort is the unconstrained least-squares solution clipped to the bounds. The returned
 tensions are always finite and inside [lower, upper] (clipped after every solve).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -47,18 +48,36 @@ class TensionAllocator:
     def __init__(self, settings: AllocatorSettings = AllocatorSettings()) -> None:
         self.settings = settings
 
-    def allocate(self, wrench_matrix: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> AllocationResult:
+    def allocate(
+        self, wrench_matrix: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray
+    ) -> AllocationResult:
         """Tensions for the wrench `wrench` (6,) with W = `wrench_matrix` (6, m), bounds (m,)."""
         s = self.settings
-        return distribute_tensions(wrench_matrix, wrench, lower, upper, regularization=s.least_squares_regularization,
-                                   tolerance=s.wrench_tolerance, settings=s.qp)
+        return distribute_tensions(
+            wrench_matrix,
+            wrench,
+            lower,
+            upper,
+            regularization=s.least_squares_regularization,
+            tolerance=s.wrench_tolerance,
+            settings=s.qp,
+        )
 
-    def allocate_at(self, description: RobotDescription, state: np.ndarray, wrench: np.ndarray, lower: np.ndarray,
-                    upper: np.ndarray) -> AllocationResult:
+    def allocate_at(
+        self, description: RobotDescription, state: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray
+    ) -> AllocationResult:
         """allocate() with W = straight_wrench_matrix at the measured pose of `state` (12,)."""
-        wrench_matrix = straight_wrench_matrix(description.exit_points, description.anchors, position(state), orientation(state))
+        wrench_matrix = straight_wrench_matrix(
+            description.exit_points, description.anchors, position(state), orientation(state)
+        )
         return self.allocate(wrench_matrix, wrench, lower, upper)
 
 
-__all__ = ["ALLOCATION_CLIPPED", "ALLOCATION_EXACT", "ALLOCATION_LEAST_SQUARES", "AllocationResult", "AllocatorSettings",
-           "TensionAllocator"]
+__all__ = [
+    "ALLOCATION_CLIPPED",
+    "ALLOCATION_EXACT",
+    "ALLOCATION_LEAST_SQUARES",
+    "AllocationResult",
+    "AllocatorSettings",
+    "TensionAllocator",
+]

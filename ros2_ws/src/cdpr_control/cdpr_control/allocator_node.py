@@ -17,6 +17,7 @@ Malformed or non-finite inputs are rejected (counted in /diagnostics) and never 
 wrenches are allocated by bounded least squares (flagged in diagnostics); tensions always stay
 within the bounds.
 """
+
 from __future__ import annotations
 
 import sys
@@ -28,7 +29,8 @@ from geometry_msgs.msg import WrenchStamped
 from cdpr_common import topics
 from cdpr_common.cdr import bounds_from_cdr, wrench_from_cdr
 from cdpr_common.messages import (
-    seconds_to_ns, tensions_to_msg,
+    seconds_to_ns,
+    tensions_to_msg,
 )
 from cdpr_common.policy import InputPolicy
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, sensor_subscriber_qos, subscriber_qos
@@ -53,9 +55,13 @@ class AllocatorNode(CdprNode):
         except ControlConfigError as exc:
             raise ConfigError(f"parameter 'config': {exc}") from None
         self.max_command_age = self.positive(
-            "max_command_age", 0.03, "Realtime: refuse a wrench_cmd older than the latest bounds/state by more than this [s].")
+            "max_command_age",
+            0.03,
+            "Realtime: refuse a wrench_cmd older than the latest bounds/state by more than this [s].",
+        )
         self.max_state_age = self.positive(
-            "max_state_age", 0.05, "Realtime: a newest state older than this [s] is missing: reported, no tensions.")
+            "max_state_age", 0.05, "Realtime: a newest state older than this [s] is missing: reported, no tensions."
+        )
         self.robot = self.scenario.robot
         self.m = self.robot.cable_count
         self.allocator = TensionAllocator(config.allocator)
@@ -67,10 +73,15 @@ class AllocatorNode(CdprNode):
         # lockstep: state, bounds and wrench_cmd of one stamp; realtime: on each wrench_cmd, the state of
         # its stamp (else the newest) and the newest bounds; newest state older than max_state_age: no
         # tensions; a command older than the newest state/bounds by max_command_age: refused
-        self.policy = InputPolicy(self.mode, ("wrench_cmd", "state", "tension_bounds"), clock_ns=self.now_ns,
-                                  max_age_ns={"state": seconds_to_ns(self.max_state_age)},
-                                  max_lag_ns=seconds_to_ns(self.max_command_age), newest=("tension_bounds",),
-                                  limit=BUFFER_LIMIT)
+        self.policy = InputPolicy(
+            self.mode,
+            ("wrench_cmd", "state", "tension_bounds"),
+            clock_ns=self.now_ns,
+            max_age_ns={"state": seconds_to_ns(self.max_state_age)},
+            max_lag_ns=seconds_to_ns(self.max_command_age),
+            newest=("tension_bounds",),
+            limit=BUFFER_LIMIT,
+        )
         self.last_done_ns = -1
         if not self.policy.lockstep:
             from rclpy.clock import Clock, ClockType
@@ -135,8 +146,11 @@ class AllocatorNode(CdprNode):
             self.set_status(DiagnosticStatus.OK, "ok")
         else:
             self.counters["infeasible_wrench"] += 1
-            self.set_status(DiagnosticStatus.WARN, f"wrench infeasible within the bounds at t = {stamp * 1e-9:.2f} s "
-                                                   f"(least squares, error {result.wrench_error:.3g})")
+            self.set_status(
+                DiagnosticStatus.WARN,
+                f"wrench infeasible within the bounds at t = {stamp * 1e-9:.2f} s "
+                f"(least squares, error {result.wrench_error:.3g})",
+            )
         self.set_value("last_wrench_error", f"{result.wrench_error:.3e}")
         self.set_value("last_solve_time_s", f"{result.solve_time:.6f}")
 

@@ -8,6 +8,7 @@ P_eps = I_eps P I_eps, V_eps = eta^T P_eps eta, L_FV = eta^T (F^T P_eps + P_eps 
 L_GV = 2 eta^T P_eps G, so that dV_eps/dt = L_FV + L_GV mu along the chain.
 Per axis with q = 25: P = [[29.580, 5.000], [5.000, 5.916]], lambda_max = 30.593, c3 = 0.8172.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

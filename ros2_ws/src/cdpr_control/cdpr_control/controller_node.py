@@ -29,6 +29,7 @@ robot_description, config (control YAML; '' = bundled), max_state_age [s] (realt
   wrench command.
 Malformed or non-finite inputs are rejected (counted in /diagnostics) and never used.
 """
+
 from __future__ import annotations
 
 import sys
@@ -39,8 +40,11 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from cdpr_common import topics
 from cdpr_common.cdr import bounds_from_cdr
 from cdpr_common.messages import (
-    NS_PER_S, ns_to_stamp, seconds_to_ns,
-    wrench_stamped_to_msg, wrench_to_msg,
+    NS_PER_S,
+    ns_to_stamp,
+    seconds_to_ns,
+    wrench_stamped_to_msg,
+    wrench_to_msg,
 )
 from cdpr_common.policy import InputPolicy
 from cdpr_model.timebase import ns_to_seconds
@@ -51,7 +55,11 @@ from cdpr_msgs.msg import ControllerStatus, PlatformReference, PlatformState, Te
 from geometry_msgs.msg import WrenchStamped
 
 from .controllers import (
-    CONTROLLER_NAMES, QP_STALE_INPUT, ControlConfigError, load_control_config, make_controller,
+    CONTROLLER_NAMES,
+    QP_STALE_INPUT,
+    ControlConfigError,
+    load_control_config,
+    make_controller,
     controller_step,
 )
 from .goals import PoseSegment
@@ -98,31 +106,57 @@ class ControllerNode(CdprNode):
             raise ConfigError(f"parameter 'controller': must be one of {', '.join(CONTROLLER_NAMES)}, got '{name}'")
         self.mode = self.declare_mode()
         self.scenario = self.declare_scenario()
-        config_path = self.declare("config", "", "Control gains YAML (cdpr_control/config/control.yaml layout); empty = bundled.")
+        config_path = self.declare(
+            "config", "", "Control gains YAML (cdpr_control/config/control.yaml layout); empty = bundled."
+        )
         try:
             self.config = load_control_config(config_path)
         except ControlConfigError as exc:
             raise ConfigError(f"parameter 'config': {exc}") from None
         self.dynamic = DynamicParameters(self)
-        self.dynamic.declare("max_state_age", 0.05, "Realtime: inputs older than this [s] are stale (no command).",
-                             positive, lambda v: setattr(self, "max_state_age", float(v)))
-        self.start_delay = float(self.declare(
-            "start_delay", 0.5, "Realtime: the reference stays at its start (at rest) for this long [s] after the first tick, "
-            "so that the first commands reach the plant (discovery) before the trajectory moves."))
+        self.dynamic.declare(
+            "max_state_age",
+            0.05,
+            "Realtime: inputs older than this [s] are stale (no command).",
+            positive,
+            lambda v: setattr(self, "max_state_age", float(v)),
+        )
+        self.start_delay = float(
+            self.declare(
+                "start_delay",
+                0.5,
+                "Realtime: the reference stays at its start (at rest) for this long [s] after the first tick, "
+                "so that the first commands reach the plant (discovery) before the trajectory moves.",
+            )
+        )
         if not self.start_delay >= 0.0:
             raise ConfigError(f"parameter 'start_delay': must be >= 0 s, got {self.start_delay!r}")
         self.dynamic.declare(
-            "progress_error_limit", 0.008, "Realtime: the reference clock pauses while the position error exceeds this [m] "
+            "progress_error_limit",
+            0.008,
+            "Realtime: the reference clock pauses while the position error exceeds this [m] "
             "(a platform that does not follow, e.g. held by the plant's safe hold, is not left behind); 0 = never pause.",
-            non_negative, lambda v: setattr(self, "progress_error_limit", float(v)))
+            non_negative,
+            lambda v: setattr(self, "progress_error_limit", float(v)),
+        )
         self.reference_time = 0.0
         self.last_position_error = 0.0
-        self.start_from_first_state = bool(self.declare(
-            "start_from_first_state", True, "Realtime: the trajectory starts at the position of the state of the first control tick "
-            "(a restarted controller does not jump back to the scenario start); false = the scenario's start position."))
-        self.wait_for_goals = bool(self.declare(
-            "wait_for_goals", False, "Realtime: no scenario trajectory; hold the first state's pose and wait for MoveTo goals "
-            "(action move_to; goals are served in realtime with or without this)."))
+        self.start_from_first_state = bool(
+            self.declare(
+                "start_from_first_state",
+                True,
+                "Realtime: the trajectory starts at the position of the state of the first control tick "
+                "(a restarted controller does not jump back to the scenario start); false = the scenario's start position.",
+            )
+        )
+        self.wait_for_goals = bool(
+            self.declare(
+                "wait_for_goals",
+                False,
+                "Realtime: no scenario trajectory; hold the first state's pose and wait for MoveTo goals "
+                "(action move_to; goals are served in realtime with or without this).",
+            )
+        )
         self.robot = self.scenario.robot
         self.m = self.robot.cable_count
         self.controller = make_controller(name, self.robot, self.config)
@@ -148,35 +182,50 @@ class ControllerNode(CdprNode):
         # arrives one control period (less half a plant period) after the last tick's, on the newest
         # bounds; state or bounds older than max_state_age (or an old state): stale, status only
         self.policy = InputPolicy(
-            self.mode, ("state", "tension_bounds"), clock_ns=lambda: self.get_clock().now().nanoseconds,
-            max_age_ns=seconds_to_ns(self.max_state_age), min_interval_ns=self.control_period_ns - self.plant_period_ns // 2,
-            stamps=lambda stamp: stamp % self.control_period_ns == 0, newest=("tension_bounds",), old_is_stale=True,
-            limit=BUFFER_LIMIT)
+            self.mode,
+            ("state", "tension_bounds"),
+            clock_ns=lambda: self.get_clock().now().nanoseconds,
+            max_age_ns=seconds_to_ns(self.max_state_age),
+            min_interval_ns=self.control_period_ns - self.plant_period_ns // 2,
+            stamps=lambda stamp: stamp % self.control_period_ns == 0,
+            newest=("tension_bounds",),
+            old_is_stale=True,
+            limit=BUFFER_LIMIT,
+        )
         if not self.policy.lockstep:
             from rclpy.clock import Clock, ClockType
 
-            self.create_timer(self.scenario.plant_period * self.scenario.control_decimation, self.supervise,
-                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self.create_timer(
+                self.scenario.plant_period * self.scenario.control_decimation,
+                self.supervise,
+                clock=Clock(clock_type=ClockType.STEADY_TIME),
+            )
         self.goals = None
         if self.mode == "realtime":
             from .move_to_server import MoveToServer
 
             self.goals = MoveToServer(self)
         self.start_diagnostics()
-        self.get_logger().info(f"controller '{name}' ready: scenario '{self.scenario.name}', mode {self.mode}, "
-                               f"config {self.config.source}")
+        self.get_logger().info(
+            f"controller '{name}' ready: scenario '{self.scenario.name}', mode {self.mode}, config {self.config.source}"
+        )
 
     def _declare_pid_gains(self) -> None:
         """PID gains per axis (x, y, z, roll, pitch, yaw) as dynamic parameters pid.kp/ki/kd."""
         from dataclasses import replace
 
         for key, unit, strict in (("kp", "1/s^2", True), ("ki", "1/s^3", False), ("kd", "1/s", True)):
+
             def apply(value, key=key) -> None:
                 self.controller.gains = replace(self.controller.gains, **{key: np.asarray(value, dtype=float)})
 
-            self.dynamic.declare(f"pid.{key}", [float(v) for v in getattr(self.controller.gains, key)],
-                                 f"PID gain {key} [{unit}] per axis x, y, z, roll, pitch, yaw (default: the control YAML).",
-                                 finite_vector(6, 0.0, strict), apply)
+            self.dynamic.declare(
+                f"pid.{key}",
+                [float(v) for v in getattr(self.controller.gains, key)],
+                f"PID gain {key} [{unit}] per axis x, y, z, roll, pitch, yaw (default: the control YAML).",
+                finite_vector(6, 0.0, strict),
+                apply,
+            )
 
     def _trajectory_from(self, position: np.ndarray) -> Trajectory:
         """The scenario's trajectory re-started at rest at `position` [m]."""
@@ -192,8 +241,10 @@ class ControllerNode(CdprNode):
         period = self.control_period_ns * 1e-9
         limit = float(self.controller.clf.p[6, 6]) * period  # ISS damping 2 p22 / eps_bar < 2 / T_c
         if gains.epsilon_bar <= limit:
-            self.get_logger().warning(f"epsilon_bar {gains.epsilon_bar} <= p22 T_c = {limit:.3f}: the ISS damping "
-                                      f"exceeds the sampled-data stability limit at {1 / period:.0f} Hz")
+            self.get_logger().warning(
+                f"epsilon_bar {gains.epsilon_bar} <= p22 T_c = {limit:.3f}: the ISS damping "
+                f"exceeds the sampled-data stability limit at {1 / period:.0f} Hz"
+            )
 
     # ---- inputs -----------------------------------------------------------------------
     def on_state(self, raw: bytes) -> None:
@@ -246,7 +297,9 @@ class ControllerNode(CdprNode):
         lower, upper = bounds
         now = self.get_clock().now().nanoseconds
         if self.first_state_ns is None and self.pub_wrench.get_subscription_count() == 0:
-            self.set_status(DiagnosticStatus.WARN, "waiting for a wrench_cmd subscriber (allocator) before starting the trajectory")
+            self.set_status(
+                DiagnosticStatus.WARN, "waiting for a wrench_cmd subscriber (allocator) before starting the trajectory"
+            )
             return
         self.set_status(DiagnosticStatus.OK, "ok")
         if self.first_state_ns is None:
@@ -281,6 +334,7 @@ class ControllerNode(CdprNode):
             self.set_value("solve_time_median_s", f"{float(np.median(self.solve_times)):.6f}")
             self.solve_times.clear()
         return out
+
 
 def main(args=None) -> None:
     sys.exit(run_node(ControllerNode, args))

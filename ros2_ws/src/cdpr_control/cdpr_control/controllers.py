@@ -31,6 +31,7 @@ derived at start-up from RES-ISS-CLF-QP's effective gains, cdpr_control.gains) a
 the measured pose) and runs a controller; :func:`control_tick` adds the allocator (1). The
 controller node, the allocator node and in-process closed loops all go through these functions.
 """
+
 from __future__ import annotations
 
 import math
@@ -115,12 +116,14 @@ def _section(data: Mapping[str, Any], key: str) -> Mapping[str, Any]:
     value = data.get(key)
     if not isinstance(value, Mapping):
         raise ControlConfigError(
-            f"control config field '{key}': is missing or not a mapping; copy it from the bundled control.yaml")
+            f"control config field '{key}': is missing or not a mapping; copy it from the bundled control.yaml"
+        )
     return value
 
 
-def _number(section: Mapping[str, Any], path: str, key: str, low: float = 0.0, high: float = np.inf,
-            include_low: bool = False) -> float:
+def _number(
+    section: Mapping[str, Any], path: str, key: str, low: float = 0.0, high: float = np.inf, include_low: bool = False
+) -> float:
     value = section.get(key)
     number = float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else math.nan
     ok = math.isfinite(number) and (number >= low if include_low else number > low) and number <= high
@@ -138,7 +141,11 @@ def _axis_vector(section: Mapping[str, Any], path: str, key: str, allow_zero: bo
         arr = np.full(1, np.nan)
     if arr.ndim == 0:
         arr = np.full(OUTPUT_DIM, float(arr))
-    ok = arr.shape == (OUTPUT_DIM,) and bool(np.all(np.isfinite(arr))) and bool(np.all(arr >= 0 if allow_zero else arr > 0))
+    ok = (
+        arr.shape == (OUTPUT_DIM,)
+        and bool(np.all(np.isfinite(arr)))
+        and bool(np.all(arr >= 0 if allow_zero else arr > 0))
+    )
     if not ok:
         sign = "non-negative" if allow_zero else "positive"
         raise ControlConfigError(
@@ -151,7 +158,9 @@ def _axis_vector(section: Mapping[str, Any], path: str, key: str, allow_zero: bo
 def _clf_gains(section: Mapping[str, Any], path: str, iss: bool) -> ClfQpGains:
     epsilon_bar = _number(section, path, "epsilon_bar") if iss else None
     if not iss and section.get("epsilon_bar") is not None:
-        raise ControlConfigError(f"control config field '{path}.epsilon_bar': the nominal CLF-QP has no ISS term; remove it")
+        raise ControlConfigError(
+            f"control config field '{path}.epsilon_bar': the nominal CLF-QP has no ISS term; remove it"
+        )
     return ClfQpGains(
         epsilon=_number(section, path, "epsilon", high=1.0),
         epsilon_bar=epsilon_bar,
@@ -163,7 +172,9 @@ def _clf_gains(section: Mapping[str, Any], path: str, iss: bool) -> ClfQpGains:
 def control_config_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> ControlConfig:
     """Validate a parsed control configuration (fields as in config/control.yaml)."""
     if not isinstance(data, Mapping):
-        raise ControlConfigError("control config: the file must contain a mapping of sections (clf, res_iss_clf_qp, ...)")
+        raise ControlConfigError(
+            "control config: the file must contain a mapping of sections (clf, res_iss_clf_qp, ...)"
+        )
     clf = _section(data, "clf")
     pid = _section(data, "pid")
     qp = _section(data, "qp")
@@ -171,8 +182,9 @@ def control_config_from_dict(data: Mapping[str, Any], source: str = "<dict>") ->
     max_iter = qp.get("max_iter")
     if not isinstance(max_iter, int) or isinstance(max_iter, bool) or max_iter < 1:
         raise ControlConfigError(f"control config field 'qp.max_iter': must be a positive integer, got {max_iter!r}")
-    qp_settings = QPSettings(eps_abs=_number(qp, "qp", "eps_abs"), eps_rel=_number(qp, "qp", "eps_rel", include_low=True),
-                             max_iter=max_iter)
+    qp_settings = QPSettings(
+        eps_abs=_number(qp, "qp", "eps_abs"), eps_rel=_number(qp, "qp", "eps_rel", include_low=True), max_iter=max_iter
+    )
     return ControlConfig(
         care_q=_number(clf, "clf", "q"),
         care_r=_number(clf, "clf", "r"),
@@ -192,8 +204,11 @@ def control_config_from_dict(data: Mapping[str, Any], source: str = "<dict>") ->
             qp=replace(qp_settings, polish=False),  # deterministic without it (cdpr_model.qp); tensions are clipped
         ),
         source=source,
-        observer_bandwidth=(_number(data["res_iss_clf_qp_do"], "res_iss_clf_qp_do", "observer_bandwidth")
-                            if isinstance(data.get("res_iss_clf_qp_do"), Mapping) else 20.0),
+        observer_bandwidth=(
+            _number(data["res_iss_clf_qp_do"], "res_iss_clf_qp_do", "observer_bandwidth")
+            if isinstance(data.get("res_iss_clf_qp_do"), Mapping)
+            else 20.0
+        ),
     )
 
 
@@ -264,9 +279,19 @@ def qp_status_code(solver_status: int, finite: bool) -> int:
 class Controller(Protocol):
     name: str
 
-    def compute(self, t: float, state: np.ndarray, bounds: tuple[np.ndarray, np.ndarray], y_d: np.ndarray,
-                yd_dot: np.ndarray, yd_ddot: np.ndarray, W: np.ndarray, F_p: np.ndarray, G_p: np.ndarray,
-                y_dot: np.ndarray | None = None) -> ControlOutput: ...
+    def compute(
+        self,
+        t: float,
+        state: np.ndarray,
+        bounds: tuple[np.ndarray, np.ndarray],
+        y_d: np.ndarray,
+        yd_dot: np.ndarray,
+        yd_ddot: np.ndarray,
+        W: np.ndarray,
+        F_p: np.ndarray,
+        G_p: np.ndarray,
+        y_dot: np.ndarray | None = None,
+    ) -> ControlOutput: ...
 
     def reset(self) -> None: ...
 
@@ -295,8 +320,15 @@ class ClfQpController:
     the fallback tensions need (max(0, LHS)), so that rate <= bound + slack always holds.
     """
 
-    def __init__(self, name: str, description: RobotDescription, gains: ClfQpGains, care_q: float = 25.0,
-                 care_r: float = 1.0, qp_settings: QPSettings = QPSettings()) -> None:
+    def __init__(
+        self,
+        name: str,
+        description: RobotDescription,
+        gains: ClfQpGains,
+        care_q: float = 25.0,
+        care_r: float = 1.0,
+        qp_settings: QPSettings = QPSettings(),
+    ) -> None:
         self.name = name
         self.description = description
         self.gains = gains
@@ -316,9 +348,19 @@ class ClfQpController:
         decay = self.clf.decay_rate * terms.value + self._iss_gain * float(terms.lg @ terms.lg)
         return terms.value, terms.lf, terms.lg, decay
 
-    def compute(self, t: float, state: np.ndarray, bounds: tuple[np.ndarray, np.ndarray], y_d: np.ndarray,
-                yd_dot: np.ndarray, yd_ddot: np.ndarray, W: np.ndarray, F_p: np.ndarray, G_p: np.ndarray,
-                y_dot: np.ndarray | None = None) -> ControlOutput:
+    def compute(
+        self,
+        t: float,
+        state: np.ndarray,
+        bounds: tuple[np.ndarray, np.ndarray],
+        y_d: np.ndarray,
+        yd_dot: np.ndarray,
+        yd_ddot: np.ndarray,
+        W: np.ndarray,
+        F_p: np.ndarray,
+        G_p: np.ndarray,
+        y_dot: np.ndarray | None = None,
+    ) -> ControlOutput:
         lower, upper = bounds
         m = G_p.shape[1]
         eta = output_error(state, euler_rates(state) if y_dot is None else y_dot, y_d, yd_dot)
@@ -353,8 +395,15 @@ class ClfQpController:
         self._previous = u
         return ControlOutput(u, W @ u, value, rate, -decay, slack, eta, status, solve_time, iterations, fallback)
 
-    def _solve_with_row(self, hessian_u: np.ndarray, gradient_u: np.ndarray, row_u: np.ndarray, rhs: float,
-                        lower: np.ndarray, upper: np.ndarray) -> tuple[QPResult, np.ndarray, float]:
+    def _solve_with_row(
+        self,
+        hessian_u: np.ndarray,
+        gradient_u: np.ndarray,
+        row_u: np.ndarray,
+        rhs: float,
+        lower: np.ndarray,
+        upper: np.ndarray,
+    ) -> tuple[QPResult, np.ndarray, float]:
         """The QP in z = (u, delta_s): returns (QPResult, u, delta_s)."""
         m = row_u.size
         hessian = np.zeros((m + 1, m + 1))
@@ -373,16 +422,30 @@ class ClfQpController:
         box_up = np.empty(m + 1)
         box_up[:m] = upper
         box_up[m] = np.inf
-        result = solve_box_qp(hessian, gradient, box_low, box_up, in_matrix=row, in_lower=_MINUS_INF,
-                              in_upper=np.array([rhs / norm]), settings=self.qp_settings)
+        result = solve_box_qp(
+            hessian,
+            gradient,
+            box_low,
+            box_up,
+            in_matrix=row,
+            in_lower=_MINUS_INF,
+            in_upper=np.array([rhs / norm]),
+            settings=self.qp_settings,
+        )
         return result, result.x[:m], float(result.x[m])
 
-    def _fallback(self, eta: np.ndarray, W: np.ndarray, G_p: np.ndarray, drift: np.ndarray, lower: np.ndarray,
-                  upper: np.ndarray) -> tuple[np.ndarray, float, int, str]:
+    def _fallback(
+        self, eta: np.ndarray, W: np.ndarray, G_p: np.ndarray, drift: np.ndarray, lower: np.ndarray, upper: np.ndarray
+    ) -> tuple[np.ndarray, float, int, str]:
         m = G_p.shape[1]
         target = self.clf.nominal_feedback(eta) - drift  # G_p u = a - F_p
-        result = solve_box_qp(2.0 * (G_p.T @ G_p + self.gains.regularization * np.eye(m)), -2.0 * (G_p.T @ target),
-                              lower, upper, settings=self.qp_settings)
+        result = solve_box_qp(
+            2.0 * (G_p.T @ G_p + self.gains.regularization * np.eye(m)),
+            -2.0 * (G_p.T @ target),
+            lower,
+            upper,
+            settings=self.qp_settings,
+        )
         if result.solved:
             return np.clip(result.x, lower, upper), result.solve_time, result.iterations, "nominal_least_squares"
         if self._previous is not None:
@@ -394,8 +457,9 @@ class ClfQpController:
 # ---------------------------------------------------------------------------------------------
 # PID-QP baseline
 # ---------------------------------------------------------------------------------------------
-def inverse_output_dynamics(description: RobotDescription, state: np.ndarray, acceleration: np.ndarray,
-                            F_p: np.ndarray) -> np.ndarray:
+def inverse_output_dynamics(
+    description: RobotDescription, state: np.ndarray, acceleration: np.ndarray, F_p: np.ndarray
+) -> np.ndarray:
     """Wrench w (6,) [N, N m] that gives the output acceleration `acceleration` (6,) under (12).
 
     With G_p u = D W u, D = blockdiag(I3/m, T I_w^-1): w = D^-1 (a - F_p), i.e.
@@ -434,9 +498,19 @@ class PidController:
         self.integral = np.zeros(OUTPUT_DIM)
         self._last_time: float | None = None
 
-    def compute(self, t: float, state: np.ndarray, bounds: tuple[np.ndarray, np.ndarray], y_d: np.ndarray,
-                yd_dot: np.ndarray, yd_ddot: np.ndarray, W: np.ndarray, F_p: np.ndarray, G_p: np.ndarray,
-                y_dot: np.ndarray | None = None) -> ControlOutput:
+    def compute(
+        self,
+        t: float,
+        state: np.ndarray,
+        bounds: tuple[np.ndarray, np.ndarray],
+        y_d: np.ndarray,
+        yd_dot: np.ndarray,
+        yd_ddot: np.ndarray,
+        W: np.ndarray,
+        F_p: np.ndarray,
+        G_p: np.ndarray,
+        y_dot: np.ndarray | None = None,
+    ) -> ControlOutput:
         eta = output_error(state, euler_rates(state) if y_dot is None else y_dot, y_d, yd_dot)
         error, error_rate = eta[:OUTPUT_DIM], eta[OUTPUT_DIM:]
         dt = 0.0 if self._last_time is None else min(max(t - self._last_time, 0.0), self.max_step)
@@ -448,8 +522,9 @@ class PidController:
         wrench = inverse_output_dynamics(self.description, state, acceleration, F_p)
         terms = self.clf.terms(eta)
         rate = terms.lf + float(terms.lg @ (acceleration - yd_ddot))
-        return ControlOutput(np.zeros(0), wrench, terms.value, rate, -self.clf.decay_rate * terms.value, 0.0, eta,
-                             QP_NOT_RUN, 0.0, 0)
+        return ControlOutput(
+            np.zeros(0), wrench, terms.value, rate, -self.clf.decay_rate * terms.value, 0.0, eta, QP_NOT_RUN, 0.0, 0
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -517,9 +592,16 @@ class TickResult:
         return self.allocation.tensions
 
 
-def controller_step(controller: Controller, description: RobotDescription, trajectory: Trajectory, t: float,
-                    state: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                    geometry: StraightGeometry | None = None) -> ControllerStep:
+def controller_step(
+    controller: Controller,
+    description: RobotDescription,
+    trajectory: Trajectory,
+    t: float,
+    state: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    geometry: StraightGeometry | None = None,
+) -> ControllerStep:
     """Reference at t [s], model terms (W, F_p, G_p, y_dot) at the measured state, controller
     (geometry: the straight-cable model at the pose of `state` when the caller has it)."""
     y_d, yd_dot, yd_ddot = trajectory.sample(t)
@@ -529,9 +611,17 @@ def controller_step(controller: Controller, description: RobotDescription, traje
     return ControllerStep(t, y_d, yd_dot, yd_ddot, W, output)
 
 
-def control_tick(controller: Controller, allocator: TensionAllocator, description: RobotDescription,
-                 trajectory: Trajectory, t: float, state: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                 geometry: StraightGeometry | None = None) -> TickResult:
+def control_tick(
+    controller: Controller,
+    allocator: TensionAllocator,
+    description: RobotDescription,
+    trajectory: Trajectory,
+    t: float,
+    state: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    geometry: StraightGeometry | None = None,
+) -> TickResult:
     """controller_step then the allocator (1) on its wrench with the same W and bounds."""
     step = controller_step(controller, description, trajectory, t, state, lower, upper, geometry)
     allocation = allocator.allocate(step.wrench_matrix, step.output.wrench, lower, upper)
@@ -539,7 +629,22 @@ def control_tick(controller: Controller, allocator: TensionAllocator, descriptio
 
 
 __all__ = [
-    "CONTROLLERS", "CONTROLLER_NAMES", "ClfQpController", "ClfQpGains", "ControlConfig", "ControlConfigError", "ControlOutput",
-    "ControllerStep", "PidController", "PidGains", "TickResult", "control_config_from_dict", "control_tick",
-    "controller_step", "inverse_output_dynamics", "load_control_config", "make_controller", "output_error",
+    "CONTROLLERS",
+    "CONTROLLER_NAMES",
+    "ClfQpController",
+    "ClfQpGains",
+    "ControlConfig",
+    "ControlConfigError",
+    "ControlOutput",
+    "ControllerStep",
+    "PidController",
+    "PidGains",
+    "TickResult",
+    "control_config_from_dict",
+    "control_tick",
+    "controller_step",
+    "inverse_output_dynamics",
+    "load_control_config",
+    "make_controller",
+    "output_error",
 ]

@@ -30,6 +30,7 @@ allocator, cdpr_control.controllers.control_tick) at rest on the reference start
 finite differences of b along each axis' position error and velocity error; for the integral gain
 a second tick dt later with the same error.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -70,9 +71,13 @@ class EffectiveGains:
         return damping_ratio
 
     def as_dict(self) -> dict[str, list[float]]:
-        return {"stiffness": self.stiffness.tolist(), "damping": self.damping.tolist(),
-                "integral": self.integral.tolist(), "natural_frequency": self.natural_frequency.tolist(),
-                "damping_ratio": self.damping_ratio.tolist()}
+        return {
+            "stiffness": self.stiffness.tolist(),
+            "damping": self.damping.tolist(),
+            "integral": self.integral.tolist(),
+            "natural_frequency": self.natural_frequency.tolist(),
+            "damping_ratio": self.damping_ratio.tolist(),
+        }
 
 
 def care_blocks(clf: ResClf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -101,8 +106,9 @@ def clf_gains_for(gains: ClfQpGains, care_q: float, care_r: float) -> EffectiveG
 
 def pid_effective_gains(gains: PidGains) -> EffectiveGains:
     """PID with inverse output dynamics: k = kp, d = kd, k_i = ki per axis."""
-    return EffectiveGains(np.asarray(gains.kp, float).copy(), np.asarray(gains.kd, float).copy(),
-                          np.asarray(gains.ki, float).copy())
+    return EffectiveGains(
+        np.asarray(gains.kp, float).copy(), np.asarray(gains.kd, float).copy(), np.asarray(gains.ki, float).copy()
+    )
 
 
 def analytic_gains(controller: Controller, config: ControlConfig) -> EffectiveGains:
@@ -124,9 +130,14 @@ def _rest_state(y_d: np.ndarray) -> np.ndarray:
     return state
 
 
-def _output_acceleration_error(controller: Controller, allocator: TensionAllocator, description: RobotDescription,
-                               reference: tuple[np.ndarray, np.ndarray, np.ndarray], t: float,
-                               state: np.ndarray) -> np.ndarray:
+def _output_acceleration_error(
+    controller: Controller,
+    allocator: TensionAllocator,
+    description: RobotDescription,
+    reference: tuple[np.ndarray, np.ndarray, np.ndarray],
+    t: float,
+    state: np.ndarray,
+) -> np.ndarray:
     """b = F_p + G_p u - yd_ddot (6,) of one tick (controller.compute + allocator) at `state`, time t
     [s] and a fixed reference (y_d, yd_dot, yd_ddot); W, F_p, G_p as in controllers.controller_step."""
     y_d, yd_dot, yd_ddot = reference
@@ -139,9 +150,16 @@ def _output_acceleration_error(controller: Controller, allocator: TensionAllocat
     return error
 
 
-def numerical_gains(controller: Controller, allocator: TensionAllocator, description: RobotDescription, trajectory: Trajectory,
-                    position_step: float = 1e-2, velocity_step: float = 1e-2, integral_dt: float = 0.02,
-                    t: float = 0.0) -> EffectiveGains:
+def numerical_gains(
+    controller: Controller,
+    allocator: TensionAllocator,
+    description: RobotDescription,
+    trajectory: Trajectory,
+    position_step: float = 1e-2,
+    velocity_step: float = 1e-2,
+    integral_dt: float = 0.02,
+    t: float = 0.0,
+) -> EffectiveGains:
     """Finite-difference gains of the controller's own tick at rest on the reference pose y_d(t).
 
     For each axis i: k_i = -(b_i(+h e_i) - b_i(-h e_i)) / (2 h) with a position error h [m, rad]
@@ -193,8 +211,10 @@ def format_gains_table(name: str, gains: EffectiveGains, numerical: EffectiveGai
         header += "   | num k     num d    num ki"
     lines = [header]
     for i, axis in enumerate(AXIS_NAMES):
-        row = (f"  {axis:<5} {gains.stiffness[i]:10.4g} {gains.damping[i]:8.4g} {gains.integral[i]:10.4g} "
-               f"{gains.natural_frequency[i]:10.4g} {gains.damping_ratio[i]:6.3f}")
+        row = (
+            f"  {axis:<5} {gains.stiffness[i]:10.4g} {gains.damping[i]:8.4g} {gains.integral[i]:10.4g} "
+            f"{gains.natural_frequency[i]:10.4g} {gains.damping_ratio[i]:6.3f}"
+        )
         if numerical is not None:
             row += f"   | {numerical.stiffness[i]:8.4g} {numerical.damping[i]:8.4g} {numerical.integral[i]:8.4g}"
         lines.append(row)
@@ -208,6 +228,14 @@ def relative_difference(a: np.ndarray, b: np.ndarray, floor: float = 1e-9) -> np
 
 
 __all__ = [
-    "AXIS_NAMES", "EffectiveGains", "analytic_gains", "care_blocks", "clf_effective_gains", "clf_gains_for",
-    "format_gains_table", "numerical_gains", "pid_effective_gains", "relative_difference",
+    "AXIS_NAMES",
+    "EffectiveGains",
+    "analytic_gains",
+    "care_blocks",
+    "clf_effective_gains",
+    "clf_gains_for",
+    "format_gains_table",
+    "numerical_gains",
+    "pid_effective_gains",
+    "relative_difference",
 ]

@@ -12,6 +12,7 @@ bounds (cdpr_model.feasibility.can_produce of the hold wrench -w_g with the stra
 W(p, theta)), and the target inside the description's frame_bounds. It does not look at
 cable-cable or cable-obstacle interference.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -73,8 +74,15 @@ def static_feasible(robot: RobotDescription, pose: np.ndarray, lower: np.ndarray
     return can_produce(w_matrix, hold_wrench(robot.gravity_wrench), lower, upper)
 
 
-def validate_move_goal(robot: RobotDescription, start: np.ndarray, target: np.ndarray, duration: float,
-                       lower: np.ndarray, upper: np.ndarray, samples: int = FEASIBILITY_SAMPLES) -> None:
+def validate_move_goal(
+    robot: RobotDescription,
+    start: np.ndarray,
+    target: np.ndarray,
+    duration: float,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    samples: int = FEASIBILITY_SAMPLES,
+) -> None:
     """Raise GoalRejected naming the field and the reason when the segment start -> target (6,)
     [m, rad] over ``duration`` [s] is not executable under the bounds [lower, upper] (m,) [N]."""
     target = np.asarray(target, dtype=float)
@@ -93,5 +101,7 @@ def validate_move_goal(robot: RobotDescription, start: np.ndarray, target: np.nd
         pose = start + s * (target - start)
         if not static_feasible(robot, pose, lower, upper):
             where = "the target" if s == 1.0 else f"{100 * s:.0f} % of the way"
-            raise GoalRejected(f"position/euler_zyx: pose {np.round(pose, 3).tolist()} ({where}) is outside the "
-                               "static-feasible workspace under the current tension bounds")
+            raise GoalRejected(
+                f"position/euler_zyx: pose {np.round(pose, 3).tolist()} ({where}) is outside the "
+                "static-feasible workspace under the current tension bounds"
+            )

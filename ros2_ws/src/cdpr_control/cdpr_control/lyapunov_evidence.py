@@ -21,6 +21,7 @@ the output acceleration. Not covered: the zero-order hold between ticks (the row
 in between), the bound saturation (slack > 0 relaxes the row), measurement noise in eta, and the
 finite-difference error of d_hat (O(T) in the acceleration change).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -60,8 +61,9 @@ def recorded_error(states: np.ndarray, y_d: np.ndarray, yd_dot: np.ndarray) -> n
     return np.concatenate((pos, y_dot - yd_dot), axis=1)
 
 
-def output_disturbance(description: RobotDescription, times: np.ndarray, states: np.ndarray,
-                       tensions: np.ndarray) -> np.ndarray:
+def output_disturbance(
+    description: RobotDescription, times: np.ndarray, states: np.ndarray, tensions: np.ndarray
+) -> np.ndarray:
     """d_hat (n, 6): (y_dot_{k+1} - y_dot_k)/T_k - (F_p + G_p u_k) at x_k; last row nan."""
     n = times.size
     y_dot = np.array([euler_rates(x) for x in states])
@@ -74,9 +76,16 @@ def output_disturbance(description: RobotDescription, times: np.ndarray, states:
     return out
 
 
-def lyapunov_evidence(clf: ResClf, epsilon_bar: float | None, description: RobotDescription, times: np.ndarray,
-                      states: np.ndarray, y_d: np.ndarray, yd_dot: np.ndarray,
-                      tensions: np.ndarray) -> LyapunovEvidence:
+def lyapunov_evidence(
+    clf: ResClf,
+    epsilon_bar: float | None,
+    description: RobotDescription,
+    times: np.ndarray,
+    states: np.ndarray,
+    y_d: np.ndarray,
+    yd_dot: np.ndarray,
+    tensions: np.ndarray,
+) -> LyapunovEvidence:
     """V, measured V_dot, d_hat and the ISS comparison bound along a recorded trajectory (module docstring)."""
     times = np.asarray(times, float)
     eta = recorded_error(np.asarray(states, float), np.asarray(y_d, float), np.asarray(yd_dot, float))

@@ -8,6 +8,7 @@ rate; a new goal preempts the running one (result reached = false, "preempted");
 the reference where it is at that tick. The result's final_error is the position error of the
 tick that reached the target.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -36,9 +37,15 @@ class MoveToServer:
         self.active: Any = None  # goal handle being executed
         self.done: Future | None = None
         self.outcome: tuple[str, bool, float, str] | None = None
-        self._server = ActionServer(node, MoveTo, "move_to", execute_callback=self.execute,
-                                    goal_callback=self.on_goal, cancel_callback=lambda _h: CancelResponse.ACCEPT,
-                                    handle_accepted_callback=self.on_accepted)
+        self._server = ActionServer(
+            node,
+            MoveTo,
+            "move_to",
+            execute_callback=self.execute,
+            goal_callback=self.on_goal,
+            cancel_callback=lambda _h: CancelResponse.ACCEPT,
+            handle_accepted_callback=self.on_accepted,
+        )
 
     def reference_now(self) -> tuple[float, np.ndarray]:
         """(reference time [s], y_d (6,)) the controller holds now."""
@@ -98,7 +105,10 @@ class MoveToServer:
             self.node.trajectory = PoseSegment.hold(segment.sample(t)[0], t)
             self._finish("cancel", False, f"cancelled at {100 * segment.progress(t):.0f} %", position_error)
             return
-        handle.publish_feedback(MoveTo.Feedback(progress=segment.progress(t), position_error=position_error,
-                                                orientation_error=orientation_error))
+        handle.publish_feedback(
+            MoveTo.Feedback(
+                progress=segment.progress(t), position_error=position_error, orientation_error=orientation_error
+            )
+        )
         if t >= segment.end_time:
             self._finish("succeed", True, "target reached", position_error)

@@ -7,6 +7,7 @@ t = 0 the start position is held, after the last segment the last way-point is h
 Output y_d = [x, y, z, roll, pitch, yaw] [m, rad] and its first two time derivatives
 [m/s, rad/s] and [m/s^2, rad/s^2] (Euler-angle rates, as the controllers' output y).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field

@@ -10,6 +10,7 @@
   log q', zeta decreasing in q') and then eps' = sqrt(k_1(q')) / w_n with k_1 the stiffness at eps = 1.
 - ``res_iss_clf_qp_do``: :class:`DisturbanceObserverClfQp`.
 """
+
 from __future__ import annotations
 
 import math
@@ -56,17 +57,24 @@ def noise_matched_bandwidth(damping: float, period: float) -> float:
     variance of the velocity noise in the commanded acceleration. Independent of the noise level (both
     gains scale with it) and of the scenario; depends on the tick T [s] and the CLF gains only."""
     if not (damping > 0 and period > 0 and damping * period < 1.0):
-        raise ControlConfigError(f"noise_matched_bandwidth: need damping > 0, period > 0 and damping * period < 1; "
-                                 f"got damping {damping!r}, period {period!r}")
-    beta = brentq(lambda b: observer_noise_gain(-math.log1p(-b) / period, period) - damping, 1e-12, 1.0 - 1e-12,
-                  xtol=1e-14)
+        raise ControlConfigError(
+            f"noise_matched_bandwidth: need damping > 0, period > 0 and damping * period < 1; "
+            f"got damping {damping!r}, period {period!r}"
+        )
+    beta = brentq(
+        lambda b: observer_noise_gain(-math.log1p(-b) / period, period) - damping, 1e-12, 1.0 - 1e-12, xtol=1e-14
+    )
     return -math.log1p(-beta) / period
 
 
 def matched_pid_gains(target: EffectiveGains, template: PidGains) -> PidGains:
     """PD gains with the target's stiffness and damping per axis (ki = 0, the template's integral limit)."""
-    return PidGains(kp=target.stiffness.copy(), ki=np.zeros(OUTPUT_DIM), kd=target.damping.copy(),
-                    integral_limit=np.asarray(template.integral_limit, float).copy())
+    return PidGains(
+        kp=target.stiffness.copy(),
+        ki=np.zeros(OUTPUT_DIM),
+        kd=target.damping.copy(),
+        integral_limit=np.asarray(template.integral_limit, float).copy(),
+    )
 
 
 def matched_nominal_clf(target: EffectiveGains, care_r: float) -> tuple[float, float]:
@@ -80,25 +88,32 @@ def matched_nominal_clf(target: EffectiveGains, care_r: float) -> tuple[float, f
     low, high = math.log(1e-8), math.log(1e8)
     if zeta_of(low) * zeta_of(high) > 0:
         raise ControlConfigError(
-            f"clf_qp_matched: no CARE weight q gives damping ratio {zeta:.3f}; change res_iss_clf_qp")
+            f"clf_qp_matched: no CARE weight q gives damping ratio {zeta:.3f}; change res_iss_clf_qp"
+        )
     q = math.exp(brentq(zeta_of, low, high, xtol=1e-12, rtol=1e-12))
     k1 = float(clf_effective_gains(ResClf(1.0, q, care_r), None).stiffness[0])
     epsilon = math.sqrt(k1) / omega
     if not 0.0 < epsilon <= 1.0:
-        raise ControlConfigError(f"clf_qp_matched: matching w_n = {omega:.3f} rad/s needs eps = {epsilon:.3g} > 1; "
-                                 "raise res_iss_clf_qp stiffness")
+        raise ControlConfigError(
+            f"clf_qp_matched: matching w_n = {omega:.3f} rad/s needs eps = {epsilon:.3g} > 1; "
+            "raise res_iss_clf_qp stiffness"
+        )
     return q, epsilon
 
 
 def res_iss_effective_gains(config: ControlConfig) -> EffectiveGains:
     """Analytic effective gains of the configured RES-ISS-CLF-QP."""
-    return clf_effective_gains(ResClf(config.res_iss_clf_qp.epsilon, config.care_q, config.care_r),
-                               config.res_iss_clf_qp.epsilon_bar)
+    return clf_effective_gains(
+        ResClf(config.res_iss_clf_qp.epsilon, config.care_q, config.care_r), config.res_iss_clf_qp.epsilon_bar
+    )
 
 
 def make_pid_matched(description: RobotDescription, config: ControlConfig) -> PidController:
-    controller = PidController(description, matched_pid_gains(res_iss_effective_gains(config), config.pid),
-                               ResClf(config.lyapunov_epsilon, config.care_q, config.care_r))
+    controller = PidController(
+        description,
+        matched_pid_gains(res_iss_effective_gains(config), config.pid),
+        ResClf(config.lyapunov_epsilon, config.care_q, config.care_r),
+    )
     controller.name = "pid_matched"
     return controller
 
@@ -129,8 +144,9 @@ class AccelerationDisturbanceObserver:
 
     def __init__(self, bandwidth: float) -> None:
         if not (np.isfinite(bandwidth) and bandwidth > 0):
-            raise ControlConfigError(f"control config field 'res_iss_clf_qp_do.observer_bandwidth': must be > 0, "
-                                     f"got {bandwidth!r}")
+            raise ControlConfigError(
+                f"control config field 'res_iss_clf_qp_do.observer_bandwidth': must be > 0, got {bandwidth!r}"
+            )
         self.bandwidth = float(bandwidth)
         self.reset()
 
@@ -203,8 +219,17 @@ class DisturbanceObserverClfQp(ClfQpController):
     see :meth:`equivalent_gains`; the instantaneous (one-tick) response is the CLF part alone.
     """
 
-    def __init__(self, name: str, description: RobotDescription, gains: ClfQpGains, care_q: float, care_r: float,
-                 qp_settings: QPSettings, bandwidth: float, per_axis_rows: bool = True) -> None:
+    def __init__(
+        self,
+        name: str,
+        description: RobotDescription,
+        gains: ClfQpGains,
+        care_q: float,
+        care_r: float,
+        qp_settings: QPSettings,
+        bandwidth: float,
+        per_axis_rows: bool = True,
+    ) -> None:
         super().__init__(name, description, gains, care_q, care_r, qp_settings)
         self.observer = AccelerationDisturbanceObserver(bandwidth)
         self.per_axis_rows = bool(per_axis_rows)
@@ -213,8 +238,19 @@ class DisturbanceObserverClfQp(ClfQpController):
         super().reset()
         self.observer.reset()
 
-    def compute(self, t: float, state: np.ndarray, bounds: tuple[np.ndarray, np.ndarray], y_d: np.ndarray, yd_dot: np.ndarray, yd_ddot: np.ndarray,
-                W: np.ndarray, F_p: np.ndarray, G_p: np.ndarray, y_dot: np.ndarray | None = None) -> ControlOutput:
+    def compute(
+        self,
+        t: float,
+        state: np.ndarray,
+        bounds: tuple[np.ndarray, np.ndarray],
+        y_d: np.ndarray,
+        yd_dot: np.ndarray,
+        yd_ddot: np.ndarray,
+        W: np.ndarray,
+        F_p: np.ndarray,
+        G_p: np.ndarray,
+        y_dot: np.ndarray | None = None,
+    ) -> ControlOutput:
         y_dot = euler_rates(state) if y_dot is None else y_dot
         estimate = self.observer.update(t, y_dot)
         if self.per_axis_rows:
@@ -241,8 +277,18 @@ class DisturbanceObserverClfQp(ClfQpController):
         decay = self.clf.decay_rate * value + self._iss_gain * lg * lg
         return value, lf, lg, decay
 
-    def _compute_per_axis(self, state: np.ndarray, bounds: tuple[np.ndarray, np.ndarray], y_d: np.ndarray, yd_dot: np.ndarray, yd_ddot: np.ndarray,
-                          W: np.ndarray, F_p: np.ndarray, G_p: np.ndarray, y_dot: np.ndarray) -> ControlOutput:
+    def _compute_per_axis(
+        self,
+        state: np.ndarray,
+        bounds: tuple[np.ndarray, np.ndarray],
+        y_d: np.ndarray,
+        yd_dot: np.ndarray,
+        yd_ddot: np.ndarray,
+        W: np.ndarray,
+        F_p: np.ndarray,
+        G_p: np.ndarray,
+        y_dot: np.ndarray,
+    ) -> ControlOutput:
         """The QP of ClfQpController with the CLF row split into the six per-axis rows of
         :meth:`axis_terms`, each with its own slack delta_i >= 0 (weight p_delta, scaled as there):
             min ||G_p u + F_p - yd_ddot||^2 + lambda ||u||^2 + p_delta sum_i delta_i^2
@@ -272,11 +318,29 @@ class DisturbanceObserverClfQp(ClfQpController):
         if status == QP_SOLVED and n_rows:
             slack_axes[active] = np.maximum(result.x[m:] * self._slack_scale, 0.0)
         self._previous = u
-        return ControlOutput(u, W @ u, float(value.sum()), float(axis_rate.sum()), -float(decay.sum()),
-                             float(slack_axes.sum()), eta, status, solve_time, iterations, fallback)
+        return ControlOutput(
+            u,
+            W @ u,
+            float(value.sum()),
+            float(axis_rate.sum()),
+            -float(decay.sum()),
+            float(slack_axes.sum()),
+            eta,
+            status,
+            solve_time,
+            iterations,
+            fallback,
+        )
 
-    def _solve_with_axis_rows(self, G_p: np.ndarray, drift: np.ndarray, rows_u: np.ndarray, rhs: np.ndarray,
-                              lower: np.ndarray, upper: np.ndarray) -> QPResult:
+    def _solve_with_axis_rows(
+        self,
+        G_p: np.ndarray,
+        drift: np.ndarray,
+        rows_u: np.ndarray,
+        rhs: np.ndarray,
+        lower: np.ndarray,
+        upper: np.ndarray,
+    ) -> QPResult:
         """The QP in z = (u, delta_s) (m + n): H = 2 blockdiag(G_p^T G_p + lambda I, I_n),
         g = [2 G_p^T drift; 0], rows [rows_u, -I_n / sqrt(p_delta)] z <= rhs (each row normalised),
         box [lower, 0] <= z <= [upper, inf]. rows_u (n, m) and rhs (n,) of the rows that depend on u."""
@@ -293,8 +357,16 @@ class DisturbanceObserverClfQp(ClfQpController):
             return solve_box_qp(hessian, gradient, box_low, box_up, settings=self.qp_settings)
         rows = np.hstack((rows_u, -self._slack_scale * np.eye(n_rows)))
         row_norms = np.linalg.norm(rows, axis=1)
-        return solve_box_qp(hessian, gradient, box_low, box_up, in_matrix=rows / row_norms[:, None],
-                            in_lower=np.full(n_rows, -np.inf), in_upper=rhs / row_norms, settings=self.qp_settings)
+        return solve_box_qp(
+            hessian,
+            gradient,
+            box_low,
+            box_up,
+            in_matrix=rows / row_norms[:, None],
+            in_lower=np.full(n_rows, -np.inf),
+            in_upper=rhs / row_norms,
+            settings=self.qp_settings,
+        )
 
     def effective_gains(self, period: float = 0.02) -> EffectiveGains:
         """Gains seen over one tick of `period` [s] from rest: stiffness and damping of the CLF part,
@@ -312,8 +384,9 @@ class DisturbanceObserverClfQp(ClfQpController):
 
 def make_res_iss_clf_qp_do(description: RobotDescription, config: ControlConfig) -> DisturbanceObserverClfQp:
     bandwidth = getattr(config, "observer_bandwidth", DEFAULT_OBSERVER_BANDWIDTH)
-    return DisturbanceObserverClfQp("res_iss_clf_qp_do", description, config.res_iss_clf_qp, config.care_q,
-                                    config.care_r, config.qp, bandwidth)
+    return DisturbanceObserverClfQp(
+        "res_iss_clf_qp_do", description, config.res_iss_clf_qp, config.care_q, config.care_r, config.qp, bandwidth
+    )
 
 
 # name -> factory(description, config); controllers.make_controller dispatches here for these names

@@ -5,6 +5,7 @@ platform anchors b_i, mass, inertia, tension limits, optional pulley radius). Ev
 through :func:`load_description`, which stops with a :class:`DescriptionError` naming the field
 and the fix when the file is invalid.
 """
+
 from __future__ import annotations
 
 import difflib
@@ -83,8 +84,9 @@ class RobotDescription:
         return replace(self, mass=float(mass))
 
 
-def known_keys(data: object, known: Iterable[str], where: str, prefix: str = "",
-               error: type[Exception] | None = None) -> None:
+def known_keys(
+    data: object, known: Iterable[str], where: str, prefix: str = "", error: type[Exception] | None = None
+) -> None:
     """Refuse unknown keys of a YAML mapping: a typo must not silently fall back to a default.
 
     The first unknown key (sorted) raises `error` (DescriptionError by default): "<where> field
@@ -100,12 +102,28 @@ def known_keys(data: object, known: Iterable[str], where: str, prefix: str = "",
         close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
         hint = f"did you mean '{prefix}{close[0]}'? " if close else ""
         raise (error or DescriptionError)(
-            f"{where} field '{prefix}{name}': unknown key; {hint}(known: {', '.join(known)})")
+            f"{where} field '{prefix}{name}': unknown key; {hint}(known: {', '.join(known)})"
+        )
 
 
-DESCRIPTION_KEYS = ("name", "frame", "exit_points", "anchors", "platform_box", "home_position", "home_orientation_deg",
-                    "assumed", "mass", "inertia", "inertia_diag", "tension_min", "tension_max", "pulley_radius", "gravity",
-                    "cable_stiffness_ea")
+DESCRIPTION_KEYS = (
+    "name",
+    "frame",
+    "exit_points",
+    "anchors",
+    "platform_box",
+    "home_position",
+    "home_orientation_deg",
+    "assumed",
+    "mass",
+    "inertia",
+    "inertia_diag",
+    "tension_min",
+    "tension_max",
+    "pulley_radius",
+    "gravity",
+    "cable_stiffness_ea",
+)
 
 
 def _require(condition: bool, field_name: str, why: str) -> None:
@@ -117,8 +135,12 @@ def _points(raw: Any, field_name: str) -> np.ndarray:
     try:
         arr = np.asarray(raw, dtype=float)
     except (TypeError, ValueError):
-        raise DescriptionError(f"robot description field '{field_name}': must be a list of [x, y, z] triples in metres") from None
-    _require(arr.ndim == 2 and arr.shape[1] == 3, field_name, f"must be a list of [x, y, z] triples, got shape {arr.shape}")
+        raise DescriptionError(
+            f"robot description field '{field_name}': must be a list of [x, y, z] triples in metres"
+        ) from None
+    _require(
+        arr.ndim == 2 and arr.shape[1] == 3, field_name, f"must be a list of [x, y, z] triples, got shape {arr.shape}"
+    )
     _require(bool(np.all(np.isfinite(arr))), field_name, "contains a non-finite value")
     return arr
 
@@ -127,7 +149,9 @@ def _per_cable(raw: Any, m: int, field_name: str) -> np.ndarray:
     try:
         arr = np.asarray(raw, dtype=float)
     except (TypeError, ValueError):
-        raise DescriptionError(f"robot description field '{field_name}': must be a number or a list of {m} numbers (N)") from None
+        raise DescriptionError(
+            f"robot description field '{field_name}': must be a number or a list of {m} numbers (N)"
+        ) from None
     if arr.ndim == 0:
         arr = np.full(m, float(arr))
     _require(arr.shape == (m,), field_name, f"must be a number or a list of {m} numbers, got {arr.shape}")
@@ -139,7 +163,9 @@ def description_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Ro
     """Validate a parsed description mapping (fields as in config/craft.yaml)."""
     _require(isinstance(data, Mapping), "<root>", "the file must contain a mapping of fields")
     known_keys(data, DESCRIPTION_KEYS, "robot description")
-    known_keys(data.get("assumed") or {}, [k for k in DESCRIPTION_KEYS if k != "assumed"], "robot description", "assumed.")
+    known_keys(
+        data.get("assumed") or {}, [k for k in DESCRIPTION_KEYS if k != "assumed"], "robot description", "assumed."
+    )
     known_keys(data.get("frame") or {}, ("x", "y", "z"), "robot description", "frame.")
     merged: dict[str, Any] = dict(data.get("assumed", {}) or {})
     merged.update({k: v for k, v in data.items() if k != "assumed"})
@@ -148,10 +174,18 @@ def description_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Ro
     exit_points = _points(merged["exit_points"], "exit_points")
     anchors = _points(merged["anchors"], "anchors")
     m = exit_points.shape[0]
-    _require(anchors.shape[0] == m, "anchors", f"has {anchors.shape[0]} anchors but exit_points has {m}; give one anchor per cable")
+    _require(
+        anchors.shape[0] == m,
+        "anchors",
+        f"has {anchors.shape[0]} anchors but exit_points has {m}; give one anchor per cable",
+    )
     _require(m >= 6, "exit_points", f"a 6-DoF CDPR needs at least 6 cables, got {m}")
     mass = merged["mass"]
-    _require(isinstance(mass, (int, float)) and np.isfinite(mass) and mass > 0, "mass", f"must be a positive number of kg, got {mass!r}")
+    _require(
+        isinstance(mass, (int, float)) and np.isfinite(mass) and mass > 0,
+        "mass",
+        f"must be a positive number of kg, got {mass!r}",
+    )
     if "inertia" in merged:
         inertia = np.asarray(merged["inertia"], dtype=float)
         _require(inertia.shape == (3, 3), "inertia", f"must be a 3x3 matrix in kg m^2, got shape {inertia.shape}")
@@ -172,13 +206,19 @@ def description_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Ro
     _require(np.isfinite(pulley) and pulley >= 0, "pulley_radius", "must be >= 0 m (0 = fixed exit points)")
     # docs/design.md §5 makes the swivel-pulley exit geometry optional; this stack does not model it,
     # so a non-zero radius would silently be ignored: refuse it instead.
-    _require(pulley == 0.0, "pulley_radius",
-             "swivel-pulley exit geometry is not modelled by this stack; set 0 (fixed exit points A_i)")
+    _require(
+        pulley == 0.0,
+        "pulley_radius",
+        "swivel-pulley exit geometry is not modelled by this stack; set 0 (fixed exit points A_i)",
+    )
     gravity = float(merged.get("gravity", GRAVITY))
     _require(np.isfinite(gravity) and gravity >= 0, "gravity", "must be >= 0 m/s^2")
     stiffness = _per_cable(merged.get("cable_stiffness_ea", DEFAULT_CABLE_STIFFNESS_EA), m, "cable_stiffness_ea")
-    _require(bool(np.all(stiffness > 0)), "cable_stiffness_ea",
-             "must be > 0 N (axial stiffness E*A of each cable; the default is 1e5 N)")
+    _require(
+        bool(np.all(stiffness > 0)),
+        "cable_stiffness_ea",
+        "must be > 0 N (axial stiffness E*A of each cable; the default is 1e5 N)",
+    )
     frame = merged.get("frame") or {}
     bounds = np.array([frame.get(k, [0.0, 0.0]) for k in ("x", "y", "z")], dtype=float)
     return RobotDescription(

@@ -20,6 +20,7 @@ Stages (with tau_p the preferred tensions, 0 when not given):
 
 The returned tensions are always finite and inside [lower, upper] (clipped after every solve).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -82,8 +83,9 @@ def distribute_tensions(
         if finite and first.status == STATUS_SOLVED and error <= tolerance:
             return TensionDistribution(tensions, True, DISTRIBUTION_EXACT, first.status, error, solve_time, iterations)
         if not fallback:
-            return TensionDistribution(tensions, False, DISTRIBUTION_CLIPPED, first.status, error, solve_time,
-                                       iterations)
+            return TensionDistribution(
+                tensions, False, DISTRIBUTION_CLIPPED, first.status, error, solve_time, iterations
+            )
     hessian = wrench_matrix.T @ wrench_matrix + regularization * np.eye(m)
     if preferred is None:
         gradient = -wrench_matrix.T @ wrench
@@ -111,9 +113,14 @@ def static_hold_wrench(gravity_wrench: np.ndarray, external_wrench: np.ndarray |
     return -total
 
 
-def static_hold_tensions(description: RobotDescription, position: np.ndarray, orientation: np.ndarray,
-                         lower: np.ndarray | None = None, upper: np.ndarray | None = None,
-                         external_wrench: np.ndarray | None = None) -> np.ndarray:
+def static_hold_tensions(
+    description: RobotDescription,
+    position: np.ndarray,
+    orientation: np.ndarray,
+    lower: np.ndarray | None = None,
+    upper: np.ndarray | None = None,
+    external_wrench: np.ndarray | None = None,
+) -> np.ndarray:
     """Minimum-norm tensions [N] in [lower, upper] (default [tau_min, tau_max]) holding the
     platform at rest at position p (3,) [m], ZYX orientation theta (3,) [rad] against gravity
     (and external_wrench (6,) when given); the closest wrench when the hold is infeasible."""
@@ -125,6 +132,11 @@ def static_hold_tensions(description: RobotDescription, position: np.ndarray, or
 
 
 __all__ = [
-    "DISTRIBUTION_CLIPPED", "DISTRIBUTION_EXACT", "DISTRIBUTION_LEAST_SQUARES", "TensionDistribution",
-    "distribute_tensions", "static_hold_tensions", "static_hold_wrench",
+    "DISTRIBUTION_CLIPPED",
+    "DISTRIBUTION_EXACT",
+    "DISTRIBUTION_LEAST_SQUARES",
+    "TensionDistribution",
+    "distribute_tensions",
+    "static_hold_tensions",
+    "static_hold_wrench",
 ]

@@ -5,6 +5,7 @@ State x = [p, theta, v, omega] in R^12 (position [m], ZYX Euler angles [rad], wo
 I_s(theta) v_dot + C(theta, omega) = W tau + w_e + w_g, I_s = blockdiag(m I3, R I_b R^T),
 C = [0; omega x (R I_b R^T) omega].
 """
+
 from __future__ import annotations
 
 import math
@@ -50,8 +51,9 @@ def platform_acceleration(
     return rigid_body_derivative(description, state, rotation, total[:3], total[3:])[6:12]
 
 
-def body_frame_derivative(description: RobotDescription, state: np.ndarray,
-                          rotation_entries: tuple[float, ...], wrench_body: np.ndarray) -> np.ndarray:
+def body_frame_derivative(
+    description: RobotDescription, state: np.ndarray, rotation_entries: tuple[float, ...], wrench_body: np.ndarray
+) -> np.ndarray:
     """x_dot = [v, T(theta) omega, v_dot, omega_dot] (12,) of (3) for the applied wrench
     [f_b; tau_b] (6,) [N, N m] about the reference point in the platform frame
     (f_b = R^T f, tau_b = R^T tau); gravity is added here; rotation_entries: the 9 entries of
@@ -89,24 +91,33 @@ def body_frame_derivative(description: RobotDescription, state: np.ndarray,
     if abs(cp) < 1e-9:
         raise ValueError("Euler-angle singularity: pitch = +-90 deg")
     yaw_part = (cy * wx + sy * wy) / cp
-    return np.array((
-        vx, vy, vz,
-        yaw_part, cy * wy - sy * wx, yaw_part * sp + wz,
-        (r00 * fx + r01 * fy + r02 * fz) * inv_mass,
-        (r10 * fx + r11 * fy + r12 * fz) * inv_mass,
-        (r20 * fx + r21 * fy + r22 * fz) * inv_mass - description.gravity,
-        r00 * ax + r01 * ay + r02 * az,
-        r10 * ax + r11 * ay + r12 * az,
-        r20 * ax + r21 * ay + r22 * az,
-    ))
+    return np.array(
+        (
+            vx,
+            vy,
+            vz,
+            yaw_part,
+            cy * wy - sy * wx,
+            yaw_part * sp + wz,
+            (r00 * fx + r01 * fy + r02 * fz) * inv_mass,
+            (r10 * fx + r11 * fy + r12 * fz) * inv_mass,
+            (r20 * fx + r21 * fy + r22 * fz) * inv_mass - description.gravity,
+            r00 * ax + r01 * ay + r02 * az,
+            r10 * ax + r11 * ay + r12 * az,
+            r20 * ax + r21 * ay + r22 * az,
+        )
+    )
 
 
-def rigid_body_derivative(description: RobotDescription, state: np.ndarray, rotation: np.ndarray,
-                          force: np.ndarray, torque: np.ndarray) -> np.ndarray:
+def rigid_body_derivative(
+    description: RobotDescription, state: np.ndarray, rotation: np.ndarray, force: np.ndarray, torque: np.ndarray
+) -> np.ndarray:
     """x_dot = [v, T(theta) omega, v_dot, omega_dot] (12,) of (3) for the total applied force (3,)
     [N] and torque (3,) [N m] about the reference point in the world frame, gravity added here;
     R = R(theta). (body_frame_derivative with f_b = R^T f, tau_b = R^T tau.)"""
-    wrench_body = np.concatenate((np.asarray(force, dtype=float) @ rotation, np.asarray(torque, dtype=float) @ rotation))
+    wrench_body = np.concatenate(
+        (np.asarray(force, dtype=float) @ rotation, np.asarray(torque, dtype=float) @ rotation)
+    )
     return body_frame_derivative(description, state, tuple(rotation.ravel().tolist()), wrench_body)
 
 

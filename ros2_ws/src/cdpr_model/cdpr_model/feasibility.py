@@ -3,6 +3,7 @@
 Used by the tension manager (before and while releasing a cable) and by tests. The wrench to
 produce for a static hold is w = -(w_g + w_e) (at rest the Coriolis term vanishes).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -53,8 +54,9 @@ def can_produce(
 ) -> bool:
     """Fast yes/no: is there tau in the box with ||W tau - w|| <= tolerance? Stage 1 (minimum
     norm with W tau = w) of distribute_tensions without fallback; a solver failure counts as no."""
-    return distribute_tensions(wrench_matrix, wrench, lower, upper, tolerance=tolerance, settings=_CHECK_SETTINGS,
-                               fallback=False).feasible
+    return distribute_tensions(
+        wrench_matrix, wrench, lower, upper, tolerance=tolerance, settings=_CHECK_SETTINGS, fallback=False
+    ).feasible
 
 
 def lowest_feasible_upper_bound(

@@ -5,6 +5,7 @@ R = Rz(psi) Ry(vartheta) Rx(phi); omega = E(theta) theta_dot with
 E = [[c_psi c_th, -s_psi, 0], [s_psi c_th, c_psi, 0], [-s_th, 0, 1]] and T = E^-1.
 Anchor of cable i in the world: B_i = p + R b_i.
 """
+
 from __future__ import annotations
 
 import math
@@ -19,9 +20,17 @@ def rotation_zyx_entries(theta: np.ndarray) -> tuple[float, ...]:
     cr, sr = math.cos(roll), math.sin(roll)
     cp, sp = math.cos(pitch), math.sin(pitch)
     cy, sy = math.cos(yaw), math.sin(yaw)
-    return (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr,
-            sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr,
-            -sp, cp * sr, cp * cr)
+    return (
+        cy * cp,
+        cy * sp * sr - sy * cr,
+        cy * sp * cr + sy * sr,
+        sy * cp,
+        sy * sp * sr + cy * cr,
+        sy * sp * cr - cy * sr,
+        -sp,
+        cp * sr,
+        cp * cr,
+    )
 
 
 def rotation_zyx(theta: np.ndarray) -> np.ndarray:
@@ -42,9 +51,7 @@ def omega_to_euler_rate(theta: np.ndarray) -> np.ndarray:
     cy, sy = math.cos(theta[2]), math.sin(theta[2])
     if abs(cp) < 1e-9:
         raise ValueError("Euler-angle singularity: pitch = +-90 deg")
-    return np.array(
-        [[cy / cp, sy / cp, 0.0], [-sy, cy, 0.0], [cy * sp / cp, sy * sp / cp, 1.0]]
-    )
+    return np.array([[cy / cp, sy / cp, 0.0], [-sy, cy, 0.0], [cy * sp / cp, sy * sp / cp, 1.0]])
 
 
 def omega_to_euler_rate_derivative(theta: np.ndarray, theta_dot: np.ndarray) -> np.ndarray:
@@ -100,8 +107,8 @@ def stacked_wrench_map(lever_arms: np.ndarray) -> np.ndarray:
     m = lever_arms.shape[0]
     out = np.zeros((6, 3 * m))
     for i, (x, y, z) in enumerate(np.asarray(lever_arms, dtype=float).tolist()):
-        out[0:3, 3 * i:3 * i + 3] = np.eye(3)
-        out[3:6, 3 * i:3 * i + 3] = ((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0))
+        out[0:3, 3 * i : 3 * i + 3] = np.eye(3)
+        out[3:6, 3 * i : 3 * i + 3] = ((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0))
     return out
 
 

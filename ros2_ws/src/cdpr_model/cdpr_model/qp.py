@@ -27,6 +27,7 @@ system of that active set is solved with numpy (a pure function of the problem d
 point is accepted only if it is primal feasible and its multipliers have the right signs;
 otherwise proxsuite's solution is returned (flag `polished` False).
 """
+
 from __future__ import annotations
 
 import sys
@@ -147,17 +148,37 @@ def solve_box_qp(
         solve_time=elapsed,
     )
     if (settings.polish or not DETERMINISTIC_BUILD) and status == STATUS_SOLVED:  # polish: see module docstring
-        polished = _polish(result, hessian, gradient, lower_box, upper_box, eq_matrix, eq_vector,
-                           in_matrix, in_lower, in_upper, settings.active_tolerance)
+        polished = _polish(
+            result,
+            hessian,
+            gradient,
+            lower_box,
+            upper_box,
+            eq_matrix,
+            eq_vector,
+            in_matrix,
+            in_lower,
+            in_upper,
+            settings.active_tolerance,
+        )
         if polished is not None:
             return polished
     return result
 
 
-def _polish(result: QPResult, hessian: np.ndarray, gradient: np.ndarray, lower_box: np.ndarray,
-            upper_box: np.ndarray, eq_matrix: np.ndarray | None, eq_vector: np.ndarray | None,
-            in_matrix: np.ndarray | None, in_lower: np.ndarray | None, in_upper: np.ndarray | None,
-            tol: float) -> QPResult | None:
+def _polish(
+    result: QPResult,
+    hessian: np.ndarray,
+    gradient: np.ndarray,
+    lower_box: np.ndarray,
+    upper_box: np.ndarray,
+    eq_matrix: np.ndarray | None,
+    eq_vector: np.ndarray | None,
+    in_matrix: np.ndarray | None,
+    in_lower: np.ndarray | None,
+    in_upper: np.ndarray | None,
+    tol: float,
+) -> QPResult | None:
     """Polished result for the active set read off `result` by the primal gaps
     (|x - bound| <= tol (1 + |x|)), or else by the multipliers' signs; None if neither verifies."""
     x = result.x
@@ -172,20 +193,61 @@ def _polish(result: QPResult, hessian: np.ndarray, gradient: np.ndarray, lower_b
         in_up = ((in_upper - cx) <= in_band) & ~in_lo
     else:
         in_lo = in_up = None
-    polished = _solve_active_set(result, hessian, gradient, lower_box, upper_box, eq_matrix, eq_vector,
-                                 in_matrix, in_lower, in_upper, tol, at_lower, at_upper, in_lo, in_up)
+    polished = _solve_active_set(
+        result,
+        hessian,
+        gradient,
+        lower_box,
+        upper_box,
+        eq_matrix,
+        eq_vector,
+        in_matrix,
+        in_lower,
+        in_upper,
+        tol,
+        at_lower,
+        at_upper,
+        in_lo,
+        in_up,
+    )
     if polished is None:
-        polished = _solve_active_set(result, hessian, gradient, lower_box, upper_box, eq_matrix, eq_vector,
-                                     in_matrix, in_lower, in_upper, tol, result.z_box < -tol, result.z_box > tol,
-                                     result.z < -tol if has_in else None, result.z > tol if has_in else None)
+        polished = _solve_active_set(
+            result,
+            hessian,
+            gradient,
+            lower_box,
+            upper_box,
+            eq_matrix,
+            eq_vector,
+            in_matrix,
+            in_lower,
+            in_upper,
+            tol,
+            result.z_box < -tol,
+            result.z_box > tol,
+            result.z < -tol if has_in else None,
+            result.z > tol if has_in else None,
+        )
     return polished
 
 
-def _solve_active_set(result: QPResult, hessian: np.ndarray, gradient: np.ndarray, lower_box: np.ndarray,
-                      upper_box: np.ndarray, eq_matrix: np.ndarray | None, eq_vector: np.ndarray | None,
-                      in_matrix: np.ndarray | None, in_lower: np.ndarray | None, in_upper: np.ndarray | None,
-                      tol: float, at_lower: np.ndarray, at_upper: np.ndarray,
-                      in_lo: np.ndarray | None, in_up: np.ndarray | None) -> QPResult | None:
+def _solve_active_set(
+    result: QPResult,
+    hessian: np.ndarray,
+    gradient: np.ndarray,
+    lower_box: np.ndarray,
+    upper_box: np.ndarray,
+    eq_matrix: np.ndarray | None,
+    eq_vector: np.ndarray | None,
+    in_matrix: np.ndarray | None,
+    in_lower: np.ndarray | None,
+    in_upper: np.ndarray | None,
+    tol: float,
+    at_lower: np.ndarray,
+    at_upper: np.ndarray,
+    in_lo: np.ndarray | None,
+    in_up: np.ndarray | None,
+) -> QPResult | None:
     """Solve the KKT system with the given active set; None unless primal/dual feasible.
 
     Multipliers follow proxsuite's convention H x + g + A^T y + C^T z + z_box = 0."""
@@ -247,5 +309,13 @@ def _solve_active_set(result: QPResult, hessian: np.ndarray, gradient: np.ndarra
         bad_in = (cx < in_lower - cfeas) | (cx > in_upper + cfeas) | (in_lo & (z > tol)) | (in_up & (z < -tol))
         if bad_in.any():
             return None
-    return QPResult(x=np.clip(x_new, lower_box, upper_box), y=mult[:n_eq], z=z, z_box=z_box, status=result.status,
-                    iterations=result.iterations, solve_time=result.solve_time, polished=True)
+    return QPResult(
+        x=np.clip(x_new, lower_box, upper_box),
+        y=mult[:n_eq],
+        z=z,
+        z_box=z_box,
+        status=result.status,
+        iterations=result.iterations,
+        solve_time=result.solve_time,
+        polished=True,
+    )

@@ -5,6 +5,7 @@ pick-and-place way-points, an optional cylinder obstacle (with optional motion: 
 variant), an optional external push on the platform and an optional plant payload mass.
 Bundled scenarios: reference, withdraw, push, free (cdpr_model/config/scenarios).
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
@@ -18,13 +19,26 @@ from .description import DescriptionError, RobotDescription, bundled_config, kno
 from .workspace import path_violation
 
 BUNDLED_SCENARIOS = ("reference", "withdraw", "push", "free")
-SCENARIO_KEYS = ("name", "robot", "rates", "duration", "start", "trajectory", "obstacle", "push", "payload_mass",
-                 "sensing")
-SECTION_KEYS = {"rates.": ("plant_hz", "control_hz"), "start.": ("position", "orientation"),
-                "trajectory.": ("waypoints", "segment_durations", "orientation"),
-                "obstacle.": ("shape", "center", "axis", "radius", "length", "motion"),
-                "obstacle.motion.": ("start_time", "speed", "direction"),
-                "push.": ("start_time", "duration", "ramp", "force", "torque")}
+SCENARIO_KEYS = (
+    "name",
+    "robot",
+    "rates",
+    "duration",
+    "start",
+    "trajectory",
+    "obstacle",
+    "push",
+    "payload_mass",
+    "sensing",
+)
+SECTION_KEYS = {
+    "rates.": ("plant_hz", "control_hz"),
+    "start.": ("position", "orientation"),
+    "trajectory.": ("waypoints", "segment_durations", "orientation"),
+    "obstacle.": ("shape", "center", "axis", "radius", "length", "motion"),
+    "obstacle.motion.": ("start_time", "speed", "direction"),
+    "push.": ("start_time", "duration", "ramp", "force", "torque"),
+}
 
 
 def _check_keys(data: Mapping[str, Any]) -> None:
@@ -161,9 +175,12 @@ def _cylinder_fields(raw: Mapping[str, Any]) -> dict[str, Any]:
     axis = _vector(raw.get("axis"), 3, "obstacle.axis")
     if np.linalg.norm(axis) < 1e-12:
         raise _fail("obstacle.axis", "must be a non-zero vector")
-    return dict(center=_vector(raw.get("center"), 3, "obstacle.center"), axis=axis / np.linalg.norm(axis),
-                radius=_positive(raw.get("radius"), "obstacle.radius"),
-                length=_positive(raw.get("length"), "obstacle.length"))
+    return dict(
+        center=_vector(raw.get("center"), 3, "obstacle.center"),
+        axis=axis / np.linalg.norm(axis),
+        radius=_positive(raw.get("radius"), "obstacle.radius"),
+        length=_positive(raw.get("length"), "obstacle.length"),
+    )
 
 
 # Obstacle shapes: name -> parser of the shape's fields (`obstacle.shape` in the scenario YAML,
@@ -246,7 +263,9 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir
         raise _fail("trajectory.waypoints", "must be a list of [x, y, z] way-points in metres")
     durations = np.asarray(traj.get("segment_durations"), dtype=float)
     if durations.shape != (waypoints.shape[0],) or not np.all(durations > 0):
-        raise _fail("trajectory.segment_durations", f"must be {waypoints.shape[0]} positive durations (one per way-point)")
+        raise _fail(
+            "trajectory.segment_durations", f"must be {waypoints.shape[0]} positive durations (one per way-point)"
+        )
     start = data.get("start", {}) or {}
     payload = data.get("payload_mass")
     duration = _positive(data.get("duration", float(durations.sum())), "duration")
@@ -277,7 +296,9 @@ def _check_path(scenario: Scenario) -> None:
     """Every way-point and the sampled path inside the frame and the static wrench-feasible
     workspace with margin (cdpr_model.workspace); the first violation stops the load."""
     points = np.vstack((scenario.start_position[None, :], scenario.trajectory.waypoints))
-    violation = path_violation(scenario.robot, points, scenario.trajectory.segment_durations, scenario.trajectory.orientation)
+    violation = path_violation(
+        scenario.robot, points, scenario.trajectory.segment_durations, scenario.trajectory.orientation
+    )
     if violation is not None:
         raise _fail("trajectory.waypoints", violation.message())
 
@@ -289,7 +310,8 @@ def scenario_path(name_or_path: str | Path) -> Path:
     path = Path(name_or_path)
     if not path.is_file():
         raise DescriptionError(
-            f"scenario '{name_or_path}': not a bundled scenario " f"({', '.join(BUNDLED_SCENARIOS)}) nor an existing YAML file"
+            f"scenario '{name_or_path}': not a bundled scenario "
+            f"({', '.join(BUNDLED_SCENARIOS)}) nor an existing YAML file"
         )
     return path
 

@@ -3,6 +3,7 @@
 Seconds appear only inside the math that needs them (a step length dt, a ramp phase); the
 conversion is these functions, nowhere else. Sim time starts at 0 (t_k = k * plant period).
 """
+
 from __future__ import annotations
 
 NS_PER_S = 1_000_000_000  # integer: stamps stay exact (hashable keys of the lockstep join)

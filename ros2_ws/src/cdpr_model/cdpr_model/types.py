@@ -5,6 +5,7 @@ v (3) m/s world, omega (3) rad/s world] inside the math (vectorised, exact throu
 where it crosses a module boundary its parts are read with the accessors below instead of raw
 slices. Stamps are integer nanoseconds (cdpr_model.timebase).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -15,12 +16,12 @@ from .description import RobotDescription
 from .kinematics import anchors_world, rotation_zyx, straight_cables, wrench_matrix
 
 STATE_SIZE = 12
-POSITION = slice(0, 3)           # p [m]
-ORIENTATION = slice(3, 6)        # theta [rad], ZYX Euler angles (roll, pitch, yaw)
-LINEAR_VELOCITY = slice(6, 9)    # v [m/s], world frame
+POSITION = slice(0, 3)  # p [m]
+ORIENTATION = slice(3, 6)  # theta [rad], ZYX Euler angles (roll, pitch, yaw)
+LINEAR_VELOCITY = slice(6, 9)  # v [m/s], world frame
 ANGULAR_VELOCITY = slice(9, 12)  # omega [rad/s], world frame
-POSE = slice(0, 6)               # [p, theta]
-TWIST = slice(6, 12)             # nu = [v, omega]
+POSE = slice(0, 6)  # [p, theta]
+TWIST = slice(6, 12)  # nu = [v, omega]
 
 
 def position(state: np.ndarray) -> np.ndarray:
@@ -53,12 +54,22 @@ def twist(state: np.ndarray) -> np.ndarray:
     return state[TWIST]
 
 
-def make_state(position: np.ndarray, orientation: np.ndarray, linear_velocity: np.ndarray | None = None,
-               angular_velocity: np.ndarray | None = None) -> np.ndarray:
+def make_state(
+    position: np.ndarray,
+    orientation: np.ndarray,
+    linear_velocity: np.ndarray | None = None,
+    angular_velocity: np.ndarray | None = None,
+) -> np.ndarray:
     """x (12,) from its parts (velocities default to 0)."""
     zero = np.zeros(3)
-    return np.concatenate((position, orientation, zero if linear_velocity is None else linear_velocity,
-                           zero if angular_velocity is None else angular_velocity)).astype(float)
+    return np.concatenate(
+        (
+            position,
+            orientation,
+            zero if linear_velocity is None else linear_velocity,
+            zero if angular_velocity is None else angular_velocity,
+        )
+    ).astype(float)
 
 
 @dataclass(frozen=True)

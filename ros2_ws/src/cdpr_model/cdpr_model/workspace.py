@@ -8,6 +8,7 @@ tensions inside the shrunk box [tau_min + delta, tau_max - delta], delta = tensi
 Pure functions (numpy, no rclpy), used at scenario load for every way-point and the sampled
 minimum-jerk path between them, and reusable for runtime goals (e.g. a MoveTo action).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -18,7 +19,7 @@ from .description import RobotDescription
 from .feasibility import can_produce, hold_wrench
 from .kinematics import straight_wrench_matrix
 
-FRAME_MARGIN = 0.05    # m, default clearance of the reference point from the frame's box
+FRAME_MARGIN = 0.05  # m, default clearance of the reference point from the frame's box
 TENSION_MARGIN = 0.05  # fraction of tau_max - tau_min kept free at both tension bounds
 PATH_SAMPLE_PERIOD = 0.05  # s, spacing of the path samples checked between way-points
 
@@ -39,7 +40,10 @@ class PathViolation:
         if self.waypoint == 0:
             return f"the start pose ({p}) m: {self.reason}"
         target = "" if self.target is None else " (" + ", ".join(f"{v:.3f}" for v in self.target) + ") m"
-        return f"segment to way-point W{self.waypoint}{target}: at t = " f"{self.time:.2f} s the path is at ({p}) m, {self.reason}"
+        return (
+            f"segment to way-point W{self.waypoint}{target}: at t = "
+            f"{self.time:.2f} s the path is at ({p}) m, {self.reason}"
+        )
 
 
 def frame_box(robot: RobotDescription) -> np.ndarray:
@@ -52,20 +56,31 @@ def frame_box(robot: RobotDescription) -> np.ndarray:
     return box
 
 
-def pose_violation(robot: RobotDescription, position: np.ndarray, orientation: np.ndarray,
-                   frame_margin: float = FRAME_MARGIN, tension_margin: float = TENSION_MARGIN) -> str | None:
+def pose_violation(
+    robot: RobotDescription,
+    position: np.ndarray,
+    orientation: np.ndarray,
+    frame_margin: float = FRAME_MARGIN,
+    tension_margin: float = TENSION_MARGIN,
+) -> str | None:
     """None if the pose (position [m], ZYX angles [rad]) is admissible, else the reason."""
     box = frame_box(robot)
     low, high = box[:, 0] + frame_margin, box[:, 1] - frame_margin
     for axis, name in enumerate("xyz"):
         if not low[axis] <= position[axis] <= high[axis]:
-            return (f"outside the frame: {name} = {position[axis]:.3f} m not in [{low[axis]:.3f}, {high[axis]:.3f}] m "
-                    f"(exit-point box with a {frame_margin:g} m margin)")
+            return (
+                f"outside the frame: {name} = {position[axis]:.3f} m not in [{low[axis]:.3f}, {high[axis]:.3f}] m "
+                f"(exit-point box with a {frame_margin:g} m margin)"
+            )
     delta = tension_margin * (robot.tension_max - robot.tension_min)
-    wrench = straight_wrench_matrix(robot.exit_points, robot.anchors, np.asarray(position, float), np.asarray(orientation, float))
+    wrench = straight_wrench_matrix(
+        robot.exit_points, robot.anchors, np.asarray(position, float), np.asarray(orientation, float)
+    )
     if not can_produce(wrench, hold_wrench(robot.gravity_wrench), robot.tension_min + delta, robot.tension_max - delta):
-        return (f"outside the static wrench-feasible workspace: no tensions in [tau_min + {delta[0]:.3g}, "
-                f"tau_max - {delta[0]:.3g}] N hold the platform there")
+        return (
+            f"outside the static wrench-feasible workspace: no tensions in [tau_min + {delta[0]:.3g}, "
+            f"tau_max - {delta[0]:.3g}] N hold the platform there"
+        )
     return None
 
 
@@ -74,9 +89,15 @@ def minimum_jerk_position(tau: np.ndarray) -> np.ndarray:
     return tau**3 * (10.0 + tau * (-15.0 + 6.0 * tau))
 
 
-def path_violation(robot: RobotDescription, points: np.ndarray, durations: np.ndarray, orientation: np.ndarray,
-                   sample_period: float = PATH_SAMPLE_PERIOD, frame_margin: float = FRAME_MARGIN,
-                   tension_margin: float = TENSION_MARGIN) -> PathViolation | None:
+def path_violation(
+    robot: RobotDescription,
+    points: np.ndarray,
+    durations: np.ndarray,
+    orientation: np.ndarray,
+    sample_period: float = PATH_SAMPLE_PERIOD,
+    frame_margin: float = FRAME_MARGIN,
+    tension_margin: float = TENSION_MARGIN,
+) -> PathViolation | None:
     """First inadmissible point of the piecewise minimum-jerk path through `points` (k+1, 3) [m]
     (points[0] = start) with `durations` (k,) [s], checking every way-point and samples at most
     `sample_period` s apart, in time order; None if the whole path is admissible."""
@@ -101,7 +122,15 @@ def path_violation(robot: RobotDescription, points: np.ndarray, durations: np.nd
 _LEVEL = np.zeros(3)  # default orientation of goal_violation [rad] (read only)
 
 
-def goal_violation(robot: RobotDescription, start: np.ndarray, goal: np.ndarray, duration: float,
-                   orientation: np.ndarray = _LEVEL, **margins: float) -> PathViolation | None:
+def goal_violation(
+    robot: RobotDescription,
+    start: np.ndarray,
+    goal: np.ndarray,
+    duration: float,
+    orientation: np.ndarray = _LEVEL,
+    **margins: float,
+) -> PathViolation | None:
     """A runtime goal (e.g. MoveTo): the minimum-jerk move from `start` to `goal` [m] in `duration` s."""
-    return path_violation(robot, np.vstack((start, goal)).astype(float), np.array([float(duration)]), orientation, **margins)
+    return path_violation(
+        robot, np.vstack((start, goal)).astype(float), np.array([float(duration)]), orientation, **margins
+    )

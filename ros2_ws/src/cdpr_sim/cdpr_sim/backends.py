@@ -47,6 +47,7 @@ commands are ignored and counted. Its own watchdog engages the brakes (platform 
 when no valid command arrived for watchdog_timeout s, and on loss of the controlling client; the
 next valid command releases them. An error before step 4 is sent plain, then the server closes.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -109,7 +110,11 @@ def decode_frame(line: bytes) -> dict[str, Any]:
 
 def _vector(frame: dict[str, Any], key: str, size: int, limit: float = MAX_STATE_ABS) -> np.ndarray:
     values = frame.get(key)
-    if not isinstance(values, list) or len(values) != size or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+    if (
+        not isinstance(values, list)
+        or len(values) != size
+        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+    ):
         raise ProtocolError(f"field '{key}': expected {size} numbers")
     out = np.asarray(values, dtype=float)
     if not np.all(np.isfinite(out)):
@@ -145,8 +150,10 @@ def load_token(token_file: str | os.PathLike[str] | None = None) -> bytes:
         return token
     token = os.environ.get(TOKEN_ENV, "").strip().encode()
     if not token:
-        raise BackendError(f"no drive gateway token: set {TOKEN_ENV} or give a token file ({TOKEN_FILE_ENV}, "
-                           "--token-file, parameter socket.token_file); both sides need the same one")
+        raise BackendError(
+            f"no drive gateway token: set {TOKEN_ENV} or give a token file ({TOKEN_FILE_ENV}, "
+            "--token-file, parameter socket.token_file); both sides need the same one"
+        )
     return token
 
 
@@ -207,7 +214,7 @@ class FrameOpener:
         outer = _decode_json(line)
         inner, mac = outer.get("frame"), outer.get("mac")
         if not isinstance(inner, str) or not isinstance(mac, str):
-            raise AuthenticationError("unauthenticated frame (expected {\"frame\": ..., \"mac\": ...})")
+            raise AuthenticationError('unauthenticated frame (expected {"frame": ..., "mac": ...})')
         if not hmac.compare_digest(mac, hmac.new(self.key, inner.encode(), hashlib.sha256).hexdigest()):
             raise AuthenticationError("frame with a wrong mac refused")
         frame = decode_frame(inner.encode())
@@ -250,9 +257,16 @@ def command_from_frame(frame: dict[str, Any], cables: int) -> tuple[int, np.ndar
 
 
 def measurement_frame(seq: int, ack: int, meas: Measurement) -> dict[str, Any]:
-    return {"type": "measurement", "seq": int(seq), "ack": int(ack), "time": float(meas.time),
-            "state": meas.state.tolist(), "lengths": meas.lengths.tolist(),
-            "length_rates": meas.length_rates.tolist(), "tensions": meas.tensions.tolist()}
+    return {
+        "type": "measurement",
+        "seq": int(seq),
+        "ack": int(ack),
+        "time": float(meas.time),
+        "state": meas.state.tolist(),
+        "lengths": meas.lengths.tolist(),
+        "length_rates": meas.length_rates.tolist(),
+        "tensions": meas.tensions.tolist(),
+    }
 
 
 def measurement_from_frame(frame: dict[str, Any], cables: int) -> tuple[int, int, Measurement]:
@@ -260,8 +274,13 @@ def measurement_from_frame(frame: dict[str, Any], cables: int) -> tuple[int, int
     t = frame.get("time")
     if not isinstance(t, (int, float)) or isinstance(t, bool) or not math.isfinite(t):
         raise ProtocolError("field 'time': expected a finite number [s]")
-    meas = Measurement(float(t), _vector(frame, "state", 12), _vector(frame, "lengths", cables),
-                       _vector(frame, "length_rates", cables), _vector(frame, "tensions", cables, MAX_TENSION_ABS))
+    meas = Measurement(
+        float(t),
+        _vector(frame, "state", 12),
+        _vector(frame, "lengths", cables),
+        _vector(frame, "length_rates", cables),
+        _vector(frame, "tensions", cables, MAX_TENSION_ABS),
+    )
     return _counter(frame, "seq"), _counter(frame, "ack"), meas
 
 
@@ -369,7 +388,11 @@ class SimBackend(PlantBackend):
 
     def diagnostics(self) -> dict[str, str]:
         wrapped = ",".join(str(i + 1) for i in np.flatnonzero(self.sim.memory.side)) or "none"
-        return {"sim_time": f"{self.sim.time:.3f}", "slack_events": str(self.sim.slack_count), "wrapped_cables": wrapped}
+        return {
+            "sim_time": f"{self.sim.time:.3f}",
+            "slack_events": str(self.sim.slack_count),
+            "wrapped_cables": wrapped,
+        }
 
     def wrap_snapshot(self) -> WrapSnapshot:
         return self.sim.wrap_snapshot()
@@ -381,8 +404,12 @@ class SimBackend(PlantBackend):
         snap_obstacle = self.sim.obstacle_at(self.sim.time)
         anchors = self.sim.anchors_world()
         exits = self.sim.model.exit_points
-        return [wrapped_path(exits[i], anchors[i], snap_obstacle, int(self.sim.memory.side[i]), float(self.sim.memory.arc[i]))
-                for i in range(exits.shape[0])]
+        return [
+            wrapped_path(
+                exits[i], anchors[i], snap_obstacle, int(self.sim.memory.side[i]), float(self.sim.memory.arc[i])
+            )
+            for i in range(exits.shape[0])
+        ]
 
 
 class SocketBackend(PlantBackend):
@@ -391,10 +418,18 @@ class SocketBackend(PlantBackend):
     name = "socket"
     supports_lockstep = False
 
-    def __init__(self, cables: int, host: str = "127.0.0.1", port: int = 47100, connect_timeout: float = 10.0,
-                 measurement_timeout: float = 0.1, reconnect_period: float = 1.0,
-                 on_measurement: Callable[[], None] | None = None, token: bytes | None = None,
-                 takeover: bool = False) -> None:
+    def __init__(
+        self,
+        cables: int,
+        host: str = "127.0.0.1",
+        port: int = 47100,
+        connect_timeout: float = 10.0,
+        measurement_timeout: float = 0.1,
+        reconnect_period: float = 1.0,
+        on_measurement: Callable[[], None] | None = None,
+        token: bytes | None = None,
+        takeover: bool = False,
+    ) -> None:
         """token: the shared secret (None = load_token() at start); takeover: ask to replace the
         gateway's current controlling client (which is told) instead of being refused."""
         self.cables = cables
@@ -481,15 +516,20 @@ class SocketBackend(PlantBackend):
             except OSError as exc:
                 last_error = str(exc)
             if time.monotonic() >= deadline:
-                raise BackendError(f"socket backend: cannot connect to the drive gateway at {self.endpoint} within "
-                                   f"{self.connect_timeout:.1f} s ({last_error}); is it " f"running (e.g. drive_emulator --port {self.port})?")
+                raise BackendError(
+                    f"socket backend: cannot connect to the drive gateway at {self.endpoint} within "
+                    f"{self.connect_timeout:.1f} s ({last_error}); is it "
+                    f"running (e.g. drive_emulator --port {self.port})?"
+                )
             time.sleep(0.1)
         self._lost_reason = ""
         self._thread = threading.Thread(target=self._receive_loop, name="drive-gateway-rx", daemon=True)
         self._thread.start()
         while self.read() is None:
             if time.monotonic() >= deadline:
-                raise BackendError(f"socket backend: no measurement from {self.endpoint} within {self.connect_timeout:.1f} s")
+                raise BackendError(
+                    f"socket backend: no measurement from {self.endpoint} within {self.connect_timeout:.1f} s"
+                )
             time.sleep(0.01)
 
     def stop(self) -> None:
@@ -600,8 +640,13 @@ class SocketBackend(PlantBackend):
     def diagnostics(self) -> dict[str, str]:
         ok, message = self.health()
         with self._lock:
-            values = {"backend.endpoint": self.endpoint, "backend.connected": str(ok), "backend.health": message,
-                      "backend.measurements": str(self._count), "backend.ack": str(self._ack)}
+            values = {
+                "backend.endpoint": self.endpoint,
+                "backend.connected": str(ok),
+                "backend.health": message,
+                "backend.measurements": str(self._count),
+                "backend.ack": str(self._ack),
+            }
         values.update({f"backend.{k}": str(v) for k, v in sorted(self.counts.items())})
         return values
 
@@ -650,24 +695,43 @@ def _sim_backend(request: BackendRequest) -> PlantBackend:
 SOCKET_PARAMETERS = (
     BackendParameter("socket.host", "127.0.0.1", "Socket backend: drive gateway host."),
     BackendParameter("socket.port", 47100, "Socket backend: drive gateway TCP port."),
-    BackendParameter("socket.connect_timeout", 10.0,
-                     "Socket backend: seconds to wait for the gateway and its first measurement at start.", True),
-    BackendParameter("socket.measurement_timeout", 0.1,
-                     "Socket backend: connection reported lost when no measurement arrived for this long [s].", True),
-    BackendParameter("socket.reconnect_period", 1.0,
-                     "Socket backend: seconds between reconnection attempts after a loss.", True),
-    BackendParameter("socket.token_file", "", "Socket backend: file with the gateway's shared secret "
-                     "(empty = $CDPR_GATEWAY_TOKEN_FILE, else $CDPR_GATEWAY_TOKEN)."),
-    BackendParameter("socket.takeover", False, "Socket backend: take control from the gateway's current client "
-                     "(it is told) instead of being refused."),
+    BackendParameter(
+        "socket.connect_timeout",
+        10.0,
+        "Socket backend: seconds to wait for the gateway and its first measurement at start.",
+        True,
+    ),
+    BackendParameter(
+        "socket.measurement_timeout",
+        0.1,
+        "Socket backend: connection reported lost when no measurement arrived for this long [s].",
+        True,
+    ),
+    BackendParameter(
+        "socket.reconnect_period", 1.0, "Socket backend: seconds between reconnection attempts after a loss.", True
+    ),
+    BackendParameter(
+        "socket.token_file",
+        "",
+        "Socket backend: file with the gateway's shared secret "
+        "(empty = $CDPR_GATEWAY_TOKEN_FILE, else $CDPR_GATEWAY_TOKEN).",
+    ),
+    BackendParameter(
+        "socket.takeover",
+        False,
+        "Socket backend: take control from the gateway's current client (it is told) instead of being refused.",
+    ),
 )
 
 
 def _socket_backend(request: BackendRequest) -> PlantBackend:
     v = request.values
     if request.mode == "lockstep":
-        raise BackendConfigError("backend", "socket drives run on their own clock and cannot do lockstep; "
-                                            "use mode:=realtime with backend:=socket (or backend:=sim for lockstep)")
+        raise BackendConfigError(
+            "backend",
+            "socket drives run on their own clock and cannot do lockstep; "
+            "use mode:=realtime with backend:=socket (or backend:=sim for lockstep)",
+        )
     port = v["socket.port"]
     if not isinstance(port, int) or not 0 < port < 65536:
         raise BackendConfigError("socket.port", f"must be an integer in 1..65535, got {port!r}")
@@ -675,9 +739,17 @@ def _socket_backend(request: BackendRequest) -> PlantBackend:
         token = load_token(v["socket.token_file"] or None)
     except BackendError as exc:
         raise BackendConfigError("socket.token_file", str(exc)) from None
-    return SocketBackend(request.scenario.robot.cable_count, v["socket.host"], port, v["socket.connect_timeout"],
-                         v["socket.measurement_timeout"], v["socket.reconnect_period"],
-                         on_measurement=request.on_measurement, token=token, takeover=bool(v["socket.takeover"]))
+    return SocketBackend(
+        request.scenario.robot.cable_count,
+        v["socket.host"],
+        port,
+        v["socket.connect_timeout"],
+        v["socket.measurement_timeout"],
+        v["socket.reconnect_period"],
+        on_measurement=request.on_measurement,
+        token=token,
+        takeover=bool(v["socket.takeover"]),
+    )
 
 
 BACKENDS: dict[str, tuple[tuple[BackendParameter, ...], Callable[[BackendRequest], PlantBackend]]] = {

@@ -18,6 +18,7 @@ malformed frames are refused and counted. SIGINT / SIGTERM stop it cleanly (exit
 It prints `drive_emulator listening on HOST:PORT` (flushed) once it accepts connections; without a
 token it exits with status 2.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -82,9 +83,19 @@ class DriveEmulator:
     by then is closed.
     """
 
-    def __init__(self, scenario_name: str, host: str = "127.0.0.1", port: int = 0, config: PlantConfig = PlantConfig(),
-                 log: TextIO = sys.stderr, token: bytes = b"", max_tension_rate: float = 500.0, watchdog_timeout: float = 0.2,
-                 handshake_timeout: float = 2.0, max_pending: int = 4) -> None:
+    def __init__(
+        self,
+        scenario_name: str,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        config: PlantConfig = PlantConfig(),
+        log: TextIO = sys.stderr,
+        token: bytes = b"",
+        max_tension_rate: float = 500.0,
+        watchdog_timeout: float = 0.2,
+        handshake_timeout: float = 2.0,
+        max_pending: int = 4,
+    ) -> None:
         if not token:
             raise ValueError("drive gateway token is empty")
         self.scenario = load_scenario(scenario_name)
@@ -106,14 +117,25 @@ class DriveEmulator:
         self.tick = 0
         self.running = True
         self.log = log
-        self.counts = {"commands": 0, "malformed": 0, "clients": 0, "overruns": 0, "clamped": 0, "rate_limited": 0,
-                       "unauthenticated": 0, "replayed": 0, "refused_clients": 0, "takeovers": 0, "watchdog_holds": 0}
+        self.counts = {
+            "commands": 0,
+            "malformed": 0,
+            "clients": 0,
+            "overruns": 0,
+            "clamped": 0,
+            "rate_limited": 0,
+            "unauthenticated": 0,
+            "replayed": 0,
+            "refused_clients": 0,
+            "takeovers": 0,
+            "watchdog_holds": 0,
+        }
         self.selector = selectors.DefaultSelector()
         self.server = socket.create_server((host, port))
         self.server.setblocking(False)
         self.selector.register(self.server, selectors.EVENT_READ)
         self.client: _Client | None = None  # the controlling (authenticated) client
-        self.pending: list[_Client] = []   # connected, not yet authenticated
+        self.pending: list[_Client] = []  # connected, not yet authenticated
 
     @property
     def address(self) -> tuple[str, int]:
@@ -230,11 +252,24 @@ class DriveEmulator:
             return
         server_nonce = new_nonce()
         c2s, s2c = session_keys(self.token, nonce, server_nonce)
-        limits = {"tension_min": self.tension_min.tolist(), "tension_max": self.tension_max.tolist(),
-                  "max_tension_rate": self.max_tension_rate if math.isfinite(self.max_tension_rate) else None,
-                  "watchdog_timeout": self.watchdog_timeout if math.isfinite(self.watchdog_timeout) else None}
-        self._send(client, hello_frame(self.m, nonce=server_nonce, proof=server_proof(self.token, nonce, server_nonce),
-                                       rate=1.0 / self.period, scenario=self.scenario.name, limits=limits), sealed=False)
+        limits = {
+            "tension_min": self.tension_min.tolist(),
+            "tension_max": self.tension_max.tolist(),
+            "max_tension_rate": self.max_tension_rate if math.isfinite(self.max_tension_rate) else None,
+            "watchdog_timeout": self.watchdog_timeout if math.isfinite(self.watchdog_timeout) else None,
+        }
+        self._send(
+            client,
+            hello_frame(
+                self.m,
+                nonce=server_nonce,
+                proof=server_proof(self.token, nonce, server_nonce),
+                rate=1.0 / self.period,
+                scenario=self.scenario.name,
+                limits=limits,
+            ),
+            sealed=False,
+        )
         client.greeted, client.sealer, client.opener = True, FrameSealer(s2c), FrameOpener(c2s)
 
     def _authenticate(self, client: _Client, frame: dict[str, Any]) -> None:
@@ -244,8 +279,9 @@ class DriveEmulator:
         previous = self.client
         if previous is not None:
             if frame.get("takeover") is not True:
-                self._refuse(client, f"the drives are controlled by client {previous.name}; "
-                                     "connect with takeover to replace it")
+                self._refuse(
+                    client, f"the drives are controlled by client {previous.name}; connect with takeover to replace it"
+                )
                 return
             self._send(previous, {"type": "error", "message": f"taken over by client {client.name}"})
             self.counts["takeovers"] += 1
@@ -348,15 +384,28 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="drive_emulator", description=__doc__.split("\n\n")[0])
     parser.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     parser.add_argument("--port", type=int, default=47100, help="TCP port (0 = any free port; default 47100)")
-    parser.add_argument("--scenario", default="reference", help="scenario name or YAML path (robot, start pose, obstacle, push)")
-    parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until stopped)")
+    parser.add_argument(
+        "--scenario", default="reference", help="scenario name or YAML path (robot, start pose, obstacle, push)"
+    )
+    parser.add_argument(
+        "--duration", type=float, default=None, help="stop after this many seconds (default: run until stopped)"
+    )
     parser.add_argument("--substeps", type=int, default=1, help="RK4 substeps per plant period")
     parser.add_argument("--winch-time-constant", type=float, default=0.0, help="first-order winch lag [s] (0 = ideal)")
-    parser.add_argument("--token-file", default=None,
-                        help="file holding the shared secret (default: $CDPR_GATEWAY_TOKEN_FILE, else $CDPR_GATEWAY_TOKEN)")
-    parser.add_argument("--max-tension-rate", type=float, default=500.0, help="largest tension change [N/s] (0 = no limit)")
-    parser.add_argument("--watchdog-timeout", type=float, default=0.2,
-                        help="brakes engage when no valid command arrived for this long [s] (0 = off)")
+    parser.add_argument(
+        "--token-file",
+        default=None,
+        help="file holding the shared secret (default: $CDPR_GATEWAY_TOKEN_FILE, else $CDPR_GATEWAY_TOKEN)",
+    )
+    parser.add_argument(
+        "--max-tension-rate", type=float, default=500.0, help="largest tension change [N/s] (0 = no limit)"
+    )
+    parser.add_argument(
+        "--watchdog-timeout",
+        type=float,
+        default=0.2,
+        help="brakes engage when no valid command arrived for this long [s] (0 = off)",
+    )
     return parser.parse_args(argv)
 
 
@@ -364,12 +413,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     try:
         config = plant_config_from_dict({"substeps": args.substeps, "winch_time_constant": args.winch_time_constant})
-        for name, value in (("--max-tension-rate", args.max_tension_rate), ("--watchdog-timeout", args.watchdog_timeout)):
+        for name, value in (
+            ("--max-tension-rate", args.max_tension_rate),
+            ("--watchdog-timeout", args.watchdog_timeout),
+        ):
             if not math.isfinite(value) or value < 0:
                 raise ValueError(f"{name}: must be a number >= 0 (0 = off), got {value}")
-        emulator = DriveEmulator(args.scenario, args.host, args.port, config, token=load_token(args.token_file),
-                                 max_tension_rate=args.max_tension_rate or math.inf,
-                                 watchdog_timeout=args.watchdog_timeout or math.inf)
+        emulator = DriveEmulator(
+            args.scenario,
+            args.host,
+            args.port,
+            config,
+            token=load_token(args.token_file),
+            max_tension_rate=args.max_tension_rate or math.inf,
+            watchdog_timeout=args.watchdog_timeout or math.inf,
+        )
     except (ValueError, OSError, BackendError) as exc:
         print(f"drive_emulator: error: {exc}", file=sys.stderr, flush=True)
         return 2

@@ -3,6 +3,7 @@
 Frame outline, each cable as a polyline (its wrapped path) coloured by tension, platform box,
 obstacle cylinder. Colours go from green (tau_min) to red (tau_max).
 """
+
 from __future__ import annotations
 
 import numpy as np

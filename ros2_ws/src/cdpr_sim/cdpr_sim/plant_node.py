@@ -19,6 +19,7 @@ was computed from), on its own clock, and reports median / p99 / max over the la
 in /diagnostics (loop_latency.*) and at the end of a run (unstamped commands are not counted).
 Safety state changes are logged and published on /diagnostics at once (besides the 1 Hz report).
 """
+
 from __future__ import annotations
 
 import math
@@ -46,23 +47,41 @@ from cdpr_model.types import orientation, position
 from cdpr_msgs.msg import CableTensions, WrapState
 
 from .backends import (
-    BACKENDS, BackendConfigError, BackendError, BackendRequest, PlantBackend, SimBackend, backend_parameters, make_backend,
+    BACKENDS,
+    BackendConfigError,
+    BackendError,
+    BackendRequest,
+    PlantBackend,
+    SimBackend,
+    backend_parameters,
+    make_backend,
 )
 from .markers import frame_edges, quaternion_z_to, tension_colour
 from .safety import ESTOP, NORMAL, SAFE_HOLD, CommandFreshness, SafetyConfig, SafetyLayer, release_authorised
 from .sensing import SensingModel, sensing_config_from_dict
 from .simulator import Measurement, plant_config_from_dict
 
-SENSOR_FIELDS = ("position_std", "angle_std", "velocity_std", "angular_velocity_std", "length_std",
-                 "length_rate_std", "tension_std", "length_quantum", "tension_quantum")
+SENSOR_FIELDS = (
+    "position_std",
+    "angle_std",
+    "velocity_std",
+    "angular_velocity_std",
+    "length_std",
+    "length_rate_std",
+    "tension_std",
+    "length_quantum",
+    "tension_quantum",
+)
 
 
 def locked(method):
     """Run a node callback under self.lock (executor thread vs. drive receiver thread)."""
+
     @wraps(method)
     def wrapper(self, *args, **kwargs):
         with self.lock:
             return method(self, *args, **kwargs)
+
     return wrapper
 
 
@@ -108,29 +127,57 @@ class PlantNode(CdprNode):
         self.lock = threading.RLock()
         self.scenario = self.declare_scenario()
         self.mode = self.declare_mode()
-        sensors = {k: self.declare(f"sensors.{k}", 0.0, f"Sensor model: {k.replace('_', ' ')} (SI units; 0 = off).") for k in SENSOR_FIELDS}
-        sensors["latency_steps"] = self.declare("sensors.latency_steps", 0, "Measurement latency in plant steps (0 = none).")
+        sensors = {
+            k: self.declare(f"sensors.{k}", 0.0, f"Sensor model: {k.replace('_', ' ')} (SI units; 0 = off).")
+            for k in SENSOR_FIELDS
+        }
+        sensors["latency_steps"] = self.declare(
+            "sensors.latency_steps", 0, "Measurement latency in plant steps (0 = none)."
+        )
         sensors["seed"] = self.declare("sensors.seed", 0, "Seed of the sensor-noise generator.")
-        config = plant_config_from_dict({
-            "substeps": self.declare("substeps", 1, "RK4 substeps per 10 ms plant step."),
-            "winch_time_constant": self.declare("winch_time_constant", 0.0, "First-order winch lag [s]; 0 = ideal."),
-            "sensors": sensors,
-        })
-        self.duration = self.declare("duration", -1.0, "Run length [s]; <= 0 = the scenario's duration; the node exits after it (lockstep).")
+        config = plant_config_from_dict(
+            {
+                "substeps": self.declare("substeps", 1, "RK4 substeps per 10 ms plant step."),
+                "winch_time_constant": self.declare(
+                    "winch_time_constant", 0.0, "First-order winch lag [s]; 0 = ideal."
+                ),
+                "sensors": sensors,
+            }
+        )
+        self.duration = self.declare(
+            "duration", -1.0, "Run length [s]; <= 0 = the scenario's duration; the node exits after it (lockstep)."
+        )
         if self.duration <= 0:
             self.duration = self.scenario.duration
-        self.expected_state_subscribers = self.declare("expected_state_subscribers", 1, "Lockstep: wait for this many subscribers of `state` before step 0.")
-        self.expected_peers = list(self.declare("expected_nodes", [""], "Lockstep: node names that must be present before step 0 (empty = none)."))
-        self.start_timeout = self.positive("start_timeout", 30.0, "Lockstep: wall-clock seconds to wait for peers before failing.")
-        self.command_timeout = self.positive("command_timeout", 10.0, "Lockstep: wall-clock seconds to wait for a tension_cmd before failing.")
-        self.marker_decimation = int(self.declare("marker_decimation", 10, "Publish markers every N plant steps (10 = 10 Hz)."))
+        self.expected_state_subscribers = self.declare(
+            "expected_state_subscribers", 1, "Lockstep: wait for this many subscribers of `state` before step 0."
+        )
+        self.expected_peers = list(
+            self.declare(
+                "expected_nodes", [""], "Lockstep: node names that must be present before step 0 (empty = none)."
+            )
+        )
+        self.start_timeout = self.positive(
+            "start_timeout", 30.0, "Lockstep: wall-clock seconds to wait for peers before failing."
+        )
+        self.command_timeout = self.positive(
+            "command_timeout", 10.0, "Lockstep: wall-clock seconds to wait for a tension_cmd before failing."
+        )
+        self.marker_decimation = int(
+            self.declare("marker_decimation", 10, "Publish markers every N plant steps (10 = 10 Hz).")
+        )
         self.m = self.scenario.robot.cable_count
         self.period_ns = seconds_to_ns(self.scenario.plant_period)
         self.dt = self.scenario.plant_period
         self.decimation = self.scenario.control_decimation
         self.last_step = int(round(self.duration * self.scenario.plant_rate))
-        self.stop_at_end = bool(self.declare(
-            "stop_at_end", False, "Realtime: exit after `duration` (cdpr run sets it); false = run until stopped, like a driver."))
+        self.stop_at_end = bool(
+            self.declare(
+                "stop_at_end",
+                False,
+                "Realtime: exit after `duration` (cdpr run sets it); false = run until stopped, like a driver.",
+            )
+        )
         self.safety = SafetyLayer(self.scenario.robot, self._safety_config(), np.zeros(self.m))
         self.freshness, self.operator_token = self._command_freshness(), self._operator_token()
         self.backend = self._make_backend(config)
@@ -143,29 +190,47 @@ class PlantNode(CdprNode):
         self.wait_since = time.monotonic()
         self.step_wall: list[float] = []
         self.loop_latency_ns: deque[int] = deque(maxlen=6000)  # realtime: tension_cmd receive - its stamp
-        self.published = 0          # measurements published (plant steps in realtime)
+        self.published = 0  # measurements published (plant steps in realtime)
         self.measurement: Measurement | None = None
         self.backend_ok = True
-        self.ready = False          # set at the end of __init__ (the drive thread may call earlier)
+        self.ready = False  # set at the end of __init__ (the drive thread may call earlier)
 
         qos = publisher_qos()
-        sensing = self.declare("sensing", "", "Sensing: ideal | realistic | realistic_tracker; empty = the scenario's `sensing` section.")
+        sensing = self.declare(
+            "sensing", "", "Sensing: ideal | realistic | realistic_tracker; empty = the scenario's `sensing` section."
+        )
         self.sensing = sensing_config_from_dict(self.scenario.sensing, sensing or None)
         if self.sensing.estimated and not isinstance(self.backend, SimBackend):
-            raise ConfigError("parameter 'sensing': realistic sensing is simulated for backend:=sim only (a driver reports its own sensors)")
-        self.sensor_model = SensingModel(self.scenario.robot, self.sensing, self.scenario.plant_rate) if self.sensing.estimated else None
+            raise ConfigError(
+                "parameter 'sensing': realistic sensing is simulated for backend:=sim only (a driver reports its own sensors)"
+            )
+        self.sensor_model = (
+            SensingModel(self.scenario.robot, self.sensing, self.scenario.plant_rate)
+            if self.sensing.estimated
+            else None
+        )
         # pose estimated: the truth goes to sim/state and state_estimator publishes `state`
-        self.pub_state = self.create_publisher(type(state_to_msg(np.zeros(12), 0)), topics.SIM_STATE if self.sensor_model else topics.STATE, qos)
-        self.pub_tracker = self.create_publisher(PoseStamped, topics.TRACKER_POSE, qos) if self.sensing.tracker else None
+        self.pub_state = self.create_publisher(
+            type(state_to_msg(np.zeros(12), 0)), topics.SIM_STATE if self.sensor_model else topics.STATE, qos
+        )
+        self.pub_tracker = (
+            self.create_publisher(PoseStamped, topics.TRACKER_POSE, qos) if self.sensing.tracker else None
+        )
         self.tracker_step_stamps: dict[int, int] = {}  # plant step index -> its stamp [ns] (tracker capture stamps)
         self.pub_cables = self.create_publisher(JointState, topics.CABLE_STATES, qos)
         has_truth = isinstance(self.backend, SimBackend)
         self.pub_wrap = self.create_publisher(WrapState, topics.SIM_WRAP, qos) if has_truth else None
-        self.pub_ext = self.create_publisher(type(wrench_stamped_to_msg(np.zeros(6), 0)), topics.SIM_EXTERNAL_WRENCH, qos) if has_truth else None
+        self.pub_ext = (
+            self.create_publisher(type(wrench_stamped_to_msg(np.zeros(6), 0)), topics.SIM_EXTERNAL_WRENCH, qos)
+            if has_truth
+            else None
+        )
         self.pub_markers = self.create_publisher(MarkerArray, topics.MARKERS, publisher_qos(100))
         self.pub_pose = self.create_publisher(PoseStamped, topics.POSE, qos)  # the pose for RViz / Foxglove 3-D panels
         self.pub_clock = self.create_publisher(Clock, topics.CLOCK, qos) if self.mode == "lockstep" else None
-        self.sub_cmd = self.create_subscription(CableTensions, topics.TENSION_CMD, self.on_command, subscriber_qos(self.mode))
+        self.sub_cmd = self.create_subscription(
+            CableTensions, topics.TENSION_CMD, self.on_command, subscriber_qos(self.mode)
+        )
         estop_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.create_subscription(Bool, topics.EMERGENCY_STOP, self.on_emergency_topic, estop_qos)
         self.create_service(SetBool, topics.EMERGENCY_STOP, self.on_emergency_service)
@@ -183,14 +248,28 @@ class PlantNode(CdprNode):
             self.create_timer(0.05, self.check_backend, clock=wall)
         self.create_timer(1.0, self.publish_diagnostics, clock=wall)
         self.ready = True
-        self.get_logger().info(f"plant ready: scenario '{self.scenario.name}', mode {self.mode}, backend {self.backend_name}, "
-                               f"{self.m} cables, {self.duration:.2f} s, watchdog "
-                               f"{'off' if math.isinf(self.safety.config.watchdog_timeout) else f'{self.safety.config.watchdog_timeout:.3f} s'}")
+        self.get_logger().info(
+            f"plant ready: scenario '{self.scenario.name}', mode {self.mode}, backend {self.backend_name}, "
+            f"{self.m} cables, {self.duration:.2f} s, watchdog "
+            f"{'off' if math.isinf(self.safety.config.watchdog_timeout) else f'{self.safety.config.watchdog_timeout:.3f} s'}"
+        )
 
     def _safety_config(self) -> SafetyConfig:
-        rate = self.declare("max_tension_rate", 500.0, "Safety: largest tension change written to the drives [N/s] per cable; 0 = no limit.")
-        watchdog = self.declare("watchdog_timeout", 0.1, "Safety (realtime only): SAFE_HOLD when no valid tension_cmd arrived for this long [s] (wall clock); 0 = off.")
-        frequency = self.positive("safe_hold.frequency", 2.5, "Safety: natural frequency of the SAFE_HOLD pose PD [Hz] (stiffness I_s (2 pi f)^2).")
+        rate = self.declare(
+            "max_tension_rate",
+            500.0,
+            "Safety: largest tension change written to the drives [N/s] per cable; 0 = no limit.",
+        )
+        watchdog = self.declare(
+            "watchdog_timeout",
+            0.1,
+            "Safety (realtime only): SAFE_HOLD when no valid tension_cmd arrived for this long [s] (wall clock); 0 = off.",
+        )
+        frequency = self.positive(
+            "safe_hold.frequency",
+            2.5,
+            "Safety: natural frequency of the SAFE_HOLD pose PD [Hz] (stiffness I_s (2 pi f)^2).",
+        )
         damping = self.positive("safe_hold.damping_ratio", 1.0, "Safety: damping ratio of the SAFE_HOLD pose PD [-].")
         for name, value in (("max_tension_rate", rate), ("watchdog_timeout", watchdog)):
             if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
@@ -198,10 +277,16 @@ class PlantNode(CdprNode):
         return SafetyConfig(
             max_tension_rate=float(rate) if rate > 0 else math.inf,
             watchdog_timeout=float(watchdog) if watchdog > 0 and self.mode == "realtime" else math.inf,
-            hold_frequency=frequency, hold_damping_ratio=damping)
+            hold_frequency=frequency,
+            hold_damping_ratio=damping,
+        )
 
     def _command_freshness(self) -> CommandFreshness:
-        age = self.declare("max_command_age", 0.25, "Realtime: apply a tension_cmd only if its stamp is that of a state published in the last this many seconds; 0 = off.")
+        age = self.declare(
+            "max_command_age",
+            0.25,
+            "Realtime: apply a tension_cmd only if its stamp is that of a state published in the last this many seconds; 0 = off.",
+        )
         if not isinstance(age, (int, float)) or not math.isfinite(age) or age < 0:
             raise ConfigError(f"parameter 'max_command_age': must be a number >= 0 [s] (0 = off), got {age!r}")
         return CommandFreshness(float(age) if age > 0 and self.mode == "realtime" else math.inf)
@@ -210,25 +295,42 @@ class PlantNode(CdprNode):
         """Operator token that releases the e-stop (file parameter, else $CDPR_OPERATOR_TOKEN; none = latched)."""
         import os
 
-        path = self.declare("operator_token_file", "", "File with the operator token that releases the e-stop (empty = $CDPR_OPERATOR_TOKEN; none = the e-stop latches).")
+        path = self.declare(
+            "operator_token_file",
+            "",
+            "File with the operator token that releases the e-stop (empty = $CDPR_OPERATOR_TOKEN; none = the e-stop latches).",
+        )
         try:
-            token = open(path, "rb").read().strip() if path else os.environ.get("CDPR_OPERATOR_TOKEN", "").strip().encode()
+            token = (
+                open(path, "rb").read().strip() if path else os.environ.get("CDPR_OPERATOR_TOKEN", "").strip().encode()
+            )
         except OSError as exc:
             raise ConfigError(f"parameter 'operator_token_file': {path}: {exc.strerror}") from None
         from rcl_interfaces.msg import ParameterDescriptor
 
-        self.declare_parameter("emergency_stop_release", "", ParameterDescriptor(
-            description="Set to the operator token to release the e-stop (never stored; `cdpr estop off`)."))
+        self.declare_parameter(
+            "emergency_stop_release",
+            "",
+            ParameterDescriptor(
+                description="Set to the operator token to release the e-stop (never stored; `cdpr estop off`)."
+            ),
+        )
         self.add_on_set_parameters_callback(self.on_release_request)
         return token
 
     def _make_backend(self, config) -> PlantBackend:
         """The backend of parameter `backend` from the registry cdpr_sim.backends.BACKENDS (every
         backend's parameters are declared, whichever runs)."""
-        self.backend_name = self.declare("backend", "sim", f"Plant backend: {' | '.join(BACKENDS)} (sim: PlantSimulator "
-                                         "in this process; socket: drive gateway over TCP, realtime only).")
-        values = {p.name: (self.positive if p.positive else self.declare)(p.name, p.default, p.description)
-                  for p in backend_parameters()}
+        self.backend_name = self.declare(
+            "backend",
+            "sim",
+            f"Plant backend: {' | '.join(BACKENDS)} (sim: PlantSimulator "
+            "in this process; socket: drive gateway over TCP, realtime only).",
+        )
+        values = {
+            p.name: (self.positive if p.positive else self.declare)(p.name, p.default, p.description)
+            for p in backend_parameters()
+        }
         request = BackendRequest(self.scenario, config, self.mode, values, on_measurement=self.on_drive_measurement)
         try:
             return make_backend(self.backend_name, request)
@@ -291,8 +393,10 @@ class PlantNode(CdprNode):
         if not request.data:
             self.counters["estop_release_refused"] += 1
             response.success = False
-            response.message = ("release refused: it needs the operator token (`cdpr estop off`, parameter "
-                                "emergency_stop_release); " + self.safety.state)
+            response.message = (
+                "release refused: it needs the operator token (`cdpr estop off`, parameter "
+                "emergency_stop_release); " + self.safety.state
+            )
             return response
         changed = self.safety.emergency_stop(True, self.safety_time())
         self.report_transitions()
@@ -310,12 +414,17 @@ class PlantNode(CdprNode):
                 continue
             if not release_authorised(self.operator_token, str(param.value)):
                 self.counters["estop_release_refused"] += 1
-                self.get_logger().warning("e-stop release refused: wrong or no operator token", throttle_duration_sec=1.0)
+                self.get_logger().warning(
+                    "e-stop release refused: wrong or no operator token", throttle_duration_sec=1.0
+                )
                 return SetParametersResult(successful=False, reason="refused: wrong operator token")
             with self.lock:
                 changed = self.safety.emergency_stop(False, self.safety_time())
                 self.report_transitions()
-            return SetParametersResult(successful=False, reason=f"released: {self.safety.state}" if changed else f"not engaged: {self.safety.state}")
+            return SetParametersResult(
+                successful=False,
+                reason=f"released: {self.safety.state}" if changed else f"not engaged: {self.safety.state}",
+            )
         return SetParametersResult(successful=True)
 
     # ---- lockstep ---------------------------------------------------------------------
@@ -341,12 +450,15 @@ class PlantNode(CdprNode):
                 self.publish_step()
                 self.advance()
             elif time.monotonic() - self.wait_since > self.start_timeout:
-                self.get_logger().error(f"lockstep start timed out after {self.start_timeout:.0f} s waiting for {missing}")
+                self.get_logger().error(
+                    f"lockstep start timed out after {self.start_timeout:.0f} s waiting for {missing}"
+                )
                 self.exit_code, self.finished = 3, True
             return
         if self.waiting_stamp is not None and time.monotonic() - self.wait_since > self.command_timeout:
             self.get_logger().error(
-                f"no tension_cmd stamped {self.waiting_stamp / 1e9:.2f} s within {self.command_timeout:.0f} s; is the allocator running?")
+                f"no tension_cmd stamped {self.waiting_stamp / 1e9:.2f} s within {self.command_timeout:.0f} s; is the allocator running?"
+            )
             self.exit_code, self.finished = 4, True
 
     def advance(self) -> None:
@@ -419,7 +531,8 @@ class PlantNode(CdprNode):
             self.get_logger().info(
                 f"loop latency (tension_cmd received - its state's stamp) over {summary['samples']} commands: median "
                 f"{float(summary['median_s']) * 1e3:.2f} ms, p99 {float(summary['p99_s']) * 1e3:.2f} ms, "
-                f"max {float(summary['max_s']) * 1e3:.2f} ms")
+                f"max {float(summary['max_s']) * 1e3:.2f} ms"
+            )
 
     @locked
     def check_backend(self) -> None:
@@ -466,7 +579,11 @@ class PlantNode(CdprNode):
         js.header.stamp = ns_to_stamp(stamp)
         js.header.frame_id = "world"
         js.name = self.cable_names
-        reading = meas if self.sensor_model is None else self.sensor_model.cable_reading(meas.lengths, meas.length_rates, meas.tensions)
+        reading = (
+            meas
+            if self.sensor_model is None
+            else self.sensor_model.cable_reading(meas.lengths, meas.length_rates, meas.tensions)
+        )
         js.position = reading.lengths.tolist()
         js.velocity = reading.length_rates.tolist()
         js.effort = reading.tensions.tolist()
@@ -516,13 +633,17 @@ class PlantNode(CdprNode):
         for i in range(self.m):
             cable = base("cables", i + 1, Marker.LINE_STRIP)
             cable.scale.x = 0.005
-            cable.color.r, cable.color.g, cable.color.b = tension_colour(meas.tensions[i], robot.tension_min[i], robot.tension_max[i])
+            cable.color.r, cable.color.g, cable.color.b = tension_colour(
+                meas.tensions[i], robot.tension_min[i], robot.tension_max[i]
+            )
             cable.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in paths[i]]
             out.markers.append(cable)
         box = base("platform", 0, Marker.CUBE)
         box.pose.position.x, box.pose.position.y, box.pose.position.z = (float(v) for v in position(x))
         q = euler_to_quaternion(orientation(x))
-        box.pose.orientation.x, box.pose.orientation.y, box.pose.orientation.z, box.pose.orientation.w = (float(v) for v in q)
+        box.pose.orientation.x, box.pose.orientation.y, box.pose.orientation.z, box.pose.orientation.w = (
+            float(v) for v in q
+        )
         box.scale.x, box.scale.y, box.scale.z = (float(v) for v in robot.platform_box)
         box.color.r, box.color.g, box.color.b = 0.2, 0.4, 0.9
         out.markers.append(box)
@@ -530,7 +651,9 @@ class PlantNode(CdprNode):
             cyl = base("obstacle", 0, Marker.CYLINDER)
             c, q = snap.obstacle.center, quaternion_z_to(snap.obstacle.axis)
             cyl.pose.position.x, cyl.pose.position.y, cyl.pose.position.z = (float(v) for v in c)
-            cyl.pose.orientation.x, cyl.pose.orientation.y, cyl.pose.orientation.z, cyl.pose.orientation.w = (float(v) for v in q)
+            cyl.pose.orientation.x, cyl.pose.orientation.y, cyl.pose.orientation.z, cyl.pose.orientation.w = (
+                float(v) for v in q
+            )
             cyl.scale.x = cyl.scale.y = 2.0 * snap.obstacle.radius
             cyl.scale.z = snap.obstacle.length
             cyl.color.r, cyl.color.g, cyl.color.b = 0.9, 0.7, 0.5
@@ -554,15 +677,28 @@ class PlantNode(CdprNode):
             return {}
         seconds = np.asarray(self.loop_latency_ns, dtype=float) * 1e-9
         median, p99 = np.percentile(seconds, [50, 99])
-        return {"samples": str(seconds.size), "median_s": f"{median:.6f}", "p99_s": f"{p99:.6f}",
-                "max_s": f"{seconds.max():.6f}"}
+        return {
+            "samples": str(seconds.size),
+            "median_s": f"{median:.6f}",
+            "p99_s": f"{p99:.6f}",
+            "max_s": f"{seconds.max():.6f}",
+        }
 
     def set_safety_diagnostics(self) -> None:
         """safety.* values and the node's level: ERROR for ESTOP or lost drives, WARN in SAFE_HOLD."""
         safety, now = self.safety, self.safety_time()
         self.set_value("safety.state", safety.state)
         self.set_value("safety.reason", safety.reason)
-        for key in ("commands", "clamped_commands", "rate_limited_steps", "rejected_commands", "stale_commands", "watchdog_trips", "estops", "hold_steps"):
+        for key in (
+            "commands",
+            "clamped_commands",
+            "rate_limited_steps",
+            "rejected_commands",
+            "stale_commands",
+            "watchdog_trips",
+            "estops",
+            "hold_steps",
+        ):
             self.set_value(f"safety.{key}", safety.counts[key])
         age = safety.command_age(now)
         self.set_value("safety.command_age_s", "none" if age is None else f"{age:.4f}")

@@ -25,6 +25,7 @@ written to the backend (simulator or drives):
 States: NORMAL, SAFE_HOLD, ESTOP. Times are seconds of any monotonic clock chosen by the caller
 (wall clock in realtime, sim time in lockstep where the watchdog is off).
 """
+
 from __future__ import annotations
 
 import hmac
@@ -64,7 +65,9 @@ class SafetyConfig:
         for name in ("max_tension_rate", "watchdog_timeout", "hold_frequency", "hold_damping_ratio"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value > 0 and not math.isnan(value)):
-                raise ValueError(f"safety config '{name}': must be a positive number (inf = off where allowed), got {value!r}")
+                raise ValueError(
+                    f"safety config '{name}': must be a positive number (inf = off where allowed), got {value!r}"
+                )
         if math.isinf(self.hold_frequency) or math.isinf(self.hold_damping_ratio):
             raise ValueError("safety config: hold_frequency and hold_damping_ratio must be finite")
 
@@ -88,10 +91,14 @@ def orientation_error(theta: np.ndarray, theta_ref: np.ndarray) -> np.ndarray:
 
 def pose_error(state: np.ndarray, hold_pose: np.ndarray) -> np.ndarray:
     """e (6,) = [p - p_hold [m], rotation error [rad]] of state x (12,) from hold_pose (6,)."""
-    return np.concatenate((position(state) - position(hold_pose), orientation_error(orientation(state), orientation(hold_pose))))
+    return np.concatenate(
+        (position(state) - position(hold_pose), orientation_error(orientation(state), orientation(hold_pose)))
+    )
 
 
-def safe_hold_wrench(robot: RobotDescription, state: np.ndarray, hold_pose: np.ndarray, config: SafetyConfig) -> np.ndarray:
+def safe_hold_wrench(
+    robot: RobotDescription, state: np.ndarray, hold_pose: np.ndarray, config: SafetyConfig
+) -> np.ndarray:
     """w = -w_g - I_s(theta) (omega_n^2 e + 2 zeta omega_n nu) [N, N m] (world frame, about the
     platform reference point); nu = [v, omega] world frame; I_s as in eq. (3)."""
     omega_n = 2.0 * math.pi * config.hold_frequency
@@ -106,17 +113,29 @@ def static_hold_tensions(robot: RobotDescription, pose: np.ndarray) -> np.ndarra
     return _static_hold_tensions(robot, position(pose), orientation(pose))
 
 
-def allocate_wrench(w_matrix: np.ndarray, wrench: np.ndarray, preferred: np.ndarray, lower: np.ndarray,
-                    upper: np.ndarray, weight: float = HOLD_REGULARISATION) -> np.ndarray:
+def allocate_wrench(
+    w_matrix: np.ndarray,
+    wrench: np.ndarray,
+    preferred: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    weight: float = HOLD_REGULARISATION,
+) -> np.ndarray:
     """Tensions in [lower, upper] minimising ||W tau - w||^2 + weight ||tau - preferred||^2: the
     least-squares stage of cdpr_model.distribution.distribute_tensions (one box QP): the wrench
     exactly when feasible, else the closest one; `preferred` if the solver fails."""
-    return distribute_tensions(w_matrix, wrench, lower, upper, preferred=preferred, regularization=weight,
-                               exact=False).tensions
+    return distribute_tensions(
+        w_matrix, wrench, lower, upper, preferred=preferred, regularization=weight, exact=False
+    ).tensions
 
 
-def safe_hold_tensions(robot: RobotDescription, state: np.ndarray, hold_pose: np.ndarray, config: SafetyConfig,
-                       static: np.ndarray | None = None) -> np.ndarray:
+def safe_hold_tensions(
+    robot: RobotDescription,
+    state: np.ndarray,
+    hold_pose: np.ndarray,
+    config: SafetyConfig,
+    static: np.ndarray | None = None,
+) -> np.ndarray:
     """Tensions [N] within [tau_min, tau_max] producing safe_hold_wrench (or the closest wrench
     the bounds allow) with the straight-cable W at the measured pose, kept near the static hold
     tensions of the held pose (computed when not given)."""
@@ -159,12 +178,15 @@ class CommandFreshness:
             del self._published[oldest]
 
     def check(self, stamp_ns: int, now: float) -> str:
-        """"" when fresh, else the reason."""
+        """ "" when fresh, else the reason."""
         if math.isinf(self.max_age):
             return ""
         sent = self._published.get(int(stamp_ns))
         if sent is None:
-            return f"tension command stamped {stamp_ns} ns: not the stamp " f"of a state published in the last {self.max_age:g} s"
+            return (
+                f"tension command stamped {stamp_ns} ns: not the stamp "
+                f"of a state published in the last {self.max_age:g} s"
+            )
         if now - sent > self.max_age:
             return f"tension command for the state of {now - sent:.3f} s ago (max_command_age {self.max_age:g} s)"
         return ""
@@ -193,11 +215,11 @@ class SafetyLayer:
         self.command: np.ndarray | None = None
         self.output = np.clip(np.asarray(initial_tensions, dtype=float), robot.tension_min, robot.tension_max)
         self.last_command_time: float | None = None
-        self.command_pose: np.ndarray | None = None   # measured pose when the last valid command arrived
-        self.hold_pose: np.ndarray | None = None      # pose held in SAFE_HOLD / ESTOP
+        self.command_pose: np.ndarray | None = None  # measured pose when the last valid command arrived
+        self.hold_pose: np.ndarray | None = None  # pose held in SAFE_HOLD / ESTOP
         self.measured_pose: np.ndarray | None = None  # latest measured pose
         self.engaged_at: float | None = None
-        self._static_pose: np.ndarray | None = None   # pose of the cached static hold tensions
+        self._static_pose: np.ndarray | None = None  # pose of the cached static hold tensions
         self._static: np.ndarray | None = None
         self.command_age_at_engage: float | None = None
         self.counts: Counter[str] = Counter()
@@ -212,11 +234,17 @@ class SafetyLayer:
             tensions = None
         reason = ""
         if tensions is None or tensions.shape != (self.m,):
-            reason = f"tension command: expected {self.m} values, got " f"{np.size(values) if tensions is not None else 'non-numeric'}"
+            reason = (
+                f"tension command: expected {self.m} values, got "
+                f"{np.size(values) if tensions is not None else 'non-numeric'}"
+            )
         elif not np.all(np.isfinite(tensions)):
             reason = "tension command: non-finite value"
         elif float(np.max(np.abs(tensions))) > MAX_TENSION_ABS:
-            reason = "tension command: implausible magnitude " f"{float(np.max(np.abs(tensions))):.3g} N (limit {MAX_TENSION_ABS:g})"
+            reason = (
+                "tension command: implausible magnitude "
+                f"{float(np.max(np.abs(tensions))):.3g} N (limit {MAX_TENSION_ABS:g})"
+            )
         if reason:
             self.counts["rejected_commands"] += 1
             return None, reason
@@ -270,7 +298,9 @@ class SafetyLayer:
             if self._static_pose is None or not np.array_equal(self._static_pose, self.hold_pose):
                 self._static_pose = self.hold_pose.copy()
                 self._static = static_hold_tensions(self.robot, self.hold_pose)
-            target = safe_hold_tensions(self.robot, np.asarray(state, dtype=float), self.hold_pose, self.config, self._static)
+            target = safe_hold_tensions(
+                self.robot, np.asarray(state, dtype=float), self.hold_pose, self.config, self._static
+            )
             self.counts["hold_steps"] += 1
         out, limited = rate_limit(self.output, target, self.config.max_tension_rate * dt)
         if limited:

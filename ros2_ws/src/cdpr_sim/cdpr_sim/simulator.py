@@ -14,6 +14,7 @@ Per plant step of length dt (10 ms at 100 Hz), split into `substeps` RK4 steps:
 Measurements (as sensors would give them): pose/twist, true wrapped cable lengths and rates
 (encoders), applied tensions; optional seeded Gaussian noise, quantisation and latency.
 """
+
 from __future__ import annotations
 
 import math
@@ -79,7 +80,9 @@ def plant_config_from_dict(data: Mapping[str, Any] | None) -> PlantConfig:
     substeps = data.pop("substeps", 1)
     lag = data.pop("winch_time_constant", 0.0)
     if data:
-        raise DescriptionError(f"plant config: unknown field(s) {sorted(data)}; known: substeps, winch_time_constant, sensors")
+        raise DescriptionError(
+            f"plant config: unknown field(s) {sorted(data)}; known: substeps, winch_time_constant, sensors"
+        )
     if not isinstance(substeps, int) or substeps < 1:
         raise DescriptionError(f"plant config field 'substeps': must be an integer >= 1, got {substeps!r}")
     if not isinstance(lag, (int, float)) or not math.isfinite(lag) or lag < 0:
@@ -133,11 +136,15 @@ OBSTACLE_MODELS: dict[str, Callable[[ObstacleSpec, np.ndarray], Cylinder]] = {
 class PlantSimulator:
     """Fixed-step simulator of the platform with wrapping cables; deterministic for a seed."""
 
-    def __init__(self, scenario: Scenario, config: PlantConfig = PlantConfig(), state: np.ndarray | None = None) -> None:
+    def __init__(
+        self, scenario: Scenario, config: PlantConfig = PlantConfig(), state: np.ndarray | None = None
+    ) -> None:
         self.scenario = scenario
         self.config = config
         robot = scenario.robot
-        self.model: RobotDescription = robot if scenario.payload_mass is None else robot.with_mass(scenario.payload_mass)
+        self.model: RobotDescription = (
+            robot if scenario.payload_mass is None else robot.with_mass(scenario.payload_mass)
+        )
         self.dt = scenario.plant_period
         self.step_index = 0
         self.state = initial_state(scenario) if state is None else np.array(state, dtype=float)
@@ -202,13 +209,19 @@ class PlantSimulator:
             r00, r01, r02, r10, r11, r12, r20, r21, r22 = entries
             px, py, pz = position(state).tolist()
             for i, side, arc, a_pt, (bx, by, bz) in self._wrapped_cables:
-                b_pt = (px + r00 * bx + r01 * by + r02 * bz, py + r10 * bx + r11 * by + r12 * bz,
-                        pz + r20 * bx + r21 * by + r22 * bz)
+                b_pt = (
+                    px + r00 * bx + r01 * by + r02 * bz,
+                    py + r10 * bx + r11 * by + r12 * bz,
+                    pz + r20 * bx + r21 * by + r22 * bz,
+                )
                 unit = anchor_unit(a_pt, b_pt, cylinder, side, arc)
                 if unit is not None:
                     ux, uy, uz = unit
-                    directions[i] = (r00 * ux + r10 * uy + r20 * uz, r01 * ux + r11 * uy + r21 * uz,
-                                     r02 * ux + r12 * uy + r22 * uz)
+                    directions[i] = (
+                        r00 * ux + r10 * uy + r20 * uz,
+                        r01 * ux + r11 * uy + r21 * uz,
+                        r02 * ux + r12 * uy + r22 * uz,
+                    )
                     weights[i] = tensions[i]
         wrench = self._wrench_map @ (directions * weights[:, None]).ravel()
         if self._has_push:
@@ -222,8 +235,11 @@ class PlantSimulator:
         if self.scenario.obstacle is None:
             return []
         exit_points, anchors = self._exit_point_list, self._anchor_list
-        return [(i, side, arc, exit_points[i], anchors[i])
-                for i, (side, arc) in enumerate(zip(self.memory.side.tolist(), self.memory.arc.tolist())) if side]
+        return [
+            (i, side, arc, exit_points[i], anchors[i])
+            for i, (side, arc) in enumerate(zip(self.memory.side.tolist(), self.memory.arc.tolist()))
+            if side
+        ]
 
     def _tension_at(self, start: np.ndarray, command: np.ndarray, elapsed: float) -> np.ndarray:
         lag = self.config.winch_time_constant
@@ -268,7 +284,9 @@ class PlantSimulator:
         self.applied_tensions = self._tension_at(tau0, command, self.dt)
         self.step_index += 1
         t1 = self.time
-        self.memory, self._geometry = advance_wrap(self.model.exit_points, self.anchors_world(x), self.obstacle_at(t1), self.memory)
+        self.memory, self._geometry = advance_wrap(
+            self.model.exit_points, self.anchors_world(x), self.obstacle_at(t1), self.memory
+        )
 
     # ---- outputs ----------------------------------------------------------------------
     def length_rates(self) -> np.ndarray:
@@ -279,7 +297,12 @@ class PlantSimulator:
         geometry = self._geometry
         rates: np.ndarray = -np.einsum("ij,ij->i", geometry.unit_at_anchor, anchor_velocity)
         spec = self.scenario.obstacle
-        if spec is not None and spec.motion is not None and self.time > spec.motion.start_time and np.any(geometry.wrapped):
+        if (
+            spec is not None
+            and spec.motion is not None
+            and self.time > spec.motion.start_time
+            and np.any(geometry.wrapped)
+        ):
             velocity = spec.motion.direction * spec.motion.speed
             wrapped = geometry.wrapped
             rates[wrapped] += (geometry.unit_at_anchor[wrapped] + geometry.unit_at_exit[wrapped]) @ velocity
@@ -287,7 +310,13 @@ class PlantSimulator:
 
     def true_measurement(self) -> Measurement:
         """Noise-free measurement at the current time."""
-        return Measurement(self.time, self.state.copy(), self._geometry.length.copy(), self.length_rates(), self.applied_tensions.copy())
+        return Measurement(
+            self.time,
+            self.state.copy(),
+            self._geometry.length.copy(),
+            self.length_rates(),
+            self.applied_tensions.copy(),
+        )
 
     def measure(self) -> Measurement:
         """Measurement with the configured sensor model (noise, quantisation, latency)."""

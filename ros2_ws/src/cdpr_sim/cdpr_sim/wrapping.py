@@ -168,8 +168,9 @@ class WrapMemory:
         side = np.array(self.side, dtype=np.int64).reshape(-1)
         arc = np.array(self.arc, dtype=float).reshape(-1)
         if side.shape != arc.shape:
-            raise ValueError(f"WrapMemory.side and arc must have the same length, got "
-                             f"{side.shape[0]} and {arc.shape[0]}")
+            raise ValueError(
+                f"WrapMemory.side and arc must have the same length, got {side.shape[0]} and {arc.shape[0]}"
+            )
         if side.size and (side.min() < -1 or side.max() > 1):
             raise ValueError(f"WrapMemory.side entries must be -1, 0 or +1, got {side.tolist()}")
         side.flags.writeable = False
@@ -223,12 +224,20 @@ def _memory(side: list[int], arc: list[float]) -> WrapMemory:
 
 
 # Result of the scalar closed form: (length, dphi, C, D, u_exit, u_anchor, phi_C, h_C, h_D)
-_Wrap = tuple[float, float, tuple[float, float, float], tuple[float, float, float],
-              tuple[float, float, float], tuple[float, float, float], float, float, float]
+_Wrap = tuple[
+    float,
+    float,
+    tuple[float, float, float],
+    tuple[float, float, float],
+    tuple[float, float, float],
+    tuple[float, float, float],
+    float,
+    float,
+    float,
+]
 
 
-def _closed_form(a_pt: Sequence[float], b_pt: Sequence[float], cyl: Cylinder, s: int,
-                 arc_prev: float) -> _Wrap | None:
+def _closed_form(a_pt: Sequence[float], b_pt: Sequence[float], cyl: Cylinder, s: int, arc_prev: float) -> _Wrap | None:
     """Wrapped path of one cable on side ``s`` (scalar ``math`` code).
 
     Args:
@@ -277,25 +286,26 @@ def _closed_form(a_pt: Sequence[float], b_pt: Sequence[float], cyl: Cylinder, s:
         return None
     cos_c, sin_c = r * math.cos(phi_c), r * math.sin(phi_c)
     cos_d, sin_d = r * math.cos(phi_d), r * math.sin(phi_d)
-    c_pt = (cx + cos_c * ux + sin_c * vx + h_c * ax,
-            cy + cos_c * uy + sin_c * vy + h_c * ay,
-            cz + cos_c * uz + sin_c * vz + h_c * az)
-    d_pt = (cx + cos_d * ux + sin_d * vx + h_d * ax,
-            cy + cos_d * uy + sin_d * vy + h_d * ay,
-            cz + cos_d * uz + sin_d * vz + h_d * az)
+    c_pt = (
+        cx + cos_c * ux + sin_c * vx + h_c * ax,
+        cy + cos_c * uy + sin_c * vy + h_c * ay,
+        cz + cos_c * uz + sin_c * vz + h_c * az,
+    )
+    d_pt = (
+        cx + cos_d * ux + sin_d * vx + h_d * ax,
+        cy + cos_d * uy + sin_d * vy + h_d * ay,
+        cz + cos_d * uz + sin_d * vz + h_d * az,
+    )
     # Free segment lengths from the unrolled triangle (exact, no cancellation).
     inv_ac = 1.0 / math.sqrt(t_a * t_a + (h_c - ha) ** 2)
     inv_bd = 1.0 / math.sqrt(t_b * t_b + (hb - h_d) ** 2)
-    u_exit = ((c_pt[0] - a_pt[0]) * inv_ac, (c_pt[1] - a_pt[1]) * inv_ac,
-              (c_pt[2] - a_pt[2]) * inv_ac)
-    u_anchor = ((d_pt[0] - b_pt[0]) * inv_bd, (d_pt[1] - b_pt[1]) * inv_bd,
-                (d_pt[2] - b_pt[2]) * inv_bd)
+    u_exit = ((c_pt[0] - a_pt[0]) * inv_ac, (c_pt[1] - a_pt[1]) * inv_ac, (c_pt[2] - a_pt[2]) * inv_ac)
+    u_anchor = ((d_pt[0] - b_pt[0]) * inv_bd, (d_pt[1] - b_pt[1]) * inv_bd, (d_pt[2] - b_pt[2]) * inv_bd)
     length = math.sqrt(l2 * l2 + dh * dh)
     return length, dphi, c_pt, d_pt, u_exit, u_anchor, phi_c, h_c, h_d
 
 
-def _segment_hits_cylinder(a_pt: Sequence[float], b_pt: Sequence[float],
-                           cyl: Cylinder) -> tuple[bool, int]:
+def _segment_hits_cylinder(a_pt: Sequence[float], b_pt: Sequence[float], cyl: Cylinder) -> tuple[bool, int]:
     """Exact test whether segment AB intersects the finite solid cylinder, and the onset side.
 
     Returns:
@@ -351,8 +361,7 @@ def _as_points(x: np.ndarray, name: str) -> np.ndarray:
     return arr
 
 
-def cable_geometry(A: np.ndarray, B: np.ndarray, cylinder: Cylinder | None,
-                   memory: WrapMemory) -> CableGeometry:
+def cable_geometry(A: np.ndarray, B: np.ndarray, cylinder: Cylinder | None, memory: WrapMemory) -> CableGeometry:
     """Cable geometry with the given side memory, without changing the wrap set.
 
     Cables with ``memory.side != 0`` use the closed-form wrapped path on that side (the ``2 pi``
@@ -408,13 +417,21 @@ def _assemble_geometry(A: np.ndarray, B: np.ndarray, solved: Sequence[tuple[int,
         u_exit[i] = res[4]
         u_anchor[i] = res[5]
         wrapped[i] = True
-    return CableGeometry(length=length, straight_length=straight, unit_at_anchor=u_anchor,
-                         unit_at_exit=u_exit, wrapped=wrapped, point_c=point_c,
-                         point_d=point_d, arc=arc)
+    return CableGeometry(
+        length=length,
+        straight_length=straight,
+        unit_at_anchor=u_anchor,
+        unit_at_exit=u_exit,
+        wrapped=wrapped,
+        point_c=point_c,
+        point_d=point_d,
+        arc=arc,
+    )
 
 
-def anchor_unit(a_pt: Sequence[float], b_pt: Sequence[float], cylinder: Cylinder, side: int,
-                arc_prev: float) -> tuple[float, float, float] | None:
+def anchor_unit(
+    a_pt: Sequence[float], b_pt: Sequence[float], cylinder: Cylinder, side: int, arc_prev: float
+) -> tuple[float, float, float] | None:
     """``unit_at_anchor`` of one cable wrapped on ``side`` (rules of :func:`cable_geometry`), or
     ``None`` when it is straight at this configuration; for Runge-Kutta stages.
 
@@ -430,8 +447,7 @@ def anchor_unit(a_pt: Sequence[float], b_pt: Sequence[float], cylinder: Cylinder
     return None if res is None else res[5]
 
 
-def update_memory(A: np.ndarray, B: np.ndarray, cylinder: Cylinder | None,
-                  memory: WrapMemory) -> WrapMemory:
+def update_memory(A: np.ndarray, B: np.ndarray, cylinder: Cylinder | None, memory: WrapMemory) -> WrapMemory:
     """Update the wrap-side memory at the end of a plant step.
 
     * Onset: a cable with ``side == 0`` whose straight segment now intersects the finite
@@ -457,8 +473,9 @@ def update_memory(A: np.ndarray, B: np.ndarray, cylinder: Cylinder | None,
     return advance_wrap(A, B, cylinder, memory)[0]
 
 
-def advance_wrap(A: np.ndarray, B: np.ndarray, cylinder: Cylinder | None,
-                 memory: WrapMemory) -> tuple[WrapMemory, CableGeometry]:
+def advance_wrap(
+    A: np.ndarray, B: np.ndarray, cylinder: Cylinder | None, memory: WrapMemory
+) -> tuple[WrapMemory, CableGeometry]:
     """:func:`update_memory` and :func:`cable_geometry` with the new memory in one pass (each
     wrapped cable's closed form is solved once): what the plant does at the end of every step.
 
@@ -502,8 +519,7 @@ def advance_wrap(A: np.ndarray, B: np.ndarray, cylinder: Cylinder | None,
     return _memory(side, arc), _assemble_geometry(A, B, solved)
 
 
-def obstacle_force(geometry: CableGeometry, A: np.ndarray, B: np.ndarray,
-                   tensions: np.ndarray) -> np.ndarray:
+def obstacle_force(geometry: CableGeometry, A: np.ndarray, B: np.ndarray, tensions: np.ndarray) -> np.ndarray:
     """Total force of the wrapped cables on the obstacle.
 
     ``F = sum_i wrapped_i * tau_i (u_{C_i -> A_i} + u_{D_i -> B_i})`` (frictionless contact:
@@ -526,14 +542,14 @@ def obstacle_force(geometry: CableGeometry, A: np.ndarray, B: np.ndarray,
     tau = np.asarray(tensions, dtype=float).reshape(-1)[wrapped]
     to_a = A - geometry.point_c[wrapped]
     to_b = B - geometry.point_d[wrapped]
-    u = (to_a / np.linalg.norm(to_a, axis=1)[:, None]
-         + to_b / np.linalg.norm(to_b, axis=1)[:, None])
+    u = to_a / np.linalg.norm(to_a, axis=1)[:, None] + to_b / np.linalg.norm(to_b, axis=1)[:, None]
     wrench: np.ndarray = tau @ u
     return wrench
 
 
-def wrapped_path(A_i: np.ndarray, B_i: np.ndarray, cylinder: Cylinder | None, side: int,
-                 arc_prev: float, n_points: int = 16) -> np.ndarray:
+def wrapped_path(
+    A_i: np.ndarray, B_i: np.ndarray, cylinder: Cylinder | None, side: int, arc_prev: float, n_points: int = 16
+) -> np.ndarray:
     """Polyline of one cable for visualisation.
 
     Args:
@@ -564,8 +580,7 @@ def wrapped_path(A_i: np.ndarray, B_i: np.ndarray, cylinder: Cylinder | None, si
     h = h_c + (h_d - h_c) * k
     e1, e2, ax = cylinder._basis.T
     r = cylinder.radius
-    helix = (cylinder.center + np.outer(r * np.cos(phi), e1) + np.outer(r * np.sin(phi), e2)
-             + np.outer(h, ax))
+    helix = cylinder.center + np.outer(r * np.cos(phi), e1) + np.outer(r * np.sin(phi), e2) + np.outer(h, ax)
     return np.vstack([a_pt, helix, b_pt])
 
 
@@ -573,10 +588,11 @@ if __name__ == "__main__":  # micro timing: python -m cdpr_sim.wrapping
     import timeit
 
     rng = np.random.default_rng(0)
-    cyl = Cylinder(center=np.array([0.0, 0.0, 1.0]), axis=np.array([0.0, 1.0, 0.2]),
-                   radius=0.05, length=0.6)
-    A_w = np.array([[sx * 2.0, sy * 2.0, 3.0] for sx in (-1, 1) for sy in (-1, 1)]
-                   + [[sx * 2.0, sy * 2.0, 0.2] for sx in (-1, 1) for sy in (-1, 1)])
+    cyl = Cylinder(center=np.array([0.0, 0.0, 1.0]), axis=np.array([0.0, 1.0, 0.2]), radius=0.05, length=0.6)
+    A_w = np.array(
+        [[sx * 2.0, sy * 2.0, 3.0] for sx in (-1, 1) for sy in (-1, 1)]
+        + [[sx * 2.0, sy * 2.0, 0.2] for sx in (-1, 1) for sy in (-1, 1)]
+    )
     B_w = 0.2 * rng.standard_normal((8, 3)) + np.array([0.0, 0.0, 0.5])
     # Cable 0 from above through the obstacle: make it wrap.
     A_w[0] = [-1.0, 0.0, 2.0]
@@ -587,8 +603,7 @@ if __name__ == "__main__":  # micro timing: python -m cdpr_sim.wrapping
     print("wrapped:", geo.wrapped.astype(int), "arc:", np.round(geo.arc, 3))
     for label, fn in (
         ("cable_geometry, 1 wrapped", lambda: cable_geometry(A_w, B_w, cyl, mem)),
-        ("cable_geometry, none wrapped",
-         lambda: cable_geometry(A_w, B_w, cyl, none)),
+        ("cable_geometry, none wrapped", lambda: cable_geometry(A_w, B_w, cyl, none)),
         ("update_memory, 1 wrapped", lambda: update_memory(A_w, B_w, cyl, mem)),
         ("update_memory, onset check", lambda: update_memory(A_w, B_w, cyl, none)),
         ("Cylinder()", lambda: Cylinder(np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.05, 0.6)),

@@ -21,8 +21,11 @@ def _sensing(raw: Any) -> dict[str, dict[str, Any]]:
     """Sensing modes (cdpr_sim.sensing.SENSING_MODES) -> overrides of SensingConfig fields (the scenario's
     `sensing` section without mode and seed: the seed is the sample's)."""
     if not isinstance(raw, Mapping):
-        raise _fail("sensing", f"must map sensing modes ({', '.join(SENSING_MODES)}) to sensing fields, "
-                    "e.g. {ideal: {}, realistic: {encoder_noise_std: 5.0e-5}}")
+        raise _fail(
+            "sensing",
+            f"must map sensing modes ({', '.join(SENSING_MODES)}) to sensing fields, "
+            "e.g. {ideal: {}, realistic: {encoder_noise_std: 5.0e-5}}",
+        )
     out: dict[str, dict[str, Any]] = {}
     for mode, fields in raw.items():
         if mode not in SENSING_MODES:
@@ -30,11 +33,15 @@ def _sensing(raw: Any) -> dict[str, dict[str, Any]]:
         fields = dict(fields or {})
         for key in ("mode", "seed"):
             if key in fields:
-                raise _fail(f"sensing.{mode}.{key}", "set by the campaign (the key's mode; the sample's seed): remove it")
+                raise _fail(
+                    f"sensing.{mode}.{key}", "set by the campaign (the key's mode; the sample's seed): remove it"
+                )
         try:
             sensing_config_from_dict({**fields, "mode": mode})
         except DescriptionError as exc:
-            raise CampaignSpecError(str(exc).replace("scenario field 'sensing.", f"campaign field 'sensing.{mode}.")) from None
+            raise CampaignSpecError(
+                str(exc).replace("scenario field 'sensing.", f"campaign field 'sensing.{mode}.")
+            ) from None
         out[str(mode)] = fields
     return out
 

@@ -6,6 +6,7 @@ measurement -> detector -> manager (bounds of t_k) -> on control ticks: controll
 against the lowest bound over the hold interval [t_k, t_k + T_c] (upper_held; tension command of t_k) -> plant step with the held command. The ROS lockstep run computes the
 same functions on the same (float64-exact) message contents, so both give the same numbers.
 """
+
 from __future__ import annotations
 
 import time
@@ -28,35 +29,34 @@ from cdpr_sim.sensing import SensingConfig, SensingModel, sensing_config_from_di
 from .sensed_loop import SensedFrontEnd
 
 
-
 @dataclass
 class LoopRecord:
     """Time series of one closed-loop run (rows = plant steps k = 0..N, or control ticks)."""
 
-    time: list = field(default_factory=list)            # t_k [s]
-    state: list = field(default_factory=list)           # measured x (12,)
-    true_state: list = field(default_factory=list)      # plant state (12,)
-    lengths: list = field(default_factory=list)         # measured cable lengths [m]
-    applied: list = field(default_factory=list)         # applied tensions [N]
-    wrapped: list = field(default_factory=list)         # ground-truth wrap flags
-    upper: list = field(default_factory=list)           # managed upper bounds [N]
+    time: list = field(default_factory=list)  # t_k [s]
+    state: list = field(default_factory=list)  # measured x (12,)
+    true_state: list = field(default_factory=list)  # plant state (12,)
+    lengths: list = field(default_factory=list)  # measured cable lengths [m]
+    applied: list = field(default_factory=list)  # applied tensions [N]
+    wrapped: list = field(default_factory=list)  # ground-truth wrap flags
+    upper: list = field(default_factory=list)  # managed upper bounds [N]
     in_collision: list = field(default_factory=list)
     collision_cable: list = field(default_factory=list)
     collision_kind: list = field(default_factory=list)
     obstacle_force: list = field(default_factory=list)  # force of the cables on the obstacle [N] (3,)
-    tick_time: list = field(default_factory=list)        # control tick times [s]
-    command: list = field(default_factory=list)         # tension commands [N]
-    wrench: list = field(default_factory=list)          # commanded wrench [N, N m]
-    reference: list = field(default_factory=list)       # y_d (6,)
-    error: list = field(default_factory=list)           # eta (12,)
+    tick_time: list = field(default_factory=list)  # control tick times [s]
+    command: list = field(default_factory=list)  # tension commands [N]
+    wrench: list = field(default_factory=list)  # commanded wrench [N, N m]
+    reference: list = field(default_factory=list)  # y_d (6,)
+    error: list = field(default_factory=list)  # eta (12,)
     lyapunov: list = field(default_factory=list)
     lyapunov_rate: list = field(default_factory=list)
     lyapunov_bound: list = field(default_factory=list)
     slack: list = field(default_factory=list)
-    proposal: list = field(default_factory=list)        # controller QP tensions (CLF) [N]
+    proposal: list = field(default_factory=list)  # controller QP tensions (CLF) [N]
     qp_status: list = field(default_factory=list)
-    tick_seconds: list = field(default_factory=list)    # wall time of each control tick [s]
-    step_seconds: list = field(default_factory=list)    # wall time of each plant step [s]
+    tick_seconds: list = field(default_factory=list)  # wall time of each control tick [s]
+    step_seconds: list = field(default_factory=list)  # wall time of each plant step [s]
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: np.asarray(v) for k, v in self.__dict__.items()}
@@ -65,10 +65,17 @@ class LoopRecord:
 class ClosedLoop:
     """The stack in one process; `run()` returns a LoopRecord."""
 
-    def __init__(self, scenario: Scenario, controller: str = "res_iss_clf_qp", management: bool = True,
-                 plant_config: PlantConfig = PlantConfig(), control_config=None,
-                 detector_config: DetectorConfig | None = None, manager_config: ManagerConfig | None = None,
-                 sensing: SensingConfig | None = None) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        controller: str = "res_iss_clf_qp",
+        management: bool = True,
+        plant_config: PlantConfig = PlantConfig(),
+        control_config=None,
+        detector_config: DetectorConfig | None = None,
+        manager_config: ManagerConfig | None = None,
+        sensing: SensingConfig | None = None,
+    ) -> None:
         self.scenario = scenario
         robot = scenario.robot
         self.plant = PlantSimulator(scenario, plant_config)
@@ -83,13 +90,17 @@ class ClosedLoop:
         self.period_ns = seconds_to_ns(scenario.plant_period)
         self.command = self.plant.hold_tensions()
         self.sensing = sensing if sensing is not None else sensing_config_from_dict(scenario.sensing)
-        self.front_end = (SensedFrontEnd(scenario, self.sensing, detector_config or DetectorConfig.load(None))
-                          if self.sensing.estimated else None)
-        self.observer = None            # optional: on_step(t, meas, detection, bounds, lower, upper, plant), on_tick(t, tick)
+        self.front_end = (
+            SensedFrontEnd(scenario, self.sensing, detector_config or DetectorConfig.load(None))
+            if self.sensing.estimated
+            else None
+        )
+        self.observer = None  # optional: on_step(t, meas, detection, bounds, lower, upper, plant), on_tick(t, tick)
         self.last_bounds: BoundsOutput | None = None
 
-    def bounds(self, stamp: int, detection, state: np.ndarray, geometry: StraightGeometry | None = None
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def bounds(
+        self, stamp: int, detection, state: np.ndarray, geometry: StraightGeometry | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(lower, upper, upper_held) at stamp [ns]: the bound of this step and the lowest bound over the
         interval a command computed now is held (what the controller and allocator command against)."""
         out: BoundsOutput = self.manager.update(stamp, detection, state, geometry=geometry)
@@ -111,8 +122,9 @@ class ClosedLoop:
             if self.front_end is None:
                 meas = self.plant.measure()
                 geometry = straight_geometry(self.scenario.robot, meas.state)  # W once per step, shared
-                detection = self.detector.update(stamp, meas.state, meas.lengths, meas.length_rates, meas.tensions,
-                                                 geometry)
+                detection = self.detector.update(
+                    stamp, meas.state, meas.lengths, meas.length_rates, meas.tensions, geometry
+                )
             else:  # estimated pose: sensor models -> state estimator -> detection on the estimate
                 meas, detection = self.front_end.step(k, t, self.plant)
                 geometry = straight_geometry(self.scenario.robot, meas.state)
@@ -123,8 +135,17 @@ class ClosedLoop:
                 self.observer.on_step(t, meas, detection, self.last_bounds, lower, upper, self.plant)
             if k % dec == 0:
                 start = time.perf_counter()
-                tick = control_tick(self.controller, self.allocator, self.scenario.robot, self.trajectory, t,
-                                    meas.state, lower, upper_held, geometry)
+                tick = control_tick(
+                    self.controller,
+                    self.allocator,
+                    self.scenario.robot,
+                    self.trajectory,
+                    t,
+                    meas.state,
+                    lower,
+                    upper_held,
+                    geometry,
+                )
                 rec.tick_seconds.append(time.perf_counter() - start)
                 self.command = tick.tensions
                 if self.observer is not None:

@@ -12,6 +12,7 @@ Output (default ``<parent of the first run>/report``):
   table, the metric definitions and the commands that reproduce it. Plain HTML + CSS, no
   scripts, no external resources.
 """
+
 from __future__ import annotations
 
 import base64
@@ -29,8 +30,19 @@ import numpy as np
 
 from .report_lyapunov import GUARANTEE_TEXT, comparison_section, fig_lyapunov_evidence
 from .report_sensing import sensing_section
-from .metrics import (KIND_CABLE, KIND_PLATFORM, LABEL_KEYS, METRIC_KEYS, METRICS, RunData, RunDataError, is_clf,
-                      load_run, run_metrics, tracking_error)
+from .metrics import (
+    KIND_CABLE,
+    KIND_PLATFORM,
+    LABEL_KEYS,
+    METRIC_KEYS,
+    METRICS,
+    RunData,
+    RunDataError,
+    is_clf,
+    load_run,
+    run_metrics,
+    tracking_error,
+)
 
 
 class ReportError(RuntimeError):
@@ -47,8 +59,7 @@ class Run:
     color: str
 
 
-COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
-          "#17becf")
+COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
 CABLE_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf")
 DPI = 110
 VECTOR_FORMATS = ("svg", "pdf")  # written next to every PNG
@@ -69,7 +80,9 @@ def _mark_events(ax, runs: Sequence[Run]) -> None:
         m = run.metrics
         if m.get("contact_onset_s") is not None:
             ax.axvline(m["contact_onset_s"], color=run.color, ls="--", lw=0.9, alpha=0.7)
-        detected = m.get("detection_time_s") if m.get("detection_time_s") is not None else m.get("platform_detection_time_s")
+        detected = (
+            m.get("detection_time_s") if m.get("detection_time_s") is not None else m.get("platform_detection_time_s")
+        )
         if detected is not None:
             ax.axvline(detected, color=run.color, ls=":", lw=1.2, alpha=0.9)
         if m.get("contact_end_s") is not None:
@@ -83,8 +96,10 @@ def _event_legend(ax, runs: Sequence[Run], loc: str = "best") -> None:
     if any(r.metrics.get("contact_onset_s") is not None for r in runs):
         handles.append(Line2D([], [], color="k", ls="--", lw=0.9))
         labels.append("contact onset (ground truth)")
-    if any(r.metrics.get("detection_time_s") is not None or r.metrics.get("platform_detection_time_s") is not None
-           for r in runs):
+    if any(
+        r.metrics.get("detection_time_s") is not None or r.metrics.get("platform_detection_time_s") is not None
+        for r in runs
+    ):
         handles.append(Line2D([], [], color="k", ls=":", lw=1.2))
         labels.append("detection")
     if any(r.metrics.get("contact_end_s") is not None for r in runs):
@@ -118,12 +133,24 @@ def fig_upper_bound(runs: Sequence[Run]):
         b = run.data.bounds
         if cable is None or b.empty or b["upper"].shape[1] < cable:
             continue
-        ax.plot(b.t, b["upper"][:, cable - 1], color=run.color, lw=_overlay_width(i, len(runs)),
-                label=f"{run.label}: upper bound cable {cable}")
+        ax.plot(
+            b.t,
+            b["upper"][:, cable - 1],
+            color=run.color,
+            lw=_overlay_width(i, len(runs)),
+            label=f"{run.label}: upper bound cable {cable}",
+        )
         cs = run.data.cable_states
         if not cs.empty and cs["tension"].shape[1] >= cable:
-            ax.plot(cs.t, cs["tension"][:, cable - 1], color=run.color, lw=0.8, ls=(0, (1, 1)), alpha=0.8,
-                    label=f"{run.label}: applied tension")
+            ax.plot(
+                cs.t,
+                cs["tension"][:, cable - 1],
+                color=run.color,
+                lw=0.8,
+                ls=(0, (1, 1)),
+                alpha=0.8,
+                label=f"{run.label}: applied tension",
+            )
         drawn = True
     if not drawn:
         _no_data(ax, "no collided cable and no tension_bounds in these runs")
@@ -173,8 +200,14 @@ def _bound_inset(ax, runs: Sequence[Run], common: int | None) -> None:
     t0, t1, y0, y1 = window
     inset = ax.inset_axes([0.07, 0.3, 0.4, 0.5])  # left: the bound is flat at tau_max there, legend right
     for line in list(ax.get_lines()):
-        inset.plot(line.get_xdata(), line.get_ydata(), color=line.get_color(), lw=line.get_linewidth(),
-                   ls=line.get_linestyle(), alpha=line.get_alpha())
+        inset.plot(
+            line.get_xdata(),
+            line.get_ydata(),
+            color=line.get_color(),
+            lw=line.get_linewidth(),
+            ls=line.get_linestyle(),
+            alpha=line.get_alpha(),
+        )
     inset.set_xlim(t0, t1)
     inset.set_ylim(y0, y1)
     inset.tick_params(labelsize=7)
@@ -192,8 +225,13 @@ def fig_orientation(runs: Sequence[Run]):
             s = run.data.state
             if s.empty or s["pose"].shape[1] < 6:
                 continue
-            ax.plot(s.t, np.degrees(s["pose"][:, 3 + i]), color=run.color, lw=_overlay_width(j, len(runs)),
-                    label=run.label if i == 0 else None)
+            ax.plot(
+                s.t,
+                np.degrees(s["pose"][:, 3 + i]),
+                color=run.color,
+                lw=_overlay_width(j, len(runs)),
+                label=run.label if i == 0 else None,
+            )
         refs = [r for r in runs if not r.data.reference.empty and r.data.reference["pose"].shape[1] >= 6]
         if refs:
             ref = refs[0].data.reference
@@ -220,12 +258,24 @@ def fig_tracking(runs: Sequence[Run]):
         ax = axes[i, 0]
         for j, run in enumerate(runs):
             s = run.data.state
-            ax.plot(s.t, s["pose"][:, i], color=run.color, lw=_overlay_width(j, len(runs)),
-                    label=run.label if i == 0 else None)
+            ax.plot(
+                s.t,
+                s["pose"][:, i],
+                color=run.color,
+                lw=_overlay_width(j, len(runs)),
+                label=run.label if i == 0 else None,
+            )
             ref = run.data.reference
             if not ref.empty and ref is not base and not same_as_base(ref):
-                ax.plot(ref.t, ref["pose"][:, i], ls="--", color=run.color, lw=0.8, alpha=0.8,
-                        label=f"reference ({run.label})" if i == 0 else None)
+                ax.plot(
+                    ref.t,
+                    ref["pose"][:, i],
+                    ls="--",
+                    color=run.color,
+                    lw=0.8,
+                    alpha=0.8,
+                    label=f"reference ({run.label})" if i == 0 else None,
+                )
         if base is not None:
             ax.plot(base.t, base["pose"][:, i], "k--", lw=1.0, label="reference" if i == 0 else None)
         _mark_events(ax, runs)
@@ -272,7 +322,7 @@ def fig_tensions(runs: Sequence[Run]):
     """Applied tensions of the 8 cables, one panel per run; the collided cable's bound dashed."""
     rows, cols = _grid(len(runs))
     fig, axes = _figure(rows, cols, width=9.0 if cols == 1 else 12.0, height=3.0, sharex=False)
-    for ax in axes.flat[len(runs):]:
+    for ax in axes.flat[len(runs) :]:
         ax.set_visible(False)
     for ax, run in zip(axes.flat, runs):
         cs, b = run.data.cable_states, run.data.bounds
@@ -282,8 +332,13 @@ def fig_tensions(runs: Sequence[Run]):
         else:
             for i in range(cs["tension"].shape[1]):
                 hit = cable == i + 1
-                ax.plot(cs.t, cs["tension"][:, i], color=CABLE_COLORS[i % len(CABLE_COLORS)], lw=1.8 if hit else 0.9,
-                        label=f"{i + 1}{' (collided)' if hit else ''}")
+                ax.plot(
+                    cs.t,
+                    cs["tension"][:, i],
+                    color=CABLE_COLORS[i % len(CABLE_COLORS)],
+                    lw=1.8 if hit else 0.9,
+                    label=f"{i + 1}{' (collided)' if hit else ''}",
+                )
         if not b.empty:
             ax.plot(b.t, b["lower"].min(axis=1), color="0.5", lw=0.7, ls="-")
             if cable is not None and b["upper"].shape[1] >= cable:
@@ -309,8 +364,13 @@ def fig_lyapunov(runs: Sequence[Run]):
         pos = v > 0
         if pos.any():
             name = str(st["controller"][0])
-            ax.semilogy(st.t[pos], v[pos], color=run.color, lw=1.2,
-                        label=run.label if name in run.label else f"{run.label} ({name})")
+            ax.semilogy(
+                st.t[pos],
+                v[pos],
+                color=run.color,
+                lw=1.2,
+                label=run.label if name in run.label else f"{run.label} ({name})",
+            )
     _mark_events(ax, runs)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("V_eps [-]")
@@ -330,7 +390,7 @@ def fig_clf_constraint(runs: Sequence[Run]):
         return fig
     rows, cols = _grid(len(chosen))
     fig, axes = _figure(rows, cols, width=9.0 if cols == 1 else 12.0, height=3.0, sharex=False)
-    for ax in axes.flat[len(chosen):]:
+    for ax in axes.flat[len(chosen) :]:
         ax.set_visible(False)
     for ax, run in zip(axes.flat, chosen):
         st = run.data.status
@@ -355,8 +415,9 @@ def fig_contact(runs: Sequence[Run]):
         w, col = run.data.wrap, run.data.collision
         if not w.empty:
             axes[0, 0].plot(w.t, np.linalg.norm(w["obstacle_force"], axis=1), color=run.color, lw=1.2, label=run.label)
-            axes[1, 0].fill_between(w.t, k, k + 0.4 * w["wrapped"].any(axis=1), step="post", color=run.color, alpha=0.25,
-                                    lw=0)
+            axes[1, 0].fill_between(
+                w.t, k, k + 0.4 * w["wrapped"].any(axis=1), step="post", color=run.color, alpha=0.25, lw=0
+            )
         if not col.empty:
             cable_det = col["in_collision"] & (col["kind"] == KIND_CABLE)
             plat_det = col["in_collision"] & (col["kind"] == KIND_PLATFORM)
@@ -384,35 +445,65 @@ class FigureSpec:
 
 
 FIGURES: tuple[FigureSpec, ...] = (
-    FigureSpec("upper_bound", "Upper bound of the collided cable",
-               "Managed upper bound (I - S(t)) tau_max of the collided cable from /cdpr/tension_bounds, every run "
-               "(solid), with that cable's applied tension from /cdpr/cable_states (dotted).", fig_upper_bound),
-    FigureSpec("tracking", "Tracking of each controller",
-               "Platform position x, y, z (/cdpr/state) against the reference (/cdpr/reference, dashed).",
-               fig_tracking),
-    FigureSpec("orientation", "Orientation tracking",
-               "Platform roll, pitch, yaw (/cdpr/state euler_zyx, degrees) against the reference orientation "
-               "(/cdpr/reference, dashed).", fig_orientation),
-    FigureSpec("errors", "Errors of RES-ISS-CLF-QP",
-               "Position (mm) and orientation (deg, ZYX) error components eta[0:6] of the RES-ISS-CLF-QP runs "
-               "(every run when there is none).", fig_errors),
-    FigureSpec("tensions", "Cable tensions",
-               "Applied tensions of every cable (/cdpr/cable_states effort), one panel per run; the collided "
-               "cable thick, its upper bound dashed, tau_min grey.", fig_tensions),
-    FigureSpec("lyapunov", "Lyapunov functions",
-               "V_eps(eta) published by each controller (log scale).", fig_lyapunov),
-    FigureSpec("clf_constraint", "CLF constraint",
-               "Margin of the CLF constraint, bound + slack - LHS (LHS = lyapunov_rate = L_FV + L_GV b at the chosen "
-               "u, model terms), CLF controllers; symmetric log scale. The model terms hold by construction; the "
-               "measured evidence is in the next figure.", fig_clf_constraint),
-    FigureSpec("lyapunov_evidence", "Lyapunov evidence measured along the recorded trajectory",
-               "Left: V_eps from the recorded state and reference, against the ISS bound implied by the disturbance "
-               "d_hat estimated from the data. Middle: its measured rate (finite differences) and the model's "
-               "L_FV + L_GV b. Right: |d_hat| and the CLF row margin of the model terms (>= 0 when the row holds). "
-               + GUARANTEE_TEXT, lambda runs: fig_lyapunov_evidence(runs, _figure, _mark_events)),
-    FigureSpec("contact", "Contact and detection",
-               "Norm of the force of the cables on the obstacle (/cdpr/sim/wrap) and the detector's output "
-               "(/cdpr/collision) against the wrap ground truth.", fig_contact),
+    FigureSpec(
+        "upper_bound",
+        "Upper bound of the collided cable",
+        "Managed upper bound (I - S(t)) tau_max of the collided cable from /cdpr/tension_bounds, every run "
+        "(solid), with that cable's applied tension from /cdpr/cable_states (dotted).",
+        fig_upper_bound,
+    ),
+    FigureSpec(
+        "tracking",
+        "Tracking of each controller",
+        "Platform position x, y, z (/cdpr/state) against the reference (/cdpr/reference, dashed).",
+        fig_tracking,
+    ),
+    FigureSpec(
+        "orientation",
+        "Orientation tracking",
+        "Platform roll, pitch, yaw (/cdpr/state euler_zyx, degrees) against the reference orientation "
+        "(/cdpr/reference, dashed).",
+        fig_orientation,
+    ),
+    FigureSpec(
+        "errors",
+        "Errors of RES-ISS-CLF-QP",
+        "Position (mm) and orientation (deg, ZYX) error components eta[0:6] of the RES-ISS-CLF-QP runs "
+        "(every run when there is none).",
+        fig_errors,
+    ),
+    FigureSpec(
+        "tensions",
+        "Cable tensions",
+        "Applied tensions of every cable (/cdpr/cable_states effort), one panel per run; the collided "
+        "cable thick, its upper bound dashed, tau_min grey.",
+        fig_tensions,
+    ),
+    FigureSpec("lyapunov", "Lyapunov functions", "V_eps(eta) published by each controller (log scale).", fig_lyapunov),
+    FigureSpec(
+        "clf_constraint",
+        "CLF constraint",
+        "Margin of the CLF constraint, bound + slack - LHS (LHS = lyapunov_rate = L_FV + L_GV b at the chosen "
+        "u, model terms), CLF controllers; symmetric log scale. The model terms hold by construction; the "
+        "measured evidence is in the next figure.",
+        fig_clf_constraint,
+    ),
+    FigureSpec(
+        "lyapunov_evidence",
+        "Lyapunov evidence measured along the recorded trajectory",
+        "Left: V_eps from the recorded state and reference, against the ISS bound implied by the disturbance "
+        "d_hat estimated from the data. Middle: its measured rate (finite differences) and the model's "
+        "L_FV + L_GV b. Right: |d_hat| and the CLF row margin of the model terms (>= 0 when the row holds). "
+        + GUARANTEE_TEXT,
+        lambda runs: fig_lyapunov_evidence(runs, _figure, _mark_events),
+    ),
+    FigureSpec(
+        "contact",
+        "Contact and detection",
+        "Norm of the force of the cables on the obstacle (/cdpr/sim/wrap) and the detector's output "
+        "(/cdpr/collision) against the wrap ground truth.",
+        fig_contact,
+    ),
 )
 
 
@@ -493,15 +584,30 @@ def _png_data_uri(path: Path) -> str:
 
 
 def _runs_table(runs: Sequence[Run]) -> str:
-    head = "<tr><th>label</th><th>run directory</th><th>scenario</th><th>controller</th><th>management</th>" \
-           "<th>mode</th><th>duration [s]</th><th>messages</th></tr>"
+    head = (
+        "<tr><th>label</th><th>run directory</th><th>scenario</th><th>controller</th><th>management</th>"
+        "<th>mode</th><th>duration [s]</th><th>messages</th></tr>"
+    )
     body = []
     for r in runs:
         m = r.metrics
-        body.append("<tr>" + "".join(f"<td>{_esc(v)}</td>" for v in (
-            r.label, m["run_dir"], m["scenario"], m["controller"], format_value("management", m["management"]),
-            m.get("mode") or "?", format_value("duration_s", m["duration_s"]),
-            sum(m["message_counts"].values()))) + "</tr>")
+        body.append(
+            "<tr>"
+            + "".join(
+                f"<td>{_esc(v)}</td>"
+                for v in (
+                    r.label,
+                    m["run_dir"],
+                    m["scenario"],
+                    m["controller"],
+                    format_value("management", m["management"]),
+                    m.get("mode") or "?",
+                    format_value("duration_s", m["duration_s"]),
+                    sum(m["message_counts"].values()),
+                )
+            )
+            + "</tr>"
+        )
     return f"<table>{head}{''.join(body)}</table>"
 
 
@@ -513,22 +619,31 @@ def _metrics_table(runs: Sequence[Run]) -> str:
         if d.group != group:
             group = d.group
             body.append(f'<tr class="group"><td colspan="{len(runs) + 2}">{_esc(group)}</td></tr>')
-        cells = "".join(f'<td class="num">{_esc(format_value(d.key, r.metrics.get(d.key), r.metrics))}</td>' for r in runs)
+        cells = "".join(
+            f'<td class="num">{_esc(format_value(d.key, r.metrics.get(d.key), r.metrics))}</td>' for r in runs
+        )
         body.append(f'<tr><td title="{_esc(d.definition)}">{_esc(d.key)}</td><td>{_esc(d.unit)}</td>{cells}</tr>')
     return f'<div class="wide"><table>{head}{"".join(body)}</table></div>'
 
 
 def _definitions_table() -> str:
-    rows = "".join(f"<tr><td>{_esc(d.key)}</td><td>{_esc(d.unit)}</td><td>{_esc(d.definition)}</td></tr>"
-                   for d in METRICS)
+    rows = "".join(
+        f"<tr><td>{_esc(d.key)}</td><td>{_esc(d.unit)}</td><td>{_esc(d.definition)}</td></tr>" for d in METRICS
+    )
     return f"<table><tr><th>metric</th><th>unit</th><th>definition</th></tr>{rows}</table>"
 
 
 def _counts_table(runs: Sequence[Run]) -> str:
     topics = sorted({t for r in runs for t in r.metrics["message_counts"]})
     head = "<tr><th>topic</th>" + "".join(f"<th>{_esc(r.label)}</th>" for r in runs) + "</tr>"
-    body = "".join("<tr><td>" + _esc(t) + "</td>" + "".join(
-        f'<td class="num">{r.metrics["message_counts"].get(t, 0)}</td>' for r in runs) + "</tr>" for t in topics)
+    body = "".join(
+        "<tr><td>"
+        + _esc(t)
+        + "</td>"
+        + "".join(f'<td class="num">{r.metrics["message_counts"].get(t, 0)}</td>' for r in runs)
+        + "</tr>"
+        for t in topics
+    )
     return f'<div class="wide"><table>{head}{body}</table></div>'
 
 
@@ -537,10 +652,21 @@ def run_command(run: RunData) -> str:
     o = run.options
     if not o:
         return f"# {run.run_dir}: no config.yaml; options unknown"
-    args = ["python", "-m", "cdpr_bringup", "run", str(o.get("scenario", "reference")),
-            "--controller", str(o.get("controller", "res_iss_clf_qp")),
-            "--management", "on" if o.get("management", True) else "off",
-            "--mode", str(o.get("mode", "lockstep")), "--out", str(o.get("out") or run.run_dir)]
+    args = [
+        "python",
+        "-m",
+        "cdpr_bringup",
+        "run",
+        str(o.get("scenario", "reference")),
+        "--controller",
+        str(o.get("controller", "res_iss_clf_qp")),
+        "--management",
+        "on" if o.get("management", True) else "off",
+        "--mode",
+        str(o.get("mode", "lockstep")),
+        "--out",
+        str(o.get("out") or run.run_dir),
+    ]
     if o.get("duration") is not None:
         args += ["--duration", str(o["duration"])]
     if o.get("sensing"):
@@ -556,10 +682,20 @@ def run_command(run: RunData) -> str:
 
 def _git_revision(path: Path) -> str | None:
     try:
-        out = subprocess.run(["git", "-C", str(path), "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                             timeout=5, check=False)
-        dirty = subprocess.run(["git", "-C", str(path), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=5, check=False)
+        out = subprocess.run(
+            ["git", "-C", str(path), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=False,
+        )
+        dirty = subprocess.run(
+            ["git", "-C", str(path), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=False,
+        )
     except (OSError, subprocess.SubprocessError):
         return None
     if out.returncode != 0:
@@ -570,13 +706,19 @@ def _git_revision(path: Path) -> str | None:
 def _reproduce_section(runs: Sequence[Run], out: Path) -> str:
     lines = ["# from the repository root, with the environment of scripts/setup.sh", ". scripts/env.sh"]
     lines += [run_command(r.data) for r in runs]
-    lines.append(" ".join(shlex.quote(a) for a in ["python", "-m", "cdpr_bringup", "report",
-                                                   *[str(r.data.run_dir) for r in runs], "--out", str(out)]))
+    lines.append(
+        " ".join(
+            shlex.quote(a)
+            for a in ["python", "-m", "cdpr_bringup", "report", *[str(r.data.run_dir) for r in runs], "--out", str(out)]
+        )
+    )
     revision = _git_revision(Path(__file__).resolve().parent)
-    rev = f"<p class=\"muted\">Source revision: {_esc(revision)}.</p>" if revision else ""
-    return (f"<pre>{_esc(chr(10).join(lines))}</pre>{rev}<p class=\"muted\">Metrics are computed only from each "
-            "run's bag (RUN/bag) by cdpr_bringup.evaluation.metrics; <code>cdpr run</code> also writes them to "
-            "RUN/metrics.json. Lockstep runs are deterministic apart from wall-clock fields (solve_time).</p>")
+    rev = f'<p class="muted">Source revision: {_esc(revision)}.</p>' if revision else ""
+    return (
+        f'<pre>{_esc(chr(10).join(lines))}</pre>{rev}<p class="muted">Metrics are computed only from each '
+        "run's bag (RUN/bag) by cdpr_bringup.evaluation.metrics; <code>cdpr run</code> also writes them to "
+        "RUN/metrics.json. Lockstep runs are deterministic apart from wall-clock fields (solve_time).</p>"
+    )
 
 
 def write_html(runs: Sequence[Run], figures: dict[str, Path], out: Path) -> Path:
@@ -584,10 +726,12 @@ def write_html(runs: Sequence[Run], figures: dict[str, Path], out: Path) -> Path
     figs = []
     for spec in FIGURES:
         path = figures[spec.name]
-        figs.append(f'<figure id="fig-{spec.name}"><h3>{_esc(spec.title)}</h3>'
-                    f'<img src="{_png_data_uri(path)}" alt="{_esc(spec.title)}">'
-                    f"<figcaption>{_esc(spec.caption)} Vertical lines: contact onset (dashed), detection "
-                    f"(dotted), contact end (dash-dot), in the run's colour.</figcaption></figure>")
+        figs.append(
+            f'<figure id="fig-{spec.name}"><h3>{_esc(spec.title)}</h3>'
+            f'<img src="{_png_data_uri(path)}" alt="{_esc(spec.title)}">'
+            f"<figcaption>{_esc(spec.caption)} Vertical lines: contact onset (dashed), detection "
+            f"(dotted), contact end (dash-dot), in the run's colour.</figcaption></figure>"
+        )
     doc = f"""<!DOCTYPE html>
 <html lang="en">
 <head>
@@ -608,7 +752,7 @@ QP tension distribution and a time-varying upper bound on the collided cable (do
 {comparison_section(runs)}
 {sensing_section(runs)}
 <h2>Figures</h2>
-{''.join(figs)}
+{"".join(figs)}
 <h2>Metric definitions</h2>
 {_definitions_table()}
 <h2>Message counts</h2>

@@ -8,6 +8,7 @@ the CLF row from the model terms the controller published (bound + slack - LHS) 
 two overlapping curves. The RES-CLF (eps, eps_bar, q, r) is the bundled control.yaml's for the
 run's controller.
 """
+
 from __future__ import annotations
 
 from typing import Any, Sequence
@@ -22,7 +23,8 @@ GUARANTEE_TEXT = (
     "(eps_bar/4)|d|^2, i.e. V below the comparison bound V_bar driven by the measured |d_hat|^2. It does not cover "
     "the zero-order hold between ticks (the row holds at t_k only), ticks where the slack is positive (bounds "
     "saturated), measurement noise, or the finite-difference error of d_hat; where V exceeds V_bar on the "
-    "recorded data, one of these is the reason.")
+    "recorded data, one of these is the reason."
+)
 
 
 def run_evidence(run) -> Any | None:
@@ -52,8 +54,9 @@ def run_evidence(run) -> Any | None:
     tensions = np.vstack((cab["tension"][i_cab][1:], cab["tension"][i_cab][-1:]))
     states = np.hstack((st["pose"][i_st], st["twist"][i_st]))
     epsilon_bar = getattr(getattr(controller, "gains", None), "epsilon_bar", None)
-    return lyapunov_evidence(controller.clf, epsilon_bar, robot, ref.t[i_ref], states, ref["pose"][i_ref],
-                             ref["velocity"][i_ref], tensions)
+    return lyapunov_evidence(
+        controller.clf, epsilon_bar, robot, ref.t[i_ref], states, ref["pose"][i_ref], ref["velocity"][i_ref], tensions
+    )
 
 
 def fig_lyapunov_evidence(runs: Sequence, figure, mark_events):
@@ -72,8 +75,9 @@ def fig_lyapunov_evidence(runs: Sequence, figure, mark_events):
             held = 100.0 * float(np.mean(ev.bound_respected))
             late = ev.time >= ev.time[0] + 0.5  # the first samples start from V_bar_0 = V_0 ~ 0
             ratio = float(np.nanmax(ev.value[late] / np.where(ev.iss_bound[late] > 0, ev.iss_bound[late], np.nan)))
-            row[0].set_title(f"{run.label}: V <= V_bar on {held:.0f} % of samples; max V/V_bar after 0.5 s "
-                             f"= {ratio:.3g}", fontsize=8)
+            row[0].set_title(
+                f"{run.label}: V <= V_bar on {held:.0f} % of samples; max V/V_bar after 0.5 s = {ratio:.3g}", fontsize=8
+            )
         else:
             row[0].set_title(f"{run.label}: no ISS term (no bound)", fontsize=8)
         row[1].plot(ev.time, ev.rate, color=run.color, lw=1.0, label="dV/dt measured (finite diff.)")
@@ -96,10 +100,13 @@ def fig_lyapunov_evidence(runs: Sequence, figure, mark_events):
 
 PAPER_SET = ("res_iss_clf_qp", "clf_qp", "pid")
 MATCHED_SET = ("res_iss_clf_qp", "clf_qp_matched", "pid_matched", "res_iss_clf_qp_do")
-COMPARISON_KEYS = (("rms_position_error_mm", "RMS pos. error [mm]"), ("max_position_error_mm", "max pos. error [mm]"),
-                   ("max_orientation_error_deg", "max orient. error [deg]"),
-                   ("peak_obstacle_force_n", "peak arm force [N]"),
-                   ("applied_max_excess_n", "applied max excess [N]"))
+COMPARISON_KEYS = (
+    ("rms_position_error_mm", "RMS pos. error [mm]"),
+    ("max_position_error_mm", "max pos. error [mm]"),
+    ("max_orientation_error_deg", "max orient. error [deg]"),
+    ("peak_obstacle_force_n", "peak arm force [N]"),
+    ("applied_max_excess_n", "applied max excess [N]"),
+)
 
 
 def _comparison_table(runs: Sequence, names: Sequence[str], title: str) -> str:
@@ -123,10 +130,13 @@ def _comparison_table(runs: Sequence, names: Sequence[str], title: str) -> str:
 def comparison_section(runs: Sequence) -> str:
     """Two tables side by side: the controllers as in the paper, and at matched bandwidth (same w_n and
     zeta per axis as RES-ISS-CLF-QP, `cdpr gains`), so that what differs is the method, not the gains."""
-    return ("<h2>Comparisons</h2><p class='muted'>Left: the controllers as configured in the paper (their "
-            "effective stiffness differs: RES-ISS-CLF-QP 21.4 1/s^2, CLF-QP 2.4, PID 300; `cdpr gains`). Right: at "
-            "matched bandwidth (clf_qp_matched, pid_matched: same natural frequency and damping ratio as "
-            "RES-ISS-CLF-QP) and RES-ISS-CLF-QP with the disturbance observer.</p>"
-            "<div style='display:flex;gap:2em;flex-wrap:wrap'>"
-            + _comparison_table(runs, PAPER_SET, "As in the paper")
-            + _comparison_table(runs, MATCHED_SET, "Matched bandwidth") + "</div>")
+    return (
+        "<h2>Comparisons</h2><p class='muted'>Left: the controllers as configured in the paper (their "
+        "effective stiffness differs: RES-ISS-CLF-QP 21.4 1/s^2, CLF-QP 2.4, PID 300; `cdpr gains`). Right: at "
+        "matched bandwidth (clf_qp_matched, pid_matched: same natural frequency and damping ratio as "
+        "RES-ISS-CLF-QP) and RES-ISS-CLF-QP with the disturbance observer.</p>"
+        "<div style='display:flex;gap:2em;flex-wrap:wrap'>"
+        + _comparison_table(runs, PAPER_SET, "As in the paper")
+        + _comparison_table(runs, MATCHED_SET, "Matched bandwidth")
+        + "</div>"
+    )

@@ -6,6 +6,7 @@ the wrapped one, the cables the detector reported as indistinguishable, false al
 
 Values come from cdpr_bringup.evaluation.metrics (see its METRICS for the definitions); this module
 only lays them out (HTML, no computation)."""
+
 from __future__ import annotations
 
 import html

@@ -6,6 +6,7 @@ eps in {1, 0.5, 0.3, 0.2, 0.1} x eps_bar in {none, 1.7, 0.5}, each RES-(ISS-)CLF
 matched PID (pid_matched: same w_n and zeta per axis, cdpr_control.variants), and
 :func:`sweep_figure` plots tracking error vs peak arm force vs tension rate.
 """
+
 from __future__ import annotations
 
 import json
@@ -33,7 +34,7 @@ class ControllerSpec:
 
     name: str = "res_iss_clf_qp"
     epsilon: float | None = None
-    epsilon_bar: float | str | None = None   # None: keep control.yaml; "none": no ISS term
+    epsilon_bar: float | str | None = None  # None: keep control.yaml; "none": no ISS term
     observer_bandwidth: float | None = None
 
     def config(self, base: ControlConfig) -> ControlConfig:
@@ -50,13 +51,21 @@ class ControllerSpec:
         return config
 
     def label(self) -> dict[str, Any]:
-        return {"controller": self.name, "epsilon": self.epsilon,
-                "epsilon_bar": self.epsilon_bar if self.epsilon_bar != "none" else None}
+        return {
+            "controller": self.name,
+            "epsilon": self.epsilon,
+            "epsilon_bar": self.epsilon_bar if self.epsilon_bar != "none" else None,
+        }
 
 
-def closed_loop_metrics(scenario: Scenario | str, spec: ControllerSpec = ControllerSpec(), management: bool = True,
-                        plant_config: PlantConfig = PlantConfig(), base_config: ControlConfig | None = None,
-                        duration: float | None = None) -> dict[str, Any]:
+def closed_loop_metrics(
+    scenario: Scenario | str,
+    spec: ControllerSpec = ControllerSpec(),
+    management: bool = True,
+    plant_config: PlantConfig = PlantConfig(),
+    base_config: ControlConfig | None = None,
+    duration: float | None = None,
+) -> dict[str, Any]:
     """One sweep row: the in-process run's metrics (:func:`cdpr_bringup.evaluation.inprocess.run_scenario`,
     the metrics.py dict of `cdpr run`: rms/max_position_error_mm, max_orientation_error_deg,
     peak_obstacle_force_n, rms_tension_rate_n_per_s, applied_max_excess_n, ...), the spec's label and
@@ -70,16 +79,23 @@ def closed_loop_metrics(scenario: Scenario | str, spec: ControllerSpec = Control
     gains = analytic_gains(loop.controller, config)
     out = dict(metrics)
     out.update(spec.label())
-    out.update({
-        "scenario": scenario.name, "management": management, "supervisor_limited": supervisor_limited(data),
-        "stiffness": float(gains.stiffness[0]), "damping": float(gains.damping[0]),
-        "natural_frequency": float(gains.natural_frequency[0]), "damping_ratio": float(gains.damping_ratio[0]),
-    })
+    out.update(
+        {
+            "scenario": scenario.name,
+            "management": management,
+            "supervisor_limited": supervisor_limited(data),
+            "stiffness": float(gains.stiffness[0]),
+            "damping": float(gains.damping[0]),
+            "natural_frequency": float(gains.natural_frequency[0]),
+            "damping_ratio": float(gains.damping_ratio[0]),
+        }
+    )
     return out
 
 
-def sweep_specs(epsilons: Iterable[float] = SWEEP_EPSILONS,
-                epsilon_bars: Iterable[float | None] = SWEEP_EPSILON_BARS) -> list[ControllerSpec]:
+def sweep_specs(
+    epsilons: Iterable[float] = SWEEP_EPSILONS, epsilon_bars: Iterable[float | None] = SWEEP_EPSILON_BARS
+) -> list[ControllerSpec]:
     """RES-(ISS-)CLF-QP and its pid_matched for every (eps, eps_bar)."""
     specs = []
     for eps in epsilons:
@@ -89,8 +105,13 @@ def sweep_specs(epsilons: Iterable[float] = SWEEP_EPSILONS,
     return specs
 
 
-def run_sweep(scenario: str = "reference", management: bool = True, specs: list[ControllerSpec] | None = None,
-              duration: float | None = None, progress=None) -> list[dict[str, Any]]:
+def run_sweep(
+    scenario: str = "reference",
+    management: bool = True,
+    specs: list[ControllerSpec] | None = None,
+    duration: float | None = None,
+    progress=None,
+) -> list[dict[str, Any]]:
     """closed_loop_metrics for every spec (sequential, in process)."""
     rows = []
     for spec in specs if specs is not None else sweep_specs():
@@ -116,8 +137,9 @@ def sweep_figure(rows: list[dict[str, Any]], path: Path) -> Path:
     for r in rows:
         colour = cmap(eps_values.index(r["epsilon"]) / max(len(eps_values) - 1, 1))
         filled = r["controller"] != "pid_matched"
-        kw = dict(marker=markers.get(r["epsilon_bar"], "D"), s=45, edgecolors=colour,
-                  facecolors=colour if filled else "none")
+        kw = dict(
+            marker=markers.get(r["epsilon_bar"], "D"), s=45, edgecolors=colour, facecolors=colour if filled else "none"
+        )
         axes[0].scatter(r["peak_obstacle_force_n"], r["max_position_error_mm"], **kw)
         axes[1].scatter(r["rms_tension_rate_n_per_s"], r["max_position_error_mm"], **kw)
     axes[0].set_xlabel("peak force on the arm [N]")
@@ -127,8 +149,10 @@ def sweep_figure(rows: list[dict[str, Any]], path: Path) -> Path:
         ax.set_yscale("log")
         ax.grid(True, alpha=0.3)
     handles = [plt.Line2D([], [], marker=m, ls="", color="k", label=f"eps_bar={b}") for b, m in markers.items()]
-    handles += [plt.Line2D([], [], marker="o", ls="", color=cmap(i / max(len(eps_values) - 1, 1)), label=f"eps={e:g}")
-                for i, e in enumerate(eps_values)]
+    handles += [
+        plt.Line2D([], [], marker="o", ls="", color=cmap(i / max(len(eps_values) - 1, 1)), label=f"eps={e:g}")
+        for i, e in enumerate(eps_values)
+    ]
     handles += [plt.Line2D([], [], marker="o", ls="", mfc="none", color="k", label="pid_matched (open)")]
     axes[1].legend(handles=handles, fontsize=8, loc="best")
     fig.suptitle("RES-(ISS-)CLF-QP (filled) vs matched PID (open): error vs arm force vs chattering")

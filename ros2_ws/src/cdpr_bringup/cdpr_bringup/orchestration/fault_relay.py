@@ -21,6 +21,7 @@ subscription; lockstep: transient-local). QoS: reliable, depth 1000.
 Counters (in, out, dropped, duplicated, reordered) are reported on /diagnostics.
 Several relays in one graph need distinct node names: ``-r __node:=relay_state``.
 """
+
 from __future__ import annotations
 
 import heapq
@@ -61,7 +62,9 @@ class FaultInjector:
 
     levels: FaultLevels
     seed: int = 0
-    counts: dict[str, int] = field(default_factory=lambda: {k: 0 for k in ("in", "out", "dropped", "duplicated", "reordered")})
+    counts: dict[str, int] = field(
+        default_factory=lambda: {k: 0 for k in ("in", "out", "dropped", "duplicated", "reordered")}
+    )
 
     def __post_init__(self) -> None:
         self.levels.validate()
@@ -146,16 +149,22 @@ class FaultRelayNode(CdprNode):
         levels = FaultLevels(
             drop=float(self.declare("drop", 0.0, "Percentage of messages dropped.", read_only=False)),
             duplicate=float(self.declare("duplicate", 0.0, "Percentage of messages sent twice.", read_only=False)),
-            reorder=float(self.declare("reorder", 0.0, "Percentage of messages swapped with the next one.", read_only=False)),
+            reorder=float(
+                self.declare("reorder", 0.0, "Percentage of messages swapped with the next one.", read_only=False)
+            ),
             delay=float(self.declare("delay_ms", 0.0, "Delay of every message [ms].", read_only=False)) * 1e-3,
         )
         seed = int(self.declare("seed", 0, "Seed of the fault sequence."))
-        self.reorder_timeout = float(self.declare("reorder_timeout_ms", 100.0, "Release a held message after [ms].")) * 1e-3
+        self.reorder_timeout = (
+            float(self.declare("reorder_timeout_ms", 100.0, "Release a held message after [ms].")) * 1e-3
+        )
         mode = self.declare("mode", "realtime", "QoS: realtime (volatile subscription) or lockstep (transient-local).")
         if mode not in MODES:
             raise ConfigError(f"parameter 'mode': must be one of {', '.join(MODES)}, got '{mode}'")
         if not in_topic or not out_topic:
-            raise ConfigError("parameters 'in_topic' and 'out_topic': both required (e.g. tension_cmd_raw, tension_cmd)")
+            raise ConfigError(
+                "parameters 'in_topic' and 'out_topic': both required (e.g. tension_cmd_raw, tension_cmd)"
+            )
         if self.resolve_topic_name(in_topic) == self.resolve_topic_name(out_topic):
             raise ConfigError(f"parameters 'in_topic'/'out_topic': must differ, both are {in_topic}")
         try:
@@ -168,12 +177,16 @@ class FaultRelayNode(CdprNode):
         self.create_subscription(cls, in_topic, self.on_message, subscriber_qos(mode), raw=True)
         self.sender: DelayedSender | None = None
         self.set_levels(levels)
-        self.create_timer(max(self.reorder_timeout / 4, 0.005), self.on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(
+            max(self.reorder_timeout / 4, 0.005), self.on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
         self.add_on_set_parameters_callback(self.on_parameters)
         self.start_diagnostics()
-        self.get_logger().info(f"relaying {self.resolve_topic_name(in_topic)} -> {self.resolve_topic_name(out_topic)} "
-                               f"[{msgtype}]: drop {levels.drop}%, duplicate {levels.duplicate}%, reorder "
-                               f"{levels.reorder}%, delay {levels.delay * 1e3:g} ms, seed {seed}")
+        self.get_logger().info(
+            f"relaying {self.resolve_topic_name(in_topic)} -> {self.resolve_topic_name(out_topic)} "
+            f"[{msgtype}]: drop {levels.drop}%, duplicate {levels.duplicate}%, reorder "
+            f"{levels.reorder}%, delay {levels.delay * 1e3:g} ms, seed {seed}"
+        )
 
     def set_levels(self, levels: FaultLevels) -> None:
         """New fault levels (same random sequence); a sender thread once a delay is asked for."""
@@ -182,8 +195,12 @@ class FaultRelayNode(CdprNode):
             self.injector.levels = levels
         if levels.delay > 0 and self.sender is None:
             self.sender = DelayedSender(self.pub.publish)
-        for key, value in (("drop", levels.drop), ("duplicate", levels.duplicate), ("reorder", levels.reorder),
-                           ("delay_ms", levels.delay * 1e3)):
+        for key, value in (
+            ("drop", levels.drop),
+            ("duplicate", levels.duplicate),
+            ("reorder", levels.reorder),
+            ("delay_ms", levels.delay * 1e3),
+        ):
             self.set_value(f"level.{key}", f"{value:g}")
 
     def on_parameters(self, params):

@@ -6,6 +6,7 @@ process group. The run ends when the plant finishes its scenario (lockstep) or i
 A node that dies early fails the run, naming it. Ctrl-C / SIGTERM stops every process and the run
 exits with status 130 (the bag is closed by the recorder).
 """
+
 from __future__ import annotations
 
 import json
@@ -59,8 +60,8 @@ class RunOptions:
     metrics: bool = True
     namespace: str | None = None  # every node (and its relative topics) under this namespace instead of /cdpr
     ros_args: list[str] = field(default_factory=list)  # extra --ros-args arguments for every node
-    domain: int | None = None     # ROS_DOMAIN_ID of the run (None = reserve a free one)
-    network: str = "localhost"    # localhost (loopback only) | subnet (multi-host: the caller's environment)
+    domain: int | None = None  # ROS_DOMAIN_ID of the run (None = reserve a free one)
+    network: str = "localhost"  # localhost (loopback only) | subnet (multi-host: the caller's environment)
     sensing: str | None = None  # ideal | realistic | realistic_tracker; None = the scenario's `sensing` section
 
 
@@ -93,13 +94,15 @@ def node_parameters(options: RunOptions, scenario_file: str) -> dict[str, dict[s
         params["plant"]["sensing"] = sensing
         params["collision_detector"]["pose_source"] = "estimated"
         params["collision_detector"]["tracker"] = params["state_estimator"]["tracker"] = sensing == "realistic_tracker"
-    params["plant"].update({
-        "expected_state_subscribers": len(STATE_SUBSCRIBERS),
-        "expected_nodes": [n for n, _ in nodes if n != "plant"],
-        "start_timeout": options.start_timeout,
-        "command_timeout": 30.0,
-        "stop_at_end": True,  # a run ends with its scenario; a plant started alone runs until stopped
-    })
+    params["plant"].update(
+        {
+            "expected_state_subscribers": len(STATE_SUBSCRIBERS),
+            "expected_nodes": [n for n, _ in nodes if n != "plant"],
+            "start_timeout": options.start_timeout,
+            "command_timeout": 30.0,
+            "stop_at_end": True,  # a run ends with its scenario; a plant started alone runs until stopped
+        }
+    )
     if options.duration is not None:
         params["plant"]["duration"] = float(options.duration)
     params["controller"]["controller"] = options.controller
@@ -144,11 +147,18 @@ class _Progress:
         if mode == "lockstep":
             from rosgraph_msgs.msg import Clock
 
-            self.node.create_subscription(Clock, "/clock", lambda m: self._on_time(m.clock.sec + 1e-9 * m.clock.nanosec), 10)
+            self.node.create_subscription(
+                Clock, "/clock", lambda m: self._on_time(m.clock.sec + 1e-9 * m.clock.nanosec), 10
+            )
         else:
             from cdpr_msgs.msg import PlatformState
 
-            self.node.create_subscription(PlatformState, f"{namespace.rstrip('/')}/state", lambda m: self._on_time(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec), 10)
+            self.node.create_subscription(
+                PlatformState,
+                f"{namespace.rstrip('/')}/state",
+                lambda m: self._on_time(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec),
+                10,
+            )
 
     def _on_time(self, t: float) -> None:
         if self.t0 is None:
@@ -166,7 +176,12 @@ class _Progress:
         now = time.monotonic()
         if now - self.last_print >= 0.5 and self.sim_time > 0:
             rtf = self.sim_time / max(now - self.start, 1e-9)
-            print(f"\r  sim {self.sim_time:6.2f} / {self.duration:.2f} s   real-time factor {rtf:5.2f}", end="", file=sys.stderr, flush=True)
+            print(
+                f"\r  sim {self.sim_time:6.2f} / {self.duration:.2f} s   real-time factor {rtf:5.2f}",
+                end="",
+                file=sys.stderr,
+                flush=True,
+            )
             self.last_print = now
 
     def close(self) -> None:
@@ -180,7 +195,9 @@ class _Progress:
             self.node = None
 
 
-def _stop(procs: dict[str, subprocess.Popen], names: list[str], timeout: float = 10.0, dump_dir: Path | None = None) -> None:
+def _stop(
+    procs: dict[str, subprocess.Popen], names: list[str], timeout: float = 10.0, dump_dir: Path | None = None
+) -> None:
     for name in names:
         p = procs.get(name)
         if p is not None and p.poll() is None:
@@ -231,7 +248,9 @@ def _check_output_directory(out: Path) -> None:
         probe.write_text("")
         probe.unlink()
     except OSError as exc:
-        raise RunError(f"--out: cannot write the run directory {out}: {exc.strerror or exc}; choose a writable place") from None
+        raise RunError(
+            f"--out: cannot write the run directory {out}: {exc.strerror or exc}; choose a writable place"
+        ) from None
 
 
 def run(options: RunOptions) -> int:
@@ -278,7 +297,10 @@ def run(options: RunOptions) -> int:
             log = open(out / "logs" / f"{name}.log", "w")  # noqa: SIM115 (the node process writes it; closed at shutdown)
             procs[name] = subprocess.Popen(
                 [sys.executable, "-m", module, "--ros-args", "--params-file", str(pfile), *node_ros_args(options)],
-                stdout=log, stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=die_with_parent,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+                preexec_fn=die_with_parent,
             )
         started = time.monotonic()
         while True:
@@ -288,12 +310,17 @@ def run(options: RunOptions) -> int:
             plant = procs["plant"]
             if plant.poll() is not None:
                 if plant.returncode != 0:
-                    failure = f"node 'plant' exited with status {plant.returncode}:\n{_log_tail(out / 'logs' / 'plant.log')}"
+                    failure = (
+                        f"node 'plant' exited with status {plant.returncode}:\n{_log_tail(out / 'logs' / 'plant.log')}"
+                    )
                 break
             dead = [n for n, p in procs.items() if n != "plant" and p.poll() is not None]
             if dead:
                 name = dead[0]
-                failure = f"node '{name}' died (exit status {procs[name].returncode}); log " f"{out / 'logs' / (name + '.log')}:\n{_log_tail(out / 'logs' / (name + '.log'))}"
+                failure = (
+                    f"node '{name}' died (exit status {procs[name].returncode}); log "
+                    f"{out / 'logs' / (name + '.log')}:\n{_log_tail(out / 'logs' / (name + '.log'))}"
+                )
                 break
             if options.mode == "realtime" and time.monotonic() - started > duration + options.start_timeout + 30:
                 failure = "realtime run did not end in time"
@@ -310,11 +337,17 @@ def run(options: RunOptions) -> int:
         hung = [n for n in bad if n != "recorder" and procs[n].returncode == -signal.SIGKILL]
         if failure is None and hung and "recorder" not in bad:
             for name in hung:
-                print(f"cdpr run: warning: node '{name}' did not exit within 10 s of SIGINT and was killed "
-                      f"(stacks: {out / 'logs' / (name + '.hang.txt')}); the run and its bag are complete", file=sys.stderr)
+                print(
+                    f"cdpr run: warning: node '{name}' did not exit within 10 s of SIGINT and was killed "
+                    f"(stacks: {out / 'logs' / (name + '.hang.txt')}); the run and its bag are complete",
+                    file=sys.stderr,
+                )
             bad = [n for n in bad if n not in hung]
         if failure is None and bad:
-            failure = f"node '{bad[0]}' exited with status {procs[bad[0]].returncode} " f"at shutdown:\n{_log_tail(out / 'logs' / (bad[0] + '.log'))}"
+            failure = (
+                f"node '{bad[0]}' exited with status {procs[bad[0]].returncode} "
+                f"at shutdown:\n{_log_tail(out / 'logs' / (bad[0] + '.log'))}"
+            )
     finally:
         progress.close()
         _stop(procs, list(procs), timeout=5.0)

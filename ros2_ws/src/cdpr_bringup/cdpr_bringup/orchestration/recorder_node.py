@@ -27,6 +27,7 @@ Timestamps (the bag's log time):
   configuration then give bags with the same timestamps for every stamped message.
 The bag is closed (summary, footer, metadata.yaml) on SIGINT/SIGTERM via ``close()``.
 """
+
 from __future__ import annotations
 
 import sys
@@ -63,11 +64,17 @@ class RecorderNode(CdprNode):
         kwargs.setdefault("namespace", "/cdpr")
         super().__init__("recorder", **kwargs)
         self.mode = self.declare_mode()
-        topics = self.declare("topics", DEFAULT_TOPICS, "Topics to record (relative names resolve in the node namespace).")
+        topics = self.declare(
+            "topics", DEFAULT_TOPICS, "Topics to record (relative names resolve in the node namespace)."
+        )
         self.record_all = bool(self.declare("record_all", False, "Also record every other topic of the graph."))
         output = self.declare("output", "", "Bag directory to create (must not exist); empty = cdpr_bag_<date-time>.")
-        flush_period = self.positive("flush_period", 0.5, "Longest time [s] recorded data stays in memory (SIGKILL loss bound).")
-        discovery_period = self.positive("discovery_period", 0.5, "Period [s] of the graph poll for topics with runtime types.")
+        flush_period = self.positive(
+            "flush_period", 0.5, "Longest time [s] recorded data stays in memory (SIGKILL loss bound)."
+        )
+        discovery_period = self.positive(
+            "discovery_period", 0.5, "Period [s] of the graph poll for topics with runtime types."
+        )
         if not output:
             output = time.strftime("cdpr_bag_%Y%m%d-%H%M%S", time.gmtime())
         if Path(output).exists():
@@ -83,8 +90,12 @@ class RecorderNode(CdprNode):
             resolved = self.resolve_topic_name(name)
             self.wanted[resolved] = contract.get(resolved)
         try:
-            self.writer = BagWriter(output, self.typestore, flush_period=flush_period,
-                                    custom_data={"cdpr.mode": self.mode, "cdpr.recorder": "cdpr_bringup.orchestration.recorder_node"})
+            self.writer = BagWriter(
+                output,
+                self.typestore,
+                flush_period=flush_period,
+                custom_data={"cdpr.mode": self.mode, "cdpr.recorder": "cdpr_bringup.orchestration.recorder_node"},
+            )
         except BagError as exc:
             raise ConfigError(f"parameter 'output': {exc}") from exc
         self.last_stamp_ns = 0
@@ -165,8 +176,11 @@ class RecorderNode(CdprNode):
         if not self.writer.closed:
             self.writer.close()
             counts = ", ".join(f"{t}: {n}" for (t, _), n in sorted(self.writer.counts.items()))
-            print(f"[recorder] wrote {self.writer.message_count} messages to {self.writer.path} ({counts})",
-                  file=sys.stderr, flush=True)
+            print(
+                f"[recorder] wrote {self.writer.message_count} messages to {self.writer.path} ({counts})",
+                file=sys.stderr,
+                flush=True,
+            )
 
 
 def main(args: list[str] | None = None) -> None:

@@ -5,6 +5,7 @@ nodes `cdpr run` starts (orchestrate.NODES, in its start order) with the package
 `ros2 run` finds them under and the params file each one gets (orchestrate.node_parameters,
 written by the same function), so the launch file cannot drift from the orchestrator.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

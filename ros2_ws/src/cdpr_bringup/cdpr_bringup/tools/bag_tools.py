@@ -12,6 +12,7 @@
 - ``reindex BAG``: rewrites a recovered bag into a complete one (summary and metadata.yaml).
 Run standalone with ``python -m cdpr_bringup.tools.bag_tools <verb> ...``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -77,8 +78,12 @@ class _Player:
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
         self.node = node
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PLAY_QOS_DEPTH,
-                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=PLAY_QOS_DEPTH,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
         self.publishers: dict[tuple[str, str], Any] = {}
         for conn in bag_connections(bag):
             if topics is not None and conn.topic not in topics:
@@ -91,7 +96,8 @@ class _Player:
                 node.get_logger().warning(f"not playing {conn.topic}: {exc}")
                 continue
             self.publishers[(conn.topic, conn.msgtype)] = node.create_publisher(
-                cls, conn.topic, replay_qos(conn.offered_qos, qos))  # the recorded publishers' QoS
+                cls, conn.topic, replay_qos(conn.offered_qos, qos)
+            )  # the recorded publishers' QoS
         self.clock_pub = None
         if clock_hz is not None:
             from rosgraph_msgs.msg import Clock
@@ -204,19 +210,35 @@ def add_bag_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("-r", "--rate", type=float, default=1.0, help="playback rate factor (2 = twice as fast)")
     p.add_argument("--topics", nargs="+", default=None, help="play only these topics")
     p.add_argument("-l", "--loop", action="store_true", help="repeat until interrupted")
-    p.add_argument("--clock", type=float, nargs="?", const=DEFAULT_CLOCK_HZ, default=None, metavar="HZ",
-                   help=f"publish /clock from the bag time at HZ (default {DEFAULT_CLOCK_HZ:g})")
+    p.add_argument(
+        "--clock",
+        type=float,
+        nargs="?",
+        const=DEFAULT_CLOCK_HZ,
+        default=None,
+        metavar="HZ",
+        help=f"publish /clock from the bag time at HZ (default {DEFAULT_CLOCK_HZ:g})",
+    )
     p.add_argument("-d", "--delay", type=float, default=0.0, help="seconds to sleep before playing")
-    p.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="TIMEOUT",
-                   help="wait up to TIMEOUT s until every publisher has a subscriber")
+    p.add_argument(
+        "--wait-for-subscribers",
+        type=float,
+        default=0.0,
+        metavar="TIMEOUT",
+        help="wait up to TIMEOUT s until every publisher has a subscriber",
+    )
     p.set_defaults(func=cmd_play)
 
     p = verbs.add_parser("record", help="record topics (runs the recorder node)")
     p.add_argument("topics", nargs="*", help="topics (default: the docs/design.md §3 topics in /cdpr)")
     p.add_argument("-o", "--output", default="", help="bag directory to create")
     p.add_argument("-a", "--all", action="store_true", help="record every topic of the graph")
-    p.add_argument("--mode", choices=("lockstep", "realtime"), default="realtime",
-                   help="QoS and time base (default realtime: receive time)")
+    p.add_argument(
+        "--mode",
+        choices=("lockstep", "realtime"),
+        default="realtime",
+        help="QoS and time base (default realtime: receive time)",
+    )
     p.set_defaults(func=cmd_record)
 
     p = verbs.add_parser("reindex", help="rebuild summary and metadata.yaml of a recovered bag")

@@ -24,6 +24,7 @@ Crash tolerance (verified with rosbags 0.11.9, see tests/test_bag_tools.py):
 Message order of every reader here: by timestamp, ties by topic name, ties within a topic in
 write order; identical for the indexed and the recovery path.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -127,8 +128,11 @@ def ensure_type(typestore: Typestore, msgtype: str, _depth: int = 0) -> bool:
             return False
         if msgtype not in typestore.fielddefs:
             return False
-    return all(ensure_type(typestore, dep, _depth + 1) for dep in _referenced_types(typestore, msgtype)
-               if dep not in typestore.fielddefs)
+    return all(
+        ensure_type(typestore, dep, _depth + 1)
+        for dep in _referenced_types(typestore, msgtype)
+        if dep not in typestore.fielddefs
+    )
 
 
 def register_definition(typestore: Typestore, msgtype: str, msgdef: str) -> bool:
@@ -155,10 +159,17 @@ def qos_from_profile(profile: Any) -> Any:
     (the policies' integer values are the same rmw enums in both)."""
     from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability
 
-    return Qos(QosHistory(int(profile.history)), int(profile.depth), QosReliability(int(profile.reliability)),
-               QosDurability(int(profile.durability)), _qos_time(profile.deadline), _qos_time(profile.lifespan),
-               QosLiveliness(int(profile.liveliness)), _qos_time(profile.liveliness_lease_duration),
-               bool(profile.avoid_ros_namespace_conventions))
+    return Qos(
+        QosHistory(int(profile.history)),
+        int(profile.depth),
+        QosReliability(int(profile.reliability)),
+        QosDurability(int(profile.durability)),
+        _qos_time(profile.deadline),
+        _qos_time(profile.lifespan),
+        QosLiveliness(int(profile.liveliness)),
+        _qos_time(profile.liveliness_lease_duration),
+        bool(profile.avoid_ros_namespace_conventions),
+    )
 
 
 def replay_qos(offered: Sequence[Any], default: Any) -> Any:
@@ -172,9 +183,12 @@ def replay_qos(offered: Sequence[Any], default: Any) -> Any:
 
     reliable = all(q.reliability.name == "RELIABLE" for q in offered)
     latched = all(q.durability.name == "TRANSIENT_LOCAL" for q in offered)
-    return QoSProfile(history=default.history, depth=default.depth,
-                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+    return QoSProfile(
+        history=default.history,
+        depth=default.depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
 
 
 def leading_stamp(typestore: Typestore, msgtype: str) -> bool:
@@ -206,8 +220,13 @@ class BagWriter:
     :func:`read_bag` up to the last flush.
     """
 
-    def __init__(self, path: Path | str, typestore: Typestore | None = None, flush_period: float = 0.5,
-                 custom_data: dict[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        path: Path | str,
+        typestore: Typestore | None = None,
+        flush_period: float = 0.5,
+        custom_data: dict[str, str] | None = None,
+    ) -> None:
         self.path = Path(path)
         self.typestore = typestore if typestore is not None else make_typestore()
         self.flush_period = float(flush_period)
@@ -238,10 +257,13 @@ class BagWriter:
         key = (topic, msgtype)
         if key not in self._connections:
             if not ensure_type(self.typestore, msgtype):
-                raise BagError(f"no message definition for type '{msgtype}' (topic {topic}); "
-                               "install its package or register its .msg files")
-            self._connections[key] = self._writer.add_connection(topic, msgtype, typestore=self.typestore,
-                                                                 offered_qos_profiles=list(offered_qos))
+                raise BagError(
+                    f"no message definition for type '{msgtype}' (topic {topic}); "
+                    "install its package or register its .msg files"
+                )
+            self._connections[key] = self._writer.add_connection(
+                topic, msgtype, typestore=self.typestore, offered_qos_profiles=list(offered_qos)
+            )
             self.counts[key] = 0
         return self._connections[key]
 
@@ -342,10 +364,16 @@ def _canonical_order(messages: Iterable[BagMessage]) -> Iterator[BagMessage]:
 def _open_indexed(path: Path, topics: set[str] | None) -> _OpenBag:
     reader = Reader(path)
     reader.open()
-    connections = [BagConnection(c.topic, c.msgtype, c.msgdef.data,
-                                 "ros2idl" if c.msgdef.format.name == "IDL" else "ros2msg",
-                                 tuple(getattr(c.ext, "offered_qos_profiles", None) or ()))
-                   for c in reader.connections]
+    connections = [
+        BagConnection(
+            c.topic,
+            c.msgtype,
+            c.msgdef.data,
+            "ros2idl" if c.msgdef.format.name == "IDL" else "ros2msg",
+            tuple(getattr(c.ext, "offered_qos_profiles", None) or ()),
+        )
+        for c in reader.connections
+    ]
     selected = [c for c in reader.connections if topics is None or c.topic in topics]
     storages = getattr(reader.storage, "storages", [])
     files = [Path(s.path) for s in storages if getattr(s, "path", None) is not None]
@@ -387,9 +415,11 @@ def _scan_mcap(file: Path, topics: set[str] | None) -> tuple[list[BagConnection]
                 elif isinstance(record, Channel):
                     schema = schemas.get(record.schema_id)
                     channels[record.id] = BagConnection(
-                        record.topic, schema.name if schema else "",
+                        record.topic,
+                        schema.name if schema else "",
                         schema.data.decode("utf-8", "replace") if schema else "",
-                        schema.encoding if schema else "")
+                        schema.encoding if schema else "",
+                    )
                 elif isinstance(record, Message):
                     conn = channels.get(record.channel_id)
                     if conn is not None and (topics is None or conn.topic in topics):
@@ -452,8 +482,9 @@ def bag_typestore(path: Path | str, typestore: Typestore | None = None) -> Types
     return store
 
 
-def read_messages(path: Path | str, topics: Iterable[str] | None = None,
-                  typestore: Typestore | None = None) -> Iterator[tuple[str, str, int, Any]]:
+def read_messages(
+    path: Path | str, topics: Iterable[str] | None = None, typestore: Typestore | None = None
+) -> Iterator[tuple[str, str, int, Any]]:
     """Yield (topic, msgtype, t_ns, message) with messages deserialised by the rosbags typestore
     (dataclass-like objects; arrays as numpy arrays)."""
     store = bag_typestore(path, typestore)
@@ -522,8 +553,15 @@ def bag_info(path: Path | str) -> BagInfo:
         info.first_ns = msg.t_ns if info.first_ns is None else min(info.first_ns, msg.t_ns)
         info.last_ns = msg.t_ns if info.last_ns is None else max(info.last_ns, msg.t_ns)
     size = sum(f.stat().st_size for f in opened.files if f.exists())
-    return BagInfo(path, opened.storage, opened.files, size, opened.complete,
-                   sorted(topics.values(), key=lambda t: t.name), opened.ros_distro)
+    return BagInfo(
+        path,
+        opened.storage,
+        opened.files,
+        size,
+        opened.complete,
+        sorted(topics.values(), key=lambda t: t.name),
+        opened.ros_distro,
+    )
 
 
 def _format_time(t_ns: int | None) -> str:
@@ -560,8 +598,10 @@ def format_bag_info(info: BagInfo) -> str:
     for i, topic in enumerate(info.topics):
         rate = f"{topic.frequency:.2f} Hz" if topic.frequency is not None else "-"
         prefix = "Topic information: " if i == 0 else " " * 19
-        lines.append(f"{prefix}Topic: {topic.name:<{width}} | Type: {topic.msgtype:<{type_width}} | "
-                     f"Count: {topic.count} | Frequency: {rate} | Serialization Format: cdr")
+        lines.append(
+            f"{prefix}Topic: {topic.name:<{width}} | Type: {topic.msgtype:<{type_width}} | "
+            f"Count: {topic.count} | Frequency: {rate} | Serialization Format: cdr"
+        )
     if not info.topics:
         lines.append("Topic information: (none)")
     return "\n".join(lines)

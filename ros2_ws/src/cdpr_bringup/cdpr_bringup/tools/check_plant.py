@@ -96,6 +96,7 @@ plant with its estimator, for example::
     ros2 run cdpr_collision state_estimator --ros-args -p mode:=realtime -p tracker:=true
     cdpr check-plant --pose estimated --tracker require
 """
+
 from __future__ import annotations
 
 import argparse
@@ -142,8 +143,9 @@ class Check:
         return f"{verdict}  {self.name:<26} {self.value}"
 
 
-def rate_check(name: str, arrivals_s: Sequence[float], stamps_ns: Sequence[int], expected_hz: float,
-               tolerance: float) -> Check:
+def rate_check(
+    name: str, arrivals_s: Sequence[float], stamps_ns: Sequence[int], expected_hz: float, tolerance: float
+) -> Check:
     """The publisher's rate from the header stamps, 1 / median(stamp step), within expected_hz *
     (1 +- tolerance). The contract is about stamps: the arrival times are reported (they carry the
     checker's own scheduling on a loaded machine) but not judged; messages the checker lost shift
@@ -158,8 +160,12 @@ def rate_check(name: str, arrivals_s: Sequence[float], stamps_ns: Sequence[int],
     missing = max(expected_count - len(stamps_ns), 0)
     arrival_rate = (len(arrivals_s) - 1) / max(arrivals_s[-1] - arrivals_s[0], 1e-9) if len(arrivals_s) > 1 else 0.0
     ok = abs(stamp_rate - expected_hz) <= tolerance * expected_hz
-    return Check(name, ok, f"{stamp_rate:.1f} Hz by stamps (expected {expected_hz:g} Hz +-{tolerance * 100:g}%; "
-                           f"{len(stamps_ns)} msgs, {missing} missing from the stamp grid; arrival {arrival_rate:.1f} Hz, not judged)")
+    return Check(
+        name,
+        ok,
+        f"{stamp_rate:.1f} Hz by stamps (expected {expected_hz:g} Hz +-{tolerance * 100:g}%; "
+        f"{len(stamps_ns)} msgs, {missing} missing from the stamp grid; arrival {arrival_rate:.1f} Hz, not judged)",
+    )
 
 
 def checker_delays(stamps_ns: Sequence[int], ticks_ns: Sequence[int], period: float) -> np.ndarray:
@@ -176,8 +182,14 @@ def checker_delays(stamps_ns: Sequence[int], ticks_ns: Sequence[int], period: fl
     return np.maximum((after - stamps) * 1e-9 - period, 0.0)
 
 
-def stamp_check(name: str, stamps_ns: Sequence[int], receive_ns: Sequence[int], max_age: float,
-                own_lag: float = 0.0, own_delays: Sequence[float] | None = None) -> Check:
+def stamp_check(
+    name: str,
+    stamps_ns: Sequence[int],
+    receive_ns: Sequence[int],
+    max_age: float,
+    own_lag: float = 0.0,
+    own_delays: Sequence[float] | None = None,
+) -> Check:
     """Strictly increasing stamps; 99th percentile of the arrival age in [MAX_FUTURE_AGE, max_age +
     own_lag], where the age of each sample is first reduced by `own_delays` [s] (the time the checker
     itself was stalled after its stamp, see checker_delays) and own_lag [s] is the p99 transport age
@@ -197,11 +209,18 @@ def stamp_check(name: str, stamps_ns: Sequence[int], receive_ns: Sequence[int], 
     allowed = max_age + max(own_lag, 0.0)
     ok = backwards == 0 and lo >= MAX_FUTURE_AGE and hi <= allowed
     order = "increasing" if backwards == 0 else f"{backwards} non-increasing"
-    stalls = f", raw p99 {float(np.percentile(raw, 99)) * 1e3:.1f} ms before removing the checker's own stalls" \
-        if own_delays is not None else ""
-    return Check(name, ok, f"{order}; age at arrival median {med * 1e3:.1f} ms, p1 {lo * 1e3:.1f} ms, "
-                           f"p99 {hi * 1e3:.1f} ms (allowed {MAX_FUTURE_AGE * 1e3:.0f}..{allowed * 1e3:.0f} ms = "
-                           f"{max_age * 1e3:.0f} + checker probe lag p99 {max(own_lag, 0.0) * 1e3:.1f}{stalls})")
+    stalls = (
+        f", raw p99 {float(np.percentile(raw, 99)) * 1e3:.1f} ms before removing the checker's own stalls"
+        if own_delays is not None
+        else ""
+    )
+    return Check(
+        name,
+        ok,
+        f"{order}; age at arrival median {med * 1e3:.1f} ms, p1 {lo * 1e3:.1f} ms, "
+        f"p99 {hi * 1e3:.1f} ms (allowed {MAX_FUTURE_AGE * 1e3:.0f}..{allowed * 1e3:.0f} ms = "
+        f"{max_age * 1e3:.0f} + checker probe lag p99 {max(own_lag, 0.0) * 1e3:.1f}{stalls})",
+    )
 
 
 def estimate_stamp_check(state_stamps_ns: Sequence[int], cable_stamps_ns: Sequence[int]) -> Check:
@@ -213,28 +232,38 @@ def estimate_stamp_check(state_stamps_ns: Sequence[int], cable_stamps_ns: Sequen
     lo, hi = min(cables), max(cables)
     inside = [int(s) for s in state_stamps_ns if lo <= s <= hi]
     foreign = [s for s in inside if s not in cables]
-    return Check("estimate.stamps", bool(inside) and not foreign,
-                 f"{len(inside) - len(foreign)} of {len(inside)} state stamps are cable_states stamps"
-                 + (f" (first foreign {foreign[0]} ns)" if foreign else ""))
+    return Check(
+        "estimate.stamps",
+        bool(inside) and not foreign,
+        f"{len(inside) - len(foreign)} of {len(inside)} state stamps are cable_states stamps"
+        + (f" (first foreign {foreign[0]} ns)" if foreign else ""),
+    )
 
 
-def estimate_error_check(estimated: dict[int, np.ndarray], truth: dict[int, np.ndarray], position_rms: float,
-                         orientation_rms: float) -> Check:
+def estimate_error_check(
+    estimated: dict[int, np.ndarray], truth: dict[int, np.ndarray], position_rms: float, orientation_rms: float
+) -> Check:
     """RMS of the estimated pose against the plant's truth (sim/state) joined by stamp: the
     Euclidean position error [m] and the orientation error (ZYX angles, wrapped) [rad], each RMS
     over the samples, against the bounds."""
     common = sorted(set(estimated) & set(truth))
     if not common:
-        return Check("estimate.error", False, f"no state stamp matches a sim/state stamp ({len(estimated)} vs {len(truth)})")
+        return Check(
+            "estimate.error", False, f"no state stamp matches a sim/state stamp ({len(estimated)} vs {len(truth)})"
+        )
     est = np.array([estimated[k][:6] for k in common])
     ref = np.array([truth[k][:6] for k in common])
     dp = np.linalg.norm(est[:, :3] - ref[:, :3], axis=1)
     dtheta = np.linalg.norm(np.angle(np.exp(1j * (est[:, 3:] - ref[:, 3:]))), axis=1)
-    rms_p, rms_o = float(np.sqrt(np.mean(dp ** 2))), float(np.sqrt(np.mean(dtheta ** 2)))
+    rms_p, rms_o = float(np.sqrt(np.mean(dp**2))), float(np.sqrt(np.mean(dtheta**2)))
     ok = rms_p <= position_rms and rms_o <= orientation_rms
-    return Check("estimate.error", ok, f"vs sim/state over {len(common)} stamps: position RMS {rms_p * 1e3:.3f} mm "
-                                       f"(max {float(dp.max()) * 1e3:.3f}), orientation RMS {math.degrees(rms_o):.4f} deg "
-                                       f"(bounds {position_rms * 1e3:g} mm, {math.degrees(orientation_rms):g} deg)")
+    return Check(
+        "estimate.error",
+        ok,
+        f"vs sim/state over {len(common)} stamps: position RMS {rms_p * 1e3:.3f} mm "
+        f"(max {float(dp.max()) * 1e3:.3f}), orientation RMS {math.degrees(rms_o):.4f} deg "
+        f"(bounds {position_rms * 1e3:g} mm, {math.degrees(orientation_rms):g} deg)",
+    )
 
 
 def fk_pose(robot: Any, lengths: np.ndarray, tensions: np.ndarray, initial: np.ndarray) -> np.ndarray:
@@ -277,8 +306,9 @@ def progress_towards(effort: np.ndarray, before: np.ndarray, target: np.ndarray)
     return float(np.dot(effort - before, step) / max(float(np.dot(step, step)), 1e-12))
 
 
-def internal_force_hold(wrench_matrix: np.ndarray, hold: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                        delta: float) -> np.ndarray:
+def internal_force_hold(
+    wrench_matrix: np.ndarray, hold: np.ndarray, lower: np.ndarray, upper: np.ndarray, delta: float
+) -> np.ndarray:
     """hold + an internal force (null-space vector of W, largest component `delta` N, shrunk to
     stay inside [lower, upper]): another static hold with the same wrench W tau."""
     _, _, vt = np.linalg.svd(wrench_matrix)
@@ -345,10 +375,13 @@ class PlantChecker:
 
         self.node, self.args = node, args
         ns = args.namespace.rstrip("/")
-        self.topic = {name: f"{ns}/{name}" for name in ("state", "cable_states", "tension_cmd", "tracker/pose",
-                                                        TRUTH_TOPIC, *SIM_TOPICS)}
-        self.robot = (load_description(args.robot_description) if args.robot_description
-                      else load_scenario(args.scenario).robot)
+        self.topic = {
+            name: f"{ns}/{name}"
+            for name in ("state", "cable_states", "tension_cmd", "tracker/pose", TRUTH_TOPIC, *SIM_TOPICS)
+        }
+        self.robot = (
+            load_description(args.robot_description) if args.robot_description else load_scenario(args.scenario).robot
+        )
         self.m = self.robot.cable_count
         self.period = 1.0 / args.rate
         self.results: list[Check] = []
@@ -480,19 +513,27 @@ class PlantChecker:
         """Graph checks; False when the mandatory topics are missing (nothing else can run)."""
         node, args = self.node, self.args
         state_t, cables_t, cmd_t = self.topic["state"], self.topic["cable_states"], self.topic["tension_cmd"]
-        required = [cables_t] + ([state_t] if args.pose == "plant" else []) \
-            + ([self.topic[k] for k in SIM_TOPICS] if args.sim == "require" else []) \
+        required = (
+            [cables_t]
+            + ([state_t] if args.pose == "plant" else [])
+            + ([self.topic[k] for k in SIM_TOPICS] if args.sim == "require" else [])
             + ([self.topic["tracker/pose"]] if args.tracker == "require" else [])
-        present = lambda: all(node.get_publishers_info_by_topic(t) for t in required) \
-            and node.get_subscriptions_info_by_topic(cmd_t)
+        )
+        present = lambda: (
+            all(node.get_publishers_info_by_topic(t) for t in required) and node.get_subscriptions_info_by_topic(cmd_t)
+        )
         self.spin(args.timeout, present)
         if args.pose == "auto":  # a plant's endpoints may be discovered one by one: give state its chance
             self.spin(min(2.0, args.timeout), lambda: bool(node.get_publishers_info_by_topic(state_t)))
         self.spin(0.3)  # let the endpoint lists settle
         cable_pubs = node.get_publishers_info_by_topic(cables_t)
         if cable_pubs:
-            self.plant_fqn = args.diagnostics_name or "/".join((cable_pubs[0].node_namespace.rstrip("/"), cable_pubs[0].node_name))
-        state_pubs = {f"{p.node_namespace.rstrip('/')}/{p.node_name}" for p in node.get_publishers_info_by_topic(state_t)}
+            self.plant_fqn = args.diagnostics_name or "/".join(
+                (cable_pubs[0].node_namespace.rstrip("/"), cable_pubs[0].node_name)
+            )
+        state_pubs = {
+            f"{p.node_namespace.rstrip('/')}/{p.node_name}" for p in node.get_publishers_info_by_topic(state_t)
+        }
         if args.pose == "auto":  # the pose is estimated when the plant (cable_states' publisher) does not publish state
             self.estimated = self.plant_fqn is not None and self.plant_fqn not in state_pubs
         ok = True
@@ -511,21 +552,38 @@ class PlantChecker:
         self.report(self.command_input_check())
         for key, msgtype in SIM_TOPICS.items():
             if args.sim == "off" or (args.sim == "auto" and not node.get_publishers_info_by_topic(self.topic[key])):
-                self.report(Check(f"topics.{key}", None, "not published (optional)" if args.sim == "auto" else "--sim off"))
+                self.report(
+                    Check(f"topics.{key}", None, "not published (optional)" if args.sim == "auto" else "--sim off")
+                )
                 continue
             self.report(self.endpoint_check(f"topics.{key}", self.topic[key], msgtype))
         tracker_t = self.topic["tracker/pose"]
         if args.tracker == "off" or (args.tracker == "auto" and not node.get_publishers_info_by_topic(tracker_t)):
-            self.report(Check("topics.tracker/pose", None, "not published (optional)" if args.tracker == "auto" else "--tracker off"))
+            self.report(
+                Check(
+                    "topics.tracker/pose",
+                    None,
+                    "not published (optional)" if args.tracker == "auto" else "--tracker off",
+                )
+            )
         else:
             self.report(self.endpoint_check("topics.tracker/pose", tracker_t, TRACKER_TYPE))
         if self.plant_fqn is None:
             self.report(Check("topics.mode", None, "no plant found"))
             return False
-        clock_nodes = {f"{p.node_namespace.rstrip('/')}/{p.node_name}" for p in node.get_publishers_info_by_topic("/clock")}
+        clock_nodes = {
+            f"{p.node_namespace.rstrip('/')}/{p.node_name}" for p in node.get_publishers_info_by_topic("/clock")
+        }
         lockstep = self.plant_fqn in clock_nodes
-        self.report(Check("topics.mode", not lockstep, "plant publishes /clock (lockstep mode); run it with mode:=realtime"
-                          if lockstep else f"realtime (no /clock from the plant); pose {'estimated' if self.estimated else 'from the plant'}"))
+        self.report(
+            Check(
+                "topics.mode",
+                not lockstep,
+                "plant publishes /clock (lockstep mode); run it with mode:=realtime"
+                if lockstep
+                else f"realtime (no /clock from the plant); pose {'estimated' if self.estimated else 'from the plant'}",
+            )
+        )
         return ok and not lockstep
 
     def endpoint_check(self, name: str, topic: str, msgtype: str) -> Check:
@@ -555,12 +613,24 @@ class PlantChecker:
         plant_subs = [s for s in subs if f"{s.node_namespace.rstrip('/')}/{s.node_name}" == self.plant_fqn]
         if not plant_subs:
             names = ", ".join(f"{s.node_namespace.rstrip('/')}/{s.node_name}" for s in subs) or "none"
-            return Check("topics.tension_cmd", False, f"{topic}: not subscribed by the plant {self.plant_fqn} (subscribers: {names})")
+            return Check(
+                "topics.tension_cmd",
+                False,
+                f"{topic}: not subscribed by the plant {self.plant_fqn} (subscribers: {names})",
+            )
         if plant_subs[0].topic_type != COMMAND_TYPE:
-            return Check("topics.tension_cmd", False, f"{topic}: subscribed as {plant_subs[0].topic_type} (expected {COMMAND_TYPE})")
+            return Check(
+                "topics.tension_cmd",
+                False,
+                f"{topic}: subscribed as {plant_subs[0].topic_type} (expected {COMMAND_TYPE})",
+            )
         if others:
             names = ", ".join(f"{p.node_namespace.rstrip('/')}/{p.node_name}" for p in others)
-            return Check("topics.tension_cmd", False, f"{topic}: also published by {names}; stop it (the checker commands the plant)")
+            return Check(
+                "topics.tension_cmd",
+                False,
+                f"{topic}: also published by {names}; stop it (the checker commands the plant)",
+            )
         return Check("topics.tension_cmd", True, f"{topic} [{COMMAND_TYPE}] subscribed by {self.plant_fqn}")
 
     def subscribe(self) -> None:
@@ -569,27 +639,51 @@ class PlantChecker:
 
         from .topic_tools import message_class
 
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=1000,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.VOLATILE,
+        )
         published = lambda k: bool(self.node.get_publishers_info_by_topic(self.topic[k]))
-        names = ["cable_states"] + [k for k in ("state",) if published(k)] \
-            + [k for k in SIM_TOPICS if published(k) and self.args.sim != "off"] \
-            + [k for k in ("tracker/pose",) if published(k) and self.args.tracker != "off"] \
+        names = (
+            ["cable_states"]
+            + [k for k in ("state",) if published(k)]
+            + [k for k in SIM_TOPICS if published(k) and self.args.sim != "off"]
+            + [k for k in ("tracker/pose",) if published(k) and self.args.tracker != "off"]
             + [k for k in (TRUTH_TOPIC,) if self.estimated and published(k) and self.args.sim != "off"]
-        types = {"state": STATE_TYPE, "cable_states": CABLES_TYPE, "tracker/pose": TRACKER_TYPE, TRUTH_TOPIC: STATE_TYPE,
-                 **SIM_TOPICS}
+        )
+        types = {
+            "state": STATE_TYPE,
+            "cable_states": CABLES_TYPE,
+            "tracker/pose": TRACKER_TYPE,
+            TRUTH_TOPIC: STATE_TYPE,
+            **SIM_TOPICS,
+        }
         for name in names:
             self.samples[name] = Samples()
             pubs = self.node.get_publishers_info_by_topic(self.topic[name])
             best_effort = any(p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for p in pubs)
-            topic_qos = QoSProfile(history=qos.history, depth=qos.depth, durability=qos.durability,
-                                   reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else qos.reliability)
-            self.node.create_subscription(message_class(types[name]), self.topic[name],
-                                          lambda msg, n=name: self._on_message(n, msg), topic_qos)
+            topic_qos = QoSProfile(
+                history=qos.history,
+                depth=qos.depth,
+                durability=qos.durability,
+                reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else qos.reliability,
+            )
+            self.node.create_subscription(
+                message_class(types[name]), self.topic[name], lambda msg, n=name: self._on_message(n, msg), topic_qos
+            )
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 100)
-        self.publisher = self.node.create_publisher(message_class(COMMAND_TYPE), self.topic["tension_cmd"], QoSProfile(
-            history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.VOLATILE))
+        self.publisher = self.node.create_publisher(
+            message_class(COMMAND_TYPE),
+            self.topic["tension_cmd"],
+            QoSProfile(
+                history=HistoryPolicy.KEEP_LAST,
+                depth=10,
+                reliability=ReliabilityPolicy.RELIABLE,
+                durability=DurabilityPolicy.VOLATILE,
+            ),
+        )
         from rclpy.clock import Clock, ClockType
 
         self.node.create_timer(COMMAND_PERIOD, self._command_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -635,8 +729,15 @@ class PlantChecker:
         for name, s in self.samples.items():
             stamps = [_stamp_ns(m) for m in s.messages]
             tracker = name == "tracker/pose"
-            self.report(rate_check(f"rate.{name}", s.arrival, stamps, self.args.tracker_rate if tracker else self.args.rate,
-                                   self.args.rate_tolerance))
+            self.report(
+                rate_check(
+                    f"rate.{name}",
+                    s.arrival,
+                    stamps,
+                    self.args.tracker_rate if tracker else self.args.rate,
+                    self.args.rate_tolerance,
+                )
+            )
             if name in ("state", "cable_states", "tracker/pose"):
                 max_age = self.args.tracker_max_age if tracker else self.args.max_age
                 delays = checker_delays(stamps, self.probe_ticks, PROBE_PERIOD)
@@ -647,11 +748,25 @@ class PlantChecker:
         self.report(cable_sizes_check(((len(m.position), len(m.velocity), len(m.effort)) for m in cables), self.m))
         states = self.samples["state"].messages if "state" in self.samples else []
         bad = sum(1 for m in states if self.state_vector(m) is None)
-        bad_cables = sum(1 for m in cables if not np.all(np.isfinite(np.concatenate(
-            [np.asarray(m.position, float), np.asarray(m.velocity, float), np.asarray(m.effort, float)]))))
+        bad_cables = sum(
+            1
+            for m in cables
+            if not np.all(
+                np.isfinite(
+                    np.concatenate(
+                        [np.asarray(m.position, float), np.asarray(m.velocity, float), np.asarray(m.effort, float)]
+                    )
+                )
+            )
+        )
         total = len(cables) + len(states)
-        self.report(Check("values.finite", bad + bad_cables == 0 and total > 0,
-                          f"{bad} state and {bad_cables} cable_states messages with non-finite values of {total}"))
+        self.report(
+            Check(
+                "values.finite",
+                bad + bad_cables == 0 and total > 0,
+                f"{bad} state and {bad_cables} cable_states messages with non-finite values of {total}",
+            )
+        )
         if self.estimated:
             self.check_estimate(states, cables)
 
@@ -667,8 +782,14 @@ class PlantChecker:
             self.report(Check("estimate.error", None, f"no {TRUTH_TOPIC} (a driver has no truth to compare with)"))
             return
         as_dict = lambda msgs: {_stamp_ns(m): v for m in msgs if (v := self.state_vector(m)) is not None}
-        self.report(estimate_error_check(as_dict(states), as_dict(truth.messages), self.args.estimate_position_rms,
-                                         math.radians(self.args.estimate_orientation_rms)))
+        self.report(
+            estimate_error_check(
+                as_dict(states),
+                as_dict(truth.messages),
+                self.args.estimate_position_rms,
+                math.radians(self.args.estimate_orientation_rms),
+            )
+        )
 
     def effort(self, msg: Any) -> np.ndarray | None:
         e = np.asarray(msg.effort, dtype=float)
@@ -721,13 +842,18 @@ class PlantChecker:
             return
         worst = max(latencies)
         in_time = all(lat <= bound or used <= REACTION_SAMPLES for lat, used in zip(latencies, samples_used))
-        self.report(Check("reaction", in_time,
-                          f"max {worst * 1e3:.1f} ms, median {float(np.median(latencies)) * 1e3:.1f} ms over "
-                          f"{len(latencies)} trials, stamp of the reacting cable_states - send time (bound {bound * 1e3:.0f} ms "
-                          f"= period + margin, or reached by sample {REACTION_SAMPLES} stamped after the command; reached on "
-                          f"sample {max(samples_used)} at worst; "
-                          f"arrival at the checker max {max(arrivals) * 1e3:.1f} ms, not judged; "
-                          f"change {np.max(np.abs(self.hold_b - self.hold_a)):.2f} N)"))
+        self.report(
+            Check(
+                "reaction",
+                in_time,
+                f"max {worst * 1e3:.1f} ms, median {float(np.median(latencies)) * 1e3:.1f} ms over "
+                f"{len(latencies)} trials, stamp of the reacting cable_states - send time (bound {bound * 1e3:.0f} ms "
+                f"= period + margin, or reached by sample {REACTION_SAMPLES} stamped after the command; reached on "
+                f"sample {max(samples_used)} at worst; "
+                f"arrival at the checker max {max(arrivals) * 1e3:.1f} ms, not judged; "
+                f"change {np.max(np.abs(self.hold_b - self.hold_a)):.2f} N)",
+            )
+        )
 
     def rejected_total(self) -> int | None:
         if not self.diagnostics:
@@ -768,20 +894,30 @@ class PlantChecker:
         self.spin(1.0, lambda: any(_stamp_ns(m) >= window_end for m in self.samples["cable_states"].since(sent)))
         after = [m for m in self.samples["cable_states"].since(sent) if sent_ns < _stamp_ns(m) < window_end]
         efforts = [np.asarray(m.effort, dtype=float) for m in after]
-        deviations = [float(np.max(np.abs(e - reference))) if e.shape == held.shape and np.all(np.isfinite(e)) else math.inf
-                      for e in efforts]
+        deviations = [
+            float(np.max(np.abs(e - reference))) if e.shape == held.shape and np.all(np.isfinite(e)) else math.inf
+            for e in efforts
+        ]
         tolerance = self.args.tension_tolerance + NOISE_SIGMAS * noise
-        self.spin(DIAGNOSTICS_WAIT + 0.5, lambda: len(self.diagnostics) > n_diag and self.diagnostics[-1][0] > sent + 0.05
-                  and (self.rejected_total() or 0) > count_before)
+        self.spin(
+            DIAGNOSTICS_WAIT + 0.5,
+            lambda: (
+                len(self.diagnostics) > n_diag
+                and self.diagnostics[-1][0] > sent + 0.05
+                and (self.rejected_total() or 0) > count_before
+            ),
+        )
         count_after = self.rejected_total()
         applied_ok = bool(efforts) and max(deviations) <= tolerance
         counted = count_after is not None and count_after > count_before
         what = "m - 1 values" if kind == "wrong_size" else "a NaN"
         worst = max(deviations) if deviations else math.nan
-        detail = (f"command with {what}: {len(efforts)} cable_states stamped in the {(window_end - sent_ns) * 1e-6:.0f} ms after it, "
-                  f"max |effort - measured hold| {worst:.3g} N (tolerance {tolerance:.3g} = {self.args.tension_tolerance:g} + "
-                  f"{NOISE_SIGMAS:g} x effort noise {noise:.3g}; bad values +{BAD_OFFSET:g} N); "
-                  f"rejected.* {count_before} -> {count_after}")
+        detail = (
+            f"command with {what}: {len(efforts)} cable_states stamped in the {(window_end - sent_ns) * 1e-6:.0f} ms after it, "
+            f"max |effort - measured hold| {worst:.3g} N (tolerance {tolerance:.3g} = {self.args.tension_tolerance:g} + "
+            f"{NOISE_SIGMAS:g} x effort noise {noise:.3g}; bad values +{BAD_OFFSET:g} N); "
+            f"rejected.* {count_before} -> {count_after}"
+        )
         self.report(Check(name, applied_ok and counted, detail))
 
     def measured_hold(self, held: np.ndarray) -> tuple[np.ndarray, float]:
@@ -789,8 +925,11 @@ class PlantChecker:
         cable_states while `held` is commanded: what the plant's sensors read for the held command
         (a realistic tension measurement carries winch friction, bias and noise); `held` and 0
         when too few samples."""
-        efforts = [e for m in self.samples["cable_states"].messages[-HOLD_SAMPLES:]
-                   if (e := self.effort(m)) is not None and np.all(np.isfinite(e))]
+        efforts = [
+            e
+            for m in self.samples["cable_states"].messages[-HOLD_SAMPLES:]
+            if (e := self.effort(m)) is not None and np.all(np.isfinite(e))
+        ]
         if len(efforts) < 3:
             return held, 0.0
         stack = np.array(efforts)
@@ -806,12 +945,21 @@ class PlantChecker:
         early = [s for _, s in self.diagnostics if self.safe_hold_reported(s)]
         gap = self.longest_command_gap(self.commanded_since)
         if early and gap < self.args.watchdog_time - self.period:
-            self.report(Check("watchdog", False, f"safe hold reported while commanded at 50 Hz, longest gap between the "
-                                                 f"checker's commands {gap * 1e3:.0f} ms ({early[-1].message})"))
+            self.report(
+                Check(
+                    "watchdog",
+                    False,
+                    f"safe hold reported while commanded at 50 Hz, longest gap between the "
+                    f"checker's commands {gap * 1e3:.0f} ms ({early[-1].message})",
+                )
+            )
             return
         if early:  # the checker itself left the plant uncommanded longer than its watchdog: not the plant's fault
-            print(f"note: safe hold while commanded follows a {gap * 1e3:.0f} ms gap between the checker's own commands "
-                  f"(>= watchdog {self.args.watchdog_time:g} s - one period): not judged", flush=True)
+            print(
+                f"note: safe hold while commanded follows a {gap * 1e3:.0f} ms gap between the checker's own commands "
+                f"(>= watchdog {self.args.watchdog_time:g} s - one period): not judged",
+                flush=True,
+            )
         self.commanding = False
         stopped = self.last_command_time
         limit = self.args.watchdog_time + DIAGNOSTICS_WAIT
@@ -819,18 +967,35 @@ class PlantChecker:
         where = self.args.watchdog_key or "status message"
         if not self.spin(limit + 0.5, lambda: bool(engaged())):
             last = self.diagnostics[-1][1] if self.diagnostics else None
-            got = "no diagnostics" if last is None else (
-                f"last: level {_level(last)}, '{last.message}', "
-                f"{where}={dict((kv.key, kv.value) for kv in last.values).get(self.args.watchdog_key, 'absent')}")
-            self.report(Check("watchdog", False, f"no '{self.args.watchdog_value}' in {where} within {limit + 0.5:.1f} s of the "
-                                                 f"last command ({got})"))
+            got = (
+                "no diagnostics"
+                if last is None
+                else (
+                    f"last: level {_level(last)}, '{last.message}', "
+                    f"{where}={dict((kv.key, kv.value) for kv in last.values).get(self.args.watchdog_key, 'absent')}"
+                )
+            )
+            self.report(
+                Check(
+                    "watchdog",
+                    False,
+                    f"no '{self.args.watchdog_value}' in {where} within {limit + 0.5:.1f} s of the "
+                    f"last command ({got})",
+                )
+            )
             return
         after = engaged()[0] - stopped
         early_limit = self.args.watchdog_time - self.period - 0.005  # the plant checks once per step
         ok = early_limit <= after <= limit
-        self.report(Check("watchdog", ok, f"'{self.args.watchdog_value}' in {where} {after:.3f} s after the last command "
-                                          f"(allowed {max(early_limit, 0):.3f}..{limit:.2f} s: watchdog {self.args.watchdog_time:g} s "
-                                          f"+ <= {DIAGNOSTICS_WAIT:g} s for a 1 Hz report)"))
+        self.report(
+            Check(
+                "watchdog",
+                ok,
+                f"'{self.args.watchdog_value}' in {where} {after:.3f} s after the last command "
+                f"(allowed {max(early_limit, 0):.3f}..{limit:.2f} s: watchdog {self.args.watchdog_time:g} s "
+                f"+ <= {DIAGNOSTICS_WAIT:g} s for a 1 Hz report)",
+            )
+        )
         if self.wanted("watchdog.recovery"):
             self.check_recovery()
 
@@ -842,11 +1007,22 @@ class PlantChecker:
         resumed = self.set_command(self.hold_a)
         left = lambda: [a for a, s in self.diagnostics if a > resumed and not self.safe_hold_reported(s)]
         if not self.spin(DIAGNOSTICS_WAIT + 0.5, lambda: bool(left())):
-            self.report(Check("watchdog.recovery", False, f"still '{self.args.watchdog_value}' {DIAGNOSTICS_WAIT + 0.5:.1f} s after "
-                                                          "valid commands resumed (latched? skip with --skip watchdog.recovery)"))
+            self.report(
+                Check(
+                    "watchdog.recovery",
+                    False,
+                    f"still '{self.args.watchdog_value}' {DIAGNOSTICS_WAIT + 0.5:.1f} s after "
+                    "valid commands resumed (latched? skip with --skip watchdog.recovery)",
+                )
+            )
             return
-        self.report(Check("watchdog.recovery", True, f"left '{self.args.watchdog_value}' {left()[0] - resumed:.3f} s after valid "
-                                                     "commands resumed"))
+        self.report(
+            Check(
+                "watchdog.recovery",
+                True,
+                f"left '{self.args.watchdog_value}' {left()[0] - resumed:.3f} s after valid commands resumed",
+            )
+        )
         self.commanding = False
 
 
@@ -869,44 +1045,101 @@ def cmd_check_plant(args: argparse.Namespace) -> int:
 
 
 def add_check_plant_parser(subparsers: Any) -> argparse.ArgumentParser:
-    p = subparsers.add_parser("check-plant", help="check a running plant or driver against the topic contract",
-                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = subparsers.add_parser(
+        "check-plant",
+        help="check a running plant or driver against the topic contract",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--namespace", default="/cdpr", help="namespace of the contract topics (default /cdpr)")
     p.add_argument("--duration", type=float, default=3.0, help="observation window for rates/stamps [s] (default 3)")
-    p.add_argument("--skip", nargs="+", default=[], metavar="CHECK", help="checks or groups to skip (e.g. watchdog rate)")
+    p.add_argument(
+        "--skip", nargs="+", default=[], metavar="CHECK", help="checks or groups to skip (e.g. watchdog rate)"
+    )
     p.add_argument("--timeout", type=float, default=10.0, help="discovery / first-message timeout [s] (default 10)")
     p.add_argument("--scenario", default="reference", help="scenario whose robot description gives m and the geometry")
     p.add_argument("--robot-description", default="", help="robot description YAML (overrides --scenario's robot)")
-    p.add_argument("--sim", choices=("auto", "require", "off"), default="auto", help="check the sim/* topics (auto: when present)")
-    p.add_argument("--pose", choices=("auto", "plant", "estimated"), default="auto",
-                   help="who publishes state: plant (ideal contract), estimated (the driver publishes only cable_states "
-                        "[+ tracker/pose]; state, if any, from a state estimator); auto: estimated when the cable_states "
-                        "publisher does not publish state (default)")
-    p.add_argument("--tracker", choices=("auto", "require", "off"), default="auto",
-                   help="check tracker/pose (geometry_msgs/PoseStamped, stamped at capture; auto: when present)")
+    p.add_argument(
+        "--sim", choices=("auto", "require", "off"), default="auto", help="check the sim/* topics (auto: when present)"
+    )
+    p.add_argument(
+        "--pose",
+        choices=("auto", "plant", "estimated"),
+        default="auto",
+        help="who publishes state: plant (ideal contract), estimated (the driver publishes only cable_states "
+        "[+ tracker/pose]; state, if any, from a state estimator); auto: estimated when the cable_states "
+        "publisher does not publish state (default)",
+    )
+    p.add_argument(
+        "--tracker",
+        choices=("auto", "require", "off"),
+        default="auto",
+        help="check tracker/pose (geometry_msgs/PoseStamped, stamped at capture; auto: when present)",
+    )
     p.add_argument("--tracker-rate", type=float, default=100.0, help="expected tracker rate [Hz] (default 100)")
-    p.add_argument("--tracker-max-age", type=float, default=0.05,
-                   help="largest p99 age of a tracker stamp at arrival [s] (default 0.05: latency 15 ms + transport)")
-    p.add_argument("--estimate-position-rms", type=float, default=0.5e-3,
-                   help="estimated pose vs sim/state: largest position RMS [m] (default 0.5e-3)")
-    p.add_argument("--estimate-orientation-rms", type=float, default=0.05,
-                   help="estimated pose vs sim/state: largest orientation RMS [deg] (default 0.05)")
+    p.add_argument(
+        "--tracker-max-age",
+        type=float,
+        default=0.05,
+        help="largest p99 age of a tracker stamp at arrival [s] (default 0.05: latency 15 ms + transport)",
+    )
+    p.add_argument(
+        "--estimate-position-rms",
+        type=float,
+        default=0.5e-3,
+        help="estimated pose vs sim/state: largest position RMS [m] (default 0.5e-3)",
+    )
+    p.add_argument(
+        "--estimate-orientation-rms",
+        type=float,
+        default=0.05,
+        help="estimated pose vs sim/state: largest orientation RMS [deg] (default 0.05)",
+    )
     p.add_argument("--rate", type=float, default=100.0, help="expected rate of state/cable_states [Hz] (default 100)")
     p.add_argument("--rate-tolerance", type=float, default=0.10, help="relative rate tolerance (default 0.10)")
-    p.add_argument("--max-age", type=float, default=0.05, help="largest p99 age of a stamp at arrival [s] (default 0.05)")
+    p.add_argument(
+        "--max-age", type=float, default=0.05, help="largest p99 age of a stamp at arrival [s] (default 0.05)"
+    )
     p.add_argument("--settle", type=float, default=0.5, help="commanded time before the checks start [s] (default 0.5)")
     p.add_argument("--reaction-trials", type=int, default=6, help="command steps for the reaction check (default 6)")
     p.add_argument("--reaction-delta", type=float, default=2.0, help="largest tension change of a step [N] (default 2)")
     p.add_argument("--reaction-fraction", type=float, default=0.5, help="progress that counts as reacted (default 0.5)")
-    p.add_argument("--reaction-margin", type=float, default=0.010, help="transport margin over one period [s] (default 0.01)")
-    p.add_argument("--reject-pause", type=float, default=0.04, help="time without valid commands after a bad one [s] (default 0.04)")
-    p.add_argument("--tension-tolerance", type=float, default=0.5, help="allowed effort change after a bad command [N] (default 0.5)")
-    p.add_argument("--watchdog-time", type=float, default=0.1,
-                   help="the plant's command watchdog [s] (default 0.1 = cdpr_sim plant watchdog_timeout)")
-    p.add_argument("--watchdog-key", default="safety.state",
-                   help="diagnostics key reporting the safety state (default safety.state; '' = status message)")
-    p.add_argument("--watchdog-value", default="SAFE_HOLD", help="value (substring, any case) meaning safe hold (default SAFE_HOLD)")
-    p.add_argument("--diagnostics-name", default="", help="diagnostics status name of the plant (default: the state publisher's node)")
+    p.add_argument(
+        "--reaction-margin", type=float, default=0.010, help="transport margin over one period [s] (default 0.01)"
+    )
+    p.add_argument(
+        "--reject-pause",
+        type=float,
+        default=0.04,
+        help="time without valid commands after a bad one [s] (default 0.04)",
+    )
+    p.add_argument(
+        "--tension-tolerance",
+        type=float,
+        default=0.5,
+        help="allowed effort change after a bad command [N] (default 0.5)",
+    )
+    p.add_argument(
+        "--watchdog-time",
+        type=float,
+        default=0.1,
+        help="the plant's command watchdog [s] (default 0.1 = cdpr_sim plant watchdog_timeout)",
+    )
+    p.add_argument(
+        "--watchdog-key",
+        default="safety.state",
+        help="diagnostics key reporting the safety state (default safety.state; '' = status message)",
+    )
+    p.add_argument(
+        "--watchdog-value",
+        default="SAFE_HOLD",
+        help="value (substring, any case) meaning safe hold (default SAFE_HOLD)",
+    )
+    p.add_argument(
+        "--diagnostics-name",
+        default="",
+        help="diagnostics status name of the plant (default: the state publisher's node)",
+    )
     p.set_defaults(func=cmd_check_plant)
     return p
 

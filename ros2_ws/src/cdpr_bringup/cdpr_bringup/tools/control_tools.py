@@ -1,8 +1,9 @@
 """`cdpr gains` and `cdpr sweep`: effective closed-loop gains of the controllers and the eps x eps_bar sweep.
 
-  cdpr gains [--controller NAME] [--config control.yaml] [--scenario reference] [--no-check]
-  cdpr sweep [--scenario reference] [--management on|off] [--epsilons 1,0.5,...] [--out DIR]
+cdpr gains [--controller NAME] [--config control.yaml] [--scenario reference] [--no-check]
+cdpr sweep [--scenario reference] [--management on|off] [--epsilons 1,0.5,...] [--out DIR]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,14 +28,23 @@ def _cmd_gains(args: argparse.Namespace) -> int:
             analytic = analytic_gains(controller, config)
             numerical = None
             if not args.no_check:
-                numerical = numerical_gains(controller, TensionAllocator(config.allocator), scenario.robot,
-                                            Trajectory.from_scenario(scenario))
-                worst = max(worst, float(relative_difference(analytic.stiffness, numerical.stiffness).max()),
-                            float(relative_difference(analytic.damping, numerical.damping).max()))
+                numerical = numerical_gains(
+                    controller, TensionAllocator(config.allocator), scenario.robot, Trajectory.from_scenario(scenario)
+                )
+                worst = max(
+                    worst,
+                    float(relative_difference(analytic.stiffness, numerical.stiffness).max()),
+                    float(relative_difference(analytic.damping, numerical.damping).max()),
+                )
             print(format_gains_table(name, analytic, numerical))
             if hasattr(controller, "equivalent_gains"):
-                print(format_gains_table(f"{name} (continuous equivalent with the observer, L = "
-                                         f"{controller.observer.bandwidth:g} rad/s)", controller.equivalent_gains()))
+                print(
+                    format_gains_table(
+                        f"{name} (continuous equivalent with the observer, L = "
+                        f"{controller.observer.bandwidth:g} rad/s)",
+                        controller.equivalent_gains(),
+                    )
+                )
             print()
     except (ControlConfigError, ValueError) as exc:
         print(f"cdpr gains: {exc}", file=sys.stderr)
@@ -48,14 +58,19 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     from ..evaluation.sweep import SWEEP_EPSILON_BARS, run_sweep, sweep_specs, write_sweep
 
     epsilons = [float(e) for e in args.epsilons.split(",")]
-    bars = SWEEP_EPSILON_BARS if args.epsilon_bars is None else [
-        None if b.strip() == "none" else float(b) for b in args.epsilon_bars.split(",")]
+    bars = (
+        SWEEP_EPSILON_BARS
+        if args.epsilon_bars is None
+        else [None if b.strip() == "none" else float(b) for b in args.epsilon_bars.split(",")]
+    )
 
     def progress(row: dict) -> None:
-        print(f"{row['controller']:<15} eps={row['epsilon']:<4g} eps_bar={row['epsilon_bar']!s:<5} "
-              f"k={row['stiffness']:8.3f} max_err={row['max_position_error_mm']:8.3f} mm "
-              f"force={row['peak_obstacle_force_n']:6.3f} N rate={row['rms_tension_rate_n_per_s']:7.3f} N/s",
-              flush=True)
+        print(
+            f"{row['controller']:<15} eps={row['epsilon']:<4g} eps_bar={row['epsilon_bar']!s:<5} "
+            f"k={row['stiffness']:8.3f} max_err={row['max_position_error_mm']:8.3f} mm "
+            f"force={row['peak_obstacle_force_n']:6.3f} N rate={row['rms_tension_rate_n_per_s']:7.3f} N/s",
+            flush=True,
+        )
 
     rows = run_sweep(args.scenario, args.management == "on", sweep_specs(epsilons, bars), progress=progress)
     data, figure = write_sweep(rows, Path(args.out))

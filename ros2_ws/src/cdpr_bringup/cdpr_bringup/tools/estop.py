@@ -7,6 +7,7 @@ compares it in constant time, releases ESTOP -> SAFE_HOLD (held until the next v
 and never stores the value. A ``false`` on the emergency_stop topic or service never releases.
 Exit status: 0 done, 1 refused or no plant, 2 usage (no token).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -21,7 +22,9 @@ def _token(path: str | None) -> str:
     return os.environ.get("CDPR_OPERATOR_TOKEN", "").strip()
 
 
-def estop(action: str, namespace: str = "/cdpr", node: str = "plant", token: str = "", timeout: float = 10.0) -> tuple[bool, str]:
+def estop(
+    action: str, namespace: str = "/cdpr", node: str = "plant", token: str = "", timeout: float = 10.0
+) -> tuple[bool, str]:
     """(ok, message) of one engage ('on') or release ('off') request."""
     import rclpy
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
@@ -76,10 +79,14 @@ def _cmd_estop(args: argparse.Namespace) -> int:
 
 
 def add_estop_parser(sub) -> None:
-    parser = sub.add_parser("estop", help="engage (on) or release (off, needs the operator token) the plant's emergency stop")
+    parser = sub.add_parser(
+        "estop", help="engage (on) or release (off, needs the operator token) the plant's emergency stop"
+    )
     parser.add_argument("action", choices=["on", "off"])
     parser.add_argument("--namespace", default="/cdpr", help="namespace of the plant (default /cdpr)")
     parser.add_argument("--node", default="plant", help="plant node name (default plant)")
-    parser.add_argument("--token-file", default=None, help="file with the operator token (default $CDPR_OPERATOR_TOKEN)")
+    parser.add_argument(
+        "--token-file", default=None, help="file with the operator token (default $CDPR_OPERATOR_TOKEN)"
+    )
     parser.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the plant")
     parser.set_defaults(func=_cmd_estop)

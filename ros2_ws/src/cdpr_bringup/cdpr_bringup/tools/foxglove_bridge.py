@@ -18,6 +18,7 @@ Parameters:
 - ``all_topics`` (bool, false): also bridge every other topic of the graph.
 - ``discovery_period`` (float, s, 0.5): how often the graph is polled for new topics.
 """
+
 from __future__ import annotations
 
 import sys
@@ -53,8 +54,9 @@ class FoxgloveBridge(CdprNode):
         self._foxglove = foxglove
         host = str(self.declare("host", "127.0.0.1", "Address the WebSocket server listens on."))
         port = int(self.declare("port", DEFAULT_PORT, "TCP port of the WebSocket server (0 = chosen by the OS)."))
-        topics = self.declare("topics", BRIDGE_TOPICS,
-                              "Topics to bridge (relative names resolve in the node namespace).")
+        topics = self.declare(
+            "topics", BRIDGE_TOPICS, "Topics to bridge (relative names resolve in the node namespace)."
+        )
         self.all_topics = bool(self.declare("all_topics", False, "Also bridge every other topic of the graph."))
         period = self.positive("discovery_period", 0.5, "Period [s] of the graph poll for new topics.")
         if not 0 <= port <= 65535:
@@ -97,8 +99,9 @@ class FoxgloveBridge(CdprNode):
             self.get_logger().warning(f"not bridging {topic}: {exc}")
             return
         fox = self._foxglove
-        channel = fox.Channel(topic, schema=fox.Schema(name=msgtype, encoding="ros2msg", data=schema.encode()),
-                              message_encoding="cdr")
+        channel = fox.Channel(
+            topic, schema=fox.Schema(name=msgtype, encoding="ros2msg", data=schema.encode()), message_encoding="cdr"
+        )
         self.channels[topic] = channel
         self._bridged[topic] = self.create_subscription(cls, topic, self._forward(channel), qos, raw=True)
         self.counters["channels"] = len(self.channels)

@@ -12,6 +12,7 @@ a user reaches for, without ros2cli.
   node's reason and exits 1.
 Relative names and ``--ros-args`` work as in topic_tools.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -57,8 +58,11 @@ def _cmd_move(args: argparse.Namespace) -> int:
 
         def on_feedback(msg: Any) -> None:
             f = msg.feedback
-            print(f"progress {100 * f.progress:5.1f} %  position error {1000 * f.position_error:7.2f} mm  "
-                  f"orientation error {math.degrees(f.orientation_error):6.2f} deg", flush=True)
+            print(
+                f"progress {100 * f.progress:5.1f} %  position error {1000 * f.position_error:7.2f} mm  "
+                f"orientation error {math.degrees(f.orientation_error):6.2f} deg",
+                flush=True,
+            )
 
         sent = client.send_goal_async(goal, feedback_callback=on_feedback if not args.quiet else None)
         if not _wait_future(node, sent, SERVICE_TIMEOUT):
@@ -66,8 +70,10 @@ def _cmd_move(args: argparse.Namespace) -> int:
             return 1
         handle = sent.result()
         if not handle.accepted:
-            print("cdpr move: goal rejected (the controller's log and /diagnostics goal.last_rejection give "
-                  "the reason)", file=sys.stderr)
+            print(
+                "cdpr move: goal rejected (the controller's log and /diagnostics goal.last_rejection give the reason)",
+                file=sys.stderr,
+            )
             return 1
         result = handle.get_result_async()
         try:
@@ -79,8 +85,10 @@ def _cmd_move(args: argparse.Namespace) -> int:
         if not result.done():
             return 1
         res = result.result().result
-        print(f"{'reached' if res.reached else 'not reached'}: {res.message}; final position error "
-              f"{1000 * res.final_error:.2f} mm")
+        print(
+            f"{'reached' if res.reached else 'not reached'}: {res.message}; final position error "
+            f"{1000 * res.final_error:.2f} mm"
+        )
         return 0 if res.reached else 1
 
 
@@ -130,8 +138,13 @@ def _like(current: Any, value: Any) -> Any:
     users expect ('2' for a double parameter)."""
     if isinstance(current, float) and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
-    if isinstance(current, (list, tuple)) and current and all(isinstance(c, float) for c in current) \
-            and isinstance(value, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+    if (
+        isinstance(current, (list, tuple))
+        and current
+        and all(isinstance(c, float) for c in current)
+        and isinstance(value, list)
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+    ):
         return [float(v) for v in value]
     return value
 
@@ -144,11 +157,17 @@ def _cmd_param(args: argparse.Namespace) -> int:
         target = args.node
         try:
             if args.action == "list":
-                response = call_service(node, ListParameters, f"{target}/list_parameters", ListParameters.Request(),
-                                        args.timeout)
+                response = call_service(
+                    node, ListParameters, f"{target}/list_parameters", ListParameters.Request(), args.timeout
+                )
                 names = sorted(response.result.names)
-                descriptions = call_service(node, DescribeParameters, f"{target}/describe_parameters",
-                                            DescribeParameters.Request(names=names), args.timeout).descriptors
+                descriptions = call_service(
+                    node,
+                    DescribeParameters,
+                    f"{target}/describe_parameters",
+                    DescribeParameters.Request(names=names),
+                    args.timeout,
+                ).descriptors
                 for name, d in zip(names, descriptions):
                     print(f"  {name}{'' if d.read_only else '  (dynamic)'}")
                 return 0
@@ -156,8 +175,13 @@ def _cmd_param(args: argparse.Namespace) -> int:
                 print(f"cdpr param {args.action}: NAME is required", file=sys.stderr)
                 return 2
             if args.action == "get":
-                response = call_service(node, GetParameters, f"{target}/get_parameters",
-                                        GetParameters.Request(names=[args.name]), args.timeout)
+                response = call_service(
+                    node,
+                    GetParameters,
+                    f"{target}/get_parameters",
+                    GetParameters.Request(names=[args.name]),
+                    args.timeout,
+                )
                 value = parameter_value_to_python(response.values[0]) if response.values else None
                 if value is None:
                     print(f"cdpr param get: {target} has no parameter '{args.name}'", file=sys.stderr)
@@ -168,8 +192,9 @@ def _cmd_param(args: argparse.Namespace) -> int:
                 print("cdpr param set: VALUE is required", file=sys.stderr)
                 return 2
             value = yaml.safe_load(args.value)
-            current = call_service(node, GetParameters, f"{target}/get_parameters",
-                                   GetParameters.Request(names=[args.name]), args.timeout).values
+            current = call_service(
+                node, GetParameters, f"{target}/get_parameters", GetParameters.Request(names=[args.name]), args.timeout
+            ).values
             value = _like(parameter_value_to_python(current[0]) if current else None, value)
             request = SetParameters.Request(parameters=[Parameter(args.name, value=value).to_parameter_msg()])
             result = call_service(node, SetParameters, f"{target}/set_parameters", request, args.timeout).results[0]

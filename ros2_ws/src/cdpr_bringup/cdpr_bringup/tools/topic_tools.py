@@ -11,6 +11,7 @@ arrival times on the node clock (``--ros-args -p use_sim_time:=true`` for sim ti
 Run standalone with ``python -m cdpr_bringup.tools.topic_tools <verb> ...``; from another argparse CLI
 use :func:`add_topic_parser` and set ``args.ros_args`` (see :func:`split_ros_args`).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -56,9 +57,12 @@ def adapted_qos(publishers: Sequence[Any], depth: int = QOS_DEPTH) -> Any:
 
     reliable = bool(publishers) and all(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in publishers)
     latched = bool(publishers) and all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in publishers)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
 
 
 def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
@@ -158,8 +162,13 @@ _Dumper.add_representer(dict, lambda d, data: d.represent_mapping("tag:yaml.org,
 
 def to_yaml(value: Any) -> str:
     """YAML text of a message or field value, like ``ros2 topic echo`` (block style)."""
-    return yaml.dump(message_to_ordered(value), Dumper=_Dumper, default_flow_style=False,
-                     allow_unicode=True, width=1 << 30).rstrip("\n").removesuffix("\n...")
+    return (
+        yaml.dump(
+            message_to_ordered(value), Dumper=_Dumper, default_flow_style=False, allow_unicode=True, width=1 << 30
+        )
+        .rstrip("\n")
+        .removesuffix("\n...")
+    )
 
 
 def get_field(message: Any, path: str) -> Any:
@@ -253,10 +262,13 @@ def _subscription_qos(node: Any, topic: str, args: argparse.Namespace) -> Any:
 
     qos = adapted_qos(node.get_publishers_info_by_topic(topic))
     if getattr(args, "qos_reliability", None):
-        qos.reliability = ReliabilityPolicy.RELIABLE if args.qos_reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT
+        qos.reliability = (
+            ReliabilityPolicy.RELIABLE if args.qos_reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT
+        )
     if getattr(args, "qos_durability", None):
-        qos.durability = (DurabilityPolicy.TRANSIENT_LOCAL if args.qos_durability == "transient_local"
-                          else DurabilityPolicy.VOLATILE)
+        qos.durability = (
+            DurabilityPolicy.TRANSIENT_LOCAL if args.qos_durability == "transient_local" else DurabilityPolicy.VOLATILE
+        )
     return qos
 
 
@@ -283,8 +295,9 @@ def _resolve_class(node: Any, args: argparse.Namespace) -> tuple[str, Any]:
         return topic, None
 
 
-def newest_samples(node: Any, cls: Any, topic: str, qos: Any, count: int, latched_wait: float,
-                   timeout: float | None, deliver: Any) -> None:
+def newest_samples(
+    node: Any, cls: Any, topic: str, qos: Any, count: int, latched_wait: float, timeout: float | None, deliver: Any
+) -> None:
     """Deliver the ``count`` newest samples of a topic with transient-local publishers (not the
     oldest of their backlog, which a transient-local subscription receives first): the next
     ``count`` live samples (volatile subscription) or, when none arrives within ``latched_wait``
@@ -295,10 +308,12 @@ def newest_samples(node: Any, cls: Any, topic: str, qos: Any, count: int, latche
 
     history: deque = deque(maxlen=count)
     live: list = []
-    latched = QoSProfile(history=qos.history, depth=max(count, 1), reliability=qos.reliability,
-                         durability=qos.durability)
-    volatile = QoSProfile(history=qos.history, depth=max(count, 10), reliability=qos.reliability,
-                          durability=DurabilityPolicy.VOLATILE)
+    latched = QoSProfile(
+        history=qos.history, depth=max(count, 1), reliability=qos.reliability, durability=qos.durability
+    )
+    volatile = QoSProfile(
+        history=qos.history, depth=max(count, 10), reliability=qos.reliability, durability=DurabilityPolicy.VOLATILE
+    )
     sub_history = node.create_subscription(cls, topic, lambda m: history.append(m), latched)
     sub_live = node.create_subscription(cls, topic, lambda m: live.append(m), volatile)
     deadline = math.inf if timeout is None else time.monotonic() + timeout
@@ -309,7 +324,7 @@ def newest_samples(node: Any, cls: Any, topic: str, qos: Any, count: int, latche
         spin_once(node, 0.05)
     node.destroy_subscription(sub_history)
     node.destroy_subscription(sub_live)
-    for msg in (live[:count] if len(live) >= count or not history else list(history)):
+    for msg in live[:count] if len(live) >= count or not history else list(history):
         deliver(msg)
 
 
@@ -342,16 +357,21 @@ def cmd_echo(args: argparse.Namespace) -> int:
         else:
             node.create_subscription(cls, topic, on_message, qos)
         try:
-            spin_until(node, lambda: received["error"] is not None or (count is not None and received["n"] >= count),
-                       args.timeout)
+            spin_until(
+                node,
+                lambda: received["error"] is not None or (count is not None and received["n"] >= count),
+                args.timeout,
+            )
         except KeyboardInterrupt:
             return 0
         if received["error"]:
             print(f"[ERROR] {received['error']}", file=sys.stderr)
             return 1
         if count is not None and received["n"] < count:
-            print(f"[ERROR] received {received['n']} of {count} messages on {topic} within {args.timeout} s",
-                  file=sys.stderr)
+            print(
+                f"[ERROR] received {received['n']} of {count} messages on {topic} within {args.timeout} s",
+                file=sys.stderr,
+            )
             return 1
     return 0
 
@@ -389,8 +409,12 @@ def cmd_pub(args: argparse.Namespace) -> int:
         print(f"[ERROR] {exc}", file=sys.stderr)
         return 2
     times = 1 if args.once else args.times
-    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    qos = QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=10,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
     with cli_node("topic_pub", _ros_args(args)) as node:
         topic = node.resolve_topic_name(args.topic)
         pub = node.create_publisher(cls, topic, qos)
@@ -451,15 +475,25 @@ def cmd_hz(args: argparse.Namespace) -> int:
 
 # ---- argparse -------------------------------------------------------------------------------
 def _common(parser: argparse.ArgumentParser, default: float = DISCOVERY_TIMEOUT) -> None:
-    parser.add_argument("--spin-time", type=float, default=default,
-                        help=f"seconds to wait for discovery (there is no daemon), default {default:g}")
+    parser.add_argument(
+        "--spin-time",
+        type=float,
+        default=default,
+        help=f"seconds to wait for discovery (there is no daemon), default {default:g}",
+    )
 
 
 def _qos_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--qos-reliability", choices=("reliable", "best_effort"),
-                        help="override the reliability adapted to the publishers")
-    parser.add_argument("--qos-durability", choices=("transient_local", "volatile"),
-                        help="override the durability adapted to the publishers")
+    parser.add_argument(
+        "--qos-reliability",
+        choices=("reliable", "best_effort"),
+        help="override the reliability adapted to the publishers",
+    )
+    parser.add_argument(
+        "--qos-durability",
+        choices=("transient_local", "volatile"),
+        help="override the durability adapted to the publishers",
+    )
 
 
 def add_topic_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -485,9 +519,13 @@ def add_topic_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("message_type", nargs="?", help="type 'pkg/msg/Name' (default: from the graph)")
     p.add_argument("--once", action="store_true", help="print the first message and exit")
     p.add_argument("--count", type=int, default=None, help="exit after N messages")
-    p.add_argument("--latched-wait", type=float, default=1.0,
-                   help="--once/--count on a transient-local topic: the newest live samples, or after this long [s] "
-                        "without one the newest of the publishers' history (default 1)")
+    p.add_argument(
+        "--latched-wait",
+        type=float,
+        default=1.0,
+        help="--once/--count on a transient-local topic: the newest live samples, or after this long [s] "
+        "without one the newest of the publishers' history (default 1)",
+    )
     p.add_argument("--field", default=None, help="print only this field, e.g. header.stamp or pose.position.x")
     p.add_argument("--timeout", type=float, default=None, help="give up after this many seconds (exit 1)")
     _common(p)
