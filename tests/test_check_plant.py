@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ros_harness import node_command, processes
 
 from cdpr_bringup.tools.check_plant import (
     Check,
@@ -29,8 +30,6 @@ from cdpr_bringup.tools.check_plant import (
 from cdpr_model.cables import length_jacobian
 from cdpr_model.kinematics import straight_wrench_matrix
 from cdpr_model.scenario import load_scenario
-
-from ros_harness import node_command, processes
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent

@@ -19,12 +19,12 @@ import numpy as np
 import pytest
 
 pytest.importorskip("rclpy")
-from rclpy.serialization import deserialize_message  # noqa: E402
-from cdpr_bringup.tools.topic_tools import message_class  # noqa: E402
+from rclpy.serialization import deserialize_message
 
-from cdpr_bringup.evaluation.metrics import compute_run_metrics  # noqa: E402
-from cdpr_bringup.evaluation.report import build_report  # noqa: E402
-from cdpr_bringup.tools.bagio import read_bag  # noqa: E402
+from cdpr_bringup.evaluation.metrics import compute_run_metrics
+from cdpr_bringup.evaluation.report import build_report
+from cdpr_bringup.tools.bagio import read_bag
+from cdpr_bringup.tools.topic_tools import message_class
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 DURATION_S = 5.5

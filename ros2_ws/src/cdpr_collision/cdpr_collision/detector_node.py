@@ -37,8 +37,8 @@ from cdpr_common.messages import (
     ns_to_stamp,
     stamp_to_ns,
 )
-from cdpr_common.policy import InputPolicy
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, sensor_subscriber_qos
+from cdpr_common.policy import InputPolicy
 from cdpr_msgs.msg import CollisionEvent, PlatformState
 
 from .detector import (

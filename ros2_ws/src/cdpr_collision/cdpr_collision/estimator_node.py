@@ -20,13 +20,14 @@ import math
 import sys
 
 import numpy as np
-from cdpr_model.timebase import NS_PER_S, ns_to_seconds, seconds_to_ns
+from geometry_msgs.msg import PoseStamped
+from sensor_msgs.msg import JointState
+
 from cdpr_common.messages import InvalidMessage, finite_array, ns_to_stamp, stamp_to_ns, state_to_msg
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
 from cdpr_model.kinematics import quaternion_to_euler
+from cdpr_model.timebase import NS_PER_S, ns_to_seconds, seconds_to_ns
 from cdpr_msgs.msg import StateEstimate
-from geometry_msgs.msg import PoseStamped
-from sensor_msgs.msg import JointState
 
 from .detector_node import cables_from_msg
 from .estimation import Estimate, EstimatorConfig, EstimatorInputError, StateEstimator

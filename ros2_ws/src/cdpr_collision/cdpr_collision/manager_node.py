@@ -23,8 +23,8 @@ from diagnostic_msgs.msg import DiagnosticStatus
 
 from cdpr_common import topics
 from cdpr_common.messages import bounds_to_msg, stamp_to_ns
-from cdpr_common.policy import InputPolicy
 from cdpr_common.node import CdprNode, publisher_qos, run_node, sensor_subscriber_qos, subscriber_qos
+from cdpr_common.policy import InputPolicy
 from cdpr_msgs.msg import CollisionEvent, PlatformState, TensionBounds
 
 from .bounds import PHASE_NAMES, ManagerConfig, TensionBoundManager

@@ -7,16 +7,15 @@ Stamps travel as integer nanoseconds inside the nodes (exact, hashable for locks
 
 from __future__ import annotations
 
-from typing import Iterable, Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Wrench, WrenchStamped
 
 from cdpr_model.kinematics import euler_to_quaternion
-from cdpr_msgs.msg import CableTensions, PlatformState, TensionBounds
-
 from cdpr_model.timebase import NS_PER_S, seconds_to_ns  # noqa: F401 (re-exported)
+from cdpr_msgs.msg import CableTensions, PlatformState, TensionBounds
 
 from .topics import WORLD_FRAME
 

@@ -32,8 +32,8 @@ from cdpr_common.messages import (
     seconds_to_ns,
     tensions_to_msg,
 )
-from cdpr_common.policy import InputPolicy
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, sensor_subscriber_qos, subscriber_qos
+from cdpr_common.policy import InputPolicy
 from cdpr_msgs.msg import CableTensions, PlatformState, TensionBounds
 
 from .allocator import TensionAllocator

@@ -36,9 +36,11 @@ import sys
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import WrenchStamped
 
 from cdpr_common import topics
 from cdpr_common.cdr import bounds_from_cdr
+from cdpr_common.dynamic_params import DynamicParameters, finite_vector, non_negative, positive
 from cdpr_common.messages import (
     NS_PER_S,
     ns_to_stamp,
@@ -46,21 +48,19 @@ from cdpr_common.messages import (
     wrench_stamped_to_msg,
     wrench_to_msg,
 )
+from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, sensor_subscriber_qos, subscriber_qos
 from cdpr_common.policy import InputPolicy
 from cdpr_model.timebase import ns_to_seconds
-from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, sensor_subscriber_qos, subscriber_qos
 from cdpr_model.types import position
-from cdpr_common.dynamic_params import DynamicParameters, finite_vector, non_negative, positive
 from cdpr_msgs.msg import ControllerStatus, PlatformReference, PlatformState, TensionBounds
-from geometry_msgs.msg import WrenchStamped
 
 from .controllers import (
     CONTROLLER_NAMES,
     QP_STALE_INPUT,
     ControlConfigError,
+    controller_step,
     load_control_config,
     make_controller,
-    controller_step,
 )
 from .goals import PoseSegment
 from .trajectory import Trajectory

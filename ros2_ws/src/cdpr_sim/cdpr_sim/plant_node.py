@@ -338,7 +338,8 @@ class PlantNode(CdprNode):
             raise ConfigError(str(exc)) from None
 
     def _wall_clock(self):
-        from rclpy.clock import Clock as RclClock, ClockType
+        from rclpy.clock import Clock as RclClock
+        from rclpy.clock import ClockType
 
         return RclClock(clock_type=ClockType.STEADY_TIME)
 

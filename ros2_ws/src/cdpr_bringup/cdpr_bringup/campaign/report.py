@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from datetime import datetime, timezone
+from collections.abc import Sequence
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 from scipy.stats import beta
@@ -306,7 +307,7 @@ def build_campaign_report(campaign_dir: Path, out: Path | None = None) -> Path:
         for k, why in fails[:MAX_FAILURES_LISTED]
     ]
     (out / "summary.json").write_text(json.dumps(s, indent=1, sort_keys=True, default=float))
-    generated = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    generated = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     md = [f"# Campaign report: {campaign_dir}", "", f"Generated {generated}.", ""]
     for title, table in tables.items():
         md += [f"## {title}", "", _md_table(table, header=title != "Overview"), ""]

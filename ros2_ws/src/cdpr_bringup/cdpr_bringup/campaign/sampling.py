@@ -19,11 +19,12 @@ from __future__ import annotations
 
 import copy
 import functools
-from pathlib import Path
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from cdpr_control.trajectory import Trajectory
 from cdpr_model.description import bundled_config, load_description, read_yaml
 from cdpr_model.feasibility import hold_wrench, wrench_feasibility

@@ -6,11 +6,13 @@ the field and the fix. See campaigns/smoke.yaml for a commented example.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import yaml
+
 from cdpr_model.description import DescriptionError
 from cdpr_sim.sensing import SENSING_MODES, sensing_config_from_dict
 

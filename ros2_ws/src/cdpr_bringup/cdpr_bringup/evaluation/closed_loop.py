@@ -22,9 +22,8 @@ from cdpr_control.trajectory import Trajectory
 from cdpr_model.scenario import Scenario
 from cdpr_model.timebase import ns_to_seconds, seconds_to_ns
 from cdpr_model.types import StraightGeometry, straight_geometry
+from cdpr_sim.sensing import SensingConfig, sensing_config_from_dict
 from cdpr_sim.simulator import PlantConfig, PlantSimulator
-
-from cdpr_sim.sensing import SensingConfig, SensingModel, sensing_config_from_dict
 
 from .sensed_loop import SensedFrontEnd
 

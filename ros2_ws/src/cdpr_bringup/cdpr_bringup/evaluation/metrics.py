@@ -19,14 +19,13 @@ was computed from); samples without a partner are counted as "unmatched", never 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 import yaml
-
-from ..tools.bagio import BagError, bag_typestore, read_bag
 
 from cdpr_common import topics
 from cdpr_common.topics import (  # noqa: F401 (message constants, re-exported)
@@ -41,6 +40,8 @@ from cdpr_common.topics import (  # noqa: F401 (message constants, re-exported)
     QP_SOLVED,
     QP_STALE_INPUT,
 )
+
+from ..tools.bagio import BagError, bag_typestore, read_bag
 
 # ---- topics (absolute names, as recorded) and message constants (cdpr_msgs) -------------------
 STATE = topics.absolute(topics.STATE)
@@ -670,7 +671,7 @@ def load_run(run_dir: Path | str) -> RunData:
                 raw[msg.topic].append(_deserialize(store, msg.raw, msg.msgtype))
     except BagError as exc:
         raise RunDataError(f"run directory {run_dir}: cannot read bag/: {exc}") from exc
-    except Exception as exc:  # noqa: BLE001 - rosbags/mcap raise many kinds for corrupt data
+    except Exception as exc:
         raise RunDataError(f"run directory {run_dir}: cannot decode bag/: {type(exc).__name__}: {exc}") from exc
     if not counts:
         raise RunDataError(f"run directory {run_dir}: bag/ is empty (no messages)")

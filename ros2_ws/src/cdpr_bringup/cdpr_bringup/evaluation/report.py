@@ -21,15 +21,14 @@ import html
 import json
 import shlex
 import subprocess
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 
-from .report_lyapunov import GUARANTEE_TEXT, comparison_section, fig_lyapunov_evidence
-from .report_sensing import sensing_section
 from .metrics import (
     KIND_CABLE,
     KIND_PLATFORM,
@@ -43,6 +42,8 @@ from .metrics import (
     run_metrics,
     tracking_error,
 )
+from .report_lyapunov import GUARANTEE_TEXT, comparison_section, fig_lyapunov_evidence
+from .report_sensing import sensing_section
 
 
 class ReportError(RuntimeError):
@@ -722,7 +723,7 @@ def _reproduce_section(runs: Sequence[Run], out: Path) -> str:
 
 
 def write_html(runs: Sequence[Run], figures: dict[str, Path], out: Path) -> Path:
-    generated = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
+    generated = datetime.now(UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
     figs = []
     for spec in FIGURES:
         path = figures[spec.name]

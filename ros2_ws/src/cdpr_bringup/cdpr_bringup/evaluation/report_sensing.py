@@ -10,7 +10,8 @@ only lays them out (HTML, no computation)."""
 from __future__ import annotations
 
 import html
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 COLUMNS = (  # (metric key, column heading)
     ("sensing_mode", "sensing"),

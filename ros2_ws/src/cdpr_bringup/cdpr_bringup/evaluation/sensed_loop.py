@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from cdpr_collision.detector import DetectionOutput, DetectorConfig
 from cdpr_collision.estimation import Estimate, EstimatorConfig, StateEstimator
 from cdpr_collision.sensed import EstimatedPoseDetector, default_signature_config

@@ -10,9 +10,10 @@ matched PID (pid_matched: same w_n and zeta per axis, cdpr_control.variants), an
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from cdpr_control.controllers import ControlConfig, load_control_config
 from cdpr_control.gains import analytic_gains

@@ -103,11 +103,13 @@ import argparse
 import math
 import sys
 import time
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
+
 from cdpr_model.types import orientation, position
 
 WORLD_FRAME = "world"
