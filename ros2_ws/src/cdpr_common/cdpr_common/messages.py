@@ -14,7 +14,14 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Wrench, WrenchStamped
 
 from cdpr_model.kinematics import euler_to_quaternion
+from cdpr_model.limits import (  # noqa: F401 (re-exported)
+    MAX_RESIDUAL_ABS,
+    MAX_STATE_ABS,
+    MAX_TENSION_ABS,
+    MAX_WRENCH_ABS,
+)
 from cdpr_model.timebase import NS_PER_S, seconds_to_ns  # noqa: F401 (re-exported)
+from cdpr_model.types import angular_velocity, linear_velocity, orientation, position
 from cdpr_msgs.msg import CableTensions, PlatformState, TensionBounds
 
 from .topics import WORLD_FRAME
@@ -32,10 +39,6 @@ def stamp_to_ns(stamp: Time) -> int:
 def ns_to_stamp(ns: int) -> Time:
     """Integer nanoseconds -> builtin_interfaces/Time."""
     return Time(sec=int(ns // NS_PER_S), nanosec=int(ns % NS_PER_S))
-
-
-from cdpr_model.limits import MAX_RESIDUAL_ABS, MAX_STATE_ABS, MAX_TENSION_ABS, MAX_WRENCH_ABS  # noqa: F401 (re-exported)
-from cdpr_model.types import angular_velocity, linear_velocity, orientation, position
 
 
 def finite_array(

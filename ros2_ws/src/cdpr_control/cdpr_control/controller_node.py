@@ -18,8 +18,8 @@ robot_description, config (control YAML; '' = bundled), max_state_age [s] (realt
   matched wrench_cmd subscriber, less start_delay (0.5 s: the reference rests at its start while the
   first commands find their way to the plant); the reference clock also pauses while the position
   error exceeds progress_error_limit (8 mm), so a platform that is not following (commands not
-  applied yet, safe hold) is not left behind by a running trajectory (not of the first state received: a transient-local publisher
-  replays old history to a late subscriber, and commands sent before the allocator is matched
+  applied yet, safe hold) is not left behind by a running trajectory (not of the first state received: a
+  transient-local publisher replays old history to a late subscriber, and commands sent before the allocator is matched
   are lost while the reference would run on). With start_from_first_state (default)
   the trajectory starts at rest at the position of that first state instead of the scenario's
   start (same way-points and segment durations): a controller (re)started while the platform
@@ -135,7 +135,8 @@ class ControllerNode(CdprNode):
             "progress_error_limit",
             0.008,
             "Realtime: the reference clock pauses while the position error exceeds this [m] "
-            "(a platform that does not follow, e.g. held by the plant's safe hold, is not left behind); 0 = never pause.",
+            "(a platform that does not follow, e.g. held by the plant's safe hold, is not left behind); "
+            "0 = never pause.",
             non_negative,
             lambda v: setattr(self, "progress_error_limit", float(v)),
         )
@@ -146,7 +147,8 @@ class ControllerNode(CdprNode):
                 "start_from_first_state",
                 True,
                 "Realtime: the trajectory starts at the position of the state of the first control tick "
-                "(a restarted controller does not jump back to the scenario start); false = the scenario's start position.",
+                "(a restarted controller does not jump back to the scenario start); "
+                "false = the scenario's start position.",
             )
         )
         self.wait_for_goals = bool(

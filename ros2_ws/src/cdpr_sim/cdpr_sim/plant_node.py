@@ -202,7 +202,8 @@ class PlantNode(CdprNode):
         self.sensing = sensing_config_from_dict(self.scenario.sensing, sensing or None)
         if self.sensing.estimated and not isinstance(self.backend, SimBackend):
             raise ConfigError(
-                "parameter 'sensing': realistic sensing is simulated for backend:=sim only (a driver reports its own sensors)"
+                "parameter 'sensing': realistic sensing is simulated for backend:=sim only "
+                "(a driver reports its own sensors)"
             )
         self.sensor_model = (
             SensingModel(self.scenario.robot, self.sensing, self.scenario.plant_rate)
@@ -248,10 +249,10 @@ class PlantNode(CdprNode):
             self.create_timer(0.05, self.check_backend, clock=wall)
         self.create_timer(1.0, self.publish_diagnostics, clock=wall)
         self.ready = True
+        watchdog = self.safety.config.watchdog_timeout
         self.get_logger().info(
             f"plant ready: scenario '{self.scenario.name}', mode {self.mode}, backend {self.backend_name}, "
-            f"{self.m} cables, {self.duration:.2f} s, watchdog "
-            f"{'off' if math.isinf(self.safety.config.watchdog_timeout) else f'{self.safety.config.watchdog_timeout:.3f} s'}"
+            f"{self.m} cables, {self.duration:.2f} s, watchdog {'off' if math.isinf(watchdog) else f'{watchdog:.3f} s'}"
         )
 
     def _safety_config(self) -> SafetyConfig:
@@ -263,7 +264,8 @@ class PlantNode(CdprNode):
         watchdog = self.declare(
             "watchdog_timeout",
             0.1,
-            "Safety (realtime only): SAFE_HOLD when no valid tension_cmd arrived for this long [s] (wall clock); 0 = off.",
+            "Safety (realtime only): SAFE_HOLD when no valid tension_cmd arrived for this long [s] (wall clock); "
+            "0 = off.",
         )
         frequency = self.positive(
             "safe_hold.frequency",
@@ -285,7 +287,8 @@ class PlantNode(CdprNode):
         age = self.declare(
             "max_command_age",
             0.25,
-            "Realtime: apply a tension_cmd only if its stamp is that of a state published in the last this many seconds; 0 = off.",
+            "Realtime: apply a tension_cmd only if its stamp is that of a state published in the last this many "
+            "seconds; 0 = off.",
         )
         if not isinstance(age, (int, float)) or not math.isfinite(age) or age < 0:
             raise ConfigError(f"parameter 'max_command_age': must be a number >= 0 [s] (0 = off), got {age!r}")
@@ -294,15 +297,17 @@ class PlantNode(CdprNode):
     def _operator_token(self) -> bytes:
         """Operator token that releases the e-stop (file parameter, else $CDPR_OPERATOR_TOKEN; none = latched)."""
         import os
+        from pathlib import Path
 
         path = self.declare(
             "operator_token_file",
             "",
-            "File with the operator token that releases the e-stop (empty = $CDPR_OPERATOR_TOKEN; none = the e-stop latches).",
+            "File with the operator token that releases the e-stop "
+            "(empty = $CDPR_OPERATOR_TOKEN; none = the e-stop latches).",
         )
         try:
             token = (
-                open(path, "rb").read().strip() if path else os.environ.get("CDPR_OPERATOR_TOKEN", "").strip().encode()
+                Path(path).read_bytes().strip() if path else os.environ.get("CDPR_OPERATOR_TOKEN", "").strip().encode()
             )
         except OSError as exc:
             raise ConfigError(f"parameter 'operator_token_file': {path}: {exc.strerror}") from None
@@ -458,7 +463,8 @@ class PlantNode(CdprNode):
             return
         if self.waiting_stamp is not None and time.monotonic() - self.wait_since > self.command_timeout:
             self.get_logger().error(
-                f"no tension_cmd stamped {self.waiting_stamp / 1e9:.2f} s within {self.command_timeout:.0f} s; is the allocator running?"
+                f"no tension_cmd stamped {self.waiting_stamp / 1e9:.2f} s within {self.command_timeout:.0f} s; "
+                "is the allocator running?"
             )
             self.exit_code, self.finished = 4, True
 

@@ -4,9 +4,10 @@ Writes XDIR/scenario.yaml (the sample's scenario, redrawn from the campaign spec
 id), XDIR/row.json (the sample's campaign row, when it is on disk) and an executable XDIR/run.sh
 that runs the lockstep stack on it, writing XDIR/run/ (bag, metrics.json). The sample's sensing
 (mode, fields, seed = the sample's seed) is the scenario's `sensing` section, and run.sh passes
-`--sensing MODE` (with realistic sensing the orchestrator starts the state_estimator node). The plant node's tension-rate limiter is switched off
-(plant:max_tension_rate=0.0): the campaign's in-process loop applies the allocator's command as is,
-and with the limiter off the lockstep run equals it to 1e-9 (docs/DEVELOPING.md).
+`--sensing MODE` (with realistic sensing the orchestrator starts the state_estimator node). The plant
+node's tension-rate limiter is switched off (plant:max_tension_rate=0.0): the campaign's in-process
+loop applies the allocator's command as is, and with the limiter off the lockstep run equals it to 1e-9
+(docs/DEVELOPING.md).
 """
 
 from __future__ import annotations

@@ -3,7 +3,8 @@ allocator, stepped exactly like the lockstep ROS run, for tests and benchmarks.
 
 Per plant step k (t_k = k * period, computed from integer nanoseconds as the nodes do):
 measurement -> detector -> manager (bounds of t_k) -> on control ticks: controller + allocator
-against the lowest bound over the hold interval [t_k, t_k + T_c] (upper_held; tension command of t_k) -> plant step with the held command. The ROS lockstep run computes the
+against the lowest bound over the hold interval [t_k, t_k + T_c] (upper_held; tension command of t_k)
+-> plant step with the held command. The ROS lockstep run computes the
 same functions on the same (float64-exact) message contents, so both give the same numbers.
 """
 

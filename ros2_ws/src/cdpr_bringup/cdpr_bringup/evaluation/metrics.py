@@ -671,7 +671,7 @@ def load_run(run_dir: Path | str) -> RunData:
                 raw[msg.topic].append(_deserialize(store, msg.raw, msg.msgtype))
     except BagError as exc:
         raise RunDataError(f"run directory {run_dir}: cannot read bag/: {exc}") from exc
-    except Exception as exc:
+    except Exception as exc:  # rosbags/mcap raise many kinds for corrupt data
         raise RunDataError(f"run directory {run_dir}: cannot decode bag/: {type(exc).__name__}: {exc}") from exc
     if not counts:
         raise RunDataError(f"run directory {run_dir}: bag/ is empty (no messages)")

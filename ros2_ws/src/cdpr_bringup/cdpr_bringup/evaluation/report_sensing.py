@@ -44,7 +44,10 @@ def sensing_section(runs: Sequence[Any]) -> str:
         return ""
     esc = html.escape
     head = "<tr><th>run</th>" + "".join(f"<th>{esc(title)}</th>" for _, title in COLUMNS) + "</tr>"
-    cells = lambda row: "".join(f'<td class="num">{esc(format_value(key, row[key], row))}</td>' for key, _ in COLUMNS)
+
+    def cells(row: dict[str, Any]) -> str:
+        return "".join(f'<td class="num">{esc(format_value(key, row[key], row))}</td>' for key, _ in COLUMNS)
+
     body = "".join(f"<tr><td>{esc(row['label'])}</td>{cells(row)}</tr>" for row in rows)
     return f"""<h2 id="sensing">Sensing: estimator and detection per sensing mode</h2>
 <p class="muted">ideal: the controller and the detector see the plant's exact state. realistic: encoders and

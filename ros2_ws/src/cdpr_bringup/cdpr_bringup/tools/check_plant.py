@@ -62,9 +62,10 @@ fails. Checks (``--skip`` takes a name or a group prefix, e.g. ``rate`` or ``rej
   pose: A = min-norm feasible hold from cdpr_model.feasibility, B = A + an internal force (a
   null-space vector of W, same wrench, largest change ``--reaction-delta`` N)): let tau_0 be
   the mean effort of the last 5 cable_states received before the command is published at t_0
-  (system clock; the previous command settled) and C the command; progress(e) = (e - tau_0).(C - tau_0) / |C - tau_0|^2 (0 =
-  unchanged, 1 = reached). t_0 is a random phase (seeded) within a plant period after a
-  cable_states arrival. The reaction time is the STAMP of the first cable_states with progress
+  (system clock; the previous command settled) and C the command;
+  progress(e) = (e - tau_0).(C - tau_0) / |C - tau_0|^2 (0 = unchanged, 1 = reached). t_0 is a
+  random phase (seeded) within a plant period after a cable_states arrival. The reaction time is
+  the STAMP of the first cable_states with progress
   >= ``--reaction-fraction`` (0.5) minus t_0 (its arrival at the checker is reported, not
   judged). PASS when in every trial the reaction time <= period + ``--reaction-margin`` (10 ms
   + 10 ms) OR the reacting sample is the first or second cable_states stamped after t_0: the
@@ -521,9 +522,13 @@ class PlantChecker:
             + ([self.topic[k] for k in SIM_TOPICS] if args.sim == "require" else [])
             + ([self.topic["tracker/pose"]] if args.tracker == "require" else [])
         )
-        present = lambda: (
-            all(node.get_publishers_info_by_topic(t) for t in required) and node.get_subscriptions_info_by_topic(cmd_t)
-        )
+
+        def present() -> bool:
+            return bool(
+                all(node.get_publishers_info_by_topic(t) for t in required)
+                and node.get_subscriptions_info_by_topic(cmd_t)
+            )
+
         self.spin(args.timeout, present)
         if args.pose == "auto":  # a plant's endpoints may be discovered one by one: give state its chance
             self.spin(min(2.0, args.timeout), lambda: bool(node.get_publishers_info_by_topic(state_t)))
@@ -647,7 +652,10 @@ class PlantChecker:
             reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.VOLATILE,
         )
-        published = lambda k: bool(self.node.get_publishers_info_by_topic(self.topic[k]))
+
+        def published(k: str) -> bool:
+            return bool(self.node.get_publishers_info_by_topic(self.topic[k]))
+
         names = (
             ["cable_states"]
             + [k for k in ("state",) if published(k)]
@@ -783,7 +791,10 @@ class PlantChecker:
         if truth is None or not truth.messages:
             self.report(Check("estimate.error", None, f"no {TRUTH_TOPIC} (a driver has no truth to compare with)"))
             return
-        as_dict = lambda msgs: {_stamp_ns(m): v for m in msgs if (v := self.state_vector(m)) is not None}
+
+        def as_dict(msgs: list[Any]) -> dict[int, Any]:
+            return {_stamp_ns(m): v for m in msgs if (v := self.state_vector(m)) is not None}
+
         self.report(
             estimate_error_check(
                 as_dict(states),
@@ -809,7 +820,7 @@ class PlantChecker:
             # settle on the previous command: BEFORE_SAMPLES new samples, averaged (a realistic tension
             # reading is noisy: one sample as tau_0 would shift every progress value of the trial)
             count = len(self.samples["cable_states"].messages) + BEFORE_SAMPLES
-            self.spin(1.0, lambda: len(self.samples["cable_states"].messages) >= count)
+            self.spin(1.0, lambda count=count: len(self.samples["cable_states"].messages) >= count)
             self.spin(float(phases.uniform(0.0, self.period)))  # a random phase within the plant period
             recent = [self.effort(m) for m in self.samples["cable_states"].messages[-BEFORE_SAMPLES:]]
             before = None if any(e is None for e in recent) else np.mean(recent, axis=0)
@@ -821,7 +832,14 @@ class PlantChecker:
             sent = self.set_command(target)
             found: dict[str, float] = {}
 
-            def reacted(first: int = first, sent_ns: int = sent_ns, before: np.ndarray = before) -> bool:
+            def reacted(
+                first: int = first,
+                sent_ns: int = sent_ns,
+                before: np.ndarray = before,
+                target: np.ndarray = target,
+                sent: float = sent,
+                found: dict[str, float] = found,
+            ) -> bool:
                 s = self.samples["cable_states"]
                 count = 0
                 for arrival, msg in zip(s.arrival[first:], s.messages[first:]):
@@ -834,7 +852,10 @@ class PlantChecker:
                 return False
 
             if not self.spin(max(0.5, 5 * bound), reacted):
-                failure = f"trial {trial + 1}: effort did not move {self.args.reaction_fraction:g} of the way to the command within {max(0.5, 5 * bound) * 1e3:.0f} ms"
+                failure = (
+                    f"trial {trial + 1}: effort did not move {self.args.reaction_fraction:g} of the way to the command"
+                    f" within {max(0.5, 5 * bound) * 1e3:.0f} ms"
+                )
                 break
             latencies.append(found["latency"])
             arrivals.append(found["arrival"])
@@ -915,8 +936,10 @@ class PlantChecker:
         what = "m - 1 values" if kind == "wrong_size" else "a NaN"
         worst = max(deviations) if deviations else math.nan
         detail = (
-            f"command with {what}: {len(efforts)} cable_states stamped in the {(window_end - sent_ns) * 1e-6:.0f} ms after it, "
-            f"max |effort - measured hold| {worst:.3g} N (tolerance {tolerance:.3g} = {self.args.tension_tolerance:g} + "
+            f"command with {what}: {len(efforts)} cable_states stamped in the "
+            f"{(window_end - sent_ns) * 1e-6:.0f} ms after it, "
+            f"max |effort - measured hold| {worst:.3g} N "
+            f"(tolerance {tolerance:.3g} = {self.args.tension_tolerance:g} + "
             f"{NOISE_SIGMAS:g} x effort noise {noise:.3g}; bad values +{BAD_OFFSET:g} N); "
             f"rejected.* {count_before} -> {count_after}"
         )
@@ -965,7 +988,10 @@ class PlantChecker:
         self.commanding = False
         stopped = self.last_command_time
         limit = self.args.watchdog_time + DIAGNOSTICS_WAIT
-        engaged = lambda: [a for a, s in self.diagnostics if a > stopped and self.safe_hold_reported(s)]
+
+        def engaged() -> list[float]:
+            return [a for a, s in self.diagnostics if a > stopped and self.safe_hold_reported(s)]
+
         where = self.args.watchdog_key or "status message"
         if not self.spin(limit + 0.5, lambda: bool(engaged())):
             last = self.diagnostics[-1][1] if self.diagnostics else None
@@ -1007,7 +1033,10 @@ class PlantChecker:
         if vector is not None:
             self.hold_a, self.hold_b = static_holds(self.robot, vector, self.args.reaction_delta)
         resumed = self.set_command(self.hold_a)
-        left = lambda: [a for a, s in self.diagnostics if a > resumed and not self.safe_hold_reported(s)]
+
+        def left() -> list[float]:
+            return [a for a, s in self.diagnostics if a > resumed and not self.safe_hold_reported(s)]
+
         if not self.spin(DIAGNOSTICS_WAIT + 0.5, lambda: bool(left())):
             self.report(
                 Check(
