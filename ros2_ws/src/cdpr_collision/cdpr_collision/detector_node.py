@@ -147,6 +147,7 @@ class CollisionDetectorNode(CdprNode):
             self.create_subscription(StateEstimate, topics.STATE_ESTIMATE, self.on_estimate, qos)
             inputs += ("state_estimate",)
         self.policy = InputPolicy(self.mode, inputs, exact=True)
+        self.ambiguous_seen: set[int] = set()  # estimated pose: cables reported indistinguishable so far
         self.last_ns = -1
         self.start_diagnostics()
         self.get_logger().info(
@@ -225,8 +226,8 @@ class CollisionDetectorNode(CdprNode):
             est = estimate_from_msg(estimate, state, self.m)
             lengths, rates = self.estimated.compensated(est, *cables)
             out = self.estimated.update(est, lengths, rates, cables[2])
-            ambiguous = self.estimated.last_signature.ambiguous
-            self.set_value("ambiguous_cables", " ".join(map(str, ambiguous)) or "none")
+            self.ambiguous_seen.update(self.estimated.last_signature.ambiguous)  # union over the run
+            self.set_value("ambiguous_cables", " ".join(map(str, sorted(self.ambiguous_seen))) or "none")
             return out
         except (InvalidMessage, InvalidInput) as exc:
             self.reject("state_estimate", str(exc))

@@ -54,6 +54,7 @@ STRING_COLUMNS = {
     "contact_source",
     "wrapped_cables",
     "error_source",
+    "ambiguous_cables",
 }
 
 

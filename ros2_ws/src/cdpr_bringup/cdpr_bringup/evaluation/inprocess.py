@@ -33,6 +33,9 @@ class TopicRecorder:
     def __init__(self, controller: str, estimated: bool = False) -> None:
         self.controller = controller
         self.estimated = estimated  # record the plant's truth as /cdpr/sim/state (the pose is estimated)
+        self.front_end = None  # estimated pose: the loop's SensedFrontEnd (its detector's ambiguous pairs)
+        self.ambiguous_seen: set[int] = set()
+        self.ambiguous: list[str] = []  # per step, as the detector node reports it on /diagnostics
         self.step_ns: list[int] = []
         self.tick_ns: list[int] = []
         self.rows: dict[str, list] = {
@@ -82,6 +85,10 @@ class TopicRecorder:
 
     def on_step(self, t: float, meas, detection, bounds, lower, upper, plant) -> None:
         r = self.rows
+        signature = None if self.front_end is None else self.front_end.detector.last_signature
+        if signature is not None:  # the detector node's ambiguous_cables value: union over the run
+            self.ambiguous_seen.update(signature.ambiguous)
+            self.ambiguous.append(" ".join(map(str, sorted(self.ambiguous_seen))) or "none")
         self.step_ns.append(int(round(t * NS_PER_S)))
         r["pose"].append(meas.state[0:6])
         r["twist"].append(meas.state[6:12])
@@ -191,6 +198,11 @@ class TopicRecorder:
                 }
             ),
         }
+        if self.ambiguous:
+            diag_ns = step_ns[len(step_ns) - len(self.ambiguous) :]
+            series[M.DIAGNOSTICS] = M.Series(
+                diag_ns, (diag_ns - t0) / NS_PER_S, {"ambiguous": np.array(self.ambiguous, dtype=object)}
+            )
         if self.estimated:
             truth = a("truth").reshape(-1, 12)
             series[M.SIM_STATE] = step({"pose": truth[:, 0:6], "twist": truth[:, 6:12]})
@@ -234,6 +246,7 @@ def run_loop(
         sensing=sensing,
     )
     recorder = TopicRecorder(controller, estimated=loop.sensing.estimated)
+    recorder.front_end = loop.front_end
     loop.observer = recorder
     loop.run(steps, record=False)  # the recorder has every topic; no second copy in a LoopRecord
     options = {
