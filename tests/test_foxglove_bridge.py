@@ -55,7 +55,13 @@ async def collect(url: str, timeout: float, want_messages: int = 20) -> tuple[di
             if isinstance(frame, str):
                 msg = json.loads(frame)
                 if msg.get("op") == "advertise":
-                    new = [c for c in msg["channels"] if c["topic"] in WANTED and c["topic"] not in channels]
+                    # as a viewer does: a topic advertised again under a new channel id (the server
+                    # replaced its channel) is subscribed again under that id
+                    new = [
+                        c
+                        for c in msg["channels"]
+                        if c["topic"] in WANTED and channels.get(c["topic"], {}).get("id") != c["id"]
+                    ]
                     for c in new:
                         channels[c["topic"]] = c
                         by_subscription[c["id"]] = c["topic"]
