@@ -60,6 +60,12 @@ def test_kill_9_of_cdpr_run_leaves_no_node_after_5_s_and_a_readable_bag(tmp_path
             time.sleep(0.2)
         nodes = pids_of(out)
         assert len(nodes) >= 6, f"nodes did not start: {nodes}"
+        # readiness: a state is on disk (the recorder flushes every 0.5 s); on a busy machine the plant
+        # may not have stepped yet when the recorder says "recording", and an empty bag proves nothing
+        while time.monotonic() < deadline and recorded_states(out) == 0:
+            assert proc.poll() is None, proc.stderr.read()
+            time.sleep(0.2)
+        assert recorded_states(out) > 0, "no state reached the bag within 120 s"
         proc.kill()  # SIGKILL of the orchestrator: no handler runs
         proc.wait()
         killed = time.monotonic()
@@ -70,10 +76,17 @@ def test_kill_9_of_cdpr_run_leaves_no_node_after_5_s_and_a_readable_bag(tmp_path
     finally:
         for pid in pids_of(out):
             os.kill(pid, signal.SIGKILL)
+    assert recorded_states(out) > 0, "the recorder's bag is not readable"
+
+
+def recorded_states(out) -> int:
+    """Number of /cdpr/state messages readable from the run's bag (0 while none is on disk)."""
     from cdpr_bringup.tools.bagio import read_messages
 
-    count = sum(1 for _ in read_messages(out / "bag", ["/cdpr/state"]))
-    assert count > 0, "the recorder's bag is not readable"
+    try:
+        return sum(1 for _ in read_messages(out / "bag", ["/cdpr/state"]))
+    except Exception:  # noqa: BLE001 -- being written: not created yet, or no complete chunk yet
+        return 0
 
 
 VARIABLE_KEYS = ("solve_time", "run_dir", "wall", "latency", "cpu")  # wall-clock measurements, not outcomes
