@@ -83,6 +83,7 @@ from cdpr_model.timebase import ns_to_seconds
 from cdpr_model.types import (
     StraightGeometry,
     angular_velocity,
+    finite_vector,
     linear_velocity,
     orientation,
     position,
@@ -316,12 +317,27 @@ def validate_stamp(stamp: Any, last: int | None) -> int:
 
 def validate_vector(values: Any, name: str, size: int) -> np.ndarray:
     """Finite float vector of the given size, else InvalidInput naming the input."""
-    arr = np.asarray(values, dtype=float)
-    if arr.shape != (size,):
-        raise InvalidInput(f"{name}: expected {size} values, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise InvalidInput(f"{name}: non-finite value")
-    return arr
+    return finite_vector(values, name, size, InvalidInput)
+
+
+@dataclass
+class ContactInterval:
+    """Onset and end [ns] of the current (end 0) or last reported contact; `active` while one is
+    reported. Call update() once per decided step."""
+
+    active: bool = False
+    onset: int = 0
+    end: int = 0
+
+    def update(self, onset: int | None, stamp: int) -> bool:
+        """`onset` [ns] of the contact reported at `stamp` [ns] (None: no contact): a reported
+        contact sets the onset and clears the end; the first step without one ends it at `stamp`.
+        Returns `active`."""
+        if onset is not None:
+            self.active, self.onset, self.end = True, onset, 0
+        elif self.active:
+            self.active, self.end = False, stamp
+        return self.active
 
 
 # ---- detector -----------------------------------------------------------------------------------
@@ -365,9 +381,7 @@ class CollisionDetector:
         self._vertical_run = 0
         self._mass_adapted = False
         # output memory
-        self._in_collision = False
-        self._onset = 0  # [ns]
-        self._end = 0  # [ns]
+        self._contact = ContactInterval()
         self._reported = (KIND_NONE, 0)
 
     # ---- evidence ---------------------------------------------------------------------------
@@ -488,13 +502,7 @@ class CollisionDetector:
         else:
             report = (KIND_NONE, 0)
             onset = None
-        in_collision = report[0] != KIND_NONE
-        if in_collision:
-            assert onset is not None  # (narrowing: only KIND_NONE has no onset)
-            self._onset, self._end = onset, 0
-        elif self._in_collision:
-            self._end = stamp
-        self._in_collision = in_collision
+        in_collision = self._contact.update(onset, stamp)  # onset is None exactly for KIND_NONE
         self._reported = report
         return in_collision, report[1], report[0]
 
@@ -558,8 +566,8 @@ class CollisionDetector:
             in_collision=in_collision,
             cable=cable,
             kind=kind,
-            onset=self._onset,
-            end=self._end,
+            onset=self._contact.onset,
+            end=self._contact.end,
             residual=residual,
             wrench_residual=self._wrench_filtered.copy(),
             residual_rate=residual_rate,
@@ -580,11 +588,11 @@ class CollisionDetector:
         kind, cable = self._reported
         return DetectionOutput(
             stamp=int(stamp),
-            in_collision=self._in_collision,
+            in_collision=self._contact.active,
             cable=cable,
             kind=kind,
-            onset=self._onset,
-            end=self._end,
+            onset=self._contact.onset,
+            end=self._contact.end,
             residual=self._residual_history[-1].copy(),
             wrench_residual=self._wrench_filtered.copy(),
             residual_rate=np.zeros(self.m),

@@ -37,6 +37,7 @@ import numpy as np
 
 from cdpr_model.cables import compensate_stretch, length_jacobian, twist_jacobian
 from cdpr_model.description import RobotDescription
+from cdpr_model.types import finite_vector
 
 
 class EstimatorInputError(ValueError):
@@ -77,15 +78,6 @@ class Estimate:
     tracker_innovation: np.ndarray = field(default_factory=lambda: np.zeros(6))
     tracker_stamp: float = math.nan
     bias: np.ndarray = field(default_factory=lambda: np.zeros(6))
-
-
-def _vector(values: Any, name: str, size: int) -> np.ndarray:
-    arr = np.asarray(values, dtype=float)
-    if arr.shape != (size,):
-        raise EstimatorInputError(f"{name}: expected {size} values, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise EstimatorInputError(f"{name}: non-finite value")
-    return arr
 
 
 def wrap_angles(angles: np.ndarray) -> np.ndarray:
@@ -166,9 +158,9 @@ class StateEstimator:
             raise EstimatorInputError(f"stamp: must be finite seconds, got {stamp!r}")
         if self.last_stamp is not None and stamp <= self.last_stamp:
             raise EstimatorInputError(f"stamp: {stamp:.9f} s is not after the last {self.last_stamp:.9f} s")
-        lengths = _vector(lengths, "lengths", self.m)
-        rates = _vector(rates, "length_rates", self.m)
-        tensions = _vector(tensions, "tensions", self.m)
+        lengths = finite_vector(lengths, "lengths", self.m, EstimatorInputError)
+        rates = finite_vector(rates, "length_rates", self.m, EstimatorInputError)
+        tensions = finite_vector(tensions, "tensions", self.m, EstimatorInputError)
         geometric, geometric_rates = self.compensated(lengths, rates, tensions)
         c = self.config
         pose, residual, iterations, converged = forward_kinematics(
@@ -221,7 +213,7 @@ class StateEstimator:
         rejected_tracker) when the stamp has no FK pose in the history or the pose is malformed; a
         stamp ahead of the latest cable sample is kept until update() reaches it."""
         try:
-            pose = _vector(pose, "tracker pose", 6)
+            pose = finite_vector(pose, "tracker pose", 6, EstimatorInputError)
         except EstimatorInputError:
             self.rejected_tracker += 1
             return False

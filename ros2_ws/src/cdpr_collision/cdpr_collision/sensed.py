@@ -20,7 +20,7 @@ from cdpr_model.cables import compensate_stretch
 from cdpr_model.description import RobotDescription
 from cdpr_model.timebase import seconds_to_ns
 
-from .detector import CollisionDetector, DetectionOutput, DetectorConfig
+from .detector import CollisionDetector, ContactInterval, DetectionOutput, DetectorConfig
 from .estimation import Estimate
 from .signature import SignatureConfig, SignatureDetector, SignatureOutput
 
@@ -46,9 +46,7 @@ class EstimatedPoseDetector:
         self.wrench_detector = CollisionDetector(robot, detector_config)
         self.signature = SignatureDetector(robot, signature_config)
         self.last_signature: SignatureOutput | None = None
-        self._onset = 0  # [ns]
-        self._end = 0  # [ns]
-        self._in_collision = False
+        self._contact = ContactInterval()
 
     def compensated(
         self, estimate: Estimate, lengths: np.ndarray, rates: np.ndarray, tensions: np.ndarray
@@ -73,20 +71,14 @@ class EstimatedPoseDetector:
             kind, cable, onset = wrench_kind, 0, wrench_onset
         else:
             kind, cable, onset = KIND_NONE, 0, None
-        in_collision = kind != KIND_NONE
-        if in_collision:
-            assert onset is not None  # (narrowing: only KIND_NONE has no onset)
-            self._onset, self._end = onset, 0
-        elif self._in_collision:
-            self._end = stamp_ns
-        self._in_collision = in_collision
+        in_collision = self._contact.update(onset, stamp_ns)  # onset is None exactly for KIND_NONE
         return replace(
             base,
             in_collision=in_collision,
             cable=cable,
             kind=kind,
-            onset=self._onset,
-            end=self._end,
+            onset=self._contact.onset,
+            end=self._contact.end,
             residual=estimate.residual,
             contact_cables=(cable,) if cable else (),
         )

@@ -9,6 +9,7 @@ slices. Stamps are integer nanoseconds (cdpr_model.timebase).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -52,6 +53,19 @@ def pose(state: np.ndarray) -> np.ndarray:
 def twist(state: np.ndarray) -> np.ndarray:
     """nu = [v, omega] (6,) of x (12,) (a view)."""
     return state[TWIST]
+
+
+def finite_vector(values: Any, name: str, size: int, error: type[Exception] = ValueError) -> np.ndarray:
+    """`values` as a finite float64 vector of shape (size,) (units as given).
+
+    Raises `error` naming `name` when the shape differs or a value is NaN/inf.
+    """
+    arr = np.asarray(values, dtype=float)
+    if arr.shape != (size,):
+        raise error(f"{name}: expected {size} values, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise error(f"{name}: non-finite value")
+    return arr
 
 
 def make_state(

@@ -97,12 +97,7 @@ def encode_frame(frame: dict[str, Any]) -> bytes:
 
 def decode_frame(line: bytes) -> dict[str, Any]:
     """A received line -> frame dict with a string 'type' (ProtocolError otherwise)."""
-    if len(line) > MAX_FRAME_BYTES:
-        raise ProtocolError(f"frame longer than {MAX_FRAME_BYTES} bytes")
-    try:
-        frame = json.loads(line)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ProtocolError(f"not a JSON line: {exc}") from None
+    frame = _json_line(line)
     if not isinstance(frame, dict) or not isinstance(frame.get("type"), str):
         raise ProtocolError("frame: expected an object with a string 'type'")
     return frame
@@ -225,13 +220,18 @@ class FrameOpener:
         return frame
 
 
-def _decode_json(line: bytes) -> dict[str, Any]:
+def _json_line(line: bytes) -> Any:
+    """A received line (at most MAX_FRAME_BYTES) -> its JSON value (ProtocolError otherwise)."""
     if len(line) > MAX_FRAME_BYTES:
         raise ProtocolError(f"frame longer than {MAX_FRAME_BYTES} bytes")
     try:
-        value = json.loads(line)
+        return json.loads(line)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ProtocolError(f"not a JSON line: {exc}") from None
+
+
+def _decode_json(line: bytes) -> dict[str, Any]:
+    value = _json_line(line)
     if not isinstance(value, dict):
         raise ProtocolError("frame: expected a JSON object")
     return value
