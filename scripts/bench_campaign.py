@@ -23,7 +23,9 @@ import numpy as np
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import ROOT, figure, load_average, machine, this_command, write_raw
+from bench_common import ROOT, Goal, figure, load_average, machine, this_command, write_raw
+
+SPEEDUP_GOAL = Goal(">= 1.7", "median", ">=", 1.7)  # campaign speed-up from 1 to 2 workers
 
 
 def timed_batch(client, raw: dict, ids: list[int], rows: list[dict]) -> float:
@@ -44,22 +46,12 @@ def timed_batch(client, raw: dict, ids: list[int], rows: list[dict]) -> float:
 
 
 def measure(workers: int, raw: dict, ids: list[int], repeat: int, rows: list[dict]) -> list[float]:
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
+    from cdpr_bringup.campaign.execute import local_cluster
     from cdpr_bringup.campaign.runner import evaluate_sample
 
-    with (
-        LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=":0",
-            host="127.0.0.1",
-            scheduler_port=0,
-            silence_logs=40,
-        ) as cluster,
-        Client(cluster) as client,
-    ):
+    with local_cluster(workers) as cluster, Client(cluster) as client:
         warm = [
             client.submit(evaluate_sample, raw, raw["samples"] + w, pure=False, workers=[addr])
             for w, addr in enumerate(client.scheduler_info()["workers"])
@@ -111,8 +103,7 @@ def main() -> int:
             "LocalCluster",
             "-",
             [speedup],
-            target=">= 1.7",
-            check=("median", ">=", 1.7),
+            goal=SPEEDUP_GOAL,
             command=cmd,
             load=load,
             notes=f"best of {args.repeat}: 1 worker {best1:.2f} s, 2 workers {best2:.2f} s; cpu_count {os.cpu_count()}",

@@ -21,7 +21,7 @@ import numpy as np
 from cdpr_bringup.evaluation.closed_loop import ClosedLoop
 from cdpr_bringup.evaluation.sensed_loop import signature_config_for
 from cdpr_collision.detector import KIND_CABLE
-from cdpr_collision.signature import encoder_signatures, signature_cosines, tracker_whitening, wrench_separation
+from cdpr_collision.signature import closest_signatures, encoder_signatures, tracker_whitening, wrench_separation
 from cdpr_control.trajectory import Trajectory
 from cdpr_model.scenario import load_scenario
 from cdpr_sim.sensing import sensing_config_from_dict
@@ -107,19 +107,16 @@ def identifiability(times: np.ndarray, mode: str = "realistic_tracker") -> list[
                 }
             )
         for name, sig in (("encoders", enc), ("encoders+tracker", np.vstack((enc, trk)))):
-            cos = signature_cosines(sig)
-            np.fill_diagonal(cos, -np.inf)
-            norms = np.linalg.norm(sig, axis=0)
+            norms, closest, cosine = closest_signatures(sig)
             for i in range(robot.cable_count):
-                j = int(np.argmax(cos[i]))
                 rows.append(
                     {
                         "time": float(t),
                         "sensors": name,
                         "cable": i + 1,
                         "sensitivity_per_mm": float(norms[i] * 1e-3),
-                        "closest": j + 1,
-                        "cosine": float(cos[i, j]),
+                        "closest": int(closest[i]) + 1,
+                        "cosine": float(cosine[i]),
                     }
                 )
     return rows

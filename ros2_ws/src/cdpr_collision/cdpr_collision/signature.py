@@ -181,6 +181,16 @@ def signature_cosines(signatures: np.ndarray) -> np.ndarray:
     return cosines
 
 
+def closest_signatures(signatures: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per cable i of the signatures S (k x m, one column a cable): the sensitivity |s_i| (m,) [in
+    the units of S], the index j != i (m,) of the most similar other cable (largest cosine) and
+    that cosine (m,)."""
+    cos = signature_cosines(signatures)
+    np.fill_diagonal(cos, -np.inf)
+    closest = np.argmax(cos, axis=1)
+    return np.linalg.norm(signatures, axis=0), closest, cos[np.arange(closest.size), closest]
+
+
 def signature_table(robot: RobotDescription, pose: np.ndarray, config: SignatureConfig) -> list[dict[str, Any]]:
     """Per cable at `pose`: sensitivity |s_i| [1/m] and the most similar other cable (largest
     cosine) with lengths only ('encoders') and with the tracker ('tracker', if configured).
@@ -195,18 +205,15 @@ def signature_table(robot: RobotDescription, pose: np.ndarray, config: Signature
         )
         sets["tracker"] = np.vstack((encoder, tracker_sig))
     for name, signatures in sets.items():
-        cos = signature_cosines(signatures)
-        np.fill_diagonal(cos, -np.inf)
-        norms = np.linalg.norm(signatures, axis=0)
+        norms, closest, cosine = closest_signatures(signatures)
         for i in range(robot.cable_count):
-            j = int(np.argmax(cos[i]))
             rows.append(
                 {
                     "sensors": name,
                     "cable": i + 1,
                     "sensitivity": float(norms[i]),
-                    "closest": j + 1,
-                    "cosine": float(cos[i, j]),
+                    "closest": int(closest[i]) + 1,
+                    "cosine": float(cosine[i]),
                 }
             )
     return rows

@@ -79,14 +79,13 @@ def _progress(done: int, total: int, failed: int, start: float, enabled: bool) -
     )
 
 
-def _client(workers: int | None, scheduler: str | None):
-    from distributed import Client, LocalCluster
+def local_cluster(workers: int):
+    """A Dask LocalCluster of `workers` single-threaded worker processes on 127.0.0.1 (any free
+    scheduler port, dashboard on any free port, logs at ERROR and above)."""
+    from distributed import LocalCluster
 
-    if scheduler:
-        return Client(scheduler, timeout="60s"), None
-    n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(
-        n_workers=n,
+    return LocalCluster(
+        n_workers=workers,
         threads_per_worker=1,
         processes=True,
         dashboard_address=":0",
@@ -94,6 +93,14 @@ def _client(workers: int | None, scheduler: str | None):
         scheduler_port=0,
         silence_logs=40,
     )
+
+
+def _client(workers: int | None, scheduler: str | None):
+    from distributed import Client
+
+    if scheduler:
+        return Client(scheduler, timeout="60s"), None
+    cluster = local_cluster(workers or os.cpu_count() or 1)
     return Client(cluster), cluster
 
 

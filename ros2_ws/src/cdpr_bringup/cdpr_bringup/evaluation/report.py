@@ -90,6 +90,17 @@ def _mark_events(ax, runs: Sequence[Run]) -> None:
             ax.axvline(m["contact_end_s"], color=run.color, ls="-.", lw=0.8, alpha=0.6)
 
 
+def _finish_stack(axes, runs: Sequence[Run], ylabels: Sequence[str]) -> None:
+    """A column of time plots (axes (rows, 1)): events, y label and grid on each row, the time
+    axis [s] under the last, the legend (runs and events) on the first."""
+    for ax, ylabel in zip(axes[:, 0], ylabels, strict=True):
+        _mark_events(ax, runs)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("t [s]")
+    _event_legend(axes[0, 0], runs)
+
+
 def _event_legend(ax, runs: Sequence[Run], loc: str = "best") -> None:
     from matplotlib.lines import Line2D
 
@@ -220,7 +231,7 @@ def _bound_inset(ax, runs: Sequence[Run], common: int | None) -> None:
 def fig_orientation(runs: Sequence[Run]):
     """Roll, pitch, yaw [deg] of every run vs the reference orientation."""
     fig, axes = _figure(3, 1, height=2.2)
-    for i, name in enumerate(("roll", "pitch", "yaw")):
+    for i in range(3):
         ax = axes[i, 0]
         for j, run in enumerate(runs):
             s = run.data.state
@@ -237,12 +248,8 @@ def fig_orientation(runs: Sequence[Run]):
         if refs:
             ref = refs[0].data.reference
             ax.plot(ref.t, np.degrees(ref["pose"][:, 3 + i]), "k--", lw=1.0, label="reference" if i == 0 else None)
-        _mark_events(ax, runs)
-        ax.set_ylabel(f"{name} [deg]")
-        ax.grid(alpha=0.3)
+    _finish_stack(axes, runs, [f"{name} [deg]" for name in ("roll", "pitch", "yaw")])
     axes[0, 0].set_title("Orientation tracking: ZYX angles of the platform vs the reference")
-    axes[-1, 0].set_xlabel("t [s]")
-    _event_legend(axes[0, 0], runs)
     return fig
 
 
@@ -255,7 +262,7 @@ def fig_tracking(runs: Sequence[Run]):
     def same_as_base(ref) -> bool:
         return base is not None and ref["pose"].shape == base["pose"].shape and np.allclose(ref["pose"], base["pose"])
 
-    for i, name in enumerate("xyz"):
+    for i in range(3):
         ax = axes[i, 0]
         for j, run in enumerate(runs):
             s = run.data.state
@@ -279,12 +286,8 @@ def fig_tracking(runs: Sequence[Run]):
                 )
         if base is not None:
             ax.plot(base.t, base["pose"][:, i], "k--", lw=1.0, label="reference" if i == 0 else None)
-        _mark_events(ax, runs)
-        ax.set_ylabel(f"{name} [m]")
-        ax.grid(alpha=0.3)
+    _finish_stack(axes, runs, [f"{name} [m]" for name in "xyz"])
     axes[0, 0].set_title("Tracking: platform position vs reference")
-    axes[-1, 0].set_xlabel("t [s]")
-    _event_legend(axes[0, 0], runs)
     return fig
 
 
