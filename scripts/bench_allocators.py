@@ -237,7 +237,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--repeat", type=int, default=5, help="passes over the problems")
     parser.add_argument("--json", default=None, help="raw output file (default bench/raw/allocators.json)")
     args = parser.parse_args(argv)
-    command = this_command([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
+    command = this_command(argv)
     load = load_average()
     scenario, _rec, ticks = reference_ticks("res_iss_clf_qp", "reference")
     robot = scenario.robot

@@ -16,7 +16,7 @@ import platform
 import shlex
 import sys
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -109,6 +109,22 @@ def machine() -> dict[str, Any]:
 _OPS = {"<=": lambda a, b: a <= b, ">=": lambda a, b: a >= b}
 
 
+@dataclass(frozen=True)
+class Goal:
+    """A figure's goal: `statistic op threshold` (threshold in the figure's SI unit, op "<=" or ">=")
+    and `text`, how results.md states it (e.g. "p99 <= 2 ms")."""
+
+    text: str
+    statistic: str
+    op: str
+    threshold: float
+
+    @property
+    def check(self) -> tuple[str, str, float]:
+        """(statistic, op, threshold), the `check` of :func:`figure`."""
+        return (self.statistic, self.op, self.threshold)
+
+
 def figure(
     name: str,
     variant: str,
@@ -118,6 +134,7 @@ def figure(
     target: str | None = None,
     met: bool | None = None,
     check: tuple[str, str, float] | None = None,
+    goal: Goal | None = None,
     command: str = "",
     load: Sequence[float] = (),
     summary: dict | None = None,
@@ -126,7 +143,10 @@ def figure(
 ) -> dict[str, Any]:
     """One row of results.json: figure name, variant (e.g. controller), unit, statistics.
     check = (statistic, "<=" | ">=", threshold) decides `met` from the statistics (and `met_cpu_time`
-    from extra["cpu_time"] when given); otherwise `met` is taken as passed (None = no target)."""
+    from extra["cpu_time"] when given); otherwise `met` is taken as passed (None = no target).
+    goal sets target and check together (:class:`Goal`)."""
+    if goal is not None:
+        target, check = goal.text, goal.check
     st = summary if summary is not None else stats(samples if samples is not None else [])
     met_cpu = None
     if check is not None:
@@ -153,16 +173,12 @@ def figure(
     return row
 
 
-def this_command(argv: Sequence[str] | None = None) -> str:
-    """The command line that reproduces this script's figures (from the repository root)."""
-    args = list(sys.argv if argv is None else argv)
-    script = os.path.relpath(os.path.abspath(args[0]), ROOT)
-    return (
-        "cd "
-        + shlex.quote(str(ROOT))
-        + " && . scripts/env.sh && python "
-        + " ".join(shlex.quote(a) for a in [script, *args[1:]])
-    )
+def this_command(args: Sequence[str] | None = None) -> str:
+    """The command line that reproduces this script's figures (from the repository root): the
+    running script with `args` (its arguments without the program name; None = sys.argv[1:])."""
+    script = os.path.relpath(os.path.abspath(sys.argv[0]), ROOT)
+    shown = sys.argv[1:] if args is None else list(args)
+    return "cd " + shlex.quote(str(ROOT)) + " && . scripts/env.sh && python " + shlex.join([script, *shown])
 
 
 def write_raw(name: str, payload: dict[str, Any], path: str | Path | None = None) -> Path:
@@ -193,20 +209,6 @@ def fmt_seconds(value: float | None) -> str:
     if a >= 1e-3:
         return f"{value * 1e3:.3g} ms"
     return f"{value * 1e6:.3g} µs"
-
-
-# ---- timing ----------------------------------------------------------------------------------
-def time_calls(fn: Callable[[], Any], repeat: int) -> tuple[np.ndarray, np.ndarray]:
-    """Wall (perf_counter) and CPU (thread_time) seconds of `repeat` calls of fn()."""
-    wall = np.empty(repeat)
-    cpu = np.empty(repeat)
-    for i in range(repeat):
-        c0 = time.thread_time()
-        t0 = time.perf_counter()
-        fn()
-        wall[i] = time.perf_counter() - t0
-        cpu[i] = time.thread_time() - c0
-    return wall, cpu
 
 
 # ---- private ROS domain ------------------------------------------------------------------------

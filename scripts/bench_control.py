@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import figure, load_average, print_table, reference_ticks, stats, this_command, write_raw
+from bench_common import Goal, figure, load_average, print_table, reference_ticks, stats, this_command, write_raw
 
 from cdpr_control.allocator import TensionAllocator
 from cdpr_control.controllers import CONTROLLER_NAMES, control_tick, load_control_config, make_controller
@@ -35,7 +35,7 @@ from cdpr_control.trajectory import Trajectory
 from cdpr_model.dynamics import output_dynamics
 from cdpr_model.kinematics import straight_wrench_matrix
 
-TARGET_P99_S = 0.5e-3
+TICK_GOAL = Goal("p99 <= 0.5 ms", "p99", "<=", 0.5e-3)  # control tick [s]
 
 
 def control_config(polish: bool):
@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     )
     parser.add_argument("--json", default=None, help="raw output file (default bench/raw/control.json)")
     args = parser.parse_args(argv)
-    command = this_command([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
+    command = this_command(argv)
     print(
         f"control tick, scenario '{args.scenario}', {args.repeat} passes, polish {'off' if args.no_polish else 'on'}; "
         f"load average {load_average()}"
@@ -133,8 +133,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 name + ("" if not args.no_polish else " (polish off)"),
                 "s",
                 r["wall"],
-                target="p99 <= 0.5 ms",
-                check=("p99", "<=", TARGET_P99_S),
+                goal=TICK_GOAL,
                 command=command,
                 load=load,
                 notes=(

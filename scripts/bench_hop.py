@@ -171,7 +171,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     args = parser.parse_args(argv)
     if args.echo:
         sys.exit(echo(args.deadline, args.raw))
-    command = this_command([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
+    command = this_command(argv)
     from bench_stack import private_domain
 
     domain = private_domain()

@@ -29,13 +29,13 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import figure, load_average, print_table, stats, this_command, write_raw
+from bench_common import Goal, figure, load_average, print_table, stats, this_command, write_raw
 
 from cdpr_bringup.evaluation.closed_loop import ClosedLoop
 from cdpr_model.scenario import load_scenario
 
-TARGET_STEP_MEDIAN_S = 100e-6
-TARGET_RTF = 20.0
+STEP_GOAL = Goal("median <= 100 µs", "median", "<=", 100e-6)  # plant step [s]
+RTF_GOAL = Goal(">= 20", "median", ">=", 20.0)  # in-process real-time factor
 
 
 def plant_at(scenario_name: str, t: float):
@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--runs", type=int, default=5, help="closed-loop runs for rtf_inprocess")
     parser.add_argument("--json", default=None, help="raw output file (default bench/raw/plant.json)")
     args = parser.parse_args(argv)
-    command = this_command([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
+    command = this_command(argv)
     rows = []
     print(f"plant step and in-process RTF; load average {load_average()}")
     snapshots = {
@@ -85,8 +85,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 label,
                 "s",
                 wall,
-                target="median <= 100 µs",
-                check=("median", "<=", TARGET_STEP_MEDIAN_S),
+                goal=STEP_GOAL,
                 command=command,
                 load=load,
                 notes=f"wrapped cables at the snapshot: {wrapped or 'none'}",
@@ -125,8 +124,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 label,
                 "s",
                 x,
-                target="median <= 100 µs",
-                check=("median", "<=", TARGET_STEP_MEDIAN_S),
+                goal=STEP_GOAL,
                 command=command,
                 load=load,
                 notes="steps timed by ClosedLoop.run itself (first run)",
@@ -140,8 +138,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             "reference, res_iss_clf_qp",
             "x",
             rtf,
-            target=">= 20",
-            check=("median", ">=", TARGET_RTF),
+            goal=RTF_GOAL,
             command=command,
             load=load,
             notes=(

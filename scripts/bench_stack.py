@@ -56,6 +56,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_common import (
     NS_PER_S,
     ROOT,
+    Goal,
     figure,
     load_average,
     print_table,
@@ -69,10 +70,10 @@ NODES = ("recorder", "collision_detector", "tension_manager", "controller", "all
 SCENARIO_DURATION = 9.12
 PERIOD_NS = 10_000_000
 STEADY_AFTER_NS = 1_000_000_000
-TARGET_RTF_LOCKSTEP = 3.0
-TARGET_LATENCY_P99 = 2e-3
-TARGET_JITTER_P99 = 1e-3
-TARGET_RSS = 150e6
+RTF_LOCKSTEP_GOAL = Goal(">= 3", "median", ">=", 3.0)  # lockstep real-time factor
+LATENCY_GOAL = Goal("p99 <= 2 ms", "p99", "<=", 2e-3)  # loop latency [s]
+JITTER_GOAL = Goal("p99 <= 1 ms", "p99", "<=", 1e-3)  # timer |period error| [s]
+RSS_GOAL = Goal("<= 150 MB", "max", "<=", 150e6)  # peak RSS per node [bytes]
 _LOG_STAMP = re.compile(r"^\[\w+\] \[(\d+)\.(\d+)\]")
 
 
@@ -323,7 +324,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     )
     parser.add_argument("--json", default=None, help="raw output file (default bench/raw/stack.json)")
     args = parser.parse_args(argv)
-    command = this_command([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
+    command = this_command(argv)
     domain = private_domain()
     base = Path(args.out).resolve() if args.out else Path(tempfile.mkdtemp(prefix="cdpr_bench_"))
     base.mkdir(parents=True, exist_ok=True)
@@ -370,8 +371,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     "stepping phase (plant log: peers matched -> run complete)",
                     "x",
                     rtf_step,
-                    target=">= 3",
-                    check=("median", ">=", TARGET_RTF_LOCKSTEP),
+                    goal=RTF_LOCKSTEP_GOAL,
                     command=cmd_text,
                     load=load,
                     notes=(
@@ -466,8 +466,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                             "p99": max(x["p99"] for x in at_plant),
                             "max": max(x["max"] for x in at_plant),
                         },
-                        target="p99 <= 2 ms",
-                        check=("p99", "<=", TARGET_LATENCY_P99),
+                        goal=LATENCY_GOAL,
                         command=cmd_text,
                         load=load,
                         notes=(
@@ -488,8 +487,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     "state published -> tension_cmd received (steady: from 1 s after the first command)",
                     "s",
                     L,
-                    target="p99 <= 2 ms",
-                    check=("p99", "<=", TARGET_LATENCY_P99),
+                    goal=LATENCY_GOAL,
                     command=cmd_text,
                     load=load,
                     notes=(
@@ -516,8 +514,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     "state published -> tension_cmd received (every command, incl. start-up)",
                     "s",
                     LA,
-                    target="p99 <= 2 ms",
-                    check=("p99", "<=", TARGET_LATENCY_P99),
+                    goal=LATENCY_GOAL,
                     command=cmd_text,
                     load=load,
                     notes="includes the recorder's start-up backlog (receive times late by up to seconds)",
@@ -552,8 +549,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         label,
                         "s",
                         np.abs(P),
-                        target="p99 <= 1 ms",
-                        check=("p99", "<=", TARGET_JITTER_P99),
+                        goal=JITTER_GOAL,
                         command=cmd_text,
                         load=load,
                         notes="signed period error (s): "
@@ -583,8 +579,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         n,
                         "bytes",
                         rss,
-                        target="<= 150 MB" if n != "orchestrator" else None,
-                        check=("max", "<=", TARGET_RSS) if n != "orchestrator" else None,
+                        goal=RSS_GOAL if n != "orchestrator" else None,
                         command=cmd_text,
                         load=load,
                         notes="peak RSS per realtime run",
