@@ -104,16 +104,11 @@ class Monitor:
     def __post_init__(self) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import WrenchStamped
-        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+        from cdpr_common.node import subscriber_qos
         from cdpr_msgs.msg import CableTensions, ControllerStatus, PlatformReference, PlatformState
 
-        qos = QoSProfile(
-            history=HistoryPolicy.KEEP_LAST,
-            depth=1000,
-            reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.VOLATILE,
-        )
+        qos = subscriber_qos("realtime")  # reliable, volatile, keep-last 1000
         self.node.create_subscription(PlatformState, "/cdpr/state", self._on_state, qos)
         self.node.create_subscription(PlatformReference, "/cdpr/reference", self._on_reference, qos)
         self.node.create_subscription(WrenchStamped, "/cdpr/wrench_cmd", lambda m: self._arrive("wrench_cmd"), qos)
@@ -147,15 +142,6 @@ class Monitor:
         now = time.monotonic()
         for status in msg.status:
             self.diagnostics[status.name].append((now, status))
-
-    def position_errors(self, window: float | None = None) -> np.ndarray:
-        """|p_ref - p| [m] at every stamp that has both a reference and a state; with `window`
-        [s], only the first `window` seconds after the first reference (the controller's start)."""
-        common = sorted(set(self.states) & set(self.references))
-        if window is not None and self.references:
-            first = min(self.references)
-            common = [s for s in common if s - first <= window * 1e9]
-        return np.array([np.linalg.norm(self.references[s] - self.states[s]) for s in common])
 
     def errors_between(self, start_ns: int, end_ns: int) -> np.ndarray:
         """|p_ref - p| [m] at the paired stamps in [start_ns, end_ns)."""

@@ -198,8 +198,7 @@ def add_bag_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``bag`` with its verbs on an argparse subparsers object; each verb sets
     ``func(args) -> exit code``. Parsed args may carry ``ros_args`` (list) for rclpy."""
     bag = subparsers.add_parser("bag", help="inspect, play, record rosbag2 (MCAP) bags")
-    verbs = bag.add_subparsers(dest="bag_verb", metavar="VERB")
-    verbs.required = True
+    verbs = bag.add_subparsers(dest="bag_verb", metavar="VERB", required=True)
 
     p = verbs.add_parser("info", help="summary of a bag")
     p.add_argument("bag", help="bag directory (or .mcap file)")

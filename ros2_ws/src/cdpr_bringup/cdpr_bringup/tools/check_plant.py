@@ -644,14 +644,11 @@ class PlantChecker:
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+        from cdpr_common.node import subscriber_qos
+
         from .topic_tools import message_class
 
-        qos = QoSProfile(
-            history=HistoryPolicy.KEEP_LAST,
-            depth=1000,
-            reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.VOLATILE,
-        )
+        qos = subscriber_qos("realtime")  # reliable, volatile, keep-last 1000
 
         def published(k: str) -> bool:
             return bool(self.node.get_publishers_info_by_topic(self.topic[k]))

@@ -500,8 +500,7 @@ def add_topic_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``topic`` with its verbs on an argparse subparsers object; each verb sets
     ``func(args) -> exit code``. Parsed args may carry ``ros_args`` (list) for rclpy."""
     topic = subparsers.add_parser("topic", help="inspect topics (ros2 topic equivalents)")
-    verbs = topic.add_subparsers(dest="topic_verb", metavar="VERB")
-    verbs.required = True
+    verbs = topic.add_subparsers(dest="topic_verb", metavar="VERB", required=True)
 
     p = verbs.add_parser("list", help="list topics")
     p.add_argument("-t", "--show-types", action="store_true", help="show the type of each topic")
