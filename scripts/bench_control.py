@@ -7,8 +7,8 @@ on). The ticks are then replayed in order through cdpr_control.controllers.contr
 fresh controller and allocator per pass (the controllers keep state between ticks), timed with
 time.perf_counter (wall) and time.thread_time (CPU of this thread: a wall outlier without a CPU
 outlier is preemption by another process, not our code). The first pass is checked to reproduce
-the run's tensions exactly. A second, separate pass times the parts: model terms
-(trajectory.sample + straight_wrench_matrix + output_dynamics), controller.compute, allocator.allocate,
+the run's tensions exactly. A second, separate pass times the parts: model terms (trajectory.sample +
+controllers.control_inputs: straight-cable W + output_dynamics), controller.compute, allocator.allocate,
 and the proxsuite init+solve times both report (the rest of compute/allocate is Python set-up and
 cdpr_model.qp's polish).
 
@@ -30,10 +30,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_common import figure, load_average, print_table, reference_ticks, stats, this_command, write_raw
 
 from cdpr_control.allocator import TensionAllocator
-from cdpr_control.controllers import CONTROLLER_NAMES, control_tick, load_control_config, make_controller
+from cdpr_control.controllers import (
+    CONTROLLER_NAMES,
+    control_inputs,
+    control_tick,
+    load_control_config,
+    make_controller,
+)
 from cdpr_control.trajectory import Trajectory
-from cdpr_model.dynamics import output_dynamics
-from cdpr_model.kinematics import straight_wrench_matrix
 
 TARGET_P99_S = 0.5e-3
 
@@ -80,13 +84,11 @@ def bench_controller(name: str, scenario_name: str, repeat: int, polish: bool) -
     controller, allocator = make_controller(name, robot, config), TensionAllocator(config.allocator)
     for t, x, lo, up in zip(ticks.times, ticks.states, ticks.lower, ticks.upper):
         t0 = time.perf_counter()
-        y_d, yd_dot, yd_ddot = traj.sample(float(t))
-        W = straight_wrench_matrix(robot.exit_points, robot.anchors, x[0:3], x[3:6])
-        F_p, G_p, y_dot = output_dynamics(robot, x, W)
+        inputs = control_inputs(robot, float(t), x, lo, up, traj.sample(float(t)))
         t1 = time.perf_counter()
-        output = controller.compute(float(t), x, (lo, up), y_d, yd_dot, yd_ddot, W, F_p, G_p, y_dot=y_dot)
+        output = controller.compute(inputs)
         t2 = time.perf_counter()
-        alloc = allocator.allocate(W, output.wrench, lo, up)
+        alloc = allocator.allocate(inputs.W, output.wrench, lo, up)
         t3 = time.perf_counter()
         parts["model_terms"].append(t1 - t0)
         parts["controller_compute"].append(t2 - t1)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from cdpr_bringup.evaluation.closed_loop import ClosedLoop
-from cdpr_bringup.evaluation.inprocess import run_loop, run_scenario
+from cdpr_bringup.evaluation.inprocess import LoopSpec, run_loop, run_scenario
 from cdpr_bringup.evaluation.metrics import BOUND_TOLERANCE_N, METRIC_KEYS, SIM_STATE
 from cdpr_bringup.evaluation.sweep import ControllerSpec, closed_loop_metrics
 from cdpr_control.controllers import load_control_config
@@ -31,7 +31,7 @@ def _steps(scenario) -> int:
 @pytest.fixture(scope="module")
 def pair(reference):
     """(runner metrics, LoopRecord arrays) of the same managed res_iss_clf_qp run."""
-    metrics = run_scenario(reference, "res_iss_clf_qp", True, steps=_steps(reference))
+    metrics = run_scenario(reference, LoopSpec("res_iss_clf_qp", True, steps=_steps(reference)))
     loop = ClosedLoop(reference, "res_iss_clf_qp", True)
     return metrics, loop.run(_steps(reference)).arrays()
 
@@ -74,7 +74,7 @@ def test_peak_arm_force_and_applied_excess_equal_the_loop_record(pair):
 def test_sweep_row_is_the_runner_dict_plus_label_and_gains(reference):
     row = closed_loop_metrics(reference, ControllerSpec("pid_matched", 0.5, 1.7), True, duration=SECONDS)
     config = ControllerSpec("pid_matched", 0.5, 1.7).config(load_control_config(None))
-    base = run_scenario(reference, "pid_matched", True, control_config=config, steps=_steps(reference))
+    base = run_scenario(reference, LoopSpec("pid_matched", True, control_config=config, steps=_steps(reference)))
     for key in set(METRIC_KEYS) - WALL_CLOCK:
         assert row[key] == base[key], key
     assert row["epsilon"] == 0.5 and row["epsilon_bar"] == 1.7 and row["stiffness"] > 0
@@ -84,8 +84,8 @@ def test_estimated_pose_run_scores_the_truth(reference):
     """Realistic sensing: the runner records the plant's truth as sim/state, so the tracking error is
     truth - reference (as for a bag) and the estimator error is reported."""
     sensing = sensing_config_from_dict({"seed": 3}, "realistic")
-    loop, data = run_loop(reference, "pid", True, sensing=sensing, steps=_steps(reference))
-    metrics = run_scenario(reference, "pid", True, sensing=sensing, steps=_steps(reference))
+    loop, data = run_loop(reference, LoopSpec("pid", True, sensing=sensing, steps=_steps(reference)))
+    metrics = run_scenario(reference, LoopSpec("pid", True, sensing=sensing, steps=_steps(reference)))
     assert metrics["error_source"] == "sim/state-reference"
     assert metrics["estimator_rms_position_mm"] is not None and metrics["estimator_rms_position_mm"] > 0.0
     truth = data.topic(SIM_STATE)["pose"]

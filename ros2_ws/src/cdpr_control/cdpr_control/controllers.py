@@ -4,7 +4,8 @@ Output y = [p; theta] (6,), y_dot = [v; T omega]; output dynamics (12): y_ddot =
 with u (m,) the cable tensions [N]. Error eta = [y - y_d; y_dot - yd_dot] (12,),
 b = F_p + G_p u - yd_ddot (6,) the output-acceleration error along the chain eta_dot = F eta + G b.
 
-Controllers (common interface ``compute(t, state, bounds, y_d, yd_dot, yd_ddot, W, F_p, G_p)``):
+Controllers (common interface ``compute(inputs: ControlInputs) -> ControlOutput``; :class:`ControlInputs`
+holds the tick's time, state, bounds, reference and model terms W, F_p, G_p, y_dot):
 
 - :class:`ClfQpController` with an ISS gain: RES-ISS-CLF-QP (17)/(18); decision z = (u, delta)
       minimise ||G_p u + F_p - yd_ddot||^2 + lambda ||u||^2 + p_delta delta^2
@@ -27,8 +28,9 @@ Variants (cdpr_control.variants, same interface): ``pid_matched`` and ``clf_qp_m
 derived at start-up from RES-ISS-CLF-QP's effective gains, cdpr_control.gains) and
 ``res_iss_clf_qp_do`` (RES-ISS-CLF-QP with a disturbance observer).
 
-:func:`controller_step` evaluates the model terms (W, F_p, G_p from cdpr_model, straight cables at
-the measured pose) and runs a controller; :func:`control_tick` adds the allocator (1). The
+:func:`control_inputs` evaluates the model terms (W, F_p, G_p from cdpr_model, straight cables at
+the measured pose); :func:`controller_step` samples the reference, builds the inputs and runs a
+controller; :func:`control_tick` adds the allocator (1). The
 controller node, the allocator node and in-process closed loops all go through these functions.
 """
 
@@ -228,8 +230,48 @@ def load_control_config(path: str | Path | None = None) -> ControlConfig:
 
 
 # ---------------------------------------------------------------------------------------------
-# controller output and helpers
+# controller inputs, output and helpers
 # ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ControlInputs:
+    """What a controller sees at one tick (built by :func:`control_inputs`).
+
+    time t [s]; state x (12,) measured; lower, upper (m,) [N] tension bounds the tensions must keep;
+    reference y_d (6,) [m, rad], yd_dot (6,) [m/s, rad/s], yd_ddot (6,) [m/s^2, rad/s^2] at t;
+    W (6, m) straight-cable wrench matrix at the measured pose; output dynamics (12) at x:
+    F_p (6,), G_p (6, m) with y_ddot = F_p + G_p u, y_dot (6,) = [v; T omega]."""
+
+    time: float
+    state: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    y_d: np.ndarray
+    yd_dot: np.ndarray
+    yd_ddot: np.ndarray
+    W: np.ndarray
+    F_p: np.ndarray
+    G_p: np.ndarray
+    y_dot: np.ndarray
+
+
+def control_inputs(
+    description: RobotDescription,
+    t: float,
+    state: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    reference: tuple[np.ndarray, np.ndarray, np.ndarray],
+    geometry: StraightGeometry | None = None,
+) -> ControlInputs:
+    """ControlInputs at time t [s] and the measured state (12,): W of the straight cables at its pose
+    (geometry: that model when the caller has it, e.g. shared with the detector and the manager), the
+    output dynamics (12) with that W, the bounds (m,) [N] and reference = (y_d, yd_dot, yd_ddot)."""
+    W = (straight_geometry(description, state) if geometry is None else geometry).wrench_matrix
+    F_p, G_p, y_dot = output_dynamics(description, state, W)
+    y_d, yd_dot, yd_ddot = reference
+    return ControlInputs(t, state, lower, upper, y_d, yd_dot, yd_ddot, W, F_p, G_p, y_dot)
+
+
 @dataclass(frozen=True)
 class ControlOutput:
     """One control tick (fields of cdpr_msgs/ControllerStatus).
@@ -279,19 +321,7 @@ def qp_status_code(solver_status: int, finite: bool) -> int:
 class Controller(Protocol):
     name: str
 
-    def compute(
-        self,
-        t: float,
-        state: np.ndarray,
-        bounds: tuple[np.ndarray, np.ndarray],
-        y_d: np.ndarray,
-        yd_dot: np.ndarray,
-        yd_ddot: np.ndarray,
-        W: np.ndarray,
-        F_p: np.ndarray,
-        G_p: np.ndarray,
-        y_dot: np.ndarray | None = None,
-    ) -> ControlOutput: ...
+    def compute(self, inputs: ControlInputs) -> ControlOutput: ...
 
     def reset(self) -> None: ...
 
@@ -348,24 +378,12 @@ class ClfQpController:
         decay = self.clf.decay_rate * terms.value + self._iss_gain * float(terms.lg @ terms.lg)
         return terms.value, terms.lf, terms.lg, decay
 
-    def compute(
-        self,
-        t: float,
-        state: np.ndarray,
-        bounds: tuple[np.ndarray, np.ndarray],
-        y_d: np.ndarray,
-        yd_dot: np.ndarray,
-        yd_ddot: np.ndarray,
-        W: np.ndarray,
-        F_p: np.ndarray,
-        G_p: np.ndarray,
-        y_dot: np.ndarray | None = None,
-    ) -> ControlOutput:
-        lower, upper = bounds
+    def compute(self, inputs: ControlInputs) -> ControlOutput:
+        lower, upper, W, G_p = inputs.lower, inputs.upper, inputs.W, inputs.G_p
         m = G_p.shape[1]
-        eta = output_error(state, euler_rates(state) if y_dot is None else y_dot, y_d, yd_dot)
+        eta = output_error(inputs.state, inputs.y_dot, inputs.y_d, inputs.yd_dot)
         value, lf, lg, decay = self.constraint_terms(eta)
-        drift = F_p - yd_ddot
+        drift = inputs.F_p - inputs.yd_ddot
         row_u = lg @ G_p  # d(L_GV b)/du
         rhs = -lf - float(lg @ drift) - decay  # CLF row: row_u u - delta <= rhs
         hessian_u = G_p.T @ G_p
@@ -498,20 +516,9 @@ class PidController:
         self.integral = np.zeros(OUTPUT_DIM)
         self._last_time: float | None = None
 
-    def compute(
-        self,
-        t: float,
-        state: np.ndarray,
-        bounds: tuple[np.ndarray, np.ndarray],
-        y_d: np.ndarray,
-        yd_dot: np.ndarray,
-        yd_ddot: np.ndarray,
-        W: np.ndarray,
-        F_p: np.ndarray,
-        G_p: np.ndarray,
-        y_dot: np.ndarray | None = None,
-    ) -> ControlOutput:
-        eta = output_error(state, euler_rates(state) if y_dot is None else y_dot, y_d, yd_dot)
+    def compute(self, inputs: ControlInputs) -> ControlOutput:
+        t, state, yd_ddot = inputs.time, inputs.state, inputs.yd_ddot
+        eta = output_error(state, inputs.y_dot, inputs.y_d, inputs.yd_dot)
         error, error_rate = eta[:OUTPUT_DIM], eta[OUTPUT_DIM:]
         dt = 0.0 if self._last_time is None else min(max(t - self._last_time, 0.0), self.max_step)
         self._last_time = t
@@ -519,7 +526,7 @@ class PidController:
         self.integral = np.clip(self.integral + error * dt, -limit, limit)
         g = self.gains
         acceleration = yd_ddot - g.kd * error_rate - g.kp * error - g.ki * self.integral
-        wrench = inverse_output_dynamics(self.description, state, acceleration, F_p)
+        wrench = inverse_output_dynamics(self.description, state, acceleration, inputs.F_p)
         terms = self.clf.terms(eta)
         rate = terms.lf + float(terms.lg @ (acceleration - yd_ddot))
         return ControlOutput(
@@ -604,11 +611,9 @@ def controller_step(
 ) -> ControllerStep:
     """Reference at t [s], model terms (W, F_p, G_p, y_dot) at the measured state, controller
     (geometry: the straight-cable model at the pose of `state` when the caller has it)."""
-    y_d, yd_dot, yd_ddot = trajectory.sample(t)
-    W = (straight_geometry(description, state) if geometry is None else geometry).wrench_matrix
-    F_p, G_p, y_dot = output_dynamics(description, state, W)
-    output = controller.compute(t, state, (lower, upper), y_d, yd_dot, yd_ddot, W, F_p, G_p, y_dot=y_dot)
-    return ControllerStep(t, y_d, yd_dot, yd_ddot, W, output)
+    inputs = control_inputs(description, t, state, lower, upper, trajectory.sample(t), geometry)
+    output = controller.compute(inputs)
+    return ControllerStep(t, inputs.y_d, inputs.yd_dot, inputs.yd_ddot, inputs.W, output)
 
 
 def control_tick(
@@ -635,12 +640,14 @@ __all__ = [
     "ClfQpGains",
     "ControlConfig",
     "ControlConfigError",
+    "ControlInputs",
     "ControlOutput",
     "ControllerStep",
     "PidController",
     "PidGains",
     "TickResult",
     "control_config_from_dict",
+    "control_inputs",
     "control_tick",
     "controller_step",
     "inverse_output_dynamics",

@@ -38,12 +38,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from cdpr_model.description import RobotDescription
-from cdpr_model.dynamics import output_dynamics
-from cdpr_model.kinematics import euler_rate_to_omega, straight_wrench_matrix
+from cdpr_model.kinematics import euler_rate_to_omega
 
 from .allocator import TensionAllocator
 from .clf import OUTPUT_DIM, ResClf
-from .controllers import ClfQpGains, ControlConfig, Controller, PidGains
+from .controllers import ClfQpGains, ControlConfig, Controller, PidGains, control_inputs
 from .trajectory import Trajectory
 
 AXIS_NAMES = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -140,13 +139,11 @@ def _output_acceleration_error(
 ) -> np.ndarray:
     """b = F_p + G_p u - yd_ddot (6,) of one tick (controller.compute + allocator) at `state`, time t
     [s] and a fixed reference (y_d, yd_dot, yd_ddot); W, F_p, G_p as in controllers.controller_step."""
-    y_d, yd_dot, yd_ddot = reference
-    W = straight_wrench_matrix(description.exit_points, description.anchors, state[0:3], state[3:6])
-    F_p, G_p, y_dot = output_dynamics(description, state, W)
     lower, upper = description.tension_min, description.tension_max
-    out = controller.compute(t, state, (lower, upper), y_d, yd_dot, yd_ddot, W, F_p, G_p, y_dot=y_dot)
-    tensions = allocator.allocate(W, out.wrench, lower, upper).tensions
-    error: np.ndarray = F_p + G_p @ tensions - yd_ddot
+    inputs = control_inputs(description, t, state, lower, upper, reference)
+    out = controller.compute(inputs)
+    tensions = allocator.allocate(inputs.W, out.wrench, lower, upper).tensions
+    error: np.ndarray = inputs.F_p + inputs.G_p @ tensions - inputs.yd_ddot
     return error
 
 

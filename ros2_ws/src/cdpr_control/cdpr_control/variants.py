@@ -30,11 +30,11 @@ from .controllers import (
     ClfQpGains,
     ControlConfig,
     ControlConfigError,
+    ControlInputs,
     ControllerFactory,
     ControlOutput,
     PidController,
     PidGains,
-    euler_rates,
     output_error,
     qp_status_code,
 )
@@ -238,26 +238,11 @@ class DisturbanceObserverClfQp(ClfQpController):
         super().reset()
         self.observer.reset()
 
-    def compute(
-        self,
-        t: float,
-        state: np.ndarray,
-        bounds: tuple[np.ndarray, np.ndarray],
-        y_d: np.ndarray,
-        yd_dot: np.ndarray,
-        yd_ddot: np.ndarray,
-        W: np.ndarray,
-        F_p: np.ndarray,
-        G_p: np.ndarray,
-        y_dot: np.ndarray | None = None,
-    ) -> ControlOutput:
-        y_dot = euler_rates(state) if y_dot is None else y_dot
-        estimate = self.observer.update(t, y_dot)
-        if self.per_axis_rows:
-            out = self._compute_per_axis(state, bounds, y_d, yd_dot, yd_ddot, W, F_p + estimate, G_p, y_dot)
-        else:
-            out = super().compute(t, state, bounds, y_d, yd_dot, yd_ddot, W, F_p + estimate, G_p, y_dot=y_dot)
-        self.observer.commit(F_p + G_p @ out.tensions_proposal)
+    def compute(self, inputs: ControlInputs) -> ControlOutput:
+        estimate = self.observer.update(inputs.time, inputs.y_dot)
+        observed = replace(inputs, F_p=inputs.F_p + estimate)  # the model with the disturbance estimate
+        out = self._compute_per_axis(observed) if self.per_axis_rows else super().compute(observed)
+        self.observer.commit(inputs.F_p + inputs.G_p @ out.tensions_proposal)
         return out
 
     def axis_terms(self, eta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -277,18 +262,7 @@ class DisturbanceObserverClfQp(ClfQpController):
         decay = self.clf.decay_rate * value + self._iss_gain * lg * lg
         return value, lf, lg, decay
 
-    def _compute_per_axis(
-        self,
-        state: np.ndarray,
-        bounds: tuple[np.ndarray, np.ndarray],
-        y_d: np.ndarray,
-        yd_dot: np.ndarray,
-        yd_ddot: np.ndarray,
-        W: np.ndarray,
-        F_p: np.ndarray,
-        G_p: np.ndarray,
-        y_dot: np.ndarray,
-    ) -> ControlOutput:
+    def _compute_per_axis(self, inputs: ControlInputs) -> ControlOutput:
         """The QP of ClfQpController with the CLF row split into the six per-axis rows of
         :meth:`axis_terms`, each with its own slack delta_i >= 0 (weight p_delta, scaled as there):
             min ||G_p u + F_p - yd_ddot||^2 + lambda ||u||^2 + p_delta sum_i delta_i^2
@@ -296,11 +270,11 @@ class DisturbanceObserverClfQp(ClfQpController):
         A row with L_GV_i G_p[i] = 0 does not depend on u and is left out (delta_i = max(0, LHS_i)).
         Reported: V, rate and bound are the sums over the axes (those of the single row), slack = sum_i delta_i,
         so rate <= bound + slack holds as for ClfQpController."""
-        lower, upper = bounds
+        lower, upper, W, G_p = inputs.lower, inputs.upper, inputs.W, inputs.G_p
         m = G_p.shape[1]
-        eta = output_error(state, y_dot, y_d, yd_dot)
+        eta = output_error(inputs.state, inputs.y_dot, inputs.y_d, inputs.yd_dot)
         value, lf, lg, decay = self.axis_terms(eta)
-        drift = F_p - yd_ddot
+        drift = inputs.F_p - inputs.yd_ddot
         rows_u = lg[:, None] * G_p  # (6, m): d(L_GV_i b_i)/du
         active = np.flatnonzero(np.linalg.norm(rows_u, axis=1) > _ROW_NORM_MIN)
         rhs = -lf - lg * drift - decay  # row i: rows_u[i] u - delta_i <= rhs_i

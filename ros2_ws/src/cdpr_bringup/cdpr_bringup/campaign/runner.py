@@ -18,7 +18,7 @@ from cdpr_model.scenario import scenario_from_dict
 from cdpr_sim.sensing import sensing_config_from_dict
 
 from ..evaluation import metrics as M
-from ..evaluation.inprocess import run_scenario
+from ..evaluation.inprocess import LoopSpec, run_scenario
 from .sampling import STATUS_ERROR, STATUS_OK, Sample, draw_sample
 from .spec import spec_from_dict
 
@@ -69,7 +69,7 @@ def evaluate_sample(spec_raw: dict, sample_id: int) -> dict[str, Any]:
         try:
             scenario = scenario_from_dict(sample.scenario, source=sample.scenario["name"])
             sensing = sensing_config_from_dict(sample.sensing)  # mode + the sample's seed, as the plant node reads it
-            metrics = run_scenario(scenario, sample.controller, sample.management, sensing=sensing)
+            metrics = run_scenario(scenario, LoopSpec(sample.controller, sample.management, sensing=sensing))
             row.update({k: metrics.get(k) for k in M.METRIC_KEYS})
             row.update(row_from_metrics(metrics))
             row["supervisor_limited"] = metrics["supervisor_limited"]

@@ -12,12 +12,14 @@ sweep (cdpr_bringup.evaluation.sweep).
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from cdpr_collision.bounds import ManagerConfig
+from cdpr_control.controllers import ControlConfig
 from cdpr_model.scenario import Scenario
 from cdpr_model.timebase import NS_PER_S
 from cdpr_sim.sensing import SensingConfig
@@ -220,58 +222,57 @@ class TopicRecorder:
         )
 
 
-def run_loop(
-    scenario: Scenario,
-    controller: str = "res_iss_clf_qp",
-    management: bool = True,
-    control_config=None,
-    plant_config: PlantConfig = PlantConfig(),
-    manager_config: ManagerConfig | None = None,
-    sensing: SensingConfig | None = None,
-    steps: int | None = None,
-) -> tuple[ClosedLoop, M.RunData]:
+@dataclass(frozen=True)
+class LoopSpec:
+    """What to run on a scenario in-process (the options of `cdpr run` that the loop reads).
+
+    controller: a name of cdpr_control.controllers.CONTROLLERS; management: the tension manager
+    lowers the bounds of a detected cable (as the manager node's `management`); control_config,
+    manager_config: None = the bundled files; plant_config: the plant's RK4 substeps, winch lag and
+    sensors; sensing: None = the scenario's `sensing` section (ideal when absent); steps: plant steps,
+    None = the whole scenario."""
+
+    controller: str = "res_iss_clf_qp"
+    management: bool = True
+    control_config: ControlConfig | None = None
+    plant_config: PlantConfig = PlantConfig()
+    manager_config: ManagerConfig | None = None
+    sensing: SensingConfig | None = None
+    steps: int | None = None
+
+
+def run_loop(scenario: Scenario, spec: LoopSpec = LoopSpec()) -> tuple[ClosedLoop, M.RunData]:
     """Run the in-process closed loop; returns the loop (its controller, plant) and the recorded topics.
 
-    The tension manager runs with ``management`` in its config, as the manager node does; ``sensing``
-    None = the scenario's `sensing` section (ideal when absent); ``steps`` None = the whole scenario.
-    """
-    manager = dataclasses.replace(manager_config or ManagerConfig.load(None), management=bool(management))
+    The tension manager runs with ``spec.management`` in its config, as the manager node does."""
+    manager = dataclasses.replace(spec.manager_config or ManagerConfig.load(None), management=bool(spec.management))
     loop = ClosedLoop(
         scenario,
-        controller,
-        management=management,
-        plant_config=plant_config,
-        control_config=control_config,
+        spec.controller,
+        management=spec.management,
+        plant_config=spec.plant_config,
+        control_config=spec.control_config,
         manager_config=manager,
-        sensing=sensing,
+        sensing=spec.sensing,
     )
-    recorder = TopicRecorder(controller, estimated=loop.sensing.estimated)
+    recorder = TopicRecorder(spec.controller, estimated=loop.sensing.estimated)
     recorder.front_end = loop.front_end
     loop.observer = recorder
-    loop.run(steps, record=False)  # the recorder has every topic; no second copy in a LoopRecord
+    loop.run(spec.steps, record=False)  # the recorder has every topic; no second copy in a LoopRecord
     options = {
         "scenario": scenario.name,
-        "controller": controller,
-        "management": bool(management),
+        "controller": spec.controller,
+        "management": bool(spec.management),
         "mode": "in-process",
         "sensing": loop.sensing.mode,
     }
     return loop, recorder.run_data(options, scenario.control_rate)
 
 
-def run_scenario(
-    scenario: Scenario,
-    controller: str = "res_iss_clf_qp",
-    management: bool = True,
-    control_config=None,
-    plant_config: PlantConfig = PlantConfig(),
-    manager_config: ManagerConfig | None = None,
-    sensing: SensingConfig | None = None,
-    steps: int | None = None,
-) -> dict[str, Any]:
+def run_scenario(scenario: Scenario, spec: LoopSpec = LoopSpec()) -> dict[str, Any]:
     """Metrics dict (:data:`cdpr_bringup.evaluation.metrics.METRICS` keys, plus supervisor_limited) of
-    one in-process closed-loop run (arguments as :func:`run_loop`)."""
-    _, data = run_loop(scenario, controller, management, control_config, plant_config, manager_config, sensing, steps)
+    one in-process closed-loop run (:func:`run_loop`)."""
+    _, data = run_loop(scenario, spec)
     out = M.run_metrics(data)
     out["supervisor_limited"] = supervisor_limited(data)
     return out

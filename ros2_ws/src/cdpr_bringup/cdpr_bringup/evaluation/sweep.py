@@ -20,7 +20,7 @@ from cdpr_control.gains import analytic_gains
 from cdpr_model.scenario import Scenario, load_scenario
 from cdpr_sim.simulator import PlantConfig
 
-from .inprocess import run_loop, supervisor_limited
+from .inprocess import LoopSpec, run_loop, supervisor_limited
 from .metrics import run_metrics
 
 SWEEP_EPSILONS = (1.0, 0.5, 0.3, 0.2, 0.1)
@@ -75,7 +75,7 @@ def closed_loop_metrics(
     scenario = load_scenario(scenario) if isinstance(scenario, (str, Path)) else scenario
     config = spec.config(base_config if base_config is not None else load_control_config(None))
     steps = None if duration is None else int(round(duration / scenario.plant_period))
-    loop, data = run_loop(scenario, spec.name, management, config, plant_config, steps=steps)
+    loop, data = run_loop(scenario, LoopSpec(spec.name, management, config, plant_config, steps=steps))
     metrics = run_metrics(data)
     gains = analytic_gains(loop.controller, config)
     out = dict(metrics)
