@@ -10,6 +10,7 @@ Output y_d = [x, y, z, roll, pitch, yaw] [m, rad] and its first two time derivat
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,15 +37,28 @@ class Trajectory:
     points: np.ndarray
     durations: np.ndarray
     orientation: np.ndarray
-    # derived in __post_init__: start time of each segment and the end time, (k+1,) [s]
+    # derived in __post_init__: start time of each segment and the end time, (k+1,) [s], the same as a
+    # list and the durations as a list (bisect and float arithmetic per sample), the segment
+    # displacements (k, 3) [m] and the held poses before the start and after the end (6,)
     _starts: np.ndarray = field(init=False, repr=False, compare=False)
+    _start_list: list[float] = field(init=False, repr=False, compare=False)
+    _duration_list: list[float] = field(init=False, repr=False, compare=False)
+    _deltas: np.ndarray = field(init=False, repr=False, compare=False)
+    _first_pose: np.ndarray = field(init=False, repr=False, compare=False)
+    _last_pose: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.points.ndim != 2 or self.points.shape[1] != 3 or self.points.shape[0] < 2:
             raise ValueError("trajectory points: need at least a start and one way-point, shape (k+1, 3)")
         if self.durations.shape != (self.points.shape[0] - 1,) or not np.all(self.durations > 0):
             raise ValueError("trajectory durations: need one positive duration [s] per segment")
-        object.__setattr__(self, "_starts", np.concatenate(([0.0], np.cumsum(self.durations))))
+        starts = np.concatenate(([0.0], np.cumsum(self.durations)))
+        object.__setattr__(self, "_starts", starts)
+        object.__setattr__(self, "_start_list", starts.tolist())
+        object.__setattr__(self, "_duration_list", self.durations.tolist())
+        object.__setattr__(self, "_deltas", np.diff(self.points, axis=0))
+        object.__setattr__(self, "_first_pose", np.concatenate((self.points[0], self.orientation)))
+        object.__setattr__(self, "_last_pose", np.concatenate((self.points[-1], self.orientation)))
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> Trajectory:
@@ -60,18 +74,20 @@ class Trajectory:
 
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(y_d (6,), yd_dot (6,), yd_ddot (6,)) at time t [s]."""
-        y_d = np.concatenate((self.points[-1], self.orientation))
         velocity = np.zeros(6)
         acceleration = np.zeros(6)
+        starts = self._start_list
         if t <= 0.0:
-            y_d[:3] = self.points[0]
-        elif t < self._starts[-1]:
-            k = int(np.searchsorted(self._starts, t, side="right")) - 1
-            k = min(max(k, 0), self.durations.size - 1)
-            period = self.durations[k]
-            s, ds, dds = minimum_jerk_profile((t - self._starts[k]) / period)
-            delta = self.points[k + 1] - self.points[k]
+            y_d = self._first_pose.copy()
+        elif t < starts[-1]:
+            k = min(max(bisect_right(starts, t) - 1, 0), len(self._duration_list) - 1)
+            period = self._duration_list[k]
+            s, ds, dds = minimum_jerk_profile((t - starts[k]) / period)
+            delta = self._deltas[k]
+            y_d = self._last_pose.copy()
             y_d[:3] = self.points[k] + s * delta
             velocity[:3] = (ds / period) * delta
             acceleration[:3] = (dds / period**2) * delta
+        else:
+            y_d = self._last_pose.copy()
         return y_d, velocity, acceleration

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from .description import RobotDescription
-from .kinematics import cross3, omega_to_euler_rate, omega_to_euler_rate_derivative, rotation_zyx
+from .kinematics import cross3, rotation_zyx, rotation_zyx_entries
 
 
 def world_inertia(inertia_body: np.ndarray, rotation: np.ndarray) -> np.ndarray:
@@ -144,23 +144,51 @@ def output_dynamics(
 
     Returns (F_p (6,), G_p (6, m), y_dot (6,)) with y = [p; theta], y_dot = [v; T omega],
     G_p = [U/m; T I_w^-1 M], F_p = [(0, 0, -g); T_dot omega - T I_w^-1 (omega x I_w omega)].
+    Scalar arithmetic for the 3-vectors (T_dot omega = -T (E_dot theta_dot), I_w omega =
+    R I_b R^T omega) and one 3x3 chain K = T R I_b^-1 R^T for G_p: the same terms as the matrix
+    form (kinematics.omega_to_euler_rate, omega_to_euler_rate_derivative, world_inertia) to
+    rounding, in half the time (a dozen 3x3 numpy calls cost more than the arithmetic).
     """
-    theta, omega = state[3:6], state[9:12]
-    rotation = rotation_zyx(theta)
-    inertia_w = world_inertia(description.inertia, rotation)
-    inv_inertia_w = rotation @ description.inverse_inertia @ rotation.T
-    t = omega_to_euler_rate(theta)
-    theta_dot = t @ omega
-    t_dot = omega_to_euler_rate_derivative(theta, theta_dot)
-    t_inv_i = t @ inv_inertia_w
-    g_p = np.vstack((wrench_matrix[:3] / description.mass, t_inv_i @ wrench_matrix[3:]))
-    f_p = np.concatenate(
-        (
-            [0.0, 0.0, -description.gravity],
-            t_dot @ omega - t_inv_i @ cross3(omega, inertia_w @ omega),
-        )
-    )
-    return f_p, g_p, np.concatenate((state[6:9], theta_dot))
+    _, _, _, roll, pitch, yaw, vx, vy, vz, wx, wy, wz = state.tolist()
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_zyx_entries((roll, pitch, yaw))
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    if abs(cp) < 1e-9:
+        raise ValueError("Euler-angle singularity: pitch = +-90 deg")
+    # T(theta) (kinematics.omega_to_euler_rate) and theta_dot = T omega
+    t00, t01, t10, t11, t20, t21 = cy / cp, sy / cp, -sy, cy, cy * sp / cp, sy * sp / cp
+    rd = t00 * wx + t01 * wy
+    pd = t10 * wx + t11 * wy
+    yd = t20 * wx + t21 * wy + wz
+    # T_dot omega = -T E_dot T omega = -T (E_dot theta_dot)
+    ex = (-sy * cp * yd - cy * sp * pd) * rd - cy * yd * pd
+    ey = (cy * cp * yd - sy * sp * pd) * rd - sy * yd * pd
+    ez = -cp * pd * rd
+    tdx = -(t00 * ex + t01 * ey)
+    tdy = -(t10 * ex + t11 * ey)
+    tdz = -(t20 * ex + t21 * ey + ez)
+    # q = omega x I_w omega with I_w omega = R I_b R^T omega
+    bx = r00 * wx + r10 * wy + r20 * wz
+    by = r01 * wx + r11 * wy + r21 * wz
+    bz = r02 * wx + r12 * wy + r22 * wz
+    i00, i01, i02, i10, i11, i12, i20, i21, i22 = description.inertia_scalars
+    hbx = i00 * bx + i01 * by + i02 * bz
+    hby = i10 * bx + i11 * by + i12 * bz
+    hbz = i20 * bx + i21 * by + i22 * bz
+    hx = r00 * hbx + r01 * hby + r02 * hbz
+    hy = r10 * hbx + r11 * hby + r12 * hbz
+    hz = r20 * hbx + r21 * hby + r22 * hbz
+    qx, qy, qz = wy * hz - wz * hy, wz * hx - wx * hz, wx * hy - wy * hx
+    # K = T I_w^-1 = T R I_b^-1 R^T (3, 3)
+    rotation = np.array(((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)))
+    t = np.array(((t00, t01, 0.0), (t10, t11, 0.0), (t20, t21, 1.0)))
+    k = (t @ rotation) @ (description.inverse_inertia @ rotation.T)
+    kc = k @ (qx, qy, qz)
+    g_p = np.empty((6, wrench_matrix.shape[1]))
+    np.divide(wrench_matrix[:3], description.mass, out=g_p[:3])
+    np.matmul(k, wrench_matrix[3:], out=g_p[3:])
+    f_p = np.array((0.0, 0.0, -description.gravity, tdx - kc[0], tdy - kc[1], tdz - kc[2]))
+    return f_p, g_p, np.array((vx, vy, vz, rd, pd, yd))
 
 
 def kinetic_energy(description: RobotDescription, state: np.ndarray) -> float:

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 
-def rotation_zyx_entries(theta: np.ndarray) -> tuple[float, ...]:
+def rotation_zyx_entries(theta: np.ndarray | tuple[float, float, float]) -> tuple[float, ...]:
     """The 9 entries of R = Rz(yaw) Ry(pitch) Rx(roll), row-major, as floats (theta = (roll,
     pitch, yaw) [rad]); for scalar hot paths that also need R as an array (rotation_zyx)."""
     roll, pitch, yaw = theta.tolist() if isinstance(theta, np.ndarray) else theta

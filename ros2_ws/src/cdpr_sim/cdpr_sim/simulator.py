@@ -153,6 +153,7 @@ class PlantSimulator:
         self.slack_count = 0
         self.memory = WrapMemory.unwrapped(m)
         self._rng = np.random.default_rng(config.sensors.seed)
+        self._ideal_sensors = replace(config.sensors, seed=0) == SensorModel()  # no noise, quanta, latency
         self._delay: deque[Measurement] = deque()
         self._static_obstacle: Cylinder | None = None
         self._has_push = scenario.push is not None
@@ -321,6 +322,14 @@ class PlantSimulator:
     def measure(self) -> Measurement:
         """Measurement with the configured sensor model (noise, quantisation, latency)."""
         s = self.config.sensors
+        if self._ideal_sensors:  # the values of the general path below (x + 0.0: new arrays, -0.0 -> 0.0)
+            return Measurement(
+                self.time,
+                self.state.copy(),
+                self._geometry.length + 0.0,
+                self.length_rates() + 0.0,
+                self.applied_tensions + 0.0,
+            )
         meas = self.true_measurement()
         if s.position_std or s.angle_std or s.velocity_std or s.angular_velocity_std:
             std = np.repeat([s.position_std, s.angle_std, s.velocity_std, s.angular_velocity_std], 3)
@@ -344,7 +353,10 @@ class PlantSimulator:
 
     def wrap_snapshot(self) -> WrapSnapshot:
         """Ground truth of the wrap and the cables' force on the obstacle at the current time."""
-        force = obstacle_force(self._geometry, self.model.exit_points, self.anchors_world(), self.applied_tensions)
+        if self._geometry.wrapped.any():
+            force = obstacle_force(self._geometry, self.model.exit_points, self.anchors_world(), self.applied_tensions)
+        else:  # what obstacle_force returns without a wrapped cable, without computing the anchors
+            force = np.zeros(3)
         return WrapSnapshot(self.time, self._geometry, self.obstacle_at(self.time), force)
 
     def hold_tensions(self) -> np.ndarray:
