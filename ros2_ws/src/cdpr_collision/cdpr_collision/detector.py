@@ -319,7 +319,7 @@ def validate_vector(values: Any, name: str, size: int) -> np.ndarray:
     arr = np.asarray(values, dtype=float)
     if arr.shape != (size,):
         raise InvalidInput(f"{name}: expected {size} values, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise InvalidInput(f"{name}: non-finite value")
     return arr
 
@@ -353,6 +353,7 @@ class CollisionDetector:
         # cable channel
         self._active = np.zeros(m, dtype=bool)
         self._window: list[np.ndarray] = []  # last N clipped residuals
+        self._window_mean = np.zeros(m)  # mean of the window [m], updated by _update_cables
         self._below = np.zeros(m, dtype=int)
         self._cable_onset = np.zeros(m, dtype=np.int64)  # [ns]
         self._primary = -1
@@ -410,7 +411,7 @@ class CollisionDetector:
         if len(history) < 3:
             return
         second = history[2] - 2.0 * history[1] + history[0]
-        quiet = ~self._active & (np.mean(self._window, axis=0) < 0.5 * thresholds)
+        quiet = ~self._active & (self._window_mean < 0.5 * thresholds)  # the window of _update_cables
         self._noise_count = np.where(quiet, self._noise_count + 1, self._noise_count)
         ewma = self._dt_nominal / (self.config.noise_time_constant + self._dt_nominal)
         alpha = np.maximum(ewma, 1.0 / (NOISE_PRIOR_WEIGHT + self._noise_count))  # running mean first
@@ -434,7 +435,8 @@ class CollisionDetector:
         self._below = np.where(residual < release, self._below + 1, 0)
         self._samples += 1
         ready = len(self._window) == c.onset_samples and self._samples > c.warmup_samples
-        started = ~self._active & ready & (np.mean(self._window, axis=0) > onset)
+        self._window_mean = np.mean(self._window, axis=0)  # also read by _update_noise in the same step
+        started = ~self._active & ready & (self._window_mean > onset)
         ended = self._active & (self._below >= c.end_samples)
         self._cable_onset[started] = stamp
         self._active = (self._active | started) & ~ended
