@@ -144,8 +144,8 @@ def output_dynamics(
 
     Returns (F_p (6,), G_p (6, m), y_dot (6,)) with y = [p; theta], y_dot = [v; T omega],
     G_p = [U/m; T I_w^-1 M], F_p = [(0, 0, -g); T_dot omega - T I_w^-1 (omega x I_w omega)].
-    Scalar arithmetic for the 3-vectors (T_dot omega = -T (E_dot theta_dot), I_w omega =
-    R I_b R^T omega) and one 3x3 chain K = T R I_b^-1 R^T for G_p: the same terms as the matrix
+    Scalar arithmetic for T, theta_dot and T_dot omega = -T (E_dot theta_dot), one 3x3 chain
+    K = T R I_b^-1 R^T for G_p and I_w omega = R I_b R^T omega as three products: the same terms as the matrix
     form (kinematics.omega_to_euler_rate, omega_to_euler_rate_derivative, world_inertia) to
     rounding, in half the time (a dozen 3x3 numpy calls cost more than the arithmetic).
     """
@@ -167,23 +167,12 @@ def output_dynamics(
     tdx = -(t00 * ex + t01 * ey)
     tdy = -(t10 * ex + t11 * ey)
     tdz = -(t20 * ex + t21 * ey + ez)
-    # q = omega x I_w omega with I_w omega = R I_b R^T omega
-    bx = r00 * wx + r10 * wy + r20 * wz
-    by = r01 * wx + r11 * wy + r21 * wz
-    bz = r02 * wx + r12 * wy + r22 * wz
-    i00, i01, i02, i10, i11, i12, i20, i21, i22 = description.inertia_scalars
-    hbx = i00 * bx + i01 * by + i02 * bz
-    hby = i10 * bx + i11 * by + i12 * bz
-    hbz = i20 * bx + i21 * by + i22 * bz
-    hx = r00 * hbx + r01 * hby + r02 * hbz
-    hy = r10 * hbx + r11 * hby + r12 * hbz
-    hz = r20 * hbx + r21 * hby + r22 * hbz
-    qx, qy, qz = wy * hz - wz * hy, wz * hx - wx * hz, wx * hy - wy * hx
-    # K = T I_w^-1 = T R I_b^-1 R^T (3, 3)
+    # K = T I_w^-1 = T R I_b^-1 R^T (3, 3) and q = omega x I_w omega with I_w omega = R I_b R^T omega
     rotation = np.array(((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)))
     t = np.array(((t00, t01, 0.0), (t10, t11, 0.0), (t20, t21, 1.0)))
     k = (t @ rotation) @ (description.inverse_inertia @ rotation.T)
-    kc = k @ (qx, qy, qz)
+    hx, hy, hz = (rotation @ (description.inertia @ (state[9:12] @ rotation))).tolist()
+    kc = k @ (wy * hz - wz * hy, wz * hx - wx * hz, wx * hy - wy * hx)
     g_p = np.empty((6, wrench_matrix.shape[1]))
     np.divide(wrench_matrix[:3], description.mass, out=g_p[:3])
     np.matmul(k, wrench_matrix[3:], out=g_p[3:])
