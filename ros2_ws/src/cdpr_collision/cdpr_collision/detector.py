@@ -319,7 +319,7 @@ def validate_vector(values: Any, name: str, size: int) -> np.ndarray:
     arr = np.asarray(values, dtype=float)
     if arr.shape != (size,):
         raise InvalidInput(f"{name}: expected {size} values, got shape {arr.shape}")
-    if not np.isfinite(arr).all():
+    if not np.all(np.isfinite(arr)):
         raise InvalidInput(f"{name}: non-finite value")
     return arr
 
