@@ -162,6 +162,7 @@ class PlantSimulator:
         self._anchor_list = self.model.anchors.tolist()
         self._wrapped_cables: list[WrappedCable] = []
         self._geometry = self._geometry_at(self.state, 0.0, self.memory)
+        self._geometry_state = self.state.copy()  # the state self._geometry belongs to
 
     # ---- geometry ---------------------------------------------------------------------
     @property
@@ -190,7 +191,9 @@ class PlantSimulator:
         return np.zeros(6) if push is None else push.wrench(t)
 
     # ---- dynamics ---------------------------------------------------------------------
-    def _derivative(self, state: np.ndarray, t: float, tensions: np.ndarray) -> np.ndarray:
+    def _derivative(
+        self, state: np.ndarray, t: float, tensions: np.ndarray, geometry: CableGeometry | None = None
+    ) -> np.ndarray:
         """x_dot of (3) with the wrapped cable directions (the equations of
         cdpr_model.dynamics.state_derivative), evaluated in the platform frame.
 
@@ -198,10 +201,28 @@ class PlantSimulator:
         along d_i = c_i - b_i with weight tau_i / |d_i|; a wrapped cable along R^T u_i (u_i the
         unit vector from B_i towards D_i) with weight tau_i. f_b = sum w_i d_i and
         tau_b = sum b_i x (w_i d_i) (one product with kinematics.stacked_wrench_map) go to
-        body_frame_derivative (no lever arms in the world)."""
+        body_frame_derivative (no lever arms in the world). `geometry`: the cable geometry at this
+        state, time and wrap memory when the caller has it (the end of the previous step): then
+        d_i / |d_i| = R^T unit_at_anchor_i for every cable (the same directions to rounding)."""
         model = self.model
         entries = rotation_zyx_entries(orientation(state))
         rotation = np.array(entries).reshape(3, 3)
+        if geometry is not None:
+            directions, weights = geometry.unit_at_anchor @ rotation, tensions
+        else:
+            directions, weights = self._body_directions(state, t, tensions, entries, rotation)
+        wrench = self._wrench_map @ (directions * weights[:, None]).ravel()
+        if self._has_push:
+            push = self.external_wrench(t)
+            wrench[:3] += push[:3] @ rotation
+            wrench[3:] += push[3:] @ rotation
+        return body_frame_derivative(model, state, entries, wrench)
+
+    def _body_directions(
+        self, state: np.ndarray, t: float, tensions: np.ndarray, entries: tuple[float, ...], rotation: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(cable directions d_i (m, 3) in the platform frame, weights (m,) [N/m or N]) of _derivative."""
+        model = self.model
         directions = (model.exit_points - position(state)) @ rotation - model.anchors
         weights = tensions / row_norms(directions)
         if self._wrapped_cables:  # scalar code: usually one cable, cheaper than numpy glue
@@ -224,12 +245,7 @@ class PlantSimulator:
                         r02 * ux + r12 * uy + r22 * uz,
                     )
                     weights[i] = tensions[i]
-        wrench = self._wrench_map @ (directions * weights[:, None]).ravel()
-        if self._has_push:
-            push = self.external_wrench(t)
-            wrench[:3] += push[:3] @ rotation
-            wrench[3:] += push[3:] @ rotation
-        return body_frame_derivative(model, state, entries, wrench)
+        return directions, weights
 
     def _wrapped_cable_list(self) -> list[WrappedCable]:
         """(i, side, arc, A_i, b_i) as plain floats for the cables the memory holds wrapped."""
@@ -269,7 +285,7 @@ class PlantSimulator:
             tau_a = self._tension_at(tau0, command, e0)
             tau_m = self._tension_at(tau0, command, e0 + 0.5 * h)
             tau_b = self._tension_at(tau0, command, e0 + h)
-            k1 = self._derivative(x, ts, tau_a)
+            k1 = self._derivative(x, ts, tau_a, self._geometry if i == 0 and self._geometry_is_current() else None)
             k2 = self._derivative(x + 0.5 * h * k1, ts + 0.5 * h, tau_m)
             k3 = self._derivative(x + 0.5 * h * k2, ts + 0.5 * h, tau_m)
             k4 = self._derivative(x + h * k3, ts + h, tau_b)
@@ -288,6 +304,12 @@ class PlantSimulator:
         self.memory, self._geometry = advance_wrap(
             self.model.exit_points, self.anchors_world(x), self.obstacle_at(t1), self.memory
         )
+        self._geometry_state = x.copy()
+
+    def _geometry_is_current(self) -> bool:
+        """True when self._geometry was computed at the current state (it is, unless the state was
+        assigned or changed since the last step): the next step's first stage can reuse it."""
+        return bool((self.state == self._geometry_state).all())
 
     # ---- outputs ----------------------------------------------------------------------
     def length_rates(self) -> np.ndarray:
