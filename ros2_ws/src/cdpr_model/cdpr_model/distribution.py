@@ -23,11 +23,14 @@ The returned tensions are always finite and inside [lower, upper] (clipped after
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .description import RobotDescription
+from .dynamics import total_wrench
 from .kinematics import straight_wrench_matrix
 from .qp import STATUS_INFEASIBLE, STATUS_SOLVED, QPSettings, solve_box_qp
 
@@ -74,19 +77,19 @@ def distribute_tensions(
     m = wrench_matrix.shape[1]
     solve_time, iterations = 0.0, 0
     if exact:
-        gradient = np.zeros(m) if preferred is None else -np.asarray(preferred, dtype=float)
-        first = solve_box_qp(np.eye(m), gradient, lower, upper, wrench_matrix, wrench, settings=settings)
+        gradient = _zeros(m) if preferred is None else -np.asarray(preferred, dtype=float)
+        first = solve_box_qp(_identity(m), gradient, lower, upper, wrench_matrix, wrench, settings=settings)
         solve_time, iterations = first.solve_time, first.iterations
-        finite = bool(np.all(np.isfinite(first.x)))
+        finite = bool(np.isfinite(first.x).all())
         tensions = np.clip(first.x, lower, upper) if finite else np.clip(np.zeros(m), lower, upper)
-        error = float(np.linalg.norm(wrench_matrix @ tensions - wrench))
+        error = _norm(wrench_matrix @ tensions - wrench)
         if finite and first.status == STATUS_SOLVED and error <= tolerance:
             return TensionDistribution(tensions, True, DISTRIBUTION_EXACT, first.status, error, solve_time, iterations)
         if not fallback:
             return TensionDistribution(
                 tensions, False, DISTRIBUTION_CLIPPED, first.status, error, solve_time, iterations
             )
-    hessian = wrench_matrix.T @ wrench_matrix + regularization * np.eye(m)
+    hessian = wrench_matrix.T @ wrench_matrix + regularization * _identity(m)
     if preferred is None:
         gradient = -wrench_matrix.T @ wrench
     else:
@@ -98,19 +101,37 @@ def distribute_tensions(
         tensions, status, qp_status = np.clip(lsq.x, lower, upper), DISTRIBUTION_LEAST_SQUARES, lsq.status
     else:
         guess = np.linalg.pinv(wrench_matrix) @ wrench if preferred is None else np.asarray(preferred, dtype=float)
-        tensions = np.clip(guess if np.all(np.isfinite(guess)) else lower, lower, upper)
+        tensions = np.clip(guess if np.isfinite(guess).all() else lower, lower, upper)
         status, qp_status = DISTRIBUTION_CLIPPED, STATUS_INFEASIBLE if lsq.status == STATUS_SOLVED else lsq.status
-    error = float(np.linalg.norm(wrench_matrix @ tensions - wrench))
+    error = _norm(wrench_matrix @ tensions - wrench)
     return TensionDistribution(tensions, error <= tolerance, status, qp_status, error, solve_time, iterations)
+
+
+@functools.cache
+def _identity(m: int) -> np.ndarray:
+    """I (m, m), read-only (built once per size: the Hessian of stage 1)."""
+    eye = np.eye(m)
+    eye.flags.writeable = False
+    return eye
+
+
+@functools.cache
+def _zeros(m: int) -> np.ndarray:
+    """0 (m,), read-only (the gradient of stage 1 without preferred tensions)."""
+    zero = np.zeros(m)
+    zero.flags.writeable = False
+    return zero
+
+
+def _norm(vector: np.ndarray) -> float:
+    """||v||_2 as np.linalg.norm computes it for a real 1-D vector (sqrt(v . v)), without its overhead."""
+    return math.sqrt(float(vector.dot(vector)))
 
 
 def static_hold_wrench(gravity_wrench: np.ndarray, external_wrench: np.ndarray | None = None) -> np.ndarray:
     """Wrench the cables must produce to hold the platform at rest: -(w_g + w_e) [N, N m] (eq. (3)
     with zero velocity and acceleration: the Coriolis term vanishes)."""
-    total = np.array(gravity_wrench, dtype=float)
-    if external_wrench is not None:
-        total = total + external_wrench
-    return -total
+    return -total_wrench(gravity_wrench, external_wrench)
 
 
 def static_hold_tensions(

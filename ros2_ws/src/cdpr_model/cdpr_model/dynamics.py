@@ -131,10 +131,16 @@ def state_derivative(
     """x_dot = [v, T(theta) omega, v_dot, omega_dot] (12,); rotation = R(theta) if already known."""
     if rotation is None:
         rotation = rotation_zyx(state[3:6])
-    total = np.array(cable_wrench, dtype=float)
+    total = total_wrench(cable_wrench, external_wrench)
+    return rigid_body_derivative(description, state, rotation, total[:3], total[3:])
+
+
+def total_wrench(wrench: np.ndarray, external_wrench: np.ndarray | None = None) -> np.ndarray:
+    """w + w_e (6,) [N, N m] as a new float array (w alone when external_wrench is None)."""
+    total = np.array(wrench, dtype=float)
     if external_wrench is not None:
         total += external_wrench
-    return rigid_body_derivative(description, state, rotation, total[:3], total[3:])
+    return total
 
 
 def output_dynamics(

@@ -2,8 +2,11 @@
 
 minimise 1/2 x^T H x + g^T x  s.t.  A x = b,  l <= C x <= u,  lb <= x <= ub.
 
-Each solve builds a fresh proxsuite problem (cold start). Warm starting was measured to move x
-by up to 6.5e-4 at eps_abs 1e-6, so it is not used.
+Each solve is a cold start: the proxsuite problem object is created once per thread, problem
+shape and settings and re-initialised (`init`: equilibration, results and workspace reset) on
+every call, which gives the same bits as a new object (tests/test_qp_determinism.py) without its
+allocation and set-up. Warm starting was measured to move x by up to 6.5e-4 at eps_abs 1e-6, so
+it is not used.
 
 Determinism. proxsuite's Python package ships three builds of the same solver and loads the
 widest one the CPU supports (AVX-512, AVX2, else SSE). Its dense LDLT factor lives in
@@ -31,9 +34,12 @@ otherwise proxsuite's solution is returned (flag `polished` False).
 from __future__ import annotations
 
 import sys
+import threading
 import time
 import types
+from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -92,7 +98,7 @@ class QPResult:
 
     @property
     def solved(self) -> bool:
-        return self.status == STATUS_SOLVED and bool(np.all(np.isfinite(self.x)))
+        return self.status == STATUS_SOLVED and bool(np.isfinite(self.x).all())
 
 
 @dataclass(frozen=True)
@@ -109,6 +115,66 @@ class QPSettings:
     active_tolerance: float = 1e-7
 
 
+class _BoxQP(NamedTuple):
+    """The problem data of one solve_box_qp call (shapes as there; in_* None without inequality rows)."""
+
+    hessian: np.ndarray
+    gradient: np.ndarray
+    lower_box: np.ndarray
+    upper_box: np.ndarray
+    eq_matrix: np.ndarray | None
+    eq_vector: np.ndarray | None
+    in_matrix: np.ndarray | None
+    in_lower: np.ndarray | None
+    in_upper: np.ndarray | None
+
+
+class _ActiveSet(NamedTuple):
+    """A guess of the active set: box bounds (at_lower, at_upper) (n,) and inequality rows
+    (in_lo, in_up) (n_in,), None without inequality rows."""
+
+    at_lower: np.ndarray
+    at_upper: np.ndarray
+    in_lo: np.ndarray | None
+    in_up: np.ndarray | None
+
+
+_CACHE_LIMIT = 64  # solver objects per thread (the stack uses a handful of shapes)
+
+
+class _SolverCache(threading.local):
+    """One proxsuite dense QP object per thread and per (n, n_eq, n_in, eps_abs, eps_rel, max_iter).
+
+    Re-initialising an object (`init`, which re-runs the Ruiz equilibration and resets results and
+    workspace for the equality-constrained initial guess) solves the problem cold, as a new object
+    would: bit-identical results (tests/test_qp_determinism.py), without allocating the workspace
+    and setting the options on every call."""
+
+    def __init__(self) -> None:
+        self.solvers: dict[tuple[int, int, int, float, float, int], Any] = {}
+
+    def solver(self, n: int, n_eq: int, n_in: int, settings: QPSettings) -> Any:
+        key = (n, n_eq, n_in, settings.eps_abs, settings.eps_rel, settings.max_iter)
+        qp = self.solvers.get(key)
+        if qp is None:
+            if len(self.solvers) >= _CACHE_LIMIT:
+                self.solvers.clear()
+            qp = proxqp.dense.QP(n, n_eq, n_in, True)
+            qp.settings.eps_abs = settings.eps_abs
+            qp.settings.eps_rel = settings.eps_rel
+            qp.settings.max_iter = settings.max_iter
+            qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+            qp.settings.verbose = False
+            self.solvers[key] = qp
+        return qp
+
+    def drop(self, n: int, n_eq: int, n_in: int, settings: QPSettings) -> None:
+        self.solvers.pop((n, n_eq, n_in, settings.eps_abs, settings.eps_rel, settings.max_iter), None)
+
+
+_SOLVERS = _SolverCache()
+
+
 def solve_box_qp(
     hessian: np.ndarray,
     gradient: np.ndarray,
@@ -121,158 +187,106 @@ def solve_box_qp(
     in_upper: np.ndarray | None = None,
     settings: QPSettings = QPSettings(),
 ) -> QPResult:
-    """Solve the dense box-constrained QP above with proxsuite (cold start)."""
+    """Solve the dense box-constrained QP above with proxsuite (cold start).
+
+    hessian (n, n), gradient (n,), lower_box/upper_box (n,); eq_matrix (n_eq, n) with eq_vector
+    (n_eq,); in_matrix (n_in, n) with in_lower/in_upper (n_in,). The solution does not depend on
+    earlier calls (the solver object re-used per shape and settings is re-initialised cold)."""
     n = gradient.shape[0]
     n_eq = 0 if eq_matrix is None else eq_matrix.shape[0]
     n_in = 0 if in_matrix is None else in_matrix.shape[0]
-    qp = proxqp.dense.QP(n, n_eq, n_in, True)
-    qp.settings.eps_abs = settings.eps_abs
-    qp.settings.eps_rel = settings.eps_rel
-    qp.settings.max_iter = settings.max_iter
-    qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
-    qp.settings.verbose = False
+    qp = _SOLVERS.solver(n, n_eq, n_in, settings)
     start = time.perf_counter()
-    qp.init(hessian, gradient, eq_matrix, eq_vector, in_matrix, in_lower, in_upper, lower_box, upper_box)
-    qp.solve()
+    try:
+        qp.init(hessian, gradient, eq_matrix, eq_vector, in_matrix, in_lower, in_upper, lower_box, upper_box)
+        qp.solve()
+    except BaseException:
+        _SOLVERS.drop(n, n_eq, n_in, settings)  # a failed call leaves no half-set-up object behind
+        raise
     elapsed = time.perf_counter() - start
     res = qp.results
-    status = _STATUS.get(res.info.status, STATUS_INFEASIBLE)
-    z_all = np.array(res.z, copy=True)
-    result = QPResult(
-        x=np.array(res.x, copy=True),
-        y=np.array(res.y, copy=True),
-        z=z_all[:n_in],
-        z_box=z_all[n_in:],
-        status=status,
-        iterations=int(res.info.iter),
-        solve_time=elapsed,
-    )
+    info = res.info
+    status = _STATUS.get(info.status, STATUS_INFEASIBLE)
+    z_all = res.z.copy()  # copies: the object's next solve overwrites its results
+    result = QPResult(res.x.copy(), res.y.copy(), z_all[:n_in], z_all[n_in:], status, info.iter, elapsed)
     if (settings.polish or not DETERMINISTIC_BUILD) and status == STATUS_SOLVED:  # polish: see module docstring
-        polished = _polish(
-            result,
-            hessian,
-            gradient,
-            lower_box,
-            upper_box,
-            eq_matrix,
-            eq_vector,
-            in_matrix,
-            in_lower,
-            in_upper,
-            settings.active_tolerance,
-        )
+        problem = _BoxQP(hessian, gradient, lower_box, upper_box, eq_matrix, eq_vector, in_matrix, in_lower, in_upper)
+        polished = _polish(result, problem, settings.active_tolerance)
         if polished is not None:
             return polished
     return result
 
 
-def _polish(
-    result: QPResult,
-    hessian: np.ndarray,
-    gradient: np.ndarray,
-    lower_box: np.ndarray,
-    upper_box: np.ndarray,
-    eq_matrix: np.ndarray | None,
-    eq_vector: np.ndarray | None,
-    in_matrix: np.ndarray | None,
-    in_lower: np.ndarray | None,
-    in_upper: np.ndarray | None,
-    tol: float,
-) -> QPResult | None:
-    """Polished result for the active set read off `result` by the primal gaps
-    (|x - bound| <= tol (1 + |x|)), or else by the multipliers' signs; None if neither verifies."""
+def _polish(result: QPResult, problem: _BoxQP, tol: float) -> QPResult | None:
+    """Polished result for the first active set of _active_set_guesses that verifies; None if none does."""
+    for active in _active_set_guesses(result, problem, tol):
+        polished = _solve_active_set(result, problem, tol, active)
+        if polished is not None:
+            return polished
+    return None
+
+
+def _active_set_guesses(result: QPResult, problem: _BoxQP, tol: float) -> Iterator[_ActiveSet]:
+    """The active sets to try, in order: read off the primal gaps (|x - bound| <= tol (1 + |x|)),
+    then off the multipliers' signs (|multiplier| > tol). Infinite bounds give infinite gaps: never active."""
     x = result.x
     band = tol * (1.0 + np.abs(x))
-    at_lower = (x - lower_box) <= band  # infinite bounds give +inf gaps: never active
-    at_upper = ((upper_box - x) <= band) & ~at_lower
+    at_lower = (x - problem.lower_box) <= band
+    at_upper = ((problem.upper_box - x) <= band) & ~at_lower
+    in_matrix, in_lo, in_up = problem.in_matrix, None, None
     has_in = in_matrix is not None and in_matrix.shape[0] > 0
     if has_in:
+        assert in_matrix is not None and problem.in_lower is not None and problem.in_upper is not None  # (narrowing)
         cx = in_matrix @ x
         in_band = tol * (1.0 + np.abs(cx))
-        in_lo = (cx - in_lower) <= in_band
-        in_up = ((in_upper - cx) <= in_band) & ~in_lo
-    else:
-        in_lo = in_up = None
-    polished = _solve_active_set(
-        result,
-        hessian,
-        gradient,
-        lower_box,
-        upper_box,
-        eq_matrix,
-        eq_vector,
-        in_matrix,
-        in_lower,
-        in_upper,
-        tol,
-        at_lower,
-        at_upper,
-        in_lo,
-        in_up,
+        in_lo = (cx - problem.in_lower) <= in_band
+        in_up = ((problem.in_upper - cx) <= in_band) & ~in_lo
+    yield _ActiveSet(at_lower, at_upper, in_lo, in_up)
+    yield _ActiveSet(
+        result.z_box < -tol,
+        result.z_box > tol,
+        result.z < -tol if has_in else None,
+        result.z > tol if has_in else None,
     )
-    if polished is None:
-        polished = _solve_active_set(
-            result,
-            hessian,
-            gradient,
-            lower_box,
-            upper_box,
-            eq_matrix,
-            eq_vector,
-            in_matrix,
-            in_lower,
-            in_upper,
-            tol,
-            result.z_box < -tol,
-            result.z_box > tol,
-            result.z < -tol if has_in else None,
-            result.z > tol if has_in else None,
-        )
-    return polished
 
 
-def _solve_active_set(
-    result: QPResult,
-    hessian: np.ndarray,
-    gradient: np.ndarray,
-    lower_box: np.ndarray,
-    upper_box: np.ndarray,
-    eq_matrix: np.ndarray | None,
-    eq_vector: np.ndarray | None,
-    in_matrix: np.ndarray | None,
-    in_lower: np.ndarray | None,
-    in_upper: np.ndarray | None,
-    tol: float,
-    at_lower: np.ndarray,
-    at_upper: np.ndarray,
-    in_lo: np.ndarray | None,
-    in_up: np.ndarray | None,
-) -> QPResult | None:
+def _active_constraints(
+    problem: _BoxQP, active: _ActiveSet, n: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(E (n_e, n), e (n_e,), active inequality rows (n_in,) bool or None): the equality rows and
+    the active inequality rows held at their active bound, E x = e."""
+    blocks: list[np.ndarray] = []
+    rhs: list[np.ndarray] = []
+    if problem.eq_matrix is not None and problem.eq_matrix.shape[0]:
+        assert problem.eq_vector is not None  # (narrowing: given together)
+        blocks.append(problem.eq_matrix)
+        rhs.append(problem.eq_vector)
+    in_active = None
+    if active.in_lo is not None:
+        # (narrowing: the active-set masks exist only with the inequality rows)
+        assert active.in_up is not None and problem.in_matrix is not None
+        assert problem.in_lower is not None and problem.in_upper is not None
+        in_active = active.in_lo | active.in_up
+        if in_active.any():
+            blocks.append(problem.in_matrix[in_active])
+            rhs.append(np.where(active.in_lo, problem.in_lower, problem.in_upper)[in_active])
+    e_mat = np.vstack(blocks) if len(blocks) > 1 else (blocks[0] if blocks else np.zeros((0, n)))
+    e_vec = np.concatenate(rhs) if len(rhs) > 1 else (rhs[0] if rhs else np.zeros(0))
+    return e_mat, e_vec, in_active
+
+
+def _solve_active_set(result: QPResult, problem: _BoxQP, tol: float, active: _ActiveSet) -> QPResult | None:
     """Solve the KKT system with the given active set; None unless primal/dual feasible.
 
     Multipliers follow proxsuite's convention H x + g + A^T y + C^T z + z_box = 0."""
+    hessian, gradient, lower_box, upper_box = problem.hessian, problem.gradient, problem.lower_box, problem.upper_box
+    at_lower, at_upper = active.at_lower, active.at_upper
     n = result.x.size
     fixed = at_lower | at_upper
     free = ~fixed
     x_new = np.where(at_lower, lower_box, upper_box)
     x_new[free] = 0.0
-    n_eq = 0 if eq_matrix is None else eq_matrix.shape[0]
-    blocks: list[np.ndarray] = []
-    rhs: list[np.ndarray] = []
-    if n_eq:
-        assert eq_matrix is not None and eq_vector is not None  # (narrowing: given together)
-        blocks.append(eq_matrix)
-        rhs.append(eq_vector)
-    in_active = None
-    if in_lo is not None:
-        # (narrowing: the active-set masks exist only with the inequality rows)
-        assert in_up is not None and in_matrix is not None and in_lower is not None and in_upper is not None
-        in_active = in_lo | in_up
-        if in_active.any():
-            blocks.append(in_matrix[in_active])
-            rhs.append(np.where(in_lo, in_lower, in_upper)[in_active])
-    e_mat = np.vstack(blocks) if len(blocks) > 1 else (blocks[0] if blocks else np.zeros((0, n)))
-    e_vec = np.concatenate(rhs) if len(rhs) > 1 else (rhs[0] if rhs else np.zeros(0))
+    e_mat, e_vec, in_active = _active_constraints(problem, active, n)
     nf, ne = n - int(fixed.sum()), e_mat.shape[0]
     if ne > nf:
         return None
@@ -299,14 +313,17 @@ def _solve_active_set(
     bad |= ~pinned & ((at_lower & (z_box > tol)) | (at_upper & (z_box < -tol)))
     if bad.any() or not np.isfinite(x_new).all():
         return None
+    n_eq = 0 if problem.eq_matrix is None else problem.eq_matrix.shape[0]
     z = np.zeros(0)
-    if in_matrix is not None and in_matrix.shape[0]:
-        assert in_lower is not None and in_upper is not None and in_lo is not None and in_up is not None
-        z = np.zeros(in_matrix.shape[0])
+    if in_active is not None:
+        assert problem.in_matrix is not None and problem.in_lower is not None and problem.in_upper is not None
+        assert active.in_lo is not None and active.in_up is not None  # (narrowing, as above)
+        z = np.zeros(problem.in_matrix.shape[0])
         z[in_active] = mult[n_eq:]
-        cx = in_matrix @ x_new
+        cx = problem.in_matrix @ x_new
         cfeas = 1e-9 * (1.0 + np.abs(cx))
-        bad_in = (cx < in_lower - cfeas) | (cx > in_upper + cfeas) | (in_lo & (z > tol)) | (in_up & (z < -tol))
+        bad_in = (cx < problem.in_lower - cfeas) | (cx > problem.in_upper + cfeas)
+        bad_in |= (active.in_lo & (z > tol)) | (active.in_up & (z < -tol))
         if bad_in.any():
             return None
     return QPResult(
