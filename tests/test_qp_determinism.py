@@ -50,3 +50,72 @@ def test_unpolished_solves_are_bit_identical_across_processes():
         for _ in range(3)
     }
     assert outputs == {_solve().tobytes().hex()}
+
+
+def _fresh_object_solve(problem: tuple, settings: QPSettings) -> tuple[bytes, bytes, bytes, int]:
+    """The same QP through a new proxsuite object (how cdpr_model.qp solved before it re-used objects)."""
+    hessian, gradient, lower, upper, eq_matrix, eq_vector = problem
+    qp = qp_module.proxqp.dense.QP(gradient.size, eq_matrix.shape[0], 0, True)
+    qp.settings.eps_abs, qp.settings.eps_rel, qp.settings.max_iter = (
+        settings.eps_abs,
+        settings.eps_rel,
+        settings.max_iter,
+    )
+    qp.settings.initial_guess = qp_module.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+    qp.init(hessian, gradient, eq_matrix, eq_vector, None, None, None, lower, upper)
+    qp.solve()
+    res = qp.results
+    return res.x.tobytes(), res.y.tobytes(), res.z.tobytes(), res.info.iter
+
+
+def _problems() -> list[tuple]:
+    """Allocator-like problems of one shape: feasible ones, an infeasible one (wrench beyond the
+    box) and one with a pinned cable (lower == upper), in a fixed pseudo-random order."""
+    rng = np.random.default_rng(11)
+    out = []
+    for k in range(12):
+        w_matrix = rng.normal(size=(6, 8))
+        tau = rng.uniform(10.0, 300.0, 8)
+        lower, upper = np.full(8, 10.0), np.full(8, 300.0)
+        if k == 4:
+            tau = tau * 50.0  # beyond the box: not solvable exactly
+        if k == 7:
+            lower[1] = upper[1] = tau[1]
+        out.append((np.eye(8), rng.normal(size=8) if k % 3 else np.zeros(8), lower, upper, w_matrix, w_matrix @ tau))
+    return out
+
+
+def test_a_reused_solver_object_gives_the_bits_of_a_fresh_one_in_any_order():
+    problems = _problems()
+    expected = [_fresh_object_solve(p, UNPOLISHED) for p in problems]
+    assert len({e[0] for e in expected}) == len(problems)  # the problems really differ
+    order = list(range(len(problems))) * 3
+    np.random.default_rng(5).shuffle(order)
+    for i in order:
+        r = solve_box_qp(*problems[i], settings=UNPOLISHED)
+        got = (r.x.tobytes(), r.y.tobytes(), np.concatenate((r.z, r.z_box)).tobytes(), r.iterations)
+        assert got == expected[i], f"problem {i} differs from a fresh solver object"
+        # a solve with other settings in between (another cached object) changes nothing
+        solve_box_qp(*problems[(i + 1) % len(problems)], settings=QPSettings(max_iter=3, polish=False))
+
+
+def test_results_do_not_alias_the_solver_object_and_threads_get_their_own():
+    import threading
+
+    problems = _problems()
+    first = solve_box_qp(*problems[0], settings=UNPOLISHED)
+    kept = first.x.copy()
+    solve_box_qp(*problems[1], settings=UNPOLISHED)
+    assert first.x.tobytes() == kept.tobytes()  # the next solve did not overwrite the returned arrays
+    results: dict[int, list[bytes]] = {}
+
+    def worker(k: int) -> None:
+        results[k] = [solve_box_qp(*p, settings=UNPOLISHED).x.tobytes() for p in problems for _ in range(5)]
+
+    threads = [threading.Thread(target=worker, args=(k,)) for k in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    expected = [_fresh_object_solve(p, UNPOLISHED)[0] for p in problems for _ in range(5)]
+    assert all(results[k] == expected for k in range(3))
