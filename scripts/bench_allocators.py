@@ -15,8 +15,10 @@ matrix assembly is inside the timed call, constant matrices are built once outsi
   eps_rel 0, polish off: proxsuite's SSE build is deterministic without it) - what the stack runs.
 - proxsuite_solve_box_qp_polished: the same with the active-set KKT polish on (what the allocator ran
   before the SSE build was selected; the controllers' QPs still polish for constraint accuracy).
-- proxsuite_raw: proxsuite.proxqp.dense.QP directly, same settings and initial guess, no polish,
-  no result copies.
+- proxsuite_raw: proxsuite.proxqp.dense.QP directly, a new object per problem, same settings and
+  initial guess, no polish, no result copies.
+- proxsuite_distribute_tensions: cdpr_model.distribution.distribute_tensions with the allocator's
+  settings (TensionAllocator.allocate: the QP above plus clipping, the residual check, the result).
 - quadprog: Goldfarb-Idnani dual active set (quadprog.solve_qp; G = I, C = [W^T, I, -I], meq = 6).
 - osqp_cold: OSQP setup + solve per problem (eps_abs 1e-9, eps_rel 0, polishing on, max_iter 1e5).
 - osqp_update: one OSQP object, per problem update(Ax, l, u) + solve (same sparsity) - the way
@@ -37,9 +39,11 @@ design; it is judged against its own objective: the exact bounded optimum of
 min ||tau - tau_m||^2 s.t. W tau = w, bounds (solve_box_qp with g = -tau_m), plus feasibility
 (||W tau - w||_inf, bound violation) and success rate.
 
-Timing: interleaved (per problem, every solver once, order rotated; closest to the stack, where
-the allocator runs once per tick between other code) and back-to-back (each solver over all
-problems in a row, warm caches).
+Timing: interleaved (per problem, every solver once, in a seeded random order per problem and
+pass, so that no solver always follows the same one: with a fixed rotation a solver that follows
+another proxsuite call finds proxsuite's code and data in cache; closest to the stack, where the
+allocator runs once per tick between other code) and back-to-back (each solver over all problems
+in a row, warm caches).
 Target: proxsuite at least as fast (median) as every other QP solver in the same run.
 Usage: scripts/bench_allocators.py [--repeat N] [--json PATH]
 """
@@ -58,6 +62,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_common import figure, load_average, print_table, reference_ticks, stats, this_command, write_raw
 
+from cdpr_control.allocator import ALLOCATION_EXACT, TensionAllocator
 from cdpr_control.controllers import load_control_config
 from cdpr_model.qp import STATUS_SOLVED, solve_box_qp
 
@@ -72,6 +77,14 @@ def make_proxsuite_box_qp(m: int, settings) -> Solver:
     def solve(W, w, lo, up):
         r = solve_box_qp(eye, zero, lo, up, W, w, settings=settings)
         return r.x if r.status == STATUS_SOLVED else None
+
+    return solve
+
+
+def make_distribute_tensions(allocator: TensionAllocator) -> Solver:
+    def solve(W, w, lo, up):
+        r = allocator.allocate(W, w, lo, up)
+        return r.tensions if r.status == ALLOCATION_EXACT else None
 
     return solve
 
@@ -242,13 +255,15 @@ def main(argv: list[str] | None = None) -> list[dict]:
     scenario, _rec, ticks = reference_ticks("res_iss_clf_qp", "reference")
     robot = scenario.robot
     m = robot.cable_count
-    qp_settings = load_control_config().allocator.qp
+    allocator_settings = load_control_config().allocator
+    qp_settings = allocator_settings.qp
     problems = list(zip(ticks.wrench_matrices, ticks.wrenches, ticks.lower, ticks.upper))
     reduced = int(np.count_nonzero(ticks.upper[:, 1] < robot.tension_max[1] - 1e-9))
     solvers: dict[str, Solver] = {
         "proxsuite_solve_box_qp": make_proxsuite_box_qp(m, qp_settings),
         "proxsuite_solve_box_qp_polished": make_proxsuite_box_qp(m, replace(qp_settings, polish=True)),
         "proxsuite_raw": make_proxsuite_raw(m, qp_settings),
+        "proxsuite_distribute_tensions": make_distribute_tensions(TensionAllocator(allocator_settings)),
         "quadprog": make_quadprog(m),
         "osqp_cold": make_osqp_cold(m),
         "osqp_update": make_osqp_update(m, problems[0][0]),
@@ -264,9 +279,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
         f"allocator solvers: {n} problems x {args.repeat} passes ({reduced} with cable 2's upper bound reduced); "
         f"load average {load}"
     )
+    shuffle = np.random.default_rng(20261215)
     for p in range(args.repeat):
         for i, (W, w, lo, up) in enumerate(problems):
-            order = names[(i + p) % len(names) :] + names[: (i + p) % len(names)]  # rotate: spread load noise
+            order = [names[j] for j in shuffle.permutation(len(names))]  # no fixed predecessor (see above)
             for k in order:
                 fn = solvers[k]
                 c0 = time.thread_time()
@@ -297,6 +313,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         "proxsuite_solve_box_qp",
         "proxsuite_solve_box_qp_polished",
         "proxsuite_raw",
+        "proxsuite_distribute_tensions",
         "quadprog",
         "osqp_cold",
         "osqp_update",

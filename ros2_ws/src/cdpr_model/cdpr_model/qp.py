@@ -287,16 +287,17 @@ def _solve_active_set(result: QPResult, problem: _BoxQP, tol: float, active: _Ac
     x_new = np.where(at_lower, lower_box, upper_box)
     x_new[free] = 0.0
     e_mat, e_vec, in_active = _active_constraints(problem, active, n)
-    nf, ne = n - int(fixed.sum()), e_mat.shape[0]
+    nf, ne = int(np.count_nonzero(free)), e_mat.shape[0]
     if ne > nf:
         return None
     e_free = e_mat[:, free]
+    hessian_free = hessian[free]  # rows of the free variables (n_f, n)
     kkt = np.zeros((nf + ne, nf + ne))
-    kkt[:nf, :nf] = hessian[free][:, free]
+    kkt[:nf, :nf] = hessian_free[:, free]
     kkt[:nf, nf:] = e_free.T
     kkt[nf:, :nf] = e_free
     rhs_vec = np.empty(nf + ne)
-    rhs_vec[:nf] = -gradient[free] - hessian[free] @ x_new
+    rhs_vec[:nf] = -gradient[free] - hessian_free @ x_new
     rhs_vec[nf:] = e_vec - e_mat @ x_new
     try:
         sol = np.linalg.solve(kkt, rhs_vec)
