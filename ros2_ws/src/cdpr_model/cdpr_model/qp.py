@@ -129,14 +129,27 @@ class _BoxQP(NamedTuple):
     in_upper: np.ndarray | None
 
 
+class _Rows(NamedTuple):
+    """The box and inequality rows stacked, r(x) = [x; C x] (n + n_in,), as the polish checks them:
+    bounds lower/upper (n + n_in,); movable (n + n_in,) False for a variable with lb == ub (its
+    multiplier may have either sign); n box rows; in_matrix C, None without inequality rows."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+    movable: np.ndarray
+    n: int
+    in_matrix: np.ndarray | None
+
+    def values(self, x: np.ndarray) -> np.ndarray:
+        """r(x) (n + n_in,)."""
+        return x if self.in_matrix is None else np.concatenate((x, self.in_matrix @ x))
+
+
 class _ActiveSet(NamedTuple):
-    """A guess of the active set: box bounds (at_lower, at_upper) (n,) and inequality rows
-    (in_lo, in_up) (n_in,), None without inequality rows."""
+    """A guess of the active set on the stacked rows (n + n_in,): at_lower, at_upper (disjoint)."""
 
     at_lower: np.ndarray
     at_upper: np.ndarray
-    in_lo: np.ndarray | None
-    in_up: np.ndarray | None
 
 
 _CACHE_LIMIT = 64  # solver objects per thread (the stack uses a handful of shapes)
@@ -219,39 +232,44 @@ def solve_box_qp(
 
 def _polish(result: QPResult, problem: _BoxQP, tol: float) -> QPResult | None:
     """Polished result for the first active set of _active_set_guesses that verifies; None if none does."""
-    for active in _active_set_guesses(result, problem, tol):
-        polished = _solve_active_set(result, problem, tol, active)
+    rows = _stacked_rows(problem, tol)
+    for active in _active_set_guesses(result, rows, tol):
+        polished = _solve_active_set(result, problem, rows, tol, active)
         if polished is not None:
             return polished
     return None
 
 
-def _active_set_guesses(result: QPResult, problem: _BoxQP, tol: float) -> Iterator[_ActiveSet]:
-    """The active sets to try, in order: read off the primal gaps (|x - bound| <= tol (1 + |x|)),
-    then off the multipliers' signs (|multiplier| > tol). Infinite bounds give infinite gaps: never active."""
-    x = result.x
-    band = tol * (1.0 + np.abs(x))
-    at_lower = (x - problem.lower_box) <= band
-    at_upper = ((problem.upper_box - x) <= band) & ~at_lower
-    in_matrix, in_lo, in_up = problem.in_matrix, None, None
-    has_in = in_matrix is not None and in_matrix.shape[0] > 0
-    if has_in:
-        assert in_matrix is not None and problem.in_lower is not None and problem.in_upper is not None  # (narrowing)
-        cx = in_matrix @ x
-        in_band = tol * (1.0 + np.abs(cx))
-        in_lo = (cx - problem.in_lower) <= in_band
-        in_up = ((problem.in_upper - cx) <= in_band) & ~in_lo
-    yield _ActiveSet(at_lower, at_upper, in_lo, in_up)
-    yield _ActiveSet(
-        result.z_box < -tol,
-        result.z_box > tol,
-        result.z < -tol if has_in else None,
-        result.z > tol if has_in else None,
+def _stacked_rows(problem: _BoxQP, tol: float) -> _Rows:
+    """The rows of `problem` stacked (see _Rows); lb == ub within tol (1 + |ub|) counts as pinned."""
+    lower, upper = problem.lower_box, problem.upper_box
+    movable = ~((upper - lower) <= tol * (1.0 + np.abs(upper)))  # (not `>`: NaN gaps count as movable, as before)
+    in_matrix = problem.in_matrix
+    if in_matrix is None or in_matrix.shape[0] == 0:
+        return _Rows(lower, upper, movable, lower.size, None)
+    assert problem.in_lower is not None and problem.in_upper is not None  # (narrowing: given with in_matrix)
+    return _Rows(
+        np.concatenate((lower, problem.in_lower)),
+        np.concatenate((upper, problem.in_upper)),
+        np.concatenate((movable, np.ones(in_matrix.shape[0], dtype=bool))),
+        lower.size,
+        in_matrix,
     )
 
 
+def _active_set_guesses(result: QPResult, rows: _Rows, tol: float) -> Iterator[_ActiveSet]:
+    """The active sets to try, in order: read off the primal gaps (|r - bound| <= tol (1 + |r|)),
+    then off the multipliers' signs (|multiplier| > tol). Infinite bounds give infinite gaps: never active."""
+    values = rows.values(result.x)
+    band = tol * (1.0 + np.abs(values))
+    at_lower = (values - rows.lower) <= band
+    yield _ActiveSet(at_lower, ((rows.upper - values) <= band) & ~at_lower)
+    multipliers = result.z_box if rows.in_matrix is None else np.concatenate((result.z_box, result.z))
+    yield _ActiveSet(multipliers < -tol, multipliers > tol)
+
+
 def _active_constraints(
-    problem: _BoxQP, active: _ActiveSet, n: int
+    problem: _BoxQP, rows: _Rows, active: _ActiveSet
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """(E (n_e, n), e (n_e,), active inequality rows (n_in,) bool or None): the equality rows and
     the active inequality rows held at their active bound, E x = e."""
@@ -262,31 +280,32 @@ def _active_constraints(
         blocks.append(problem.eq_matrix)
         rhs.append(problem.eq_vector)
     in_active = None
-    if active.in_lo is not None:
-        # (narrowing: the active-set masks exist only with the inequality rows)
-        assert active.in_up is not None and problem.in_matrix is not None
-        assert problem.in_lower is not None and problem.in_upper is not None
-        in_active = active.in_lo | active.in_up
+    if rows.in_matrix is not None:
+        assert problem.in_lower is not None and problem.in_upper is not None  # (narrowing: given with in_matrix)
+        in_lo, in_up = active.at_lower[rows.n :], active.at_upper[rows.n :]
+        in_active = in_lo | in_up
         if in_active.any():
-            blocks.append(problem.in_matrix[in_active])
-            rhs.append(np.where(active.in_lo, problem.in_lower, problem.in_upper)[in_active])
-    e_mat = np.vstack(blocks) if len(blocks) > 1 else (blocks[0] if blocks else np.zeros((0, n)))
+            blocks.append(rows.in_matrix[in_active])
+            rhs.append(np.where(in_lo, problem.in_lower, problem.in_upper)[in_active])
+    e_mat = np.vstack(blocks) if len(blocks) > 1 else (blocks[0] if blocks else np.zeros((0, rows.n)))
     e_vec = np.concatenate(rhs) if len(rhs) > 1 else (rhs[0] if rhs else np.zeros(0))
     return e_mat, e_vec, in_active
 
 
-def _solve_active_set(result: QPResult, problem: _BoxQP, tol: float, active: _ActiveSet) -> QPResult | None:
+def _solve_active_set(
+    result: QPResult, problem: _BoxQP, rows: _Rows, tol: float, active: _ActiveSet
+) -> QPResult | None:
     """Solve the KKT system with the given active set; None unless primal/dual feasible.
 
     Multipliers follow proxsuite's convention H x + g + A^T y + C^T z + z_box = 0."""
     hessian, gradient, lower_box, upper_box = problem.hessian, problem.gradient, problem.lower_box, problem.upper_box
-    at_lower, at_upper = active.at_lower, active.at_upper
-    n = result.x.size
+    n = rows.n
+    at_lower, at_upper = active.at_lower[:n], active.at_upper[:n]
     fixed = at_lower | at_upper
     free = ~fixed
     x_new = np.where(at_lower, lower_box, upper_box)
     x_new[free] = 0.0
-    e_mat, e_vec, in_active = _active_constraints(problem, active, n)
+    e_mat, e_vec, in_active = _active_constraints(problem, rows, active)
     nf, ne = int(np.count_nonzero(free)), e_mat.shape[0]
     if ne > nf:
         return None
@@ -307,26 +326,20 @@ def _solve_active_set(result: QPResult, problem: _BoxQP, tol: float, active: _Ac
     mult = sol[nf:]
     stationarity = hessian @ x_new + gradient + e_mat.T @ mult
     z_box = np.where(fixed, -stationarity, 0.0)
-    feas = 1e-9 * (1.0 + np.abs(x_new))
-    pinned = (upper_box - lower_box) <= tol * (1.0 + np.abs(upper_box))  # lb == ub: either sign
+    n_eq = 0 if problem.eq_matrix is None else problem.eq_matrix.shape[0]
+    z, multipliers = np.zeros(0), z_box
+    if in_active is not None:
+        z = np.zeros(in_active.size)
+        z[in_active] = mult[n_eq:]
+        multipliers = np.concatenate((z_box, z))
+    # primal feasibility of r(x) to 1e-9 (1 + |r|), and the active multipliers' signs
+    values = rows.values(x_new)
+    feas = 1e-9 * (1.0 + np.abs(values))
+    bad = (values < rows.lower - feas) | (values > rows.upper + feas)
+    bad |= rows.movable & ((active.at_lower & (multipliers > tol)) | (active.at_upper & (multipliers < -tol)))
     # (ndarray methods: np.any/np.all cost more than the checks on 9-vectors)
-    bad = (x_new < lower_box - feas) | (x_new > upper_box + feas)
-    bad |= ~pinned & ((at_lower & (z_box > tol)) | (at_upper & (z_box < -tol)))
     if bad.any() or not np.isfinite(x_new).all():
         return None
-    n_eq = 0 if problem.eq_matrix is None else problem.eq_matrix.shape[0]
-    z = np.zeros(0)
-    if in_active is not None:
-        assert problem.in_matrix is not None and problem.in_lower is not None and problem.in_upper is not None
-        assert active.in_lo is not None and active.in_up is not None  # (narrowing, as above)
-        z = np.zeros(problem.in_matrix.shape[0])
-        z[in_active] = mult[n_eq:]
-        cx = problem.in_matrix @ x_new
-        cfeas = 1e-9 * (1.0 + np.abs(cx))
-        bad_in = (cx < problem.in_lower - cfeas) | (cx > problem.in_upper + cfeas)
-        bad_in |= (active.in_lo & (z > tol)) | (active.in_up & (z < -tol))
-        if bad_in.any():
-            return None
     return QPResult(
         x=np.clip(x_new, lower_box, upper_box),
         y=mult[:n_eq],
