@@ -2,8 +2,11 @@
 
 minimise 1/2 x^T H x + g^T x  s.t.  A x = b,  l <= C x <= u,  lb <= x <= ub.
 
-Each solve builds a fresh proxsuite problem (cold start). Warm starting was measured to move x
-by up to 6.5e-4 at eps_abs 1e-6, so it is not used.
+Each solve is a cold start: the proxsuite problem object is created once per thread, problem
+shape and settings and re-initialised (`init`: equilibration, results and workspace reset) on
+every call, which gives the same bits as a new object (tests/test_qp_determinism.py) without its
+allocation and set-up. Warm starting was measured to move x by up to 6.5e-4 at eps_abs 1e-6, so
+it is not used.
 
 Determinism. proxsuite's Python package ships three builds of the same solver and loads the
 widest one the CPU supports (AVX-512, AVX2, else SSE). Its dense LDLT factor lives in
@@ -31,9 +34,12 @@ otherwise proxsuite's solution is returned (flag `polished` False).
 from __future__ import annotations
 
 import sys
+import threading
 import time
 import types
+from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -92,7 +98,7 @@ class QPResult:
 
     @property
     def solved(self) -> bool:
-        return self.status == STATUS_SOLVED and bool(np.all(np.isfinite(self.x)))
+        return self.status == STATUS_SOLVED and bool(np.isfinite(self.x).all())
 
 
 @dataclass(frozen=True)
@@ -109,6 +115,79 @@ class QPSettings:
     active_tolerance: float = 1e-7
 
 
+class _BoxQP(NamedTuple):
+    """The problem data of one solve_box_qp call (shapes as there; in_* None without inequality rows)."""
+
+    hessian: np.ndarray
+    gradient: np.ndarray
+    lower_box: np.ndarray
+    upper_box: np.ndarray
+    eq_matrix: np.ndarray | None
+    eq_vector: np.ndarray | None
+    in_matrix: np.ndarray | None
+    in_lower: np.ndarray | None
+    in_upper: np.ndarray | None
+
+
+class _Rows(NamedTuple):
+    """The box and inequality rows stacked, r(x) = [x; C x] (n + n_in,), as the polish checks them:
+    bounds lower/upper (n + n_in,); movable (n + n_in,) False for a variable with lb == ub (its
+    multiplier may have either sign); n box rows; in_matrix C, None without inequality rows."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+    movable: np.ndarray
+    n: int
+    in_matrix: np.ndarray | None
+
+    def values(self, x: np.ndarray) -> np.ndarray:
+        """r(x) (n + n_in,)."""
+        return x if self.in_matrix is None else np.concatenate((x, self.in_matrix @ x))
+
+
+class _ActiveSet(NamedTuple):
+    """A guess of the active set on the stacked rows (n + n_in,): at_lower, at_upper (disjoint)."""
+
+    at_lower: np.ndarray
+    at_upper: np.ndarray
+
+
+_CACHE_LIMIT = 64  # solver objects per thread (the stack uses a handful of shapes)
+
+
+class _SolverCache(threading.local):
+    """One proxsuite dense QP object per thread and per (n, n_eq, n_in, eps_abs, eps_rel, max_iter).
+
+    Re-initialising an object (`init`, which re-runs the Ruiz equilibration and resets results and
+    workspace for the equality-constrained initial guess) solves the problem cold, as a new object
+    would: bit-identical results (tests/test_qp_determinism.py), without allocating the workspace
+    and setting the options on every call."""
+
+    def __init__(self) -> None:
+        self.solvers: dict[tuple[int, int, int, float, float, int], Any] = {}
+
+    def solver(self, n: int, n_eq: int, n_in: int, settings: QPSettings) -> Any:
+        key = (n, n_eq, n_in, settings.eps_abs, settings.eps_rel, settings.max_iter)
+        qp = self.solvers.get(key)
+        if qp is None:
+            if len(self.solvers) >= _CACHE_LIMIT:
+                self.solvers.clear()
+            qp = proxqp.dense.QP(n, n_eq, n_in, True)
+            qp.settings.eps_abs = settings.eps_abs
+            qp.settings.eps_rel = settings.eps_rel
+            qp.settings.max_iter = settings.max_iter
+            qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+            qp.settings.verbose = False
+            self.solvers[key] = qp
+        return qp
+
+    def drop(self, n: int, n_eq: int, n_in: int, settings: QPSettings) -> None:
+        self.solvers.pop((n, n_eq, n_in, settings.eps_abs, settings.eps_rel, settings.max_iter), None)
+
+
+_SOLVERS = _SolverCache()
+
+
 def solve_box_qp(
     hessian: np.ndarray,
     gradient: np.ndarray,
@@ -121,168 +200,123 @@ def solve_box_qp(
     in_upper: np.ndarray | None = None,
     settings: QPSettings = QPSettings(),
 ) -> QPResult:
-    """Solve the dense box-constrained QP above with proxsuite (cold start)."""
+    """Solve the dense box-constrained QP above with proxsuite (cold start).
+
+    hessian (n, n), gradient (n,), lower_box/upper_box (n,); eq_matrix (n_eq, n) with eq_vector
+    (n_eq,); in_matrix (n_in, n) with in_lower/in_upper (n_in,). The solution does not depend on
+    earlier calls (the solver object re-used per shape and settings is re-initialised cold)."""
     n = gradient.shape[0]
     n_eq = 0 if eq_matrix is None else eq_matrix.shape[0]
     n_in = 0 if in_matrix is None else in_matrix.shape[0]
-    qp = proxqp.dense.QP(n, n_eq, n_in, True)
-    qp.settings.eps_abs = settings.eps_abs
-    qp.settings.eps_rel = settings.eps_rel
-    qp.settings.max_iter = settings.max_iter
-    qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
-    qp.settings.verbose = False
+    qp = _SOLVERS.solver(n, n_eq, n_in, settings)
     start = time.perf_counter()
-    qp.init(hessian, gradient, eq_matrix, eq_vector, in_matrix, in_lower, in_upper, lower_box, upper_box)
-    qp.solve()
+    try:
+        qp.init(hessian, gradient, eq_matrix, eq_vector, in_matrix, in_lower, in_upper, lower_box, upper_box)
+        qp.solve()
+    except BaseException:
+        _SOLVERS.drop(n, n_eq, n_in, settings)  # a failed call leaves no half-set-up object behind
+        raise
     elapsed = time.perf_counter() - start
     res = qp.results
-    status = _STATUS.get(res.info.status, STATUS_INFEASIBLE)
-    z_all = np.array(res.z, copy=True)
-    result = QPResult(
-        x=np.array(res.x, copy=True),
-        y=np.array(res.y, copy=True),
-        z=z_all[:n_in],
-        z_box=z_all[n_in:],
-        status=status,
-        iterations=int(res.info.iter),
-        solve_time=elapsed,
-    )
+    info = res.info
+    status = _STATUS.get(info.status, STATUS_INFEASIBLE)
+    z_all = res.z.copy()  # copies: the object's next solve overwrites its results
+    result = QPResult(res.x.copy(), res.y.copy(), z_all[:n_in], z_all[n_in:], status, info.iter, elapsed)
     if (settings.polish or not DETERMINISTIC_BUILD) and status == STATUS_SOLVED:  # polish: see module docstring
-        polished = _polish(
-            result,
-            hessian,
-            gradient,
-            lower_box,
-            upper_box,
-            eq_matrix,
-            eq_vector,
-            in_matrix,
-            in_lower,
-            in_upper,
-            settings.active_tolerance,
-        )
+        problem = _BoxQP(hessian, gradient, lower_box, upper_box, eq_matrix, eq_vector, in_matrix, in_lower, in_upper)
+        polished = _polish(result, problem, settings.active_tolerance)
         if polished is not None:
             return polished
     return result
 
 
-def _polish(
-    result: QPResult,
-    hessian: np.ndarray,
-    gradient: np.ndarray,
-    lower_box: np.ndarray,
-    upper_box: np.ndarray,
-    eq_matrix: np.ndarray | None,
-    eq_vector: np.ndarray | None,
-    in_matrix: np.ndarray | None,
-    in_lower: np.ndarray | None,
-    in_upper: np.ndarray | None,
-    tol: float,
-) -> QPResult | None:
-    """Polished result for the active set read off `result` by the primal gaps
-    (|x - bound| <= tol (1 + |x|)), or else by the multipliers' signs; None if neither verifies."""
-    x = result.x
-    band = tol * (1.0 + np.abs(x))
-    at_lower = (x - lower_box) <= band  # infinite bounds give +inf gaps: never active
-    at_upper = ((upper_box - x) <= band) & ~at_lower
-    has_in = in_matrix is not None and in_matrix.shape[0] > 0
-    if has_in:
-        cx = in_matrix @ x
-        in_band = tol * (1.0 + np.abs(cx))
-        in_lo = (cx - in_lower) <= in_band
-        in_up = ((in_upper - cx) <= in_band) & ~in_lo
-    else:
-        in_lo = in_up = None
-    polished = _solve_active_set(
-        result,
-        hessian,
-        gradient,
-        lower_box,
-        upper_box,
-        eq_matrix,
-        eq_vector,
+def _polish(result: QPResult, problem: _BoxQP, tol: float) -> QPResult | None:
+    """Polished result for the first active set of _active_set_guesses that verifies; None if none does."""
+    rows = _stacked_rows(problem, tol)
+    for active in _active_set_guesses(result, rows, tol):
+        polished = _solve_active_set(result, problem, rows, tol, active)
+        if polished is not None:
+            return polished
+    return None
+
+
+def _stacked_rows(problem: _BoxQP, tol: float) -> _Rows:
+    """The rows of `problem` stacked (see _Rows); lb == ub within tol (1 + |ub|) counts as pinned."""
+    lower, upper = problem.lower_box, problem.upper_box
+    movable = ~((upper - lower) <= tol * (1.0 + np.abs(upper)))  # (not `>`: NaN gaps count as movable, as before)
+    in_matrix = problem.in_matrix
+    if in_matrix is None or in_matrix.shape[0] == 0:
+        return _Rows(lower, upper, movable, lower.size, None)
+    assert problem.in_lower is not None and problem.in_upper is not None  # (narrowing: given with in_matrix)
+    return _Rows(
+        np.concatenate((lower, problem.in_lower)),
+        np.concatenate((upper, problem.in_upper)),
+        np.concatenate((movable, np.ones(in_matrix.shape[0], dtype=bool))),
+        lower.size,
         in_matrix,
-        in_lower,
-        in_upper,
-        tol,
-        at_lower,
-        at_upper,
-        in_lo,
-        in_up,
     )
-    if polished is None:
-        polished = _solve_active_set(
-            result,
-            hessian,
-            gradient,
-            lower_box,
-            upper_box,
-            eq_matrix,
-            eq_vector,
-            in_matrix,
-            in_lower,
-            in_upper,
-            tol,
-            result.z_box < -tol,
-            result.z_box > tol,
-            result.z < -tol if has_in else None,
-            result.z > tol if has_in else None,
-        )
-    return polished
+
+
+def _active_set_guesses(result: QPResult, rows: _Rows, tol: float) -> Iterator[_ActiveSet]:
+    """The active sets to try, in order: read off the primal gaps (|r - bound| <= tol (1 + |r|)),
+    then off the multipliers' signs (|multiplier| > tol). Infinite bounds give infinite gaps: never active."""
+    values = rows.values(result.x)
+    band = tol * (1.0 + np.abs(values))
+    at_lower = (values - rows.lower) <= band
+    yield _ActiveSet(at_lower, ((rows.upper - values) <= band) & ~at_lower)
+    multipliers = result.z_box if rows.in_matrix is None else np.concatenate((result.z_box, result.z))
+    yield _ActiveSet(multipliers < -tol, multipliers > tol)
+
+
+def _active_constraints(
+    problem: _BoxQP, rows: _Rows, active: _ActiveSet
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(E (n_e, n), e (n_e,), active inequality rows (n_in,) bool or None): the equality rows and
+    the active inequality rows held at their active bound, E x = e."""
+    blocks: list[np.ndarray] = []
+    rhs: list[np.ndarray] = []
+    if problem.eq_matrix is not None and problem.eq_matrix.shape[0]:
+        assert problem.eq_vector is not None  # (narrowing: given together)
+        blocks.append(problem.eq_matrix)
+        rhs.append(problem.eq_vector)
+    in_active = None
+    if rows.in_matrix is not None:
+        assert problem.in_lower is not None and problem.in_upper is not None  # (narrowing: given with in_matrix)
+        in_lo, in_up = active.at_lower[rows.n :], active.at_upper[rows.n :]
+        in_active = in_lo | in_up
+        if in_active.any():
+            blocks.append(rows.in_matrix[in_active])
+            rhs.append(np.where(in_lo, problem.in_lower, problem.in_upper)[in_active])
+    e_mat = np.vstack(blocks) if len(blocks) > 1 else (blocks[0] if blocks else np.zeros((0, rows.n)))
+    e_vec = np.concatenate(rhs) if len(rhs) > 1 else (rhs[0] if rhs else np.zeros(0))
+    return e_mat, e_vec, in_active
 
 
 def _solve_active_set(
-    result: QPResult,
-    hessian: np.ndarray,
-    gradient: np.ndarray,
-    lower_box: np.ndarray,
-    upper_box: np.ndarray,
-    eq_matrix: np.ndarray | None,
-    eq_vector: np.ndarray | None,
-    in_matrix: np.ndarray | None,
-    in_lower: np.ndarray | None,
-    in_upper: np.ndarray | None,
-    tol: float,
-    at_lower: np.ndarray,
-    at_upper: np.ndarray,
-    in_lo: np.ndarray | None,
-    in_up: np.ndarray | None,
+    result: QPResult, problem: _BoxQP, rows: _Rows, tol: float, active: _ActiveSet
 ) -> QPResult | None:
     """Solve the KKT system with the given active set; None unless primal/dual feasible.
 
     Multipliers follow proxsuite's convention H x + g + A^T y + C^T z + z_box = 0."""
-    n = result.x.size
+    hessian, gradient, lower_box, upper_box = problem.hessian, problem.gradient, problem.lower_box, problem.upper_box
+    n = rows.n
+    at_lower, at_upper = active.at_lower[:n], active.at_upper[:n]
     fixed = at_lower | at_upper
     free = ~fixed
     x_new = np.where(at_lower, lower_box, upper_box)
     x_new[free] = 0.0
-    n_eq = 0 if eq_matrix is None else eq_matrix.shape[0]
-    blocks: list[np.ndarray] = []
-    rhs: list[np.ndarray] = []
-    if n_eq:
-        assert eq_matrix is not None and eq_vector is not None  # (narrowing: given together)
-        blocks.append(eq_matrix)
-        rhs.append(eq_vector)
-    in_active = None
-    if in_lo is not None:
-        # (narrowing: the active-set masks exist only with the inequality rows)
-        assert in_up is not None and in_matrix is not None and in_lower is not None and in_upper is not None
-        in_active = in_lo | in_up
-        if in_active.any():
-            blocks.append(in_matrix[in_active])
-            rhs.append(np.where(in_lo, in_lower, in_upper)[in_active])
-    e_mat = np.vstack(blocks) if len(blocks) > 1 else (blocks[0] if blocks else np.zeros((0, n)))
-    e_vec = np.concatenate(rhs) if len(rhs) > 1 else (rhs[0] if rhs else np.zeros(0))
-    nf, ne = n - int(fixed.sum()), e_mat.shape[0]
+    e_mat, e_vec, in_active = _active_constraints(problem, rows, active)
+    nf, ne = int(np.count_nonzero(free)), e_mat.shape[0]
     if ne > nf:
         return None
     e_free = e_mat[:, free]
+    hessian_free = hessian[free]  # rows of the free variables (n_f, n)
     kkt = np.zeros((nf + ne, nf + ne))
-    kkt[:nf, :nf] = hessian[free][:, free]
+    kkt[:nf, :nf] = hessian_free[:, free]
     kkt[:nf, nf:] = e_free.T
     kkt[nf:, :nf] = e_free
     rhs_vec = np.empty(nf + ne)
-    rhs_vec[:nf] = -gradient[free] - hessian[free] @ x_new
+    rhs_vec[:nf] = -gradient[free] - hessian_free @ x_new
     rhs_vec[nf:] = e_vec - e_mat @ x_new
     try:
         sol = np.linalg.solve(kkt, rhs_vec)
@@ -292,23 +326,20 @@ def _solve_active_set(
     mult = sol[nf:]
     stationarity = hessian @ x_new + gradient + e_mat.T @ mult
     z_box = np.where(fixed, -stationarity, 0.0)
-    feas = 1e-9 * (1.0 + np.abs(x_new))
-    pinned = (upper_box - lower_box) <= tol * (1.0 + np.abs(upper_box))  # lb == ub: either sign
+    n_eq = 0 if problem.eq_matrix is None else problem.eq_matrix.shape[0]
+    z, multipliers = np.zeros(0), z_box
+    if in_active is not None:
+        z = np.zeros(in_active.size)
+        z[in_active] = mult[n_eq:]
+        multipliers = np.concatenate((z_box, z))
+    # primal feasibility of r(x) to 1e-9 (1 + |r|), and the active multipliers' signs
+    values = rows.values(x_new)
+    feas = 1e-9 * (1.0 + np.abs(values))
+    bad = (values < rows.lower - feas) | (values > rows.upper + feas)
+    bad |= rows.movable & ((active.at_lower & (multipliers > tol)) | (active.at_upper & (multipliers < -tol)))
     # (ndarray methods: np.any/np.all cost more than the checks on 9-vectors)
-    bad = (x_new < lower_box - feas) | (x_new > upper_box + feas)
-    bad |= ~pinned & ((at_lower & (z_box > tol)) | (at_upper & (z_box < -tol)))
     if bad.any() or not np.isfinite(x_new).all():
         return None
-    z = np.zeros(0)
-    if in_matrix is not None and in_matrix.shape[0]:
-        assert in_lower is not None and in_upper is not None and in_lo is not None and in_up is not None
-        z = np.zeros(in_matrix.shape[0])
-        z[in_active] = mult[n_eq:]
-        cx = in_matrix @ x_new
-        cfeas = 1e-9 * (1.0 + np.abs(cx))
-        bad_in = (cx < in_lower - cfeas) | (cx > in_upper + cfeas) | (in_lo & (z > tol)) | (in_up & (z < -tol))
-        if bad_in.any():
-            return None
     return QPResult(
         x=np.clip(x_new, lower_box, upper_box),
         y=mult[:n_eq],
