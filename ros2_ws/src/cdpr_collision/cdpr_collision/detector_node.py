@@ -28,6 +28,7 @@ from rclpy.exceptions import ParameterException
 from sensor_msgs.msg import JointState
 
 from cdpr_common import topics
+from cdpr_common.cdr import collision_fields_from_cdr, collision_to_cdr, joint_state_from_cdr, state_from_cdr
 from cdpr_common.messages import (
     MAX_RESIDUAL_ABS,
     MAX_STATE_ABS,
@@ -72,8 +73,22 @@ def declare_config(node: CdprNode, cls: type, section: str):
 def cables_from_msg(msg: JointState, cable_count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """JointState -> (lengths [m], rates [m/s], tensions [N]) ordered cable_1..cable_m.
     Names may be empty (then in cable order) or any order of cable_1..cable_m."""
+    return cables_from_arrays(list(msg.name), msg.position, msg.velocity, msg.effort, cable_count)
+
+
+def cables_from_cdr(raw: bytes, cable_count: int) -> tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """(header.stamp [ns], cables_from_msg(deserialize_message(raw))) of a serialized JointState,
+    with the same rejections, without rclpy's message objects."""
+    stamp, (names, position, velocity, effort) = joint_state_from_cdr(raw)
+    return stamp, cables_from_arrays(names, position, velocity, effort, cable_count)
+
+
+def cables_from_arrays(
+    names: list[str], position, velocity, effort, cable_count: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The validation of cables_from_msg on the JointState fields name, position [m], velocity
+    [m/s], effort [N] -> (lengths, rates, tensions) (cable_count,) ordered cable_1..cable_m."""
     expected = [f"cable_{i + 1}" for i in range(cable_count)]
-    names = list(msg.name)
     order = np.arange(cable_count)
     if names and names != expected:
         if sorted(names) != sorted(expected):
@@ -81,9 +96,9 @@ def cables_from_msg(msg: JointState, cable_count: int) -> tuple[np.ndarray, np.n
                 f"cable_states.name: expected {cable_count} names cable_1..cable_{cable_count}, got {names}"
             )
         order = np.array([names.index(n) for n in expected])
-    lengths = finite_array(msg.position, "cable_states.position", cable_count, MAX_STATE_ABS)[order]
-    rates = finite_array(msg.velocity, "cable_states.velocity", cable_count, MAX_STATE_ABS)[order]
-    tensions = finite_array(msg.effort, "cable_states.effort", cable_count, MAX_TENSION_ABS)[order]
+    lengths = finite_array(position, "cable_states.position", cable_count, MAX_STATE_ABS)[order]
+    rates = finite_array(velocity, "cable_states.velocity", cable_count, MAX_STATE_ABS)[order]
+    tensions = finite_array(effort, "cable_states.effort", cable_count, MAX_TENSION_ABS)[order]
     return lengths, rates, tensions
 
 
@@ -101,21 +116,45 @@ def detection_to_msg(out: DetectionOutput, stamp_ns: int) -> CollisionEvent:
     return msg
 
 
+def detection_to_cdr(out: DetectionOutput, stamp_ns: int) -> bytes:
+    """DetectionOutput -> serialized CollisionEvent (decodes to detection_to_msg(out, stamp_ns))."""
+    return collision_to_cdr(
+        stamp_ns, out.in_collision, out.cable, out.kind, out.onset, out.end, out.residual, out.wrench_residual
+    )
+
+
 def detection_from_msg(msg: CollisionEvent, cable_count: int) -> DetectionOutput:
     """CollisionEvent -> DetectionOutput (validated: cable 0..m, kind 0..3, finite residuals)."""
-    if not 0 <= msg.cable <= cable_count:
-        raise InvalidMessage(f"collision.cable: must be 0..{cable_count}, got {msg.cable}")
-    if msg.kind not in KIND_NAMES:
-        raise InvalidMessage(f"collision.kind: unknown kind {msg.kind}")
-    residual = finite_array(msg.residual, "collision.residual", cable_count, MAX_RESIDUAL_ABS)
-    wrench = finite_array(msg.wrench_residual, "collision.wrench_residual", 6)
+    fields_ = (msg.in_collision, msg.cable, msg.kind, stamp_to_ns(msg.onset), stamp_to_ns(msg.end))
+    return detection_from_fields(
+        stamp_to_ns(msg.header.stamp), *fields_, msg.residual, msg.wrench_residual, cable_count
+    )
+
+
+def detection_from_cdr(raw: bytes, cable_count: int) -> tuple[int, DetectionOutput]:
+    """(header.stamp [ns], detection_from_msg(deserialize_message(raw))) of a serialized
+    CollisionEvent, with the same rejections, without rclpy's message objects."""
+    stamp, values = collision_fields_from_cdr(raw)
+    return stamp, detection_from_fields(stamp, *values, cable_count)
+
+
+def detection_from_fields(
+    stamp: int, in_collision, cable: int, kind: int, onset: int, end: int, residual, wrench_residual, cable_count: int
+) -> DetectionOutput:
+    """The validation of detection_from_msg on the CollisionEvent fields (stamps in ns)."""
+    if not 0 <= cable <= cable_count:
+        raise InvalidMessage(f"collision.cable: must be 0..{cable_count}, got {cable}")
+    if kind not in KIND_NAMES:
+        raise InvalidMessage(f"collision.kind: unknown kind {kind}")
+    residual = finite_array(residual, "collision.residual", cable_count, MAX_RESIDUAL_ABS)
+    wrench = finite_array(wrench_residual, "collision.wrench_residual", 6)
     return DetectionOutput(
-        stamp=stamp_to_ns(msg.header.stamp),
-        in_collision=bool(msg.in_collision),
-        cable=int(msg.cable),
-        kind=int(msg.kind),
-        onset=stamp_to_ns(msg.onset),
-        end=stamp_to_ns(msg.end),
+        stamp=stamp,
+        in_collision=bool(in_collision),
+        cable=int(cable),
+        kind=int(kind),
+        onset=onset,
+        end=end,
         residual=residual,
         wrench_residual=wrench,
     )
@@ -134,8 +173,11 @@ class CollisionDetectorNode(CdprNode):
         self.detector = CollisionDetector(self.robot, self.config)
         self.pub = self.create_publisher(CollisionEvent, topics.COLLISION, publisher_qos())
         qos = sensor_subscriber_qos(self.mode)
-        self.create_subscription(PlatformState, topics.STATE, self.on_state, qos, raw=True)
-        self.create_subscription(JointState, topics.CABLE_STATES, self.on_cables, qos)
+        # raw CDR inputs and output (cdpr_common.cdr); a rejected input still offers its stamp (held step)
+        self.subscribe_input(PlatformState, topics.STATE, state_from_cdr, self.offer, qos, keep_rejected=True)
+        self.subscribe_input(
+            JointState, topics.CABLE_STATES, cables_from_cdr, self.offer, qos, self.m, keep_rejected=True
+        )
         # both modes pair state and cable_states by exact stamp (a pose paired with lengths of another
         # instant would read speed x lag as a length residual); realtime skips pairs whose partner
         # is rejected or never comes
@@ -156,16 +198,6 @@ class CollisionDetectorNode(CdprNode):
         )
 
     # ---- inputs ---------------------------------------------------------------------------------
-    def on_state(self, raw: bytes) -> None:
-        stamp, state = self.accept_state_cdr(raw)  # raw CDR: ~10 us instead of rclpy's message objects
-        if stamp is not None:
-            self.offer("state", stamp, state)
-
-    def on_cables(self, msg: JointState) -> None:
-        self.offer(
-            "cable_states", stamp_to_ns(msg.header.stamp), self.accept("cable_states", cables_from_msg, msg, self.m)
-        )
-
     def declare_pose_source(self):
         """Parameters pose_source (measured | estimated) and tracker; the detector on the estimate or None."""
         source = self.declare(
@@ -207,7 +239,7 @@ class CollisionDetectorNode(CdprNode):
         if out is None:
             out = self.detector.hold(stamp) or DetectionOutput.none(self.m, stamp)
             self.counters["held"] += 1
-        self.pub.publish(detection_to_msg(out, stamp))
+        self.pub.publish(detection_to_cdr(out, stamp))
         self.last_ns = stamp
         self.counters["steps"] += 1
         if out.in_collision:

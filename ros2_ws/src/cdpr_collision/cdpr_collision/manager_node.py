@@ -22,14 +22,14 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 
 from cdpr_common import topics
-from cdpr_common.messages import bounds_to_msg, stamp_to_ns
+from cdpr_common.cdr import bounds_to_cdr, state_from_cdr
 from cdpr_common.node import CdprNode, publisher_qos, run_node, sensor_subscriber_qos, subscriber_qos
 from cdpr_common.policy import InputPolicy
 from cdpr_msgs.msg import CollisionEvent, PlatformState, TensionBounds
 
 from .bounds import PHASE_NAMES, ManagerConfig, TensionBoundManager
 from .detector import DetectionOutput, InvalidInput
-from .detector_node import declare_config, detection_from_msg
+from .detector_node import declare_config, detection_from_cdr
 
 
 class TensionManagerNode(CdprNode):
@@ -49,8 +49,12 @@ class TensionManagerNode(CdprNode):
         )
         self.pub = self.create_publisher(TensionBounds, topics.TENSION_BOUNDS, publisher_qos())
         qos = subscriber_qos(self.mode)
-        self.create_subscription(CollisionEvent, topics.COLLISION, self.on_collision, qos)
-        self.create_subscription(PlatformState, topics.STATE, self.on_state, sensor_subscriber_qos(self.mode), raw=True)
+        # raw CDR inputs and output (cdpr_common.cdr); a rejected input still offers its stamp (held step)
+        self.subscribe_input(
+            CollisionEvent, topics.COLLISION, detection_from_cdr, self.offer, qos, self.m, keep_rejected=True
+        )
+        state_qos = sensor_subscriber_qos(self.mode)
+        self.subscribe_input(PlatformState, topics.STATE, state_from_cdr, self.offer, state_qos, keep_rejected=True)
         self.last_ns = -1
         self.last_detection = DetectionOutput.none(self.m)
         self.last_state = np.concatenate((self.scenario.start_position, self.scenario.start_orientation, np.zeros(6)))
@@ -65,16 +69,6 @@ class TensionManagerNode(CdprNode):
         )
 
     # ---- inputs ---------------------------------------------------------------------------------
-    def on_collision(self, msg: CollisionEvent) -> None:
-        self.offer(
-            "collision", stamp_to_ns(msg.header.stamp), self.accept("collision", detection_from_msg, msg, self.m)
-        )
-
-    def on_state(self, raw: bytes) -> None:
-        stamp, state = self.accept_state_cdr(raw)  # raw CDR: ~10 us instead of rclpy's message objects
-        if stamp is not None:
-            self.offer("state", stamp, state)
-
     # ---- steps ----------------------------------------------------------------------------------
     def offer(self, name: str, stamp: int, value) -> None:
         """Input policy -> every step to compute, in stamp order."""
@@ -97,7 +91,7 @@ class TensionManagerNode(CdprNode):
             return
         self.last_detection, self.last_state, self.last_ns = detection, state, stamp
         self.pub.publish(
-            bounds_to_msg(
+            bounds_to_cdr(
                 out.lower,
                 out.upper,
                 stamp,

@@ -16,7 +16,9 @@ pose.orientation (4), euler_zyx (3), twist.linear (3), twist.angular (3).
 
 from __future__ import annotations
 
+import functools
 import struct
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -27,6 +29,8 @@ from .messages import MAX_WRENCH_ABS, NS_PER_S, InvalidMessage, bounds_from_arra
 _ENCAPSULATION = 4
 _DOUBLES = 16  # position 3, orientation 4, euler_zyx 3, linear 3, angular 3
 _STATE_INDEX = np.r_[0:3, 7:16]  # x = [p, euler_zyx, v, omega] (12,)
+JointStateFields = tuple[list[str], np.ndarray, np.ndarray, np.ndarray]
+CollisionFields = tuple[bool, int, int, int, int, np.ndarray, np.ndarray]
 _DTYPES = {b"\x00\x01": (struct.Struct("<iII"), "<f8"), b"\x00\x00": (struct.Struct(">iII"), ">f8")}
 
 
@@ -62,18 +66,20 @@ def state_from_cdr(raw: bytes | memoryview) -> tuple[int, np.ndarray]:
     return stamp, state
 
 
-def _doubles(raw: bytes | memoryview, pos: int, f64: str, u32: struct.Struct, field: str) -> tuple[np.ndarray, int]:
+def _doubles(
+    raw: bytes | memoryview, pos: int, f64: str, u32: struct.Struct, field: str, kind: str = "TensionBounds"
+) -> tuple[np.ndarray, int]:
     """A float64[] sequence at byte `pos` (uint32 length, 4-aligned; elements 8-aligned, alignment
     counted from the end of the encapsulation header) -> (copy of the values, position after it)."""
     pos += -(pos - _ENCAPSULATION) % 4
     if pos + 4 > len(raw):
-        raise InvalidMessage(f"{field}: truncated TensionBounds ({len(raw)} bytes)")
+        raise InvalidMessage(f"{field}: truncated {kind} ({len(raw)} bytes)")
     (count,) = u32.unpack_from(raw, pos)
     pos += 4
     if count:
         pos += -(pos - _ENCAPSULATION) % 8
     if pos + 8 * count > len(raw):
-        raise InvalidMessage(f"{field}: truncated TensionBounds ({len(raw)} bytes)")
+        raise InvalidMessage(f"{field}: truncated {kind} ({len(raw)} bytes)")
     return np.frombuffer(raw, f64, count, pos).astype(float), pos + 8 * count
 
 
@@ -110,3 +116,284 @@ def wrench_from_cdr(raw: bytes | memoryview) -> tuple[int, np.ndarray]:
         raise InvalidMessage(f"wrench_cmd: truncated WrenchStamped ({len(raw)} bytes)")
     values = np.frombuffer(raw, f64, 6, _ENCAPSULATION + body).astype(float)
     return stamp, finite_array(values, "wrench_cmd.wrench", max_abs=MAX_WRENCH_ABS)
+
+
+def stamp_from_cdr(raw: bytes | memoryview, field: str, kind: str) -> int:
+    """header.stamp [ns] of any serialized message that starts with a std_msgs/Header (`field`,
+    `kind`: topic and type named in the error); raises InvalidMessage when truncated."""
+    return _header(raw, field, kind)[0]
+
+
+def joint_state_from_cdr(raw: bytes | memoryview, field: str = "cable_states") -> tuple[int, JointStateFields]:
+    """(header.stamp [ns], (name, position, velocity, effort)) of a serialized sensor_msgs/JointState:
+    names as str, the three float64[] as float arrays (copies); InvalidMessage when truncated."""
+    stamp, name_len, f64 = _header(raw, field, "JointState")
+    u32 = _U32[f64]
+    pos = _ENCAPSULATION + 12 + name_len
+    pos += -(pos - _ENCAPSULATION) % 4
+    if pos + 4 > len(raw):
+        raise InvalidMessage(f"{field}: truncated JointState ({len(raw)} bytes)")
+    (count,) = u32.unpack_from(raw, pos)
+    pos += 4
+    names = []
+    for _ in range(count):
+        pos += -(pos - _ENCAPSULATION) % 4
+        if pos + 4 > len(raw):
+            raise InvalidMessage(f"{field}: truncated JointState ({len(raw)} bytes)")
+        (size,) = u32.unpack_from(raw, pos)
+        if size < 1 or pos + 4 + size > len(raw):
+            raise InvalidMessage(f"{field}.name: truncated JointState ({len(raw)} bytes)")
+        names.append(bytes(raw[pos + 4 : pos + 3 + size]).decode("utf-8", "replace"))
+        pos += 4 + size
+    arrays = []
+    for part in ("position", "velocity", "effort"):
+        values, pos = _doubles(raw, pos, f64, u32, f"{field}.{part}", "JointState")
+        arrays.append(values)
+    return stamp, (names, arrays[0], arrays[1], arrays[2])
+
+
+def collision_fields_from_cdr(raw: bytes | memoryview, field: str = "collision") -> tuple[int, CollisionFields]:
+    """(header.stamp [ns], (in_collision, cable, kind, onset [ns], end [ns], residual, wrench_residual))
+    of a serialized cdpr_msgs/CollisionEvent (unvalidated values; InvalidMessage when truncated)."""
+    stamp, name_len, f64 = _header(raw, field, "CollisionEvent")
+    u32 = _U32[f64]
+    pos = _ENCAPSULATION + 12 + name_len
+    if pos + 3 > len(raw):
+        raise InvalidMessage(f"{field}: truncated CollisionEvent ({len(raw)} bytes)")
+    in_collision, cable, kind = bool(raw[pos]), int(raw[pos + 1]), int(raw[pos + 2])
+    pos += 3
+    pos += -(pos - _ENCAPSULATION) % 4
+    if pos + 16 > len(raw):
+        raise InvalidMessage(f"{field}: truncated CollisionEvent ({len(raw)} bytes)")
+    endian = f64[0]
+    onset_s, onset_n, end_s, end_n = struct.unpack_from(f"{endian}iIiI", raw, pos)
+    residual, pos = _doubles(raw, pos + 16, f64, u32, f"{field}.residual", "CollisionEvent")
+    pos += -(pos - _ENCAPSULATION) % 8
+    if pos + 48 > len(raw):
+        raise InvalidMessage(f"{field}: truncated CollisionEvent ({len(raw)} bytes)")
+    wrench = np.frombuffer(raw, f64, 6, pos).astype(float)
+    onset, end = onset_s * NS_PER_S + onset_n, end_s * NS_PER_S + end_n
+    return stamp, (in_collision, cable, kind, onset, end, residual, wrench)
+
+
+# ---- encoding: published messages as CDR bytes (rclpy's Publisher.publish(bytes) -> publish_raw) ----
+# Little-endian plain CDR, as rmw_fastrtps writes; every field aligned to its size counted from the
+# end of the 4-byte encapsulation header, an empty sequence adding no padding (what the decoders
+# above read). Padding bytes are zero here (rclpy leaves them uninitialised: compare decoded
+# values, never bytes). One struct.Struct per layout (frame_id length, sequence lengths), cached.
+
+_ENCAPSULATION_LE = b"\x00\x01\x00\x00"
+_SIZES = {"i": 4, "I": 4, "B": 1, "?": 1, "d": 8, "s": 1}
+
+
+@functools.lru_cache(maxsize=512)
+def _packer(items: tuple[tuple[str, int], ...]) -> struct.Struct:
+    """struct.Struct of a little-endian CDR body after the encapsulation header: `items` are
+    (code, count) with code in i (int32), I (uint32), B (uint8), ? (bool), d (float64), s (bytes);
+    count 0 items (empty sequences) are left out, with their padding."""
+    fmt, pos = ["<4s"], 0
+    for code, count in items:
+        if count == 0:
+            continue
+        size = _SIZES[code]
+        pad = -pos % size
+        fmt.append(f"{pad}x" if pad else "")
+        fmt.append(f"{count}{code}")
+        pos += pad + size * count
+    return struct.Struct("".join(fmt))
+
+
+def _header_items(frame: bytes) -> tuple[tuple[str, int], ...]:
+    """std_msgs/Header: stamp (int32 sec, uint32 nanosec), frame_id (uint32 length incl. NUL, bytes)."""
+    return (("i", 1), ("I", 1), ("I", 1), ("s", len(frame) + 1))
+
+
+def _header_values(stamp_ns: int, frame: bytes) -> tuple:
+    sec, nanosec = divmod(int(stamp_ns), NS_PER_S)
+    return (_ENCAPSULATION_LE, sec, nanosec, len(frame) + 1, frame)
+
+
+def _sequence(values: np.ndarray) -> tuple[tuple[str, int], ...]:
+    return (("I", 1), ("d", len(values)))
+
+
+def _frame(frame_id: str) -> bytes:
+    return frame_id.encode()
+
+
+def state_to_cdr(state: np.ndarray, stamp_ns: int, frame_id: str = "world") -> bytes:
+    """cdpr_msgs/PlatformState of x = [p, theta, v, omega] (12,) stamped stamp_ns [ns], as CDR bytes;
+    decodes (rclpy's deserialize_message) to state_to_msg(state, stamp_ns, frame_id)."""
+    from cdpr_model.kinematics import euler_to_quaternion
+
+    frame = _frame(frame_id)
+    x = np.asarray(state, dtype=float)
+    doubles = np.concatenate((x[0:3], euler_to_quaternion(x[3:6]), x[3:12]))
+    return _packer(_header_items(frame) + (("d", 16),)).pack(*_header_values(stamp_ns, frame), *doubles.tolist())
+
+
+def wrench_stamped_to_cdr(wrench: np.ndarray, stamp_ns: int, frame_id: str = "world") -> bytes:
+    """geometry_msgs/WrenchStamped [f; m] (6,) [N, N m] as CDR bytes (= wrench_stamped_to_msg)."""
+    frame = _frame(frame_id)
+    values = np.asarray(wrench, dtype=float)[:6].tolist()
+    return _packer(_header_items(frame) + (("d", 6),)).pack(*_header_values(stamp_ns, frame), *values)
+
+
+def tensions_to_cdr(tensions: np.ndarray, stamp_ns: int, frame_id: str = "world") -> bytes:
+    """cdpr_msgs/CableTensions [N] (m,) as CDR bytes (= messages.tensions_to_msg)."""
+    frame = _frame(frame_id)
+    values = np.asarray(tensions, dtype=float).ravel()
+    packer = _packer(_header_items(frame) + _sequence(values))
+    return packer.pack(*_header_values(stamp_ns, frame), len(values), *values.tolist())
+
+
+def bounds_to_cdr(
+    lower: np.ndarray,
+    upper: np.ndarray,
+    stamp_ns: int,
+    cable: int,
+    phase: int,
+    schedule: float,
+    limited: bool = False,
+    feasible_limit: float = 0.0,
+    upper_held: np.ndarray | None = None,
+    frame_id: str = "world",
+) -> bytes:
+    """cdpr_msgs/TensionBounds as CDR bytes (= messages.bounds_to_msg with the same arguments)."""
+    frame = _frame(frame_id)
+    lo, up = np.asarray(lower, dtype=float).ravel(), np.asarray(upper, dtype=float).ravel()
+    held = np.zeros(0) if upper_held is None else np.asarray(upper_held, dtype=float).ravel()
+    items = (
+        _header_items(frame)
+        + _sequence(lo)
+        + _sequence(up)
+        + (("B", 2), ("d", 1), ("?", 1), ("d", 1))
+        + _sequence(held)
+    )
+    return _packer(items).pack(
+        *_header_values(stamp_ns, frame),
+        len(lo),
+        *lo.tolist(),
+        len(up),
+        *up.tolist(),
+        int(cable),
+        int(phase),
+        float(schedule),
+        bool(limited),
+        float(feasible_limit),
+        len(held),
+        *held.tolist(),
+    )
+
+
+def reference_to_cdr(pose: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray, stamp_ns: int) -> bytes:
+    """cdpr_msgs/PlatformReference (pose, velocity, acceleration: float64[6] each) as CDR bytes."""
+    frame = b"world"
+    values = np.concatenate([np.asarray(v, dtype=float)[:6] for v in (pose, velocity, acceleration)]).tolist()
+    return _packer(_header_items(frame) + (("d", 18),)).pack(*_header_values(stamp_ns, frame), *values)
+
+
+def controller_status_to_cdr(
+    controller: str,
+    stamp_ns: int,
+    *,
+    lyapunov: float = 0.0,
+    lyapunov_rate: float = 0.0,
+    lyapunov_bound: float = 0.0,
+    slack: float = 0.0,
+    error: np.ndarray | None = None,
+    qp_status: int = 0,
+    solve_time: float = 0.0,
+    tension_proposal: np.ndarray | None = None,
+    wrench: np.ndarray | None = None,
+    iterations: int = 0,
+) -> bytes:
+    """cdpr_msgs/ControllerStatus as CDR bytes (fields as in the message; None = empty / zeros)."""
+    frame = b"world"
+    name = controller.encode()
+    err = np.zeros(0) if error is None else np.asarray(error, dtype=float).ravel()
+    prop = np.zeros(0) if tension_proposal is None else np.asarray(tension_proposal, dtype=float).ravel()
+    w = np.zeros(6) if wrench is None else np.asarray(wrench, dtype=float)[:6]
+    items = (
+        _header_items(frame)
+        + (("I", 1), ("s", len(name) + 1), ("d", 4))
+        + _sequence(err)
+        + (("B", 1), ("d", 1))
+        + _sequence(prop)
+        + (("d", 6), ("I", 1))
+    )
+    return _packer(items).pack(
+        *_header_values(stamp_ns, frame),
+        len(name) + 1,
+        name,
+        float(lyapunov),
+        float(lyapunov_rate),
+        float(lyapunov_bound),
+        float(slack),
+        len(err),
+        *err.tolist(),
+        int(qp_status),
+        float(solve_time),
+        len(prop),
+        *prop.tolist(),
+        *w.tolist(),
+        int(iterations),
+    )
+
+
+def collision_to_cdr(
+    stamp_ns: int,
+    in_collision: bool,
+    cable: int,
+    kind: int,
+    onset_ns: int,
+    end_ns: int,
+    residual: np.ndarray,
+    wrench_residual: np.ndarray,
+) -> bytes:
+    """cdpr_msgs/CollisionEvent as CDR bytes (onset, end: builtin_interfaces/Time of the ns stamps)."""
+    frame = b"world"
+    res = np.asarray(residual, dtype=float).ravel()
+    items = _header_items(frame) + (("?", 1), ("B", 2), ("i", 1), ("I", 1), ("i", 1), ("I", 1)) + _sequence(res)
+    items += (("d", 6),)
+    onset, end = divmod(int(onset_ns), NS_PER_S), divmod(int(end_ns), NS_PER_S)
+    return _packer(items).pack(
+        *_header_values(stamp_ns, frame),
+        bool(in_collision),
+        int(cable),
+        int(kind),
+        *onset,
+        *end,
+        len(res),
+        *res.tolist(),
+        *np.asarray(wrench_residual, dtype=float)[:6].tolist(),
+    )
+
+
+def joint_state_to_cdr(
+    names: Sequence[str], position: np.ndarray, velocity: np.ndarray, effort: np.ndarray, stamp_ns: int
+) -> bytes:
+    """sensor_msgs/JointState (name, position, velocity, effort) in frame `world` as CDR bytes."""
+    frame = b"world"
+    encoded = [n.encode() for n in names]
+    items = _header_items(frame) + (("I", 1),)
+    values: list = [len(encoded)]
+    for n in encoded:
+        items += (("I", 1), ("s", len(n) + 1))
+        values += [len(n) + 1, n]
+    for seq in (position, velocity, effort):
+        arr = np.asarray(seq, dtype=float).ravel()
+        items += _sequence(arr)
+        values += [len(arr), *arr.tolist()]
+    return _packer(items).pack(*_header_values(stamp_ns, frame), *values)
+
+
+def pose_stamped_to_cdr(pose: np.ndarray, stamp_ns: int, frame_id: str = "world") -> bytes:
+    """geometry_msgs/PoseStamped of [x, y, z, ZYX angles] (6,) [m, rad] as CDR bytes (position and
+    the quaternion of the angles, as state_to_msg writes the pose)."""
+    from cdpr_model.kinematics import euler_to_quaternion
+
+    frame = _frame(frame_id)
+    p = np.asarray(pose, dtype=float)
+    doubles = np.concatenate((p[0:3], euler_to_quaternion(p[3:6]))).tolist()
+    return _packer(_header_items(frame) + (("d", 7),)).pack(*_header_values(stamp_ns, frame), *doubles)

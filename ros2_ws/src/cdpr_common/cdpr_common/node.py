@@ -26,6 +26,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from cdpr_model.description import DescriptionError
 from cdpr_model.scenario import Scenario, load_scenario
 
+from .messages import InvalidMessage
 from .topics import DIAGNOSTICS
 
 MODES = ("lockstep", "realtime")
@@ -121,25 +122,57 @@ class CdprNode(Node):
     def accept(self, name: str, convert: Callable[..., Any], *args: Any) -> Any:
         """convert(*args) for a received message, or None after rejecting it (counted as `name`)
         when it raises InvalidMessage."""
-        from .messages import InvalidMessage
-
         try:
             return convert(*args)
         except InvalidMessage as exc:
             self.reject(name, str(exc))
             return None
 
-    def accept_state_cdr(self, raw: bytes) -> tuple[int | None, Any]:
-        """(stamp [ns], x (12,)) of a serialized PlatformState (a `raw=True` subscription; decoded by
-        cdpr_common.cdr, bit-identical to state_from_msg, without building rclpy's message objects).
-        x is None after rejecting it (counted as 'state'); stamp is None too when unreadable."""
-        from .cdr import state_from_cdr, state_stamp_from_cdr
+    def accept_cdr(self, name: str, decode: Callable[..., Any], raw: bytes, *args: Any) -> tuple[int | None, Any]:
+        """(stamp [ns], value) = decode(raw, *args) of a serialized message that starts with a
+        std_msgs/Header (a `raw=True` subscription, decoded by cdpr_common.cdr without rclpy's
+        message objects). value is None after rejecting it (counted once as `name`); stamp is None
+        too when even the header is unreadable."""
+        from .cdr import stamp_from_cdr
 
-        stamp = self.accept("state", state_stamp_from_cdr, raw)
-        if stamp is None:
+        decoded = self.accept(name, decode, raw, *args)
+        if decoded is not None:
+            return decoded
+        try:
+            return stamp_from_cdr(raw, name, "message"), None
+        except InvalidMessage:
             return None, None
-        decoded = self.accept("state", state_from_cdr, raw)
-        return stamp, None if decoded is None else decoded[1]
+
+    def accept_state_cdr(self, raw: bytes) -> tuple[int | None, Any]:
+        """(stamp [ns], x (12,)) of a serialized PlatformState (bit-identical to state_from_msg);
+        x is None after rejecting it (counted as 'state'); stamp is None too when unreadable."""
+        from .cdr import state_from_cdr
+
+        return self.accept_cdr("state", state_from_cdr, raw)
+
+    def subscribe_input(
+        self,
+        msg_type: type,
+        topic: str,
+        decode: Callable[..., Any],
+        offer: Callable[[str, int, Any], None],
+        qos: QoSProfile,
+        *args: Any,
+        name: str | None = None,
+        keep_rejected: bool = False,
+    ) -> Any:
+        """A raw subscription of `topic` feeding an input policy: every message goes through
+        decode(raw, *args) -> (stamp [ns], value) and on to offer(name, stamp, value) (name: the
+        topic's). A rejected message is counted as `name` and dropped, or, with keep_rejected, its
+        stamp (when readable) is still offered with value None, so that a lockstep step completes."""
+        key = name or topic
+
+        def callback(raw: bytes) -> None:
+            stamp, value = self.accept_cdr(key, decode, raw, *args)
+            if value is not None or (keep_rejected and stamp is not None):
+                offer(key, stamp, value)
+
+        return self.create_subscription(msg_type, topic, callback, qos, raw=True)
 
     def reject(self, reason: str, detail: str = "") -> None:
         """Count a rejected input; logged (throttled) and reported in diagnostics."""

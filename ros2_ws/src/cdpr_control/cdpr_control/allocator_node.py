@@ -27,11 +27,8 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 
 from cdpr_common import topics
-from cdpr_common.cdr import bounds_from_cdr, wrench_from_cdr
-from cdpr_common.messages import (
-    seconds_to_ns,
-    tensions_to_msg,
-)
+from cdpr_common.cdr import bounds_from_cdr, state_from_cdr, tensions_to_cdr, wrench_from_cdr
+from cdpr_common.messages import seconds_to_ns
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, sensor_subscriber_qos, subscriber_qos
 from cdpr_common.policy import InputPolicy
 from cdpr_msgs.msg import CableTensions, PlatformState, TensionBounds
@@ -67,9 +64,10 @@ class AllocatorNode(CdprNode):
         self.allocator = TensionAllocator(config.allocator)
         self.pub_tensions = self.create_publisher(CableTensions, topics.TENSION_CMD, publisher_qos())
         sub_qos = subscriber_qos(self.mode)
-        self.create_subscription(PlatformState, topics.STATE, self.on_state, sensor_subscriber_qos(self.mode), raw=True)
-        self.create_subscription(TensionBounds, topics.TENSION_BOUNDS, self.on_bounds, sub_qos, raw=True)
-        self.create_subscription(WrenchStamped, topics.WRENCH_CMD, self.on_wrench, sub_qos, raw=True)
+        # raw CDR inputs and output (cdpr_common.cdr): no rclpy message objects on the command path
+        self.subscribe_input(PlatformState, topics.STATE, state_from_cdr, self.offer, sensor_subscriber_qos(self.mode))
+        self.subscribe_input(TensionBounds, topics.TENSION_BOUNDS, bounds_from_cdr, self.offer, sub_qos, self.m)
+        self.subscribe_input(WrenchStamped, topics.WRENCH_CMD, wrench_from_cdr, self.on_wrench, sub_qos)
         # lockstep: state, bounds and wrench_cmd of one stamp; realtime: on each wrench_cmd, the state of
         # its stamp (else the newest) and the newest bounds; newest state older than max_state_age: no
         # tensions; a command older than the newest state/bounds by max_command_age: refused
@@ -95,27 +93,12 @@ class AllocatorNode(CdprNode):
     def now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
-    def on_state(self, raw: bytes) -> None:
-        stamp, state = self.accept_state_cdr(raw)  # raw CDR: ~10 us instead of rclpy's message objects
-        if state is None:
-            return
-        self.offer("state", stamp, state)
-
-    def on_bounds(self, raw: bytes) -> None:
-        decoded = self.accept("tension_bounds", bounds_from_cdr, raw, self.m)  # raw CDR, as the state
-        if decoded is None:
-            return
-        self.offer("tension_bounds", *decoded)
-
-    def on_wrench(self, raw: bytes) -> None:
-        decoded = self.accept("wrench_cmd", wrench_from_cdr, raw)  # raw CDR, as the state
-        if decoded is None:
-            return
-        stamp, wrench = decoded
+    def on_wrench(self, name: str, stamp: int, wrench: np.ndarray) -> None:
+        """A decoded wrench_cmd: refused unless newer than the last allocated command."""
         if stamp <= self.last_done_ns:
             self.reject("wrench_cmd_stamp", f"stamp {stamp} ns not newer than the last allocated command")
             return
-        self.offer("wrench_cmd", stamp, wrench)
+        self.offer(name, stamp, wrench)
 
     def offer(self, name: str, stamp: int, value) -> None:
         """Input policy -> allocate and publish every step (stale steps: refused, counted)."""
@@ -140,7 +123,7 @@ class AllocatorNode(CdprNode):
     def publish(self, stamp: int, state: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
         result = self.allocator.allocate_at(self.robot, state, wrench, lower, upper)
         self.last_done_ns = stamp
-        self.pub_tensions.publish(tensions_to_msg(result.tensions, stamp))
+        self.pub_tensions.publish(tensions_to_cdr(result.tensions, stamp))  # first
         self.counters["allocations"] += 1
         if result.feasible:
             self.set_status(DiagnosticStatus.OK, "ok")

@@ -39,15 +39,15 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 
 from cdpr_common import topics
-from cdpr_common.cdr import bounds_from_cdr
-from cdpr_common.dynamic_params import DynamicParameters, finite_vector, non_negative, positive
-from cdpr_common.messages import (
-    NS_PER_S,
-    ns_to_stamp,
-    seconds_to_ns,
-    wrench_stamped_to_msg,
-    wrench_to_msg,
+from cdpr_common.cdr import (
+    bounds_from_cdr,
+    controller_status_to_cdr,
+    reference_to_cdr,
+    state_from_cdr,
+    wrench_stamped_to_cdr,
 )
+from cdpr_common.dynamic_params import DynamicParameters, finite_vector, non_negative, positive
+from cdpr_common.messages import NS_PER_S, ns_to_stamp, seconds_to_ns, wrench_to_msg
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, sensor_subscriber_qos, subscriber_qos
 from cdpr_common.policy import InputPolicy
 from cdpr_model.timebase import ns_to_seconds
@@ -83,6 +83,24 @@ def controller_status_msg(name: str, out, stamp: int) -> ControllerStatus:
     msg.wrench = wrench_to_msg(out.wrench)
     msg.iterations = int(out.iterations)
     return msg
+
+
+def controller_status_cdr(name: str, out, stamp: int) -> bytes:
+    """ControlOutput -> serialized cdpr_msgs/ControllerStatus (decodes to controller_status_msg)."""
+    return controller_status_to_cdr(
+        name,
+        stamp,
+        lyapunov=out.lyapunov,
+        lyapunov_rate=out.lyapunov_rate,
+        lyapunov_bound=out.lyapunov_bound,
+        slack=out.slack,
+        error=out.error,
+        qp_status=out.qp_status,
+        solve_time=out.solve_time,
+        tension_proposal=out.tensions_proposal,
+        wrench=out.wrench,
+        iterations=out.iterations,
+    )
 
 
 def reference_msg(y_d, yd_dot, yd_ddot, stamp: int) -> PlatformReference:
@@ -173,8 +191,9 @@ class ControllerNode(CdprNode):
         self.pub_status = self.create_publisher(ControllerStatus, topics.CONTROLLER_STATUS, qos)
         self.pub_reference = self.create_publisher(PlatformReference, topics.REFERENCE, qos)
         sub_qos = subscriber_qos(self.mode)
-        self.create_subscription(PlatformState, topics.STATE, self.on_state, sensor_subscriber_qos(self.mode), raw=True)
-        self.create_subscription(TensionBounds, topics.TENSION_BOUNDS, self.on_bounds, sub_qos, raw=True)
+        # raw CDR inputs and outputs (cdpr_common.cdr): no rclpy message objects on the command path
+        self.subscribe_input(PlatformState, topics.STATE, state_from_cdr, self.offer, sensor_subscriber_qos(self.mode))
+        self.subscribe_input(TensionBounds, topics.TENSION_BOUNDS, bounds_from_cdr, self.offer, sub_qos, self.m)
         self.last_tick_ns = -1
         self.last_tick_wall_ns = 0
         self.plant_period_ns = seconds_to_ns(self.scenario.plant_period)
@@ -249,16 +268,6 @@ class ControllerNode(CdprNode):
             )
 
     # ---- inputs -----------------------------------------------------------------------
-    def on_state(self, raw: bytes) -> None:
-        stamp, state = self.accept_state_cdr(raw)  # raw CDR: ~10 us instead of rclpy's message objects
-        if state is not None:
-            self.offer("state", stamp, state)
-
-    def on_bounds(self, raw: bytes) -> None:
-        decoded = self.accept("tension_bounds", bounds_from_cdr, raw, self.m)  # raw CDR, as the state
-        if decoded is not None:
-            self.offer("tension_bounds", *decoded)
-
     def offer(self, name: str, stamp: int, value) -> None:
         """Input policy -> a tick for every step (lockstep: reference time t_k; realtime: the
         node's reference clock); stale steps: a QP_STALE_INPUT status, no command."""
@@ -280,10 +289,7 @@ class ControllerNode(CdprNode):
         """Realtime: inputs missing or too old: no command, a QP_STALE_INPUT status, counted."""
         self.counters["stale_inputs"] += 1
         self.set_status(DiagnosticStatus.WARN, f"{why}; no command")
-        status = ControllerStatus(controller=self.controller.name, qp_status=QP_STALE_INPUT)
-        status.header.stamp = ns_to_stamp(stamp)
-        status.header.frame_id = "world"
-        self.pub_status.publish(status)
+        self.pub_status.publish(controller_status_to_cdr(self.controller.name, stamp, qp_status=QP_STALE_INPUT))
 
     def supervise(self) -> None:
         """Realtime watchdog at the control rate: flags a missing state (no tick for 1.5 periods)."""
@@ -325,9 +331,9 @@ class ControllerNode(CdprNode):
     def run_tick(self, stamp: int, t: float, state: np.ndarray, lower: np.ndarray, upper: np.ndarray):
         step = controller_step(self.controller, self.robot, self.trajectory, t, state, lower, upper)
         out = step.output
-        self.pub_wrench.publish(wrench_stamped_to_msg(out.wrench, stamp))
-        self.pub_status.publish(controller_status_msg(self.controller.name, out, stamp))
-        self.pub_reference.publish(reference_msg(step.y_d, step.yd_dot, step.yd_ddot, stamp))
+        self.pub_wrench.publish(wrench_stamped_to_cdr(out.wrench, stamp))  # the command first
+        self.pub_status.publish(controller_status_cdr(self.controller.name, out, stamp))
+        self.pub_reference.publish(reference_to_cdr(step.y_d, step.yd_dot, step.yd_ddot, stamp))
         self.counters["ticks"] += 1
         if out.fallback:
             self.counters[f"fallback.{out.fallback}"] += 1

@@ -1,0 +1,257 @@
+"""cdpr_common.cdr encoders (published messages as CDR bytes) and the JointState / CollisionEvent
+decoders, against rclpy's own (de)serialization.
+
+rclpy leaves CDR padding bytes uninitialised, so encoders are checked by decoding: the bytes an
+encoder writes, decoded by rclpy's deserialize_message, must equal the message built the normal
+way (rclpy's generated __eq__ compares every field), on random values and frame ids of every
+length mod 8 (the padding after the header differs with it). Decoders are checked like those of
+test_cdr_state.py: same values bit for bit, or the same rejection with the same message.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import WrenchStamped
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import JointState
+
+from cdpr_collision.detector import DetectionOutput
+from cdpr_collision.detector_node import (
+    cables_from_cdr,
+    cables_from_msg,
+    detection_from_cdr,
+    detection_from_msg,
+    detection_to_cdr,
+    detection_to_msg,
+)
+from cdpr_common import cdr
+from cdpr_common.messages import (
+    InvalidMessage,
+    bounds_to_msg,
+    ns_to_stamp,
+    state_to_msg,
+    tensions_to_msg,
+    wrench_stamped_to_msg,
+)
+from cdpr_control.controller_node import controller_status_cdr, controller_status_msg, reference_msg
+from cdpr_msgs.msg import (
+    CableTensions,
+    CollisionEvent,
+    ControllerStatus,
+    PlatformReference,
+    PlatformState,
+    TensionBounds,
+)
+
+RNG = np.random.default_rng(16)
+FRAMES = ["w" * n for n in range(17)]  # every frame_id length mod 8, twice
+
+
+def _decoded(raw: bytes, kind: type):
+    assert isinstance(raw, bytes)
+    return deserialize_message(raw, kind)
+
+
+def _stamp() -> int:
+    return int(RNG.integers(0, 2**40))
+
+
+@pytest.mark.parametrize("frame_id", FRAMES)
+def test_state_and_wrench_and_tensions_decode_to_the_normal_messages(frame_id):
+    for _ in range(10):
+        stamp = _stamp()
+        x = RNG.normal(size=12) * 3
+        assert _decoded(cdr.state_to_cdr(x, stamp, frame_id), PlatformState) == state_to_msg(x, stamp, frame_id)
+        w = RNG.normal(size=6) * 100
+        assert _decoded(cdr.wrench_stamped_to_cdr(w, stamp, frame_id), WrenchStamped) == wrench_stamped_to_msg(
+            w, stamp, frame_id
+        )
+        t = RNG.uniform(0, 500, int(RNG.integers(0, 11)))
+        expected = tensions_to_msg(t, stamp)
+        expected.header.frame_id = frame_id
+        assert _decoded(cdr.tensions_to_cdr(t, stamp, frame_id), CableTensions) == expected
+
+
+@pytest.mark.parametrize("frame_id", FRAMES)
+def test_bounds_decode_to_the_normal_message(frame_id):
+    for _ in range(20):
+        sizes = RNG.integers(0, 11, 3)
+        lower, upper, held = (RNG.uniform(0, 400, n) for n in sizes)
+        held_arg = None if RNG.random() < 0.3 else held
+        args = (lower, upper, _stamp(), int(RNG.integers(0, 256)), int(RNG.integers(0, 256)), float(RNG.normal()))
+        kwargs = dict(limited=bool(RNG.random() < 0.5), feasible_limit=float(RNG.normal() * 50), upper_held=held_arg)
+        expected = bounds_to_msg(*args, **kwargs)
+        expected.header.frame_id = frame_id
+        got = _decoded(cdr.bounds_to_cdr(*args, **kwargs, frame_id=frame_id), TensionBounds)
+        assert got == expected
+        # and our own decoder reads what our encoder wrote (the controller/allocator path)
+        raw = cdr.bounds_to_cdr(*args, **kwargs, frame_id=frame_id)
+        assert cdr.stamp_from_cdr(raw, "tension_bounds", "TensionBounds") == args[2]
+
+
+class _Out:
+    """A ControlOutput-like record with random fields (error/proposal of random sizes)."""
+
+    def __init__(self, rng):
+        self.lyapunov, self.lyapunov_rate, self.lyapunov_bound, self.slack = rng.normal(size=4)
+        self.error = rng.normal(size=int(rng.integers(0, 13)))
+        self.qp_status = int(rng.integers(0, 5))
+        self.solve_time = float(rng.uniform(0, 1e-3))
+        self.tensions_proposal = rng.uniform(0, 500, int(rng.integers(0, 9)))
+        self.wrench = rng.normal(size=6) * 100
+        self.iterations = int(rng.integers(0, 2**32))
+
+
+@pytest.mark.parametrize("name", ["", "p", "pid", "clf_qp", "res_iss_clf_qp", "res_iss_clf_qp_do", "x" * 13])
+def test_controller_status_and_reference_decode_to_the_normal_messages(name):
+    for _ in range(20):
+        out, stamp = _Out(RNG), _stamp()
+        assert _decoded(controller_status_cdr(name, out, stamp), ControllerStatus) == controller_status_msg(
+            name, out, stamp
+        )
+        y = [RNG.normal(size=6) for _ in range(3)]
+        assert _decoded(cdr.reference_to_cdr(*y, stamp), PlatformReference) == reference_msg(*y, stamp)
+    stale = ControllerStatus(controller=name, qp_status=ControllerStatus.QP_STALE_INPUT)
+    stale.header.stamp, stale.header.frame_id = ns_to_stamp(12_000_000), "world"
+    raw = cdr.controller_status_to_cdr(name, 12_000_000, qp_status=ControllerStatus.QP_STALE_INPUT)
+    assert _decoded(raw, ControllerStatus) == stale
+
+
+def _random_detection(rng, m: int) -> DetectionOutput:
+    return DetectionOutput(
+        stamp=_stamp(),
+        in_collision=bool(rng.random() < 0.5),
+        cable=int(rng.integers(0, m + 1)),
+        kind=int(rng.integers(0, 4)),
+        onset=int(rng.integers(0, 2**40)),
+        end=int(rng.integers(0, 2**40)),
+        residual=rng.normal(size=m) * 1e-3,
+        wrench_residual=rng.normal(size=6),
+    )
+
+
+def test_collision_encode_decodes_to_the_normal_message_and_round_trips():
+    for m in range(0, 11):
+        for _ in range(10):
+            det = _random_detection(RNG, m)
+            raw = detection_to_cdr(det, det.stamp)
+            assert _decoded(raw, CollisionEvent) == detection_to_msg(det, det.stamp)
+            stamp, back = detection_from_cdr(raw, m)
+            ref = detection_from_msg(deserialize_message(raw, CollisionEvent), m)
+            assert stamp == det.stamp == back.stamp == ref.stamp
+            assert (back.in_collision, back.cable, back.kind, back.onset, back.end) == (
+                ref.in_collision,
+                ref.cable,
+                ref.kind,
+                ref.onset,
+                ref.end,
+            )
+            assert back.residual.tobytes() == ref.residual.tobytes() == det.residual.tobytes()
+            assert back.wrench_residual.tobytes() == ref.wrench_residual.tobytes()
+
+
+def _verdict(convert, *args):
+    """('ok', bytes of the results) or ('rejected', message) of a conversion."""
+    try:
+        result = convert(*args)
+    except InvalidMessage as exc:
+        return "rejected", str(exc)
+    if isinstance(result, DetectionOutput):
+        result = (result.residual, result.wrench_residual, np.array([result.cable, result.kind, result.onset]))
+    return "ok", b"".join(np.asarray(r).tobytes() for r in result)
+
+
+def _random_collision_msg(rng) -> CollisionEvent:
+    msg = CollisionEvent()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = int(rng.integers(-5, 2**31 - 1)), int(rng.integers(0, 2**32 - 1))
+    msg.header.frame_id = "w" * int(rng.integers(0, 12))
+    msg.in_collision = bool(rng.random() < 0.5)
+    msg.cable, msg.kind = int(rng.integers(0, 12)), int(rng.integers(0, 6))
+    msg.onset.sec, msg.onset.nanosec = int(rng.integers(-5, 2**31 - 1)), int(rng.integers(0, 2**32 - 1))
+    msg.end.sec, msg.end.nanosec = int(rng.integers(-5, 2**31 - 1)), int(rng.integers(0, 2**32 - 1))
+    residual = rng.normal(size=8 if rng.random() < 0.6 else int(rng.integers(0, 11))) * 1e-3
+    wrench = rng.normal(size=6)
+    for arr in (residual, wrench):
+        if arr.size and rng.random() < 0.2:
+            arr[rng.integers(arr.size)] = rng.choice([np.nan, np.inf, -np.inf, 1e300])
+    msg.residual, msg.wrench_residual = residual.tolist(), wrench.tolist()
+    return msg
+
+
+def test_collision_decode_rejects_what_detection_from_msg_rejects():
+    kinds = set()
+    for _ in range(500):
+        raw = serialize_message(_random_collision_msg(RNG))
+        expected = _verdict(detection_from_msg, deserialize_message(raw, CollisionEvent), 8)
+        got = _verdict(lambda r, m: detection_from_cdr(r, m)[1], raw, 8)
+        assert got == expected
+        kinds.add(expected[1].split(":")[0] if expected[0] == "rejected" else "ok")
+    assert {"ok", "collision.cable", "collision.kind", "collision.residual", "collision.wrench_residual"} <= kinds
+    good = serialize_message(detection_to_msg(_random_detection(RNG, 8), 5))
+    for cut in (3, 20, len(good) - 8, len(good) - 60):
+        with pytest.raises(InvalidMessage, match=r"truncated|encapsulation"):
+            detection_from_cdr(good[:cut], 8)
+
+
+def _random_joint_state(rng, m: int) -> JointState:
+    msg = JointState()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = int(rng.integers(-5, 2**31 - 1)), int(rng.integers(0, 2**32 - 1))
+    msg.header.frame_id = "w" * int(rng.integers(0, 12))
+    names = [f"cable_{i + 1}" for i in range(m)]
+    choice = rng.random()
+    if choice < 0.2:
+        names = []
+    elif choice < 0.5:
+        names = list(rng.permutation(names))
+    elif choice < 0.6:
+        names = names[:-1] + ["cable_x" * int(rng.integers(0, 3))]
+    msg.name = names
+    arrays = [rng.normal(size=m if rng.random() < 0.8 else int(rng.integers(0, 11))) for _ in range(3)]
+    for arr in arrays:
+        if arr.size and rng.random() < 0.15:
+            arr[rng.integers(arr.size)] = rng.choice([np.nan, np.inf, -np.inf, 1e300])
+    msg.position, msg.velocity, msg.effort = (a.tolist() for a in arrays)
+    return msg
+
+
+def test_cable_states_decode_equals_cables_from_msg_and_rejects_the_same():
+    kinds = set()
+    for _ in range(600):
+        raw = serialize_message(_random_joint_state(RNG, 8))
+        ref_msg = deserialize_message(raw, JointState)
+        expected = _verdict(cables_from_msg, ref_msg, 8)
+        got = _verdict(lambda r, m: cables_from_cdr(r, m)[1], raw, 8)
+        assert got == expected
+        kinds.add(expected[1].split(":")[0] if expected[0] == "rejected" else "ok")
+        stamp = int(ref_msg.header.stamp.sec) * 1_000_000_000 + int(ref_msg.header.stamp.nanosec)
+        assert cdr.stamp_from_cdr(raw, "cable_states", "JointState") == stamp
+    assert {"ok", "cable_states.name", "cable_states.position", "cable_states.velocity", "cable_states.effort"} <= kinds
+    good = serialize_message(_random_joint_state(np.random.default_rng(1), 8))
+    for cut in (3, 24, 40, len(good) - 8):
+        with pytest.raises(InvalidMessage, match=r"truncated|encapsulation"):
+            cables_from_cdr(good[:cut], 8)
+
+
+@pytest.mark.parametrize("frame_names", [0, 1, 5, 8])
+def test_joint_state_encode_decodes_to_the_normal_message(frame_names):
+    for _ in range(10):
+        names = [f"c{'a' * int(RNG.integers(0, 9))}" for _ in range(frame_names)]
+        arrays = [RNG.normal(size=int(RNG.integers(0, 9))) for _ in range(3)]
+        stamp = _stamp()
+        expected = JointState(name=names, position=arrays[0].tolist(), velocity=arrays[1].tolist())
+        expected.effort = arrays[2].tolist()
+        expected.header.stamp, expected.header.frame_id = ns_to_stamp(stamp), "world"
+        assert _decoded(cdr.joint_state_to_cdr(names, *arrays, stamp), JointState) == expected
+
+
+@pytest.mark.parametrize("frame_id", FRAMES)
+def test_pose_stamped_encode_equals_the_pose_of_the_state_message(frame_id):
+    from geometry_msgs.msg import PoseStamped
+
+    for _ in range(10):
+        x, stamp = RNG.normal(size=12), _stamp()
+        state = state_to_msg(x, stamp, frame_id)
+        assert _decoded(cdr.pose_stamped_to_cdr(x[:6], stamp, frame_id), PoseStamped) == PoseStamped(
+            header=state.header, pose=state.pose
+        )
