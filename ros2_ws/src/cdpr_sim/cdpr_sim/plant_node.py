@@ -39,7 +39,7 @@ from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
 from visualization_msgs.msg import Marker, MarkerArray
 
-from cdpr_common import topics
+from cdpr_common import cdr, topics
 from cdpr_common.messages import ns_to_stamp, seconds_to_ns, stamp_to_ns, state_to_msg, wrench_stamped_to_msg
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
 from cdpr_model.kinematics import anchors_world, euler_to_quaternion, rotation_zyx
@@ -579,22 +579,16 @@ class PlantNode(CdprNode):
             self.pub_clock.publish(Clock(clock=ns_to_stamp(stamp)))
         meas = self.measurement = self.backend.read()
         self.freshness.published(stamp, self.safety_time())
-        state_msg = state_to_msg(meas.state, stamp)
-        self.pub_state.publish(state_msg)
-        self.pub_pose.publish(PoseStamped(header=state_msg.header, pose=state_msg.pose))
-        js = JointState()
-        js.header.stamp = ns_to_stamp(stamp)
-        js.header.frame_id = "world"
-        js.name = self.cable_names
+        self.pub_state.publish(cdr.state_to_cdr(meas.state, stamp))  # CDR bytes: no rclpy message objects
+        self.pub_pose.publish(cdr.pose_stamped_to_cdr(meas.state[:6], stamp))
         reading = (
             meas
             if self.sensor_model is None
             else self.sensor_model.cable_reading(meas.lengths, meas.length_rates, meas.tensions)
         )
-        js.position = reading.lengths.tolist()
-        js.velocity = reading.length_rates.tolist()
-        js.effort = reading.tensions.tolist()
-        self.pub_cables.publish(js)
+        self.pub_cables.publish(
+            cdr.joint_state_to_cdr(self.cable_names, reading.lengths, reading.length_rates, reading.tensions, stamp)
+        )
         if self.pub_tracker is not None:
             # stamped at capture with the stamp of the plant step it was captured at (realtime: the
             # wall-clock stamp of that step's cable_states, not the simulated time)
