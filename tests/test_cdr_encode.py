@@ -255,3 +255,33 @@ def test_pose_stamped_encode_equals_the_pose_of_the_state_message(frame_id):
         assert _decoded(cdr.pose_stamped_to_cdr(x[:6], stamp, frame_id), PoseStamped) == PoseStamped(
             header=state.header, pose=state.pose
         )
+
+
+@pytest.mark.parametrize("scenario", ["reference", "free"])
+def test_wrap_state_encode_decodes_to_the_plant_message(scenario):
+    """The plant's sim/wrap bytes (cdpr_sim.plant_node.wrap_state_cdr) decode to wrap_state_msg, on
+    the simulator's own snapshots (with and without obstacle) and on randomised geometry."""
+    from dataclasses import replace
+
+    from cdpr_model.scenario import load_scenario
+    from cdpr_msgs.msg import WrapState
+    from cdpr_sim.plant_node import wrap_state_cdr, wrap_state_msg
+    from cdpr_sim.simulator import PlantSimulator
+
+    snap = PlantSimulator(load_scenario(scenario)).wrap_snapshot()
+    assert (snap.obstacle is None) == (scenario == "free")
+    snaps = [snap]
+    for _ in range(20):
+        m = int(RNG.integers(0, 9))
+        geometry = replace(
+            snap.geometry,
+            wrapped=RNG.random(m) < 0.5,
+            length=RNG.uniform(0, 5, m),
+            straight_length=RNG.uniform(0, 5, m),
+            point_c=RNG.normal(size=(m, 3)),
+            point_d=RNG.normal(size=(m, 3)),
+        )
+        snaps.append(replace(snap, geometry=geometry, obstacle_force=RNG.normal(size=3)))
+    for s in snaps:
+        stamp = _stamp()
+        assert _decoded(wrap_state_cdr(s, stamp), WrapState) == wrap_state_msg(s, stamp)

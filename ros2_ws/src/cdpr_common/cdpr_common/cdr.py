@@ -397,3 +397,42 @@ def pose_stamped_to_cdr(pose: np.ndarray, stamp_ns: int, frame_id: str = "world"
     p = np.asarray(pose, dtype=float)
     doubles = np.concatenate((p[0:3], euler_to_quaternion(p[3:6]))).tolist()
     return _packer(_header_items(frame) + (("d", 7),)).pack(*_header_values(stamp_ns, frame), *doubles)
+
+
+def wrap_state_to_cdr(
+    stamp_ns: int,
+    wrapped: np.ndarray,
+    wrapped_length: np.ndarray,
+    straight_length: np.ndarray,
+    point_c: np.ndarray,
+    point_d: np.ndarray,
+    obstacle_force: np.ndarray,
+    obstacle_pose: np.ndarray | None,
+) -> bytes:
+    """cdpr_msgs/WrapState as CDR bytes: wrapped (m,) bool, wrapped_length / straight_length (m,) [m],
+    point_c / point_d (m, 3) [m], obstacle_force (3,) [N], obstacle_pose = position + quaternion
+    xyzw (7,) or None (no obstacle: obstacle_present false, identity pose)."""
+    frame = b"world"
+    flags = [bool(w) for w in wrapped]
+    lengths = np.asarray(wrapped_length, dtype=float).ravel()
+    straight = np.asarray(straight_length, dtype=float).ravel()
+    c, d = (np.asarray(p, dtype=float).reshape(-1, 3) for p in (point_c, point_d))
+    pose = np.array([0, 0, 0, 0, 0, 0, 1.0]) if obstacle_pose is None else np.asarray(obstacle_pose, dtype=float)
+    items = _header_items(frame) + (("I", 1), ("?", len(flags))) + _sequence(lengths) + _sequence(straight)
+    items += (("I", 1), ("d", c.size), ("I", 1), ("d", d.size), ("d", 3), ("d", 7), ("?", 1))
+    return _packer(items).pack(
+        *_header_values(stamp_ns, frame),
+        len(flags),
+        *flags,
+        len(lengths),
+        *lengths.tolist(),
+        len(straight),
+        *straight.tolist(),
+        len(c),
+        *c.ravel().tolist(),
+        len(d),
+        *d.ravel().tolist(),
+        *np.asarray(obstacle_force, dtype=float)[:3].tolist(),
+        *pose.tolist(),
+        obstacle_pose is not None,
+    )

@@ -107,6 +107,14 @@ def wrap_state_msg(snap, stamp: int) -> WrapState:
     return msg
 
 
+def wrap_state_cdr(snap, stamp: int) -> bytes:
+    """WrapSnapshot -> serialized cdpr_msgs/WrapState (decodes to wrap_state_msg(snap, stamp))."""
+    g, obstacle = snap.geometry, snap.obstacle
+    pose = None if obstacle is None else np.concatenate((obstacle.center, quaternion_z_to(obstacle.axis)))
+    args = (g.wrapped, g.length, g.straight_length, g.point_c, g.point_d, snap.obstacle_force, pose)
+    return cdr.wrap_state_to_cdr(stamp, *args)
+
+
 def pose_stamped_msg(pose: np.ndarray, stamp: int) -> PoseStamped:
     """[x, y, z, roll, pitch, yaw] (6,) -> geometry_msgs/PoseStamped in `world` stamped `stamp` [ns]."""
     msg = PoseStamped()
@@ -600,8 +608,8 @@ class PlantNode(CdprNode):
                 self.pub_tracker.publish(pose_stamped_msg(sample.pose, captured))
         snap = self.backend.wrap_snapshot()
         if snap is not None and self.pub_wrap is not None:
-            self.pub_wrap.publish(wrap_state_msg(snap, stamp))
-            self.pub_ext.publish(wrench_stamped_to_msg(self.backend.external_wrench(snap.time), stamp))
+            self.pub_wrap.publish(wrap_state_cdr(snap, stamp))
+            self.pub_ext.publish(cdr.wrench_stamped_to_cdr(self.backend.external_wrench(snap.time), stamp))
         if self.published % self.marker_decimation == 0:
             self.pub_markers.publish(self.marker_msg(meas, snap, stamp))
         self.published += 1
