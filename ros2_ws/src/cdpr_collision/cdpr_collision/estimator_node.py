@@ -23,13 +23,14 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState
 
+from cdpr_common.cdr import state_to_cdr
 from cdpr_common.messages import InvalidMessage, finite_array, ns_to_stamp, stamp_to_ns, state_to_msg
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
 from cdpr_model.kinematics import quaternion_to_euler
 from cdpr_model.timebase import NS_PER_S, ns_to_seconds, seconds_to_ns
 from cdpr_msgs.msg import StateEstimate
 
-from .detector_node import cables_from_msg
+from .detector_node import cables_from_cdr
 from .estimation import Estimate, EstimatorConfig, EstimatorInputError, StateEstimator
 
 
@@ -116,7 +117,10 @@ class StateEstimatorNode(CdprNode):
         qos = publisher_qos()
         self.pub_state = self.create_publisher(type(state_to_msg(np.zeros(12), 0)), "state", qos)
         self.pub_estimate = self.create_publisher(StateEstimate, "state_estimate", qos)
-        self.create_subscription(JointState, "cable_states", self.on_cables, subscriber_qos(self.mode))
+        # raw CDR input and state output (cdpr_common.cdr): the estimate is the command path's state
+        self.subscribe_input(
+            JointState, "cable_states", cables_from_cdr, self.on_cables, subscriber_qos(self.mode), self.m
+        )
         if self.tracker:
             self.create_subscription(PoseStamped, "tracker/pose", self.on_tracker, subscriber_qos(self.mode))
         self.cables: dict[int, tuple] = {}
@@ -142,13 +146,10 @@ class StateEstimatorNode(CdprNode):
             self.reject("tracker_stamp", f"tracker stamp {stamp} ns has no FK pose in the history")
         self.process()
 
-    def on_cables(self, msg: JointState) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
+    def on_cables(self, name: str, stamp: int, cables: tuple) -> None:
+        """A decoded, valid cable_states sample: buffered unless its stamp was processed already."""
         if stamp <= self.last_ns:
             self.reject("stale_cable_states", f"stamp {stamp} ns already processed")
-            return
-        cables = self.accept("cable_states", cables_from_msg, msg, self.m)
-        if cables is None:
             return
         self.cables[stamp] = cables
         self.process()
@@ -166,7 +167,7 @@ class StateEstimatorNode(CdprNode):
             except EstimatorInputError as exc:
                 self.reject("input", str(exc))
                 continue
-            self.pub_state.publish(state_to_msg(est.state, stamp))
+            self.pub_state.publish(state_to_cdr(est.state, stamp))
             self.pub_estimate.publish(estimate_to_msg(est, stamp))
             self.last_ns = stamp
             self.counters["steps"] += 1
