@@ -126,3 +126,75 @@ def test_realtime_old_trigger_becomes_a_stale_step_when_asked():
     assert policy.offer("state", 20 * MS, "s20")[0].stale is None
     (old,) = policy.offer("state", 10 * MS, "s10")
     assert old.stamp == 10 * MS and old.stale.startswith("old input") and policy.take_refusals() == []
+
+
+# ---- the clock source (the plant): its own states are the `source` input ---------------------------
+def plant_policy(mode: str, clock: FakeClock | None = None, max_age_ns: int | None = None) -> InputPolicy:
+    """The plant's policy: lockstep waits on the control ticks (every 2nd 10 ms step); realtime
+    answers must carry the stamp of a state published in the last max_age_ns."""
+    return InputPolicy(
+        mode,
+        ("state", "tension_cmd"),
+        source="state",
+        clock_ns=clock,
+        max_age_ns=None if max_age_ns is None else {"state": max_age_ns},
+        stamps=lambda s: s % (20 * MS) == 0,
+    )
+
+
+def test_plant_lockstep_applies_the_command_of_the_step_it_waits_on_whatever_the_arrival_order():
+    policy = plant_policy("lockstep")
+    assert policy.offer("state", 0, "x0") == []  # waiting on step 0
+    (step,) = policy.offer("tension_cmd", 0, "u0")
+    assert step == Step(0, {"state": "x0", "tension_cmd": "u0"}, {"state": 0, "tension_cmd": 0})
+    assert policy.offer("tension_cmd", 10 * MS, "u10") == []  # not a control tick: ignored, not refused
+    assert policy.offer("tension_cmd", 40 * MS, "u40") == []  # early (the plant is not there yet): kept
+    assert policy.offer("state", 20 * MS, "x20") == []
+    (step,) = policy.offer("tension_cmd", 20 * MS, "u20")
+    assert (step.stamp, step.inputs["tension_cmd"]) == (20 * MS, "u20")
+    (step,) = policy.offer("state", 40 * MS, "x40")  # the early command completes its step at once
+    assert (step.stamp, step.inputs["tension_cmd"]) == (40 * MS, "u40")
+    assert policy.offer("tension_cmd", 20 * MS, "again") == []  # a step already applied: refused
+    assert [r.key for r in policy.take_refusals()] == ["stale_tension_cmd"]
+
+
+def test_plant_realtime_applies_only_answers_to_states_published_within_the_age():
+    """Command freshness (issue 17): fake clock; states every 10 ms stamped with the clock."""
+    clock = FakeClock(0)
+    policy = plant_policy("realtime", clock, max_age_ns=250 * MS)
+    for k in range(100):
+        clock.now = k * 10 * MS
+        assert policy.offer("state", clock.now, k) == []
+    clock.now = 990 * MS
+    (step,) = policy.offer("tension_cmd", 990 * MS, "u99")
+    assert step.inputs == {"state": 99, "tension_cmd": "u99"} and step.stale is None
+    assert len(policy.offer("tension_cmd", 800 * MS, "u80")) == 1  # 0.19 s old: fresh
+    assert len(policy.offer("tension_cmd", 990 * MS, "again")) == 1  # a second answer to one state: fresh too
+    assert policy.take_refusals() == []
+    year_2100 = 4_102_444_800 * 10**9
+    for stamp in (700 * MS, year_2100, 0, 990 * MS + 1):  # forgotten (0.29 s), invented, unstamped, off by 1 ns
+        assert policy.offer("tension_cmd", stamp, "bad") == []
+    refusals = policy.take_refusals()
+    assert [r.key for r in refusals] == ["tension_cmd_stale"] * 4
+    assert all("not the stamp of a state published in the last 0.25 s" in r.detail for r in refusals)
+    clock.now = 990 * MS + 250 * MS + 1  # still remembered, too old by now
+    assert policy.offer("tension_cmd", 990 * MS, "late") == []
+    (refusal,) = policy.take_refusals()
+    assert refusal.key == "tension_cmd_stale" and "0.250 s old" in refusal.detail
+    assert policy.offer("tension_cmd", 995 * MS, None) == [] and policy.take_refusals() == []  # rejected: ignored
+    assert len(policy.recent["state"]) <= 26  # states older than the age are forgotten
+    off = plant_policy("realtime")  # freshness off: every stamp is an answer
+    off.offer("state", 5, "x")
+    assert [s.stamp for s in off.offer("tension_cmd", 0, "u") + off.offer("tension_cmd", 0, "u")] == [0, 0]
+
+
+def test_the_time_of_an_input_is_its_stamp_in_lockstep_and_the_clock_in_realtime():
+    lockstep = InputPolicy("lockstep", ("a",))
+    assert lockstep.time_ns() == 0  # nothing yet: sim time 0
+    assert lockstep.time_ns(30 * MS) == 30 * MS and lockstep.time_ns() == 30 * MS  # unstamped: newest so far
+    assert lockstep.time_ns(10 * MS) == 10 * MS and lockstep.time_ns() == 30 * MS
+    clock = FakeClock(123 * MS)
+    realtime = InputPolicy("realtime", ("a",), clock_ns=clock)
+    assert realtime.time_ns(5) == 123 * MS and realtime.time_ns() == 123 * MS
+    with pytest.raises(ValueError, match="source"):
+        InputPolicy("realtime", ("a", "b"), source="c")

@@ -24,12 +24,13 @@ from cdpr_sim.simulator import PlantSimulator, initial_state
 
 SCENARIO = load_scenario("free")
 ROBOT = SCENARIO.robot
-DT = 0.01
+DT = 10_000_000  # plant step [ns]
+MS = 1_000_000  # [ns]
 X0 = initial_state(SCENARIO)
 
 
-def layer(rate: float = 100.0, watchdog: float = 0.1, initial: float = 10.0) -> SafetyLayer:
-    return SafetyLayer(ROBOT, SafetyConfig(max_tension_rate=rate, watchdog_timeout=watchdog), np.full(8, initial))
+def layer(rate: float = 100.0, watchdog: int | None = 100 * MS, initial: float = 10.0) -> SafetyLayer:
+    return SafetyLayer(ROBOT, SafetyConfig(max_tension_rate=rate, watchdog_timeout_ns=watchdog), np.full(8, initial))
 
 
 def hand_wrench(state: np.ndarray, tensions: np.ndarray) -> np.ndarray:
@@ -47,26 +48,26 @@ def hand_wrench(state: np.ndarray, tensions: np.ndarray) -> np.ndarray:
 
 def test_accepted_commands_are_clamped_to_the_description_bounds_and_counted():
     s = layer(rate=math.inf)
-    s.update(0.0, X0, DT)
+    s.update(0, X0, DT)
     cmd = np.array([0.0, 0.5, 1.0, 50.0, 100.0, 120.0, -5.0, 7.25])
-    s.submit(cmd, 0.0)
-    out = s.update(0.0, X0, DT)
+    s.submit(cmd, 0)
+    out = s.update(0, X0, DT)
     np.testing.assert_array_equal(out, [1.0, 1.0, 1.0, 50.0, 100.0, 100.0, 1.0, 7.25])
     assert s.counts["clamped_commands"] == 1 and s.state == NORMAL
     inside = np.linspace(2.0, 90.0, 8) + 1e-3 / 3  # arbitrary floats inside the bounds pass bit for bit
-    s.submit(inside, 0.01)
-    assert s.update(0.01, X0, DT).tobytes() == inside.tobytes()
+    s.submit(inside, 10 * MS)
+    assert s.update(10 * MS, X0, DT).tobytes() == inside.tobytes()
     assert s.counts["clamped_commands"] == 1
 
 
 def test_rate_limit_moves_at_most_rate_times_dt_per_step_then_reaches_the_target_exactly():
     s = layer(rate=100.0, initial=10.0)  # 1 N per 10 ms step
-    s.update(0.0, X0, DT)  # SAFE_HOLD step before the first command (moves towards the hold)
+    s.update(0, X0, DT)  # SAFE_HOLD step before the first command (moves towards the hold)
     s.output = np.full(8, 10.0)
     before = s.counts["rate_limited_steps"]
     target = np.array([10.0, 12.5, 7.0, 10.4, 10.0, 13.0, 10.0, 9.2])
-    s.submit(target, 0.0)
-    history = [s.update(0.01 * k, X0, DT) for k in range(4)]
+    s.submit(target, 0)
+    history = [s.update(k * DT, X0, DT) for k in range(4)]
     np.testing.assert_allclose(history[0], [10.0, 11.0, 9.0, 10.4, 10.0, 11.0, 10.0, 9.2], atol=1e-12)
     np.testing.assert_allclose(history[1], [10.0, 12.0, 8.0, 10.4, 10.0, 12.0, 10.0, 9.2], atol=1e-12)
     np.testing.assert_allclose(history[2], [10.0, 12.5, 7.0, 10.4, 10.0, 13.0, 10.0, 9.2], atol=1e-12)
@@ -79,72 +80,73 @@ def test_rate_limit_moves_at_most_rate_times_dt_per_step_then_reaches_the_target
 
 def test_malformed_commands_are_rejected_counted_and_never_applied():
     s = layer(rate=math.inf)
-    s.update(0.0, X0, DT)
+    s.update(0, X0, DT)
     good = np.full(8, 20.0)
-    s.submit(good, 0.0)
+    s.submit(good, 0)
     for bad in ([10.0] * 7, [float("nan")] + [10.0] * 7, [float("inf")] * 8, "tensions", [[1.0] * 8]):
         tensions, reason = s.validate(bad)
         assert tensions is None and reason
     assert s.counts["rejected_commands"] == 5
-    np.testing.assert_array_equal(s.update(0.01, X0, DT), good)
+    np.testing.assert_array_equal(s.update(10 * MS, X0, DT), good)
     tensions, reason = s.validate([3.0] * 8)
     assert reason == "" and tensions.shape == (8,)
 
 
 def test_watchdog_trips_after_the_timeout_and_holds_the_pose_of_the_last_valid_command():
-    s = layer(rate=math.inf, watchdog=0.1)
+    s = layer(rate=math.inf, watchdog=100 * MS)
     x_cmd = X0.copy()
-    s.update(0.0, x_cmd, DT)
-    s.submit(np.full(8, 20.0), 0.0)
+    s.update(0, x_cmd, DT)
+    s.submit(np.full(8, 20.0), 0)
     moved = X0.copy()
     moved[0] += 0.004
-    assert s.update(0.05, moved, DT)[0] == 20.0 and s.state == NORMAL
-    assert s.update(0.10, moved, DT)[0] == 20.0 and s.state == NORMAL  # age = timeout: not yet
-    s.update(0.11, moved, DT)
+    assert s.update(50 * MS, moved, DT)[0] == 20.0 and s.state == NORMAL
+    assert s.update(100 * MS, moved, DT)[0] == 20.0 and s.state == NORMAL  # age = timeout: not yet
+    assert s.update(100 * MS + 1, moved, DT)[0] != 20.0  # 1 ns over the timeout: SAFE_HOLD
     assert s.state == SAFE_HOLD and s.counts["watchdog_trips"] == 1
     np.testing.assert_array_equal(s.hold_pose, x_cmd[0:6])  # not the pose at the trip
-    assert s.command_age_at_engage == pytest.approx(0.11)
+    assert s.command_age_at_engage_ns == 100 * MS + 1 and s.command_age_ns(110 * MS) == 110 * MS
     events = s.take_events()
     assert [(e.previous, e.state) for e in events] == [(SAFE_HOLD, NORMAL), (NORMAL, SAFE_HOLD)]
-    assert events[1].time == 0.11 and "watchdog" in events[1].reason
-    s.submit(np.full(8, 25.0), 0.2)  # commands resume
-    assert s.state == NORMAL and s.update(0.2, moved, DT)[0] == 25.0
+    assert events[1].time_ns == 100 * MS + 1 and "watchdog" in events[1].reason
+    s.submit(np.full(8, 25.0), 200 * MS)  # commands resume
+    assert s.state == NORMAL and s.update(200 * MS, moved, DT)[0] == 25.0
     assert s.counts["watchdog_trips"] == 1
 
 
 def test_watchdog_off_never_trips():
-    s = layer(rate=math.inf, watchdog=math.inf)
-    s.update(0.0, X0, DT)
-    s.submit(np.full(8, 20.0), 0.0)
-    assert s.update(1e6, X0, DT)[0] == 20.0 and s.state == NORMAL
+    s = layer(rate=math.inf, watchdog=None)
+    s.update(0, X0, DT)
+    s.submit(np.full(8, 20.0), 0)
+    assert s.update(10**6 * 10**9, X0, DT)[0] == 20.0 and s.state == NORMAL  # 11.6 days later
 
 
 def test_emergency_stop_latches_safe_hold_until_released_and_then_waits_for_a_command():
-    s = layer(rate=math.inf, watchdog=math.inf)
-    s.update(0.0, X0, DT)
-    s.submit(np.full(8, 20.0), 0.0)
+    s = layer(rate=math.inf, watchdog=None)
+    s.update(0, X0, DT)
+    s.submit(np.full(8, 20.0), 0)
     stopped = X0.copy()
     stopped[1] += 0.01
-    s.update(0.01, stopped, DT)
-    assert s.emergency_stop(True, 0.02) and s.state == ESTOP and s.counts["estops"] == 1
+    s.update(10 * MS, stopped, DT)
+    assert s.emergency_stop(True, 20 * MS) and s.state == ESTOP and s.counts["estops"] == 1
+    assert s.engaged_at_ns == 20 * MS
     np.testing.assert_array_equal(s.hold_pose, stopped[0:6])  # pose at engagement
-    assert not s.emergency_stop(True, 0.03)  # already engaged
-    s.submit(np.full(8, 30.0), 0.04)  # validated, not applied
-    out = s.update(0.04, stopped, DT)
+    assert not s.emergency_stop(True, 30 * MS)  # already engaged
+    s.submit(np.full(8, 30.0), 40 * MS)  # validated, not applied
+    out = s.update(40 * MS, stopped, DT)
     np.testing.assert_allclose(out, safe_hold_tensions(ROBOT, stopped, stopped[0:6], s.config), atol=1e-9)
     assert s.state == ESTOP
-    assert s.emergency_stop(False, 0.05) and s.state == SAFE_HOLD  # released: hold until a command
-    assert s.update(0.06, stopped, DT)[0] != 30.0
-    s.submit(np.full(8, 30.0), 0.07)
-    assert s.state == NORMAL and s.update(0.07, stopped, DT)[0] == 30.0
-    assert not s.emergency_stop(False, 0.08)  # release without an engaged stop: no change
+    assert s.emergency_stop(False, 50 * MS) and s.state == SAFE_HOLD  # released: hold until a command
+    assert s.update(60 * MS, stopped, DT)[0] != 30.0
+    s.submit(np.full(8, 30.0), 70 * MS)
+    assert s.state == NORMAL and s.update(70 * MS, stopped, DT)[0] == 30.0
+    assert not s.emergency_stop(False, 80 * MS)  # release without an engaged stop: no change
     states = [e.state for e in s.take_events()]
     assert states == [NORMAL, ESTOP, SAFE_HOLD, NORMAL]
 
 
 def test_layer_starts_in_safe_hold_of_the_first_measured_pose():
     s = layer(rate=math.inf)
-    out = s.update(0.0, X0, DT)
+    out = s.update(0, X0, DT)
     assert s.state == SAFE_HOLD and s.counts["watchdog_trips"] == 0
     np.testing.assert_allclose(hand_wrench(X0, out), -ROBOT.gravity_wrench, atol=1e-4)
 
@@ -215,7 +217,9 @@ def test_safe_hold_brings_the_simulated_platform_to_rest_near_the_held_pose():
 def test_invalid_config_is_refused():
     for bad in (
         {"max_tension_rate": 0.0},
-        {"watchdog_timeout": -1.0},
+        {"watchdog_timeout_ns": -1},
+        {"watchdog_timeout_ns": 0.1},  # seconds where nanoseconds are expected
+        {"watchdog_timeout_ns": 0},
         {"hold_frequency": math.inf},
         {"hold_damping_ratio": float("nan")},
     ):

@@ -24,6 +24,16 @@ input) and computes, then publishes, each returned `Step`:
   is skipped (event-driven ticks at the control rate). A trigger at or
   before the last step is refused ('stale_<trigger>'), or, with `old_is_stale`, returned as a
   stale step (the node reports it). Only fresh steps advance the last step.
+- a node that is the clock source (the plant) names its own stamps as the `source` input: it
+  offers ('source', stamp, value) for each state it publishes and the other inputs must answer
+  one of them. Lockstep: the exact join above (the plant offers the stamps it waits on, e.g. the
+  control ticks). Realtime: an answer is a step at once (no trigger, no pacing) when its stamp is
+  that of a source stamp offered within `max_age_ns[source]` against the clock (the stamps are on
+  the clock's time base); any other stamp (unstamped, invented, replayed after the age, never
+  offered) is refused ('<name>_stale'); with no age for the source every answer is a step.
+  Several answers to one source stamp are allowed (each is a step).
+- `time_ns(stamp)`: the time an input belongs to: its stamp in lockstep (None: the newest stamp
+  seen so far, i.e. current sim time), the clock at arrival in realtime (the recorder's log time).
 """
 
 from __future__ import annotations
@@ -70,7 +80,9 @@ class InputPolicy:
     pairs by exact stamp only; defaults: realtime values {name: value} used (stamp -1) until that
     input first arrives (not age-checked); newest: realtime inputs that always take their newest
     value; old_is_stale: realtime triggers at or before the last step become stale steps instead
-    of refusals; limit: buffered stamps per input.
+    of refusals; source: the input stamped by this node itself (the plant's published states;
+    realtime answers are matched against its stamps, see the module docstring); limit: buffered
+    stamps per input.
     """
 
     def __init__(
@@ -88,6 +100,7 @@ class InputPolicy:
         defaults: dict[str, Any] | None = None,
         newest: Iterable[str] = (),
         old_is_stale: bool = False,
+        source: str | None = None,
         limit: int = 1000,
     ) -> None:
         if mode not in MODES:
@@ -99,6 +112,9 @@ class InputPolicy:
             raise ValueError(f"trigger: '{self.trigger}' is not one of the inputs {self.names}")
         if mode == REALTIME and max_age_ns is not None and clock_ns is None:
             raise ValueError("clock_ns: required for the realtime age check")
+        if source is not None and source not in self.names:
+            raise ValueError(f"source: '{source}' is not one of the inputs {self.names}")
+        self.source = source
         self.clock_ns = clock_ns
         one_age = isinstance(max_age_ns, int)
         self.max_age_ns = dict.fromkeys(self.names, max_age_ns) if one_age else dict(max_age_ns or {})
@@ -113,6 +129,7 @@ class InputPolicy:
         self.join = StampJoin(self.names, limit)
         self.recent: dict[str, dict[int, Any]] = {name: {} for name in self.names}
         self.last_stamp = -1  # stamp of the last step [ns]
+        self.newest_stamp = -1  # newest stamp offered [ns] (time_ns in lockstep)
         self.refusals: list[Refusal] = []
 
     @property
@@ -122,9 +139,24 @@ class InputPolicy:
     def offer(self, name: str, stamp: int, value: Any) -> list[Step]:
         """Feed one input (value None: rejected); returns the steps that became computable, in
         stamp order. Refused inputs are appended to `refusals` (the node counts and clears them)."""
+        self.newest_stamp = max(self.newest_stamp, stamp)
         if self.lockstep:
             return self._offer_lockstep(name, stamp, value)
+        if self.source is not None:
+            return self._offer_answer(name, stamp, value)
         return self._offer_realtime(name, stamp, value)
+
+    def time_ns(self, stamp: int | None = None) -> int:
+        """The time [ns] an input belongs to: lockstep its stamp (None: the newest stamp offered so
+        far, i.e. current sim time; -1 before any, reported as 0); realtime the clock now."""
+        if not self.lockstep:
+            if self.clock_ns is None:
+                raise ValueError("clock_ns: required for realtime times")
+            return self.clock_ns()
+        if stamp is not None:
+            self.newest_stamp = max(self.newest_stamp, stamp)
+            return stamp
+        return max(self.newest_stamp, 0)
 
     def latest(self, name: str) -> tuple[int, Any] | None:
         """Realtime: (stamp [ns], value) of the newest buffered `name` (None: none yet)."""
@@ -196,6 +228,39 @@ class InputPolicy:
             self.last_stamp = stamp
             self._forget_before(stamp)
         return [Step(stamp, inputs, stamps, stale)]
+
+    # ---- realtime, clock source -------------------------------------------------------------
+    def _offer_answer(self, name: str, stamp: int, value: Any) -> list[Step]:
+        """Realtime with a `source`: remember the source's stamps (forgetting those older than its
+        age), make every answer to a recent one a step at once."""
+        assert self.source is not None
+        age_limit = self.max_age_ns.get(self.source)
+        sources = self.recent[self.source]
+        if name == self.source:
+            sources[stamp] = value
+            if age_limit is not None:
+                now = self.clock_ns()
+                for old in [s for s in sources if now - s > age_limit]:
+                    del sources[old]
+            elif len(sources) > self.limit:
+                del sources[min(sources)]
+            return []
+        if value is None:
+            return []
+        if age_limit is None:
+            return [Step(stamp, {name: value}, {name: stamp})]
+        age = self.clock_ns() - stamp
+        if stamp not in sources or not 0 <= age <= age_limit:
+            self.refusals.append(
+                Refusal(
+                    f"{name}_stale",
+                    f"{name} stamped {stamp} ns: not the stamp of a {self.source} published in the last "
+                    f"{age_limit * 1e-9:g} s" + (f" (it is {age * 1e-9:.3f} s old)" if stamp in sources else ""),
+                )
+            )
+            return []
+        self.last_stamp = max(self.last_stamp, stamp)
+        return [Step(stamp, {self.source: sources[stamp], name: value}, {self.source: stamp, name: stamp})]
 
     def _remember(self, name: str, stamp: int, value: Any) -> None:
         buffer = self.recent[name]

@@ -6,7 +6,10 @@ the backend has it (and sim/state, tracker/pose when the pose is estimated); con
 and emergency_stop (std_msgs/Bool topic and std_srvs/SetBool service: true = stop, idempotent;
 false is refused: the release needs the operator token, parameter emergency_stop_release /
 `cdpr estop off`). In realtime a tension_cmd is applied only when stamped with a state published
-in the last max_command_age s (CommandFreshness in cdpr_sim.safety).
+in the last max_command_age s. Which command applies is decided by the input policy of every node
+(cdpr_common.policy.InputPolicy, the plant's own states as its `source`): lockstep joins each
+control tick's state with the tension_cmd of exactly that stamp; realtime takes a command only as
+an answer to a recently published state.
 The plant talks to a backend (cdpr_sim.backends: `backend:=sim` PlantSimulator in-process, or
 `backend:=socket` a drive gateway over TCP, e.g. drive_emulator) through the safety layer
 (cdpr_sim.safety: clamp, rate limit, watchdog, SAFE_HOLD, e-stop); all math lives there.
@@ -42,7 +45,9 @@ from visualization_msgs.msg import Marker, MarkerArray
 from cdpr_common import topics
 from cdpr_common.messages import ns_to_stamp, seconds_to_ns, stamp_to_ns, state_to_msg, wrench_stamped_to_msg
 from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, subscriber_qos
+from cdpr_common.policy import InputPolicy, Step
 from cdpr_model.kinematics import anchors_world, euler_to_quaternion, rotation_zyx
+from cdpr_model.timebase import ns_to_seconds
 from cdpr_model.types import orientation, position
 from cdpr_msgs.msg import CableTensions, WrapState
 
@@ -57,7 +62,7 @@ from .backends import (
     make_backend,
 )
 from .markers import frame_edges, quaternion_z_to, tension_colour
-from .safety import ESTOP, NORMAL, SAFE_HOLD, CommandFreshness, SafetyConfig, SafetyLayer, release_authorised
+from .safety import ESTOP, NORMAL, SAFE_HOLD, SafetyConfig, SafetyLayer, release_authorised
 from .sensing import SensingModel, sensing_config_from_dict
 from .simulator import Measurement, plant_config_from_dict
 
@@ -179,11 +184,11 @@ class PlantNode(CdprNode):
             )
         )
         self.safety = SafetyLayer(self.scenario.robot, self._safety_config(), np.zeros(self.m))
-        self.freshness, self.operator_token = self._command_freshness(), self._operator_token()
+        self.policy, self.operator_token = self._input_policy(), self._operator_token()
         self.backend = self._make_backend(config)
         self.cable_names = [f"cable_{i + 1}" for i in range(self.m)]
-        self.pending: dict[int, np.ndarray] = {}
         self.waiting_stamp: int | None = None
+        self.deferred: list[tuple[object, object]] = []  # (publisher, message) off the command path
         self.started = False
         self.finished = False
         self.exit_code = 0
@@ -249,10 +254,11 @@ class PlantNode(CdprNode):
             self.create_timer(0.05, self.check_backend, clock=wall)
         self.create_timer(1.0, self.publish_diagnostics, clock=wall)
         self.ready = True
-        watchdog = self.safety.config.watchdog_timeout
+        watchdog_ns = self.safety.config.watchdog_timeout_ns
+        watchdog = "off" if watchdog_ns is None else f"{ns_to_seconds(watchdog_ns):.3f} s"
         self.get_logger().info(
             f"plant ready: scenario '{self.scenario.name}', mode {self.mode}, backend {self.backend_name}, "
-            f"{self.m} cables, {self.duration:.2f} s, watchdog {'off' if math.isinf(watchdog) else f'{watchdog:.3f} s'}"
+            f"{self.m} cables, {self.duration:.2f} s, watchdog {watchdog}"
         )
 
     def _safety_config(self) -> SafetyConfig:
@@ -278,12 +284,14 @@ class PlantNode(CdprNode):
                 raise ConfigError(f"parameter '{name}': must be a number >= 0 (0 = off), got {value!r}")
         return SafetyConfig(
             max_tension_rate=float(rate) if rate > 0 else math.inf,
-            watchdog_timeout=float(watchdog) if watchdog > 0 and self.mode == "realtime" else math.inf,
+            watchdog_timeout_ns=seconds_to_ns(watchdog) if watchdog > 0 and self.mode == "realtime" else None,
             hold_frequency=frequency,
             hold_damping_ratio=damping,
         )
 
-    def _command_freshness(self) -> CommandFreshness:
+    def _input_policy(self) -> InputPolicy:
+        """Lockstep: the control tick's state joined with the tension_cmd of its stamp; realtime: a
+        tension_cmd is applied when it answers a state published in the last max_command_age."""
         age = self.declare(
             "max_command_age",
             0.25,
@@ -292,7 +300,19 @@ class PlantNode(CdprNode):
         )
         if not isinstance(age, (int, float)) or not math.isfinite(age) or age < 0:
             raise ConfigError(f"parameter 'max_command_age': must be a number >= 0 [s] (0 = off), got {age!r}")
-        return CommandFreshness(float(age) if age > 0 and self.mode == "realtime" else math.inf)
+        tick_ns = self.period_ns * self.decimation
+        return InputPolicy(
+            self.mode,
+            ("state", "tension_cmd"),
+            source="state",
+            clock_ns=self.now_ns,
+            max_age_ns={"state": seconds_to_ns(age)} if age > 0 else None,
+            stamps=lambda stamp: stamp % tick_ns == 0,
+        )
+
+    def now_ns(self) -> int:
+        """Node clock [ns] (the time base of the realtime state stamps)."""
+        return self.get_clock().now().nanoseconds
 
     def _operator_token(self) -> bytes:
         """Operator token that releases the e-stop (file parameter, else $CDPR_OPERATOR_TOKEN; none = latched)."""
@@ -351,11 +371,11 @@ class PlantNode(CdprNode):
     def close(self) -> None:
         self.backend.stop()
 
-    def safety_time(self) -> float:
-        """Clock of the safety layer [s]: wall (monotonic) in realtime, sim time in lockstep."""
-        if self.mode == "lockstep":
-            return self.backend.step_index * self.dt
-        return time.monotonic()
+    def safety_now_ns(self) -> int:
+        """Clock of the safety layer [ns]: wall (monotonic) in realtime, sim time in lockstep."""
+        if self.policy.lockstep:
+            return self.backend.step_index * self.period_ns
+        return time.monotonic_ns()
 
     # ---- inputs -----------------------------------------------------------------------
     @locked
@@ -364,32 +384,32 @@ class PlantNode(CdprNode):
         if tensions is None:
             self.reject("tension_cmd", reason)
             return
-        stamp = stamp_to_ns(msg.header.stamp)
-        if self.mode == "realtime":
-            stale = self.freshness.check(stamp, self.safety_time())
-            if stale:
+        if self.apply(self.policy.offer("tension_cmd", stamp_to_ns(msg.header.stamp), tensions)):
+            if self.policy.lockstep:
+                self.advance()
+            else:
+                self.report_transitions()
+
+    def apply(self, steps: list[Step]) -> bool:
+        """The input policy's steps: each step's command becomes current (refusals counted; stale
+        realtime commands also as safety.stale_commands). Returns whether a command was applied."""
+        for refusal in self.policy.take_refusals():
+            if refusal.key == "tension_cmd_stale":
                 self.safety.counts["stale_commands"] += 1
-                self.reject("tension_cmd_stale", stale)
-                return
-            if stamp > 0:  # unstamped commands (e.g. typed by hand) have no latency
-                self.loop_latency_ns.append(self.get_clock().now().nanoseconds - stamp)
-            self.safety.submit(tensions, self.safety_time())
+            self.reject(refusal.key, refusal.detail)
+        for step in steps:
+            if not self.policy.lockstep and step.stamp > 0:  # unstamped commands (typed by hand): no latency
+                self.loop_latency_ns.append(self.now_ns() - step.stamp)
+            self.safety.submit(step.inputs["tension_cmd"], self.safety_now_ns())
             self.counters["commands"] += 1
-            self.report_transitions()
-            return
-        if self.waiting_stamp is not None and stamp < self.waiting_stamp:
-            self.reject("tension_cmd_stamp", f"stamp {stamp} ns older than the pending step")
-            return
-        self.pending[stamp] = tensions
-        self.counters["commands"] += 1
-        self.advance()
+        return bool(steps)
 
     @locked
     def on_emergency_topic(self, msg: Bool) -> None:
         """true engages (idempotent: nothing logged or published unless the state changes);
         false is refused and counted: releasing needs the operator token."""
         if msg.data:
-            if self.safety.emergency_stop(True, self.safety_time()):
+            if self.safety.emergency_stop(True, self.safety_now_ns()):
                 self.report_transitions()
         else:
             self.counters["estop_release_refused"] += 1
@@ -404,7 +424,7 @@ class PlantNode(CdprNode):
                 "emergency_stop_release); " + self.safety.state
             )
             return response
-        changed = self.safety.emergency_stop(True, self.safety_time())
+        changed = self.safety.emergency_stop(True, self.safety_now_ns())
         self.report_transitions()
         response.success = True
         response.message = f"{self.safety.state}{'' if changed else ' (unchanged)'}"
@@ -425,7 +445,7 @@ class PlantNode(CdprNode):
                 )
                 return SetParametersResult(successful=False, reason="refused: wrong operator token")
             with self.lock:
-                changed = self.safety.emergency_stop(False, self.safety_time())
+                changed = self.safety.emergency_stop(False, self.safety_now_ns())
                 self.report_transitions()
             return SetParametersResult(
                 successful=False,
@@ -469,28 +489,27 @@ class PlantNode(CdprNode):
             self.exit_code, self.finished = 4, True
 
     def advance(self) -> None:
-        """Step while inputs allow: non-control steps run on; control ticks need their command."""
+        """Step while inputs allow: non-control steps run on; control ticks need their command.
+        The messages off the command path go out once the plant waits (or the run ends)."""
         while self.started and not self.finished:
             k = self.backend.step_index
             stamp = k * self.period_ns
-            if k % self.decimation == 0:
-                if stamp not in self.pending:
-                    if self.waiting_stamp != stamp:
-                        self.waiting_stamp, self.wait_since = stamp, time.monotonic()
-                    return
-                self.safety.submit(self.pending.pop(stamp), self.safety_time())
-                self.pending = {s: c for s, c in self.pending.items() if s > stamp}
-                self.waiting_stamp = None
+            if k % self.decimation == 0 and self.policy.last_stamp != stamp:  # its command has not come yet
+                if self.waiting_stamp != stamp:
+                    self.waiting_stamp, self.wait_since = stamp, time.monotonic()
+                break
+            self.waiting_stamp = None
             if k >= self.last_step:
                 self.get_logger().info(f"run complete at t = {self.backend.time:.2f} s")
                 self.finished = True
-                return
+                break
             self.step_and_publish()
+        self.publish_deferred()
 
     def step_and_publish(self) -> None:
         """One plant step of a simulated backend: safety -> write -> step -> publish."""
         start = time.perf_counter()
-        self.backend.write_tensions(self.safety.update(self.safety_time(), self.measurement.state, self.dt))
+        self.backend.write_tensions(self.safety.update(self.safety_now_ns(), self.measurement.state, self.period_ns))
         self.backend.step(self.dt)
         self.step_wall.append(time.perf_counter() - start)
         self.report_transitions()
@@ -524,7 +543,7 @@ class PlantNode(CdprNode):
         self.published = self.backend.measurement_count - 1
         start = time.perf_counter()
         self.publish_step()
-        self.backend.write_tensions(self.safety.update(self.safety_time(), self.measurement.state, self.dt))
+        self.backend.write_tensions(self.safety.update(self.safety_now_ns(), self.measurement.state, self.period_ns))
         self.step_wall.append(time.perf_counter() - start)
         self.report_transitions()
         if self.stop_at_end and self.published >= self.last_step + 1:
@@ -576,12 +595,12 @@ class PlantNode(CdprNode):
     def publish_step(self) -> None:
         stamp = self.stamp_now()
         if self.pub_clock is not None:
-            self.pub_clock.publish(Clock(clock=ns_to_stamp(stamp)))
+            self.later(self.pub_clock, Clock(clock=ns_to_stamp(stamp)))
         meas = self.measurement = self.backend.read()
-        self.freshness.published(stamp, self.safety_time())
+        self.apply(self.policy.offer("state", stamp, stamp))  # lockstep: the command may be here already
         state_msg = state_to_msg(meas.state, stamp)
         self.pub_state.publish(state_msg)
-        self.pub_pose.publish(PoseStamped(header=state_msg.header, pose=state_msg.pose))
+        self.later(self.pub_pose, PoseStamped(header=state_msg.header, pose=state_msg.pose))
         js = JointState()
         js.header.stamp = ns_to_stamp(stamp)
         js.header.frame_id = "world"
@@ -606,12 +625,25 @@ class PlantNode(CdprNode):
                 self.pub_tracker.publish(pose_stamped_msg(sample.pose, captured))
         snap = self.backend.wrap_snapshot()
         if snap is not None and self.pub_wrap is not None:
-            self.pub_wrap.publish(wrap_state_msg(snap, stamp))
-            self.pub_ext.publish(wrench_stamped_to_msg(self.backend.external_wrench(snap.time), stamp))
+            self.later(self.pub_wrap, wrap_state_msg(snap, stamp))
+            self.later(self.pub_ext, wrench_stamped_to_msg(self.backend.external_wrench(snap.time), stamp))
         if self.published % self.marker_decimation == 0:
-            self.pub_markers.publish(self.marker_msg(meas, snap, stamp))
+            self.later(self.pub_markers, self.marker_msg(meas, snap, stamp))
         self.published += 1
         self.counters["steps"] = self.published - 1
+        if not self.policy.lockstep:
+            self.publish_deferred()
+
+    def later(self, publisher, msg) -> None:
+        """Queue a message off the command path (/clock, pose, ground truth, markers): built now,
+        published by publish_deferred (lockstep: once the plant waits for a command, so that the
+        state and cable_states of the next control tick reach the controller chain first)."""
+        self.deferred.append((publisher, msg))
+
+    def publish_deferred(self) -> None:
+        deferred, self.deferred = self.deferred, []
+        for publisher, msg in deferred:
+            publisher.publish(msg)
 
     def marker_msg(self, meas: Measurement, snap, stamp: int) -> MarkerArray:
         """Frame, cables (wrapped paths when the backend knows them, else straight) coloured by
@@ -693,7 +725,7 @@ class PlantNode(CdprNode):
 
     def set_safety_diagnostics(self) -> None:
         """safety.* values and the node's level: ERROR for ESTOP or lost drives, WARN in SAFE_HOLD."""
-        safety, now = self.safety, self.safety_time()
+        safety, now = self.safety, self.safety_now_ns()
         self.set_value("safety.state", safety.state)
         self.set_value("safety.reason", safety.reason)
         for key in (
@@ -707,10 +739,10 @@ class PlantNode(CdprNode):
             "hold_steps",
         ):
             self.set_value(f"safety.{key}", safety.counts[key])
-        age = safety.command_age(now)
-        self.set_value("safety.command_age_s", "none" if age is None else f"{age:.4f}")
-        if safety.command_age_at_engage is not None:
-            self.set_value("safety.command_age_at_engage_s", f"{safety.command_age_at_engage:.4f}")
+        age = safety.command_age_ns(now)
+        self.set_value("safety.command_age_s", "none" if age is None else f"{ns_to_seconds(age):.4f}")
+        if safety.command_age_at_engage_ns is not None:
+            self.set_value("safety.command_age_at_engage_s", f"{ns_to_seconds(safety.command_age_at_engage_ns):.4f}")
         pose = safety.hold_pose if safety.state != NORMAL else None
         self.set_value("safety.hold_pose", "none" if pose is None else " ".join(f"{v:.6f}" for v in pose))
         ok, message = self.backend.health()

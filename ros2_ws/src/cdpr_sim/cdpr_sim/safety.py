@@ -10,7 +10,7 @@ written to the backend (simulator or drives):
 - rate limit: the written tensions move by at most ``max_tension_rate * dt`` [N] per plant step
   (counted per limited step). When the limit is not active the command passes through bit for bit
   (lockstep runs stay identical to the unguarded simulator);
-- watchdog (realtime only): no valid command for ``watchdog_timeout`` [s] -> SAFE_HOLD;
+- watchdog (realtime only): no valid command for ``watchdog_timeout_ns`` [ns] -> SAFE_HOLD;
 - SAFE_HOLD: a local hold of the pose measured when the last valid command was accepted. The
   cables produce w = -w_g - M(theta) (omega_n^2 e + 2 zeta omega_n nu) (static hold of eq. (3)
   at rest plus a spatial-inertia-scaled PD on the pose error e and the twist nu), allocated
@@ -22,8 +22,9 @@ written to the backend (simulator or drives):
 - ESTOP: latched SAFE_HOLD of the pose at engagement; commands are validated but not applied;
   `release` returns to SAFE_HOLD until the next valid command arrives.
 
-States: NORMAL, SAFE_HOLD, ESTOP. Times are seconds of any monotonic clock chosen by the caller
-(wall clock in realtime, sim time in lockstep where the watchdog is off).
+States: NORMAL, SAFE_HOLD, ESTOP. Times are integer nanoseconds (cdpr_model.timebase) of any
+monotonic clock chosen by the caller (wall clock in realtime, sim time in lockstep where the
+watchdog is off); seconds appear only in the rate limit's step (max_tension_rate x dt).
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ from cdpr_model.distribution import static_hold_tensions as _static_hold_tension
 from cdpr_model.dynamics import spatial_inertia, world_inertia
 from cdpr_model.kinematics import rotation_zyx, straight_wrench_matrix
 from cdpr_model.limits import MAX_TENSION_ABS
+from cdpr_model.timebase import ns_to_seconds
 from cdpr_model.types import orientation, pose, position, twist
 
 NORMAL = "NORMAL"
@@ -53,16 +55,16 @@ HOLD_REGULARISATION = 1e-6  # weight of ||tau - tau_static||^2 in the hold alloc
 
 @dataclass(frozen=True)
 class SafetyConfig:
-    """max_tension_rate [N/s] (inf = no limit); watchdog_timeout [s] (inf = off, lockstep);
+    """max_tension_rate [N/s] (inf = no limit); watchdog_timeout_ns [ns] (None = off, lockstep);
     hold_frequency [Hz] and hold_damping_ratio [-] of the SAFE_HOLD PD."""
 
     max_tension_rate: float = 500.0
-    watchdog_timeout: float = 0.1
+    watchdog_timeout_ns: int | None = 100_000_000
     hold_frequency: float = 2.5
     hold_damping_ratio: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("max_tension_rate", "watchdog_timeout", "hold_frequency", "hold_damping_ratio"):
+        for name in ("max_tension_rate", "hold_frequency", "hold_damping_ratio"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value > 0 and not math.isnan(value)):
                 raise ValueError(
@@ -70,13 +72,18 @@ class SafetyConfig:
                 )
         if math.isinf(self.hold_frequency) or math.isinf(self.hold_damping_ratio):
             raise ValueError("safety config: hold_frequency and hold_damping_ratio must be finite")
+        timeout = self.watchdog_timeout_ns
+        if timeout is not None and (isinstance(timeout, bool) or not isinstance(timeout, int) or timeout <= 0):
+            raise ValueError(
+                f"safety config 'watchdog_timeout_ns': must be a positive integer [ns] or None (off), got {timeout!r}"
+            )
 
 
 @dataclass(frozen=True)
 class Transition:
-    """A change of safety state at `time` [s] with its reason."""
+    """A change of safety state at `time_ns` [ns] with its reason."""
 
-    time: float
+    time_ns: int
     previous: str
     state: str
     reason: str
@@ -155,43 +162,6 @@ def rate_limit(previous: np.ndarray, target: np.ndarray, max_step: float) -> tup
     return np.where(over, previous + np.clip(delta, -max_step, max_step), target), True
 
 
-class CommandFreshness:
-    """Realtime command freshness (issue 17): a tension command is applied only if its stamp is
-    the stamp of a state this plant published within the last `max_age` s (its own clock, `now`
-    in s). Anything else (unstamped, from 1970 or 2100, a replay of an old command, a state
-    never published) is rejected by the caller and does not feed the watchdog. max_age = inf:
-    every stamp is fresh (lockstep, where the exact-stamp join already decides)."""
-
-    def __init__(self, max_age: float) -> None:
-        self.max_age = float(max_age)
-        self._published: dict[int, float] = {}  # state stamp [ns] -> publish time [s] (insertion ordered)
-
-    def published(self, stamp_ns: int, now: float) -> None:
-        """Record a published state stamp; forget those older than max_age."""
-        if math.isinf(self.max_age):
-            return
-        self._published[int(stamp_ns)] = now
-        while self._published:
-            oldest = next(iter(self._published))
-            if now - self._published[oldest] <= self.max_age:
-                break
-            del self._published[oldest]
-
-    def check(self, stamp_ns: int, now: float) -> str:
-        """ "" when fresh, else the reason."""
-        if math.isinf(self.max_age):
-            return ""
-        sent = self._published.get(int(stamp_ns))
-        if sent is None:
-            return (
-                f"tension command stamped {stamp_ns} ns: not the stamp "
-                f"of a state published in the last {self.max_age:g} s"
-            )
-        if now - sent > self.max_age:
-            return f"tension command for the state of {now - sent:.3f} s ago (max_command_age {self.max_age:g} s)"
-        return ""
-
-
 def release_authorised(token: bytes, offered: str) -> bool:
     """Deliberate e-stop release: the offered operator token equals the configured one (constant
     time); with no configured token nothing releases the e-stop."""
@@ -214,14 +184,14 @@ class SafetyLayer:
         self.reason = "waiting for the first command"
         self.command: np.ndarray | None = None
         self.output = np.clip(np.asarray(initial_tensions, dtype=float), robot.tension_min, robot.tension_max)
-        self.last_command_time: float | None = None
+        self.last_command_ns: int | None = None  # when the last valid command became current [ns]
         self.command_pose: np.ndarray | None = None  # measured pose when the last valid command arrived
         self.hold_pose: np.ndarray | None = None  # pose held in SAFE_HOLD / ESTOP
         self.measured_pose: np.ndarray | None = None  # latest measured pose
-        self.engaged_at: float | None = None
+        self.engaged_at_ns: int | None = None
         self._static_pose: np.ndarray | None = None  # pose of the cached static hold tensions
         self._static: np.ndarray | None = None
-        self.command_age_at_engage: float | None = None
+        self.command_age_at_engage_ns: int | None = None
         self.counts: Counter[str] = Counter()
         self.events: list[Transition] = []
 
@@ -250,7 +220,7 @@ class SafetyLayer:
             return None, reason
         return tensions, ""
 
-    def submit(self, tensions: np.ndarray, now: float) -> None:
+    def submit(self, tensions: np.ndarray, now_ns: int) -> None:
         """Make a validated command current: clamp it to the bounds (counted), record the time and
         the measured pose, leave SAFE_HOLD (not ESTOP)."""
         clamped = np.clip(tensions, self.robot.tension_min, self.robot.tension_max)
@@ -258,13 +228,13 @@ class SafetyLayer:
             self.counts["clamped_commands"] += 1
         self.command = clamped
         self.counts["commands"] += 1
-        self.last_command_time = now
+        self.last_command_ns = now_ns
         self.command_pose = None if self.measured_pose is None else self.measured_pose.copy()
         if self.state == SAFE_HOLD:
-            self._transition(now, NORMAL, "valid command received")
+            self._transition(now_ns, NORMAL, "valid command received")
 
     # ---- e-stop -------------------------------------------------------------------------
-    def emergency_stop(self, engage: bool, now: float) -> bool:
+    def emergency_stop(self, engage: bool, now_ns: int) -> bool:
         """Engage (latched) or release the e-stop; returns True if the state changed."""
         if engage:
             if self.state == ESTOP:
@@ -272,24 +242,26 @@ class SafetyLayer:
             if self.state == NORMAL or self.hold_pose is None:
                 self.hold_pose = None if self.measured_pose is None else self.measured_pose.copy()
             self.counts["estops"] += 1
-            self._transition(now, ESTOP, "emergency stop engaged")
+            self._transition(now_ns, ESTOP, "emergency stop engaged")
             return True
         if self.state != ESTOP:
             return False
-        self._transition(now, SAFE_HOLD, "emergency stop released; holding until the next valid command")
+        self._transition(now_ns, SAFE_HOLD, "emergency stop released; holding until the next valid command")
         return True
 
     # ---- per plant step -----------------------------------------------------------------
-    def update(self, now: float, state: np.ndarray, dt: float) -> np.ndarray:
-        """Tensions [N] to write for the next plant step of dt [s], given the measured state x."""
+    def update(self, now_ns: int, state: np.ndarray, dt_ns: int) -> np.ndarray:
+        """Tensions [N] to write for the next plant step of dt_ns [ns] at now_ns [ns], given the
+        measured state x (12,)."""
         self.measured_pose = np.asarray(pose(state), dtype=float).copy()
-        if self.state == NORMAL and self.last_command_time is not None:
-            age = now - self.last_command_time
-            if age > self.config.watchdog_timeout:
+        timeout = self.config.watchdog_timeout_ns
+        if self.state == NORMAL and self.last_command_ns is not None and timeout is not None:
+            age = now_ns - self.last_command_ns
+            if age > timeout:
                 self.counts["watchdog_trips"] += 1
                 self.hold_pose = self.command_pose if self.command_pose is not None else self.measured_pose.copy()
-                self.command_age_at_engage = age
-                self._transition(now, SAFE_HOLD, f"watchdog: no valid command for {age:.3f} s")
+                self.command_age_at_engage_ns = age
+                self._transition(now_ns, SAFE_HOLD, f"watchdog: no valid command for {ns_to_seconds(age):.3f} s")
         if self.state == NORMAL and self.command is not None:
             target = self.command
         else:
@@ -302,7 +274,7 @@ class SafetyLayer:
                 self.robot, np.asarray(state, dtype=float), self.hold_pose, self.config, self._static
             )
             self.counts["hold_steps"] += 1
-        out, limited = rate_limit(self.output, target, self.config.max_tension_rate * dt)
+        out, limited = rate_limit(self.output, target, self.config.max_tension_rate * ns_to_seconds(dt_ns))
         if limited:
             self.counts["rate_limited_steps"] += 1
         clipped: np.ndarray = np.clip(out, self.robot.tension_min, self.robot.tension_max)
@@ -310,10 +282,10 @@ class SafetyLayer:
         return clipped
 
     # ---- reporting ----------------------------------------------------------------------
-    def _transition(self, now: float, state: str, reason: str) -> None:
-        self.events.append(Transition(now, self.state, state, reason))
+    def _transition(self, now_ns: int, state: str, reason: str) -> None:
+        self.events.append(Transition(now_ns, self.state, state, reason))
         if state in (SAFE_HOLD, ESTOP) and self.state == NORMAL:
-            self.engaged_at = now
+            self.engaged_at_ns = now_ns
         if state == NORMAL:
             self.hold_pose = None
         self.state, self.reason = state, reason
@@ -323,6 +295,6 @@ class SafetyLayer:
         events, self.events = self.events, []
         return events
 
-    def command_age(self, now: float) -> float | None:
-        """Seconds since the last valid command (None before the first)."""
-        return None if self.last_command_time is None else now - self.last_command_time
+    def command_age_ns(self, now_ns: int) -> int | None:
+        """Nanoseconds since the last valid command (None before the first)."""
+        return None if self.last_command_ns is None else now_ns - self.last_command_ns

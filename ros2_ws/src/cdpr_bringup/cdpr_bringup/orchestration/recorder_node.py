@@ -18,7 +18,8 @@ are subscribed at start-up with ``subscriber_qos(mode)``, so the lockstep plant 
 matched before it publishes step 0. Other topics (markers, /diagnostics, user topics) are
 subscribed when they appear, with reliability/durability matching their publishers.
 
-Timestamps (the bag's log time):
+Timestamps (the bag's log time; cdpr_common.policy.InputPolicy.time_ns, the input policy of every
+node):
 - realtime: receive time from the node clock (wall clock unless use_sim_time), like
   ``ros2 bag record``.
 - lockstep: the stamp carried by the message (std_msgs/Header or builtin_interfaces/Time as the
@@ -51,6 +52,7 @@ from cdpr_bringup.tools.bagio import (
 from cdpr_bringup.tools.topic_tools import adapted_qos, message_class
 from cdpr_common import topics
 from cdpr_common.node import CdprNode, ConfigError, run_node, sensor_subscriber_qos, subscriber_qos
+from cdpr_common.policy import InputPolicy
 
 # docs/design.md §3: relative name -> type. None = type decided at runtime (subscribed when seen).
 CONTRACT_TOPICS: dict[str, str | None] = dict(topics.MESSAGE_TYPES)
@@ -98,7 +100,8 @@ class RecorderNode(CdprNode):
             )
         except BagError as exc:
             raise ConfigError(f"parameter 'output': {exc}") from exc
-        self.last_stamp_ns = 0
+        # log time of a message: lockstep its stamp (unstamped: the newest so far), realtime the node clock
+        self.policy = InputPolicy(self.mode, tuple(self.wanted), clock_ns=lambda: self.get_clock().now().nanoseconds)
         self._recorded: dict[str, Any] = {}
         self._unsupported: set[tuple[str, str]] = set()
         sensors = {self.resolve_topic_name(t) for t in SENSOR_TOPICS}  # a driver may publish them best effort
@@ -146,22 +149,18 @@ class RecorderNode(CdprNode):
             self._subscribe(topic, msgtype, adapted_qos(publishers))
 
     def _callback(self, topic: str, msgtype: str) -> Callable[[bytes], None]:
-        stamped = self.mode == "lockstep" and leading_stamp(self.typestore, msgtype)
-        lockstep = self.mode == "lockstep"
+        stamped = self.policy.lockstep and leading_stamp(self.typestore, msgtype)  # realtime: receive time
         first = {"pending": True}
 
         def on_message(raw: bytes) -> None:
+            stamp = None
             if stamped:
                 try:
-                    t_ns = cdr_leading_stamp_ns(raw)
+                    stamp = cdr_leading_stamp_ns(raw)
                 except ValueError:
                     self.reject("short_message", topic)
                     return
-                self.last_stamp_ns = max(self.last_stamp_ns, t_ns)
-            elif lockstep:
-                t_ns = self.last_stamp_ns
-            else:
-                t_ns = self.get_clock().now().nanoseconds
+            t_ns = self.policy.time_ns(stamp)
             if first["pending"]:  # the publishers' QoS into the bag metadata, as rosbag2 does
                 first["pending"] = False
                 offered = [qos_from_profile(p.qos_profile) for p in self.get_publishers_info_by_topic(topic)]
