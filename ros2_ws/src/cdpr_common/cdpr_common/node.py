@@ -170,7 +170,11 @@ class CdprNode(Node):
         return status
 
     def diagnostics_stamp_ns(self) -> int:
-        """Stamp of /diagnostics messages: the node clock (sim time when use_sim_time)."""
+        """Stamp of /diagnostics messages: in lockstep the newest input stamp of the node's input
+        policy (`policy`, sim time without /clock), else the node clock (sim time when use_sim_time)."""
+        policy = getattr(self, "policy", None)
+        if policy is not None and policy.lockstep:
+            return int(policy.time_ns())
         return self.get_clock().now().nanoseconds
 
     def publish_diagnostics(self) -> None:

@@ -625,8 +625,8 @@ class PlantNode(CdprNode):
                 self.pub_tracker.publish(pose_stamped_msg(sample.pose, captured))
         snap = self.backend.wrap_snapshot()
         if snap is not None and self.pub_wrap is not None:
-            self.later(self.pub_wrap, wrap_state_msg(snap, stamp))
-            self.later(self.pub_ext, wrench_stamped_to_msg(self.backend.external_wrench(snap.time), stamp))
+            self.later(self.pub_wrap, lambda: wrap_state_msg(snap, stamp))  # (a snapshot: built later)
+            self.later(self.pub_ext, lambda: wrench_stamped_to_msg(self.backend.external_wrench(snap.time), stamp))
         if self.published % self.marker_decimation == 0:
             self.later(self.pub_markers, self.marker_msg(meas, snap, stamp))
         self.published += 1
@@ -635,15 +635,16 @@ class PlantNode(CdprNode):
             self.publish_deferred()
 
     def later(self, publisher, msg) -> None:
-        """Queue a message off the command path (/clock, pose, ground truth, markers): built now,
-        published by publish_deferred (lockstep: once the plant waits for a command, so that the
-        state and cable_states of the next control tick reach the controller chain first)."""
+        """Queue a message off the command path (/clock, pose, ground truth, markers), or a function
+        building it from values that do not change (a wrap snapshot), for publish_deferred
+        (lockstep: once the plant waits for a command, so that the state and cable_states of the
+        next control tick reach the controller chain first)."""
         self.deferred.append((publisher, msg))
 
     def publish_deferred(self) -> None:
         deferred, self.deferred = self.deferred, []
         for publisher, msg in deferred:
-            publisher.publish(msg)
+            publisher.publish(msg() if callable(msg) else msg)
 
     def marker_msg(self, meas: Measurement, snap, stamp: int) -> MarkerArray:
         """Frame, cables (wrapped paths when the backend knows them, else straight) coloured by

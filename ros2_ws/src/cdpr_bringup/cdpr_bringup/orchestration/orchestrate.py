@@ -85,10 +85,14 @@ def _params_file(path: Path, params: dict[str, Any]) -> Path:
 def node_parameters(options: RunOptions, scenario_file: str) -> dict[str, dict[str, Any]]:
     """Parameters of every node for this run."""
     lockstep = options.mode == "lockstep"
-    common = {"scenario": scenario_file, "mode": options.mode, "use_sim_time": lockstep}
+    # lockstep: only the state estimator follows /clock; the nodes on the input policy take sim time
+    # from their inputs' stamps (cdpr_common.policy.InputPolicy.time_ns), the plant is the clock:
+    # no /clock callback per plant step in each of them
+    common = {"scenario": scenario_file, "mode": options.mode, "use_sim_time": False}
     nodes = run_nodes(options, scenario_file)
     params = {name: dict(common) for name, _ in nodes}
-    params["plant"]["use_sim_time"] = False
+    if ESTIMATOR in nodes:
+        params[ESTIMATOR[0]]["use_sim_time"] = lockstep
     sensing = sensing_mode(options, scenario_file)
     if sensing != "ideal":
         params["plant"]["sensing"] = sensing
