@@ -1,7 +1,17 @@
-"""Test isolation: each pytest session gets its own ROS domain and localhost-only discovery.
+"""Test isolation, tiers and order.
 
-A domain id is reserved with an exclusive file lock (/tmp/cdpr-ros-domain-<id>.lock), so two
-test runs on one machine never share a domain; child processes inherit the environment.
+Isolation: each pytest process (each xdist worker too) gets its own ROS domain and localhost-only
+discovery. A domain id is reserved with an exclusive file lock (/tmp/cdpr-ros-domain-<id>.lock),
+so two test runs on one machine never share a domain; child processes inherit the environment.
+
+Tiers: a test that starts a process (subprocess, multiprocessing: ROS nodes, CLI runs, the drive
+emulator, dask workers, chromium; `git` excepted) or a DDS participant (rclpy.init) must be marked
+`ros`; an unmarked one that tries fails at once, naming the marker, so `-m "not ros"` stays
+in-process. (Processes started by module-scoped fixtures are not policed: they run before it.)
+
+Order: modules with a test marked both `slow` and `ros` (the shutdown stress test: minutes) run
+first, so that under `-n 2 --dist loadfile` (scripts/test.sh) the longest file does not start last
+and leave one worker idle; the other modules keep their order.
 """
 
 from __future__ import annotations
@@ -15,6 +25,8 @@ import pytest
 from cdpr_common.isolation import reserve_ros_domain
 
 REPO = Path(__file__).resolve().parents[1]
+# shared test helpers (tests/helpers/*.py) import as top-level modules: `from cli import cdpr`
+sys.path.insert(0, str(REPO / "tests" / "helpers"))
 
 
 reserve_ros_domain(11, 100)  # own ROS_DOMAIN_ID + localhost discovery, inherited by child processes
@@ -31,3 +43,30 @@ def repo_root() -> Path:
 
 def python_executable() -> str:
     return sys.executable
+
+
+# ---- in-process runs shared by several test files (computed once per pytest process; read-only) ----
+@pytest.fixture(scope="session")
+def reference_run(tmp_path_factory):
+    """`reference`, RES-ISS-CLF-QP, managed: the in-process closed loop written as a run directory
+    (tests/helpers/make_run.py). Tests only read it (copy it to change it)."""
+    from make_run import make_run
+
+    return make_run(tmp_path_factory.mktemp("shared") / "ref_res_iss", "reference", "res_iss_clf_qp", management=True)
+
+
+@pytest.fixture(scope="session")
+def withdraw_run(tmp_path_factory):
+    """`withdraw` (the contact ends), PID, managed: end of collision and recovery (read-only)."""
+    from make_run import make_run
+
+    return make_run(tmp_path_factory.mktemp("shared") / "withdraw_pid", "withdraw", "pid", management=True)
+
+
+@pytest.fixture(scope="session")
+def reference_report(reference_run, withdraw_run, tmp_path_factory) -> Path:
+    """report.html (figures/, metrics.*) of `reference_run` and `withdraw_run`, built once
+    (matplotlib renders 9 figures x 3 formats per build: ~12 s of CPU)."""
+    from cdpr_bringup.evaluation.report import build_report
+
+    return build_report([reference_run.run_dir, withdraw_run.run_dir], tmp_path_factory.mktemp("reference_report"))

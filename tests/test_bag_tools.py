@@ -22,6 +22,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from procs import stop_processes
 
 HERE = Path(__file__).resolve().parent
 TALKER = str(HERE / "helpers" / "bag_talker.py")
@@ -56,15 +57,7 @@ class Procs:
         return proc
 
     def close(self) -> None:
-        for proc in self.procs:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-        for proc in self.procs:
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_processes(self.procs, signal.SIGINT, timeout=5.0)
 
 
 @pytest.fixture

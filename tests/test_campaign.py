@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from procs import stop_processes
 
 from cdpr_bringup.campaign.execute import run_campaign
 from cdpr_bringup.campaign.sampling import STATUS_OK, draw_sample, sample_rng
@@ -138,14 +139,7 @@ class HandCluster:
         raise AssertionError(f"dask cluster at {self.address} not ready; logs in {self.log}")
 
     def close(self) -> None:
-        for p in self.procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in self.procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes(self.procs, signal.SIGTERM, timeout=20.0)
 
 
 def test_sample_parameters_depend_only_on_seed_and_id():
@@ -195,6 +189,7 @@ def test_contact_placement_hits_the_chosen_cable_first_on_the_nominal_path():
     assert checked["hit"] >= 3 and checked["miss"] >= 1, checked
 
 
+@pytest.mark.ros  # starts processes (fast tier: -m "not ros")
 def test_local_cluster_writes_one_row_per_sample_with_the_issue_columns(local_run):
     table = read_results(local_run)
     assert table.column("sample").to_pylist() == list(range(SAMPLES))
@@ -231,6 +226,7 @@ def test_local_cluster_writes_one_row_per_sample_with_the_issue_columns(local_ru
     assert (local_run / "results.parquet").is_file()
 
 
+@pytest.mark.ros  # starts processes (fast tier: -m "not ros")
 def test_resume_does_no_work_twice(local_run, spec_file):
     files = {k: sample_path(local_run, k).stat().st_mtime_ns for k in range(SAMPLES)}
     before = comparable(read_results(local_run))
@@ -246,6 +242,7 @@ def test_resume_does_no_work_twice(local_run, spec_file):
     assert same_rows(comparable(read_results(local_run)), before)
 
 
+@pytest.mark.ros  # starts processes (fast tier: -m "not ros")
 def test_another_spec_in_the_same_directory_is_refused(local_run, tmp_path):
     from cdpr_bringup.campaign.spec import CampaignSpecError
 
@@ -255,6 +252,7 @@ def test_another_spec_in_the_same_directory_is_refused(local_run, tmp_path):
         run_campaign(other, local_run, workers=1, progress=False)
 
 
+@pytest.mark.ros  # starts processes (fast tier: -m "not ros")
 def test_scheduler_and_two_workers_over_tcp_give_identical_rows(local_run, spec_file, tmp_path):
     cluster = HandCluster(2, tmp_path)
     try:
@@ -283,6 +281,7 @@ def test_scheduler_and_two_workers_over_tcp_give_identical_rows(local_run, spec_
     assert same_rows(comparable(tcp), comparable(read_results(local_run)))
 
 
+@pytest.mark.ros  # starts processes (fast tier: -m "not ros")
 def test_kill_9_of_a_worker_mid_campaign_leaves_every_sample_exactly_once(local_run, spec_file, tmp_path):
     cluster = HandCluster(2, tmp_path)
     out = tmp_path / "killed"

@@ -337,6 +337,7 @@ def test_cable_evidence_wins_over_wrench_evidence():
 
 # ---- detector: noise study ---------------------------------------------------------------------------------
 @pytest.mark.slow  # noise statistics / closed loops: outside the fast tier
+@pytest.mark.slow  # noise statistics over 20 seeds: outside the fast tier
 def test_noise_latency_distribution_and_false_alarms(reference_samples, push_samples, free_samples):
     truth_onset = next(t for t, *_, wrapped in reference_samples if wrapped.any())
     latencies, misidentified, false_cable, false_any_free, push_detected = [], 0, 0, 0, 0
@@ -345,8 +346,9 @@ def test_noise_latency_distribution_and_false_alarms(reference_samples, push_sam
         first = first_detection(ref)
         latencies.append(first.time - truth_onset)
         misidentified += int(first.cable != 2 or any(o.contact_cables not in ((), (2,)) for o in ref))
-        false_cable += sum(o.kind == KIND_CABLE for o in detect(push_samples, seed=100 + seed))
-        push_detected += any(o.kind == KIND_PLATFORM for o in detect(push_samples, seed=100 + seed))
+        push = detect(push_samples, seed=100 + seed)  # seeded: one detection serves both counts
+        false_cable += sum(o.kind == KIND_CABLE for o in push)
+        push_detected += any(o.kind == KIND_PLATFORM for o in push)
         false_any_free += sum(o.in_collision for o in detect(free_samples, seed=200 + seed))
         false_cable += sum(o.in_collision for o in ref if o.time < truth_onset)
     ms = np.array(latencies) * 1e3
@@ -630,6 +632,7 @@ def test_closed_loop_with_plant_simulator(closed_loops):
 
 
 @pytest.mark.slow  # noise statistics / closed loops: outside the fast tier
+@pytest.mark.slow  # noise statistics over 20 seeds: outside the fast tier
 def test_closed_loop_measurements_with_noise(closed_loops):
     """The closed loops' true measurements with seeded noise added (not fed back), 20 seeds."""
 

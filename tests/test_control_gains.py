@@ -113,6 +113,7 @@ def test_observer_ramp_disturbance_closed_form():
     np.testing.assert_allclose(lag, rho * (dt / beta - dt / 2), rtol=1e-9)
 
 
+@pytest.mark.ros  # starts processes (fast tier: -m "not ros")
 def test_cdpr_gains_cli_prints_the_table():
     import subprocess
     import sys

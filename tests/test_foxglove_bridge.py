@@ -14,6 +14,8 @@ import time
 import pytest
 from ros_harness import node_command, processes
 
+pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
+
 websockets = pytest.importorskip("websockets")
 pytest.importorskip("foxglove")
 

@@ -70,16 +70,7 @@ INPUT_TYPES = {
     "wrench_cmd": WrenchStamped,
     "tension_cmd": CableTensions,
 }
-OUTPUT_TYPES = {
-    "state": PlatformState,
-    "cable_states": JointState,
-    "collision": CollisionEvent,
-    "tension_bounds": TensionBounds,
-    "wrench_cmd": WrenchStamped,
-    "tension_cmd": CableTensions,
-    "controller_status": ControllerStatus,
-    "reference": PlatformReference,
-}
+OUTPUT_TYPES = {**INPUT_TYPES, "controller_status": ControllerStatus, "reference": PlatformReference}
 
 
 @dataclass

@@ -34,6 +34,8 @@ from cdpr_sim.backends import (
     session_keys,
 )
 
+pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
+
 TOKEN = os.environ["CDPR_GATEWAY_TOKEN"].encode()
 ROBOT = load_scenario("free").robot
 

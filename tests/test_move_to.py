@@ -67,6 +67,7 @@ def _wait(executor, future, timeout, procs):
     return future.result()
 
 
+@pytest.mark.ros  # starts processes (fast tier: -m "not ros")
 def test_move_to_goals_on_a_realtime_stack(tmp_path):
     from action_msgs.msg import GoalStatus
     from rclpy.action import ActionClient

@@ -9,7 +9,11 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from cdpr_bringup.tools.bagio import bag_info, read_messages
+
+pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
 
 
 def _run(out, *extra: str) -> subprocess.Popen:

@@ -11,16 +11,16 @@ import time
 
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticStatus
+from plant_probe import PlantProbe
 from ros_harness import node_command, processes, ros_peer, spin_until
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
 
-from cdpr_common.messages import stamp_to_ns, tensions_to_msg
-from cdpr_common.node import publisher_qos, subscriber_qos
+from cdpr_common.messages import tensions_to_msg
+from cdpr_common.node import subscriber_qos
 from cdpr_model.scenario import load_scenario
-from cdpr_msgs.msg import CableTensions, PlatformState
 from cdpr_sim.simulator import PlantSimulator
 
 pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
@@ -32,46 +32,21 @@ def test_emergency_stop_clamp_reject_and_watchdog_through_the_node():
     params = {"scenario": "free", "mode": "realtime", "stop_at_end": False}
     with ros_peer("plant_safety_test") as (node, ex), processes(node_command("cdpr_sim.plant_node", params)) as procs:
         efforts: list[np.ndarray] = []
-        diags: list[dict] = []
         node.create_subscription(
             JointState, "/cdpr/cable_states", lambda m: efforts.append(np.array(m.effort)), subscriber_qos("realtime")
         )
-        node.create_subscription(
-            DiagnosticArray,
-            "/diagnostics",
-            lambda m: diags.extend(
-                {kv.key: kv.value for kv in s.values} | {"_level": s.level} for s in m.status if s.name == "/cdpr/plant"
-            ),
-            50,
-        )
-        pub = node.create_publisher(CableTensions, "/cdpr/tension_cmd", publisher_qos())
+        probe = PlantProbe(node, ex)
+        state_stamps, diags, latest = probe.state_stamps, probe.diags, probe.latest
+        pub = probe.commands
         estop_topic = node.create_publisher(Bool, "/cdpr/emergency_stop", 10)
         estop = node.create_client(SetBool, "/cdpr/emergency_stop")
         assert estop.wait_for_service(timeout_sec=20.0), "no emergency_stop service"
         command = HOLD.copy()
         command[0] += 0.5
 
-        state_stamps: list[int] = []
-        node.create_subscription(
-            PlatformState,
-            "/cdpr/state",
-            lambda m: state_stamps.append(stamp_to_ns(m.header.stamp)),
-            subscriber_qos("realtime"),
-        )
-
-        def stream(seconds: float, values: np.ndarray = command, stamp: int | None = None) -> int:
-            """Publish `values` at 50 Hz stamped with the latest state (the fresh command of a
-            controller) or with `stamp`; return the count."""
-            end, sent, count = time.monotonic() + seconds, 0.0, 0
-            while time.monotonic() < end:
-                if time.monotonic() - sent >= 0.02:
-                    pub.publish(tensions_to_msg(values, state_stamps[-1] if stamp is None else stamp))
-                    sent, count = time.monotonic(), count + 1
-                ex.spin_once(timeout_sec=0.005)
-            return count
-
-        def latest(key: str) -> str | None:
-            return next((d[key] for d in reversed(diags) if key in d), None)
+        def stream(seconds: float, stamp: int | None = None) -> int:
+            """`command` for `seconds`, stamped fresh (newest state) or with `stamp`."""
+            return probe.stream(seconds, command, None if stamp is None else (lambda: stamp))
 
         assert spin_until(ex, lambda: len(efforts) > 10 and len(state_stamps) > 10, 20.0, procs)
         stream(0.5, stamp=0)  # unstamped commands are not fresh: rejected, the plant stays in SAFE_HOLD
@@ -79,9 +54,7 @@ def test_emergency_stop_clamp_reject_and_watchdog_through_the_node():
         assert latest("safety.state") == "SAFE_HOLD" and int(latest("safety.commands")) == 0
         # commands stamped with the latest state: the plant reports the loop latency, > 0
         # (in its 1 Hz diagnostics: stream until a report covers 40 of them)
-        sent, deadline = 0, time.monotonic() + 10.0
-        while int(latest("loop_latency.samples") or 0) < 40 and time.monotonic() < deadline:
-            sent += stream(0.25)
+        sent = probe.stream_until(lambda: int(latest("loop_latency.samples") or 0) >= 40, command)
         assert latest("safety.state") == "NORMAL"
         assert 40 <= int(latest("loop_latency.samples")) <= sent
         assert 0.0 < float(latest("loop_latency.median_s")) <= float(latest("loop_latency.p99_s")) < 0.25
@@ -95,7 +68,7 @@ def test_emergency_stop_clamp_reject_and_watchdog_through_the_node():
         estop_topic.publish(Bool(data=False))  # a topic message never releases
         future = estop.call_async(SetBool.Request(data=False))  # nor the service without the token
         assert spin_until(ex, future.done, 5.0) and not future.result().success and "token" in future.result().message
-        stream(1.2)
+        probe.stream_until(lambda: int(latest("count.estop_release_refused") or 0) >= 2, command)
         assert latest("safety.state") == "ESTOP" and int(latest("count.estop_release_refused")) == 2
         wrong = subprocess.run(
             [sys.executable, "-m", "cdpr_bringup", "estop", "off"],
@@ -109,14 +82,12 @@ def test_emergency_stop_clamp_reject_and_watchdog_through_the_node():
             [sys.executable, "-m", "cdpr_bringup", "estop", "off"], capture_output=True, text=True, timeout=60
         )
         assert released.returncode == 0 and "released" in released.stdout, released.stderr
-        spin_until(ex, lambda: False, 0.5, procs)  # the states queued while the CLI ran
-        deadline = time.monotonic() + 5.0
-        while latest("safety.state") != "NORMAL" and time.monotonic() < deadline:
-            stream(0.25)
+        spin_until(ex, lambda: False, 0.5, procs)  # drain the states queued while the CLI ran
+        probe.stream_until(lambda: latest("safety.state") == "NORMAL", command)
         assert latest("safety.state") == "NORMAL"
         np.testing.assert_allclose(efforts[-1], command, atol=1e-12)
         estop_topic.publish(Bool(data=True))  # the topic engages
-        stream(0.3)
+        probe.stream_until(lambda: int(latest("safety.estops") or 0) >= 2, command)
         assert latest("safety.state") == "ESTOP" and int(latest("safety.estops")) == 2
         assert (
             subprocess.run(
@@ -129,11 +100,13 @@ def test_emergency_stop_clamp_reject_and_watchdog_through_the_node():
         too_high[3] = 180.0
         pub.publish(tensions_to_msg(too_high, state_stamps[-1]))
         pub.publish(tensions_to_msg(np.full(7, 10.0), state_stamps[-1]))  # malformed
-        stream(1.2)  # one 1 Hz diagnostics report at least
+        counted = ("safety.clamped_commands", "safety.rejected_commands")
+        probe.stream_until(lambda: all(int(latest(k) or 0) >= 1 for k in counted), command)  # a 1 Hz report of them
         assert int(latest("safety.clamped_commands")) >= 1 and int(latest("safety.rejected_commands")) >= 1
         assert int(latest("rejected.tension_cmd")) >= 1
         assert max(float(e.max()) for e in efforts) <= 100.0
-        spin_until(ex, lambda: False, 0.5, procs)  # commands stop: watchdog
+        tripped = lambda: latest("safety.state") == "SAFE_HOLD" and int(latest("safety.watchdog_trips") or 0) >= 1  # noqa: E731
+        assert spin_until(ex, tripped, 20.0, procs)  # commands stop: watchdog
         assert latest("safety.state") == "SAFE_HOLD" and int(latest("safety.watchdog_trips")) == 1
         assert float(latest("safety.command_age_at_engage_s")) < 0.15
 
@@ -147,32 +120,11 @@ def test_commands_stamped_in_2100_or_1970_are_rejected_and_the_watchdog_engages(
     """Issue 17 item 5: stale or invented stamps must not count as a live controller."""
     peer, plant = plant_peer("plant_freshness_test")
     with peer as (node, ex), plant as procs:
-        states: list[int] = []
-        diags: list[dict] = []
-        node.create_subscription(
-            PlatformState,
-            "/cdpr/state",
-            lambda m: states.append(stamp_to_ns(m.header.stamp)),
-            subscriber_qos("realtime"),
-        )
-        node.create_subscription(
-            DiagnosticArray,
-            "/diagnostics",
-            lambda m: diags.extend({kv.key: kv.value for kv in s.values} for s in m.status if s.name == "/cdpr/plant"),
-            50,
-        )
-        pub = node.create_publisher(CableTensions, "/cdpr/tension_cmd", publisher_qos())
-
-        def latest(key: str) -> str | None:
-            return next((d[key] for d in reversed(diags) if key in d), None)
+        probe = PlantProbe(node, ex)
+        states, latest = probe.state_stamps, probe.latest
 
         def stream(seconds: float, stamp_of) -> None:
-            end, sent = time.monotonic() + seconds, 0.0
-            while time.monotonic() < end:
-                if time.monotonic() - sent >= 0.02:
-                    pub.publish(tensions_to_msg(HOLD, stamp_of()))
-                    sent = time.monotonic()
-                ex.spin_once(timeout_sec=0.005)
+            probe.stream(seconds, HOLD, stamp_of)
 
         assert spin_until(ex, lambda: len(states) > 10, 20.0, procs)
         stream(1.0, lambda: states[-1])  # a live controller: NORMAL
@@ -200,20 +152,8 @@ def test_the_plant_keeps_its_rate_under_a_1_khz_emergency_stop_flood():
     """Issue 17 item 4: toggling emergency_stop at 1 kHz (v1: plant at 6 Hz, 661 ms gaps)."""
     peer, plant = plant_peer("plant_estop_flood_test")
     with peer as (node, ex), plant as procs:
-        states: list[int] = []
-        diags: list[dict] = []
-        node.create_subscription(
-            PlatformState,
-            "/cdpr/state",
-            lambda m: states.append(stamp_to_ns(m.header.stamp)),
-            subscriber_qos("realtime"),
-        )
-        node.create_subscription(
-            DiagnosticArray,
-            "/diagnostics",
-            lambda m: diags.extend({kv.key: kv.value for kv in s.values} for s in m.status if s.name == "/cdpr/plant"),
-            50,
-        )
+        probe = PlantProbe(node, ex)
+        states, diags = probe.state_stamps, probe.diags
         estop_topic = node.create_publisher(Bool, "/cdpr/emergency_stop", 1000)
         assert spin_until(ex, lambda: len(states) > 10 and estop_topic.get_subscription_count() > 0, 20.0, procs)
         first, sent, toggle = len(states), 0, True

@@ -10,8 +10,12 @@ import sys
 import time
 
 import numpy as np
+import pytest
 import yaml
+from cli import bag_play_command
 from ros_harness import node_command, processes, ros_peer, spin_until
+
+pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
 
 NS = 1_000_000_000
 
@@ -163,18 +167,7 @@ def test_bag_records_offered_qos_and_play_restores_it(tmp_path):
 
     # the player waits for a subscriber on each topic before it publishes (and exits when done), so
     # its publishers are there to be inspected however long discovery takes on a busy machine
-    play = [
-        sys.executable,
-        "-m",
-        "cdpr_bringup",
-        "bag",
-        "play",
-        str(bag),
-        "--rate",
-        "0.2",
-        "--wait-for-subscribers",
-        "60",
-    ]
+    play = bag_play_command(bag, rate=0.2)
     with processes(play) as procs, ros_peer("qos_probe") as (node, executor):
         for topic, msg_type in (("/cdpr/state", PlatformState), ("/cdpr/tension_bounds", TensionBounds)):
             node.create_subscription(msg_type, topic, lambda _m: None, qos_profile_sensor_data)  # matches any offer

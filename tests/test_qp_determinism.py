@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from cdpr_model import qp as qp_module
 from cdpr_model.qp import QPSettings, solve_box_qp
@@ -40,6 +41,7 @@ def test_repeated_unpolished_solves_are_bit_identical_under_varying_heap_layout(
             kept.append(np.empty(i % 17 + 1))
 
 
+@pytest.mark.ros  # starts processes (fast tier: -m "not ros")
 def test_unpolished_solves_are_bit_identical_across_processes():
     code = (
         f"import sys; sys.path.insert(0, {str(__import__('pathlib').Path(__file__).parent)!r}); "

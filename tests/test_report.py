@@ -28,7 +28,6 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE / "helpers"))
 
 pytest.importorskip("rclpy")
-from make_run import make_run
 from rclpy.serialization import deserialize_message, serialize_message
 
 from cdpr_bringup.evaluation.metrics import (
@@ -54,15 +53,15 @@ def runs_root(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def ref(runs_root):
-    """reference scenario, RES-ISS-CLF-QP, managed (the paper's main run)."""
-    return make_run(runs_root / "ref_res_iss", "reference", "res_iss_clf_qp", management=True)
+def ref(reference_run):
+    """reference scenario, RES-ISS-CLF-QP, managed (the paper's main run; shared, tests/conftest.py)."""
+    return reference_run
 
 
 @pytest.fixture(scope="module")
-def withdraw(runs_root):
-    """withdraw scenario (contact ends), PID, managed: end-of-collision and recovery."""
-    return make_run(runs_root / "withdraw_pid", "withdraw", "pid", management=True)
+def withdraw(withdraw_run):
+    """withdraw scenario (contact ends), PID, managed: end-of-collision and recovery (shared)."""
+    return withdraw_run
 
 
 @pytest.fixture(scope="module")
@@ -71,9 +70,9 @@ def ref_metrics(ref):
 
 
 @pytest.fixture(scope="module")
-def report_dir(ref, withdraw, runs_root):
-    html = build_report([ref.run_dir, withdraw.run_dir], runs_root / "report")
-    return html.parent
+def report_dir(reference_report):
+    """The report of [ref, withdraw] (shared, tests/conftest.py)."""
+    return reference_report.parent
 
 
 def rewrite_bag(src: Path, dst: Path, edit) -> Path:
@@ -420,17 +419,24 @@ def test_html_self_contained(report_dir, ref, withdraw):
     assert f"--out {ref.run_dir}" in text and "--controller pid" in text
 
 
-def test_default_output_dir(ref, withdraw):
-    html = build_report([withdraw.run_dir])
-    assert html == withdraw.run_dir.parent / "report" / "report.html" and html.exists()
-
-
-def test_duplicate_labels_are_distinguished(ref, runs_root):
+@pytest.fixture(scope="module")
+def duplicate_report(ref, runs_root) -> tuple[Path, Path]:
+    """A report of a copy of `ref` and `ref` itself (the same label twice), built without --out;
+    returns (first run directory, report.html). One build serves the two tests below."""
     copy = runs_root / "copy" / ref.run_dir.name
     shutil.copytree(ref.run_dir, copy)
-    html = build_report([ref.run_dir, copy], runs_root / "report_dup")
+    return copy, build_report([copy, ref.run_dir])
+
+
+def test_default_output_dir(duplicate_report):
+    first, html = duplicate_report
+    assert html == first.parent / "report" / "report.html" and html.exists()
+
+
+def test_duplicate_labels_are_distinguished(duplicate_report):
+    _first, html = duplicate_report
     rows = list(csv.DictReader((html.parent / "metrics.csv").open()))
-    assert len({r["label"] for r in rows}) == 2
+    assert len(rows) == 2 and len({r["label"] for r in rows}) == 2
 
 
 # ---- errors -------------------------------------------------------------------------------------

@@ -13,9 +13,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE / "helpers"))
 pytest.importorskip("rclpy")
 
-from make_run import make_run
 
-from cdpr_bringup.evaluation.report import FIGURES, bound_inset_window, build_report, fig_upper_bound, load_runs
+from cdpr_bringup.evaluation.report import FIGURES, bound_inset_window, fig_upper_bound, load_runs
 
 
 def test_inset_window_of_a_synthetic_release():
@@ -28,9 +27,8 @@ def test_inset_window_of_a_synthetic_release():
     assert bound_inset_window(t, np.full_like(t, 100.0), t, applied) is None
 
 
-def test_report_writes_vector_figures_orientation_and_inset(tmp_path):
-    run = make_run(tmp_path / "ref", "reference", "res_iss_clf_qp", management=True)
-    html = build_report([run.run_dir], tmp_path / "report")
+def test_report_writes_vector_figures_orientation_and_inset(reference_run, reference_report):
+    run, html = reference_run, reference_report  # shared (tests/conftest.py): report of reference + withdraw
     folder = html.parent / "figures"
     names = {spec.name for spec in FIGURES}
     assert "orientation" in names

@@ -12,19 +12,17 @@ import pytest
 from matplotlib import image
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "helpers"))
-from make_run import make_run
 
-from cdpr_bringup.evaluation.report import build_report
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
+@pytest.mark.ros  # starts chromium (fast tier: -m "not ros")
 @pytest.mark.skipif(
     CHROMIUM is None, reason="chromium not installed (scripts/install-test-deps.sh installs it as root)"
 )
-def test_report_renders_in_headless_chromium(tmp_path):
-    run = make_run(tmp_path / "run", "reference", "res_iss_clf_qp", management=True)
-    html = build_report([run.run_dir], tmp_path / "report")
+def test_report_renders_in_headless_chromium(tmp_path, reference_report):
+    html = reference_report  # reference and withdraw runs (shared, tests/conftest.py)
     shot = tmp_path / "shot.png"
     profile = tmp_path / "profile"
     cmd = [

@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 from ros_harness import node_command, processes, ros_peer, spin_until
 
+pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
+
 SHARED_MACHINE = ["--reaction-margin", "0.02"]
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli import bag_play_command, cdpr
 
 from cdpr_bringup.evaluation.closed_loop import ClosedLoop
 from cdpr_bringup.tools.bagio import read_bag, read_messages
@@ -34,10 +35,6 @@ PLANT_TOPICS = [
 ]
 CONTROL_TOPICS = ["/cdpr/reference", "/cdpr/wrench_cmd", "/cdpr/controller_status", "/cdpr/tension_cmd"]
 STEPS = 912
-
-
-def cdpr(*args: str, **kwargs) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "cdpr_bringup", *args], capture_output=True, text=True, **kwargs)
 
 
 @pytest.fixture(scope="module")
@@ -134,22 +131,7 @@ def test_recorded_states_replayed_into_a_fresh_controller_reproduce_wrench_cmd(r
             "cdpr_control.controller_node",
             {"scenario": "reference", "mode": "lockstep", "use_sim_time": True, "controller": "res_iss_clf_qp"},
         )
-        play = [
-            sys.executable,
-            "-m",
-            "cdpr_bringup",
-            "bag",
-            "play",
-            str(runs[0] / "bag"),
-            "--rate",
-            "20",
-            "--wait-for-subscribers",
-            "60",
-            "--topics",
-            "/cdpr/state",
-            "/cdpr/tension_bounds",
-            "/clock",
-        ]
+        play = bag_play_command(runs[0] / "bag", rate=20, topics=("/cdpr/state", "/cdpr/tension_bounds", "/clock"))
         with processes(ctrl) as procs:
             # the controller process is up once its wrench_cmd publisher is discovered; the player then
             # waits until each of its publishers has a subscriber (--wait-for-subscribers)

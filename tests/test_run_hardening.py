@@ -13,12 +13,9 @@ import time
 
 import psutil
 import pytest
+from cli import cdpr
 
 pytestmark = pytest.mark.ros
-
-
-def cdpr(*args: str, **kwargs) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "cdpr_bringup", *args], capture_output=True, text=True, **kwargs)
 
 
 @pytest.mark.parametrize("kind", ["file", "under_a_file", "read_only"])

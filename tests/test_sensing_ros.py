@@ -9,18 +9,15 @@ import sys
 
 import numpy as np
 import pytest
+from cli import cdpr, run_args
 
 from cdpr_bringup.evaluation.closed_loop import ClosedLoop
 from cdpr_bringup.tools.bagio import read_bag, read_messages
 from cdpr_model.scenario import load_scenario
 from cdpr_sim.sensing import sensing_config_from_dict
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.ros]  # `cdpr run` processes (fast tier: -m "not ros")
 DURATION = "5.5"  # past the cable-2 onset at ~4.56 s
-
-
-def cdpr(*args: str, **kwargs) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "cdpr_bringup", *args], capture_output=True, text=True, **kwargs)
 
 
 def by_stamp(bag, topic):
@@ -38,19 +35,7 @@ def pose_of(msg) -> np.ndarray:
 @pytest.fixture(scope="module")
 def lockstep_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("sensing") / "run"
-    res = cdpr(
-        "run",
-        "reference",
-        "--sensing",
-        "realistic_tracker",
-        "--duration",
-        DURATION,
-        "--out",
-        str(out),
-        "--quiet",
-        "--no-metrics",
-        timeout=300,
-    )
+    res = cdpr(*run_args("reference", out, "--sensing", "realistic_tracker", "--duration", DURATION))
     assert res.returncode == 0, res.stderr[-3000:]
     return out / "bag"
 
@@ -79,21 +64,7 @@ def test_lockstep_estimator_equals_in_process(lockstep_run):
 
 def test_realtime_run_publishes_the_estimate(tmp_path):
     out = tmp_path / "rt"
-    res = cdpr(
-        "run",
-        "free",
-        "--sensing",
-        "realistic",
-        "--mode",
-        "realtime",
-        "--duration",
-        "3.0",
-        "--out",
-        str(out),
-        "--quiet",
-        "--no-metrics",
-        timeout=300,
-    )
+    res = cdpr(*run_args("free", out, "--sensing", "realistic", "--mode", "realtime", "--duration", "3.0"))
     assert res.returncode == 0, res.stderr[-3000:]
     states, truth = by_stamp(out / "bag", "/cdpr/state"), by_stamp(out / "bag", "/cdpr/sim/state")
     common = sorted(set(states) & set(truth))

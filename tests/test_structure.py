@@ -33,20 +33,15 @@ def msg_constants(name: str) -> dict[str, int]:
 
 
 def test_message_constants_equal_the_msg_definitions():
-    kinds = msg_constants("CollisionEvent")
-    assert (kinds["NONE"], kinds["CABLE"], kinds["PLATFORM"], kinds["PAYLOAD"]) == (
-        topics.KIND_NONE,
-        topics.KIND_CABLE,
-        topics.KIND_PLATFORM,
-        topics.KIND_PAYLOAD,
-    )
-    phases = msg_constants("TensionBounds")
-    assert (phases["NOMINAL"], phases["REDUCING"], phases["REDUCED"], phases["RESTORING"]) == (
-        topics.NOMINAL,
-        topics.REDUCING,
-        topics.REDUCED,
-        topics.RESTORING,
-    )
+    """The collision kinds (KIND_ prefix in cdpr_common.topics) and bound phases the nodes use are
+    defined in the .msg files with the same values; every ControllerStatus constant is in topics."""
+    expected = {
+        "CollisionEvent": {k: getattr(topics, f"KIND_{k}") for k in ("NONE", "CABLE", "PLATFORM", "PAYLOAD")},
+        "TensionBounds": {k: getattr(topics, k) for k in ("NOMINAL", "REDUCING", "REDUCED", "RESTORING")},
+    }
+    for msg, used in expected.items():
+        defined = msg_constants(msg)
+        assert {k: defined.get(k) for k in used} == used, msg
     status = msg_constants("ControllerStatus")
     assert {k: getattr(topics, k) for k in status} == status
 

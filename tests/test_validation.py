@@ -46,6 +46,7 @@ def test_w3_outside_the_frame_stops_the_load_naming_the_waypoint_time_and_reason
     assert "outside the frame: x = 9.500" in pose_violation(ROBOT, np.array([9.5, 3.0, 0.6]), np.zeros(3))
 
 
+@pytest.mark.ros  # starts processes (fast tier: -m "not ros")
 def test_cdpr_run_refuses_the_w3_scenario_with_exit_status_2(tmp_path):
     bad = yaml.safe_load(yaml.safe_dump(REFERENCE))
     bad["trajectory"]["waypoints"][2] = [9.5, 3.0, 0.6]
