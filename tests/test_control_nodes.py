@@ -15,9 +15,10 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
+from ros_graph import graph_ready, keep_by_stamp
 from ros_harness import node_command, processes, ros_peer, spin_until
 
-from cdpr_common.messages import bounds_to_msg, stamp_to_ns, state_to_msg, wrench_from_msg, wrench_stamped_to_msg
+from cdpr_common.messages import bounds_to_msg, state_to_msg, wrench_from_msg, wrench_stamped_to_msg
 from cdpr_common.node import publisher_qos, subscriber_qos
 from cdpr_control.allocator import TensionAllocator
 from cdpr_control.controllers import controller_step, load_control_config, make_controller
@@ -91,40 +92,15 @@ def test_lockstep_commands_match_the_core_and_invalid_inputs_are_rejected(name):
         ) as procs,
     ):
         qos = subscriber_qos("lockstep")
-        node.create_subscription(
-            WrenchStamped,
-            "/cdpr/wrench_cmd",
-            lambda m: wrenches.__setitem__(stamp_to_ns(m.header.stamp), wrench_from_msg(m.wrench)),
-            qos,
-        )
-        node.create_subscription(
-            CableTensions,
-            "/cdpr/tension_cmd",
-            lambda m: tensions.__setitem__(stamp_to_ns(m.header.stamp), np.array(m.tension)),
-            qos,
-        )
-        node.create_subscription(
-            ControllerStatus,
-            "/cdpr/controller_status",
-            lambda m: statuses.__setitem__(stamp_to_ns(m.header.stamp), m),
-            qos,
-        )
-        node.create_subscription(
-            PlatformReference, "/cdpr/reference", lambda m: references.__setitem__(stamp_to_ns(m.header.stamp), m), qos
-        )
+        keep_by_stamp(node, WrenchStamped, "/cdpr/wrench_cmd", wrenches, qos, lambda m: wrench_from_msg(m.wrench))
+        keep_by_stamp(node, CableTensions, "/cdpr/tension_cmd", tensions, qos, lambda m: np.array(m.tension))
+        keep_by_stamp(node, ControllerStatus, "/cdpr/controller_status", statuses, qos)
+        keep_by_stamp(node, PlatformReference, "/cdpr/reference", references, qos)
         node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
         pub_state = node.create_publisher(PlatformState, "/cdpr/state", publisher_qos())
         pub_bounds = node.create_publisher(TensionBounds, "/cdpr/tension_bounds", publisher_qos())
-        assert spin_until(
-            ex,
-            lambda: (
-                pub_state.get_subscription_count() >= 2
-                and pub_bounds.get_subscription_count() >= 2
-                and node.count_subscribers("/cdpr/wrench_cmd") >= 2
-            ),
-            30.0,
-            procs,
-        ), "nodes did not come up"
+        ready = graph_ready(node, matched={pub_state: 2, pub_bounds: 2}, subscribers={"/cdpr/wrench_cmd": 2})
+        assert spin_until(ex, ready, 30.0, procs), "nodes did not come up"
         for k in sorted(GOOD_STEPS + (BAD_STATE_STEP, BAD_BOUNDS_STEP)):
             stamp = k * PERIOD_NS
             state = plant_state(k)
@@ -205,39 +181,30 @@ def test_realtime_stale_inputs_never_produce_commands():
         ) as procs,
     ):
         qos = subscriber_qos("realtime")
-        node.create_subscription(
-            WrenchStamped, "/cdpr/wrench_cmd", lambda m: wrenches.__setitem__(stamp_to_ns(m.header.stamp), m), qos
-        )
-        node.create_subscription(
-            ControllerStatus,
-            "/cdpr/controller_status",
-            lambda m: statuses.__setitem__(stamp_to_ns(m.header.stamp), m),
-            qos,
-        )
-        node.create_subscription(
-            CableTensions, "/cdpr/tension_cmd", lambda m: tensions.__setitem__(stamp_to_ns(m.header.stamp), m), qos
-        )
+        keep_by_stamp(node, WrenchStamped, "/cdpr/wrench_cmd", wrenches, qos)
+        keep_by_stamp(node, ControllerStatus, "/cdpr/controller_status", statuses, qos)
+        keep_by_stamp(node, CableTensions, "/cdpr/tension_cmd", tensions, qos)
         node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
         pub_state = node.create_publisher(PlatformState, "/cdpr/state", 10)
         pub_bounds = node.create_publisher(TensionBounds, "/cdpr/tension_bounds", 10)
         pub_wrench = node.create_publisher(WrenchStamped, "/cdpr/test_wrench_cmd", 10)
-        assert spin_until(
-            ex,
-            lambda: (
-                pub_state.get_subscription_count() >= 2
-                and pub_wrench.get_subscription_count() >= 1
-                and node.count_publishers("/cdpr/controller_status") >= 1
-            ),
-            30.0,
-            procs,
+        ready = graph_ready(
+            node, matched={pub_state: 2, pub_bounds: 2, pub_wrench: 1}, publishers={"/cdpr/controller_status": 1}
         )
-        spin_until(ex, lambda: False, 0.5)
-        now = node.get_clock().now().nanoseconds
+        assert spin_until(ex, ready, 30.0, procs), "nodes did not come up"
         lower, upper = bounds_at(0)
-        # fresh state and bounds -> a command with the state's stamp
-        pub_bounds.publish(bounds_to_msg(lower, upper, now, 0, TensionBounds.NOMINAL, 0.0))
-        pub_state.publish(state_to_msg(plant_state(0), now))
-        assert spin_until(ex, lambda: now in wrenches, 5.0, procs)
+        # fresh state and bounds -> a command with the state's stamp (repeated with a new stamp until
+        # one arrives: the first samples after matching can still be lost while discovery completes)
+        now = 0
+
+        def fresh_state_commanded() -> bool:
+            nonlocal now
+            now = node.get_clock().now().nanoseconds
+            pub_bounds.publish(bounds_to_msg(lower, upper, now, 0, TensionBounds.NOMINAL, 0.0))
+            pub_state.publish(state_to_msg(plant_state(0), now))
+            return spin_until(ex, lambda: now in wrenches, 1.0, procs)
+
+        assert spin_until(ex, fresh_state_commanded, 30.0, procs)
         # a state 2 s old -> stale: status only
         old = node.get_clock().now().nanoseconds - 2_000_000_000
         pub_state.publish(state_to_msg(plant_state(2), old))
@@ -245,20 +212,29 @@ def test_realtime_stale_inputs_never_produce_commands():
         assert statuses[old].qp_status == ControllerStatus.QP_STALE_INPUT and old not in wrenches
         # allocator: a wrench 0.2 s older than the bounds is refused, a current one is allocated
         # (the state must be fresh too: a newest state older than max_state_age is "missing")
-        fresh = node.get_clock().now().nanoseconds
-        pub_bounds.publish(bounds_to_msg(lower, upper, fresh, 0, TensionBounds.NOMINAL, 0.0))
-        pub_state.publish(state_to_msg(plant_state(0), fresh))
-        spin_until(ex, lambda: False, 0.2)
-        hold = wrench_stamped_to_msg(-ROBOT.gravity_wrench, fresh - 200_000_000)
-        pub_wrench.publish(hold)
-        pub_wrench.publish(wrench_stamped_to_msg(-ROBOT.gravity_wrench, fresh))
-        assert spin_until(ex, lambda: fresh in tensions, 5.0, procs)
+        # (tried again with new stamps until one is allocated: the allocator must hold the fresh
+        # bounds and state before the wrench arrives, which the test cannot observe; every stale
+        # wrench of every try must be refused)
+        fresh, stale_stamps = 0, []
+
+        def fresh_wrench_allocated() -> bool:
+            nonlocal fresh
+            fresh = node.get_clock().now().nanoseconds
+            pub_bounds.publish(bounds_to_msg(lower, upper, fresh, 0, TensionBounds.NOMINAL, 0.0))
+            pub_state.publish(state_to_msg(plant_state(0), fresh))
+            spin_until(ex, lambda: False, 0.2)  # pacing of the tries, not a synchronisation
+            stale_stamps.append(fresh - 200_000_000)
+            pub_wrench.publish(wrench_stamped_to_msg(-ROBOT.gravity_wrench, stale_stamps[-1]))
+            pub_wrench.publish(wrench_stamped_to_msg(-ROBOT.gravity_wrench, fresh))
+            return spin_until(ex, lambda: fresh in tensions, 2.0, procs)
+
+        assert spin_until(ex, fresh_wrench_allocated, 30.0, procs)
         assert spin_until(
             ex,
             lambda: int(diagnostics_values(diags, "/cdpr/allocator").get("rejected.wrench_cmd_stale", 0)) >= 1,
             5.0,
             procs,
         )
-        assert fresh - 200_000_000 not in tensions
+        assert not set(stale_stamps) & set(tensions)
         tau = np.array(tensions[fresh].tension)
         assert np.all(tau >= lower) and np.all(tau <= upper)
