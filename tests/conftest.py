@@ -1,4 +1,4 @@
-"""Test isolation, tiers and order.
+"""Test isolation, tiers and shared in-process runs.
 
 Isolation: each pytest process (each xdist worker too) gets its own ROS domain and localhost-only
 discovery. A domain id is reserved with an exclusive file lock (/tmp/cdpr-ros-domain-<id>.lock),
@@ -8,10 +8,6 @@ Tiers: a test that starts a process (subprocess, multiprocessing: ROS nodes, CLI
 emulator, dask workers, chromium; `git` excepted) or a DDS participant (rclpy.init) must be marked
 `ros`; an unmarked one that tries fails at once, naming the marker, so `-m "not ros"` stays
 in-process. (Processes started by module-scoped fixtures are not policed: they run before it.)
-
-Order: modules with a test marked both `slow` and `ros` (the shutdown stress test: minutes) run
-first, so that under `-n 2 --dist loadfile` (scripts/test.sh) the longest file does not start last
-and leave one worker idle; the other modules keep their order.
 """
 
 from __future__ import annotations

@@ -1,34 +1,30 @@
 """Clean shutdown every time (issue 17 item 10): the lockstep reference run N times in a row
 (CDPR_STRESS_RUNS, default 20) with no failure, in particular none at shutdown ("node ... exited
-with status -9 at shutdown"); a hung node's stacks (py-spy) would be in logs/<node>.hang.txt."""
+with status -9 at shutdown"); a hung node's stacks (py-spy) would be in logs/<node>.hang.txt.
+
+One test item per run, in order, in one file (so on one xdist worker, one after the other, as
+before): the same 20 full-length runs and the same checks, each failure reported with its run
+index. As 20 items the file is scheduled among the first by `--dist loadfile` (xdist orders files
+by their number of tests), instead of last as a single 3-minute test, which kept one worker busy
+minutes after the other had finished."""
 
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 
 import pytest
+from cli import cdpr, run_args
 
 pytestmark = [pytest.mark.slow, pytest.mark.ros]
 
 RUNS = int(os.environ.get("CDPR_STRESS_RUNS", "20"))
 
 
-@pytest.mark.timeout(60 * RUNS + 120)
-def test_the_lockstep_reference_completes_20_times_in_a_row(tmp_path):
-    failures = []
-    for i in range(RUNS):
-        out = tmp_path / f"run{i}"
-        res = subprocess.run(
-            [sys.executable, "-m", "cdpr_bringup", "run", "reference", "--out", str(out), "--quiet", "--no-metrics"],
-            capture_output=True,
-            text=True,
-            timeout=600,
-        )
-        hangs = sorted(p.name for p in (out / "logs").glob("*.hang.txt")) if (out / "logs").exists() else []
-        if res.returncode != 0 or hangs:
-            dumps = "\n".join((out / "logs" / h).read_text()[-3000:] for h in hangs)
-            failures.append(f"run {i}: exit {res.returncode}: {res.stderr[-800:]} {dumps}")
-        assert (out / "bag" / "metadata.yaml").exists() or res.returncode != 0
-    assert not failures, f"{len(failures)}/{RUNS} runs failed:\n" + "\n".join(failures)
+@pytest.mark.parametrize("run", range(RUNS))
+def test_the_lockstep_reference_completes_20_times_in_a_row(tmp_path, run):
+    out = tmp_path / "run"
+    res = cdpr(*run_args("reference", out), timeout=600)
+    hangs = sorted(p.name for p in (out / "logs").glob("*.hang.txt")) if (out / "logs").exists() else []
+    dumps = "\n".join((out / "logs" / h).read_text()[-3000:] for h in hangs)
+    assert res.returncode == 0 and not hangs, f"run {run}/{RUNS}: exit {res.returncode}: {res.stderr[-800:]} {dumps}"
+    assert (out / "bag" / "metadata.yaml").exists()
