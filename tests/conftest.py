@@ -66,3 +66,36 @@ def reference_report(reference_run, withdraw_run, tmp_path_factory) -> Path:
     from cdpr_bringup.evaluation.report import build_report
 
     return build_report([reference_run.run_dir, withdraw_run.run_dir], tmp_path_factory.mktemp("reference_report"))
+
+
+# ---- xdist groups (scripts/test.sh: -n 2 --dist loadgroup) ------------------------------------------
+# Files whose tests run realtime stacks (wall-clock rates, ages, watchdogs, best-effort topics): one
+# group, so one worker runs them one after another and they never share the machine with each other,
+# only with the other worker (in-process or lockstep tests): the "one core busy" case they must
+# survive anyway. Every other file is its own group (as --dist loadfile: module fixtures run once).
+REALTIME_FILES = {
+    "test_backends.py",
+    "test_bag_tools.py",
+    "test_check_plant.py",
+    "test_control_nodes.py",
+    "test_fault_relay.py",
+    "test_foxglove_bridge.py",
+    "test_fuzz_subscribers.py",
+    "test_kill_plant.py",
+    "test_move_to.py",
+    "test_namespaces.py",
+    "test_plant_safety_node.py",
+    "test_qos.py",
+    "test_ros_verbs.py",
+    "test_run_e2e.py",
+    "test_run_hardening.py",
+    "test_sensing_ros.py",
+    "test_two_hosts.py",
+    "test_watchdog_kill.py",
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        name = item.path.name
+        item.add_marker(pytest.mark.xdist_group("realtime" if name in REALTIME_FILES else name))

@@ -131,7 +131,9 @@ def test_recorded_states_replayed_into_a_fresh_controller_reproduce_wrench_cmd(r
             "cdpr_control.controller_node",
             {"scenario": "reference", "mode": "lockstep", "use_sim_time": True, "controller": "res_iss_clf_qp"},
         )
-        play = bag_play_command(runs[0] / "bag", rate=20, topics=("/cdpr/state", "/cdpr/tension_bounds", "/clock"))
+        # 5 x bag time (was 20): the comparison is rate-free; at 2 kHz of states a busy machine lost
+        # wrench_cmd samples (378 of 457 in 30 s with -n 2 at load ~7)
+        play = bag_play_command(runs[0] / "bag", rate=5, topics=("/cdpr/state", "/cdpr/tension_bounds", "/clock"))
         with processes(ctrl) as procs:
             # the controller process is up once its wrench_cmd publisher is discovered; the player then
             # waits until each of its publishers has a subscriber (--wait-for-subscribers)
