@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from ros_harness import node_command, processes
+from ros_graph import graph_ready
+from ros_harness import node_command, processes, ros_peer, spin_until
 
 from cdpr_bringup.tools.check_plant import (
     Check,
@@ -194,6 +195,13 @@ def test_realistic_sensing_plant_with_the_estimator_passes(sensing):
     plant = node_command("cdpr_sim.plant_node", {"mode": "realtime", "stop_at_end": False, "sensing": sensing})
     estimator = node_command("cdpr_collision.estimator_node", {"mode": "realtime", "tracker": tracker})
     with processes(plant, estimator) as procs:
+        # readiness: the estimator's state and the plant's cable_states are in the graph before the
+        # checker looks (it decides 'estimated' from who publishes state; a busy machine once started
+        # the estimator after the checker had looked: "no state estimator running")
+        with ros_peer("check_plant_ready") as (node, ex):
+            topics = ["/cdpr/state", "/cdpr/cable_states", *(["/cdpr/tracker/pose"] if tracker else [])]
+            ready = graph_ready(node, publishers=dict.fromkeys(topics, 1))
+            assert spin_until(ex, ready, 60.0, procs), "plant or estimator did not come up"
         code, verdicts, out = check_plant(
             "/cdpr", "--duration", "2.0", *(["--tracker", "require"] if tracker else []), *SHARED_MACHINE
         )

@@ -531,7 +531,8 @@ class PlantChecker:
 
         self.spin(args.timeout, present)
         if args.pose == "auto":  # a plant's endpoints may be discovered one by one: give state its chance
-            self.spin(min(2.0, args.timeout), lambda: bool(node.get_publishers_info_by_topic(state_t)))
+            # (5 s: a state estimator started beside the plant was missed after 2 s on a busy machine)
+            self.spin(min(5.0, args.timeout), lambda: bool(node.get_publishers_info_by_topic(state_t)))
         self.spin(0.3)  # let the endpoint lists settle
         cable_pubs = node.get_publishers_info_by_topic(cables_t)
         if cable_pubs:
