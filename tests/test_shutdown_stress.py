@@ -4,9 +4,9 @@ with status -9 at shutdown"); a hung node's stacks (py-spy) would be in logs/<no
 
 One test item per run, in order, in one file (so on one xdist worker, one after the other, as
 before): the same 20 full-length runs and the same checks, each failure reported with its run
-index. As 20 items the file is scheduled among the first by `--dist loadfile` (xdist orders files
-by their number of tests), instead of last as a single 3-minute test, which kept one worker busy
-minutes after the other had finished."""
+index. As 20 items the file is scheduled among the first by `--dist loadgroup`/`loadfile` (xdist
+orders groups by their number of tests), instead of last as a single 3-minute test, which kept one
+worker busy minutes after the other had finished."""
 
 from __future__ import annotations
 
