@@ -156,6 +156,9 @@ def test_the_plant_keeps_its_rate_under_a_1_khz_emergency_stop_flood():
         states, diags = probe.state_stamps, probe.diags
         estop_topic = node.create_publisher(Bool, "/cdpr/emergency_stop", 1000)
         assert spin_until(ex, lambda: len(states) > 10 and estop_topic.get_subscription_count() > 0, 20.0, procs)
+        before = len(states)
+        spin_until(ex, lambda: False, 2.0, procs)  # the yardstick: the same plant, same machine, no flood
+        quiet_rate = received_rate(states[before:])
         first, sent, toggle = len(states), 0, True
         start = time.monotonic()
         while time.monotonic() - start < 3.0:
@@ -166,15 +169,24 @@ def test_the_plant_keeps_its_rate_under_a_1_khz_emergency_stop_flood():
             ex.spin_once(timeout_sec=0.0005)
         spin_until(ex, lambda: False, 1.5, procs)
         window = states[first:]
-        seconds = (window[-1] - window[0]) * 1e-9
-        rate = (len(window) - 1) / seconds
+        rate = received_rate(window)
         gaps = np.diff(window) * 1e-9
-        print(f"\n{sent} e-stop messages in 3 s; plant state at {rate:.1f} Hz, largest gap {gaps.max() * 1e3:.1f} ms")
+        print(
+            f"\n{sent} e-stop messages in 3 s; plant state at {rate:.1f} Hz (before the flood {quiet_rate:.1f} Hz),"
+            f" largest gap {gaps.max() * 1e3:.1f} ms"
+        )
         assert sent >= 2900
-        assert rate >= 95.0, f"plant at {rate:.1f} Hz under the flood"
+        # a ratio in one run, not a wall-clock threshold: a busy machine slows both windows alike,
+        # the v1 regression (6 Hz under the flood) fails it by far
+        assert rate >= 0.9 * quiet_rate, f"plant at {rate:.1f} Hz under the flood, {quiet_rate:.1f} Hz before it"
         estops = next(d["safety.estops"] for d in reversed(diags) if "safety.estops" in d)
         assert estops == "1"  # engaged once; the releases were refused
         refused = int(
             next(d["count.estop_release_refused"] for d in reversed(diags) if "count.estop_release_refused" in d)
         )
         assert refused >= 1000
+
+
+def received_rate(stamps: list[int]) -> float:
+    """States received per second of plant time [Hz]: (count - 1) / span of their stamps [ns]."""
+    return (len(stamps) - 1) / ((stamps[-1] - stamps[0]) * 1e-9)
