@@ -68,11 +68,14 @@ def reference_report(reference_run, withdraw_run, tmp_path_factory) -> Path:
     return build_report([reference_run.run_dir, withdraw_run.run_dir], tmp_path_factory.mktemp("reference_report"))
 
 
-# ---- xdist groups (scripts/test.sh: -n 2 --dist loadgroup) ------------------------------------------
-# Files whose tests run realtime stacks (wall-clock rates, ages, watchdogs, best-effort topics): one
-# group, so one worker runs them one after another and they never share the machine with each other,
-# only with the other worker (in-process or lockstep tests): the "one core busy" case they must
-# survive anyway. Every other file is its own group (as --dist loadfile: module fixtures run once).
+# ---- xdist groups and the realtime marker (scripts/test.sh) ------------------------------------------
+# Files whose tests run realtime stacks (wall-clock rates, ages, watchdogs, best-effort topics) get
+# the `realtime` marker: scripts/test.sh runs them after the rest, in one process, so that they share
+# the machine with nothing of the suite's own (with two workers beside them, two of them failed on a
+# quiet 2-core machine: 274 of >= 359 commands in test_two_hosts, no plant /diagnostics within
+# check-plant's window); with a CI neighbour keeping one core busy that is the "one core busy" case.
+# With -n N they also form one xdist group (never two realtime stacks at once). Every other file is
+# its own group (as --dist loadfile: module fixtures run once).
 REALTIME_FILES = {
     "test_backends.py",
     "test_bag_tools.py",
@@ -95,7 +98,10 @@ REALTIME_FILES = {
 }
 
 
+@pytest.hookimpl(tryfirst=True)  # markers set before -m deselects
 def pytest_collection_modifyitems(config, items):
     for item in items:
         name = item.path.name
         item.add_marker(pytest.mark.xdist_group("realtime" if name in REALTIME_FILES else name))
+        if name in REALTIME_FILES:
+            item.add_marker(pytest.mark.realtime)
