@@ -75,7 +75,8 @@ def reference_report(reference_run, withdraw_run, tmp_path_factory) -> Path:
 # quiet 2-core machine: 274 of >= 359 commands in test_two_hosts, no plant /diagnostics within
 # check-plant's window); with a CI neighbour keeping one core busy that is the "one core busy" case.
 # With -n N they also form one xdist group (never two realtime stacks at once). Every other file is
-# its own group (as --dist loadfile: module fixtures run once).
+# its own group (as --dist loadfile: module fixtures run once). test_run_e2e and test_run_hardening
+# run lockstep stacks (their outcomes do not depend on load), so they run on the workers.
 REALTIME_FILES = {
     "test_backends.py",
     "test_bag_tools.py",
@@ -90,8 +91,6 @@ REALTIME_FILES = {
     "test_plant_safety_node.py",
     "test_qos.py",
     "test_ros_verbs.py",
-    "test_run_e2e.py",
-    "test_run_hardening.py",
     "test_sensing_ros.py",
     "test_two_hosts.py",
     "test_watchdog_kill.py",

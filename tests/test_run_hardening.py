@@ -86,7 +86,8 @@ def recorded_states(out) -> int:
         return 0
 
 
-VARIABLE_KEYS = ("solve_time", "run_dir", "wall", "latency", "cpu")  # wall-clock measurements, not outcomes
+# wall-clock measurements, not outcomes (deadline_misses: controller_status solve_time > control period)
+VARIABLE_KEYS = ("solve_time", "run_dir", "wall", "latency", "cpu", "deadline")
 
 
 def outcome(metrics_path) -> dict:
