@@ -212,18 +212,24 @@ def test_plant_and_stack_on_two_hosts_complete_the_reference_scenario(tmp_path):
         stamps = np.array(sorted(states), dtype=np.int64)
         span = (stamps[-1] - stamps[0]) * 1e-9
         tracked = (max(references) - min(references)) * 1e-9
-        common = sorted(s for s in set(states) & set(references) if s - min(references) <= DURATION * 1e9)
+        # the window starts once host B has it all (controller, allocator and recorder matched the
+        # plant: cross-host discovery may take a few seconds, DISCOVERY, by participant pair)
+        window_start = max(min(references), min(states), min(command_stamps))
+        late = (window_start - min(references)) * 1e-9
+        common = sorted(s for s in set(states) & set(references) if 0 <= s - window_start <= DURATION * 1e9)
         errors = np.array([np.linalg.norm(references[s] - states[s]) for s in common])
         summary = (
             f"states {len(states)} over {span:.2f} s (longest gap {np.max(np.diff(stamps)) * 1e-6:.0f} ms), "
             f"controller tracked {tracked:.2f} s, {commands} tension_cmd on host B ({sent_before_report} up "
             f"to the plant's last report received), the plant counted {plant_commands}, "
-            f"max error over {DURATION:g} s {errors.max() * 1e3:.2f} mm"
+            f"max error over {DURATION:g} s {errors.max() * 1e3:.2f} mm, window from {late:.2f} s after the "
+            f"controller's start"
         )
         print(f"two hosts: {summary}")
         assert len(states) >= 0.9 * span * 100, summary  # state crosses A -> B at 100 Hz
         assert tracked >= DURATION, summary  # the controller ran for the whole scenario window
-        covered = (report_stamp - min(references)) * 1e-9  # s of control ticks up to that report
+        assert late <= DISCOVERY, summary  # every node on B matched within the discovery allowance
+        covered = (report_stamp - window_start) * 1e-9  # s of control ticks up to that report
         assert covered >= DURATION - 1.0, summary  # the report is one of the last (1 Hz)
         assert sent_before_report >= 0.9 * covered * 50, summary  # the controller + allocator ran at 50 Hz
         assert plant_commands >= 0.9 * sent_before_report, summary  # tension_cmd crosses B -> A
