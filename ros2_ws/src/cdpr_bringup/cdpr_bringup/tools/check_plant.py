@@ -131,6 +131,8 @@ REACTION_SAMPLES = 2  # a command reached by the 2nd plant step stamped after it
 HOLD_SAMPLES = 20  # cable_states averaged for the measured effort of a held command
 NOISE_SIGMAS = 4.0  # rejection: allowed effort deviation = --tension-tolerance + this x the effort noise
 
+UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"  # rmw: an endpoint whose node is not (yet) in the graph
+
 
 # ---- pure evaluation (no rclpy) ----------------------------------------------------------------
 @dataclass(frozen=True)
@@ -523,10 +525,12 @@ class PlantChecker:
             + ([self.topic["tracker/pose"]] if args.tracker == "require" else [])
         )
 
-        def present() -> bool:
+        def present() -> bool:  # endpoints discovered, and their nodes' names (they arrive separately)
+            publishers = [node.get_publishers_info_by_topic(t) for t in required]
             return bool(
-                all(node.get_publishers_info_by_topic(t) for t in required)
+                all(publishers)
                 and node.get_subscriptions_info_by_topic(cmd_t)
+                and all(p.node_name != UNKNOWN_NODE for pubs in publishers for p in pubs)
             )
 
         self.spin(args.timeout, present)
@@ -534,6 +538,12 @@ class PlantChecker:
             # (5 s: a state estimator started beside the plant was missed after 2 s on a busy machine)
             self.spin(min(5.0, args.timeout), lambda: bool(node.get_publishers_info_by_topic(state_t)))
         self.spin(0.3)  # let the endpoint lists settle
+        # the node name of an endpoint is known once the graph has its node (rmw's discovery info): the
+        # plant's /diagnostics are matched by that name, so wait for it on state too
+        self.spin(
+            min(5.0, args.timeout),
+            lambda: all(p.node_name != UNKNOWN_NODE for p in node.get_publishers_info_by_topic(state_t)),
+        )
         cable_pubs = node.get_publishers_info_by_topic(cables_t)
         if cable_pubs:
             self.plant_fqn = args.diagnostics_name or "/".join(
