@@ -525,25 +525,17 @@ class PlantChecker:
             + ([self.topic["tracker/pose"]] if args.tracker == "require" else [])
         )
 
-        def present() -> bool:  # endpoints discovered, and their nodes' names (they arrive separately)
-            publishers = [node.get_publishers_info_by_topic(t) for t in required]
-            return bool(
-                all(publishers)
-                and node.get_subscriptions_info_by_topic(cmd_t)
-                and all(p.node_name != UNKNOWN_NODE for pubs in publishers for p in pubs)
-            )
+        def named(topic: str) -> bool:
+            """Publishers of `topic` discovered, with their nodes' names: the name arrives separately
+            (rmw's discovery info), and the plant's /diagnostics and the state's source are told by it."""
+            publishers = node.get_publishers_info_by_topic(topic)
+            return bool(publishers) and all(p.node_name != UNKNOWN_NODE for p in publishers)
 
-        self.spin(args.timeout, present)
+        self.spin(args.timeout, lambda: all(map(named, required)) and bool(node.get_subscriptions_info_by_topic(cmd_t)))
         if args.pose == "auto":  # a plant's endpoints may be discovered one by one: give state its chance
             # (5 s: a state estimator started beside the plant was missed after 2 s on a busy machine)
-            self.spin(min(5.0, args.timeout), lambda: bool(node.get_publishers_info_by_topic(state_t)))
+            self.spin(min(5.0, args.timeout), lambda: named(state_t))
         self.spin(0.3)  # let the endpoint lists settle
-        # the node name of an endpoint is known once the graph has its node (rmw's discovery info): the
-        # plant's /diagnostics are matched by that name, so wait for it on state too
-        self.spin(
-            min(5.0, args.timeout),
-            lambda: all(p.node_name != UNKNOWN_NODE for p in node.get_publishers_info_by_topic(state_t)),
-        )
         cable_pubs = node.get_publishers_info_by_topic(cables_t)
         if cable_pubs:
             self.plant_fqn = args.diagnostics_name or "/".join(
