@@ -28,11 +28,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import lapack
 
 from .description import RobotDescription
 from .dynamics import total_wrench
 from .kinematics import straight_wrench_matrix
-from .qp import STATUS_INFEASIBLE, STATUS_SOLVED, QPSettings, solve_box_qp
+from .qp import STATUS_INFEASIBLE, STATUS_SOLVED, QPResult, QPSettings, solve_box_qp
 
 DISTRIBUTION_EXACT = 0  # W tau = w within tolerance
 DISTRIBUTION_LEAST_SQUARES = 1  # closest wrench within the bounds (stage 2)
@@ -77,11 +78,10 @@ def distribute_tensions(
     m = wrench_matrix.shape[1]
     solve_time, iterations = 0.0, 0
     if exact:
-        gradient = _zeros(m) if preferred is None else -np.asarray(preferred, dtype=float)
-        first = solve_box_qp(_identity(m), gradient, lower, upper, wrench_matrix, wrench, settings=settings)
+        solution, first = _exact_stage(wrench_matrix, wrench, lower, upper, preferred, settings)
         solve_time, iterations = first.solve_time, first.iterations
-        finite = bool(np.isfinite(first.x).all())
-        tensions = np.clip(first.x, lower, upper) if finite else np.clip(np.zeros(m), lower, upper)
+        finite = bool(np.isfinite(solution).all())
+        tensions = np.clip(solution, lower, upper) if finite else np.clip(np.zeros(m), lower, upper)
         error = _norm(wrench_matrix @ tensions - wrench)
         if finite and first.status == STATUS_SOLVED and error <= tolerance:
             return TensionDistribution(tensions, True, DISTRIBUTION_EXACT, first.status, error, solve_time, iterations)
@@ -105,6 +105,118 @@ def distribute_tensions(
         status, qp_status = DISTRIBUTION_CLIPPED, STATUS_INFEASIBLE if lsq.status == STATUS_SOLVED else lsq.status
     error = _norm(wrench_matrix @ tensions - wrench)
     return TensionDistribution(tensions, error <= tolerance, status, qp_status, error, solve_time, iterations)
+
+
+def _exact_stage(
+    wrench_matrix: np.ndarray,
+    wrench: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    preferred: np.ndarray | None,
+    settings: QPSettings,
+) -> tuple[np.ndarray, QPResult]:
+    """Stage 1: (tensions (m,) [N], the QP's result). Solved in the null space of W
+    (_null_space_stage) when the free cables leave redundancy and W has full row rank; else as
+    the full QP: minimise 1/2 ||tau - tau_p||^2 s.t. W tau = w, lower <= tau <= upper."""
+    reduced = _null_space_stage(wrench_matrix, wrench, lower, upper, preferred, settings)
+    if reduced is not None:
+        return reduced
+    m = wrench_matrix.shape[1]
+    gradient = _zeros(m) if preferred is None else -np.asarray(preferred, dtype=float)
+    first = solve_box_qp(_identity(m), gradient, lower, upper, wrench_matrix, wrench, settings=settings)
+    return first.x, first
+
+
+def _null_space_stage(
+    wrench_matrix: np.ndarray,
+    wrench: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    preferred: np.ndarray | None,
+    settings: QPSettings,
+) -> tuple[np.ndarray, QPResult] | None:
+    """Stage 1 with W tau = w eliminated (the same optimum, fewer variables); None when it does not apply.
+
+    A cable with lower == upper is fixed at that value and its column moves to the right-hand
+    side (w_f = w - W_pinned tau_pinned). The free tensions are tau_f = t_p + N z with t_p the
+    minimum-norm solution of W_f t = w_f and N (k, r) an orthonormal basis of the null space of
+    W_f (k free cables, r = k - 6), both from one QR factorisation of W_f^T. As t_p is orthogonal
+    to N, ||tau_f - tau_p||^2 = ||z||^2 + 2 z^T N^T (t_p - tau_p) + const, so proxsuite solves
+
+        minimise 1/2 ||z||^2 + (N^T (t_p - tau_p))^T z  s.t.  lower_f - t_p <= N z <= upper_f - t_p
+
+    (r variables, k two-sided rows; 8 cables: 2 variables and 8 rows instead of 8 variables, 6
+    equality rows and a box). W tau = w then holds to rounding. None (the caller solves the full
+    QP) when a lower bound exceeds its upper bound or is NaN, when no redundancy is left (k <= 6),
+    or when W_f is rank deficient or not finite."""
+    free = lower < upper
+    all_free = bool(free.all())
+    if all_free:
+        free_matrix, free_wrench, free_lower, free_upper = wrench_matrix, wrench, lower, upper
+    else:
+        if not (lower <= upper).all():
+            return None
+        pinned = ~free
+        free_matrix = wrench_matrix[:, free]
+        free_wrench = wrench - wrench_matrix[:, pinned] @ lower[pinned]
+        free_lower, free_upper = lower[free], upper[free]
+    basis = _null_space_basis(free_matrix, free_wrench)
+    if basis is None:
+        return None
+    particular, null_space = basis[:, 0], basis[:, 1:]
+    offset = particular if preferred is None else particular - np.asarray(preferred, dtype=float)[free]
+    result = solve_box_qp(
+        _identity(null_space.shape[1]),
+        null_space.T @ offset,
+        None,
+        None,
+        in_matrix=null_space,
+        in_lower=free_lower - particular,
+        in_upper=free_upper - particular,
+        settings=settings,
+    )
+    free_tensions = particular + null_space @ result.x
+    if all_free:
+        return free_tensions, result
+    tensions = np.array(lower, dtype=float)
+    tensions[free] = free_tensions
+    return tensions, result
+
+
+_RANK_TOLERANCE = 1e-10  # smallest |R_ii| / largest |R_ii| of W_f^T = Q R counted as full row rank
+
+
+def _null_space_basis(wrench_matrix: np.ndarray, wrench: np.ndarray) -> np.ndarray | None:
+    """[t_p, N] (k, 1 + r): t_p (k,) the minimum-norm solution of W t = w, N (k, r) an orthonormal
+    basis of the null space of W (n, k), r = k - n >= 1, from the QR factorisation W^T = Q R
+    (LAPACK dgeqrf; t_p = Q_1 R^-T w, N = Q_2, applied with dormqr). None when r < 1, when W is
+    rank deficient (min |R_ii| <= 1e-10 max |R_ii|) or when the result is not finite."""
+    rows, k = wrench_matrix.shape
+    if k <= rows:
+        return None
+    factor, tau, _work, info = lapack.dgeqrf(wrench_matrix.T)
+    diagonal = np.abs(factor.diagonal())
+    if info != 0 or not diagonal.min() > _RANK_TOLERANCE * diagonal.max():  # (`not >`: NaN counts as deficient)
+        return None
+    coefficients, info = lapack.dtrtrs(factor[:rows], wrench, lower=0, trans=1)  # R^T y = w
+    if info != 0:
+        return None
+    columns = _basis_template(k, rows).copy(order="F")
+    columns[:rows, 0] = coefficients
+    basis: np.ndarray
+    basis, _work, info = lapack.dormqr("L", "N", factor, tau, columns, 64 * columns.shape[1])  # Q [y 0; 0 I]
+    if info != 0 or not np.isfinite(basis).all():
+        return None
+    return basis
+
+
+@functools.cache
+def _basis_template(k: int, rows: int) -> np.ndarray:
+    """[0 0; 0 I] (k, 1 + k - rows), read-only: the columns Q maps to [t_p, N] (y goes in column 0)."""
+    template = np.zeros((k, 1 + k - rows), order="F")
+    template[rows:, 1:] = np.eye(k - rows)
+    template.flags.writeable = False
+    return template
 
 
 @functools.cache
