@@ -11,15 +11,26 @@ after the arm is detected). The stack's allocator problem (1) is
 
 Solvers (each called cold, one problem at a time, as the allocator node does; problem-dependent
 matrix assembly is inside the timed call, constant matrices are built once outside):
-- proxsuite_solve_box_qp: cdpr_model.qp.solve_box_qp with the allocator's settings (eps_abs 1e-9,
-  eps_rel 0, polish off: proxsuite's SSE build is deterministic without it) - what the stack runs.
-- proxsuite_solve_box_qp_polished: the same with the active-set KKT polish on (what the allocator ran
-  before the SSE build was selected; the controllers' QPs still polish for constraint accuracy).
-- proxsuite_raw: proxsuite.proxqp.dense.QP directly, a new object per problem, same settings and
-  initial guess, no polish, no result copies.
-- proxsuite_distribute_tensions: cdpr_model.distribution.distribute_tensions with the allocator's
-  settings (TensionAllocator.allocate: the QP above plus clipping, the residual check, the result).
-- quadprog: Goldfarb-Idnani dual active set (quadprog.solve_qp; G = I, C = [W^T, I, -I], meq = 6).
+- proxsuite_distribute_tensions: TensionAllocator.allocate, the allocator's whole call as it runs
+  (cdpr_model.distribution.distribute_tensions with the allocator's settings: stage 1 below plus
+  clipping, the residual check, the result). THE GOAL ROW, against quadprog_distribute_tensions.
+- proxsuite_allocator_qp: the allocator's QP as it runs (distribution.solve_exact_stage): cables with
+  lower == upper fixed, W tau = w eliminated (tau = t_p + N z, one QR of W^T), proxsuite on z
+  (2 variables, 8 two-sided rows for 8 free cables) through cdpr_model.qp, tau reassembled.
+- proxsuite_solve_box_qp: the QP as the allocator solved it before (original formulation: 8
+  variables, 6 equality rows, box) through cdpr_model.qp.solve_box_qp (eps_abs 1e-9, eps_rel 0,
+  polish off: proxsuite's SSE build is deterministic without it).
+- proxsuite_solve_box_qp_polished: the same with the active-set KKT polish on (the controllers' QPs
+  still polish for constraint accuracy).
+- proxsuite_raw: proxsuite.proxqp.dense.QP directly on the original formulation, a new object per
+  problem, same settings and initial guess, no polish, no result copies.
+- quadprog: Goldfarb-Idnani dual active set on the original formulation (quadprog.solve_qp; G = I,
+  C = [W^T, I, -I], meq = 6; pinned cables as equality rows).
+- quadprog_null_space: quadprog on the same reduced formulation as proxsuite_allocator_qp (the same
+  reduction code, included in the timing): the same-formulation yardstick.
+- quadprog_distribute_tensions: quadprog (original formulation) inside the same bookkeeping as
+  distribute_tensions' stage 1 (clip, ||W tau - w||, a TensionDistribution): the allocator as it
+  would run with quadprog; the yardstick of the goal row.
 - osqp_cold: OSQP setup + solve per problem (eps_abs 1e-9, eps_rel 0, polishing on, max_iter 1e5).
 - osqp_update: one OSQP object, per problem update(Ax, l, u) + solve (same sparsity) - the way
   OSQP is meant to be used in a loop (warm-started from the previous problem).
@@ -44,13 +55,16 @@ pass, so that no solver always follows the same one: with a fixed rotation a sol
 another proxsuite call finds proxsuite's code and data in cache; closest to the stack, where the
 allocator runs once per tick between other code) and back-to-back (each solver over all problems
 in a row, warm caches).
-Target: proxsuite at least as fast (median) as every other QP solver in the same run.
+Targets: the allocator with proxsuite at least as fast (median) as the allocator with quadprog;
+every proxsuite QP row at least as fast as every other QP solver row (quadprog on either formulation,
+OSQP) in the same run.
 Usage: scripts/bench_allocators.py [--repeat N] [--json PATH]
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from collections.abc import Callable
@@ -64,6 +78,12 @@ from bench_common import figure, load_average, print_table, reference_ticks, sta
 
 from cdpr_control.allocator import ALLOCATION_EXACT, TensionAllocator
 from cdpr_control.controllers import load_control_config
+from cdpr_model.distribution import (
+    DISTRIBUTION_EXACT,
+    TensionDistribution,
+    _null_space_basis,
+    solve_exact_stage,
+)
 from cdpr_model.qp import STATUS_SOLVED, solve_box_qp
 
 Solver = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], "np.ndarray | None"]
@@ -77,6 +97,14 @@ def make_proxsuite_box_qp(m: int, settings) -> Solver:
     def solve(W, w, lo, up):
         r = solve_box_qp(eye, zero, lo, up, W, w, settings=settings)
         return r.x if r.status == STATUS_SOLVED else None
+
+    return solve
+
+
+def make_allocator_qp(settings) -> Solver:
+    def solve(W, w, lo, up):
+        x, r = solve_exact_stage(W, w, lo, up, None, settings)
+        return x if r.status == STATUS_SOLVED else None
 
     return solve
 
@@ -133,6 +161,54 @@ def make_quadprog(m: int, pinned_as_equalities: bool = True) -> Solver:
             return quadprog.solve_qp(eye, zero, C, b, meq)[0]
         except ValueError:  # "constraints are inconsistent, no solution"
             return None
+
+    return solve
+
+
+def make_quadprog_null_space() -> Solver:
+    """quadprog on proxsuite_allocator_qp's formulation: pinned cables fixed, tau = t_p + N z
+    (distribution's own reduction), minimise 1/2 ||z||^2 + (N^T t_p)^T z s.t. l <= N z <= u."""
+    import quadprog
+
+    def solve(W, w, lo, up):
+        free = lo < up
+        if free.all():
+            Wf, wf, lf, uf = W, w, lo, up
+        else:
+            Wf, wf, lf, uf = W[:, free], w - W[:, ~free] @ lo[~free], lo[free], up[free]
+        basis = _null_space_basis(Wf, wf)
+        if basis is None:
+            return None
+        tp, N = basis[:, 0], basis[:, 1:]
+        try:
+            z = quadprog.solve_qp(
+                np.eye(N.shape[1]), -(N.T @ tp), np.hstack((N.T, -N.T)), np.concatenate((lf - tp, tp - uf))
+            )[0]
+        except ValueError:
+            return None
+        if free.all():
+            return tp + N @ z
+        tau = lo.copy()
+        tau[free] = tp + N @ z
+        return tau
+
+    return solve
+
+
+def make_quadprog_distribute_tensions(m: int, tolerance: float) -> Solver:
+    """quadprog (original formulation) inside distribute_tensions' stage-1 bookkeeping: clip, the
+    residual ||W tau - w||, a TensionDistribution (the allocator as it would run with quadprog)."""
+    qp = make_quadprog(m)
+
+    def solve(W, w, lo, up):
+        x = qp(W, w, lo, up)
+        if x is None:
+            return None
+        tensions = np.clip(x, lo, up)
+        residual = W @ tensions - w
+        error = math.sqrt(float(residual.dot(residual)))
+        r = TensionDistribution(tensions, error <= tolerance, DISTRIBUTION_EXACT, STATUS_SOLVED, error, 0.0, 0)
+        return r.tensions if r.feasible else None
 
     return solve
 
@@ -240,6 +316,19 @@ def pott_improved(W: np.ndarray, w: np.ndarray, lo: np.ndarray, up: np.ndarray, 
 
 
 # ---- evaluation ------------------------------------------------------------------------------
+OTHER_QP_SOLVERS = ("quadprog", "quadprog_null_space", "osqp_cold", "osqp_update")
+
+
+def _yardstick(variant: str, medians: dict[str, float]) -> str | None:
+    """The row a proxsuite variant is checked against: the allocator's whole call against the same
+    call with quadprog; a proxsuite QP against the fastest other QP solver on either formulation."""
+    if variant == "proxsuite_distribute_tensions":
+        return "quadprog_distribute_tensions"
+    if variant.startswith("proxsuite"):
+        return min(OTHER_QP_SOLVERS, key=medians.__getitem__)
+    return None
+
+
 def feasibility(W, w, lo, up, tau) -> tuple[float, float]:
     """(||W tau - w||_inf, max bound violation)."""
     return float(np.max(np.abs(W @ tau - w))), float(max(np.max(lo - tau), np.max(tau - up), 0.0))
@@ -260,11 +349,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
     problems = list(zip(ticks.wrench_matrices, ticks.wrenches, ticks.lower, ticks.upper))
     reduced = int(np.count_nonzero(ticks.upper[:, 1] < robot.tension_max[1] - 1e-9))
     solvers: dict[str, Solver] = {
+        "proxsuite_distribute_tensions": make_distribute_tensions(TensionAllocator(allocator_settings)),
+        "proxsuite_allocator_qp": make_allocator_qp(qp_settings),
         "proxsuite_solve_box_qp": make_proxsuite_box_qp(m, qp_settings),
         "proxsuite_solve_box_qp_polished": make_proxsuite_box_qp(m, replace(qp_settings, polish=True)),
         "proxsuite_raw": make_proxsuite_raw(m, qp_settings),
-        "proxsuite_distribute_tensions": make_distribute_tensions(TensionAllocator(allocator_settings)),
         "quadprog": make_quadprog(m),
+        "quadprog_null_space": make_quadprog_null_space(),
+        "quadprog_distribute_tensions": make_quadprog_distribute_tensions(m, allocator_settings.wrench_tolerance),
         "osqp_cold": make_osqp_cold(m),
         "osqp_update": make_osqp_update(m, problems[0][0]),
         "pott_closed_form": pott_closed_form,
@@ -310,14 +402,18 @@ def main(argv: list[str] | None = None) -> list[dict]:
         r = solve_box_qp(np.eye(m), -0.5 * (lo + up), lo, up, W, w, settings=qp_settings)
         pott_ref.append(r.x if r.status == STATUS_SOLVED else None)
     qp_names = [
+        "proxsuite_distribute_tensions",
+        "proxsuite_allocator_qp",
         "proxsuite_solve_box_qp",
         "proxsuite_solve_box_qp_polished",
         "proxsuite_raw",
-        "proxsuite_distribute_tensions",
         "quadprog",
+        "quadprog_null_space",
+        "quadprog_distribute_tensions",
         "osqp_cold",
         "osqp_update",
     ]
+    reference = "proxsuite_distribute_tensions"  # the stack's solutions (the allocator as it runs)
     # agreement: max |dtau| over the problems all compared solvers solved
     agreement = {}
     for a in names:
@@ -344,13 +440,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
             "max_bound_violation_N": max((f[1] for f in feas), default=None),
             "feasible": int(sum(f[0] <= FEAS_TOL and f[1] <= FEAS_TOL for f in feas)),
         }
-        ref = [i for i in ok if solutions["proxsuite_solve_box_qp"][i] is not None]
+        ref = [i for i in ok if solutions[reference][i] is not None]
         if ref:
-            gaps = [
-                norms[ok.index(i)]
-                - float(solutions["proxsuite_solve_box_qp"][i] @ solutions["proxsuite_solve_box_qp"][i])
-                for i in ref
-            ]
+            gaps = [norms[ok.index(i)] - float(solutions[reference][i] @ solutions[reference][i]) for i in ref]
             q["max_norm2_excess_vs_proxsuite_N2"] = float(max(gaps))
         if k.startswith("pott"):
             both = [i for i in ok if pott_ref[i] is not None]
@@ -373,17 +465,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
     quality["quadprog"]["failures_with_pinned_cables_as_box_rows"] = int(naive_failures)
     # figures
     med = {k: float(np.median(wall[k])) for k in names}
-    other_qp = {k: med[k] for k in ("quadprog", "osqp_cold", "osqp_update")}
-    fastest_other = min(other_qp, key=other_qp.get)
     rows = []
     for k in names:
-        is_prox = k.startswith("proxsuite")
-        check = ("median", "<=", other_qp[fastest_other]) if is_prox else None
-        target = (
-            f"median <= fastest other QP solver ({fastest_other}, {other_qp[fastest_other] * 1e6:.1f} µs)"
-            if is_prox
-            else None
-        )
+        yardstick = _yardstick(k, med)
+        check = None if yardstick is None else ("median", "<=", med[yardstick])
+        target = None if yardstick is None else f"median <= {yardstick} ({med[yardstick] * 1e6:.1f} µs)"
         note = ""
         if k == "quadprog":
             note = (
@@ -407,29 +493,26 @@ def main(argv: list[str] | None = None) -> list[dict]:
             )
         )
     warm_med = {k: float(np.median(warm[k])) for k in names}
-    warm_fastest = min(("quadprog", "osqp_cold", "osqp_update"), key=warm_med.get)
     for k in names:
-        is_prox = k.startswith("proxsuite")
+        yardstick = _yardstick(k, warm_med)
         rows.append(
             figure(
                 "allocator_solve_s",
                 f"{k} (back-to-back)",
                 "s",
                 warm[k],
-                target=f"median <= fastest other QP solver ({warm_fastest}, {warm_med[warm_fastest] * 1e6:.1f} µs)"
-                if is_prox
-                else None,
-                check=("median", "<=", warm_med[warm_fastest]) if is_prox else None,
+                target=None if yardstick is None else f"median <= {yardstick} ({warm_med[yardstick] * 1e6:.1f} µs)",
+                check=None if yardstick is None else ("median", "<=", warm_med[yardstick]),
                 command=command,
                 load=load,
                 notes="each solver over all problems in a row (warm caches)",
             )
         )
     cpu_med = {k: float(np.median(cpu[k])) for k in names}
-    cpu_fastest = min(cpu_med[k] for k in ("quadprog", "osqp_cold", "osqp_update"))
-    for row in rows:  # the same comparison on CPU time (each solver against the fastest other on CPU time)
-        if row["check"] is not None and row["variant"] in cpu_med:
-            row["met_cpu_time"] = cpu_med[row["variant"]] <= cpu_fastest
+    for row in rows:  # the same comparison on CPU time (each row against its yardstick on CPU time)
+        yardstick = _yardstick(row["variant"], cpu_med) if row["variant"] in cpu_med else None
+        if row["check"] is not None and yardstick is not None:
+            row["met_cpu_time"] = cpu_med[row["variant"]] <= cpu_med[yardstick]
     print_table(rows)
     for k in names:
         q = quality[k]
@@ -451,7 +534,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         "quality": quality,
         "problems": n,
         "reduced_cable2_problems": reduced,
-        "infeasible_problems": int(sum(s is None for s in solutions["proxsuite_solve_box_qp"])),
+        "infeasible_problems": int(sum(s is None for s in solutions[reference])),
     }
     write_raw("allocators", payload, args.json)
     return rows

@@ -3,7 +3,6 @@ checks), infeasible wrenches and solver failures."""
 
 from __future__ import annotations
 
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -140,7 +139,7 @@ def test_solver_failure_still_returns_finite_tensions_within_bounds(monkeypatch)
     monkeypatch.setattr(
         distribution_module,
         "solve_box_qp",
-        lambda *a, **k: replace(real(*a, **k), status=STATUS_MAX_ITER, x=np.full(a[1].shape[0], np.nan)),
+        lambda *a, **k: real(*a, **k)._replace(status=STATUS_MAX_ITER, x=np.full(a[1].shape[0], np.nan)),
     )
     _x, W, w, lower, upper = next(feasible_cases(1, seed=5))
     res = TensionAllocator().allocate(W, w, lower, upper)

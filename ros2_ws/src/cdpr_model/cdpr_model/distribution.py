@@ -11,7 +11,9 @@ Stages (with tau_p the preferred tensions, 0 when not given):
 
 1. exact ("exact=True"): minimise ||tau - tau_p||^2  s.t.  W tau = w,  lower <= tau <= upper
    (the minimum-norm distribution (1) when tau_p = 0). Accepted when the solver reports solved
-   and ||W tau - w|| <= tolerance.
+   and ||W tau - w|| <= tolerance. Solved with W tau = w eliminated (solve_exact_stage: cables
+   with lower == upper fixed, tau = t_p + N z over the null space of W, proxsuite on z: 2
+   variables instead of 8 for 8 cables; the same optimum, W tau = w to rounding).
 2. least squares (fallback, or the only stage with exact=False):
    minimise ||W tau - w||^2 + rho ||tau - tau_p||^2  s.t.  lower <= tau <= upper
    (the closest wrench the bounds allow; rho small, only to pick one solution).
@@ -78,7 +80,7 @@ def distribute_tensions(
     m = wrench_matrix.shape[1]
     solve_time, iterations = 0.0, 0
     if exact:
-        solution, first = _exact_stage(wrench_matrix, wrench, lower, upper, preferred, settings)
+        solution, first = solve_exact_stage(wrench_matrix, wrench, lower, upper, preferred, settings)
         solve_time, iterations = first.solve_time, first.iterations
         finite = bool(np.isfinite(solution).all())
         tensions = np.clip(solution, lower, upper) if finite else np.clip(np.zeros(m), lower, upper)
@@ -107,13 +109,13 @@ def distribute_tensions(
     return TensionDistribution(tensions, error <= tolerance, status, qp_status, error, solve_time, iterations)
 
 
-def _exact_stage(
+def solve_exact_stage(
     wrench_matrix: np.ndarray,
     wrench: np.ndarray,
     lower: np.ndarray,
     upper: np.ndarray,
-    preferred: np.ndarray | None,
-    settings: QPSettings,
+    preferred: np.ndarray | None = None,
+    settings: QPSettings = QPSettings(),
 ) -> tuple[np.ndarray, QPResult]:
     """Stage 1: (tensions (m,) [N], the QP's result). Solved in the null space of W
     (_null_space_stage) when the free cables leave redundancy and W has full row rank; else as
@@ -148,7 +150,7 @@ def _null_space_stage(
     (r variables, k two-sided rows; 8 cables: 2 variables and 8 rows instead of 8 variables, 6
     equality rows and a box). W tau = w then holds to rounding. None (the caller solves the full
     QP) when a lower bound exceeds its upper bound or is NaN, when no redundancy is left (k <= 6),
-    or when W_f is rank deficient or not finite."""
+    or when W_f is rank deficient."""
     free = lower < upper
     all_free = bool(free.all())
     if all_free:
@@ -189,14 +191,15 @@ _RANK_TOLERANCE = 1e-10  # smallest |R_ii| / largest |R_ii| of W_f^T = Q R count
 def _null_space_basis(wrench_matrix: np.ndarray, wrench: np.ndarray) -> np.ndarray | None:
     """[t_p, N] (k, 1 + r): t_p (k,) the minimum-norm solution of W t = w, N (k, r) an orthonormal
     basis of the null space of W (n, k), r = k - n >= 1, from the QR factorisation W^T = Q R
-    (LAPACK dgeqrf; t_p = Q_1 R^-T w, N = Q_2, applied with dormqr). None when r < 1, when W is
-    rank deficient (min |R_ii| <= 1e-10 max |R_ii|) or when the result is not finite."""
+    (LAPACK dgeqrf; t_p = Q_1 R^-T w, N = Q_2, applied with dormqr). None when r < 1 or when W is
+    rank deficient (min |R_ii| <= 1e-10 max |R_ii|). Non-finite W or w give a non-finite basis (and
+    tensions), which distribute_tensions treats as a failed stage, as it does for the full QP."""
     rows, k = wrench_matrix.shape
     if k <= rows:
         return None
     factor, tau, _work, info = lapack.dgeqrf(wrench_matrix.T)
-    diagonal = np.abs(factor.diagonal())
-    if info != 0 or not diagonal.min() > _RANK_TOLERANCE * diagonal.max():  # (`not >`: NaN counts as deficient)
+    diagonal = [abs(value) for value in factor.diagonal().tolist()]  # (n floats: Python beats numpy calls here)
+    if info != 0 or not min(diagonal) > _RANK_TOLERANCE * max(diagonal):
         return None
     coefficients, info = lapack.dtrtrs(factor[:rows], wrench, lower=0, trans=1)  # R^T y = w
     if info != 0:
@@ -205,9 +208,7 @@ def _null_space_basis(wrench_matrix: np.ndarray, wrench: np.ndarray) -> np.ndarr
     columns[:rows, 0] = coefficients
     basis: np.ndarray
     basis, _work, info = lapack.dormqr("L", "N", factor, tau, columns, 64 * columns.shape[1])  # Q [y 0; 0 I]
-    if info != 0 or not np.isfinite(basis).all():
-        return None
-    return basis
+    return None if info != 0 else basis
 
 
 @functools.cache
@@ -270,6 +271,7 @@ __all__ = [
     "DISTRIBUTION_LEAST_SQUARES",
     "TensionDistribution",
     "distribute_tensions",
+    "solve_exact_stage",
     "static_hold_tensions",
     "static_hold_wrench",
 ]

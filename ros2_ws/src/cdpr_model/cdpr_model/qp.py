@@ -82,9 +82,11 @@ _STATUS = {
 }
 
 
-@dataclass(frozen=True)
-class QPResult:
-    """Solution x, dual variables (y equality, z inequality, z_box box), status and timing."""
+class QPResult(NamedTuple):
+    """Solution x, dual variables (y equality, z inequality, z_box box), status and timing.
+
+    Immutable (a NamedTuple: made ~1 us faster than a frozen dataclass, which matters for a QP
+    of ~20 us; a changed copy is `result._replace(field=...)`)."""
 
     x: np.ndarray
     y: np.ndarray
