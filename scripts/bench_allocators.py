@@ -14,21 +14,16 @@ matrix assembly is inside the timed call, constant matrices are built once outsi
 - proxsuite_distribute_tensions: TensionAllocator.allocate, the allocator's whole call as it runs
   (cdpr_model.distribution.distribute_tensions with the allocator's settings: stage 1 below plus
   clipping, the residual check, the result). THE GOAL ROW, against quadprog_distribute_tensions.
-- proxsuite_allocator_qp: the allocator's QP as it runs (distribution.solve_exact_stage): cables with
-  lower == upper fixed, W tau = w eliminated (tau = t_p + N z, one QR of W^T), proxsuite on z
-  (2 variables, 8 two-sided rows for 8 free cables) through cdpr_model.qp, tau reassembled.
-- proxsuite_solve_box_qp: the QP as the allocator solved it before (original formulation: 8
-  variables, 6 equality rows, box) through cdpr_model.qp.solve_box_qp (eps_abs 1e-9, eps_rel 0,
-  polish off: proxsuite's SSE build is deterministic without it).
+- proxsuite_solve_box_qp: the allocator's QP alone (8 variables, 6 equality rows, box) through
+  cdpr_model.qp.solve_box_qp with the allocator's settings (eps_abs 1e-9, eps_rel 0, polish off:
+  proxsuite's SSE build is deterministic without it).
 - proxsuite_solve_box_qp_polished: the same with the active-set KKT polish on (the controllers' QPs
   still polish for constraint accuracy).
-- proxsuite_raw: proxsuite.proxqp.dense.QP directly on the original formulation, a new object per
-  problem, same settings and initial guess, no polish, no result copies.
-- quadprog: Goldfarb-Idnani dual active set on the original formulation (quadprog.solve_qp; G = I,
-  C = [W^T, I, -I], meq = 6; pinned cables as equality rows).
-- quadprog_null_space: quadprog on the same reduced formulation as proxsuite_allocator_qp (the same
-  reduction code, included in the timing): the same-formulation yardstick.
-- quadprog_distribute_tensions: quadprog (original formulation) inside the same bookkeeping as
+- proxsuite_raw: proxsuite.proxqp.dense.QP directly, a new object per problem, same settings
+  (Ruiz iterations included) and initial guess, no polish, no result copies.
+- quadprog: Goldfarb-Idnani dual active set (quadprog.solve_qp; G = I, C = [W^T, I, -I], meq = 6;
+  pinned cables as equality rows).
+- quadprog_distribute_tensions: quadprog inside the same bookkeeping as
   distribute_tensions' stage 1 (clip, ||W tau - w||, a TensionDistribution): the allocator as it
   would run with quadprog; the yardstick of the goal row.
 - osqp_cold: OSQP setup + solve per problem (eps_abs 1e-9, eps_rel 0, polishing on, max_iter 1e5).
@@ -56,8 +51,7 @@ another proxsuite call finds proxsuite's code and data in cache; closest to the 
 allocator runs once per tick between other code) and back-to-back (each solver over all problems
 in a row, warm caches).
 Targets: the allocator with proxsuite at least as fast (median) as the allocator with quadprog;
-every proxsuite QP row at least as fast as every other QP solver row (quadprog on either formulation,
-OSQP) in the same run.
+every proxsuite QP row at least as fast as every other QP solver row (quadprog, OSQP) in the same run.
 Usage: scripts/bench_allocators.py [--repeat N] [--json PATH]
 """
 
@@ -78,12 +72,7 @@ from bench_common import figure, load_average, print_table, reference_ticks, sta
 
 from cdpr_control.allocator import ALLOCATION_EXACT, TensionAllocator
 from cdpr_control.controllers import load_control_config
-from cdpr_model.distribution import (
-    DISTRIBUTION_EXACT,
-    TensionDistribution,
-    _null_space_basis,
-    solve_exact_stage,
-)
+from cdpr_model.distribution import DISTRIBUTION_EXACT, TensionDistribution
 from cdpr_model.qp import STATUS_SOLVED, solve_box_qp
 
 Solver = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], "np.ndarray | None"]
@@ -97,14 +86,6 @@ def make_proxsuite_box_qp(m: int, settings) -> Solver:
     def solve(W, w, lo, up):
         r = solve_box_qp(eye, zero, lo, up, W, w, settings=settings)
         return r.x if r.status == STATUS_SOLVED else None
-
-    return solve
-
-
-def make_allocator_qp(settings) -> Solver:
-    def solve(W, w, lo, up):
-        x, r = solve_exact_stage(W, w, lo, up, None, settings)
-        return x if r.status == STATUS_SOLVED else None
 
     return solve
 
@@ -128,6 +109,7 @@ def make_proxsuite_raw(m: int, settings) -> Solver:
         qp.settings.eps_abs = settings.eps_abs
         qp.settings.eps_rel = settings.eps_rel
         qp.settings.max_iter = settings.max_iter
+        qp.settings.preconditioner_max_iter = settings.ruiz_iterations
         qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
         qp.settings.verbose = False
         qp.init(eye, zero, W, w, None, None, None, lo, up)
@@ -165,38 +147,8 @@ def make_quadprog(m: int, pinned_as_equalities: bool = True) -> Solver:
     return solve
 
 
-def make_quadprog_null_space() -> Solver:
-    """quadprog on proxsuite_allocator_qp's formulation: pinned cables fixed, tau = t_p + N z
-    (distribution's own reduction), minimise 1/2 ||z||^2 + (N^T t_p)^T z s.t. l <= N z <= u."""
-    import quadprog
-
-    def solve(W, w, lo, up):
-        free = lo < up
-        if free.all():
-            Wf, wf, lf, uf = W, w, lo, up
-        else:
-            Wf, wf, lf, uf = W[:, free], w - W[:, ~free] @ lo[~free], lo[free], up[free]
-        basis = _null_space_basis(Wf, wf)
-        if basis is None:
-            return None
-        tp, N = basis[:, 0], basis[:, 1:]
-        try:
-            z = quadprog.solve_qp(
-                np.eye(N.shape[1]), -(N.T @ tp), np.hstack((N.T, -N.T)), np.concatenate((lf - tp, tp - uf))
-            )[0]
-        except ValueError:
-            return None
-        if free.all():
-            return tp + N @ z
-        tau = lo.copy()
-        tau[free] = tp + N @ z
-        return tau
-
-    return solve
-
-
 def make_quadprog_distribute_tensions(m: int, tolerance: float) -> Solver:
-    """quadprog (original formulation) inside distribute_tensions' stage-1 bookkeeping: clip, the
+    """quadprog inside distribute_tensions' stage-1 bookkeeping: clip, the
     residual ||W tau - w||, a TensionDistribution (the allocator as it would run with quadprog)."""
     qp = make_quadprog(m)
 
@@ -316,12 +268,12 @@ def pott_improved(W: np.ndarray, w: np.ndarray, lo: np.ndarray, up: np.ndarray, 
 
 
 # ---- evaluation ------------------------------------------------------------------------------
-OTHER_QP_SOLVERS = ("quadprog", "quadprog_null_space", "osqp_cold", "osqp_update")
+OTHER_QP_SOLVERS = ("quadprog", "osqp_cold", "osqp_update")
 
 
 def _yardstick(variant: str, medians: dict[str, float]) -> str | None:
     """The row a proxsuite variant is checked against: the allocator's whole call against the same
-    call with quadprog; a proxsuite QP against the fastest other QP solver on either formulation."""
+    call with quadprog; a proxsuite QP against the fastest other QP solver."""
     if variant == "proxsuite_distribute_tensions":
         return "quadprog_distribute_tensions"
     if variant.startswith("proxsuite"):
@@ -350,12 +302,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
     reduced = int(np.count_nonzero(ticks.upper[:, 1] < robot.tension_max[1] - 1e-9))
     solvers: dict[str, Solver] = {
         "proxsuite_distribute_tensions": make_distribute_tensions(TensionAllocator(allocator_settings)),
-        "proxsuite_allocator_qp": make_allocator_qp(qp_settings),
         "proxsuite_solve_box_qp": make_proxsuite_box_qp(m, qp_settings),
         "proxsuite_solve_box_qp_polished": make_proxsuite_box_qp(m, replace(qp_settings, polish=True)),
         "proxsuite_raw": make_proxsuite_raw(m, qp_settings),
         "quadprog": make_quadprog(m),
-        "quadprog_null_space": make_quadprog_null_space(),
         "quadprog_distribute_tensions": make_quadprog_distribute_tensions(m, allocator_settings.wrench_tolerance),
         "osqp_cold": make_osqp_cold(m),
         "osqp_update": make_osqp_update(m, problems[0][0]),
@@ -403,12 +353,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
         pott_ref.append(r.x if r.status == STATUS_SOLVED else None)
     qp_names = [
         "proxsuite_distribute_tensions",
-        "proxsuite_allocator_qp",
         "proxsuite_solve_box_qp",
         "proxsuite_solve_box_qp_polished",
         "proxsuite_raw",
         "quadprog",
-        "quadprog_null_space",
         "quadprog_distribute_tensions",
         "osqp_cold",
         "osqp_update",

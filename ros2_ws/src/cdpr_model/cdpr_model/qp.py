@@ -85,8 +85,8 @@ _STATUS = {
 class QPResult(NamedTuple):
     """Solution x, dual variables (y equality, z inequality, z_box box), status and timing.
 
-    Immutable (a NamedTuple: made ~1 us faster than a frozen dataclass, which matters for a QP
-    of ~20 us; a changed copy is `result._replace(field=...)`)."""
+    Immutable (a NamedTuple: ~1 us cheaper to build than a frozen dataclass, on solves of ~20 us;
+    a changed copy is `result._replace(field=...)`)."""
 
     x: np.ndarray
     y: np.ndarray
@@ -108,13 +108,16 @@ class QPSettings:
     """Solver tolerances: eps_abs (absolute residual), eps_rel, max_iter; polish (active-set KKT
     re-solve: constraints met to rounding instead of eps_abs; with the SSE build it is not needed
     for determinism, so callers that need only eps_abs accuracy turn it off) and the active-set
-    tolerance it uses."""
+    tolerance it uses; ruiz_iterations: the most Ruiz equilibration iterations of proxsuite's `init`
+    (settings.preconditioner_max_iter; the equilibration restarts from the identity on every
+    `init`, so any value keeps the solve cold)."""
 
     eps_abs: float = 1e-9
     eps_rel: float = 0.0
     max_iter: int = 1000
     polish: bool = True
     active_tolerance: float = 1e-7
+    ruiz_iterations: int = 5
 
 
 class _BoxQP(NamedTuple):
@@ -158,7 +161,7 @@ _CACHE_LIMIT = 64  # solver objects per thread (the stack uses a handful of shap
 
 
 class _SolverCache(threading.local):
-    """One proxsuite dense QP object per thread and per (n, n_eq, n_in, box, eps_abs, eps_rel, max_iter).
+    """One proxsuite dense QP object per thread and per (n, n_eq, n_in, eps_abs, eps_rel, max_iter, ruiz_iterations).
 
     Re-initialising an object (`init`, which re-runs the Ruiz equilibration and resets results and
     workspace for the equality-constrained initial guess) solves the problem cold, as a new object
@@ -166,25 +169,31 @@ class _SolverCache(threading.local):
     and setting the options on every call."""
 
     def __init__(self) -> None:
-        self.solvers: dict[tuple[int, int, int, bool, float, float, int], Any] = {}
+        self.solvers: dict[tuple[int, int, int, float, float, int, int], Any] = {}
 
-    def solver(self, n: int, n_eq: int, n_in: int, box: bool, settings: QPSettings) -> Any:
-        key = (n, n_eq, n_in, box, settings.eps_abs, settings.eps_rel, settings.max_iter)
+    def solver(self, n: int, n_eq: int, n_in: int, settings: QPSettings) -> Any:
+        key = _cache_key(n, n_eq, n_in, settings)
         qp = self.solvers.get(key)
         if qp is None:
             if len(self.solvers) >= _CACHE_LIMIT:
                 self.solvers.clear()
-            qp = proxqp.dense.QP(n, n_eq, n_in, box)
+            qp = proxqp.dense.QP(n, n_eq, n_in, True)
             qp.settings.eps_abs = settings.eps_abs
             qp.settings.eps_rel = settings.eps_rel
             qp.settings.max_iter = settings.max_iter
+            qp.settings.preconditioner_max_iter = settings.ruiz_iterations
             qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
             qp.settings.verbose = False
             self.solvers[key] = qp
         return qp
 
-    def drop(self, n: int, n_eq: int, n_in: int, box: bool, settings: QPSettings) -> None:
-        self.solvers.pop((n, n_eq, n_in, box, settings.eps_abs, settings.eps_rel, settings.max_iter), None)
+    def drop(self, n: int, n_eq: int, n_in: int, settings: QPSettings) -> None:
+        self.solvers.pop(_cache_key(n, n_eq, n_in, settings), None)
+
+
+def _cache_key(n: int, n_eq: int, n_in: int, settings: QPSettings) -> tuple[int, int, int, float, float, int, int]:
+    """The solver object's identity: shape and every setting written into the object."""
+    return (n, n_eq, n_in, settings.eps_abs, settings.eps_rel, settings.max_iter, settings.ruiz_iterations)
 
 
 _SOLVERS = _SolverCache()
@@ -193,8 +202,8 @@ _SOLVERS = _SolverCache()
 def solve_box_qp(
     hessian: np.ndarray,
     gradient: np.ndarray,
-    lower_box: np.ndarray | None,
-    upper_box: np.ndarray | None,
+    lower_box: np.ndarray,
+    upper_box: np.ndarray,
     eq_matrix: np.ndarray | None = None,
     eq_vector: np.ndarray | None = None,
     in_matrix: np.ndarray | None = None,
@@ -204,26 +213,19 @@ def solve_box_qp(
 ) -> QPResult:
     """Solve the dense box-constrained QP above with proxsuite (cold start).
 
-    hessian (n, n), gradient (n,), lower_box/upper_box (n,) (both None: no box constraints, a
-    proxsuite problem without its box rows); eq_matrix (n_eq, n) with eq_vector (n_eq,); in_matrix
-    (n_in, n) with in_lower/in_upper (n_in,). The solution does not depend on earlier calls (the
-    solver object re-used per shape and settings is re-initialised cold)."""
+    hessian (n, n), gradient (n,), lower_box/upper_box (n,); eq_matrix (n_eq, n) with eq_vector
+    (n_eq,); in_matrix (n_in, n) with in_lower/in_upper (n_in,). The solution does not depend on
+    earlier calls (the solver object re-used per shape and settings is re-initialised cold)."""
     n = gradient.shape[0]
     n_eq = 0 if eq_matrix is None else eq_matrix.shape[0]
     n_in = 0 if in_matrix is None else in_matrix.shape[0]
-    box = lower_box is not None
-    if box != (upper_box is not None):
-        raise ValueError("solve_box_qp: give both lower_box and upper_box, or neither (no box constraints)")
-    qp = _SOLVERS.solver(n, n_eq, n_in, box, settings)
+    qp = _SOLVERS.solver(n, n_eq, n_in, settings)
     start = time.perf_counter()
     try:
-        if box:
-            qp.init(hessian, gradient, eq_matrix, eq_vector, in_matrix, in_lower, in_upper, lower_box, upper_box)
-        else:
-            qp.init(hessian, gradient, eq_matrix, eq_vector, in_matrix, in_lower, in_upper)
+        qp.init(hessian, gradient, eq_matrix, eq_vector, in_matrix, in_lower, in_upper, lower_box, upper_box)
         qp.solve()
     except BaseException:
-        _SOLVERS.drop(n, n_eq, n_in, box, settings)  # a failed call leaves no half-set-up object behind
+        _SOLVERS.drop(n, n_eq, n_in, settings)  # a failed call leaves no half-set-up object behind
         raise
     elapsed = time.perf_counter() - start
     res = qp.results
@@ -232,8 +234,6 @@ def solve_box_qp(
     z_all = res.z.copy()  # copies: the object's next solve overwrites its results
     result = QPResult(res.x.copy(), res.y.copy(), z_all[:n_in], z_all[n_in:], status, info.iter, elapsed)
     if (settings.polish or not DETERMINISTIC_BUILD) and status == STATUS_SOLVED:  # polish: see module docstring
-        if lower_box is None or upper_box is None:  # no box: the polish sees an infinite one (never active)
-            lower_box, upper_box = np.full(n, -np.inf), np.full(n, np.inf)
         problem = _BoxQP(hessian, gradient, lower_box, upper_box, eq_matrix, eq_vector, in_matrix, in_lower, in_upper)
         polished = _polish(result, problem, settings.active_tolerance)
         if polished is not None:
