@@ -58,7 +58,6 @@ Usage: scripts/bench_allocators.py [--repeat N] [--json PATH]
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from collections.abc import Callable
@@ -72,7 +71,7 @@ from bench_common import figure, load_average, print_table, reference_ticks, sta
 
 from cdpr_control.allocator import ALLOCATION_EXACT, TensionAllocator
 from cdpr_control.controllers import load_control_config
-from cdpr_model.distribution import DISTRIBUTION_EXACT, TensionDistribution
+from cdpr_model.distribution import DISTRIBUTION_EXACT, TensionDistribution, _clip, _norm
 from cdpr_model.qp import STATUS_SOLVED, solve_box_qp
 
 Solver = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], "np.ndarray | None"]
@@ -156,9 +155,8 @@ def make_quadprog_distribute_tensions(m: int, tolerance: float) -> Solver:
         x = qp(W, w, lo, up)
         if x is None:
             return None
-        tensions = np.clip(x, lo, up)
-        residual = W @ tensions - w
-        error = math.sqrt(float(residual.dot(residual)))
+        tensions = _clip(x, lo, up)  # distribute_tensions' own helpers
+        error = _norm(W @ tensions - w)
         r = TensionDistribution(tensions, error <= tolerance, DISTRIBUTION_EXACT, STATUS_SOLVED, error, 0.0, 0)
         return r.tensions if r.feasible else None
 

@@ -106,17 +106,37 @@ def ratios(rows) -> list[dict]:
     )
     out.append(
         _ratio(
-            "allocator solve median, interleaved",
-            _stat(_find(rows, "allocator_solve_s", "proxsuite_solve_box_qp", True), "median"),
-            _stat(_find(rows, "allocator_solve_s", "quadprog", True), "median"),
+            "allocator median, interleaved",
+            _stat(_find(rows, "allocator_solve_s", "proxsuite_distribute_tensions", True), "median"),
+            _stat(_find(rows, "allocator_solve_s", "quadprog_distribute_tensions", True), "median"),
             "<= 1",
-            "proxsuite (cdpr_model.qp, as the allocator calls it) / quadprog, same problems, interleaved",
+            "the allocator's whole call as it runs (proxsuite) / the same call with quadprog, interleaved",
             "s",
         )
     )
     out.append(
         _ratio(
-            "allocator solve median, back-to-back",
+            "allocator median, back-to-back",
+            _stat(_find(rows, "allocator_solve_s", "proxsuite_distribute_tensions (back-to-back)"), "median"),
+            _stat(_find(rows, "allocator_solve_s", "quadprog_distribute_tensions (back-to-back)"), "median"),
+            "<= 1",
+            "the same, each solver over all problems in a row",
+            "s",
+        )
+    )
+    out.append(
+        _ratio(
+            "allocator QP median, interleaved",
+            _stat(_find(rows, "allocator_solve_s", "proxsuite_solve_box_qp", True), "median"),
+            _stat(_find(rows, "allocator_solve_s", "quadprog", True), "median"),
+            "<= 1",
+            "the allocator's QP alone: proxsuite (cdpr_model.qp.solve_box_qp) / quadprog, same problems, interleaved",
+            "s",
+        )
+    )
+    out.append(
+        _ratio(
+            "allocator QP median, back-to-back",
             _stat(_find(rows, "allocator_solve_s", "proxsuite_solve_box_qp (back-to-back)"), "median"),
             _stat(_find(rows, "allocator_solve_s", "quadprog (back-to-back)"), "median"),
             "<= 1",

@@ -3,7 +3,6 @@ checks), infeasible wrenches and solver failures."""
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 from scipy.optimize import lsq_linear, minimize

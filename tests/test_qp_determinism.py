@@ -63,6 +63,7 @@ def _fresh_object_solve(problem: tuple, settings: QPSettings) -> tuple[bytes, by
         settings.eps_rel,
         settings.max_iter,
     )
+    qp.settings.preconditioner_max_iter = settings.ruiz_iterations
     qp.settings.initial_guess = qp_module.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
     qp.init(hessian, gradient, eq_matrix, eq_vector, None, None, None, lower, upper)
     qp.solve()
@@ -87,18 +88,27 @@ def _problems() -> list[tuple]:
     return out
 
 
-def test_a_reused_solver_object_gives_the_bits_of_a_fresh_one_in_any_order():
+@pytest.mark.parametrize("ruiz_iterations", [5, 10])
+def test_a_reused_solver_object_gives_the_bits_of_a_fresh_one_in_any_order(ruiz_iterations):
+    settings = QPSettings(eps_abs=1e-9, eps_rel=0.0, max_iter=1000, polish=False, ruiz_iterations=ruiz_iterations)
+    other_ruiz = QPSettings(
+        eps_abs=1e-9, eps_rel=0.0, max_iter=1000, polish=False, ruiz_iterations=15 - ruiz_iterations
+    )
     problems = _problems()
-    expected = [_fresh_object_solve(p, UNPOLISHED) for p in problems]
+    expected = [_fresh_object_solve(p, settings) for p in problems]
     assert len({e[0] for e in expected}) == len(problems)  # the problems really differ
     order = list(range(len(problems))) * 3
     np.random.default_rng(5).shuffle(order)
     for i in order:
-        r = solve_box_qp(*problems[i], settings=UNPOLISHED)
+        r = solve_box_qp(*problems[i], settings=settings)
         got = (r.x.tobytes(), r.y.tobytes(), np.concatenate((r.z, r.z_box)).tobytes(), r.iterations)
         assert got == expected[i], f"problem {i} differs from a fresh solver object"
-        # a solve with other settings in between (another cached object) changes nothing
+        # solves with other settings in between (other cached objects: fewer iterations, other
+        # Ruiz iteration count) change nothing
         solve_box_qp(*problems[(i + 1) % len(problems)], settings=QPSettings(max_iter=3, polish=False))
+        solve_box_qp(*problems[(i + 2) % len(problems)], settings=other_ruiz)
+    # the Ruiz count is a real setting: the two counts give other bits on some problem
+    assert any(_fresh_object_solve(p, other_ruiz)[0] != e[0] for p, e in zip(problems, expected))
 
 
 def test_results_do_not_alias_the_solver_object_and_threads_get_their_own():
