@@ -241,7 +241,7 @@ def test_qp_failure_falls_back_inside_the_bounds_and_is_flagged(monkeypatch):
     def failing_once(*args, **kwargs):
         calls.append(kwargs.get("in_matrix") is not None)
         result = real(*args, **kwargs)
-        return replace(result, status=STATUS_MAX_ITER) if len(calls) == 1 else result
+        return result._replace(status=STATUS_MAX_ITER) if len(calls) == 1 else result
 
     monkeypatch.setattr(controllers, "solve_box_qp", failing_once)
     controller = make_controller("res_iss_clf_qp", ROBOT, config)
@@ -252,7 +252,7 @@ def test_qp_failure_falls_back_inside_the_bounds_and_is_flagged(monkeypatch):
     # non-finite solution counts as a failure too
     def non_finite(*args, **kwargs):
         result = real(*args, **kwargs)
-        return replace(result, x=np.full(args[1].shape[0], np.nan)) if "in_matrix" in kwargs else result
+        return result._replace(x=np.full(args[1].shape[0], np.nan)) if "in_matrix" in kwargs else result
 
     monkeypatch.setattr(controllers, "solve_box_qp", non_finite)
     out = controller_step(make_controller("res_iss_clf_qp", ROBOT, config), ROBOT, traj, 1.0, x, lower, upper).output
