@@ -58,6 +58,7 @@ Usage: scripts/bench_allocators.py [--repeat N] [--json PATH]
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from collections.abc import Callable
@@ -71,7 +72,7 @@ from bench_common import figure, load_average, print_table, reference_ticks, sta
 
 from cdpr_control.allocator import ALLOCATION_EXACT, TensionAllocator
 from cdpr_control.controllers import load_control_config
-from cdpr_model.distribution import DISTRIBUTION_EXACT, TensionDistribution, _clip, _norm
+from cdpr_model.distribution import DISTRIBUTION_EXACT, TensionDistribution
 from cdpr_model.qp import STATUS_SOLVED, solve_box_qp
 
 Solver = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], "np.ndarray | None"]
@@ -108,7 +109,7 @@ def make_proxsuite_raw(m: int, settings) -> Solver:
         qp.settings.eps_abs = settings.eps_abs
         qp.settings.eps_rel = settings.eps_rel
         qp.settings.max_iter = settings.max_iter
-        qp.settings.preconditioner_max_iter = settings.ruiz_iterations
+        qp.settings.preconditioner_max_iter = getattr(settings, "ruiz_iterations", 10)  # (10: code before the field)
         qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
         qp.settings.verbose = False
         qp.init(eye, zero, W, w, None, None, None, lo, up)
@@ -155,8 +156,9 @@ def make_quadprog_distribute_tensions(m: int, tolerance: float) -> Solver:
         x = qp(W, w, lo, up)
         if x is None:
             return None
-        tensions = _clip(x, lo, up)  # distribute_tensions' own helpers
-        error = _norm(W @ tensions - w)
+        tensions = np.minimum(up, np.maximum(lo, x))  # as distribute_tensions (its _clip and _norm)
+        residual = W @ tensions - w
+        error = math.sqrt(float(residual.dot(residual)))
         r = TensionDistribution(tensions, error <= tolerance, DISTRIBUTION_EXACT, STATUS_SOLVED, error, 0.0, 0)
         return r.tensions if r.feasible else None
 
