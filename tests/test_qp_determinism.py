@@ -64,6 +64,7 @@ def _fresh_object_solve(problem: tuple, settings: QPSettings) -> tuple[bytes, by
         settings.max_iter,
     )
     qp.settings.preconditioner_max_iter = settings.ruiz_iterations
+    qp.settings.default_mu_eq = settings.mu_eq
     qp.settings.initial_guess = qp_module.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
     qp.init(hessian, gradient, eq_matrix, eq_vector, None, None, None, lower, upper)
     qp.solve()

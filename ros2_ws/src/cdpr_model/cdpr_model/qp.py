@@ -110,7 +110,8 @@ class QPSettings:
     for determinism, so callers that need only eps_abs accuracy turn it off) and the active-set
     tolerance it uses; ruiz_iterations: the most Ruiz equilibration iterations of proxsuite's `init`
     (settings.preconditioner_max_iter; the equilibration restarts from the identity on every
-    `init`, so any value keeps the solve cold)."""
+    `init`, so any value keeps the solve cold); mu_eq: proxsuite's initial proximal parameter of the
+    equality rows (settings.default_mu_eq; proxsuite's default 1e-3), set on every `init`."""
 
     eps_abs: float = 1e-9
     eps_rel: float = 0.0
@@ -118,6 +119,7 @@ class QPSettings:
     polish: bool = True
     active_tolerance: float = 1e-7
     ruiz_iterations: int = 5
+    mu_eq: float = 1e-5
 
 
 class _BoxQP(NamedTuple):
@@ -161,7 +163,7 @@ _CACHE_LIMIT = 64  # solver objects per thread (the stack uses a handful of shap
 
 
 class _SolverCache(threading.local):
-    """One proxsuite dense QP object per thread and per (n, n_eq, n_in, eps_abs, eps_rel, max_iter, ruiz_iterations).
+    """One proxsuite dense QP object per thread and per shape and settings (_cache_key).
 
     Re-initialising an object (`init`, which re-runs the Ruiz equilibration and resets results and
     workspace for the equality-constrained initial guess) solves the problem cold, as a new object
@@ -169,7 +171,7 @@ class _SolverCache(threading.local):
     and setting the options on every call."""
 
     def __init__(self) -> None:
-        self.solvers: dict[tuple[int, int, int, float, float, int, int], Any] = {}
+        self.solvers: dict[tuple[int, int, int, float, float, int, int, float], Any] = {}
 
     def solver(self, n: int, n_eq: int, n_in: int, settings: QPSettings) -> Any:
         key = _cache_key(n, n_eq, n_in, settings)
@@ -182,6 +184,7 @@ class _SolverCache(threading.local):
             qp.settings.eps_rel = settings.eps_rel
             qp.settings.max_iter = settings.max_iter
             qp.settings.preconditioner_max_iter = settings.ruiz_iterations
+            qp.settings.default_mu_eq = settings.mu_eq
             qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
             qp.settings.verbose = False
             self.solvers[key] = qp
@@ -191,9 +194,20 @@ class _SolverCache(threading.local):
         self.solvers.pop(_cache_key(n, n_eq, n_in, settings), None)
 
 
-def _cache_key(n: int, n_eq: int, n_in: int, settings: QPSettings) -> tuple[int, int, int, float, float, int, int]:
+def _cache_key(
+    n: int, n_eq: int, n_in: int, settings: QPSettings
+) -> tuple[int, int, int, float, float, int, int, float]:
     """The solver object's identity: shape and every setting written into the object."""
-    return (n, n_eq, n_in, settings.eps_abs, settings.eps_rel, settings.max_iter, settings.ruiz_iterations)
+    return (
+        n,
+        n_eq,
+        n_in,
+        settings.eps_abs,
+        settings.eps_rel,
+        settings.max_iter,
+        settings.ruiz_iterations,
+        settings.mu_eq,
+    )
 
 
 _SOLVERS = _SolverCache()
