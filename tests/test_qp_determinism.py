@@ -92,8 +92,8 @@ def _problems() -> list[tuple]:
 @pytest.mark.parametrize("ruiz_iterations", [5, 10])
 def test_a_reused_solver_object_gives_the_bits_of_a_fresh_one_in_any_order(ruiz_iterations):
     settings = QPSettings(eps_abs=1e-9, eps_rel=0.0, max_iter=1000, polish=False, ruiz_iterations=ruiz_iterations)
-    other_ruiz = QPSettings(
-        eps_abs=1e-9, eps_rel=0.0, max_iter=1000, polish=False, ruiz_iterations=15 - ruiz_iterations
+    other_ruiz = QPSettings(  # another Ruiz count and proxsuite's own initial mu_eq
+        eps_abs=1e-9, eps_rel=0.0, max_iter=1000, polish=False, ruiz_iterations=15 - ruiz_iterations, mu_eq=1e-3
     )
     problems = _problems()
     expected = [_fresh_object_solve(p, settings) for p in problems]
@@ -105,10 +105,10 @@ def test_a_reused_solver_object_gives_the_bits_of_a_fresh_one_in_any_order(ruiz_
         got = (r.x.tobytes(), r.y.tobytes(), np.concatenate((r.z, r.z_box)).tobytes(), r.iterations)
         assert got == expected[i], f"problem {i} differs from a fresh solver object"
         # solves with other settings in between (other cached objects: fewer iterations, other
-        # Ruiz iteration count) change nothing
+        # Ruiz iteration count and mu_eq) change nothing
         solve_box_qp(*problems[(i + 1) % len(problems)], settings=QPSettings(max_iter=3, polish=False))
         solve_box_qp(*problems[(i + 2) % len(problems)], settings=other_ruiz)
-    # the Ruiz count is a real setting: the two counts give other bits on some problem
+    # these are real settings: they give other bits on some problem
     assert any(_fresh_object_solve(p, other_ruiz)[0] != e[0] for p, e in zip(problems, expected))
 
 
