@@ -20,7 +20,7 @@ matrix assembly is inside the timed call, constant matrices are built once outsi
 - proxsuite_solve_box_qp_polished: the same with the active-set KKT polish on (the controllers' QPs
   still polish for constraint accuracy).
 - proxsuite_raw: proxsuite.proxqp.dense.QP directly, a new object per problem, same settings
-  (Ruiz iterations included) and initial guess, no polish, no result copies.
+  (Ruiz iterations and mu_eq included) and initial guess, no polish, no result copies.
 - quadprog: Goldfarb-Idnani dual active set (quadprog.solve_qp; G = I, C = [W^T, I, -I], meq = 6;
   pinned cables as equality rows).
 - quadprog_distribute_tensions: quadprog inside the same bookkeeping as
@@ -109,7 +109,8 @@ def make_proxsuite_raw(m: int, settings) -> Solver:
         qp.settings.eps_abs = settings.eps_abs
         qp.settings.eps_rel = settings.eps_rel
         qp.settings.max_iter = settings.max_iter
-        qp.settings.preconditioner_max_iter = getattr(settings, "ruiz_iterations", 10)  # (10: code before the field)
+        qp.settings.preconditioner_max_iter = getattr(settings, "ruiz_iterations", 10)  # (proxsuite's defaults:
+        qp.settings.default_mu_eq = getattr(settings, "mu_eq", 1e-3)  # code before these fields)
         qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
         qp.settings.verbose = False
         qp.init(eye, zero, W, w, None, None, None, lo, up)
