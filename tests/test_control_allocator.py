@@ -14,6 +14,7 @@ from cdpr_control.allocator import (
     ALLOCATION_LEAST_SQUARES,
     TensionAllocator,
 )
+from cdpr_control.controllers import load_control_config
 from cdpr_model.feasibility import hold_wrench
 from cdpr_model.kinematics import straight_wrench_matrix
 from cdpr_model.qp import STATUS_MAX_ITER
@@ -58,8 +59,10 @@ def feasible_cases(count: int, seed: int = 0):
         yield x, W, W @ tau0, lower, upper
 
 
-def test_feasible_wrench_is_reproduced_with_minimum_norm_and_kkt_holds():
-    alloc = TensionAllocator()
+@pytest.mark.parametrize("configured", [False, True], ids=["default_settings", "bundled_allocator_settings"])
+def test_feasible_wrench_is_reproduced_with_minimum_norm_and_kkt_holds(configured):
+    # bundled: the allocator as the stack runs it (control.yaml: unpolished, cdpr_model.qp's defaults)
+    alloc = TensionAllocator(load_control_config().allocator) if configured else TensionAllocator()
     active = 0
     for _x, W, w, lower, upper in feasible_cases(60):
         res = alloc.allocate(W, w, lower, upper)
