@@ -232,12 +232,19 @@ class TensionBoundManager:
             return t
         return -(-t // h) * h
 
-    def held_upper(self, stamp: int, phases: np.ndarray, upper: np.ndarray, limits: np.ndarray) -> np.ndarray:
-        """Lowest bound over [stamp, stamp + hold_horizon] (module docstring), (m,) [N]."""
+    def held_upper(
+        self, stamp: int, phases: np.ndarray, upper: np.ndarray, limits: np.ndarray, quiet: bool = False
+    ) -> np.ndarray:
+        """Lowest bound over [stamp, stamp + hold_horizon] (module docstring), (m,) [N]; quiet: every
+        schedule idle (each phase ahead is then 0)."""
         if self.hold_horizon_ns <= 0:
             return upper.copy()
         robot = self.robot
-        ahead = np.array([s.phase_at(stamp + self.hold_horizon_ns, self.ramp_ns) for s in self.schedules])
+        ahead = (
+            np.zeros(self.m)
+            if quiet
+            else np.array([s.phase_at(stamp + self.hold_horizon_ns, self.ramp_ns) for s in self.schedules])
+        )
         lowest = robot.tension_max - smoothstep(np.maximum(phases, ahead)) * (robot.tension_max - robot.tension_min)
         clipped: np.ndarray = np.minimum(upper, np.maximum(lowest, limits))
         return clipped
@@ -305,11 +312,21 @@ class TensionBoundManager:
             if (detection.in_collision and detection.kind == KIND_CABLE and detection.cable > 0)
             else -1
         )
-        phases = np.array([self._advance(i, stamp, i == contact_cable) for i in range(self.m)])
+        # every cable nominal and no contact: _advance would change no schedule and return phase 0 for
+        # each (the common case; the per-cable loops below are then skipped with the same results)
+        quiet = contact_cable < 0 and all(sch.idle for sch in self.schedules)
+        if quiet:
+            phases = np.zeros(self.m)
+        else:
+            phases = np.array([self._advance(i, stamp, i == contact_cable) for i in range(self.m)])
         span = robot.tension_max - robot.tension_min
         upper = robot.tension_max - smoothstep(phases) * span
-        managed = sorted(
-            (i for i in range(self.m) if not self.schedules[i].idle), key=lambda i: self.schedules[i].started
+        managed = (
+            []
+            if quiet
+            else sorted(
+                (i for i in range(self.m) if not self.schedules[i].idle), key=lambda i: self.schedules[i].started
+            )
         )
         limits, limited, infeasible = robot.tension_min.copy(), np.zeros(self.m, dtype=bool), False
         if managed and self.config.feasibility_check and self.config.management:
@@ -333,7 +350,11 @@ class TensionBoundManager:
                 upper_held=robot.tension_max.copy(),
             )
         effective = (robot.tension_max - upper) / span
-        names = np.array([self._phase_name(i, phases[i], limited[i]) for i in range(self.m)], dtype=int)
+        names = (
+            np.full(self.m, NOMINAL, dtype=int)
+            if quiet
+            else np.array([self._phase_name(i, phases[i], limited[i]) for i in range(self.m)], dtype=int)
+        )
         if managed:
             k = managed[-1]
             cable, phase, schedule, flag, limit = (
@@ -359,7 +380,7 @@ class TensionBoundManager:
             limits=limits,
             limited=limited,
             hold_infeasible=infeasible,
-            upper_held=self.held_upper(stamp, phases, upper, limits),
+            upper_held=self.held_upper(stamp, phases, upper, limits, quiet),
         )
 
 

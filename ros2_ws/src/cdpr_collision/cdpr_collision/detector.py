@@ -463,8 +463,10 @@ class CollisionDetector:
 
     def _update_wrench(self, stamp: int, wrench: np.ndarray, residual: np.ndarray, release: np.ndarray) -> None:
         c = self.config
-        force, torque = float(np.linalg.norm(wrench[:3])), float(np.linalg.norm(wrench[3:]))
-        no_length = not self._active.any() and bool(np.all(residual < release))
+        # |f|, |tau|: sqrt of the dot product, what np.linalg.norm computes for a vector, without its overhead
+        f, t = wrench[:3], wrench[3:]
+        force, torque = math.sqrt(float(f @ f)), math.sqrt(float(t @ t))
+        no_length = not self._active.any() and bool((residual < release).all())
         over = force > c.force_onset_threshold or torque > c.torque_onset_threshold
         under = force < c.force_release_threshold and torque < c.torque_release_threshold
         vertical = (

@@ -56,7 +56,6 @@ from cdpr_model.types import (
     angular_velocity,
     linear_velocity,
     orientation,
-    position,
     straight_geometry,
 )
 
@@ -266,8 +265,9 @@ def control_inputs(
     """ControlInputs at time t [s] and the measured state (12,): W of the straight cables at its pose
     (geometry: that model when the caller has it, e.g. shared with the detector and the manager), the
     output dynamics (12) with that W, the bounds (m,) [N] and reference = (y_d, yd_dot, yd_ddot)."""
-    W = (straight_geometry(description, state) if geometry is None else geometry).wrench_matrix
-    F_p, G_p, y_dot = output_dynamics(description, state, W)
+    geometry = straight_geometry(description, state) if geometry is None else geometry
+    W = geometry.wrench_matrix
+    F_p, G_p, y_dot = output_dynamics(description, state, W, geometry.rotation)
     y_d, yd_dot, yd_ddot = reference
     return ControlInputs(t, state, lower, upper, y_d, yd_dot, yd_ddot, W, F_p, G_p, y_dot)
 
@@ -301,9 +301,17 @@ def wrap_angle(angle: np.ndarray) -> np.ndarray:
 
 
 def output_error(state: np.ndarray, y_dot: np.ndarray, y_d: np.ndarray, yd_dot: np.ndarray) -> np.ndarray:
-    """eta = [y - y_d; y_dot - yd_dot] (12,), orientation error wrapped to [-pi, pi)."""
-    position_error = np.concatenate((position(state) - y_d[0:3], wrap_angle(orientation(state) - y_d[3:6])))
-    return np.concatenate((position_error, y_dot - yd_dot))
+    """eta = [y - y_d; y_dot - yd_dot] (12,), orientation error wrapped to [-pi, pi).
+
+    Written into one array (the operations of wrap_angle in place, the same values)."""
+    eta = np.empty(12)
+    np.subtract(state[:6], y_d, out=eta[:6])
+    angle = eta[3:6]
+    angle += np.pi
+    np.remainder(angle, 2.0 * np.pi, out=angle)
+    angle -= np.pi
+    np.subtract(y_dot, yd_dot, out=eta[6:])
+    return eta
 
 
 def euler_rates(state: np.ndarray) -> np.ndarray:
@@ -386,19 +394,28 @@ class ClfQpController:
         drift = inputs.F_p - inputs.yd_ddot
         row_u = lg @ G_p  # d(L_GV b)/du
         rhs = -lf - float(lg @ drift) - decay  # CLF row: row_u u - delta <= rhs
-        hessian_u = G_p.T @ G_p
-        hessian_u.flat[:: m + 1] += self.gains.regularization
-        hessian_u *= 2.0
-        gradient_u = 2.0 * (G_p.T @ drift)
+        # H = 2 blockdiag(G_p^T G_p + lambda I, 1), g = [2 G_p^T drift; 0] of the QP in z = (u, delta_s),
+        # written in place into the (m + 1)-sized arrays (u's block is hessian[:m, :m], gradient[:m])
+        hessian = np.zeros((m + 1, m + 1))
+        hessian_u = hessian[:m, :m]
+        np.matmul(G_p.T, G_p, out=hessian_u)
+        hessian.flat[: m * (m + 2) : m + 2] += self.gains.regularization  # u's diagonal
+        hessian *= 2.0
+        hessian[m, m] = 2.0
+        gradient = np.zeros(m + 1)
+        np.matmul(G_p.T, drift, out=gradient[:m])
+        gradient *= 2.0
         row_norm = math.sqrt(float(row_u @ row_u))
         if row_norm > _ROW_NORM_MIN:
-            result, u, slack_scaled = self._solve_with_row(hessian_u, gradient_u, row_u, rhs, lower, upper)
+            result, u, slack_scaled = self._solve_with_row(hessian, gradient, row_u, rhs, lower, upper)
         else:
             # L_GV G_p = 0: the CLF row does not depend on u, delta = max(0, -rhs) is optimal and the
             # (degenerate) row is left out.
-            result = solve_box_qp(hessian_u, gradient_u, lower, upper, settings=self.qp_settings)
+            result = solve_box_qp(
+                np.ascontiguousarray(hessian_u), gradient[:m].copy(), lower, upper, settings=self.qp_settings
+            )
             u, slack_scaled = result.x, None
-        status = qp_status_code(result.status, bool(np.all(np.isfinite(result.x))))
+        status = qp_status_code(result.status, bool(np.isfinite(result.x).all()))
         solve_time, iterations, fallback = result.solve_time, result.iterations, ""
         if status == QP_SOLVED:
             u = np.clip(u, lower, upper)
@@ -415,20 +432,16 @@ class ClfQpController:
 
     def _solve_with_row(
         self,
-        hessian_u: np.ndarray,
-        gradient_u: np.ndarray,
+        hessian: np.ndarray,
+        gradient: np.ndarray,
         row_u: np.ndarray,
         rhs: float,
         lower: np.ndarray,
         upper: np.ndarray,
     ) -> tuple[QPResult, np.ndarray, float]:
-        """The QP in z = (u, delta_s): returns (QPResult, u, delta_s)."""
+        """The QP in z = (u, delta_s) with H (m + 1, m + 1) and g (m + 1,) of compute: returns
+        (QPResult, u, delta_s)."""
         m = row_u.size
-        hessian = np.zeros((m + 1, m + 1))
-        hessian[:m, :m] = hessian_u
-        hessian[m, m] = 2.0
-        gradient = np.zeros(m + 1)
-        gradient[:m] = gradient_u
         row = np.empty((1, m + 1))
         row[0, :m] = row_u
         row[0, m] = -self._slack_scale

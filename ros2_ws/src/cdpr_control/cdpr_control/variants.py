@@ -280,7 +280,7 @@ class DisturbanceObserverClfQp(ClfQpController):
         rhs = -lf - lg * drift - decay  # row i: rows_u[i] u - delta_i <= rhs_i
         result = self._solve_with_axis_rows(G_p, drift, rows_u[active], rhs[active], lower, upper)
         n_rows = active.size
-        status = qp_status_code(result.status, bool(np.all(np.isfinite(result.x))))
+        status = qp_status_code(result.status, bool(np.isfinite(result.x).all()))
         solve_time, iterations, fallback = result.solve_time, result.iterations, ""
         if status == QP_SOLVED:
             u = np.clip(result.x[:m], lower, upper)

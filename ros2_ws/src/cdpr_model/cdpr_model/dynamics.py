@@ -144,7 +144,7 @@ def total_wrench(wrench: np.ndarray, external_wrench: np.ndarray | None = None) 
 
 
 def output_dynamics(
-    description: RobotDescription, state: np.ndarray, wrench_matrix: np.ndarray
+    description: RobotDescription, state: np.ndarray, wrench_matrix: np.ndarray, rotation: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Output dynamics (12): y_ddot = F_p + G_p u.
 
@@ -154,9 +154,9 @@ def output_dynamics(
     K = T R I_b^-1 R^T for G_p and I_w omega = R I_b R^T omega as three products: the same terms as the matrix
     form (kinematics.omega_to_euler_rate, omega_to_euler_rate_derivative, world_inertia) to
     rounding, in half the time (a dozen 3x3 numpy calls cost more than the arithmetic).
+    rotation: R(theta) (3, 3) of this state when the caller has it (e.g. StraightGeometry.rotation).
     """
     _, _, _, roll, pitch, yaw, vx, vy, vz, wx, wy, wz = state.tolist()
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_zyx_entries((roll, pitch, yaw))
     cp, sp = math.cos(pitch), math.sin(pitch)
     cy, sy = math.cos(yaw), math.sin(yaw)
     if abs(cp) < 1e-9:
@@ -174,7 +174,8 @@ def output_dynamics(
     tdy = -(t10 * ex + t11 * ey)
     tdz = -(t20 * ex + t21 * ey + ez)
     # K = T I_w^-1 = T R I_b^-1 R^T (3, 3) and q = omega x I_w omega with I_w omega = R I_b R^T omega
-    rotation = np.array(((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)))
+    if rotation is None:
+        rotation = np.array(rotation_zyx_entries((roll, pitch, yaw))).reshape(3, 3)
     t = np.array(((t00, t01, 0.0), (t10, t11, 0.0), (t20, t21, 1.0)))
     k = (t @ rotation) @ (description.inverse_inertia @ rotation.T)
     hx, hy, hz = (rotation @ (description.inertia @ (state[9:12] @ rotation))).tolist()

@@ -230,13 +230,14 @@ class PlantSimulator:
             assert cylinder is not None  # (narrowing: cables wrap only with an obstacle)
             r00, r01, r02, r10, r11, r12, r20, r21, r22 = entries
             px, py, pz = position(state).tolist()
+            exit_projected = cylinder.projected(model.exit_points)
             for i, side, arc, a_pt, (bx, by, bz) in self._wrapped_cables:
                 b_pt = (
                     px + r00 * bx + r01 * by + r02 * bz,
                     py + r10 * bx + r11 * by + r12 * bz,
                     pz + r20 * bx + r21 * by + r22 * bz,
                 )
-                unit = anchor_unit(a_pt, b_pt, cylinder, side, arc)
+                unit = anchor_unit(a_pt, b_pt, cylinder, side, arc, exit_projected[i])
                 if unit is not None:
                     ux, uy, uz = unit
                     directions[i] = (

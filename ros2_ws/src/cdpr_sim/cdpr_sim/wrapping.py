@@ -110,6 +110,8 @@ class Cylinder:
     # a (3, 3) matrix, and the same data as plain floats for the scalar closed form.
     _basis: np.ndarray = field(init=False, repr=False, compare=False)
     _scalars: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    # projections (x', y', h) of point sets already seen (the fixed exit points A), keyed by their bytes
+    _projections: dict[bytes, list[Projected]] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         cx, cy, cz = _finite_vector3(self.center, "center")
@@ -148,6 +150,19 @@ class Cylinder:
             "_scalars",
             (cx, cy, cz, ux, uy, uz, vx, vy, vz, ax, ay, az, radius, 0.5 * length),
         )
+        object.__setattr__(self, "_projections", {})
+
+    def projected(self, points: np.ndarray) -> list[Projected]:
+        """(x', y', h) of each row of `points` (m, 3) [m] in the cylinder frame (_project), memoised
+        per point set (the exit points A are the same every step; at most 4 sets are kept)."""
+        key = points.tobytes()
+        found = self._projections.get(key)
+        if found is None:
+            if len(self._projections) >= 4:
+                self._projections.clear()
+            found = [_project(point, self) for point in points.tolist()]
+            self._projections[key] = found
+        return found
 
 
 @dataclass(frozen=True, eq=False)
@@ -237,7 +252,24 @@ _Wrap = tuple[
 ]
 
 
-def _closed_form(a_pt: Sequence[float], b_pt: Sequence[float], cyl: Cylinder, s: int, arc_prev: float) -> _Wrap | None:
+Projected = tuple[float, float, float]  # (x', y', h): a point in the cylinder frame (e1, e2, axis) about c [m]
+
+
+def _project(point: Sequence[float], cyl: Cylinder) -> Projected:
+    """(x', y', h) of a world point (3 floats) [m]: its coordinates along e1, e2 and the axis, about c."""
+    cx, cy, cz, ux, uy, uz, vx, vy, vz, ax, ay, az, _, _ = cyl._scalars
+    px, py, pz = point[0] - cx, point[1] - cy, point[2] - cz
+    return px * ux + py * uy + pz * uz, px * vx + py * vy + pz * vz, px * ax + py * ay + pz * az
+
+
+def _closed_form(
+    a_pt: Sequence[float],
+    b_pt: Sequence[float],
+    cyl: Cylinder,
+    s: int,
+    arc_prev: float,
+    a_proj: Projected | None = None,
+) -> _Wrap | None:
     """Wrapped path of one cable on side ``s`` (scalar ``math`` code).
 
     Args:
@@ -246,6 +278,7 @@ def _closed_form(a_pt: Sequence[float], b_pt: Sequence[float], cyl: Cylinder, s:
         cyl: the obstacle.
         s: wrap direction, +1 counter-clockwise about the axis or -1.
         arc_prev: previous dphi [rad]; the ``2 pi`` representative closest to it is used.
+        a_proj: ``_project(a_pt, cyl)`` when the caller has it (the same numbers).
 
     Returns:
         ``(length, dphi, C, D, u_exit, u_anchor, phi_C, h_C, h_D)`` (metres, radians, unit
@@ -254,11 +287,8 @@ def _closed_form(a_pt: Sequence[float], b_pt: Sequence[float], cyl: Cylinder, s:
         inside the cylinder's circle in projection (no tangent exists).
     """
     cx, cy, cz, ux, uy, uz, vx, vy, vz, ax, ay, az, r, half = cyl._scalars
-    pax, pay, paz = a_pt[0] - cx, a_pt[1] - cy, a_pt[2] - cz
+    xa, ya, ha = _project(a_pt, cyl) if a_proj is None else a_proj
     pbx, pby, pbz = b_pt[0] - cx, b_pt[1] - cy, b_pt[2] - cz
-    xa = pax * ux + pay * uy + paz * uz
-    ya = pax * vx + pay * vy + paz * vz
-    ha = pax * ax + pay * ay + paz * az
     xb = pbx * ux + pby * uy + pbz * uz
     yb = pbx * vx + pby * vy + pbz * vz
     hb = pbx * ax + pby * ay + pbz * az
@@ -305,20 +335,20 @@ def _closed_form(a_pt: Sequence[float], b_pt: Sequence[float], cyl: Cylinder, s:
     return length, dphi, c_pt, d_pt, u_exit, u_anchor, phi_c, h_c, h_d
 
 
-def _segment_hits_cylinder(a_pt: Sequence[float], b_pt: Sequence[float], cyl: Cylinder) -> tuple[bool, int]:
+def _segment_hits_cylinder(
+    a_pt: Sequence[float], b_pt: Sequence[float], cyl: Cylinder, a_proj: Projected | None = None
+) -> tuple[bool, int]:
     """Exact test whether segment AB intersects the finite solid cylinder, and the onset side.
 
     Returns:
         ``(hits, s)``: ``hits`` True when some point of the segment lies strictly inside the
         circle in projection at an axial height within ``[-L/2, L/2]``; ``s`` the side rule
-        ``sign(cross2D(B' - A', O' - A'))`` (+1 when zero).
+        ``sign(cross2D(B' - A', O' - A'))`` (+1 when zero). ``a_proj``: ``_project(a_pt, cyl)``
+        when the caller has it.
     """
     cx, cy, cz, ux, uy, uz, vx, vy, vz, ax, ay, az, r, half = cyl._scalars
-    pax, pay, paz = a_pt[0] - cx, a_pt[1] - cy, a_pt[2] - cz
+    xa, ya, ha = _project(a_pt, cyl) if a_proj is None else a_proj
     pbx, pby, pbz = b_pt[0] - cx, b_pt[1] - cy, b_pt[2] - cz
-    xa = pax * ux + pay * uy + paz * uz
-    ya = pax * vx + pay * vy + paz * vz
-    ha = pax * ax + pay * ay + paz * az
     xb = pbx * ux + pby * uy + pbz * uz
     yb = pbx * vx + pby * vy + pbz * vz
     hb = pbx * ax + pby * ay + pbz * az
@@ -430,7 +460,12 @@ def _assemble_geometry(A: np.ndarray, B: np.ndarray, solved: Sequence[tuple[int,
 
 
 def anchor_unit(
-    a_pt: Sequence[float], b_pt: Sequence[float], cylinder: Cylinder, side: int, arc_prev: float
+    a_pt: Sequence[float],
+    b_pt: Sequence[float],
+    cylinder: Cylinder,
+    side: int,
+    arc_prev: float,
+    a_proj: Projected | None = None,
 ) -> tuple[float, float, float] | None:
     """``unit_at_anchor`` of one cable wrapped on ``side`` (rules of :func:`cable_geometry`), or
     ``None`` when it is straight at this configuration; for Runge-Kutta stages.
@@ -439,11 +474,12 @@ def anchor_unit(
         a_pt, b_pt: exit point A and anchor B as 3 floats [m], world.
         cylinder: the obstacle at this time.
         side: the memory's wrap direction (+1 or -1); arc_prev: the memory's dphi [rad].
+        a_proj: A in the cylinder frame when the caller has it (``Cylinder.projected``).
 
     Returns:
         The unit vector from B towards D (world) as 3 floats, or ``None``.
     """
-    res = _closed_form(a_pt, b_pt, cylinder, side, arc_prev)
+    res = _closed_form(a_pt, b_pt, cylinder, side, arc_prev, a_proj)
     return None if res is None else res[5]
 
 
@@ -495,12 +531,13 @@ def advance_wrap(
     arc = memory.arc.tolist()
     a_all = A.tolist()
     b_all = B.tolist()
+    a_proj = cylinder.projected(A)
     solved = []
     for i in range(m):
         a_i = a_all[i]
         b_i = b_all[i]
         if side[i] != 0:
-            res = _closed_form(a_i, b_i, cylinder, side[i], arc[i])
+            res = _closed_form(a_i, b_i, cylinder, side[i], arc[i], a_proj[i])
             if res is None:
                 side[i] = 0
                 arc[i] = 0.0
@@ -508,10 +545,10 @@ def advance_wrap(
                 arc[i] = res[1]
                 solved.append((i, res))
             continue
-        hits, s = _segment_hits_cylinder(a_i, b_i, cylinder)
+        hits, s = _segment_hits_cylinder(a_i, b_i, cylinder, a_proj[i])
         if not hits:
             continue
-        res = _closed_form(a_i, b_i, cylinder, s, 0.0)
+        res = _closed_form(a_i, b_i, cylinder, s, 0.0, a_proj[i])
         if res is not None:
             side[i] = s
             arc[i] = res[1]
