@@ -79,7 +79,7 @@ from .detector import (
 
 def smoothstep(x: float | np.ndarray) -> float | np.ndarray:
     """Quintic smoothstep sigma(x) = 10 x^3 - 15 x^4 + 6 x^5, x clipped to [0, 1] (C2 ramp)."""
-    x = np.clip(x, 0.0, 1.0)
+    x = np.minimum(np.maximum(x, 0.0), 1.0)  # np.clip's values without its wrapper
     sigma: float | np.ndarray = x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
     return sigma
 

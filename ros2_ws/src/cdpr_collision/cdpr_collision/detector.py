@@ -77,8 +77,8 @@ import numpy as np
 # CollisionEvent kind constants (cdpr_common.topics: pure Python, equal to cdpr_msgs/CollisionEvent).
 from cdpr_common.topics import KIND_CABLE, KIND_NAMES, KIND_NONE, KIND_PAYLOAD, KIND_PLATFORM  # noqa: F401
 from cdpr_model.description import DescriptionError, RobotDescription, read_yaml
-from cdpr_model.dynamics import coriolis_wrench, world_inertia
-from cdpr_model.kinematics import anchor_velocities, rotation_zyx, straight_cables, wrench_matrix
+from cdpr_model.dynamics import world_inertia
+from cdpr_model.kinematics import anchor_velocities, cross3, rotation_zyx, straight_cables, wrench_matrix
 from cdpr_model.timebase import ns_to_seconds
 from cdpr_model.types import (
     StraightGeometry,
@@ -405,14 +405,14 @@ class CollisionDetector:
         _, units = straight_cables(self.robot.exit_points, position(mid) + lever)
         inertia_w = world_inertia(self.robot.inertia, rotation)
         accel = (twist(state) - twist(previous)) / dt
-        inertial = np.concatenate((self.mass * accel[:3], inertia_w @ accel[3:]))
-        gravity = np.array([0.0, 0.0, -self.mass * self.robot.gravity, 0.0, 0.0, 0.0])
-        residual: np.ndarray = (
-            inertial
-            + coriolis_wrench(inertia_w, angular_velocity(mid))
-            - wrench_matrix(units, lever) @ tensions
-            - gravity
-        )
+        omega = angular_velocity(mid)
+        # [m a_v; I_w a_w + omega x I_w omega] - W tau - w_g, w_g = (0, 0, -m g, 0, 0, 0): the terms of
+        # I_s a + C - W tau - w_g without the zero entries (the same values)
+        residual = np.empty(6)
+        np.multiply(self.mass, accel[:3], out=residual[:3])
+        residual[3:] = inertia_w @ accel[3:] + cross3(omega, inertia_w @ omega)
+        residual -= wrench_matrix(units, lever) @ tensions
+        residual[2] += self.mass * self.robot.gravity
         return residual
 
     def _update_noise(self, residual: np.ndarray, thresholds: np.ndarray) -> None:
@@ -449,7 +449,9 @@ class CollisionDetector:
         self._below = np.where(residual < release, self._below + 1, 0)
         self._samples += 1
         ready = len(self._window) == c.onset_samples and self._samples > c.warmup_samples
-        self._window_mean = np.mean(self._window, axis=0)  # also read by _update_noise in the same step
+        # the window mean (also read by _update_noise in the same step): np.mean's sum and division without
+        # its Python-level argument handling
+        self._window_mean = np.add.reduce(np.array(self._window), axis=0) / len(self._window)
         started = ~self._active & ready & (self._window_mean > onset)
         ended = self._active & (self._below >= c.end_samples)
         self._cable_onset[started] = stamp

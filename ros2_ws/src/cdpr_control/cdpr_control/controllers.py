@@ -418,7 +418,7 @@ class ClfQpController:
         status = qp_status_code(result.status, bool(np.isfinite(result.x).all()))
         solve_time, iterations, fallback = result.solve_time, result.iterations, ""
         if status == QP_SOLVED:
-            u = np.clip(u, lower, upper)
+            u = np.minimum(np.maximum(u, lower), upper)  # np.clip's values without its wrapper
         else:
             u, extra_time, extra_iter, fallback = self._fallback(eta, W, G_p, drift, lower, upper)
             solve_time, iterations = solve_time + extra_time, iterations + extra_iter
@@ -536,7 +536,7 @@ class PidController:
         dt = 0.0 if self._last_time is None else min(max(t - self._last_time, 0.0), self.max_step)
         self._last_time = t
         limit = self.gains.integral_limit
-        self.integral = np.clip(self.integral + error * dt, -limit, limit)
+        self.integral = np.minimum(np.maximum(self.integral + error * dt, -limit), limit)  # clip
         g = self.gains
         acceleration = yd_ddot - g.kd * error_rate - g.kp * error - g.ki * self.integral
         wrench = inverse_output_dynamics(self.description, state, acceleration, inputs.F_p)

@@ -283,7 +283,7 @@ class DisturbanceObserverClfQp(ClfQpController):
         status = qp_status_code(result.status, bool(np.isfinite(result.x).all()))
         solve_time, iterations, fallback = result.solve_time, result.iterations, ""
         if status == QP_SOLVED:
-            u = np.clip(result.x[:m], lower, upper)
+            u = np.minimum(np.maximum(result.x[:m], lower), upper)  # np.clip's values without its wrapper
         else:
             u, extra_time, extra_iter, fallback = self._fallback(eta, W, G_p, drift, lower, upper)
             solve_time, iterations = solve_time + extra_time, iterations + extra_iter

@@ -163,6 +163,7 @@ class PlantSimulator:
         self._wrapped_cables: list[WrappedCable] = []
         self._geometry = self._geometry_at(self.state, 0.0, self.memory)
         self._geometry_state = self.state.copy()  # the state self._geometry belongs to
+        self._lever_arms: np.ndarray | None = None  # R b_i (m, 3) [m] at _geometry_state (set by step)
 
     # ---- geometry ---------------------------------------------------------------------
     @property
@@ -302,22 +303,29 @@ class PlantSimulator:
         self.applied_tensions = self._tension_at(tau0, command, self.dt)
         self.step_index += 1
         t1 = self.time
+        lever = self.model.anchors @ rotation_zyx(orientation(x)).T  # anchors_world(x) = p + lever, kept
         self.memory, self._geometry = advance_wrap(
-            self.model.exit_points, self.anchors_world(x), self.obstacle_at(t1), self.memory
+            self.model.exit_points, position(x) + lever, self.obstacle_at(t1), self.memory
         )
         self._geometry_state = x.copy()
+        self._lever_arms = lever
 
     def _geometry_is_current(self) -> bool:
         """True when self._geometry was computed at the current state (it is, unless the state was
         assigned or changed since the last step): the next step's first stage can reuse it."""
         return bool((self.state == self._geometry_state).all())
 
+    def _current_lever_arms(self) -> np.ndarray:
+        """R b_i (m, 3) [m] at the current state (the last step's when the state is still its end state)."""
+        if self._lever_arms is not None and self._geometry_is_current():
+            return self._lever_arms
+        return self.model.anchors @ rotation_zyx(orientation(self.state)).T
+
     # ---- outputs ----------------------------------------------------------------------
     def length_rates(self) -> np.ndarray:
         """Cable length rates [m/s]: -u_B.(B_dot - V) + u_A.V with V the obstacle velocity."""
         x = self.state
-        lever = self.model.anchors @ rotation_zyx(orientation(x)).T
-        anchor_velocity = anchor_velocities(linear_velocity(x), angular_velocity(x), lever)
+        anchor_velocity = anchor_velocities(linear_velocity(x), angular_velocity(x), self._current_lever_arms())
         geometry = self._geometry
         rates: np.ndarray = -np.einsum("ij,ij->i", geometry.unit_at_anchor, anchor_velocity)
         spec = self.scenario.obstacle
@@ -377,7 +385,8 @@ class PlantSimulator:
     def wrap_snapshot(self) -> WrapSnapshot:
         """Ground truth of the wrap and the cables' force on the obstacle at the current time."""
         if self._geometry.wrapped.any():
-            force = obstacle_force(self._geometry, self.model.exit_points, self.anchors_world(), self.applied_tensions)
+            anchors = position(self.state) + self._current_lever_arms()  # anchors_world()
+            force = obstacle_force(self._geometry, self.model.exit_points, anchors, self.applied_tensions)
         else:  # what obstacle_force returns without a wrapped cable, without computing the anchors
             force = np.zeros(3)
         return WrapSnapshot(self.time, self._geometry, self.obstacle_at(self.time), force)
