@@ -94,10 +94,19 @@ def straight_cables(exit_points: np.ndarray, anchor_points: np.ndarray) -> tuple
     return lengths, vectors / lengths[:, None]
 
 
+_NEXT = np.array((1, 2, 0))  # column k -> k + 1 (mod 3)
+_AFTER_NEXT = np.array((2, 0, 1))  # column k -> k + 2 (mod 3)
+
+
 def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross products of (m, 3) arrays, transposed: (3, m) (faster than np.cross)."""
-    at, bt = a.T, b.T
-    return np.array((at[1] * bt[2] - at[2] * bt[1], at[2] * bt[0] - at[0] * bt[2], at[0] * bt[1] - at[1] * bt[0]))
+    """Row-wise cross products of (m, 3) arrays, transposed: (3, m) (a view; faster than np.cross).
+
+    (a x b)_k = a_{k+1} b_{k+2} - a_{k+2} b_{k+1} (indices mod 3) for all rows and columns at once:
+    4 column permutations, 2 products and a difference (the products and differences of the
+    componentwise formula, the same values)."""
+    a_next, a_after = a.take(_NEXT, axis=1), a.take(_AFTER_NEXT, axis=1)
+    cross: np.ndarray = a_next * b.take(_AFTER_NEXT, axis=1) - a_after * b.take(_NEXT, axis=1)
+    return cross.T
 
 
 def stacked_wrench_map(lever_arms: np.ndarray) -> np.ndarray:
@@ -121,8 +130,11 @@ def anchor_velocities(velocity: np.ndarray, omega: np.ndarray, lever_arms: np.nd
 
 
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product of two 3-vectors (scalar arithmetic; faster than np.cross for one pair)."""
-    return np.array((a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]))
+    """Cross product of two 3-vectors (scalar arithmetic on Python floats, the same IEEE products and
+    differences as on numpy scalars; faster than np.cross, or than indexing, for one pair)."""
+    ax, ay, az = a.tolist() if isinstance(a, np.ndarray) else a
+    bx, by, bz = b.tolist() if isinstance(b, np.ndarray) else b
+    return np.array((ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx))
 
 
 def wrench_matrix(units: np.ndarray, lever_arms: np.ndarray) -> np.ndarray:

@@ -319,7 +319,8 @@ class PlantSimulator:
         """R b_i (m, 3) [m] at the current state (the last step's when the state is still its end state)."""
         if self._lever_arms is not None and self._geometry_is_current():
             return self._lever_arms
-        return self.model.anchors @ rotation_zyx(orientation(self.state)).T
+        lever: np.ndarray = self.model.anchors @ rotation_zyx(orientation(self.state)).T
+        return lever
 
     # ---- outputs ----------------------------------------------------------------------
     def length_rates(self) -> np.ndarray:
