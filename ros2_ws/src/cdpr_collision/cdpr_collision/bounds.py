@@ -52,7 +52,7 @@ between ticks (the platform moves), only active when limited_by_feasibility.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -233,18 +233,28 @@ class TensionBoundManager:
         return -(-t // h) * h
 
     def held_upper(
-        self, stamp: int, phases: np.ndarray, upper: np.ndarray, limits: np.ndarray, quiet: bool = False
+        self,
+        stamp: int,
+        phases: np.ndarray,
+        upper: np.ndarray,
+        limits: np.ndarray,
+        resting: Sequence[bool] | None = None,
     ) -> np.ndarray:
-        """Lowest bound over [stamp, stamp + hold_horizon] (module docstring), (m,) [N]; quiet: every
-        schedule idle (each phase ahead is then 0)."""
+        """Lowest bound over [stamp, stamp + hold_horizon] (module docstring), (m,) [N]; resting (m,):
+        the cables whose schedule is idle (their phase ahead is 0), None: none known."""
         if self.hold_horizon_ns <= 0:
             return upper.copy()
         robot = self.robot
-        ahead = (
-            np.zeros(self.m)
-            if quiet
-            else np.array([s.phase_at(stamp + self.hold_horizon_ns, self.ramp_ns) for s in self.schedules])
-        )
+        ahead_stamp = stamp + self.hold_horizon_ns
+        if resting is not None and all(resting):
+            ahead = np.zeros(self.m)
+        else:
+            ahead = np.array(
+                [
+                    0.0 if resting is not None and resting[i] else s.phase_at(ahead_stamp, self.ramp_ns)
+                    for i, s in enumerate(self.schedules)
+                ]
+            )
         lowest = robot.tension_max - smoothstep(np.maximum(phases, ahead)) * (robot.tension_max - robot.tension_min)
         clipped: np.ndarray = np.minimum(upper, np.maximum(lowest, limits))
         return clipped
@@ -312,13 +322,17 @@ class TensionBoundManager:
             if (detection.in_collision and detection.kind == KIND_CABLE and detection.cable > 0)
             else -1
         )
-        # every cable nominal and no contact: _advance would change no schedule and return phase 0 for
-        # each (the common case; the per-cable loops below are then skipped with the same results)
-        quiet = contact_cable < 0 and all(sch.idle for sch in self.schedules)
+        # a resting cable (nominal and not in contact): _advance changes nothing and returns phase 0, its
+        # phase name is NOMINAL and its phase ahead 0; the per-cable work is skipped for it (the same
+        # results), for all cables at once when every cable rests (quiet, the common case)
+        resting = [i != contact_cable and sch.idle for i, sch in enumerate(self.schedules)]
+        quiet = all(resting)
         if quiet:
             phases = np.zeros(self.m)
         else:
-            phases = np.array([self._advance(i, stamp, i == contact_cable) for i in range(self.m)])
+            phases = np.array(
+                [0.0 if resting[i] else self._advance(i, stamp, i == contact_cable) for i in range(self.m)]
+            )
         span = robot.tension_max - robot.tension_min
         upper = robot.tension_max - smoothstep(phases) * span
         managed = (
@@ -353,7 +367,10 @@ class TensionBoundManager:
         names = (
             np.full(self.m, NOMINAL, dtype=int)
             if quiet
-            else np.array([self._phase_name(i, phases[i], limited[i]) for i in range(self.m)], dtype=int)
+            else np.array(
+                [NOMINAL if resting[i] else self._phase_name(i, phases[i], limited[i]) for i in range(self.m)],
+                dtype=int,
+            )
         )
         if managed:
             k = managed[-1]
@@ -380,7 +397,7 @@ class TensionBoundManager:
             limits=limits,
             limited=limited,
             hold_infeasible=infeasible,
-            upper_held=self.held_upper(stamp, phases, upper, limits, quiet),
+            upper_held=self.held_upper(stamp, phases, upper, limits, resting),
         )
 
 

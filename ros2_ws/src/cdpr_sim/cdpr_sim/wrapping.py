@@ -579,7 +579,12 @@ def obstacle_force(geometry: CableGeometry, A: np.ndarray, B: np.ndarray, tensio
     tau = np.asarray(tensions, dtype=float).reshape(-1)[wrapped]
     to_a = A - geometry.point_c[wrapped]
     to_b = B - geometry.point_d[wrapped]
-    u = to_a / np.linalg.norm(to_a, axis=1)[:, None] + to_b / np.linalg.norm(to_b, axis=1)[:, None]
+    # row norms as np.linalg.norm(axis=1) computes them for real rows (sqrt of the summed squares), without
+    # its overhead
+    u = (
+        to_a / np.sqrt(np.add.reduce(to_a * to_a, axis=1))[:, None]
+        + to_b / np.sqrt(np.add.reduce(to_b * to_b, axis=1))[:, None]
+    )
     wrench: np.ndarray = tau @ u
     return wrench
 
