@@ -179,6 +179,13 @@ class AccelerationDisturbanceObserver:
         self._model_acceleration = np.array(model_acceleration, dtype=float)
 
 
+def _row_lengths(rows: np.ndarray) -> np.ndarray:
+    """Euclidean norms of the rows (k, n): what np.linalg.norm(rows, axis=1) computes for real rows
+    (sqrt of the summed squares), without its overhead."""
+    lengths: np.ndarray = np.sqrt(np.add.reduce(rows * rows, axis=1))
+    return lengths
+
+
 class DisturbanceObserverClfQp(ClfQpController):
     """RES-ISS-CLF-QP (17)/(18) with the disturbance estimate in the model and one CLF row per output
     axis: ``res_iss_clf_qp_do``.
@@ -233,6 +240,9 @@ class DisturbanceObserverClfQp(ClfQpController):
         super().__init__(name, description, gains, care_q, care_r, qp_settings)
         self.observer = AccelerationDisturbanceObserver(bandwidth)
         self.per_axis_rows = bool(per_axis_rows)
+        n, p = OUTPUT_DIM, self.clf.p_eps
+        # the per-axis blocks [[p11, p12], [p12, p22]] of P_eps (axis_terms), read once
+        self._axis_blocks = (np.diag(p[:n, :n]).copy(), np.diag(p[:n, n:]).copy(), np.diag(p[n:, n:]).copy())
 
     def reset(self) -> None:
         super().reset()
@@ -240,7 +250,10 @@ class DisturbanceObserverClfQp(ClfQpController):
 
     def compute(self, inputs: ControlInputs) -> ControlOutput:
         estimate = self.observer.update(inputs.time, inputs.y_dot)
-        observed = replace(inputs, F_p=inputs.F_p + estimate)  # the model with the disturbance estimate
+        i = inputs  # the model with the disturbance estimate: dataclasses.replace(inputs, F_p=F_p + d_hat)
+        observed = ControlInputs(
+            i.time, i.state, i.lower, i.upper, i.y_d, i.yd_dot, i.yd_ddot, i.W, i.F_p + estimate, i.G_p, i.y_dot
+        )
         out = self._compute_per_axis(observed) if self.per_axis_rows else super().compute(observed)
         self.observer.commit(inputs.F_p + inputs.G_p @ out.tensions_proposal)
         return out
@@ -253,9 +266,8 @@ class DisturbanceObserverClfQp(ClfQpController):
         V_eps = sum_i V_i, L_FV = sum_i L_FV_i, ||L_GV||^2 = sum_i L_GV_i^2: the six rows sum to the
         single CLF row of ClfQpController."""
         n = OUTPUT_DIM
-        p = self.clf.p_eps
         e, e_dot = eta[:n], eta[n:]
-        p11, p12, p22 = np.diag(p[:n, :n]), np.diag(p[:n, n:]), np.diag(p[n:, n:])
+        p11, p12, p22 = self._axis_blocks
         value = p11 * e * e + 2.0 * p12 * e * e_dot + p22 * e_dot * e_dot
         lf = 2.0 * (p11 * e + p12 * e_dot) * e_dot  # d/dt along eta_dot = F eta: e_dot = e_dot, e_ddot = 0
         lg = 2.0 * (p12 * e + p22 * e_dot)
@@ -276,7 +288,7 @@ class DisturbanceObserverClfQp(ClfQpController):
         value, lf, lg, decay = self.axis_terms(eta)
         drift = inputs.F_p - inputs.yd_ddot
         rows_u = lg[:, None] * G_p  # (6, m): d(L_GV_i b_i)/du
-        active = np.flatnonzero(np.linalg.norm(rows_u, axis=1) > _ROW_NORM_MIN)
+        active = np.flatnonzero(_row_lengths(rows_u) > _ROW_NORM_MIN)
         rhs = -lf - lg * drift - decay  # row i: rows_u[i] u - delta_i <= rhs_i
         result = self._solve_with_axis_rows(G_p, drift, rows_u[active], rhs[active], lower, upper)
         n_rows = active.size
@@ -321,7 +333,7 @@ class DisturbanceObserverClfQp(ClfQpController):
         m, n_rows = G_p.shape[1], rows_u.shape[0]
         hessian = np.zeros((m + n_rows, m + n_rows))
         hessian[:m, :m] = G_p.T @ G_p
-        hessian[np.arange(m), np.arange(m)] += self.gains.regularization
+        hessian.flat[: m * (m + n_rows + 1) : m + n_rows + 1] += self.gains.regularization  # u's diagonal
         hessian[m:, m:] = np.eye(n_rows)
         hessian *= 2.0
         gradient = np.concatenate((2.0 * (G_p.T @ drift), np.zeros(n_rows)))
@@ -330,7 +342,7 @@ class DisturbanceObserverClfQp(ClfQpController):
         if not n_rows:
             return solve_box_qp(hessian, gradient, box_low, box_up, settings=self.qp_settings)
         rows = np.hstack((rows_u, -self._slack_scale * np.eye(n_rows)))
-        row_norms = np.linalg.norm(rows, axis=1)
+        row_norms = _row_lengths(rows)
         return solve_box_qp(
             hessian,
             gradient,
