@@ -52,7 +52,7 @@ between ticks (the platform moves), only active when limited_by_feasibility.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -79,7 +79,7 @@ from .detector import (
 
 def smoothstep(x: float | np.ndarray) -> float | np.ndarray:
     """Quintic smoothstep sigma(x) = 10 x^3 - 15 x^4 + 6 x^5, x clipped to [0, 1] (C2 ramp)."""
-    x = np.clip(x, 0.0, 1.0)
+    x = np.minimum(np.maximum(x, 0.0), 1.0)  # np.clip's values without its wrapper
     sigma: float | np.ndarray = x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
     return sigma
 
@@ -232,12 +232,29 @@ class TensionBoundManager:
             return t
         return -(-t // h) * h
 
-    def held_upper(self, stamp: int, phases: np.ndarray, upper: np.ndarray, limits: np.ndarray) -> np.ndarray:
-        """Lowest bound over [stamp, stamp + hold_horizon] (module docstring), (m,) [N]."""
+    def held_upper(
+        self,
+        stamp: int,
+        phases: np.ndarray,
+        upper: np.ndarray,
+        limits: np.ndarray,
+        resting: Sequence[bool] | None = None,
+    ) -> np.ndarray:
+        """Lowest bound over [stamp, stamp + hold_horizon] (module docstring), (m,) [N]; resting (m,):
+        the cables whose schedule is idle (their phase ahead is 0), None: none known."""
         if self.hold_horizon_ns <= 0:
             return upper.copy()
         robot = self.robot
-        ahead = np.array([s.phase_at(stamp + self.hold_horizon_ns, self.ramp_ns) for s in self.schedules])
+        ahead_stamp = stamp + self.hold_horizon_ns
+        if resting is not None and all(resting):
+            ahead = np.zeros(self.m)
+        else:
+            ahead = np.array(
+                [
+                    0.0 if resting is not None and resting[i] else s.phase_at(ahead_stamp, self.ramp_ns)
+                    for i, s in enumerate(self.schedules)
+                ]
+            )
         lowest = robot.tension_max - smoothstep(np.maximum(phases, ahead)) * (robot.tension_max - robot.tension_min)
         clipped: np.ndarray = np.minimum(upper, np.maximum(lowest, limits))
         return clipped
@@ -305,11 +322,25 @@ class TensionBoundManager:
             if (detection.in_collision and detection.kind == KIND_CABLE and detection.cable > 0)
             else -1
         )
-        phases = np.array([self._advance(i, stamp, i == contact_cable) for i in range(self.m)])
+        # a resting cable (nominal and not in contact): _advance changes nothing and returns phase 0, its
+        # phase name is NOMINAL and its phase ahead 0; the per-cable work is skipped for it (the same
+        # results), for all cables at once when every cable rests (quiet, the common case)
+        resting = [i != contact_cable and sch.idle for i, sch in enumerate(self.schedules)]
+        quiet = all(resting)
+        if quiet:
+            phases = np.zeros(self.m)
+        else:
+            phases = np.array(
+                [0.0 if resting[i] else self._advance(i, stamp, i == contact_cable) for i in range(self.m)]
+            )
         span = robot.tension_max - robot.tension_min
         upper = robot.tension_max - smoothstep(phases) * span
-        managed = sorted(
-            (i for i in range(self.m) if not self.schedules[i].idle), key=lambda i: self.schedules[i].started
+        managed = (
+            []
+            if quiet
+            else sorted(
+                (i for i in range(self.m) if not self.schedules[i].idle), key=lambda i: self.schedules[i].started
+            )
         )
         limits, limited, infeasible = robot.tension_min.copy(), np.zeros(self.m, dtype=bool), False
         if managed and self.config.feasibility_check and self.config.management:
@@ -333,7 +364,14 @@ class TensionBoundManager:
                 upper_held=robot.tension_max.copy(),
             )
         effective = (robot.tension_max - upper) / span
-        names = np.array([self._phase_name(i, phases[i], limited[i]) for i in range(self.m)], dtype=int)
+        names = (
+            np.full(self.m, NOMINAL, dtype=int)
+            if quiet
+            else np.array(
+                [NOMINAL if resting[i] else self._phase_name(i, phases[i], limited[i]) for i in range(self.m)],
+                dtype=int,
+            )
+        )
         if managed:
             k = managed[-1]
             cable, phase, schedule, flag, limit = (
@@ -359,7 +397,7 @@ class TensionBoundManager:
             limits=limits,
             limited=limited,
             hold_infeasible=infeasible,
-            upper_held=self.held_upper(stamp, phases, upper, limits),
+            upper_held=self.held_upper(stamp, phases, upper, limits, resting),
         )
 
 
