@@ -18,6 +18,6 @@ setup(
     license="Apache-2.0",
     package_data={package_name: ["config/*.yaml", "config/*.xml"]},
     entry_points={
-        "console_scripts": [],
+        "console_scripts": ["container = cdpr_common.container:main"],
     },
 )

@@ -61,6 +61,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         sensing=args.sensing,
         domain=args.domain,
         network=args.network,
+        compose=args.compose,
     )
     try:
         code = run(options)
@@ -133,6 +134,13 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["localhost", "subnet"],
         help="localhost: loopback-only DDS (bundled Fast DDS profile; default); subnet: multi-host, "
         "the caller's DDS environment",
+    )
+    run.add_argument(
+        "--compose",
+        default="none",
+        choices=["none", "control", "all"],
+        help="none: every node its own process (default); control: the detector, manager, controller, allocator "
+        "(and state estimator) in one node container (one process, one executor); all: the plant too",
     )
     run.set_defaults(func=_cmd_run)
     try:

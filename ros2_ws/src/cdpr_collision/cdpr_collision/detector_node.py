@@ -163,8 +163,9 @@ def detection_from_fields(
 class CollisionDetectorNode(CdprNode):
     """Thin wrapper around CollisionDetector."""
 
-    def __init__(self) -> None:
-        super().__init__("collision_detector", namespace="/cdpr")
+    def __init__(self, **node_options: Any) -> None:
+        """node_options: rclpy Node keywords (cli_args, use_global_arguments...; cdpr_common.container)."""
+        super().__init__("collision_detector", namespace="/cdpr", **node_options)
         self.scenario = self.declare_scenario()
         self.mode = self.declare_mode()
         self.robot = self.scenario.robot

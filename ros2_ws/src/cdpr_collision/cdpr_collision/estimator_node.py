@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import sys
+from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
@@ -82,8 +83,9 @@ def estimate_from_msg(msg: StateEstimate, state: np.ndarray, cable_count: int) -
 class StateEstimatorNode(CdprNode):
     """Thin wrapper around StateEstimator."""
 
-    def __init__(self) -> None:
-        super().__init__("state_estimator", namespace="/cdpr")
+    def __init__(self, **node_options: Any) -> None:
+        """node_options: rclpy Node keywords (cli_args, use_global_arguments...; cdpr_common.container)."""
+        super().__init__("state_estimator", namespace="/cdpr", **node_options)
         self.scenario = self.declare_scenario()
         self.mode = self.declare_mode()
         robot = self.scenario.robot

@@ -17,6 +17,7 @@ section of the collision YAML (e.g. -p feasibility_margin:=3.0).
 from __future__ import annotations
 
 import sys
+from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -35,8 +36,9 @@ from .detector_node import declare_config, detection_from_cdr
 class TensionManagerNode(CdprNode):
     """Thin wrapper around TensionBoundManager."""
 
-    def __init__(self) -> None:
-        super().__init__("tension_manager", namespace="/cdpr")
+    def __init__(self, **node_options: Any) -> None:
+        """node_options: rclpy Node keywords (cli_args, use_global_arguments...; cdpr_common.container)."""
+        super().__init__("tension_manager", namespace="/cdpr", **node_options)
         self.scenario = self.declare_scenario()
         self.mode = self.declare_mode()
         self.robot = self.scenario.robot

@@ -254,6 +254,20 @@ def make_executor():
 
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
     """rclpy.init, build the node, spin until SIGINT/SIGTERM; exit status 2 on a config error."""
+    return run_nodes([(None, factory)], args)
+
+
+def run_nodes(factories: Sequence[tuple[str | None, Callable[[], Node]]], args: Sequence[str] | None = None) -> int:
+    """Several nodes in one process on one executor (cdpr_common.container; one node: run_node).
+
+    rclpy.init with ``args`` (global ROS arguments apply to every node), then each factory in
+    order builds its node (a labelled one is named in errors: "node 'controller': ..."). A
+    ConfigError, DescriptionError, ValueError or ParameterException in any constructor, or an
+    undeclared parameter override, stops the process with exit status 2 after closing the nodes
+    built so far. Spins until SIGINT/SIGTERM or until a node sets ``finished`` (its ``exit_code``
+    is the process's); then every CdprNode publishes its final /diagnostics, and every node's
+    ``close()`` runs, the last built first.
+    """
     rclpy.init(
         args=args if args is not None else sys.argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO
     )
@@ -266,33 +280,36 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
 
     signal.signal(signal.SIGINT, _on_signal)
     signal.signal(signal.SIGTERM, _on_signal)
-    node = None
+    nodes: list[Node] = []
     code = 0
     try:
-        try:
-            node = factory()
-            check_parameter_overrides(node)
-        except (
-            ConfigError,
-            DescriptionError,
-            ValueError,
-            ParameterException,
-        ) as exc:  # a bad value at declare time too
-            print(f"[ERROR] {exc}", file=sys.stderr, flush=True)
-            return EXIT_CONFIG_ERROR
-        executor.add_node(node)
-        while rclpy.ok() and not stop["requested"] and not getattr(node, "finished", False):
+        for label, factory in factories:
+            try:
+                node = factory()
+                nodes.append(node)
+                check_parameter_overrides(node)
+            except (ConfigError, DescriptionError, ValueError, ParameterException) as exc:  # also a bad declared value
+                prefix = f"node '{label}': " if label else ""
+                print(f"[ERROR] {prefix}{exc}", file=sys.stderr, flush=True)
+                return EXIT_CONFIG_ERROR
+        for node in nodes:
+            executor.add_node(node)
+        finished: list[Node] = []
+        while rclpy.ok() and not stop["requested"] and not finished:
             executor.spin_once(timeout_sec=0.1)
-        code = int(getattr(node, "exit_code", 0))
-        if isinstance(node, CdprNode):
+            finished = [n for n in nodes if getattr(n, "finished", False)]
+        code = int(getattr(finished[0], "exit_code", 0)) if finished else 0
+        reporters = [n for n in nodes if isinstance(n, CdprNode)]
+        for node in reporters:
             node.publish_diagnostics()  # final report (counts of the whole run)
+        if reporters:
             flush_until = time.monotonic() + 0.3
             while rclpy.ok() and time.monotonic() < flush_until:
                 executor.spin_once(timeout_sec=0.05)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
+        for node in reversed(nodes):
             close = getattr(node, "close", None)
             if callable(close):
                 close()

@@ -21,6 +21,7 @@ within the bounds.
 from __future__ import annotations
 
 import sys
+from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -42,8 +43,9 @@ BUFFER_LIMIT = 256  # inputs kept while waiting for their partners
 class AllocatorNode(CdprNode):
     """Thin ROS wrapper around TensionAllocator."""
 
-    def __init__(self) -> None:
-        super().__init__("allocator", namespace="/cdpr")
+    def __init__(self, **node_options: Any) -> None:
+        """node_options: rclpy Node keywords (cli_args, use_global_arguments...; cdpr_common.container)."""
+        super().__init__("allocator", namespace="/cdpr", **node_options)
         self.mode = self.declare_mode()
         self.scenario = self.declare_scenario()
         config_path = self.declare("config", "", "Control YAML whose `allocator` section is used; empty = bundled.")

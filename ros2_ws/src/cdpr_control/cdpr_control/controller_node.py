@@ -33,6 +33,7 @@ Malformed or non-finite inputs are rejected (counted in /diagnostics) and never 
 from __future__ import annotations
 
 import sys
+from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -117,8 +118,9 @@ def reference_msg(y_d, yd_dot, yd_ddot, stamp: int) -> PlatformReference:
 class ControllerNode(CdprNode):
     """Thin ROS wrapper around controller_step()."""
 
-    def __init__(self) -> None:
-        super().__init__("controller", namespace="/cdpr")
+    def __init__(self, **node_options: Any) -> None:
+        """node_options: rclpy Node keywords (cli_args, use_global_arguments...; cdpr_common.container)."""
+        super().__init__("controller", namespace="/cdpr", **node_options)
         name = self.declare("controller", CONTROLLER_NAMES[0], f"Controller: {' | '.join(CONTROLLER_NAMES)}.")
         if name not in CONTROLLER_NAMES:
             raise ConfigError(f"parameter 'controller': must be one of {', '.join(CONTROLLER_NAMES)}, got '{name}'")

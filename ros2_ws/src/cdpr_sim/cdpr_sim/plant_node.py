@@ -31,6 +31,7 @@ import threading
 import time
 from collections import deque
 from functools import wraps
+from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -134,8 +135,9 @@ def pose_stamped_msg(pose: np.ndarray, stamp: int) -> PoseStamped:
 class PlantNode(CdprNode):
     """Thin ROS wrapper: backend + safety layer behind the topic contract."""
 
-    def __init__(self) -> None:
-        super().__init__("plant", namespace="/cdpr")
+    def __init__(self, **node_options: Any) -> None:
+        """node_options: rclpy Node keywords (cli_args, use_global_arguments...; cdpr_common.container)."""
+        super().__init__("plant", namespace="/cdpr", **node_options)
         # the socket backend runs its cycle in the receiver thread: callbacks share this lock
         self.lock = threading.RLock()
         self.scenario = self.declare_scenario()

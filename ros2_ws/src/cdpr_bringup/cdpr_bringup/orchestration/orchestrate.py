@@ -1,7 +1,10 @@
 """`cdpr run`: start the stack's nodes as separate OS processes, show progress, stop cleanly.
 
 Each node gets a params file (DIR/params/<node>.yaml), a log (DIR/logs/<node>.log) and its own
-process group. The run ends when the plant finishes its scenario (lockstep) or its duration
+process group. With --compose control|all, the composed nodes run in one process instead (a node
+container, cdpr_common.container: one executor; log DIR/logs/container.log, and logs/<node>.log of
+each of its nodes is a link to it); names, topics, parameters and bags are those of separate processes.
+The run ends when the plant finishes its scenario (lockstep) or its duration
 (realtime); then the other nodes are stopped with SIGINT, the recorder last so that it drains.
 A node that dies early fails the run, naming it. Ctrl-C / SIGTERM stops every process and the run
 exits with status 130 (the bag is closed by the recorder).
@@ -36,6 +39,21 @@ NODES = (
     ("plant", "cdpr_sim.plant_node"),
 )
 ESTIMATOR = ("state_estimator", "cdpr_collision.estimator_node")  # started first when the pose is estimated
+# node classes, for the node container (cdpr_common.container plugin names "module:Class")
+NODE_CLASSES = {
+    "cdpr_bringup.orchestration.recorder_node": "RecorderNode",
+    "cdpr_collision.detector_node": "CollisionDetectorNode",
+    "cdpr_collision.manager_node": "TensionManagerNode",
+    "cdpr_control.controller_node": "ControllerNode",
+    "cdpr_control.allocator_node": "AllocatorNode",
+    "cdpr_sim.plant_node": "PlantNode",
+    "cdpr_collision.estimator_node": "StateEstimatorNode",
+}
+CONTAINER = "container"  # process name of the composed nodes (logs/container.log)
+CONTROL_NODES = ("state_estimator", "collision_detector", "tension_manager", "controller", "allocator")
+# --compose: the nodes of one container (those the run has). The recorder stays a process of its
+# own in every mode (docs/notes/s5-compose.md: off the lockstep chain, it runs beside it on the other core)
+COMPOSED = {"none": (), "control": CONTROL_NODES, "all": (*CONTROL_NODES, "plant")}
 STATE_SUBSCRIBERS = ("recorder", "collision_detector", "tension_manager", "controller", "allocator")
 EXIT_INTERRUPTED = 130
 
@@ -63,6 +81,7 @@ class RunOptions:
     domain: int | None = None  # ROS_DOMAIN_ID of the run (None = reserve a free one)
     network: str = "localhost"  # localhost (loopback only) | subnet (multi-host: the caller's environment)
     sensing: str | None = None  # ideal | realistic | realistic_tracker; None = the scenario's `sensing` section
+    compose: str = "none"  # none (a process per node) | control | all: nodes in one container (COMPOSED)
 
 
 def sensing_mode(options: RunOptions, scenario_file: str) -> str:
@@ -75,6 +94,57 @@ def sensing_mode(options: RunOptions, scenario_file: str) -> str:
 def run_nodes(options: RunOptions, scenario_file: str) -> tuple[tuple[str, str], ...]:
     """(name, module) of the run's nodes in start order (the plant last)."""
     return ((ESTIMATOR,) if sensing_mode(options, scenario_file) != "ideal" else ()) + NODES
+
+
+def run_processes(options: RunOptions, scenario_file: str) -> list[tuple[str, tuple[tuple[str, str], ...]]]:
+    """(process name, its (node, module)s) in start order: a process per node named after it, the
+    nodes of COMPOSED[options.compose] in one process named CONTAINER, started where the first of
+    them would be (its nodes are built in the run's node order, the plant last)."""
+    composed = COMPOSED[options.compose]
+    processes: list[tuple[str, tuple[tuple[str, str], ...]]] = []
+    members = tuple(n for n in run_nodes(options, scenario_file) if n[0] in composed)
+    for name, module in run_nodes(options, scenario_file):
+        if name not in composed:
+            processes.append((name, ((name, module),)))
+        elif members and name == members[0][0]:
+            processes.append((CONTAINER, members))
+    return processes
+
+
+def process_command(
+    process: str, members: tuple[tuple[str, str], ...], params_dir: Path, options: RunOptions
+) -> list[str]:
+    """Command line of one process of the run: `python -m MODULE` for a node of its own, the node
+    container (cdpr_common.container) for composed nodes; each node with DIR/params/<node>.yaml."""
+    if len(members) == 1 and members[0][0] == process:
+        (name, module) = members[0]
+        pfile = params_dir / f"{name}.yaml"
+        return [sys.executable, "-m", module, "--ros-args", "--params-file", str(pfile), *node_ros_args(options)]
+    from cdpr_common.container import Component
+
+    words = [
+        w
+        for name, module in members
+        for w in Component(name, f"{module}:{NODE_CLASSES[module]}", (str(params_dir / f"{name}.yaml"),)).arguments()
+    ]
+    container = [sys.executable, "-m", "cdpr_common.container", "--name", process]
+    return [*container, *words, "--ros-args", *node_ros_args(options)]
+
+
+def _process_label(process: str, members: tuple[tuple[str, str], ...]) -> str:
+    """How messages name a process: node 'x', or container 'container' (nodes a, b, ...)."""
+    if len(members) == 1 and members[0][0] == process:
+        return f"node '{process}'"
+    return f"container '{process}' (nodes {', '.join(n for n, _ in members)})"
+
+
+def _open_logs(logs: Path, process: str, members: tuple[tuple[str, str], ...]):
+    """logs/<process>.log, opened for the process; the composed nodes' logs/<node>.log link to it."""
+    log = open(logs / f"{process}.log", "w")  # noqa: SIM115 (the node process writes it; closed at shutdown)
+    for name, _module in members:
+        if name != process:
+            (logs / f"{name}.log").symlink_to(f"{process}.log")
+    return log
 
 
 def _params_file(path: Path, params: dict[str, Any]) -> Path:
@@ -265,6 +335,8 @@ def run(options: RunOptions) -> int:
         raise RunError(f"--namespace: must be an absolute namespace such as /robot1, got '{options.namespace}'")
     if options.mode not in ("lockstep", "realtime"):
         raise RunError(f"--mode: must be lockstep or realtime, got '{options.mode}'")
+    if options.compose not in COMPOSED:
+        raise RunError(f"--compose: must be one of {', '.join(COMPOSED)}, got '{options.compose}'")
     scenario_file = str(scenario_path(options.scenario).resolve())
     scenario = load_scenario(scenario_file)  # validates before anything starts
     out = options.out
@@ -283,6 +355,7 @@ def run(options: RunOptions) -> int:
         "ros_domain_id": int(os.environ["ROS_DOMAIN_ID"]),
         "robot": read_yaml(scenario.robot.source, "robot description") if scenario.robot.source else None,
         "nodes": params,
+        "processes": {p: [n for n, _ in members] for p, members in run_processes(options, scenario_file)},
     }
     (out / "config.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False))
     duration = options.duration or scenario.duration
@@ -295,12 +368,15 @@ def run(options: RunOptions) -> int:
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     progress = _Progress(options.mode, duration, options.progress, options.namespace or "/cdpr")
     failure: str | None = None
+    processes = dict(run_processes(options, scenario_file))
+    plant = next(p for p, members in processes.items() if "plant" in dict(members))  # the process holding it
     try:
-        for name, module in run_nodes(options, scenario_file):
-            pfile = _params_file(out / "params" / f"{name}.yaml", params[name])
-            log = open(out / "logs" / f"{name}.log", "w")  # noqa: SIM115 (the node process writes it; closed at shutdown)
+        for name, _module in run_nodes(options, scenario_file):
+            _params_file(out / "params" / f"{name}.yaml", params[name])
+        for name, members in processes.items():
+            log = _open_logs(out / "logs", name, members)
             procs[name] = subprocess.Popen(
-                [sys.executable, "-m", module, "--ros-args", "--params-file", str(pfile), *node_ros_args(options)],
+                process_command(name, members, out / "params", options),
                 stdout=log,
                 stderr=subprocess.STDOUT,
                 start_new_session=True,
@@ -311,18 +387,18 @@ def run(options: RunOptions) -> int:
             if interrupted["signal"] is not None:
                 failure = "interrupted"
                 break
-            plant = procs["plant"]
-            if plant.poll() is not None:
-                if plant.returncode != 0:
+            if procs[plant].poll() is not None:
+                if procs[plant].returncode != 0:
                     failure = (
-                        f"node 'plant' exited with status {plant.returncode}:\n{_log_tail(out / 'logs' / 'plant.log')}"
+                        f"{_process_label(plant, processes[plant])} exited with status {procs[plant].returncode}:\n"
+                        f"{_log_tail(out / 'logs' / (plant + '.log'))}"
                     )
                 break
-            dead = [n for n, p in procs.items() if n != "plant" and p.poll() is not None]
+            dead = [n for n, p in procs.items() if n != plant and p.poll() is not None]
             if dead:
                 name = dead[0]
                 failure = (
-                    f"node '{name}' died (exit status {procs[name].returncode}); log "
+                    f"{_process_label(name, processes[name])} died (exit status {procs[name].returncode}); log "
                     f"{out / 'logs' / (name + '.log')}:\n{_log_tail(out / 'logs' / (name + '.log'))}"
                 )
                 break
@@ -333,23 +409,24 @@ def run(options: RunOptions) -> int:
         # drain: the last commands and diagnostics reach the recorder, then stop it last
         if failure is None:
             progress.poll(0.5)
-        _stop(procs, [n for n, _ in run_nodes(options, scenario_file) if n not in ("recorder",)], dump_dir=out / "logs")
+        _stop(procs, [n for n in processes if n not in ("recorder",)], dump_dir=out / "logs")
         _stop(procs, ["recorder"], timeout=20.0, dump_dir=out / "logs")
-        bad = [n for n, p in procs.items() if n != "plant" and p.returncode not in (0, -signal.SIGINT)]
+        bad = [n for n, p in procs.items() if n != plant and p.returncode not in (0, -signal.SIGINT)]
         # stepping complete (plant exited 0) and the recorder closed its bag: a node that had to be
         # killed at shutdown is reported (its stacks in logs/<node>.hang.txt), the run is complete
         hung = [n for n in bad if n != "recorder" and procs[n].returncode == -signal.SIGKILL]
         if failure is None and hung and "recorder" not in bad:
             for name in hung:
                 print(
-                    f"cdpr run: warning: node '{name}' did not exit within 10 s of SIGINT and was killed "
+                    f"cdpr run: warning: {_process_label(name, processes[name])} did not exit within 10 s of SIGINT "
+                    "and was killed "
                     f"(stacks: {out / 'logs' / (name + '.hang.txt')}); the run and its bag are complete",
                     file=sys.stderr,
                 )
             bad = [n for n in bad if n not in hung]
         if failure is None and bad:
             failure = (
-                f"node '{bad[0]}' exited with status {procs[bad[0]].returncode} "
+                f"{_process_label(bad[0], processes[bad[0]])} exited with status {procs[bad[0]].returncode} "
                 f"at shutdown:\n{_log_tail(out / 'logs' / (bad[0] + '.log'))}"
             )
     finally:
