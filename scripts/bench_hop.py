@@ -18,7 +18,13 @@ first allocations) are dropped. Median and p99 of the hop are what the realtime 
 measured against: the stack's loop has 3 such hops (plant -> controller -> allocator -> plant)
 plus the control tick, so its goal is p99 <= 1.5 x (3 hop p99 + tick p99) (bench_report.py).
 
-Usage: scripts/bench_hop.py [--count N] [--warmup N] [--rate HZ] [--raw] [--json PATH]
+--in-process ROUNDS: the same round trip with the echo node in the ping's process (two nodes, one
+context = one DDS participant, one executor: a node container, as `cdpr run --compose`), measured
+in ROUNDS blocks interleaved with blocks of the two-process round trip (separate, in-process,
+separate, ...; --count round trips of each in all): rows "one hop, two nodes in one process" and
+"one hop, two processes (interleaved with the in-process blocks)".
+
+Usage: scripts/bench_hop.py [--count N] [--warmup N] [--rate HZ] [--raw] [--in-process ROUNDS] [--json PATH]
 """
 
 from __future__ import annotations
@@ -157,6 +163,121 @@ def measure(count: int, warmup: int, rate_hz: float, match_timeout_s: float = 30
     }
 
 
+def measure_in_process(count: int, warmup: int, rate_hz: float) -> dict:
+    """Round trips [s] of `count` pings (after `warmup`) to an echo node in this process (one
+    context, one executor); the process's CPU fraction over them (both nodes)."""
+    rclpy, Clock, ClockType, make_executor, publisher_qos, subscriber_qos, PlatformState = _node_parts()
+    from cdpr_common.messages import state_to_msg
+
+    rclpy.init(args=[])
+    ping, echo_node = rclpy.create_node("hop_ping"), rclpy.create_node("hop_echo")
+    pong_pub = echo_node.create_publisher(PlatformState, PONG, publisher_qos())
+    echo_node.create_subscription(PlatformState, PING, pong_pub.publish, subscriber_qos("realtime"))
+    pub = ping.create_publisher(PlatformState, PING, publisher_qos())
+    clock = Clock(clock_type=ClockType.STEADY_TIME)
+    template = state_to_msg(np.linspace(0.1, 1.2, 12), 0)
+    rtt: list[int] = []
+    sent = {"n": 0}
+
+    def on_pong(msg) -> None:
+        rtt.append(clock.now().nanoseconds - (msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec))
+
+    def tick() -> None:
+        if sent["n"] < count + warmup:
+            template.header.stamp.sec, template.header.stamp.nanosec = divmod(clock.now().nanoseconds, NS_PER_S)
+            pub.publish(template)
+            sent["n"] += 1
+
+    ping.create_subscription(PlatformState, PONG, on_pong, subscriber_qos("realtime"))
+    executor = make_executor()
+    executor.add_node(ping)
+    executor.add_node(echo_node)
+    end = time.monotonic() + 30.0
+    while time.monotonic() < end and (pub.get_subscription_count() == 0 or pong_pub.get_subscription_count() == 0):
+        executor.spin_once(timeout_sec=0.05)
+    ping.create_timer(1.0 / rate_hz, tick, clock=clock)
+    end = time.monotonic() + 2.0 * (count + warmup) / rate_hz + 5.0
+    start = None
+    try:
+        while time.monotonic() < end and len(rtt) < count + warmup:
+            executor.spin_once(timeout_sec=0.05)
+            if len(rtt) >= warmup and start is None:
+                start = (time.monotonic(), time.process_time())
+        cpu = {} if start is None else {"process": (time.process_time() - start[1]) / (time.monotonic() - start[0])}
+    finally:
+        executor_name = type(executor).__name__
+        ping.destroy_node()
+        echo_node.destroy_node()
+        rclpy.shutdown()
+    return {
+        "round_trip_s": np.asarray(rtt[warmup:], dtype=float) / NS_PER_S,
+        "sent": sent["n"],
+        "received": len(rtt),
+        "executor": executor_name,
+        "cpu_fraction": cpu,
+    }
+
+
+def in_process_rows(rounds: int, count: int, warmup: int, rate_hz: float, command: str) -> list[dict]:
+    """Interleaved blocks (two processes, one process, ...) of count / rounds round trips each."""
+    per_block = max(1, count // rounds)
+    separate, inside, cpu_sep, cpu_in, loads = [], [], [], [], []
+    for _ in range(rounds):
+        loads.append(load_average())
+        r = measure(per_block, warmup, rate_hz)
+        separate.append(r["round_trip_s"])
+        cpu_sep.append(sum(r["cpu_fraction"].values()) if r["cpu_fraction"] else None)
+        q = measure_in_process(per_block, warmup, rate_hz)
+        inside.append(q["round_trip_s"])
+        cpu_in.append(q["cpu_fraction"].get("process"))
+    ratio = [float(np.median(b) / np.median(a)) for a, b in zip(separate, inside)]
+    note = (
+        f"{rounds} interleaved blocks of {per_block} round trips each (first {warmup} of each dropped), "
+        f"{rate_hz:g} Hz; per-block median ratio in-process / two processes: "
+        + ", ".join(f"{x:.2f}" for x in ratio)
+        + "; loads "
+        + "; ".join(" ".join(f"{v:.2f}" for v in x) for x in loads)
+    )
+    load = loads[0]
+    return [
+        figure(
+            "hop_s",
+            "one hop, two processes (round trip / 2; interleaved with the in-process blocks)",
+            "s",
+            np.concatenate(separate) / 2.0,
+            command=command,
+            load=load,
+            notes=note,
+        ),
+        figure(
+            "hop_s",
+            "one hop, two nodes in one process (one participant, one executor; round trip / 2)",
+            "s",
+            np.concatenate(inside) / 2.0,
+            command=command,
+            load=load,
+            notes=note,
+            extra={"per_block_median_ratio": ratio},
+        ),
+        figure(
+            "cpu_fraction",
+            "bare rclpy ping + echo, two processes together (interleaved blocks)",
+            "fraction of one core",
+            [c for c in cpu_sep if c is not None],
+            command=command,
+            load=load,
+        ),
+        figure(
+            "cpu_fraction",
+            "bare rclpy ping + echo nodes in one process (interleaved blocks)",
+            "fraction of one core",
+            [c for c in cpu_in if c is not None],
+            command=command,
+            load=load,
+        ),
+    ]
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--count", type=int, default=1000, help="round trips measured (after the warm-up)")
@@ -165,6 +286,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--json", default=None, help="raw output file (default bench/raw/hop.json)")
     parser.add_argument(
         "--raw", action="store_true", help="also measure raw (serialized-bytes) subscriptions, as with cdpr_common.cdr"
+    )
+    parser.add_argument(
+        "--in-process",
+        type=int,
+        default=0,
+        metavar="ROUNDS",
+        help="also the hop between two nodes of one process, in ROUNDS blocks interleaved with two-process blocks",
     )
     parser.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--deadline", type=float, default=120.0, help=argparse.SUPPRESS)
@@ -223,6 +351,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
             )
         )
     rows += raw_rows
+    if args.in_process > 0:
+        rows += in_process_rows(args.in_process, args.count, args.warmup, args.rate, command)
     print_table(rows)
     write_raw("hop", {"figures": rows, "executor": r["executor"], "domain": domain}, args.json)
     return rows

@@ -30,8 +30,15 @@ stamp of the state it was computed from):
   the peak over the run, cpu_fraction = CPU seconds (user + system) / wall seconds over the
   plant's active period (first to last state stamp), as a fraction of one core.
 
+Composed variants (--compose, default none,control,all): the same runs with `cdpr run --compose
+control|all` (the control nodes, or the plant too, in one node container process), interleaved
+round by round with the separate-process runs (none, control, all, none, control, ...), so that
+their ratios come from one session. The rows without a prefix are the separate-process runs (as
+before); the composed ones are prefixed "--compose X:". For composed runs the container is one
+process: its CPU is reported as such, and "CPU per node" = container CPU / nodes in it (stated so).
+
 Targets: rtf_lockstep >= 3; loop_latency_s p99 <= 2 ms; timer_jitter_s p99 <= 1 ms; RSS <= 150 MB.
-Usage: scripts/bench_stack.py [--lockstep N] [--realtime N] [--out DIR] [--json PATH]
+Usage: scripts/bench_stack.py [--lockstep N] [--realtime N] [--compose none,control,all] [--out DIR] [--json PATH]
 """
 
 from __future__ import annotations
@@ -67,6 +74,9 @@ from bench_common import (
 )
 
 NODES = ("recorder", "collision_detector", "tension_manager", "controller", "allocator", "plant")
+COMPOSE_VARIANTS = ("none", "control", "all")
+# nodes of the container per --compose variant (orchestrate.COMPOSED, the nodes of the reference run)
+CONTAINER_NODES = {"control": NODES[1:5], "all": NODES[1:]}
 SCENARIO_DURATION = 9.12
 PERIOD_NS = 10_000_000
 STEADY_AFTER_NS = 1_000_000_000
@@ -112,8 +122,9 @@ def private_domain() -> int:
 class NodeSampler(threading.Thread):
     """Samples (wall time, cpu seconds, rss) of the run's node processes every `period` s."""
 
-    def __init__(self, run_dir: Path, orchestrator_pid: int, period: float = 0.1) -> None:
+    def __init__(self, run_dir: Path, orchestrator_pid: int, period: float = 0.1, processes: int = len(NODES)) -> None:
         super().__init__(daemon=True)
+        self.processes = processes  # node processes of the run (a node container counts once)
         self.run_dir = str(run_dir.resolve())
         self.orchestrator_pid = orchestrator_pid
         self.period = period
@@ -129,6 +140,10 @@ class NodeSampler(threading.Thread):
             procs["orchestrator"] = psutil.Process(self.orchestrator_pid)
         for p in psutil.process_iter(["cmdline"]):
             cmd = p.info.get("cmdline") or []
+            if "cdpr_common.container" in cmd and "--name" in cmd:  # composed nodes: one process
+                if any(a.startswith(self.run_dir + "/params/") for a in cmd):
+                    procs[cmd[cmd.index("--name") + 1]] = p
+                continue
             for arg in cmd:
                 if arg.startswith(self.run_dir + "/params/") and arg.endswith(".yaml"):
                     procs[Path(arg).stem] = p
@@ -139,7 +154,7 @@ class NodeSampler(threading.Thread):
 
         procs: dict[str, psutil.Process] = {}
         while not self.stop_event.is_set():
-            if len(procs) < len(NODES) + 1:
+            if len(procs) < self.processes + 1:
                 procs.update({k: v for k, v in self._discover().items() if k not in procs})
             now = time.time()
             for name, p in list(procs.items()):
@@ -176,16 +191,18 @@ class NodeSampler(threading.Thread):
 
 
 # ---- runs ------------------------------------------------------------------------------------
-def cdpr_run_command(mode: str, out: Path) -> list[str]:
-    return [sys.executable, "-m", "cdpr_bringup", "run", "reference", "--mode", mode, "--out", str(out), "--quiet"]
+def cdpr_run_command(mode: str, out: Path, compose: str = "none") -> list[str]:
+    cmd = [sys.executable, "-m", "cdpr_bringup", "run", "reference", "--mode", mode, "--out", str(out), "--quiet"]
+    return cmd + (["--compose", compose] if compose != "none" else [])
 
 
-def run_stack(mode: str, out: Path, profiler=None) -> dict:
-    """One `cdpr run`; returns wall time, exit status and the sampler's data."""
-    cmd = cdpr_run_command(mode, out)
+def run_stack(mode: str, out: Path, profiler=None, compose: str = "none") -> dict:
+    """One `cdpr run` (--compose `compose`); returns wall time, exit status and the sampler's data."""
+    cmd = cdpr_run_command(mode, out, compose)
     t0 = time.time()
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
-    sampler = NodeSampler(out, proc.pid)
+    processes = len(NODES) - len(CONTAINER_NODES.get(compose, ())) + (compose in CONTAINER_NODES)
+    sampler = NodeSampler(out, proc.pid, processes=processes)
     sampler.start()
     if profiler is not None:
         profiler.attach(out)
@@ -315,6 +332,152 @@ def realtime_bag(bag: Path) -> dict:
     }
 
 
+# ---- composed variants (cdpr run --compose) ----------------------------------------------------------
+def _command_text(mode: str, compose: str) -> str:
+    return (
+        "cd /work/main && . scripts/env.sh && export ROS_DOMAIN_ID=<private> && "
+        f"python -m cdpr_bringup run reference --mode {mode} --compose {compose} --out DIR --quiet"
+    )
+
+
+def _total_cpu(usage: dict) -> float | None:
+    """CPU of every node process of a run together [fraction of one core] (the orchestrator not counted)."""
+    parts = [u["cpu_fraction"] for name, u in usage.items() if name != "orchestrator"]
+    return None if not parts or any(p is None for p in parts) else float(sum(parts))
+
+
+def composed_lockstep_rows(composed: dict[str, list[dict]], separate: list[dict], load) -> list[dict]:
+    """Lockstep rows of the composed variants, each run paired with the separate-process run of its
+    round (interleaved), and the CPU of all node processes during stepping for every variant."""
+    rows = []
+    per_tick = SCENARIO_DURATION * 50  # control ticks in the scenario (50 Hz)
+    for compose, infos in {"none": separate, **composed}.items():
+        cpu = [_total_cpu(i["usage"]) for i in infos]
+        ms_per_tick = [c * i["stepping_wall_s"] / per_tick * 1e3 for c, i in zip(cpu, infos) if c is not None]
+        prefix = "" if compose == "none" else f"--compose {compose}: "
+        rows.append(
+            figure(
+                "cpu_fraction",
+                f"{prefix}lockstep stepping, all node processes together",
+                "fraction of one core",
+                [c for c in cpu if c is not None],
+                command=_command_text("lockstep", compose),
+                load=load,
+                notes="sum over the run's node processes of CPU s / wall s over the stepping phase; CPU per control "
+                "tick " + ", ".join(f"{x:.2f}" for x in ms_per_tick) + " ms",
+                extra={"cpu_ms_per_control_tick": ms_per_tick},
+            )
+        )
+        if compose == "none":
+            continue
+        rtf = [SCENARIO_DURATION / i["stepping_wall_s"] for i in infos]
+        paired = [s["stepping_wall_s"] / i["stepping_wall_s"] for s, i in zip(separate, infos)]
+        rows.append(
+            figure(
+                "rtf_lockstep",
+                f"--compose {compose}: stepping phase (plant log: peers matched -> run complete)",
+                "x",
+                rtf,
+                goal=RTF_LOCKSTEP_GOAL,
+                command=_command_text("lockstep", compose),
+                load=load,
+                notes=(
+                    f"{len(infos)} runs, container {', '.join(CONTAINER_NODES[compose])}; interleaved with the "
+                    "separate-process runs; RTF / RTF of the separate run of the same round: "
+                    + ", ".join(f"{x:.2f}" for x in paired)
+                ),
+                extra={"paired_ratio_to_separate": paired},
+            )
+        )
+    return rows
+
+
+def composed_realtime_rows(composed: dict[str, list[dict]], separate: list[dict], load) -> list[dict]:
+    """Realtime rows of the composed variants: loop latency (recorder and plant views), the
+    container's CPU and CPU per node (container CPU / its nodes), the other processes' CPU."""
+    rows = []
+    for compose, infos in composed.items():
+        text, nodes = _command_text("realtime", compose), CONTAINER_NODES[compose]
+        at_plant = [i["plant_loop_latency"] for i in infos if i["plant_loop_latency"]]
+        if at_plant:
+            rows.append(
+                figure(
+                    "loop_latency_s",
+                    f"--compose {compose}: at the plant (tension_cmd callback - stamp of its state; p99 = largest "
+                    "per-run p99)",
+                    "s",
+                    summary={
+                        "n": sum(x["samples"] for x in at_plant),
+                        "min": None,
+                        "median": float(np.median([x["median"] for x in at_plant])),
+                        "mean": None,
+                        "p90": None,
+                        "p99": max(x["p99"] for x in at_plant),
+                        "max": max(x["max"] for x in at_plant),
+                    },
+                    goal=LATENCY_GOAL,
+                    command=text,
+                    load=load,
+                    extra={"per_run": at_plant},
+                )
+            )
+        rows.append(
+            figure(
+                "loop_latency_s",
+                f"--compose {compose}: state published -> tension_cmd received (steady: from 1 s after the first "
+                "command)",
+                "s",
+                np.concatenate([i["latency_samples"] for i in infos]),
+                goal=LATENCY_GOAL,
+                command=text,
+                load=load,
+                notes="per-run medians "
+                + ", ".join(f"{np.median(i['latency_samples']) * 1e3:.2f} ms" for i in infos)
+                + "; separate-process runs of the same rounds: "
+                + ", ".join(f"{i['latency']['median'] * 1e3:.2f} ms" for i in separate),
+                extra={"per_run": [stats(i["latency_samples"]) for i in infos]},
+            )
+        )
+        container = [i["usage"]["container"]["cpu_fraction"] for i in infos if "container" in i["usage"]]
+        container = [c for c in container if c is not None]
+        rows.append(
+            figure(
+                "cpu_fraction",
+                f"--compose {compose}: container process ({len(nodes)} nodes: {', '.join(nodes)})",
+                "fraction of one core",
+                container,
+                command=text,
+                load=load,
+                notes="CPU s / wall s over the plant's active period, per realtime run",
+            )
+        )
+        rows.append(
+            figure(
+                "cpu_fraction",
+                f"--compose {compose}: per node in the container (container CPU / {len(nodes)} nodes)",
+                "fraction of one core",
+                [c / len(nodes) for c in container],
+                command=text,
+                load=load,
+                notes="the container's CPU divided by its node count (not a per-node measurement: one process)",
+            )
+        )
+        for name in [n for n in ("plant", "recorder") if n not in nodes]:
+            cpu = [i["usage"][name]["cpu_fraction"] for i in infos if name in i["usage"]]
+            rows.append(
+                figure(
+                    "cpu_fraction",
+                    f"--compose {compose}: {name} (own process)",
+                    "fraction of one core",
+                    [c for c in cpu if c is not None],
+                    command=text,
+                    load=load,
+                    notes="CPU s / wall s over the plant's active period, per realtime run",
+                )
+            )
+    return rows
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--lockstep", type=int, default=3, help="lockstep runs")
@@ -323,7 +486,16 @@ def main(argv: list[str] | None = None) -> list[dict]:
         "--out", default=None, help="directory for the run directories (default: a temporary one, removed)"
     )
     parser.add_argument("--json", default=None, help="raw output file (default bench/raw/stack.json)")
+    parser.add_argument(
+        "--compose",
+        default=",".join(COMPOSE_VARIANTS),
+        help="comma-separated `cdpr run --compose` variants, interleaved per round; must include none "
+        "(the separate-process runs, the reference of the composed figures)",
+    )
     args = parser.parse_args(argv)
+    variants = [v for v in args.compose.split(",") if v]
+    if "none" not in variants or not set(variants) <= set(COMPOSE_VARIANTS) or len(set(variants)) != len(variants):
+        parser.error(f"--compose: a list of distinct {', '.join(COMPOSE_VARIANTS)} including none, got {args.compose}")
     command = this_command(argv)
     domain = private_domain()
     base = Path(args.out).resolve() if args.out else Path(tempfile.mkdtemp(prefix="cdpr_bench_"))
@@ -336,31 +508,39 @@ def main(argv: list[str] | None = None) -> list[dict]:
         if args.lockstep > 0:
             load = load_average()
             rtf_step, rtf_cmd, lock_usage = [], [], []
+            composed_lock: dict[str, list[dict]] = {c: [] for c in variants if c != "none"}
             for i in range(args.lockstep):
-                out = base / f"lockstep_{i}"
-                r = run_stack("lockstep", out)
-                if r["returncode"] != 0:
-                    raise RuntimeError(f"lockstep run {i} failed ({r['returncode']}):\n{r['output']}")
-                matched = log_times(out / "logs" / "plant.log", "all peers matched")
-                done = log_times(out / "logs" / "plant.log", "run complete")
-                stepping = done[0] - matched[0]
-                rtf_step.append(SCENARIO_DURATION / stepping)
-                rtf_cmd.append(SCENARIO_DURATION / r["wall_s"])
-                usage = r["sampler"].usage(matched[0], done[0])
-                lock_usage.append(usage)
-                raw["lockstep"].append(
-                    {
+                for compose in variants:  # interleaved: none, control, all, none, ...
+                    out = base / (f"lockstep_{i}" if compose == "none" else f"lockstep_{compose}_{i}")
+                    r = run_stack("lockstep", out, compose=compose)
+                    if r["returncode"] != 0:
+                        raise RuntimeError(
+                            f"lockstep run {i} (--compose {compose}) failed ({r['returncode']}):\n{r['output']}"
+                        )
+                    matched = log_times(out / "logs" / "plant.log", "all peers matched")
+                    done = log_times(out / "logs" / "plant.log", "run complete")
+                    stepping = done[0] - matched[0]
+                    usage = r["sampler"].usage(matched[0], done[0])
+                    info = {
                         "stepping_wall_s": stepping,
                         "command_wall_s": r["wall_s"],
                         "startup_s": matched[0] - r["start_wall"],
                         "after_stepping_s": r["start_wall"] + r["wall_s"] - done[0],
                         "usage": usage,
+                        "load_average": load_average(),
                     }
-                )
-                print(
-                    f"  lockstep run {i}: stepping {stepping:.2f} s (rtf "
-                    f"{rtf_step[-1]:.2f}), whole command {r['wall_s']:.2f} s"
-                )
+                    print(
+                        f"  lockstep run {i} (--compose {compose}): stepping {stepping:.2f} s (rtf "
+                        f"{SCENARIO_DURATION / stepping:.2f}), whole command {r['wall_s']:.2f} s"
+                    )
+                    if compose != "none":
+                        composed_lock[compose].append(info)
+                        continue
+                    rtf_step.append(SCENARIO_DURATION / stepping)
+                    rtf_cmd.append(SCENARIO_DURATION / r["wall_s"])
+                    lock_usage.append(usage)
+                    raw["lockstep"].append(info)
+            raw["lockstep_composed"] = composed_lock
             cmd_text = (
                 "cd /work/main && . scripts/env.sh && export ROS_DOMAIN_ID=<private> && "
                 "python -m cdpr_bringup run reference --mode lockstep --out DIR --quiet"
@@ -402,47 +582,60 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     notes=f"{args.lockstep} runs",
                 )
             )
+            rows += composed_lockstep_rows(composed_lock, raw["lockstep"], load)
         # ---- realtime --------------------------------------------------------------------
         if args.realtime > 0:
             load = load_average()
             lat, lat_all, trans, ctl, alloc, perr, perr_closed, usages, infos = [], [], [], [], [], [], [], [], []
+            composed_rt: dict[str, list[dict]] = {c: [] for c in variants if c != "none"}
             for i in range(args.realtime):
-                out = base / f"realtime_{i}"
-                r = run_stack("realtime", out)
-                if r["returncode"] != 0:
-                    raise RuntimeError(f"realtime run {i} failed ({r['returncode']}):\n{r['output']}")
-                b = realtime_bag(out / "bag")
-                usage = r["sampler"].usage(b["first_state_wall"], b["last_state_wall"])
-                lat.append(b["latency"])
-                lat_all.append(b["latency_all"])
-                trans.append(b["transport"])
-                ctl.append(b["controller"])
-                alloc.append(b["allocator"])
-                perr.append(b["period_error"])
-                perr_closed.append(b["period_error_closed_loop"])
-                usages.append(usage)
-                info = {k: v for k, v in b.items() if not isinstance(v, np.ndarray)}
-                ready = log_times(out / "logs" / "plant.log", "plant ready")
-                info["plant_ready_to_first_command_s"] = (
-                    b["first_command_recv_wall"] - ready[0] if ready and b["first_command_recv_wall"] else None
-                )
-                info.update(
-                    {
-                        "latency": stats(b["latency"]),
-                        "usage": usage,
-                        "command_wall_s": r["wall_s"],
-                        "grid_offset": stats(b["grid_offset"]),
-                        "late_over_5ms": int(np.count_nonzero(b["period_error"] > 5e-3)),
-                    }
-                )
-                info["plant_loop_latency"] = plant_loop_latency(out / "logs" / "plant.log")
-                infos.append(info)
-                print(
-                    f"  realtime run {i}: {b['commands']} commands ({b['command_rate_hz'] or 0:.1f} Hz, first "
-                    f"{info['plant_ready_to_first_command_s'] or 0:.2f} s after 'plant "
-                    f"ready'), latency median {np.median(b['latency']) * 1e3:.2f} ms, "
-                    f"unmatched {b['unmatched_commands']}"
-                )
+                for compose in variants:  # interleaved: none, control, all, none, ...
+                    out = base / (f"realtime_{i}" if compose == "none" else f"realtime_{compose}_{i}")
+                    r = run_stack("realtime", out, compose=compose)
+                    if r["returncode"] != 0:
+                        raise RuntimeError(
+                            f"realtime run {i} (--compose {compose}) failed ({r['returncode']}):\n{r['output']}"
+                        )
+                    b = realtime_bag(out / "bag")
+                    usage = r["sampler"].usage(b["first_state_wall"], b["last_state_wall"])
+                    info = {k: v for k, v in b.items() if not isinstance(v, np.ndarray)}
+                    ready = log_times(out / "logs" / "plant.log", "plant ready")
+                    info["plant_ready_to_first_command_s"] = (
+                        b["first_command_recv_wall"] - ready[0] if ready and b["first_command_recv_wall"] else None
+                    )
+                    info.update(
+                        {
+                            "latency": stats(b["latency"]),
+                            "usage": usage,
+                            "command_wall_s": r["wall_s"],
+                            "grid_offset": stats(b["grid_offset"]),
+                            "late_over_5ms": int(np.count_nonzero(b["period_error"] > 5e-3)),
+                            "load_average": load_average(),
+                        }
+                    )
+                    info["plant_loop_latency"] = plant_loop_latency(out / "logs" / "plant.log")
+                    print(
+                        f"  realtime run {i} (--compose {compose}): {b['commands']} commands "
+                        f"({b['command_rate_hz'] or 0:.1f} Hz, first "
+                        f"{info['plant_ready_to_first_command_s'] or 0:.2f} s after 'plant "
+                        f"ready'), latency median {np.median(b['latency']) * 1e3:.2f} ms, "
+                        f"unmatched {b['unmatched_commands']}"
+                    )
+                    if compose != "none":
+                        composed_rt[compose].append({**info, "latency_samples": b["latency"]})
+                        continue
+                    lat.append(b["latency"])
+                    lat_all.append(b["latency_all"])
+                    trans.append(b["transport"])
+                    ctl.append(b["controller"])
+                    alloc.append(b["allocator"])
+                    perr.append(b["period_error"])
+                    perr_closed.append(b["period_error_closed_loop"])
+                    usages.append(usage)
+                    infos.append(info)
+            raw["realtime_composed"] = {
+                c: [{k: v for k, v in x.items() if k != "latency_samples"} for x in xs] for c, xs in composed_rt.items()
+            }
             raw["realtime"] = infos
             cmd_text = (
                 "cd /work/main && . scripts/env.sh && export ROS_DOMAIN_ID=<private> && "
@@ -596,6 +789,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         notes="CPU s / wall s over the plant's active period, per realtime run",
                     )
                 )
+            rows += composed_realtime_rows(composed_rt, infos, load)
     finally:
         if not args.out:
             shutil.rmtree(base, ignore_errors=True)
