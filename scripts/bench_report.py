@@ -38,6 +38,7 @@ CPU_GOAL = 0.05  # fraction of one core per node in realtime
 CAMPAIGN_SPEEDUP_GOAL = 1.7  # issue 14: 1 -> 2 workers
 CONTACT_SAMPLES, CONTACT_BUDGET_S = 1000, 900.0  # campaigns/contact.yaml on 2 workers: <= 15 min
 STACK_NODES = ("plant", "collision_detector", "tension_manager", "controller", "allocator", "recorder")
+COMPOSED = ("control", "all")  # bench_stack.py --compose variants (rows prefixed "--compose X: ")
 
 
 def _find(rows, name: str, variant_start: str, exact: bool = False) -> dict | None:
@@ -79,9 +80,18 @@ def ratios(rows) -> list[dict]:
     tick_p99 = _stat(_find(rows, "control_tick_s", "res_iss_clf_qp"), "p99")
     out = []
     budget = None if hop_p99 is None or tick_p99 is None else 1.5 * (3 * hop_p99 + tick_p99)
+    composed_latency = [
+        (f"--compose {c}: {variant}", f"{label}, --compose {c}")
+        for c in COMPOSED
+        for variant, label in (
+            ("state published -> tension_cmd received (steady", "loop latency p99 (recorder)"),
+            ("at the plant", "loop latency p99 (at the plant)"),
+        )
+    ]
     for variant, label in (
         ("state published -> tension_cmd received (steady", "loop latency p99 (recorder)"),
         ("at the plant", "loop latency p99 (at the plant)"),
+        *composed_latency,
     ):
         out.append(
             _ratio(
@@ -104,6 +114,17 @@ def ratios(rows) -> list[dict]:
             "x",
         )
     )
+    for c in COMPOSED:
+        out.append(
+            _ratio(
+                f"lockstep RTF (median), --compose {c}",
+                _stat(_find(rows, "rtf_lockstep", f"--compose {c}: stepping"), "median"),
+                None if rtf_in is None else 0.5 * rtf_in,
+                ">= 1",
+                f"lockstep RTF with `cdpr run --compose {c}` / (0.5 x in-process RTF)",
+                "x",
+            )
+        )
     out.append(
         _ratio(
             "allocator solve median, interleaved",
@@ -133,6 +154,17 @@ def ratios(rows) -> list[dict]:
                 CPU_GOAL,
                 "<= 1",
                 "CPU s / wall s over the plant's active period / 0.05 core",
+                "fraction of one core",
+            )
+        )
+    for c in COMPOSED:
+        out.append(
+            _ratio(
+                f"CPU per node in the container, --compose {c} (realtime, max over runs)",
+                _stat(_find(rows, "cpu_fraction", f"--compose {c}: per node in the container"), "max"),
+                CPU_GOAL,
+                "<= 1",
+                "container CPU s / wall s over the plant's active period / its node count / 0.05 core",
                 "fraction of one core",
             )
         )
