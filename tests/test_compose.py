@@ -1,7 +1,7 @@
 """`cdpr run --compose` (issue 16): the stack's nodes in one node container (cdpr_common.container:
 one process, one executor) give the same run as a process per node.
 
-- A lockstep run with the control nodes composed, and one with the plant composed too, record the
+- Lockstep runs with the control nodes composed, the plant too, and the recorder too, record the
   same messages (decoded, every field but the wall-clock `solve_time`) with the same log times as
   a run with every node in its own process; the same topics, the same node names on /diagnostics.
 - A bad parameter of one composed node stops the container with exit status 2 naming the node and
@@ -45,7 +45,7 @@ COMPARED = (
 def runs(tmp_path_factory) -> dict[str, Path]:
     base = tmp_path_factory.mktemp("compose")
     out = {}
-    for compose in ("none", "control", "all"):
+    for compose in ("none", "control", "all", "everything"):
         out[compose] = base / compose
         res = cdpr(*run_args("reference", out[compose], "--duration", DURATION, "--compose", compose), timeout=240)
         assert res.returncode == 0, f"--compose {compose}:\n{res.stderr[-3000:]}"
@@ -68,7 +68,7 @@ def decoded(bag: Path, topic: str) -> list[tuple[int, object]]:
     return out
 
 
-@pytest.mark.parametrize("compose", ["control", "all"])
+@pytest.mark.parametrize("compose", ["control", "all", "everything"])
 def test_a_composed_lockstep_run_equals_the_run_with_a_process_per_node(runs, compose):
     separate, composed = runs["none"] / "bag", runs[compose] / "bag"
     for topic in COMPARED:
@@ -104,6 +104,9 @@ def test_a_composed_run_keeps_a_log_and_a_params_file_per_node(runs):
     assert "run complete" in (logs / "plant.log").read_text()
     assert "allocator ready" in (logs / "allocator.log").read_text()
     assert not (logs / "recorder.log").is_symlink()
+    inside = yaml.safe_load((runs["everything"] / "config.yaml").read_text())["processes"]
+    assert inside == {"container": ["recorder", *composed]}
+    assert (runs["everything"] / "logs" / "recorder.log").is_symlink()
 
 
 def _container_command(params: dict[str, Path]) -> list[str]:

@@ -252,6 +252,29 @@ def make_executor():
     return SingleThreadedExecutor()
 
 
+ACK_TIMEOUT_S = 5.0  # > Fast DDS's default heartbeat period (3 s): a lost sample is repaired within it
+
+
+def wait_for_acknowledgements(nodes: Sequence[Node], timeout_s: float = ACK_TIMEOUT_S) -> list[str]:
+    """Wait until every reliable subscriber of every publisher of `nodes` has acknowledged all
+    samples (at most timeout_s in all); the topics still unacknowledged. A node that ends its run
+    (the plant) calls this before its writers go away: a sample lost on the way to a slow reader
+    (e.g. a full shared-memory queue of the recorder) is re-sent only after a heartbeat, and
+    would be lost for good if the process exited first."""
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + timeout_s
+    late = []
+    for node in nodes:
+        for publisher in node.publishers:
+            if publisher.qos_profile.reliability != ReliabilityPolicy.RELIABLE:
+                continue
+            left = max(0.0, deadline - time.monotonic())
+            if not publisher.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                late.append(publisher.topic_name)
+    return late
+
+
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
     """rclpy.init, build the node, spin until SIGINT/SIGTERM; exit status 2 on a config error."""
     return run_nodes([(None, factory)], args)
@@ -265,8 +288,9 @@ def run_nodes(factories: Sequence[tuple[str | None, Callable[[], Node]]], args: 
     ConfigError, DescriptionError, ValueError or ParameterException in any constructor, or an
     undeclared parameter override, stops the process with exit status 2 after closing the nodes
     built so far. Spins until SIGINT/SIGTERM or until a node sets ``finished`` (its ``exit_code``
-    is the process's); then every CdprNode publishes its final /diagnostics, and every node's
-    ``close()`` runs, the last built first.
+    is the process's); then every CdprNode publishes its final /diagnostics; after a finish, the
+    process waits (wait_for_acknowledgements) until the reliable subscribers have every sample;
+    then every node's ``close()`` runs, the last built first.
     """
     rclpy.init(
         args=args if args is not None else sys.argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO
@@ -306,6 +330,9 @@ def run_nodes(factories: Sequence[tuple[str | None, Callable[[], Node]]], args: 
             flush_until = time.monotonic() + 0.3
             while rclpy.ok() and time.monotonic() < flush_until:
                 executor.spin_once(timeout_sec=0.05)
+        late = wait_for_acknowledgements(nodes) if finished else []  # a run's end: everything delivered
+        if late:
+            print(f"[WARN] unacknowledged at exit after {ACK_TIMEOUT_S:.0f} s: {', '.join(late)}", file=sys.stderr)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

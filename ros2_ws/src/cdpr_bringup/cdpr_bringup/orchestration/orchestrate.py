@@ -51,9 +51,16 @@ NODE_CLASSES = {
 }
 CONTAINER = "container"  # process name of the composed nodes (logs/container.log)
 CONTROL_NODES = ("state_estimator", "collision_detector", "tension_manager", "controller", "allocator")
-# --compose: the nodes of one container (those the run has). The recorder stays a process of its
-# own in every mode (docs/notes/s5-compose.md: off the lockstep chain, it runs beside it on the other core)
-COMPOSED = {"none": (), "control": CONTROL_NODES, "all": (*CONTROL_NODES, "plant")}
+# --compose: the nodes of one container (those the run has). all: the plant too, the recorder a
+# process of its own (off the lockstep chain it records beside it, on the other core: lockstep RTF
+# x1.44 of separate processes against x1.10 with it inside, paired medians); everything: the
+# recorder inside too (the least CPU: 0.5 x separate processes against 0.66 x). docs/notes/s5-compose.md
+COMPOSED = {
+    "none": (),
+    "control": CONTROL_NODES,
+    "all": (*CONTROL_NODES, "plant"),
+    "everything": ("recorder", *CONTROL_NODES, "plant"),
+}
 STATE_SUBSCRIBERS = ("recorder", "collision_detector", "tension_manager", "controller", "allocator")
 EXIT_INTERRUPTED = 130
 
