@@ -38,7 +38,7 @@ CPU_GOAL = 0.05  # fraction of one core per node in realtime
 CAMPAIGN_SPEEDUP_GOAL = 1.7  # issue 14: 1 -> 2 workers
 CONTACT_SAMPLES, CONTACT_BUDGET_S = 1000, 900.0  # campaigns/contact.yaml on 2 workers: <= 15 min
 STACK_NODES = ("plant", "collision_detector", "tension_manager", "controller", "allocator", "recorder")
-COMPOSED = ("control", "all", "everything")  # bench_stack.py --compose variants (rows prefixed "--compose X: ")
+COMPOSED = ("control", "control_plant", "all")  # bench_stack.py --compose variants (rows prefixed "--compose X: ")
 
 
 def _find(rows, name: str, variant_start: str, exact: bool = False) -> dict | None:

@@ -30,10 +30,10 @@ stamp of the state it was computed from):
   the peak over the run, cpu_fraction = CPU seconds (user + system) / wall seconds over the
   plant's active period (first to last state stamp), as a fraction of one core.
 
-Composed variants (--compose, default none,control,all,everything): the same runs with `cdpr run
---compose control|all|everything` (the control nodes, the plant too, the recorder too, in one node
+Composed variants (--compose, default none,control,control_plant,all): the same runs with `cdpr run
+--compose control|control_plant|all` (the control nodes, the plant too, every node, in one node
 container process), interleaved round by round with the separate-process runs (none, control,
-all, everything, none, control, ...), so that
+control_plant, all, none, control, ...), so that
 their ratios come from one session. The rows without a prefix are the separate-process runs (as
 before); the composed ones are prefixed "--compose X:". For composed runs the container is one
 process: its CPU is reported as such, and "CPU per node" = container CPU / nodes in it (stated so).
@@ -75,9 +75,9 @@ from bench_common import (
 )
 
 NODES = ("recorder", "collision_detector", "tension_manager", "controller", "allocator", "plant")
-COMPOSE_VARIANTS = ("none", "control", "all", "everything")
+COMPOSE_VARIANTS = ("none", "control", "control_plant", "all")
 # nodes of the container per --compose variant (orchestrate.COMPOSED, the nodes of the reference run)
-CONTAINER_NODES = {"control": NODES[1:5], "all": NODES[1:], "everything": NODES}
+CONTAINER_NODES = {"control": NODES[1:5], "control_plant": NODES[1:], "all": NODES}
 SCENARIO_DURATION = 9.12
 PERIOD_NS = 10_000_000
 STEADY_AFTER_NS = 1_000_000_000

@@ -1,9 +1,10 @@
 """`cdpr run --compose` (issue 16): the stack's nodes in one node container (cdpr_common.container:
 one process, one executor) give the same run as a process per node.
 
-- Lockstep runs with the control nodes composed, the plant too, and the recorder too, record the
-  same messages (decoded, every field but the wall-clock `solve_time`) with the same log times as
-  a run with every node in its own process; the same topics, the same node names on /diagnostics.
+- Lockstep runs with the control nodes composed (control), the plant too (control_plant), and every
+  node (all, the recorder too) record the same messages (decoded, every field but the wall-clock
+  `solve_time`) with the same log times as a run with every node in its own process; the same
+  topics, the same node names on /diagnostics.
 - A bad parameter of one composed node stops the container with exit status 2 naming the node and
   the parameter; `cdpr run` fails naming the container, its nodes and the message.
 - SIGINT of a composed run leaves a readable partial bag and no process.
@@ -45,7 +46,7 @@ COMPARED = (
 def runs(tmp_path_factory) -> dict[str, Path]:
     base = tmp_path_factory.mktemp("compose")
     out = {}
-    for compose in ("none", "control", "all", "everything"):
+    for compose in ("none", "control", "control_plant", "all"):
         out[compose] = base / compose
         res = cdpr(*run_args("reference", out[compose], "--duration", DURATION, "--compose", compose), timeout=240)
         assert res.returncode == 0, f"--compose {compose}:\n{res.stderr[-3000:]}"
@@ -68,7 +69,7 @@ def decoded(bag: Path, topic: str) -> list[tuple[int, object]]:
     return out
 
 
-@pytest.mark.parametrize("compose", ["control", "all", "everything"])
+@pytest.mark.parametrize("compose", ["control", "control_plant", "all"])
 def test_a_composed_lockstep_run_equals_the_run_with_a_process_per_node(runs, compose):
     separate, composed = runs["none"] / "bag", runs[compose] / "bag"
     for topic in COMPARED:
@@ -93,20 +94,20 @@ def test_a_composed_lockstep_run_equals_the_run_with_a_process_per_node(runs, co
 
 
 def test_a_composed_run_keeps_a_log_and_a_params_file_per_node(runs):
-    config = yaml.safe_load((runs["all"] / "config.yaml").read_text())
+    config = yaml.safe_load((runs["control_plant"] / "config.yaml").read_text())
     composed = ["collision_detector", "tension_manager", "controller", "allocator", "plant"]
     assert config["processes"] == {"recorder": ["recorder"], "container": composed}
-    assert config["options"]["compose"] == "all"
-    logs = runs["all"] / "logs"
+    assert config["options"]["compose"] == "control_plant"
+    logs = runs["control_plant"] / "logs"
     for name in composed:
         assert (logs / f"{name}.log").resolve() == (logs / "container.log").resolve(), name
-        assert (runs["all"] / "params" / f"{name}.yaml").is_file(), name
+        assert (runs["control_plant"] / "params" / f"{name}.yaml").is_file(), name
     assert "run complete" in (logs / "plant.log").read_text()
     assert "allocator ready" in (logs / "allocator.log").read_text()
     assert not (logs / "recorder.log").is_symlink()
-    inside = yaml.safe_load((runs["everything"] / "config.yaml").read_text())["processes"]
+    inside = yaml.safe_load((runs["all"] / "config.yaml").read_text())["processes"]
     assert inside == {"container": ["recorder", *composed]}
-    assert (runs["everything"] / "logs" / "recorder.log").is_symlink()
+    assert (runs["all"] / "logs" / "recorder.log").is_symlink()
 
 
 def _container_command(params: dict[str, Path]) -> list[str]:

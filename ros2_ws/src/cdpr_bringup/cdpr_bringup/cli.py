@@ -138,10 +138,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--compose",
         default="none",
-        choices=["none", "control", "all", "everything"],
+        choices=["none", "control", "control_plant", "all"],
         help="none: every node its own process (default); control: the detector, manager, controller, allocator "
-        "(and state estimator) in one node container (one process, one executor); all: the plant too; "
-        "everything: the recorder too",
+        "(and state estimator) in one node container (one process, one executor); control_plant: the plant too; "
+        "all: every node, the recorder too",
     )
     run.set_defaults(func=_cmd_run)
     try:

@@ -1,7 +1,7 @@
 """`cdpr run`: start the stack's nodes as separate OS processes, show progress, stop cleanly.
 
 Each node gets a params file (DIR/params/<node>.yaml), a log (DIR/logs/<node>.log) and its own
-process group. With --compose control|all, the composed nodes run in one process instead (a node
+process group. With --compose control|control_plant|all, the composed nodes run in one process instead (a node
 container, cdpr_common.container: one executor; log DIR/logs/container.log, and logs/<node>.log of
 each of its nodes is a link to it); names, topics, parameters and bags are those of separate processes.
 The run ends when the plant finishes its scenario (lockstep) or its duration
@@ -51,15 +51,15 @@ NODE_CLASSES = {
 }
 CONTAINER = "container"  # process name of the composed nodes (logs/container.log)
 CONTROL_NODES = ("state_estimator", "collision_detector", "tension_manager", "controller", "allocator")
-# --compose: the nodes of one container (those the run has). all: the plant too, the recorder a
-# process of its own (off the lockstep chain it records beside it, on the other core: lockstep RTF
-# x1.44 of separate processes against x1.10 with it inside, paired medians); everything: the
-# recorder inside too (the least CPU: 0.5 x separate processes against 0.66 x). docs/notes/s5-compose.md
+# --compose: the nodes of one container (those the run has). control_plant: the plant too, the
+# recorder a process of its own; all: every node. Measured (docs/notes/s5-compose.md, paired with
+# separate-process runs): lockstep RTF x1.22 / x1.33 / x1.26 (control / control_plant / all, not
+# distinguishable at that load), CPU per control tick x0.76 / x0.67 / x0.49: the recorder belongs inside.
 COMPOSED = {
     "none": (),
     "control": CONTROL_NODES,
-    "all": (*CONTROL_NODES, "plant"),
-    "everything": ("recorder", *CONTROL_NODES, "plant"),
+    "control_plant": (*CONTROL_NODES, "plant"),
+    "all": ("recorder", *CONTROL_NODES, "plant"),
 }
 STATE_SUBSCRIBERS = ("recorder", "collision_detector", "tension_manager", "controller", "allocator")
 EXIT_INTERRUPTED = 130
