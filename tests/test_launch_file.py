@@ -94,7 +94,8 @@ def test_launch_file_starts_the_orchestrators_nodes_with_its_params(tmp_path, mo
     declared = {
         a.args[0]: a.kwargs["default_value"] for a in description if type(a).__name__ == "DeclareLaunchArgument"
     }
-    assert declared.keys() == {"scenario", "controller", "management", "out"}
+    assert declared.keys() == {"scenario", "controller", "management", "out", "compose"}
+    assert declared["compose"] == "none"  # a process per node unless asked
     opaque = next(a for a in description if type(a).__name__ == "OpaqueFunction")
     out = tmp_path / "launch_run"
     context = {**declared, "scenario": "withdraw", "controller": "pid", "management": "off", "out": str(out)}
@@ -128,3 +129,31 @@ def test_launch_file_starts_the_orchestrators_nodes_with_its_params(tmp_path, mo
     # The plant's exit ends the launch, as the plant's end ends `cdpr run`.
     handlers = [a for a in actions if type(a).__name__ == "RegisterEventHandler"]
     assert len(handlers) == 1 and handlers[0].args[0].kwargs["target_action"] is nodes[-1]
+
+
+def test_the_launch_file_composes_as_cdpr_run_compose(tmp_path, monkeypatch):
+    """compose:=control_plant: one `cdpr_common container` process with the orchestrator's
+    container command line (its nodes, their params files) and no node name (a name would rename
+    every node in it); the recorder its own node; the container's exit (it holds the plant) ends
+    the launch."""
+    for name, module in _stub_modules().items():
+        monkeypatch.setitem(sys.modules, name, module)
+    spec = importlib.util.spec_from_file_location("stack_launch", LAUNCH_FILE)
+    launch = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(launch)
+    description = launch.generate_launch_description()
+    opaque = next(a for a in description if type(a).__name__ == "OpaqueFunction")
+    out = tmp_path / "composed"
+    context = {**launch.ARGUMENTS, "out": str(out), "compose": "control_plant"}
+    actions = opaque.kwargs["function"](context)
+    nodes = [a for a in actions if type(a).__name__ == "Node"]
+    assert [n.kwargs.get("name") for n in nodes] == ["recorder", None]
+    container = nodes[1]
+    assert (container.kwargs["package"], container.kwargs["executable"]) == ("cdpr_common", "container")
+    args = container.kwargs["arguments"]
+    composed = ["collision_detector", "tension_manager", "controller", "allocator", "plant"]
+    assert [args[i + 1] for i, a in enumerate(args) if a == "--node"] == composed
+    for name in composed:
+        assert str(out / "params" / f"{name}.yaml") in args and (out / "params" / f"{name}.yaml").is_file()
+    handlers = [a for a in actions if type(a).__name__ == "RegisterEventHandler"]
+    assert len(handlers) == 1 and handlers[0].args[0].kwargs["target_action"] is container
