@@ -35,7 +35,28 @@ def pids_of(out) -> list[int]:
     return [int(p) for p in res.stdout.split()]
 
 
-def test_kill_9_of_cdpr_run_leaves_no_node_after_5_s_and_a_readable_bag(tmp_path):
+def domain_is_free(domain: int) -> bool:
+    """Whether a new reservation could take `domain` now (the lock of cdpr_common.isolation)."""
+    import fcntl
+
+    with open(f"/tmp/cdpr-ros-domain-{domain}.lock", "a") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            return False
+        fcntl.flock(handle, fcntl.LOCK_UN)
+        return True
+
+
+def test_kill_9_of_cdpr_run_leaves_no_node_a_readable_bag_and_its_domain_held_until_the_nodes_exit(tmp_path):
+    """SIGKILL of the orchestrator (no handler runs): every node gets the parent-death SIGTERM and
+    exits on its own (no node left, the recorder's bag readable), and the run's ROS domain is not
+    handed to another run while any of its nodes still lives (the nodes hold the domain's lock,
+    cdpr_common.isolation.domain_lock_fds). To make "while the nodes live" a state rather than a
+    race with their shutdown, the nodes are stopped (SIGSTOP: the SIGTERM stays pending) before
+    the orchestrator is killed, the lock is checked, then they are continued. Waits are readiness
+    predicates with generous timeouts (no wall-clock bound: how fast a node shuts down on a busy
+    machine is not what is tested; that it does so by itself is)."""
     out = tmp_path / "run"
     proc = subprocess.Popen(
         [sys.executable, "-m", "cdpr_bringup", "run", "reference", "--out", str(out), "--quiet"],
@@ -63,16 +84,31 @@ def test_kill_9_of_cdpr_run_leaves_no_node_after_5_s_and_a_readable_bag(tmp_path
             assert proc.poll() is None, proc.stderr.read()
             time.sleep(0.2)
         assert recorded_states(out) > 0, "no state reached the bag within 120 s"
+        domain = yaml_env(out)
+        nodes = [pid for pid in pids_of(out) if pid != proc.pid]
+        for pid in nodes:
+            os.kill(pid, signal.SIGSTOP)
         proc.kill()  # SIGKILL of the orchestrator: no handler runs
         proc.wait()
+        alive = [pid for pid in nodes if psutil.pid_exists(pid)]
+        assert alive, "no node process left to hold the domain"
+        assert not domain_is_free(domain), (
+            f"domain {domain} free for the next run while {len(alive)} of its nodes live (lock held by the orchestrator only)"
+        )
+        for pid in nodes:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGCONT)
         killed = time.monotonic()
-        while pids_of(out) and time.monotonic() - killed < 5.0:
+        while pids_of(out) and time.monotonic() - killed < 120.0:
             time.sleep(0.1)
         left = pids_of(out)
-        assert not left, f"{len(left)} node processes still running 5 s after kill -9 of cdpr run: {left}"
+        assert not left, f"{len(left)} node processes still running 120 s after kill -9 of cdpr run: {left}"
+        assert domain_is_free(domain), f"domain {domain} still held after the run's nodes exited"
     finally:
         for pid in pids_of(out):
-            os.kill(pid, signal.SIGKILL)
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGCONT)
+                os.kill(pid, signal.SIGKILL)
     assert recorded_states(out) > 0, "the recorder's bag is not readable"
 
 

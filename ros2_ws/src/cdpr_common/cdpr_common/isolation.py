@@ -2,7 +2,11 @@
 
 A domain id is held with an exclusive lock file (/tmp/cdpr-ros-domain-<id>.lock) for the life of
 the process, so concurrent runs on one machine never share a domain; ROS_DOMAIN_ID and
-localhost-only discovery are set in os.environ and inherited by child processes.
+localhost-only discovery are set in os.environ and inherited by child processes. A process that
+starts nodes in its domain passes the lock to them (``Popen(pass_fds=domain_lock_fds())``): an
+flock belongs to the open file description, which every holder of the descriptor shares, so the
+domain stays reserved until the last of them exits, even when the reserving process is killed
+with SIGKILL while its nodes still shut down.
 """
 
 from __future__ import annotations
@@ -44,6 +48,14 @@ def release_ros_domain() -> None:
     if _LOCK is not None:
         _LOCK.close()
         _LOCK = None
+
+
+def domain_lock_fds() -> tuple[int, ...]:
+    """Descriptor of this process's domain lock, for ``subprocess.Popen(pass_fds=...)`` of the
+    processes that join the domain (() when none is reserved, e.g. an explicit --domain). The
+    children keep the lock file open, so the domain is not handed to another run before the last
+    of them has exited (flock: one lock per open file description, released at its last close)."""
+    return () if _LOCK is None else (_LOCK.fileno(),)
 
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h

@@ -21,7 +21,7 @@ from typing import Any
 
 import yaml
 
-from cdpr_common.isolation import die_with_parent, run_environment
+from cdpr_common.isolation import die_with_parent, domain_lock_fds, run_environment
 from cdpr_control.controllers import CONTROLLER_NAMES as CONTROLLERS  # the registry's names
 from cdpr_model.description import read_yaml
 from cdpr_model.scenario import load_scenario, scenario_path
@@ -305,6 +305,7 @@ def run(options: RunOptions) -> int:
                 stderr=subprocess.STDOUT,
                 start_new_session=True,
                 preexec_fn=die_with_parent,
+                pass_fds=domain_lock_fds(),  # the nodes hold the run's domain until the last exits
             )
         started = time.monotonic()
         while True:
