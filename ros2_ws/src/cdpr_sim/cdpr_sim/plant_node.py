@@ -66,6 +66,9 @@ from .safety import ESTOP, NORMAL, SAFE_HOLD, SafetyConfig, SafetyLayer, release
 from .sensing import SensingModel, sensing_config_from_dict
 from .simulator import Measurement, plant_config_from_dict
 
+# realtime sim: at most this many missed periods (1 s at 100 Hz) are stepped at once; a longer gap
+# (the process stopped) resumes the simulation from the current time instead
+MAX_CATCH_UP_STEPS = 100
 SENSOR_FIELDS = (
     "position_std",
     "angle_std",
@@ -257,7 +260,7 @@ class PlantNode(CdprNode):
         if self.mode == "lockstep":
             self.create_timer(0.02, self.lockstep_supervisor, clock=wall)
         elif isinstance(self.backend, SimBackend):
-            self.create_timer(self.scenario.plant_period, self.realtime_tick, clock=wall)
+            self.realtime_timer = self.create_timer(self.scenario.plant_period, self.realtime_tick, clock=wall)
         else:
             self.create_timer(0.05, self.check_backend, clock=wall)
         self.create_timer(1.0, self.publish_diagnostics, clock=wall)
@@ -525,13 +528,39 @@ class PlantNode(CdprNode):
 
     # ---- realtime ---------------------------------------------------------------------
     def realtime_tick(self) -> None:
-        """Sim backend, 100 Hz wall timer."""
+        """Sim backend, 100 Hz wall timer. Simulated time is locked to the timer's grid: state k is
+        stamped (node clock) at the timer instant k periods after state 0, and a callback later
+        than a period (rcl skips the missed instants) first steps the missed periods unpublished
+        (zero-order hold of the command, as the drives would), so a stamp difference is always the
+        simulated time between two states. (Stamping with the callback's own time while stepping
+        one period per callback let the controller's stamp-driven reference run ahead of the
+        physics by every late or skipped callback: tracking errors of 10 mm at 0.75 m/s under load.)"""
         if self.finished:
             return  # the spin loop ends at its next turn; no step after the end
+        instant = time.monotonic_ns() + self.realtime_timer.time_until_next_call() - self.period_ns  # this call's grid
+        index = self.backend.step_index
         if not self.started:
             self.started = True
+            wall = self.get_clock().now().nanoseconds - (time.monotonic_ns() - instant)
+            self.realtime_origin_ns = (instant - index * self.period_ns, wall - index * self.period_ns)  # of step 0
             self.publish_step()
             return
+        missed = round((instant - self.realtime_origin_ns[0]) / self.period_ns) - index - 1
+        if self.stop_at_end:
+            missed = min(missed, self.last_step - index - 1)
+        if missed > MAX_CATCH_UP_STEPS:  # the process was stopped (SIGSTOP, debugger): resume from now
+            self.counters["realtime.resyncs"] += 1
+            shift = (missed - MAX_CATCH_UP_STEPS) * self.period_ns
+            self.realtime_origin_ns = (self.realtime_origin_ns[0] + shift, self.realtime_origin_ns[1] + shift)
+            missed = MAX_CATCH_UP_STEPS
+        for _ in range(missed):
+            self.backend.write_tensions(
+                self.safety.update(self.safety_now_ns(), self.measurement.state, self.period_ns)
+            )
+            self.backend.step(self.dt)
+            self.measurement = self.backend.read()
+        if missed > 0:
+            self.counters["realtime.missed_periods"] += missed
         self.step_and_publish()
         if self.stop_at_end and self.backend.step_index >= self.last_step:
             self.get_logger().info(f"run complete at t = {self.backend.time:.2f} s")
@@ -595,6 +624,9 @@ class PlantNode(CdprNode):
     def stamp_now(self) -> int:
         if self.mode == "lockstep":
             return self.backend.step_index * self.period_ns
+        origin = getattr(self, "realtime_origin_ns", None)
+        if origin is not None:  # realtime sim: the timer grid instant of the step (realtime_tick)
+            return origin[1] + self.backend.step_index * self.period_ns
         return self.get_clock().now().nanoseconds
 
     def diagnostics_stamp_ns(self) -> int:
