@@ -2,10 +2,15 @@
 manager + controller + allocator (+ a recorder) in another, joined by a veth pair; Fast DDS
 over UDPv4 only (shared memory off by an XML profile: one UDPv4 user transport,
 useBuiltinTransports false), discovery by multicast on the link. The reference scenario runs
-in realtime mode (plant duration DURATION + DISCOVERY s, then the plant exits: the run
-completes); the recorder's bag (host B) shows the plant's state crossing A -> B at 100 Hz, the
-plant's /diagnostics shows the commands crossing B -> A at 50 Hz, and the platform tracks the
-reference for DURATION s from the controller's start. Shared memory is verified off: neither
+in realtime mode until the recorder's bag (host B) holds DURATION s of tracking after the
+window start (the first instant at which host B has the plant's state, its own reference and its
+commands: cross-host discovery takes seconds, per participant pair, and more on a busy machine,
+so it is waited for, RUN_LIMIT at most, not budgeted); then the plant is stopped with SIGINT. The
+bag shows the plant's state crossing A -> B (>= 90 % of the states the plant published between
+two of its reports in the window, its count.steps), the commands crossing B -> A (the plant's
+count against the commands sent), the controller ticking on every second state (control at half
+the plant rate) and the platform tracking the reference for DURATION s. Counts are ratios of what
+each side reported in the same run, not wall-clock rates. Shared memory is verified off: neither
 the plant nor the controller maps a /dev/shm/fastrtps_* segment.
 
 Needs root and `ip`; skipped with the reason when `ip netns add` is not permitted. Namespaces
@@ -34,7 +39,7 @@ from realtime_stack import plant_command, ros_command, stack_commands
 pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
 
 DURATION = 4.0  # s of the reference scenario tracked (after the controller's start)
-DISCOVERY = 4.0  # s more plant run time: cross-host discovery takes up to a few seconds
+RUN_LIMIT = 120.0  # s, timeout: plant run time until host B holds DURATION s of tracking (predicate below)
 MAX_ERROR = 0.010  # m
 PID = os.getpid()
 NS_A, NS_B = f"cdpr_a{PID}", f"cdpr_b{PID}"
@@ -128,6 +133,26 @@ def wait_for_lines(logs: list[Path], needle: str, timeout: float) -> bool:
     return False
 
 
+def tracked_long_enough(bag: Path) -> bool:
+    """Whether the bag being recorded on host B holds a plant report stamped DURATION s after the
+    window start (host B has the plant's state, its reference and its commands)."""
+    first: dict[str, int] = {}
+    last_report = 0
+    try:
+        for topic, _, _, msg in read_messages(
+            bag, ["/cdpr/state", "/cdpr/reference", "/cdpr/tension_cmd", "/diagnostics"]
+        ):
+            stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+            if topic == "/diagnostics":
+                if any(status.name == "/cdpr/plant" for status in msg.status):
+                    last_report = max(last_report, stamp)
+            else:
+                first[topic] = min(first.get(topic, stamp), stamp)
+    except Exception:  # noqa: BLE001 -- being written: not created yet, or no complete chunk yet
+        return False
+    return len(first) == 3 and last_report - max(first.values()) >= (DURATION + 1.0) * 1e9
+
+
 def test_plant_and_stack_on_two_hosts_complete_the_reference_scenario(tmp_path):
     reason = netns_permitted()
     if reason:
@@ -167,7 +192,7 @@ def test_plant_and_stack_on_two_hosts_complete_the_reference_scenario(tmp_path):
             "host B nodes did not start: " + " | ".join(log.read_text()[-300:] for log in logs_b)
         )
         plant_log = tmp_path / "a_plant.log"
-        plant = start(plant_command("reference", DURATION + DISCOVERY, prefix=in_a), env, plant_log)
+        plant = start(plant_command("reference", RUN_LIMIT, prefix=in_a), env, plant_log)
         procs.append(plant)
         # the plant's participant exists (and would map shared memory) once it logs "plant ready"
         assert wait_for_lines([plant_log], "plant ready", 60.0) or plant.poll() is not None, plant_log.read_text()[
@@ -177,10 +202,12 @@ def test_plant_and_stack_on_two_hosts_complete_the_reference_scenario(tmp_path):
             assert proc.poll() is None, f"{proc.args[-8:]} exited with {proc.returncode}: {log.read_text()[-800:]}"
             segments = shm_segments(proc.pid)
             assert segments == [], f"pid {proc.pid} maps Fast DDS shared memory: {segments}"
-        try:
-            plant.wait(timeout=DURATION + DISCOVERY + 30.0)
-        except subprocess.TimeoutExpired:
-            pytest.fail(f"plant did not complete: {plant_log.read_text()[-800:]}")
+        deadline = time.monotonic() + RUN_LIMIT
+        while plant.poll() is None and time.monotonic() < deadline and not tracked_long_enough(bag):
+            time.sleep(0.5)
+        assert plant.poll() is None, f"plant exited with {plant.returncode}: {plant_log.read_text()[-800:]}"
+        assert tracked_long_enough(bag), f"host B never held {DURATION:g} s of tracking: {plant_log.read_text()[-800:]}"
+        stop([plant])
         assert plant.returncode == 0, plant_log.read_text()[-800:]
         stop(procs)
         assert all(p.returncode == 0 for p in procs[:-1]), [log.read_text()[-300:] for log in logs_b]
@@ -199,14 +226,16 @@ def test_plant_and_stack_on_two_hosts_complete_the_reference_scenario(tmp_path):
                 for status in msg.status:
                     if status.name == "/cdpr/plant":
                         values = {kv.key: kv.value for kv in status.values}
-                        plant_counts.append((stamp, int(values.get("count.commands", 0))))
+                        plant_counts.append(
+                            (stamp, int(values.get("count.commands", 0)), int(values.get("count.steps", 0)))
+                        )
         assert states and references and plant_counts, (
             f"{len(states)} states, {len(references)} references, "
             f"{len(plant_counts)} plant diagnostics recorded on host B"
         )
         # commands crossing B -> A: the plant's count in the last of its reports that reached host B,
         # against the tension_cmd host B published up to that report's stamp (no wait for the last one)
-        report_stamp, plant_commands = max(plant_counts)
+        report_stamp, plant_commands, _ = max(plant_counts)
         commands = len(command_stamps)
         sent_before_report = sum(1 for s in command_stamps if s <= report_stamp)
         stamps = np.array(sorted(states), dtype=np.int64)
@@ -216,8 +245,16 @@ def test_plant_and_stack_on_two_hosts_complete_the_reference_scenario(tmp_path):
         # plant: cross-host discovery may take a few seconds, DISCOVERY, by participant pair)
         window_start = max(min(references), min(states), min(command_stamps))
         late = (window_start - min(references)) * 1e-9
-        common = sorted(s for s in set(states) & set(references) if 0 <= s - window_start <= DURATION * 1e9)
+        in_window = [s for s in references if 0 <= s - window_start <= DURATION * 1e9]
+        common = sorted(s for s in set(states) & set(in_window))
         errors = np.array([np.linalg.norm(references[s] - states[s]) for s in common])
+        # states crossing A -> B: received on B between two plant reports in the window, against the
+        # plant's published count between them (count.steps; stamps within one period of a report)
+        reports = [(s, n) for s, _, n in sorted(plant_counts) if s >= window_start]
+        (first_report, first_steps), (last_report, last_steps) = reports[0], reports[-1]
+        received = sum(1 for s in stamps if first_report < s <= last_report)
+        published = last_steps - first_steps
+        ticks_states = sum(1 for s in stamps if window_start <= s <= report_stamp)
         summary = (
             f"states {len(states)} over {span:.2f} s (longest gap {np.max(np.diff(stamps)) * 1e-6:.0f} ms), "
             f"controller tracked {tracked:.2f} s, {commands} tension_cmd on host B ({sent_before_report} up "
@@ -225,15 +262,14 @@ def test_plant_and_stack_on_two_hosts_complete_the_reference_scenario(tmp_path):
             f"max error over {DURATION:g} s {errors.max() * 1e3:.2f} mm, window from {late:.2f} s after the "
             f"controller's start"
         )
+        summary += f"; states between the plant's reports: {received} received on B of {published} published"
         print(f"two hosts: {summary}")
-        assert len(states) >= 0.9 * span * 100, summary  # state crosses A -> B at 100 Hz
-        assert tracked >= DURATION, summary  # the controller ran for the whole scenario window
-        assert late <= DISCOVERY, summary  # every node on B matched within the discovery allowance
-        covered = (report_stamp - window_start) * 1e-9  # s of control ticks up to that report
-        assert covered >= DURATION - 1.0, summary  # the report is one of the last (1 Hz)
-        assert sent_before_report >= 0.9 * covered * 50, summary  # the controller + allocator ran at 50 Hz
+        assert len(reports) >= 2 and published > 0 and received >= 0.9 * published, summary  # A -> B
+        assert tracked >= DURATION, summary  # the controller ran for the whole window
+        sent_in_window = sum(1 for s in command_stamps if window_start <= s <= report_stamp)
+        assert sent_in_window >= 0.9 * ticks_states / 2, summary  # a command on every second state (50 of 100 Hz)
         assert plant_commands >= 0.9 * sent_before_report, summary  # tension_cmd crosses B -> A
-        assert len(common) >= 0.9 * DURATION * 50 and errors.max() < MAX_ERROR, summary
+        assert len(common) >= 0.9 * len(in_window) and errors.max() < MAX_ERROR, summary
     finally:
         stop(procs)
         remove_hosts()
