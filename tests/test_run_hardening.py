@@ -58,8 +58,10 @@ def test_kill_9_of_cdpr_run_leaves_no_node_a_readable_bag_and_its_domain_held_un
     predicates with generous timeouts (no wall-clock bound: how fast a node shuts down on a busy
     machine is not what is tested; that it does so by itself is)."""
     out = tmp_path / "run"
+    # a long lockstep run (300 s of sim time), so that it is still under way when it is killed: the
+    # 9 s of `reference` can be over before a state is on disk (seen with the nodes gone by then)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "cdpr_bringup", "run", "reference", "--out", str(out), "--quiet"],
+        [sys.executable, "-m", "cdpr_bringup", "run", "reference", "--duration", "300", "--out", str(out), "--quiet"],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
@@ -93,7 +95,8 @@ def test_kill_9_of_cdpr_run_leaves_no_node_a_readable_bag_and_its_domain_held_un
         alive = [pid for pid in nodes if psutil.pid_exists(pid)]
         assert alive, "no node process left to hold the domain"
         assert not domain_is_free(domain), (
-            f"domain {domain} free for the next run while {len(alive)} of its nodes live (lock held by the orchestrator only)"
+            f"domain {domain} free for the next run while {len(alive)} of its nodes live "
+            "(lock held by the orchestrator only)"
         )
         for pid in nodes:
             with contextlib.suppress(ProcessLookupError):
