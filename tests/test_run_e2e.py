@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cli import bag_play_command, cdpr
+from cli import bag_play_command, cdpr, recorded_count
 
 from cdpr_bringup.evaluation.closed_loop import ClosedLoop
 from cdpr_bringup.tools.bagio import read_bag, read_messages
@@ -184,14 +184,17 @@ def test_sigint_mid_run_leaves_a_readable_bag_and_no_stray_processes(tmp_path):
         ex,
     ):  # the run is in this test's ROS domain (--domain, the test's discovery settings)
         node.create_subscription(PlatformState, "/cdpr/state", lambda m: seen.append(1), subscriber_qos("realtime"))
-        # mid-run: the recorder has its bag open and the stack has published a few hundred states
-        running = spin_until(ex, lambda: any(bag.glob("*.mcap")) and len(seen) >= 200, 120.0, [proc])
+        # mid-run: the stack has published a few hundred states and more than 50 of them are on disk
+        # (the recorder flushes every 0.5 s; its subscriptions match the plant on their own time: under
+        # load, seen after the test's own subscriber had 200 states, with none recorded yet)
+        running = spin_until(ex, lambda: len(seen) >= 200 and recorded_count(bag) > 50, 120.0, [proc])
     assert running, f"run not under way: bag files {list(bag.glob('*'))}, {len(seen)} states seen"
+    before = recorded_count(bag)
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode != 0
     states = [1 for topic, *_ in read_bag(bag, ["/cdpr/state"])]
-    assert len(states) > 50, err.decode()[-2000:]
+    assert len(states) >= before, err.decode()[-2000:]  # the closed bag keeps what was on disk, readable
     leftover = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
     assert leftover.stdout.strip() == "", "stray processes: " + leftover.stdout
 

@@ -13,7 +13,7 @@ import time
 
 import psutil
 import pytest
-from cli import cdpr
+from cli import cdpr, recorded_count
 
 pytestmark = pytest.mark.ros
 
@@ -82,10 +82,10 @@ def test_kill_9_of_cdpr_run_leaves_no_node_a_readable_bag_and_its_domain_held_un
         assert len(nodes) >= 6, f"nodes did not start: {nodes}"
         # readiness: a state is on disk (the recorder flushes every 0.5 s); on a busy machine the plant
         # may not have stepped yet when the recorder says "recording", and an empty bag proves nothing
-        while time.monotonic() < deadline and recorded_states(out) == 0:
+        while time.monotonic() < deadline and recorded_count(out / "bag") == 0:
             assert proc.poll() is None, proc.stderr.read()
             time.sleep(0.2)
-        assert recorded_states(out) > 0, "no state reached the bag within 120 s"
+        assert recorded_count(out / "bag") > 0, "no state reached the bag within 120 s"
         domain = yaml_env(out)
         nodes = [pid for pid in pids_of(out) if pid != proc.pid]
         for pid in nodes:
@@ -112,17 +112,7 @@ def test_kill_9_of_cdpr_run_leaves_no_node_a_readable_bag_and_its_domain_held_un
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGCONT)
                 os.kill(pid, signal.SIGKILL)
-    assert recorded_states(out) > 0, "the recorder's bag is not readable"
-
-
-def recorded_states(out) -> int:
-    """Number of /cdpr/state messages readable from the run's bag (0 while none is on disk)."""
-    from cdpr_bringup.tools.bagio import read_messages
-
-    try:
-        return sum(1 for _ in read_messages(out / "bag", ["/cdpr/state"]))
-    except Exception:  # noqa: BLE001 -- being written: not created yet, or no complete chunk yet
-        return 0
+    assert recorded_count(out / "bag") > 0, "the recorder's bag is not readable"
 
 
 # wall-clock measurements, not outcomes (deadline_misses: controller_status solve_time > control period)

@@ -28,3 +28,14 @@ def bag_play_command(
     before it publishes (so discovery on a busy machine loses nothing), at `rate` x bag time."""
     cmd = [*CDPR, "bag", "play", str(bag), "--rate", str(rate), "--wait-for-subscribers", str(wait_for_subscribers)]
     return cmd + (["--topics", *topics] if topics else [])
+
+
+def recorded_count(bag: Path, topic: str = "/cdpr/state") -> int:
+    """Number of `topic` messages readable from a bag that may still be written by a running
+    recorder (it flushes every 0.5 s): 0 while the bag or its first complete chunk is not on disk."""
+    from cdpr_bringup.tools.bagio import read_messages
+
+    try:
+        return sum(1 for _ in read_messages(bag, [topic]))
+    except Exception:  # noqa: BLE001 -- being written: not created yet, or no complete chunk yet
+        return 0
