@@ -468,8 +468,12 @@ class PlantNode(CdprNode):
 
     # ---- lockstep ---------------------------------------------------------------------
     def peers_ready(self) -> tuple[bool, str]:
-        if self.count_subscribers(topics.STATE) < self.expected_state_subscribers:
-            return False, f"{self.count_subscribers('state')}/{self.expected_state_subscribers} subscribers of state"
+        # own `state` publisher: the subscriptions DDS has matched to it (the graph may list one earlier)
+        subscribers = (
+            self.count_subscribers(topics.STATE) if self.sensor_model else self.pub_state.get_subscription_count()
+        )
+        if subscribers < self.expected_state_subscribers:
+            return False, f"{subscribers}/{self.expected_state_subscribers} subscribers of state"
         if self.count_publishers(topics.TENSION_CMD) < 1:
             return False, "a publisher of tension_cmd (allocator)"
         present = set(self.get_node_names())

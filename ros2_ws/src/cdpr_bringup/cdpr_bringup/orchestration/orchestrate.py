@@ -62,6 +62,17 @@ COMPOSED = {
     "all": ("recorder", *CONTROL_NODES, "plant"),
 }
 STATE_SUBSCRIBERS = ("recorder", "collision_detector", "tension_manager", "controller", "allocator")
+# recorded topics each node of a lockstep run publishes (cdpr_common.topics names; the plant's backend
+# is sim; its sensing-dependent ones are added in node_parameters): the recorder matches them all
+# before it subscribes to `state`, the topic whose subscriber count starts the lockstep plant
+PUBLISHED_TOPICS = {
+    "state_estimator": ("state", "state_estimate"),
+    "collision_detector": ("collision",),
+    "tension_manager": ("tension_bounds",),
+    "controller": ("reference", "wrench_cmd", "controller_status"),
+    "allocator": ("tension_cmd",),
+    "plant": ("cable_states", "pose", "markers", "sim/wrap", "sim/external_wrench", "/clock"),
+}
 EXIT_INTERRUPTED = 130
 
 
@@ -189,6 +200,10 @@ def node_parameters(options: RunOptions, scenario_file: str) -> dict[str, dict[s
     params["controller"]["controller"] = options.controller
     params["tension_manager"]["management"] = bool(options.management)
     params["recorder"]["output"] = str((options.out / "bag").resolve())
+    if lockstep:  # every message after step 0 in the bag: the recorder matched first (recorder_node docstring)
+        published = [t for name, _ in nodes for t in PUBLISHED_TOPICS.get(name, ())]
+        published += (["sim/state"] if sensing != "ideal" else []) + (["tracker/pose"] if "tracker" in sensing else [])
+        params["recorder"].update({"await_publishers": published, "start_timeout": options.start_timeout})
     del params["recorder"]["scenario"]  # not a recorder parameter (undeclared overrides stop a node)
     for node, extra in options.node_params.items():
         if node not in params:

@@ -11,11 +11,19 @@ Parameters
   often, so a SIGKILL loses at most about this much data (see cdpr_bringup.tools.bagio).
 - ``discovery_period`` (float, s, 0.5): how often the graph is polled for topics whose type is
   only known at runtime.
+- ``await_publishers`` (string[], none): lockstep: topics the run's nodes publish (`cdpr run`
+  passes them). The ``state`` subscription, the one the lockstep plant counts before step 0, is
+  created only once each of these subscriptions has matched a publisher, so every message of the
+  run reaches the bag as it is published, not as transient-local history sent to a late match
+  (which a node stopped at the end of a short run may not finish: docs/notes/s5-suite.md §3).
+- ``start_timeout`` (float, s, 60): lockstep: longest wait for those publishers; then the recorder
+  stops with exit status 3 naming the topics without one.
 
 Subscriptions are raw (``raw=True``): the callback gets CDR bytes and writes them as they are.
 Topics of the contract whose type is fixed (state, cable_states, ... tension_cmd, sim/*, /clock)
-are subscribed at start-up with ``subscriber_qos(mode)``, so the lockstep plant sees the recorder
-matched before it publishes step 0. Other topics (markers, /diagnostics, user topics) are
+are subscribed at start-up with ``subscriber_qos(mode)``; in lockstep ``state`` comes last (see
+``await_publishers``), so the lockstep plant sees the recorder only once it is matched to every
+publisher of the run. Other topics (markers, /diagnostics, user topics) are
 subscribed when they appear, with reliability/durability matching their publishers.
 
 Timestamps (the bag's log time; cdpr_common.policy.InputPolicy.time_ns, the input policy of every
@@ -53,6 +61,7 @@ from cdpr_bringup.tools.topic_tools import adapted_qos, message_class
 from cdpr_common import topics
 from cdpr_common.node import CdprNode, ConfigError, run_node, sensor_subscriber_qos, subscriber_qos
 from cdpr_common.policy import InputPolicy
+from cdpr_common.topics import STATE
 
 # docs/design.md §3: relative name -> type. None = type decided at runtime (subscribed when seen).
 CONTRACT_TOPICS: dict[str, str | None] = dict(topics.MESSAGE_TYPES)
@@ -77,6 +86,8 @@ class RecorderNode(CdprNode):
         discovery_period = self.positive(
             "discovery_period", 0.5, "Period [s] of the graph poll for topics with runtime types."
         )
+        awaited = [t for t in self.declare("await_publishers", [""], "Lockstep: topics to match before `state`.") if t]
+        start_timeout = self.positive("start_timeout", 60.0, "Lockstep: longest wait [s] for await_publishers.")
         if not output:
             output = time.strftime("cdpr_bag_%Y%m%d-%H%M%S", time.gmtime())
         if Path(output).exists():
@@ -104,12 +115,18 @@ class RecorderNode(CdprNode):
         self.policy = InputPolicy(self.mode, tuple(self.wanted), clock_ns=lambda: self.get_clock().now().nanoseconds)
         self._recorded: dict[str, Any] = {}
         self._unsupported: set[tuple[str, str]] = set()
-        sensors = {self.resolve_topic_name(t) for t in SENSOR_TOPICS}  # a driver may publish them best effort
+        self.exit_code, self.finished = 0, False
+        state = self.resolve_topic_name(STATE)
+        # lockstep: topics of this run's publishers to match before `state` (only those recorded)
+        awaited_resolved = {self.resolve_topic_name(t) for t in awaited} & set(self.wanted)
+        self._awaited = sorted(awaited_resolved - {state}) if self.policy.lockstep else []
         for topic, msgtype in self.wanted.items():
-            if msgtype is not None:
-                qos = (sensor_subscriber_qos if topic in sensors else subscriber_qos)(self.mode, QOS_DEPTH)
-                self._subscribe(topic, msgtype, qos)
+            if msgtype is not None and not (topic == state and self._awaited):
+                self._subscribe_fixed(topic, msgtype)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
+        if self._awaited and state in self.wanted:
+            self._await_deadline = time.monotonic() + start_timeout
+            self._await_timer = self.create_timer(0.05, self._subscribe_state_when_matched, clock=steady)
         self.create_timer(flush_period, self.writer.flush, clock=steady)
         self.create_timer(discovery_period, self.discover, clock=steady)
         self.start_diagnostics()
@@ -118,6 +135,27 @@ class RecorderNode(CdprNode):
         self.get_logger().info(f"recording {len(self.wanted)} topics ({self.mode}) to {self.writer.path}")
 
     # ---- subscriptions ------------------------------------------------------------------
+    def _subscribe_fixed(self, topic: str, msgtype: str) -> None:
+        sensor = topic in {self.resolve_topic_name(t) for t in SENSOR_TOPICS}  # a driver may publish best effort
+        self._subscribe(topic, msgtype, (sensor_subscriber_qos if sensor else subscriber_qos)(self.mode, QOS_DEPTH))
+
+    def unmatched(self) -> list[str]:
+        """Awaited topics (await_publishers) whose subscription has not matched a publisher yet."""
+        return [t for t in self._awaited if t not in self._recorded or self._recorded[t].get_publisher_count() < 1]
+
+    def _subscribe_state_when_matched(self) -> None:
+        """Lockstep start barrier, recorder side: ``state`` (counted by the plant) once all are matched."""
+        missing = self.unmatched()
+        if not missing:
+            self._await_timer.cancel()
+            state = self.resolve_topic_name(STATE)
+            self._subscribe_fixed(state, str(self.wanted[state]))
+            self.get_logger().info(f"matched publishers of {len(self._awaited)} topics; subscribed to {state}")
+        elif time.monotonic() > self._await_deadline:
+            self._await_timer.cancel()
+            self.get_logger().error(f"lockstep start timed out: no publisher matched for {', '.join(missing)}")
+            self.exit_code, self.finished = 3, True
+
     def _subscribe(self, topic: str, msgtype: str, qos: QoSProfile) -> bool:
         if not ensure_type(self.typestore, msgtype):
             if (topic, msgtype) not in self._unsupported:
@@ -136,10 +174,10 @@ class RecorderNode(CdprNode):
         return True
 
     def discover(self) -> None:
-        """Subscribe to wanted (or, with record_all, any) topics that appeared with a type."""
+        """Subscribe to wanted topics of runtime type (with record_all, any) that appeared with a type."""
         for topic, types in self.get_topic_names_and_types():
-            if topic in self._recorded or not types:
-                continue
+            if topic in self._recorded or not types or self.wanted.get(topic) is not None:
+                continue  # fixed types are subscribed by __init__ (lockstep `state`: after await_publishers)
             if topic not in self.wanted and not self.record_all:
                 continue
             publishers = self.get_publishers_info_by_topic(topic)
