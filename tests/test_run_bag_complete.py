@@ -69,3 +69,22 @@ def test_the_recorder_fails_naming_the_topic_without_a_publisher(tmp_path):
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert res.returncode == 3, res.stderr[-2000:]
     assert "no publisher matched for /cdpr/reference" in res.stderr
+
+
+def test_the_lockstep_recorder_subscribes_to_state_only_after_its_awaited_publishers_matched(tmp_path):
+    """The mechanism itself, deterministic (no load needed): no `state` subscription while
+    `reference` has no publisher; one once a reference publisher is matched."""
+    from ros_harness import node_command, processes, ros_peer, spin_until
+
+    from cdpr_common.node import publisher_qos
+    from cdpr_msgs.msg import PlatformReference, PlatformState
+
+    params = {"output": str(tmp_path / "bag"), "mode": "lockstep", "await_publishers": ["reference"]}
+    with ros_peer() as (node, ex), processes(node_command("cdpr_bringup.orchestration.recorder_node", params)) as procs:
+        state = node.create_publisher(PlatformState, "/cdpr/state", publisher_qos())
+        assert spin_until(ex, lambda: node.count_subscribers("/cdpr/reference") >= 1, 120.0, procs), "no recorder"
+        assert state.get_subscription_count() == 0, "state subscribed before reference had a publisher"
+        assert node.count_subscribers("/cdpr/state") == 0
+        reference = node.create_publisher(PlatformReference, "/cdpr/reference", publisher_qos())
+        assert spin_until(ex, lambda: state.get_subscription_count() >= 1, 120.0, procs), "state never subscribed"
+        assert reference.get_subscription_count() >= 1
