@@ -40,10 +40,10 @@ start=$(date +%s)
 load_start="$(cut -d' ' -f1-3 /proc/loadavg)"
 if [ "$quick" = 1 ]; then
   control=(--repeat 2); alloc=(--repeat 2); plant=(--steps 300 --runs 3); stack=(--lockstep 2 --realtime 1)
-  hop=(--count 300 --raw); campaign=(--samples 12 --repeat 1)
+  hop=(--count 300 --raw --in-process 2); campaign=(--samples 12 --repeat 1)
 else
   control=(--repeat 5); alloc=(--repeat 5); plant=(--steps 1000 --runs 5); stack=(--lockstep 3 --realtime 3)
-  hop=(--count 1000 --raw); campaign=(--samples 24 --repeat 2)
+  hop=(--count 1000 --raw --in-process 4); campaign=(--samples 24 --repeat 2)
 fi
 echo "== control tick";        python scripts/bench_control.py "${control[@]}"
 echo "== allocator solvers";   python scripts/bench_allocators.py "${alloc[@]}"
