@@ -1,5 +1,12 @@
 """`cdpr check-plant` (issue 7): passes for contract-conformant plants, fails naming the item
-for deliberately broken ones (tests/helpers/broken_plant.py), and for the socket backend."""
+for deliberately broken ones (tests/helpers/broken_plant.py), and for the socket backend.
+
+Some verdicts are wall-clock measurements of this machine (TIMING: rates and ages of the stamps
+of a realtime plant, the reaction time, the watchdog's engage delay); a loaded machine can fail
+them for a conformant plant (issue 16: no wall-clock thresholds in tests). Their verdict logic is
+tested here on synthetic timestamps through the checker's own functions; against running plants
+the tests assert that they ran and report their measurements, and that every other check passes.
+A fault that breaks a timing check (a 50 Hz plant) is far beyond its tolerance and still fails."""
 
 from __future__ import annotations
 
@@ -24,9 +31,11 @@ from cdpr_bringup.tools.check_plant import (
     internal_force_hold,
     progress_towards,
     rate_check,
+    reaction_check,
     skipped,
     stamp_check,
     static_holds,
+    watchdog_delay_check,
 )
 from cdpr_model.cables import length_jacobian
 from cdpr_model.kinematics import straight_wrench_matrix
@@ -37,10 +46,18 @@ REPO = HERE.parent
 BROKEN = str(HERE / "helpers" / "broken_plant.py")
 EMULATOR = REPO / "ros2_ws/src/cdpr_sim/cdpr_sim/drive_emulator.py"
 LINE = re.compile(r"^(PASS|FAIL|SKIP)  (\S+)\s+(.*)$")
-# This machine runs other engineers' stacks at the same time: allow 10 ms more scheduling delay
-# than the default --reaction-margin (the checker's own default stays 10 ms).
-SHARED_MACHINE = ["--reaction-margin", "0.02"]
-FAST = ["--duration", "1.5", "--reaction-trials", "4", "--settle", "0.3", *SHARED_MACHINE]
+TRIALS = 4  # --reaction-trials of every run here
+REACTION = ["--reaction-trials", str(TRIALS)]
+FAST = ["--duration", "1.5", *REACTION, "--settle", "0.3"]
+# what a timing check reports when it ran: rate.* the stamp rate; stamps.* strictly increasing stamps
+# (not a timing matter: asserted) and the ages; reaction a time for every trial (each trial's effort
+# moved to the command); watchdog the delay of the safe hold it engaged
+MEASURED = {
+    "rate.": r"(\d+\.\d|inf) Hz by stamps",
+    "stamps.": r"increasing; age at arrival median -?\d+\.\d ms, p1 -?\d+\.\d ms, p99 -?\d+\.\d ms",
+    "reaction": rf"max -?\d+\.\d ms, median -?\d+\.\d ms over {TRIALS} trials",
+    "watchdog": r"'SAFE_HOLD' in safety.state \d+\.\d{3} s after the last command",
+}
 
 
 def check_plant(namespace: str, *extra: str, timeout: float = 60.0) -> tuple[int, dict[str, str], str]:
@@ -57,6 +74,34 @@ def check_plant(namespace: str, *extra: str, timeout: float = 60.0) -> tuple[int
 
 def failed(verdicts: dict[str, str]) -> set[str]:
     return {name for name, v in verdicts.items() if v == "FAIL"}
+
+
+def passed(verdicts: dict[str, str]) -> set[str]:
+    return {name for name, v in verdicts.items() if v == "PASS"}
+
+
+def timing(name: str) -> bool:
+    """A check whose verdict is a wall-clock measurement of this machine (see the module docstring)."""
+    return name.startswith(("rate.", "stamps.")) or name in ("reaction", "watchdog")
+
+
+def assert_measured(names: set[str], out: str) -> None:
+    """Each timing check in `names` ran (PASS or FAIL, not SKIP) and reported its measured values."""
+    values = {m.group(2): (m.group(1), m.group(3)) for m in map(LINE.match, out.splitlines()) if m}
+    for name in sorted(names):
+        assert name in values and values[name][0] != "SKIP", f"{name} did not run\n{out}"
+        pattern = next(p for prefix, p in MEASURED.items() if name.startswith(prefix))
+        assert re.match(pattern, values[name][1]), f"{name}: no measurement in {values[name][1]!r}\n{out}"
+
+
+def assert_conformant(code: int, verdicts: dict[str, str], out: str, expected: set[str]) -> None:
+    """A correct plant: every expected check that is not a timing check passes and no such check
+    fails; the timing checks ran and reported their measurements (their verdicts not asserted); the
+    exit code is the checker's verdict (0 iff nothing failed)."""
+    assert {n for n in expected if not timing(n)} <= passed(verdicts), out
+    assert {n for n in failed(verdicts) if not timing(n)} == set(), out
+    assert_measured({n for n in expected if timing(n)}, out)
+    assert code == (1 if failed(verdicts) else 0) and "check-plant: " in out, out
 
 
 # ---- pure evaluation ---------------------------------------------------------------------------
@@ -96,6 +141,29 @@ def test_rate_and_stamp_evaluation():
     assert stamp_check("stamps.x", stamps, stalled, 0.05, 0.0, delays).passed
     assert skipped("rejection.nan", ["rejection"]) and not skipped("rate.state", ["rejection"])
     assert Check("a", None, "x").line().startswith("SKIP")
+
+
+def test_reaction_verdict():
+    """period 10 ms + margin 10 ms: a reaction within the bound passes; one of bound + 1 ms on the
+    3rd sample stamped after the command fails naming the trial; a late one reached by the 2nd
+    sample (a plant step delayed by its timer, judged by rate/stamps) passes."""
+    bound = 0.01 + 0.01
+    fast = reaction_check([0.004, 0.012, bound], [1, 2, 3], [0.005, 0.014, 0.021], bound, 2.0)
+    assert fast.passed and "over 3 trials" in fast.value and "max 20.0 ms" in fast.value, fast.value
+    assert reaction_check([0.004, 0.035], [1, 2], [0.005, 0.036], bound, 2.0).passed
+    late = reaction_check([0.004, bound + 0.001, 0.006], [1, 3, 1], [0.005, 0.022, 0.007], bound, 2.0)
+    assert not late.passed and "trial 2 21.0 ms on sample 3" in late.value, late.value
+    assert "trial 1" not in late.value and "trial 3" not in late.value, late.value
+    assert not reaction_check([], [], [], bound, 2.0).passed
+
+
+def test_watchdog_verdict():
+    """watchdog 0.1 s, plant period 10 ms: the first safe-hold report may arrive from 85 ms (one
+    step + 5 ms early) to 1.6 s (a 1 Hz reporter) after the last command."""
+    for after, ok in ((0.1, True), (0.086, True), (1.59, True), (0.084, False), (0.0, False), (1.61, False)):
+        check = watchdog_delay_check(after, 0.1, 0.01, "safety.state", "SAFE_HOLD")
+        assert check.passed is ok, (after, check.value)
+        assert re.match(MEASURED["watchdog"], check.value), check.value
 
 
 def test_reaction_commands_are_static_holds_of_the_measured_pose():
@@ -157,10 +225,9 @@ def test_checker_fk_recovers_the_pose_from_stretched_encoder_lengths():
 def test_sim_plant_in_realtime_passes_every_check():
     params = {"mode": "realtime", "stop_at_end": False}
     with processes(node_command("cdpr_sim.plant_node", params)) as procs:
-        code, verdicts, out = check_plant("/cdpr", "--duration", "2.0", "--sim", "require", *SHARED_MACHINE)
+        code, verdicts, out = check_plant("/cdpr", "--duration", "2.0", "--sim", "require", *REACTION)
         assert procs[0].poll() is None, "the plant died during the check"
     print(out)
-    assert code == 0, out
     expected = {
         "topics.state",
         "topics.cable_states",
@@ -181,7 +248,7 @@ def test_sim_plant_in_realtime_passes_every_check():
         "watchdog",
         "watchdog.recovery",
     }
-    assert expected <= {k for k, v in verdicts.items() if v == "PASS"}, out
+    assert_conformant(code, verdicts, out, expected)
 
 
 @pytest.mark.ros
@@ -203,12 +270,11 @@ def test_realistic_sensing_plant_with_the_estimator_passes(sensing):
             ready = graph_ready(node, publishers=dict.fromkeys(topics, 1))
             assert spin_until(ex, ready, 60.0, procs), "plant or estimator did not come up"
         code, verdicts, out = check_plant(
-            "/cdpr", "--duration", "2.0", *(["--tracker", "require"] if tracker else []), *SHARED_MACHINE
+            "/cdpr", "--duration", "2.0", *(["--tracker", "require"] if tracker else []), *REACTION
         )
         alive = [p.poll() is None for p in procs]
     print(out)
     assert all(alive), out
-    assert code == 0, out
     assert "pose estimated" in out, out
     expected = {
         "topics.cable_states",
@@ -227,7 +293,7 @@ def test_realistic_sensing_plant_with_the_estimator_passes(sensing):
     }
     if tracker:
         expected |= {"topics.tracker/pose", "rate.tracker/pose", "stamps.tracker/pose", "frame.tracker/pose"}
-    assert expected <= {k for k, v in verdicts.items() if v == "PASS"}, out
+    assert_conformant(code, verdicts, out, expected)
 
 
 @pytest.mark.ros
@@ -247,7 +313,7 @@ def test_driver_without_estimator_is_checked_on_cable_states_alone():
             "--skip",
             "watchdog",
             "rejection",
-            *SHARED_MACHINE,
+            *REACTION,
         )
         code_trk, verdicts_trk, out_trk = check_plant(
             "/cdpr",
@@ -263,22 +329,18 @@ def test_driver_without_estimator_is_checked_on_cable_states_alone():
             "watchdog",
             "rejection",
             "reaction",
-            *SHARED_MACHINE,
         )
         alive = procs[0].poll() is None
     print(out, out_trk)
     assert alive, out
-    assert code == 0, out
     assert verdicts.get("topics.state") == "SKIP" and verdicts.get("estimate.stamps") == "SKIP", out
-    assert {"rate.cable_states", "stamps.cable_states", "cables.names", "reaction"} <= {
-        k for k, v in verdicts.items() if v == "PASS"
-    }, out
+    assert_conformant(code, verdicts, out, {"rate.cable_states", "stamps.cable_states", "cables.names", "reaction"})
     assert code_trk == 1 and verdicts_trk.get("topics.tracker/pose") == "FAIL", out_trk
 
 
 BROKEN_CASES = {
     "none": set(),
-    "rate50": {"rate.state", "rate.cable_states"},
+    "rate50": {"rate.state", "rate.cable_states"},  # stamps 20 ms apart: 50 % below 100 Hz, tolerance 10 %
     "frame": {"frame.state", "frame.cable_states"},
     "nan": {"rejection.wrong_size", "rejection.nan"},
     "sensordata": set(),  # best-effort measurements (sensor-data profile): conformant (issue 15)
@@ -326,21 +388,23 @@ def test_broken_plant_fails_naming_the_item(fault, broken_results):
     print(out)
     assert alive, out
     got = failed(verdicts)
-    if fault == "rate50":  # a 50 Hz plant may also miss the reaction bound; nothing else
-        got.discard("reaction")
-    assert got == expected_failures, out
-    assert (code == 0) == (not expected_failures), out
+    # the fault fails the checks it breaks, and no other check but (on a busy machine) a timing one
+    assert expected_failures <= got, out
+    assert {n for n in got - expected_failures if not timing(n)} == set(), out
+    assert_measured({"rate.state", "rate.cable_states", "stamps.state", "stamps.cable_states", "reaction"}, out)
+    assert code == (1 if got else 0), out
     if expected_failures:
         assert re.search(r"check-plant: FAIL \(.*" + re.escape(sorted(expected_failures)[0]), out)
     assert verdicts.get("topics.sim/wrap") == "SKIP"  # optional sim topics absent from a driver
-    assert verdicts.get("watchdog") == "PASS" and verdicts.get("watchdog.recovery") == "PASS", out  # 1 Hz reporter
+    assert_measured({"watchdog"}, out)  # the 1 Hz reporter engaged the safe hold, and left it again:
+    assert verdicts.get("watchdog.recovery") == "PASS", out
 
 
 @pytest.mark.ros
 def test_socket_backend_with_drive_emulator_passes():
     """plant backend:=socket + drive emulator: the plant's cycle follows the drive frames and a
     command is applied from the drive's next period, so a reaction takes up to two periods
-    (within the 20 ms margin used here)."""
+    (reported, a timing verdict not asserted here)."""
     assert EMULATOR.exists(), f"the drive emulator the socket backend is tested with is missing: {EMULATOR}"
     emulator = subprocess.Popen(
         [sys.executable, "-m", "cdpr_sim.drive_emulator", "--port", "0", "--scenario", "reference"],
@@ -358,7 +422,7 @@ def test_socket_backend_with_drive_emulator_passes():
             {"mode": "realtime", "stop_at_end": False, "backend": "socket", "socket.port": int(match.group(1))},
         )
         with processes(plant) as procs:
-            code, verdicts, out = check_plant("/cdpr", "--duration", "2.0", "--sim", "off", *SHARED_MACHINE)
+            code, verdicts, out = check_plant("/cdpr", "--duration", "2.0", "--sim", "off", *REACTION)
             alive = procs[0].poll() is None and emulator.poll() is None
     finally:
         if emulator.poll() is None:
@@ -370,7 +434,4 @@ def test_socket_backend_with_drive_emulator_passes():
             emulator.wait()
     print(out)
     assert alive, out
-    assert code == 0, out
-    assert {"reaction", "rejection.nan", "watchdog", "rate.state"} <= {k for k, v in verdicts.items() if v == "PASS"}, (
-        out
-    )
+    assert_conformant(code, verdicts, out, {"reaction", "rejection.nan", "watchdog", "rate.state"})

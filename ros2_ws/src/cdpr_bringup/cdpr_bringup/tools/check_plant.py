@@ -305,6 +305,51 @@ def cable_sizes_check(sizes: Iterable[tuple[int, int, int]], cable_count: int) -
     return Check("cables.sizes", True, f"position/velocity/effort {cable_count} each")
 
 
+def reaction_check(
+    latencies_s: Sequence[float],
+    samples_used: Sequence[int],
+    arrivals_s: Sequence[float],
+    bound_s: float,
+    change: float,
+) -> Check:
+    """The reaction verdict over the trials: trial k passes when its reaction time latencies_s[k] (stamp
+    of the reacting cable_states - send time [s]) <= bound_s (period + margin) or the reacting sample
+    was at most the REACTION_SAMPLES-th stamped after the command (samples_used[k]); arrivals_s
+    (arrival at the checker - send time [s]) and change (largest tension step [N]) are reported."""
+    if not latencies_s:
+        return Check("reaction", False, "no trials")
+    late = [
+        f"trial {k + 1} {lat * 1e3:.1f} ms on sample {used}"
+        for k, (lat, used) in enumerate(zip(latencies_s, samples_used))
+        if lat > bound_s and used > REACTION_SAMPLES
+    ]
+    return Check(
+        "reaction",
+        not late,
+        (f"late: {', '.join(late)}; " if late else "")
+        + f"max {max(latencies_s) * 1e3:.1f} ms, median {float(np.median(latencies_s)) * 1e3:.1f} ms over "
+        f"{len(latencies_s)} trials, stamp of the reacting cable_states - send time (bound {bound_s * 1e3:.0f} ms "
+        f"= period + margin, or reached by sample {REACTION_SAMPLES} stamped after the command; reached on "
+        f"sample {max(samples_used)} at worst; "
+        f"arrival at the checker max {max(arrivals_s) * 1e3:.1f} ms, not judged; change {change:.2f} N)",
+    )
+
+
+def watchdog_delay_check(after_s: float, watchdog_time: float, period: float, where: str, value: str) -> Check:
+    """The watchdog verdict: the first safe-hold report arrived after_s [s] after the last command,
+    allowed from watchdog_time - one plant period - 5 ms (the plant checks once per step) to
+    watchdog_time + DIAGNOSTICS_WAIT (a plant that reports at 1 Hz)."""
+    early_limit = watchdog_time - period - 0.005
+    limit = watchdog_time + DIAGNOSTICS_WAIT
+    return Check(
+        "watchdog",
+        early_limit <= after_s <= limit,
+        f"'{value}' in {where} {after_s:.3f} s after the last command "
+        f"(allowed {max(early_limit, 0):.3f}..{limit:.2f} s: watchdog {watchdog_time:g} s "
+        f"+ <= {DIAGNOSTICS_WAIT:g} s for a 1 Hz report)",
+    )
+
+
 def progress_towards(effort: np.ndarray, before: np.ndarray, target: np.ndarray) -> float:
     """Fraction of the way from `before` to `target` covered by `effort` (projection)."""
     step = target - before
@@ -863,20 +908,8 @@ class PlantChecker:
         if failure:
             self.report(Check("reaction", False, failure))
             return
-        worst = max(latencies)
-        in_time = all(lat <= bound or used <= REACTION_SAMPLES for lat, used in zip(latencies, samples_used))
-        self.report(
-            Check(
-                "reaction",
-                in_time,
-                f"max {worst * 1e3:.1f} ms, median {float(np.median(latencies)) * 1e3:.1f} ms over "
-                f"{len(latencies)} trials, stamp of the reacting cable_states - send time (bound {bound * 1e3:.0f} ms "
-                f"= period + margin, or reached by sample {REACTION_SAMPLES} stamped after the command; reached on "
-                f"sample {max(samples_used)} at worst; "
-                f"arrival at the checker max {max(arrivals) * 1e3:.1f} ms, not judged; "
-                f"change {np.max(np.abs(self.hold_b - self.hold_a)):.2f} N)",
-            )
-        )
+        change = float(np.max(np.abs(self.hold_b - self.hold_a)))
+        self.report(reaction_check(latencies, samples_used, arrivals, bound, change))
 
     def rejected_total(self) -> int | None:
         if not self.diagnostics:
@@ -1013,17 +1046,7 @@ class PlantChecker:
             )
             return
         after = engaged()[0] - stopped
-        early_limit = self.args.watchdog_time - self.period - 0.005  # the plant checks once per step
-        ok = early_limit <= after <= limit
-        self.report(
-            Check(
-                "watchdog",
-                ok,
-                f"'{self.args.watchdog_value}' in {where} {after:.3f} s after the last command "
-                f"(allowed {max(early_limit, 0):.3f}..{limit:.2f} s: watchdog {self.args.watchdog_time:g} s "
-                f"+ <= {DIAGNOSTICS_WAIT:g} s for a 1 Hz report)",
-            )
-        )
+        self.report(watchdog_delay_check(after, self.args.watchdog_time, self.period, where, self.args.watchdog_value))
         if self.wanted("watchdog.recovery"):
             self.check_recovery()
 
