@@ -54,7 +54,7 @@ FAST = ["--duration", "1.5", *REACTION, "--settle", "0.3"]
 # moved to the command); watchdog the delay of the safe hold it engaged
 MEASURED = {
     "rate.": r"(\d+\.\d|inf) Hz by stamps",
-    "stamps.": r"increasing; age at arrival median -?\d+\.\d ms, p1 -?\d+\.\d ms, p99 -?\d+\.\d ms",
+    "stamps.": r"^increasing; age at arrival median -?\d+\.\d ms, p1 -?\d+\.\d ms, p99 -?\d+\.\d ms",
     "reaction": rf"max -?\d+\.\d ms, median -?\d+\.\d ms over {TRIALS} trials",
     "watchdog": r"'SAFE_HOLD' in safety.state \d+\.\d{3} s after the last command",
 }
@@ -91,7 +91,7 @@ def assert_measured(names: set[str], out: str) -> None:
     for name in sorted(names):
         assert name in values and values[name][0] != "SKIP", f"{name} did not run\n{out}"
         pattern = next(p for prefix, p in MEASURED.items() if name.startswith(prefix))
-        assert re.match(pattern, values[name][1]), f"{name}: no measurement in {values[name][1]!r}\n{out}"
+        assert re.search(pattern, values[name][1]), f"{name}: no measurement in {values[name][1]!r}\n{out}"
 
 
 def assert_conformant(code: int, verdicts: dict[str, str], out: str, expected: set[str]) -> None:
@@ -153,6 +153,7 @@ def test_reaction_verdict():
     assert reaction_check([0.004, 0.035], [1, 2], [0.005, 0.036], bound, 2.0).passed
     late = reaction_check([0.004, bound + 0.001, 0.006], [1, 3, 1], [0.005, 0.022, 0.007], bound, 2.0)
     assert not late.passed and "trial 2 21.0 ms on sample 3" in late.value, late.value
+    assert re.search(MEASURED["reaction"].replace(str(TRIALS), "3"), late.value), late.value  # still measured
     assert "trial 1" not in late.value and "trial 3" not in late.value, late.value
     assert not reaction_check([], [], [], bound, 2.0).passed
 
@@ -163,7 +164,7 @@ def test_watchdog_verdict():
     for after, ok in ((0.1, True), (0.086, True), (1.59, True), (0.084, False), (0.0, False), (1.61, False)):
         check = watchdog_delay_check(after, 0.1, 0.01, "safety.state", "SAFE_HOLD")
         assert check.passed is ok, (after, check.value)
-        assert re.match(MEASURED["watchdog"], check.value), check.value
+        assert re.search(MEASURED["watchdog"], check.value), check.value
 
 
 def test_reaction_commands_are_static_holds_of_the_measured_pose():
