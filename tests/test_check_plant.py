@@ -27,6 +27,7 @@ from cdpr_bringup.tools.check_plant import (
     checker_delays,
     estimate_error_check,
     estimate_stamp_check,
+    failed_checks,
     fk_pose,
     internal_force_hold,
     progress_towards,
@@ -141,6 +142,9 @@ def test_rate_and_stamp_evaluation():
     assert stamp_check("stamps.x", stamps, stalled, 0.05, 0.0, delays).passed
     assert skipped("rejection.nan", ["rejection"]) and not skipped("rate.state", ["rejection"])
     assert Check("a", None, "x").line().startswith("SKIP")
+    # a failed stamp check fails the run (its verdict is a numpy bool: `is False` missed it)
+    results = [stamp_check("stamps.x", stamps, late, 0.05), Check("b", True, ""), Check("c", None, "")]
+    assert failed_checks(results) == ["stamps.x"]
 
 
 def test_reaction_verdict():

@@ -384,6 +384,11 @@ def static_holds(robot: Any, state: np.ndarray, delta: float) -> tuple[np.ndarra
     return a, internal_force_hold(w_matrix, a, robot.tension_min, robot.tension_max, delta)
 
 
+def failed_checks(results: Iterable[Check]) -> list[str]:
+    """Names of the failed checks: passed falsy but not None (a numpy bool verdict is no `False`)."""
+    return [r.name for r in results if r.passed is not None and not r.passed]
+
+
 def skipped(name: str, skip: Sequence[str]) -> bool:
     """True when `name` or one of its dotted prefixes is in `skip`."""
     parts = name.split(".")
@@ -1093,7 +1098,7 @@ def cmd_check_plant(args: argparse.Namespace) -> int:
             results = PlantChecker(node, args).run()
     except KeyboardInterrupt:
         return 130
-    failed = [r.name for r in results if r.passed is False]
+    failed = failed_checks(results)
     print(f"check-plant: {'FAIL (' + ', '.join(failed) + ')' if failed else 'all checks passed'}", flush=True)
     return 1 if failed or not results else 0
 
