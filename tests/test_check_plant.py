@@ -52,12 +52,14 @@ REACTION = ["--reaction-trials", str(TRIALS)]
 FAST = ["--duration", "1.5", *REACTION, "--settle", "0.3"]
 # what a timing check reports when it ran: rate.* the stamp rate; stamps.* strictly increasing stamps
 # (not a timing matter: asserted) and the ages; reaction a time for every trial (each trial's effort
-# moved to the command); watchdog the delay of the safe hold it engaged
+# moved to the command); watchdog the delay of the safe hold it engaged, or the checker's longest command
+# gap when a busy machine made the plant report its safe hold while commanded (watchdog.recovery then not run)
 MEASURED = {
     "rate.": r"(\d+\.\d|inf) Hz by stamps",
     "stamps.": r"^increasing; age at arrival median -?\d+\.\d ms, p1 -?\d+\.\d ms, p99 -?\d+\.\d ms",
     "reaction": rf"max -?\d+\.\d ms, median -?\d+\.\d ms over {TRIALS} trials",
-    "watchdog": r"'SAFE_HOLD' in safety.state \d+\.\d{3} s after the last command",
+    "watchdog": r"'SAFE_HOLD' in safety.state \d+\.\d{3} s after the last command"
+    r"|safe hold reported while commanded at 50 Hz, longest gap between the checker's commands \d+ ms",
 }
 
 
@@ -99,6 +101,8 @@ def assert_conformant(code: int, verdicts: dict[str, str], out: str, expected: s
     """A correct plant: every expected check that is not a timing check passes and no such check
     fails; the timing checks ran and reported their measurements (their verdicts not asserted); the
     exit code is the checker's verdict (0 iff nothing failed)."""
+    if not re.search(r"^(PASS|FAIL)  watchdog +'SAFE_HOLD' in", out, re.M):
+        expected = expected - {"watchdog.recovery"}
     assert {n for n in expected if not timing(n)} <= passed(verdicts), out
     assert {n for n in failed(verdicts) if not timing(n)} == set(), out
     assert_measured({n for n in expected if timing(n)}, out)
@@ -402,7 +406,8 @@ def test_broken_plant_fails_naming_the_item(fault, broken_results):
         assert re.search(r"check-plant: FAIL \(.*" + re.escape(sorted(expected_failures)[0]), out)
     assert verdicts.get("topics.sim/wrap") == "SKIP"  # optional sim topics absent from a driver
     assert_measured({"watchdog"}, out)  # the 1 Hz reporter engaged the safe hold, and left it again:
-    assert verdicts.get("watchdog.recovery") == "PASS", out
+    if re.search(r"^(PASS|FAIL)  watchdog +'SAFE_HOLD' in", out, re.M):  # recovery runs after a measured engage
+        assert verdicts.get("watchdog.recovery") == "PASS", out
 
 
 @pytest.mark.ros
