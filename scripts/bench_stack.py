@@ -23,8 +23,9 @@ stamp of the state it was computed from):
   The plant also measures the loop latency itself (tension_cmd callback time - the stamp of its
   state, on its own clock, every command of the run; its end-of-run log line): that row is the
   latency as the consumer of the commands sees it; its p99 is the largest per-run p99.
-- timer_jitter_s: period error of the plant's 100 Hz timer, diff(state stamps) - 10 ms (the
-  stamp is taken right after the step, so step-time variation is included); p99 of |error|.
+- timer_jitter_s: lateness of the plant's 100 Hz timer, the time step k starts minus its grid
+  instant t_0 + k x 10 ms (the plant's own measurement, its end-of-run log line; the state stamps
+  are the grid instants, so their period error is 0 by construction).
 - rss_bytes / cpu_fraction: psutil on the node processes started by that run (found by the
   params-file path inside the run directory on their command lines), sampled every 0.1 s; RSS is
   the peak over the run, cpu_fraction = CPU seconds (user + system) / wall seconds over the
@@ -253,6 +254,27 @@ def log_times(log: Path, needle: str) -> list[float]:
 _PLANT_LATENCY = re.compile(
     r"loop latency .* over (\d+) commands: median ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms"
 )
+
+
+_PLANT_LATENESS = re.compile(
+    r"timer lateness .* over (\d+) periods: median ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms; (\d+) missed"
+)
+
+
+def plant_timer_lateness(log: Path) -> dict | None:
+    """The realtime sim plant's timer lateness (step k started - its grid instant t_0 + k period; its
+    end-of-run log line) [s] and the periods it stepped unpublished after a late call, or None."""
+    for line in log.read_text(errors="replace").splitlines():
+        m = _PLANT_LATENESS.search(line)
+        if m:
+            return {
+                "samples": int(m.group(1)),
+                "median": float(m.group(2)) * 1e-3,
+                "p99": float(m.group(3)) * 1e-3,
+                "max": float(m.group(4)) * 1e-3,
+                "missed_periods": int(m.group(5)),
+            }
+    return None
 
 
 def plant_loop_latency(log: Path) -> dict | None:
@@ -587,7 +609,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         # ---- realtime --------------------------------------------------------------------
         if args.realtime > 0:
             load = load_average()
-            lat, lat_all, trans, ctl, alloc, perr, perr_closed, usages, infos = [], [], [], [], [], [], [], [], []
+            lat, lat_all, trans, ctl, alloc, perr, usages, infos = [], [], [], [], [], [], [], []
             composed_rt: dict[str, list[dict]] = {c: [] for c in variants if c != "none"}
             for i in range(args.realtime):
                 for compose in variants:  # interleaved: none, control, all, none, ...
@@ -615,6 +637,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         }
                     )
                     info["plant_loop_latency"] = plant_loop_latency(out / "logs" / "plant.log")
+                    info["plant_timer_lateness"] = plant_timer_lateness(out / "logs" / "plant.log")
                     print(
                         f"  realtime run {i} (--compose {compose}): {b['commands']} commands "
                         f"({b['command_rate_hz'] or 0:.1f} Hz, first "
@@ -631,7 +654,6 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     ctl.append(b["controller"])
                     alloc.append(b["allocator"])
                     perr.append(b["period_error"])
-                    perr_closed.append(b["period_error_closed_loop"])
                     usages.append(usage)
                     infos.append(info)
             raw["realtime_composed"] = {
@@ -732,23 +754,37 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         "(both ends are the plant's stamp and one receive time)",
                     )
                 )
-            for label, parts in (
-                ("plant 100 Hz |period error|, closed loop (after the first tension_cmd)", perr_closed),
-                ("plant 100 Hz |period error|, every recorded state (incl. start-up)", perr),
-            ):
-                P = np.concatenate(parts)
+            lateness = [i["plant_timer_lateness"] for i in infos if i["plant_timer_lateness"]]
+            if lateness:  # the stamps sit on the timer grid (plant_node.realtime_tick): their period error is 0
                 rows.append(
                     figure(
                         "timer_jitter_s",
-                        label,
+                        "plant 100 Hz timer lateness: step k started - its grid instant t_0 + k x 10 ms "
+                        "(the plant's own measurement; p99 = largest per-run p99)",
                         "s",
-                        np.abs(P),
+                        summary={
+                            "n": sum(x["samples"] for x in lateness),
+                            "min": None,
+                            "median": float(np.median([x["median"] for x in lateness])),
+                            "mean": None,
+                            "p90": None,
+                            "p99": max(x["p99"] for x in lateness),
+                            "max": max(x["max"] for x in lateness),
+                        },
                         goal=JITTER_GOAL,
                         command=cmd_text,
                         load=load,
-                        notes="signed period error (s): "
-                        + ", ".join(f"{k} {v:.2e}" for k, v in stats(P).items() if k != "n"),
-                        extra={"signed": stats(P), "grid_offset_per_run": [i["grid_offset"] for i in infos]},
+                        notes=(
+                            "state stamps are the grid instants (a late call first steps the periods it missed, "
+                            "unpublished), so diff(stamps) - 10 ms is 0 by construction and is not the figure; per run "
+                            "median / p99 / max, missed periods: "
+                            + "; ".join(
+                                f"{x['median'] * 1e3:.2f} / {x['p99'] * 1e3:.2f} / {x['max'] * 1e3:.2f} ms, "
+                                f"{x['missed_periods']}"
+                                for x in lateness
+                            )
+                        ),
+                        extra={"per_run": lateness, "stamp_period_error": stats(np.concatenate(perr))},
                     )
                 )
             names = [

@@ -396,9 +396,11 @@ def test_topic_list_info_echo_hz_against_a_talker(procs):
     assert fields[1][0] == fields[0][0] + 2  # consecutive commands (every second step)
     rates = [line for line in results["hz"][1].splitlines() if line.startswith("average rate:")]
     assert len(rates) >= 2, results["hz"][1]
-    # no latched burst (1000 messages of history at once would read as thousands of Hz); arrival
-    # rates are wall clock, so a busy machine (late, then bunched callbacks) gets a wide band
-    assert all(float(r.split(":")[1]) == pytest.approx(50.0, rel=0.5) for r in rates), rates
+    # no latched burst: the talker's transient-local history (up to 1000 messages) delivered at once
+    # reads as 10^4 Hz and more. The rate itself is wall clock (arrival times): a busy machine's late,
+    # then bunched callbacks read as 146 Hz for this 50 Hz talker once, so it is not compared with 50;
+    # the statistic's definition is tested on fixed stamps (test_rate_statistics_matches_...).
+    assert all(0.0 < float(r.split(":")[1]) < 1000.0 for r in rates), rates
     assert "std dev:" in results["hz"][1] and "window: 100" in results["hz"][1]
     assert "Could not determine the type" in results["missing"][2]
 

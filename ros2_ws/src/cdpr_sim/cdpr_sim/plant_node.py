@@ -135,6 +135,20 @@ def pose_stamped_msg(pose: np.ndarray, stamp: int) -> PoseStamped:
     return msg
 
 
+def summary_of_ns(samples_ns: deque[int]) -> dict[str, str]:
+    """samples, median, p99, max [s] of durations in ns, as /diagnostics strings ({} when empty)."""
+    if not samples_ns:
+        return {}
+    seconds = np.asarray(samples_ns, dtype=float) * 1e-9
+    median, p99 = np.percentile(seconds, [50, 99])
+    return {
+        "samples": str(seconds.size),
+        "median_s": f"{median:.6f}",
+        "p99_s": f"{p99:.6f}",
+        "max_s": f"{seconds.max():.6f}",
+    }
+
+
 class PlantNode(CdprNode):
     """Thin ROS wrapper: backend + safety layer behind the topic contract."""
 
@@ -208,6 +222,7 @@ class PlantNode(CdprNode):
         self.wait_since = time.monotonic()
         self.step_wall: list[float] = []
         self.loop_latency_ns: deque[int] = deque(maxlen=6000)  # realtime: tension_cmd receive - its stamp
+        self.timer_lateness_ns: deque[int] = deque(maxlen=6000)  # realtime sim: publish time - its grid instant
         self.published = 0  # measurements published (plant steps in realtime)
         self.measurement: Measurement | None = None
         self.backend_ok = True
@@ -567,6 +582,7 @@ class PlantNode(CdprNode):
             self.measurement = self.backend.read()
         if missed > 0:
             self.counters["realtime.missed_periods"] += missed
+        self.timer_lateness_ns.append(time.monotonic_ns() - instant)
         self.step_and_publish()
         if self.stop_at_end and self.backend.step_index >= self.last_step:
             self.get_logger().info(f"run complete at t = {self.backend.time:.2f} s")
@@ -601,6 +617,14 @@ class PlantNode(CdprNode):
                 f"loop latency (tension_cmd received - its state's stamp) over {summary['samples']} commands: median "
                 f"{float(summary['median_s']) * 1e3:.2f} ms, p99 {float(summary['p99_s']) * 1e3:.2f} ms, "
                 f"max {float(summary['max_s']) * 1e3:.2f} ms"
+            )
+        lateness = summary_of_ns(self.timer_lateness_ns)
+        if lateness:
+            self.get_logger().info(
+                f"timer lateness (step started - its grid instant) over {lateness['samples']} periods: median "
+                f"{float(lateness['median_s']) * 1e3:.2f} ms, p99 {float(lateness['p99_s']) * 1e3:.2f} ms, "
+                f"max {float(lateness['max_s']) * 1e3:.2f} ms; "
+                f"{self.counters['realtime.missed_periods']} missed periods stepped unpublished"
             )
 
     @locked
@@ -749,21 +773,14 @@ class PlantNode(CdprNode):
             self.set_value("step_time_median_s", f"{float(np.median(self.step_wall[-1000:])):.6f}")
         for key, value in self.loop_latency_summary().items():
             self.set_value(f"loop_latency.{key}", value)
+        for key, value in summary_of_ns(self.timer_lateness_ns).items():
+            self.set_value(f"timer_lateness.{key}", value)
         self.set_safety_diagnostics()
         super().publish_diagnostics()
 
     def loop_latency_summary(self) -> dict[str, str]:
         """Realtime: samples, median, p99, max [s] of tension_cmd receive time - its stamp."""
-        if not self.loop_latency_ns:
-            return {}
-        seconds = np.asarray(self.loop_latency_ns, dtype=float) * 1e-9
-        median, p99 = np.percentile(seconds, [50, 99])
-        return {
-            "samples": str(seconds.size),
-            "median_s": f"{median:.6f}",
-            "p99_s": f"{p99:.6f}",
-            "max_s": f"{seconds.max():.6f}",
-        }
+        return summary_of_ns(self.loop_latency_ns)
 
     def set_safety_diagnostics(self) -> None:
         """safety.* values and the node's level: ERROR for ESTOP or lost drives, WARN in SAFE_HOLD."""
