@@ -41,6 +41,39 @@ STACK_NODES = ("plant", "collision_detector", "tension_manager", "controller", "
 COMPOSED = ("control", "control_plant", "all")  # bench_stack.py --compose variants (rows prefixed "--compose X: ")
 
 
+# allocator goal rows: (label, proxsuite variant, yardstick variant, exact variant name?, definition)
+ALLOCATOR_RATIOS = (
+    (
+        "allocator median, interleaved",
+        "proxsuite_distribute_tensions",
+        "quadprog_distribute_tensions",
+        True,
+        "the allocator's whole call as it runs (proxsuite) / the same call with quadprog, interleaved",
+    ),
+    (
+        "allocator median, back-to-back",
+        "proxsuite_distribute_tensions (back-to-back)",
+        "quadprog_distribute_tensions (back-to-back)",
+        False,
+        "the same, each solver over all problems in a row",
+    ),
+    (
+        "allocator QP median, interleaved",
+        "proxsuite_solve_box_qp",
+        "quadprog",
+        True,
+        "the allocator's QP alone: proxsuite (cdpr_model.qp.solve_box_qp) / quadprog, same problems, interleaved",
+    ),
+    (
+        "allocator QP median, back-to-back",
+        "proxsuite_solve_box_qp (back-to-back)",
+        "quadprog (back-to-back)",
+        False,
+        "the same, each solver over all problems in a row",
+    ),
+)
+
+
 def _find(rows, name: str, variant_start: str, exact: bool = False) -> dict | None:
     return next(
         (
@@ -125,46 +158,17 @@ def ratios(rows) -> list[dict]:
                 "x",
             )
         )
-    out.append(
-        _ratio(
-            "allocator median, interleaved",
-            _stat(_find(rows, "allocator_solve_s", "proxsuite_distribute_tensions", True), "median"),
-            _stat(_find(rows, "allocator_solve_s", "quadprog_distribute_tensions", True), "median"),
-            "<= 1",
-            "the allocator's whole call as it runs (proxsuite) / the same call with quadprog, interleaved",
-            "s",
+    for label, ours, theirs, exact, how in ALLOCATOR_RATIOS:
+        out.append(
+            _ratio(
+                label,
+                _stat(_find(rows, "allocator_solve_s", ours, exact), "median"),
+                _stat(_find(rows, "allocator_solve_s", theirs, exact), "median"),
+                "<= 1",
+                how,
+                "s",
+            )
         )
-    )
-    out.append(
-        _ratio(
-            "allocator median, back-to-back",
-            _stat(_find(rows, "allocator_solve_s", "proxsuite_distribute_tensions (back-to-back)"), "median"),
-            _stat(_find(rows, "allocator_solve_s", "quadprog_distribute_tensions (back-to-back)"), "median"),
-            "<= 1",
-            "the same, each solver over all problems in a row",
-            "s",
-        )
-    )
-    out.append(
-        _ratio(
-            "allocator QP median, interleaved",
-            _stat(_find(rows, "allocator_solve_s", "proxsuite_solve_box_qp", True), "median"),
-            _stat(_find(rows, "allocator_solve_s", "quadprog", True), "median"),
-            "<= 1",
-            "the allocator's QP alone: proxsuite (cdpr_model.qp.solve_box_qp) / quadprog, same problems, interleaved",
-            "s",
-        )
-    )
-    out.append(
-        _ratio(
-            "allocator QP median, back-to-back",
-            _stat(_find(rows, "allocator_solve_s", "proxsuite_solve_box_qp (back-to-back)"), "median"),
-            _stat(_find(rows, "allocator_solve_s", "quadprog (back-to-back)"), "median"),
-            "<= 1",
-            "the same, each solver over all problems in a row",
-            "s",
-        )
-    )
     for node in STACK_NODES:
         row = next((r for r in rows if r["figure"] == "cpu_fraction" and r["variant"] == node), None)
         out.append(

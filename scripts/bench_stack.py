@@ -277,6 +277,20 @@ def plant_timer_lateness(log: Path) -> dict | None:
     return None
 
 
+def pooled_summary(per_run: list[dict]) -> dict:
+    """One figure summary of per-run summaries (samples, median, p99, max [s]): the samples summed,
+    the median of the run medians, the largest run p99 and max (min, mean, p90 unknown)."""
+    return {
+        "n": sum(x["samples"] for x in per_run),
+        "min": None,
+        "median": float(np.median([x["median"] for x in per_run])),
+        "mean": None,
+        "p90": None,
+        "p99": max(x["p99"] for x in per_run),
+        "max": max(x["max"] for x in per_run),
+    }
+
+
 def plant_loop_latency(log: Path) -> dict | None:
     """The realtime plant's own loop-latency summary (its end-of-run log line) [s], or None."""
     for line in log.read_text(errors="replace").splitlines():
@@ -429,15 +443,7 @@ def composed_realtime_rows(composed: dict[str, list[dict]], separate: list[dict]
                     f"--compose {compose}: at the plant (tension_cmd callback - stamp of its state; p99 = largest "
                     "per-run p99)",
                     "s",
-                    summary={
-                        "n": sum(x["samples"] for x in at_plant),
-                        "min": None,
-                        "median": float(np.median([x["median"] for x in at_plant])),
-                        "mean": None,
-                        "p90": None,
-                        "p99": max(x["p99"] for x in at_plant),
-                        "max": max(x["max"] for x in at_plant),
-                    },
+                    summary=pooled_summary(at_plant),
                     goal=LATENCY_GOAL,
                     command=text,
                     load=load,
@@ -673,15 +679,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         "at the plant: tension_cmd callback - stamp of its "
                         "state (plant clock; p99 = largest per-run p99)",
                         "s",
-                        summary={
-                            "n": sum(x["samples"] for x in at_plant),
-                            "min": None,
-                            "median": float(np.median([x["median"] for x in at_plant])),
-                            "mean": None,
-                            "p90": None,
-                            "p99": max(x["p99"] for x in at_plant),
-                            "max": max(x["max"] for x in at_plant),
-                        },
+                        summary=pooled_summary(at_plant),
                         goal=LATENCY_GOAL,
                         command=cmd_text,
                         load=load,
@@ -762,15 +760,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         "plant 100 Hz timer lateness: step k started - its grid instant t_0 + k x 10 ms "
                         "(the plant's own measurement; p99 = largest per-run p99)",
                         "s",
-                        summary={
-                            "n": sum(x["samples"] for x in lateness),
-                            "min": None,
-                            "median": float(np.median([x["median"] for x in lateness])),
-                            "mean": None,
-                            "p90": None,
-                            "p99": max(x["p99"] for x in lateness),
-                            "max": max(x["max"] for x in lateness),
-                        },
+                        summary=pooled_summary(lateness),
                         goal=JITTER_GOAL,
                         command=cmd_text,
                         load=load,
