@@ -261,20 +261,28 @@ _PLANT_LATENESS = re.compile(
 )
 
 
-def plant_timer_lateness(log: Path) -> dict | None:
-    """The realtime sim plant's timer lateness (step k started - its grid instant t_0 + k period; its
-    end-of-run log line) [s] and the periods it stepped unpublished after a late call, or None."""
+def plant_log_summary(log: Path, pattern: re.Pattern[str]) -> dict | None:
+    """The first line of the plant's log matching ``pattern`` (groups: samples, median, p99, max in
+    ms; a fifth group: missed periods) as a summary [s], or None."""
     for line in log.read_text(errors="replace").splitlines():
-        m = _PLANT_LATENESS.search(line)
+        m = pattern.search(line)
         if m:
-            return {
+            summary = {
                 "samples": int(m.group(1)),
                 "median": float(m.group(2)) * 1e-3,
                 "p99": float(m.group(3)) * 1e-3,
                 "max": float(m.group(4)) * 1e-3,
-                "missed_periods": int(m.group(5)),
             }
+            if pattern.groups > 4:
+                summary["missed_periods"] = int(m.group(5))
+            return summary
     return None
+
+
+def plant_timer_lateness(log: Path) -> dict | None:
+    """The realtime sim plant's timer lateness (step k started - its grid instant t_0 + k period; its
+    end-of-run log line) [s] and the periods it stepped unpublished after a late call, or None."""
+    return plant_log_summary(log, _PLANT_LATENESS)
 
 
 def pooled_summary(per_run: list[dict]) -> dict:
@@ -293,16 +301,7 @@ def pooled_summary(per_run: list[dict]) -> dict:
 
 def plant_loop_latency(log: Path) -> dict | None:
     """The realtime plant's own loop-latency summary (its end-of-run log line) [s], or None."""
-    for line in log.read_text(errors="replace").splitlines():
-        m = _PLANT_LATENCY.search(line)
-        if m:
-            return {
-                "samples": int(m.group(1)),
-                "median": float(m.group(2)) * 1e-3,
-                "p99": float(m.group(3)) * 1e-3,
-                "max": float(m.group(4)) * 1e-3,
-            }
-    return None
+    return plant_log_summary(log, _PLANT_LATENCY)
 
 
 # ---- realtime bag analysis ---------------------------------------------------------------------
