@@ -198,6 +198,16 @@ def cdpr_run_command(mode: str, out: Path, compose: str = "none") -> list[str]:
     return cmd + (["--compose", compose] if compose != "none" else [])
 
 
+def run_round(base: Path, mode: str, i: int, compose: str) -> tuple[Path, dict]:
+    """Run `i` of `mode` with --compose `compose` in base/<mode>[_<compose>]_<i>: (its directory,
+    run_stack's result); RuntimeError with the run's output when it failed."""
+    out = base / (f"{mode}_{i}" if compose == "none" else f"{mode}_{compose}_{i}")
+    r = run_stack(mode, out, compose=compose)
+    if r["returncode"] != 0:
+        raise RuntimeError(f"{mode} run {i} (--compose {compose}) failed ({r['returncode']}):\n{r['output']}")
+    return out, r
+
+
 def run_stack(mode: str, out: Path, profiler=None, compose: str = "none") -> dict:
     """One `cdpr run` (--compose `compose`); returns wall time, exit status and the sampler's data."""
     cmd = cdpr_run_command(mode, out, compose)
@@ -539,12 +549,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             composed_lock: dict[str, list[dict]] = {c: [] for c in variants if c != "none"}
             for i in range(args.lockstep):
                 for compose in variants:  # interleaved: none, control, all, none, ...
-                    out = base / (f"lockstep_{i}" if compose == "none" else f"lockstep_{compose}_{i}")
-                    r = run_stack("lockstep", out, compose=compose)
-                    if r["returncode"] != 0:
-                        raise RuntimeError(
-                            f"lockstep run {i} (--compose {compose}) failed ({r['returncode']}):\n{r['output']}"
-                        )
+                    out, r = run_round(base, "lockstep", i, compose)
                     matched = log_times(out / "logs" / "plant.log", "all peers matched")
                     done = log_times(out / "logs" / "plant.log", "run complete")
                     stepping = done[0] - matched[0]
@@ -618,12 +623,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             composed_rt: dict[str, list[dict]] = {c: [] for c in variants if c != "none"}
             for i in range(args.realtime):
                 for compose in variants:  # interleaved: none, control, all, none, ...
-                    out = base / (f"realtime_{i}" if compose == "none" else f"realtime_{compose}_{i}")
-                    r = run_stack("realtime", out, compose=compose)
-                    if r["returncode"] != 0:
-                        raise RuntimeError(
-                            f"realtime run {i} (--compose {compose}) failed ({r['returncode']}):\n{r['output']}"
-                        )
+                    out, r = run_round(base, "realtime", i, compose)
                     b = realtime_bag(out / "bag")
                     usage = r["sampler"].usage(b["first_state_wall"], b["last_state_wall"])
                     info = {k: v for k, v in b.items() if not isinstance(v, np.ndarray)}

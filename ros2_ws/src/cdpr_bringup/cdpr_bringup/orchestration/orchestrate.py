@@ -370,6 +370,7 @@ def run(options: RunOptions) -> int:
     except ValueError as exc:
         raise RunError(str(exc)) from None
     params = node_parameters(options, scenario_file)
+    processes = dict(run_processes(options, scenario_file))
     resolved = {
         "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()},
         "scenario": read_yaml(scenario_file, "scenario"),
@@ -377,7 +378,7 @@ def run(options: RunOptions) -> int:
         "ros_domain_id": int(os.environ["ROS_DOMAIN_ID"]),
         "robot": read_yaml(scenario.robot.source, "robot description") if scenario.robot.source else None,
         "nodes": params,
-        "processes": {p: [n for n, _ in members] for p, members in run_processes(options, scenario_file)},
+        "processes": {p: [n for n, _ in members] for p, members in processes.items()},
     }
     (out / "config.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False))
     duration = options.duration or scenario.duration
@@ -390,7 +391,6 @@ def run(options: RunOptions) -> int:
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     progress = _Progress(options.mode, duration, options.progress, options.namespace or "/cdpr")
     failure: str | None = None
-    processes = dict(run_processes(options, scenario_file))
     plant = next(p for p, members in processes.items() if "plant" in dict(members))  # the process holding it
     try:
         for name, _module in run_nodes(options, scenario_file):
