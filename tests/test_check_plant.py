@@ -37,6 +37,7 @@ from cdpr_bringup.tools.check_plant import (
     stamp_check,
     static_holds,
     watchdog_delay_check,
+    watchdog_window,
 )
 from cdpr_model.cables import length_jacobian
 from cdpr_model.kinematics import straight_wrench_matrix
@@ -146,9 +147,32 @@ def test_rate_and_stamp_evaluation():
     assert stamp_check("stamps.x", stamps, stalled, 0.05, 0.0, delays).passed
     assert skipped("rejection.nan", ["rejection"]) and not skipped("rate.state", ["rejection"])
     assert Check("a", None, "x").line().startswith("SKIP")
-    # a failed stamp check fails the run (its verdict is a numpy bool: `is False` missed it)
+    # a failed stamp check fails the run (its verdict is computed with numpy)
     results = [stamp_check("stamps.x", stamps, late, 0.05), Check("b", True, ""), Check("c", None, "")]
     assert failed_checks(results) == ["stamps.x"]
+
+
+def test_verdicts_are_python_bools():
+    """A Check built from a numpy verdict holds a Python bool (None stays None), so every reader
+    (`is False`, `is True`, failed_checks, JSON) sees the verdict; the numpy-computed checks give
+    both outcomes as bools."""
+    stamps = (np.arange(301) * 10_000_000 + 1_700_000_000_000_000_000).tolist()
+    received = [s + 1_000_000 for s in stamps]
+    late = [s + 80_000_000 for s in stamps]
+    t = (np.arange(301) * 0.01).tolist()
+    slow = stamps[::2]
+    verdicts = {
+        "stamp pass": (stamp_check("stamps.x", stamps, received, 0.05), True),
+        "stamp fail": (stamp_check("stamps.x", stamps, late, 0.05), False),
+        "rate pass": (rate_check("rate.x", t, stamps, 100.0, 0.1), True),
+        "rate fail": (rate_check("rate.x", t[::2], slow, 100.0, 0.1), False),
+        "numpy true": (Check("a", np.bool_(True), ""), True),
+        "numpy false": (Check("a", np.float64(1.0) > 2.0, ""), False),
+    }
+    for what, (check, expected) in verdicts.items():
+        assert type(check.passed) is bool and check.passed is expected, (what, check)
+    assert Check("c", None, "").passed is None
+    assert failed_checks([c for c, _ in verdicts.values()]) == ["stamps.x", "rate.x", "a"]
 
 
 def test_reaction_verdict():
@@ -169,6 +193,7 @@ def test_reaction_verdict():
 def test_watchdog_verdict():
     """watchdog 0.1 s, plant period 10 ms: the first safe-hold report may arrive from 85 ms (one
     step + 5 ms early) to 1.6 s (a 1 Hz reporter) after the last command."""
+    assert watchdog_window(0.1, 0.01) == pytest.approx((0.085, 1.6))
     for after, ok in ((0.1, True), (0.086, True), (1.59, True), (0.084, False), (0.0, False), (1.61, False)):
         check = watchdog_delay_check(after, 0.1, 0.01, "safety.state", "SAFE_HOLD")
         assert check.passed is ok, (after, check.value)

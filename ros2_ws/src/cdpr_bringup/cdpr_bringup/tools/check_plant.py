@@ -137,11 +137,16 @@ UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"  # rmw: an endpoint whose node is not (yet)
 # ---- pure evaluation (no rclpy) ----------------------------------------------------------------
 @dataclass(frozen=True)
 class Check:
-    """One line of the report; passed None = skipped / not applicable."""
+    """One line of the report; passed None = skipped / not applicable. A verdict computed with numpy
+    (a numpy bool) is stored as a Python bool, so that `passed is False` / `is True` hold for it."""
 
     name: str
     passed: bool | None
     value: str
+
+    def __post_init__(self) -> None:
+        if self.passed is not None:
+            object.__setattr__(self, "passed", bool(self.passed))
 
     def line(self) -> str:
         verdict = "SKIP" if self.passed is None else ("PASS" if self.passed else "FAIL")
@@ -335,12 +340,17 @@ def reaction_check(
     )
 
 
+def watchdog_window(watchdog_time: float, period: float) -> tuple[float, float]:
+    """(earliest, latest) delay [s] after the last command at which the first safe-hold report may
+    arrive: from watchdog_time - one plant period (the plant checks once per step) - 5 ms to
+    watchdog_time + DIAGNOSTICS_WAIT (a plant that reports at 1 Hz); watchdog_time, period [s]."""
+    return watchdog_time - period - 0.005, watchdog_time + DIAGNOSTICS_WAIT
+
+
 def watchdog_delay_check(after_s: float, watchdog_time: float, period: float, where: str, value: str) -> Check:
     """The watchdog verdict: the first safe-hold report arrived after_s [s] after the last command,
-    allowed from watchdog_time - one plant period - 5 ms (the plant checks once per step) to
-    watchdog_time + DIAGNOSTICS_WAIT (a plant that reports at 1 Hz)."""
-    early_limit = watchdog_time - period - 0.005
-    limit = watchdog_time + DIAGNOSTICS_WAIT
+    within watchdog_window(watchdog_time, period)."""
+    early_limit, limit = watchdog_window(watchdog_time, period)
     return Check(
         "watchdog",
         early_limit <= after_s <= limit,
@@ -385,8 +395,8 @@ def static_holds(robot: Any, state: np.ndarray, delta: float) -> tuple[np.ndarra
 
 
 def failed_checks(results: Iterable[Check]) -> list[str]:
-    """Names of the failed checks: passed falsy but not None (a numpy bool verdict is no `False`)."""
-    return [r.name for r in results if r.passed is not None and not r.passed]
+    """Names of the failed checks (passed False; None = skipped)."""
+    return [r.name for r in results if r.passed is False]
 
 
 def skipped(name: str, skip: Sequence[str]) -> bool:
@@ -1025,7 +1035,7 @@ class PlantChecker:
             )
         self.commanding = False
         stopped = self.last_command_time
-        limit = self.args.watchdog_time + DIAGNOSTICS_WAIT
+        _, limit = watchdog_window(self.args.watchdog_time, self.period)
 
         def engaged() -> list[float]:
             return [a for a, s in self.diagnostics if a > stopped and self.safe_hold_reported(s)]
