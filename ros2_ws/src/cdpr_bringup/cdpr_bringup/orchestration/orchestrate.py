@@ -29,26 +29,44 @@ from cdpr_control.controllers import CONTROLLER_NAMES as CONTROLLERS  # the regi
 from cdpr_model.description import read_yaml
 from cdpr_model.scenario import load_scenario, scenario_path
 
-# (node name, module); started in this order, the plant last
-NODES = (
-    ("recorder", "cdpr_bringup.orchestration.recorder_node"),
-    ("collision_detector", "cdpr_collision.detector_node"),
-    ("tension_manager", "cdpr_collision.manager_node"),
-    ("controller", "cdpr_control.controller_node"),
-    ("allocator", "cdpr_control.allocator_node"),
-    ("plant", "cdpr_sim.plant_node"),
-)
-ESTIMATOR = ("state_estimator", "cdpr_collision.estimator_node")  # started first when the pose is estimated
-# node classes, for the node container (cdpr_common.container plugin names "module:Class")
-NODE_CLASSES = {
-    "cdpr_bringup.orchestration.recorder_node": "RecorderNode",
-    "cdpr_collision.detector_node": "CollisionDetectorNode",
-    "cdpr_collision.manager_node": "TensionManagerNode",
-    "cdpr_control.controller_node": "ControllerNode",
-    "cdpr_control.allocator_node": "AllocatorNode",
-    "cdpr_sim.plant_node": "PlantNode",
-    "cdpr_collision.estimator_node": "StateEstimatorNode",
+
+@dataclass(frozen=True)
+class StackNode:
+    """One node of the stack: its Python module (`python -m`, in package module.split('.')[0]),
+    its node class in that module (the node container's plugin "module:Class") and the console
+    script `ros2 run <package>` finds it under (setup.py entry point `executable = module:main`)."""
+
+    module: str
+    node_class: str
+    executable: str
+
+    @property
+    def package(self) -> str:
+        return self.module.split(".")[0]
+
+    @property
+    def plugin(self) -> str:
+        return f"{self.module}:{self.node_class}"
+
+
+# node name -> StackNode: the one table of the stack's nodes (cdpr run, the container, stack_spec and
+# the launch file); tests/test_launch_file.py checks it against the setup.py entry points and classes
+STACK_NODES = {
+    "state_estimator": StackNode("cdpr_collision.estimator_node", "StateEstimatorNode", "state_estimator"),
+    "recorder": StackNode("cdpr_bringup.orchestration.recorder_node", "RecorderNode", "recorder"),
+    "collision_detector": StackNode("cdpr_collision.detector_node", "CollisionDetectorNode", "collision_detector"),
+    "tension_manager": StackNode("cdpr_collision.manager_node", "TensionManagerNode", "tension_manager"),
+    "controller": StackNode("cdpr_control.controller_node", "ControllerNode", "controller"),
+    "allocator": StackNode("cdpr_control.allocator_node", "AllocatorNode", "allocator"),
+    "plant": StackNode("cdpr_sim.plant_node", "PlantNode", "plant"),
 }
+# (node name, module); started in this order, the plant last
+NODES = tuple(
+    (name, STACK_NODES[name].module)
+    for name in ("recorder", "collision_detector", "tension_manager", "controller", "allocator", "plant")
+)
+# started first when the pose is estimated
+ESTIMATOR = ("state_estimator", STACK_NODES["state_estimator"].module)
 CONTAINER = "container"  # process name of the composed nodes (logs/container.log)
 CONTROL_NODES = ("state_estimator", "collision_detector", "tension_manager", "controller", "allocator")
 # --compose: the nodes of one container (those the run has). control_plant: the plant too, the
@@ -143,7 +161,7 @@ def process_command(
     words = [
         w
         for name, module in members
-        for w in Component(name, f"{module}:{NODE_CLASSES[module]}", (str(params_dir / f"{name}.yaml"),)).arguments()
+        for w in Component(name, STACK_NODES[name].plugin, (str(params_dir / f"{name}.yaml"),)).arguments()
     ]
     container = [sys.executable, "-m", "cdpr_common.container", "--name", process]
     return [*container, *words, "--ros-args", *node_ros_args(options)]
