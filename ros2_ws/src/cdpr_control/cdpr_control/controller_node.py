@@ -20,7 +20,9 @@ robot_description, config (control YAML; '' = bundled), max_state_age [s] (realt
   error exceeds progress_error_limit (8 mm), so a platform that is not following (commands not
   applied yet, safe hold) is not left behind by a running trajectory (not of the first state received: a
   transient-local publisher replays old history to a late subscriber, and commands sent before the allocator is matched
-  are lost while the reference would run on). With start_from_first_state (default)
+  are lost while the reference would run on). A paused reference is a hold of its pose (zero
+  velocity and acceleration); it resumes at a rate rising from 0 to 1 over 0.5 s
+  (cdpr_control.reference_clock). With start_from_first_state (default)
   the trajectory starts at rest at the position of that first state instead of the scenario's
   start (same way-points and segment durations): a controller (re)started while the platform
   rests elsewhere, e.g. held by the plant's SAFE_HOLD after a controller crash, begins with zero
@@ -64,6 +66,7 @@ from .controllers import (
     make_controller,
 )
 from .goals import PoseSegment
+from .reference_clock import ClockedPath, ReferenceClock
 from .trajectory import Trajectory
 
 BUFFER_LIMIT = 256  # lockstep: inputs kept while waiting for their partner
@@ -160,7 +163,7 @@ class ControllerNode(CdprNode):
             non_negative,
             lambda v: setattr(self, "progress_error_limit", float(v)),
         )
-        self.reference_time = 0.0
+        self.reference_clock = ReferenceClock(0.0)  # realtime reference time and its pause
         self.last_position_error = 0.0
         self.start_from_first_state = bool(
             self.declare(
@@ -314,24 +317,32 @@ class ControllerNode(CdprNode):
         self.set_status(DiagnosticStatus.OK, "ok")
         if self.first_state_ns is None:
             self.first_state_ns = stamp
-            self.reference_time = -self.start_delay
+            self.reference_clock = ReferenceClock(-self.start_delay)
             if self.wait_for_goals:
                 self.trajectory = PoseSegment.hold(state[0:6])
             elif self.start_from_first_state:
                 self.trajectory = self._trajectory_from(position(state))
-        elif self.progress_error_limit <= 0.0 or self.last_position_error <= self.progress_error_limit:
-            self.reference_time += (stamp - self.last_tick_ns) / NS_PER_S
-        else:  # the platform does not follow (commands not applied yet, held, blocked): wait for it
+        elif self.reference_clock.advance(
+            (stamp - self.last_tick_ns) / NS_PER_S, self.last_position_error, self.progress_error_limit
+        ):  # the platform does not follow (commands not applied yet, held, blocked): hold, wait for it
             self.counters["reference_paused"] += 1
         self.last_tick_ns = stamp
         self.last_tick_wall_ns = now
-        out = self.run_tick(stamp, max(0.0, self.reference_time), state, lower, upper)
+        path = ClockedPath(self.trajectory, self.reference_clock)
+        out = self.run_tick(stamp, max(0.0, self.reference_clock.time), state, lower, upper, path)
         self.last_position_error = float(np.linalg.norm(out.error[0:3]))
         if self.goals is not None:
             self.goals.on_tick(self.last_position_error, float(np.linalg.norm(out.error[3:6])))
 
-    def run_tick(self, stamp: int, t: float, state: np.ndarray, lower: np.ndarray, upper: np.ndarray):
-        step = controller_step(self.controller, self.robot, self.trajectory, t, state, lower, upper)
+    @property
+    def reference_time(self) -> float:
+        """Realtime: the reference clock's time [s] (cdpr_control.reference_clock; MoveToServer)."""
+        return self.reference_clock.time
+
+    def run_tick(self, stamp: int, t: float, state: np.ndarray, lower: np.ndarray, upper: np.ndarray, path=None):
+        """One tick at reference time t [s] on `path` (default: the trajectory; realtime: ClockedPath)."""
+        path = self.trajectory if path is None else path
+        step = controller_step(self.controller, self.robot, path, t, state, lower, upper)
         out = step.output
         self.pub_wrench.publish(wrench_stamped_to_cdr(out.wrench, stamp))  # the command first
         self.pub_status.publish(controller_status_cdr(self.controller.name, out, stamp))
