@@ -14,6 +14,7 @@ import pytest
 import yaml
 from ros_harness import node_command
 
+from cdpr_bringup.orchestration.orchestrate import STACK_NODES
 from cdpr_control.controllers import bundled_control_config
 from cdpr_model.description import bundled_config
 from cdpr_model.scenario import scenario_path
@@ -21,13 +22,12 @@ from cdpr_model.scenario import scenario_path
 pytestmark = pytest.mark.ros  # starts DDS participants / node processes (fast tier: -m "not ros")
 
 TIMEOUT = 120.0  # s per case: all cases start at once on a shared 2-core machine
+# node -> module: the stack's nodes from the orchestrator's node table, and the fault relay
 NODES = {
-    "plant": "cdpr_sim.plant_node",
-    "collision_detector": "cdpr_collision.detector_node",
-    "tension_manager": "cdpr_collision.manager_node",
-    "controller": "cdpr_control.controller_node",
-    "allocator": "cdpr_control.allocator_node",
-    "recorder": "cdpr_bringup.orchestration.recorder_node",
+    **{
+        name: STACK_NODES[name].module
+        for name in ("plant", "collision_detector", "tension_manager", "controller", "allocator", "recorder")
+    },
     "fault_relay": "cdpr_bringup.orchestration.fault_relay",
 }
 RELAY = {"in_topic": "tension_cmd_raw", "out_topic": "tension_cmd", "type": "cdpr_msgs/msg/CableTensions"}

@@ -101,6 +101,7 @@ def test_lockstep_runs_are_identical_and_match_the_core():
 def test_malformed_commands_are_rejected_counted_and_never_applied():
     good, _, _ = run_lockstep()
     states, _, diags = run_lockstep(bad_commands=True)
+    assert sorted(states) == sorted(good) == [k * 10_000_000 for k in range(STEPS + 1)]  # every step ran
     assert all(np.array_equal(good[s], states[s]) for s in good), "a bad command changed the motion"
     values = {kv.key: kv.value for d in diags for st in d.status if st.name == "/cdpr/plant" for kv in st.values}
     assert int(values.get("rejected.tension_cmd", 0)) > 0

@@ -43,6 +43,7 @@ def test_message_constants_equal_the_msg_definitions():
         defined = msg_constants(msg)
         assert {k: defined.get(k) for k in used} == used, msg
     status = msg_constants("ControllerStatus")
+    assert set(status) >= {"QP_SOLVED", "QP_STALE_INPUT"}  # the .msg file was read (an empty {} matches anything)
     assert {k: getattr(topics, k) for k in status} == status
 
 
@@ -60,9 +61,12 @@ def test_time_base_is_integer_and_exact():
 
 
 def test_every_registered_controller_is_built_under_its_name():
+    """The registry holds the paper's three controllers and the design's additions (docs/design.md
+    §6, §16 item 6), the default first; each is built under its name."""
     robot = load_scenario("free").robot
     config = load_control_config(None)
-    assert tuple(CONTROLLERS) == CONTROLLER_NAMES and CONTROLLER_NAMES[0] == "res_iss_clf_qp"
+    documented = ("res_iss_clf_qp", "clf_qp", "pid", "pid_matched", "clf_qp_matched", "res_iss_clf_qp_do")
+    assert set(CONTROLLERS) == set(documented) and CONTROLLER_NAMES[0] == "res_iss_clf_qp"
     for name in CONTROLLER_NAMES:
         assert make_controller(name, robot, config).name == name
     with pytest.raises(ControlConfigError, match="must be one of res_iss_clf_qp"):
