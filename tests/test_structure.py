@@ -3,7 +3,9 @@ obstacle-shape registries, the time base and the typed state accessors."""
 
 from __future__ import annotations
 
+import ast
 import re
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +26,20 @@ from cdpr_model.kinematics import straight_cables, straight_wrench_matrix
 from cdpr_model.scenario import OBSTACLE_SHAPES, load_scenario, scenario_path
 from cdpr_model.timebase import NS_PER_S, ns_to_seconds, seconds_to_ns
 
-MSG_DIR = Path(__file__).resolve().parents[1] / "ros2_ws" / "src" / "cdpr_msgs" / "msg"
+REPO = Path(__file__).resolve().parents[1]
+SRC = REPO / "ros2_ws" / "src"
+MSG_DIR = SRC / "cdpr_msgs" / "msg"
+# imported module -> rosdep key (ROS packages: their own name); pip-only modules have no key (None) and
+# must be pinned in requirements/runtime.txt under the distribution named here
+ROSDEP_KEYS = {
+    "numpy": "python3-numpy",
+    "scipy": "python3-scipy",
+    "yaml": "python3-yaml",
+    "matplotlib": "python3-matplotlib",
+    "rosbags": "python3-rosbags-pip",
+    "mcap": "mcap-ros2-support",  # rosdep has no key for mcap itself; mcap-ros2-support (pip) depends on it
+}
+PIP_ONLY = {"foxglove": "foxglove-sdk", "distributed": "dask", "pyarrow": "pyarrow"}
 
 
 def msg_constants(name: str) -> dict[str, int]:
@@ -100,3 +115,40 @@ def test_state_accessors_and_straight_geometry_match_the_kinematics():
     np.testing.assert_allclose(geometry.lengths, np.linalg.norm(robot.exit_points - anchors, axis=1), rtol=1e-14)
     with pytest.raises(ValueError, match="lower <= upper"):
         types.StampedBounds(0, np.ones(2), np.zeros(2))
+
+
+def imported_modules(package: str) -> dict[str, str]:
+    """Top-level modules the package's code imports (stdlib and the package itself left out) ->
+    one file importing it (parsed, not run; imports inside functions included)."""
+    found: dict[str, str] = {}
+    files = [*(SRC / package / package).rglob("*.py"), *(SRC / package / "launch").glob("*.py")]
+    for path in files:
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module]
+            for name in names:
+                top = name.split(".")[0]
+                if top not in sys.stdlib_module_names and top != package:
+                    found.setdefault(top, str(path.relative_to(SRC)))
+    return found
+
+
+@pytest.mark.parametrize("package", sorted(p.name for p in SRC.iterdir() if (p / "setup.py").is_file()))
+def test_package_xml_declares_every_import(package):
+    """Every third-party module a package imports is an <exec_depend>/<depend> rosdep key of its
+    package.xml (ROS packages under their own name), or a pip-only module pinned in
+    requirements/runtime.txt."""
+    xml = (SRC / package / "package.xml").read_text()
+    declared = set(re.findall(r"<(?:exec_depend|depend)>([^<]+)</", xml))
+    runtime = (REPO / "requirements" / "runtime.txt").read_text()
+    imported = imported_modules(package)
+    assert "numpy" in imported  # the scan found the imports
+    missing = {
+        module: where
+        for module, where in imported.items()
+        if module not in PIP_ONLY and ROSDEP_KEYS.get(module, module) not in declared
+    }
+    assert not missing, f"{package}/package.xml lacks the rosdep keys of {missing}"
+    for module in set(imported) & set(PIP_ONLY):
+        assert re.search(rf"^{re.escape(PIP_ONLY[module])}(\[[^]]*\])?==", runtime, re.M), module

@@ -27,10 +27,22 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- rosbags: pip-only (requirements/runtime.txt rosbags==0.11.9): MCAP rosbag2 writer/reader -->
-  <exec_depend>rosbags</exec_depend>
-  <!-- mcap: pip-only (requirements/runtime.txt mcap==1.6.0): sequential MCAP read up to a truncated tail (bagio) -->
-  <exec_depend>mcap</exec_depend>
+  <!-- campaign/report.py (statistics of a campaign) -->
+  <exec_depend>python3-scipy</exec_depend>
+  <!-- tools/estop.py (the emergency_stop SetBool service) -->
+  <exec_depend>std_srvs</exec_depend>
+  <!-- launch/stack.launch.py (`ros2 launch cdpr_bringup stack.launch.py`) -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ros2launch</exec_depend>
+  <!-- rosbags (pip, requirements/runtime.txt rosbags==0.11.9): MCAP rosbag2 writer/reader; rosdep key
+       python3-rosbags-pip (rosdep/python.yaml) -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- mcap (pip, requirements/runtime.txt mcap==1.6.0): sequential MCAP read up to a truncated tail
+       (bagio). rosdep has no key for mcap itself; mcap-ros2-support (pip) depends on it -->
+  <exec_depend>mcap-ros2-support</exec_depend>
+  <!-- No rosdep keys (pip only, requirements/runtime.txt): foxglove-sdk (tools/foxglove_bridge.py),
+       dask[distributed] (campaign/execute.py), pyarrow (campaign/store.py) -->
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>

@@ -8,6 +8,7 @@
   <license>Apache-2.0</license>
   <!-- rosdep keys of what the modules import -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>cdpr_model</exec_depend>
   <exec_depend>cdpr_common</exec_depend>
