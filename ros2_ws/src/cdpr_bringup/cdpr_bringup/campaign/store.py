@@ -130,10 +130,6 @@ def consolidate(out: Path) -> Path:
     return final
 
 
-def rows_of(table: pa.Table) -> list[dict[str, Any]]:
-    return table.to_pylist()
-
-
 METRIC_COLUMNS: tuple[str, ...] = M.METRIC_KEYS
 
 
