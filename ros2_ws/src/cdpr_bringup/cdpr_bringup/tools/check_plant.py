@@ -125,6 +125,7 @@ PROBE_PERIOD = 0.01  # s, the checker's own loop-back lag probe
 COMMAND_PERIOD = 0.02  # s, the allocator's rate (50 Hz)
 MAX_FUTURE_AGE = -0.005  # s, stamps ahead of the receiver's clock by more than this fail
 DIAGNOSTICS_WAIT = 1.5  # s, longest wait for the next 1 Hz diagnostics report
+REPORT_SLACK = 0.5  # s, added to a wait for a diagnostics report (its transport and the checker's spin)
 BAD_OFFSET = 20.0  # N, added to the values of the malformed commands
 BEFORE_SAMPLES = 5  # reaction: cable_states averaged for tau_0 (after the previous command settled)
 REACTION_SAMPLES = 2  # a command reached by the 2nd plant step stamped after it was applied within one period
@@ -971,7 +972,7 @@ class PlantChecker:
         ]
         tolerance = self.args.tension_tolerance + NOISE_SIGMAS * noise
         self.spin(
-            DIAGNOSTICS_WAIT + 0.5,
+            DIAGNOSTICS_WAIT + REPORT_SLACK,
             lambda: (
                 len(self.diagnostics) > n_diag
                 and self.diagnostics[-1][0] > sent + 0.05
@@ -1035,13 +1036,13 @@ class PlantChecker:
             )
         self.commanding = False
         stopped = self.last_command_time
-        _, limit = watchdog_window(self.args.watchdog_time, self.period)
+        wait = watchdog_window(self.args.watchdog_time, self.period)[1] + REPORT_SLACK
 
         def engaged() -> list[float]:
             return [a for a, s in self.diagnostics if a > stopped and self.safe_hold_reported(s)]
 
         where = self.args.watchdog_key or "status message"
-        if not self.spin(limit + 0.5, lambda: bool(engaged())):
+        if not self.spin(wait, lambda: bool(engaged())):
             last = self.diagnostics[-1][1] if self.diagnostics else None
             got = (
                 "no diagnostics"
@@ -1055,8 +1056,7 @@ class PlantChecker:
                 Check(
                     "watchdog",
                     False,
-                    f"no '{self.args.watchdog_value}' in {where} within {limit + 0.5:.1f} s of the "
-                    f"last command ({got})",
+                    f"no '{self.args.watchdog_value}' in {where} within {wait:.1f} s of the last command ({got})",
                 )
             )
             return
@@ -1066,7 +1066,8 @@ class PlantChecker:
             self.check_recovery()
 
     def check_recovery(self) -> None:
-        """Valid commands again: the safe hold must be left (reported) within DIAGNOSTICS_WAIT + 0.5 s."""
+        """Valid commands again: the safe hold must be left (reported) within DIAGNOSTICS_WAIT + REPORT_SLACK."""
+        wait = DIAGNOSTICS_WAIT + REPORT_SLACK
         vector = self.hold_state()
         if vector is not None:
             self.hold_a, self.hold_b = static_holds(self.robot, vector, self.args.reaction_delta)
@@ -1075,12 +1076,12 @@ class PlantChecker:
         def left() -> list[float]:
             return [a for a, s in self.diagnostics if a > resumed and not self.safe_hold_reported(s)]
 
-        if not self.spin(DIAGNOSTICS_WAIT + 0.5, lambda: bool(left())):
+        if not self.spin(wait, lambda: bool(left())):
             self.report(
                 Check(
                     "watchdog.recovery",
                     False,
-                    f"still '{self.args.watchdog_value}' {DIAGNOSTICS_WAIT + 0.5:.1f} s after "
+                    f"still '{self.args.watchdog_value}' {wait:.1f} s after "
                     "valid commands resumed (latched? skip with --skip watchdog.recovery)",
                 )
             )
