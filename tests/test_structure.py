@@ -150,5 +150,7 @@ def test_package_xml_declares_every_import(package):
         if module not in PIP_ONLY and ROSDEP_KEYS.get(module, module) not in declared
     }
     assert not missing, f"{package}/package.xml lacks the rosdep keys of {missing}"
+    if package == "cdpr_bringup":  # where the pip-only modules are used: the check below runs
+        assert set(imported) >= set(PIP_ONLY), set(PIP_ONLY) - set(imported)
     for module in set(imported) & set(PIP_ONLY):
         assert re.search(rf"^{re.escape(PIP_ONLY[module])}(\[[^]]*\])?==", runtime, re.M), module
