@@ -33,11 +33,11 @@ otherwise proxsuite's solution is returned (flag `polished` False).
 
 from __future__ import annotations
 
+import math
 import sys
 import threading
 import time
 import types
-from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -136,29 +136,6 @@ class _BoxQP(NamedTuple):
     in_upper: np.ndarray | None
 
 
-class _Rows(NamedTuple):
-    """The box and inequality rows stacked, r(x) = [x; C x] (n + n_in,), as the polish checks them:
-    bounds lower/upper (n + n_in,); movable (n + n_in,) False for a variable with lb == ub (its
-    multiplier may have either sign); n box rows; in_matrix C, None without inequality rows."""
-
-    lower: np.ndarray
-    upper: np.ndarray
-    movable: np.ndarray
-    n: int
-    in_matrix: np.ndarray | None
-
-    def values(self, x: np.ndarray) -> np.ndarray:
-        """r(x) (n + n_in,)."""
-        return x if self.in_matrix is None else np.concatenate((x, self.in_matrix @ x))
-
-
-class _ActiveSet(NamedTuple):
-    """A guess of the active set on the stacked rows (n + n_in,): at_lower, at_upper (disjoint)."""
-
-    at_lower: np.ndarray
-    at_upper: np.ndarray
-
-
 _CACHE_LIMIT = 64  # solver objects per thread (the stack uses a handful of shapes)
 
 
@@ -254,84 +231,82 @@ def solve_box_qp(
             return polished
     return result
 
+_Stacked = tuple[list[float], list[float], list[bool], "np.ndarray | None"]
+"""The stacked rows of _polish: bounds lower, upper (n + n_in,), movable (not pinned), C (None without rows)."""
+
 
 def _polish(result: QPResult, problem: _BoxQP, tol: float) -> QPResult | None:
-    """Polished result for the first active set of _active_set_guesses that verifies; None if none does."""
-    rows = _stacked_rows(problem, tol)
-    for active in _active_set_guesses(result, rows, tol):
-        polished = _solve_active_set(result, problem, rows, tol, active)
-        if polished is not None:
-            return polished
-    return None
+    """Polished result for the first active set that verifies; None if none does.
 
+    The box rows and the inequality rows are handled as one stacked row vector r(x) = [x; C x]
+    (n + n_in,) with bounds [lb; l], [ub; u]. Active sets tried, in order: read off the primal gaps
+    (|r - bound| <= tol (1 + |r|)), then off the multipliers' signs (|multiplier| > tol); infinite
+    bounds give infinite gaps (never active). A variable with lb == ub within tol (1 + |ub|) is
+    pinned: its multiplier may have either sign.
 
-def _stacked_rows(problem: _BoxQP, tol: float) -> _Rows:
-    """The rows of `problem` stacked (see _Rows); lb == ub within tol (1 + |ub|) counts as pinned."""
-    lower, upper = problem.lower_box, problem.upper_box
-    movable = ~((upper - lower) <= tol * (1.0 + np.abs(upper)))  # (not `>`: NaN gaps count as movable, as before)
+    The masks, gaps and checks are plain-float Python (the same IEEE operations on the same values
+    as elementwise numpy, without ~0.5 us of dispatch per operation on 9-vectors); every product,
+    the KKT assembly and its solve stay numpy, so the result is bit for bit that of the array form."""
+    lower_box, upper_box = problem.lower_box, problem.upper_box
+    lb, ub = lower_box.tolist(), upper_box.tolist()
     in_matrix = problem.in_matrix
-    if in_matrix is None or in_matrix.shape[0] == 0:
-        return _Rows(lower, upper, movable, lower.size, None)
-    assert problem.in_lower is not None and problem.in_upper is not None  # (narrowing: given with in_matrix)
-    return _Rows(
-        np.concatenate((lower, problem.in_lower)),
-        np.concatenate((upper, problem.in_upper)),
-        np.concatenate((movable, np.ones(in_matrix.shape[0], dtype=bool))),
-        lower.size,
-        in_matrix,
+    if in_matrix is not None and in_matrix.shape[0] == 0:
+        in_matrix = None
+    movable = [not (u - lo <= tol * (1.0 + abs(u))) for lo, u in zip(lb, ub)]  # (NaN gaps: movable)
+    values = result.x.tolist()
+    if in_matrix is None:
+        lower, upper = lb, ub
+    else:
+        assert problem.in_lower is not None and problem.in_upper is not None  # (narrowing: given with in_matrix)
+        lower, upper = lb + problem.in_lower.tolist(), ub + problem.in_upper.tolist()
+        movable += [True] * in_matrix.shape[0]
+        values += (in_matrix @ result.x).tolist()
+    rows = (lower, upper, movable, in_matrix)
+    at_lower, at_upper = [], []
+    for v, lo, up in zip(values, lower, upper):
+        band = tol * (1.0 + abs(v))
+        low = v - lo <= band
+        at_lower.append(low)
+        at_upper.append(not low and up - v <= band)
+    polished = _solve_active_set(result, problem, rows, tol, at_lower, at_upper)
+    if polished is not None:
+        return polished
+    multipliers = result.z_box.tolist() + ([] if in_matrix is None else result.z.tolist())
+    return _solve_active_set(
+        result, problem, rows, tol, [v < -tol for v in multipliers], [v > tol for v in multipliers]
     )
 
 
-def _active_set_guesses(result: QPResult, rows: _Rows, tol: float) -> Iterator[_ActiveSet]:
-    """The active sets to try, in order: read off the primal gaps (|r - bound| <= tol (1 + |r|)),
-    then off the multipliers' signs (|multiplier| > tol). Infinite bounds give infinite gaps: never active."""
-    values = rows.values(result.x)
-    band = tol * (1.0 + np.abs(values))
-    at_lower = (values - rows.lower) <= band
-    yield _ActiveSet(at_lower, ((rows.upper - values) <= band) & ~at_lower)
-    multipliers = result.z_box if rows.in_matrix is None else np.concatenate((result.z_box, result.z))
-    yield _ActiveSet(multipliers < -tol, multipliers > tol)
+def _solve_active_set(
+    result: QPResult, problem: _BoxQP, rows: _Stacked, tol: float, at_lower: list[bool], at_upper: list[bool]
+) -> QPResult | None:
+    """Solve the KKT system with the active set (at_lower, at_upper: disjoint, per stacked row);
+    None unless primal/dual feasible.
 
-
-def _active_constraints(
-    problem: _BoxQP, rows: _Rows, active: _ActiveSet
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """(E (n_e, n), e (n_e,), active inequality rows (n_in,) bool or None): the equality rows and
-    the active inequality rows held at their active bound, E x = e."""
+    Multipliers follow proxsuite's convention H x + g + A^T y + C^T z + z_box = 0."""
+    hessian, gradient, lower_box, upper_box = problem.hessian, problem.gradient, problem.lower_box, problem.upper_box
+    lower, upper, movable, in_matrix = rows
+    n = lower_box.size
+    lb, ub = lower[:n], upper[:n]
+    fixed_list = [a or b for a, b in zip(at_lower[:n], at_upper[:n])]
+    free = np.flatnonzero(np.logical_not(fixed_list))
+    x_new = np.array([lo if a else (u if b else 0.0) for lo, u, a, b in zip(lb, ub, at_lower, at_upper)])
+    # the equality rows and the active inequality rows held at their active bound, E x = e
     blocks: list[np.ndarray] = []
     rhs: list[np.ndarray] = []
     if problem.eq_matrix is not None and problem.eq_matrix.shape[0]:
         assert problem.eq_vector is not None  # (narrowing: given together)
         blocks.append(problem.eq_matrix)
         rhs.append(problem.eq_vector)
-    in_active = None
-    if rows.in_matrix is not None:
-        assert problem.in_lower is not None and problem.in_upper is not None  # (narrowing: given with in_matrix)
-        in_lo, in_up = active.at_lower[rows.n :], active.at_upper[rows.n :]
-        in_active = in_lo | in_up
-        if in_active.any():
-            blocks.append(rows.in_matrix[in_active])
-            rhs.append(np.where(in_lo, problem.in_lower, problem.in_upper)[in_active])
-    e_mat = np.vstack(blocks) if len(blocks) > 1 else (blocks[0] if blocks else np.zeros((0, rows.n)))
+    in_active: list[int] = []
+    if in_matrix is not None:
+        in_active = [k for k, (a, b) in enumerate(zip(at_lower[n:], at_upper[n:])) if a or b]
+        if in_active:
+            blocks.append(in_matrix[in_active])
+            rhs.append(np.array([lower[n + k] if at_lower[n + k] else upper[n + k] for k in in_active]))
+    e_mat = np.vstack(blocks) if len(blocks) > 1 else (blocks[0] if blocks else np.zeros((0, n)))
     e_vec = np.concatenate(rhs) if len(rhs) > 1 else (rhs[0] if rhs else np.zeros(0))
-    return e_mat, e_vec, in_active
-
-
-def _solve_active_set(
-    result: QPResult, problem: _BoxQP, rows: _Rows, tol: float, active: _ActiveSet
-) -> QPResult | None:
-    """Solve the KKT system with the given active set; None unless primal/dual feasible.
-
-    Multipliers follow proxsuite's convention H x + g + A^T y + C^T z + z_box = 0."""
-    hessian, gradient, lower_box, upper_box = problem.hessian, problem.gradient, problem.lower_box, problem.upper_box
-    n = rows.n
-    at_lower, at_upper = active.at_lower[:n], active.at_upper[:n]
-    fixed = at_lower | at_upper
-    free = ~fixed
-    x_new = np.where(at_lower, lower_box, upper_box)
-    x_new[free] = 0.0
-    e_mat, e_vec, in_active = _active_constraints(problem, rows, active)
-    nf, ne = int(np.count_nonzero(free)), e_mat.shape[0]
+    nf, ne = free.size, e_mat.shape[0]
     if ne > nf:
         return None
     e_free = e_mat[:, free]
@@ -350,20 +325,20 @@ def _solve_active_set(
     x_new[free] = sol[:nf]
     mult = sol[nf:]
     stationarity = hessian @ x_new + gradient + e_mat.T @ mult
-    z_box = np.where(fixed, -stationarity, 0.0)
+    z_box = np.where(fixed_list, -stationarity, 0.0)
     n_eq = 0 if problem.eq_matrix is None else problem.eq_matrix.shape[0]
-    z, multipliers = np.zeros(0), z_box
-    if in_active is not None:
-        z = np.zeros(in_active.size)
+    z = np.zeros(0 if in_matrix is None else in_matrix.shape[0])
+    if in_active:
         z[in_active] = mult[n_eq:]
-        multipliers = np.concatenate((z_box, z))
     # primal feasibility of r(x) to 1e-9 (1 + |r|), and the active multipliers' signs
-    values = rows.values(x_new)
-    feas = 1e-9 * (1.0 + np.abs(values))
-    bad = (values < rows.lower - feas) | (values > rows.upper + feas)
-    bad |= rows.movable & ((active.at_lower & (multipliers > tol)) | (active.at_upper & (multipliers < -tol)))
-    # (ndarray methods: np.any/np.all cost more than the checks on 9-vectors)
-    if bad.any() or not np.isfinite(x_new).all():
+    x_list = x_new.tolist()
+    values = x_list if in_matrix is None else x_list + (in_matrix @ x_new).tolist()
+    multipliers = z_box.tolist() + z.tolist()
+    for v, lo, up, mov, a, b, mu in zip(values, lower, upper, movable, at_lower, at_upper, multipliers):
+        feas = 1e-9 * (1.0 + abs(v))
+        if v < lo - feas or v > up + feas or (mov and ((a and mu > tol) or (b and mu < -tol))):
+            return None
+    if not all(map(math.isfinite, x_list)):
         return None
     return QPResult(
         x=np.clip(x_new, lower_box, upper_box),
