@@ -42,6 +42,7 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
+from numpy.linalg import _umath_linalg  # the gufunc behind numpy.linalg.solve (_polish)
 
 
 def _load_proxqp() -> tuple[types.ModuleType, str]:
@@ -318,9 +319,10 @@ def _solve_active_set(
     rhs_vec = np.empty(nf + ne)
     rhs_vec[:nf] = -gradient[free] - hessian_free @ x_new
     rhs_vec[nf:] = e_vec - e_mat @ x_new
-    try:
-        sol = np.linalg.solve(kkt, rhs_vec)
-    except np.linalg.LinAlgError:
+    try:  # numpy.linalg.solve's own gufunc and floating-point modes, without its ~3 us of wrapper
+        with np.errstate(invalid="raise", over="ignore", divide="ignore", under="ignore"):
+            sol = _umath_linalg.solve1(kkt, rhs_vec, signature="dd->d")
+    except FloatingPointError:  # singular (where numpy.linalg.solve raises LinAlgError)
         return None
     x_new[free] = sol[:nf]
     mult = sol[nf:]
@@ -341,7 +343,7 @@ def _solve_active_set(
     if not all(map(math.isfinite, x_list)):
         return None
     return QPResult(
-        x=np.clip(x_new, lower_box, upper_box),
+        x=x_new.clip(lower_box, upper_box),  # (np.clip's ufunc without the np.clip layer)
         y=mult[:n_eq],
         z=z,
         z_box=z_box,
