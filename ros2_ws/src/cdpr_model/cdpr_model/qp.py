@@ -233,6 +233,7 @@ def solve_box_qp(
             return polished
     return result
 
+
 _Stacked = tuple[list[float], list[float], list[bool], "np.ndarray | None"]
 """The stacked rows of _polish: bounds lower, upper (n + n_in,), movable (not pinned), C (None without rows)."""
 
