@@ -114,20 +114,22 @@ def distribute_tensions(
     return TensionDistribution(tensions, error <= tolerance, status, qp_status, error, solve_time, iterations)
 
 
+# The two constants of stage 1 are built once per size and shared by every call. They are left
+# writeable on purpose: proxsuite's `init` takes a slower argument conversion for read-only arrays
+# (measured: ~3-4 us more per init for a read-only H or g, a fifth of an allocation). Nothing writes
+# into them: solve_box_qp and proxsuite only read their inputs, and they are not returned.
+
+
 @functools.cache
 def _identity(m: int) -> np.ndarray:
-    """I (m, m), read-only (built once per size: the Hessian of stage 1)."""
-    eye = np.eye(m)
-    eye.flags.writeable = False
-    return eye
+    """I (m, m) (built once per size: the Hessian of stage 1; shared, never written)."""
+    return np.eye(m)
 
 
 @functools.cache
 def _zeros(m: int) -> np.ndarray:
-    """0 (m,), read-only (the gradient of stage 1 without preferred tensions)."""
-    zero = np.zeros(m)
-    zero.flags.writeable = False
-    return zero
+    """0 (m,) (the gradient of stage 1 without preferred tensions; shared, never written)."""
+    return np.zeros(m)
 
 
 def _clip(values: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
