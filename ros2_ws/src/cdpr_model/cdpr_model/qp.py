@@ -292,7 +292,7 @@ def _solve_active_set(
     n = lower_box.size
     lb, ub = lower[:n], upper[:n]
     fixed_list = [a or b for a, b in zip(at_lower[:n], at_upper[:n])]
-    free = np.flatnonzero(np.logical_not(fixed_list))
+    free = np.array([j for j, fixed in enumerate(fixed_list) if not fixed], dtype=np.intp)
     x_new = np.array([lo if a else (u if b else 0.0) for lo, u, a, b in zip(lb, ub, at_lower, at_upper)])
     # the equality rows and the active inequality rows held at their active bound, E x = e
     blocks: list[np.ndarray] = []
@@ -318,9 +318,7 @@ def _solve_active_set(
     kkt[:nf, :nf] = hessian_free[:, free]
     kkt[:nf, nf:] = e_free.T
     kkt[nf:, :nf] = e_free
-    rhs_vec = np.empty(nf + ne)
-    rhs_vec[:nf] = -gradient[free] - hessian_free @ x_new
-    rhs_vec[nf:] = e_vec - e_mat @ x_new
+    rhs_vec = np.concatenate((-gradient[free] - hessian_free @ x_new, e_vec - e_mat @ x_new))
     try:  # numpy.linalg.solve's own gufunc and floating-point modes, without its ~3 us of wrapper
         with np.errstate(invalid="raise", over="ignore", divide="ignore", under="ignore"):
             sol = _umath_linalg.solve1(kkt, rhs_vec, signature="dd->d")
