@@ -79,12 +79,16 @@ def distribute_tensions(
     if exact:
         gradient = _zeros(m) if preferred is None else -np.asarray(preferred, dtype=float)
         first = solve_box_qp(_identity(m), gradient, lower, upper, wrench_matrix, wrench, settings=settings)
-        solve_time, iterations = first.solve_time, first.iterations
-        tensions = _clip(first.x, lower, upper)
-        error = _norm(wrench_matrix @ tensions - wrench)
+        # the accepted path (every allocation but the infeasible ones) written out: _clip and _norm inline
+        tensions = np.minimum(upper, np.maximum(lower, first.x))
+        residual = wrench_matrix @ tensions - wrench
+        error = math.sqrt(float(residual.dot(residual)))
         # (error <= tolerance only for finite tensions: a NaN or infinity in them makes the error NaN or inf)
         if first.status == STATUS_SOLVED and error <= tolerance:
-            return TensionDistribution(tensions, True, DISTRIBUTION_EXACT, first.status, error, solve_time, iterations)
+            return TensionDistribution(
+                tensions, True, DISTRIBUTION_EXACT, STATUS_SOLVED, error, first.solve_time, first.iterations
+            )
+        solve_time, iterations = first.solve_time, first.iterations
         if not np.isfinite(first.x).all():
             tensions = _clip(np.zeros(m), lower, upper)
             error = _norm(wrench_matrix @ tensions - wrench)
@@ -110,20 +114,22 @@ def distribute_tensions(
     return TensionDistribution(tensions, error <= tolerance, status, qp_status, error, solve_time, iterations)
 
 
+# The two constants of stage 1 are built once per size and shared by every call. They are left
+# writeable on purpose: proxsuite's `init` takes a slower argument conversion for read-only arrays
+# (measured: ~3-4 us more per init for a read-only H or g, a fifth of an allocation). Nothing writes
+# into them: solve_box_qp and proxsuite only read their inputs, and they are not returned.
+
+
 @functools.cache
 def _identity(m: int) -> np.ndarray:
-    """I (m, m), read-only (built once per size: the Hessian of stage 1)."""
-    eye = np.eye(m)
-    eye.flags.writeable = False
-    return eye
+    """I (m, m) (built once per size: the Hessian of stage 1; shared, never written)."""
+    return np.eye(m)
 
 
 @functools.cache
 def _zeros(m: int) -> np.ndarray:
-    """0 (m,), read-only (the gradient of stage 1 without preferred tensions)."""
-    zero = np.zeros(m)
-    zero.flags.writeable = False
-    return zero
+    """0 (m,) (the gradient of stage 1 without preferred tensions; shared, never written)."""
+    return np.zeros(m)
 
 
 def _clip(values: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
