@@ -79,136 +79,105 @@ def echo(deadline_s: float, raw: bool = False) -> int:
     return 0
 
 
-def measure(count: int, warmup: int, rate_hz: float, match_timeout_s: float = 30.0, raw: bool = False) -> dict:
-    """Round trips [s] of `count` pings (after `warmup`), sent at rate_hz; the executor's name.
-    raw: both subscriptions take the serialized bytes (the pong decoded by cdpr_common.cdr)."""
+def measure(
+    count: int, warmup: int, rate_hz: float, match_timeout_s: float = 30.0, raw: bool = False, in_process: bool = False
+) -> dict:
+    """Round trips [s] of `count` pings (after `warmup`), sent at rate_hz (0: back to back, each ping
+    sent from the callback of the previous pong, as a lockstep chain hands a message on: no idle
+    gap between hops), the executor's name and the CPU fraction over the measured round trips. The
+    echo is a child process (cpu_fraction "ping" and "echo"), or with in_process a second node of
+    this process on the ping's executor (one context, one participant; cpu_fraction "process": both
+    nodes). raw: both subscriptions take the serialized bytes (the pong decoded by cdpr_common.cdr)."""
     rclpy, Clock, ClockType, make_executor, publisher_qos, subscriber_qos, PlatformState = _node_parts()
+    import psutil
+
+    from cdpr_common.cdr import state_from_cdr
     from cdpr_common.messages import state_to_msg
 
-    budget = match_timeout_s + 2.0 * (count + warmup) / rate_hz + 10.0
-    child = subprocess.Popen(
-        [sys.executable, os.path.abspath(__file__), "--echo", "--deadline", f"{budget:.0f}"]
-        + (["--raw"] if raw else []),
-        env=os.environ.copy(),
-    )
+    child = None
+    if not in_process:
+        budget = match_timeout_s + 2.0 * (count + warmup) / max(rate_hz, 100.0) + 10.0
+        child = subprocess.Popen(
+            [sys.executable, os.path.abspath(__file__), "--echo", "--deadline", f"{budget:.0f}"]
+            + (["--raw"] if raw else []),
+            env=os.environ.copy(),
+        )
     rclpy.init(args=[])
     node = rclpy.create_node("hop_ping")
+    nodes = [node]
+    executor = make_executor()
+    if in_process:
+        echo_node = rclpy.create_node("hop_echo")
+        pong_pub = echo_node.create_publisher(PlatformState, PONG, publisher_qos())
+        echo_node.create_subscription(PlatformState, PING, pong_pub.publish, subscriber_qos("realtime"), raw=raw)
+        nodes.append(echo_node)
     pub = node.create_publisher(PlatformState, PING, publisher_qos())
     clock = Clock(clock_type=ClockType.STEADY_TIME)
     template = state_to_msg(np.linspace(0.1, 1.2, 12), 0)
     rtt: list[int] = []
     sent = {"n": 0}
 
-    from cdpr_common.cdr import state_from_cdr
-
     def on_pong(msg) -> None:
         now = clock.now().nanoseconds
         sent_ns = state_from_cdr(msg)[0] if raw else msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec
         rtt.append(now - sent_ns)
+        if rate_hz <= 0:
+            tick()
 
     def tick() -> None:
         if sent["n"] >= count + warmup or pub.get_subscription_count() == 0:
             return
-        now = clock.now().nanoseconds
-        template.header.stamp.sec, template.header.stamp.nanosec = divmod(now, NS_PER_S)
+        template.header.stamp.sec, template.header.stamp.nanosec = divmod(clock.now().nanoseconds, NS_PER_S)
         pub.publish(template)
         sent["n"] += 1
 
     node.create_subscription(PlatformState, PONG, on_pong, subscriber_qos("realtime"), raw=raw)
-    executor = make_executor()
-    executor.add_node(node)
+    for n in nodes:
+        executor.add_node(n)
     # wait until both directions are matched, then start the timer
     end = time.monotonic() + match_timeout_s
     while time.monotonic() < end and (pub.get_subscription_count() == 0 or node.count_publishers(PONG) == 0):
         executor.spin_once(timeout_sec=0.05)
     if pub.get_subscription_count() == 0:
         raise RuntimeError(
-            "hop: the echo process did not match within "
+            "hop: the echo did not match within "
             f"{match_timeout_s:.0f} s (ROS_DOMAIN_ID {os.environ.get('ROS_DOMAIN_ID')})"
         )
-    node.create_timer(1.0 / rate_hz, tick, clock=clock)
-    end = time.monotonic() + 2.0 * (count + warmup) / rate_hz + 5.0
-    import psutil
+    if rate_hz > 0:
+        node.create_timer(1.0 / rate_hz, tick, clock=clock)
+    else:
+        tick()  # the first ping; every pong sends the next one
+    end = time.monotonic() + 2.0 * (count + warmup) / max(rate_hz, 100.0) + 5.0
+    echo_proc = psutil.Process(child.pid) if child is not None else None
 
-    echo_proc = psutil.Process(child.pid)
+    def cpu_now() -> tuple[float, float, float]:  # wall, this process's CPU, the echo process's CPU [s]
+        return time.monotonic(), time.process_time(), sum(echo_proc.cpu_times()[:2]) if echo_proc else 0.0
+
     cpu = {}
     try:
         while time.monotonic() < end and len(rtt) < count + warmup:
             executor.spin_once(timeout_sec=0.05)
             if len(rtt) >= warmup and "start" not in cpu:
-                cpu["start"] = (time.monotonic(), time.process_time(), sum(echo_proc.cpu_times()[:2]))
+                cpu["start"] = cpu_now()
         if "start" in cpu:
-            (w0, p0, e0), w1 = cpu["start"], time.monotonic()
-            cpu = {
-                "ping": (time.process_time() - p0) / (w1 - w0),
-                "echo": (sum(echo_proc.cpu_times()[:2]) - e0) / (w1 - w0),
-            }
+            (w0, p0, e0), (w1, p1, e1) = cpu["start"], cpu_now()
+            cpu = (
+                {"ping": (p1 - p0) / (w1 - w0), "echo": (e1 - e0) / (w1 - w0)}
+                if echo_proc
+                else {"process": (p1 - p0) / (w1 - w0)}
+            )
     finally:
         executor_name = type(executor).__name__
-        node.destroy_node()
+        for n in nodes:
+            n.destroy_node()
         rclpy.shutdown()
-        child.terminate()
-        try:
-            child.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            child.kill()
-            child.wait()
-    samples = np.asarray(rtt[warmup:], dtype=float) / NS_PER_S
-    return {
-        "round_trip_s": samples,
-        "sent": sent["n"],
-        "received": len(rtt),
-        "executor": executor_name,
-        "cpu_fraction": cpu,
-    }
-
-
-def measure_in_process(count: int, warmup: int, rate_hz: float) -> dict:
-    """Round trips [s] of `count` pings (after `warmup`) to an echo node in this process (one
-    context, one executor); the process's CPU fraction over them (both nodes)."""
-    rclpy, Clock, ClockType, make_executor, publisher_qos, subscriber_qos, PlatformState = _node_parts()
-    from cdpr_common.messages import state_to_msg
-
-    rclpy.init(args=[])
-    ping, echo_node = rclpy.create_node("hop_ping"), rclpy.create_node("hop_echo")
-    pong_pub = echo_node.create_publisher(PlatformState, PONG, publisher_qos())
-    echo_node.create_subscription(PlatformState, PING, pong_pub.publish, subscriber_qos("realtime"))
-    pub = ping.create_publisher(PlatformState, PING, publisher_qos())
-    clock = Clock(clock_type=ClockType.STEADY_TIME)
-    template = state_to_msg(np.linspace(0.1, 1.2, 12), 0)
-    rtt: list[int] = []
-    sent = {"n": 0}
-
-    def on_pong(msg) -> None:
-        rtt.append(clock.now().nanoseconds - (msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec))
-
-    def tick() -> None:
-        if sent["n"] < count + warmup:
-            template.header.stamp.sec, template.header.stamp.nanosec = divmod(clock.now().nanoseconds, NS_PER_S)
-            pub.publish(template)
-            sent["n"] += 1
-
-    ping.create_subscription(PlatformState, PONG, on_pong, subscriber_qos("realtime"))
-    executor = make_executor()
-    executor.add_node(ping)
-    executor.add_node(echo_node)
-    end = time.monotonic() + 30.0
-    while time.monotonic() < end and (pub.get_subscription_count() == 0 or pong_pub.get_subscription_count() == 0):
-        executor.spin_once(timeout_sec=0.05)
-    ping.create_timer(1.0 / rate_hz, tick, clock=clock)
-    end = time.monotonic() + 2.0 * (count + warmup) / rate_hz + 5.0
-    start = None
-    try:
-        while time.monotonic() < end and len(rtt) < count + warmup:
-            executor.spin_once(timeout_sec=0.05)
-            if len(rtt) >= warmup and start is None:
-                start = (time.monotonic(), time.process_time())
-        cpu = {} if start is None else {"process": (time.process_time() - start[1]) / (time.monotonic() - start[0])}
-    finally:
-        executor_name = type(executor).__name__
-        ping.destroy_node()
-        echo_node.destroy_node()
-        rclpy.shutdown()
+        if child is not None:
+            child.terminate()
+            try:
+                child.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                child.kill()
+                child.wait()
     return {
         "round_trip_s": np.asarray(rtt[warmup:], dtype=float) / NS_PER_S,
         "sent": sent["n"],
@@ -227,7 +196,7 @@ def in_process_rows(rounds: int, count: int, warmup: int, rate_hz: float, comman
         r = measure(per_block, warmup, rate_hz)
         separate.append(r["round_trip_s"])
         cpu_sep.append(sum(r["cpu_fraction"].values()) if r["cpu_fraction"] else None)
-        q = measure_in_process(per_block, warmup, rate_hz)
+        q = measure(per_block, warmup, rate_hz, in_process=True)
         inside.append(q["round_trip_s"])
         cpu_in.append(q["cpu_fraction"].get("process"))
     ratio = [float(np.median(b) / np.median(a)) for a, b in zip(separate, inside)]

@@ -39,6 +39,14 @@ their ratios come from one session. The rows without a prefix are the separate-p
 before); the composed ones are prefixed "--compose X:". For composed runs the container is one
 process: its CPU is reported as such, and "CPU per node" = container CPU / nodes in it (stated so).
 
+Contract floor (lockstep_tick_s rows, with --lockstep): per round, before its runs, the in-process
+closed loop's wall time per control tick (ClosedLoop(reference).run()) and the bare raw hop medians
+(bench_hop.measure, two processes and one process, --floor-hops round trips each) are measured; per
+layout, floor = the chain's sequential hops per control tick (CHAIN_HOPS: 5, between processes or
+inside the container) x the hop median + the in-process tick. The lockstep tick (stepping wall /
+456 control ticks) - floor is the stack's own overhead; the goal's budget (lockstep RTF >= 0.5 x
+in-process RTF) is 2 x the in-process tick.
+
 Targets: rtf_lockstep >= 3; loop_latency_s p99 <= 2 ms; timer_jitter_s p99 <= 1 ms; RSS <= 150 MB.
 Usage: scripts/bench_stack.py [--lockstep N] [--realtime N] [--compose none,control,all] [--out DIR] [--json PATH]
 """
@@ -86,6 +94,11 @@ RTF_LOCKSTEP_GOAL = Goal(">= 3", "median", ">=", 3.0)  # lockstep real-time fact
 LATENCY_GOAL = Goal("p99 <= 2 ms", "p99", "<=", 2e-3)  # loop latency [s]
 JITTER_GOAL = Goal("p99 <= 1 ms", "p99", "<=", 1e-3)  # timer |period error| [s]
 RSS_GOAL = Goal("<= 150 MB", "max", "<=", 150e6)  # peak RSS per node [bytes]
+CONTROL_TICKS = round(SCENARIO_DURATION * 50)  # control ticks of the reference run (50 Hz)
+# The sequential topic hops of one lockstep control tick (design.md §3, §9): state -> detector,
+# collision -> manager, tension_bounds -> controller, wrench_cmd -> allocator, tension_cmd -> plant;
+# per --compose layout (hops between processes, hops inside one process).
+CHAIN_HOPS = {"none": (5, 0), "control": (2, 3), "control_plant": (0, 5), "all": (0, 5)}
 _LOG_STAMP = re.compile(r"^\[\w+\] \[(\d+)\.(\d+)\]")
 
 
@@ -378,6 +391,108 @@ def realtime_bag(bag: Path) -> dict:
     }
 
 
+# ---- the contract floor of a lockstep control tick ------------------------------------------------
+def floor_inputs(hop_count: int) -> dict:
+    """The contract floor's inputs, measured now: the in-process closed loop's wall time per control
+    tick [s] (ClosedLoop(reference).run(), as rtf_inprocess: the chain's compute without topics) and
+    the bare raw hop medians [s] (bench_hop.measure: a PlatformState out, its bytes echoed back, as
+    the stack's raw subscriptions and CDR publishers) between two processes and inside one process,
+    each paced at the plant's 100 Hz (the yardstick of bench_hop) and back to back (the next ping
+    sent from the pong's callback: no idle gap, as the hops of a lockstep chain follow each other)."""
+    import bench_hop
+
+    from cdpr_bringup.evaluation.closed_loop import ClosedLoop
+    from cdpr_model.scenario import load_scenario
+
+    loop = ClosedLoop(load_scenario("reference"))
+    t0 = time.perf_counter()
+    loop.run()
+    in_process_tick = (time.perf_counter() - t0) / CONTROL_TICKS
+    hops: dict[str, dict[str, float]] = {}
+    for pacing, rate in (("100hz", 100.0), ("back_to_back", 0.0)):
+        for layout, inside in (("between_processes", False), ("in_one_process", True)):
+            r = bench_hop.measure(hop_count, 20, rate, raw=True, in_process=inside)
+            hops.setdefault(pacing, {})[layout] = float(np.median(r["round_trip_s"])) / 2.0
+    return {"in_process_tick_s": in_process_tick, "hop_median_s": hops, "load_average": load_average()}
+
+
+def contract_floor_rows(runs: dict[str, list[dict]], floors: list[dict], load) -> list[dict]:
+    """Per layout: the lockstep wall time per control tick against the contract floor of the same round,
+    floor = (hops between processes x bare two-process hop median + hops in one process x bare
+    in-process hop median) + the in-process closed loop's time per control tick, with the hop paced
+    at 100 Hz (bench_hop's yardstick) and back to back. The goal's budget (lockstep RTF >= 0.5 x
+    in-process RTF) is 2 x the in-process time per tick."""
+    rows = []
+    for compose, infos in runs.items():
+        between, inside = CHAIN_HOPS[compose]
+        tick = [i["stepping_wall_s"] / CONTROL_TICKS for i in infos]
+        compute = [f["in_process_tick_s"] for f in floors]
+        budget = [2.0 * c for c in compute]
+        prefix = "" if compose == "none" else f"--compose {compose}: "
+        parts = {
+            pacing: [
+                between * f["hop_median_s"][pacing]["between_processes"]
+                + inside * f["hop_median_s"][pacing]["in_one_process"]
+                for f in floors
+            ]
+            for pacing in ("100hz", "back_to_back")
+        }
+        floor = {p: [h + c for h, c in zip(hop, compute)] for p, hop in parts.items()}
+        per_round = "; ".join(
+            f"tick {t * 1e3:.2f} ms = floor {f * 1e3:.2f} (hops {h * 1e3:.2f} + compute {c * 1e3:.2f}) "
+            f"+ stack {(t - f) * 1e3:.2f}; back-to-back hops {hb * 1e3:.2f}; budget {b * 1e3:.2f}"
+            for t, f, h, hb, c, b in zip(tick, floor["100hz"], parts["100hz"], parts["back_to_back"], compute, budget)
+        )
+        rows.append(
+            figure(
+                "lockstep_tick_s",
+                f"{prefix}lockstep wall time per control tick (stepping phase / {CONTROL_TICKS})",
+                "s",
+                tick,
+                command=_command_text("lockstep", compose),
+                load=load,
+                notes=f"per round: {per_round}",
+                extra={
+                    "in_process_tick_s": compute,
+                    "budget_s": budget,
+                    **{f"hops_{p}_s": v for p, v in parts.items()},
+                    **{f"contract_floor_{p}_s": v for p, v in floor.items()},
+                    **{f"stack_overhead_{p}_s": [t - f for t, f in zip(tick, v)] for p, v in floor.items()},
+                    # share of the gap (lockstep tick - in-process tick) that the contract's hops explain
+                    **{
+                        f"hop_share_of_gap_{p}": [h / (t - c) if t > c else None for h, t, c in zip(v, tick, compute)]
+                        for p, v in parts.items()
+                    },
+                },
+            )
+        )
+        for pacing, text in (("100hz", "paced at 100 Hz"), ("back_to_back", "back to back")):
+            f_over_b = [f / b for f, b in zip(floor[pacing], budget)]
+            share = [h / (t - c) if t > c else None for h, t, c in zip(parts[pacing], tick, compute)]
+            rows.append(
+                figure(
+                    "lockstep_tick_s",
+                    f"{prefix}contract floor per control tick ({between} hops between processes + {inside} in "
+                    f"one process x bare raw hop median {text}, + in-process closed-loop tick)",
+                    "s",
+                    floor[pacing],
+                    target=f"<= budget 2 x in-process tick (median {np.median(budget) * 1e3:.2f} ms)",
+                    met=bool(np.median(floor[pacing]) <= np.median(budget)),
+                    command="scripts/bench_hop.py measure (raw) + ClosedLoop(reference).run(), same round",
+                    load=load,
+                    notes=(
+                        "floor / budget per round "
+                        + ", ".join(f"{x:.2f}" for x in f_over_b)
+                        + "; the hops' share of the gap (lockstep tick - in-process tick) "
+                        + ", ".join("-" if x is None else f"{x:.2f}" for x in share)
+                        + "; the rest of the gap is the stack's own overhead (lockstep tick - floor)"
+                    ),
+                    extra={"budget_s": budget, "floor_over_budget": f_over_b, "hop_share_of_gap": share},
+                )
+            )
+    return rows
+
+
 # ---- composed variants (cdpr run --compose) ----------------------------------------------------------
 def _command_text(mode: str, compose: str) -> str:
     return (
@@ -465,15 +580,15 @@ def composed_realtime_rows(composed: dict[str, list[dict]], separate: list[dict]
                 f"--compose {compose}: state published -> tension_cmd received (steady: from 1 s after the first "
                 "command)",
                 "s",
-                np.concatenate([i["latency_samples"] for i in infos]),
+                np.concatenate([i["samples"]["latency"] for i in infos]),
                 goal=LATENCY_GOAL,
                 command=text,
                 load=load,
                 notes="per-run medians "
-                + ", ".join(f"{np.median(i['latency_samples']) * 1e3:.2f} ms" for i in infos)
+                + ", ".join(f"{np.median(i['samples']['latency']) * 1e3:.2f} ms" for i in infos)
                 + "; separate-process runs of the same rounds: "
                 + ", ".join(f"{i['latency']['median'] * 1e3:.2f} ms" for i in separate),
-                extra={"per_run": [stats(i["latency_samples"]) for i in infos]},
+                extra={"per_run": [stats(i["samples"]["latency"]) for i in infos]},
             )
         )
         container = [i["usage"]["container"]["cpu_fraction"] for i in infos if "container" in i["usage"]]
@@ -530,6 +645,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
         help="comma-separated `cdpr run --compose` variants, interleaved per round; must include none "
         "(the separate-process runs, the reference of the composed figures)",
     )
+    parser.add_argument(
+        "--floor-hops",
+        type=int,
+        default=150,
+        help="round trips of each bare hop (two processes, one process) measured per lockstep round for the "
+        "contract floor rows (0: no floor rows)",
+    )
     args = parser.parse_args(argv)
     variants = [v for v in args.compose.split(",") if v]
     if "none" not in variants or not set(variants) <= set(COMPOSE_VARIANTS) or len(set(variants)) != len(variants):
@@ -545,34 +667,35 @@ def main(argv: list[str] | None = None) -> list[dict]:
         # ---- lockstep --------------------------------------------------------------------
         if args.lockstep > 0:
             load = load_average()
-            rtf_step, rtf_cmd, lock_usage = [], [], []
-            composed_lock: dict[str, list[dict]] = {c: [] for c in variants if c != "none"}
+            lock_runs: dict[str, list[dict]] = {c: [] for c in variants}
+            floors: list[dict] = []
             for i in range(args.lockstep):
+                if args.floor_hops > 0:  # the contract floor's inputs, measured in the same round
+                    floors.append(floor_inputs(args.floor_hops))
                 for compose in variants:  # interleaved: none, control, all, none, ...
                     out, r = run_round(base, "lockstep", i, compose)
                     matched = log_times(out / "logs" / "plant.log", "all peers matched")
                     done = log_times(out / "logs" / "plant.log", "run complete")
                     stepping = done[0] - matched[0]
-                    usage = r["sampler"].usage(matched[0], done[0])
-                    info = {
-                        "stepping_wall_s": stepping,
-                        "command_wall_s": r["wall_s"],
-                        "startup_s": matched[0] - r["start_wall"],
-                        "after_stepping_s": r["start_wall"] + r["wall_s"] - done[0],
-                        "usage": usage,
-                        "load_average": load_average(),
-                    }
+                    lock_runs[compose].append(
+                        {
+                            "stepping_wall_s": stepping,
+                            "command_wall_s": r["wall_s"],
+                            "startup_s": matched[0] - r["start_wall"],
+                            "after_stepping_s": r["start_wall"] + r["wall_s"] - done[0],
+                            "usage": r["sampler"].usage(matched[0], done[0]),
+                            "load_average": load_average(),
+                        }
+                    )
                     print(
                         f"  lockstep run {i} (--compose {compose}): stepping {stepping:.2f} s (rtf "
                         f"{SCENARIO_DURATION / stepping:.2f}), whole command {r['wall_s']:.2f} s"
                     )
-                    if compose != "none":
-                        composed_lock[compose].append(info)
-                        continue
-                    rtf_step.append(SCENARIO_DURATION / stepping)
-                    rtf_cmd.append(SCENARIO_DURATION / r["wall_s"])
-                    lock_usage.append(usage)
-                    raw["lockstep"].append(info)
+            raw["lockstep"] = lock_runs["none"]
+            composed_lock = {c: v for c, v in lock_runs.items() if c != "none"}
+            lock_usage = [i["usage"] for i in raw["lockstep"]]
+            rtf_step = [SCENARIO_DURATION / i["stepping_wall_s"] for i in raw["lockstep"]]
+            rtf_cmd = [SCENARIO_DURATION / i["command_wall_s"] for i in raw["lockstep"]]
             raw["lockstep_composed"] = composed_lock
             cmd_text = (
                 "cd /work/main && . scripts/env.sh && export ROS_DOMAIN_ID=<private> && "
@@ -616,16 +739,17 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 )
             )
             rows += composed_lockstep_rows(composed_lock, raw["lockstep"], load)
+            if floors:
+                raw["contract_floor"] = floors
+                rows += contract_floor_rows(lock_runs, floors, load)
         # ---- realtime --------------------------------------------------------------------
         if args.realtime > 0:
             load = load_average()
-            lat, lat_all, trans, ctl, alloc, perr, usages, infos = [], [], [], [], [], [], [], []
-            composed_rt: dict[str, list[dict]] = {c: [] for c in variants if c != "none"}
+            rt_runs: dict[str, list[dict]] = {c: [] for c in variants}
             for i in range(args.realtime):
                 for compose in variants:  # interleaved: none, control, all, none, ...
                     out, r = run_round(base, "realtime", i, compose)
                     b = realtime_bag(out / "bag")
-                    usage = r["sampler"].usage(b["first_state_wall"], b["last_state_wall"])
                     info = {k: v for k, v in b.items() if not isinstance(v, np.ndarray)}
                     ready = log_times(out / "logs" / "plant.log", "plant ready")
                     info["plant_ready_to_first_command_s"] = (
@@ -634,15 +758,15 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     info.update(
                         {
                             "latency": stats(b["latency"]),
-                            "usage": usage,
+                            "usage": r["sampler"].usage(b["first_state_wall"], b["last_state_wall"]),
                             "command_wall_s": r["wall_s"],
                             "grid_offset": stats(b["grid_offset"]),
                             "late_over_5ms": int(np.count_nonzero(b["period_error"] > 5e-3)),
                             "load_average": load_average(),
+                            "plant_loop_latency": plant_loop_latency(out / "logs" / "plant.log"),
+                            "plant_timer_lateness": plant_timer_lateness(out / "logs" / "plant.log"),
                         }
                     )
-                    info["plant_loop_latency"] = plant_loop_latency(out / "logs" / "plant.log")
-                    info["plant_timer_lateness"] = plant_timer_lateness(out / "logs" / "plant.log")
                     print(
                         f"  realtime run {i} (--compose {compose}): {b['commands']} commands "
                         f"({b['command_rate_hz'] or 0:.1f} Hz, first "
@@ -650,21 +774,19 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         f"ready'), latency median {np.median(b['latency']) * 1e3:.2f} ms, "
                         f"unmatched {b['unmatched_commands']}"
                     )
-                    if compose != "none":
-                        composed_rt[compose].append({**info, "latency_samples": b["latency"]})
-                        continue
-                    lat.append(b["latency"])
-                    lat_all.append(b["latency_all"])
-                    trans.append(b["transport"])
-                    ctl.append(b["controller"])
-                    alloc.append(b["allocator"])
-                    perr.append(b["period_error"])
-                    usages.append(usage)
-                    infos.append(info)
-            raw["realtime_composed"] = {
-                c: [{k: v for k, v in x.items() if k != "latency_samples"} for x in xs] for c, xs in composed_rt.items()
-            }
-            raw["realtime"] = infos
+                    rt_runs[compose].append(
+                        {**info, "samples": {k: v for k, v in b.items() if isinstance(v, np.ndarray)}}
+                    )
+            runs_out = {c: [{k: v for k, v in x.items() if k != "samples"} for x in xs] for c, xs in rt_runs.items()}
+            raw["realtime"] = infos = runs_out.pop("none")
+            raw["realtime_composed"] = runs_out
+            composed_rt = {c: v for c, v in rt_runs.items() if c != "none"}
+            samples = [x["samples"] for x in rt_runs["none"]]
+            lat, lat_all, trans, ctl, alloc, perr = (
+                [x[k] for x in samples]
+                for k in ("latency", "latency_all", "transport", "controller", "allocator", "period_error")
+            )
+            usages = [i["usage"] for i in infos]
             cmd_text = (
                 "cd /work/main && . scripts/env.sh && export ROS_DOMAIN_ID=<private> && "
                 "python -m cdpr_bringup run reference --mode realtime --out DIR --quiet"
