@@ -34,13 +34,13 @@ class StampJoin:
         buffer[stamp] = value
         if len(buffer) > self.limit:
             del buffer[min(buffer)]
-        ready = set.intersection(*(set(b) for b in self.buffers.values()))
-        steps = []
-        for done in sorted(ready):
-            steps.append((done, {n: b.pop(done) for n, b in self.buffers.items()}))
-            self.last_stamp = done
-        if steps:
-            for b in self.buffers.values():
-                for old in [s for s in b if s <= self.last_stamp]:
-                    del b[old]
+        # only the stamp just added can have become complete (an earlier complete stamp was
+        # returned when its last input arrived), so one membership test per input decides
+        if not all(stamp in b for b in self.buffers.values()):
+            return []
+        steps = [(stamp, {n: b.pop(stamp) for n, b in self.buffers.items()})]
+        self.last_stamp = stamp
+        for b in self.buffers.values():
+            for old in [s for s in b if s <= stamp]:
+                del b[old]
         return steps

@@ -22,6 +22,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
 
 from cdpr_model.description import DescriptionError
 from cdpr_model.scenario import Scenario, load_scenario
@@ -79,6 +80,21 @@ class CdprNode(Node):
         self._diag_message = "ok"
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
         self._diag_timer = None
+        self._finished = False
+        self.on_finish: Callable[[], None] | None = None  # run_nodes: ends its spin when set
+
+    # ---- end of a run -----------------------------------------------------------------
+    @property
+    def finished(self) -> bool:
+        """True once the node has ended its run (the plant: run complete or a start/command
+        timeout); run_nodes then stops spinning with the node's ``exit_code``."""
+        return self._finished
+
+    @finished.setter
+    def finished(self, value: bool) -> None:
+        self._finished = bool(value)
+        if self._finished and self.on_finish is not None:
+            self.on_finish()
 
     # ---- parameters -------------------------------------------------------------------
     def declare(self, name: str, default: Any, description: str, read_only: bool = True) -> Any:
@@ -318,9 +334,16 @@ def run_nodes(factories: Sequence[tuple[str | None, Callable[[], Node]]], args: 
                 return EXIT_CONFIG_ERROR
         for node in nodes:
             executor.add_node(node)
+        # The spin runs in the executor's own loop (no Python per event: spin_once per event cost
+        # a context check and this loop's test each time); a node that finishes completes `done`,
+        # which ends the spin at once; the 0.1 s timeout lets a signal's `stop` be seen.
+        done = Future()
+        for node in nodes:
+            if isinstance(node, CdprNode):
+                node.on_finish = lambda: None if done.done() else done.set_result(True)
         finished: list[Node] = []
         while rclpy.ok() and not stop["requested"] and not finished:
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_until_future_complete(done, timeout_sec=0.1)
             finished = [n for n in nodes if getattr(n, "finished", False)]
         code = int(getattr(finished[0], "exit_code", 0)) if finished else 0
         reporters = [n for n in nodes if isinstance(n, CdprNode)]
