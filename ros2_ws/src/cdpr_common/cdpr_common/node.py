@@ -180,10 +180,26 @@ class CdprNode(Node):
         """A raw subscription of `topic` feeding an input policy: every message goes through
         decode(raw, *args) -> (stamp [ns], value) and on to offer(name, stamp, value) (name: the
         topic's). A rejected message is counted as `name` and dropped, or, with keep_rejected, its
-        stamp (when readable) is still offered with value None, so that a lockstep step completes."""
+        stamp (when readable) is still offered with value None, so that a lockstep step completes.
+
+        In lockstep, when the node's input policy (`policy`) joins only some stamps (its `stamps`
+        filter, e.g. the controller's control ticks), a message of another stamp is dropped after
+        reading its header, before decoding and validating the rest (the policy would ignore it);
+        its stamp still counts as the newest seen (policy.time_ns), as an offer would."""
+        from .cdr import stamp_from_cdr
+
         key = name or topic
 
         def callback(raw: bytes) -> None:
+            policy = getattr(self, "policy", None)
+            if policy is not None and policy.stamps is not None and policy.lockstep:
+                try:
+                    seen = stamp_from_cdr(raw, key, "message")
+                except InvalidMessage:
+                    seen = None  # unreadable: decoded (and rejected) below
+                if seen is not None and not policy.stamps(seen):
+                    policy.time_ns(seen)
+                    return
             stamp, value = self.accept_cdr(key, decode, raw, *args)
             if value is not None or (keep_rejected and stamp is not None):
                 offer(key, stamp, value)
