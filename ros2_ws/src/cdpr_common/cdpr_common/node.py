@@ -18,6 +18,7 @@ from typing import Any
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -352,11 +353,23 @@ def run_nodes(factories: Sequence[tuple[str | None, Callable[[], Node]]], args: 
             executor.add_node(node)
         # The spin runs in the executor's own loop (no Python per event: spin_once per event cost
         # a context check and this loop's test each time); a node that finishes completes `done`,
-        # which ends the spin at once; the 0.1 s timeout lets a signal's `stop` be seen.
+        # which ends the spin at once. A signal's `stop` completes it from a 10 Hz steady timer (the
+        # EventsExecutor returns on its timeout only when idle, and a lockstep chain never is).
         done = Future()
+
+        def end_spin() -> None:
+            if not done.done():
+                done.set_result(True)
+
+        def check_stop() -> None:
+            if stop["requested"]:
+                end_spin()
+
         for node in nodes:
             if isinstance(node, CdprNode):
-                node.on_finish = lambda: None if done.done() else done.set_result(True)
+                node.on_finish = end_spin
+        if nodes:
+            nodes[0].create_timer(0.1, check_stop, clock=Clock(clock_type=ClockType.STEADY_TIME))
         finished: list[Node] = []
         while rclpy.ok() and not stop["requested"] and not finished:
             executor.spin_until_future_complete(done, timeout_sec=0.1)
