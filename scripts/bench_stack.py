@@ -476,8 +476,8 @@ def contract_floor_rows(runs: dict[str, list[dict]], floors: list[dict], load) -
                     f"one process x bare raw hop median {text}, + in-process closed-loop tick)",
                     "s",
                     floor[pacing],
-                    target=f"<= budget 2 x in-process tick (median {np.median(budget) * 1e3:.2f} ms)",
-                    met=bool(np.median(floor[pacing]) <= np.median(budget)),
+                    target="<= budget: 2 x in-process tick of the same round (met: median floor / budget <= 1)",
+                    met=bool(np.median(f_over_b) <= 1.0),
                     command="scripts/bench_hop.py measure (raw) + ClosedLoop(reference).run(), same round",
                     load=load,
                     notes=(
