@@ -18,10 +18,12 @@ from typing import Any
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
 
 from cdpr_model.description import DescriptionError
 from cdpr_model.scenario import Scenario, load_scenario
@@ -79,6 +81,21 @@ class CdprNode(Node):
         self._diag_message = "ok"
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
         self._diag_timer = None
+        self._finished = False
+        self.on_finish: Callable[[], None] | None = None  # run_nodes: ends its spin when set
+
+    # ---- end of a run -----------------------------------------------------------------
+    @property
+    def finished(self) -> bool:
+        """True once the node has ended its run (the plant: run complete or a start/command
+        timeout); run_nodes then stops spinning with the node's ``exit_code``."""
+        return self._finished
+
+    @finished.setter
+    def finished(self, value: bool) -> None:
+        self._finished = bool(value)
+        if self._finished and self.on_finish is not None:
+            self.on_finish()
 
     # ---- parameters -------------------------------------------------------------------
     def declare(self, name: str, default: Any, description: str, read_only: bool = True) -> Any:
@@ -164,10 +181,26 @@ class CdprNode(Node):
         """A raw subscription of `topic` feeding an input policy: every message goes through
         decode(raw, *args) -> (stamp [ns], value) and on to offer(name, stamp, value) (name: the
         topic's). A rejected message is counted as `name` and dropped, or, with keep_rejected, its
-        stamp (when readable) is still offered with value None, so that a lockstep step completes."""
+        stamp (when readable) is still offered with value None, so that a lockstep step completes.
+
+        In lockstep, when the node's input policy (`policy`) joins only some stamps (its `stamps`
+        filter, e.g. the controller's control ticks), a message of another stamp is dropped after
+        reading its header, before decoding and validating the rest (the policy would ignore it);
+        its stamp still counts as the newest seen (policy.time_ns), as an offer would."""
+        from .cdr import stamp_from_cdr
+
         key = name or topic
 
         def callback(raw: bytes) -> None:
+            policy = getattr(self, "policy", None)
+            if policy is not None and policy.stamps is not None and policy.lockstep:
+                try:
+                    seen = stamp_from_cdr(raw, key, "message")
+                except InvalidMessage:
+                    seen = None  # unreadable: decoded (and rejected) below
+                if seen is not None and not policy.stamps(seen):
+                    policy.time_ns(seen)
+                    return
             stamp, value = self.accept_cdr(key, decode, raw, *args)
             if value is not None or (keep_rejected and stamp is not None):
                 offer(key, stamp, value)
@@ -318,9 +351,28 @@ def run_nodes(factories: Sequence[tuple[str | None, Callable[[], Node]]], args: 
                 return EXIT_CONFIG_ERROR
         for node in nodes:
             executor.add_node(node)
+        # The spin runs in the executor's own loop (no Python per event: spin_once per event cost
+        # a context check and this loop's test each time); a node that finishes completes `done`,
+        # which ends the spin at once. A signal's `stop` completes it from a 10 Hz steady timer (the
+        # EventsExecutor returns on its timeout only when idle, and a lockstep chain never is).
+        done = Future()
+
+        def end_spin() -> None:
+            if not done.done():
+                done.set_result(True)
+
+        def check_stop() -> None:
+            if stop["requested"]:
+                end_spin()
+
+        for node in nodes:
+            if isinstance(node, CdprNode):
+                node.on_finish = end_spin
+        if nodes:
+            nodes[0].create_timer(0.1, check_stop, clock=Clock(clock_type=ClockType.STEADY_TIME))
         finished: list[Node] = []
         while rclpy.ok() and not stop["requested"] and not finished:
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_until_future_complete(done, timeout_sec=0.1)
             finished = [n for n in nodes if getattr(n, "finished", False)]
         code = int(getattr(finished[0], "exit_code", 0)) if finished else 0
         reporters = [n for n in nodes if isinstance(n, CdprNode)]
