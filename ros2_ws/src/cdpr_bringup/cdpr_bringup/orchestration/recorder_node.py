@@ -39,7 +39,6 @@ The bag is closed (summary, footer, metadata.yaml) on SIGINT/SIGTERM via ``close
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 from collections.abc import Callable
@@ -221,16 +220,7 @@ class RecorderNode(CdprNode):
             )
 
 
-# CPU priority of the recorder's own process (os.nice increment): it only observes, so on a
-# contended machine the command chain (plant, detector, manager, controller, allocator) runs
-# first and the recorder catches up from its reliable, keep-last-1000 queues (and the plant waits
-# for its acknowledgements at the end of a run). Not applied in a node container (cdpr run
-# --compose all), where the recorder shares the chain's process.
-RECORDER_NICE = 5
-
-
 def main(args: list[str] | None = None) -> None:
-    os.nice(RECORDER_NICE)
     sys.exit(run_node(lambda: RecorderNode(), args))
 
 
