@@ -10,8 +10,9 @@ the unwrapped (t = 2.00 s) snapshot; 2 ClosedLoop reference runs (RTF = 9.12 s /
 Printed: the paired ratio new/old per figure (median and range over the rounds) with the load.
 
 `--values` also compares every numeric LoopRecord series of ClosedLoop runs (reference, withdraw,
-push x every controller) between the two revisions: the count of bit-identical series and the
-largest difference.
+push x every controller) between the two revisions, byte for byte (tobytes: signed zeros and NaN
+payloads count): the count of bit-identical series and the largest difference. `--rounds 0
+--values`: the values only.
 
 Usage (from the repository, after `. scripts/env.sh`):
   scripts/bench_core_ab.py [--old main] [--new HEAD] [--rounds 6] [--values]
@@ -151,8 +152,10 @@ def main(argv: list[str] | None = None) -> None:
                 rows[label].append(json.loads(child(prefixes[label], "--slot", label)))
             print(f"  round {r + 1}: load {load()}", flush=True)
         print(f"load at end {load()}\n")
-        print("| figure | old (median over rounds) | new | paired ratio new/old, median (range) |\n|---|---|---|---|")
-        for key in (k for k in rows["old"][0] if k != "label"):
+        if args.rounds:
+            print("| figure | old (median over rounds) | new | paired ratio new/old, median (range) |")
+            print("|---|---|---|---|")
+        for key in (k for k in (rows["old"][0] if rows["old"] else {}) if k != "label"):
             a = np.array([row[key] for row in rows["old"]])
             b = np.array([row[key] for row in rows["new"]])
             ratio = b / a
@@ -171,11 +174,11 @@ def main(argv: list[str] | None = None) -> None:
             diffs = {
                 k: float(np.nanmax(np.abs(old[k] - new[k]))) if old[k].shape == new[k].shape else np.inf
                 for k in old.files
-                if not np.array_equal(old[k], new[k], equal_nan=True)
+                if not (old[k].shape == new[k].shape and old[k].tobytes() == new[k].tobytes())
             }
             worst = max(diffs.items(), key=lambda kv: kv[1]) if diffs else ("-", 0.0)
             print(
-                f"\nvalues: {len(old.files) - len(diffs)}/{len(old.files)} series bit-identical; "
+                f"\nvalues: {len(old.files) - len(diffs)}/{len(old.files)} series bit-identical (tobytes); "
                 f"largest difference {worst}"
             )
 
