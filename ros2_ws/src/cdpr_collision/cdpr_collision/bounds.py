@@ -196,6 +196,15 @@ class TensionBoundManager:
         self.m = robot.cable_count
         self.ramp_ns = seconds_to_ns(config.ramp_time)
         self.hold_ns = seconds_to_ns(config.hold_time)
+        # the quiet step's arrays (every cable resting: phases 0), computed once by the expressions of
+        # update() and held_upper() with those phases, copied out per step (the same values, bit for bit)
+        zeros = np.zeros(self.m)
+        quiet_upper = robot.tension_max - smoothstep(zeros) * (robot.tension_max - robot.tension_min)
+        self._quiet = (
+            quiet_upper,
+            (robot.tension_max - quiet_upper) / (robot.tension_max - robot.tension_min),
+            self._held(zeros, zeros, quiet_upper, robot.tension_min.copy()),
+        )
         self.reset()
 
     def reset(self) -> None:
@@ -244,7 +253,6 @@ class TensionBoundManager:
         the cables whose schedule is idle (their phase ahead is 0), None: none known."""
         if self.hold_horizon_ns <= 0:
             return upper.copy()
-        robot = self.robot
         ahead_stamp = stamp + self.hold_horizon_ns
         if resting is not None and all(resting):
             ahead = np.zeros(self.m)
@@ -255,6 +263,13 @@ class TensionBoundManager:
                     for i, s in enumerate(self.schedules)
                 ]
             )
+        return self._held(phases, ahead, upper, limits)
+
+    def _held(self, phases: np.ndarray, ahead: np.ndarray, upper: np.ndarray, limits: np.ndarray) -> np.ndarray:
+        """held_upper's bound (m,) [N] from the phases now and at the end of the hold interval."""
+        robot = self.robot
+        if self.hold_horizon_ns <= 0:
+            return upper.copy()
         lowest = robot.tension_max - smoothstep(np.maximum(phases, ahead)) * (robot.tension_max - robot.tension_min)
         clipped: np.ndarray = np.minimum(upper, np.maximum(lowest, limits))
         return clipped
@@ -327,6 +342,25 @@ class TensionBoundManager:
         # results), for all cables at once when every cable rests (quiet, the common case)
         resting = [i != contact_cable and sch.idle for i, sch in enumerate(self.schedules)]
         quiet = all(resting)
+        if quiet and self.config.management:  # the arrays computed once in __init__ (the same values)
+            self._last_stamp = stamp
+            quiet_upper, quiet_schedules, quiet_held = self._quiet
+            return BoundsOutput(
+                stamp=stamp,
+                lower=robot.tension_min.copy(),
+                upper=quiet_upper.copy(),
+                cable=0,
+                phase=NOMINAL,
+                schedule=0.0,
+                limited_by_feasibility=False,
+                feasible_limit=0.0,
+                phases=np.full(self.m, NOMINAL, dtype=int),
+                schedules=quiet_schedules.copy(),
+                limits=robot.tension_min.copy(),
+                limited=np.zeros(self.m, dtype=bool),
+                hold_infeasible=False,
+                upper_held=quiet_held.copy(),
+            )
         if quiet:
             phases = np.zeros(self.m)
         else:
