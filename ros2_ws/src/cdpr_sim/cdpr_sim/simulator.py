@@ -385,12 +385,14 @@ class PlantSimulator:
 
     def wrap_snapshot(self) -> WrapSnapshot:
         """Ground truth of the wrap and the cables' force on the obstacle at the current time."""
+        return WrapSnapshot(self.time, self._geometry, self.obstacle_at(self.time), self.obstacle_force())
+
+    def obstacle_force(self) -> np.ndarray:
+        """The cables' force on the obstacle at the current time (3,) [N], world (wrap_snapshot's)."""
         if self._geometry.wrapped.any():
             anchors = position(self.state) + self._current_lever_arms()  # anchors_world()
-            force = obstacle_force(self._geometry, self.model.exit_points, anchors, self.applied_tensions)
-        else:  # what obstacle_force returns without a wrapped cable, without computing the anchors
-            force = np.zeros(3)
-        return WrapSnapshot(self.time, self._geometry, self.obstacle_at(self.time), force)
+            return obstacle_force(self._geometry, self.model.exit_points, anchors, self.applied_tensions)
+        return np.zeros(3)  # what obstacle_force returns without a wrapped cable, without computing the anchors
 
     def hold_tensions(self) -> np.ndarray:
         """Minimum-norm tensions holding the current pose statically (straight-cable model) [N]."""

@@ -170,7 +170,7 @@ class ClosedLoop:
         rec.in_collision.append(detection.in_collision)
         rec.collision_cable.append(detection.cable)
         rec.collision_kind.append(detection.kind)
-        rec.obstacle_force.append(self.plant.wrap_snapshot().obstacle_force)
+        rec.obstacle_force.append(self.plant.obstacle_force())  # (wrap_snapshot's force, without the snapshot)
 
     @staticmethod
     def _record_tick(rec: LoopRecord, t: float, tick) -> None:
