@@ -14,7 +14,14 @@ from scipy.spatial.transform import Rotation
 
 from cdpr_model.description import DescriptionError, description_from_dict, load_description
 from cdpr_model.dynamics import output_dynamics, state_derivative
-from cdpr_model.feasibility import hold_wrench, lowest_feasible_upper_bound, wrench_feasibility
+from cdpr_model.feasibility import (
+    _CHECK_SETTINGS,
+    can_produce,
+    hold_wrench,
+    line_certificate,
+    lowest_feasible_upper_bound,
+    wrench_feasibility,
+)
 from cdpr_model.kinematics import (
     euler_rate_to_omega,
     euler_to_quaternion,
@@ -172,6 +179,47 @@ def test_feasibility_against_linear_programming():
     heavy = hold_wrench(replace(robot, mass=400.0).gravity_wrench)
     bad = wrench_feasibility(w, heavy, robot.tension_min, robot.tension_max)
     assert not bad.feasible and np.all(bad.tensions <= robot.tension_max) and np.all(bad.tensions >= robot.tension_min)
+
+
+def test_line_certificate_against_linear_programming_and_stage_one():
+    """The supervisor's check shape (one cable fixed at tau_min, 7 free, W 6 x 8) on random poses,
+    upper bounds and wrench scales: a certificate is only given where HiGHS finds the box
+    feasible, it is given wherever stage 1's QP says feasible with room to spare, and can_produce
+    (certificate, else the QP) agrees with stage 1's QP on every problem; not decided for other
+    shapes, an empty box or NaN."""
+    from cdpr_model.distribution import distribute_tensions
+
+    robot = load_description()
+    rng = np.random.default_rng(7)
+    need = hold_wrench(robot.gravity_wrench)
+    counts = {"certified": 0, "infeasible": 0}
+    for trial in range(300):
+        p = np.array([1.784, 2.23, 0.869]) + rng.uniform(-0.5, 0.5, 3)
+        w = straight_wrench_matrix(robot.exit_points, robot.anchors, p, rng.uniform(-0.1, 0.1, 3))
+        i = trial % 8
+        upper = robot.tension_min + (robot.tension_max - robot.tension_min) * rng.uniform(0.1, 1.0, 8)
+        upper[i] = robot.tension_min[i]
+        wrench = need * rng.uniform(0.5, 1.6)
+        certified = line_certificate(w, wrench, robot.tension_min, upper)
+        lp = linprog(np.zeros(8), A_eq=w, b_eq=wrench, bounds=list(zip(robot.tension_min, upper)), method="highs")
+        stage1 = distribute_tensions(w, wrench, robot.tension_min, upper, settings=_CHECK_SETTINGS, fallback=False)
+        if certified:
+            counts["certified"] += 1
+            last = (w, wrench, upper)
+            assert lp.status == 0 and stage1.feasible
+        else:
+            counts["infeasible"] += lp.status != 0
+        assert can_produce(w, wrench, robot.tension_min, upper) == stage1.feasible
+    assert counts["certified"] >= 50 and counts["infeasible"] >= 20  # both kinds occurred
+    w, wrench, upper = last  # a certified problem: the same problem with another shape, empty or NaN is not
+    assert line_certificate(w, wrench, robot.tension_min, upper)
+    free_all = upper.copy()
+    free_all[free_all == robot.tension_min] = robot.tension_max[free_all == robot.tension_min]
+    assert not line_certificate(w, wrench, robot.tension_min, free_all)  # 8 free tensions: two free directions
+    empty = upper.copy()
+    empty[3] = robot.tension_min[3] - 1.0  # upper < lower
+    assert not line_certificate(w, wrench, robot.tension_min, empty)
+    assert not line_certificate(w, wrench * np.nan, robot.tension_min, upper)
 
 
 def test_anchor_velocities_are_v_plus_omega_cross_r():
