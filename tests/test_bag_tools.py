@@ -11,13 +11,14 @@
 
 from __future__ import annotations
 
+import re
 import select
 import shutil
 import signal
-import statistics
 import subprocess
 import sys
 import time
+from itertools import pairwise
 from pathlib import Path
 
 import pytest
@@ -305,14 +306,22 @@ def test_play_reproduces_bytes_order_and_scaled_timing(lockstep_bag):
         text=True,
     )
     try:
+        stamps = [m.t_ns for m in recorded[STATE]]
+        # /clock ticks: every clock period of the schedule up to the last message's due offset
+        period_ns = round(1e9 / clock_hz)
+        last_due = round(
+            (max(m.t_ns for t in TYPES for m in recorded[t]) - min(m.t_ns for t in TYPES for m in recorded[t])) / rate
+        )
+        ticks = last_due // period_ns + 1
         deadline = time.monotonic() + 90
         while time.monotonic() < deadline and not (
-            player.poll() is not None and all(len(received[t]) >= len(recorded[t]) for t in TYPES)
+            player.poll() is not None
+            and all(len(received[t]) >= len(recorded[t]) for t in TYPES)
+            and len(received["/clock"]) >= ticks
         ):
             executor.spin_once(timeout_sec=0.01)
         rc, _out, err = finish(player, 10)
         assert rc == 0, err
-        assert "published 320 messages" in err
     finally:
         if player.poll() is None:
             player.kill()
@@ -321,22 +330,43 @@ def test_play_reproduces_bytes_order_and_scaled_timing(lockstep_bag):
         context.shutdown()
     for topic in TYPES:
         assert [raw for _, raw in received[topic]] == [m.raw for m in recorded[topic]], topic
-    # timing: arrival offsets follow the bag offsets divided by the rate
-    arrivals = [t for t, _ in received[STATE]]
-    stamps = [m.t_ns for m in recorded[STATE]]
-    errors = [abs((a - arrivals[0]) - (s - stamps[0]) * 1e-9 / rate) for a, s in zip(arrivals, stamps)]
-    # wall clock on both sides: a robust statistic with a band a busy machine keeps; the span still
-    # tells the playback rate apart from 1x (2x longer) and from no pacing (a burst)
-    print(f"\nplayback timing error: median {statistics.median(errors) * 1e3:.1f} ms, max {max(errors) * 1e3:.1f} ms")
-    assert statistics.median(errors) < 0.050, statistics.median(errors)
-    assert arrivals[-1] - arrivals[0] == pytest.approx(199 * PERIOD_NS * 1e-9 / rate, rel=0.2)
-    # /clock: bag time, non-decreasing, ~clock_hz per wall second
+    # timing, from the player's own clock (wall-clock lateness under load cannot fail it): the schedule
+    # is the bag's log offsets divided by the rate (the last message due at last_due), and no message
+    # went out before its due instant (a player without pacing takes ~0 s; 1x instead of 2x: twice
+    # the schedule, which the pure test of due_offset_ns / clock_tick pins down)
+    summary = re.search(
+        r"published (\d+) messages .*\(scheduled ([\d.]+) s, taken ([\d.]+) s, at most ([\d.]+) ms late\)", err
+    )
+    assert summary, err
+    count, scheduled, taken, late_ms = int(summary[1]), float(summary[2]), float(summary[3]), float(summary[4])
+    print(f"\nplayback: scheduled {scheduled:.3f} s, taken {taken:.3f} s, at most {late_ms:.1f} ms late")
+    assert count == sum(len(recorded[t]) for t in TYPES) == 320
+    assert scheduled == pytest.approx(last_due * 1e-9, abs=1e-6)
+    assert taken >= scheduled
+    # /clock: the bag time of each tick of the schedule (exact), in order
     clocks = [deserialize_message(raw, Clock).clock for _, raw in received["/clock"]]
     values = [c.sec * 1_000_000_000 + c.nanosec for c in clocks]
-    assert values == sorted(values)
+    t0 = min(m.t_ns for t in TYPES for m in recorded[t])
+    assert values == [t0 + round(k * period_ns * rate) for k in range(ticks)]
     assert values[0] == stamps[0] and values[-1] <= stamps[-1]
-    expected_ticks = (stamps[-1] - stamps[0]) * 1e-9 / rate * clock_hz
-    assert expected_ticks * 0.7 <= len(values) <= expected_ticks + 2  # the player's timer; busy machine: late ticks
+
+
+def test_playback_schedule_is_the_bag_offsets_divided_by_the_rate():
+    from cdpr_bringup.tools.bag_tools import clock_tick, due_offset_ns
+
+    t0 = 1_700_000_000_123_456_789
+    logged = [t0, t0 + 10_000_000, t0 + 10_000_001, t0 + 2_000_000_000]  # ns
+    assert [due_offset_ns(t, t0, 2.0) for t in logged] == [0, 5_000_000, 5_000_000, 1_000_000_000]
+    assert [due_offset_ns(t, t0, 0.5) for t in logged] == [0, 20_000_000, 20_000_002, 4_000_000_000]
+    # a gap's due offset scales as 1 / rate, the order of the log is kept
+    gaps = [due_offset_ns(b, t0, 4.0) - due_offset_ns(a, t0, 4.0) for a, b in pairwise(logged)]
+    assert gaps == [2_500_000, 0, 497_500_000]
+    # /clock at 50 Hz, rate 2: a tick every 20 ms of wall time carries 40 ms of bag time
+    assert [clock_tick(k, 20_000_000, t0, 2.0) for k in range(3)] == [
+        (0, t0),
+        (20_000_000, t0 + 40_000_000),
+        (40_000_000, t0 + 80_000_000),
+    ]
 
 
 # ---- topic tools --------------------------------------------------------------------------

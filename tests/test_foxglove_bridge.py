@@ -1,6 +1,8 @@
 """`cdpr foxglove` (issue 15): a live Foxglove WebSocket server bridging the plant's topics, checked
 with a real WebSocket client (subprotocol foxglove.sdk.v1) that subscribes and decodes the CDR
-payloads twice: with the advertised ros2msg schema alone (rosbags) and with rclpy."""
+payloads twice: with the advertised ros2msg schema alone (rosbags) and with rclpy. The client connects
+before the plant runs (the order in which a live advertisement raced its subscription): the channels
+must be advertised on connection and stay the same."""
 
 from __future__ import annotations
 
@@ -10,6 +12,7 @@ import socket
 import struct
 import sys
 import time
+from contextlib import ExitStack
 
 import pytest
 from ros_harness import node_command, processes
@@ -40,47 +43,56 @@ async def connect(url: str, timeout: float):
             await asyncio.sleep(0.2)
 
 
-async def collect(url: str, timeout: float, want_messages: int = 20) -> tuple[dict, dict[str, list[bytes]]]:
-    """Subscribe to WANTED once advertised; returns ({topic: channel}, {topic: [payload, ...]})."""
+async def frames(ws, deadline: float):
+    """The server's frames until ``deadline`` (monotonic s): JSON control messages as dicts,
+    binary frames as bytes."""
+    while time.monotonic() < deadline:
+        try:
+            frame = await asyncio.wait_for(ws.recv(), timeout=1.0)
+        except TimeoutError:
+            continue
+        yield json.loads(frame) if isinstance(frame, str) else frame
+
+
+async def collect(
+    url: str, start_plant, timeout: float, want_messages: int = 20, advertise_timeout: float = 20.0
+) -> tuple[dict, dict[str, list[bytes]]]:
+    """Connect before any topic has a publisher; WANTED must be advertised then (in the server's
+    advertisement on connection: foxglove-sdk registers a channel for a client only after sending
+    it a live advertisement, so a subscription sent at once to a live one can be refused). Subscribe
+    to them, call ``start_plant()``, and collect payloads. Any refused subscription or a WANTED topic
+    advertised again, or unadvertised, fails. Returns ({topic: channel}, {topic: [payload, ...]})."""
     ws = await connect(url, timeout)
     channels: dict[str, dict] = {}
     payloads: dict[str, list[bytes]] = {t: [] for t in WANTED}
     by_subscription: dict[int, str] = {}
-    deadline = time.monotonic() + timeout
     try:
         assert ws.subprotocol == SUBPROTOCOL
-        while time.monotonic() < deadline and min(len(v) for v in payloads.values()) < want_messages:
-            try:
-                frame = await asyncio.wait_for(ws.recv(), timeout=1.0)
-            except TimeoutError:
-                continue
-            if isinstance(frame, str):
-                msg = json.loads(frame)
-                if msg.get("op") == "advertise":
-                    # as a viewer does: a topic advertised again under a new channel id (the server
-                    # replaced its channel) is subscribed again under that id
-                    new = [
-                        c
-                        for c in msg["channels"]
-                        if c["topic"] in WANTED and channels.get(c["topic"], {}).get("id") != c["id"]
-                    ]
-                    for c in new:
-                        channels[c["topic"]] = c
-                        by_subscription[c["id"]] = c["topic"]
-                    if new:
-                        await ws.send(
-                            json.dumps(
-                                {
-                                    "op": "subscribe",
-                                    "subscriptions": [{"id": c["id"], "channelId": c["id"]} for c in new],
-                                }
-                            )
-                        )
-                continue
-            if frame[0] == 0x01:  # MessageData: opcode, uint32 subscription id, uint64 log time, payload
-                (sub_id, _log_time) = struct.unpack_from("<IQ", frame, 1)
+        async for msg in frames(ws, time.monotonic() + advertise_timeout):
+            if isinstance(msg, dict) and msg.get("op") == "advertise":
+                channels.update({c["topic"]: c for c in msg["channels"] if c["topic"] in WANTED})
+                if set(channels) == set(WANTED):
+                    break
+        assert set(channels) == set(WANTED), f"advertised on connection, before the plant: {sorted(channels)}"
+        by_subscription = {c["id"]: topic for topic, c in channels.items()}
+        subscriptions = [{"id": c["id"], "channelId": c["id"]} for c in channels.values()]
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
+        start_plant()
+        async for msg in frames(ws, time.monotonic() + timeout):
+            if isinstance(msg, dict):
+                assert "Unknown channel" not in msg.get("message", ""), msg  # a refused subscription
+                for c in msg.get("channels", []) if msg.get("op") == "advertise" else []:
+                    assert c["topic"] not in WANTED, (
+                        f"{c['topic']} advertised again: {c} (first {channels[c['topic']]})"
+                    )
+                if msg.get("op") == "unadvertise":
+                    assert not set(msg["channelIds"]) & set(by_subscription), f"unadvertised: {msg}"
+            elif msg[0] == 0x01:  # MessageData: opcode, uint32 subscription id, uint64 log time, payload
+                (sub_id, _log_time) = struct.unpack_from("<IQ", msg, 1)
                 if sub_id in by_subscription:
-                    payloads[by_subscription[sub_id]].append(bytes(frame[13:]))
+                    payloads[by_subscription[sub_id]].append(bytes(msg[13:]))
+                if min(len(v) for v in payloads.values()) >= want_messages:
+                    break
     finally:
         await ws.close()
     return channels, payloads
@@ -96,9 +108,18 @@ def test_bridge_serves_decodable_state_and_pose(tmp_path):
     port = free_port()
     plant = node_command("cdpr_sim.plant_node", {"mode": "realtime", "scenario": "reference"})
     bridge = [sys.executable, "-m", "cdpr_bringup", "foxglove", "--port", str(port)]
-    with processes(plant, bridge, log_dir=tmp_path) as procs:
-        channels, payloads = asyncio.run(collect(f"ws://127.0.0.1:{port}", timeout=60.0))
-        assert all(p.poll() is None for p in procs), (tmp_path / "proc1.log").read_text()
+    (tmp_path / "bridge").mkdir()
+    (tmp_path / "plant").mkdir()
+    with ExitStack() as stack:
+        (bridge_proc,) = stack.enter_context(processes(bridge, log_dir=tmp_path / "bridge"))
+        started: list = []
+
+        def start_plant() -> None:  # the order that raced before: client connected, then discovery
+            started.extend(stack.enter_context(processes(plant, log_dir=tmp_path / "plant")))
+
+        channels, payloads = asyncio.run(collect(f"ws://127.0.0.1:{port}", start_plant, timeout=60.0))
+        for proc, log in ((bridge_proc, "bridge"), *((p, "plant") for p in started)):
+            assert proc.poll() is None, (tmp_path / log / "proc0.log").read_text()
     assert set(channels) == set(WANTED), f"advertised {sorted(channels)}"
     for topic, channel in channels.items():
         assert channel["encoding"] == "cdr" and channel["schemaEncoding"] == "ros2msg"

@@ -19,6 +19,7 @@ import argparse
 import sys
 import time
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -132,29 +133,57 @@ def _sleep_until(deadline: float) -> None:
         time.sleep(min(remaining, 0.05))
 
 
-def play_once(player: _Player, messages: Iterable[Any], rate: float, clock_period: float | None) -> int:
-    """Publish one pass of ``messages`` (topic, msgtype, t_ns, raw) with scaled timing."""
-    count = 0
-    start_wall: float | None = None
-    t0 = 0
-    next_clock = 0.0
+def due_offset_ns(t_ns: int, t0_ns: int, rate: float) -> int:
+    """When [ns after the first message] a message logged at ``t_ns`` is published: its bag offset
+    divided by the rate."""
+    return round((t_ns - t0_ns) / rate)
+
+
+def clock_tick(k: int, clock_period_ns: int, t0_ns: int, rate: float) -> tuple[int, int]:
+    """/clock tick k: (due offset [ns after the first message], bag time it publishes [ns])."""
+    offset = k * clock_period_ns
+    return offset, t0_ns + round(offset * rate)
+
+
+@dataclass
+class PlaybackTiming:
+    """One pass of ``play``: messages published, the schedule's length (the last message's due
+    offset) and the time the pass took (first to last publish) [s], the latest publish behind its
+    due instant [s]. Publishing never precedes the schedule, so ``taken_s >= scheduled_s``."""
+
+    count: int = 0
+    scheduled_s: float = 0.0
+    taken_s: float = 0.0
+    max_late_s: float = 0.0
+
+
+def play_once(player: _Player, messages: Iterable[Any], rate: float, clock_period_ns: int | None) -> PlaybackTiming:
+    """Publish one pass of ``messages`` (topic, msgtype, t_ns, raw) with scaled timing: message i
+    at its due offset (``due_offset_ns``) after the first publish, /clock ticks (``clock_tick``)
+    interleaved at theirs; never earlier."""
+    timing = PlaybackTiming()
+    start = 0.0
+    t0: int | None = None
+    ticks = 0
     for topic, msgtype, t_ns, raw in messages:
         pub = player.publishers.get((topic, msgtype))
         if pub is None:
             continue
-        if start_wall is None:
-            start_wall, t0 = time.monotonic(), t_ns
-            next_clock = start_wall
-        due = start_wall + (t_ns - t0) * 1e-9 / rate
-        if clock_period is not None:
-            while next_clock <= due:
-                _sleep_until(next_clock)
-                player.publish_clock(t0 + int(round((next_clock - start_wall) * rate * 1e9)))
-                next_clock += clock_period
-        _sleep_until(due)
+        if t0 is None:
+            start, t0 = time.monotonic(), t_ns
+        due = due_offset_ns(t_ns, t0, rate)
+        if clock_period_ns is not None:
+            while (tick := clock_tick(ticks, clock_period_ns, t0, rate))[0] <= due:
+                _sleep_until(start + tick[0] * 1e-9)
+                player.publish_clock(tick[1])
+                ticks += 1
+        _sleep_until(start + due * 1e-9)
         pub.publish(raw)
-        count += 1
-    return count
+        now = time.monotonic()
+        timing.count += 1
+        timing.scheduled_s, timing.taken_s = due * 1e-9, now - start
+        timing.max_late_s = max(timing.max_late_s, now - start - due * 1e-9)
+    return timing
 
 
 def cmd_play(args: argparse.Namespace) -> int:
@@ -178,14 +207,24 @@ def cmd_play(args: argparse.Namespace) -> int:
                 player.wait_for_subscribers(args.wait_for_subscribers)
             if args.delay > 0:
                 time.sleep(args.delay)
-            clock_period = None if clock_hz is None else 1.0 / clock_hz
-            total = 0
+            clock_period_ns = None if clock_hz is None else round(1e9 / clock_hz)
+            total = PlaybackTiming()
             while True:
-                total += play_once(player, read_bag(bag, topics), args.rate, clock_period)
+                timing = play_once(player, read_bag(bag, topics), args.rate, clock_period_ns)
+                total.count += timing.count
+                total.scheduled_s += timing.scheduled_s
+                total.taken_s += timing.taken_s
+                total.max_late_s = max(total.max_late_s, timing.max_late_s)
                 if not args.loop:
                     break
             player.flush()
-            print(f"[bag play] published {total} messages from {bag}", file=sys.stderr, flush=True)
+            print(
+                f"[bag play] published {total.count} messages from {bag} "
+                f"(scheduled {total.scheduled_s:.6f} s, taken {total.taken_s:.6f} s, "
+                f"at most {total.max_late_s * 1e3:.1f} ms late)",
+                file=sys.stderr,
+                flush=True,
+            )
     except KeyboardInterrupt:
         return 0
     except (BagError, OSError) as exc:

@@ -10,6 +10,17 @@ schema is the full ros2msg definition with every dependency appended (the text M
 ``====`` separators and ``MSG: pkg/msg/Type`` headers) and whose message encoding is ``cdr``: the
 serialized bytes go out as received, Foxglove decodes them with its own CDR reader.
 
+Channels are stable: a topic's channel is created once and never replaced. Every wanted topic
+whose type the contract fixes (cdpr_common.topics.MESSAGE_TYPES: state, pose, cable_states, ...)
+gets its channel before the server starts listening, so each client receives it in the
+advertisement the server sends on connection, before it reads the client's first message; its
+subscription to the ROS topic is made when the topic has publishers (with their QoS). A channel
+created while a client is connected (topics whose type is only known at runtime: markers,
+/diagnostics, sim/state, ``all_topics`` extras) is advertised to it live, and foxglove-sdk
+(0.26 source, 0.30.3 wheel) sends that advertisement before it registers the channel for the
+client: a client that subscribes at once can be refused ("Unknown channel ID"; measured: 15 of
+200 live channels, docs/notes/s6-suite.md). Such a client has to subscribe again.
+
 Parameters:
 - ``host`` (string, "127.0.0.1"): address the server listens on ("0.0.0.0" for other hosts).
 - ``port`` (int, 8765): TCP port; 0 lets the OS choose (the port is logged and put on /diagnostics).
@@ -30,6 +41,7 @@ from rclpy.clock import Clock, ClockType
 from cdpr_bringup.orchestration.recorder_node import DEFAULT_TOPICS
 from cdpr_bringup.tools.bagio import ensure_type, make_typestore
 from cdpr_bringup.tools.topic_tools import adapted_qos, message_class
+from cdpr_common import topics as contract
 from cdpr_common.node import CdprNode, ConfigError, run_node
 
 DEFAULT_PORT = 8765
@@ -66,8 +78,12 @@ class FoxgloveBridge(CdprNode):
         self.wanted = {self.resolve_topic_name(t) for t in topics}
         self.typestore = make_typestore()
         self.channels: dict[str, Any] = {}
+        self.channel_types: dict[str, str] = {}
         self._bridged: dict[str, Any] = {}
         self._skipped: set[str] = set()
+        fixed = {self.resolve_topic_name(name): msgtype for name, msgtype in contract.MESSAGE_TYPES.items() if msgtype}
+        for topic in sorted(self.wanted & fixed.keys()):  # before the server listens: see the module docstring
+            self._open_channel(topic, fixed[topic])
         try:
             self.server = foxglove.start_server(name="cdpr", host=host, port=port)
         except Exception as exc:  # re-raised as ConfigError: the SDK raises its own error types (address in use, ...)
@@ -80,7 +96,7 @@ class FoxgloveBridge(CdprNode):
         self.get_logger().info(f"foxglove bridge listening on ws://{host}:{self.port}")
 
     def discover(self) -> None:
-        """Open a channel and a raw subscription for every wanted topic that has publishers."""
+        """Subscribe (raw) every wanted topic that has publishers; open its channel if it has none yet."""
         for topic, types in self.get_topic_names_and_types():
             if topic in self._bridged or topic in self._skipped or not types:
                 continue
@@ -90,21 +106,39 @@ class FoxgloveBridge(CdprNode):
             if publishers:
                 self._bridge(topic, types[0], adapted_qos(publishers, depth=10))
 
-    def _bridge(self, topic: str, msgtype: str, qos: Any) -> None:
+    def _open_channel(self, topic: str, msgtype: str) -> bool:
+        """Create the topic's channel (once; a channel is never replaced); False when the type has
+        no definition (the topic is then skipped)."""
         try:
             schema = ros2msg_schema(self.typestore, msgtype)
+        except ValueError as exc:
+            self._skipped.add(topic)
+            self.get_logger().warning(f"not bridging {topic}: {exc}")
+            return False
+        fox = self._foxglove
+        self.channels[topic] = fox.Channel(
+            topic, schema=fox.Schema(name=msgtype, encoding="ros2msg", data=schema.encode()), message_encoding="cdr"
+        )
+        self.channel_types[topic] = msgtype
+        self.counters["channels"] = len(self.channels)
+        return True
+
+    def _bridge(self, topic: str, msgtype: str, qos: Any) -> None:
+        if topic not in self.channels and not self._open_channel(topic, msgtype):
+            return
+        if self.channel_types[topic] != msgtype:  # the channel stays as advertised; its schema would not decode
+            self._skipped.add(topic)
+            self.get_logger().warning(
+                f"not bridging {topic}: its publishers offer {msgtype}, its channel carries {self.channel_types[topic]}"
+            )
+            return
+        try:
             cls = message_class(msgtype)
         except ValueError as exc:
             self._skipped.add(topic)
             self.get_logger().warning(f"not bridging {topic}: {exc}")
             return
-        fox = self._foxglove
-        channel = fox.Channel(
-            topic, schema=fox.Schema(name=msgtype, encoding="ros2msg", data=schema.encode()), message_encoding="cdr"
-        )
-        self.channels[topic] = channel
-        self._bridged[topic] = self.create_subscription(cls, topic, self._forward(channel), qos, raw=True)
-        self.counters["channels"] = len(self.channels)
+        self._bridged[topic] = self.create_subscription(cls, topic, self._forward(self.channels[topic]), qos, raw=True)
 
     def _forward(self, channel: Any) -> Callable[[bytes], None]:
         def on_message(raw: bytes) -> None:
