@@ -103,10 +103,21 @@ REALTIME_FILES = {
 }
 
 
+# A test of those files that asserts no wall-clock quantity (pure, lockstep, or functional with
+# readiness waits only: no rate, age, watchdog or loss-in-time bound) is marked `workers`: it runs
+# in the first stage, on the workers, beside the other files (its file's group). A module fixture
+# must not be shared between `workers` tests and realtime ones of one file (it would run in both
+# stages).
+
+
+def in_realtime_stage(item) -> bool:
+    return item.path.name in REALTIME_FILES and item.get_closest_marker("workers") is None
+
+
 @pytest.hookimpl(tryfirst=True)  # markers set before -m deselects
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        name = item.path.name
-        item.add_marker(pytest.mark.xdist_group("realtime" if name in REALTIME_FILES else name))
-        if name in REALTIME_FILES:
+        realtime = in_realtime_stage(item)
+        item.add_marker(pytest.mark.xdist_group("realtime" if realtime else item.path.name))
+        if realtime:
             item.add_marker(pytest.mark.realtime)

@@ -112,6 +112,7 @@ def stamp_ns(header) -> int:
 
 
 # ---- pure: recovery of truncated files --------------------------------------------------------
+@pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)
 def test_reader_recovers_every_flushed_message_from_a_file_cut_anywhere(tmp_path):
     path = tmp_path / "cut"
     writer = BagWriter(path, flush_period=-1)
@@ -173,6 +174,7 @@ def lockstep_bag(tmp_path_factory):
         group.close()
 
 
+@pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)
 @pytest.mark.ros
 def test_recorder_sigint_writes_complete_bag_with_exact_counts_and_stamps(lockstep_bag):
     output, err = lockstep_bag
@@ -262,6 +264,7 @@ def test_recorder_sigkill_loses_at_most_the_last_second(procs, tmp_path):
 
 
 # ---- bag play -----------------------------------------------------------------------------
+@pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)
 @pytest.mark.ros
 def test_play_reproduces_bytes_order_and_scaled_timing(lockstep_bag):
     bag, _ = lockstep_bag
@@ -351,6 +354,7 @@ def test_play_reproduces_bytes_order_and_scaled_timing(lockstep_bag):
     assert values[0] == stamps[0] and values[-1] <= stamps[-1]
 
 
+@pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)
 def test_playback_schedule_is_the_bag_offsets_divided_by_the_rate():
     from cdpr_bringup.tools.bag_tools import clock_tick, due_offset_ns
 
@@ -435,6 +439,7 @@ def test_topic_list_info_echo_hz_against_a_talker(procs):
     assert "Could not determine the type" in results["missing"][2]
 
 
+@pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)
 def test_rate_statistics_matches_ros2_topic_hz_definition():
     stamps = [0, 10, 30, 40, 60]  # periods 10, 20, 10, 20 ns
     rate, low, high, std, window = rate_statistics([s * 1_000_000 for s in stamps])

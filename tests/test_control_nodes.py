@@ -76,6 +76,7 @@ def diagnostics_values(diags: list, node: str) -> dict[str, str]:
     return {}
 
 
+@pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)
 @pytest.mark.parametrize("name", ["res_iss_clf_qp", "pid"])
 def test_lockstep_commands_match_the_core_and_invalid_inputs_are_rejected(name):
     params = {"scenario": "free", "mode": "lockstep"}
@@ -148,12 +149,14 @@ def run_expecting_failure(module: str, params: dict) -> subprocess.CompletedProc
     return subprocess.run(node_command(module, params), capture_output=True, text=True, timeout=60)
 
 
+@pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)
 def test_bad_controller_parameter_exits_with_code_2_naming_it():
     done = run_expecting_failure("cdpr_control.controller_node", {"controller": "foo", "scenario": "free"})
     assert done.returncode == 2
     assert "'controller'" in done.stderr and "foo" in done.stderr
 
 
+@pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)
 def test_bad_control_config_exits_with_code_2_naming_the_field(tmp_path):
     text = load_control_config().source
     bad = tmp_path / "control.yaml"

@@ -47,6 +47,7 @@ from realtime_stack import Monitor, graph_ready, plant_command, relay_command, s
 
 
 # ---- the injector (pure) -----------------------------------------------------------------------
+@pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)
 def test_injector_rates_order_and_seed():
     n = 20000
     drop = FaultInjector(FaultLevels(drop=20.0), seed=3)
@@ -72,6 +73,7 @@ def test_injector_rates_order_and_seed():
         FaultInjector(FaultLevels(drop=120.0))
 
 
+@pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)
 def test_reorder_releases_a_held_message_after_the_timeout():
     inj = FaultInjector(FaultLevels(reorder=100.0), seed=0)
     assert inj.feed("a", 0.0) == []

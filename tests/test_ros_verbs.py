@@ -53,6 +53,7 @@ def test_standalone_plant_runs_on_and_passes_check_plant():
     assert code == 0, out
 
 
+@pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)
 def test_estop_node_list_and_params():
     from diagnostic_msgs.msg import DiagnosticArray
 

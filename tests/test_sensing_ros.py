@@ -40,6 +40,7 @@ def lockstep_run(tmp_path_factory):
     return out / "bag"
 
 
+@pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)
 def test_lockstep_estimator_equals_in_process(lockstep_run):
     topics = {t for t, *_ in read_bag(lockstep_run)}
     assert {"/cdpr/state", "/cdpr/sim/state", "/cdpr/tracker/pose", "/cdpr/state_estimate"} <= topics
@@ -82,6 +83,7 @@ def test_realtime_run_publishes_the_estimate(tmp_path):
         ("cdpr_sim.plant_node", ["sensing:=perfect"], "sensing.mode"),
     ],
 )
+@pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)
 def test_bad_sensing_parameters_stop_the_node_with_exit_2(module, params, needle):
     args = [sys.executable, "-m", module, "--ros-args"] + [x for p in params for x in ("-p", p)]
     res = subprocess.run(args, capture_output=True, text=True, timeout=120)
@@ -89,6 +91,7 @@ def test_bad_sensing_parameters_stop_the_node_with_exit_2(module, params, needle
     assert needle in res.stdout + res.stderr
 
 
+@pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)
 def test_cdpr_run_rejects_an_unknown_sensing_mode(tmp_path):
     res = cdpr("run", "free", "--sensing", "perfect", "--out", str(tmp_path / "x"), timeout=60)
     assert res.returncode == 2 and "--sensing" in res.stderr
