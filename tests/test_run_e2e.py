@@ -55,6 +55,7 @@ def stamps_by_topic(bag: Path) -> dict[str, list[int]]:
     return out
 
 
+@pytest.mark.workers  # lockstep, no wall-clock assertion: first stage (tests/conftest.py)
 def test_bag_has_every_topic_with_the_expected_counts_and_stamps(runs):
     bag = runs[0] / "bag"
     topics = {t for t, *_ in read_bag(bag)}
@@ -69,6 +70,7 @@ def test_bag_has_every_topic_with_the_expected_counts_and_stamps(runs):
     assert (runs[0] / "metrics.json").is_file() and (runs[0] / "config.yaml").is_file()
 
 
+@pytest.mark.workers  # lockstep, no wall-clock assertion: first stage (tests/conftest.py)
 def test_two_lockstep_runs_are_identical(runs):
     """Decoded messages and log times are equal (rclpy does not zero CDR padding bytes, so the
     raw bytes are not compared)."""
@@ -93,6 +95,7 @@ def test_two_lockstep_runs_are_identical(runs):
         assert len(first) > 400 and first == second, topic
 
 
+@pytest.mark.workers  # lockstep, no wall-clock assertion: first stage (tests/conftest.py)
 def test_in_process_closed_loop_gives_the_same_numbers(runs):
     rec = ClosedLoop(load_scenario("reference"), "res_iss_clf_qp").run().arrays()
     cmds, states = {}, {}
@@ -107,6 +110,7 @@ def test_in_process_closed_loop_gives_the_same_numbers(runs):
     np.testing.assert_allclose(np.array([states[k] for k in sorted(states)]), rec["state"][:, :6], rtol=0, atol=1e-9)
 
 
+@pytest.mark.workers  # lockstep, no wall-clock assertion: first stage (tests/conftest.py)
 def test_recorded_states_replayed_into_a_fresh_controller_reproduce_wrench_cmd(runs, tmp_path):
     """Play state + tension_bounds (+ /clock) from the bag into a new controller process; its
     wrench_cmd must equal the recorded one bit for bit."""
@@ -199,6 +203,7 @@ def test_sigint_mid_run_leaves_a_readable_bag_and_no_stray_processes(tmp_path):
     assert leftover.stdout.strip() == "", "stray processes: " + leftover.stdout
 
 
+@pytest.mark.workers  # lockstep, no wall-clock assertion: first stage (tests/conftest.py)
 def test_lockstep_managed_run_has_no_applied_excess(runs):
     """Held-interval bound over ROS: no applied tension above the bound of its plant step."""
     import json
