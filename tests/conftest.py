@@ -76,11 +76,10 @@ def reference_report(reference_run, withdraw_run, tmp_path_factory) -> Path:
 # check-plant's window); with a CI neighbour keeping one core busy that is the "one core busy" case.
 # With -n N they also form one xdist group (never two realtime stacks at once). Every other file is
 # its own group (as --dist loadfile: module fixtures run once). test_run_e2e and test_run_hardening
-# run lockstep stacks, but kill -9 and SIGINT runs among them: with them on a worker beside other
-# lockstep runs, a run ended at 2.44 s instead of 4 s and an exported campaign row came out as
-# another run (2.6 mm against 81.3 mm), which points at a domain re-used while a killed run's nodes
-# still shut down (the domain lock is held by the orchestrator only); until that is fixed they
-# stay in the realtime stage.
+# (lockstep runs, kill -9 and SIGINT among them) were kept here after a run ended early and a bag
+# missed messages beside other lockstep runs; both causes are fixed (every node holds the run's
+# domain lock; the recorder's start barrier: docs/notes/s5-suite.md), so test_run_hardening runs on
+# the workers and test_run_e2e keeps only its realtime SIGINT test here (docs/notes/s6-suite.md).
 REALTIME_FILES = {
     "test_backends.py",
     "test_bag_tools.py",
@@ -96,7 +95,6 @@ REALTIME_FILES = {
     "test_qos.py",
     "test_ros_verbs.py",
     "test_run_e2e.py",
-    "test_run_hardening.py",
     "test_sensing_ros.py",
     "test_two_hosts.py",
     "test_watchdog_kill.py",
