@@ -68,6 +68,7 @@ def wait_for(predicate, timeout: float) -> bool:
     return predicate()
 
 
+@pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)
 def test_protocol_frames_round_trip_exactly_and_malformed_frames_are_refused():
     sim = PlantSimulator(load_scenario("reference"))
     meas = sim.true_measurement()
@@ -161,6 +162,7 @@ def test_socket_backend_refuses_a_gateway_with_another_cable_count_and_a_missing
         SocketBackend(8, port=port, connect_timeout=0.5).start()
 
 
+@pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)
 def test_sim_backend_steps_like_the_simulator():
     scenario = load_scenario("reference")
     backend, sim = SimBackend(scenario), PlantSimulator(scenario)
@@ -266,6 +268,7 @@ def test_plant_node_with_the_socket_backend_publishes_state_at_100_hz_and_report
             assert procs[0].poll() is None  # the plant keeps running (reconnecting), like a driver
 
 
+@pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)
 @pytest.mark.ros
 def test_socket_backend_refuses_lockstep_naming_the_parameter():
     res = subprocess.run(
@@ -278,6 +281,7 @@ def test_socket_backend_refuses_lockstep_naming_the_parameter():
     assert res.returncode == 2 and b"backend" in res.stderr
 
 
+@pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)
 @pytest.mark.ros
 def test_drive_emulator_stops_cleanly_on_sigterm_and_sigint():
     for sig in (signal.SIGTERM, signal.SIGINT):
