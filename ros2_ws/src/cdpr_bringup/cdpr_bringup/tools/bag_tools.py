@@ -7,7 +7,11 @@
   the recorded timing divided by the rate, on reliable transient-local publishers (depth 1000).
   ``--clock`` publishes /clock (rosgraph_msgs/Clock) from the bag time at HZ (default 40, as
   ros2 bag play) and then does not replay a recorded /clock. No interactive controls (no
-  --start-paused).
+  --start-paused). Message i is due its log-time offset from the first message divided by the
+  rate, /clock tick k at k periods (``due_offset_ns``, ``clock_tick``); nothing is published
+  before it is due. The last stderr line reports the schedule's length, the time the playback
+  took and the latest publish behind schedule (``published N messages from BAG (scheduled S s,
+  taken T s, at most L ms late)``).
 - ``record [TOPICS ...] [-o OUT] [--all] [--mode M]``: runs the recorder node in this process.
 - ``reindex BAG``: rewrites a recovered bag into a complete one (summary and metadata.yaml).
 Run standalone with ``python -m cdpr_bringup.tools.bag_tools <verb> ...``.
