@@ -4,12 +4,15 @@ goes to `sim/state`; a realtime run publishes state from the estimator too."""
 
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
-from cli import cdpr, run_args
+from cli import CDPR, cdpr, run_args
 
 from cdpr_bringup.evaluation.closed_loop import ClosedLoop
 from cdpr_bringup.tools.bagio import read_bag, read_messages
@@ -64,12 +67,31 @@ def test_lockstep_estimator_equals_in_process(lockstep_run):
 
 
 def test_realtime_run_publishes_the_estimate(tmp_path):
+    """Runs until the bag being written holds more than 100 estimated states with their truth (a
+    readiness predicate: a fixed 3 s realtime run recorded 12 pairs on a loaded machine, load ~10,
+    the nodes being discovered late in it), then stops the run with SIGINT."""
     out = tmp_path / "rt"
-    res = cdpr(*run_args("free", out, "--sensing", "realistic", "--mode", "realtime", "--duration", "3.0"))
-    assert res.returncode == 0, res.stderr[-3000:]
+    args = run_args("free", out, "--sensing", "realistic", "--mode", "realtime", "--duration", "300")
+    proc = subprocess.Popen([*CDPR, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+
+    def paired() -> list[int]:  # stamps with an estimate and the truth in the bag (being written)
+        try:
+            return sorted(set(by_stamp(out / "bag", "/cdpr/state")) & set(by_stamp(out / "bag", "/cdpr/sim/state")))
+        except Exception:  # noqa: BLE001 -- being written: not created yet, or no complete chunk yet
+            return []
+
+    try:
+        deadline = time.monotonic() + 120.0
+        while len(paired()) <= 100 and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.5)
+        assert proc.poll() is None, proc.communicate()[1].decode()[-3000:]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
     states, truth = by_stamp(out / "bag", "/cdpr/state"), by_stamp(out / "bag", "/cdpr/sim/state")
     common = sorted(set(states) & set(truth))
-    assert len(common) > 100
+    assert len(common) > 100, err.decode()[-3000:]
     error = np.array([pose_of(states[k])[:3] - pose_of(truth[k])[:3] for k in common])
     assert np.sqrt(np.mean(np.sum(error**2, axis=1))) < 5e-4  # estimator RMS goal on `free`
 

@@ -18,7 +18,7 @@ subscription to the ROS topic is made when the topic has publishers (with their 
 created while a client is connected (topics whose type is only known at runtime: markers,
 /diagnostics, sim/state, ``all_topics`` extras) is advertised to it live, and foxglove-sdk
 (0.26 source, 0.30.3 wheel) sends that advertisement before it registers the channel for the
-client: a client that subscribes at once can be refused ("Unknown channel ID"; measured: 15 of
+client: a client that subscribes at once can be refused ("Unknown channel ID"; measured: 4 to 18 of
 200 live channels, docs/notes/s6-suite.md). Such a client has to subscribe again.
 
 Parameters:
