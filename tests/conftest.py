@@ -76,11 +76,10 @@ def reference_report(reference_run, withdraw_run, tmp_path_factory) -> Path:
 # check-plant's window); with a CI neighbour keeping one core busy that is the "one core busy" case.
 # With -n N they also form one xdist group (never two realtime stacks at once). Every other file is
 # its own group (as --dist loadfile: module fixtures run once). test_run_e2e and test_run_hardening
-# run lockstep stacks, but kill -9 and SIGINT runs among them: with them on a worker beside other
-# lockstep runs, a run ended at 2.44 s instead of 4 s and an exported campaign row came out as
-# another run (2.6 mm against 81.3 mm), which points at a domain re-used while a killed run's nodes
-# still shut down (the domain lock is held by the orchestrator only); until that is fixed they
-# stay in the realtime stage.
+# (lockstep runs, kill -9 and SIGINT among them) were kept here after a run ended early and a bag
+# missed messages beside other lockstep runs; both causes are fixed (every node holds the run's
+# domain lock; the recorder's start barrier: docs/notes/s5-suite.md), so test_run_hardening runs on
+# the workers and test_run_e2e keeps only its realtime SIGINT test here (docs/notes/s6-suite.md).
 REALTIME_FILES = {
     "test_backends.py",
     "test_bag_tools.py",
@@ -96,17 +95,27 @@ REALTIME_FILES = {
     "test_qos.py",
     "test_ros_verbs.py",
     "test_run_e2e.py",
-    "test_run_hardening.py",
     "test_sensing_ros.py",
     "test_two_hosts.py",
     "test_watchdog_kill.py",
 }
 
 
+# A test of those files that asserts no wall-clock quantity (pure, lockstep, or functional with
+# readiness waits only: no rate, age, watchdog or loss-in-time bound) is marked `workers`: it runs
+# in the first stage, on the workers, beside the other files (its file's group). A module fixture
+# must not be shared between `workers` tests and realtime ones of one file (it would run in both
+# stages).
+
+
+def in_realtime_stage(item) -> bool:
+    return item.path.name in REALTIME_FILES and item.get_closest_marker("workers") is None
+
+
 @pytest.hookimpl(tryfirst=True)  # markers set before -m deselects
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        name = item.path.name
-        item.add_marker(pytest.mark.xdist_group("realtime" if name in REALTIME_FILES else name))
-        if name in REALTIME_FILES:
+        realtime = in_realtime_stage(item)
+        item.add_marker(pytest.mark.xdist_group("realtime" if realtime else item.path.name))
+        if realtime:
             item.add_marker(pytest.mark.realtime)
