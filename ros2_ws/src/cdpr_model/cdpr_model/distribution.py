@@ -79,10 +79,8 @@ def distribute_tensions(
     if exact:
         gradient = _zeros(m) if preferred is None else -np.asarray(preferred, dtype=float)
         first = solve_box_qp(_identity(m), gradient, lower, upper, wrench_matrix, wrench, settings=settings)
-        # the accepted path (every allocation but the infeasible ones) written out: _clip and _norm inline
-        tensions = np.minimum(upper, np.maximum(lower, first.x))
-        residual = wrench_matrix @ tensions - wrench
-        error = math.sqrt(float(residual.dot(residual)))
+        tensions = _clip(first.x, lower, upper)
+        error = _norm(wrench_matrix @ tensions - wrench)
         # (error <= tolerance only for finite tensions: a NaN or infinity in them makes the error NaN or inf)
         if first.status == STATUS_SOLVED and error <= tolerance:
             return TensionDistribution(
