@@ -152,8 +152,7 @@ class _SolverCache(threading.local):
         self.solvers: dict[tuple[int, int, int, float, float, int, int, float], Any] = {}
 
     def solver(self, n: int, n_eq: int, n_in: int, settings: QPSettings) -> Any:
-        s = settings  # the key of _cache_key, written out (once per QP solve)
-        key = (n, n_eq, n_in, s.eps_abs, s.eps_rel, s.max_iter, s.ruiz_iterations, s.mu_eq)
+        key = _cache_key(n, n_eq, n_in, settings)
         qp = self.solvers.get(key)
         if qp is None:
             if len(self.solvers) >= _CACHE_LIMIT:
