@@ -398,13 +398,9 @@ class TensionBoundManager:
                 upper_held=robot.tension_max.copy(),
             )
         effective = (robot.tension_max - upper) / span
-        names = (
-            np.full(self.m, NOMINAL, dtype=int)
-            if quiet
-            else np.array(
-                [NOMINAL if resting[i] else self._phase_name(i, phases[i], limited[i]) for i in range(self.m)],
-                dtype=int,
-            )
+        names = np.array(  # (not quiet: a quiet managed step returned above)
+            [NOMINAL if resting[i] else self._phase_name(i, phases[i], limited[i]) for i in range(self.m)],
+            dtype=int,
         )
         if managed:
             k = managed[-1]
