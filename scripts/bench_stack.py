@@ -83,10 +83,16 @@ from bench_common import (
     write_raw,
 )
 
-NODES = ("recorder", "collision_detector", "tension_manager", "controller", "allocator", "plant")
-COMPOSE_VARIANTS = ("none", "control", "control_plant", "all")
+from cdpr_bringup.orchestration import orchestrate
+
+NODES = tuple(name for name, _module in orchestrate.NODES)  # the reference run's nodes, in start order
+COMPOSE_VARIANTS = tuple(orchestrate.COMPOSED)
 # nodes of the container per --compose variant (orchestrate.COMPOSED, the nodes of the reference run)
-CONTAINER_NODES = {"control": NODES[1:5], "control_plant": NODES[1:], "all": NODES}
+CONTAINER_NODES = {
+    variant: tuple(name for name in members if name in NODES)
+    for variant, members in orchestrate.COMPOSED.items()
+    if members
+}
 SCENARIO_DURATION = 9.12
 PERIOD_NS = 10_000_000
 STEADY_AFTER_NS = 1_000_000_000
