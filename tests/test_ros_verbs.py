@@ -71,10 +71,15 @@ def test_estop_node_list_and_params():
         assert _safety_state(latest) != "ESTOP"
 
         # discovery of every participant can take longer than one listing's spin on a busy machine:
-        # list until both nodes show up (a readiness predicate, not a longer fixed wait)
-        for _ in range(10):
+        # list until both nodes show up (a readiness predicate, not a longer fixed wait). Ten listings
+        # (~35 s) once showed only the plant in the first stage with one core busy (not root-caused);
+        # listing now goes on until a generous readiness deadline, 120 s
+        deadline = time.monotonic() + 120.0
+        while True:
             listed = cdpr("node", "list")
             if listed.returncode != 0 or {"/cdpr/plant", "/cdpr/controller"} <= set(listed.stdout.split()):
+                break
+            if time.monotonic() > deadline:
                 break
         assert listed.returncode == 0 and {"/cdpr/plant", "/cdpr/controller"} <= set(listed.stdout.split()), (
             listed.stdout
