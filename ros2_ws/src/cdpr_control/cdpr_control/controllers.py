@@ -506,18 +506,47 @@ def inverse_output_dynamics(
     return np.concatenate((force, torque))
 
 
+MAX_INTEGRAL_STEP = 0.04  # s, PidController's longest integration step (two 50 Hz control periods)
+
+
+def integrate_conditionally(integral: np.ndarray, error: np.ndarray, dt: float, gains: PidGains) -> np.ndarray:
+    """The PID integral (6,) [m s, rad s] one step dt [s] on: z + c e dt clipped to +-integral_limit,
+    c_i = 1 where Kp_i |e_i| <= Ki_i integral_limit_i, else 0 (conditional integration; see
+    PidController). Where every c_i = 1 the result is the plain clamped sum, bit for bit."""
+    limit = gains.integral_limit
+    step = error * dt
+    outside = gains.kp * np.abs(error) > gains.ki * limit
+    if outside.any():
+        step = np.where(outside, 0.0, step)
+    return np.minimum(np.maximum(integral + step, -limit), limit)
+
+
 class PidController:
     """Cartesian PID on y with acceleration feed-forward and inverse output dynamics.
 
-    a = yd_ddot - Kd e_dot - Kp e - Ki integral(e), wrench = inverse_output_dynamics(a). The
-    integral is advanced by e * dt between calls (dt = t - t_previous, at most
-    max_step [s]) and clamped to +-integral_limit (anti-windup). No QP: tensions come from the
+    a = yd_ddot - Kd e_dot - Kp e - Ki z, wrench = inverse_output_dynamics(a), with the integral
+    z (6,) [m s, rad s] advanced per axis i by conditional integration (anti-windup,
+    docs/design.md §6 "PID anti-windup"):
+
+        z_i <- clip(z_i + c_i e_i dt, -z_max_i, z_max_i),   c_i = 1 if Kp_i |e_i| <= Ki_i z_max_i else 0
+
+    dt = min(max(t - t_previous, 0), max_step) [s] (the first call: 0) and z_max = integral_limit.
+    An axis integrates only while its proportional action is within the integral's whole authority
+    Ki z_max (10 m/s^2 with the bundled gains: |e| <= 33 mm, 33 mrad): a larger error (a stall, a
+    reference that jumped ahead, a command the cables cannot produce) is the P and D terms' to
+    remove, and integrating it would only fill z up to its clamp, from where it must be integrated
+    back through an overshoot. max_step (0.04 s, two 50 Hz periods) bounds the step after a gap in
+    the ticks: the error of the time nobody ticked was not observed. In the normal closed loops
+    both conditions always hold (the tick period is 0.02 or 0.01 s and |e| stays below 1 mm), so
+    they change nothing there. No QP: tensions come from the
     allocator (tensions_proposal empty, qp_status QP_NOT_RUN). For comparison in the logs,
     lyapunov / lyapunov_rate are V_eps and L_FV + L_GV b of the RES-CLF with
     eps = lyapunov_epsilon, and lyapunov_bound = -(c3/eps) V_eps (slack 0).
     """
 
-    def __init__(self, description: RobotDescription, gains: PidGains, lyapunov: ResClf, max_step: float = 0.1) -> None:
+    def __init__(
+        self, description: RobotDescription, gains: PidGains, lyapunov: ResClf, max_step: float = MAX_INTEGRAL_STEP
+    ) -> None:
         self.name = "pid"
         self.description = description
         self.gains = gains
@@ -535,9 +564,8 @@ class PidController:
         error, error_rate = eta[:OUTPUT_DIM], eta[OUTPUT_DIM:]
         dt = 0.0 if self._last_time is None else min(max(t - self._last_time, 0.0), self.max_step)
         self._last_time = t
-        limit = self.gains.integral_limit
-        self.integral = np.minimum(np.maximum(self.integral + error * dt, -limit), limit)  # clip
         g = self.gains
+        self.integral = integrate_conditionally(self.integral, error, dt, g)
         acceleration = yd_ddot - g.kd * error_rate - g.kp * error - g.ki * self.integral
         wrench = inverse_output_dynamics(self.description, state, acceleration, inputs.F_p)
         terms = self.clf.terms(eta)
@@ -649,6 +677,7 @@ def control_tick(
 __all__ = [
     "CONTROLLERS",
     "CONTROLLER_NAMES",
+    "MAX_INTEGRAL_STEP",
     "ClfQpController",
     "ClfQpGains",
     "ControlConfig",
@@ -663,6 +692,7 @@ __all__ = [
     "control_inputs",
     "control_tick",
     "controller_step",
+    "integrate_conditionally",
     "inverse_output_dynamics",
     "load_control_config",
     "make_controller",
