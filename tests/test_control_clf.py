@@ -307,10 +307,43 @@ def test_pid_integral_is_advanced_by_the_tick_period_and_clamped():
     controller_step(pid, ROBOT, traj, 0.02, x, ROBOT.tension_min, ROBOT.tension_max)
     e = x[0] - traj.sample(0.02)[0][0]
     assert pid.integral[0] == pytest.approx(0.02 * e)
-    x[0] += 10.0
-    for k in range(2, 10):
+    g = config.pid
+    band = g.ki[0] * g.integral_limit[0] / g.kp[0]  # 33 mm: Kp |e| = Ki z_max
+    for k in range(2, 40):  # 0.9 band off the moving reference: inside the band, integrated until the clamp
+        y, v, _ = traj.sample(0.02 * k)
+        x = np.concatenate((y[:3] + [0.9 * band, 0, 0], y[3:], v[:3], v[3:]))
         controller_step(pid, ROBOT, traj, 0.02 * k, x, ROBOT.tension_min, ROBOT.tension_max)
-    assert pid.integral[0] == config.pid.integral_limit[0]
+    assert pid.integral[0] == g.integral_limit[0]
+
+
+def test_pid_integrates_conditionally_and_bounds_the_step_after_a_gap():
+    """Anti-windup (PidController): an axis whose error is beyond Ki z_max / Kp is not integrated
+    (the others are), and a tick after a gap integrates at most MAX_INTEGRAL_STEP of its error."""
+    config = load_control_config()
+    g = config.pid
+    band = g.ki * g.integral_limit / g.kp
+    traj = Trajectory.from_scenario(SCENARIO)
+    y, v, _ = traj.sample(0.0)
+    pid = make_controller("pid", ROBOT, config)
+    x = np.concatenate((y[:3] + [0.5 * band[0], 2.0 * band[1], 0], y[3:], v[:3], v[3:]))
+    controller_step(pid, ROBOT, traj, 0.0, x, ROBOT.tension_min, ROBOT.tension_max)
+    out = controller_step(pid, ROBOT, traj, 0.02, x, ROBOT.tension_min, ROBOT.tension_max).output
+    e = out.error[:6]
+    assert pid.integral[0] == pytest.approx(0.02 * e[0]) and pid.integral[0] != 0.0  # inside: integrated
+    assert pid.integral[1] == 0.0  # outside the band: not integrated (before: 0.02 e_y)
+    before = pid.integral.copy()
+    out = controller_step(pid, ROBOT, traj, 0.02 + 0.32, x, ROBOT.tension_min, ROBOT.tension_max).output  # a stall
+    assert pid.integral[0] - before[0] == pytest.approx(controllers.MAX_INTEGRAL_STEP * out.error[0])
+    assert controllers.MAX_INTEGRAL_STEP < 0.32
+    # the helper alone, against its equation
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        z = rng.uniform(-1.0, 1.0, 6) * g.integral_limit
+        err = rng.uniform(-2.0, 2.0, 6) * band
+        got = controllers.integrate_conditionally(z, err, 0.02, g)
+        inside = g.kp * np.abs(err) <= g.ki * g.integral_limit
+        want = np.clip(z + np.where(inside, err * 0.02, 0.0), -g.integral_limit, g.integral_limit)
+        np.testing.assert_array_equal(got, want)
 
 
 # ---- configuration ------------------------------------------------------------------------------

@@ -1,0 +1,113 @@
+"""The PID after a 0.3 s controller stall in a realtime-like in-process loop (the loop of
+tests/test_reference_clock.py: plant at 100 Hz behind its safety layer, the controller at 50 Hz on
+a ReferenceClock advanced by the stamp differences, no tick from 4.0 s to 4.3 s, at 0.56 m/s on
+`free`). A stall is seen by the controller as a jump of its time (the reference clock advances by
+the 0.32 s since the last tick, then pauses on the large position error: the PID's time, the
+reference time, then stands still) and as a jump of the error (115 mm, the platform stopped by the
+safe hold while the reference moved on).
+
+Anti-windup (cdpr_control.controllers.PidController, docs/design.md §6): before, the tick after the
+stall integrated min(0.32, 0.1) s of that error and filled the integral to its clamp on the moving
+axis (Ki z_max = 10 m/s^2), where it then stayed for as long as the clock was paused. Now that axis
+is not integrated (Kp |e| > Ki z_max) and the step is at most 0.04 s.
+
+Not fixed by it: the PID-QP loop still diverges after this stall with its own gains (Kp = 300,
+Kd = 30 per axis, roll/pitch/yaw included): with the integral held at zero it diverges too (the
+PD part, with the wrench the cables cannot produce at every tick), while pid_matched (the same PD
+structure at RES-ISS-CLF-QP's stiffness and damping) and res_iss_clf_qp recover. Recorded as a
+strict xfail."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cdpr_control.allocator import TensionAllocator
+from cdpr_control.controllers import control_tick, load_control_config, make_controller
+from cdpr_control.reference_clock import ClockedPath, ReferenceClock
+from cdpr_control.trajectory import Trajectory
+from cdpr_model.scenario import load_scenario
+from cdpr_model.timebase import seconds_to_ns
+from cdpr_sim.safety import SAFE_HOLD, SafetyConfig, SafetyLayer
+from cdpr_sim.simulator import PlantSimulator
+
+LIMIT = 0.008  # m, the controller node's default progress_error_limit
+STALL = (4.0, 4.3)  # s, no controller tick in [4.0, 4.3)
+
+
+def stalled_run(name: str, duration: float) -> dict[str, np.ndarray]:
+    """Per tick: time, error (6,) [m, rad], the PID's integral (6,), paused; and whether the plant's
+    safe hold engaged."""
+    scenario = load_scenario("free")
+    robot = scenario.robot
+    plant = PlantSimulator(scenario)
+    config = load_control_config(None)
+    controller = make_controller(name, robot, config)
+    allocator = TensionAllocator(config.allocator)
+    clock = ReferenceClock(0.0)
+    path = ClockedPath(Trajectory.from_scenario(scenario), clock)
+    safety = SafetyLayer(robot, SafetyConfig(), plant.hold_tensions())
+    period = seconds_to_ns(scenario.plant_period)
+    error, last_tick = 0.0, None
+    out: dict[str, list] = {"t": [], "error": [], "integral": [], "paused": []}
+    safe_hold = False
+    for k in range(int(round(duration / scenario.plant_period))):
+        stamp, t = k * period, k * scenario.plant_period
+        state = plant.measure().state
+        if k % scenario.control_decimation == 0 and not STALL[0] <= t < STALL[1]:
+            paused = last_tick is not None and clock.advance((stamp - last_tick) * 1e-9, error, LIMIT)
+            last_tick = stamp
+            tick = control_tick(
+                controller, allocator, robot, path, max(0.0, clock.time), state, robot.tension_min, robot.tension_max
+            )
+            error = float(np.linalg.norm(tick.step.output.error[0:3]))
+            safety.submit(tick.tensions, stamp)
+            for key, value in (
+                ("t", t),
+                ("error", tick.step.output.error[:6].copy()),
+                ("integral", controller.integral.copy()),
+                ("paused", paused),
+            ):
+                out[key].append(value)
+        plant.step(safety.update(stamp, state, period))
+        safe_hold |= safety.state == SAFE_HOLD
+    run = {k: np.asarray(v) for k, v in out.items()}
+    run["safe_hold"] = np.asarray(safe_hold)
+    return run
+
+
+@pytest.fixture(scope="module")
+def pid_run() -> dict[str, np.ndarray]:
+    return stalled_run("pid", 8.0)
+
+
+def test_the_stall_is_a_jump_of_time_and_error_for_the_pid(pid_run):
+    run = pid_run
+    after = int(np.argmax(run["t"] >= STALL[1]))  # the first tick after the stall
+    assert run["safe_hold"] and run["t"][after] - run["t"][after - 1] == pytest.approx(0.32)
+    before_error = np.abs(run["error"][after - 1, :3]).max()
+    jump = np.abs(run["error"][after, :3]).max()
+    assert before_error < 1e-3 < 0.1 < jump  # sub-millimetre tracking, then a jump of > 100 mm
+    assert run["paused"][after + 1 :].any()  # then the reference clock pauses: the PID's time stands still
+
+
+def test_the_integral_does_not_wind_up_in_the_stall(pid_run):
+    """Before the fix, the tick after the stall put |z| at its clamp (0.01 m s on the moving axis:
+    10 m/s^2 of integral action) and it stayed there; now it stays below a tenth of it."""
+    config = load_control_config(None)
+    limit = config.pid.integral_limit
+    after = int(np.argmax(pid_run["t"] >= STALL[1]))
+    assert np.all(np.abs(pid_run["integral"][after - 1]) < 0.01 * limit)  # before the stall: tiny
+    assert np.all(np.abs(pid_run["integral"][after:]) < 0.1 * limit), np.abs(pid_run["integral"][after:]).max(axis=0)
+
+
+@pytest.mark.xfail(strict=True, reason="PID-QP with its own gains diverges after a 0.3 s stall (PD part; see module)")
+def test_the_pid_recovers_from_the_stall(pid_run):
+    assert np.linalg.norm(pid_run["error"][-1, :3]) < 1e-3
+
+
+def test_the_matched_pd_recovers_from_the_stall():
+    """The same controller class at RES-ISS-CLF-QP's stiffness and damping (pid_matched, Ki = 0)
+    recovers: the divergence of `pid` is its gains' under saturation, not the loop's."""
+    run = stalled_run("pid_matched", 8.0)
+    assert run["safe_hold"] and np.abs(run["error"][-10:, :3]).max() < 1e-3
