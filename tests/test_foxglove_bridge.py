@@ -23,7 +23,8 @@ websockets = pytest.importorskip("websockets")
 pytest.importorskip("foxglove")
 
 SUBPROTOCOL = "foxglove.sdk.v1"
-WANTED = ("/cdpr/state", "/cdpr/pose")
+WANTED = ("/cdpr/state", "/cdpr/pose", "/cdpr/markers", "/diagnostics")  # every one advertised on connection
+WANT_MESSAGES = {"/cdpr/state": 20, "/cdpr/pose": 20, "/cdpr/markers": 3, "/diagnostics": 2}  # 100, 100, 10, 1 Hz
 
 
 def free_port() -> int:
@@ -54,13 +55,11 @@ async def frames(ws, deadline: float):
         yield json.loads(frame) if isinstance(frame, str) else frame
 
 
-async def collect(
-    url: str, start_plant, timeout: float, want_messages: int = 20, advertise_timeout: float = 20.0
-) -> tuple[dict, dict[str, list[bytes]]]:
+async def collect(url: str, start_plant, timeout: float, advertise_timeout: float = 20.0) -> tuple[dict, dict[str, list[bytes]]]:
     """Connect before any topic has a publisher; WANTED must be advertised then (in the server's
     advertisement on connection: foxglove-sdk registers a channel for a client only after sending
     it a live advertisement, so a subscription sent at once to a live one can be refused). Subscribe
-    to them, call ``start_plant()``, and collect payloads. Any refused subscription or a WANTED topic
+    to them, call ``start_plant()``, and collect payloads (WANT_MESSAGES of each topic). Any refused subscription or a WANTED topic
     advertised again, or unadvertised, fails. Returns ({topic: channel}, {topic: [payload, ...]})."""
     ws = await connect(url, timeout)
     channels: dict[str, dict] = {}
@@ -91,7 +90,7 @@ async def collect(
                 (sub_id, _log_time) = struct.unpack_from("<IQ", msg, 1)
                 if sub_id in by_subscription:
                     payloads[by_subscription[sub_id]].append(bytes(msg[13:]))
-                if min(len(v) for v in payloads.values()) >= want_messages:
+                if all(len(payloads[t]) >= n for t, n in WANT_MESSAGES.items()):
                     break
     finally:
         await ws.close()
@@ -99,9 +98,12 @@ async def collect(
 
 
 def test_bridge_serves_decodable_state_and_pose(tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseStamped
     from rclpy.serialization import deserialize_message
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from visualization_msgs.msg import MarkerArray
 
     from cdpr_msgs.msg import PlatformState
 
@@ -123,7 +125,14 @@ def test_bridge_serves_decodable_state_and_pose(tmp_path):
     assert set(channels) == set(WANTED), f"advertised {sorted(channels)}"
     for topic, channel in channels.items():
         assert channel["encoding"] == "cdr" and channel["schemaEncoding"] == "ros2msg"
-        assert len(payloads[topic]) >= 20, f"{topic}: {len(payloads[topic])} messages"
+        assert len(payloads[topic]) >= WANT_MESSAGES[topic], f"{topic}: {len(payloads[topic])} messages"
+    assert channels["/cdpr/markers"]["schemaName"] == "visualization_msgs/msg/MarkerArray"
+    assert channels["/diagnostics"]["schemaName"] == "diagnostic_msgs/msg/DiagnosticArray"
+    for raw in payloads["/cdpr/markers"]:  # the plant's frame, cables, platform (and obstacle) markers
+        assert {m.header.frame_id for m in deserialize_message(raw, MarkerArray).markers} == {"world"}
+    for raw in payloads["/diagnostics"]:  # the stack's nodes (the bridge's own 1 Hz report included)
+        statuses = deserialize_message(raw, DiagnosticArray).status
+        assert statuses and all(s.hardware_id == "cdpr" and s.name.startswith("/cdpr/") for s in statuses)
     state_schema = channels["/cdpr/state"]["schema"]
     assert channels["/cdpr/state"]["schemaName"] == "cdpr_msgs/msg/PlatformState"
     for dependency in (

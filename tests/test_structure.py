@@ -69,6 +69,36 @@ def test_topic_names_resolve_in_the_namespace():
     assert set(topics.MESSAGE_TYPES) >= {topics.STATE, topics.TENSION_CMD, topics.COLLISION}
 
 
+def test_contract_message_types_are_the_design_tables():
+    """Every fixed type of topics.MESSAGE_TYPES is the type docs/design.md §3 gives the topic (the
+    Foxglove bridge advertises those channels before any publisher exists, so a wrong one would
+    never carry a message); the topics left to run time are the estimated-pose ones only."""
+    table = {}
+    for line in (REPO / "docs" / "design.md").read_text().splitlines():
+        cells = [c.strip() for c in line.split("|")[1:3]] if line.startswith("| `") else []
+        if cells:
+            table[cells[0].strip("`")] = cells[1].split(",")[0].split(":")[0].split(" ")[0]
+    fixed = {name: t for name, t in topics.MESSAGE_TYPES.items() if t is not None}
+    assert {topics.MARKERS, topics.DIAGNOSTICS, topics.STATE, topics.CLOCK} <= set(fixed)
+    for name, msgtype in fixed.items():
+        assert msgtype.replace("/msg/", "/") == table[name], (name, msgtype, table.get(name))
+    runtime = {name for name, t in topics.MESSAGE_TYPES.items() if t is None}
+    assert runtime == {topics.SIM_STATE, topics.TRACKER_POSE, topics.STATE_ESTIMATE}
+
+
+def test_the_recorder_subscribes_markers_and_diagnostics_when_they_are_published():
+    """The recorder keeps subscribing topics.SUBSCRIBED_WHEN_PUBLISHED on discovery with their
+    publishers' QoS (a transient-local subscription made at start-up would not match /diagnostics'
+    volatile publishers), every other fixed type at start-up."""
+    from cdpr_bringup.orchestration.recorder_node import CONTRACT_TOPICS
+
+    assert topics.SUBSCRIBED_WHEN_PUBLISHED == {topics.MARKERS, topics.DIAGNOSTICS}
+    assert set(CONTRACT_TOPICS) == set(topics.MESSAGE_TYPES)
+    for name, msgtype in topics.MESSAGE_TYPES.items():
+        expected = None if name in topics.SUBSCRIBED_WHEN_PUBLISHED else msgtype
+        assert CONTRACT_TOPICS[name] == expected, name
+
+
 def test_time_base_is_integer_and_exact():
     assert isinstance(NS_PER_S, int) and NS_PER_S == 10**9
     assert seconds_to_ns(0.01) == 10_000_000 and all(seconds_to_ns(k * 0.01) == k * 10_000_000 for k in range(2000))

@@ -33,7 +33,8 @@ EMERGENCY_STOP = "emergency_stop"  # std_msgs/Bool topic and std_srvs/SetBool se
 CLOCK = "/clock"  # rosgraph_msgs/Clock (lockstep sim time)
 DIAGNOSTICS = "/diagnostics"  # diagnostic_msgs/DiagnosticArray
 
-# Recorded topics -> message type (None: recorded with whatever type the publisher offers).
+# Recorded topics -> message type (None: recorded with whatever type the publisher offers; the
+# Foxglove bridge creates the channel of every topic with a type here before its server listens).
 MESSAGE_TYPES: dict[str, str | None] = {
     STATE: "cdpr_msgs/msg/PlatformState",
     POSE: "geometry_msgs/msg/PoseStamped",
@@ -46,13 +47,20 @@ MESSAGE_TYPES: dict[str, str | None] = {
     TENSION_CMD: "cdpr_msgs/msg/CableTensions",
     SIM_WRAP: "cdpr_msgs/msg/WrapState",
     SIM_EXTERNAL_WRENCH: "geometry_msgs/msg/WrenchStamped",
-    MARKERS: None,
+    MARKERS: "visualization_msgs/msg/MarkerArray",
     SIM_STATE: None,  # sensing realistic*: runtime type (absent in ideal runs)
     TRACKER_POSE: None,
     STATE_ESTIMATE: None,
     CLOCK: "rosgraph_msgs/msg/Clock",
-    DIAGNOSTICS: None,
+    DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
 }
+
+# Topics of a fixed type that a recorder subscribes only once they have publishers, with a QoS
+# compatible with theirs (cdpr_bringup.tools.topic_tools.adapted_qos), as when their type was left
+# to run time: /diagnostics is published reliable and volatile (depth 10, cdpr_common.node), which a
+# lockstep (transient-local) subscription made at start-up would never match; markers keep the
+# timing and QoS they were recorded with.
+SUBSCRIBED_WHEN_PUBLISHED: frozenset[str] = frozenset({MARKERS, DIAGNOSTICS})
 
 
 def absolute(name: str, namespace: str = NAMESPACE) -> str:

@@ -10,13 +10,14 @@ schema is the full ros2msg definition with every dependency appended (the text M
 ``====`` separators and ``MSG: pkg/msg/Type`` headers) and whose message encoding is ``cdr``: the
 serialized bytes go out as received, Foxglove decodes them with its own CDR reader.
 
-Channels are stable: a topic's channel is created once and never replaced. Every wanted topic
-whose type the contract fixes (cdpr_common.topics.MESSAGE_TYPES: state, pose, cable_states, ...)
-gets its channel before the server starts listening, so each client receives it in the
-advertisement the server sends on connection, before it reads the client's first message; its
+Channels are stable: a topic's channel is created once and never replaced (``channels``: topic ->
+channel, ``channel_types``: topic -> the message type it carries). Every wanted topic whose type
+the contract fixes (cdpr_common.topics.MESSAGE_TYPES: state, pose, cable_states, ..., markers,
+/diagnostics) gets its channel before the server starts listening, so each client receives it in
+the advertisement the server sends on connection, before it reads the client's first message; its
 subscription to the ROS topic is made when the topic has publishers (with their QoS). A channel
-created while a client is connected (topics whose type is only known at runtime: markers,
-/diagnostics, sim/state, ``all_topics`` extras) is advertised to it live, and foxglove-sdk
+created while a client is connected (topics whose type is only known at runtime: sim/state,
+tracker/pose, state_estimate, ``all_topics`` extras) is advertised to it live, and foxglove-sdk
 (0.26 source, 0.30.3 wheel) sends that advertisement before it registers the channel for the
 client: a client that subscribes at once can be refused ("Unknown channel ID"; measured: 4 to 18 of
 200 live channels, docs/notes/s6-suite.md). Such a client has to subscribe again.
