@@ -623,7 +623,7 @@ def test_closed_loop_with_plant_simulator(closed_loops):
     assert first.kind == KIND_CABLE and first.cable == 2 and 0 <= first.time - onset <= 0.1 + 1e-9
     assert all(d.kind in (KIND_NONE, KIND_CABLE) and d.cable in (0, 2) for _, d, _, _, _ in log)
     reduced = [b for t, _, b, _, _ in log if t >= first.time + 1.0]
-    assert all(b.upper[1] == pytest.approx(ROBOT.tension_min[1]) and b.phase == REDUCED for b in reduced)
+    assert reduced and all(b.upper[1] == pytest.approx(ROBOT.tension_min[1]) and b.phase == REDUCED for b in reduced)
     for k in range(2, len(log)):  # applied@t_k was commanded at t_(k-1) or t_(k-2) within those bounds
         assert log[k][4].tensions[1] <= max(log[k - 1][2].upper[1], log[k - 2][2].upper[1]) + 1e-6
     push = [d for _, d, _, _, _ in closed_loops["push"] if d.in_collision]

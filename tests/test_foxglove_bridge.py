@@ -55,12 +55,15 @@ async def frames(ws, deadline: float):
         yield json.loads(frame) if isinstance(frame, str) else frame
 
 
-async def collect(url: str, start_plant, timeout: float, advertise_timeout: float = 20.0) -> tuple[dict, dict[str, list[bytes]]]:
+async def collect(
+    url: str, start_plant, timeout: float, advertise_timeout: float = 20.0
+) -> tuple[dict, dict[str, list[bytes]]]:
     """Connect before any topic has a publisher; WANTED must be advertised then (in the server's
     advertisement on connection: foxglove-sdk registers a channel for a client only after sending
     it a live advertisement, so a subscription sent at once to a live one can be refused). Subscribe
-    to them, call ``start_plant()``, and collect payloads (WANT_MESSAGES of each topic). Any refused subscription or a WANTED topic
-    advertised again, or unadvertised, fails. Returns ({topic: channel}, {topic: [payload, ...]})."""
+    to them, call ``start_plant()``, and collect payloads (WANT_MESSAGES of each topic). Any refused
+    subscription or a WANTED topic advertised again, or unadvertised, fails. Returns
+    ({topic: channel}, {topic: [payload, ...]})."""
     ws = await connect(url, timeout)
     channels: dict[str, dict] = {}
     payloads: dict[str, list[bytes]] = {t: [] for t in WANTED}
@@ -102,7 +105,6 @@ def test_bridge_serves_decodable_state_and_pose(tmp_path):
     from geometry_msgs.msg import PoseStamped
     from rclpy.serialization import deserialize_message
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
     from visualization_msgs.msg import MarkerArray
 
     from cdpr_msgs.msg import PlatformState

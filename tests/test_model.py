@@ -131,17 +131,22 @@ def test_output_dynamics_equals_the_derivative_of_y_dot():
 
 
 def test_polished_qp_matches_an_independent_solver_and_is_deterministic():
+    solved = 0
     for _ in range(15):
         n = 8
         a = RNG.normal(size=(6, n))
-        b = a @ RNG.uniform(5, 50, n)
-        c = RNG.normal(size=(1, n))
         lb, ub = np.full(n, 1.0), np.full(n, 40.0)
+        x0 = lb + (RNG.uniform(5, 50, n) - 5) / 45 * (ub - lb)  # a point of the box (the same draws as before)
+        c = RNG.normal(size=(1, n))
+        if (c @ x0)[0] > (c @ (lb + ub) / 2)[0]:
+            x0 = lb + ub - x0  # reflected through the box's centre: c x0 <= c (lb + ub) / 2, so feasible
+        b = a @ x0
         h = np.eye(n) + 0.1 * np.diag(RNG.uniform(size=n))
         g = RNG.normal(size=n)
         res = solve_box_qp(h, g, lb, ub, a, b, c, np.array([-np.inf]), np.array([float((c @ (lb + ub) / 2)[0])]))
-        if not res.solved:
-            continue
+        # feasible by construction (before: 10 of the 15 had no solution and were skipped)
+        assert res.solved, res.status
+        solved += 1
         again = [
             solve_box_qp(h, g, lb, ub, a, b, c, np.array([-np.inf]), np.array([float((c @ (lb + ub) / 2)[0])])).x
             for _ in range(20)
@@ -164,6 +169,7 @@ def test_polished_qp_matches_an_independent_solver_and_is_deterministic():
         np.testing.assert_allclose(res.x, ref.x, atol=1e-5)
         # KKT: stationarity with proxsuite's sign convention
         np.testing.assert_allclose(h @ res.x + g + a.T @ res.y + c.T @ res.z + res.z_box, 0, atol=1e-8)
+    assert solved == 15
 
 
 def test_feasibility_against_linear_programming():

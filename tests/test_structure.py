@@ -92,7 +92,7 @@ def test_the_recorder_subscribes_markers_and_diagnostics_when_they_are_published
     volatile publishers), every other fixed type at start-up."""
     from cdpr_bringup.orchestration.recorder_node import CONTRACT_TOPICS
 
-    assert topics.SUBSCRIBED_WHEN_PUBLISHED == {topics.MARKERS, topics.DIAGNOSTICS}
+    assert {topics.MARKERS, topics.DIAGNOSTICS} == topics.SUBSCRIBED_WHEN_PUBLISHED
     assert set(CONTRACT_TOPICS) == set(topics.MESSAGE_TYPES)
     for name, msgtype in topics.MESSAGE_TYPES.items():
         expected = None if name in topics.SUBSCRIBED_WHEN_PUBLISHED else msgtype

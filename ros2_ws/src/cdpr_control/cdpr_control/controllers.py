@@ -518,7 +518,8 @@ def integrate_conditionally(integral: np.ndarray, error: np.ndarray, dt: float, 
     outside = gains.kp * np.abs(error) > gains.ki * limit
     if outside.any():
         step = np.where(outside, 0.0, step)
-    return np.minimum(np.maximum(integral + step, -limit), limit)
+    clipped: np.ndarray = np.minimum(np.maximum(integral + step, -limit), limit)
+    return clipped
 
 
 class PidController:

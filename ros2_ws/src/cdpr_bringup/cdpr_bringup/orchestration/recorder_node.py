@@ -66,7 +66,8 @@ from cdpr_common.topics import STATE
 # docs/design.md §3: relative name -> type. None = type decided at runtime (subscribed when seen),
 # and so are the topics of topics.SUBSCRIBED_WHEN_PUBLISHED.
 CONTRACT_TOPICS: dict[str, str | None] = {
-    name: None if name in topics.SUBSCRIBED_WHEN_PUBLISHED else msgtype for name, msgtype in topics.MESSAGE_TYPES.items()
+    name: None if name in topics.SUBSCRIBED_WHEN_PUBLISHED else msgtype
+    for name, msgtype in topics.MESSAGE_TYPES.items()
 }
 DEFAULT_TOPICS = list(CONTRACT_TOPICS)
 SENSOR_TOPICS = ("state", "cable_states", "pose")
