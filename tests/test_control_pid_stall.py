@@ -11,11 +11,14 @@ stall integrated min(0.32, 0.1) s of that error and filled the integral to its c
 axis (Ki z_max = 10 m/s^2), where it then stayed for as long as the clock was paused. Now that axis
 is not integrated (Kp |e| > Ki z_max) and the step is at most 0.04 s.
 
-Not fixed by it: the PID-QP loop still diverges after this stall with its own gains (Kp = 300,
-Kd = 30 per axis, roll/pitch/yaw included): with the integral held at zero it diverges too (the
-PD part, with the wrench the cables cannot produce at every tick), while pid_matched (the same PD
-structure at RES-ISS-CLF-QP's stiffness and damping) and res_iss_clf_qp recover. Recorded as a
-strict xfail."""
+Not fixed by it: the PID-QP loop still diverges after this stall with its own gains. With Ki = 0
+it diverges too; with the translational Kp, Kd of pid_matched (21.4 1/s^2, 9.47 1/s instead of
+300, 30) and its own rotational gains it recovers (final error 0.46 mm): Kp = 300 on a 115 mm jump
+asks for about 35 m/s^2, a wrench the cables cannot produce, and the allocator's least-squares
+fallback (forces and torques unweighted) then commands torques that tumble the platform (roll,
+pitch, yaw errors reach pi). pid_matched and res_iss_clf_qp recover from the same stall. A
+saturation of the PID's feedback within the cables' wrench set would be the fix; recorded as a
+strict xfail (docs/notes/s7-small.md)."""
 
 from __future__ import annotations
 
