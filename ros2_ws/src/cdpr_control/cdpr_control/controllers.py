@@ -538,8 +538,9 @@ class PidController:
     remove, and integrating it would only fill z up to its clamp, from where it must be integrated
     back through an overshoot. max_step (0.04 s, two 50 Hz periods) bounds the step after a gap in
     the ticks: the error of the time nobody ticked was not observed. In the normal closed loops
-    both conditions always hold (the tick period is 0.02 or 0.01 s and |e| stays below 1 mm), so
-    they change nothing there. No QP: tensions come from the
+    neither bound is reached with the PID's own gains (the tick period is 0.02 or 0.01 s and |e|
+    stays below 1 mm); with Ki = 0 (pid_matched) no axis integrates, which changes nothing as Ki z
+    is 0 either way. No QP: tensions come from the
     allocator (tensions_proposal empty, qp_status QP_NOT_RUN). For comparison in the logs,
     lyapunov / lyapunov_rate are V_eps and L_FV + L_GV b of the RES-CLF with
     eps = lyapunov_epsilon, and lyapunov_bound = -(c3/eps) V_eps (slack 0).
