@@ -28,11 +28,20 @@ from rclpy.exceptions import ParameterException
 from sensor_msgs.msg import JointState
 
 from cdpr_common import topics
-from cdpr_common.cdr import collision_fields_from_cdr, collision_to_cdr, joint_state_from_cdr, state_from_cdr
+from cdpr_common.cdr import (
+    cable_values_from_cdr,
+    collision_fields_from_cdr,
+    collision_to_cdr,
+    collision_values_from_cdr,
+    joint_state_from_cdr,
+    state_from_cdr,
+    within,
+)
 from cdpr_common.messages import (
     MAX_RESIDUAL_ABS,
     MAX_STATE_ABS,
     MAX_TENSION_ABS,
+    MAX_WRENCH_ABS,
     InvalidMessage,
     finite_array,
     ns_to_stamp,
@@ -78,7 +87,13 @@ def cables_from_msg(msg: JointState, cable_count: int) -> tuple[np.ndarray, np.n
 
 def cables_from_cdr(raw: bytes, cable_count: int) -> tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """(header.stamp [ns], cables_from_msg(deserialize_message(raw))) of a serialized JointState,
-    with the same rejections, without rclpy's message objects."""
+    with the same rejections, without rclpy's message objects (the plant's layout, valid: one
+    struct unpack and checks on Python floats; anything else: the general decoder)."""
+    fast = cable_values_from_cdr(raw, cable_count)
+    if fast is not None:
+        stamp, position, velocity, effort = fast
+        if within(position, MAX_STATE_ABS) and within(velocity, MAX_STATE_ABS) and within(effort, MAX_TENSION_ABS):
+            return stamp, (np.array(position), np.array(velocity), np.array(effort))
     stamp, (names, position, velocity, effort) = joint_state_from_cdr(raw)
     return stamp, cables_from_arrays(names, position, velocity, effort, cable_count)
 
@@ -133,7 +148,27 @@ def detection_from_msg(msg: CollisionEvent, cable_count: int) -> DetectionOutput
 
 def detection_from_cdr(raw: bytes, cable_count: int) -> tuple[int, DetectionOutput]:
     """(header.stamp [ns], detection_from_msg(deserialize_message(raw))) of a serialized
-    CollisionEvent, with the same rejections, without rclpy's message objects."""
+    CollisionEvent, with the same rejections, without rclpy's message objects (the detector's
+    layout, valid: one struct unpack and checks on Python floats; anything else: the general decoder)."""
+    fast = collision_values_from_cdr(raw, cable_count)
+    if fast is not None:
+        stamp, in_collision, cable, kind, onset, end, residual, wrench = fast
+        if (
+            0 <= cable <= cable_count
+            and kind in KIND_NAMES
+            and within(residual, MAX_RESIDUAL_ABS)
+            and within(wrench, MAX_WRENCH_ABS)
+        ):
+            return stamp, DetectionOutput(
+                stamp=stamp,
+                in_collision=bool(in_collision),
+                cable=cable,
+                kind=kind,
+                onset=onset,
+                end=end,
+                residual=np.array(residual),
+                wrench_residual=np.array(wrench),
+            )
     stamp, values = collision_fields_from_cdr(raw)
     return stamp, detection_from_fields(stamp, *values, cable_count)
 
@@ -192,6 +227,8 @@ class CollisionDetectorNode(CdprNode):
         self.policy = InputPolicy(self.mode, inputs, exact=True)
         self.ambiguous_seen: set[int] = set()  # estimated pose: cables reported indistinguishable so far
         self.last_ns = -1
+        self.last_out: DetectionOutput | None = None
+        self.diagnostic_values = self.step_values
         self.start_diagnostics()
         self.get_logger().info(
             f"collision detector ready: {self.m} cables, mode {self.mode}, onset "
@@ -245,6 +282,13 @@ class CollisionDetectorNode(CdprNode):
         self.counters["steps"] += 1
         if out.in_collision:
             self.counters[f"steps_{KIND_NAMES[out.kind]}"] += 1
+        self.last_out = out  # its diagnostic values: step_values, when diagnostics are published
+
+    def step_values(self) -> None:
+        """The last step's values for /diagnostics."""
+        out = self.last_out
+        if out is None:
+            return
         self.set_value("in_collision", out.in_collision)
         self.set_value("cable", out.cable)
         self.set_value("kind", KIND_NAMES[out.kind])

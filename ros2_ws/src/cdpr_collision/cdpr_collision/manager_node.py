@@ -64,6 +64,8 @@ class TensionManagerNode(CdprNode):
         self.policy = InputPolicy(
             self.mode, ("collision", "state"), trigger="collision", defaults={"state": self.last_state}
         )  # the start pose before any state
+        self.last_out: Any = None  # the last step's BoundsOutput
+        self.diagnostic_values = self.step_values
         self.start_diagnostics()
         self.get_logger().info(
             f"tension manager ready: ramp {self.config.ramp_time} s, hold {self.config.hold_time} s, "
@@ -106,11 +108,7 @@ class TensionManagerNode(CdprNode):
             )
         )
         self.counters["steps"] += 1
-        self.set_value("cable", out.cable)
-        self.set_value("phase", PHASE_NAMES[out.phase])
-        self.set_value("schedule", f"{out.schedule:.4f}")
-        self.set_value("upper_min", f"{float(np.min(out.upper)):.3f}")
-        self.set_value("limited_by_feasibility", out.limited_by_feasibility)
+        self.last_out = out  # its diagnostic values: step_values, when diagnostics are published
         if out.hold_infeasible:
             self.counters["hold_infeasible"] += 1
             self.set_status(DiagnosticStatus.WARN, "static hold infeasible even at tau_max for a managed cable")
@@ -120,6 +118,17 @@ class TensionManagerNode(CdprNode):
             )
         else:
             self.set_status(DiagnosticStatus.OK, "ok")
+
+    def step_values(self) -> None:
+        """The last step's values for /diagnostics."""
+        out = self.last_out
+        if out is None:
+            return
+        self.set_value("cable", out.cable)
+        self.set_value("phase", PHASE_NAMES[out.phase])
+        self.set_value("schedule", f"{out.schedule:.4f}")
+        self.set_value("upper_min", f"{float(np.min(out.upper)):.3f}")
+        self.set_value("limited_by_feasibility", out.limited_by_feasibility)
 
 
 def main(args=None) -> None:

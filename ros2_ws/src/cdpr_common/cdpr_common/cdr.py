@@ -24,7 +24,7 @@ import numpy as np
 
 from cdpr_model.limits import MAX_STATE_ABS
 
-from .messages import MAX_WRENCH_ABS, NS_PER_S, InvalidMessage, bounds_from_arrays, finite_array
+from .messages import MAX_TENSION_ABS, MAX_WRENCH_ABS, NS_PER_S, InvalidMessage, bounds_from_arrays, finite_array
 
 _ENCAPSULATION = 4
 _DOUBLES = 16  # position 3, orientation 4, euler_zyx 3, linear 3, angular 3
@@ -51,11 +51,51 @@ def state_stamp_from_cdr(raw: bytes | memoryview) -> int:
     return _header(raw)[0]
 
 
+def within(values: Sequence[float], limit: float) -> bool:
+    """True when every value v satisfies -limit <= v <= limit (NaN fails: the fast paths' check,
+    the same as messages.finite_array's |v| <= limit on the same floats)."""
+    for v in values:
+        if not -limit <= v <= limit:
+            return False
+    return True
+
+
+_LE = b"\x00\x01"
+_HEAD_LE = struct.Struct("<iII")
+_STATE_LE = struct.Struct("<16d")
+_WRENCH_LE = struct.Struct("<6d")
+
+
+def _le_header(raw: bytes | memoryview) -> tuple[int, int] | None:
+    """Fast paths: (stamp [ns], frame_id length incl. NUL) of a little-endian message starting
+    with a std_msgs/Header, or None (another encoding or truncated: the general decoder decides)."""
+    if raw[:2] != _LE or len(raw) < _ENCAPSULATION + 12:
+        return None
+    sec, nanosec, name_len = _HEAD_LE.unpack_from(raw, _ENCAPSULATION)
+    return sec * NS_PER_S + nanosec, name_len
+
+
 def state_from_cdr(raw: bytes | memoryview) -> tuple[int, np.ndarray]:
     """(header.stamp [ns], x (12,)) of a serialized cdpr_msgs/PlatformState.
 
     Raises InvalidMessage (naming the field) for a truncated or unknown encoding and for the
-    values state_from_msg rejects; x is identical to state_from_msg(deserialize_message(raw))."""
+    values state_from_msg rejects; x is identical to state_from_msg(deserialize_message(raw)).
+    Little-endian and valid: one struct unpack and a check on Python floats; anything else goes
+    through the general decoder (the same values, or its rejection)."""
+    head = _le_header(raw)
+    if head is not None:
+        start = _ENCAPSULATION + 12 + head[1]
+        start += -(start - _ENCAPSULATION) % 8
+        if start + 8 * _DOUBLES <= len(raw):
+            d = _STATE_LE.unpack_from(raw, start)
+            x = d[0:3] + d[7:16]
+            if within(x, MAX_STATE_ABS):
+                return head[0], np.array(x)
+    return _state_from_cdr(raw)
+
+
+def _state_from_cdr(raw: bytes | memoryview) -> tuple[int, np.ndarray]:
+    """state_from_cdr's general decoder (either byte order; every rejection)."""
     stamp, name_len, f64 = _header(raw)
     body = 12 + name_len
     body += -body % 8  # doubles are 8-aligned, counted from the end of the encapsulation header
@@ -84,6 +124,7 @@ def _doubles(
 
 
 _U32 = {"<f8": struct.Struct("<I"), ">f8": struct.Struct(">I")}
+_U32_LE = _U32["<f8"]
 
 
 def bounds_from_cdr(raw: bytes | memoryview, cable_count: int) -> tuple[int, tuple[np.ndarray, np.ndarray]]:
@@ -94,6 +135,58 @@ def bounds_from_cdr(raw: bytes | memoryview, cable_count: int) -> tuple[int, tup
     Layout after the header (as for PlatformState): float64[] lower, float64[] upper, uint8 cable,
     uint8 phase, float64 schedule, bool limited_by_feasibility, float64 feasible_limit,
     float64[] upper_held."""
+    head = _le_header(raw)
+    if head is not None:
+        fast = _bounds_le(raw, head, cable_count)
+        if fast is not None:
+            return head[0], fast
+    return _bounds_from_cdr(raw, cable_count)
+
+
+_BOUNDS_LE: dict[tuple[int, int, bool], struct.Struct] = {}
+
+
+def _bounds_struct(name_len: int, m: int, held: bool) -> struct.Struct:
+    """Little-endian TensionBounds with frame_id length name_len, lower/upper of m, upper_held of
+    m (held) or empty; from the start (encapsulation included)."""
+    key = (name_len, m, held)
+    packer = _BOUNDS_LE.get(key)
+    if packer is None:
+        items = (("i", 1), ("I", 1), ("I", 1), ("s", name_len), ("I", 1), ("d", m), ("I", 1), ("d", m))
+        items += (("B", 2), ("d", 1), ("?", 1), ("d", 1), ("I", 1), ("d", m if held else 0))
+        packer = _BOUNDS_LE[key] = _packer(items)
+    return packer
+
+
+def _bounds_le(raw: bytes | memoryview, head: tuple[int, int], m: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """bounds_from_cdr's fast path: (lower, upper to command against) of a valid little-endian
+    message whose sequences have m values (upper_held m or none), else None."""
+    bare = _bounds_struct(head[1], m, False)
+    if len(raw) < bare.size:
+        return None
+    (held_count,) = _U32_LE.unpack_from(raw, bare.size - 4)
+    packer = bare if held_count == 0 else _bounds_struct(head[1], m, True)
+    if (held_count != 0 and held_count != m) or len(raw) < packer.size:
+        return None
+    v = packer.unpack_from(raw)
+    i = 5 if head[1] else 4  # after encapsulation, stamp, frame_id length and bytes: lower's count
+    if v[i] != m or v[i + 1 + m] != m:
+        return None
+    lower, upper = v[i + 1 : i + 1 + m], v[i + 2 + m : i + 2 + 2 * m]
+    if not (within(lower, MAX_TENSION_ABS) and within(upper, MAX_TENSION_ABS)):
+        return None
+    if held_count:
+        held = v[len(v) - m :]
+        if not within(held, MAX_TENSION_ABS) or any(h > u for h, u in zip(held, upper)):
+            return None
+        upper = held
+    if any(lo > up for lo, up in zip(lower, upper)):
+        return None
+    return np.array(lower), np.array(upper)
+
+
+def _bounds_from_cdr(raw: bytes | memoryview, cable_count: int) -> tuple[int, tuple[np.ndarray, np.ndarray]]:
+    """bounds_from_cdr's general decoder (either byte order; every rejection)."""
     stamp, name_len, f64 = _header(raw, "tension_bounds", "TensionBounds")
     u32 = _U32[f64]
     lower, pos = _doubles(raw, _ENCAPSULATION + 12 + name_len, f64, u32, "tension_bounds.lower")
@@ -109,6 +202,14 @@ def wrench_from_cdr(raw: bytes | memoryview) -> tuple[int, np.ndarray]:
     """(header.stamp [ns], wrench [f; m] (6,) [N, N m]) of a serialized geometry_msgs/WrenchStamped
     (header, then force xyz and torque xyz as 8-aligned doubles), identical to
     wrench_from_msg(deserialize_message(raw).wrench, "wrench_cmd.wrench") with the same rejections."""
+    head = _le_header(raw)
+    if head is not None:
+        start = _ENCAPSULATION + 12 + head[1]
+        start += -(start - _ENCAPSULATION) % 8
+        if start + 8 * 6 <= len(raw):
+            w = _WRENCH_LE.unpack_from(raw, start)
+            if within(w, MAX_WRENCH_ABS):
+                return head[0], np.array(w)
     stamp, name_len, f64 = _header(raw, "wrench_cmd", "WrenchStamped")
     body = 12 + name_len
     body += -body % 8
@@ -174,6 +275,70 @@ def collision_fields_from_cdr(raw: bytes | memoryview, field: str = "collision")
     wrench = np.frombuffer(raw, f64, 6, pos).astype(float)
     onset, end = onset_s * NS_PER_S + onset_n, end_s * NS_PER_S + end_n
     return stamp, (in_collision, cable, kind, onset, end, residual, wrench)
+
+
+# ---- fast paths of the common layouts (little-endian, the expected sizes); None: the general decoder decides
+_JOINT_LE: dict[tuple[int, int], tuple[struct.Struct, tuple]] = {}
+_COLLISION_LE: dict[tuple[int, int], struct.Struct] = {}
+
+
+def _header_fields(name_len: int) -> tuple[tuple[str, int], ...]:
+    return (("i", 1), ("I", 1), ("I", 1), ("s", name_len))
+
+
+def cable_values_from_cdr(
+    raw: bytes | memoryview, cable_count: int
+) -> tuple[int, tuple[float, ...], tuple[float, ...], tuple[float, ...]] | None:
+    """(header.stamp [ns], position, velocity, effort) as float tuples of a little-endian
+    sensor_msgs/JointState named cable_1..cable_m in that order with m values in each array, in
+    one struct unpack (unvalidated values); None for any other message (joint_state_from_cdr
+    decodes those, or rejects them)."""
+    head = _le_header(raw)
+    if head is None:
+        return None
+    m = cable_count
+    key = (head[1], m)
+    entry = _JOINT_LE.get(key)
+    if entry is None:
+        items, expected = _header_fields(head[1]) + (("I", 1),), [m]
+        for i in range(m):
+            name = f"cable_{i + 1}".encode() + b"\x00"
+            items += (("I", 1), ("s", len(name)))
+            expected += [len(name), name]
+        items += (("I", 1), ("d", m)) * 3
+        entry = _JOINT_LE[key] = (_packer(items), tuple(expected))
+    packer, expected = entry
+    if len(raw) < packer.size:
+        return None
+    v = packer.unpack_from(raw)
+    j = (5 if head[1] else 4) + len(expected)  # position's count
+    if v[j - len(expected) : j] != expected or v[j] != m or v[j + 1 + m] != m or v[j + 2 + 2 * m] != m:
+        return None
+    return head[0], v[j + 1 : j + 1 + m], v[j + 2 + m : j + 2 + 2 * m], v[j + 3 + 2 * m : j + 3 + 3 * m]
+
+
+def collision_values_from_cdr(raw: bytes | memoryview, cable_count: int) -> tuple | None:
+    """(header.stamp [ns], in_collision, cable, kind, onset [ns], end [ns], residual (m floats),
+    wrench_residual (6 floats)) of a little-endian cdpr_msgs/CollisionEvent with m residuals, in
+    one struct unpack (unvalidated values); None for any other message (collision_fields_from_cdr
+    decodes those, or rejects them)."""
+    head = _le_header(raw)
+    if head is None:
+        return None
+    m = cable_count
+    key = (head[1], m)
+    packer = _COLLISION_LE.get(key)
+    if packer is None:
+        items = _header_fields(head[1]) + (("?", 1), ("B", 2), ("i", 1), ("I", 1), ("i", 1), ("I", 1))
+        packer = _COLLISION_LE[key] = _packer(items + (("I", 1), ("d", m), ("d", 6)))
+    if len(raw) < packer.size:
+        return None
+    v = packer.unpack_from(raw)
+    i = 5 if head[1] else 4
+    if v[i + 7] != m:
+        return None
+    onset, end = v[i + 3] * NS_PER_S + v[i + 4], v[i + 5] * NS_PER_S + v[i + 6]
+    return head[0], v[i], v[i + 1], v[i + 2], onset, end, v[i + 8 : i + 8 + m], v[i + 8 + m : i + 14 + m]
 
 
 # ---- encoding: published messages as CDR bytes (rclpy's Publisher.publish(bytes) -> publish_raw) ----

@@ -28,6 +28,7 @@ from rclpy.task import Future
 from cdpr_model.description import DescriptionError
 from cdpr_model.scenario import Scenario, load_scenario
 
+from .cdr import stamp_from_cdr, state_from_cdr
 from .messages import InvalidMessage
 from .topics import DIAGNOSTICS
 
@@ -82,6 +83,9 @@ class CdprNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
         self._diag_timer = None
         self._finished = False
+        # computes the node's last-step values (set_value) when diagnostics are published, so
+        # that formatting them is not on every step's path
+        self.diagnostic_values: Callable[[], None] | None = None
         self.on_finish: Callable[[], None] | None = None  # run_nodes: ends its spin when set
 
     # ---- end of a run -----------------------------------------------------------------
@@ -150,11 +154,10 @@ class CdprNode(Node):
         std_msgs/Header (a `raw=True` subscription, decoded by cdpr_common.cdr without rclpy's
         message objects). value is None after rejecting it (counted once as `name`); stamp is None
         too when even the header is unreadable."""
-        from .cdr import stamp_from_cdr
-
-        decoded = self.accept(name, decode, raw, *args)
-        if decoded is not None:
-            return decoded
+        try:
+            return decode(raw, *args)
+        except InvalidMessage as exc:
+            self.reject(name, str(exc))
         try:
             return stamp_from_cdr(raw, name, "message"), None
         except InvalidMessage:
@@ -163,8 +166,6 @@ class CdprNode(Node):
     def accept_state_cdr(self, raw: bytes) -> tuple[int | None, Any]:
         """(stamp [ns], x (12,)) of a serialized PlatformState (bit-identical to state_from_msg);
         x is None after rejecting it (counted as 'state'); stamp is None too when unreadable."""
-        from .cdr import state_from_cdr
-
         return self.accept_cdr("state", state_from_cdr, raw)
 
     def subscribe_input(
@@ -184,24 +185,22 @@ class CdprNode(Node):
         stamp (when readable) is still offered with value None, so that a lockstep step completes.
 
         In lockstep, when the node's input policy (`policy`) joins only some stamps (its `stamps`
-        filter, e.g. the controller's control ticks), a message of another stamp is dropped after
-        reading its header, before decoding and validating the rest (the policy would ignore it);
-        its stamp still counts as the newest seen (policy.time_ns), as an offer would."""
-        from .cdr import stamp_from_cdr
-
+        filter, e.g. the control ticks), a message of another stamp is decoded and validated (a
+        malformed one is counted as rejected, as any other) but not offered (the policy would
+        ignore it); its stamp still counts as the newest seen (policy.time_ns), as an offer would."""
         key = name or topic
+        accept_cdr = self.accept_cdr
+        only: list[Callable[[int], bool] | None] = []  # the policy's stamp filter, read at the first message
 
         def callback(raw: bytes) -> None:
-            policy = getattr(self, "policy", None)
-            if policy is not None and policy.stamps is not None and policy.lockstep:
-                try:
-                    seen = stamp_from_cdr(raw, key, "message")
-                except InvalidMessage:
-                    seen = None  # unreadable: decoded (and rejected) below
-                if seen is not None and not policy.stamps(seen):
-                    policy.time_ns(seen)
-                    return
-            stamp, value = self.accept_cdr(key, decode, raw, *args)
+            stamp, value = accept_cdr(key, decode, raw, *args)
+            if not only:  # the policy is built after the subscriptions, before the first spin
+                policy = getattr(self, "policy", None)
+                only.append(policy.stamps if policy is not None and policy.lockstep else None)
+            keep = only[0]
+            if keep is not None and stamp is not None and not keep(stamp):
+                self.policy.time_ns(stamp)
+                return
             if value is not None or (keep_rejected and stamp is not None):
                 offer(key, stamp, value)
 
@@ -224,6 +223,8 @@ class CdprNode(Node):
         self._diag_values[key] = str(value)
 
     def diagnostic_status(self) -> DiagnosticStatus:
+        if self.diagnostic_values is not None:
+            self.diagnostic_values()
         status = DiagnosticStatus(name=self.get_fully_qualified_name(), hardware_id="cdpr")
         level, message = self._diag_level, self._diag_message
         if self.rejected and level == DiagnosticStatus.OK:

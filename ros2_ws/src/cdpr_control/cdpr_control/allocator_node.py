@@ -88,6 +88,8 @@ class AllocatorNode(CdprNode):
 
             period = self.scenario.plant_period * self.scenario.control_decimation
             self.create_timer(period, self.supervise, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.last_result: Any = None  # the last allocation (TensionAllocator result)
+        self.diagnostic_values = self.step_values
         self.start_diagnostics()
         self.get_logger().info(f"allocator ready: scenario '{self.scenario.name}', mode {self.mode}")
 
@@ -136,6 +138,13 @@ class AllocatorNode(CdprNode):
                 f"wrench infeasible within the bounds at t = {stamp * 1e-9:.2f} s "
                 f"(least squares, error {result.wrench_error:.3g})",
             )
+        self.last_result = result  # its diagnostic values: step_values, when diagnostics are published
+
+    def step_values(self) -> None:
+        """The last allocation's values for /diagnostics."""
+        result = self.last_result
+        if result is None:
+            return
         self.set_value("last_wrench_error", f"{result.wrench_error:.3e}")
         self.set_value("last_solve_time_s", f"{result.solve_time:.6f}")
 

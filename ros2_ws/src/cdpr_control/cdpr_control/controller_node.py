@@ -61,12 +61,13 @@ from .controllers import (
     CONTROLLER_NAMES,
     QP_STALE_INPUT,
     ControlConfigError,
+    ControlOutput,
     controller_step,
     load_control_config,
     make_controller,
 )
 from .goals import PoseSegment
-from .reference_clock import ClockedPath, ReferenceClock
+from .reference_clock import ClockedPath, Path, ReferenceClock
 from .trajectory import Trajectory
 
 BUFFER_LIMIT = 256  # lockstep: inputs kept while waiting for their partner
@@ -339,7 +340,15 @@ class ControllerNode(CdprNode):
         """Realtime: the reference clock's time [s] (cdpr_control.reference_clock; MoveToServer)."""
         return self.reference_clock.time
 
-    def run_tick(self, stamp: int, t: float, state: np.ndarray, lower: np.ndarray, upper: np.ndarray, path=None):
+    def run_tick(
+        self,
+        stamp: int,
+        t: float,
+        state: np.ndarray,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        path: Path | None = None,
+    ) -> ControlOutput:
         """One tick at reference time t [s] on `path` (default: the trajectory; realtime: ClockedPath)."""
         path = self.trajectory if path is None else path
         step = controller_step(self.controller, self.robot, path, t, state, lower, upper)

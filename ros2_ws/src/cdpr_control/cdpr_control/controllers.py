@@ -61,6 +61,7 @@ from cdpr_model.types import (
 
 from .allocator import AllocationResult, AllocatorSettings, TensionAllocator
 from .clf import OUTPUT_DIM, ResClf
+from .reference_clock import Path as ReferencePath
 from .trajectory import Trajectory
 
 _ROW_NORM_MIN = 1e-12  # |L_GV G_p| below which the CLF row is independent of u
@@ -615,7 +616,7 @@ class TickResult:
 def controller_step(
     controller: Controller,
     description: RobotDescription,
-    trajectory: Trajectory,
+    trajectory: ReferencePath,
     t: float,
     state: np.ndarray,
     lower: np.ndarray,
