@@ -386,22 +386,38 @@ def _frame(frame_id: str) -> bytes:
     return frame_id.encode()
 
 
+_FIXED: dict[tuple[str, str], tuple[struct.Struct, bytes]] = {}
+_FIXED_TAILS = {"state": (("d", 16),), "wrench": (("d", 6),), "reference": (("d", 18),), "pose": (("d", 7),)}
+
+
+def _fixed(frame_id: str, kind: str) -> tuple[struct.Struct, bytes]:
+    """(struct, frame bytes) of a header with frame_id then the fixed fields of `kind`, cached."""
+    entry = _FIXED.get((frame_id, kind))
+    if entry is None:
+        frame = _frame(frame_id)
+        entry = _FIXED[(frame_id, kind)] = (_packer(_header_items(frame) + _FIXED_TAILS[kind]), frame)
+    return entry
+
+
 def state_to_cdr(state: np.ndarray, stamp_ns: int, frame_id: str = "world") -> bytes:
     """cdpr_msgs/PlatformState of x = [p, theta, v, omega] (12,) stamped stamp_ns [ns], as CDR bytes;
     decodes (rclpy's deserialize_message) to state_to_msg(state, stamp_ns, frame_id)."""
     from cdpr_model.kinematics import euler_to_quaternion
 
-    frame = _frame(frame_id)
+    packer, frame = _fixed(frame_id, "state")
     x = np.asarray(state, dtype=float)
-    doubles = np.concatenate((x[0:3], euler_to_quaternion(x[3:6]), x[3:12]))
-    return _packer(_header_items(frame) + (("d", 16),)).pack(*_header_values(stamp_ns, frame), *doubles.tolist())
+    v = x.tolist()
+    sec, nanosec = divmod(int(stamp_ns), NS_PER_S)
+    return packer.pack(
+        _ENCAPSULATION_LE, sec, nanosec, len(frame) + 1, frame, *v[0:3], *euler_to_quaternion(x[3:6]).tolist(), *v[3:12]
+    )
 
 
 def wrench_stamped_to_cdr(wrench: np.ndarray, stamp_ns: int, frame_id: str = "world") -> bytes:
     """geometry_msgs/WrenchStamped [f; m] (6,) [N, N m] as CDR bytes (= wrench_stamped_to_msg)."""
-    frame = _frame(frame_id)
-    values = np.asarray(wrench, dtype=float)[:6].tolist()
-    return _packer(_header_items(frame) + (("d", 6),)).pack(*_header_values(stamp_ns, frame), *values)
+    packer, frame = _fixed(frame_id, "wrench")
+    sec, nanosec = divmod(int(stamp_ns), NS_PER_S)
+    return packer.pack(_ENCAPSULATION_LE, sec, nanosec, len(frame) + 1, frame, *np.asarray(wrench, dtype=float)[:6].tolist())
 
 
 def tensions_to_cdr(tensions: np.ndarray, stamp_ns: int, frame_id: str = "world") -> bytes:
@@ -453,9 +469,18 @@ def bounds_to_cdr(
 
 def reference_to_cdr(pose: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray, stamp_ns: int) -> bytes:
     """cdpr_msgs/PlatformReference (pose, velocity, acceleration: float64[6] each) as CDR bytes."""
-    frame = b"world"
-    values = np.concatenate([np.asarray(v, dtype=float)[:6] for v in (pose, velocity, acceleration)]).tolist()
-    return _packer(_header_items(frame) + (("d", 18),)).pack(*_header_values(stamp_ns, frame), *values)
+    packer, frame = _fixed("world", "reference")
+    sec, nanosec = divmod(int(stamp_ns), NS_PER_S)
+    return packer.pack(
+        _ENCAPSULATION_LE,
+        sec,
+        nanosec,
+        len(frame) + 1,
+        frame,
+        *np.asarray(pose, dtype=float)[:6].tolist(),
+        *np.asarray(velocity, dtype=float)[:6].tolist(),
+        *np.asarray(acceleration, dtype=float)[:6].tolist(),
+    )
 
 
 def controller_status_to_cdr(
@@ -558,10 +583,12 @@ def pose_stamped_to_cdr(pose: np.ndarray, stamp_ns: int, frame_id: str = "world"
     the quaternion of the angles, as state_to_msg writes the pose)."""
     from cdpr_model.kinematics import euler_to_quaternion
 
-    frame = _frame(frame_id)
+    packer, frame = _fixed(frame_id, "pose")
     p = np.asarray(pose, dtype=float)
-    doubles = np.concatenate((p[0:3], euler_to_quaternion(p[3:6]))).tolist()
-    return _packer(_header_items(frame) + (("d", 7),)).pack(*_header_values(stamp_ns, frame), *doubles)
+    sec, nanosec = divmod(int(stamp_ns), NS_PER_S)
+    return packer.pack(
+        _ENCAPSULATION_LE, sec, nanosec, len(frame) + 1, frame, *p[0:3].tolist(), *euler_to_quaternion(p[3:6]).tolist()
+    )
 
 
 def wrap_state_to_cdr(
