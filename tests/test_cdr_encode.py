@@ -285,3 +285,116 @@ def test_wrap_state_encode_decodes_to_the_plant_message(scenario):
     for s in snaps:
         stamp = _stamp()
         assert _decoded(wrap_state_cdr(s, stamp), WrapState) == wrap_state_msg(s, stamp)
+
+
+BAD_VALUES = (np.nan, np.inf, -np.inf, 1e300)
+
+
+def _verdict_with_stamp(decode, raw):
+    """('ok', stamp, bytes of the values) or ('rejected', message) of a cdr decoder."""
+    try:
+        stamp, value = decode(raw)
+    except InvalidMessage as exc:
+        return "rejected", str(exc)
+    if isinstance(value, DetectionOutput):
+        value = (value.residual, value.wrench_residual, np.array([value.cable, value.kind, value.onset, value.end]))
+    elif isinstance(value, np.ndarray):
+        value = (value,)
+    return "ok", stamp, b"".join(np.asarray(v).tobytes() for v in value)
+
+
+def test_fast_paths_take_the_stack_layouts_and_decide_like_the_general_decoders():
+    """The fast paths (one struct unpack of the layouts the stack's nodes publish: little-endian,
+    8 cables, names cable_1..cable_8 in order) are taken for those messages, and every verdict
+    equals rclpy's deserialization + the message validators: each value position set to NaN,
+    +-inf or a huge value, a cable or kind out of range, held above upper, lower above upper.
+    Other layouts (permuted names, other sizes) are left to the general decoders (None)."""
+    from cdpr_common.cdr import bounds_from_cdr, state_from_cdr, wrench_from_cdr
+    from cdpr_common.messages import bounds_from_msg, state_from_msg, wrench_from_msg
+
+    rng = np.random.default_rng(21)
+    names = [f"cable_{i + 1}" for i in range(8)]
+    stamp = 123_456_789_012
+
+    def agree(raw, decode, reference):
+        got, expected = _verdict_with_stamp(decode, raw), _verdict_with_stamp(reference, raw)
+        assert got == expected
+        return got[0]
+
+    # cable_states
+    arrays = [rng.normal(size=8), rng.normal(size=8), rng.uniform(0, 400, 8)]
+    raw = cdr.joint_state_to_cdr(names, *arrays, stamp)
+    assert cdr.cable_values_from_cdr(raw, 8) is not None
+    for other in (cdr.joint_state_to_cdr(names[::-1], *arrays, stamp), cdr.joint_state_to_cdr([], *arrays, stamp)):
+        assert cdr.cable_values_from_cdr(other, 8) is None
+    assert cdr.cable_values_from_cdr(cdr.joint_state_to_cdr(names, arrays[0][:7], *arrays[1:], stamp), 8) is None
+
+    def cables_ref(r):
+        msg = deserialize_message(r, JointState)
+        return int(msg.header.stamp.sec) * 1_000_000_000 + msg.header.stamp.nanosec, cables_from_msg(msg, 8)
+
+    verdicts = []
+    for k in range(24):
+        for bad in BAD_VALUES:
+            values = [a.copy() for a in arrays]
+            values[k // 8][k % 8] = bad
+            verdicts.append(agree(cdr.joint_state_to_cdr(names, *values, stamp), lambda r: cables_from_cdr(r, 8), cables_ref))
+    assert agree(raw, lambda r: cables_from_cdr(r, 8), cables_ref) == "ok" and set(verdicts) == {"rejected"}
+
+    # collision
+    det = _random_detection(rng, 8)
+    raw = detection_to_cdr(det, stamp)
+    assert cdr.collision_values_from_cdr(raw, 8) is not None
+    assert cdr.collision_values_from_cdr(raw, 7) is None
+
+    def collision_ref(r):
+        msg = deserialize_message(r, CollisionEvent)
+        return int(msg.header.stamp.sec) * 1_000_000_000 + msg.header.stamp.nanosec, detection_from_msg(msg, 8)
+
+    verdicts = [agree(raw, lambda r: detection_from_cdr(r, 8), collision_ref)]
+    for k in range(14):
+        for bad in BAD_VALUES:
+            residual, wrench = det.residual.copy(), det.wrench_residual.copy()
+            (residual if k < 8 else wrench)[k % 8 if k < 8 else k - 8] = bad
+            raw = cdr.collision_to_cdr(stamp, True, 1, 1, 5, 9, residual, wrench)
+            verdicts.append(agree(raw, lambda r: detection_from_cdr(r, 8), collision_ref))
+    for cable, kind in ((9, 1), (8, 1), (0, 4), (2, 3)):
+        raw = cdr.collision_to_cdr(stamp, True, cable, kind, 5, 9, det.residual, det.wrench_residual)
+        verdicts.append(agree(raw, lambda r: detection_from_cdr(r, 8), collision_ref))
+    assert verdicts[0] == "ok" and verdicts.count("ok") == 3  # the valid one, cable 8 kind 1, cable 2 kind 3
+
+    # tension bounds, with and without upper_held
+    def bounds_ref(r):
+        msg = deserialize_message(r, TensionBounds)
+        return int(msg.header.stamp.sec) * 1_000_000_000 + msg.header.stamp.nanosec, bounds_from_msg(msg, 8)
+
+    lower, upper = rng.uniform(0, 50, 8), rng.uniform(100, 400, 8)
+    for held in (None, upper - 1.0):
+        raw = cdr.bounds_to_cdr(lower, upper, stamp, 2, 1, 0.5, False, 0.0, held)
+        assert agree(raw, lambda r: bounds_from_cdr(r, 8), bounds_ref) == "ok"
+        fields = [lower, upper] + ([] if held is None else [held])
+        for k in range(8 * len(fields)):
+            for bad in (*BAD_VALUES, 450.0, -1.0):  # 450: above upper (held), -1: lower above nothing
+                values = [f.copy() for f in fields]
+                values[k // 8][k % 8] = bad
+                raw = cdr.bounds_to_cdr(values[0], values[1], stamp, 2, 1, 0.5, False, 0.0, values[2] if held is not None else None)
+                agree(raw, lambda r: bounds_from_cdr(r, 8), bounds_ref)
+        swapped = cdr.bounds_to_cdr(upper, lower, stamp, 2, 1, 0.5, False, 0.0, held)
+        assert agree(swapped, lambda r: bounds_from_cdr(r, 8), bounds_ref) == "rejected"
+
+    # state (the quaternion is not validated, by either decoder) and wrench
+    x = rng.normal(size=12)
+    for k in range(16):
+        for bad in BAD_VALUES:
+            raw = bytearray(cdr.state_to_cdr(x, stamp))
+            offset = len(raw) - 8 * (16 - k)
+            raw[offset : offset + 8] = np.float64(bad).tobytes()
+            verdict = agree(bytes(raw), state_from_cdr, lambda r: (stamp, state_from_msg(deserialize_message(r, PlatformState))))
+            assert verdict == ("ok" if 3 <= k < 7 else "rejected")
+    w = rng.normal(size=6)
+    for k in range(6):
+        for bad in BAD_VALUES:
+            values = w.copy()
+            values[k] = bad
+            raw = cdr.wrench_stamped_to_cdr(values, stamp)
+            assert agree(raw, wrench_from_cdr, lambda r: (stamp, wrench_from_msg(deserialize_message(r, WrenchStamped).wrench, "wrench_cmd.wrench"))) == "rejected"

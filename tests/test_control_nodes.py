@@ -241,3 +241,44 @@ def test_realtime_stale_inputs_never_produce_commands():
         assert not set(stale_stamps) & set(tensions)
         tau = np.array(tensions[fresh].tension)
         assert np.all(tau >= lower) and np.all(tau <= upper)
+
+
+def test_lockstep_off_tick_inputs_are_validated_counted_and_not_ticked():
+    """Lockstep: a state or tension_bounds between control ticks is not a tick (the policy joins
+    the control ticks only), but it is still decoded and validated: a malformed one is counted as
+    rejected like any other input, a valid one is not, and its stamp is the node's current time
+    (diagnostics stamp). The raw subscriptions' own callbacks are fed in this process."""
+    import rclpy
+
+    from cdpr_common import cdr
+    from cdpr_control.controller_node import ControllerNode
+
+    rclpy.init(args=["--ros-args", "-p", "mode:=lockstep", "-p", "scenario:=free"])
+    node = ControllerNode()
+    try:
+        published: list = []
+        node.pub_wrench = type("P", (), {"publish": lambda _self, raw: published.append(raw)})()
+        callbacks = {s.topic_name: s.callback for s in node.subscriptions}
+        on_state, on_bounds = callbacks["/cdpr/state"], callbacks["/cdpr/tension_bounds"]
+        lower, upper = bounds_at(1)
+        off = PERIOD_NS  # plant step 1: between the control ticks 0 and 2
+        assert off % node.control_period_ns != 0
+        bad_state = plant_state(1)
+        bad_state[7] = np.nan
+        on_state(cdr.state_to_cdr(plant_state(1), off))  # valid, off-tick: nothing
+        on_bounds(cdr.bounds_to_cdr(lower, upper, off, 0, 0, 0.0))
+        assert dict(node.rejected) == {} and published == []
+        on_state(cdr.state_to_cdr(bad_state, off))
+        on_bounds(cdr.bounds_to_cdr(upper, lower, off, 0, 0, 0.0))  # lower above upper
+        on_bounds(cdr.bounds_to_cdr(lower, upper, off, 0, 0, 0.0)[:30])  # truncated
+        assert dict(node.rejected) == {"state": 1, "tension_bounds": 2}
+        assert published == [] and node.policy.time_ns() == off
+        tick = 2 * PERIOD_NS  # a control tick: one command, from the valid inputs
+        on_state(cdr.state_to_cdr(plant_state(2), tick))
+        on_bounds(cdr.bounds_to_cdr(*bounds_at(2), tick, 0, 0, 0.0))
+        assert len(published) == 1 and cdr.wrench_from_cdr(published[0])[0] == tick
+        values = {kv.key: kv.value for kv in node.diagnostic_status().values}
+        assert values["rejected.state"] == "1" and values["rejected.tension_bounds"] == "2"
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
