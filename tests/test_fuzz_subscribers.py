@@ -61,6 +61,7 @@ M = ROBOT.cable_count
 START = np.concatenate((SCENARIO.start_position, SCENARIO.start_orientation, np.zeros(6)))
 HOLD = np.full(M, 20.0)
 EXAMPLES = 60
+COUNT_DEADLINE = 30.0  # s for the final rejection counts to reach the oracle's (a busy machine)
 HUNG_AFTER = 10.0  # s without a /diagnostics report (1 Hz) = the node's executor is stuck (generous: busy machine)
 INPUT_TYPES = {
     "state": PlatformState,
@@ -403,9 +404,16 @@ def test_fuzzed_inputs_never_crash_never_leak_non_finite_and_are_all_counted():
                 fuzzing.pop(n.namespace)
                 spin_until(ex, lambda: False, 0.1)
                 check_alive(f"{n.namespace}/{topic}")
-        # the final counts: wait for a diagnostics report published after the last message
+        # the final counts: reports published after the last message, until every count is the
+        # oracle's (a node on a busy machine may still be working through its queue) or a deadline
         diagnostics.clear()
         spin_until(ex, lambda: names <= set(diagnostics), 3.0, procs)
+
+        def counted(name: str, topic: str) -> int:
+            ns = next(n.namespace for n in NODES if n.name == name)
+            return int(diagnostics.get(f"{ns}/{name}", {}).get(f"rejected.{topic}", 0))
+
+        spin_until(ex, lambda: all(counted(*key) == count for key, count in invalid.items()), COUNT_DEADLINE, procs)
         check_alive("(after fuzzing)")
     problems = []
     if leaks:
