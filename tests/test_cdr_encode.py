@@ -338,7 +338,9 @@ def test_fast_paths_take_the_stack_layouts_and_decide_like_the_general_decoders(
         for bad in BAD_VALUES:
             values = [a.copy() for a in arrays]
             values[k // 8][k % 8] = bad
-            verdicts.append(agree(cdr.joint_state_to_cdr(names, *values, stamp), lambda r: cables_from_cdr(r, 8), cables_ref))
+            verdicts.append(
+                agree(cdr.joint_state_to_cdr(names, *values, stamp), lambda r: cables_from_cdr(r, 8), cables_ref)
+            )
     assert agree(raw, lambda r: cables_from_cdr(r, 8), cables_ref) == "ok" and set(verdicts) == {"rejected"}
 
     # collision
@@ -377,7 +379,9 @@ def test_fast_paths_take_the_stack_layouts_and_decide_like_the_general_decoders(
             for bad in (*BAD_VALUES, 450.0, -1.0):  # 450: above upper (held), -1: lower above nothing
                 values = [f.copy() for f in fields]
                 values[k // 8][k % 8] = bad
-                raw = cdr.bounds_to_cdr(values[0], values[1], stamp, 2, 1, 0.5, False, 0.0, values[2] if held is not None else None)
+                raw = cdr.bounds_to_cdr(
+                    values[0], values[1], stamp, 2, 1, 0.5, False, 0.0, values[2] if held is not None else None
+                )
                 agree(raw, lambda r: bounds_from_cdr(r, 8), bounds_ref)
         swapped = cdr.bounds_to_cdr(upper, lower, stamp, 2, 1, 0.5, False, 0.0, held)
         assert agree(swapped, lambda r: bounds_from_cdr(r, 8), bounds_ref) == "rejected"
@@ -389,7 +393,9 @@ def test_fast_paths_take_the_stack_layouts_and_decide_like_the_general_decoders(
             raw = bytearray(cdr.state_to_cdr(x, stamp))
             offset = len(raw) - 8 * (16 - k)
             raw[offset : offset + 8] = np.float64(bad).tobytes()
-            verdict = agree(bytes(raw), state_from_cdr, lambda r: (stamp, state_from_msg(deserialize_message(r, PlatformState))))
+            verdict = agree(
+                bytes(raw), state_from_cdr, lambda r: (stamp, state_from_msg(deserialize_message(r, PlatformState)))
+            )
             assert verdict == ("ok" if 3 <= k < 7 else "rejected")
     w = rng.normal(size=6)
     for k in range(6):
@@ -397,4 +403,14 @@ def test_fast_paths_take_the_stack_layouts_and_decide_like_the_general_decoders(
             values = w.copy()
             values[k] = bad
             raw = cdr.wrench_stamped_to_cdr(values, stamp)
-            assert agree(raw, wrench_from_cdr, lambda r: (stamp, wrench_from_msg(deserialize_message(r, WrenchStamped).wrench, "wrench_cmd.wrench"))) == "rejected"
+            assert (
+                agree(
+                    raw,
+                    wrench_from_cdr,
+                    lambda r: (
+                        stamp,
+                        wrench_from_msg(deserialize_message(r, WrenchStamped).wrench, "wrench_cmd.wrench"),
+                    ),
+                )
+                == "rejected"
+            )

@@ -32,6 +32,8 @@ from .bounds import PHASE_NAMES, ManagerConfig, TensionBoundManager
 from .detector import DetectionOutput, InvalidInput
 from .detector_node import declare_config, detection_from_cdr
 
+OK, WARN = DiagnosticStatus.OK, DiagnosticStatus.WARN  # per step: rclpy's constants are metaclass properties
+
 
 class TensionManagerNode(CdprNode):
     """Thin wrapper around TensionBoundManager."""
@@ -111,13 +113,11 @@ class TensionManagerNode(CdprNode):
         self.last_out = out  # its diagnostic values: step_values, when diagnostics are published
         if out.hold_infeasible:
             self.counters["hold_infeasible"] += 1
-            self.set_status(DiagnosticStatus.WARN, "static hold infeasible even at tau_max for a managed cable")
+            self.set_status(WARN, "static hold infeasible even at tau_max for a managed cable")
         elif out.limited_by_feasibility:
-            self.set_status(
-                DiagnosticStatus.OK, f"release of cable {out.cable} limited to {out.feasible_limit:.2f} N (feasibility)"
-            )
+            self.set_status(OK, f"release of cable {out.cable} limited to {out.feasible_limit:.2f} N (feasibility)")
         else:
-            self.set_status(DiagnosticStatus.OK, "ok")
+            self.set_status(OK, "ok")
 
     def step_values(self) -> None:
         """The last step's values for /diagnostics."""

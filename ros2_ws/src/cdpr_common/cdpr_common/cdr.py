@@ -54,7 +54,7 @@ def state_stamp_from_cdr(raw: bytes | memoryview) -> int:
 def within(values: Sequence[float], limit: float) -> bool:
     """True when every value v satisfies -limit <= v <= limit (NaN fails: the fast paths' check,
     the same as messages.finite_array's |v| <= limit on the same floats)."""
-    for v in values:
+    for v in values:  # noqa: SIM110 (a loop: faster than all() over a generator, per message)
         if not -limit <= v <= limit:
             return False
     return True
@@ -417,7 +417,9 @@ def wrench_stamped_to_cdr(wrench: np.ndarray, stamp_ns: int, frame_id: str = "wo
     """geometry_msgs/WrenchStamped [f; m] (6,) [N, N m] as CDR bytes (= wrench_stamped_to_msg)."""
     packer, frame = _fixed(frame_id, "wrench")
     sec, nanosec = divmod(int(stamp_ns), NS_PER_S)
-    return packer.pack(_ENCAPSULATION_LE, sec, nanosec, len(frame) + 1, frame, *np.asarray(wrench, dtype=float)[:6].tolist())
+    return packer.pack(
+        _ENCAPSULATION_LE, sec, nanosec, len(frame) + 1, frame, *np.asarray(wrench, dtype=float)[:6].tolist()
+    )
 
 
 def tensions_to_cdr(tensions: np.ndarray, stamp_ns: int, frame_id: str = "world") -> bytes:

@@ -36,11 +36,14 @@ class StampJoin:
             del buffer[min(buffer)]
         # only the stamp just added can have become complete (an earlier complete stamp was
         # returned when its last input arrived), so one membership test per input decides
-        if not all(stamp in b for b in self.buffers.values()):
-            return []
-        steps = [(stamp, {n: b.pop(stamp) for n, b in self.buffers.items()})]
+        buffers = self.buffers
+        for b in buffers.values():
+            if stamp not in b:
+                return []
+        steps = [(stamp, {n: b.pop(stamp) for n, b in buffers.items()})]
         self.last_stamp = stamp
-        for b in self.buffers.values():
-            for old in [s for s in b if s <= stamp]:
-                del b[old]
+        for b in buffers.values():
+            if b:
+                for old in [s for s in b if s <= stamp]:
+                    del b[old]
         return steps

@@ -213,8 +213,9 @@ class CdprNode(Node):
 
     def count_refusals(self, policy: Any) -> None:
         """Count the inputs an InputPolicy refused (stale stamps) as rejected."""
-        for refusal in policy.take_refusals():
-            self.reject(refusal.key, refusal.detail)
+        if policy.refusals:
+            for refusal in policy.take_refusals():
+                self.reject(refusal.key, refusal.detail)
 
     def set_status(self, level: int, message: str) -> None:
         self._diag_level, self._diag_message = level, message

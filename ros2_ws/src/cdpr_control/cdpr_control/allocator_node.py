@@ -38,6 +38,7 @@ from .allocator import TensionAllocator
 from .controllers import ControlConfigError, load_control_config
 
 BUFFER_LIMIT = 256  # inputs kept while waiting for their partners
+OK, WARN = DiagnosticStatus.OK, DiagnosticStatus.WARN  # per step: rclpy's constants are metaclass properties
 
 
 class AllocatorNode(CdprNode):
@@ -122,7 +123,7 @@ class AllocatorNode(CdprNode):
         if self.last_done_ns >= 0 and (age is None or age * 1e-9 > self.max_state_age):
             why = "none received yet" if age is None else f"newest is {age * 1e-9:.3f} s old"
             self.counters["missing_state"] += 1
-            self.set_status(DiagnosticStatus.WARN, f"missing state: {why}; no tensions commanded")
+            self.set_status(WARN, f"missing state: {why}; no tensions commanded")
 
     def publish(self, stamp: int, state: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
         result = self.allocator.allocate_at(self.robot, state, wrench, lower, upper)
@@ -130,11 +131,11 @@ class AllocatorNode(CdprNode):
         self.pub_tensions.publish(tensions_to_cdr(result.tensions, stamp))  # first
         self.counters["allocations"] += 1
         if result.feasible:
-            self.set_status(DiagnosticStatus.OK, "ok")
+            self.set_status(OK, "ok")
         else:
             self.counters["infeasible_wrench"] += 1
             self.set_status(
-                DiagnosticStatus.WARN,
+                WARN,
                 f"wrench infeasible within the bounds at t = {stamp * 1e-9:.2f} s "
                 f"(least squares, error {result.wrench_error:.3g})",
             )
