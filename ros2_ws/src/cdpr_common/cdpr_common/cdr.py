@@ -4,8 +4,15 @@ straight into the state vector, without building rclpy's Python message objects.
 rclpy's deserialize_message builds one Python object per nested message (Header, Time, Pose,
 Point, Quaternion, Vector3 x 3, Twist), which is most of what a node spends per received state;
 a PlatformState has a fixed layout apart from header.frame_id, so its 16 doubles can be read in
-one numpy call. Pure function of the bytes (no rclpy import); validated like
+one call. Pure function of the bytes (no rclpy import); validated like
 cdpr_common.messages.state_from_msg (finite, |value| <= MAX_STATE_ABS).
+
+Fast paths: the layouts the stack's nodes publish (little-endian, the expected sizes, cable
+names in order) are read with one cached struct.Struct unpack each and checked on the Python
+floats (`within`: -limit <= v <= limit, false for NaN, the same test as finite_array's); any
+other message, or one that fails a check, goes through the general decoder, which returns the
+same values or raises the rejection naming the field. The results are the same bits either way
+(tests/test_cdr_encode.py, test_cdr_state.py).
 
 Layout (XCDR1 / plain CDR, what rmw_fastrtps writes for ROS 2 messages): a 4-byte encapsulation
 header (0x00 0x01 = little-endian CDR, 0x00 0x00 = big-endian), then, with alignment counted from
