@@ -79,7 +79,19 @@ def _le_header(raw: bytes | memoryview) -> tuple[int, int] | None:
     if raw[:2] != _LE or len(raw) < _ENCAPSULATION + 12:
         return None
     sec, nanosec, name_len = _HEAD_LE.unpack_from(raw, _ENCAPSULATION)
+    if name_len > len(raw) - _ENCAPSULATION - 12:  # frame_id past the end: truncated (general decoder)
+        return None
     return sec * NS_PER_S + nanosec, name_len
+
+
+_CACHE_LIMIT = 64  # layouts kept per fast path (frame_id lengths x sizes): fuzzed headers cannot grow them
+
+
+def _bounded(cache: dict) -> dict:
+    """`cache`, emptied first when full (a new layout is rare: the stack publishes one per topic)."""
+    if len(cache) >= _CACHE_LIMIT:
+        cache.clear()
+    return cache
 
 
 def state_from_cdr(raw: bytes | memoryview) -> tuple[int, np.ndarray]:
@@ -161,7 +173,7 @@ def _bounds_struct(name_len: int, m: int, held: bool) -> struct.Struct:
     if packer is None:
         items = (("i", 1), ("I", 1), ("I", 1), ("s", name_len), ("I", 1), ("d", m), ("I", 1), ("d", m))
         items += (("B", 2), ("d", 1), ("?", 1), ("d", 1), ("I", 1), ("d", m if held else 0))
-        packer = _BOUNDS_LE[key] = _packer(items)
+        packer = _bounded(_BOUNDS_LE)[key] = _packer(items)
     return packer
 
 
@@ -313,7 +325,7 @@ def cable_values_from_cdr(
             items += (("I", 1), ("s", len(name)))
             expected += [len(name), name]
         items += (("I", 1), ("d", m)) * 3
-        entry = _JOINT_LE[key] = (_packer(items), tuple(expected))
+        entry = _bounded(_JOINT_LE)[key] = (_packer(items), tuple(expected))
     packer, expected = entry
     if len(raw) < packer.size:
         return None
@@ -337,7 +349,7 @@ def collision_values_from_cdr(raw: bytes | memoryview, cable_count: int) -> tupl
     packer = _COLLISION_LE.get(key)
     if packer is None:
         items = _header_fields(head[1]) + (("?", 1), ("B", 2), ("i", 1), ("I", 1), ("i", 1), ("I", 1))
-        packer = _COLLISION_LE[key] = _packer(items + (("I", 1), ("d", m), ("d", 6)))
+        packer = _bounded(_COLLISION_LE)[key] = _packer(items + (("I", 1), ("d", m), ("d", 6)))
     if len(raw) < packer.size:
         return None
     v = packer.unpack_from(raw)
@@ -402,7 +414,7 @@ def _fixed(frame_id: str, kind: str) -> tuple[struct.Struct, bytes]:
     entry = _FIXED.get((frame_id, kind))
     if entry is None:
         frame = _frame(frame_id)
-        entry = _FIXED[(frame_id, kind)] = (_packer(_header_items(frame) + _FIXED_TAILS[kind]), frame)
+        entry = _bounded(_FIXED)[(frame_id, kind)] = (_packer(_header_items(frame) + _FIXED_TAILS[kind]), frame)
     return entry
 
 
