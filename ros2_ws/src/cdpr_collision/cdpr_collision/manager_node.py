@@ -32,6 +32,8 @@ from .bounds import PHASE_NAMES, ManagerConfig, TensionBoundManager
 from .detector import DetectionOutput, InvalidInput
 from .detector_node import declare_config, detection_from_cdr
 
+OK, WARN = DiagnosticStatus.OK, DiagnosticStatus.WARN  # per step: rclpy's constants are metaclass properties
+
 
 class TensionManagerNode(CdprNode):
     """Thin wrapper around TensionBoundManager."""
@@ -64,6 +66,8 @@ class TensionManagerNode(CdprNode):
         self.policy = InputPolicy(
             self.mode, ("collision", "state"), trigger="collision", defaults={"state": self.last_state}
         )  # the start pose before any state
+        self.last_out: Any = None  # the last step's BoundsOutput
+        self.diagnostic_values = self.step_values
         self.start_diagnostics()
         self.get_logger().info(
             f"tension manager ready: ramp {self.config.ramp_time} s, hold {self.config.hold_time} s, "
@@ -106,20 +110,25 @@ class TensionManagerNode(CdprNode):
             )
         )
         self.counters["steps"] += 1
+        self.last_out = out  # its diagnostic values: step_values, when diagnostics are published
+        if out.hold_infeasible:
+            self.counters["hold_infeasible"] += 1
+            self.set_status(WARN, "static hold infeasible even at tau_max for a managed cable")
+        elif out.limited_by_feasibility:
+            self.set_status(OK, f"release of cable {out.cable} limited to {out.feasible_limit:.2f} N (feasibility)")
+        else:
+            self.set_status(OK, "ok")
+
+    def step_values(self) -> None:
+        """The last step's values for /diagnostics."""
+        out = self.last_out
+        if out is None:
+            return
         self.set_value("cable", out.cable)
         self.set_value("phase", PHASE_NAMES[out.phase])
         self.set_value("schedule", f"{out.schedule:.4f}")
         self.set_value("upper_min", f"{float(np.min(out.upper)):.3f}")
         self.set_value("limited_by_feasibility", out.limited_by_feasibility)
-        if out.hold_infeasible:
-            self.counters["hold_infeasible"] += 1
-            self.set_status(DiagnosticStatus.WARN, "static hold infeasible even at tau_max for a managed cable")
-        elif out.limited_by_feasibility:
-            self.set_status(
-                DiagnosticStatus.OK, f"release of cable {out.cable} limited to {out.feasible_limit:.2f} N (feasibility)"
-            )
-        else:
-            self.set_status(DiagnosticStatus.OK, "ok")
 
 
 def main(args=None) -> None:

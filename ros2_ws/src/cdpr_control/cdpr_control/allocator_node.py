@@ -38,6 +38,7 @@ from .allocator import TensionAllocator
 from .controllers import ControlConfigError, load_control_config
 
 BUFFER_LIMIT = 256  # inputs kept while waiting for their partners
+OK, WARN = DiagnosticStatus.OK, DiagnosticStatus.WARN  # per step: rclpy's constants are metaclass properties
 
 
 class AllocatorNode(CdprNode):
@@ -88,6 +89,8 @@ class AllocatorNode(CdprNode):
 
             period = self.scenario.plant_period * self.scenario.control_decimation
             self.create_timer(period, self.supervise, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.last_result: Any = None  # the last allocation (TensionAllocator result)
+        self.diagnostic_values = self.step_values
         self.start_diagnostics()
         self.get_logger().info(f"allocator ready: scenario '{self.scenario.name}', mode {self.mode}")
 
@@ -120,7 +123,7 @@ class AllocatorNode(CdprNode):
         if self.last_done_ns >= 0 and (age is None or age * 1e-9 > self.max_state_age):
             why = "none received yet" if age is None else f"newest is {age * 1e-9:.3f} s old"
             self.counters["missing_state"] += 1
-            self.set_status(DiagnosticStatus.WARN, f"missing state: {why}; no tensions commanded")
+            self.set_status(WARN, f"missing state: {why}; no tensions commanded")
 
     def publish(self, stamp: int, state: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
         result = self.allocator.allocate_at(self.robot, state, wrench, lower, upper)
@@ -128,14 +131,21 @@ class AllocatorNode(CdprNode):
         self.pub_tensions.publish(tensions_to_cdr(result.tensions, stamp))  # first
         self.counters["allocations"] += 1
         if result.feasible:
-            self.set_status(DiagnosticStatus.OK, "ok")
+            self.set_status(OK, "ok")
         else:
             self.counters["infeasible_wrench"] += 1
             self.set_status(
-                DiagnosticStatus.WARN,
+                WARN,
                 f"wrench infeasible within the bounds at t = {stamp * 1e-9:.2f} s "
                 f"(least squares, error {result.wrench_error:.3g})",
             )
+        self.last_result = result  # its diagnostic values: step_values, when diagnostics are published
+
+    def step_values(self) -> None:
+        """The last allocation's values for /diagnostics."""
+        result = self.last_result
+        if result is None:
+            return
         self.set_value("last_wrench_error", f"{result.wrench_error:.3e}")
         self.set_value("last_solve_time_s", f"{result.solve_time:.6f}")
 
