@@ -15,10 +15,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
-
-from cdpr_model.description import DescriptionError
+from typing import Any
 
 
 def _parse_param(text: str) -> tuple[str, str, object]:
@@ -34,6 +34,8 @@ def _parse_param(text: str) -> tuple[str, str, object]:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from cdpr_model.description import DescriptionError
+
     from .orchestration.orchestrate import RunError, RunOptions, run
 
     out = (
@@ -95,11 +97,7 @@ def _cmd_foxglove(args: argparse.Namespace) -> int:
     return run_node(lambda: FoxgloveBridge(), ["cdpr_foxglove", *ros_args])
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="cdpr", description="CDPR human-cable interaction control stack (ROS 2 Jazzy)."
-    )
-    sub = parser.add_subparsers(dest="verb", required=True)
+def _add_run_parser(sub: Any) -> None:
     run = sub.add_parser("run", help="run the stack on a scenario (all nodes as processes, bag recorded)")
     run.add_argument("scenario", help="bundled scenario (reference, withdraw, push, free) or YAML path")
     from cdpr_control.controllers import CONTROLLER_NAMES
@@ -144,50 +142,65 @@ def build_parser() -> argparse.ArgumentParser:
         "all: every node, the recorder too",
     )
     run.set_defaults(func=_cmd_run)
-    try:
-        from .tools.topic_tools import add_topic_parser
 
-        add_topic_parser(sub)
-    except ImportError:  # pragma: no cover - tools missing from a partial install
-        pass
-    try:
-        from .tools.bag_tools import add_bag_parser
 
-        add_bag_parser(sub)
-    except ImportError:  # pragma: no cover
-        pass
+def _add_foxglove_parser(sub: Any) -> None:
     fox = sub.add_parser("foxglove", help="live Foxglove WebSocket server bridging the stack's topics")
     fox.add_argument("--port", type=int, default=8765, help="TCP port (default 8765; 0 = any free port)")
     fox.add_argument("--host", default="127.0.0.1", help="listen address (default 127.0.0.1; 0.0.0.0 for other hosts)")
     fox.set_defaults(func=_cmd_foxglove)
-    from .tools.estop import add_estop_parser
 
-    add_estop_parser(sub)
+
+def _add_report_parser(sub: Any) -> None:
     rep = sub.add_parser("report", help="figures, metrics table and HTML page from run directories")
     rep.add_argument("run_dirs", nargs="+", help="run directories (each with bag/)")
     rep.add_argument("--out", help="report directory (default: <parent of the first run>/report)")
     rep.set_defaults(func=_cmd_report)
-    from .tools.ros_verbs import add_ros_verb_parsers
 
-    add_ros_verb_parsers(sub)
-    try:
-        from .campaign.cli import add_campaign_parser
 
-        add_campaign_parser(sub)
-    except ImportError:  # pragma: no cover - dask/pyarrow missing
-        pass
-    try:
-        from .tools.check_plant import add_check_plant_parser
+def _adder(module: str, function: str) -> Callable[[Any], None]:
+    """The `add_*_parser(subparsers)` of a tool module, imported only when its verbs are parsed."""
 
-        add_check_plant_parser(sub)
-    except ImportError:
-        pass
-    try:
-        from .tools.control_tools import add_control_parsers  # cdpr gains, cdpr sweep
+    def add(sub: Any) -> None:
+        import importlib
 
-        add_control_parsers(sub)
-    except ImportError:  # pragma: no cover
-        pass
+        getattr(importlib.import_module(module, __package__), function)(sub)
+
+    return add
+
+
+# Sub-command groups in the order of `cdpr --help`: (verbs, function that registers them, whether an
+# ImportError of its module (a partial install: dask, pyarrow missing) only hides the group). Each
+# group's module (and what it imports: rclpy, numpy, the controllers' scipy) is imported only when
+# one of its verbs is the command, so `cdpr node list` does not pay for the controllers.
+VERB_GROUPS: tuple[tuple[tuple[str, ...], Callable[[Any], None], bool], ...] = (
+    (("run",), _add_run_parser, False),
+    (("topic",), _adder(".tools.topic_tools", "add_topic_parser"), True),
+    (("bag",), _adder(".tools.bag_tools", "add_bag_parser"), True),
+    (("foxglove",), _add_foxglove_parser, False),
+    (("estop",), _adder(".tools.estop", "add_estop_parser"), False),
+    (("report",), _add_report_parser, False),
+    (("move", "node", "param"), _adder(".tools.ros_verbs", "add_ros_verb_parsers"), False),
+    (("campaign",), _adder(".campaign.cli", "add_campaign_parser"), True),
+    (("check-plant",), _adder(".tools.check_plant", "add_check_plant_parser"), True),
+    (("gains", "sweep"), _adder(".tools.control_tools", "add_control_parsers"), True),
+)
+
+
+def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
+    """The `cdpr` parser: every sub-command, or only the group of `verb` when it names one (the
+    others' modules are then not imported)."""
+    parser = argparse.ArgumentParser(
+        prog="cdpr", description="CDPR human-cable interaction control stack (ROS 2 Jazzy)."
+    )
+    sub = parser.add_subparsers(dest="verb", required=True)
+    groups = [group for group in VERB_GROUPS if verb in group[0]] or VERB_GROUPS
+    for _verbs, add, optional in groups:
+        try:
+            add(sub)
+        except ImportError:  # pragma: no cover - tools missing from a partial install
+            if not optional:
+                raise
     return parser
 
 
@@ -195,7 +208,8 @@ def main(argv: list[str] | None = None) -> int:
     from .tools.topic_tools import split_ros_args
 
     tool_args, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(tool_args)
+    verb = next((arg for arg in tool_args if not arg.startswith("-")), None)
+    args = build_parser(verb).parse_args(tool_args)
     args.ros_args = ros_args
     return int(args.func(args) or 0)
 
