@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Idempotent set-up: virtual environment in .venv, pinned requirements, colcon build of ros2_ws.
-# A second run with nothing changed takes seconds; a change under ros2_ws/src triggers a rebuild.
+# A second run with nothing changed takes seconds; a change under ros2_ws/src triggers a rebuild
+# (not an edit of an existing Python module: the build links them).
 # Usage: scripts/setup.sh [test] [bench]. Always installs requirements/runtime.txt and build.txt;
 # `test` adds requirements/test.txt (pytest, ruff, mypy; scripts/test.sh and lint.sh pass it),
 # `bench` adds requirements/bench.txt (scripts/bench.sh passes it). Each file is reinstalled only
@@ -51,8 +52,14 @@ fi
 
 # shellcheck disable=SC1091
 . "$root/scripts/env.sh"
-src_hash="$(cd "$root/ros2_ws/src" && find . -type f -not -path '*/__pycache__/*' -not -name '*.pyc' -print0 \
-  | sort -z | xargs -0 sha256sum | sha256sum | cut -d' ' -f1)"
+# What the build depends on: the list of files (an added or removed file: new entry points, data
+# files, modules) and the content of every file but the Python modules, which --symlink-install links
+# (an edit of an existing .py file needs no rebuild; setup.py does).
+src_hash="$(cd "$root/ros2_ws/src" && {
+  find . -type f -not -path '*/__pycache__/*' -not -name '*.pyc' | LC_ALL=C sort
+  find . -type f -not -path '*/__pycache__/*' -not -name '*.pyc' \( -not -name '*.py' -o -name setup.py \) -print0 \
+    | LC_ALL=C sort -z | xargs -0 sha256sum
+} | sha256sum | cut -d' ' -f1)"
 if [ "$(cat "$stamp_dir/build.sha256" 2>/dev/null)" != "$src_hash" ] || [ ! -f "$root/ros2_ws/install/setup.bash" ]; then
   echo "setup: colcon build"
   (cd "$root/ros2_ws" && colcon --log-base log build --symlink-install \
