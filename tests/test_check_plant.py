@@ -111,6 +111,7 @@ def assert_conformant(code: int, verdicts: dict[str, str], out: str, expected: s
 
 
 # ---- pure evaluation ---------------------------------------------------------------------------
+@pytest.mark.workers  # pure: first stage (tests/conftest.py)
 def test_rate_and_stamp_evaluation():
     t = np.arange(301) * 0.01
     stamps = (np.arange(301) * 10_000_000 + 1_700_000_000_000_000_000).tolist()
@@ -152,6 +153,7 @@ def test_rate_and_stamp_evaluation():
     assert failed_checks(results) == ["stamps.x"]
 
 
+@pytest.mark.workers  # pure: first stage (tests/conftest.py)
 def test_verdicts_are_python_bools():
     """A Check built from a numpy verdict holds a Python bool (None stays None), so every reader
     (`is False`, `is True`, failed_checks, JSON) sees the verdict; the numpy-computed checks give
@@ -175,6 +177,7 @@ def test_verdicts_are_python_bools():
     assert failed_checks([c for c, _ in verdicts.values()]) == ["stamps.x", "rate.x", "a"]
 
 
+@pytest.mark.workers  # pure: first stage (tests/conftest.py)
 def test_reaction_verdict():
     """period 10 ms + margin 10 ms: a reaction within the bound passes; one of bound + 1 ms on the
     3rd sample stamped after the command fails naming the trial; a late one reached by the 2nd
@@ -190,6 +193,7 @@ def test_reaction_verdict():
     assert not reaction_check([], [], [], bound, 2.0).passed
 
 
+@pytest.mark.workers  # pure: first stage (tests/conftest.py)
 def test_watchdog_verdict():
     """watchdog 0.1 s, plant period 10 ms: the first safe-hold report may arrive from 85 ms (one
     step + 5 ms early) to 1.6 s (a 1 Hz reporter) after the last command."""
@@ -200,6 +204,7 @@ def test_watchdog_verdict():
         assert re.search(MEASURED["watchdog"], check.value), check.value
 
 
+@pytest.mark.workers  # pure: first stage (tests/conftest.py)
 def test_reaction_commands_are_static_holds_of_the_measured_pose():
     scenario = load_scenario("reference")
     robot = scenario.robot
@@ -218,6 +223,7 @@ def test_reaction_commands_are_static_holds_of_the_measured_pose():
     assert progress_towards(b, a, b) == pytest.approx(1.0) and progress_towards(a, a, b) == pytest.approx(0.0)
 
 
+@pytest.mark.workers  # pure: first stage (tests/conftest.py)
 def test_estimate_checks():
     cables = [1_000 + 10 * k for k in range(100)]
     assert estimate_stamp_check(cables[5:], cables).passed
@@ -239,6 +245,7 @@ def test_estimate_checks():
     assert not estimate_error_check(est, {}, 1.0, 1.0).passed
 
 
+@pytest.mark.workers  # pure: first stage (tests/conftest.py)
 def test_checker_fk_recovers_the_pose_from_stretched_encoder_lengths():
     """The checker's own FK (no state published): encoder lengths L0 = L EA / (EA + tau) of a
     known pose, the FK of them (stretch compensated) returns that pose from 2 cm / 2 deg away."""

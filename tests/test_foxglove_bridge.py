@@ -98,6 +98,7 @@ async def collect(
     return channels, payloads
 
 
+@pytest.mark.workers  # decodable payloads (readiness waits, no rate or age): first stage
 def test_bridge_serves_decodable_state_and_pose(tmp_path):
     from geometry_msgs.msg import PoseStamped
     from rclpy.serialization import deserialize_message

@@ -23,6 +23,7 @@ START = np.r_[SCENARIO.start_position, 0.0, 0.0, 0.0]
 
 
 # ---- pure core ---------------------------------------------------------------------------------
+@pytest.mark.workers  # pure: first stage (tests/conftest.py)
 def test_segment_is_minimum_jerk_between_start_and_target():
     target = START + np.r_[0.2, -0.1, 0.05, 0.0, 0.0, 0.3]
     seg = PoseSegment(START, target, t0=1.0, duration=2.0)
@@ -35,6 +36,7 @@ def test_segment_is_minimum_jerk_between_start_and_target():
     assert np.all(seg.sample(0.5)[1] == 0) and np.all(seg.sample(3.5)[1] == 0)
 
 
+@pytest.mark.workers  # pure: first stage (tests/conftest.py)
 def test_validation_names_the_reason():
     robot = SCENARIO.robot
     lo, hi = robot.tension_min, robot.tension_max

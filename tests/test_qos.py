@@ -48,6 +48,7 @@ def _echo(*args: str) -> list[int]:
     return [d["sec"] * NS + d["nanosec"] for d in docs]
 
 
+@pytest.mark.workers  # functional (newer than a received sample; readiness waits only): first stage
 def test_echo_once_and_count_print_the_newest_samples():
     from cdpr_msgs.msg import PlatformState
 
@@ -120,6 +121,7 @@ def test_realtime_nodes_accept_a_sensor_data_state_publisher():
         )
 
 
+@pytest.mark.workers  # QoS metadata and endpoints (readiness waits only): first stage
 def test_bag_records_offered_qos_and_play_restores_it(tmp_path):
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy, qos_profile_sensor_data
 
