@@ -58,6 +58,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import scipy.optimize  # noqa: F401 -- the linear programmes' HiGHS, loaded with the manager, not at its first LP
 
 from cdpr_common.topics import KIND_CABLE, NOMINAL, PHASE_NAMES, REDUCED, REDUCING, RESTORING
 from cdpr_model.description import RobotDescription

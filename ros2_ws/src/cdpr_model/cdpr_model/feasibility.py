@@ -11,7 +11,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.linalg import _umath_linalg  # the gufunc behind numpy.linalg.solve (line_certificate)
-from scipy.optimize import linprog
 
 from .distribution import distribute_tensions, static_hold_wrench
 from .qp import QPSettings
@@ -153,6 +152,8 @@ def lowest_feasible_upper_bound(
     at_lower[cable_index] = lower[cable_index]
     if can_produce(wrench_matrix, wrench, lower, at_lower):
         return float(lower[cable_index])
+    from scipy.optimize import linprog  # here: every process that loads a scenario imports this module
+
     cost = np.zeros(wrench_matrix.shape[1])
     cost[cable_index] = 1.0
     res = linprog(cost, A_eq=wrench_matrix, b_eq=wrench, bounds=list(zip(lower, upper)), method="highs")
