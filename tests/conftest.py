@@ -112,10 +112,46 @@ def in_realtime_stage(item) -> bool:
     return item.path.name in REALTIME_FILES and item.get_closest_marker("workers") is None
 
 
+# A test that shares no module fixture with the rest of its file may carry its own
+# `@pytest.mark.xdist_group("<file>::<name>")`, so that a long one runs beside its file on the other worker.
+
+# Stage 1's schedule: xdist hands a worker the next group in collection order whenever it is done
+# with one (pytest.ini: --no-loadscope-reorder; xdist's default orders the groups by their number of
+# tests, which left a long file of few tests to start near the end, alone on one worker). The
+# longest groups go first, longest first, so that the short ones fill the end on both workers.
+# Wall time per group in a stage-1 run on a loaded machine (load 16-48, 2026-12-25 01:39-02:07 UTC;
+# `--durations`, setup + call + teardown; only the order matters):
+LONG_GROUPS = (
+    "test_shutdown_stress.py",  # 750 s
+    "test_report.py",  # 325 s
+    "test_campaign.py",  # 210 s
+    "test_report_sensing.py",  # 200 s
+    "test_bad_params.py",  # 171 s
+    "test_run_hardening.py",  # 155 s
+    "test_compose.py",  # 147 s
+    "test_report.py::node_run",  # 145 s
+    "test_sensing.py",  # 135 s
+    "test_collision_core.py",  # 135 s
+    "test_run_e2e.py",  # 95 s
+    "test_collision_closed_loop.py",  # 60 s
+    "test_run_bag_complete.py",  # 48 s
+    "test_ros_verbs.py",  # 46 s
+)
+
+
+def _schedule_rank(item) -> int:
+    mark = item.get_closest_marker("xdist_group")
+    group = mark.args[0] if mark and mark.args else item.path.name
+    return LONG_GROUPS.index(group) if group in LONG_GROUPS else len(LONG_GROUPS)
+
+
 @pytest.hookimpl(tryfirst=True)  # markers set before -m deselects
 def pytest_collection_modifyitems(config, items):
     for item in items:
         realtime = in_realtime_stage(item)
-        item.add_marker(pytest.mark.xdist_group("realtime" if realtime else item.path.name))
-        if realtime:
+        if realtime:  # one group, whatever the file says (never two realtime stacks at once)
+            item.add_marker(pytest.mark.xdist_group("realtime"), append=False)
             item.add_marker(pytest.mark.realtime)
+        elif item.get_closest_marker("xdist_group") is None:  # a test file may give a test its own group
+            item.add_marker(pytest.mark.xdist_group(item.path.name))
+    items.sort(key=_schedule_rank)  # stable: every group's tests keep their order and stay together

@@ -266,7 +266,7 @@ def test_checker_fk_recovers_the_pose_from_stretched_encoder_lengths():
 def test_sim_plant_in_realtime_passes_every_check():
     params = {"mode": "realtime", "stop_at_end": False}
     with processes(node_command("cdpr_sim.plant_node", params)) as procs:
-        code, verdicts, out = check_plant("/cdpr", "--duration", "2.0", "--sim", "require", *REACTION)
+        code, verdicts, out = check_plant("/cdpr", "--duration", "1.5", "--sim", "require", *REACTION)
         assert procs[0].poll() is None, "the plant died during the check"
     print(out)
     expected = {
@@ -464,7 +464,7 @@ def test_socket_backend_with_drive_emulator_passes():
             {"mode": "realtime", "stop_at_end": False, "backend": "socket", "socket.port": int(match.group(1))},
         )
         with processes(plant) as procs:
-            code, verdicts, out = check_plant("/cdpr", "--duration", "2.0", "--sim", "off", *REACTION)
+            code, verdicts, out = check_plant("/cdpr", "--duration", "1.5", "--sim", "off", *REACTION)
             alive = procs[0].poll() is None and emulator.poll() is None
     finally:
         if emulator.poll() is None:

@@ -493,6 +493,7 @@ def test_cli_report_error_exit_code(tmp_path, capsys):
 # ---- a real run of the node stack -----------------------------------------------------------------
 @pytest.mark.ros
 @pytest.mark.slow
+@pytest.mark.xdist_group("test_report.py::node_run")  # a lockstep run of its own: beside the file (conftest)
 def test_report_from_real_node_run(tmp_path, ref):
     """`python -m cdpr_bringup run free` (all nodes as processes, lockstep) -> metrics.json and the
     report. A run that does not complete fails the test (it is the stack under test)."""
