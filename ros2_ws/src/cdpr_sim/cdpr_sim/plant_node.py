@@ -62,7 +62,18 @@ from .backends import (
     backend_parameters,
     make_backend,
 )
-from .markers import frame_edges, quaternion_z_to, tension_colour
+from .markers import (
+    CUBE,
+    CYLINDER,
+    IDENTITY_POSE,
+    LINE_LIST,
+    LINE_STRIP,
+    MarkerSpec,
+    frame_edges,
+    marker_array_cdr,
+    quaternion_z_to_cached,
+    tension_colour,
+)
 from .safety import ESTOP, NORMAL, SAFE_HOLD, SafetyConfig, SafetyLayer, release_authorised
 from .sensing import SensingModel, sensing_config_from_dict
 from .simulator import Measurement, plant_config_from_dict
@@ -109,7 +120,7 @@ def wrap_state_msg(snap, stamp: int) -> WrapState:
     msg.obstacle_force.x, msg.obstacle_force.y, msg.obstacle_force.z = (float(c) for c in f)
     msg.obstacle_present = snap.obstacle is not None
     if snap.obstacle is not None:
-        c, q = snap.obstacle.center, quaternion_z_to(snap.obstacle.axis)
+        c, q = snap.obstacle.center, quaternion_z_to_cached(snap.obstacle.axis)
         msg.obstacle_pose.position.x, msg.obstacle_pose.position.y, msg.obstacle_pose.position.z = (float(v) for v in c)
         o = msg.obstacle_pose.orientation
         o.x, o.y, o.z, o.w = (float(v) for v in q)
@@ -119,7 +130,7 @@ def wrap_state_msg(snap, stamp: int) -> WrapState:
 def wrap_state_cdr(snap, stamp: int) -> bytes:
     """WrapSnapshot -> serialized cdpr_msgs/WrapState (decodes to wrap_state_msg(snap, stamp))."""
     g, obstacle = snap.geometry, snap.obstacle
-    pose = None if obstacle is None else np.concatenate((obstacle.center, quaternion_z_to(obstacle.axis)))
+    pose = None if obstacle is None else np.concatenate((obstacle.center, quaternion_z_to_cached(obstacle.axis)))
     args = (g.wrapped, g.length, g.straight_length, g.point_c, g.point_d, snap.obstacle_force, pose)
     return cdr.wrap_state_to_cdr(stamp, *args)
 
@@ -133,6 +144,45 @@ def pose_stamped_msg(pose: np.ndarray, stamp: int) -> PoseStamped:
     q = msg.pose.orientation
     q.x, q.y, q.z, q.w = (float(v) for v in euler_to_quaternion(pose[3:6]))
     return msg
+
+
+def marker_specs(
+    robot, x: np.ndarray, tensions: np.ndarray, paths: list[np.ndarray], obstacle, frame_points: list[float]
+) -> list[MarkerSpec]:
+    """The plant's markers: frame outline (frame_points: flattened edge endpoints [m]), each cable's
+    path (m points (k, 3) [m]) coloured by its tension [N], the platform box at the pose of x, the
+    obstacle (a Cylinder, or None)."""
+    grey = (0.6, 0.6, 0.6, 1.0)
+    specs = [MarkerSpec("frame", 0, LINE_LIST, IDENTITY_POSE, (0.01, 0.0, 0.0), grey, frame_points)]
+    t_min, t_max = robot.tension_min.tolist(), robot.tension_max.tolist()
+    for i, (path, tension) in enumerate(zip(paths, tensions.tolist())):
+        colour = (*tension_colour(tension, t_min[i], t_max[i]), 1.0)
+        specs.append(MarkerSpec("cables", i + 1, LINE_STRIP, IDENTITY_POSE, (0.005, 0.0, 0.0), colour, path.ravel().tolist()))
+    box_pose = (*position(x).tolist(), *euler_to_quaternion(orientation(x)).tolist())
+    box_scale = tuple(robot.platform_box.tolist())
+    specs.append(MarkerSpec("platform", 0, CUBE, box_pose, box_scale, (0.2, 0.4, 0.9, 1.0), []))
+    if obstacle is not None:
+        pose = (*obstacle.center.tolist(), *quaternion_z_to_cached(obstacle.axis).tolist())
+        d = 2.0 * obstacle.radius
+        specs.append(MarkerSpec("obstacle", 0, CYLINDER, pose, (d, d, obstacle.length), (0.9, 0.7, 0.5, 1.0), []))
+    return specs
+
+
+def marker_array_msg(specs: list[MarkerSpec], stamp: int) -> MarkerArray:
+    """MarkerArray message object of `specs`, every marker stamped `stamp` [ns] in `world`."""
+    out = MarkerArray()
+    for spec in specs:
+        mk = Marker(ns=spec.ns, id=spec.id, type=spec.type, action=Marker.ADD)
+        mk.header.stamp = ns_to_stamp(stamp)
+        mk.header.frame_id = "world"
+        p, o = mk.pose.position, mk.pose.orientation
+        p.x, p.y, p.z, o.x, o.y, o.z, o.w = spec.pose
+        mk.scale.x, mk.scale.y, mk.scale.z = spec.scale
+        mk.color.r, mk.color.g, mk.color.b, mk.color.a = spec.colour
+        pts = spec.points
+        mk.points = [Point(x=pts[k], y=pts[k + 1], z=pts[k + 2]) for k in range(0, len(pts), 3)]
+        out.markers.append(mk)
+    return out
 
 
 def summary_of_ns(samples_ns: deque[int]) -> dict[str, str]:
@@ -259,6 +309,7 @@ class PlantNode(CdprNode):
             if has_truth
             else None
         )
+        self._frame_points: list[float] | None = None  # the frame outline of the markers (constant)
         self.pub_markers = self.create_publisher(MarkerArray, topics.MARKERS, publisher_qos(100))
         self.pub_pose = self.create_publisher(PoseStamped, topics.POSE, qos)  # the pose for RViz / Foxglove 3-D panels
         self.pub_clock = self.create_publisher(Clock, topics.CLOCK, qos) if self.mode == "lockstep" else None
@@ -693,7 +744,7 @@ class PlantNode(CdprNode):
             self.later(self.pub_wrap, lambda: wrap_state_cdr(snap, stamp))  # (a snapshot: built later)
             self.later(self.pub_ext, lambda: cdr.wrench_stamped_to_cdr(self.backend.external_wrench(snap.time), stamp))
         if self.published % self.marker_decimation == 0:
-            self.later(self.pub_markers, self.marker_msg(meas, snap, stamp))
+            self.later(self.pub_markers, self.marker_cdr(meas, snap, stamp))
         self.published += 1
         self.counters["steps"] = self.published - 1
         if not self.policy.lockstep:
@@ -711,59 +762,27 @@ class PlantNode(CdprNode):
         for publisher, msg in deferred:
             publisher.publish(msg() if callable(msg) else msg)
 
-    def marker_msg(self, meas: Measurement, snap, stamp: int) -> MarkerArray:
-        """Frame, cables (wrapped paths when the backend knows them, else straight) coloured by
-        the measured tensions, platform at the measured pose, obstacle (ground truth)."""
-        robot = self.scenario.robot
-        out = MarkerArray()
-
-        def base(ns: str, mid: int, mtype: int) -> Marker:
-            mk = Marker(ns=ns, id=mid, type=mtype, action=Marker.ADD)
-            mk.header.stamp = ns_to_stamp(stamp)
-            mk.header.frame_id = "world"
-            mk.pose.orientation.w = 1.0
-            mk.color.a = 1.0
-            return mk
-
-        frame = base("frame", 0, Marker.LINE_LIST)
-        frame.scale.x = 0.01
-        frame.color.r = frame.color.g = frame.color.b = 0.6
-        frame.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in frame_edges(robot.frame_bounds)]
-        out.markers.append(frame)
-        x = meas.state
+    def marker_specs(self, meas: Measurement, snap) -> list[MarkerSpec]:
+        """The markers of `markers` (marker_specs of this robot, the backend's cable paths)."""
         paths = self.backend.cable_paths()
         if paths is None:
+            robot, x = self.scenario.robot, meas.state
             anchors = anchors_world(position(x), rotation_zyx(orientation(x)), robot.anchors)
             paths = [np.vstack((robot.exit_points[i], anchors[i])) for i in range(self.m)]
-        for i in range(self.m):
-            cable = base("cables", i + 1, Marker.LINE_STRIP)
-            cable.scale.x = 0.005
-            cable.color.r, cable.color.g, cable.color.b = tension_colour(
-                meas.tensions[i], robot.tension_min[i], robot.tension_max[i]
-            )
-            cable.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in paths[i]]
-            out.markers.append(cable)
-        box = base("platform", 0, Marker.CUBE)
-        box.pose.position.x, box.pose.position.y, box.pose.position.z = (float(v) for v in position(x))
-        q = euler_to_quaternion(orientation(x))
-        box.pose.orientation.x, box.pose.orientation.y, box.pose.orientation.z, box.pose.orientation.w = (
-            float(v) for v in q
-        )
-        box.scale.x, box.scale.y, box.scale.z = (float(v) for v in robot.platform_box)
-        box.color.r, box.color.g, box.color.b = 0.2, 0.4, 0.9
-        out.markers.append(box)
-        if snap is not None and snap.obstacle is not None:
-            cyl = base("obstacle", 0, Marker.CYLINDER)
-            c, q = snap.obstacle.center, quaternion_z_to(snap.obstacle.axis)
-            cyl.pose.position.x, cyl.pose.position.y, cyl.pose.position.z = (float(v) for v in c)
-            cyl.pose.orientation.x, cyl.pose.orientation.y, cyl.pose.orientation.z, cyl.pose.orientation.w = (
-                float(v) for v in q
-            )
-            cyl.scale.x = cyl.scale.y = 2.0 * snap.obstacle.radius
-            cyl.scale.z = snap.obstacle.length
-            cyl.color.r, cyl.color.g, cyl.color.b = 0.9, 0.7, 0.5
-            out.markers.append(cyl)
-        return out
+        obstacle = None if snap is None else snap.obstacle
+        if self._frame_points is None:
+            self._frame_points = frame_edges(self.scenario.robot.frame_bounds).ravel().tolist()
+        return marker_specs(self.scenario.robot, meas.state, meas.tensions, paths, obstacle, self._frame_points)
+
+    def marker_msg(self, meas: Measurement, snap, stamp: int) -> MarkerArray:
+        """The MarkerArray message object of marker_cdr (the bytes published; this is their reference)."""
+        return marker_array_msg(self.marker_specs(meas, snap), stamp)
+
+    def marker_cdr(self, meas: Measurement, snap, stamp: int) -> bytes:
+        """Frame, cables (wrapped paths when the backend knows them, else straight) coloured by
+        the measured tensions, platform at the measured pose, obstacle (ground truth), as the CDR
+        bytes of the MarkerArray (serialize_message(marker_msg(...)), without message objects)."""
+        return marker_array_cdr(self.marker_specs(meas, snap), stamp)
 
     @locked
     def publish_diagnostics(self) -> None:
