@@ -39,7 +39,16 @@ from cdpr_model.kinematics import (
 from cdpr_model.scenario import ObstacleSpec, Scenario
 from cdpr_model.types import angular_velocity, linear_velocity, orientation, position
 
-from .wrapping import CableGeometry, Cylinder, WrapMemory, advance_wrap, anchor_unit, cable_geometry, obstacle_force
+from .wrapping import (
+    CableGeometry,
+    Cylinder,
+    Projected,
+    WrapMemory,
+    advance_wrap,
+    anchor_unit,
+    cable_geometry,
+    obstacle_force,
+)
 
 # (cable index i, wrap side, arc [rad], exit point A_i [m], anchor b_i [m]) of a cable wrapped on the obstacle
 WrappedCable = tuple[int, int, float, list[float], list[float]]
@@ -161,6 +170,9 @@ class PlantSimulator:
         self._exit_point_list = self.model.exit_points.tolist()
         self._anchor_list = self.model.anchors.tolist()
         self._wrapped_cables: list[WrappedCable] = []
+        self._wrapped_for: WrapMemory | None = None  # the memory _wrapped_cables belongs to
+        # (cylinder, its projection of the exit points) while a step's obstacle is static, else None
+        self._step_obstacle: tuple[Cylinder, list[Projected]] | None = None
         self._geometry = self._geometry_at(self.state, 0.0, self.memory)
         self._geometry_state = self.state.copy()  # the state self._geometry belongs to
         self._lever_arms: np.ndarray | None = None  # R b_i (m, 3) [m] at _geometry_state (set by step)
@@ -224,14 +236,17 @@ class PlantSimulator:
     ) -> tuple[np.ndarray, np.ndarray]:
         """(cable directions d_i (m, 3) in the platform frame, weights (m,) [N/m or N]) of _derivative."""
         model = self.model
-        directions = (model.exit_points - position(state)) @ rotation - model.anchors
+        directions = (model.exit_points - state[:3]) @ rotation - model.anchors
         weights = tensions / row_norms(directions)
         if self._wrapped_cables:  # scalar code: usually one cable, cheaper than numpy glue
-            cylinder = self.obstacle_at(t)
-            assert cylinder is not None  # (narrowing: cables wrap only with an obstacle)
+            if self._step_obstacle is not None:  # the obstacle does not move during this step
+                cylinder, exit_projected = self._step_obstacle
+            else:
+                moving = self.obstacle_at(t)
+                assert moving is not None  # (narrowing: cables wrap only with an obstacle)
+                cylinder, exit_projected = moving, moving.projected(model.exit_points)
             r00, r01, r02, r10, r11, r12, r20, r21, r22 = entries
-            px, py, pz = position(state).tolist()
-            exit_projected = cylinder.projected(model.exit_points)
+            px, py, pz = state[:3].tolist()
             for i, side, arc, a_pt, (bx, by, bz) in self._wrapped_cables:
                 b_pt = (
                     px + r00 * bx + r01 * by + r02 * bz,
@@ -253,10 +268,14 @@ class PlantSimulator:
         """(i, side, arc, A_i, b_i) as plain floats for the cables the memory holds wrapped."""
         if self.scenario.obstacle is None:
             return []
+        memory = self.memory
+        if self._wrapped_for is memory:  # (a WrapMemory is immutable; advance_wrap makes a new one)
+            return self._wrapped_cables
         exit_points, anchors = self._exit_point_list, self._anchor_list
+        self._wrapped_for = memory
         return [
             (i, side, arc, exit_points[i], anchors[i])
-            for i, (side, arc) in enumerate(zip(self.memory.side.tolist(), self.memory.arc.tolist()))
+            for i, (side, arc) in enumerate(zip(memory.side.tolist(), memory.arc.tolist()))
             if side
         ]
 
@@ -279,6 +298,15 @@ class PlantSimulator:
         self._wrapped_cables = self._wrapped_cable_list()
         h = self.dt / self.config.substeps
         t0 = self.time
+        self._step_obstacle = None
+        if self._wrapped_cables:
+            spec = self.scenario.obstacle
+            assert spec is not None  # (narrowing: cables wrap only with an obstacle)
+            t_end = t0 + (self.config.substeps - 1) * h + h  # the last stage's time, as the loop computes it
+            if spec.motion is None or t_end <= spec.motion.start_time:  # obstacle_at: the static one at every stage
+                cylinder = self.obstacle_at(t0)
+                assert cylinder is not None
+                self._step_obstacle = (cylinder, cylinder.projected(self.model.exit_points))
         tau0 = self.applied_tensions
         x = self.state
         for i in range(self.config.substeps):
@@ -300,6 +328,7 @@ class PlantSimulator:
             k2 += x
             x = k2
         self.state = x
+        self._step_obstacle = None
         self.applied_tensions = self._tension_at(tau0, command, self.dt)
         self.step_index += 1
         t1 = self.time

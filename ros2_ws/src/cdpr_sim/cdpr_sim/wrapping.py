@@ -479,8 +479,42 @@ def anchor_unit(
     Returns:
         The unit vector from B towards D (world) as 3 floats, or ``None``.
     """
-    res = _closed_form(a_pt, b_pt, cylinder, side, arc_prev, a_proj)
-    return None if res is None else res[5]
+    cx, cy, cz, ux, uy, uz, vx, vy, vz, ax, ay, az, r, half = cylinder._scalars
+    # _closed_form's operations on the same values, only those u_anchor and the validity need
+    # (no C, u_exit or length): the same floats, bit for bit
+    xa, ya, ha = _project(a_pt, cylinder) if a_proj is None else a_proj
+    pbx, pby, pbz = b_pt[0] - cx, b_pt[1] - cy, b_pt[2] - cz
+    xb = pbx * ux + pby * uy + pbz * uz
+    yb = pbx * vx + pby * vy + pbz * vz
+    hb = pbx * ax + pby * ay + pbz * az
+    rho2_a = xa * xa + ya * ya
+    rho2_b = xb * xb + yb * yb
+    r2 = r * r
+    if rho2_a <= r2 or rho2_b <= r2:
+        return None
+    s = side
+    phi_c = math.atan2(ya, xa) + s * math.acos(r / math.sqrt(rho2_a))
+    phi_d = math.atan2(yb, xb) - s * math.acos(r / math.sqrt(rho2_b))
+    raw = s * (phi_d - phi_c)
+    dphi = raw + _TWO_PI * round((arc_prev - raw) / _TWO_PI)
+    if dphi <= 0.0:
+        return None
+    t_a = math.sqrt(rho2_a - r2)
+    t_b = math.sqrt(rho2_b - r2)
+    arc_len = r * dphi
+    l2 = t_a + arc_len + t_b
+    dh = hb - ha
+    h_c = ha + dh * t_a / l2
+    h_d = ha + dh * (t_a + arc_len) / l2
+    if h_c > half or h_c < -half or h_d > half or h_d < -half:
+        return None
+    cos_d, sin_d = r * math.cos(phi_d), r * math.sin(phi_d)
+    inv_bd = 1.0 / math.sqrt(t_b * t_b + (hb - h_d) ** 2)
+    return (
+        (cx + cos_d * ux + sin_d * vx + h_d * ax - b_pt[0]) * inv_bd,
+        (cy + cos_d * uy + sin_d * vy + h_d * ay - b_pt[1]) * inv_bd,
+        (cz + cos_d * uz + sin_d * vz + h_d * az - b_pt[2]) * inv_bd,
+    )
 
 
 def update_memory(A: np.ndarray, B: np.ndarray, cylinder: Cylinder | None, memory: WrapMemory) -> WrapMemory:
