@@ -45,6 +45,7 @@ from .wrapping import (
     Projected,
     WrapMemory,
     advance_wrap,
+    advance_wrap_points,
     anchor_unit,
     cable_geometry,
     obstacle_force,
@@ -174,7 +175,7 @@ class PlantSimulator:
         # (cylinder, its projection of the exit points) while a step's obstacle is static, else None
         self._step_obstacle: tuple[Cylinder, list[Projected]] | None = None
         self._geometry = self._geometry_at(self.state, 0.0, self.memory)
-        self._geometry_state = self.state.copy()  # the state self._geometry belongs to
+        self._geometry_state = self.state.tobytes()  # the bytes of the state self._geometry belongs to
         self._lever_arms: np.ndarray | None = None  # R b_i (m, 3) [m] at _geometry_state (set by step)
 
     # ---- geometry ---------------------------------------------------------------------
@@ -218,7 +219,7 @@ class PlantSimulator:
         state, time and wrap memory when the caller has it (the end of the previous step): then
         d_i / |d_i| = R^T unit_at_anchor_i for every cable (the same directions to rounding)."""
         model = self.model
-        entries = rotation_zyx_entries(orientation(state))
+        entries = rotation_zyx_entries(state[3:6])
         rotation = np.array(entries).reshape(3, 3)
         if geometry is not None:
             directions, weights = geometry.unit_at_anchor @ rotation, tensions
@@ -289,10 +290,11 @@ class PlantSimulator:
     def step(self, tension_command: np.ndarray) -> None:
         """Advance one plant period with the commanded tensions [N] held (zero-order hold)."""
         command = np.array(tension_command, dtype=float)  # a copy: applied_tensions may alias it
-        if command.shape != self.applied_tensions.shape or not np.isfinite(command).all():
+        values = command.tolist() if command.shape == self.applied_tensions.shape else None
+        if values is None or not all(map(math.isfinite, values)):
             raise ValueError(f"tension command must be {self.applied_tensions.size} finite values")
-        slack = command < 0.0
-        if slack.any():
+        if min(values) < 0.0:  # (plain floats: the same tests as the elementwise ones, fewer numpy calls)
+            slack = command < 0.0
             self.slack_count += int(np.count_nonzero(slack))
             command[slack] = 0.0
         self._wrapped_cables = self._wrapped_cable_list()
@@ -332,17 +334,23 @@ class PlantSimulator:
         self.applied_tensions = self._tension_at(tau0, command, self.dt)
         self.step_index += 1
         t1 = self.time
-        lever = self.model.anchors @ rotation_zyx(orientation(x)).T  # anchors_world(x) = p + lever, kept
-        self.memory, self._geometry = advance_wrap(
-            self.model.exit_points, position(x) + lever, self.obstacle_at(t1), self.memory
-        )
-        self._geometry_state = x.copy()
+        lever = self.model.anchors @ rotation_zyx(x[3:6]).T  # anchors_world(x) = p + lever, kept
+        anchors = x[:3] + lever
+        cylinder = self.obstacle_at(t1)
+        if cylinder is None:
+            self.memory, self._geometry = advance_wrap(self.model.exit_points, anchors, None, self.memory)
+        else:  # advance_wrap without re-checking the plant's own arrays
+            self.memory, self._geometry = advance_wrap_points(
+                self.model.exit_points, self._exit_point_list, anchors, cylinder, self.memory
+            )
+        self._geometry_state = x.tobytes()
         self._lever_arms = lever
 
     def _geometry_is_current(self) -> bool:
         """True when self._geometry was computed at the current state (it is, unless the state was
         assigned or changed since the last step): the next step's first stage can reuse it."""
-        return bool((self.state == self._geometry_state).all())
+        # (bytes: equal bytes are equal values; cheaper than an elementwise comparison)
+        return self.state.tobytes() == self._geometry_state
 
     def _current_lever_arms(self) -> np.ndarray:
         """R b_i (m, 3) [m] at the current state (the last step's when the state is still its end state)."""

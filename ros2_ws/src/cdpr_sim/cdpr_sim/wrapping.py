@@ -52,6 +52,7 @@ __all__ = [
     "Cylinder",
     "WrapMemory",
     "advance_wrap",
+    "advance_wrap_points",
     "anchor_unit",
     "cable_geometry",
     "obstacle_force",
@@ -447,7 +448,8 @@ def _assemble_geometry(A: np.ndarray, B: np.ndarray, solved: Sequence[tuple[int,
         u_exit[i] = res[4]
         u_anchor[i] = res[5]
         wrapped[i] = True
-    return CableGeometry(
+    geometry = object.__new__(CableGeometry)  # the dataclass's fields without its frozen __init__ (8 setattr calls)
+    geometry.__dict__.update(
         length=length,
         straight_length=straight,
         unit_at_anchor=u_anchor,
@@ -457,6 +459,7 @@ def _assemble_geometry(A: np.ndarray, B: np.ndarray, solved: Sequence[tuple[int,
         point_d=point_d,
         arc=arc,
     )
+    return geometry
 
 
 def anchor_unit(
@@ -560,10 +563,18 @@ def advance_wrap(
         raise ValueError(f"memory has {memory.side.shape[0]} cables, A and B have {m}")
     if cylinder is None:
         return WrapMemory.unwrapped(m), _assemble_geometry(A, B, ())
+    return advance_wrap_points(A, A.tolist(), B, cylinder, memory)
+
+
+def advance_wrap_points(
+    A: np.ndarray, a_all: list[list[float]], B: np.ndarray, cylinder: Cylinder, memory: WrapMemory
+) -> tuple[WrapMemory, CableGeometry]:
+    """:func:`advance_wrap` with an obstacle, for arrays already checked: A, B (m, 3) float [m],
+    a_all = A.tolist() (the plant's fixed exit points: converted once), memory of m cables."""
+    m = len(a_all)
     # Scalar loop: for m = 8 plain floats beat numpy on the per-cable onset test.
     side = memory.side.tolist()
     arc = memory.arc.tolist()
-    a_all = A.tolist()
     b_all = B.tolist()
     a_proj = cylinder.projected(A)
     solved = []
