@@ -223,7 +223,7 @@ class SafetyLayer:
     def submit(self, tensions: np.ndarray, now_ns: int) -> None:
         """Make a validated command current: clamp it to the bounds (counted), record the time and
         the measured pose, leave SAFE_HOLD (not ESTOP)."""
-        clamped = np.clip(tensions, self.robot.tension_min, self.robot.tension_max)
+        clamped = tensions.clip(self.robot.tension_min, self.robot.tension_max)  # (np.clip's ufunc, no wrapper)
         if not np.array_equal(clamped, tensions):
             self.counts["clamped_commands"] += 1
         self.command = clamped
@@ -277,7 +277,7 @@ class SafetyLayer:
         out, limited = rate_limit(self.output, target, self.config.max_tension_rate * ns_to_seconds(dt_ns))
         if limited:
             self.counts["rate_limited_steps"] += 1
-        clipped: np.ndarray = np.clip(out, self.robot.tension_min, self.robot.tension_max)
+        clipped: np.ndarray = out.clip(self.robot.tension_min, self.robot.tension_max)
         self.output = clipped
         return clipped
 

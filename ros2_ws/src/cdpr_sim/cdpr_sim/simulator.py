@@ -426,9 +426,29 @@ class PlantSimulator:
 
     def obstacle_force(self) -> np.ndarray:
         """The cables' force on the obstacle at the current time (3,) [N], world (wrap_snapshot's)."""
-        if self._geometry.wrapped.any():
+        geometry = self._geometry
+        wrapped = geometry.wrapped.tolist()
+        if wrapped.count(True) == 1:  # one wrapped cable (the usual case): wrapping.obstacle_force in scalars
+            i = wrapped.index(True)
+            ax, ay, az = self._exit_point_list[i]
+            bx, by, bz = (self.state[:3] + self._current_lever_arms()[i]).tolist()  # anchors_world()[i]
+            cx, cy, cz = geometry.point_c[i].tolist()
+            dx, dy, dz = geometry.point_d[i].tolist()
+            tau = float(self.applied_tensions[i])
+            ax, ay, az, bx, by, bz = ax - cx, ay - cy, az - cz, bx - dx, by - dy, bz - dz
+            na = math.sqrt(ax * ax + ay * ay + az * az)
+            nb = math.sqrt(bx * bx + by * by + bz * bz)
+            # tau @ u of one row: one product; + 0.0 as the product's sum from 0 gives (-0.0 -> 0.0)
+            return np.array(
+                (
+                    tau * (ax / na + bx / nb) + 0.0,
+                    tau * (ay / na + by / nb) + 0.0,
+                    tau * (az / na + bz / nb) + 0.0,
+                )
+            )
+        if True in wrapped:
             anchors = position(self.state) + self._current_lever_arms()  # anchors_world()
-            return obstacle_force(self._geometry, self.model.exit_points, anchors, self.applied_tensions)
+            return obstacle_force(geometry, self.model.exit_points, anchors, self.applied_tensions)
         return np.zeros(3)  # what obstacle_force returns without a wrapped cable, without computing the anchors
 
     def hold_tensions(self) -> np.ndarray:
