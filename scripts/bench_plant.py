@@ -15,14 +15,27 @@ separately), --runs runs (min/median/max); breakdown of one run's wall time into
 control ticks and the rest (measurement, detector, manager, records).
 
 Targets: plant step median <= 100 µs; rtf_inprocess >= 20.
+
+--old REV: A/B instead. The cores of git revision REV (`git archive`, first on PYTHONPATH) and those of
+--new (default: the work tree) time the same snapshots in alternating fresh processes (old, new,
+new, old, ... for --rounds rounds): the median CPU time (thread) of --steps deep-copied steps per
+snapshot and the median wall time of the steps of one reference run, wrapped and not; printed as
+old / new medians over the rounds and the paired ratio new/old (median and range).
+
 Usage: scripts/bench_plant.py [--steps N] [--runs N] [--json PATH]
+       scripts/bench_plant.py --old REV [--new REV] [--rounds N] [--steps N]
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import json
+import os
+import subprocess
 import sys
+import tarfile
+import tempfile
 import time
 from pathlib import Path
 
@@ -58,12 +71,80 @@ def time_steps(plant, command, repeat: int) -> tuple[np.ndarray, np.ndarray]:
     return wall, cpu
 
 
+AB_SNAPSHOTS = {"wrapped": ("reference", 4.70), "not_wrapped": ("reference", 2.00), "no_obstacle": ("free", 4.70)}
+PACKAGES = ("cdpr_bringup", "cdpr_collision", "cdpr_common", "cdpr_control", "cdpr_model", "cdpr_sim")
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def ab_slot(steps: int) -> dict[str, float]:
+    """One A/B slot in this process: median CPU time [s] of `steps` steps per snapshot, median
+    wall time [s] of the steps of one reference ClosedLoop run, wrapped and not."""
+    out = {}
+    for label, (scen, t) in AB_SNAPSHOTS.items():
+        plant, cmd = plant_at(scen, t)
+        out[f"{label} (CPU)"] = float(np.median(time_steps(plant, cmd, steps)[1]))
+    rec = ClosedLoop(load_scenario("reference")).run()
+    step_s = np.asarray(rec.step_seconds)
+    wrapped = np.asarray(rec.wrapped)[: step_s.size].any(axis=1)
+    out["along_run_wrapped (wall)"] = float(np.median(step_s[wrapped]))
+    out["along_run_not_wrapped (wall)"] = float(np.median(step_s[~wrapped]))
+    return out
+
+
+def ab(old: str, new: str | None, rounds: int, steps: int) -> None:
+    """Old/new interleaved (see the module docstring)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        prefixes = {}
+        for label, rev in (("old", old), ("new", new)):
+            if rev is None:  # the work tree
+                prefixes[label] = os.pathsep.join(str(ROOT / "ros2_ws/src" / p) for p in PACKAGES)
+                continue
+            into = Path(tmp) / label
+            into.mkdir()
+            archive = subprocess.run(
+                ["git", "-C", str(ROOT), "archive", rev, "ros2_ws/src"], check=True, capture_output=True
+            )
+            (into / "a.tar").write_bytes(archive.stdout)
+            with tarfile.open(into / "a.tar") as tar:
+                tar.extractall(into, filter="data")
+            prefixes[label] = os.pathsep.join(str(into / "ros2_ws/src" / p) for p in PACKAGES)
+        print(f"A/B old = {old}, new = {new or 'work tree'}, {rounds} rounds, load {load_average()}")
+        rows: dict[str, list[dict[str, float]]] = {"old": [], "new": []}
+        for r in range(rounds):
+            for label in ("old", "new") if r % 2 == 0 else ("new", "old"):
+                env = dict(os.environ, PYTHONPATH=prefixes[label] + os.pathsep + os.environ.get("PYTHONPATH", ""))
+                cmd = [sys.executable, __file__, "--slot", "--steps", str(steps)]
+                done = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True)
+                rows[label].append(json.loads(done.stdout.splitlines()[-1]))
+            print(f"  round {r + 1}: load {load_average()}", flush=True)
+        print("| plant step | old (median over rounds) | new | paired ratio new/old, median (range) |")
+        print("|---|---|---|---|")
+        for key in rows["old"][0]:
+            a = np.array([row[key] for row in rows["old"]])
+            b = np.array([row[key] for row in rows["new"]])
+            q = b / a
+            print(
+                f"| {key} | {np.median(a) * 1e6:.1f} µs | {np.median(b) * 1e6:.1f} µs | "
+                f"{np.median(q):.3f} ({q.min():.3f}–{q.max():.3f}) |"
+            )
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=1000, help="timed steps per snapshot")
     parser.add_argument("--runs", type=int, default=5, help="closed-loop runs for rtf_inprocess")
     parser.add_argument("--json", default=None, help="raw output file (default bench/raw/plant.json)")
+    parser.add_argument("--old", default=None, help="A/B: git revision of the old cores")
+    parser.add_argument("--new", default=None, help="A/B: git revision of the new cores (default: the work tree)")
+    parser.add_argument("--rounds", type=int, default=6, help="A/B rounds")
+    parser.add_argument("--slot", action="store_true", help=argparse.SUPPRESS)  # internal: one A/B slot
     args = parser.parse_args(argv)
+    if args.slot:
+        print(json.dumps(ab_slot(args.steps)))
+        return []
+    if args.old:
+        ab(args.old, args.new, args.rounds, args.steps)
+        return []
     command = this_command(argv)
     rows = []
     print(f"plant step and in-process RTF; load average {load_average()}")

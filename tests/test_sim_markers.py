@@ -30,7 +30,9 @@ def _specs(backend: SimBackend, straight: bool = False):
     return marker_specs(robot, meas.state, meas.tensions, paths, sim.obstacle_at(sim.time), frame), sim
 
 
-@pytest.mark.parametrize(("scenario", "steps", "straight"), [("reference", 470, False), ("reference", 0, True), ("free", 50, False)])
+@pytest.mark.parametrize(
+    ("scenario", "steps", "straight"), [("reference", 470, False), ("reference", 0, True), ("free", 50, False)]
+)
 def test_marker_cdr_is_serialize_message(scenario: str, steps: int, straight: bool) -> None:
     sc = load_scenario(scenario)
     backend = SimBackend(sc)

@@ -91,7 +91,6 @@ class _CdrWriter:
         self.buf += b"\x00"
 
 
-
 _STAMP = struct.Struct("<iI")
 _INT3 = struct.Struct("<iii")
 _POSE_SCALE = struct.Struct("<10d")

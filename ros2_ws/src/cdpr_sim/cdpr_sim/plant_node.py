@@ -157,7 +157,9 @@ def marker_specs(
     t_min, t_max = robot.tension_min.tolist(), robot.tension_max.tolist()
     for i, (path, tension) in enumerate(zip(paths, tensions.tolist())):
         colour = (*tension_colour(tension, t_min[i], t_max[i]), 1.0)
-        specs.append(MarkerSpec("cables", i + 1, LINE_STRIP, IDENTITY_POSE, (0.005, 0.0, 0.0), colour, path.ravel().tolist()))
+        specs.append(
+            MarkerSpec("cables", i + 1, LINE_STRIP, IDENTITY_POSE, (0.005, 0.0, 0.0), colour, path.ravel().tolist())
+        )
     box_pose = (*position(x).tolist(), *euler_to_quaternion(orientation(x)).tolist())
     box_scale = tuple(robot.platform_box.tolist())
     specs.append(MarkerSpec("platform", 0, CUBE, box_pose, box_scale, (0.2, 0.4, 0.9, 1.0), []))
