@@ -39,7 +39,17 @@ from cdpr_model.kinematics import (
 from cdpr_model.scenario import ObstacleSpec, Scenario
 from cdpr_model.types import angular_velocity, linear_velocity, orientation, position
 
-from .wrapping import CableGeometry, Cylinder, WrapMemory, advance_wrap, anchor_unit, cable_geometry, obstacle_force
+from .wrapping import (
+    CableGeometry,
+    Cylinder,
+    Projected,
+    WrapMemory,
+    advance_wrap,
+    advance_wrap_points,
+    anchor_unit,
+    cable_geometry,
+    obstacle_force,
+)
 
 # (cable index i, wrap side, arc [rad], exit point A_i [m], anchor b_i [m]) of a cable wrapped on the obstacle
 WrappedCable = tuple[int, int, float, list[float], list[float]]
@@ -161,8 +171,11 @@ class PlantSimulator:
         self._exit_point_list = self.model.exit_points.tolist()
         self._anchor_list = self.model.anchors.tolist()
         self._wrapped_cables: list[WrappedCable] = []
+        self._wrapped_for: WrapMemory | None = None  # the memory _wrapped_cables belongs to
+        # (cylinder, its projection of the exit points) while a step's obstacle is static, else None
+        self._step_obstacle: tuple[Cylinder, list[Projected]] | None = None
         self._geometry = self._geometry_at(self.state, 0.0, self.memory)
-        self._geometry_state = self.state.copy()  # the state self._geometry belongs to
+        self._geometry_state = self.state.tobytes()  # the bytes of the state self._geometry belongs to
         self._lever_arms: np.ndarray | None = None  # R b_i (m, 3) [m] at _geometry_state (set by step)
 
     # ---- geometry ---------------------------------------------------------------------
@@ -206,7 +219,7 @@ class PlantSimulator:
         state, time and wrap memory when the caller has it (the end of the previous step): then
         d_i / |d_i| = R^T unit_at_anchor_i for every cable (the same directions to rounding)."""
         model = self.model
-        entries = rotation_zyx_entries(orientation(state))
+        entries = rotation_zyx_entries(state[3:6])
         rotation = np.array(entries).reshape(3, 3)
         if geometry is not None:
             directions, weights = geometry.unit_at_anchor @ rotation, tensions
@@ -224,14 +237,17 @@ class PlantSimulator:
     ) -> tuple[np.ndarray, np.ndarray]:
         """(cable directions d_i (m, 3) in the platform frame, weights (m,) [N/m or N]) of _derivative."""
         model = self.model
-        directions = (model.exit_points - position(state)) @ rotation - model.anchors
+        directions = (model.exit_points - state[:3]) @ rotation - model.anchors
         weights = tensions / row_norms(directions)
         if self._wrapped_cables:  # scalar code: usually one cable, cheaper than numpy glue
-            cylinder = self.obstacle_at(t)
-            assert cylinder is not None  # (narrowing: cables wrap only with an obstacle)
+            if self._step_obstacle is not None:  # the obstacle does not move during this step
+                cylinder, exit_projected = self._step_obstacle
+            else:
+                moving = self.obstacle_at(t)
+                assert moving is not None  # (narrowing: cables wrap only with an obstacle)
+                cylinder, exit_projected = moving, moving.projected(model.exit_points)
             r00, r01, r02, r10, r11, r12, r20, r21, r22 = entries
-            px, py, pz = position(state).tolist()
-            exit_projected = cylinder.projected(model.exit_points)
+            px, py, pz = state[:3].tolist()
             for i, side, arc, a_pt, (bx, by, bz) in self._wrapped_cables:
                 b_pt = (
                     px + r00 * bx + r01 * by + r02 * bz,
@@ -253,10 +269,14 @@ class PlantSimulator:
         """(i, side, arc, A_i, b_i) as plain floats for the cables the memory holds wrapped."""
         if self.scenario.obstacle is None:
             return []
+        memory = self.memory
+        if self._wrapped_for is memory:  # (a WrapMemory is immutable; advance_wrap makes a new one)
+            return self._wrapped_cables
         exit_points, anchors = self._exit_point_list, self._anchor_list
+        self._wrapped_for = memory
         return [
             (i, side, arc, exit_points[i], anchors[i])
-            for i, (side, arc) in enumerate(zip(self.memory.side.tolist(), self.memory.arc.tolist()))
+            for i, (side, arc) in enumerate(zip(memory.side.tolist(), memory.arc.tolist()))
             if side
         ]
 
@@ -270,15 +290,25 @@ class PlantSimulator:
     def step(self, tension_command: np.ndarray) -> None:
         """Advance one plant period with the commanded tensions [N] held (zero-order hold)."""
         command = np.array(tension_command, dtype=float)  # a copy: applied_tensions may alias it
-        if command.shape != self.applied_tensions.shape or not np.isfinite(command).all():
+        values = command.tolist() if command.shape == self.applied_tensions.shape else None
+        if values is None or not all(map(math.isfinite, values)):
             raise ValueError(f"tension command must be {self.applied_tensions.size} finite values")
-        slack = command < 0.0
-        if slack.any():
+        if min(values) < 0.0:  # (plain floats: the same tests as the elementwise ones, fewer numpy calls)
+            slack = command < 0.0
             self.slack_count += int(np.count_nonzero(slack))
             command[slack] = 0.0
         self._wrapped_cables = self._wrapped_cable_list()
         h = self.dt / self.config.substeps
         t0 = self.time
+        self._step_obstacle = None
+        if self._wrapped_cables:
+            spec = self.scenario.obstacle
+            assert spec is not None  # (narrowing: cables wrap only with an obstacle)
+            t_end = t0 + (self.config.substeps - 1) * h + h  # the last stage's time, as the loop computes it
+            if spec.motion is None or t_end <= spec.motion.start_time:  # obstacle_at: the static one at every stage
+                cylinder = self.obstacle_at(t0)
+                assert cylinder is not None
+                self._step_obstacle = (cylinder, cylinder.projected(self.model.exit_points))
         tau0 = self.applied_tensions
         x = self.state
         for i in range(self.config.substeps):
@@ -300,20 +330,27 @@ class PlantSimulator:
             k2 += x
             x = k2
         self.state = x
+        self._step_obstacle = None
         self.applied_tensions = self._tension_at(tau0, command, self.dt)
         self.step_index += 1
         t1 = self.time
-        lever = self.model.anchors @ rotation_zyx(orientation(x)).T  # anchors_world(x) = p + lever, kept
-        self.memory, self._geometry = advance_wrap(
-            self.model.exit_points, position(x) + lever, self.obstacle_at(t1), self.memory
-        )
-        self._geometry_state = x.copy()
+        lever = self.model.anchors @ rotation_zyx(x[3:6]).T  # anchors_world(x) = p + lever, kept
+        anchors = x[:3] + lever
+        cylinder = self.obstacle_at(t1)
+        if cylinder is None:
+            self.memory, self._geometry = advance_wrap(self.model.exit_points, anchors, None, self.memory)
+        else:  # advance_wrap without re-checking the plant's own arrays
+            self.memory, self._geometry = advance_wrap_points(
+                self.model.exit_points, self._exit_point_list, anchors, cylinder, self.memory
+            )
+        self._geometry_state = x.tobytes()
         self._lever_arms = lever
 
     def _geometry_is_current(self) -> bool:
         """True when self._geometry was computed at the current state (it is, unless the state was
         assigned or changed since the last step): the next step's first stage can reuse it."""
-        return bool((self.state == self._geometry_state).all())
+        # (bytes: equal bytes are equal values; cheaper than an elementwise comparison)
+        return self.state.tobytes() == self._geometry_state
 
     def _current_lever_arms(self) -> np.ndarray:
         """R b_i (m, 3) [m] at the current state (the last step's when the state is still its end state)."""
@@ -389,9 +426,29 @@ class PlantSimulator:
 
     def obstacle_force(self) -> np.ndarray:
         """The cables' force on the obstacle at the current time (3,) [N], world (wrap_snapshot's)."""
-        if self._geometry.wrapped.any():
+        geometry = self._geometry
+        wrapped = geometry.wrapped.tolist()
+        if wrapped.count(True) == 1:  # one wrapped cable (the usual case): wrapping.obstacle_force in scalars
+            i = wrapped.index(True)
+            ax, ay, az = self._exit_point_list[i]
+            bx, by, bz = (self.state[:3] + self._current_lever_arms()[i]).tolist()  # anchors_world()[i]
+            cx, cy, cz = geometry.point_c[i].tolist()
+            dx, dy, dz = geometry.point_d[i].tolist()
+            tau = float(self.applied_tensions[i])
+            ax, ay, az, bx, by, bz = ax - cx, ay - cy, az - cz, bx - dx, by - dy, bz - dz
+            na = math.sqrt(ax * ax + ay * ay + az * az)
+            nb = math.sqrt(bx * bx + by * by + bz * bz)
+            # tau @ u of one row: one product; + 0.0 as the product's sum from 0 gives (-0.0 -> 0.0)
+            return np.array(
+                (
+                    tau * (ax / na + bx / nb) + 0.0,
+                    tau * (ay / na + by / nb) + 0.0,
+                    tau * (az / na + bz / nb) + 0.0,
+                )
+            )
+        if True in wrapped:
             anchors = position(self.state) + self._current_lever_arms()  # anchors_world()
-            return obstacle_force(self._geometry, self.model.exit_points, anchors, self.applied_tensions)
+            return obstacle_force(geometry, self.model.exit_points, anchors, self.applied_tensions)
         return np.zeros(3)  # what obstacle_force returns without a wrapped cable, without computing the anchors
 
     def hold_tensions(self) -> np.ndarray:

@@ -52,6 +52,7 @@ __all__ = [
     "Cylinder",
     "WrapMemory",
     "advance_wrap",
+    "advance_wrap_points",
     "anchor_unit",
     "cable_geometry",
     "obstacle_force",
@@ -447,7 +448,8 @@ def _assemble_geometry(A: np.ndarray, B: np.ndarray, solved: Sequence[tuple[int,
         u_exit[i] = res[4]
         u_anchor[i] = res[5]
         wrapped[i] = True
-    return CableGeometry(
+    geometry = object.__new__(CableGeometry)  # the dataclass's fields without its frozen __init__ (8 setattr calls)
+    geometry.__dict__.update(
         length=length,
         straight_length=straight,
         unit_at_anchor=u_anchor,
@@ -457,6 +459,7 @@ def _assemble_geometry(A: np.ndarray, B: np.ndarray, solved: Sequence[tuple[int,
         point_d=point_d,
         arc=arc,
     )
+    return geometry
 
 
 def anchor_unit(
@@ -479,8 +482,42 @@ def anchor_unit(
     Returns:
         The unit vector from B towards D (world) as 3 floats, or ``None``.
     """
-    res = _closed_form(a_pt, b_pt, cylinder, side, arc_prev, a_proj)
-    return None if res is None else res[5]
+    cx, cy, cz, ux, uy, uz, vx, vy, vz, ax, ay, az, r, half = cylinder._scalars
+    # _closed_form's operations on the same values, only those u_anchor and the validity need
+    # (no C, u_exit or length): the same floats, bit for bit
+    xa, ya, ha = _project(a_pt, cylinder) if a_proj is None else a_proj
+    pbx, pby, pbz = b_pt[0] - cx, b_pt[1] - cy, b_pt[2] - cz
+    xb = pbx * ux + pby * uy + pbz * uz
+    yb = pbx * vx + pby * vy + pbz * vz
+    hb = pbx * ax + pby * ay + pbz * az
+    rho2_a = xa * xa + ya * ya
+    rho2_b = xb * xb + yb * yb
+    r2 = r * r
+    if rho2_a <= r2 or rho2_b <= r2:
+        return None
+    s = side
+    phi_c = math.atan2(ya, xa) + s * math.acos(r / math.sqrt(rho2_a))
+    phi_d = math.atan2(yb, xb) - s * math.acos(r / math.sqrt(rho2_b))
+    raw = s * (phi_d - phi_c)
+    dphi = raw + _TWO_PI * round((arc_prev - raw) / _TWO_PI)
+    if dphi <= 0.0:
+        return None
+    t_a = math.sqrt(rho2_a - r2)
+    t_b = math.sqrt(rho2_b - r2)
+    arc_len = r * dphi
+    l2 = t_a + arc_len + t_b
+    dh = hb - ha
+    h_c = ha + dh * t_a / l2
+    h_d = ha + dh * (t_a + arc_len) / l2
+    if h_c > half or h_c < -half or h_d > half or h_d < -half:
+        return None
+    cos_d, sin_d = r * math.cos(phi_d), r * math.sin(phi_d)
+    inv_bd = 1.0 / math.sqrt(t_b * t_b + (hb - h_d) ** 2)
+    return (
+        (cx + cos_d * ux + sin_d * vx + h_d * ax - b_pt[0]) * inv_bd,
+        (cy + cos_d * uy + sin_d * vy + h_d * ay - b_pt[1]) * inv_bd,
+        (cz + cos_d * uz + sin_d * vz + h_d * az - b_pt[2]) * inv_bd,
+    )
 
 
 def update_memory(A: np.ndarray, B: np.ndarray, cylinder: Cylinder | None, memory: WrapMemory) -> WrapMemory:
@@ -526,10 +563,18 @@ def advance_wrap(
         raise ValueError(f"memory has {memory.side.shape[0]} cables, A and B have {m}")
     if cylinder is None:
         return WrapMemory.unwrapped(m), _assemble_geometry(A, B, ())
+    return advance_wrap_points(A, A.tolist(), B, cylinder, memory)
+
+
+def advance_wrap_points(
+    A: np.ndarray, a_all: list[list[float]], B: np.ndarray, cylinder: Cylinder, memory: WrapMemory
+) -> tuple[WrapMemory, CableGeometry]:
+    """:func:`advance_wrap` with an obstacle, for arrays already checked: A, B (m, 3) float [m],
+    a_all = A.tolist() (the plant's fixed exit points: converted once), memory of m cables."""
+    m = len(a_all)
     # Scalar loop: for m = 8 plain floats beat numpy on the per-cable onset test.
     side = memory.side.tolist()
     arc = memory.arc.tolist()
-    a_all = A.tolist()
     b_all = B.tolist()
     a_proj = cylinder.projected(A)
     solved = []
