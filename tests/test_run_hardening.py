@@ -14,6 +14,7 @@ import time
 import psutil
 import pytest
 from cli import cdpr, recorded_count
+from procs import flock_owners, holders_of
 
 pytestmark = pytest.mark.ros
 
@@ -94,19 +95,28 @@ def test_kill_9_of_cdpr_run_leaves_no_node_a_readable_bag_and_its_domain_held_un
         proc.wait()
         alive = [pid for pid in nodes if psutil.pid_exists(pid)]
         assert alive, "no node process left to hold the domain"
-        assert not domain_is_free(domain), (
+        lock = f"/tmp/cdpr-ros-domain-{domain}.lock"
+        assert not domain_is_free(domain) and proc.pid in flock_owners(lock), (
             f"domain {domain} free for the next run while {len(alive)} of its nodes live "
             "(lock held by the orchestrator only)"
         )
         for pid in nodes:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGCONT)
+        # readiness: the nodes have gone (pgrep) and the run's lock is released. The second is its
+        # own condition: pgrep stops matching a process once its main thread has released its
+        # memory (empty command line), before its last thread has closed its descriptors. The
+        # run's lock is the flock that the orchestrator took (/proc/locks names its pid): the
+        # domain, once free, may at once be taken by a run of the other pytest worker (a fresh
+        # reservation picks a random free domain of 201..232), which is not this run's lock
         killed = time.monotonic()
-        while pids_of(out) and time.monotonic() - killed < 120.0:
+        while (pids_of(out) or proc.pid in flock_owners(lock)) and time.monotonic() - killed < 120.0:
             time.sleep(0.1)
         left = pids_of(out)
         assert not left, f"{len(left)} node processes still running 120 s after kill -9 of cdpr run: {left}"
-        assert domain_is_free(domain), f"domain {domain} still held after the run's nodes exited"
+        assert proc.pid not in flock_owners(lock), (
+            f"domain {domain} still held by the run's lock 120 s after its nodes exited; open in {holders_of(lock)}"
+        )
     finally:
         for pid in pids_of(out):
             with contextlib.suppress(ProcessLookupError):

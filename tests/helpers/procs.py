@@ -19,3 +19,63 @@ def stop_processes(procs: Sequence[subprocess.Popen], sig: int = signal.SIGINT, 
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+def holders_of(path: str) -> dict[int, str]:
+    """pid -> command line of every process that has `path` open, in any of its threads (a
+    process whose main thread has exited, its command line already empty, can still hold its
+    descriptors in another thread for a while; /proc/<pid>/fd alone would miss it)."""
+    import os
+
+    found: dict[int, str] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        pid = int(entry)
+        try:
+            tasks = os.listdir(f"/proc/{pid}/task")
+        except OSError:
+            continue
+        for task in tasks:
+            try:
+                fds = os.listdir(f"/proc/{pid}/task/{task}/fd")
+            except OSError:
+                continue
+            if any(_link(f"/proc/{pid}/task/{task}/fd/{fd}") == path for fd in fds):
+                try:
+                    with open(f"/proc/{pid}/cmdline", "rb") as handle:
+                        found[pid] = handle.read().replace(b"\0", b" ").decode(errors="replace").strip()
+                except OSError:
+                    found[pid] = ""
+                break
+    return found
+
+
+def _link(path: str) -> str:
+    import os
+
+    try:
+        return os.readlink(path)
+    except OSError:
+        return ""
+
+
+def flock_owners(path: str) -> list[int]:
+    """Pids that took the flock locks held on `path` now (/proc/locks). A flock belongs to its open
+    file description and outlives the process that took it while another process (a child given
+    the descriptor) keeps it open; /proc/locks still names the pid that took it, which tells one
+    holder's lock from another's on the same file (e.g. a killed run's from the next run's)."""
+    import os
+
+    try:
+        st = os.stat(path)
+    except OSError:
+        return []
+    device = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+    owners = []
+    with open("/proc/locks") as handle:
+        for line in handle:
+            words = line.split()
+            if len(words) >= 6 and words[1] == "FLOCK" and words[5] == device:
+                owners.append(int(words[4]))
+    return owners

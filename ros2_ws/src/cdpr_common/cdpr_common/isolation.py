@@ -121,3 +121,27 @@ def run_environment(domain: int | None = None, network: str = "localhost", base:
     else:
         env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     return env
+
+
+def wide_localhost_environment(env: dict[str, str]) -> dict[str, str]:
+    """``env`` for a short-lived participant that must see the whole graph of a LOCALHOST domain
+    (``cdpr node list``): with rmw_fastrtps_cpp, ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and no
+    profile of the caller's, the bundled profile fastdds_localhost_wide.xml (LOCALHOST's
+    transports, but 120 participant ports probed on 127.0.0.1 instead of rmw_fastrtps's 32) with
+    the range SYSTEM_DEFAULT, so that rmw_fastrtps applies the profile as it is. Else ``env``
+    unchanged. rmw_fastrtps (participant.cpp) probes the ports of participant ids 0..31 only: a
+    participant of id 32 or more (a domain with more than 32 participants on the host, e.g. one
+    that a test process crowds) is reached by nobody, and announces itself to ids 0..31 only, so
+    a listing that itself got an id of 32 or more never discovers it."""
+    env = dict(env)
+    own_profile = any(env.get(v) for v in PROFILE_VARIABLES)
+    fastrtps = env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") == "rmw_fastrtps_cpp"
+    if env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST" or own_profile or not fastrtps:
+        return env
+    from importlib import resources
+
+    profile = str(resources.files("cdpr_common") / "config" / "fastdds_localhost_wide.xml")
+    for variable in PROFILE_VARIABLES:
+        env[variable] = profile
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"
+    return env

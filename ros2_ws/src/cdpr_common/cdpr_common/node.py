@@ -313,6 +313,20 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
     return run_nodes([(None, factory)], args)
 
 
+def _node_of_failed_constructor(exc: BaseException) -> Node | None:
+    """The node whose constructor raised ``exc`` (the ``self`` of the outermost constructor frame
+    in its traceback), None when no node object was made. Its rcl node and DDS participant exist
+    from ``Node.__init__`` on; without an explicit destroy they would be left to the garbage
+    collector, at an unknown time, possibly during interpreter finalisation."""
+    tb = exc.__traceback__
+    while tb is not None:
+        candidate = tb.tb_frame.f_locals.get("self")
+        if isinstance(candidate, Node):
+            return candidate
+        tb = tb.tb_next
+    return None
+
+
 def run_nodes(factories: Sequence[tuple[str | None, Callable[[], Node]]], args: Sequence[str] | None = None) -> int:
     """Several nodes in one process on one executor (cdpr_common.container; one node: run_node).
 
@@ -320,23 +334,30 @@ def run_nodes(factories: Sequence[tuple[str | None, Callable[[], Node]]], args: 
     order builds its node (a labelled one is named in errors: "node 'controller': ..."). A
     ConfigError, DescriptionError, ValueError or ParameterException in any constructor, or an
     undeclared parameter override, stops the process with exit status 2 after closing the nodes
-    built so far. Spins until SIGINT/SIGTERM or until a node sets ``finished`` (its ``exit_code``
-    is the process's); then every CdprNode publishes its final /diagnostics; after a finish, the
-    process waits (wait_for_acknowledgements) until the reliable subscribers have every sample;
-    then every node's ``close()`` runs, the last built first.
+    built so far (and destroying the one whose constructor raised). Spins until SIGINT/SIGTERM or
+    until a node sets ``finished`` (its ``exit_code`` is the process's); then every CdprNode
+    publishes its final /diagnostics; after a finish, the process waits
+    (wait_for_acknowledgements) until the reliable subscribers have every sample; then every
+    node's ``close()`` runs, the last built first.
+
+    Teardown order, explicit on every path (config error, signal, finish, exception): the
+    executor (created only once every node is built) is shut down first, which unregisters its
+    callbacks from the nodes' rcl entities; then each node is closed and destroyed (the last
+    built first); then the context is shut down; the signal handlers are restored. Nothing of
+    rclpy is left for the garbage collector or interpreter finalisation.
     """
     rclpy.init(
         args=args if args is not None else sys.argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO
     )
-    executor = make_executor()
+    executor: Any = None
     stop = {"requested": False}
 
     def _on_signal(signum, _frame):
         stop["requested"] = True
-        executor.wake() if hasattr(executor, "wake") else None
+        if executor is not None and hasattr(executor, "wake"):
+            executor.wake()
 
-    signal.signal(signal.SIGINT, _on_signal)
-    signal.signal(signal.SIGTERM, _on_signal)
+    previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     nodes: list[Node] = []
     code = 0
     try:
@@ -348,7 +369,11 @@ def run_nodes(factories: Sequence[tuple[str | None, Callable[[], Node]]], args: 
             except (ConfigError, DescriptionError, ValueError, ParameterException) as exc:  # also a bad declared value
                 prefix = f"node '{label}': " if label else ""
                 print(f"[ERROR] {prefix}{exc}", file=sys.stderr, flush=True)
+                failed = _node_of_failed_constructor(exc)
+                if failed is not None and failed not in nodes:
+                    failed.destroy_node()
                 return EXIT_CONFIG_ERROR
+        executor = make_executor()
         for node in nodes:
             executor.add_node(node)
         # The spin runs in the executor's own loop (no Python per event: spin_once per event cost
@@ -388,6 +413,9 @@ def run_nodes(factories: Sequence[tuple[str | None, Callable[[], Node]]], args: 
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if executor is not None:
+            executor.shutdown()  # unregisters its callbacks from the nodes' entities
+            executor = None  # the EventsExecutor is freed here, not at interpreter exit
         for node in reversed(nodes):
             close = getattr(node, "close", None)
             if callable(close):
@@ -395,4 +423,6 @@ def run_nodes(factories: Sequence[tuple[str | None, Callable[[], Node]]], args: 
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
     return code

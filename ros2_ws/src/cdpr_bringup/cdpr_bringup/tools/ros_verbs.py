@@ -6,7 +6,8 @@ a user reaches for, without ros2cli.
   feedback and the result; exit 0 when the target is reached, 1 when rejected/aborted/cancelled
   (Ctrl-C cancels the goal).
 - ``cdpr estop on|off`` is in cdpr_bringup.tools.estop (the release needs the operator token).
-- ``cdpr node list``: fully qualified names of the nodes in the graph.
+- ``cdpr node list``: fully qualified names of the nodes in the graph, once discovery has settled
+  (unchanged for 1 s, every discovered endpoint's node known; at least --spin-time, at most --timeout).
 - ``cdpr param list|get|set NODE [NAME] [VALUE]``: rcl_interfaces parameter services of NODE
   (fully qualified, e.g. /cdpr/controller); VALUE is parsed as YAML. A refused set prints the
   node's reason and exits 1.
@@ -115,13 +116,65 @@ def graph_nodes(node: Any) -> list[str]:
     return sorted(set(names))
 
 
-def _cmd_node_list(args: argparse.Namespace) -> int:
-    from .topic_tools import spin_for
+UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"  # rmw_dds_common: an endpoint whose participant's node info has not arrived
+SETTLE_S = 1.0  # the listing must stay the same this long [s]
 
+
+def endpoints_of_unknown_nodes(node: Any) -> list[str]:
+    """Topics with a publisher or subscription whose node is not known yet: DDS discovery has
+    found the endpoint, but not its participant's ParticipantEntitiesInfo (ros_discovery_info,
+    the only source of node names), so a node of that participant would be missing from the list."""
+    late = []
+    for topic, _types in node.get_topic_names_and_types():
+        infos = [*node.get_publishers_info_by_topic(topic), *node.get_subscriptions_info_by_topic(topic)]
+        if any(info.node_name == UNKNOWN_NODE for info in infos):
+            late.append(topic)
+    return late
+
+
+def discover_nodes(node: Any, spin_time: float, timeout: float) -> tuple[list[str], list[str]]:
+    """(node names, topics of endpoints of unknown nodes) once the graph is complete: after at
+    least ``spin_time`` of discovery, the listing has not changed for SETTLE_S and every
+    discovered endpoint belongs to a known node; at most ``timeout`` [s] in all (then the last
+    listing, and the topics whose nodes are still unknown). A fresh participant learns the nodes of
+    another one only after SPDP, SEDP and the transient-local ros_discovery_info sample (one
+    heartbeat period, 3 s, when the first is missed), so a fixed short spin can miss a node."""
+    from .topic_tools import spin_once
+
+    start = time.monotonic()
+    names = graph_nodes(node)
+    changed = start
+    while True:
+        spin_once(node, 0.05)
+        now = time.monotonic()
+        current = graph_nodes(node)
+        if current != names:
+            names, changed = current, now
+        if now - start >= spin_time and now - changed >= SETTLE_S:
+            late = endpoints_of_unknown_nodes(node)
+            if not late or now - start >= timeout:
+                return names, late
+        elif now - start >= timeout:
+            return names, endpoints_of_unknown_nodes(node)
+
+
+def _cmd_node_list(args: argparse.Namespace) -> int:
+    import os
+
+    from cdpr_common.isolation import wide_localhost_environment
+
+    # before the participant exists: Fast DDS reads its profile when the first one is created
+    os.environ.update(wide_localhost_environment(dict(os.environ)))
     with cli_node("node_list", args.ros_args) as node:
-        spin_for(node, args.spin_time)
-        for name in graph_nodes(node):
+        names, late = discover_nodes(node, args.spin_time, max(args.timeout, args.spin_time))
+        for name in names:
             print(name)
+        if late:
+            print(
+                f"cdpr node list: after {args.timeout:g} s, endpoints of nodes not yet known on {', '.join(late[:5])}"
+                f"{' ...' if len(late) > 5 else ''} (their participants' node info has not arrived)",
+                file=sys.stderr,
+            )
     return 0
 
 
@@ -225,7 +278,16 @@ def add_ros_verb_parsers(sub: Any) -> None:
     node = sub.add_parser("node", help="nodes of the graph")
     node_sub = node.add_subparsers(dest="node_verb", required=True)
     node_list = node_sub.add_parser("list", help="fully qualified node names")
-    node_list.add_argument("--spin-time", type=float, default=2.0, help="discovery time [s] (default 2)")
+    node_list.add_argument(
+        "--spin-time", type=float, default=2.0, help="least discovery time [s] (default 2); then until stable"
+    )
+    node_list.add_argument(
+        "--timeout",
+        type=float,
+        default=DISCOVERY_TIMEOUT * 3,
+        help="most discovery time [s] (default 15): the list is printed once it is unchanged for 1 s and every "
+        "discovered endpoint's node is known",
+    )
     node_list.set_defaults(func=_cmd_node_list)
 
     param = sub.add_parser("param", help="list, get or set a node's parameters")
