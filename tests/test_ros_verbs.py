@@ -124,6 +124,58 @@ def test_estop_node_list_and_params():
         assert all(p.poll() is None for p in procs)
 
 
+CROWD = 32  # rmw_fastrtps's LOCALHOST discovery probes the ports of participant ids 0..31 only
+FILLER = """
+import sys, rclpy
+from rclpy.node import Node
+keep = []
+for i in range(int(sys.argv[1])):
+    context = rclpy.Context()
+    rclpy.init(args=[], context=context)
+    keep.append(Node(f"filler_{i}", context=context, start_parameter_services=False))
+print("ready", flush=True)
+sys.stdin.read()  # until the test closes it
+"""
+TARGET = """
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+rclpy.init()
+node = Node("crowded_target", namespace="/cdpr")
+print("ready", flush=True)
+try:
+    rclpy.spin(node)
+except (KeyboardInterrupt, ExternalShutdownException):
+    pass
+"""
+
+
+@pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)
+def test_node_list_finds_a_node_beyond_32_participants():
+    """A domain with more than 32 participants on the host: the target's participant takes an id
+    of 32 or more (the first 32 taken by the filler process), which no LOCALHOST participant
+    probes, and a listing that itself gets an id of 32 or more would never discover it (what made
+    test_estop_node_list_and_params list only the plant; docs/notes/s7-exit.md). `cdpr node list`
+    probes 120 participant ports (cdpr_common.isolation.wide_localhost_environment)."""
+    filler = subprocess.Popen(
+        [sys.executable, "-c", FILLER, str(CROWD)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    target = None
+    try:
+        assert filler.stdout.readline().strip() == "ready", "the filler participants did not start"
+        target = subprocess.Popen([sys.executable, "-c", TARGET], stdout=subprocess.PIPE, text=True)
+        assert target.stdout.readline().strip() == "ready", "the target node did not start"
+        listed = cdpr("node", "list", timeout=120)
+        names = set(listed.stdout.split())
+        assert listed.returncode == 0 and "/cdpr/crowded_target" in names, (listed.stdout, listed.stderr)
+    finally:
+        if target is not None:
+            target.terminate()
+            target.wait(timeout=30)
+        filler.stdin.close()
+        filler.wait(timeout=30)
+
+
 def test_param_set_changes_a_pid_gain_in_a_running_controller():
     """Against an independent closed form: at rest with a constant position error e_x and ki = 0,
     the PID's force is m (-kp e_x) + gravity terms, so raising kp by dkp changes wrench_cmd.force.x
