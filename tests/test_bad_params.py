@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from procs import describe_process
 from ros_harness import node_command
 
 from cdpr_bringup.orchestration.orchestrate import STACK_NODES
@@ -75,9 +76,13 @@ def run_cases(cases: list[tuple[str, dict, tuple[str, ...]]]) -> list[str]:
         try:
             out, err = proc.communicate(timeout=TIMEOUT)
         except subprocess.TimeoutExpired:
+            state = describe_process(proc.pid)  # starved, stuck in a wait, or busy: before the kill
             proc.kill()
             out, err = proc.communicate()
-            failures.append(f"{node} {params}: still running after {TIMEOUT:g} s (did not reject the parameter)")
+            failures.append(
+                f"{node} {params}: still running after {TIMEOUT:g} s (did not reject the parameter); "
+                f"stderr: {err.strip()[-300:]}\n{state}"
+            )
             continue
         text = out + err
         if proc.returncode != 2:

@@ -79,3 +79,34 @@ def flock_owners(path: str) -> list[int]:
             if len(words) >= 6 and words[1] == "FLOCK" and words[5] == device:
                 owners.append(int(words[4]))
     return owners
+
+
+def describe_process(pid: int, limit: int = 3000) -> str:
+    """What a process that did not exit is doing, for a failure message: its CPU time so far
+    (starved or busy), each thread's name, state and kernel wait channel (/proc), and its
+    Python and native stacks when py-spy is installed (``py-spy dump --native``)."""
+    import os
+    import shutil
+    import subprocess
+
+    lines = []
+    try:
+        with open(f"/proc/{pid}/stat") as handle:
+            fields = handle.read().rsplit(")", 1)[1].split()
+        ticks = os.sysconf("SC_CLK_TCK")
+        lines.append(f"cpu {(int(fields[11]) + int(fields[12])) / ticks:.1f} s (user+system), state {fields[0]}")
+        for task in sorted(os.listdir(f"/proc/{pid}/task"), key=int):
+            base = f"/proc/{pid}/task/{task}"
+            with open(f"{base}/comm") as c, open(f"{base}/stat") as s, open(f"{base}/wchan") as w:
+                lines.append(f"  thread {task} {c.read().strip()}: {s.read().rsplit(')', 1)[1].split()[0]} {w.read()}")
+    except (OSError, IndexError, ValueError) as exc:
+        lines.append(f"(/proc/{pid}: {exc})")
+    spy = shutil.which("py-spy")
+    if spy is not None:
+        try:
+            dump = [spy, "dump", "--native", "--pid", str(pid)]
+            res = subprocess.run(dump, capture_output=True, text=True, timeout=60)
+            lines.append(res.stdout + res.stderr)
+        except (OSError, subprocess.SubprocessError) as exc:
+            lines.append(f"(py-spy: {exc})")
+    return "\n".join(lines)[-limit:]
