@@ -8,6 +8,7 @@ and exits with status 2.
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import sys
 import time
@@ -371,7 +372,9 @@ def run_nodes(factories: Sequence[tuple[str | None, Callable[[], Node]]], args: 
                 print(f"[ERROR] {prefix}{exc}", file=sys.stderr, flush=True)
                 failed = _node_of_failed_constructor(exc)
                 if failed is not None and failed not in nodes:
-                    failed.destroy_node()
+                    # best effort: a node whose rclpy Node.__init__ itself raised may lack parts
+                    with contextlib.suppress(Exception):
+                        failed.destroy_node()
                 return EXIT_CONFIG_ERROR
         executor = make_executor()
         for node in nodes:
