@@ -70,10 +70,10 @@ def test_estop_node_list_and_params():
         assert spin_until(executor, lambda: "/cdpr/plant" in latest and "/cdpr/controller" in latest, 60, procs)
         assert _safety_state(latest) != "ESTOP"
 
-        # discovery of every participant can take longer than one listing's spin on a busy machine:
-        # list until both nodes show up (a readiness predicate, not a longer fixed wait). Ten listings
-        # (~35 s) once showed only the plant in the first stage with one core busy (not root-caused);
-        # listing now goes on until a generous readiness deadline, 120 s
+        # list until both nodes show up (a readiness predicate, 120 s deadline). Ten listings (~35 s)
+        # once showed only the plant: in a domain crowded past 32 participants, a controller and a
+        # listing both of participant id >= 32 never discovered each other (rmw_fastrtps probes ids
+        # 0..31 only); `cdpr node list` now probes 120 (test_node_list_finds_a_node_beyond_32_participants)
         deadline = time.monotonic() + 120.0
         while True:
             listed = cdpr("node", "list")
