@@ -70,10 +70,10 @@ def test_estop_node_list_and_params():
         assert spin_until(executor, lambda: "/cdpr/plant" in latest and "/cdpr/controller" in latest, 60, procs)
         assert _safety_state(latest) != "ESTOP"
 
-        # discovery of every participant can take longer than one listing's spin on a busy machine:
-        # list until both nodes show up (a readiness predicate, not a longer fixed wait). Ten listings
-        # (~35 s) once showed only the plant in the first stage with one core busy (not root-caused);
-        # listing now goes on until a generous readiness deadline, 120 s
+        # list until both nodes show up (a readiness predicate, 120 s deadline). Ten listings (~35 s)
+        # once showed only the plant: in a domain crowded past 32 participants, a controller and a
+        # listing both of participant id >= 32 never discovered each other (rmw_fastrtps probes ids
+        # 0..31 only); `cdpr node list` now probes 120 (test_node_list_finds_a_node_beyond_32_participants)
         deadline = time.monotonic() + 120.0
         while True:
             listed = cdpr("node", "list")
@@ -122,6 +122,58 @@ def test_estop_node_list_and_params():
         assert invalid.returncode == 1 and "max_state_age" in invalid.stderr and "positive" in invalid.stderr
         assert float(cdpr("param", "get", "/cdpr/controller", "max_state_age").stdout) == 0.08
         assert all(p.poll() is None for p in procs)
+
+
+CROWD = 32  # rmw_fastrtps's LOCALHOST discovery probes the ports of participant ids 0..31 only
+FILLER = """
+import sys, rclpy
+from rclpy.node import Node
+keep = []
+for i in range(int(sys.argv[1])):
+    context = rclpy.Context()
+    rclpy.init(args=[], context=context)
+    keep.append(Node(f"filler_{i}", context=context, start_parameter_services=False))
+print("ready", flush=True)
+sys.stdin.read()  # until the test closes it
+"""
+TARGET = """
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+rclpy.init()
+node = Node("crowded_target", namespace="/cdpr")
+print("ready", flush=True)
+try:
+    rclpy.spin(node)
+except (KeyboardInterrupt, ExternalShutdownException):
+    pass
+"""
+
+
+@pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)
+def test_node_list_finds_a_node_beyond_32_participants():
+    """A domain with more than 32 participants on the host: the target's participant takes an id
+    of 32 or more (the first 32 taken by the filler process), which no LOCALHOST participant
+    probes, and a listing that itself gets an id of 32 or more would never discover it (what made
+    test_estop_node_list_and_params list only the plant; docs/notes/s7-exit.md). `cdpr node list`
+    probes 120 participant ports (cdpr_common.isolation.wide_localhost_environment)."""
+    filler = subprocess.Popen(
+        [sys.executable, "-c", FILLER, str(CROWD)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    target = None
+    try:
+        assert filler.stdout.readline().strip() == "ready", "the filler participants did not start"
+        target = subprocess.Popen([sys.executable, "-c", TARGET], stdout=subprocess.PIPE, text=True)
+        assert target.stdout.readline().strip() == "ready", "the target node did not start"
+        listed = cdpr("node", "list", timeout=120)
+        names = set(listed.stdout.split())
+        assert listed.returncode == 0 and "/cdpr/crowded_target" in names, (listed.stdout, listed.stderr)
+    finally:
+        if target is not None:
+            target.terminate()
+            target.wait(timeout=30)
+        filler.stdin.close()
+        filler.wait(timeout=30)
 
 
 def test_param_set_changes_a_pid_gain_in_a_running_controller():
