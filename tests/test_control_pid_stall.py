@@ -29,6 +29,7 @@ from cdpr_control.allocator import TensionAllocator
 from cdpr_control.controllers import control_tick, load_control_config, make_controller
 from cdpr_control.reference_clock import ClockedPath, ReferenceClock
 from cdpr_control.trajectory import Trajectory
+from cdpr_model.feasibility import hold_wrench
 from cdpr_model.scenario import load_scenario
 from cdpr_model.timebase import seconds_to_ns
 from cdpr_sim.safety import SAFE_HOLD, SafetyConfig, SafetyLayer
@@ -38,21 +39,22 @@ LIMIT = 0.008  # m, the controller node's default progress_error_limit
 STALL = (4.0, 4.3)  # s, no controller tick in [4.0, 4.3)
 
 
-def stalled_run(name: str, duration: float) -> dict[str, np.ndarray]:
-    """Per tick: time, error (6,) [m, rad], the PID's integral (6,), paused; and whether the plant's
-    safe hold engaged."""
+def stalled_run(name: str, duration: float, scaled: bool = False) -> dict[str, np.ndarray]:
+    """Per tick: time, error (6,) [m, rad], the PID's integral (6,), paused, the allocator's status and
+    scale; and whether the plant's safe hold engaged. scaled: the allocator with the scaled fallback
+    (hold wrench -w_g)."""
     scenario = load_scenario("free")
     robot = scenario.robot
     plant = PlantSimulator(scenario)
     config = load_control_config(None)
     controller = make_controller(name, robot, config)
-    allocator = TensionAllocator(config.allocator)
+    allocator = TensionAllocator(config.allocator, hold_wrench(robot.gravity_wrench) if scaled else None)
     clock = ReferenceClock(0.0)
     path = ClockedPath(Trajectory.from_scenario(scenario), clock)
     safety = SafetyLayer(robot, SafetyConfig(), plant.hold_tensions())
     period = seconds_to_ns(scenario.plant_period)
     error, last_tick = 0.0, None
-    out: dict[str, list] = {"t": [], "error": [], "integral": [], "paused": []}
+    out: dict[str, list] = {"t": [], "error": [], "integral": [], "paused": [], "status": [], "scale": []}
     safe_hold = False
     for k in range(int(round(duration / scenario.plant_period))):
         stamp, t = k * period, k * scenario.plant_period
@@ -70,6 +72,8 @@ def stalled_run(name: str, duration: float) -> dict[str, np.ndarray]:
                 ("error", tick.step.output.error[:6].copy()),
                 ("integral", controller.integral.copy()),
                 ("paused", paused),
+                ("status", tick.allocation.status),
+                ("scale", tick.allocation.scale),
             ):
                 out[key].append(value)
         plant.step(safety.update(stamp, state, period))

@@ -12,6 +12,18 @@ falls back to bounded least squares on the wrench
 (rho tiny, only to pick one solution), and flags the result infeasible. If that solve fails too,
 the last resort is the unconstrained least-squares solution clipped to the bounds. The returned
 tensions are always finite and inside [lower, upper] (clipped after every solve).
+
+Scaled fallback (an allocator built with a hold wrench, `TensionAllocator(settings, hold_wrench)`,
+e.g. cdpr_model.feasibility.hold_wrench(robot.gravity_wrench) = -(w_g + w_e) with the known
+external wrench w_e): before the least squares, the wrench is split into the part that holds the
+platform and the rest, dw = w_cmd - w_hold, and the rest is scaled as far as the bounds allow:
+
+    s* = max s  s.t.  W tau = w_hold + s dw,  lower <= tau <= upper,  0 <= s <= 1,
+
+then (1) is solved for w_hold + s* dw (result status ALLOCATION_SCALED, `scale` = s*; bisection on
+cdpr_model.feasibility.can_produce, cdpr_model.distribution stage 2'). The direction of the
+commanded acceleration is kept, and torques are never traded for forces as the unweighted least
+squares does. If w_hold itself is infeasible, the least-squares fallback as above.
 """
 
 from __future__ import annotations
@@ -24,8 +36,10 @@ from cdpr_model.description import RobotDescription
 from cdpr_model.distribution import DISTRIBUTION_CLIPPED as ALLOCATION_CLIPPED
 from cdpr_model.distribution import DISTRIBUTION_EXACT as ALLOCATION_EXACT
 from cdpr_model.distribution import DISTRIBUTION_LEAST_SQUARES as ALLOCATION_LEAST_SQUARES
+from cdpr_model.distribution import DISTRIBUTION_SCALED as ALLOCATION_SCALED
 from cdpr_model.distribution import TensionDistribution as AllocationResult
 from cdpr_model.distribution import distribute_tensions
+from cdpr_model.feasibility import hold_wrench
 from cdpr_model.kinematics import straight_wrench_matrix
 from cdpr_model.qp import QPSettings
 from cdpr_model.types import orientation, position
@@ -42,11 +56,23 @@ class AllocatorSettings:
 
 
 class TensionAllocator:
-    """Minimum-norm tension distribution (1) with the least-squares fallback
+    """Minimum-norm tension distribution (1) with the scaled fallback when `hold_wrench` (6,)
+    [N, N m] is given (module docstring), else (None, the default) the least-squares fallback
     (cdpr_model.distribution.distribute_tensions with the allocator's settings)."""
 
-    def __init__(self, settings: AllocatorSettings = AllocatorSettings()) -> None:
+    def __init__(self, settings: AllocatorSettings = AllocatorSettings(), hold_wrench: np.ndarray | None = None) -> None:
         self.settings = settings
+        if hold_wrench is not None:
+            hold_wrench = np.array(hold_wrench, dtype=float)
+            if hold_wrench.shape != (6,) or not np.isfinite(hold_wrench).all():
+                raise ValueError(f"hold_wrench: must be 6 finite numbers [N, N m], got {hold_wrench!r}")
+        self.hold_wrench = hold_wrench
+
+    @classmethod
+    def holding(cls, description: RobotDescription, settings: AllocatorSettings = AllocatorSettings()) -> TensionAllocator:
+        """The allocator with the scaled fallback for `description`'s platform at rest against gravity:
+        w_hold = hold_wrench(w_g) = -w_g (the allocator knows no external wrench)."""
+        return cls(settings, hold_wrench(description.gravity_wrench))
 
     def allocate(
         self, wrench_matrix: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray
@@ -61,6 +87,7 @@ class TensionAllocator:
             regularization=s.least_squares_regularization,
             tolerance=s.wrench_tolerance,
             settings=s.qp,
+            hold=self.hold_wrench,
         )
 
     def allocate_at(
@@ -77,6 +104,7 @@ __all__ = [
     "ALLOCATION_CLIPPED",
     "ALLOCATION_EXACT",
     "ALLOCATION_LEAST_SQUARES",
+    "ALLOCATION_SCALED",
     "AllocationResult",
     "AllocatorSettings",
     "TensionAllocator",

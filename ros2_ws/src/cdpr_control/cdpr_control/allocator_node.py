@@ -14,8 +14,10 @@ Parameters: mode, scenario, robot_description, config (control YAML, section `al
   A timer at the control rate reports a missing state (newest older than max_state_age against
   the node clock) on /diagnostics; commands are refused while it lasts.
 Malformed or non-finite inputs are rejected (counted in /diagnostics) and never used. Infeasible
-wrenches are allocated by bounded least squares (flagged in diagnostics); tensions always stay
-within the bounds.
+wrenches get the scaled fallback (w_hold + s dw, s the largest producible scale of the part beyond
+the gravity hold; cdpr_control.allocator), or bounded least squares when even the hold is
+infeasible (flagged in diagnostics; `last_wrench_scale` = s: 1 exact, NaN least squares); tensions
+always stay within the bounds.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ from cdpr_common.node import CdprNode, ConfigError, publisher_qos, run_node, sen
 from cdpr_common.policy import InputPolicy
 from cdpr_msgs.msg import CableTensions, PlatformState, TensionBounds
 
-from .allocator import TensionAllocator
+from .allocator import ALLOCATION_SCALED, TensionAllocator
 from .controllers import ControlConfigError, load_control_config
 
 BUFFER_LIMIT = 256  # inputs kept while waiting for their partners
@@ -64,7 +66,7 @@ class AllocatorNode(CdprNode):
         )
         self.robot = self.scenario.robot
         self.m = self.robot.cable_count
-        self.allocator = TensionAllocator(config.allocator)
+        self.allocator = TensionAllocator.holding(self.robot, config.allocator)
         self.pub_tensions = self.create_publisher(CableTensions, topics.TENSION_CMD, publisher_qos())
         sub_qos = subscriber_qos(self.mode)
         # raw CDR inputs and output (cdpr_common.cdr): no rclpy message objects on the command path
@@ -134,10 +136,11 @@ class AllocatorNode(CdprNode):
             self.set_status(OK, "ok")
         else:
             self.counters["infeasible_wrench"] += 1
+            how = f"scaled, s = {result.scale:.3g}" if result.status == ALLOCATION_SCALED else "least squares"
             self.set_status(
                 WARN,
                 f"wrench infeasible within the bounds at t = {stamp * 1e-9:.2f} s "
-                f"(least squares, error {result.wrench_error:.3g})",
+                f"({how}, error {result.wrench_error:.3g})",
             )
         self.last_result = result  # its diagnostic values: step_values, when diagnostics are published
 
@@ -148,6 +151,7 @@ class AllocatorNode(CdprNode):
             return
         self.set_value("last_wrench_error", f"{result.wrench_error:.3e}")
         self.set_value("last_solve_time_s", f"{result.solve_time:.6f}")
+        self.set_value("last_wrench_scale", f"{result.scale:.6f}")
 
 
 def main(args=None) -> None:

@@ -15,6 +15,16 @@ Stages (with tau_p the preferred tensions, 0 when not given):
 2. least squares (fallback, or the only stage with exact=False):
    minimise ||W tau - w||^2 + rho ||tau - tau_p||^2  s.t.  lower <= tau <= upper
    (the closest wrench the bounds allow; rho small, only to pick one solution).
+2'. scaled (only when a hold wrench w_hold is given, tried before stage 2): keep the part of the
+   wrench that holds the platform and scale the rest. With dw = w - w_hold,
+
+       s* = max s  s.t.  W tau = w_hold + s dw,  lower <= tau <= upper,  0 <= s <= 1
+
+   (an LP in (tau, s); the feasible s form an interval containing 0 when w_hold is producible,
+   since the set of producible wrenches is convex), found by bisection on
+   cdpr_model.feasibility.can_produce to within `scale_tolerance`; then stage 1 for the wrench
+   w_hold + s* dw. Status DISTRIBUTION_SCALED, `scale` = s*. If w_hold itself (s = 0) cannot be
+   produced, stage 2 as without a hold wrench.
 3. last resort (both QPs failed): tau_p if given, else the least-squares solution pinv(W) w,
    clipped to the box.
 
@@ -25,6 +35,7 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 from typing import NamedTuple
 
 import numpy as np
@@ -37,13 +48,16 @@ from .qp import STATUS_INFEASIBLE, STATUS_SOLVED, QPSettings, solve_box_qp
 DISTRIBUTION_EXACT = 0  # W tau = w within tolerance
 DISTRIBUTION_LEAST_SQUARES = 1  # closest wrench within the bounds (stage 2)
 DISTRIBUTION_CLIPPED = 2  # both QPs failed: stage 3
+DISTRIBUTION_SCALED = 3  # w_hold + s dw, s < 1 the largest producible (stage 2')
 
 
 class TensionDistribution(NamedTuple):
     """tensions (m,) [N]; feasible: ||W tau - w|| <= tolerance; status: DISTRIBUTION_*;
     qp_status: cdpr_model.qp status of the last QP; wrench_error ||W tau - w|| [N, N m] (mixed
-    norm); solve_time [s] (wall clock, all QPs); iterations (all QPs). Immutable (a NamedTuple:
-    cheaper to build than a frozen dataclass, once per allocation)."""
+    norm); solve_time [s] (wall clock, all QPs); iterations (all QPs; the bisection's checks of
+    stage 2' are not counted); scale: s* of stage 2' (1.0 when W tau = w within the tolerance, NaN
+    otherwise in stages 2 and 3: no scaling). Immutable (a NamedTuple: cheaper to build than a frozen dataclass, once
+    per allocation)."""
 
     tensions: np.ndarray
     feasible: bool
@@ -52,6 +66,7 @@ class TensionDistribution(NamedTuple):
     wrench_error: float
     solve_time: float
     iterations: int
+    scale: float = 1.0
 
 
 def distribute_tensions(
@@ -66,13 +81,17 @@ def distribute_tensions(
     settings: QPSettings = QPSettings(),
     exact: bool = True,
     fallback: bool = True,
+    hold: np.ndarray | None = None,
+    scale_tolerance: float = 1e-6,
 ) -> TensionDistribution:
     """Tensions producing `wrench` (6,) [N, N m] with W = `wrench_matrix` (6, m) in [lower, upper] (m,) [N].
 
     preferred (m,) [N]: tau_p of the stages above (None: 0, the minimum-norm solution);
     regularization rho [-] of stage 2; tolerance [N, N m] on ||W tau - w|| for `feasible`;
     settings: solver settings of both QPs; exact=False skips stage 1; fallback=False returns the
-    result of stage 1 even when it failed (status DISTRIBUTION_CLIPPED, tensions clipped).
+    result of stage 1 even when it failed (status DISTRIBUTION_CLIPPED, tensions clipped);
+    hold (6,) [N, N m]: w_hold of stage 2' (None: no stage 2', the least-squares fallback);
+    scale_tolerance [-]: width of the bisection's final interval of s in stage 2'.
     """
     m = wrench_matrix.shape[1]
     solve_time, iterations = 0.0, 0
@@ -92,8 +111,17 @@ def distribute_tensions(
             error = _norm(wrench_matrix @ tensions - wrench)
         if not fallback:
             return TensionDistribution(
-                tensions, False, DISTRIBUTION_CLIPPED, first.status, error, solve_time, iterations
+                tensions, False, DISTRIBUTION_CLIPPED, first.status, error, solve_time, iterations, math.nan
             )
+        if hold is not None:
+            scaled = _scaled_distribution(
+                wrench_matrix, wrench, np.asarray(hold, dtype=float), lower, upper, preferred,
+                regularization, tolerance, settings, scale_tolerance,
+            )
+            if scaled is not None:
+                return scaled._replace(
+                    solve_time=solve_time + scaled.solve_time, iterations=iterations + scaled.iterations
+                )
     hessian = wrench_matrix.T @ wrench_matrix + regularization * _identity(m)
     if preferred is None:
         gradient = -wrench_matrix.T @ wrench
@@ -109,7 +137,62 @@ def distribute_tensions(
         tensions = np.clip(guess if np.isfinite(guess).all() else lower, lower, upper)
         status, qp_status = DISTRIBUTION_CLIPPED, STATUS_INFEASIBLE if lsq.status == STATUS_SOLVED else lsq.status
     error = _norm(wrench_matrix @ tensions - wrench)
-    return TensionDistribution(tensions, error <= tolerance, status, qp_status, error, solve_time, iterations)
+    feasible = error <= tolerance
+    return TensionDistribution(
+        tensions, feasible, status, qp_status, error, solve_time, iterations, 1.0 if feasible else math.nan
+    )
+
+
+def _scaled_distribution(
+    wrench_matrix: np.ndarray,
+    wrench: np.ndarray,
+    hold: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    preferred: np.ndarray | None,
+    regularization: float,
+    tolerance: float,
+    settings: QPSettings,
+    scale_tolerance: float,
+) -> TensionDistribution | None:
+    """Stage 2' (module docstring): the distribution of w_hold + s* (w - w_hold), s* the largest
+    producible s in [0, 1] to within scale_tolerance (bisection on can_produce; s = 1 is known not
+    producible: stage 1 failed); None when w_hold itself is not producible. solve_time: the whole
+    stage's wall clock (bisection included); iterations: those of the final distribution."""
+    from .feasibility import can_produce  # (feasibility imports this module)
+
+    start = time.perf_counter()
+    if not can_produce(wrench_matrix, hold, lower, upper, tolerance):
+        return None
+    delta = wrench - hold
+    low, high = 0.0, 1.0
+    while high - low > scale_tolerance:
+        middle = 0.5 * (low + high)
+        if can_produce(wrench_matrix, hold + middle * delta, lower, upper, tolerance):
+            low = middle
+        else:
+            high = middle
+    final = distribute_tensions(
+        wrench_matrix,
+        hold + low * delta,
+        lower,
+        upper,
+        preferred=preferred,
+        regularization=regularization,
+        tolerance=tolerance,
+        settings=settings,
+    )
+    error = _norm(wrench_matrix @ final.tensions - wrench)
+    return TensionDistribution(
+        final.tensions,
+        error <= tolerance,
+        DISTRIBUTION_SCALED,
+        final.qp_status,
+        error,
+        time.perf_counter() - start,
+        final.iterations,
+        low,
+    )
 
 
 # The two constants of stage 1 are built once per size and shared by every call. They are left
@@ -171,6 +254,7 @@ __all__ = [
     "DISTRIBUTION_CLIPPED",
     "DISTRIBUTION_EXACT",
     "DISTRIBUTION_LEAST_SQUARES",
+    "DISTRIBUTION_SCALED",
     "TensionDistribution",
     "distribute_tensions",
     "static_hold_tensions",
