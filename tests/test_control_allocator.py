@@ -5,17 +5,18 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.optimize import lsq_linear, minimize
+from scipy.optimize import linprog, lsq_linear, minimize
 
 import cdpr_model.distribution as distribution_module
 from cdpr_control.allocator import (
     ALLOCATION_CLIPPED,
     ALLOCATION_EXACT,
     ALLOCATION_LEAST_SQUARES,
+    ALLOCATION_SCALED,
     TensionAllocator,
 )
 from cdpr_control.controllers import load_control_config
-from cdpr_model.feasibility import hold_wrench
+from cdpr_model.feasibility import can_produce, hold_wrench
 from cdpr_model.kinematics import straight_wrench_matrix
 from cdpr_model.qp import STATUS_MAX_ITER
 from cdpr_model.scenario import load_scenario
@@ -148,3 +149,91 @@ def test_solver_failure_still_returns_finite_tensions_within_bounds(monkeypatch)
     assert res.status == ALLOCATION_CLIPPED and np.all(np.isfinite(res.tensions))
     assert np.all(res.tensions >= lower) and np.all(res.tensions <= upper)
     assert res.feasible == (res.wrench_error <= 1e-6)
+
+
+# ---- scaled fallback (w_hold + s dw) ------------------------------------------------------------
+
+
+def reference_pose_matrix() -> np.ndarray:
+    x = np.zeros(12)
+    x[:3] = [1.784, 2.230, 0.869]
+    return straight_wrench_matrix(ROBOT.exit_points, ROBOT.anchors, x[:3], x[3:6])
+
+
+def largest_scale_by_linprog(W, hold, delta, lower, upper) -> float:
+    """Independent LP (HiGHS): max s s.t. W tau - s dw = w_hold, lower <= tau <= upper, 0 <= s <= 1."""
+    cost = np.zeros(M + 1)
+    cost[M] = -1.0
+    res = linprog(
+        cost,
+        A_eq=np.hstack([W, -delta[:, None]]),
+        b_eq=hold,
+        bounds=[*zip(lower, upper), (0.0, 1.0)],
+        method="highs",
+    )
+    assert res.status == 0, res.message
+    return float(res.x[M])
+
+
+@pytest.mark.parametrize(
+    ("acceleration", "released"),
+    [
+        ([35.0, 0.0, 0.0, 0.0, 0.0, 0.0], False),  # the PID's ask after the stall (Kp 300 x 115 mm), in x
+        ([20.0, -25.0, 10.0, 5.0, -3.0, 8.0], False),  # forces and torques together
+        ([0.0, 0.0, -15.0, 0.0, 0.0, 0.0], False),  # faster than free fall: the cables would have to push
+        ([3.0, 4.0, 0.0, 2.0, 0.0, 0.0], True),  # cable 2 released (managed bound)
+    ],
+)
+def test_scaled_fallback_keeps_the_hold_and_the_largest_producible_part_of_the_rest(acceleration, released):
+    W = reference_pose_matrix()
+    lower, upper = ROBOT.tension_min, ROBOT.tension_max.copy()
+    if released:
+        upper[1] = lower[1]
+    hold = hold_wrench(ROBOT.gravity_wrench)
+    delta = ROBOT.mass * np.asarray(acceleration)
+    wrench = hold + delta
+    assert can_produce(W, hold, lower, upper) and not can_produce(W, wrench, lower, upper)
+    res = TensionAllocator.holding(ROBOT).allocate(W, wrench, lower, upper)
+    s = res.scale
+    assert res.status == ALLOCATION_SCALED and not res.feasible and 0.0 <= s < 1.0
+    assert np.all(res.tensions >= lower) and np.all(res.tensions <= upper)
+    # W tau = w_hold + s dw: the hold is kept, the rest scaled (direction kept)
+    assert np.linalg.norm(W @ res.tensions - (hold + s * delta)) <= 1e-6
+    assert res.wrench_error == pytest.approx(np.linalg.norm(W @ res.tensions - wrench))
+    # s is maximal: s producible, s + 1e-6 not (the feasibility check) ...
+    assert can_produce(W, hold + s * delta, lower, upper)
+    assert not can_produce(W, hold + (s + 1e-6) * delta, lower, upper)
+    # ... and it is the LP's optimum (independent solver)
+    assert s == pytest.approx(largest_scale_by_linprog(W, hold, delta, lower, upper), abs=2e-6)
+    # the tensions are the minimum-norm distribution (1) of the scaled wrench (the same to rounding:
+    # the allocator's dw is w - w_hold, not the test's dw)
+    ref = TensionAllocator().allocate(W, hold + s * delta, lower, upper)
+    assert ref.feasible and np.allclose(res.tensions, ref.tensions, rtol=0.0, atol=1e-9)
+
+
+def test_scaled_fallback_falls_back_to_least_squares_when_even_the_hold_is_infeasible():
+    W = reference_pose_matrix()
+    lower = ROBOT.tension_min
+    upper = lower + 1.0  # far too weak to hold the platform
+    hold = hold_wrench(ROBOT.gravity_wrench)
+    assert not can_produce(W, hold, lower, upper)
+    wrench = hold + ROBOT.mass * np.array([5.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    res = TensionAllocator.holding(ROBOT).allocate(W, wrench, lower, upper)
+    old = TensionAllocator().allocate(W, wrench, lower, upper)
+    assert res.status == ALLOCATION_LEAST_SQUARES and np.isnan(res.scale)
+    assert np.array_equal(res.tensions, old.tensions)
+
+
+def test_a_feasible_wrench_is_allocated_bit_identically_with_or_without_a_hold_wrench():
+    for _x, W, w, lower, upper in feasible_cases(6, seed=3):
+        with_hold = TensionAllocator.holding(ROBOT).allocate(W, w, lower, upper)
+        without = TensionAllocator().allocate(W, w, lower, upper)
+        assert with_hold.status == ALLOCATION_EXACT and with_hold.scale == 1.0
+        assert with_hold.tensions.tobytes() == without.tensions.tobytes()
+
+
+def test_a_bad_hold_wrench_is_refused_naming_the_field():
+    with pytest.raises(ValueError, match="hold_wrench"):
+        TensionAllocator(hold_wrench=np.array([0.0, 0.0, np.nan, 0.0, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="hold_wrench"):
+        TensionAllocator(hold_wrench=np.zeros(3))

@@ -11,25 +11,25 @@ stall integrated min(0.32, 0.1) s of that error and filled the integral to its c
 axis (Ki z_max = 10 m/s^2), where it then stayed for as long as the clock was paused. Now that axis
 is not integrated (Kp |e| > Ki z_max) and the step is at most 0.04 s.
 
-Not fixed by it: the PID-QP loop still diverges after this stall with its own gains. With Ki = 0
-it diverges too; with the translational Kp, Kd of pid_matched (21.4 1/s^2, 9.47 1/s instead of
+Not fixed by it: with the allocator's least-squares fallback the PID-QP loop still diverges after
+this stall with its own gains (strict xfail below). With Ki = 0 it diverges too; with the translational Kp, Kd of pid_matched (21.4 1/s^2, 9.47 1/s instead of
 300, 30) and its own rotational gains it recovers (final error 0.46 mm): Kp = 300 on a 115 mm jump
 asks for about 35 m/s^2, a wrench the cables cannot produce, and the allocator's least-squares
 fallback (forces and torques unweighted) then commands torques that tumble the platform (roll,
-pitch, yaw errors reach pi). pid_matched and res_iss_clf_qp recover from the same stall. A
-saturation of the PID's feedback within the cables' wrench set would be the fix; recorded as a
-strict xfail (docs/notes/s7-small.md)."""
+pitch, yaw errors reach pi). pid_matched and res_iss_clf_qp recover from the same stall
+(docs/notes/s7-small.md). With the allocator's scaled fallback (w_hold + s* dw, s* the largest
+producible scale of the wrench beyond the gravity hold; cdpr_control.allocator, the default of the
+allocator node and ClosedLoop) the PID-QP recovers (docs/notes/s7-fallback.md)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from cdpr_control.allocator import TensionAllocator
+from cdpr_control.allocator import ALLOCATION_SCALED, TensionAllocator
 from cdpr_control.controllers import control_tick, load_control_config, make_controller
 from cdpr_control.reference_clock import ClockedPath, ReferenceClock
 from cdpr_control.trajectory import Trajectory
-from cdpr_model.feasibility import hold_wrench
 from cdpr_model.scenario import load_scenario
 from cdpr_model.timebase import seconds_to_ns
 from cdpr_sim.safety import SAFE_HOLD, SafetyConfig, SafetyLayer
@@ -39,16 +39,16 @@ LIMIT = 0.008  # m, the controller node's default progress_error_limit
 STALL = (4.0, 4.3)  # s, no controller tick in [4.0, 4.3)
 
 
-def stalled_run(name: str, duration: float, scaled: bool = False) -> dict[str, np.ndarray]:
+def stalled_run(name: str, duration: float, scaled: bool = True) -> dict[str, np.ndarray]:
     """Per tick: time, error (6,) [m, rad], the PID's integral (6,), paused, the allocator's status and
     scale; and whether the plant's safe hold engaged. scaled: the allocator with the scaled fallback
-    (hold wrench -w_g)."""
+    (TensionAllocator.holding, as the allocator node and ClosedLoop), else the least-squares one."""
     scenario = load_scenario("free")
     robot = scenario.robot
     plant = PlantSimulator(scenario)
     config = load_control_config(None)
     controller = make_controller(name, robot, config)
-    allocator = TensionAllocator(config.allocator, hold_wrench(robot.gravity_wrench) if scaled else None)
+    allocator = TensionAllocator.holding(robot, config.allocator) if scaled else TensionAllocator(config.allocator)
     clock = ReferenceClock(0.0)
     path = ClockedPath(Trajectory.from_scenario(scenario), clock)
     safety = SafetyLayer(robot, SafetyConfig(), plant.hold_tensions())
@@ -85,7 +85,7 @@ def stalled_run(name: str, duration: float, scaled: bool = False) -> dict[str, n
 
 @pytest.fixture(scope="module")
 def pid_run() -> dict[str, np.ndarray]:
-    return stalled_run("pid", 8.0)
+    return stalled_run("pid", 10.0)
 
 
 def test_the_stall_is_a_jump_of_time_and_error_for_the_pid(pid_run):
@@ -108,9 +108,22 @@ def test_the_integral_does_not_wind_up_in_the_stall(pid_run):
     assert np.all(np.abs(pid_run["integral"][after:]) < 0.1 * limit), np.abs(pid_run["integral"][after:]).max(axis=0)
 
 
-@pytest.mark.xfail(strict=True, reason="PID-QP with its own gains diverges after a 0.3 s stall (PD part; see module)")
-def test_the_pid_recovers_from_the_stall(pid_run):
-    assert np.linalg.norm(pid_run["error"][-1, :3]) < 1e-3
+def test_the_pid_recovers_from_the_stall_with_the_scaled_fallback(pid_run):
+    """The PID-QP's wrench is infeasible for many ticks after the stall; the allocator keeps the
+    gravity hold and scales the rest (s* in (0, 1)), and the loop recovers (within 1 mm well before
+    10 s; on the way the position error reaches ~0.43 m and the orientation error ~pi)."""
+    run = pid_run
+    after = int(np.argmax(run["t"] >= STALL[1]))
+    scaled = run["status"][after:] == ALLOCATION_SCALED
+    assert scaled.sum() > 50 and np.all((run["scale"][after:][scaled] > 0.0) & (run["scale"][after:][scaled] < 1.0))
+    assert np.all(run["status"][:after] != ALLOCATION_SCALED)  # before the stall: every wrench exact
+    assert np.abs(run["error"][-25:, :6]).max() < 1e-3  # the last 0.5 s: within 1 mm and 1 mrad
+
+
+@pytest.mark.xfail(strict=True, reason="with the least-squares fallback PID-QP diverges after a 0.3 s stall (see module)")
+def test_the_pid_recovers_from_the_stall_with_the_least_squares_fallback():
+    run = stalled_run("pid", 10.0, scaled=False)
+    assert np.linalg.norm(run["error"][-1, :3]) < 1e-3
 
 
 def test_the_matched_pd_recovers_from_the_stall():

@@ -20,10 +20,10 @@ Stages (with tau_p the preferred tensions, 0 when not given):
 
        s* = max s  s.t.  W tau = w_hold + s dw,  lower <= tau <= upper,  0 <= s <= 1
 
-   (an LP in (tau, s); the feasible s form an interval containing 0 when w_hold is producible,
-   since the set of producible wrenches is convex), found by bisection on
-   cdpr_model.feasibility.can_produce to within `scale_tolerance`; then stage 1 for the wrench
-   w_hold + s* dw. Status DISTRIBUTION_SCALED, `scale` = s*. If w_hold itself (s = 0) cannot be
+   (an LP in (tau, s), solved by proxsuite as a QP with a tiny regularisation and polished; the
+   feasible s form an interval containing 0 when w_hold is producible, since the set of producible
+   wrenches is convex; bisection on cdpr_model.feasibility.can_produce to within `scale_tolerance`
+   if that solve fails); then stage 1 for the wrench w_hold + s* dw. Status DISTRIBUTION_SCALED, `scale` = s*. If w_hold itself (s = 0) cannot be
    produced, stage 2 as without a hold wrench.
 3. last resort (both QPs failed): tau_p if given, else the least-squares solution pinv(W) w,
    clipped to the box.
@@ -54,7 +54,7 @@ DISTRIBUTION_SCALED = 3  # w_hold + s dw, s < 1 the largest producible (stage 2'
 class TensionDistribution(NamedTuple):
     """tensions (m,) [N]; feasible: ||W tau - w|| <= tolerance; status: DISTRIBUTION_*;
     qp_status: cdpr_model.qp status of the last QP; wrench_error ||W tau - w|| [N, N m] (mixed
-    norm); solve_time [s] (wall clock, all QPs); iterations (all QPs; the bisection's checks of
+    norm); solve_time [s] (wall clock, all QPs); iterations (all QPs; the can_produce checks of
     stage 2' are not counted); scale: s* of stage 2' (1.0 when W tau = w within the tolerance, NaN
     otherwise in stages 2 and 3: no scaling). Immutable (a NamedTuple: cheaper to build than a frozen dataclass, once
     per allocation)."""
@@ -91,7 +91,8 @@ def distribute_tensions(
     settings: solver settings of both QPs; exact=False skips stage 1; fallback=False returns the
     result of stage 1 even when it failed (status DISTRIBUTION_CLIPPED, tensions clipped);
     hold (6,) [N, N m]: w_hold of stage 2' (None: no stage 2', the least-squares fallback);
-    scale_tolerance [-]: width of the bisection's final interval of s in stage 2'.
+    scale_tolerance [-]: width of the final interval of s of the bisection of stage 2'
+    (used only when its LP solve fails).
     """
     m = wrench_matrix.shape[1]
     solve_time, iterations = 0.0, 0
@@ -155,26 +156,46 @@ def _scaled_distribution(
     settings: QPSettings,
     scale_tolerance: float,
 ) -> TensionDistribution | None:
-    """Stage 2' (module docstring): the distribution of w_hold + s* (w - w_hold), s* the largest
-    producible s in [0, 1] to within scale_tolerance (bisection on can_produce; s = 1 is known not
-    producible: stage 1 failed); None when w_hold itself is not producible. solve_time: the whole
-    stage's wall clock (bisection included); iterations: those of the final distribution."""
+    """Stage 2' (module docstring): the distribution of w_hold + s* (w - w_hold); None when w_hold
+    itself is not producible (can_produce). s* from the LP as a QP in x = (tau, s) with a tiny
+    regularisation (_SCALE_REGULARIZATION),
+
+        minimise -s + eps/2 ||x||^2  s.t.  [W, -dw] x = w_hold,  (lower, 0) <= x <= (upper, 1),
+
+    (polished by cdpr_model.qp: the LP's vertex to rounding); if that solve fails or its s is not
+    producible, bisection on can_produce to within scale_tolerance. solve_time: the whole stage's
+    wall clock; iterations: those of its QPs (not of the can_produce checks)."""
     from .feasibility import can_produce  # (feasibility imports this module)
 
     start = time.perf_counter()
     if not can_produce(wrench_matrix, hold, lower, upper, tolerance):
         return None
+    m = wrench_matrix.shape[1]
     delta = wrench - hold
-    low, high = 0.0, 1.0
-    while high - low > scale_tolerance:
-        middle = 0.5 * (low + high)
-        if can_produce(wrench_matrix, hold + middle * delta, lower, upper, tolerance):
-            low = middle
-        else:
-            high = middle
+    gradient = np.zeros(m + 1)
+    gradient[m] = -1.0
+    lp = solve_box_qp(
+        _SCALE_REGULARIZATION * np.eye(m + 1),
+        gradient,
+        np.append(lower, 0.0),
+        np.append(upper, 1.0),
+        np.hstack([wrench_matrix, -delta[:, None]]),
+        hold,
+        settings=settings,
+    )
+    scale = min(max(float(lp.x[m]), 0.0), 1.0) if lp.solved else math.nan
+    if not (lp.solved and can_produce(wrench_matrix, hold + scale * delta, lower, upper, tolerance)):
+        low, high = 0.0, 1.0
+        while high - low > scale_tolerance:
+            middle = 0.5 * (low + high)
+            if can_produce(wrench_matrix, hold + middle * delta, lower, upper, tolerance):
+                low = middle
+            else:
+                high = middle
+        scale = low
     final = distribute_tensions(
         wrench_matrix,
-        hold + low * delta,
+        hold + scale * delta,
         lower,
         upper,
         preferred=preferred,
@@ -190,9 +211,13 @@ def _scaled_distribution(
         final.qp_status,
         error,
         time.perf_counter() - start,
-        final.iterations,
-        low,
+        lp.iterations + final.iterations,
+        scale,
     )
+
+
+# eps of the LP-as-QP of stage 2': tiny against the cost -s (|x| <= max tau_max), only to make it strictly convex
+_SCALE_REGULARIZATION = 1e-12
 
 
 # The two constants of stage 1 are built once per size and shared by every call. They are left
