@@ -12,9 +12,9 @@ axis (Ki z_max = 10 m/s^2), where it then stayed for as long as the clock was pa
 is not integrated (Kp |e| > Ki z_max) and the step is at most 0.04 s.
 
 Not fixed by it: with the allocator's least-squares fallback the PID-QP loop still diverges after
-this stall with its own gains (strict xfail below). With Ki = 0 it diverges too; with the translational Kp, Kd of pid_matched (21.4 1/s^2, 9.47 1/s instead of
-300, 30) and its own rotational gains it recovers (final error 0.46 mm): Kp = 300 on a 115 mm jump
-asks for about 35 m/s^2, a wrench the cables cannot produce, and the allocator's least-squares
+this stall with its own gains (strict xfail below). With Ki = 0 it diverges too; with the
+translational Kp, Kd of pid_matched (21.4 1/s^2, 9.47 1/s instead of 300, 30) and its own
+rotational gains it recovers (final error 0.46 mm): Kp = 300 on a 115 mm jump asks for about 35 m/s^2, a wrench the cables cannot produce, and the allocator's least-squares
 fallback (forces and torques unweighted) then commands torques that tumble the platform (roll,
 pitch, yaw errors reach pi). pid_matched and res_iss_clf_qp recover from the same stall
 (docs/notes/s7-small.md). With the allocator's scaled fallback (w_hold + s* dw, s* the largest
@@ -120,7 +120,9 @@ def test_the_pid_recovers_from_the_stall_with_the_scaled_fallback(pid_run):
     assert np.abs(run["error"][-25:, :6]).max() < 1e-3  # the last 0.5 s: within 1 mm and 1 mrad
 
 
-@pytest.mark.xfail(strict=True, reason="with the least-squares fallback PID-QP diverges after a 0.3 s stall (see module)")
+@pytest.mark.xfail(
+    strict=True, reason="with the least-squares fallback PID-QP diverges after a 0.3 s stall (see module)"
+)
 def test_the_pid_recovers_from_the_stall_with_the_least_squares_fallback():
     run = stalled_run("pid", 10.0, scaled=False)
     assert np.linalg.norm(run["error"][-1, :3]) < 1e-3

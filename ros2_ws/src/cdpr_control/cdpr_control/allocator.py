@@ -61,7 +61,9 @@ class TensionAllocator:
     [N, N m] is given (module docstring), else (None, the default) the least-squares fallback
     (cdpr_model.distribution.distribute_tensions with the allocator's settings)."""
 
-    def __init__(self, settings: AllocatorSettings = AllocatorSettings(), hold_wrench: np.ndarray | None = None) -> None:
+    def __init__(
+        self, settings: AllocatorSettings = AllocatorSettings(), hold_wrench: np.ndarray | None = None
+    ) -> None:
         self.settings = settings
         if hold_wrench is not None:
             hold_wrench = np.array(hold_wrench, dtype=float)
@@ -70,7 +72,9 @@ class TensionAllocator:
         self.hold_wrench = hold_wrench
 
     @classmethod
-    def holding(cls, description: RobotDescription, settings: AllocatorSettings = AllocatorSettings()) -> TensionAllocator:
+    def holding(
+        cls, description: RobotDescription, settings: AllocatorSettings = AllocatorSettings()
+    ) -> TensionAllocator:
         """The allocator with the scaled fallback for `description`'s platform at rest against gravity:
         w_hold = hold_wrench(w_g) = -w_g (the allocator knows no external wrench)."""
         return cls(settings, hold_wrench(description.gravity_wrench))

@@ -23,8 +23,8 @@ Stages (with tau_p the preferred tensions, 0 when not given):
    (an LP in (tau, s), solved by proxsuite as a QP with a tiny regularisation and polished; the
    feasible s form an interval containing 0 when w_hold is producible, since the set of producible
    wrenches is convex; bisection on cdpr_model.feasibility.can_produce to within `scale_tolerance`
-   if that solve fails); then stage 1 for the wrench w_hold + s* dw. Status DISTRIBUTION_SCALED, `scale` = s*. If w_hold itself (s = 0) cannot be
-   produced, stage 2 as without a hold wrench.
+   if that solve fails); then stage 1 for the wrench w_hold + s* dw. Status DISTRIBUTION_SCALED,
+   `scale` = s*. If w_hold itself (s = 0) cannot be produced, stage 2 as without a hold wrench.
 3. last resort (both QPs failed): tau_p if given, else the least-squares solution pinv(W) w,
    clipped to the box.
 
@@ -116,8 +116,16 @@ def distribute_tensions(
             )
         if hold is not None:
             scaled = _scaled_distribution(
-                wrench_matrix, wrench, np.asarray(hold, dtype=float), lower, upper, preferred,
-                regularization, tolerance, settings, scale_tolerance,
+                wrench_matrix,
+                wrench,
+                np.asarray(hold, dtype=float),
+                lower,
+                upper,
+                preferred,
+                regularization,
+                tolerance,
+                settings,
+                scale_tolerance,
             )
             if scaled is not None:
                 return scaled._replace(
