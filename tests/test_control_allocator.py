@@ -237,3 +237,32 @@ def test_a_bad_hold_wrench_is_refused_naming_the_field():
         TensionAllocator(hold_wrench=np.array([0.0, 0.0, np.nan, 0.0, 0.0, 0.0]))
     with pytest.raises(ValueError, match="hold_wrench"):
         TensionAllocator(hold_wrench=np.zeros(3))
+
+
+def test_infeasible_fallback_is_a_config_choice_defaulting_to_the_contracts_least_squares(tmp_path):
+    """control.yaml `allocator.infeasible_fallback`: absent or least_squares -> no hold wrench (the
+    least squares of docs/design.md §7); scaled -> the hold wrench -w_g; anything else -> an error
+    naming the field."""
+    import yaml
+
+    from cdpr_control.allocator import TensionAllocator
+    from cdpr_control.controllers import ControlConfigError, bundled_control_config
+
+    bundled = load_control_config()
+    assert bundled.allocator.infeasible_fallback == "least_squares"
+    assert TensionAllocator.for_robot(ROBOT, bundled.allocator).hold_wrench is None
+    data = yaml.safe_load(bundled_control_config().read_text())
+
+    def load_with(value):
+        data["allocator"].pop("infeasible_fallback", None)
+        if value is not None:
+            data["allocator"]["infeasible_fallback"] = value
+        path = tmp_path / "control.yaml"
+        path.write_text(yaml.safe_dump(data))
+        return load_control_config(path)
+
+    assert load_with(None).allocator.infeasible_fallback == "least_squares"
+    scaled = TensionAllocator.for_robot(ROBOT, load_with("scaled").allocator)
+    np.testing.assert_array_equal(scaled.hold_wrench, hold_wrench(ROBOT.gravity_wrench))
+    with pytest.raises(ControlConfigError, match=r"allocator\.infeasible_fallback"):
+        load_with("clip")

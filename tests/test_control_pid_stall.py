@@ -14,12 +14,13 @@ is not integrated (Kp |e| > Ki z_max) and the step is at most 0.04 s.
 Not fixed by it: with the allocator's least-squares fallback the PID-QP loop still diverges after
 this stall with its own gains (strict xfail below). With Ki = 0 it diverges too; with the
 translational Kp, Kd of pid_matched (21.4 1/s^2, 9.47 1/s instead of 300, 30) and its own
-rotational gains it recovers (final error 0.46 mm): Kp = 300 on a 115 mm jump asks for about 35 m/s^2, a wrench the cables cannot produce, and the allocator's least-squares
-fallback (forces and torques unweighted) then commands torques that tumble the platform (roll,
-pitch, yaw errors reach pi). pid_matched and res_iss_clf_qp recover from the same stall
-(docs/notes/s7-small.md). With the allocator's scaled fallback (w_hold + s* dw, s* the largest
-producible scale of the wrench beyond the gravity hold; cdpr_control.allocator, the default of the
-allocator node and ClosedLoop) the PID-QP recovers (docs/notes/s7-fallback.md)."""
+rotational gains it recovers (final error 0.46 mm): Kp = 300 on a 115 mm jump asks for about
+35 m/s^2, a wrench the cables cannot produce, and the allocator's least-squares fallback (forces
+and torques unweighted) then commands torques that tumble the platform (roll, pitch, yaw errors
+reach pi). pid_matched and res_iss_clf_qp recover from the same stall (docs/notes/s7-small.md).
+With the allocator's scaled fallback (w_hold + s* dw, s* the largest producible scale of the
+wrench beyond the gravity hold; cdpr_control.allocator, control.yaml
+`allocator.infeasible_fallback: scaled`) the PID-QP recovers (docs/notes/s7-fallback.md)."""
 
 from __future__ import annotations
 
@@ -42,7 +43,7 @@ STALL = (4.0, 4.3)  # s, no controller tick in [4.0, 4.3)
 def stalled_run(name: str, duration: float, scaled: bool = True) -> dict[str, np.ndarray]:
     """Per tick: time, error (6,) [m, rad], the PID's integral (6,), paused, the allocator's status and
     scale; and whether the plant's safe hold engaged. scaled: the allocator with the scaled fallback
-    (TensionAllocator.holding, as the allocator node and ClosedLoop), else the least-squares one."""
+    (TensionAllocator.holding, as `allocator.infeasible_fallback: scaled` gives), else the least-squares one."""
     scenario = load_scenario("free")
     robot = scenario.robot
     plant = PlantSimulator(scenario)

@@ -49,11 +49,14 @@ from cdpr_model.types import orientation, position
 @dataclass(frozen=True)
 class AllocatorSettings:
     """wrench_tolerance [N, N m]: largest ||W tau - w|| counted as feasible;
-    least_squares_regularization rho [-] of the infeasible fallback; qp: solver tolerances."""
+    least_squares_regularization rho [-] of the infeasible fallback; qp: solver tolerances;
+    infeasible_fallback: "least_squares" (docs/design.md §7, the contract's default) or "scaled"
+    (keep the hold wrench, scale the rest: module docstring)."""
 
     wrench_tolerance: float = 1e-6
     least_squares_regularization: float = 1e-10
     qp: QPSettings = QPSettings()
+    infeasible_fallback: str = "least_squares"
 
 
 class TensionAllocator:
@@ -70,6 +73,16 @@ class TensionAllocator:
             if hold_wrench.shape != (6,) or not np.isfinite(hold_wrench).all():
                 raise ValueError(f"hold_wrench: must be 6 finite numbers [N, N m], got {hold_wrench!r}")
         self.hold_wrench = hold_wrench
+
+    @classmethod
+    def for_robot(
+        cls, description: RobotDescription, settings: AllocatorSettings = AllocatorSettings()
+    ) -> TensionAllocator:
+        """The allocator that `settings.infeasible_fallback` asks for: least squares, or (``"scaled"``)
+        the scaled fallback with `description`'s hold wrench (``holding``)."""
+        if settings.infeasible_fallback == "scaled":
+            return cls.holding(description, settings)
+        return cls(settings)
 
     @classmethod
     def holding(

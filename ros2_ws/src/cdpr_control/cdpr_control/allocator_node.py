@@ -66,7 +66,7 @@ class AllocatorNode(CdprNode):
         )
         self.robot = self.scenario.robot
         self.m = self.robot.cable_count
-        self.allocator = TensionAllocator.holding(self.robot, config.allocator)
+        self.allocator = TensionAllocator.for_robot(self.robot, config.allocator)
         self.pub_tensions = self.create_publisher(CableTensions, topics.TENSION_CMD, publisher_qos())
         sub_qos = subscriber_qos(self.mode)
         # raw CDR inputs and output (cdpr_common.cdr): no rclpy message objects on the command path

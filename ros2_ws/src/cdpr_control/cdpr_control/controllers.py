@@ -114,6 +114,20 @@ class ControlConfig:
     observer_bandwidth: float = 20.0  # res_iss_clf_qp_do.observer_bandwidth [rad/s] (optional section)
 
 
+INFEASIBLE_FALLBACKS = ("least_squares", "scaled")
+
+
+def _fallback(section: Mapping[str, Any]) -> str:
+    """allocator.infeasible_fallback (absent: "least_squares", docs/design.md §7)."""
+    value = section.get("infeasible_fallback", "least_squares")
+    if value not in INFEASIBLE_FALLBACKS:
+        raise ControlConfigError(
+            f"control config field 'allocator.infeasible_fallback': must be one of {', '.join(INFEASIBLE_FALLBACKS)}, "
+            f"got {value!r}"
+        )
+    return str(value)
+
+
 def _section(data: Mapping[str, Any], key: str) -> Mapping[str, Any]:
     value = data.get(key)
     if not isinstance(value, Mapping):
@@ -204,6 +218,7 @@ def control_config_from_dict(data: Mapping[str, Any], source: str = "<dict>") ->
             wrench_tolerance=_number(alloc, "allocator", "wrench_tolerance"),
             least_squares_regularization=_number(alloc, "allocator", "least_squares_regularization"),
             qp=replace(qp_settings, polish=False),  # deterministic without it (cdpr_model.qp); tensions are clipped
+            infeasible_fallback=_fallback(alloc),
         ),
         source=source,
         observer_bandwidth=(

@@ -81,7 +81,7 @@ class ClosedLoop:
         self.plant = PlantSimulator(scenario, plant_config)
         config = control_config if control_config is not None else load_control_config(None)
         self.controller = make_controller(controller, robot, config)
-        self.allocator = TensionAllocator.holding(robot, config.allocator)
+        self.allocator = TensionAllocator.for_robot(robot, config.allocator)
         self.trajectory = Trajectory.from_scenario(scenario)
         self.detector = CollisionDetector(robot, detector_config or DetectorConfig.load(None))
         self.control_period = scenario.plant_period * scenario.control_decimation

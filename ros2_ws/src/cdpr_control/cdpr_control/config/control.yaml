@@ -37,3 +37,4 @@ qp:                      # proxsuite settings of every controller / allocator QP
 allocator:               # tension distribution (1)
   wrench_tolerance: 1.0e-6             # ||W tau - w|| [N, N m] still counted as feasible
   least_squares_regularization: 1.0e-10 # rho of the infeasible fallback min ||W tau - w||^2 + rho ||tau||^2
+  infeasible_fallback: least_squares   # least_squares (docs/design.md §7) or scaled (keep the hold wrench, scale the rest)
