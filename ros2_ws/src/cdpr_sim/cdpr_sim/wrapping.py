@@ -263,6 +263,48 @@ def _project(point: Sequence[float], cyl: Cylinder) -> Projected:
     return px * ux + py * uy + pz * uz, px * vx + py * vy + pz * vz, px * ax + py * ay + pz * az
 
 
+def _contact(
+    xa: float, ya: float, ha: float, xb: float, yb: float, hb: float, r: float, half: float, s: int, arc_prev: float
+) -> tuple[float, float, float, float, float, float, float, float, float] | None:
+    """Tangent points of a cable wrapped on side ``s``, in the cylinder frame (scalar ``math``).
+
+    Args:
+        xa, ya, ha: exit point A in the cylinder frame [m] (radial plane x, y; height h on the axis).
+        xb, yb, hb: anchor B in the cylinder frame [m].
+        r, half: the cylinder's radius and half length [m].
+        s: wrap direction, +1 counter-clockwise about the axis or -1.
+        arc_prev: previous dphi [rad]; the ``2 pi`` representative closest to it is used.
+
+    Returns:
+        ``(phi_C, phi_D, dphi, t_A, t_B, l2, dh, h_C, h_D)``: the tangent points' angles [rad], the
+        wrapped angle, the free segments' lengths in projection [m], the unrolled length
+        ``t_A + r dphi + t_B`` and the height difference ``h_B - h_A`` [m], the contact heights on
+        the helix (a straight line on the unrolled cylinder) [m]; ``None`` when A or B is inside the
+        circle in projection, ``dphi <= 0`` or a contact height is outside ``[-L/2, L/2]``.
+    """
+    rho2_a = xa * xa + ya * ya
+    rho2_b = xb * xb + yb * yb
+    r2 = r * r
+    if rho2_a <= r2 or rho2_b <= r2:
+        return None
+    phi_c = math.atan2(ya, xa) + s * math.acos(r / math.sqrt(rho2_a))
+    phi_d = math.atan2(yb, xb) - s * math.acos(r / math.sqrt(rho2_b))
+    raw = s * (phi_d - phi_c)
+    dphi = raw + _TWO_PI * round((arc_prev - raw) / _TWO_PI)
+    if dphi <= 0.0:
+        return None
+    t_a = math.sqrt(rho2_a - r2)
+    t_b = math.sqrt(rho2_b - r2)
+    arc_len = r * dphi
+    l2 = t_a + arc_len + t_b
+    dh = hb - ha
+    h_c = ha + dh * t_a / l2
+    h_d = ha + dh * (t_a + arc_len) / l2
+    if h_c > half or h_c < -half or h_d > half or h_d < -half:
+        return None
+    return phi_c, phi_d, dphi, t_a, t_b, l2, dh, h_c, h_d
+
+
 def _closed_form(
     a_pt: Sequence[float],
     b_pt: Sequence[float],
@@ -293,28 +335,10 @@ def _closed_form(
     xb = pbx * ux + pby * uy + pbz * uz
     yb = pbx * vx + pby * vy + pbz * vz
     hb = pbx * ax + pby * ay + pbz * az
-    rho2_a = xa * xa + ya * ya
-    rho2_b = xb * xb + yb * yb
-    r2 = r * r
-    if rho2_a <= r2 or rho2_b <= r2:
+    contact = _contact(xa, ya, ha, xb, yb, hb, r, half, s, arc_prev)
+    if contact is None:
         return None
-    rho_a = math.sqrt(rho2_a)
-    rho_b = math.sqrt(rho2_b)
-    phi_c = math.atan2(ya, xa) + s * math.acos(r / rho_a)
-    phi_d = math.atan2(yb, xb) - s * math.acos(r / rho_b)
-    raw = s * (phi_d - phi_c)
-    dphi = raw + _TWO_PI * round((arc_prev - raw) / _TWO_PI)
-    if dphi <= 0.0:
-        return None
-    t_a = math.sqrt(rho2_a - r2)
-    t_b = math.sqrt(rho2_b - r2)
-    arc_len = r * dphi
-    l2 = t_a + arc_len + t_b
-    dh = hb - ha
-    h_c = ha + dh * t_a / l2
-    h_d = ha + dh * (t_a + arc_len) / l2
-    if h_c > half or h_c < -half or h_d > half or h_d < -half:
-        return None
+    phi_c, phi_d, dphi, t_a, t_b, l2, dh, h_c, h_d = contact
     cos_c, sin_c = r * math.cos(phi_c), r * math.sin(phi_c)
     cos_d, sin_d = r * math.cos(phi_d), r * math.sin(phi_d)
     c_pt = (
@@ -490,27 +514,10 @@ def anchor_unit(
     xb = pbx * ux + pby * uy + pbz * uz
     yb = pbx * vx + pby * vy + pbz * vz
     hb = pbx * ax + pby * ay + pbz * az
-    rho2_a = xa * xa + ya * ya
-    rho2_b = xb * xb + yb * yb
-    r2 = r * r
-    if rho2_a <= r2 or rho2_b <= r2:
+    contact = _contact(xa, ya, ha, xb, yb, hb, r, half, side, arc_prev)
+    if contact is None:
         return None
-    s = side
-    phi_c = math.atan2(ya, xa) + s * math.acos(r / math.sqrt(rho2_a))
-    phi_d = math.atan2(yb, xb) - s * math.acos(r / math.sqrt(rho2_b))
-    raw = s * (phi_d - phi_c)
-    dphi = raw + _TWO_PI * round((arc_prev - raw) / _TWO_PI)
-    if dphi <= 0.0:
-        return None
-    t_a = math.sqrt(rho2_a - r2)
-    t_b = math.sqrt(rho2_b - r2)
-    arc_len = r * dphi
-    l2 = t_a + arc_len + t_b
-    dh = hb - ha
-    h_c = ha + dh * t_a / l2
-    h_d = ha + dh * (t_a + arc_len) / l2
-    if h_c > half or h_c < -half or h_d > half or h_d < -half:
-        return None
+    _, phi_d, _, _, t_b, _, _, _, h_d = contact
     cos_d, sin_d = r * math.cos(phi_d), r * math.sin(phi_d)
     inv_bd = 1.0 / math.sqrt(t_b * t_b + (hb - h_d) ** 2)
     return (
