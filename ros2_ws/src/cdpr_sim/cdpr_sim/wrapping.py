@@ -331,10 +331,7 @@ def _closed_form(
     """
     cx, cy, cz, ux, uy, uz, vx, vy, vz, ax, ay, az, r, half = cyl._scalars
     xa, ya, ha = _project(a_pt, cyl) if a_proj is None else a_proj
-    pbx, pby, pbz = b_pt[0] - cx, b_pt[1] - cy, b_pt[2] - cz
-    xb = pbx * ux + pby * uy + pbz * uz
-    yb = pbx * vx + pby * vy + pbz * vz
-    hb = pbx * ax + pby * ay + pbz * az
+    xb, yb, hb = _project(b_pt, cyl)  # the same operations as on A
     contact = _contact(xa, ya, ha, xb, yb, hb, r, half, s, arc_prev)
     if contact is None:
         return None
@@ -510,10 +507,7 @@ def anchor_unit(
     # _closed_form's operations on the same values, only those u_anchor and the validity need
     # (no C, u_exit or length): the same floats, bit for bit
     xa, ya, ha = _project(a_pt, cylinder) if a_proj is None else a_proj
-    pbx, pby, pbz = b_pt[0] - cx, b_pt[1] - cy, b_pt[2] - cz
-    xb = pbx * ux + pby * uy + pbz * uz
-    yb = pbx * vx + pby * vy + pbz * vz
-    hb = pbx * ax + pby * ay + pbz * az
+    xb, yb, hb = _project(b_pt, cylinder)  # the same operations as on A
     contact = _contact(xa, ya, ha, xb, yb, hb, r, half, side, arc_prev)
     if contact is None:
         return None
