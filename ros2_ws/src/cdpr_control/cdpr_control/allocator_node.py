@@ -14,10 +14,11 @@ Parameters: mode, scenario, robot_description, config (control YAML, section `al
   A timer at the control rate reports a missing state (newest older than max_state_age against
   the node clock) on /diagnostics; commands are refused while it lasts.
 Malformed or non-finite inputs are rejected (counted in /diagnostics) and never used. Infeasible
-wrenches get the scaled fallback (w_hold + s dw, s the largest producible scale of the part beyond
-the gravity hold; cdpr_control.allocator), or bounded least squares when even the hold is
-infeasible (flagged in diagnostics; `last_wrench_scale` = s: 1 exact, NaN least squares); tensions
-always stay within the bounds.
+wrenches are allocated by bounded least squares (docs/design.md §7), or, with control.yaml
+`allocator.infeasible_fallback: scaled`, by the scaled fallback (w_hold + s dw, s the largest
+producible scale of the part beyond the gravity hold; least squares when even the hold is
+infeasible; cdpr_control.allocator); flagged in diagnostics (`last_wrench_scale` = s: 1 exact, NaN
+least squares); tensions always stay within the bounds.
 """
 
 from __future__ import annotations
