@@ -8,6 +8,8 @@ concurrently, each with a timeout).
 from __future__ import annotations
 
 import subprocess
+import sys
+import warnings
 from pathlib import Path
 
 import pytest
@@ -85,11 +87,28 @@ def run_cases(cases: list[tuple[str, dict, tuple[str, ...]]]) -> list[str]:
             )
             continue
         text = out + err
+        if STALLED in err:  # exit 2 all the same (bound_config_error_exit): surface the stall's stacks
+            warnings.warn(f"{node} {params}: {err[err.index(STALLED) :]}", stacklevel=1)
         if proc.returncode != 2:
             failures.append(f"{node} {params}: exit {proc.returncode} (expected 2): {text.strip()[-300:]}")
         elif not all(n in err for n in needles):
             failures.append(f"{node} {params}: stderr does not name {needles}: {err.strip()[-300:]}")
     return failures
+
+
+STALLED = "the exit after the config error did not finish"
+
+
+def test_a_stalled_exit_after_a_config_error_still_exits_with_status_2_naming_the_stall():
+    """A stall after the config error (here an atexit handler that busy-loops, as a stall in
+    interpreter finalisation would) must not keep the process alive: it exits with status 2
+    after printing the error and the stalled thread's stack (cdpr_common.node.bound_config_error_exit)."""
+    helper = Path(__file__).parent / "helpers" / "stalling_exit.py"
+    proc = subprocess.run([sys.executable, str(helper)], capture_output=True, text=True, timeout=TIMEOUT)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "parameter 'robot_description'" in proc.stderr
+    assert STALLED in proc.stderr, proc.stderr[-2000:]
+    assert "in spin_forever" in proc.stderr.split(STALLED, 1)[1], proc.stderr[-2000:]
 
 
 def test_mode_and_missing_scenario_are_rejected_by_every_node(files):

@@ -9,8 +9,11 @@ and exits with status 2.
 from __future__ import annotations
 
 import contextlib
+import faulthandler
+import os
 import signal
 import sys
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -330,6 +333,39 @@ def _node_of_failed_constructor(exc: BaseException) -> Node | None:
     return None
 
 
+CONFIG_ERROR_EXIT_S = 20.0  # s; the teardown after a config error takes well under 1 s when nothing stalls
+
+
+def bound_config_error_exit(code: int, timeout_s: float | None = None) -> None:
+    """Guarantee that a process stopped by a config error exits, with ``code``, within about
+    ``timeout_s`` (s, default CONFIG_ERROR_EXIT_S) from now, whatever stalls in its teardown
+    (destroying the half-built node, rclpy.shutdown, interpreter finalisation). Nothing has run
+    and nothing is lost by exiting.
+
+    If the deadline passes, a daemon thread prints every thread's Python stack to stderr (so the
+    stall names its function) and calls ``os._exit(code)``; if that thread never gets the GIL
+    (a stall inside C code that holds it, or late finalisation), faulthandler's C watchdog dumps
+    the stacks 2 s later and exits with status 1.
+    """
+
+    timeout_s = CONFIG_ERROR_EXIT_S if timeout_s is None else timeout_s
+
+    def expire() -> None:
+        print(
+            f"[ERROR] the exit after the config error did not finish in {timeout_s:g} s; every thread's stack:",
+            file=sys.stderr,
+            flush=True,
+        )
+        faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+        sys.stderr.flush()
+        os._exit(code)
+
+    timer = threading.Timer(timeout_s, expire)
+    timer.daemon = True
+    timer.start()
+    faulthandler.dump_traceback_later(timeout_s + 2.0, exit=True, file=sys.stderr)
+
+
 def run_nodes(factories: Sequence[tuple[str | None, Callable[[], Node]]], args: Sequence[str] | None = None) -> int:
     """Several nodes in one process on one executor (cdpr_common.container; one node: run_node).
 
@@ -337,7 +373,8 @@ def run_nodes(factories: Sequence[tuple[str | None, Callable[[], Node]]], args: 
     order builds its node (a labelled one is named in errors: "node 'controller': ..."). A
     ConfigError, DescriptionError, ValueError or ParameterException in any constructor, or an
     undeclared parameter override, stops the process with exit status 2 after closing the nodes
-    built so far (and destroying the one whose constructor raised). Spins until SIGINT/SIGTERM or
+    built so far (and destroying the one whose constructor raised), within
+    CONFIG_ERROR_EXIT_S whatever stalls (bound_config_error_exit). Spins until SIGINT/SIGTERM or
     until a node sets ``finished`` (its ``exit_code`` is the process's); then every CdprNode
     publishes its final /diagnostics; after a finish, the process waits
     (wait_for_acknowledgements) until the reliable subscribers have every sample; then every
@@ -372,6 +409,7 @@ def run_nodes(factories: Sequence[tuple[str | None, Callable[[], Node]]], args: 
             except (ConfigError, DescriptionError, ValueError, ParameterException) as exc:  # also a bad declared value
                 prefix = f"node '{label}': " if label else ""
                 print(f"[ERROR] {prefix}{exc}", file=sys.stderr, flush=True)
+                bound_config_error_exit(EXIT_CONFIG_ERROR)
                 failed = _node_of_failed_constructor(exc)
                 if failed is not None and failed not in nodes:
                     # best effort: a node whose rclpy Node.__init__ itself raised may lack parts
