@@ -58,7 +58,10 @@ def bench_controller(name: str, scenario_name: str, repeat: int, polish: bool) -
     wall, cpu = [], []
     replay_equal = None
     for p in range(repeat):
-        controller, allocator = make_controller(name, robot, config), TensionAllocator(config.allocator)
+        controller, allocator = (
+            make_controller(name, robot, config),
+            TensionAllocator.for_robot(robot, config.allocator),
+        )
         out = []
         for t, x, lo, up in zip(ticks.times, ticks.states, ticks.lower, ticks.upper):
             c0 = time.thread_time()
@@ -81,7 +84,7 @@ def bench_controller(name: str, scenario_name: str, repeat: int, polish: bool) -
             "allocator_qp_solver",
         )
     }
-    controller, allocator = make_controller(name, robot, config), TensionAllocator(config.allocator)
+    controller, allocator = make_controller(name, robot, config), TensionAllocator.for_robot(robot, config.allocator)
     for t, x, lo, up in zip(ticks.times, ticks.states, ticks.lower, ticks.upper):
         t0 = time.perf_counter()
         inputs = control_inputs(robot, float(t), x, lo, up, traj.sample(float(t)))

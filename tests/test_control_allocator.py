@@ -13,6 +13,7 @@ from cdpr_control.allocator import (
     ALLOCATION_EXACT,
     ALLOCATION_LEAST_SQUARES,
     ALLOCATION_SCALED,
+    AllocatorSettings,
     TensionAllocator,
 )
 from cdpr_control.controllers import load_control_config
@@ -200,15 +201,47 @@ def test_scaled_fallback_keeps_the_hold_and_the_largest_producible_part_of_the_r
     # W tau = w_hold + s dw: the hold is kept, the rest scaled (direction kept)
     assert np.linalg.norm(W @ res.tensions - (hold + s * delta)) <= 1e-6
     assert res.wrench_error == pytest.approx(np.linalg.norm(W @ res.tensions - wrench))
-    # s is maximal: s producible, s + 1e-6 not (the feasibility check) ...
+    # s is maximal to within 3e-6 (s* - 1e-6, or bisection's 1e-6 below it): s producible, s + 3e-6 not ...
     assert can_produce(W, hold + s * delta, lower, upper)
-    assert not can_produce(W, hold + (s + 1e-6) * delta, lower, upper)
+    assert not can_produce(W, hold + (s + 3e-6) * delta, lower, upper)
     # ... and it is the LP's optimum (independent solver)
     assert s == pytest.approx(largest_scale_by_linprog(W, hold, delta, lower, upper), abs=2e-6)
     # the tensions are the minimum-norm distribution (1) of the scaled wrench (the same to rounding:
     # the allocator's dw is w - w_hold, not the test's dw)
     ref = TensionAllocator().allocate(W, hold + s * delta, lower, upper)
     assert ref.feasible and np.allclose(res.tensions, ref.tensions, rtol=0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("configured", [False, True], ids=["default_settings", "bundled_allocator_settings"])
+def test_scaled_fallback_is_exact_at_its_scale_on_random_infeasible_wrenches(configured):
+    """Random poses, random large asks, every other case with a released cable, with the default
+    and the bundled (unpolished) solver settings: each scaled result reproduces w_hold + s dw to
+    the tolerance, and s is within [s* - 3e-6, s*] of an independent LP (HiGHS). The LP's own
+    optimum s* is a vertex on the boundary, where (1) can miss by more than the tolerance (it did
+    in case 73 of seed 7 before s was backed off)."""
+    settings = load_control_config().allocator if configured else AllocatorSettings()
+    allocator = TensionAllocator.holding(ROBOT, settings)
+    hold = hold_wrench(ROBOT.gravity_wrench)
+    rng = np.random.default_rng(7)
+    scaled = 0
+    for k in range(160):
+        x = np.zeros(6)
+        x[:3] = [rng.uniform(1.2, 2.5), rng.uniform(1.8, 3.0), rng.uniform(0.5, 1.3)]
+        x[3:6] = rng.normal(scale=0.1, size=3)
+        W = straight_wrench_matrix(ROBOT.exit_points, ROBOT.anchors, x[:3], x[3:6])
+        lower, upper = ROBOT.tension_min.copy(), ROBOT.tension_max.copy()
+        if k % 2:
+            upper[rng.integers(M)] = lower[0]
+        delta = ROBOT.mass * rng.normal(scale=rng.choice([5, 30, 100]), size=6)
+        res = allocator.allocate(W, hold + delta, lower, upper)
+        if res.status != ALLOCATION_SCALED:
+            continue
+        scaled += 1
+        s = res.scale
+        assert np.linalg.norm(W @ res.tensions - (hold + s * delta)) <= settings.wrench_tolerance, k
+        s_star = largest_scale_by_linprog(W, hold, delta, lower, upper)
+        assert s_star - 3e-6 <= s <= s_star + 1e-9, k
+    assert scaled >= 40  # the test exercises the stage (not skipped as exact or least squares)
 
 
 def test_scaled_fallback_falls_back_to_least_squares_when_even_the_hold_is_infeasible():

@@ -20,10 +20,10 @@ platform and the rest, dw = w_cmd - w_hold, and the rest is scaled as far as the
 
     s* = max s  s.t.  W tau = w_hold + s dw,  lower <= tau <= upper,  0 <= s <= 1,
 
-then (1) is solved for w_hold + s* dw (result status ALLOCATION_SCALED, `scale` = s*; the LP as a
-proxsuite QP with a tiny regularisation, bisection on cdpr_model.feasibility.can_produce if that
-fails: cdpr_model.distribution stage 2'). The direction of the
-commanded acceleration is kept, and torques are never traded for forces as the unweighted least
+then (1) is solved for w_hold + s dw with s = s* - 1e-6 (result status ALLOCATION_SCALED,
+`scale` = s; the LP as a proxsuite QP with a tiny regularisation, bisection on s if (1) is not
+exact there: cdpr_model.distribution stage 2'). The direction of the commanded acceleration is
+kept, and torques are never traded for forces as the unweighted least
 squares does. If w_hold itself is infeasible, the least-squares fallback as above.
 """
 

@@ -20,11 +20,14 @@ Stages (with tau_p the preferred tensions, 0 when not given):
 
        s* = max s  s.t.  W tau = w_hold + s dw,  lower <= tau <= upper,  0 <= s <= 1
 
-   (an LP in (tau, s), solved by proxsuite as a QP with a tiny regularisation and polished; the
-   feasible s form an interval containing 0 when w_hold is producible, since the set of producible
-   wrenches is convex; bisection on cdpr_model.feasibility.can_produce to within `scale_tolerance`
-   if that solve fails); then stage 1 for the wrench w_hold + s* dw. Status DISTRIBUTION_SCALED,
-   `scale` = s*. If w_hold itself (s = 0) cannot be produced, stage 2 as without a hold wrench.
+   (an LP in (tau, s), solved by proxsuite as a QP with a tiny regularisation; the feasible s
+   form an interval containing 0 when w_hold is producible, since the set of producible wrenches
+   is convex). s* is a vertex on the boundary of that set, where stage 1 can miss the wrench by
+   more than the tolerance, so s = s* - `scale_tolerance`; then stage 1 for the wrench
+   w_hold + s dw, accepted only if exact (if the LP fails or stage 1 misses: bisection on s with
+   the same criterion, to within `scale_tolerance`). Status DISTRIBUTION_SCALED, `scale` = s.
+   If w_hold itself (s = 0) cannot be produced, stage 2 as without a hold wrench. Needs
+   exact=True and fallback=True (ValueError otherwise).
 3. last resort (both QPs failed): tau_p if given, else the least-squares solution pinv(W) w,
    clipped to the box.
 
@@ -94,6 +97,8 @@ def distribute_tensions(
     scale_tolerance [-]: width of the final interval of s of the bisection of stage 2'
     (used only when its LP solve fails).
     """
+    if hold is not None and not (exact and fallback):
+        raise ValueError("distribute_tensions: hold (stage 2') needs exact=True and fallback=True")
     m = wrench_matrix.shape[1]
     solve_time, iterations = 0.0, 0
     if exact:
@@ -164,15 +169,17 @@ def _scaled_distribution(
     settings: QPSettings,
     scale_tolerance: float,
 ) -> TensionDistribution | None:
-    """Stage 2' (module docstring): the distribution of w_hold + s* (w - w_hold); None when w_hold
-    itself is not producible (can_produce). s* from the LP as a QP in x = (tau, s) with a tiny
-    regularisation (_SCALE_REGULARIZATION),
+    """Stage 2' (module docstring): the distribution of w_hold + s (w - w_hold); None when w_hold
+    itself is not producible (can_produce, or stage 1 does not reach it). s* from the LP as a QP
+    in x = (tau, s) with a tiny regularisation (_SCALE_REGULARIZATION),
 
         minimise -s + eps/2 ||x||^2  s.t.  [W, -dw] x = w_hold,  (lower, 0) <= x <= (upper, 1),
 
-    (polished by cdpr_model.qp: the LP's vertex to rounding); if that solve fails or its s is not
-    producible, bisection on can_produce to within scale_tolerance. solve_time: the whole stage's
-    wall clock; iterations: those of its QPs (not of the can_produce checks)."""
+    then s = s* - scale_tolerance (s* is a vertex on the boundary of the producible set, where
+    stage 1 may miss the wrench by more than `tolerance`); the tensions are stage 1's for that s,
+    and s is accepted only if stage 1 is exact there. If the LP fails or stage 1 misses, bisection
+    on the same criterion (stage 1 exact) to within scale_tolerance. solve_time: the whole stage's
+    wall clock; iterations: those of its QPs (not of the can_produce check)."""
     from .feasibility import can_produce  # (feasibility imports this module)
 
     start = time.perf_counter()
@@ -180,6 +187,25 @@ def _scaled_distribution(
         return None
     m = wrench_matrix.shape[1]
     delta = wrench - hold
+    iterations = 0
+
+    def exact_at(scale: float) -> TensionDistribution | None:
+        """Stage 1 for w_hold + scale dw; None unless exact."""
+        nonlocal iterations
+        result = distribute_tensions(
+            wrench_matrix,
+            hold + scale * delta,
+            lower,
+            upper,
+            preferred=preferred,
+            regularization=regularization,
+            tolerance=tolerance,
+            settings=settings,
+            fallback=False,
+        )
+        iterations += result.iterations
+        return result if result.status == DISTRIBUTION_EXACT else None
+
     gradient = np.zeros(m + 1)
     gradient[m] = -1.0
     lp = solve_box_qp(
@@ -191,26 +217,22 @@ def _scaled_distribution(
         hold,
         settings=settings,
     )
-    scale = min(max(float(lp.x[m]), 0.0), 1.0) if lp.solved else math.nan
-    if not (lp.solved and can_produce(wrench_matrix, hold + scale * delta, lower, upper, tolerance)):
-        low, high = 0.0, 1.0
+    iterations += lp.iterations
+    scale = max(min(float(lp.x[m]), 1.0) - scale_tolerance, 0.0) if lp.solved else math.nan
+    final = exact_at(scale) if lp.solved else None
+    if final is None:
+        low, high = 0.0, scale if lp.solved else 1.0
+        final = exact_at(low)
+        if final is None:
+            return None
         while high - low > scale_tolerance:
             middle = 0.5 * (low + high)
-            if can_produce(wrench_matrix, hold + middle * delta, lower, upper, tolerance):
-                low = middle
-            else:
+            candidate = exact_at(middle)
+            if candidate is None:
                 high = middle
+            else:
+                low, final = middle, candidate
         scale = low
-    final = distribute_tensions(
-        wrench_matrix,
-        hold + scale * delta,
-        lower,
-        upper,
-        preferred=preferred,
-        regularization=regularization,
-        tolerance=tolerance,
-        settings=settings,
-    )
     error = _norm(wrench_matrix @ final.tensions - wrench)
     return TensionDistribution(
         final.tensions,
@@ -219,7 +241,7 @@ def _scaled_distribution(
         final.qp_status,
         error,
         time.perf_counter() - start,
-        lp.iterations + final.iterations,
+        iterations,
         scale,
     )
 

@@ -29,7 +29,10 @@ def _cmd_gains(args: argparse.Namespace) -> int:
             numerical = None
             if not args.no_check:
                 numerical = numerical_gains(
-                    controller, TensionAllocator(config.allocator), scenario.robot, Trajectory.from_scenario(scenario)
+                    controller,
+                    TensionAllocator.for_robot(scenario.robot, config.allocator),
+                    scenario.robot,
+                    Trajectory.from_scenario(scenario),
                 )
                 worst = max(
                     worst,

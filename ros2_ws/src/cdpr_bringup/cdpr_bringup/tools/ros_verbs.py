@@ -166,12 +166,13 @@ def _cmd_node_list(args: argparse.Namespace) -> int:
     # before the participant exists: Fast DDS reads its profile when the first one is created
     os.environ.update(wide_localhost_environment(dict(os.environ)))
     with cli_node("node_list", args.ros_args) as node:
-        names, late = discover_nodes(node, args.spin_time, max(args.timeout, args.spin_time))
+        timeout = max(args.timeout, args.spin_time)
+        names, late = discover_nodes(node, args.spin_time, timeout)
         for name in names:
             print(name)
         if late:
             print(
-                f"cdpr node list: after {args.timeout:g} s, endpoints of nodes not yet known on {', '.join(late[:5])}"
+                f"cdpr node list: after {timeout:g} s, endpoints of nodes not yet known on {', '.join(late[:5])}"
                 f"{' ...' if len(late) > 5 else ''} (their participants' node info has not arrived)",
                 file=sys.stderr,
             )
