@@ -37,18 +37,20 @@ controller node, the allocator node and in-process closed loops all go through t
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
 # Same values as the cdpr_msgs/ControllerStatus constants (the core does not import messages).
 from cdpr_common.topics import QP_INFEASIBLE, QP_MAX_ITER, QP_NOT_RUN, QP_SOLVED, QP_STALE_INPUT  # noqa: F401
 from cdpr_model.description import DescriptionError, RobotDescription, read_yaml
+from cdpr_model.distribution import distribute_tensions, largest_producible_scale
 from cdpr_model.dynamics import output_dynamics, world_inertia
+from cdpr_model.feasibility import hold_wrench
 from cdpr_model.kinematics import euler_rate_to_omega, omega_to_euler_rate, rotation_zyx
 from cdpr_model.qp import STATUS_MAX_ITER, STATUS_SOLVED, QPResult, QPSettings, solve_box_qp
 from cdpr_model.types import (
@@ -295,7 +297,9 @@ class ControlOutput:
     tensions_proposal (m,) [N] (empty for PID); wrench (6,) commanded W u (or the PID wrench)
     [N, N m]; lyapunov V_eps [-]; lyapunov_rate L_FV + L_GV b [1/s]; lyapunov_bound
     -(c3/eps) V_eps - (1/eps_bar)||L_GV||^2 [1/s]; slack delta [1/s]; error eta (12,);
-    qp_status QP_*; solve_time [s]; iterations; fallback: name of the fallback used ('' = none).
+    qp_status QP_*; solve_time [s]; iterations; fallback: name of the fallback used ('' = none);
+    feedback_scale: the PID-QP's feedback saturation s in [0, 1] (1 = not saturated, NaN = no
+    producible hold, left to the allocator; always 1 for the CLF controllers).
     """
 
     tensions_proposal: np.ndarray
@@ -309,6 +313,7 @@ class ControlOutput:
     solve_time: float
     iterations: int
     fallback: str = ""
+    feedback_scale: float = 1.0
 
 
 def wrap_angle(angle: np.ndarray) -> np.ndarray:
@@ -522,6 +527,22 @@ def inverse_output_dynamics(
     return np.concatenate((force, torque))
 
 
+def output_acceleration(
+    description: RobotDescription, state: np.ndarray, wrench: np.ndarray, F_p: np.ndarray
+) -> np.ndarray:
+    """Output acceleration y_ddot (6,) [m/s^2, rad/s^2] of the cable wrench `wrench` (6,) [N, N m]
+    under (12): F_p + D w with D = blockdiag(I3/m, T I_w^-1) (G_p = D W), the inverse of
+    inverse_output_dynamics."""
+    theta = orientation(state)
+    inertia_w = world_inertia(description.inertia, rotation_zyx(theta))
+    linear = F_p[:3] + wrench[:3] / description.mass
+    angular = F_p[3:] + omega_to_euler_rate(theta) @ np.linalg.solve(inertia_w, wrench[3:])
+    return np.concatenate((linear, angular))
+
+
+# ControlOutput.fallback of a saturated PID tick, by the base kept (PidController)
+SATURATION_FALLBACKS = ("feedback_scaled", "gravity_hold_scaled")
+
 MAX_INTEGRAL_STEP = 0.04  # s, PidController's longest integration step (two 50 Hz control periods)
 
 
@@ -538,12 +559,84 @@ def integrate_conditionally(integral: np.ndarray, error: np.ndarray, dt: float, 
     return clipped
 
 
-class PidController:
-    """Cartesian PID on y with acceleration feed-forward and inverse output dynamics.
+def allocatable(
+    wrench_matrix: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray, settings: AllocatorSettings
+) -> bool:
+    """Does the allocator (1) produce `wrench` (6,) [N, N m] exactly with W = `wrench_matrix` (6, m)
+    inside [lower, upper] (m,) [N]? Its own first stage with its settings (the minimum-norm QP,
+    ||W tau - w|| <= wrench_tolerance; cdpr_model.distribution.distribute_tensions without
+    fallback), so the verdict is the allocator's, bit for bit (docs/design.md §7)."""
+    return distribute_tensions(
+        wrench_matrix,
+        wrench,
+        lower,
+        upper,
+        tolerance=settings.wrench_tolerance,
+        settings=settings.qp,
+        fallback=False,
+    ).feasible
 
-    a = yd_ddot - Kd e_dot - Kp e - Ki z, wrench = inverse_output_dynamics(a), with the integral
-    z (6,) [m s, rad s] advanced per axis i by conditional integration (anti-windup,
-    docs/design.md §6 "PID anti-windup"):
+
+class SaturatedWrench(NamedTuple):
+    """wrench (6,) [N, N m] to command; scale s* in [0, 1] of the part beyond the base (1: the
+    wrench as computed; NaN: no base producible, the wrench as computed, left to the allocator's
+    fallback); base: index in `bases` of the base kept (-1: none, the wrench as computed)."""
+
+    wrench: np.ndarray
+    scale: float
+    base: int
+
+
+def saturate_feedback(
+    wrench_matrix: np.ndarray,
+    wrench: np.ndarray,
+    bases: Sequence[np.ndarray],
+    lower: np.ndarray,
+    upper: np.ndarray,
+    settings: AllocatorSettings,
+) -> SaturatedWrench:
+    """A wrench saturated within the set the allocator can produce (docs/design.md §6 "PID-QP").
+
+    For the first base w_b (6,) [N, N m] of `bases` that the cables can hold, with dw = w - w_b
+    (w = `wrench` (6,) [N, N m]) the command is w_b + s dw, s the largest scale the allocator's
+    (1) produces exactly,
+
+        s* = max s  s.t.  W tau = w_b + s dw,  lower <= tau <= upper,  0 <= s <= 1
+
+    (W = `wrench_matrix` (6, m), bounds (m,) [N]), backed off to s* - 1e-6 where (1) is exact:
+    the LP of the allocator's scaled fallback (docs/design.md §7),
+    cdpr_model.distribution.largest_producible_scale with the allocator's `settings`. The
+    producible wrenches form a convex set, so w_b + s dw is producible for every s in [0, s*]: the
+    command keeps the direction of dw from w_b and is the largest such wrench the cables can
+    produce. When w is allocatable (`allocatable`: the allocator's own verdict) it is returned
+    unchanged, the same array, with s = 1 and base -1; when no base is producible, w unchanged
+    with s = NaN (the allocator's fallback then applies)."""
+    if allocatable(wrench_matrix, wrench, lower, upper, settings):
+        return SaturatedWrench(wrench, 1.0, -1)
+    for index, base in enumerate(bases):
+        delta = wrench - base
+        found = largest_producible_scale(
+            wrench_matrix,
+            base,
+            delta,
+            lower,
+            upper,
+            regularization=settings.least_squares_regularization,
+            tolerance=settings.wrench_tolerance,
+            settings=settings.qp,
+        )
+        if found is not None:
+            return SaturatedWrench(base + found.scale * delta, found.scale, index)
+    return SaturatedWrench(wrench, math.nan, -1)
+
+
+class PidController:
+    """PID-QP: Cartesian PID on y with acceleration feed-forward and inverse output dynamics, its
+    feedback saturated within the wrench set the allocator's QP (1) can produce.
+
+    a = yd_ddot + a_fb, a_fb = -Kd e_dot - Kp e - Ki z, wrench w = inverse_output_dynamics(a) =
+    D^-1 (a - F_p), with the integral z (6,) [m s, rad s] advanced per axis i by conditional
+    integration (anti-windup, docs/design.md §6 "PID anti-windup"):
 
         z_i <- clip(z_i + c_i e_i dt, -z_max_i, z_max_i),   c_i = 1 if Kp_i |e_i| <= Ki_i z_max_i else 0
 
@@ -553,23 +646,48 @@ class PidController:
     reference that jumped ahead, a command the cables cannot produce) is the P and D terms' to
     remove, and integrating it would only fill z up to its clamp, from where it must be integrated
     back through an overshoot. max_step (0.04 s, two 50 Hz periods) bounds the step after a gap in
-    the ticks: the error of the time nobody ticked was not observed. In the normal closed loops
-    neither bound is reached with the PID's own gains (the tick period is 0.02 or 0.01 s and |e|
-    stays below 1 mm); with Ki = 0 (pid_matched) no axis integrates, which changes nothing as Ki z
-    is 0 either way. No QP: tensions come from the
-    allocator (tensions_proposal empty, qp_status QP_NOT_RUN). For comparison in the logs,
-    lyapunov / lyapunov_rate are V_eps and L_FV + L_GV b of the RES-CLF with
-    eps = lyapunov_epsilon, and lyapunov_bound = -(c3/eps) V_eps (slack 0).
+    the ticks: the error of the time nobody ticked was not observed.
+
+    Feedback saturation (the QP of PID-QP; `saturation` = the allocator's settings, None: off, the
+    wrench as computed): when the allocator cannot produce w exactly (`allocatable`: its own stage
+    (1)), the integral is not advanced on this tick (z keeps its previous value: the anti-windup
+    sees the saturation) and the wrench with that z is saturated by `saturate_feedback` with the
+    base w_ff = inverse_output_dynamics(yd_ddot) (gravity, inertia and Coriolis compensation and
+    the feed-forward, no feedback): w = w_ff + s* D^-1 a_fb, the output acceleration
+    yd_ddot + s* a_fb, i.e. the feedback scaled into the producible set, its direction kept
+    (fallback "feedback_scaled"). When the cables cannot produce w_ff either (fast rotation: its
+    Coriolis terms), the base is the static hold -w_g (as the allocator's scaled fallback,
+    fallback "gravity_hold_scaled"); when neither is producible, w as computed (feedback_scale
+    NaN, fallback "feedback_unsaturated", the allocator's fallback applies). The allocator then
+    distributes a producible wrench instead of falling back to its least squares, which trades
+    torques for forces. When w is allocatable nothing changes (the same arrays; s = 1), so the
+    closed loops that never ask for an infeasible wrench are bit-identical with and without it.
+
+    In the normal closed loops none of these bounds is reached with the PID's own gains (the tick
+    period is 0.02 or 0.01 s, |e| stays below 1 mm and every wrench is allocatable); with Ki = 0
+    (pid_matched) no axis integrates, which changes nothing as Ki z is 0 either way. No controller
+    QP of its own: tensions come from the allocator (tensions_proposal empty, qp_status
+    QP_NOT_RUN; the saturation's QPs are the allocator's (1) and its LP, their time is not
+    reported); feedback_scale is s* (1 when not saturated). For comparison in the logs,
+    lyapunov / lyapunov_rate are V_eps and L_FV + L_GV b of the RES-CLF with eps =
+    lyapunov_epsilon for the commanded acceleration, and lyapunov_bound = -(c3/eps) V_eps (slack 0).
     """
 
     def __init__(
-        self, description: RobotDescription, gains: PidGains, lyapunov: ResClf, max_step: float = MAX_INTEGRAL_STEP
+        self,
+        description: RobotDescription,
+        gains: PidGains,
+        lyapunov: ResClf,
+        max_step: float = MAX_INTEGRAL_STEP,
+        saturation: AllocatorSettings | None = None,
     ) -> None:
         self.name = "pid"
         self.description = description
         self.gains = gains
         self.clf = lyapunov
         self.max_step = float(max_step)
+        self.saturation = saturation
+        self._hold = hold_wrench(description.gravity_wrench)  # -w_g, the second base of the saturation
         self.reset()
 
     def reset(self) -> None:
@@ -583,13 +701,38 @@ class PidController:
         dt = 0.0 if self._last_time is None else min(max(t - self._last_time, 0.0), self.max_step)
         self._last_time = t
         g = self.gains
-        self.integral = integrate_conditionally(self.integral, error, dt, g)
-        acceleration = yd_ddot - g.kd * error_rate - g.kp * error - g.ki * self.integral
+        integral = integrate_conditionally(self.integral, error, dt, g)
+        acceleration = yd_ddot - g.kd * error_rate - g.kp * error - g.ki * integral
         wrench = inverse_output_dynamics(self.description, state, acceleration, inputs.F_p)
+        scale, fallback = 1.0, ""
+        settings = self.saturation
+        if settings is not None and not allocatable(inputs.W, wrench, inputs.lower, inputs.upper, settings):
+            integral = self.integral  # not advanced while saturated (anti-windup)
+            acceleration = yd_ddot - g.kd * error_rate - g.kp * error - g.ki * integral
+            wrench = inverse_output_dynamics(self.description, state, acceleration, inputs.F_p)
+            bases = (inverse_output_dynamics(self.description, state, yd_ddot, inputs.F_p), self._hold)
+            wrench, scale, base = saturate_feedback(inputs.W, wrench, bases, inputs.lower, inputs.upper, settings)
+            if base >= 0:
+                acceleration = output_acceleration(self.description, state, wrench, inputs.F_p)
+                fallback = SATURATION_FALLBACKS[base]
+            elif math.isnan(scale):
+                fallback = "feedback_unsaturated"
+        self.integral = integral
         terms = self.clf.terms(eta)
         rate = terms.lf + float(terms.lg @ (acceleration - yd_ddot))
         return ControlOutput(
-            np.zeros(0), wrench, terms.value, rate, -self.clf.decay_rate * terms.value, 0.0, eta, QP_NOT_RUN, 0.0, 0
+            np.zeros(0),
+            wrench,
+            terms.value,
+            rate,
+            -self.clf.decay_rate * terms.value,
+            0.0,
+            eta,
+            QP_NOT_RUN,
+            0.0,
+            0,
+            fallback,
+            scale,
         )
 
 
@@ -603,7 +746,7 @@ ControllerFactory = Callable[[RobotDescription, ControlConfig], Controller]
 CONTROLLERS: dict[str, ControllerFactory] = {
     "res_iss_clf_qp": lambda d, c: ClfQpController("res_iss_clf_qp", d, c.res_iss_clf_qp, c.care_q, c.care_r, c.qp),
     "clf_qp": lambda d, c: ClfQpController("clf_qp", d, c.clf_qp, c.care_q, c.care_r, c.qp),
-    "pid": lambda d, c: PidController(d, c.pid, ResClf(c.lyapunov_epsilon, c.care_q, c.care_r)),
+    "pid": lambda d, c: PidController(d, c.pid, ResClf(c.lyapunov_epsilon, c.care_q, c.care_r), saturation=c.allocator),
 }
 
 
@@ -696,6 +839,7 @@ __all__ = [
     "CONTROLLERS",
     "CONTROLLER_NAMES",
     "MAX_INTEGRAL_STEP",
+    "SATURATION_FALLBACKS",
     "ClfQpController",
     "ClfQpGains",
     "ControlConfig",
@@ -705,7 +849,9 @@ __all__ = [
     "ControllerStep",
     "PidController",
     "PidGains",
+    "SaturatedWrench",
     "TickResult",
+    "allocatable",
     "control_config_from_dict",
     "control_inputs",
     "control_tick",
@@ -714,5 +860,7 @@ __all__ = [
     "inverse_output_dynamics",
     "load_control_config",
     "make_controller",
+    "output_acceleration",
     "output_error",
+    "saturate_feedback",
 ]

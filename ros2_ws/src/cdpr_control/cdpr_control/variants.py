@@ -113,6 +113,7 @@ def make_pid_matched(description: RobotDescription, config: ControlConfig) -> Pi
         description,
         matched_pid_gains(res_iss_effective_gains(config), config.pid),
         ResClf(config.lyapunov_epsilon, config.care_q, config.care_r),
+        saturation=config.allocator,
     )
     controller.name = "pid_matched"
     return controller

@@ -25,7 +25,8 @@ Stages (with tau_p the preferred tensions, 0 when not given):
    is convex). s* is a vertex on the boundary of that set, where stage 1 can miss the wrench by
    more than the tolerance, so s = s* - `scale_tolerance`; then stage 1 for the wrench
    w_hold + s dw, accepted only if exact (if the LP fails or stage 1 misses: bisection on s with
-   the same criterion, to within `scale_tolerance`). Status DISTRIBUTION_SCALED, `scale` = s.
+   the same criterion, to within `scale_tolerance`; `largest_producible_scale`, also the PID-QP's
+   feedback saturation). Status DISTRIBUTION_SCALED, `scale` = s.
    If w_hold itself (s = 0) cannot be produced, stage 2 as without a hold wrench. Needs
    exact=True and fallback=True (ValueError otherwise).
 3. last resort (both QPs failed): tau_p if given, else the least-squares solution pinv(W) w,
@@ -169,32 +170,93 @@ def _scaled_distribution(
     settings: QPSettings,
     scale_tolerance: float,
 ) -> TensionDistribution | None:
-    """Stage 2' (module docstring): the distribution of w_hold + s (w - w_hold); None when w_hold
-    itself is not producible (can_produce, or stage 1 does not reach it). s* from the LP as a QP
-    in x = (tau, s) with a tiny regularisation (_SCALE_REGULARIZATION),
+    """Stage 2' (module docstring): the distribution of w_hold + s (w - w_hold), s and the
+    tensions of `largest_producible_scale`; None when w_hold itself is not producible.
+    solve_time: the whole stage's wall clock; iterations: those of its QPs (not of the
+    can_produce check)."""
+    start = time.perf_counter()
+    delta = wrench - hold
+    found = largest_producible_scale(
+        wrench_matrix,
+        hold,
+        delta,
+        lower,
+        upper,
+        preferred=preferred,
+        regularization=regularization,
+        tolerance=tolerance,
+        settings=settings,
+        scale_tolerance=scale_tolerance,
+    )
+    if found is None:
+        return None
+    scale, final, iterations = found
+    error = _norm(wrench_matrix @ final.tensions - wrench)
+    return TensionDistribution(
+        final.tensions,
+        error <= tolerance,
+        DISTRIBUTION_SCALED,
+        final.qp_status,
+        error,
+        time.perf_counter() - start,
+        iterations,
+        scale,
+    )
 
-        minimise -s + eps/2 ||x||^2  s.t.  [W, -dw] x = w_hold,  (lower, 0) <= x <= (upper, 1),
 
-    then s = s* - scale_tolerance (s* is a vertex on the boundary of the producible set, where
-    stage 1 may miss the wrench by more than `tolerance`); the tensions are stage 1's for that s,
-    and s is accepted only if stage 1 is exact there. If the LP fails or stage 1 misses, bisection
-    on the same criterion (stage 1 exact) to within scale_tolerance. solve_time: the whole stage's
-    wall clock; iterations: those of its QPs (not of the can_produce check)."""
+class ProducibleScale(NamedTuple):
+    """scale s [-] of `largest_producible_scale`; distribution: stage 1 (exact) for base + s delta;
+    iterations: those of its QPs (LP and stage 1 solves)."""
+
+    scale: float
+    distribution: TensionDistribution
+    iterations: int
+
+
+def largest_producible_scale(
+    wrench_matrix: np.ndarray,
+    base: np.ndarray,
+    delta: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    *,
+    preferred: np.ndarray | None = None,
+    regularization: float = 1e-10,
+    tolerance: float = 1e-6,
+    settings: QPSettings = QPSettings(),
+    scale_tolerance: float = 1e-6,
+) -> ProducibleScale | None:
+    """The largest scale of `delta` beyond `base` that stage 1 produces exactly (the LP of stage 2').
+
+        s* = max s  s.t.  W tau = base + s delta,  lower <= tau <= upper,  0 <= s <= 1
+
+    with W = `wrench_matrix` (6, m), base and delta (6,) [N, N m], lower and upper (m,) [N]; the LP
+    as a QP in x = (tau, s) with a tiny regularisation (_SCALE_REGULARIZATION),
+
+        minimise -s + eps/2 ||x||^2  s.t.  [W, -delta] x = base,  (lower, 0) <= x <= (upper, 1),
+
+    through cdpr_model.qp with `settings`. s* is a vertex on the boundary of the producible set,
+    where stage 1 may miss the wrench by more than `tolerance` [N, N m], so s = s* -
+    `scale_tolerance` [-], accepted only if stage 1 (with `preferred`, `settings`) is exact there;
+    if the LP fails or stage 1 misses, bisection on the same criterion to within scale_tolerance.
+    The producible wrenches form a convex set, so the producible s are an interval that contains 0
+    whenever `base` is producible. Returns ProducibleScale(s, stage 1 at base + s delta,
+    iterations), or None when `base` itself is not producible (can_produce, or stage 1 does not
+    reach it). Users: stage 2' (the allocator's scaled fallback, docs/design.md §7) and the
+    PID-QP's feedback saturation (cdpr_control.controllers.saturate_feedback, docs/design.md §6)."""
     from .feasibility import can_produce  # (feasibility imports this module)
 
-    start = time.perf_counter()
-    if not can_produce(wrench_matrix, hold, lower, upper, tolerance):
+    if not can_produce(wrench_matrix, base, lower, upper, tolerance):
         return None
     m = wrench_matrix.shape[1]
-    delta = wrench - hold
     iterations = 0
 
     def exact_at(scale: float) -> TensionDistribution | None:
-        """Stage 1 for w_hold + scale dw; None unless exact."""
+        """Stage 1 for base + scale delta; None unless exact."""
         nonlocal iterations
         result = distribute_tensions(
             wrench_matrix,
-            hold + scale * delta,
+            base + scale * delta,
             lower,
             upper,
             preferred=preferred,
@@ -214,7 +276,7 @@ def _scaled_distribution(
         np.append(lower, 0.0),
         np.append(upper, 1.0),
         np.hstack([wrench_matrix, -delta[:, None]]),
-        hold,
+        base,
         settings=settings,
     )
     iterations += lp.iterations
@@ -233,17 +295,7 @@ def _scaled_distribution(
             else:
                 low, final = middle, candidate
         scale = low
-    error = _norm(wrench_matrix @ final.tensions - wrench)
-    return TensionDistribution(
-        final.tensions,
-        error <= tolerance,
-        DISTRIBUTION_SCALED,
-        final.qp_status,
-        error,
-        time.perf_counter() - start,
-        iterations,
-        scale,
-    )
+    return ProducibleScale(scale, final, iterations)
 
 
 # eps of the LP-as-QP of stage 2': tiny against the cost -s (|x| <= max tau_max), only to make it strictly convex
@@ -310,8 +362,10 @@ __all__ = [
     "DISTRIBUTION_EXACT",
     "DISTRIBUTION_LEAST_SQUARES",
     "DISTRIBUTION_SCALED",
+    "ProducibleScale",
     "TensionDistribution",
     "distribute_tensions",
+    "largest_producible_scale",
     "static_hold_tensions",
     "static_hold_wrench",
 ]
