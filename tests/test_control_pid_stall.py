@@ -4,30 +4,31 @@ a ReferenceClock advanced by the stamp differences, no tick from 4.0 s to 4.3 s,
 `free`). A stall is seen by the controller as a jump of its time (the reference clock advances by
 the 0.32 s since the last tick, then pauses on the large position error: the PID's time, the
 reference time, then stands still) and as a jump of the error (115 mm, the platform stopped by the
-safe hold while the reference moved on).
+safe hold while the reference moved on; the stop also turned it by 0.56 rad at 5 rad/s).
 
 Anti-windup (cdpr_control.controllers.PidController, docs/design.md §6): before, the tick after the
 stall integrated min(0.32, 0.1) s of that error and filled the integral to its clamp on the moving
 axis (Ki z_max = 10 m/s^2), where it then stayed for as long as the clock was paused. Now that axis
-is not integrated (Kp |e| > Ki z_max) and the step is at most 0.04 s.
+is not integrated (Kp |e| > Ki z_max), the step is at most 0.04 s, and no axis integrates on a
+tick whose wrench is saturated.
 
-Not fixed by it: with the allocator's least-squares fallback the PID-QP loop still diverges after
-this stall with its own gains (strict xfail below). With Ki = 0 it diverges too; with the
-translational Kp, Kd of pid_matched (21.4 1/s^2, 9.47 1/s instead of 300, 30) and its own
-rotational gains it recovers (final error 0.46 mm): Kp = 300 on a 115 mm jump asks for about
-35 m/s^2, a wrench the cables cannot produce, and the allocator's least-squares fallback (forces
-and torques unweighted) then commands torques that tumble the platform (roll, pitch, yaw errors
-reach pi). pid_matched and res_iss_clf_qp recover from the same stall (docs/notes/s7-small.md).
-With the allocator's scaled fallback (w_hold + s* dw, s* the largest producible scale of the
-wrench beyond the gravity hold; cdpr_control.allocator, control.yaml
-`allocator.infeasible_fallback: scaled`) the PID-QP recovers (docs/notes/s7-fallback.md)."""
+Feedback saturation (PID-QP, docs/design.md §6): Kp = 300 on a 115 mm jump asks for about 35 m/s^2,
+a wrench the cables cannot produce. Unsaturated, the allocator's default least-squares fallback
+(forces and torques unweighted) commands torques that tumble the platform (roll, pitch, yaw errors
+reach pi) and the loop diverges; the allocator's scaled fallback (control.yaml
+`allocator.infeasible_fallback: scaled`) lets it recover through a 435 mm excursion. The PID now
+saturates its own feedback: the compensation and feed-forward wrench plus s* times the feedback,
+s* the largest scale the allocator can produce (the scaled fallback's LP), and the loop recovers
+with the default least-squares allocator (docs/notes/s8-pid.md has the figures)."""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from cdpr_control.allocator import ALLOCATION_SCALED, TensionAllocator
+from cdpr_control.allocator import ALLOCATION_EXACT, ALLOCATION_SCALED, TensionAllocator
 from cdpr_control.controllers import control_tick, load_control_config, make_controller
 from cdpr_control.reference_clock import ClockedPath, ReferenceClock
 from cdpr_control.trajectory import Trajectory
@@ -40,22 +41,33 @@ LIMIT = 0.008  # m, the controller node's default progress_error_limit
 STALL = (4.0, 4.3)  # s, no controller tick in [4.0, 4.3)
 
 
-def stalled_run(name: str, duration: float, scaled: bool = True) -> dict[str, np.ndarray]:
+def stalled_run(name: str, duration: float, scaled: bool = False, saturation: bool = True) -> dict[str, np.ndarray]:
     """Per tick: time, error (6,) [m, rad], the PID's integral (6,), paused, the allocator's status and
-    scale; and whether the plant's safe hold engaged. scaled: the allocator with the scaled fallback
-    (TensionAllocator.holding, as `allocator.infeasible_fallback: scaled` gives), else the least-squares one."""
+    scale, the PID's fallback and feedback scale; and whether the plant's safe hold engaged. scaled:
+    the allocator with the scaled fallback (TensionAllocator.holding, as `allocator.infeasible_fallback:
+    scaled` gives), else the contract's least-squares one (the bundled default); saturation: the
+    PID's feedback saturation (the bundled controllers' default), else off."""
     scenario = load_scenario("free")
     robot = scenario.robot
     plant = PlantSimulator(scenario)
     config = load_control_config(None)
-    controller = make_controller(name, robot, config)
+    controller = make_controller(name, robot, replace(config, pid_feedback_saturation=saturation))
     allocator = TensionAllocator.holding(robot, config.allocator) if scaled else TensionAllocator(config.allocator)
     clock = ReferenceClock(0.0)
     path = ClockedPath(Trajectory.from_scenario(scenario), clock)
     safety = SafetyLayer(robot, SafetyConfig(), plant.hold_tensions())
     period = seconds_to_ns(scenario.plant_period)
     error, last_tick = 0.0, None
-    out: dict[str, list] = {"t": [], "error": [], "integral": [], "paused": [], "status": [], "scale": []}
+    out: dict[str, list] = {
+        "t": [],
+        "error": [],
+        "integral": [],
+        "paused": [],
+        "status": [],
+        "scale": [],
+        "fallback": [],
+        "feedback_scale": [],
+    }
     safe_hold = False
     for k in range(int(round(duration / scenario.plant_period))):
         stamp, t = k * period, k * scenario.plant_period
@@ -75,6 +87,8 @@ def stalled_run(name: str, duration: float, scaled: bool = True) -> dict[str, np
                 ("paused", paused),
                 ("status", tick.allocation.status),
                 ("scale", tick.allocation.scale),
+                ("fallback", tick.step.output.fallback),
+                ("feedback_scale", tick.step.output.feedback_scale),
             ):
                 out[key].append(value)
         plant.step(safety.update(stamp, state, period))
@@ -86,12 +100,33 @@ def stalled_run(name: str, duration: float, scaled: bool = True) -> dict[str, np
 
 @pytest.fixture(scope="module")
 def pid_run() -> dict[str, np.ndarray]:
+    """The PID with its feedback saturation on (`pid.feedback_saturation: true`) behind the bundled
+    allocator (the contract's least-squares fallback)."""
     return stalled_run("pid", 10.0)
+
+
+def after_stall(run: dict[str, np.ndarray]) -> int:
+    """Index of the first tick after the stall."""
+    return int(np.argmax(run["t"] >= STALL[1]))
+
+
+def recovery(run: dict[str, np.ndarray]) -> tuple[float, float, float]:
+    """(peak position error [m], peak orientation error [rad] after the stall, the time [s] from which
+    every error stays within 1 mm and 1 mrad; inf if never)."""
+    after = after_stall(run)
+    outside = np.nonzero(np.abs(run["error"][:, :6]).max(axis=1) >= 1e-3)[0]
+    settled = outside[-1] + 1 if outside.size else 0
+    time = float(run["t"][settled]) if settled < len(run["t"]) else float("inf")
+    return (
+        float(np.linalg.norm(run["error"][after:, :3], axis=1).max()),
+        float(np.abs(run["error"][after:, 3:6]).max()),
+        time,
+    )
 
 
 def test_the_stall_is_a_jump_of_time_and_error_for_the_pid(pid_run):
     run = pid_run
-    after = int(np.argmax(run["t"] >= STALL[1]))  # the first tick after the stall
+    after = after_stall(run)
     assert run["safe_hold"] and run["t"][after] - run["t"][after - 1] == pytest.approx(0.32)
     before_error = np.abs(run["error"][after - 1, :3]).max()
     jump = np.abs(run["error"][after, :3]).max()
@@ -101,36 +136,60 @@ def test_the_stall_is_a_jump_of_time_and_error_for_the_pid(pid_run):
 
 def test_the_integral_does_not_wind_up_in_the_stall(pid_run):
     """Before the fix, the tick after the stall put |z| at its clamp (0.01 m s on the moving axis:
-    10 m/s^2 of integral action) and it stayed there; now it stays below a tenth of it."""
+    10 m/s^2 of integral action) and it stayed there; now it stays below a tenth of it, and it is
+    not advanced on any saturated tick."""
     config = load_control_config(None)
     limit = config.pid.integral_limit
-    after = int(np.argmax(pid_run["t"] >= STALL[1]))
+    after = after_stall(pid_run)
     assert np.all(np.abs(pid_run["integral"][after - 1]) < 0.01 * limit)  # before the stall: tiny
     assert np.all(np.abs(pid_run["integral"][after:]) < 0.1 * limit), np.abs(pid_run["integral"][after:]).max(axis=0)
+    saturated = np.nonzero(pid_run["fallback"] != "")[0]
+    assert saturated.size > 50
+    assert np.array_equal(pid_run["integral"][saturated], pid_run["integral"][saturated - 1])  # frozen
 
 
-def test_the_pid_recovers_from_the_stall_with_the_scaled_fallback(pid_run):
-    """The PID-QP's wrench is infeasible for many ticks after the stall; the allocator keeps the
-    gravity hold and scales the rest (s* in (0, 1)), and the loop recovers (within 1 mm well before
-    10 s; on the way the position error reaches ~0.43 m and the orientation error ~pi)."""
+def test_the_pid_recovers_from_the_stall_with_the_least_squares_fallback(pid_run):
+    """With its feedback saturated the PID-QP recovers behind the contract's allocator: its wrench is
+    scaled for many ticks after the stall (s* in (0, 1)), the allocator produces every scaled wrench
+    exactly, and the loop settles within 1 mm and 1 mrad (faster, and through a smaller excursion,
+    than the unsaturated PID behind the scaled fallback)."""
     run = pid_run
-    after = int(np.argmax(run["t"] >= STALL[1]))
+    after = after_stall(run)
+    scaled = run["fallback"] == "feedback_scaled"
+    assert not (run["fallback"][:after] != "").any()  # before the stall: nothing saturated
+    assert scaled.sum() > 50 and np.all((run["feedback_scale"][scaled] > 0.0) & (run["feedback_scale"][scaled] < 1.0))
+    assert np.all(run["status"][scaled | (run["fallback"] == "gravity_hold_scaled")] == ALLOCATION_EXACT)
+    assert np.all(run["status"] != ALLOCATION_SCALED)  # the least-squares allocator: no scaled fallback
+    assert np.abs(run["error"][-25:, :6]).max() < 1e-3  # the last 0.5 s: within 1 mm and 1 mrad
+    peak, _angle, settled = recovery(run)
+    unsaturated = recovery(stalled_run("pid", 10.0, scaled=True, saturation=False))
+    assert peak < unsaturated[0] and settled < unsaturated[2] < 10.0
+
+
+def test_unsaturated_the_pid_diverges_with_the_least_squares_fallback():
+    """The case the saturation fixes: without it (the bundled default, the paper's baseline) the
+    least-squares fallback tumbles the platform."""
+    run = stalled_run("pid", 10.0, saturation=False)
+    assert np.all(run["fallback"] == "") and np.linalg.norm(run["error"][-1, :3]) > 0.1
+    assert np.abs(run["error"][after_stall(run) :, 3:6]).max() > 3.0  # an orientation error near pi
+
+
+def test_unsaturated_the_pid_recovers_with_the_scaled_fallback():
+    """The allocator's scaled fallback alone (docs/notes/s7-fallback.md): the wrench is infeasible for
+    many ticks after the stall; the allocator keeps the gravity hold and scales the rest (s* in (0, 1))
+    and the loop recovers (within 1 mm well before 10 s; on the way the position error reaches
+    ~0.43 m and the orientation error ~pi)."""
+    run = stalled_run("pid", 10.0, scaled=True, saturation=False)
+    after = after_stall(run)
     scaled = run["status"][after:] == ALLOCATION_SCALED
     assert scaled.sum() > 50 and np.all((run["scale"][after:][scaled] > 0.0) & (run["scale"][after:][scaled] < 1.0))
     assert np.all(run["status"][:after] != ALLOCATION_SCALED)  # before the stall: every wrench exact
     assert np.abs(run["error"][-25:, :6]).max() < 1e-3  # the last 0.5 s: within 1 mm and 1 mrad
 
 
-@pytest.mark.xfail(
-    strict=True, reason="with the least-squares fallback PID-QP diverges after a 0.3 s stall (see module)"
-)
-def test_the_pid_recovers_from_the_stall_with_the_least_squares_fallback():
-    run = stalled_run("pid", 10.0, scaled=False)
-    assert np.linalg.norm(run["error"][-1, :3]) < 1e-3
-
-
 def test_the_matched_pd_recovers_from_the_stall():
     """The same controller class at RES-ISS-CLF-QP's stiffness and damping (pid_matched, Ki = 0)
-    recovers: the divergence of `pid` is its gains' under saturation, not the loop's."""
-    run = stalled_run("pid_matched", 8.0)
-    assert run["safe_hold"] and np.abs(run["error"][-10:, :3]).max() < 1e-3
+    recovers, behind either fallback."""
+    for scaled in (False, True):
+        run = stalled_run("pid_matched", 8.0, scaled=scaled)
+        assert run["safe_hold"] and np.abs(run["error"][-10:, :3]).max() < 1e-3

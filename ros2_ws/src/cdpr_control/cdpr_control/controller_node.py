@@ -30,6 +30,9 @@ robot_description, config (control YAML; '' = bundled), max_state_age [s] (realt
   max_state_age (against the node clock) are stale: ControllerStatus with QP_STALE_INPUT, no
   wrench command.
 Malformed or non-finite inputs are rejected (counted in /diagnostics) and never used.
+Fallbacks of a tick are counted as `fallback.<name>` on /diagnostics; the PID-QP's saturated ticks
+(`fallback.feedback_scaled`, `fallback.gravity_hold_scaled`, `fallback.feedback_unsaturated`) also set
+`last_feedback_scale` (s* of cdpr_control.controllers.saturate_feedback).
 """
 
 from __future__ import annotations
@@ -359,6 +362,8 @@ class ControllerNode(CdprNode):
         self.counters["ticks"] += 1
         if out.fallback:
             self.counters[f"fallback.{out.fallback}"] += 1
+            if out.feedback_scale != 1.0:  # the PID-QP's saturated feedback (NaN: no producible base)
+                self.set_value("last_feedback_scale", f"{out.feedback_scale:.6f}")
         self.solve_times.append(out.solve_time)
         if len(self.solve_times) >= 500:
             self.set_value("solve_time_median_s", f"{float(np.median(self.solve_times)):.6f}")

@@ -114,9 +114,18 @@ class ControlConfig:
     allocator: AllocatorSettings
     source: str = ""
     observer_bandwidth: float = 20.0  # res_iss_clf_qp_do.observer_bandwidth [rad/s] (optional section)
+    pid_feedback_saturation: bool = False  # pid.feedback_saturation (optional, default off): PidController's saturation
 
 
 INFEASIBLE_FALLBACKS = ("least_squares", "scaled")
+
+
+def _flag(section: Mapping[str, Any], path: str, key: str, default: bool) -> bool:
+    """An optional true/false field (absent: `default`)."""
+    value = section.get(key, default)
+    if not isinstance(value, bool):
+        raise ControlConfigError(f"control config field '{path}.{key}': must be true or false, got {value!r}")
+    return value
 
 
 def _fallback(section: Mapping[str, Any]) -> str:
@@ -228,6 +237,7 @@ def control_config_from_dict(data: Mapping[str, Any], source: str = "<dict>") ->
             if isinstance(data.get("res_iss_clf_qp_do"), Mapping)
             else 20.0
         ),
+        pid_feedback_saturation=_flag(pid, "pid", "feedback_saturation", False),
     )
 
 
@@ -630,6 +640,13 @@ def saturate_feedback(
     return SaturatedWrench(wrench, math.nan, -1)
 
 
+def pid_saturation(config: ControlConfig) -> AllocatorSettings | None:
+    """PidController's `saturation` for `config`: its allocator settings when control.yaml
+    `pid.feedback_saturation` is true, else None (the default: the unsaturated PID of the paper's
+    baseline, its wrench as computed)."""
+    return config.allocator if config.pid_feedback_saturation else None
+
+
 class PidController:
     """PID-QP: Cartesian PID on y with acceleration feed-forward and inverse output dynamics, its
     feedback saturated within the wrench set the allocator's QP (1) can produce.
@@ -746,7 +763,9 @@ ControllerFactory = Callable[[RobotDescription, ControlConfig], Controller]
 CONTROLLERS: dict[str, ControllerFactory] = {
     "res_iss_clf_qp": lambda d, c: ClfQpController("res_iss_clf_qp", d, c.res_iss_clf_qp, c.care_q, c.care_r, c.qp),
     "clf_qp": lambda d, c: ClfQpController("clf_qp", d, c.clf_qp, c.care_q, c.care_r, c.qp),
-    "pid": lambda d, c: PidController(d, c.pid, ResClf(c.lyapunov_epsilon, c.care_q, c.care_r), saturation=c.allocator),
+    "pid": lambda d, c: PidController(
+        d, c.pid, ResClf(c.lyapunov_epsilon, c.care_q, c.care_r), saturation=pid_saturation(c)
+    ),
 }
 
 
@@ -862,5 +881,6 @@ __all__ = [
     "make_controller",
     "output_acceleration",
     "output_error",
+    "pid_saturation",
     "saturate_feedback",
 ]

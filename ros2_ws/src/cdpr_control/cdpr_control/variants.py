@@ -36,6 +36,7 @@ from .controllers import (
     PidController,
     PidGains,
     output_error,
+    pid_saturation,
     qp_status_code,
 )
 from .gains import EffectiveGains, clf_effective_gains
@@ -113,7 +114,7 @@ def make_pid_matched(description: RobotDescription, config: ControlConfig) -> Pi
         description,
         matched_pid_gains(res_iss_effective_gains(config), config.pid),
         ResClf(config.lyapunov_epsilon, config.care_q, config.care_r),
-        saturation=config.allocator,
+        saturation=pid_saturation(config),
     )
     controller.name = "pid_matched"
     return controller

@@ -30,6 +30,11 @@ pid:                     # a = yd_ddot - kd e_dot - kp e - ki int(e), per axis x
   kd: 30.0               # 1/s     w = 3: 0.25 mm (all far below the 2 mm bar; tuned on "free" only)
   integral_limit: 0.01   # |int e| bound [m s, rad s] (anti-windup; ki * limit = 10 m/s^2)
   lyapunov_epsilon: 0.5  # eps of the RES-CLF V_eps logged for comparison (no effect on control)
+  feedback_saturation: false # true: PID-QP saturates a wrench the allocator cannot produce to the compensation +
+                         # s* x feedback (s* the largest producible: the scaled fallback's LP), integral held
+                         # (docs/design.md §6). Off by default, the paper's baseline: never reached in the bundled
+                         # scenarios (bit-identical either way), it recovers from a 0.3 s stall, but it changes
+                         # the contact campaign's pid rows, not always for the better (docs/notes/s8-pid.md)
 qp:                      # proxsuite settings of every controller / allocator QP
   eps_abs: 1.0e-9
   eps_rel: 0.0
