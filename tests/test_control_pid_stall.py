@@ -16,10 +16,11 @@ Feedback saturation (PID-QP, docs/design.md §6): Kp = 300 on a 115 mm jump asks
 a wrench the cables cannot produce. Unsaturated, the allocator's default least-squares fallback
 (forces and torques unweighted) commands torques that tumble the platform (roll, pitch, yaw errors
 reach pi) and the loop diverges; the allocator's scaled fallback (control.yaml
-`allocator.infeasible_fallback: scaled`) lets it recover through a 435 mm excursion. The PID now
-saturates its own feedback: the compensation and feed-forward wrench plus s* times the feedback,
+`allocator.infeasible_fallback: scaled`) lets it recover through a 435 mm excursion. With its
+feedback saturation on (control.yaml `pid.feedback_saturation: true`; off by default, the paper's
+baseline) the PID commands the compensation and feed-forward wrench plus s* times the feedback,
 s* the largest scale the allocator can produce (the scaled fallback's LP), and the loop recovers
-with the default least-squares allocator (docs/notes/s8-pid.md has the figures)."""
+behind the default least-squares allocator (421 mm peak; docs/notes/s8-pid.md has the figures)."""
 
 from __future__ import annotations
 

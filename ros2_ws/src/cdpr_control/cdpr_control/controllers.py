@@ -308,8 +308,8 @@ class ControlOutput:
     [N, N m]; lyapunov V_eps [-]; lyapunov_rate L_FV + L_GV b [1/s]; lyapunov_bound
     -(c3/eps) V_eps - (1/eps_bar)||L_GV||^2 [1/s]; slack delta [1/s]; error eta (12,);
     qp_status QP_*; solve_time [s]; iterations; fallback: name of the fallback used ('' = none);
-    feedback_scale: the PID-QP's feedback saturation s in [0, 1] (1 = not saturated, NaN = no
-    producible hold, left to the allocator; always 1 for the CLF controllers).
+    feedback_scale: the PID-QP's feedback saturation s* in [0, 1] (1 = not saturated, NaN = no
+    producible base, left to the allocator; always 1 for the CLF controllers).
     """
 
     tensions_proposal: np.ndarray
@@ -648,8 +648,9 @@ def pid_saturation(config: ControlConfig) -> AllocatorSettings | None:
 
 
 class PidController:
-    """PID-QP: Cartesian PID on y with acceleration feed-forward and inverse output dynamics, its
-    feedback saturated within the wrench set the allocator's QP (1) can produce.
+    """PID-QP: Cartesian PID on y with acceleration feed-forward and inverse output dynamics; its
+    wrench is distributed by the allocator's QP (1), and optionally its feedback is saturated
+    within the wrench set (1) can produce.
 
     a = yd_ddot + a_fb, a_fb = -Kd e_dot - Kp e - Ki z, wrench w = inverse_output_dynamics(a) =
     D^-1 (a - F_p), with the integral z (6,) [m s, rad s] advanced per axis i by conditional
@@ -665,8 +666,8 @@ class PidController:
     back through an overshoot. max_step (0.04 s, two 50 Hz periods) bounds the step after a gap in
     the ticks: the error of the time nobody ticked was not observed.
 
-    Feedback saturation (the QP of PID-QP; `saturation` = the allocator's settings, None: off, the
-    wrench as computed): when the allocator cannot produce w exactly (`allocatable`: its own stage
+    Feedback saturation (`saturation` = the allocator's settings; None, the default of control.yaml
+    `pid.feedback_saturation: false` and of the paper's baseline: off, the wrench as computed): when the allocator cannot produce w exactly (`allocatable`: its own stage
     (1)), the integral is not advanced on this tick (z keeps its previous value: the anti-windup
     sees the saturation) and the wrench with that z is saturated by `saturate_feedback` with the
     base w_ff = inverse_output_dynamics(yd_ddot) (gravity, inertia and Coriolis compensation and
