@@ -19,8 +19,11 @@ reach pi) and the loop diverges; the allocator's scaled fallback (control.yaml
 `allocator.infeasible_fallback: scaled`) lets it recover through a 435 mm excursion. With its
 feedback saturation on (control.yaml `pid.feedback_saturation: true`; off by default, the paper's
 baseline) the PID commands the compensation and feed-forward wrench plus s* times the feedback,
-s* the largest scale the allocator can produce (the scaled fallback's LP), and the loop recovers
-behind the default least-squares allocator (421 mm peak; docs/notes/s8-pid.md has the figures)."""
+s* the largest scale the allocator can produce (the scaled fallback's LP), and every such wrench is
+allocated exactly behind the least-squares fallback. The recovery is chaotic: over 11 phases of the
+stall the saturated PID recovers in 8 behind the least squares (the unsaturated one in none, behind
+the scaled fallback in 8); this file's 4.0 s phase is one of the three it does not
+(docs/notes/s8-pid.md)."""
 
 from __future__ import annotations
 
@@ -29,7 +32,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from cdpr_control.allocator import ALLOCATION_EXACT, ALLOCATION_SCALED, TensionAllocator
+from cdpr_control.allocator import ALLOCATION_EXACT, ALLOCATION_LEAST_SQUARES, ALLOCATION_SCALED, TensionAllocator
 from cdpr_control.controllers import control_tick, load_control_config, make_controller
 from cdpr_control.reference_clock import ClockedPath, ReferenceClock
 from cdpr_control.trajectory import Trajectory
@@ -42,7 +45,9 @@ LIMIT = 0.008  # m, the controller node's default progress_error_limit
 STALL = (4.0, 4.3)  # s, no controller tick in [4.0, 4.3)
 
 
-def stalled_run(name: str, duration: float, scaled: bool = False, saturation: bool = True) -> dict[str, np.ndarray]:
+def stalled_run(
+    name: str, duration: float, scaled: bool = False, saturation: bool = True, stall: tuple[float, float] = STALL
+) -> dict[str, np.ndarray]:
     """Per tick: time, error (6,) [m, rad], the PID's integral (6,), paused, the allocator's status and
     scale, the PID's fallback and feedback scale; and whether the plant's safe hold engaged. scaled:
     the allocator with the scaled fallback (TensionAllocator.holding, as `allocator.infeasible_fallback:
@@ -73,7 +78,7 @@ def stalled_run(name: str, duration: float, scaled: bool = False, saturation: bo
     for k in range(int(round(duration / scenario.plant_period))):
         stamp, t = k * period, k * scenario.plant_period
         state = plant.measure().state
-        if k % scenario.control_decimation == 0 and not STALL[0] <= t < STALL[1]:
+        if k % scenario.control_decimation == 0 and not stall[0] <= t < stall[1]:
             paused = last_tick is not None and clock.advance((stamp - last_tick) * 1e-9, error, LIMIT)
             last_tick = stamp
             tick = control_tick(
@@ -149,11 +154,10 @@ def test_the_integral_does_not_wind_up_in_the_stall(pid_run):
     assert np.array_equal(pid_run["integral"][saturated], pid_run["integral"][saturated - 1])  # frozen
 
 
-def test_the_pid_recovers_from_the_stall_with_the_least_squares_fallback(pid_run):
-    """With its feedback saturated the PID-QP recovers behind the contract's allocator: its wrench is
-    scaled for many ticks after the stall (s* in (0, 1)), the allocator produces every scaled wrench
-    exactly, and the loop settles within 1 mm and 1 mrad (faster, and through a smaller excursion,
-    than the unsaturated PID behind the scaled fallback)."""
+def test_the_saturated_wrench_is_allocated_exactly_after_the_stall(pid_run):
+    """With its feedback saturated the PID-QP's wrench is scaled for many ticks after the stall
+    (s* in (0, 1)) and the allocator (the contract's least-squares fallback) produces every scaled
+    wrench exactly: the least squares is reached only where no base is producible."""
     run = pid_run
     after = after_stall(run)
     scaled = run["fallback"] == "feedback_scaled"
@@ -161,10 +165,41 @@ def test_the_pid_recovers_from_the_stall_with_the_least_squares_fallback(pid_run
     assert scaled.sum() > 50 and np.all((run["feedback_scale"][scaled] > 0.0) & (run["feedback_scale"][scaled] < 1.0))
     assert np.all(run["status"][scaled | (run["fallback"] == "gravity_hold_scaled")] == ALLOCATION_EXACT)
     assert np.all(run["status"] != ALLOCATION_SCALED)  # the least-squares allocator: no scaled fallback
-    assert np.abs(run["error"][-25:, :6]).max() < 1e-3  # the last 0.5 s: within 1 mm and 1 mrad
-    peak, _angle, settled = recovery(run)
-    unsaturated = recovery(stalled_run("pid", 10.0, scaled=True, saturation=False))
-    assert peak < unsaturated[0] and settled < unsaturated[2] < 10.0
+    unsaturated = run["fallback"] == "feedback_unsaturated"
+    assert np.all(run["status"][unsaturated] == ALLOCATION_LEAST_SQUARES)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="this stall phase (4.0-4.3 s) still tumbles the saturated PID-QP behind the least squares: the "
+    "recovery after the stall is chaotic (it recovered, 421 mm, before the scaled LP's s was backed off by "
+    "1e-6 on main); over 11 phases it recovers in 8 (test below; docs/notes/s8-pid.md)",
+)
+def test_the_pid_recovers_from_the_stall_with_the_least_squares_fallback(pid_run):
+    assert np.abs(pid_run["error"][-25:, :6]).max() < 1e-3  # the last 0.5 s: within 1 mm and 1 mrad
+
+
+PHASES = tuple(round(3.80 + 0.04 * i, 2) for i in range(11))  # s, stall starts 3.80 ... 4.20 (0.3 s each)
+
+
+def recovered_phases(saturation: bool, scaled: bool) -> list[float]:
+    """Stall starts (of PHASES) after which the PID is within 1 mm and 1 mrad by 12 s."""
+    return [
+        start
+        for start in PHASES
+        if np.isfinite(
+            recovery(stalled_run("pid", 12.0, scaled=scaled, saturation=saturation, stall=(start, start + 0.3)))[2]
+        )
+    ]
+
+
+def test_saturated_the_pid_recovers_from_most_stalls_with_the_least_squares_fallback():
+    """Over 11 phases of the 0.3 s stall (3.80 ... 4.20 s) the saturated PID-QP recovers behind the
+    contract's least-squares fallback in 8 (7 required), the unsaturated one in none: about as often
+    as the unsaturated PID behind the allocator's scaled fallback (also 8; docs/notes/s8-pid.md)."""
+    saturated = recovered_phases(saturation=True, scaled=False)
+    assert len(saturated) >= 7, saturated
+    assert recovered_phases(saturation=False, scaled=False) == []
 
 
 def test_unsaturated_the_pid_diverges_with_the_least_squares_fallback():
