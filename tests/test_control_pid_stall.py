@@ -26,15 +26,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from stalled_loop import stalled_loop
 
 from cdpr_control.allocator import ALLOCATION_SCALED, TensionAllocator
-from cdpr_control.controllers import control_tick, load_control_config, make_controller
-from cdpr_control.reference_clock import ClockedPath, ReferenceClock
-from cdpr_control.trajectory import Trajectory
+from cdpr_control.controllers import TickResult, load_control_config, make_controller
+from cdpr_control.reference_clock import ReferenceClock
 from cdpr_model.scenario import load_scenario
-from cdpr_model.timebase import seconds_to_ns
-from cdpr_sim.safety import SAFE_HOLD, SafetyConfig, SafetyLayer
-from cdpr_sim.simulator import PlantSimulator
 
 LIMIT = 0.008  # m, the controller node's default progress_error_limit
 STALL = (4.0, 4.3)  # s, no controller tick in [4.0, 4.3)
@@ -46,39 +43,24 @@ def stalled_run(name: str, duration: float, scaled: bool = True) -> dict[str, np
     (TensionAllocator.holding, as `allocator.infeasible_fallback: scaled` gives), else the least-squares one."""
     scenario = load_scenario("free")
     robot = scenario.robot
-    plant = PlantSimulator(scenario)
     config = load_control_config(None)
     controller = make_controller(name, robot, config)
     allocator = TensionAllocator.holding(robot, config.allocator) if scaled else TensionAllocator(config.allocator)
     clock = ReferenceClock(0.0)
-    path = ClockedPath(Trajectory.from_scenario(scenario), clock)
-    safety = SafetyLayer(robot, SafetyConfig(), plant.hold_tensions())
-    period = seconds_to_ns(scenario.plant_period)
-    error, last_tick = 0.0, None
     out: dict[str, list] = {"t": [], "error": [], "integral": [], "paused": [], "status": [], "scale": []}
-    safe_hold = False
-    for k in range(int(round(duration / scenario.plant_period))):
-        stamp, t = k * period, k * scenario.plant_period
-        state = plant.measure().state
-        if k % scenario.control_decimation == 0 and not STALL[0] <= t < STALL[1]:
-            paused = last_tick is not None and clock.advance((stamp - last_tick) * 1e-9, error, LIMIT)
-            last_tick = stamp
-            tick = control_tick(
-                controller, allocator, robot, path, max(0.0, clock.time), state, robot.tension_min, robot.tension_max
-            )
-            error = float(np.linalg.norm(tick.step.output.error[0:3]))
-            safety.submit(tick.tensions, stamp)
-            for key, value in (
-                ("t", t),
-                ("error", tick.step.output.error[:6].copy()),
-                ("integral", controller.integral.copy()),
-                ("paused", paused),
-                ("status", tick.allocation.status),
-                ("scale", tick.allocation.scale),
-            ):
-                out[key].append(value)
-        plant.step(safety.update(stamp, state, period))
-        safe_hold |= safety.state == SAFE_HOLD
+
+    def record(t: float, tick: TickResult, paused: bool) -> None:
+        for key, value in (
+            ("t", t),
+            ("error", tick.step.output.error[:6].copy()),
+            ("integral", controller.integral.copy()),
+            ("paused", paused),
+            ("status", tick.allocation.status),
+            ("scale", tick.allocation.scale),
+        ):
+            out[key].append(value)
+
+    safe_hold = stalled_loop(scenario, controller, allocator, clock, duration, STALL, record, LIMIT)
     run = {k: np.asarray(v) for k, v in out.items()}
     run["safe_hold"] = np.asarray(safe_hold)
     return run

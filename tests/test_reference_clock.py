@@ -7,22 +7,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from stalled_loop import LIMIT, stalled_loop
 
 from cdpr_control.allocator import TensionAllocator
-from cdpr_control.controllers import control_tick, load_control_config, make_controller
-from cdpr_control.reference_clock import (
-    RESUME_TIME,
-    ClockedPath,
-    ReferenceClock,
-    resume_integral,
-)
+from cdpr_control.controllers import TickResult, load_control_config, make_controller
+from cdpr_control.reference_clock import RESUME_TIME, ReferenceClock, resume_integral
 from cdpr_control.trajectory import Trajectory, minimum_jerk_profile
 from cdpr_model.scenario import load_scenario
-from cdpr_model.timebase import seconds_to_ns
-from cdpr_sim.safety import SAFE_HOLD, SafetyConfig, SafetyLayer
-from cdpr_sim.simulator import PlantSimulator
 
-LIMIT = 0.008  # m, the controller's default progress_error_limit
 FAST = 4.5  # s, reference time in segment 2, where the path moves at about 0.7 m/s
 
 
@@ -111,38 +103,25 @@ class VelocityKeepingClock(ReferenceClock):
 
 
 def stalled_run(clock: ReferenceClock, duration: float, stall: tuple[float, float] = (4.0, 4.3)) -> dict:
-    """In-process realtime-like loop on the free scenario: plant (100 Hz) behind the plant's safety
-    layer (watchdog 0.1 s -> SAFE_HOLD), res_iss_clf_qp controller + allocator at 50 Hz ticking on
-    `clock` (advanced by the stamp difference, paused on the previous tick's position error as
-    the node does); the controller sends nothing during `stall` [s] (a stalled process)."""
+    """The in-process realtime-like loop on the free scenario (tests/helpers/stalled_loop.py: plant
+    at 100 Hz behind the plant's safety layer, watchdog 0.1 s -> SAFE_HOLD) with the
+    res_iss_clf_qp controller + allocator at 50 Hz ticking on `clock`; the controller sends
+    nothing during `stall` [s] (a stalled process)."""
     scenario = load_scenario("free")
-    robot = scenario.robot
-    plant = PlantSimulator(scenario)
     config = load_control_config(None)
-    controller = make_controller("res_iss_clf_qp", robot, config)
-    allocator = TensionAllocator(config.allocator)
-    path = ClockedPath(Trajectory.from_scenario(scenario), clock)
-    safety = SafetyLayer(robot, SafetyConfig(), plant.hold_tensions())
-    period = seconds_to_ns(scenario.plant_period)
-    error, last_tick = 0.0, None
-    out = {"error": [], "tau": [], "paused": [], "velocity": [], "safe_hold": False}
-    for k in range(int(round(duration / scenario.plant_period))):
-        stamp, t = k * period, k * scenario.plant_period
-        state = plant.measure().state
-        if k % scenario.control_decimation == 0 and not stall[0] <= t < stall[1]:
-            paused = last_tick is not None and clock.advance((stamp - last_tick) * 1e-9, error, LIMIT)
-            last_tick = stamp
-            tick = control_tick(
-                controller, allocator, robot, path, max(0.0, clock.time), state, robot.tension_min, robot.tension_max
-            )
-            error = float(np.linalg.norm(tick.step.output.error[0:3]))
-            safety.submit(tick.tensions, stamp)
-            for key, value in (("error", error), ("tau", clock.time), ("paused", paused)):
-                out[key].append(value)
-            out["velocity"].append(tick.step.yd_dot)
-        plant.step(safety.update(stamp, state, period))
-        out["safe_hold"] |= safety.state == SAFE_HOLD
-    return {k: np.asarray(v) for k, v in out.items()}
+    controller = make_controller("res_iss_clf_qp", scenario.robot, config)
+    out: dict = {"error": [], "tau": [], "paused": [], "velocity": []}
+
+    def record(_t: float, tick: TickResult, paused: bool) -> None:
+        out["error"].append(float(np.linalg.norm(tick.step.output.error[0:3])))
+        out["tau"].append(clock.time)
+        out["paused"].append(paused)
+        out["velocity"].append(tick.step.yd_dot)
+
+    safe_hold = stalled_loop(scenario, controller, TensionAllocator(config.allocator), clock, duration, stall, record)
+    run = {k: np.asarray(v) for k, v in out.items()}
+    run["safe_hold"] = np.asarray(safe_hold)
+    return run
 
 
 def test_a_stall_that_engages_the_safe_hold_no_longer_locks_the_pause_in():
