@@ -24,8 +24,9 @@ pose.orientation (4), euler_zyx (3), twist.linear (3), twist.angular (3).
 from __future__ import annotations
 
 import functools
+import operator
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -297,12 +298,61 @@ def collision_fields_from_cdr(raw: bytes | memoryview, field: str = "collision")
 
 
 # ---- fast paths of the common layouts (little-endian, the expected sizes); None: the general decoder decides
-_JOINT_LE: dict[tuple[int, int], tuple[struct.Struct, tuple]] = {}
-_COLLISION_LE: dict[tuple[int, int], struct.Struct] = {}
+# A layout: (struct of the whole message, getter of the unpacked values that fix the layout
+# (sequence counts, cable names), what the getter must return).
+_Layout = tuple[struct.Struct, Callable[[tuple], object], object]
+_JOINT_LE: dict[tuple[int, int], _Layout] = {}
+_COLLISION_LE: dict[tuple[int, int], _Layout] = {}
 
 
 def _header_fields(name_len: int) -> tuple[tuple[str, int], ...]:
     return (("i", 1), ("I", 1), ("I", 1), ("s", name_len))
+
+
+def _cached_le_unpack(
+    raw: bytes | memoryview, m: int, cache: dict[tuple[int, int], _Layout], layout: Callable[[int, int], _Layout]
+) -> tuple[int, int, tuple] | None:
+    """The fast paths' cached little-endian layout: (stamp [ns], index of the first value after
+    the header, the values of one struct unpack) of a little-endian message that starts with a
+    std_msgs/Header and has the layout of layout(frame_id length incl. NUL, m) (built once per
+    frame_id length and m, kept in `cache`, bounded); None for another encoding, a truncated
+    message or another layout (the general decoders decide those)."""
+    if raw[:2] != _LE or len(raw) < _ENCAPSULATION + 12:
+        return None
+    sec, nanosec, name_len = _HEAD_LE.unpack_from(raw, _ENCAPSULATION)
+    key = (name_len, m)
+    entry = cache.get(key)
+    if entry is None:
+        if name_len > len(raw) - _ENCAPSULATION - 12:  # frame_id past the end: truncated (nothing cached)
+            return None
+        entry = _bounded(cache)[key] = layout(name_len, m)
+    packer, fixed, expected = entry
+    if len(raw) < packer.size:
+        return None
+    v = packer.unpack_from(raw)
+    if fixed(v) != expected:
+        return None
+    # the first value after encapsulation, stamp, frame_id length and (when not empty) its bytes
+    return sec * NS_PER_S + nanosec, 5 if name_len else 4, v
+
+
+def _joint_layout(name_len: int, m: int) -> _Layout:
+    """JointState with the names cable_1..cable_m in order and m values in each array."""
+    items, expected = _header_fields(name_len) + (("I", 1),), [m]
+    for i in range(m):
+        name = f"cable_{i + 1}".encode() + b"\x00"
+        items += (("I", 1), ("s", len(name)))
+        expected += [len(name), name]
+    items += (("I", 1), ("d", m)) * 3
+    i = 5 if name_len else 4
+    j = i + len(expected)  # position's count
+    return _packer(items), operator.itemgetter(slice(i, j), j, j + 1 + m, j + 2 + 2 * m), (tuple(expected), m, m, m)
+
+
+def _collision_layout(name_len: int, m: int) -> _Layout:
+    """CollisionEvent with m residuals."""
+    items = _header_fields(name_len) + (("?", 1), ("B", 2), ("i", 1), ("I", 1), ("i", 1), ("I", 1))
+    return _packer(items + (("I", 1), ("d", m), ("d", 6))), operator.itemgetter((5 if name_len else 4) + 7), m
 
 
 def cable_values_from_cdr(
@@ -312,28 +362,13 @@ def cable_values_from_cdr(
     sensor_msgs/JointState named cable_1..cable_m in that order with m values in each array, in
     one struct unpack (unvalidated values); None for any other message (joint_state_from_cdr
     decodes those, or rejects them)."""
-    head = _le_header(raw)
-    if head is None:
-        return None
     m = cable_count
-    key = (head[1], m)
-    entry = _JOINT_LE.get(key)
-    if entry is None:
-        items, expected = _header_fields(head[1]) + (("I", 1),), [m]
-        for i in range(m):
-            name = f"cable_{i + 1}".encode() + b"\x00"
-            items += (("I", 1), ("s", len(name)))
-            expected += [len(name), name]
-        items += (("I", 1), ("d", m)) * 3
-        entry = _bounded(_JOINT_LE)[key] = (_packer(items), tuple(expected))
-    packer, expected = entry
-    if len(raw) < packer.size:
+    fast = _cached_le_unpack(raw, m, _JOINT_LE, _joint_layout)
+    if fast is None:
         return None
-    v = packer.unpack_from(raw)
-    j = (5 if head[1] else 4) + len(expected)  # position's count
-    if v[j - len(expected) : j] != expected or v[j] != m or v[j + 1 + m] != m or v[j + 2 + 2 * m] != m:
-        return None
-    return head[0], v[j + 1 : j + 1 + m], v[j + 2 + m : j + 2 + 2 * m], v[j + 3 + 2 * m : j + 3 + 3 * m]
+    stamp, i, v = fast
+    j = i + 2 + 2 * m  # position's first value
+    return stamp, v[j : j + m], v[j + 1 + m : j + 1 + 2 * m], v[j + 2 + 2 * m : j + 2 + 3 * m]
 
 
 def collision_values_from_cdr(raw: bytes | memoryview, cable_count: int) -> tuple | None:
@@ -341,23 +376,13 @@ def collision_values_from_cdr(raw: bytes | memoryview, cable_count: int) -> tupl
     wrench_residual (6 floats)) of a little-endian cdpr_msgs/CollisionEvent with m residuals, in
     one struct unpack (unvalidated values); None for any other message (collision_fields_from_cdr
     decodes those, or rejects them)."""
-    head = _le_header(raw)
-    if head is None:
+    fast = _cached_le_unpack(raw, cable_count, _COLLISION_LE, _collision_layout)
+    if fast is None:
         return None
-    m = cable_count
-    key = (head[1], m)
-    packer = _COLLISION_LE.get(key)
-    if packer is None:
-        items = _header_fields(head[1]) + (("?", 1), ("B", 2), ("i", 1), ("I", 1), ("i", 1), ("I", 1))
-        packer = _bounded(_COLLISION_LE)[key] = _packer(items + (("I", 1), ("d", m), ("d", 6)))
-    if len(raw) < packer.size:
-        return None
-    v = packer.unpack_from(raw)
-    i = 5 if head[1] else 4
-    if v[i + 7] != m:
-        return None
+    stamp, i, v = fast
+    r = i + 8  # residual's first value
     onset, end = v[i + 3] * NS_PER_S + v[i + 4], v[i + 5] * NS_PER_S + v[i + 6]
-    return head[0], v[i], v[i + 1], v[i + 2], onset, end, v[i + 8 : i + 8 + m], v[i + 8 + m : i + 14 + m]
+    return stamp, v[i], v[i + 1], v[i + 2], onset, end, v[r : r + cable_count], v[r + cable_count : r + cable_count + 6]
 
 
 # ---- encoding: published messages as CDR bytes (rclpy's Publisher.publish(bytes) -> publish_raw) ----
