@@ -30,6 +30,7 @@ sys.path.insert(0, str(HERE / "helpers"))
 pytest.importorskip("rclpy")
 from rclpy.serialization import deserialize_message, serialize_message
 
+from cdpr_bringup.evaluation import report as report_module
 from cdpr_bringup.evaluation.metrics import (
     LABEL_KEYS,
     METRIC_KEYS,
@@ -92,6 +93,13 @@ def rewrite_bag(src: Path, dst: Path, edit) -> Path:
                 continue
             writer.write(topic, msgtype, t_ns, serialize_message(msg))
     return dst
+
+
+def png_only(patch: pytest.MonkeyPatch) -> None:
+    """Builds that assert nothing of the figure files write them as PNG only (no SVG and PDF
+    copies: about 5 of a build's 8.5 s of CPU); the vector copies are checked on the session report
+    (test_report_figures.py)."""
+    patch.setattr(report_module, "VECTOR_FORMATS", ())
 
 
 def step(t: float, period_ns: int) -> int:
@@ -422,10 +430,13 @@ def test_html_self_contained(report_dir, ref, withdraw):
 @pytest.fixture(scope="module")
 def duplicate_report(ref, runs_root) -> tuple[Path, Path]:
     """A report of a copy of `ref` and `ref` itself (the same label twice), built without --out;
-    returns (first run directory, report.html). One build serves the two tests below."""
+    returns (first run directory, report.html). One build serves the two tests below. Figures as
+    PNG only (png_only): these tests read paths and metrics.csv."""
     copy = runs_root / "copy" / ref.run_dir.name
     shutil.copytree(ref.run_dir, copy)
-    return copy, build_report([copy, ref.run_dir])
+    with pytest.MonkeyPatch.context() as patch:
+        png_only(patch)
+        return copy, build_report([copy, ref.run_dir])
 
 
 def test_default_output_dir(duplicate_report):
@@ -494,7 +505,7 @@ def test_cli_report_error_exit_code(tmp_path, capsys):
 @pytest.mark.ros
 @pytest.mark.slow
 @pytest.mark.xdist_group("test_report.py::node_run")  # a lockstep run of its own: beside the file (conftest)
-def test_report_from_real_node_run(tmp_path, ref):
+def test_report_from_real_node_run(tmp_path, ref, monkeypatch):
     """`python -m cdpr_bringup run free` (all nodes as processes, lockstep) -> metrics.json and the
     report. A run that does not complete fails the test (it is the stack under test)."""
     out = tmp_path / "free_real"
@@ -515,5 +526,6 @@ def test_report_from_real_node_run(tmp_path, ref):
     assert m["message_counts"]["/cdpr/state"] == m["message_counts"]["/cdpr/cable_states"] >= 900
     assert m["commanded_violations"] == 0 and m["commanded_unmatched"] == 0
     assert m["false_alarm_steps"] == 0
+    png_only(monkeypatch)
     html = build_report([out, ref.run_dir], tmp_path / "report")
     assert "free/res_iss_clf_qp/managed" in html.read_text()

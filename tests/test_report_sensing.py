@@ -21,6 +21,7 @@ import pytest
 pytest.importorskip("rclpy")
 from rclpy.serialization import deserialize_message
 
+from cdpr_bringup.evaluation import report as report_module
 from cdpr_bringup.evaluation.metrics import compute_run_metrics
 from cdpr_bringup.evaluation.report import build_report
 from cdpr_bringup.tools.bagio import read_bag
@@ -141,7 +142,8 @@ def test_sensed_run_metrics_against_the_bag(sensed_runs, sensing):
     )
 
 
-def test_report_sensing_section(sensed_runs, tmp_path):
+def test_report_sensing_section(sensed_runs, tmp_path, monkeypatch):
+    monkeypatch.setattr(report_module, "VECTOR_FORMATS", ())  # PNG only: nothing here reads the figures
     html = build_report([sensed_runs["realistic"], sensed_runs["realistic_tracker"]], tmp_path / "report").read_text()
     assert 'id="sensing"' in html
     assert "--sensing realistic_tracker\n" in html and "--sensing realistic\n" in html  # how reproduced
