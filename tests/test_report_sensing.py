@@ -11,12 +11,11 @@ cables are what the detector put on /diagnostics. The report's Sensing section s
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from shared_run import shared_run
 
 pytest.importorskip("rclpy")
 from rclpy.serialization import deserialize_message
@@ -58,32 +57,12 @@ def reference_poses(msgs) -> dict[int, np.ndarray]:
 
 @pytest.fixture(scope="module")
 def sensed_runs(tmp_path_factory) -> dict[str, Path]:
-    root = tmp_path_factory.mktemp("sensed")
-    runs = {}
-    for sensing in ("realistic", "realistic_tracker"):
-        out = root / sensing
-        proc = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "cdpr_bringup",
-                "run",
-                "reference",
-                "--sensing",
-                sensing,
-                "--duration",
-                str(DURATION_S),
-                "--out",
-                str(out),
-                "--quiet",
-            ],
-            capture_output=True,
-            text=True,
-            timeout=400,
-        )
-        assert proc.returncode == 0, f"{sensing} run failed ({proc.returncode}): {proc.stderr[-1500:]}"
-        runs[sensing] = out
-    return runs
+    """sensing -> run directory; the realistic_tracker run is test_sensing_ros's lockstep run too,
+    made once per session (tests/helpers/shared_run.py)."""
+    sensings = ("realistic", "realistic_tracker")
+    return {
+        s: shared_run(tmp_path_factory, "reference", "--sensing", s, "--duration", str(DURATION_S)) for s in sensings
+    }
 
 
 @pytest.mark.parametrize("sensing", ["realistic", "realistic_tracker"])

@@ -13,6 +13,7 @@ import time
 import numpy as np
 import pytest
 from cli import CDPR, cdpr, run_args
+from shared_run import shared_run
 
 from cdpr_bringup.evaluation.closed_loop import ClosedLoop
 from cdpr_bringup.tools.bagio import read_bag, read_messages
@@ -37,10 +38,9 @@ def pose_of(msg) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def lockstep_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("sensing") / "run"
-    res = cdpr(*run_args("reference", out, "--sensing", "realistic_tracker", "--duration", DURATION))
-    assert res.returncode == 0, res.stderr[-3000:]
-    return out / "bag"
+    """The lockstep run's bag; the same run as test_report_sensing's realistic_tracker one, made once
+    per session (tests/helpers/shared_run.py)."""
+    return shared_run(tmp_path_factory, "reference", "--sensing", "realistic_tracker", "--duration", DURATION) / "bag"
 
 
 @pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)
