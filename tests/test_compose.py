@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 import yaml
 from cli import cdpr, run_args
+from shared_run import shared_run
 
 from cdpr_bringup.tools.bagio import read_bag, read_messages
 
@@ -44,13 +45,12 @@ COMPARED = (
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory) -> dict[str, Path]:
-    base = tmp_path_factory.mktemp("compose")
-    out = {}
-    for compose in ("none", "control", "control_plant", "all"):
-        out[compose] = base / compose
-        res = cdpr(*run_args("reference", out[compose], "--duration", DURATION, "--compose", compose), timeout=240)
-        assert res.returncode == 0, f"--compose {compose}:\n{res.stderr[-3000:]}"
-    return out
+    """compose -> run directory; the `none` and `all` runs are test_run_bag_complete's too, made
+    once per session (tests/helpers/shared_run.py)."""
+    return {
+        compose: shared_run(tmp_path_factory, "reference", "--duration", DURATION, "--compose", compose, timeout=240)
+        for compose in ("none", "control", "control_plant", "all")
+    }
 
 
 def decoded(bag: Path, topic: str) -> list[tuple[int, object]]:

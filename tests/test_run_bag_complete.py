@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from cli import cdpr, run_args
+from shared_run import shared_run
 
 from cdpr_bringup.orchestration.orchestrate import RunOptions, node_parameters
 from cdpr_bringup.tools.bagio import read_messages
@@ -22,7 +22,7 @@ from cdpr_model.scenario import scenario_path
 
 pytestmark = pytest.mark.ros  # node processes and DDS participants
 
-DURATION = 2.0  # s of sim time
+DURATION = 3.0  # s of sim time: test_compose's runs (tests/helpers/shared_run.py)
 PLANT_STEP_NS, CONTROL_STEP_NS = 10_000_000, 20_000_000  # reference scenario: 100 Hz plant, 50 Hz control
 PLANT_RATE_TOPICS = ("state", "cable_states", "collision", "tension_bounds", "sim/wrap", "sim/external_wrench")
 CONTROL_RATE_TOPICS = ("reference", "wrench_cmd", "controller_status", "tension_cmd")
@@ -35,13 +35,16 @@ def header_stamps(bag: Path, topic: str) -> list[int]:
 
 
 @pytest.mark.parametrize("compose", ["none", "all"])
-def test_a_lockstep_bag_holds_every_message_of_every_topic(tmp_path, compose):
-    res = cdpr(*run_args("reference", tmp_path / "run", "--duration", str(DURATION), "--compose", compose), timeout=240)
-    assert res.returncode == 0, res.stderr[-3000:]
-    bag = tmp_path / "run" / "bag"
+def test_a_lockstep_bag_holds_every_message_of_every_topic(tmp_path_factory, compose):
+    """The runs of test_compose with a process per node and with every node composed (made once
+    per session)."""
+    bag = (
+        shared_run(tmp_path_factory, "reference", "--duration", str(DURATION), "--compose", compose, timeout=240)
+        / "bag"
+    )
     last = round(DURATION * 1e9)
     for topics, step in ((PLANT_RATE_TOPICS, PLANT_STEP_NS), (CONTROL_RATE_TOPICS, CONTROL_STEP_NS)):
-        expected = list(range(0, last + 1, step))  # 201 at 100 Hz, 101 at 50 Hz: one per step, k = 0 included
+        expected = list(range(0, last + 1, step))  # 301 at 100 Hz, 151 at 50 Hz: one per step, k = 0 included
         for topic in topics:
             assert header_stamps(bag, f"/cdpr/{topic}") == expected, f"/cdpr/{topic} (--compose {compose})"
 
