@@ -131,9 +131,12 @@ def test_move_to_goals_on_a_realtime_stack(tmp_path):
         assert 0.0 < fraction < 1.0 and np.linalg.norm(stopped - fraction * line) < 1e-9
 
         # 4. preempted by a new goal, which is reached
-        first = _wait(executor, client.send_goal_async(_goal(far, 8.0)), 20, procs)
+        first_feedback = []
+        first = _wait(
+            executor, client.send_goal_async(_goal(far, 8.0), feedback_callback=first_feedback.append), 20, procs
+        )
         assert first.accepted
-        spin_until(executor, lambda: False, 0.5)
+        assert spin_until(executor, lambda: bool(first_feedback), 20, procs), "the first goal did not start"
         second = _wait(executor, client.send_goal_async(_goal(target, 1.5)), 20, procs)
         assert second.accepted
         r1 = _wait(executor, first.get_result_async(), 20, procs)
