@@ -11,16 +11,16 @@ cables are what the detector put on /diagnostics. The report's Sensing section s
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from shared_run import shared_run
 
 pytest.importorskip("rclpy")
 from rclpy.serialization import deserialize_message
 
+from cdpr_bringup.evaluation import report as report_module
 from cdpr_bringup.evaluation.metrics import compute_run_metrics
 from cdpr_bringup.evaluation.report import build_report
 from cdpr_bringup.tools.bagio import read_bag
@@ -57,32 +57,12 @@ def reference_poses(msgs) -> dict[int, np.ndarray]:
 
 @pytest.fixture(scope="module")
 def sensed_runs(tmp_path_factory) -> dict[str, Path]:
-    root = tmp_path_factory.mktemp("sensed")
-    runs = {}
-    for sensing in ("realistic", "realistic_tracker"):
-        out = root / sensing
-        proc = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "cdpr_bringup",
-                "run",
-                "reference",
-                "--sensing",
-                sensing,
-                "--duration",
-                str(DURATION_S),
-                "--out",
-                str(out),
-                "--quiet",
-            ],
-            capture_output=True,
-            text=True,
-            timeout=400,
-        )
-        assert proc.returncode == 0, f"{sensing} run failed ({proc.returncode}): {proc.stderr[-1500:]}"
-        runs[sensing] = out
-    return runs
+    """sensing -> run directory; the realistic_tracker run is test_sensing_ros's lockstep run too,
+    made once per session (tests/helpers/shared_run.py)."""
+    sensings = ("realistic", "realistic_tracker")
+    return {
+        s: shared_run(tmp_path_factory, "reference", "--sensing", s, "--duration", str(DURATION_S)) for s in sensings
+    }
 
 
 @pytest.mark.parametrize("sensing", ["realistic", "realistic_tracker"])
@@ -141,7 +121,8 @@ def test_sensed_run_metrics_against_the_bag(sensed_runs, sensing):
     )
 
 
-def test_report_sensing_section(sensed_runs, tmp_path):
+def test_report_sensing_section(sensed_runs, tmp_path, monkeypatch):
+    monkeypatch.setattr(report_module, "VECTOR_FORMATS", ())  # PNG only: nothing here reads the figures
     html = build_report([sensed_runs["realistic"], sensed_runs["realistic_tracker"]], tmp_path / "report").read_text()
     assert 'id="sensing"' in html
     assert "--sensing realistic_tracker\n" in html and "--sensing realistic\n" in html  # how reproduced
