@@ -299,3 +299,9 @@ def test_infeasible_fallback_is_a_config_choice_defaulting_to_the_contracts_leas
     np.testing.assert_array_equal(scaled.hold_wrench, hold_wrench(ROBOT.gravity_wrench))
     with pytest.raises(ControlConfigError, match=r"allocator\.infeasible_fallback"):
         load_with("clip")
+
+
+def test_allocator_settings_refuse_an_unknown_infeasible_fallback_naming_the_field():
+    """Built directly (not from control.yaml), a typo must not silently give the least squares."""
+    with pytest.raises(ValueError, match=r"infeasible_fallback.*least_squares, scaled.*'scaledd'"):
+        AllocatorSettings(infeasible_fallback="scaledd")

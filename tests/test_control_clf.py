@@ -346,6 +346,29 @@ def test_pid_integrates_conditionally_and_bounds_the_step_after_a_gap():
         np.testing.assert_array_equal(got, want)
 
 
+@pytest.mark.parametrize("name", ["pid", "pid_matched"])
+def test_the_pid_integration_step_bound_is_two_control_periods_of_the_scenario(name):
+    """At 20 Hz (period 0.05 s) a regular tick integrates its whole period (a fixed 0.04 s bound
+    would have cut the integral gain to 80 %), and a gap at most 2 x 0.05 s."""
+    config = load_control_config()
+    traj = Trajectory.from_scenario(SCENARIO)
+    y, v, _ = traj.sample(0.0)
+    x = np.concatenate((y[:3] + [0.001, 0, 0], y[3:], v[:3], v[3:]))
+    assert make_controller(name, ROBOT, config).max_step == pytest.approx(0.04)  # the bundled 50 Hz default
+    pid = make_controller(name, ROBOT, config, 0.05)
+    assert pid.max_step == pytest.approx(0.1)
+    if name == "pid_matched":
+        return  # Ki = 0: nothing integrates
+    controller_step(pid, ROBOT, traj, 0.0, x, ROBOT.tension_min, ROBOT.tension_max)
+    out = controller_step(pid, ROBOT, traj, 0.05, x, ROBOT.tension_min, ROBOT.tension_max).output
+    assert pid.integral[0] == pytest.approx(0.05 * out.error[0]) and pid.integral[0] != 0.0
+    before = pid.integral.copy()
+    out = controller_step(pid, ROBOT, traj, 0.05 + 0.4, x, ROBOT.tension_min, ROBOT.tension_max).output
+    assert pid.integral[0] - before[0] == pytest.approx(0.1 * out.error[0])
+    with pytest.raises(ControlConfigError, match="control_period"):
+        make_controller(name, ROBOT, config, 0.0)
+
+
 # ---- configuration ------------------------------------------------------------------------------
 def bundled_dict() -> dict:
     return yaml.safe_load(controllers.bundled_control_config().read_text())

@@ -207,7 +207,8 @@ def test_unsaturated_the_pid_recovers_with_the_scaled_fallback():
 
 def test_the_matched_pd_recovers_from_the_stall():
     """The same controller class at RES-ISS-CLF-QP's stiffness and damping (pid_matched, Ki = 0)
-    recovers, behind either fallback."""
+    recovers, behind either fallback, with or without the feedback saturation (the bundled default: without)."""
     for scaled in (False, True):
-        run = stalled_run("pid_matched", 8.0, scaled=scaled)
-        assert run["safe_hold"] and np.abs(run["error"][-10:, :3]).max() < 1e-3
+        for saturation in (False, True):
+            run = stalled_run("pid_matched", 8.0, scaled=scaled, saturation=saturation)
+            assert run["safe_hold"] and np.abs(run["error"][-10:, :3]).max() < 1e-3, (scaled, saturation)

@@ -49,7 +49,7 @@ class TensionManagerNode(CdprNode):
         self.manager = TensionBoundManager(
             self.robot,
             self.config,  # held-interval bound over one control period
-            self.scenario.plant_period * self.scenario.control_decimation,
+            self.scenario.control_period,
         )
         self.pub = self.create_publisher(TensionBounds, topics.TENSION_BOUNDS, publisher_qos())
         qos = subscriber_qos(self.mode)

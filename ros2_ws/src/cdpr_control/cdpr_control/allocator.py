@@ -45,6 +45,8 @@ from cdpr_model.kinematics import straight_wrench_matrix
 from cdpr_model.qp import QPSettings
 from cdpr_model.types import orientation, position
 
+INFEASIBLE_FALLBACKS = ("least_squares", "scaled")  # AllocatorSettings.infeasible_fallback
+
 
 @dataclass(frozen=True)
 class AllocatorSettings:
@@ -57,6 +59,13 @@ class AllocatorSettings:
     least_squares_regularization: float = 1e-10
     qp: QPSettings = QPSettings()
     infeasible_fallback: str = "least_squares"
+
+    def __post_init__(self) -> None:
+        if self.infeasible_fallback not in INFEASIBLE_FALLBACKS:
+            raise ValueError(
+                f"infeasible_fallback: must be one of {', '.join(INFEASIBLE_FALLBACKS)}, "
+                f"got {self.infeasible_fallback!r}"
+            )
 
 
 class TensionAllocator:
@@ -123,6 +132,7 @@ __all__ = [
     "ALLOCATION_EXACT",
     "ALLOCATION_LEAST_SQUARES",
     "ALLOCATION_SCALED",
+    "INFEASIBLE_FALLBACKS",
     "AllocationResult",
     "AllocatorSettings",
     "TensionAllocator",

@@ -90,7 +90,7 @@ class AllocatorNode(CdprNode):
         if not self.policy.lockstep:
             from rclpy.clock import Clock, ClockType
 
-            period = self.scenario.plant_period * self.scenario.control_decimation
+            period = self.scenario.control_period
             self.create_timer(period, self.supervise, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.last_result: Any = None  # the last allocation (TensionAllocator result)
         self.diagnostic_values = self.step_values

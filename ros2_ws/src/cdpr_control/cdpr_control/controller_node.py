@@ -188,7 +188,7 @@ class ControllerNode(CdprNode):
         )
         self.robot = self.scenario.robot
         self.m = self.robot.cable_count
-        self.controller = make_controller(name, self.robot, self.config)
+        self.controller = make_controller(name, self.robot, self.config, self.scenario.control_period)
         self.trajectory = Trajectory.from_scenario(self.scenario)
         self.control_period_ns = self.scenario.control_decimation * seconds_to_ns(self.scenario.plant_period)
         if name == "pid":
@@ -226,7 +226,7 @@ class ControllerNode(CdprNode):
             from rclpy.clock import Clock, ClockType
 
             self.create_timer(
-                self.scenario.plant_period * self.scenario.control_decimation,
+                self.scenario.control_period,
                 self.supervise,
                 clock=Clock(clock_type=ClockType.STEADY_TIME),
             )

@@ -61,7 +61,7 @@ from cdpr_model.types import (
     straight_geometry,
 )
 
-from .allocator import AllocationResult, AllocatorSettings, TensionAllocator
+from .allocator import INFEASIBLE_FALLBACKS, AllocationResult, AllocatorSettings, TensionAllocator
 from .clf import OUTPUT_DIM, ResClf
 from .reference_clock import Path as ReferencePath
 from .trajectory import Trajectory
@@ -115,9 +115,6 @@ class ControlConfig:
     source: str = ""
     observer_bandwidth: float = 20.0  # res_iss_clf_qp_do.observer_bandwidth [rad/s] (optional section)
     pid_feedback_saturation: bool = False  # pid.feedback_saturation (optional, default off): PidController's saturation
-
-
-INFEASIBLE_FALLBACKS = ("least_squares", "scaled")
 
 
 def _flag(section: Mapping[str, Any], path: str, key: str, default: bool) -> bool:
@@ -553,7 +550,8 @@ def output_acceleration(
 # ControlOutput.fallback of a saturated PID tick, by the base kept (PidController)
 SATURATION_FALLBACKS = ("feedback_scaled", "gravity_hold_scaled")
 
-MAX_INTEGRAL_STEP = 0.04  # s, PidController's longest integration step (two 50 Hz control periods)
+DEFAULT_CONTROL_PERIOD = 0.02  # s, the bundled scenarios' control period (50 Hz): make_controller's default
+MAX_INTEGRAL_STEP = 2 * DEFAULT_CONTROL_PERIOD  # s, PidController's default longest integration step
 
 
 def integrate_conditionally(integral: np.ndarray, error: np.ndarray, dt: float, gains: PidGains) -> np.ndarray:
@@ -663,12 +661,14 @@ class PidController:
     Ki z_max (10 m/s^2 with the bundled gains: |e| <= 33 mm, 33 mrad): a larger error (a stall, a
     reference that jumped ahead, a command the cables cannot produce) is the P and D terms' to
     remove, and integrating it would only fill z up to its clamp, from where it must be integrated
-    back through an overshoot. max_step (0.04 s, two 50 Hz periods) bounds the step after a gap in
-    the ticks: the error of the time nobody ticked was not observed.
+    back through an overshoot. max_step [s] (two control periods: make_controller passes 2 x the
+    scenario's period, 0.04 s at 50 Hz) bounds the step after a gap in the ticks: the error of the
+    time nobody ticked was not observed.
 
     Feedback saturation (`saturation` = the allocator's settings; None, the default of control.yaml
-    `pid.feedback_saturation: false` and of the paper's baseline: off, the wrench as computed): when the allocator cannot produce w exactly (`allocatable`: its own stage
-    (1)), the integral is not advanced on this tick (z keeps its previous value: the anti-windup
+    `pid.feedback_saturation: false` and of the paper's baseline: off, the wrench as computed):
+    when the allocator cannot produce w exactly (`allocatable`: its own stage (1)), the integral is
+    not advanced on this tick (z keeps its previous value: the anti-windup
     sees the saturation) and the wrench with that z is saturated by `saturate_feedback` with the
     base w_ff = inverse_output_dynamics(yd_ddot) (gravity, inertia and Coriolis compensation and
     the feed-forward, no feedback): w = w_ff + s* D^-1 a_fb, the output acceleration
@@ -759,13 +759,13 @@ class PidController:
 # the controller node's parameter, `cdpr run --controller` and the benchmarks read it. A new
 # controller adds its class (and its config section) and one entry here.
 # ---------------------------------------------------------------------------------------------
-ControllerFactory = Callable[[RobotDescription, ControlConfig], Controller]
+ControllerFactory = Callable[[RobotDescription, ControlConfig, float], Controller]  # (.., control period [s])
 
 CONTROLLERS: dict[str, ControllerFactory] = {
-    "res_iss_clf_qp": lambda d, c: ClfQpController("res_iss_clf_qp", d, c.res_iss_clf_qp, c.care_q, c.care_r, c.qp),
-    "clf_qp": lambda d, c: ClfQpController("clf_qp", d, c.clf_qp, c.care_q, c.care_r, c.qp),
-    "pid": lambda d, c: PidController(
-        d, c.pid, ResClf(c.lyapunov_epsilon, c.care_q, c.care_r), saturation=pid_saturation(c)
+    "res_iss_clf_qp": lambda d, c, _p: ClfQpController("res_iss_clf_qp", d, c.res_iss_clf_qp, c.care_q, c.care_r, c.qp),
+    "clf_qp": lambda d, c, _p: ClfQpController("clf_qp", d, c.clf_qp, c.care_q, c.care_r, c.qp),
+    "pid": lambda d, c, p: PidController(
+        d, c.pid, ResClf(c.lyapunov_epsilon, c.care_q, c.care_r), max_step=2 * p, saturation=pid_saturation(c)
     ),
 }
 
@@ -773,10 +773,10 @@ CONTROLLERS: dict[str, ControllerFactory] = {
 def _variant(name: str) -> ControllerFactory:
     """Factory of a controller of cdpr_control.variants (imported on use: variants builds on this module)."""
 
-    def factory(description: RobotDescription, config: ControlConfig) -> Controller:
+    def factory(description: RobotDescription, config: ControlConfig, control_period: float) -> Controller:
         from .variants import VARIANT_FACTORIES
 
-        return VARIANT_FACTORIES[name](description, config)
+        return VARIANT_FACTORIES[name](description, config, control_period)
 
     return factory
 
@@ -786,12 +786,18 @@ CONTROLLERS.update({name: _variant(name) for name in ("pid_matched", "clf_qp_mat
 CONTROLLER_NAMES = tuple(CONTROLLERS)  # registration order; the first is the default
 
 
-def make_controller(name: str, description: RobotDescription, config: ControlConfig) -> Controller:
-    """Controller `name` of the registry CONTROLLERS (ControlConfigError for an unknown name)."""
+def make_controller(
+    name: str, description: RobotDescription, config: ControlConfig, control_period: float = DEFAULT_CONTROL_PERIOD
+) -> Controller:
+    """Controller `name` of the registry CONTROLLERS (ControlConfigError for an unknown name) for
+    ticks every `control_period` [s] (Scenario.control_period; the PID's longest integration step
+    is two of them)."""
     factory = CONTROLLERS.get(name)
     if factory is None:
         raise ControlConfigError(f"controller '{name}': must be one of {', '.join(CONTROLLERS)}")
-    return factory(description, config)
+    if not (math.isfinite(control_period) and control_period > 0.0):
+        raise ControlConfigError(f"control_period: must be a positive number of seconds, got {control_period!r}")
+    return factory(description, config, control_period)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -109,18 +109,19 @@ def res_iss_effective_gains(config: ControlConfig) -> EffectiveGains:
     )
 
 
-def make_pid_matched(description: RobotDescription, config: ControlConfig) -> PidController:
+def make_pid_matched(description: RobotDescription, config: ControlConfig, control_period: float) -> PidController:
     controller = PidController(
         description,
         matched_pid_gains(res_iss_effective_gains(config), config.pid),
         ResClf(config.lyapunov_epsilon, config.care_q, config.care_r),
+        max_step=2 * control_period,
         saturation=pid_saturation(config),
     )
     controller.name = "pid_matched"
     return controller
 
 
-def make_clf_qp_matched(description: RobotDescription, config: ControlConfig) -> ClfQpController:
+def make_clf_qp_matched(description: RobotDescription, config: ControlConfig, _period: float) -> ClfQpController:
     q, epsilon = matched_nominal_clf(res_iss_effective_gains(config), config.care_r)
     gains = replace(config.clf_qp, epsilon=epsilon, epsilon_bar=None)
     return ClfQpController("clf_qp_matched", description, gains, q, config.care_r, config.qp)
@@ -370,14 +371,16 @@ class DisturbanceObserverClfQp(ClfQpController):
         return EffectiveGains(base.stiffness + bw * base.damping, base.damping + bw, bw * base.stiffness)
 
 
-def make_res_iss_clf_qp_do(description: RobotDescription, config: ControlConfig) -> DisturbanceObserverClfQp:
+def make_res_iss_clf_qp_do(
+    description: RobotDescription, config: ControlConfig, _period: float
+) -> DisturbanceObserverClfQp:
     bandwidth = getattr(config, "observer_bandwidth", DEFAULT_OBSERVER_BANDWIDTH)
     return DisturbanceObserverClfQp(
         "res_iss_clf_qp_do", description, config.res_iss_clf_qp, config.care_q, config.care_r, config.qp, bandwidth
     )
 
 
-# name -> factory(description, config); controllers.make_controller dispatches here for these names
+# name -> factory(description, config, control period [s]); controllers.make_controller dispatches here for these names
 VARIANT_FACTORIES: dict[str, ControllerFactory] = {
     "pid_matched": make_pid_matched,
     "clf_qp_matched": make_clf_qp_matched,

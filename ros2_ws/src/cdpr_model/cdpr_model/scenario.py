@@ -165,6 +165,11 @@ class Scenario:
         return int(round(self.plant_rate / self.control_rate))
 
     @property
+    def control_period(self) -> float:
+        """Control tick period [s]: control_decimation plant periods (0.02 s for 100 Hz / 50 Hz)."""
+        return self.plant_period * self.control_decimation
+
+    @property
     def step_count(self) -> int:
         """Plant steps in the run."""
         return int(round(self.duration * self.plant_rate))

@@ -80,11 +80,11 @@ class ClosedLoop:
         robot = scenario.robot
         self.plant = PlantSimulator(scenario, plant_config)
         config = control_config if control_config is not None else load_control_config(None)
-        self.controller = make_controller(controller, robot, config)
+        self.controller = make_controller(controller, robot, config, scenario.control_period)
         self.allocator = TensionAllocator.for_robot(robot, config.allocator)
         self.trajectory = Trajectory.from_scenario(scenario)
         self.detector = CollisionDetector(robot, detector_config or DetectorConfig.load(None))
-        self.control_period = scenario.plant_period * scenario.control_decimation
+        self.control_period = scenario.control_period
         self.manager = TensionBoundManager(robot, manager_config or ManagerConfig.load(None), self.control_period)
         self.management = management
         self.period_ns = seconds_to_ns(scenario.plant_period)

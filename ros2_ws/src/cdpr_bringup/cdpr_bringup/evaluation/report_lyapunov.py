@@ -39,8 +39,9 @@ def run_evidence(run) -> Any | None:
     if st.empty or ref.empty or cab.empty:
         return None
     try:
-        robot = load_scenario(data.scenario).robot
-        controller = make_controller(data.controller, robot, load_control_config(None))
+        scenario = load_scenario(data.scenario)
+        robot = scenario.robot
+        controller = make_controller(data.controller, robot, load_control_config(None), scenario.control_period)
     except (ControlConfigError, ValueError, OSError):
         return None
     i_ref, i_st = match_stamps(ref.stamp_ns, st.stamp_ns)

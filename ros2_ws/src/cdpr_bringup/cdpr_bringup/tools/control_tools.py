@@ -24,7 +24,7 @@ def _cmd_gains(args: argparse.Namespace) -> int:
         names = [args.controller] if args.controller else list(CONTROLLER_NAMES)
         worst = 0.0
         for name in names:
-            controller = make_controller(name, scenario.robot, config)
+            controller = make_controller(name, scenario.robot, config, scenario.control_period)
             analytic = analytic_gains(controller, config)
             numerical = None
             if not args.no_check:
