@@ -113,3 +113,22 @@ def test_bad_parameter_stops_the_node_naming_it():
     assert b"mode" in res.stderr
     res = subprocess.run(node_command("cdpr_sim.plant_node", {"substeps": 0}), capture_output=True, timeout=30)
     assert res.returncode == 2 and b"substeps" in res.stderr
+
+
+def test_a_realtime_run_waits_for_its_peers_and_fails_naming_them_when_they_never_come():
+    """A realtime run (stop_at_end, expected_nodes given: what `cdpr run` starts) starts its clock
+    only once its stack is matched (a controller discovered late on a loaded machine once missed a
+    whole 6 s run); without peers it exits 3 after start_timeout, naming what it waited for."""
+    params = {
+        "scenario": "free",
+        "mode": "realtime",
+        "duration": 1.0,
+        "stop_at_end": True,
+        "expected_state_subscribers": 0,
+        "expected_nodes": ["nobody_here"],
+        "start_timeout": 2.0,
+    }
+    res = subprocess.run(node_command("cdpr_sim.plant_node", params), capture_output=True, text=True, timeout=120)
+    assert res.returncode == 3, res.stderr[-2000:]
+    assert "realtime start timed out after 2 s waiting for" in res.stderr, res.stderr[-2000:]
+    assert "run complete" not in res.stderr  # it never ran

@@ -234,15 +234,21 @@ class PlantNode(CdprNode):
         if self.duration <= 0:
             self.duration = self.scenario.duration
         self.expected_state_subscribers = self.declare(
-            "expected_state_subscribers", 1, "Lockstep: wait for this many subscribers of `state` before step 0."
+            "expected_state_subscribers",
+            1,
+            "Lockstep, and a realtime run with expected_nodes: wait for this many subscribers of `state` "
+            "before step 0.",
         )
         self.expected_peers = list(
             self.declare(
-                "expected_nodes", [""], "Lockstep: node names that must be present before step 0 (empty = none)."
+                "expected_nodes",
+                [""],
+                "Node names that must be present before step 0 (empty = none): lockstep, and a realtime run "
+                "(stop_at_end) of the sim backend, which then starts its clock once its peers are matched.",
             )
         )
         self.start_timeout = self.positive(
-            "start_timeout", 30.0, "Lockstep: wall-clock seconds to wait for peers before failing."
+            "start_timeout", 30.0, "Lockstep or a realtime run with expected_nodes: seconds to wait for peers."
         )
         self.command_timeout = self.positive(
             "command_timeout", 10.0, "Lockstep: wall-clock seconds to wait for a tension_cmd before failing."
@@ -614,6 +620,8 @@ class PlantNode(CdprNode):
         instant = time.monotonic_ns() + self.realtime_timer.time_until_next_call() - self.period_ns  # this call's grid
         index = self.backend.step_index
         if not self.started:
+            if self.stop_at_end and any(self.expected_peers) and not self.realtime_peers_ready():
+                return
             self.started = True
             wall = self.get_clock().now().nanoseconds - (time.monotonic_ns() - instant)
             self.realtime_origin_ns = (instant - index * self.period_ns, wall - index * self.period_ns)  # of step 0
@@ -641,6 +649,18 @@ class PlantNode(CdprNode):
             self.get_logger().info(f"run complete at t = {self.backend.time:.2f} s")
             self.log_loop_latency()
             self.finished = True
+
+    def realtime_peers_ready(self) -> bool:
+        """A realtime run (`cdpr run`, expected_nodes given) starts its clock at step 0 once the
+        stack is matched (peers_ready, as lockstep): a node that starts late, or is discovered late
+        on a loaded machine, does not miss the start of the run. Exit status 3 after start_timeout."""
+        ready, missing = self.peers_ready()
+        if ready:
+            self.get_logger().info("all peers matched; starting realtime run")
+        elif time.monotonic() - self.wait_since > self.start_timeout:
+            self.get_logger().error(f"realtime start timed out after {self.start_timeout:.0f} s waiting for {missing}")
+            self.exit_code, self.finished = 3, True
+        return ready
 
     @locked
     def on_drive_measurement(self) -> None:
