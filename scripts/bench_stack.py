@@ -3,8 +3,11 @@
 rtf_lockstep, loop_latency_s, timer_jitter_s, rss_bytes and cpu_fraction per node.
 
 All runs use a private ROS domain (bench_common.reserve_domain: an id in 120..200 held with a lock
-file, localhost discovery), checked to hold no other nodes before the first run; every process
-started here ends with its run (the orchestrator stops its nodes; leftovers are killed by pid).
+file), checked to hold no other nodes before the first run, in the DDS configuration `cdpr run` gives
+its nodes (cdpr_common.isolation.run_environment: the bundled loopback profile, UDP on 127.0.0.1),
+so the yardsticks measured here and by bench_hop.py (which reserves its domain with private_domain)
+use the stack's transports; every process started here ends with its run (the orchestrator stops
+its nodes; leftovers are killed by pid).
 
 rtf_lockstep: `python -m cdpr_bringup run reference --mode lockstep --out DIR --quiet`, --lockstep
 runs. Stepping phase = from the plant's log line "all peers matched" to "run complete" (ROS log
@@ -127,14 +130,21 @@ def foreign_nodes(wait: float = 1.5) -> list[str]:
 
 
 def private_domain() -> int:
+    """Reserve a quiet private domain and export the DDS configuration of `cdpr run`'s nodes
+    (cdpr_common.isolation.run_environment: the bundled loopback profile unless the caller set a
+    profile of its own), so that this process's yardsticks (bare hops, the echo floor, the contract
+    floor's hops) and the runs it starts use the same transports as the stack."""
+    from cdpr_common.isolation import release_ros_domain, run_environment
+
+    caller = dict(os.environ)  # each try starts from the caller's environment (not from our profile)
     for _ in range(5):
-        domain = reserve_domain()
+        domain = reserve_domain()  # exports ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+        reserved = {k: os.environ[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
+        os.environ.update(run_environment(domain, "localhost", base={**caller, **reserved}))
         others = foreign_nodes()
         if not others:
             return domain
         print(f"  domain {domain} holds foreign nodes {others}; trying another", file=sys.stderr)
-        from cdpr_common.isolation import release_ros_domain
-
         release_ros_domain()
     raise RuntimeError("no quiet private ROS domain found")
 
