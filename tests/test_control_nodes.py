@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
-from ros_graph import graph_ready, keep_by_stamp
+from ros_graph import diagnostics_values, graph_ready, keep_by_stamp
 from ros_harness import node_command, processes, ros_peer, spin_until
 
 from cdpr_common.messages import bounds_to_msg, state_to_msg, wrench_from_msg, wrench_stamped_to_msg
@@ -66,14 +66,6 @@ def expected_outputs(name: str, ticks: list[int]):
         tensions = allocator.allocate_at(ROBOT, plant_state(k), step.output.wrench, lower, upper).tensions
         out[stamp] = (step, tensions)
     return out
-
-
-def diagnostics_values(diags: list, node: str) -> dict[str, str]:
-    for msg in reversed(diags):
-        for status in msg.status:
-            if status.name == node:
-                return {kv.key: kv.value for kv in status.values}
-    return {}
 
 
 @pytest.mark.workers  # no wall-clock assertion: first stage (tests/conftest.py)

@@ -13,7 +13,7 @@ import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
-from ros_graph import graph_ready, keep_by_stamp
+from ros_graph import diagnostics_values, graph_ready, keep_by_stamp
 from ros_harness import node_command, processes, ros_peer, spin_until
 
 from cdpr_common.messages import bounds_to_msg, state_to_msg, wrench_from_msg
@@ -39,14 +39,6 @@ def plant_state(k: int) -> np.ndarray:
     x = np.concatenate((y, v))
     x[:3] -= JUMP
     return x
-
-
-def diagnostics_values(diags: list, node: str) -> dict[str, str]:
-    for msg in reversed(diags):
-        for status in msg.status:
-            if status.name == node:
-                return {kv.key: kv.value for kv in status.values}
-    return {}
 
 
 def test_the_nodes_command_the_saturated_wrench_and_report_it(tmp_path: Path):

@@ -1,4 +1,5 @@
-"""Readiness of a ROS graph seen from a test peer, and messages kept by their header stamp."""
+"""Readiness of a ROS graph seen from a test peer, messages kept by their header stamp, and the
+latest /diagnostics values of a node."""
 
 from __future__ import annotations
 
@@ -40,3 +41,13 @@ def keep_by_stamp(
 ) -> None:
     """Subscribe `topic`: store[header stamp in ns] = convert(message)."""
     node.create_subscription(msg_type, topic, lambda m: store.__setitem__(stamp_to_ns(m.header.stamp), convert(m)), qos)
+
+
+def diagnostics_values(diags: list, node: str) -> dict[str, str]:
+    """The key/values of the latest DiagnosticStatus named `node` in the received DiagnosticArrays
+    `diags` ({} when none)."""
+    for msg in reversed(diags):
+        for status in msg.status:
+            if status.name == node:
+                return {kv.key: kv.value for kv in status.values}
+    return {}
