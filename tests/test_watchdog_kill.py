@@ -128,7 +128,10 @@ def test_killed_controller_triggers_safe_hold_and_a_restarted_controller_resumes
         hold_pose = np.array([float(v) for v in engage["safety.hold_pose"].split()])
         hold_states = rec.state_between(engage_ns)
         # not before the watchdog timeout; how soon after it depends on the plant's timer (load): scripts/bench*
-        assert WATCHDOG <= command_age < 1.0, f"SAFE_HOLD {command_age:.3f} s after the last valid command"
+        timing = {k: v for k, v in engage.items() if k.startswith(("count.realtime.", "timer_lateness."))}
+        assert WATCHDOG <= command_age < 1.0, (
+            f"SAFE_HOLD {command_age:.3f} s after the last valid command; the plant's timer at the engagement: {timing}"
+        )
         speeds = np.array([np.linalg.norm(x[6:9]) for _, x in hold_states])
         distances = np.array([np.linalg.norm(x[0:3] - hold_pose[0:3]) for _, x in hold_states])
         moving = np.flatnonzero(speeds >= 1e-3)
